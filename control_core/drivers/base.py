@@ -1,0 +1,64 @@
+"""The driver interface (ros2_control's hardware interface, in miniature).
+
+The loop calls ``read()`` once per control cycle, computes, then calls ``write(u)``; ``safe()``
+closes every valve. Nothing else of a device is visible to the loop. The simulator and the UDP
+hardware driver implement this same interface.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """Raw sensor values, as the hardware gives them.
+
+    Attributes
+    ----------
+    seq : sequence number of the frame (monotone; gaps mean lost frames).
+    timestamp : s, the driver's (or I/O unit's) clock at sampling.
+    lvdt_v : shape (6,), V; 0.2 V per cm of ξ_i (Table 1).
+    gyro_v : shape (3,), V; body rates P (roll), Q (pitch), R (yaw), ±2.5 V ↔ ±50 °/s.
+    lost : frames lost since the previous read (0 when none); the driver counts them.
+    late : True when the frame arrived after its deadline (hardware driver).
+    valid : False when no frame could be read at all this cycle (timeout); then the
+        values are NaN and the loop must halt after `max_lost_frames` such cycles.
+    """
+
+    seq: int
+    timestamp: float
+    lvdt_v: np.ndarray
+    gyro_v: np.ndarray
+    lost: int = 0
+    late: bool = False
+    valid: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+class Driver(ABC):
+    """One platform: real (over the network) or simulated (in-process)."""
+
+    mode: str = "simulator"  # "simulator" | "hardware"
+
+    @abstractmethod
+    def read(self) -> SensorFrame:
+        """Sample the sensors once (blocks at most one control period)."""
+
+    @abstractmethod
+    def write(self, u: np.ndarray) -> None:
+        """Command six valve voltages u, shape (6,), V. Must be finite; the loop guarantees it."""
+
+    @abstractmethod
+    def safe(self) -> None:
+        """Close every valve at once (u = 0)."""
+
+    def close(self) -> None:
+        """Release the device; the valves are made safe first."""
+        self.safe()
+
+    def truth(self) -> dict | None:
+        """Simulator only: the plant's true state for logging/tests (pose, forces). None on hardware."""
+        return None

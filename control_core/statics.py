@@ -1,0 +1,227 @@
+"""Static link forces, eq. (17)-(33), the force matrix D and cond(D) (SPEC.md section 7).
+
+Sign convention: f_P_ix is the component, along i_i (from B_i to P_i), of the force the platform
+exerts on link i; negative in compression. Forces in kgf, lengths in cm.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Config
+from .errors import NonFiniteInput, PayloadError, SingularConfiguration
+from .kinematics import Geometry, _check_pose, rotation_matrices, rotation_matrix
+
+#: Beyond this cond(D) the solve is refused: the result would be numerical garbage.
+COND_SOLVE_LIMIT = 1e10
+
+
+@dataclass(frozen=True)
+class PointMass:
+    """A payload point mass: weight in kgf at a position in {P}, cm."""
+
+    weight_kgf: float
+    position_cm: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Payload:
+    """Point masses on the platform (positions in {P}). Empty = the bare platform."""
+
+    masses: tuple[PointMass, ...] = ()
+
+    @classmethod
+    def from_document(cls, doc: dict | None) -> "Payload":
+        """Parse the payload document of API.md: {"masses": [{"weight_kgf", "position_cm"}]}."""
+        if doc is None:
+            return cls()
+        if not isinstance(doc, dict) or "masses" not in doc:
+            raise PayloadError('a payload document is {"masses": [{"weight_kgf": kgf, "position_cm": [x, y, z]}]}')
+        masses = doc["masses"]
+        if not isinstance(masses, list):
+            raise PayloadError("payload: masses must be a list")
+        out = []
+        for k, m in enumerate(masses):
+            if not isinstance(m, dict):
+                raise PayloadError(f"payload mass {k}: must be an object with weight_kgf and position_cm")
+            w = m.get("weight_kgf")
+            pos = m.get("position_cm")
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0:
+                raise PayloadError(f"payload mass {k}: weight_kgf must be a finite number > 0 kgf, got {w!r}")
+            if (not isinstance(pos, (list, tuple)) or len(pos) != 3
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pos)):
+                raise PayloadError(f"payload mass {k}: position_cm must be 3 finite numbers in cm, got {pos!r}")
+            out.append(PointMass(float(w), (float(pos[0]), float(pos[1]), float(pos[2]))))
+        return cls(tuple(out))
+
+    def to_document(self) -> dict:
+        return {"masses": [{"weight_kgf": m.weight_kgf, "position_cm": list(m.position_cm)} for m in self.masses]}
+
+    @property
+    def weight(self) -> float:
+        """Total payload weight, kgf."""
+        return float(sum(m.weight_kgf for m in self.masses))
+
+    def centre_of_mass(self, platform_kgf: float) -> tuple[float, np.ndarray]:
+        """(total weight of platform + payload in kgf, combined centre of mass in {P} in cm)."""
+        total = platform_kgf + self.weight
+        moment = np.zeros(3)
+        for m in self.masses:
+            moment += m.weight_kgf * np.asarray(m.position_cm)
+        return total, moment / total
+
+
+def unbalanced_payload(geom: Geometry) -> Payload:
+    """The paper's unbalanced payload: 150 kgf point mass at P_1 (Fig. 6)."""
+    return Payload((PointMass(150.0, tuple(float(v) for v in geom.P[0])),))
+
+
+def balanced_payload(weight_kgf: float = 150.0) -> Payload:
+    """The paper's calibration payload: a point mass at O_P."""
+    return Payload((PointMass(weight_kgf, (0.0, 0.0, 0.0)),))
+
+
+@dataclass(frozen=True)
+class StaticsModel:
+    """Constants of the statics for one platform and payload, computed once."""
+
+    geom: Geometry
+    total_weight: float          # w_P in (30): platform plus payload, kgf
+    com: np.ndarray              # combined centre of mass in {P}, shape (3,), cm
+    link_weight: float           # w_i, kgf
+    arms: np.ndarray = field(init=False)  # P_i − com in {P}, shape (6, 3), cm
+
+    def __post_init__(self):
+        object.__setattr__(self, "arms", self.geom.P - self.com)
+
+    @classmethod
+    def build(cls, cfg: Config, geom: Geometry, payload: Payload) -> "StaticsModel":
+        total, com = payload.centre_of_mass(cfg.weights.platform_kgf)
+        return cls(geom=geom, total_weight=total, com=com, link_weight=cfg.weights.link_kgf)
+
+
+@dataclass(frozen=True)
+class StaticResult:
+    """Static forces of one pose: f_p shape (6,) kgf, cond(D), D (6, 6), p (6,)."""
+
+    f_p: np.ndarray
+    cond: float
+    D: np.ndarray
+    p: np.ndarray
+
+
+def _cond_from_D(D: np.ndarray) -> np.ndarray:
+    s = np.linalg.svd(D, compute_uv=False)
+    smin = s[..., -1]
+    with np.errstate(divide="ignore"):
+        return np.where(smin > 0, s[..., 0] / np.where(smin > 0, smin, 1.0), np.inf)
+
+
+def force_system(model: StaticsModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D and p of eq. (31)-(33) for one pose q (cm, rad): shapes (6, 6), (6,).
+
+    Column i of D: [−(a_i × t_i)_z, −(a_i × t_i)_y, −(a_i × t_i)_x, −i_ix, −i_iy, −i_iz] with a_i
+    the arm from the combined centre of mass to P_i in {P} and t_i = Rᵀ i_i the link axis in {P}.
+    """
+    R = rotation_matrix(q[3], q[4], q[5])
+    v = q[:3] + model.geom.P @ R.T - model.geom.B
+    D, p = _system(model, R[None], v[None])
+    return D[0], p[0]
+
+
+def _system(model: StaticsModel, R: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched D, p from rotations (N, 3, 3) and link vectors (N, 6, 3)."""
+    lengths = np.sqrt(np.einsum("nij,nij->ni", v, v))
+    ii = v / lengths[..., None]                                  # i_i in {B}
+    # j_i = i_i × (−k_B) / ‖·‖ = [−i_y, i_x, 0]/‖·‖ ; k_i = i_i × j_i.
+    h = np.sqrt(ii[..., 0] ** 2 + ii[..., 1] ** 2)
+    if np.any(h < 1e-12):
+        raise SingularConfiguration("a link is vertical: its frame {J_i} (18) is undefined")
+    jj = np.stack([-ii[..., 1] / h, ii[..., 0] / h, np.zeros_like(h)], axis=-1)
+    kk = np.cross(ii, jj)
+    fz = 0.5 * kk[..., 2] * model.link_weight                   # f_P_iz, eq. (27)
+    # Link axes and k_i in {P}: t = Rᵀ v.
+    t_i = np.einsum("nji,nkj->nki", R, ii)
+    t_k = np.einsum("nji,nkj->nki", R, kk)
+    arms = model.arms[None]
+    m_i = np.cross(arms, t_i)                                    # moment of a unit f_ix, in {P}
+    m_k = np.cross(arms, t_k)
+    N = v.shape[0]
+    D = np.empty((N, 6, 6))
+    D[:, 0, :] = -m_i[..., 2]
+    D[:, 1, :] = -m_i[..., 1]
+    D[:, 2, :] = -m_i[..., 0]
+    D[:, 3:, :] = -np.swapaxes(ii, 1, 2)
+    p = np.empty((N, 6))
+    mk = np.einsum("ni,nij->nj", fz, m_k)
+    p[:, 0] = mk[:, 2]
+    p[:, 1] = mk[:, 1]
+    p[:, 2] = mk[:, 0]
+    p[:, 3:] = np.einsum("ni,nij->nj", fz, kk)
+    p[:, 5] += model.total_weight
+    return D, p
+
+
+def static_forces(model: StaticsModel, q: np.ndarray) -> StaticResult:
+    """Static link forces f_P = D⁻¹ p, eq. (31), and cond(D) for one pose q (cm, rad).
+
+    Returns StaticResult with f_p shape (6,) kgf (negative in compression). Raises
+    SingularConfiguration when cond(D) exceeds COND_SOLVE_LIMIT (the cond is attached).
+    """
+    q = _check_pose(q)
+    D, p = force_system(model, q)
+    cond = float(_cond_from_D(D))
+    if not cond < COND_SOLVE_LIMIT:
+        raise SingularConfiguration(f"force matrix D is singular (cond(D) = {cond:.3g})", cond)
+    return StaticResult(np.linalg.solve(D, p), cond, D, p)
+
+
+@dataclass(frozen=True)
+class BatchStatics:
+    """Static forces along N poses: f_p (N, 6) kgf (NaN where singular), cond (N,), lengths (N, 6) cm."""
+
+    f_p: np.ndarray
+    cond: np.ndarray
+    lengths: np.ndarray
+
+
+def static_forces_batch(model: StaticsModel, q: np.ndarray) -> BatchStatics:
+    """Batched :func:`static_forces` for the off-line check: poses (N, 6) cm/rad.
+
+    Singular poses are reported, not raised: their cond is inf and their forces NaN, so the
+    caller can list them as violations with their time.
+    """
+    q = _check_pose(np.atleast_2d(q))
+    R = rotation_matrices(q[:, 3:])
+    v = q[:, None, :3] + np.einsum("nij,kj->nki", R, model.geom.P) - model.geom.B[None]
+    lengths = np.sqrt(np.einsum("nij,nij->ni", v, v))
+    if np.any(lengths <= 0):
+        raise NonFiniteInput("a link of zero length")
+    D, p = _system(model, R, v)
+    cond = _cond_from_D(D)
+    good = cond < COND_SOLVE_LIMIT
+    f = np.full((q.shape[0], 6), np.nan)
+    if np.any(good):
+        f[good] = np.linalg.solve(D[good], p[good][..., None])[..., 0]
+    return BatchStatics(f_p=f, cond=cond, lengths=lengths)
+
+
+def equilibrium_residual(model: StaticsModel, q: np.ndarray, f_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Net force (3,) kgf and net moment about the centre of mass (3,) kgf·cm on the platform,
+    computed independently of D in {B}: both are zero when f_p is the static solution."""
+    R = rotation_matrix(q[3], q[4], q[5])
+    v = q[:3] + model.geom.P @ R.T - model.geom.B
+    ii = v / np.linalg.norm(v, axis=1, keepdims=True)
+    jj = np.cross(ii, [0.0, 0.0, -1.0])
+    jj /= np.linalg.norm(jj, axis=1, keepdims=True)
+    kk = np.cross(ii, jj)
+    f_links = f_p[:, None] * ii + (0.5 * kk[:, 2] * model.link_weight)[:, None] * kk  # on link i
+    on_platform = -f_links
+    weight = np.array([0.0, 0.0, -model.total_weight])
+    force = on_platform.sum(axis=0) + weight
+    com_b = q[:3] + R @ model.com
+    arms_b = (q[:3] + model.geom.P @ R.T) - com_b
+    moment = np.cross(arms_b, on_platform).sum(axis=0)
+    return force, moment
