@@ -96,7 +96,8 @@ class SafetyConfig(_Frozen):
     cond_halt: float = Field(1000.0, gt=1, description="halt threshold on cond(D), dimensionless")
     cond_rate_warn: float = Field(500.0, gt=0, description="warning rate of cond(D), 1/s")
     speed_margin: float = Field(1.0, gt=0, le=1, description="fraction of valve speed a trajectory may use")
-    stuck_sensor_cycles: int = Field(0, ge=0, description="cycles of bit-identical LVDT while driven; 0 = off")
+    stuck_sensor_cycles: int = Field(25, ge=0, description="cycles of bit-identical LVDT while driven; 0 = off")
+    stuck_sensor_min_v: float = Field(1.0, ge=0, description="valve voltage above which a link must move, V")
     max_lost_frames: int = Field(3, ge=1, description="consecutive lost I/O frames before a halt")
 
 
