@@ -1,0 +1,694 @@
+"""The real-time control loop and the console's state machine (SPEC.md sections 8-10, Fig. 4).
+
+One cycle, in the paper's order: read → convert volts → orientation (gyro integration (37),
+bias removed; or full FK; or a fusion) → position (half-FK (9)-(16)) → static forces and cond(D)
+(31) → reference r_i(t) → gains (46) → u_i = k_i (r_i − ξ_i) (45) → saturation → write.
+
+States (one explicit machine; valves are non-zero only in ``homing`` and ``running``):
+
+- ``idle``: no run; sensors read and the pose estimated, valves zero.
+- ``initial_test``: a run has been accepted; the platform is held at rest (valves zero) while
+  the gyro bias is averaged ("initial testing" of the paper).
+- ``homing``: a smooth move (cosine profile in pose space) from the pose at rest to the
+  trajectory's first pose, under the run's controller.
+- ``running``: the trajectory is tracked; trajectory time t starts at 0.
+- ``done``: the trajectory ended; valves zero; a new run may start.
+- ``halted``: latched after an emergency halt or an on-line safety fault, with the reason;
+  valves zero until ``reset()`` (→ ``idle``).
+
+The loop never touches a device except through :class:`~control_core.drivers.base.Driver`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .config import Config
+from .controller import computed_force_gain, tau_from_k_star
+from .drivers.base import Driver, SensorFrame
+from .errors import ControlCoreError, ForwardKinematicsError, LoadMarginFault, SingularConfiguration, WorkspaceError
+from .hydraulics import load_margins
+from .kinematics import Geometry, HalfForwardKinematics, forward_kinematics, inverse_kinematics, rotation_matrix
+from .orientation import GyroOrientation
+from .statics import Payload, StaticsModel, balanced_payload, static_forces
+
+log = logging.getLogger(__name__)
+
+STATES = ("idle", "initial_test", "homing", "running", "done", "halted")
+ACTIVE_STATES = ("initial_test", "homing", "running")
+CONTROLLERS = ("constant", "computed_force")
+
+LOG_COLUMNS: tuple[str, ...] = (
+    ("t", "state")
+    + tuple(f"r{i}" for i in range(1, 7))
+    + tuple(f"xi{i}" for i in range(1, 7))
+    + tuple(f"u{i}" for i in range(1, 7))
+    + tuple(f"k{i}" for i in range(1, 7))
+    + tuple(f"f{i}" for i in range(1, 7))
+    + ("x", "y", "z", "alpha", "beta", "gamma", "cond")
+)
+
+POSE_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
+
+
+class StateError(RuntimeError):
+    """An action not allowed in the console's current state (HTTP 409 at the edge)."""
+
+
+def pose_to_dict(q: np.ndarray | None) -> dict | None:
+    """Core pose (cm, rad) → API Pose dict (cm, degrees)."""
+    if q is None:
+        return None
+    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]),
+            "alpha": math.degrees(q[3]), "beta": math.degrees(q[4]), "gamma": math.degrees(q[5])}
+
+
+def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> float:
+    """Default τ of the computed-force controller, eq. (49), s (API.md, POST /api/runs).
+
+    k* = cfg.control.k_star and f* the static link force at [0, 0, z_mid, 0, 0, 0] with the
+    payload's total weight moved to O_P (the paper's balanced calibration), z_mid the middle of
+    the trajectory's z range. Gives 0.1628 s for Experiment 1 (paper: 0.1629) and 0.1621 s for
+    Experiment 2.
+    """
+    z = trajectory.poses[:, 2]
+    z_mid = 0.5 * (float(z.min()) + float(z.max()))
+    model = StaticsModel.build(cfg, geom, balanced_payload(payload.weight) if payload.weight > 0 else Payload())
+    f_star = static_forces(model, np.array([0.0, 0.0, z_mid, 0.0, 0.0, 0.0])).f_p
+    return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """A run request: trajectory, controller and its parameter.
+
+    controller : "constant" (u = gain·e, gain in V/cm) or "computed_force" (eq. (46) with τ in s;
+    None → :func:`default_tau`).
+    """
+
+    run_id: str
+    trajectory: object
+    controller: str = "computed_force"
+    gain: float = 1.8
+    tau: float | None = None
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """One control cycle, as logged (API.md log.csv) and shown live.
+
+    t : trajectory time, s (negative before the running phase). r, xi : cm, shape (6,).
+    u : V. k : V/cm. f : static f_P_ix, kgf. pose : estimated on-line, cm/rad. cond : cond(D).
+    """
+
+    run_id: str | None
+    cycle: int
+    t: float
+    state: str
+    r: np.ndarray
+    xi: np.ndarray
+    u: np.ndarray
+    k: np.ndarray
+    f: np.ndarray
+    pose: np.ndarray
+    cond: float
+    margins: np.ndarray
+    pose_cmd: np.ndarray | None
+    warnings: tuple[str, ...] = ()
+    halt_reason: str | None = None
+
+    @property
+    def row(self) -> tuple:
+        """The log.csv row in LOG_COLUMNS order (pose angles in degrees)."""
+        p = self.pose
+        return ((round(self.t, 6), self.state) + tuple(self.r.tolist()) + tuple(self.xi.tolist())
+                + tuple(self.u.tolist()) + tuple(self.k.tolist()) + tuple(self.f.tolist())
+                + (float(p[0]), float(p[1]), float(p[2]), math.degrees(p[3]), math.degrees(p[4]),
+                   math.degrees(p[5]), self.cond))
+
+
+class _Timing:
+    """Period, jitter (start time minus deadline) and overruns of the real-time schedule."""
+
+    def __init__(self, window: int = 6000):
+        self.periods = deque(maxlen=window)
+        self.jitters = deque(maxlen=window)
+        self.overruns = 0
+        self.cycles = 0
+        self.last_start: float | None = None
+
+    def note(self, start: float, deadline: float) -> None:
+        if self.last_start is not None:
+            self.periods.append(start - self.last_start)
+        self.last_start = start
+        self.jitters.append(max(0.0, start - deadline))
+        self.cycles += 1
+
+    def summary(self, period: float) -> dict:
+        j = np.fromiter(self.jitters, float) * 1e3 if self.jitters else np.zeros(1)
+        per = float(np.median(np.fromiter(self.periods, float))) * 1e3 if self.periods else period * 1e3
+        return {"period_ms": per, "jitter_ms_p50": float(np.percentile(j, 50)),
+                "jitter_ms_p99": float(np.percentile(j, 99)), "jitter_ms_max": float(j.max()),
+                "overruns": self.overruns, "cycles": self.cycles}
+
+
+@dataclass
+class _Run:
+    spec: RunSpec
+    tau: float | None
+    start_cycle: int
+    initial_test_cycles: int
+    homing_cycles: int = 0
+    homing_from: np.ndarray | None = None
+    homing_to: np.ndarray | None = None
+    running_start_cycle: int | None = None
+    # metrics accumulators (running phase)
+    spread_max: float = 0.0
+    max_abs_pose_error: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    max_link_error: float = 0.0
+    cond_max: float = 0.0
+    saturated_cycles: int = 0
+    warnings: int = 0
+    cycles_running: int = 0
+
+
+class ControlLoop:
+    """The 100 Hz loop over one driver. Thread-safe entry points: start_run, halt, reset,
+    set_thresholds, set_payload, snapshot, timing; everything else runs in the loop's thread.
+    """
+
+    def __init__(self, cfg: Config, driver: Driver, payload: Payload | None = None,
+                 record_sink: Callable[[CycleRecord], None] | None = None):
+        self.cfg = cfg
+        self.driver = driver
+        self.geom = Geometry.from_config(cfg)
+        self.half_fk = HalfForwardKinematics(self.geom)
+        self.dt = 1.0 / cfg.control.rate_hz
+        self.record_sink = record_sink
+        self._payload = payload or Payload()
+        self._statics = StaticsModel.build(cfg, self.geom, self._payload)
+        self._cond_halt = cfg.safety.cond_halt
+        self._cond_rate_warn = cfg.safety.cond_rate_warn
+        self._lock = threading.RLock()     # guards state changes and the write of valves
+        self._state = "idle"
+        self._halt_reason: str | None = None
+        self._halt_request: str | None = None
+        self._pending: RunSpec | None = None
+        self._pending_tau: float | None = None
+        self._run: _Run | None = None
+        self._metrics: dict[str, dict] = {}
+        self._last_run_id: str | None = None
+        self.gyro = GyroOrientation(cfg.sensors)
+        self.orientation_source = cfg.control.orientation_source
+        self._pose = np.array([0.0, 0.0, 80.0, 0.0, 0.0, 0.0])
+        self._pose_known = False
+        self._cycle = 0
+        self._lost_in_row = 0
+        self._frames_lost = 0
+        self._cond_hist: deque = deque(maxlen=max(2, int(round(0.1 / self.dt)) + 1))
+        self._stuck = np.zeros(6, dtype=int)
+        self._last_lvdt: np.ndarray | None = None
+        self._recent_warnings: deque = deque(maxlen=32)
+        self._latest: CycleRecord | None = None
+        self._timing = _Timing()
+        self.on_run_end: Callable[[str, str, dict], None] | None = None
+
+    # ---------------------------------------------------------------- public, thread-safe
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def halt_reason(self) -> str | None:
+        return self._halt_reason
+
+    @property
+    def run_id(self) -> str | None:
+        run = self._run
+        if run is not None:
+            return run.spec.run_id
+        pending = self._pending
+        return pending.run_id if pending is not None else None
+
+    @property
+    def mode(self) -> str:
+        return self.driver.mode
+
+    @property
+    def payload(self) -> Payload:
+        return self._payload
+
+    def thresholds(self) -> dict:
+        return {"cond_halt": self._cond_halt, "cond_rate_warn": self._cond_rate_warn}
+
+    def set_thresholds(self, cond_halt: float | None = None, cond_rate_warn: float | None = None) -> None:
+        """Set the on-line halt threshold on cond(D) and the warning rate (1/s); used from the next cycle."""
+        for name, v, lo in (("cond_halt", cond_halt, 1.0), ("cond_rate_warn", cond_rate_warn, 0.0)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
+                raise ValueError(f"{name} must be a finite number > {lo}, got {v!r}")
+        with self._lock:
+            if cond_halt is not None:
+                self._cond_halt = float(cond_halt)
+            if cond_rate_warn is not None:
+                self._cond_rate_warn = float(cond_rate_warn)
+
+    def set_payload(self, payload: Payload) -> None:
+        """The payload in force for the loop's statics; refused while a run is active."""
+        with self._lock:
+            if self._state in ACTIVE_STATES or self._pending is not None:
+                raise StateError(f"cannot change the payload while a run is {self._state}")
+            self._statics = StaticsModel.build(self.cfg, self.geom, payload)
+            self._payload = payload
+
+    def start_run(self, spec: RunSpec) -> None:
+        """Accept a run: initial_test → homing → running → done. StateError unless idle/done."""
+        if spec.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {spec.controller!r}")
+        if spec.controller == "constant":
+            if not (isinstance(spec.gain, (int, float)) and math.isfinite(spec.gain) and spec.gain > 0):
+                raise ValueError(f"gain must be a finite number > 0 V/cm, got {spec.gain!r}")
+            tau = None
+        else:
+            tau = spec.tau if spec.tau is not None else default_tau(self.cfg, self.geom, spec.trajectory, self._payload)
+            if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
+                raise ValueError(f"tau must be a finite number > 0 s, got {tau!r}")
+            if tau < 2 * self.dt:
+                raise ValueError(f"tau = {tau} s is below two control periods ({2 * self.dt} s): the loop cannot realise it")
+        with self._lock:
+            if self._state not in ("idle", "done") or self._pending is not None:
+                why = f" ({self._halt_reason})" if self._state == "halted" else ""
+                raise StateError(f"a run can start only when idle or done; the console is {self._state}{why}")
+            self._pending = spec
+            self._pending_tau = tau
+
+    def halt(self, reason: str = "operator halt") -> None:
+        """Emergency halt: valves to zero at once (driver.safe()), latched; the loop logs the halt cycle next."""
+        with self._lock:
+            if self._halt_request is None and self._state != "halted":
+                self._halt_request = reason
+            self._pending = None
+            try:
+                self.driver.safe()
+            except Exception:  # a dead link must not stop the halt from latching
+                log.exception("driver.safe() failed during halt")
+
+    def reset(self) -> None:
+        """Clear a latched halt → idle. StateError when not halted."""
+        with self._lock:
+            if self._state != "halted" and self._halt_request is None:
+                raise StateError(f"reset clears a halt; the console is {self._state}")
+            if self._halt_request is not None and self._state != "halted":
+                raise StateError("the halt is being latched; retry")
+            self._state = "idle"
+            self._halt_reason = None
+            self._lost_in_row = 0
+            self._stuck[:] = 0
+
+    def timing(self) -> dict:
+        return self._timing.summary(self.dt)
+
+    def run_metrics(self, run_id: str) -> dict | None:
+        return self._metrics.get(run_id)
+
+    def latest(self) -> CycleRecord | None:
+        return self._latest
+
+    def snapshot(self) -> dict:
+        """The latest telemetry frame (API.md websocket shape plus run_id, halt_reason, margins,
+        pose_cmd, payload, cond_halt)."""
+        rec = self._latest
+        timing = self.timing()
+        loop = {"period_ms": timing["period_ms"], "jitter_ms_p99": timing["jitter_ms_p99"],
+                "overruns": timing["overruns"]}
+        now = rec.cycle if rec else 0
+        horizon = int(round(1.0 / self.dt))
+        warnings = sorted({w for c, w in list(self._recent_warnings) if now - c <= horizon})
+        if rec is None:
+            zeros = [0.0] * 6
+            return {"t": 0.0, "state": self._state, "xi": zeros, "r": zeros, "u": zeros, "k": zeros,
+                    "f": zeros, "pose": pose_to_dict(self._pose), "cond": 0.0, "warnings": warnings,
+                    "loop": loop, "run_id": self.run_id, "halt_reason": self._halt_reason,
+                    "margins": [[0.0, 0.0]] * 6, "pose_cmd": None, "payload": self._payload.to_document(),
+                    "cond_halt": self._cond_halt, "cycle": 0}
+        return {"t": rec.t, "state": rec.state, "xi": rec.xi.tolist(), "r": rec.r.tolist(),
+                "u": rec.u.tolist(), "k": rec.k.tolist(), "f": rec.f.tolist(), "pose": pose_to_dict(rec.pose),
+                "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": rec.run_id,
+                "halt_reason": rec.halt_reason, "margins": rec.margins.tolist(),
+                "pose_cmd": pose_to_dict(rec.pose_cmd), "payload": self._payload.to_document(),
+                "cond_halt": self._cond_halt, "cycle": rec.cycle}
+
+    # ---------------------------------------------------------------- scheduling
+    def run_realtime(self, stop: threading.Event, max_cycles: int | None = None) -> None:
+        """Run cycles on absolute deadlines at cfg.control.rate_hz until `stop` is set.
+
+        A cycle that starts more than one period late counts as an overrun; the schedule then
+        skips the missed deadlines instead of bursting to catch up.
+        """
+        period = self.dt
+        t0 = time.perf_counter()
+        n = 0
+        while not stop.is_set() and (max_cycles is None or n < max_cycles):
+            deadline = t0 + n * period
+            now = time.perf_counter()
+            if deadline > now:
+                time.sleep(deadline - now)
+                now = time.perf_counter()
+            if now - deadline > period:
+                self._timing.overruns += 1
+                missed = int((now - deadline) // period)
+                n += missed
+                deadline = t0 + n * period
+            self._timing.note(now, deadline)
+            try:
+                self.step()
+            except Exception:
+                log.exception("control cycle failed; halting")
+                self.halt("internal error in the control cycle")
+                self._latch_if_requested_safe()
+            n += 1
+        self.driver.safe()
+
+    def _latch_if_requested_safe(self) -> None:
+        with self._lock:
+            if self._halt_request is not None:
+                self._state = "halted"
+                self._halt_reason = self._halt_request
+                self._halt_request = None
+                self._finish_run("halted")
+
+    # ---------------------------------------------------------------- one cycle
+    def step(self) -> CycleRecord:
+        """Run one control cycle now and return its record."""
+        frame = self.driver.read()
+        self._cycle += 1
+        cycle = self._cycle
+        fault: str | None = None
+        warnings: list[str] = []
+
+        # 1. Volts → ξ, with sensor checks. A single missing frame holds the last values.
+        xi, fault, hold = self._measure(frame)
+
+        # 2. Orientation and position.
+        if fault is None and not hold:
+            fault = self._estimate(frame, xi)
+
+        # 3. Statics and cond(D).
+        f = np.zeros(6)
+        cond = float("nan")
+        margins = np.zeros((6, 2))
+        if fault is None:
+            try:
+                res = static_forces(self._statics, self._pose)
+                f, cond = res.f_p, res.cond
+                push, pull = load_margins(f, self.cfg.actuator)
+                margins = np.stack([push, pull], axis=1)
+            except SingularConfiguration as exc:
+                fault = f"singular configuration: {exc}"
+                cond = exc.cond
+        if fault is None:
+            if cond > self._cond_halt:
+                fault = f"cond(D) = {cond:.1f} above the halt threshold {self._cond_halt:g}"
+            else:
+                self._cond_hist.append(cond)
+                if len(self._cond_hist) >= 2:
+                    rate = (self._cond_hist[-1] - self._cond_hist[0]) / ((len(self._cond_hist) - 1) * self.dt)
+                    if rate > self._cond_rate_warn:
+                        warnings.append(f"cond(D) rising at {rate:.0f}/s (warning above {self._cond_rate_warn:g}/s)")
+            if fault is None and np.any(margins <= 0):
+                i, j = np.argwhere(margins <= 0)[0]
+                fault = (f"link {i + 1} load margin {'push' if j == 0 else 'pull'} "
+                         f"{margins[i, j]:.2f} kgf <= 0")
+
+        with self._lock:
+            # 4. State transitions; a halt request is honoured before anything is written.
+            if self._halt_request is not None:
+                fault = self._halt_request
+                self._halt_request = None
+            state_before = self._state
+            if fault is not None and self._state != "halted":
+                log.warning("halt: %s", fault)
+                self._state = "halted"
+                self._halt_reason = fault
+            self._advance_state()
+
+            # 5. Reference, gains, valves.
+            r, k, u, pose_cmd, t = self._control(xi, f, warnings)
+            if self._state != "halted" and not np.all(np.isfinite(u)):
+                self._state = "halted"
+                self._halt_reason = "non-finite valve command (internal error)"
+            if self._state == "halted":
+                u = np.zeros(6)
+                if state_before != "halted":
+                    self.driver.safe()
+                else:
+                    self.driver.write(u)
+            else:
+                self.driver.write(u)
+            run = self._run
+            rec = CycleRecord(run_id=run.spec.run_id if run is not None else None, cycle=cycle, t=t,
+                              state=self._state, r=r, xi=xi, u=u, k=k, f=f, pose=self._pose.copy(),
+                              cond=cond if math.isfinite(cond) else 0.0, margins=margins,
+                              pose_cmd=pose_cmd, warnings=tuple(warnings), halt_reason=self._halt_reason)
+            for w in warnings:
+                self._recent_warnings.append((cycle, w))
+            if run is not None:
+                self._accumulate(run, rec)
+                if self.record_sink is not None:
+                    self.record_sink(rec)
+                if self._state in ("done", "halted"):
+                    self._finish_run(self._state)
+            self._latest = rec
+        return rec
+
+    # ---------------------------------------------------------------- cycle parts
+    def _measure(self, frame: SensorFrame) -> tuple[np.ndarray, str | None, bool]:
+        """ξ (cm) from the LVDT volts, a fault (or None), and whether to hold the last values."""
+        cfg = self.cfg
+        stroke = cfg.links.max_length_cm - cfg.links.retracted_length_cm
+        tol = cfg.links.length_tolerance_cm + (cfg.links.retracted_length_cm - cfg.links.min_length_cm)
+        if frame.lost:
+            self._frames_lost += frame.lost
+        if not frame.valid:
+            self._lost_in_row += 1
+            if self._lost_in_row >= cfg.safety.max_lost_frames:
+                return self._last_xi(), f"lost I/O frames: {self._lost_in_row} cycles without a sensor frame", False
+            if self._latest is not None:
+                return self._last_xi(), None, True
+            return np.zeros(6), "no sensor frame from the I/O unit", False
+        self._lost_in_row = 0 if frame.lost == 0 else self._lost_in_row + frame.lost
+        if self._lost_in_row >= cfg.safety.max_lost_frames:
+            return self._last_xi(), f"lost I/O frames: {self._lost_in_row} consecutive frames missing", False
+        lv = np.asarray(frame.lvdt_v, dtype=float)
+        gv = np.asarray(frame.gyro_v, dtype=float)
+        if lv.shape != (6,) or gv.shape != (3,):
+            return self._last_xi(), f"malformed sensor frame (lvdt {lv.shape}, gyro {gv.shape})", False
+        if not np.all(np.isfinite(lv)):
+            i = int(np.argmax(~np.isfinite(lv)))
+            return self._last_xi(), f"LVDT {i + 1} reads a non-finite value ({lv[i]})", False
+        if not np.all(np.isfinite(gv)):
+            i = int(np.argmax(~np.isfinite(gv)))
+            return self._last_xi(), f"gyro {'PQR'[i]} reads a non-finite value ({gv[i]})", False
+        xi = lv / cfg.sensors.lvdt_v_per_cm
+        for i in range(6):
+            if xi[i] < -tol or xi[i] > stroke + tol:
+                return xi, (f"link {i + 1} length {xi[i] + cfg.links.retracted_length_cm:.3f} cm out of range "
+                            f"[{cfg.links.min_length_cm}, {cfg.links.max_length_cm}] cm (LVDT {lv[i]:.3f} V)"), False
+        fs = cfg.sensors.gyro_full_scale_v
+        if np.any(np.abs(gv) >= fs):
+            i = int(np.argmax(np.abs(gv) >= fs))
+            return xi, f"gyro {'PQR'[i]} saturated ({gv[i]:.3f} V, range ±{fs} V)", False
+        n_stuck = cfg.safety.stuck_sensor_cycles
+        if n_stuck and self._last_lvdt is not None and self._latest is not None:
+            driven = np.abs(self._latest.u) > cfg.safety.stuck_sensor_min_v
+            same = (lv == self._last_lvdt) & driven
+            self._stuck = np.where(same, self._stuck + 1, 0)
+            if np.any(self._stuck >= n_stuck):
+                i = int(np.argmax(self._stuck >= n_stuck))
+                self._last_lvdt = lv
+                return xi, f"LVDT {i + 1} stuck at {lv[i]:.4f} V for {self._stuck[i]} cycles while driven", False
+        self._last_lvdt = lv
+        return xi, None, False
+
+    def _last_xi(self) -> np.ndarray:
+        return self._latest.xi.copy() if self._latest is not None else np.zeros(6)
+
+    def _estimate(self, frame: SensorFrame, xi: np.ndarray) -> str | None:
+        lengths = xi + self.cfg.links.retracted_length_cm
+        if not self._pose_known:
+            try:
+                res = forward_kinematics(self.geom, lengths, guess=self._pose)
+            except ControlCoreError as exc:
+                return f"cannot estimate the pose from the LVDTs: {exc}"
+            self._pose = res.pose
+            self.gyro.reset(res.pose[3:])
+            self._pose_known = True
+            return None
+        state = self._state
+        if state == "initial_test":
+            self.gyro.add_bias_sample(frame.gyro_v)
+            return None  # at rest: keep the pose
+        if state in ("idle", "done", "halted") and not self._run:
+            # Not driving: full FK on the LVDTs keeps the estimate without gyro drift.
+            try:
+                res = forward_kinematics(self.geom, lengths, guess=self._pose, max_iter=10)
+                self._pose = res.pose
+                self.gyro.reset(res.pose[3:])
+            except ControlCoreError:
+                pass
+            return None
+        source = self.orientation_source
+        try:
+            if source == "fk":
+                res = forward_kinematics(self.geom, lengths, guess=self._pose, max_iter=10)
+                self._pose = res.pose
+                self.gyro.reset(res.pose[3:])
+                return None
+            angles = self.gyro.update(frame.gyro_v, self.dt)
+            if source == "fusion":
+                res = forward_kinematics(self.geom, lengths, guess=self._pose, max_iter=10)
+                g = self.cfg.control.fusion_gain
+                angles = angles + g * (res.pose[3:] - angles)
+                self.gyro.reset(angles)
+            R = rotation_matrix(angles[0], angles[1], angles[2])
+            pos = self.half_fk.position(lengths, R)
+        except (WorkspaceError, ForwardKinematicsError) as exc:
+            return f"pose estimate failed: {exc}"
+        self._pose = np.concatenate([pos, angles])
+        return None
+
+    def _advance_state(self) -> None:
+        """State transitions at the start of the control part of a cycle (lock held)."""
+        if self._state == "halted":
+            return
+        if self._pending is not None and self._state in ("idle", "done"):
+            spec, tau = self._pending, self._pending_tau
+            self._pending = None
+            n_init = int(round(self.cfg.control.initial_test_s / self.dt))
+            self._run = _Run(spec=spec, tau=tau, start_cycle=self._cycle, initial_test_cycles=n_init)
+            self._last_run_id = spec.run_id
+            self.gyro.finish_initial_test()  # discard stale samples
+            self.gyro.bias_v = np.zeros(3)
+            self._plan_homing(self._run)
+            self._state = "initial_test"
+            log.info("run %s: initial test (%d cycles)", spec.run_id, n_init)
+        run = self._run
+        if run is None:
+            return
+        elapsed = self._cycle - run.start_cycle
+        if self._state == "initial_test" and elapsed >= run.initial_test_cycles:
+            bias = self.gyro.finish_initial_test()
+            log.info("run %s: gyro bias %s V; homing (%d cycles)", run.spec.run_id, np.round(bias, 5), run.homing_cycles)
+            # Re-anchor the homing start to the pose at rest now (the estimate did not move).
+            run.homing_from = self._pose.copy()
+            self._state = "homing"
+        if self._state == "homing" and elapsed >= run.initial_test_cycles + run.homing_cycles:
+            self._state = "running"
+            run.running_start_cycle = self._cycle
+        if self._state == "running":
+            t = (self._cycle - run.running_start_cycle) * self.dt
+            if t > run.spec.trajectory.duration + 1e-9:
+                self._state = "done"
+
+    def _plan_homing(self, run: _Run) -> None:
+        start = self._pose.copy()
+        target = np.asarray(run.spec.trajectory.pose_at(0.0), dtype=float)
+        dl = np.abs(inverse_kinematics(self.geom, target) - inverse_kinematics(self.geom, start))
+        # A cosine profile peaks at π/2 times the mean speed.
+        duration = max(self.cfg.control.homing_min_s, math.pi / 2 * float(dl.max()) / self.cfg.control.homing_speed_cm_s)
+        run.homing_from, run.homing_to = start, target
+        run.homing_cycles = int(math.ceil(duration / self.dt))
+
+    def _control(self, xi: np.ndarray, f: np.ndarray, warnings: list[str]):
+        """Reference, gains and valve voltages for the current state (lock held)."""
+        run = self._run
+        zeros = np.zeros(6)
+        if run is None or self._state not in ("initial_test", "homing", "running", "done", "halted"):
+            return zeros, zeros, zeros, None, 0.0
+        elapsed = self._cycle - run.start_cycle
+        n_before_running = run.initial_test_cycles + run.homing_cycles
+        if run.running_start_cycle is not None:
+            t = (self._cycle - run.running_start_cycle) * self.dt
+        else:
+            t = (elapsed - n_before_running) * self.dt
+        retracted = self.cfg.links.retracted_length_cm
+        if self._state == "homing":
+            s = (elapsed - run.initial_test_cycles) / max(run.homing_cycles, 1)
+            w = 0.5 - 0.5 * math.cos(math.pi * min(max(s, 0.0), 1.0))
+            pose_cmd = run.homing_from + w * (run.homing_to - run.homing_from)
+        elif self._state in ("running", "done"):
+            pose_cmd = np.asarray(run.spec.trajectory.pose_at(min(max(t, 0.0), run.spec.trajectory.duration)), dtype=float)
+        else:
+            pose_cmd = run.homing_from if run.homing_from is not None else self._pose.copy()
+        r = inverse_kinematics(self.geom, pose_cmd) - retracted
+        if self._state not in ("homing", "running"):
+            return r, zeros, zeros, pose_cmd, t
+        e = r - xi
+        if run.spec.controller == "constant":
+            k = np.full(6, float(run.spec.gain))
+        else:
+            try:
+                k = computed_force_gain(run.tau, f, e, self.cfg.actuator)
+            except LoadMarginFault as exc:
+                self._state = "halted"
+                self._halt_reason = f"load margin fault: {exc}"
+                return r, zeros, zeros, pose_cmd, t
+        u = k * e
+        u_max = self.cfg.actuator.u_max_v
+        sat = np.abs(u) > u_max
+        if np.any(sat):
+            # The amplifier's input range is a physical limit: the command is saturated there,
+            # and the operator is told (a warning each cycle it happens).
+            u = np.clip(u, -u_max, u_max)
+            warnings.append("valve saturated on link(s) " + ",".join(str(i + 1) for i in np.flatnonzero(sat)))
+            run.saturated_cycles += 1
+        return r, k, u, pose_cmd, t
+
+    def _accumulate(self, run: _Run, rec: CycleRecord) -> None:
+        if rec.state != "running" or rec.pose_cmd is None:
+            return
+        run.cycles_running += 1
+        run.spread_max = max(run.spread_max, float(rec.xi.max() - rec.xi.min()))
+        err = rec.pose - rec.pose_cmd
+        err[3:] = np.degrees(err[3:])
+        run.max_abs_pose_error = np.maximum(run.max_abs_pose_error, np.abs(err))
+        run.max_link_error = max(run.max_link_error, float(np.max(np.abs(rec.r - rec.xi))))
+        run.cond_max = max(run.cond_max, rec.cond)
+        run.warnings += len(rec.warnings)
+
+    def _finish_run(self, status: str) -> None:
+        run = self._run
+        if run is None:
+            return
+        self._run = None
+        timing = self.timing()
+        metrics = {
+            "status": status,
+            "halt_reason": self._halt_reason if status == "halted" else None,
+            "controller": run.spec.controller,
+            "gain": run.spec.gain if run.spec.controller == "constant" else None,
+            "tau": run.tau,
+            "orientation_source": self.orientation_source,
+            "spread_max_cm": run.spread_max,
+            "max_abs_error": dict(zip(POSE_NAMES, run.max_abs_pose_error.tolist())),
+            "max_link_error_cm": run.max_link_error,
+            "cond_max": run.cond_max,
+            "cycles_running": run.cycles_running,
+            "saturated_cycles": run.saturated_cycles,
+            "warnings": run.warnings,
+            "frames_lost": self._frames_lost,
+            "loop": {k: timing[k] for k in ("period_ms", "jitter_ms_p50", "jitter_ms_p99", "jitter_ms_max", "overruns")},
+        }
+        self._metrics[run.spec.run_id] = metrics
+        log.info("run %s %s: spread %.4f cm", run.spec.run_id, status, run.spread_max)
+        if self.on_run_end is not None:
+            try:
+                self.on_run_end(run.spec.run_id, status, metrics)
+            except Exception:
+                log.exception("on_run_end callback failed")
