@@ -1,0 +1,60 @@
+"""`stewart-console experiment 1|2`: the paper's experiment in the simulator, both controllers."""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("experiment", help="run the paper's Experiment 1 or 2 in the simulator, both controllers")
+    p.add_argument("number", type=int, choices=(1, 2), help="experiment number (paper eq. (48) or (51))")
+    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic", help="simulated plant fidelity")
+    p.add_argument("--out", type=Path, default=Path("out"), help="output directory (report.json, logs, PNG figures)")
+    p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
+    p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: config)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from control_core.config import load_config
+    from control_core.errors import ControlCoreError
+    from control_core.experiment import LOG_COLUMNS, log_rows, run_experiment
+
+    try:
+        cfg = load_config(args.config)
+    except ControlCoreError as exc:
+        print(f"error: {exc}")
+        return 2
+    result = run_experiment(cfg, args.number, plant=args.plant, seed=args.seed)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for ctrl, run_ in result.runs.items():
+        path = out / f"log_{ctrl}.csv"
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(LOG_COLUMNS)
+            w.writerows(log_rows(run_))
+        files.append(path.name)
+    if not args.no_figures:
+        from ..figures import write_figures
+        files += [p.name for p in write_figures(result, cfg, out)]
+    report = dict(result.report)
+    report["files"] = files
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(f"Experiment {args.number} on the {args.plant} plant, τ = {result.tau:.4f} s")
+    for ctrl, m in report["controllers"].items():
+        if m.get("spread_max_cm") is None:
+            print(f"  {ctrl:15s} {m['status']}: {m.get('halt_reason')}")
+            continue
+        err = m["max_abs_error"]
+        print(f"  {ctrl:15s} spread max {m['spread_max_cm']:.4f} cm, |x| {err['x']:.3f} cm, "
+              f"|β| {err['beta']:.3f} deg, static/dynamic force diff {m['static_dynamic_force_diff_max_pct']:.3g} %")
+    print(f"  wrote {out / 'report.json'} and {', '.join(files)}")
+    ok = all(m.get("status") == "done" for m in report["controllers"].values())
+    return 0 if ok else 1
