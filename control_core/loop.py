@@ -223,11 +223,12 @@ class ControlLoop:
     # ---------------------------------------------------------------- public, thread-safe
     @property
     def state(self) -> str:
-        return self._state
+        """The console state; "halted" as soon as halt() returned (latched before the next cycle)."""
+        return "halted" if self._halt_request is not None else self._state
 
     @property
     def halt_reason(self) -> str | None:
-        return self._halt_reason
+        return self._halt_request if self._halt_request is not None else self._halt_reason
 
     @property
     def run_id(self) -> str | None:
@@ -282,9 +283,11 @@ class ControlLoop:
             if tau < 2 * self.dt:
                 raise ValueError(f"tau = {tau} s is below two control periods ({2 * self.dt} s): the loop cannot realise it")
         with self._lock:
-            if self._state not in ("idle", "done") or self._pending is not None:
-                why = f" ({self._halt_reason})" if self._state == "halted" else ""
-                raise StateError(f"a run can start only when idle or done; the console is {self._state}{why}")
+            state = self.state
+            if state not in ("idle", "done") or self._pending is not None:
+                why = f" ({self.halt_reason})" if state == "halted" else ""
+                what = "a run is starting" if self._pending is not None else f"the console is {state}{why}"
+                raise StateError(f"a run can start only when idle or done; {what}")
             self._pending = spec
             self._pending_tau = tau
 
@@ -308,6 +311,7 @@ class ControlLoop:
                 raise StateError("the halt is being latched; retry")
             self._state = "idle"
             self._halt_reason = None
+            self._pending = None
             self._lost_in_row = 0
             self._stuck[:] = 0
 
@@ -345,13 +349,16 @@ class ControlLoop:
                 "cond_halt": self._cond_halt, "cycle": rec.cycle}
 
     # ---------------------------------------------------------------- scheduling
-    def run_realtime(self, stop: threading.Event, max_cycles: int | None = None) -> None:
+    def run_realtime(self, stop: threading.Event, max_cycles: int | None = None,
+                     period: float | None = None) -> None:
         """Run cycles on absolute deadlines at cfg.control.rate_hz until `stop` is set.
 
         A cycle that starts more than one period late counts as an overrun; the schedule then
-        skips the missed deadlines instead of bursting to catch up.
+        skips the missed deadlines instead of bursting to catch up. `period` (s of wall time)
+        overrides the schedule for a simulator run faster than real time; the control period
+        of the computation stays 1/rate_hz.
         """
-        period = self.dt
+        period = self.dt if period is None else float(period)
         t0 = time.perf_counter()
         n = 0
         while not stop.is_set() and (max_cycles is None or n < max_cycles):
