@@ -1,0 +1,390 @@
+"""Commanded trajectories: the documents of API.md, validation, interpolation, r_i(t).
+
+A trajectory is a list of samples (t, pose) with t strictly increasing from exactly 0 s; the
+commanded pose between samples is the linear interpolation of the six pose variables (each
+Euler angle interpolated on its own). Documents carry positions in cm and angles in degrees;
+inside the core poses are ``[x, y, z, alpha, beta, gamma]`` in cm and radians.
+
+Document forms (API.md, "Trajectory document"):
+
+- JSON ``{"name": str, "samples": [{"t", "x", "y", "z", "alpha", "beta", "gamma"}, ...]}``;
+- CSV text with the header ``t,x,y,z,alpha,beta,gamma``;
+- JSON ``{"preset": "experiment1" | "experiment2"}``: the paper's commands (48) and (51).
+
+Validation (shape and finiteness only; whether the platform can follow it is the safety check's
+job, :mod:`control_core.safety`):
+
+- at least 2 and at most :data:`MAX_SAMPLES` samples; a trajectory always has a positive
+  duration, at most :data:`MAX_DURATION_S`. To hold a pose, give it twice (t = 0 and t = T);
+- every sample has exactly the seven fields, each a finite JSON number (not a bool, not a
+  string); an unknown field is an error, never ignored;
+- t[0] = 0 exactly and t strictly increasing;
+- |beta| < 90° (at ±90° the Z-Y-X angles of SPEC.md section 3 lose a degree of freedom);
+  |alpha|, |gamma| <= :data:`MAX_ABS_ANGLE_DEG` and |x|, |y|, |z| <= :data:`MAX_ABS_POSITION_CM`
+  (sanity bounds far outside the workspace that keep the arithmetic of the check finite).
+
+Every error is a :class:`~control_core.errors.TrajectoryError` whose ``index`` is the sample
+index (JSON, 0-based) or the CSV line number (1-based, the header is line 1) and whose
+``field`` names the field; both are None when the error concerns the document as a whole.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import Config
+from .errors import NonFiniteInput, TrajectoryError
+from .kinematics import Geometry, inverse_kinematics_batch
+
+#: Most samples one document may hold.
+MAX_SAMPLES = 100_000
+#: Longest trajectory, s (one hour).
+MAX_DURATION_S = 3600.0
+#: Most control periods :meth:`Trajectory.sampled` produces (an hour at 1 kHz fits).
+MAX_PERIODS = 4_000_000
+#: Largest file :func:`load_file` reads, bytes.
+MAX_FILE_BYTES = 32 * 1024 * 1024
+#: Sanity bound on |x|, |y|, |z| in a document, cm (the workspace spans about ±60 cm, z < 125 cm).
+MAX_ABS_POSITION_CM = 1000.0
+#: Sanity bound on |alpha| and |gamma| in a document, degrees.
+MAX_ABS_ANGLE_DEG = 360.0
+#: Longest trajectory name, characters.
+MAX_NAME_CHARS = 200
+
+#: Fields of a sample, in CSV column order. Units: s, cm, cm, cm, deg, deg, deg.
+FIELDS = ("t", "x", "y", "z", "alpha", "beta", "gamma")
+POSE_FIELDS = FIELDS[1:]
+_UNITS = {"t": "s", "x": "cm", "y": "cm", "z": "cm", "alpha": "deg", "beta": "deg", "gamma": "deg"}
+PRESETS = ("experiment1", "experiment2")
+
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A validated commanded trajectory.
+
+    Attributes
+    ----------
+    name : label of the trajectory.
+    t : shape (N,), s, strictly increasing from exactly 0, N >= 2.
+    poses : shape (N, 6), [x, y, z] cm and [alpha, beta, gamma] rad, one row per sample.
+
+    Both arrays are read-only copies. Constructing a Trajectory validates them like a document
+    (raises TrajectoryError naming the sample index and field).
+    """
+
+    name: str
+    t: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self):
+        t = np.array(self.t, dtype=float)
+        poses = np.array(self.poses, dtype=float)
+        if t.ndim != 1 or poses.ndim != 2 or poses.shape != (t.shape[0], 6):
+            raise TrajectoryError(
+                f"a trajectory needs t of shape (N,) and poses of shape (N, 6); got {t.shape} and {poses.shape}")
+        if not isinstance(self.name, str):
+            raise TrajectoryError(f"name must be a string, got {type(self.name).__name__}", field="name")
+        in_degrees = poses.copy()
+        in_degrees[:, 3:] = np.degrees(in_degrees[:, 3:])
+        _validate_arrays(t, in_degrees, lambda k: k, "sample", "field")
+        t.setflags(write=False)
+        poses.setflags(write=False)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "poses", poses)
+
+    @property
+    def duration(self) -> float:
+        """t of the last sample, s."""
+        return float(self.t[-1])
+
+    def _interpolate(self, times: np.ndarray) -> np.ndarray:
+        """Linear interpolation at times (M,) s → poses (M, 6) cm/rad, held outside [0, duration].
+
+        Uses (1 − w)·a + w·b so that a sample time returns that sample exactly.
+        """
+        t = self.t
+        times = np.clip(times, 0.0, t[-1])
+        k = np.clip(np.searchsorted(t, times, side="right") - 1, 0, t.shape[0] - 2)
+        w = ((times - t[k]) / (t[k + 1] - t[k]))[:, None]
+        return (1.0 - w) * self.poses[k] + w * self.poses[k + 1]
+
+    def pose_at(self, t: float) -> np.ndarray:
+        """The commanded pose at time t (s): shape (6,), cm/rad.
+
+        Linear interpolation between samples; before 0 the first pose, after the end the last.
+        Raises NonFiniteInput for a NaN or infinite t.
+        """
+        t = float(t)
+        if not math.isfinite(t):
+            raise NonFiniteInput(f"trajectory time must be finite, got {t} s")
+        return self._interpolate(np.array([t]))[0]
+
+    def sampled(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory at every control period: times (M,) s and poses (M, 6) cm/rad.
+
+        times = 0, dt, 2·dt, ... up to and including the duration. When the duration is not a
+        multiple of dt (within 1e-9·dt) the duration itself is appended as the last time, so the
+        final pose is always included (the last step is then shorter than dt). Raises
+        ValueError for dt not finite and > 0, or when M would exceed :data:`MAX_PERIODS`.
+        """
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"control period dt must be a finite number > 0 s, got {dt!r}")
+        steps = self.duration / dt
+        whole = math.floor(steps + 1e-9)
+        if whole + 2 > MAX_PERIODS:
+            raise ValueError(
+                f"dt = {dt} s over {self.duration} s gives {whole + 1} control periods, "
+                f"more than the limit of {MAX_PERIODS}")
+        times = np.arange(whole + 1, dtype=float) * dt
+        if steps - whole > 1e-9:
+            times = np.append(times, self.duration)
+        else:
+            times[-1] = self.duration
+        return times, self._interpolate(times)
+
+    def reference_displacements(self, geom: Geometry, cfg: Config, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference piston displacements r_i(t) = l_i(pose(t)) − retracted length (SPEC.md 10).
+
+        l_i from the inverse kinematics (7) at the times of :meth:`sampled`. Returns times (M,) s
+        and r (M, 6) cm (cfg.links.retracted_length_cm is 74.68 cm with Table 1).
+        """
+        times, poses = self.sampled(dt)
+        return times, inverse_kinematics_batch(geom, poses) - cfg.links.retracted_length_cm
+
+    def to_document(self) -> dict:
+        """The JSON samples document of API.md (t in s, positions in cm, angles in degrees)."""
+        deg = np.degrees(self.poses[:, 3:])
+        samples = [
+            {"t": float(self.t[k]), "x": float(self.poses[k, 0]), "y": float(self.poses[k, 1]),
+             "z": float(self.poses[k, 2]), "alpha": float(deg[k, 0]), "beta": float(deg[k, 1]),
+             "gamma": float(deg[k, 2])}
+            for k in range(self.t.shape[0])]
+        return {"name": self.name, "samples": samples}
+
+
+def _validate_arrays(t: np.ndarray, poses_deg: np.ndarray, index_of: Callable[[int], int],
+                     where: str, what: str) -> None:
+    """Check finite values, t from 0 strictly increasing, count, duration and angle/position
+    bounds. poses_deg: (N, 6) with angles in degrees. Raises TrajectoryError naming the index."""
+    n = t.shape[0]
+    if n < 2:
+        raise TrajectoryError(
+            f"a trajectory needs at least 2 samples (to hold a pose, give it at t = 0 and at the end), got {n}")
+    if n > MAX_SAMPLES:
+        raise TrajectoryError(f"a trajectory holds at most {MAX_SAMPLES} samples, got {n}")
+    values = np.column_stack([t, poses_deg])
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k, j = (int(v) for v in np.argwhere(bad)[0])
+        raise TrajectoryError(
+            f"{where} {index_of(k)}, {what} {FIELDS[j]}: not a finite number ({values[k, j]})",
+            index_of(k), FIELDS[j])
+    if t[0] != 0.0:
+        raise TrajectoryError(f"{where} {index_of(0)}, {what} t: the first sample must be at t = 0 s, got {t[0]} s",
+                              index_of(0), "t")
+    steps = np.diff(t)
+    if not np.all(steps > 0):
+        k = int(np.argmax(~(steps > 0))) + 1
+        raise TrajectoryError(
+            f"{where} {index_of(k)}, {what} t: t must be strictly increasing ({t[k]:g} s after {t[k - 1]:g} s)",
+            index_of(k), "t")
+    if t[-1] > MAX_DURATION_S:
+        raise TrajectoryError(
+            f"{where} {index_of(n - 1)}, {what} t: the trajectory lasts {t[-1]:g} s, more than the limit of "
+            f"{MAX_DURATION_S:g} s", index_of(n - 1), "t")
+    limits = [(0, "x", MAX_ABS_POSITION_CM), (1, "y", MAX_ABS_POSITION_CM), (2, "z", MAX_ABS_POSITION_CM),
+              (3, "alpha", MAX_ABS_ANGLE_DEG), (5, "gamma", MAX_ABS_ANGLE_DEG)]
+    for j, name, limit in limits:
+        over = np.abs(poses_deg[:, j]) > limit
+        if over.any():
+            k = int(np.argmax(over))
+            raise TrajectoryError(
+                f"{where} {index_of(k)}, {what} {name}: |{name}| = {abs(poses_deg[k, j]):g} {_UNITS[name]} "
+                f"exceeds the sanity bound of {limit:g} {_UNITS[name]}", index_of(k), name)
+    over = ~(np.abs(poses_deg[:, 4]) < 90.0)
+    if over.any():
+        k = int(np.argmax(over))
+        raise TrajectoryError(
+            f"{where} {index_of(k)}, {what} beta: |beta| must be below 90 deg (the Z-Y-X angles are "
+            f"singular there), got {poses_deg[k, 4]:g} deg", index_of(k), "beta")
+
+
+def _from_rows(name: str, values: np.ndarray, index_of: Callable[[int], int], where: str, what: str) -> Trajectory:
+    """Build a Trajectory from rows (N, 7) = [t, x, y, z, alpha, beta, gamma] in s, cm, deg."""
+    _validate_arrays(values[:, 0], values[:, 1:], index_of, where, what)
+    poses = values[:, 1:].copy()
+    poses[:, 3:] = np.radians(poses[:, 3:])
+    return Trajectory(name=name, t=values[:, 0], poses=poses)
+
+
+def _number(value: Any, where: str, field: str, index: int) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TrajectoryError(
+            f"{where}, field {field}: must be a number in {_UNITS[field]}, got {type(value).__name__} {value!r:.40}",
+            index, field)
+    try:
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise TrajectoryError(f"{where}, field {field}: not a finite number ({value!r:.40})", index, field)
+    return out
+
+
+def _check_name(name: Any) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise TrajectoryError(f"name must be a non-empty string, got {name!r:.60}", field="name")
+    if len(name) > MAX_NAME_CHARS:
+        raise TrajectoryError(f"name is {len(name)} characters, more than {MAX_NAME_CHARS}", field="name")
+    return name
+
+
+def parse_document(obj: Any) -> Trajectory:
+    """Parse a JSON trajectory document (already decoded): samples or ``{"preset": name}``.
+
+    Samples form: ``{"name": str (optional, default "trajectory"), "samples": [...]}``, each
+    sample an object with exactly the fields t (s), x, y, z (cm), alpha, beta, gamma (deg).
+    Preset form: ``{"preset": "experiment1" | "experiment2"}`` (optionally with "name").
+    Raises TrajectoryError(message, index = sample index, field).
+    """
+    if not isinstance(obj, dict):
+        raise TrajectoryError(
+            f'a trajectory document is a JSON object {{"name", "samples"}} or {{"preset"}}, got {type(obj).__name__}')
+    if "preset" in obj:
+        unknown = sorted(set(obj) - {"preset", "name"})
+        if unknown:
+            raise TrajectoryError(f"preset document: unknown field {unknown[0]!r} (allowed: preset, name)",
+                                  field=unknown[0])
+        traj = preset(obj["preset"])
+        if "name" in obj:
+            traj = Trajectory(name=_check_name(obj["name"]), t=traj.t, poses=traj.poses)
+        return traj
+    unknown = sorted(set(obj) - {"name", "samples"})
+    if unknown:
+        raise TrajectoryError(f"trajectory document: unknown field {unknown[0]!r} (allowed: name, samples)",
+                              field=unknown[0])
+    if "samples" not in obj:
+        raise TrajectoryError('trajectory document: missing field "samples" (or give "preset")', field="samples")
+    name = _check_name(obj.get("name", "trajectory"))
+    samples = obj["samples"]
+    if not isinstance(samples, list):
+        raise TrajectoryError(f"samples must be a list, got {type(samples).__name__}", field="samples")
+    if len(samples) > MAX_SAMPLES:
+        raise TrajectoryError(f"a trajectory holds at most {MAX_SAMPLES} samples, got {len(samples)}",
+                              field="samples")
+    values = np.empty((len(samples), 7))
+    for k, sample in enumerate(samples):
+        where = f"sample {k}"
+        if not isinstance(sample, dict):
+            raise TrajectoryError(f"{where}: must be an object with fields {', '.join(FIELDS)}, "
+                                  f"got {type(sample).__name__}", k)
+        for key in sample:
+            if key not in _UNITS:
+                raise TrajectoryError(f"{where}, field {key!r:.40}: unknown field (allowed: {', '.join(FIELDS)})",
+                                      k, str(key))
+        for j, field in enumerate(FIELDS):
+            if field not in sample:
+                raise TrajectoryError(f"{where}, field {field}: missing ({_UNITS[field]})", k, field)
+            values[k, j] = _number(sample[field], where, field, k)
+    return _from_rows(name, values, lambda k: k, "sample", "field")
+
+
+def parse_csv(text: str, name: str = "csv") -> Trajectory:
+    """Parse CSV text with the header ``t,x,y,z,alpha,beta,gamma`` (s, cm, cm, cm, deg, deg, deg).
+
+    Blank lines are skipped (they keep their line numbers). Every data line has exactly seven
+    decimal numbers. Raises TrajectoryError whose index is the CSV line number (1-based; the
+    header is line 1) and whose field is the column name.
+    """
+    if not isinstance(text, str):
+        raise TrajectoryError(f"CSV trajectory must be text, got {type(text).__name__}")
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    lines = text.splitlines()
+    if not lines or [c.strip() for c in lines[0].split(",")] != list(FIELDS):
+        got = lines[0][:80] if lines else ""
+        raise TrajectoryError(f"line 1: the header must be {','.join(FIELDS)}, got {got!r}", 1, None)
+    rows: list[list[float]] = []
+    line_numbers: list[int] = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        if len(rows) >= MAX_SAMPLES:
+            raise TrajectoryError(f"line {number}: a trajectory holds at most {MAX_SAMPLES} samples", number, None)
+        cells = line.split(",")
+        if len(cells) != 7:
+            field = FIELDS[len(cells)] if len(cells) < 7 else None
+            raise TrajectoryError(f"line {number}: {len(cells)} columns, expected 7 ({','.join(FIELDS)})",
+                                  number, field)
+        row = []
+        for field, cell in zip(FIELDS, cells):
+            cell = cell.strip()
+            if not _NUMBER.fullmatch(cell):
+                raise TrajectoryError(
+                    f"line {number}, column {field}: not a decimal number in {_UNITS[field]}: {cell!r:.40}",
+                    number, field)
+            row.append(float(cell))
+        rows.append(row)
+        line_numbers.append(number)
+    values = np.array(rows, dtype=float).reshape(-1, 7)
+    if values.shape[0] < 2:
+        raise TrajectoryError(f"a trajectory needs at least 2 samples, the CSV has {values.shape[0]}")
+    return _from_rows(_check_name(name), values, lambda k: line_numbers[k], "line", "column")
+
+
+def load_file(path: str | Path) -> Trajectory:
+    """Read a trajectory file: JSON when its first non-blank character is ``{``, else CSV.
+
+    The name is the document's "name" (JSON) or the file's stem (CSV). Raises TrajectoryError
+    for a document that is invalid, not UTF-8, not valid JSON or larger than
+    :data:`MAX_FILE_BYTES`; OSError when the file cannot be read.
+    """
+    p = Path(path)
+    with p.open("rb") as fh:
+        data = fh.read(MAX_FILE_BYTES + 1)
+    if len(data) > MAX_FILE_BYTES:
+        raise TrajectoryError(f"{p}: larger than the limit of {MAX_FILE_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TrajectoryError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    if text.lstrip("\ufeff \t\r\n").startswith("{"):
+        try:
+            obj = json.loads(text.lstrip("\ufeff"))
+        except json.JSONDecodeError as exc:
+            raise TrajectoryError(f"{p}: not valid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
+        if isinstance(obj, dict) and "samples" in obj and "name" not in obj:
+            obj = {**obj, "name": p.stem or "trajectory"}
+        return parse_document(obj)
+    return parse_csv(text, name=p.stem or "csv")
+
+
+def preset(name: str) -> Trajectory:
+    """The paper's commands as trajectories (cm, rad inside; the equations are in degrees).
+
+    - "experiment1", eq. (48): [0, 0, 65 + 6t, 0, 0, 0] for 0 <= t <= 5 s, then [0, 0, 95, 0, 0, 0]
+      until t = 6 s. Samples at t = 0, 5, 6 s; linear interpolation reproduces (48) exactly.
+    - "experiment2", eq. (51): [5t, 5t, 90, −2.5t, −5t, 5t] for 0 <= t <= 2 s (cm, deg), starting
+      at rest at [0, 0, 90, 0, 0, 0]. Samples at t = 0 and 2 s; (51) is linear in t.
+
+    Raises TrajectoryError (field "preset") for any other name.
+    """
+    if name == "experiment1":
+        rows = np.array([[0.0, 0, 0, 65.0, 0, 0, 0],
+                         [5.0, 0, 0, 95.0, 0, 0, 0],
+                         [6.0, 0, 0, 95.0, 0, 0, 0]])
+    elif name == "experiment2":
+        rows = np.array([[0.0, 0.0, 0.0, 90.0, 0.0, 0.0, 0.0],
+                         [2.0, 10.0, 10.0, 90.0, -5.0, -10.0, 10.0]])
+    else:
+        raise TrajectoryError(f"unknown preset {name!r:.40} (known: {', '.join(PRESETS)})", field="preset")
+    return _from_rows(name, rows, lambda k: k, "sample", "field")
