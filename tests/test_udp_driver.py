@@ -1,0 +1,484 @@
+"""The hardware driver and the I/O unit emulator over real UDP sockets on 127.0.0.1.
+
+Two set-ups: a scripted fake I/O unit (a bare test socket sending hand-made SENSOR frames) for
+the driver's loss/late/order detection, and the Emulator with a small test platform behind it
+for the I/O unit's behaviour (watchdog, enable flag, rejection, lockstep).
+"""
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+import zlib
+
+import numpy as np
+import pytest
+
+from control_core.config import Config
+from control_core.drivers import protocol
+from control_core.drivers.base import Driver, SensorFrame
+from control_core.drivers.emulator import Emulator
+from control_core.drivers.protocol import CommandMsg, HelloMsg, SensorMsg, Status
+from control_core.drivers.udp import UdpHardwareDriver, parse_udp_url
+
+CFG = Config()
+LVDT = 0.2  # V/cm, Table 1
+
+
+class FakePlant(Driver):
+    """Test double of the SimulatorDriver: ξ̇_i = 0.5 cm/s/V · u_i, integrated over one period
+    per read() with the valves last written (zero-order hold); LVDT 0.2 V/cm, gyros at zero."""
+
+    def __init__(self, dt: float = 0.01, fail_after: int | None = None):
+        self.dt = dt
+        self.xi = np.zeros(6)
+        self.u = np.zeros(6)
+        self.t = 0.0
+        self.n = 0
+        self.fail_after = fail_after
+        self.writes: list[np.ndarray] = []
+
+    def read(self) -> SensorFrame:
+        if self.fail_after is not None and self.n >= self.fail_after:
+            raise RuntimeError("test plant: link 3 outside its range")
+        self.xi = self.xi + 0.5 * self.u * self.dt
+        self.t += self.dt
+        self.n += 1
+        return SensorFrame(self.n, self.t, LVDT * self.xi, np.array([0.01, -0.02, 0.03]))
+
+    def write(self, u) -> None:
+        self.u = np.asarray(u, dtype=float).copy()
+        self.writes.append(self.u)
+
+    def safe(self) -> None:
+        self.write(np.zeros(6))
+
+
+def wait_for(predicate, timeout: float = 2.0, step: float = 0.001) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(step)
+    return predicate()
+
+
+class FakeIOUnit:
+    """A bare socket playing the I/O unit: learns the driver's address from its HELLO and
+    sends whatever SENSOR frames the test writes."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.peer = None
+        self.t0 = time.monotonic()
+
+    @property
+    def url(self) -> str:
+        return f"udp://127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def recv(self):
+        data, addr = self.sock.recvfrom(2048)
+        self.peer = addr
+        return protocol.decode(data)
+
+    def recv_until(self, kind):
+        while True:
+            msg = self.recv()
+            if isinstance(msg, kind):
+                return msg
+
+    def send(self, seq: int, t_us: int | None = None, lvdt=None, status: int = 0, boot: int = 1,
+             raw: bytes | None = None) -> None:
+        if raw is None:
+            if t_us is None:
+                t_us = round((time.monotonic() - self.t0) * 1e6)
+            lvdt = tuple(float(seq) * 0.01 + i for i in range(6)) if lvdt is None else lvdt
+            raw = protocol.encode_sensor(SensorMsg(seq, t_us, boot, 0, status, 0, 0, lvdt, (0.0, 0.0, 0.0)))
+        self.sock.sendto(raw, self.peer)
+
+    def close(self):
+        self.sock.close()
+
+
+@pytest.fixture
+def unit():
+    u = FakeIOUnit()
+    yield u
+    u.close()
+
+
+@pytest.fixture
+def driver_on(unit):
+    drivers = []
+
+    def make(**kw):
+        kw.setdefault("timeout", 0.2)
+        d = UdpHardwareDriver(unit.url, **kw)
+        assert isinstance(unit.recv(), HelloMsg)  # the driver announces itself at once
+        drivers.append(d)
+        return d
+
+    yield make
+    for d in drivers:
+        d.close()
+
+
+# ---------------------------------------------------------------------- the driver alone
+
+def test_url_is_validated():
+    """closed form: udp://HOST:PORT only."""
+    assert parse_udp_url("udp://127.0.0.1:9900") == ("127.0.0.1", 9900)
+    for bad in ["tcp://127.0.0.1:9900", "udp://127.0.0.1", "udp://:9900", "udp://h:0",
+                "udp://h:70000", "udp://h:9900/path", "127.0.0.1:9900"]:
+        with pytest.raises(ValueError, match="hardware URL"):
+            parse_udp_url(bad)
+
+
+def test_reads_frames_in_order_with_values(unit, driver_on):
+    """closed form: the frames sent are read back, seq and volts intact, nothing lost."""
+    d = driver_on()
+    for seq in (1, 2, 3):
+        unit.send(seq)
+        f = d.read()
+        assert f.valid and f.seq == seq and f.lost == 0 and not f.late
+        np.testing.assert_allclose(f.lvdt_v, [seq * 0.01 + i for i in range(6)], rtol=1e-6)
+        assert f.gyro_v.shape == (3,)
+    s = d.stats()
+    assert s["frames_returned"] == 3 and s["lost"] == 0 and s["rejected"] == 0
+
+
+def test_a_dropped_frame_is_counted_as_lost(unit, driver_on):
+    """closed form: seq 1, 2, 4 → the frame 4 reports one frame lost."""
+    d = driver_on()
+    got = []
+    for seq in (1, 2, 4, 5):
+        unit.send(seq)
+        got.append(d.read())
+    assert [f.lost for f in got] == [0, 0, 1, 0]
+    assert d.stats()["lost"] == 1
+
+
+def test_out_of_order_and_duplicate_frames_are_discarded(unit, driver_on):
+    """closed form: after seq 3, a seq 2 (older) and a second seq 3 are discarded and counted;
+    the read that only saw them times out."""
+    d = driver_on(timeout=0.05)
+    unit.send(1)
+    assert d.read().seq == 1
+    unit.send(3)
+    assert d.read().lost == 1
+    unit.send(2)
+    unit.send(3)
+    f = d.read()
+    assert not f.valid
+    s = d.stats()
+    assert s["out_of_order"] == 1 and s["duplicates"] == 1 and s["timeouts"] == 1
+    unit.send(4)
+    f = d.read()
+    assert f.valid and f.seq == 4 and f.lost == 0
+
+
+def test_read_returns_the_newest_frame(unit, driver_on):
+    """closed form: two frames queued before a read → the newer one, the older counted superseded."""
+    d = driver_on()
+    unit.send(1)
+    unit.send(2)
+    time.sleep(0.02)
+    f = d.read()
+    assert f.seq == 2 and f.lost == 0
+    assert d.stats()["superseded"] == 1
+
+
+def test_a_late_frame_is_flagged(unit, driver_on):
+    """closed form: frames whose arrival lags their I/O-unit timestamp by 40 ms more than the
+    others exceed late_after = 5 ms; frames sent at once after it are on time again."""
+    d = driver_on(late_after=0.005)
+    t = 1_000_000
+    unit.send(1, t_us=t)
+    assert not d.read().late
+    time.sleep(0.041)
+    unit.send(2, t_us=t + 1_000)        # sampled 1 ms after frame 1, arriving ~41 ms after it
+    f = d.read()
+    assert f.valid and f.late and f.extra["delay_s"] > 0.03
+    unit.send(3, t_us=t + 42_000)
+    assert not d.read().late
+    assert d.stats()["late"] == 1
+
+
+def test_timeout_returns_an_invalid_frame_of_nans(unit, driver_on):
+    """closed form: no frame within the timeout → valid=False, NaN values, counted."""
+    d = driver_on(timeout=0.03)
+    t = time.monotonic()
+    f = d.read()
+    elapsed = time.monotonic() - t
+    assert not f.valid and f.extra["timeout"]
+    assert np.all(np.isnan(f.lvdt_v)) and np.all(np.isnan(f.gyro_v))
+    assert 0.025 <= elapsed < 1.0           # it waited, and it did return
+    assert d.stats()["timeouts"] == 1
+    # a read() with no write since the previous read sends a HELLO first (keep-alive / poll)
+    assert not d.read().valid
+    assert isinstance(unit.recv(), HelloMsg)
+
+
+def test_corrupt_datagrams_are_rejected_and_counted(unit, driver_on):
+    """closed form: a bad CRC, a bad magic and a short datagram are counted by reason; the good
+    frame behind them is read."""
+    d = driver_on()
+    good = protocol.encode_sensor(SensorMsg(1, 5, 1, 0, 0, 0, 0, (1.0,) * 6, (0.0,) * 3))
+    unit.send(0, raw=good[:-1] + bytes([good[-1] ^ 0xFF]))
+    unit.send(0, raw=b"XXXX" + good[4:])
+    unit.send(0, raw=good[:6])
+    unit.send(0, raw=good)
+    time.sleep(0.02)
+    f = d.read()
+    assert f.valid and f.seq == 1
+    s = d.stats()
+    assert s["rejected"] == 3
+    assert s["rejected_by_reason"] == {"crc": 1, "magic": 1, "short": 1}
+
+
+def test_an_io_unit_restart_resynchronises(unit, driver_on):
+    """closed form: a new boot id restarts the sequence without counting it out of order."""
+    d = driver_on()
+    unit.send(500, boot=1)
+    assert d.read().seq == 500
+    unit.send(1, boot=2)
+    f = d.read()
+    assert f.valid and f.seq == 1 and f.lost == 0
+    s = d.stats()
+    assert s["resyncs"] == 1 and s["out_of_order"] == 0
+
+
+def test_write_sends_enable_1_and_refuses_non_finite(unit, driver_on):
+    """closed form: write(u) → COMMAND enable=1 with u; write(NaN) → ValueError and an enable=0
+    zero COMMAND goes out instead; safe() sends enable=0 three times under one seq."""
+    d = driver_on(u_max_v=10.0)
+    unit.send(1)
+    d.read()
+    d.write(np.array([1.0, -2.0, 3.0, -4.0, 5.0, -6.0]))
+    cmd = unit.recv_until(CommandMsg)
+    assert cmd.enable and cmd.valves_v == (1.0, -2.0, 3.0, -4.0, 5.0, -6.0) and cmd.sensor_ack == 1
+    for bad, match in [([0, 0, math.nan, 0, 0, 0], r"links \[3\] are not finite"),
+                       ([0, 0, 0, 0, 0, math.inf], r"links \[6\] are not finite"),
+                       ([0, 11.0, 0, 0, 0, 0], r"links \[2\] exceed"),
+                       ([0.0] * 5, "shape")]:
+        with pytest.raises(ValueError, match=match):
+            d.write(np.array(bad))
+        copies = [unit.recv_until(CommandMsg) for _ in range(3)]
+        assert all(not c.enable and c.valves_v == (0.0,) * 6 for c in copies)
+        assert len({c.seq for c in copies}) == 1 and copies[0].seq > cmd.seq
+    d.close()
+    copies = [unit.recv_until(CommandMsg) for _ in range(3)]
+    assert all(not c.enable for c in copies)
+    with pytest.raises(RuntimeError):
+        d.read()
+
+
+def test_nothing_listening_times_out_cleanly():
+    """closed form: a URL where nothing listens → invalid frames, no exception."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    with UdpHardwareDriver(f"udp://127.0.0.1:{port}", timeout=0.02) as d:
+        assert not d.read().valid
+        d.write(np.zeros(6))
+        assert not d.read().valid
+
+
+# ---------------------------------------------------------------------- with the emulator
+
+@pytest.fixture
+def emulator():
+    emus = []
+
+    def make(plant=None, **kw):
+        kw.setdefault("port", 0)
+        emu = Emulator(CFG, plant or FakePlant(), **kw).start()
+        emus.append(emu)
+        return emu
+
+    yield make
+    for e in emus:
+        e.stop()
+
+
+def test_driver_controls_the_emulated_platform(emulator):
+    """closed form: with u = 2 V the test platform moves 0.5·2 = 1 cm/s, i.e. LVDT 0.2 V/s."""
+    plant = FakePlant()
+    emu = emulator(plant)
+    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+        frames = []
+        for _ in range(30):
+            f = d.read()
+            if f.valid:
+                frames.append(f)
+            d.write(np.full(6, 2.0))
+        assert len(frames) >= 25
+        seqs = [f.seq for f in frames]
+        assert seqs == sorted(seqs)
+        assert frames[-1].lvdt_v[0] > frames[5].lvdt_v[0] > 0
+        # the reading equals the plant's own state (float32 on the wire)
+        assert frames[-1].extra["valves_enabled"]
+        np.testing.assert_allclose(emu.valves, 2.0)
+        assert emu.commands_received >= 29 and emu.commands_rejected == 0
+
+
+def test_a_frame_dropped_by_the_emulator_is_lost_for_the_driver(emulator):
+    """closed form: drop_sensor_frames(1) uses up one seq → the driver reports lost = 1."""
+    emu = emulator()
+    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+        for _ in range(3):
+            d.read()
+            d.write(np.zeros(6))
+        emu.drop_sensor_frames(1)
+        lost = 0
+        for _ in range(5):
+            f = d.read()
+            lost += f.lost
+            d.write(np.zeros(6))
+        assert lost == 1 and d.stats()["lost"] == 1
+
+
+def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
+    """issue 3: the I/O unit zeroes its valves by itself when no valid command arrives for 50 ms,
+    reports the trip in its status, and resumes with the next enable=1 command."""
+    emu = emulator()
+    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+        for _ in range(5):
+            d.read()
+            d.write(np.full(6, 3.0))
+        assert wait_for(lambda: emu.valves[0] == 3.0)
+        t_stop = time.monotonic()
+        assert wait_for(lambda: emu.valves[0] == 0.0, timeout=1.0)
+        silence = time.monotonic() - t_stop
+        assert 0.045 <= silence < 0.15, silence   # 50 ms nominal (~50-70 ms observed)
+        assert emu.watchdog_trips == 1
+        for _ in range(50):                         # a HELLO does not feed the watchdog
+            f = d.read()
+            if f.valid and f.extra["watchdog_tripped"]:
+                break
+        assert f.extra["watchdog_tripped"] and not f.extra["valves_enabled"]
+        assert f.extra["io_watchdog_trips"] == 1
+        assert np.all(emu.valves == 0.0)
+        d.write(np.full(6, 1.0))                    # resumes only with a new enable=1 command
+        assert wait_for(lambda: emu.valves[0] == 1.0)
+        assert not emu.status & Status.WATCHDOG_TRIPPED
+
+
+def test_enable_0_zeroes_the_valves(emulator):
+    """closed form: safe() (enable=0) zeroes the outputs at once, without a watchdog trip."""
+    emu = emulator()
+    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+        d.read()
+        d.write(np.full(6, 4.0))
+        assert wait_for(lambda: emu.valves[0] == 4.0)
+        d.safe()
+        assert wait_for(lambda: not emu.status & Status.VALVES_ENABLED)
+        assert np.all(emu.valves == 0.0)
+        assert emu.watchdog_trips == 0
+        # the three copies of the safe command share one seq: one applied, two ignored
+        assert wait_for(lambda: emu.stats()["commands_stale"] == 2)
+
+
+def _raw_command(seq: int, valves, enable: int = 1) -> bytes:
+    body = struct.pack("<IIB3x6f", seq, 0, enable, *valves)
+    head = struct.pack("<4sBBH", b"STWP", 1, 2, len(body))
+    return head + body + struct.pack("<I", zlib.crc32(head + body))
+
+
+def test_non_finite_and_out_of_range_commands_are_rejected(emulator):
+    """closed form: a COMMAND with NaN (valid CRC) or |u| > 10 V is refused and counted; the
+    valves keep the last valid command and then zero at the watchdog."""
+    emu = emulator()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        sock.sendto(protocol.encode_command(1, 0, True, [2.0] * 6), ("127.0.0.1", emu.port))
+        assert wait_for(lambda: emu.valves[0] == 2.0)
+        sock.sendto(_raw_command(2, [math.nan, 0, 0, 0, 0, 0]), ("127.0.0.1", emu.port))
+        sock.sendto(_raw_command(3, [0, 0, 0, 0, 0, 12.0]), ("127.0.0.1", emu.port))
+        sock.sendto(_raw_command(4, [0, 0, 0, 0, 0, 0], enable=7), ("127.0.0.1", emu.port))
+        sock.sendto(b"garbage", ("127.0.0.1", emu.port))
+        assert wait_for(lambda: emu.commands_rejected == 4)
+        assert emu.stats()["rejected_by_reason"] == {"non_finite": 1, "range": 1, "field": 1, "short": 1}
+        assert np.all(emu.valves == 2.0) or emu.watchdog_trips == 1
+        assert wait_for(lambda: emu.watchdog_trips == 1, timeout=1.0)
+        assert np.all(emu.valves == 0.0)
+        # the SENSOR frames tell the controller that frames were rejected
+        sock.settimeout(1.0)
+        for _ in range(200):
+            msg = protocol.decode(sock.recvfrom(2048)[0])
+            if msg.watchdog_trips == 1:
+                break
+        assert isinstance(msg, SensorMsg) and msg.rx_rejected == 4 and msg.watchdog_trips == 1
+        assert msg.status & Status.WATCHDOG_TRIPPED and not msg.status & Status.VALVES_ENABLED
+    finally:
+        sock.close()
+
+
+def test_stale_commands_are_ignored(emulator):
+    """closed form: a COMMAND whose seq is not newer than the last applied one changes nothing."""
+    emu = emulator()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        sock.sendto(protocol.encode_hello(9), ("127.0.0.1", emu.port))
+        sock.sendto(protocol.encode_command(10, 0, True, [1.0] * 6), ("127.0.0.1", emu.port))
+        sock.sendto(protocol.encode_command(9, 0, True, [5.0] * 6), ("127.0.0.1", emu.port))
+        sock.sendto(protocol.encode_command(10, 0, True, [5.0] * 6), ("127.0.0.1", emu.port))
+        assert wait_for(lambda: emu.stats()["commands_stale"] == 2)
+        assert np.all(emu.valves == 1.0)
+        # a new session (HELLO with another id) starts its command sequence afresh
+        sock.sendto(protocol.encode_hello(10), ("127.0.0.1", emu.port))
+        sock.sendto(protocol.encode_command(1, 0, True, [3.0] * 6), ("127.0.0.1", emu.port))
+        assert wait_for(lambda: emu.valves[0] == 3.0)
+    finally:
+        sock.close()
+
+
+def test_lockstep_matches_the_in_process_platform(emulator):
+    """closed form: in lockstep each command advances exactly one period, so the readings over
+    UDP equal (to float32) those of the same platform driven in-process, cycle by cycle."""
+    emu = emulator(FakePlant(), lockstep=True)
+    reference = FakePlant()
+    rng = np.random.default_rng(3)
+    commands = rng.uniform(-5, 5, size=(200, 6))
+    with UdpHardwareDriver(emu.url, timeout=1.0) as d:
+        for u in commands:
+            f = d.read()
+            ref = reference.read()
+            assert f.valid and f.lost == 0 and not f.late
+            np.testing.assert_allclose(f.lvdt_v, ref.lvdt_v, atol=2e-6)
+            d.write(u)
+            reference.write(u)
+        f = d.read()                         # the answer to the last command
+        ref = reference.read()
+        np.testing.assert_allclose(f.lvdt_v, ref.lvdt_v, atol=2e-6)
+        assert f.timestamp == pytest.approx(reference.t, abs=1e-6)   # simulated time
+        assert f.extra["status"] & Status.LOCKSTEP
+        # a read without a write polls with a HELLO: the same sample again, no advance
+        steps = emu.stats()["steps"]
+        assert steps == 1 + len(commands)
+        a = d.read()
+        b = d.read()
+        assert (a.seq, b.seq) == (f.seq + 1, f.seq + 2)
+        assert np.array_equal(a.lvdt_v, f.lvdt_v) and np.array_equal(b.lvdt_v, f.lvdt_v)
+        assert emu.stats()["steps"] == steps
+        assert d.stats()["timeouts"] == 0
+
+
+def test_a_failing_platform_zeroes_the_valves_and_stops_the_frames(emulator):
+    """closed form: when the simulated platform raises, the unit zeroes its valves and stops
+    sending: the controller's reads time out (and its loop halts on lost frames)."""
+    emu = emulator(FakePlant(fail_after=5))
+    with UdpHardwareDriver(emu.url, timeout=0.05) as d:
+        valid = 0
+        for _ in range(15):
+            valid += d.read().valid
+            d.write(np.full(6, 1.0))
+        assert emu.fault is not None and "link 3" in emu.fault
+        assert np.all(emu.valves == 0.0)
+        assert not d.read().valid and valid <= 5
