@@ -1,0 +1,148 @@
+"""Validated configuration (Table 1 of the paper plus the product's settings).
+
+Sources: "paper" (Table 1), "SPEC" (section 2 and the config rules of issue 2), "property".
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+from pydantic import ValidationError
+
+from control_core.config import (DEFAULT_CONFIG_PATH, ActuatorConfig, Config, config_from_dict,
+                                 load_config)
+from control_core.errors import ConfigError, ControlCoreError
+
+
+def test_paper_table1_is_the_default_platform():
+    """Paper, Table 1 (SPEC section 2): the shipped config/platform.toml holds the paper's platform."""
+    cfg = load_config()
+    g, w, links, act, s = cfg.geometry, cfg.weights, cfg.links, cfg.actuator, cfg.sensors
+    assert (g.base_radius_cm, g.platform_radius_cm) == (84.0, 56.0)
+    assert g.theta_b_rad == pytest.approx(2 * math.pi / 9, abs=1e-15)
+    assert g.theta_p_rad == pytest.approx(4 * math.pi / 9, abs=1e-15)
+    assert (w.platform_kgf, w.link_kgf) == (150.0, 25.0)
+    assert (links.min_length_cm, links.max_length_cm, links.retracted_length_cm) == (74.68, 124.68, 74.68)
+    assert (act.a1_cm2, act.a2_cm2, act.c_w, act.p_s_kgf_cm2) == (19.635, 12.584, 25.0, 12.0)
+    assert cfg.control.rate_hz == 100.0 and cfg.control.k_star == 1.8
+    assert s.lvdt_v_per_cm == 0.2 and (s.gyro_full_scale_v, s.gyro_full_scale_dps) == (2.5, 50.0)
+
+
+def test_file_and_model_defaults_agree():
+    """Property: the TOML file and the pydantic defaults describe the same Table 1 sections."""
+    cfg = load_config(DEFAULT_CONFIG_PATH)
+    default = Config()
+    for section in ("geometry", "weights", "links", "actuator", "sensors"):
+        assert getattr(cfg, section) == getattr(default, section), section
+
+
+def test_paper_capacities_from_the_config():
+    """Paper, eq. (50): p_s·a_1 = 235.62 kgf, p_s·a_2 = 151.01 kgf."""
+    act = load_config().actuator
+    assert act.push_capacity == pytest.approx(235.62, abs=5e-3)
+    assert act.pull_capacity == pytest.approx(151.01, abs=5e-3)
+
+
+BAD_VALUES = [
+    # (section, field, value, unit named in the message)
+    ("geometry", "base_radius_cm", -84.0, "cm"),
+    ("geometry", "base_radius_cm", 0.0, "cm"),
+    ("geometry", "platform_radius_cm", -1.0, "cm"),
+    ("geometry", "theta_b_rad", 0.0, "rad"),
+    ("geometry", "theta_b_rad", -0.1, "rad"),
+    ("geometry", "theta_b_rad", 2 * math.pi / 3, "rad"),
+    ("geometry", "theta_p_rad", 2.5, "rad"),
+    ("actuator", "a1_cm2", -19.635, "cm²"),
+    ("actuator", "a2_cm2", 0.0, "cm²"),
+    ("actuator", "p_s_kgf_cm2", 0.0, "kgf/cm²"),
+    ("actuator", "p_s_kgf_cm2", -12.0, "kgf/cm²"),
+    ("actuator", "c_w", -25.0, "cm⁴"),
+    ("weights", "platform_kgf", -150.0, "kgf"),
+    ("weights", "link_kgf", -25.0, "kgf"),
+    ("links", "min_length_cm", -1.0, "cm"),
+    ("sensors", "lvdt_v_per_cm", 0.0, "V per cm"),
+    ("control", "rate_hz", 0.0, "Hz"),
+    ("safety", "cond_halt", 0.5, "dimensionless"),
+]
+
+
+@pytest.mark.parametrize("section,field,value,unit", BAD_VALUES)
+def test_impossible_values_are_refused_naming_field_and_unit(section, field, value, unit):
+    """SPEC / issue 2: an impossible value (negative radius or area, θ outside (0, 2π/3),
+    p_s <= 0, ...) raises ConfigError naming the field and its unit."""
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({section: {field: value}})
+    message = str(info.value)
+    assert f"{section}.{field}" in message
+    assert unit in message
+
+
+@pytest.mark.parametrize("section,field", [("geometry", "base_radius_cm"), ("actuator", "a1_cm2"),
+                                           ("actuator", "p_s_kgf_cm2"), ("links", "max_length_cm"),
+                                           ("geometry", "theta_p_rad"), ("plant", "gyro_bias_cold_dps")])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_values_are_refused(section, field, value):
+    """Bad input: NaN or inf is never a valid configuration value (an infinite radius or supply
+    pressure passes a "> 0" bound but is impossible)."""
+    with pytest.raises(ConfigError, match=rf"{section}\.{field}"):
+        config_from_dict({section: {field: value}})
+
+
+@pytest.mark.parametrize("lo,hi", [(124.68, 124.68), (130.0, 124.68)])
+def test_min_length_not_below_max_length_is_refused(lo, hi):
+    """SPEC / issue 2: min length >= max length raises ConfigError naming both fields in cm."""
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"links": {"min_length_cm": lo, "max_length_cm": hi}})
+    message = str(info.value)
+    assert "links.min_length_cm" in message and "links.max_length_cm" in message and "cm" in message
+
+
+def test_unknown_fields_are_refused():
+    """Property: a misspelt field is refused by name instead of silently using the default."""
+    with pytest.raises(ConfigError, match="base_radius"):
+        config_from_dict({"geometry": {"base_radius": 84.0}})
+    with pytest.raises(ConfigError, match="geometri"):
+        config_from_dict({"geometri": {}})
+
+
+def test_configuration_is_immutable():
+    """Property: a loaded configuration cannot be changed behind the controller's back."""
+    cfg = load_config()
+    with pytest.raises(ValidationError):
+        cfg.actuator.p_s_kgf_cm2 = 100.0  # type: ignore[misc]
+
+
+def test_config_error_is_a_control_core_error():
+    """Property: ConfigError belongs to the typed errors (a ValueError) the server maps to 4xx."""
+    assert issubclass(ConfigError, ControlCoreError) and issubclass(ConfigError, ValueError)
+
+
+def test_load_config_refuses_a_bad_file(tmp_path):
+    """Bad input: a TOML file with an impossible value, a broken TOML file and a missing file all
+    raise ConfigError naming what is wrong."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[actuator]\na1_cm2 = -3.0\n")
+    with pytest.raises(ConfigError, match=r"actuator\.a1_cm2.*cm²"):
+        load_config(bad)
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[actuator\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(broken)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_a_valid_override_file_loads(tmp_path):
+    """Property: a partial file overrides only what it names; the rest keeps Table 1."""
+    good = tmp_path / "good.toml"
+    good.write_text("[actuator]\np_s_kgf_cm2 = 14.0\n")
+    cfg = load_config(good)
+    assert cfg.actuator.p_s_kgf_cm2 == 14.0
+    assert cfg.actuator.a1_cm2 == 19.635
+    assert cfg.actuator.push_capacity == pytest.approx(14.0 * 19.635)
+
+
+def test_area_factor():
+    """Paper (43)/(44): sqrt(a_1³ + a_2³) in cm³."""
+    act = ActuatorConfig()
+    assert act.area_factor == pytest.approx(math.sqrt(19.635 ** 3 + 12.584 ** 3), rel=1e-15)
