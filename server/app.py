@@ -1,0 +1,163 @@
+"""The console's FastAPI application (API.md, HTTP endpoints and Websocket).
+
+`create_app` builds it from one `Settings`: the runtime (driver, control loop thread, run-log
+writer, viser view), the persistence, one router per resource, the bearer token, the body-size
+limit and the mapping of the core's typed errors to HTTP status codes:
+
+- TrajectoryError → 422 ``{"detail": {"message", "index", "field"}}`` (index: sample index, or
+  CSV line with the header as line 1);
+- any other ControlCoreError (payload, safety-check options, workspace) → 422
+  ``{"detail": {"message"}}``;
+- StateError (the console is not in a state that allows it) → 409 ``{"detail": message}``;
+- a body over ``settings.max_body_bytes`` → 413 before it is parsed;
+- malformed JSON (including the non-standard NaN/Infinity tokens), wrong types, missing or
+  unknown fields → 422 with FastAPI's list of ``{"loc", "msg", "type"}``.
+"""
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic.json_schema import models_json_schema
+from starlette.datastructures import Headers
+
+from control_core.errors import ControlCoreError, TrajectoryError
+from control_core.loop import StateError
+
+from .models import SCHEMA_ONLY_MODELS
+from .routers import config, halt, health, payload, runs, safety, state, telemetry, trajectories, web
+from .routers.telemetry import TelemetryHub
+from .runtime import Runtime
+from .settings import Settings, resolve_token
+from .store import RecordQueue, Store
+
+log = logging.getLogger(__name__)
+
+API_DESCRIPTION = """Operator console of a hydraulic Stewart platform with computed-force feedback
+(Hsu & Fong 2001). Units everywhere: cm, degrees (poses), kgf, s, V.
+
+Every request that changes state, except the emergency halt, needs `Authorization: Bearer <token>`.
+Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
+default) are refused with 413. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
+send `{"type": "halt"}` to halt)."""
+
+
+class BodyLimit:
+    """ASGI middleware: 413 for a request body over ``max_bytes``, before the app parses it
+    (announced by Content-Length, or counted while a chunked body arrives)."""
+
+    def __init__(self, app, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    def _too_large(self) -> HTTPException:
+        return HTTPException(413, detail=f"request body larger than the limit of {self.max_bytes} bytes")
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = Headers(scope=scope).get("content-length")
+        if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            response = JSONResponse({"detail": self._too_large().detail}, status_code=413,
+                                    headers={"Connection": "close"})
+            return await response(scope, receive, send)
+        received = 0
+
+        async def limited_receive():
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    # An HTTPException passes FastAPI's body reading unchanged and becomes the 413.
+                    raise self._too_large()
+            return message
+
+        await self.app(scope, limited_receive, send)
+
+
+def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = []
+    for err in exc.errors():
+        msg = err.get("msg", "invalid")
+        if err.get("type") == "json_invalid":
+            msg = f"malformed JSON: {err.get('ctx', {}).get('error', msg)}"
+        errors.append({"loc": list(err.get("loc", ())), "msg": msg, "type": err.get("type")})
+    return JSONResponse({"detail": errors}, status_code=422)
+
+
+def _trajectory_error(request: Request, exc: TrajectoryError) -> JSONResponse:
+    return JSONResponse({"detail": {"message": str(exc), "index": exc.index, "field": exc.field}}, status_code=422)
+
+
+def _core_error(request: Request, exc: ControlCoreError) -> JSONResponse:
+    return JSONResponse({"detail": {"message": str(exc)}}, status_code=422)
+
+
+def _state_error(request: Request, exc: StateError) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+def _openapi(app: FastAPI):
+    def build() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, description=app.description,
+                                 routes=app.routes)
+            _, defs = models_json_schema([(m, "validation") for m in SCHEMA_ONLY_MODELS],
+                                         ref_template="#/components/schemas/{model}")
+            schema.setdefault("components", {}).setdefault("schemas", {}).update(defs["$defs"])
+            app.openapi_schema = schema
+        return app.openapi_schema
+    return build
+
+
+def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = None, driver=None,
+               viewer=None, store: Store | None = None, cfg=None, loop_factory=None) -> FastAPI:
+    """Build the console app. Without ``loop`` the runtime builds the driver and the loop from
+    the settings; a given loop must write its cycle records to ``records`` (see `Runtime`).
+    The loop thread, the log writer, the viewer and the telemetry hub start with the app's
+    lifespan and stop with it."""
+    store = store if store is not None else Store(settings.data_dir)
+    runtime = Runtime(settings, store, cfg=cfg, loop=loop, records=records, driver=driver, viewer=viewer,
+                      loop_factory=loop_factory)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
+        app.state.hub = hub
+        runtime.start()
+        hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
+        try:
+            yield
+        finally:
+            hub_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await hub_task
+            await asyncio.to_thread(runtime.stop)
+            store.close()
+
+    app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
+                  lifespan=lifespan)
+    app.state.settings = settings
+    app.state.runtime = runtime
+    app.state.token = resolve_token(settings)
+
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(TrajectoryError, _trajectory_error)
+    app.add_exception_handler(ControlCoreError, _core_error)
+    app.add_exception_handler(StateError, _state_error)
+
+    for module in (health, state, config, payload, trajectories, safety, runs, halt, telemetry, web):
+        app.include_router(module.router)
+    static = settings.web_dir / "static"
+    if static.is_dir():
+        app.mount("/static", StaticFiles(directory=static), name="static")
+    app.openapi = _openapi(app)
+    return app

@@ -1,0 +1,100 @@
+"""`stewart-console serve`: the console (REST + websocket + dashboard, viser 3D view) on the
+embedded simulator or, with --hardware, on the platform's I/O unit (API.md, Command line)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+from pathlib import Path
+
+from pydantic import ValidationError
+
+log = logging.getLogger("stewart.serve")
+
+
+def _hz(text: str) -> float:
+    value = float(text)
+    if not 20.0 <= value <= 100.0:
+        raise argparse.ArgumentTypeError(f"telemetry rate must be within 20..100 Hz, got {text}")
+    return value
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve", help="run the operator console",
+        description="The operator console: REST + websocket + dashboard on HOST:PORT, the viser 3D view "
+                    "on HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
+                    "token comes from STEWART_TOKEN, else --token-file, else one is generated and logged.")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
+    p.add_argument("--port", type=int, default=8000, help="REST/websocket port (default 8000; 0: a free one)")
+    p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="platform TOML (default config/platform.toml)")
+    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
+                   help="simulated plant fidelity (default realistic)")
+    p.add_argument("--hardware", default=None, metavar="URL",
+                   help="udp://host:port of the platform's I/O unit instead of the simulator")
+    p.add_argument("--data", type=Path, default=Path("data"), metavar="DIR",
+                   help="data directory: SQLite database and run logs (default ./data)")
+    p.add_argument("--telemetry-hz", type=_hz, default=30.0, help="websocket frame rate, 20..100 Hz (default 30)")
+    p.add_argument("--no-viewer", action="store_true", help="do not start the viser 3D view")
+    p.add_argument("--token-file", type=Path, default=None, metavar="FILE",
+                   help="file holding the bearer token (STEWART_TOKEN wins over it)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="N",
+                   help="simulator only: run the control cycles N times faster than real time "
+                        "(tests, demonstrations; default 1 = real time)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")
+    p.set_defaults(func=run)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from control_core.errors import ConfigError
+
+    from ..app import create_app
+    from ..settings import Settings
+
+    token = None
+    if args.token_file is not None:
+        try:
+            token = args.token_file.read_text().strip()
+        except OSError as exc:
+            log.error("cannot read the token file: %s", exc)
+            return 2
+    try:
+        settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port, config_file=args.config,
+                            plant=args.plant, hardware=args.hardware, data_dir=args.data,
+                            telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
+                            sim_speed=args.speed, seed=args.seed)
+    except ValidationError as exc:
+        for err in exc.errors():
+            log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
+        return 2
+    try:
+        sock = _bind(settings.host, settings.port)
+    except OSError as exc:
+        log.error("cannot bind %s:%d: %s", settings.host, settings.port, exc)
+        return 2
+    try:
+        app = create_app(settings)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        sock.close()
+        return 2
+    host, port = sock.getsockname()[:2]
+    shown = f"[{host}]" if ":" in host else host
+    log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
+    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0))
+    server.run(sockets=[sock])
+    return 0

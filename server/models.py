@@ -1,0 +1,315 @@
+"""The console's API and telemetry messages (API.md), as pydantic models.
+
+Every field has a description with its unit (cm, deg, kgf, s, V, V/cm, Hz, ms; "dimensionless"
+or "text" where there is none), so FastAPI's OpenAPI page documents all of it. Request models
+are strict (no string-to-number coercion) and refuse NaN and infinities; the websocket sends
+exactly `TelemetryFrame`.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LinksConfig,
+                                 PlantConfig, SafetyConfig, SensorsConfig, WeightsConfig)
+
+ConsoleState = Literal["idle", "initial_test", "homing", "running", "done", "halted"]
+RunStatus = Literal["initial_test", "homing", "running", "done", "halted", "interrupted"]
+
+
+class _Request(BaseModel):
+    """A request body: unknown fields, wrong types and non-finite numbers are refused."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class _Response(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+
+
+def _six(what: str, unit: str) -> Any:
+    return Field(min_length=6, max_length=6, description=f"{what} of links 1-6, {unit}")
+
+
+Six = list[float | None]
+
+
+# --- shared objects ---------------------------------------------------------------------------
+
+class Pose(BaseModel):
+    """Position of O_P in {B} and the Z-Y-X Euler angles (SPEC.md section 3)."""
+
+    x: float | None = Field(description="x of O_P in {B}, cm")
+    y: float | None = Field(description="y of O_P in {B}, cm")
+    z: float | None = Field(description="z of O_P in {B}, cm")
+    alpha: float | None = Field(description="yaw α about Z_B, deg")
+    beta: float | None = Field(description="pitch β about the new Y axis, deg")
+    gamma: float | None = Field(description="roll γ about the newest X axis, deg")
+
+
+class TrajectorySample(BaseModel):
+    """One commanded pose of a trajectory document."""
+
+    t: float = Field(description="time from the start of the trajectory, s (strictly increasing, first 0)")
+    x: float = Field(description="x of O_P in {B}, cm")
+    y: float = Field(description="y of O_P in {B}, cm")
+    z: float = Field(description="z of O_P in {B}, cm")
+    alpha: float = Field(description="yaw α, deg")
+    beta: float = Field(description="pitch β, deg")
+    gamma: float = Field(description="roll γ, deg")
+
+
+class TrajectoryDocument(BaseModel):
+    """A trajectory as samples; the console interpolates linearly between them."""
+
+    name: str = Field("trajectory", description="name of the trajectory (text)")
+    samples: list[TrajectorySample] = Field(description="commanded poses in time order (t in s, cm, deg)")
+
+
+class PresetDocument(BaseModel):
+    """One of the paper's commands: experiment1 is (48), experiment2 is (51)."""
+
+    preset: Literal["experiment1", "experiment2"] = Field(description="name of the paper's command (text)")
+
+
+TRAJECTORY_CSV_HEADER = "t,x,y,z,alpha,beta,gamma"
+
+
+
+class PayloadMass(_Request):
+    """One point mass on the platform."""
+
+    weight_kgf: float = Field(gt=0, description="weight of the mass, kgf (> 0)")
+    position_cm: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        description="position [x, y, z] of the mass in the platform frame {P}, cm")
+
+
+class PayloadDocument(_Request):
+    """Point masses on the platform; an empty list is the bare platform (its own weight is in the config)."""
+
+    masses: list[PayloadMass] = Field(description="the point masses (weights in kgf, positions in cm in {P})")
+
+
+class PayloadResponse(_Response):
+    """The payload in force, with its totals."""
+
+    masses: list[PayloadMass] = Field(description="the point masses (weights in kgf, positions in cm in {P})")
+    total_weight_kgf: float = Field(description="sum of the masses' weights, kgf (platform excluded)")
+
+
+# --- safety -------------------------------------------------------------------------------------
+
+class SafetySample(_Response):
+    t: float = Field(description="trajectory time, s")
+    cond: float | None = Field(description="cond(D) of the static force matrix, dimensionless (null: singular)")
+    lengths: Six = _six("lengths l_i", "cm")
+    forces: Six = _six("static link forces f_P_ix (negative in compression)", "kgf")
+
+
+class SafetyViolation(_Response):
+    t: float = Field(description="trajectory time of the violation, s")
+    kind: str = Field(description="what is violated (text): cond, length, load_margin, speed, ...")
+    link: int | None = Field(None, description="link number 1-6, null when not about one link (count)")
+    value: float | None = Field(description="the offending value, in the unit of its kind "
+                                            "(cond: dimensionless, length: cm, load_margin: kgf, speed: cm/s)")
+    limit: float | None = Field(description="the limit it crosses, same unit as value")
+    t_start: float | None = Field(None, description="start of the interval this violation stands for, s")
+    t_end: float | None = Field(None, description="end of the interval this violation stands for, s")
+    detail: str | None = Field(None, description="readable explanation (text)")
+
+
+class SafetyReport(_Response):
+    """Off-line check along every control period of a trajectory (API.md, Safety report)."""
+
+    ok: bool = Field(description="true when no violation was found (boolean)")
+    cond_halt: float = Field(description="halt threshold on cond(D) the check used, dimensionless")
+    cond_max: float | None = Field(description="largest cond(D) along the trajectory, dimensionless (null: singular)")
+    t_cond_max: float | None = Field(description="trajectory time of cond_max, s")
+    samples: list[SafetySample] = Field(description="one entry per checked instant (t in s, lengths cm, forces kgf)")
+    violations: list[SafetyViolation] = Field(description="every violation found (t in s; value/limit in their kind's unit)")
+    dt: float | None = Field(None, description="step of the check (one control period), s")
+    duration: float | None = Field(None, description="duration of the trajectory, s")
+    checked_periods: int | None = Field(None, description="number of poses checked (count)")
+    violation_count: int | None = Field(None, description="violations before collapsing/capping (count)")
+    violations_truncated: int | None = Field(None, description="violations left out of the list (count)")
+    trajectory: str | None = Field(None, description="name of the trajectory checked (text)")
+    payload_kgf: float | None = Field(None, description="total payload weight of the check, kgf")
+    summary: dict[str, Any] | None = Field(None, description="extremes along the trajectory (lengths cm, "
+                                                             "margins kgf, speeds cm/s)")
+
+
+class SafetyCheckRequest(_Request):
+    """Check a trajectory and a payload off-line without storing or running anything."""
+
+    trajectory: dict[str, Any] = Field(
+        description="a trajectory document: {name, samples: [{t s, x y z cm, alpha beta gamma deg}]} "
+                    "or {preset: experiment1|experiment2}",
+        json_schema_extra={"anyOf": [{"$ref": "#/components/schemas/TrajectoryDocument"},
+                                     {"$ref": "#/components/schemas/PresetDocument"}]})
+    payload: PayloadDocument | None = Field(None, description="point masses (kgf, cm in {P}); default: the payload in force")
+    dt: float | None = Field(None, ge=0.001, le=1.0, description="check step, s (default: the control period, 0.01)")
+    cond_halt: float | None = Field(None, gt=1.0, description="halt threshold on cond(D), dimensionless (default: the one in force)")
+
+
+class Thresholds(_Response):
+    cond_halt: float = Field(description="on-line halt threshold on cond(D), dimensionless (> 1)")
+    cond_rate_warn: float = Field(description="cond(D) rise rate above which a warning is raised, 1/s (> 0)")
+
+
+class ThresholdsUpdate(_Request):
+    """New on-line thresholds; an omitted field keeps its value. The loop uses them from its next cycle."""
+
+    cond_halt: float | None = Field(None, gt=1.0, description="on-line halt threshold on cond(D), dimensionless (> 1)")
+    cond_rate_warn: float | None = Field(None, gt=0.0, description="warning rate of cond(D), 1/s (> 0)")
+
+
+# --- trajectories -------------------------------------------------------------------------------
+
+class TrajectoryCreated(_Response):
+    id: str = Field(description="identifier of the stored trajectory (text)")
+    check: SafetyReport = Field(description="its off-line safety report (t in s, cm, kgf)")
+
+
+class TrajectorySummary(_Response):
+    id: str = Field(description="identifier of the stored trajectory (text)")
+    name: str = Field(description="name of the trajectory (text)")
+    created: float = Field(description="upload time, s since the Unix epoch")
+    duration: float = Field(description="duration of the trajectory, s")
+    samples: int = Field(description="number of samples in the document (count)")
+    check_ok: bool = Field(description="whether its last safety check passed (boolean)")
+    checked: float = Field(description="time of its last safety check, s since the Unix epoch")
+
+
+class TrajectoryRecord(TrajectorySummary):
+    document: TrajectoryDocument = Field(description="the trajectory as samples (t in s, cm, deg)")
+    check: SafetyReport = Field(description="its last off-line safety report (t in s, cm, kgf)")
+
+
+class TrajectoryErrorDetail(_Response):
+    """Why a trajectory document was refused."""
+
+    message: str = Field(description="what is wrong and where (text)")
+    index: int | None = Field(None, description="sample index (JSON, 0-based) or CSV line (1-based, header = 1), "
+                                                "null when about the whole document (count)")
+    field: str | None = Field(None, description="the offending field (text), null when about the whole sample/document")
+
+
+# --- runs ---------------------------------------------------------------------------------------
+
+class RunRequest(_Request):
+    trajectory_id: str = Field(min_length=1, max_length=200, description="a stored trajectory's identifier (text)")
+    controller: Literal["constant", "computed_force"] = Field(
+        description="constant gain (45) or computed-force gain (46) (text)")
+    gain: float = Field(1.8, gt=0.0, le=100.0, description="constant gain k*, V/cm (constant controller)")
+    tau: float | None = Field(None, gt=0.0, le=100.0,
+                              description="time constant τ of the ideal response (47), s (computed_force; "
+                                          "default from (49) with k* = 1.8 at the trajectory's middle z)")
+
+
+class RunCreated(_Response):
+    id: str = Field(description="identifier of the new run (text)")
+
+
+class RunRecord(_Response):
+    id: str = Field(description="identifier of the run (text)")
+    status: RunStatus = Field(description="initial_test, homing, running, done, halted, or interrupted (the "
+                                          "console process ended during the run) (text)")
+    metrics: dict[str, Any] | None = Field(description="metrics at the end of the run (spread cm, max errors cm/deg, "
+                                                       "max cond(D), loop timing ms); null until it ends")
+    trajectory_id: str = Field(description="the trajectory run (text)")
+    controller: str | None = Field(description="constant or computed_force (text)")
+    gain: float | None = Field(description="constant gain k*, V/cm")
+    tau: float | None = Field(description="τ of the computed-force gain, s")
+    created: float = Field(description="start time, s since the Unix epoch")
+    ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
+    halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
+
+
+# --- state, halt, misc --------------------------------------------------------------------------
+
+class StateResponse(_Response):
+    mode: Literal["simulator", "hardware"] = Field(description="which driver the loop runs on (text)")
+    state: ConsoleState = Field(description="console state (text)")
+    halt_reason: str | None = Field(description="why the console is halted (text), null when not halted")
+    pose: Pose | None = Field(description="pose estimated on-line (cm, deg)")
+    run_id: str | None = Field(description="the current or last run (text)")
+
+
+class HaltResponse(_Response):
+    state: ConsoleState = Field(description="console state after the request (text)")
+
+
+class HealthResponse(_Response):
+    status: Literal["ok"] = Field(description="always ok while the server answers (text)")
+
+
+class ViewerResponse(_Response):
+    url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
+
+
+class ConsoleSettings(_Response):
+    mode: Literal["simulator", "hardware"] = Field(description="which driver the loop runs on (text)")
+    plant: str | None = Field(description="simulated plant fidelity, ideal or realistic (text); null on hardware")
+    telemetry_hz: float = Field(description="websocket telemetry frame rate, Hz")
+    sim_speed: float = Field(description="simulated cycles per real-time cycle, dimensionless (1: real time)")
+    max_body_bytes: int = Field(description="largest accepted request body, bytes")
+
+
+class ConfigResponse(Config):
+    """The configuration in force (Table 1, controller, safety, plant) and where to find the 3D view."""
+
+    model_config = ConfigDict(frozen=True, extra="ignore")
+
+    geometry: GeometryConfig = Field(description="platform geometry, Table 1 (cm, rad)")
+    weights: WeightsConfig = Field(description="platform and link weights, Table 1 (kgf)")
+    links: LinksConfig = Field(description="link length range (cm)")
+    actuator: ActuatorConfig = Field(description="cylinders and valves, Table 1 (cm², kgf/cm², V)")
+    sensors: SensorsConfig = Field(description="LVDT and gyro scales (V/cm, V, deg/s)")
+    control: ControlConfig = Field(description="control loop (Hz, V/cm, s, cm/s)")
+    safety: SafetyConfig = Field(description="safety defaults at start (dimensionless, 1/s)")
+    plant: PlantConfig = Field(description="realistic simulator's assumed parameters (kgf, s, V, deg/s)")
+    viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
+    console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")
+
+
+# --- telemetry ------------------------------------------------------------------------------------
+
+class LoopTiming(_Response):
+    period_ms: float | None = Field(description="measured control period, ms")
+    jitter_ms_p99: float | None = Field(description="99th percentile of the deadline jitter, ms")
+    overruns: int = Field(description="cycles that missed their deadline since start (count)")
+
+
+class TelemetryFrame(_Response):
+    """One websocket frame (API.md, Websocket): the latest control cycle."""
+
+    t: float | None = Field(description="trajectory time, s (negative during initial test and homing)")
+    state: ConsoleState = Field(description="console state (text)")
+    xi: Six = _six("piston displacements ξ_i", "cm")
+    r: Six = _six("reference displacements r_i", "cm")
+    u: Six = _six("valve voltages u_i", "V")
+    k: Six = _six("gains k_i", "V/cm")
+    f: Six = _six("static link forces f_P_ix (negative in compression)", "kgf")
+    pose: Pose | None = Field(description="pose estimated on-line (cm, deg)")
+    cond: float | None = Field(description="cond(D), dimensionless (null: singular)")
+    warnings: list[str] = Field(description="warnings of this cycle (text)")
+    loop: LoopTiming = Field(description="loop timing (ms, count)")
+    run_id: str | None = Field(None, description="the current or last run (text)")
+    halt_reason: str | None = Field(None, description="why the console is halted (text)")
+    margins: list[Annotated[list[float | None], Field(min_length=2, max_length=2)]] | None = Field(
+        None, description="load margins [push p_s·a1 + f, pull p_s·a2 − f] of links 1-6, kgf")
+    pose_cmd: Pose | None = Field(None, description="commanded pose (cm, deg)")
+
+
+class WsHaltMessage(_Request):
+    """Client → server on /ws/telemetry: latch the emergency halt (no token needed)."""
+
+    model_config = ConfigDict(extra="ignore", strict=True)
+
+    type: Literal["halt"] = Field(description="message type (text)")
+
+
+# Models that no HTTP route names (request bodies parsed by the core, websocket messages), added
+# to the OpenAPI components so that the page documents them too.
+SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage)

@@ -1,0 +1,26 @@
+"""GET /api/config (the configuration in force) and GET /api/viewer (the 3D view's URL)."""
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from ..models import ConfigResponse, ViewerResponse
+from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
+
+router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
+
+
+@router.get("/config", response_model=ConfigResponse)
+def get_config(runtime: RuntimeDep, settings: SettingsDep) -> dict:
+    """Platform, actuator, sensor, controller, safety and plant parameters in force, the viser
+    view's URL and the server's own settings."""
+    mode = runtime.mode
+    return {**runtime.cfg.model_dump(), "viewer_url": runtime.viewer_url,
+            "console": {"mode": mode, "plant": settings.plant if mode == "simulator" else None,
+                        "telemetry_hz": settings.telemetry_hz, "sim_speed": settings.sim_speed,
+                        "max_body_bytes": settings.max_body_bytes}}
+
+
+@router.get("/viewer", response_model=ViewerResponse)
+def get_viewer(runtime: RuntimeDep) -> dict:
+    """URL of the viser 3D view, null when it is disabled (--no-viewer)."""
+    return {"url": runtime.viewer_url}

@@ -1,0 +1,98 @@
+"""POST /api/runs (start a stored trajectory), GET /api/runs (history, newest first),
+GET /api/runs/{id}, GET /api/runs/{id}/log.csv (every control cycle of the run)."""
+from __future__ import annotations
+
+import uuid
+
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import Response
+
+from control_core.loop import RunSpec, StateError
+from control_core.trajectory import parse_document
+
+from ..models import RunCreated, RunRecord, RunRequest
+from ..store import read_complete_rows
+from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
+
+router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRoute)
+
+_STARTABLE = ("idle", "done")
+
+
+@router.post("", status_code=201, response_model=RunCreated, responses={
+    401: {"description": "no valid token"},
+    404: {"description": "no such trajectory"},
+    409: {"description": "a run is active or the console is halted"},
+    422: {"description": "the trajectory fails its safety check (detail.violations) or bad options"}})
+def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authorized) -> dict:
+    """Start a stored trajectory: initial_test → homing → running → done. Its safety check is
+    run again with the payload and halt threshold in force (and stored as its last check); a
+    failing check refuses the run."""
+    loop = runtime.loop
+    state = loop.state
+    if state not in _STARTABLE:
+        reason = f" ({loop.halt_reason})" if state == "halted" else ""
+        raise StateError(f"a run can start only when idle or done; the console is {state}{reason}")
+    record = store.get_trajectory(req.trajectory_id)
+    if record is None:
+        raise HTTPException(404, detail=f"no trajectory {req.trajectory_id!r}")
+    traj = parse_document(record["document"])
+    check = runtime.check(traj)
+    store.update_check(req.trajectory_id, check)
+    if not check["ok"]:
+        raise HTTPException(422, detail={
+            "message": f"trajectory {req.trajectory_id!r} fails its safety check "
+                       f"({check.get('violation_count', len(check['violations']))} violation(s))",
+            "violations": check["violations"]})
+    tau = req.tau
+    if req.controller == "computed_force" and tau is None:
+        tau = runtime.default_tau(traj)
+    gain = req.gain if req.controller == "constant" else None
+    run_id = uuid.uuid4().hex[:16]
+    spec = RunSpec(run_id=run_id, trajectory=traj, controller=req.controller,
+                   gain=req.gain, tau=tau if req.controller == "computed_force" else None)
+    store.add_run(run_id, req.trajectory_id, {
+        "trajectory_id": req.trajectory_id, "trajectory_name": traj.name, "controller": req.controller,
+        "gain": gain, "tau": spec.tau, "payload": loop.payload.to_document(), "thresholds": loop.thresholds()})
+    try:
+        loop.start_run(spec)
+    except StateError:
+        store.delete_run(run_id)
+        raise
+    except ValueError as exc:  # the loop's own validation of the spec
+        store.delete_run(run_id)
+        raise HTTPException(422, detail={"message": str(exc)}) from None
+    return {"id": run_id}
+
+
+@router.get("", response_model=list[RunRecord])
+def list_runs(store: StoreDep) -> list[dict]:
+    """Every run, newest first, with its metrics."""
+    return store.list_runs()
+
+
+def _run_or_404(store, run_id: str) -> dict:
+    run = store.get_run(run_id)
+    if run is None:
+        raise HTTPException(404, detail=f"no run {run_id!r}")
+    return run
+
+
+@router.get("/{run_id}", response_model=RunRecord, responses={404: {"description": "no such run"}})
+def get_run(run_id: str, store: StoreDep) -> dict:
+    """A run's status and, once it ended, its metrics."""
+    return _run_or_404(store, run_id)
+
+
+@router.get("/{run_id}/log.csv", response_class=Response, responses={
+    200: {"content": {"text/csv": {}}, "description": "one row per control cycle: t s, state, r1..r6 cm, "
+          "xi1..xi6 cm, u1..u6 V, k1..k6 V/cm, f1..f6 kgf, x y z cm, alpha beta gamma deg, cond"},
+    404: {"description": "no such run"}})
+def get_log(run_id: str, runtime: RuntimeDep, store: StoreDep) -> Response:
+    """Every control cycle of the run so far (complete rows only); a halted run's last row is the
+    halt cycle, valves zero."""
+    _run_or_404(store, run_id)
+    header = ",".join(runtime.log_columns)
+    body = read_complete_rows(store.log_path(run_id), header)
+    return Response(body, media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'})

@@ -1,0 +1,18 @@
+"""GET /api/state: mode, console state, halt reason, estimated pose, current run."""
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from ..models import StateResponse
+from .deps import RuntimeDep, StrictJSONRoute
+
+router = APIRouter(prefix="/api", tags=["state"], route_class=StrictJSONRoute)
+
+
+@router.get("/state", response_model=StateResponse)
+def get_state(runtime: RuntimeDep) -> dict:
+    """The console's state now (the pose is the latest cycle's on-line estimate, cm and deg)."""
+    loop = runtime.loop
+    snap = loop.snapshot()
+    return {"mode": loop.mode, "state": loop.state, "halt_reason": loop.halt_reason,
+            "pose": snap.get("pose"), "run_id": snap.get("run_id")}

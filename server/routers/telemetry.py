@@ -1,0 +1,142 @@
+"""WS /ws/telemetry: live frames (API.md, Websocket) and the websocket halt message.
+
+One `TelemetryHub` task samples ``loop.snapshot()`` at the configured rate, builds the
+`TelemetryFrame` JSON once, and drops it into every client's one-slot mailbox, replacing a frame
+the client has not taken yet. Each client has its own sender task that takes from its mailbox:
+a slow or stuck client only ever misses frames; it never delays the hub, the other clients or
+the control loop (which runs in its own thread and is only read through snapshot()).
+
+A client may send ``{"type": "halt"}`` at any time: the halt is latched at once (no token).
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Callable
+
+from fastapi import APIRouter, WebSocket
+from fastapi.concurrency import run_in_threadpool
+from pydantic import ValidationError
+
+from ..models import TelemetryFrame, WsHaltMessage
+from .deps import RuntimeDep, parse_json
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(tags=["telemetry"])
+
+WS_HALT_REASON = "operator halt (websocket)"
+
+
+class Mailbox:
+    """Holds only the latest frame: put() replaces what was not taken yet."""
+
+    def __init__(self) -> None:
+        self._item: str | None = None
+        self._ready = asyncio.Event()
+        self.skipped = 0
+
+    def put(self, item: str) -> None:
+        if self._item is not None:
+            self.skipped += 1
+        self._item = item
+        self._ready.set()
+
+    async def get(self) -> str:
+        await self._ready.wait()
+        self._ready.clear()
+        item, self._item = self._item, None
+        return item
+
+
+class TelemetryHub:
+    """Samples the loop's snapshot at ``hz`` (Hz) while at least one client is connected."""
+
+    def __init__(self, snapshot: Callable[[], dict], hz: float):
+        self.snapshot = snapshot
+        self.period = 1.0 / hz
+        self.clients: set[Mailbox] = set()
+        self._has_clients = asyncio.Event()
+        self.frames = 0
+
+    def frame_json(self) -> str:
+        """The current frame as JSON text (exactly the TelemetryFrame model)."""
+        return TelemetryFrame.model_validate(self.snapshot()).model_dump_json()
+
+    def subscribe(self) -> Mailbox:
+        box = Mailbox()
+        self.clients.add(box)
+        self._has_clients.set()
+        return box
+
+    def unsubscribe(self, box: Mailbox) -> None:
+        self.clients.discard(box)
+        if not self.clients:
+            self._has_clients.clear()
+
+    async def run(self) -> None:
+        next_tick = time.monotonic()
+        while True:
+            if not self.clients:
+                await self._has_clients.wait()
+                next_tick = time.monotonic()
+            try:
+                text = self.frame_json()
+            except Exception:  # one malformed snapshot must not end the telemetry for everyone
+                log.exception("telemetry: could not build a frame")
+            else:
+                self.frames += 1
+                for box in tuple(self.clients):
+                    box.put(text)
+            next_tick += self.period
+            delay = next_tick - time.monotonic()
+            if delay < -self.period:  # the event loop was blocked: skip, do not burst
+                next_tick = time.monotonic()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+
+async def _send_frames(ws: WebSocket, box: Mailbox) -> None:
+    while True:
+        await ws.send_text(await box.get())
+
+
+def _is_halt(text: str) -> bool:
+    try:
+        WsHaltMessage.model_validate(parse_json(text))
+    except (ValueError, ValidationError):
+        return False
+    return True
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
+    """Telemetry frames at the configured rate; accepts {"type": "halt"} messages."""
+    hub: TelemetryHub = ws.app.state.hub
+    await ws.accept()
+    box = hub.subscribe()
+    try:
+        box.put(hub.frame_json())  # the first frame at once, not one period later
+    except Exception:
+        log.exception("telemetry: could not build a frame")
+    sender = asyncio.create_task(_send_frames(ws, box))
+    try:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            text = message.get("text")
+            if text is None and message.get("bytes") is not None:
+                text = message["bytes"].decode("utf-8", "replace")
+            if text is not None and _is_halt(text):
+                await run_in_threadpool(runtime.loop.halt, WS_HALT_REASON)
+            elif text is not None:
+                log.info("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80s", text)
+    finally:
+        hub.unsubscribe(box)
+        sender.cancel()
+        try:
+            await sender
+        except (asyncio.CancelledError, Exception):
+            pass

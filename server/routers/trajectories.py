@@ -1,0 +1,94 @@
+"""POST /api/trajectories (upload: JSON samples, CSV or preset; checked off-line at once and
+stored with its report), GET /api/trajectories (list), GET /api/trajectories/{id}."""
+from __future__ import annotations
+
+import json
+import uuid
+
+from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi.concurrency import run_in_threadpool
+
+from control_core.trajectory import MAX_SAMPLES, Trajectory, parse_csv, parse_document
+
+from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryErrorDetail, TrajectoryRecord, TrajectorySummary
+from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, parse_json
+
+router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": f"a trajectory document (at most {MAX_SAMPLES} samples; body limit in GET /api/config "
+                       "console.max_body_bytes, larger → 413)",
+        "content": {
+            "application/json": {"schema": {"anyOf": [{"$ref": "#/components/schemas/TrajectoryDocument"},
+                                                      {"$ref": "#/components/schemas/PresetDocument"}]}},
+            "text/csv": {"schema": {"type": "string",
+                                    "description": f"header {TRAJECTORY_CSV_HEADER} (t s; x y z cm; "
+                                                   "alpha beta gamma deg), one sample per line"}},
+        },
+    }
+}
+
+_REFUSED = {
+    401: {"description": "no valid token"},
+    413: {"description": "body larger than the limit"},
+    415: {"description": "neither application/json nor text/csv"},
+    422: {"model": TrajectoryErrorDetail, "description": "invalid document: detail names the sample index "
+                                                         "(or CSV line) and the field"},
+}
+
+
+def trajectory_error(message: str, index: int | None = None, field: str | None = None) -> HTTPException:
+    return HTTPException(422, detail={"message": message, "index": index, "field": field})
+
+
+def parse_upload(body: bytes, content_type: str, name: str | None) -> Trajectory:
+    """A Trajectory from an upload body; HTTPException 415/422 naming what and where."""
+    kind = content_type.split(";")[0].strip().lower() or "application/json"
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise trajectory_error(f"the body is not UTF-8 text (byte {exc.start})") from None
+    if kind == "text/csv":
+        return parse_csv(text, name=name or "csv")
+    if kind != "application/json" and not kind.endswith("+json"):
+        raise HTTPException(415, detail=f"Content-Type {kind!r}: send application/json or text/csv")
+    try:
+        doc = parse_json(text, allow_non_finite=True)
+    except json.JSONDecodeError as exc:
+        raise trajectory_error(f"malformed JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
+    if name is not None and isinstance(doc, dict):
+        doc = {**doc, "name": name}
+    return parse_document(doc)
+
+
+@router.post("", status_code=201, response_model=TrajectoryCreated, openapi_extra=_UPLOAD_BODY, responses=_REFUSED)
+async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreDep, _: Authorized,
+                            name: str | None = Query(None, max_length=200,
+                                                     description="name to give the trajectory (text)")) -> dict:
+    """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). It is
+    checked off-line at once with the payload and halt threshold in force and stored with its
+    report, whether the check passes or not (a failing one cannot be run)."""
+    body = await request.body()
+    traj = parse_upload(body, request.headers.get("content-type", ""), name)
+    report = await run_in_threadpool(runtime.check, traj)
+    doc = traj.to_document()
+    traj_id = uuid.uuid4().hex[:16]
+    await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]), report)
+    return {"id": traj_id, "check": report}
+
+
+@router.get("", response_model=list[TrajectorySummary])
+def list_trajectories(store: StoreDep) -> list[dict]:
+    """Stored trajectories, newest first (without their samples)."""
+    return store.list_trajectories()
+
+
+@router.get("/{traj_id}", response_model=TrajectoryRecord, responses={404: {"description": "no such trajectory"}})
+def get_trajectory(traj_id: str, store: StoreDep) -> dict:
+    """A stored trajectory (samples in s, cm, deg) and its last check."""
+    record = store.get_trajectory(traj_id)
+    if record is None:
+        raise HTTPException(404, detail=f"no trajectory {traj_id!r}")
+    return record

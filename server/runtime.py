@@ -1,0 +1,180 @@
+"""What one console process runs beside its HTTP server: the driver, the control loop in its own
+thread, the run-log writer, and the viser 3D view, all built from the `Settings`.
+
+The loop is used only through the `control_core.loop.ControlLoop` interface (state, start_run,
+halt, reset, thresholds, payload, snapshot, step, run_realtime, timing, run_metrics), so a
+process-hosted proxy with the same interface can take its place.
+
+Pacing: the thread runs ``loop.run_realtime(stop, period=...)`` on absolute deadlines at the
+configured rate. With ``settings.sim_speed = N > 1`` (simulator only, for tests and
+demonstrations) the deadlines are N times closer together: the simulator advances one control
+period per cycle whatever the wall clock does, so a run takes 1/N of its real duration and is
+otherwise identical.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+import time
+
+from control_core.config import Config, load_config
+from control_core.kinematics import Geometry
+from control_core.statics import Payload
+
+from .settings import Settings
+from .store import RecordQueue, RunLogWriter, Store
+
+log = logging.getLogger(__name__)
+
+ACTIVE_STATES = ("initial_test", "homing", "running")
+
+
+def build_driver(settings: Settings, cfg: Config):
+    """The simulator (``settings.plant``) or, with ``settings.hardware``, the UDP hardware driver."""
+    if settings.hardware_address is not None:
+        from control_core.drivers.udp import UdpHardwareDriver
+        return UdpHardwareDriver(settings.hardware, rate_hz=cfg.control.rate_hz, u_max_v=cfg.actuator.u_max_v)
+    from control_core.drivers.simulator import SimulatorDriver
+    return SimulatorDriver(cfg, plant=settings.plant, payload=Payload(), seed=settings.seed)
+
+
+def viewer_class():
+    """`server.viewer.Viewer`, or None while that module is not there."""
+    try:
+        return importlib.import_module("server.viewer").Viewer
+    except ModuleNotFoundError as exc:
+        if exc.name != "server.viewer":
+            raise
+        return None
+
+
+class Runtime:
+    """Driver + loop + log writer + viewer of one console process.
+
+    Parameters
+    ----------
+    settings : the console's settings.
+    store : persistence (the data directory).
+    cfg : the platform configuration; default: loaded from ``settings.config_file``.
+    loop : an already-built loop (or a proxy with its interface), built with
+        ``record_sink=records``; default: ``loop_factory(cfg, driver, payload=Payload(),
+        record_sink=records)`` on `build_driver`'s driver.
+    records : the `RecordQueue` the given loop writes its cycle records to (a new one by default).
+    driver : the loop's driver, when given (closed at stop; on the simulator it also carries
+        the payload).
+    viewer : a viewer to start and stop; default: `server.viewer.Viewer` unless
+        ``settings.viewer`` is False or that module is missing.
+    loop_factory : builds the loop when none is given (default `control_core.loop.ControlLoop`;
+        e.g. a process-hosted proxy with the same interface).
+    """
+
+    def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None, loop=None,
+                 records: RecordQueue | None = None, driver=None, viewer=None, loop_factory=None):
+        from control_core import loop as loop_module
+
+        self.settings = settings
+        self.store = store
+        self.cfg = cfg if cfg is not None else load_config(settings.config_file)
+        self.geom = Geometry.from_config(self.cfg)
+        self.log_columns = tuple(loop_module.LOG_COLUMNS)
+        self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
+                                   halt_reason=self._halt_reason, records=records)
+        self.driver = driver
+        if loop is None:
+            if self.driver is None:
+                self.driver = build_driver(settings, self.cfg)
+            factory = loop_factory or loop_module.ControlLoop
+            loop = factory(self.cfg, self.driver, payload=Payload(), record_sink=self.writer.records)
+        self.loop = loop
+        if viewer is None and settings.viewer:
+            cls = viewer_class()
+            if cls is None:
+                log.warning("server/viewer.py is not there: running without the 3D view")
+            else:
+                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self.loop.halt,
+                             host=settings.host, port=settings.viser_port)
+        self.viewer = viewer
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()  # payload changes (loop + plant together)
+
+    @property
+    def mode(self) -> str:
+        return self.loop.mode
+
+    @property
+    def viewer_url(self) -> str | None:
+        return None if self.viewer is None else self.viewer.url
+
+    def _run_metrics(self, run_id: str) -> dict | None:
+        return self.loop.run_metrics(run_id)
+
+    def _halt_reason(self) -> str | None:
+        return self.loop.halt_reason
+
+    # --- life cycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Recover the store, start the log writer, the loop thread and the viewer."""
+        self.store.recover()
+        self.writer.start()
+        self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
+        self._thread.start()
+        if self.viewer is not None:
+            self.viewer.start()
+            log.info("3D view at %s", self.viewer.url)
+
+    def stop(self) -> None:
+        """Halt an active run (its log ends with the halt cycle), stop the loop, close everything."""
+        if self._thread is not None and self.loop.state in ACTIVE_STATES:
+            self.loop.halt("console shutdown")
+            time.sleep(3.0 / (self.cfg.control.rate_hz * self.settings.sim_speed))
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        if self.viewer is not None:
+            self.viewer.stop()
+        if self.driver is not None:
+            self.driver.close()
+        self.writer.stop()
+
+    def _run_loop(self) -> None:
+        # sim_speed N: the same cycles on deadlines N times closer together (simulator only).
+        period = 1.0 / (self.cfg.control.rate_hz * self.settings.sim_speed)
+        try:
+            self.loop.run_realtime(self._stop, period=period)
+        except Exception:
+            log.exception("the control loop ended with an error")
+            raise
+
+    # --- operations the routers need beyond the loop's own interface --------------------------
+
+    def set_payload(self, payload: Payload) -> None:
+        """The payload of the loop's statics and, on the simulator, of the simulated plant too
+        (the simulated world carries what the operator says it carries). StateError during a run."""
+        with self._lock:
+            self.loop.set_payload(payload)
+            set_plant_payload = getattr(self.driver, "set_payload", None)
+            if set_plant_payload is not None:
+                set_plant_payload(payload)
+
+    def check(self, traj, payload: Payload | None = None, dt: float | None = None,
+              cond_halt: float | None = None) -> dict:
+        """Off-line safety report (API.md) of a trajectory; defaults: the payload and the halt
+        threshold in force, one control period as step."""
+        from control_core.safety import check_trajectory
+
+        if payload is None:
+            payload = self.loop.payload
+        if dt is None:
+            dt = 1.0 / self.cfg.control.rate_hz
+        if cond_halt is None:
+            cond_halt = self.loop.thresholds()["cond_halt"]
+        report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
+        return report.to_dict()
+
+    def default_tau(self, traj) -> float:
+        """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""
+        from control_core.loop import default_tau
+        return float(default_tau(self.cfg, self.geom, traj, self.loop.payload))

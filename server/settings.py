@@ -1,0 +1,98 @@
+"""The console server's one `Settings` object (STYLE.md point 8).
+
+Everything `stewart-console serve` can be told lives here, validated on construction: an unsafe
+or impossible value (a telemetry rate outside 20..100 Hz, a hardware URL that is not
+``udp://host:port``, faster-than-real-time simulation on the real platform) is refused with the
+field named. The platform itself (Table 1, controller, safety defaults) is the control core's
+`Config`, loaded from ``config_file``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from pathlib import Path
+from typing import Literal
+from urllib.parse import urlsplit
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+log = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_WEB_DIR = REPO_ROOT / "web"
+TOKEN_ENV = "STEWART_TOKEN"
+MAX_BODY_BYTES = 5 * 1024 * 1024
+
+
+class Settings(BaseModel):
+    """Settings of one console process. Units: s, Hz, bytes."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    host: str = Field("127.0.0.1", description="address the REST/websocket server binds (loopback by default)")
+    port: int = Field(8000, ge=0, le=65535, description="REST/websocket TCP port; 0 picks a free one")
+    viser_port: int = Field(8080, ge=0, le=65535, description="viser 3D view TCP port")
+    config_file: Path | None = Field(None, description="platform TOML (default config/platform.toml)")
+    plant: Literal["ideal", "realistic"] = Field("realistic", description="simulated plant fidelity")
+    hardware: str | None = Field(None, description="udp://host:port of the platform's I/O unit; None: simulator")
+    data_dir: Path = Field(Path("data"), description="directory of the SQLite database and the run logs")
+    telemetry_hz: float = Field(30.0, ge=20.0, le=100.0, description="websocket telemetry frame rate, Hz")
+    viewer: bool = Field(True, description="start the viser 3D view")
+    token: str | None = Field(None, min_length=16,
+                              description="bearer token; the environment's STEWART_TOKEN wins over it")
+    sim_speed: float = Field(1.0, ge=1.0, le=1000.0,
+                             description="simulator only: control cycles run this many times faster than "
+                                         "real time (tests); 1 = real time on absolute deadlines")
+    seed: int | None = Field(None, description="seed of the realistic plant (None: the config's)")
+    max_body_bytes: int = Field(MAX_BODY_BYTES, gt=0, le=64 * 1024 * 1024,
+                                description="largest accepted request body, bytes (larger: 413)")
+    web_dir: Path = Field(DEFAULT_WEB_DIR, description="the dashboard's directory (index.html, static/)")
+
+    @field_validator("hardware")
+    @classmethod
+    def _hardware_url(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        parts = urlsplit(v)
+        try:
+            port = parts.port
+        except ValueError:
+            port = None
+        if parts.scheme != "udp" or not parts.hostname or port is None:
+            raise ValueError(f"hardware must be udp://host:port, got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _real_time_on_hardware(self) -> "Settings":
+        if self.hardware is not None and self.sim_speed != 1.0:
+            raise ValueError("sim_speed must be 1 with a hardware driver: the real platform runs in real time")
+        return self
+
+    @property
+    def hardware_address(self) -> tuple[str, int] | None:
+        """(host, port) of the I/O unit, or None on the simulator."""
+        if self.hardware is None:
+            return None
+        parts = urlsplit(self.hardware)
+        return parts.hostname, parts.port
+
+    @property
+    def database_path(self) -> Path:
+        return self.data_dir / "console.sqlite3"
+
+    @property
+    def logs_dir(self) -> Path:
+        return self.data_dir / "logs"
+
+
+def resolve_token(settings: Settings) -> str:
+    """The bearer token: STEWART_TOKEN, else the settings', else a new random one logged once."""
+    env = os.environ.get(TOKEN_ENV)
+    if env:
+        return env
+    if settings.token:
+        return settings.token
+    token = secrets.token_urlsafe(24)
+    log.warning("no %s set: generated the console token for this run: %s", TOKEN_ENV, token)
+    return token

@@ -1,0 +1,344 @@
+"""Persistence of the console: trajectories with their last safety check, runs with their status,
+spec and metrics (SQLite from the standard library), and each run's per-cycle log as a CSV file.
+
+Layout of the data directory::
+
+    console.sqlite3        trajectories, runs
+    logs/<run id>.csv      one row per control cycle, columns control_core.loop.LOG_COLUMNS
+
+The per-cycle rows come from the loop's ``record_sink`` (called in the loop thread, so it only
+appends to a queue); `RunLogWriter` writes them in its own thread and flushes at least every
+``flush_s`` seconds, so a process that dies loses at most that much of a log. On the next start
+`Store.recover()` marks the run that was active as ``interrupted`` and cuts its log after the last
+complete row.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+ACTIVE_STATUSES = ("initial_test", "homing", "running")
+FINAL_STATUSES = ("done", "halted", "interrupted")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS trajectories (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    created REAL NOT NULL,
+    duration REAL NOT NULL,
+    samples INTEGER NOT NULL,
+    document TEXT NOT NULL,
+    check_report TEXT NOT NULL,
+    check_ok INTEGER NOT NULL,
+    checked REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY,
+    trajectory_id TEXT NOT NULL,
+    created REAL NOT NULL,
+    ended REAL,
+    status TEXT NOT NULL,
+    halt_reason TEXT,
+    spec TEXT NOT NULL,
+    metrics TEXT
+);
+CREATE INDEX IF NOT EXISTS runs_created ON runs (created);
+"""
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Plain JSON values from what the core returns: numpy scalars and arrays become numbers and
+    lists, NaN and infinities become None (strict JSON has no such literals)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy array or scalar
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(to_jsonable(obj), allow_nan=False, separators=(",", ":"))
+
+
+class Store:
+    """SQLite store, safe to use from several threads (one connection behind a lock)."""
+
+    def __init__(self, data_dir: str | Path):
+        self.data_dir = Path(data_dir)
+        self.logs_dir = self.data_dir / "logs"
+        self.logs_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.data_dir / "console.sqlite3", check_same_thread=False,
+                                   isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _exec(self, sql: str, args: Iterable = ()) -> sqlite3.Cursor:
+        with self._lock:
+            return self._db.execute(sql, tuple(args))
+
+    def _one(self, sql: str, args: Iterable = ()) -> sqlite3.Row | None:
+        with self._lock:
+            return self._db.execute(sql, tuple(args)).fetchone()
+
+    def _all(self, sql: str, args: Iterable = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, tuple(args)).fetchall()
+
+    # --- trajectories ------------------------------------------------------------------------
+
+    def add_trajectory(self, traj_id: str, name: str, document: dict, duration: float, samples: int,
+                       check: dict) -> None:
+        """Store a validated trajectory document (degrees, API.md form) with its safety report."""
+        now = time.time()
+        self._exec(
+            "INSERT INTO trajectories (id, name, created, duration, samples, document, check_report,"
+            " check_ok, checked) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (traj_id, name, now, duration, samples, _dumps(document), _dumps(check), int(bool(check["ok"])), now))
+
+    def update_check(self, traj_id: str, check: dict) -> None:
+        """Replace a trajectory's last safety report."""
+        self._exec("UPDATE trajectories SET check_report = ?, check_ok = ?, checked = ? WHERE id = ?",
+                   (_dumps(check), int(bool(check["ok"])), time.time(), traj_id))
+
+    def get_trajectory(self, traj_id: str) -> dict | None:
+        row = self._one("SELECT * FROM trajectories WHERE id = ?", (traj_id,))
+        if row is None:
+            return None
+        return {"id": row["id"], "name": row["name"], "created": row["created"], "duration": row["duration"],
+                "samples": row["samples"], "document": json.loads(row["document"]),
+                "check": json.loads(row["check_report"]), "checked": row["checked"]}
+
+    def list_trajectories(self) -> list[dict]:
+        """Newest first, without documents or reports."""
+        rows = self._all("SELECT id, name, created, duration, samples, check_ok, checked FROM trajectories"
+                         " ORDER BY created DESC, rowid DESC")
+        return [{"id": r["id"], "name": r["name"], "created": r["created"], "duration": r["duration"],
+                 "samples": r["samples"], "check_ok": bool(r["check_ok"]), "checked": r["checked"]}
+                for r in rows]
+
+    # --- runs ---------------------------------------------------------------------------------
+
+    def add_run(self, run_id: str, trajectory_id: str, spec: dict, status: str = "initial_test") -> None:
+        self._exec("INSERT INTO runs (id, trajectory_id, created, status, spec) VALUES (?, ?, ?, ?, ?)",
+                   (run_id, trajectory_id, time.time(), status, _dumps(spec)))
+
+    def delete_run(self, run_id: str) -> None:
+        """Remove a run the loop refused to start (nothing of it ran)."""
+        self._exec("DELETE FROM runs WHERE id = ?", (run_id,))
+        self.log_path(run_id).unlink(missing_ok=True)
+
+    def set_run_status(self, run_id: str, status: str) -> None:
+        self._exec("UPDATE runs SET status = ? WHERE id = ?", (status, run_id))
+
+    def finish_run(self, run_id: str, status: str, metrics: dict | None, halt_reason: str | None) -> None:
+        self._exec("UPDATE runs SET status = ?, metrics = ?, halt_reason = ?, ended = ? WHERE id = ?",
+                   (status, None if metrics is None else _dumps(metrics), halt_reason, time.time(), run_id))
+
+    def set_run_metrics(self, run_id: str, metrics: dict) -> None:
+        self._exec("UPDATE runs SET metrics = ? WHERE id = ?", (_dumps(metrics), run_id))
+
+    @staticmethod
+    def _run(row: sqlite3.Row) -> dict:
+        spec = json.loads(row["spec"])
+        return {"id": row["id"], "trajectory_id": row["trajectory_id"], "status": row["status"],
+                "created": row["created"], "ended": row["ended"], "halt_reason": row["halt_reason"],
+                "controller": spec.get("controller"), "gain": spec.get("gain"), "tau": spec.get("tau"),
+                "spec": spec, "metrics": json.loads(row["metrics"]) if row["metrics"] else None}
+
+    def get_run(self, run_id: str) -> dict | None:
+        row = self._one("SELECT * FROM runs WHERE id = ?", (run_id,))
+        return None if row is None else self._run(row)
+
+    def list_runs(self) -> list[dict]:
+        """Newest first."""
+        return [self._run(r) for r in self._all("SELECT * FROM runs ORDER BY created DESC, rowid DESC")]
+
+    def log_path(self, run_id: str) -> Path:
+        return self.logs_dir / f"{run_id}.csv"
+
+    def recover(self) -> list[str]:
+        """At start: every run still marked active was cut off by a dying process; mark it
+        ``interrupted`` and cut its log after the last complete row. Returns their ids."""
+        marks = ",".join("?" * len(ACTIVE_STATUSES))
+        rows = self._all(f"SELECT id FROM runs WHERE status IN ({marks})", ACTIVE_STATUSES)
+        ids = [r["id"] for r in rows]
+        for run_id in ids:
+            truncate_partial_row(self.log_path(run_id))
+            self.finish_run(run_id, "interrupted", None, "console process ended during the run")
+            log.warning("run %s was active when the console stopped: marked interrupted", run_id)
+        return ids
+
+
+def truncate_partial_row(path: Path) -> None:
+    """Cut a CSV file after its last newline (a row half-written when the process died)."""
+    try:
+        with open(path, "rb+") as fh:
+            data = fh.read()
+            end = data.rfind(b"\n") + 1
+            if end != len(data):
+                fh.truncate(end)
+    except FileNotFoundError:
+        pass
+
+
+def read_complete_rows(path: Path, header: str) -> bytes:
+    """A log's bytes up to its last complete row; the header alone when nothing was written."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return (header + "\n").encode()
+    end = data.rfind(b"\n") + 1
+    return data[:end] if end else (header + "\n").encode()
+
+
+class RecordQueue:
+    """The loop's ``record_sink``: called in the loop thread once per cycle, it only puts the
+    record of an active run on an unbounded queue (no I/O, no lock anyone else holds long)."""
+
+    def __init__(self) -> None:
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+
+    def __call__(self, record) -> None:
+        if record.run_id is not None:
+            self.queue.put(record)
+
+
+class RunLogWriter:
+    """Writes the loop's cycle records to the per-run CSV logs and follows each run's status.
+
+    It consumes the records of a `RecordQueue` (the loop's ``record_sink``). Its thread appends the rows,
+    flushes at least every ``flush_s``, updates the run's status in the store when the logged
+    state changes, and closes the run when its state becomes ``done`` or ``halted`` (that row,
+    the halt cycle itself, is the last one written), storing ``metrics_for(run_id)``.
+    """
+
+    def __init__(self, store: Store, columns: Iterable[str], metrics_for: Callable[[str], dict | None],
+                 halt_reason: Callable[[], str | None], records: RecordQueue | None = None,
+                 flush_s: float = 0.25):
+        self.store = store
+        self.columns = tuple(columns)
+        self.header = ",".join(self.columns)
+        self._state_index = self.columns.index("state")
+        self._metrics_for = metrics_for
+        self._halt_reason = halt_reason
+        self.flush_s = flush_s
+        self.records = records if records is not None else RecordQueue()
+        self._queue = self.records.queue
+        self._files: dict[str, tuple[Any, Any]] = {}
+        self._status: dict[str, str] = {}
+        self._closed: set[str] = set()
+        self._pending_metrics: dict[str, float] = {}
+        self._thread = threading.Thread(target=self._run, name="run-log-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Write what is queued, flush and close every log, end the thread."""
+        self._queue.put(_STOP)
+        self._thread.join(timeout)
+
+    def drain(self, timeout: float = 2.0) -> bool:
+        """Wait until every record queued so far is written and flushed."""
+        done = threading.Event()
+        self._queue.put(done)
+        return done.wait(timeout)
+
+    def _open(self, run_id: str):
+        path = self.store.log_path(run_id)
+        fh = open(path, "a", newline="", buffering=1 << 16)
+        if fh.tell() == 0:
+            fh.write(self.header + "\n")
+        return fh, csv.writer(fh, lineterminator="\n")
+
+    def _write(self, record) -> None:
+        run_id = record.run_id
+        if run_id in self._closed:
+            return
+        entry = self._files.get(run_id)
+        if entry is None:
+            entry = self._files[run_id] = self._open(run_id)
+        row = record.row
+        entry[1].writerow(row)
+        state = row[self._state_index]
+        if state != self._status.get(run_id):
+            self._status[run_id] = state
+            if state in ("done", "halted"):
+                self._close(run_id, state)
+            else:
+                self.store.set_run_status(run_id, state)
+
+    def _close(self, run_id: str, state: str) -> None:
+        fh, _ = self._files.pop(run_id)
+        fh.close()
+        self._closed.add(run_id)
+        reason = self._halt_reason() if state == "halted" else None
+        metrics = self._metrics_for(run_id)
+        self.store.finish_run(run_id, state, metrics, reason)
+        if metrics is None:
+            self._pending_metrics[run_id] = time.monotonic() + 2.0
+
+    def _retry_metrics(self) -> None:
+        # The loop may publish a run's metrics a moment after its last cycle record.
+        for run_id, deadline in list(self._pending_metrics.items()):
+            metrics = self._metrics_for(run_id)
+            if metrics is not None:
+                self.store.set_run_metrics(run_id, metrics)
+            if metrics is not None or time.monotonic() > deadline:
+                del self._pending_metrics[run_id]
+
+    def _flush(self) -> None:
+        for fh, _ in self._files.values():
+            fh.flush()
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_s
+        while True:
+            try:
+                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            try:
+                if item is _STOP:
+                    break
+                if isinstance(item, threading.Event):
+                    self._flush()
+                    item.set()
+                elif item is not None:
+                    self._write(item)
+                if time.monotonic() >= next_flush:
+                    self._flush()
+                    self._retry_metrics()
+                    next_flush = time.monotonic() + self.flush_s
+            except Exception:  # one bad record or a full disk must not end the logging of later cycles
+                log.exception("run log writer: failed to write a record")
+        self._flush()
+        for fh, _ in self._files.values():
+            fh.close()
+        self._files.clear()
+
+
+_STOP = object()

@@ -1,0 +1,119 @@
+"""Shared fixtures: a real `stewart-console serve` process on 127.0.0.1 (ephemeral port, data
+directory in tmp_path, a known token), and HTTP clients for it."""
+from __future__ import annotations
+
+import os
+import re
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+_LISTENING = re.compile(r"console listening on http://127\.0\.0\.1:(\d+)")
+
+
+class Console:
+    """One console server process. ``url``: http://127.0.0.1:<port>; ``ws_url``: ws://...;
+    ``headers``: the Authorization header of its token."""
+
+    def __init__(self, data_dir: Path, token: str, args: list[str], log_path: Path, startup_s: float = 60.0):
+        self.data_dir = data_dir
+        self.token = token
+        self.log_path = log_path
+        env = dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1")
+        cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0",
+               "--data", str(data_dir), *args]
+        self._log = open(log_path, "ab")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + startup_s
+        port = None
+        while port is None:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"console exited with {self.proc.returncode}:\n{self.log()}")
+            if time.monotonic() > deadline:
+                self.kill()
+                raise RuntimeError(f"console did not start within {startup_s} s:\n{self.log()}")
+            m = _LISTENING.search(self.log())
+            if m:
+                port = int(m.group(1))
+            else:
+                time.sleep(0.05)
+        self.port = port
+        self.url = f"http://127.0.0.1:{port}"
+        self.ws_url = f"ws://127.0.0.1:{port}/ws/telemetry"
+        self.headers = {"Authorization": f"Bearer {token}"}
+        self._wait_healthy(deadline)
+
+    def _wait_healthy(self, deadline: float) -> None:
+        while True:
+            try:
+                if httpx.get(self.url + "/api/health", timeout=2.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                self.kill()
+                raise RuntimeError(f"console never answered /api/health:\n{self.log()}")
+            time.sleep(0.05)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def client(self, auth: bool = True, timeout: float = 10.0) -> httpx.Client:
+        return httpx.Client(base_url=self.url, headers=self.headers if auth else {}, timeout=timeout)
+
+    def stop(self, timeout: float = 20.0) -> int:
+        """Graceful stop (SIGINT, as Ctrl-C): halts an active run, flushes, closes."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        self._log.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL: the process dies mid-cycle, as in a crash or a power cut of the PC."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        if not self._log.closed:
+            self._log.close()
+
+
+@pytest.fixture
+def token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+@pytest.fixture
+def start_console(tmp_path, token):
+    """Factory: start_console(*args, data_dir=None) -> Console; every console is stopped at the end."""
+    consoles: list[Console] = []
+
+    def start(*args: str, data_dir: Path | None = None) -> Console:
+        data = data_dir if data_dir is not None else tmp_path / "data"
+        console = Console(data, token, list(args), tmp_path / f"console-{len(consoles)}.log")
+        consoles.append(console)
+        return console
+
+    yield start
+    for console in consoles:
+        console.stop()
+
+
+@pytest.fixture(scope="module")
+def shared_console(tmp_path_factory):
+    """One ideal-plant console for a module of tests that leave no state behind (bad inputs)."""
+    base = tmp_path_factory.mktemp("shared-console")
+    console = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal", "--no-viewer"],
+                      base / "console.log")
+    yield console
+    console.stop()
