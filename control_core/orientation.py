@@ -92,7 +92,23 @@ class GyroOrientation:
         self.angles = np.array(angles, dtype=float)
 
     def update(self, volts: np.ndarray, dt: float) -> np.ndarray:
-        """Integrate one cycle, eq. (37), from gyro voltages (V) with the bias removed. Returns (3,) rad."""
-        rates = gyro_volts_to_rates(np.asarray(volts, dtype=float) - self.bias_v, self.sensors)
-        self.angles = integrate_step(self.angles, rates, dt)
+        """Integrate one cycle, eq. (37), from gyro voltages (V) with the bias removed. Returns (3,) rad.
+
+        Raises NonFiniteInput naming the axis (P, Q, R) when a reading is NaN or infinite; the
+        integrated angles are then left unchanged (a NaN would otherwise stick in them forever).
+        """
+        v0, v1, v2 = np.asarray(volts, dtype=float).tolist()
+        b0, b1, b2 = np.asarray(self.bias_v, dtype=float).tolist()
+        k = math.radians(self.sensors.gyro_full_scale_dps / self.sensors.gyro_full_scale_v)
+        p, q, r = (v0 - b0) * k, (v1 - b1) * k, (v2 - b2) * k
+        if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
+            i = [math.isfinite(p), math.isfinite(q), math.isfinite(r)].index(False)
+            raise NonFiniteInput(f"gyro {'PQR'[i]} reading is not finite ({[v0, v1, v2][i]} V)")
+        alpha, beta, gamma = self.angles.tolist()
+        # Eq. (36) at the previous angles with the current rates, inlined (this runs every cycle).
+        sg, cg = math.sin(gamma), math.cos(gamma)
+        s = q * sg + r * cg
+        self.angles = np.array([alpha + s / math.cos(beta) * dt,
+                                beta + (q * cg - r * sg) * dt,
+                                gamma + (p + math.tan(beta) * s) * dt])
         return self.angles
