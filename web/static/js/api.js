@@ -23,21 +23,18 @@ export function setToken(token) {
   } catch { /* storage disabled: the token lives for this page only */ }
 }
 
-/** The server's error detail as the text to show the operator, verbatim where it is a string. */
+/** The server's error detail as the text to show the operator: its message verbatim. */
 export function describeDetail(detail) {
   if (detail == null) return "";
   if (typeof detail === "string") return detail;
   if (Array.isArray(detail)) return detail.map(describeDetail).join("\n");
   if (typeof detail === "object") {
-    // FastAPI request-validation items: {loc, msg, type}; our own typed errors: {message, index, field, ...}
+    // The console's typed errors: {message, index, field, ...}; FastAPI's validation items: {loc, msg}.
     if (typeof detail.message === "string") {
-      const where = [];
-      if (detail.line != null) where.push(`line ${detail.line}`);
-      if (detail.index != null && detail.line == null) where.push(`sample ${detail.index}`);
-      if (detail.field != null) where.push(`field ${detail.field}`);
-      const prefix = where.length && !where.every((w) => detail.message.includes(w.split(" ")[1]))
-        ? `(${where.join(", ")}) ` : "";
-      return prefix + detail.message;
+      const missing = [];
+      if (detail.index != null && !detail.message.includes(String(detail.index))) missing.push(`index ${detail.index}`);
+      if (detail.field != null && !detail.message.includes(String(detail.field))) missing.push(`field ${detail.field}`);
+      return missing.length ? `${detail.message} (${missing.join(", ")})` : detail.message;
     }
     if (typeof detail.msg === "string") {
       const loc = Array.isArray(detail.loc) ? detail.loc.join(".") : "";

@@ -185,36 +185,37 @@ function showMsg(id, text, ok) {
 // ---------------------------------------------------------------- trajectory and safety report
 
 let safetyCharts;
-let violationsAll = false;
-
 function showReport(check) {
   const summary = $("safety-summary");
+  const tbody = $("violations").querySelector("tbody");
   if (!check) {
     summary.textContent = "No trajectory checked yet.";
     summary.className = "summary";
-    renderViolations($("violations").querySelector("tbody"), [], true);
-    $("violations-more").hidden = true;
+    delete summary.dataset.ok;
+    renderViolations(tbody, []);
     return;
   }
-  const n = check.violations?.length ?? 0;
+  const listed = check.violations?.length ?? 0;
+  const total = Number.isInteger(check.violation_count) ? check.violation_count : listed;
   const kinds = {};
   for (const v of check.violations ?? []) kinds[v.kind] = (kinds[v.kind] ?? 0) + 1;
+  const periods = check.checked_periods ?? check.samples?.length ?? 0;
   const condText = `cond(D) max ${fmtNum(check.cond_max, 1)} at t = ${fmtNum(check.t_cond_max, 2)} s`
-    + ` (halt threshold ${fmtNum(check.cond_halt, 0)}); ${check.samples?.length ?? 0} samples`;
+    + ` (halt threshold ${fmtNum(check.cond_halt, 0)}); ${periods} control periods checked`
+    + (Number.isFinite(check.duration) ? ` over ${fmtNum(check.duration, 2)} s` : "");
   if (check.ok) {
     summary.textContent = `PASS — ${condText}; no violation.`;
     summary.className = "summary ok";
   } else {
     const kindText = Object.entries(kinds).map(([k, c]) => `${k} × ${c}`).join(", ");
-    summary.textContent = `FAIL — ${n} violation${n === 1 ? "" : "s"} (${kindText}); ${condText}.`;
+    const cut = total > listed ? `; the first ${listed} are listed, ${total - listed} more not sent by the server` : "";
+    summary.textContent = `FAIL — ${total} violation${total === 1 ? "" : "s"} (${kindText}${cut}); ${condText}.`;
     summary.className = "summary bad";
   }
   summary.dataset.ok = String(!!check.ok);
   const links = app.cfg?.links;
   safetyCharts.show(check, links ? { min: links.min_length_cm, max: links.max_length_cm } : null);
-  const hidden = renderViolations($("violations").querySelector("tbody"), check.violations, violationsAll);
-  $("violations-more").hidden = hidden <= 0;
-  $("violations-more").textContent = `Show all ${n} violations (${hidden} more)`;
+  renderViolations(tbody, check.violations);
 }
 
 function renderTauDefault() {
@@ -241,17 +242,16 @@ function pickDefaultTau(res) {
 
 function setTrajectory(tr) {
   app.trajectory = tr;
-  violationsAll = false;
   showReport(tr?.check ?? null);
   renderTauDefault();
   updateControls();
 }
 
-async function submitTrajectory(body, name, doc) {
+async function submitTrajectory(body, name, doc, query = "") {
   $("traj-error").hidden = true;
   showMsg("traj-msg", `Uploading ${name} and checking it…`, true);
   try {
-    const res = await request("POST", "/api/trajectories", { body, auth: true, timeoutMs: 60000 });
+    const res = await request("POST", `/api/trajectories${query}`, { body, auth: true, timeoutMs: 60000 });
     setTrajectory({ id: res.id, name, doc, check: res.check, defaultTau: pickDefaultTau(res) });
     showMsg("traj-msg", `Stored as ${res.id}: ${res.check?.ok ? "check passed" : "check FAILED"}.`, !!res.check?.ok);
   } catch (exc) {
@@ -283,12 +283,10 @@ function wireTrajectory() {
     let doc = null;
     if (isJson) { try { doc = JSON.parse(text); } catch { doc = null; } }
     $("preset-select").value = "";
-    await submitTrajectory({ text, type: isJson ? "application/json" : "text/csv" }, file.name, doc);
+    // A CSV has no name of its own: give it the file's.
+    const query = isJson ? "" : `?name=${encodeURIComponent(file.name.replace(/\.csv$/i, "").slice(0, 200))}`;
+    await submitTrajectory({ text, type: isJson ? "application/json" : "text/csv" }, file.name, doc, query);
     $("file-input").value = "";
-  });
-  $("violations-more").addEventListener("click", () => {
-    violationsAll = true;
-    showReport(app.trajectory?.check ?? null);
   });
 }
 
@@ -604,6 +602,7 @@ window.dashboard = {
   get trajectory() { return app.trajectory ? { id: app.trajectory.id, ok: !!app.trajectory.check?.ok } : null; },
   chartPoints: () => (charts ? charts.points() : 0),
   chartRedraws: () => (charts ? charts.redraws : 0),
+  safetyChartPoints: () => (safetyCharts?.cond?.data?.[0]?.length ?? 0),
   halt: () => window.stewartHalt.halt("script"),
 };
 

@@ -101,23 +101,22 @@ export function updatePoseTable(frame) {
   }
 }
 
-export const VIOLATIONS_SHOWN = 1000;
-
-export function renderViolations(tbody, violations, all) {
-  tbody.replaceChildren();
-  const list = Array.isArray(violations) ? violations : [];
-  const shown = all ? list : list.slice(0, VIOLATIONS_SHOWN);
+/** Every violation of a safety report, one row each (a run of consecutive periods is one entry). */
+export function renderViolations(tbody, violations) {
   const frag = document.createDocumentFragment();
-  for (const v of shown) {
+  for (const v of Array.isArray(violations) ? violations : []) {
+    const span = Number.isFinite(v.t_start) && Number.isFinite(v.t_end)
+      ? `${fmtNum(v.t_start, 2)}–${fmtNum(v.t_end, 2)}` : "—";
     frag.append(el("tr", { "data-kind": String(v.kind) },
       el("td", { text: fmtNum(v.t, 3) }),
+      el("td", { text: span }),
       el("td", { class: "left", text: String(v.kind) }),
       el("td", { text: v.link == null ? "—" : String(v.link) }),
       el("td", { text: fmtNum(v.value, 3) }),
-      el("td", { text: fmtNum(v.limit, 3) })));
+      el("td", { text: fmtNum(v.limit, 3) }),
+      el("td", { class: "left", text: v.detail ?? "" })));
   }
-  tbody.append(frag);
-  return list.length - shown.length;
+  tbody.replaceChildren(frag);
 }
 
 function metricText(key, value) {

@@ -1,0 +1,343 @@
+"""The browser dashboard (issue 5) in Debian's Chromium, driven by Playwright, against a real
+`stewart-console serve --plant ideal` on loopback.
+
+What is shown here: the page loads; the paper's unbalanced payload is one click away; preset
+Experiment 1 gets its safety report at once; a run starts and the charts move; HALT turns the
+banner to halted within 200 ms of the click (measured in the page) and the server is halted with
+the valves at zero; a malformed upload names its line/sample and field and stores nothing; the
+page is read-only without the token and HALT (button and Esc key) still works; nothing is
+fetched from beyond 127.0.0.1. Screenshots of the dashboard idle, running and halted are saved to
+test-artifacts/ for review.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import httpx
+import pytest
+
+pytestmark = pytest.mark.browser
+
+sync_api = pytest.importorskip("playwright.sync_api")
+
+REPO = Path(__file__).resolve().parent.parent
+ARTIFACTS = REPO / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
+LOOPBACK = "127.0.0.1"
+HALT_BANNER_LIMIT_MS = 200.0      # issue 5: the banner says halted within 200 ms of the click
+UNBALANCED_P1_CM = [52.623, 19.153, 0.0]   # paper: 150 kgf at P_1 = R_P [cos 20°, sin 20°, 0]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind((LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    """A real console on loopback: its base URL; the process is killed at the end."""
+    exe = shutil.which("stewart-console")
+    if exe is None:
+        pytest.fail("stewart-console is not installed (pip install -e .)")
+    port, viser_port = _free_port(), _free_port()
+    data = tmp_path_factory.mktemp("console-data")
+    log_path = data / "server.log"
+    env = {**os.environ, "STEWART_TOKEN": TOKEN}
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [exe, "serve", "--host", LOOPBACK, "--port", str(port), "--viser-port", str(viser_port),
+             "--data", str(data), "--plant", "ideal"],
+            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    base = f"http://{LOOPBACK}:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"the console exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"the console did not answer /api/health in 60 s:\n{log_path.read_text()[-3000:]}")
+            time.sleep(0.2)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def _auth() -> dict:
+    return {"Authorization": f"Bearer {TOKEN}"}
+
+
+def _ensure_idle(base: str) -> None:
+    """Leave the console idle or done, whatever an earlier test left (halted → reset)."""
+    state = httpx.get(f"{base}/api/state").json()["state"]
+    if state in ("initial_test", "homing", "running"):
+        httpx.post(f"{base}/api/halt")
+        state = "halted"
+    if state == "halted":
+        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
+    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
+
+
+class Page:
+    """A fresh browser context on the dashboard that records every request it attempts and
+    aborts any that would leave 127.0.0.1."""
+
+    def __init__(self, browser, base: str, token: str | None):
+        self.context = browser.new_context(viewport={"width": 1680, "height": 1250})
+        self.requested: list[str] = []
+        self.blocked: list[str] = []
+        self.websockets: list[str] = []
+        self.errors: list[str] = []
+        if token is not None:
+            self.context.add_init_script(f"localStorage.setItem('stewart-console.token', {json.dumps(token)})")
+        self.context.route("**/*", self._route)
+        self.page = self.context.new_page()
+        self.page.on("pageerror", lambda exc: self.errors.append(str(exc)))
+        self.page.on("websocket", lambda ws: self.websockets.append(ws.url))
+        self.page.goto(base + "/")
+
+    def _route(self, route):
+        url = route.request.url
+        self.requested.append(url)
+        if urlsplit(url).hostname == LOOPBACK or url.startswith(("data:", "blob:")):
+            route.continue_()
+        else:
+            self.blocked.append(url)
+            route.abort()
+
+    def banner_state(self) -> str:
+        return self.page.get_attribute("[data-testid=banner]", "data-state")
+
+    def wait_state(self, *states: str, timeout_ms: float = 15000) -> str:
+        self.page.wait_for_function(
+            "states => states.includes(document.getElementById('banner').dataset.state)",
+            arg=list(states), timeout=timeout_ms)
+        return self.banner_state()
+
+    def screenshot(self, name: str) -> None:
+        ARTIFACTS.mkdir(exist_ok=True)
+        self.page.evaluate("window.scrollTo(0, 0)")   # the sticky banner at the top of the picture
+        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=True)
+
+    def close(self) -> None:
+        """Asserts what every test needs: no script error, nothing beyond loopback attempted."""
+        try:
+            assert self.errors == [], f"script errors in the page: {self.errors}"
+            assert self.blocked == [], f"requests beyond loopback were attempted: {self.blocked}"
+            for url in self.requested + self.websockets:
+                assert urlsplit(url).hostname == LOOPBACK, url
+        finally:
+            self.context.close()
+
+
+@pytest.fixture
+def dashboard(browser, console):
+    _ensure_idle(console)
+    pages: list[Page] = []
+
+    def open_page(token: str | None = TOKEN) -> Page:
+        p = Page(browser, console, token)
+        pages.append(p)
+        return p
+
+    yield open_page
+    for p in pages:
+        p.close()
+
+
+def _install_halt_probe(page) -> None:
+    """Time the click and the banner's change to halted in the page (performance.now(), ms)."""
+    page.evaluate("""() => {
+        const probe = window.__haltProbe = {};
+        const banner = document.getElementById('banner');
+        document.getElementById('halt-btn').addEventListener(
+            'click', () => { probe.click = performance.now(); }, {capture: true});
+        window.addEventListener('keydown', (ev) => {
+            if (ev.key === 'Escape' && probe.click === undefined) probe.click = performance.now();
+        }, {capture: true});
+        new MutationObserver(() => {
+            if (banner.dataset.state === 'halted' && probe.banner === undefined) probe.banner = performance.now();
+        }).observe(banner, {attributes: true, attributeFilter: ['data-state']});
+    }""")
+
+
+def _halt_latency_ms(page) -> float:
+    page.wait_for_function("window.__haltProbe.banner !== undefined", timeout=5000)
+    probe = page.evaluate("window.__haltProbe")
+    return probe["banner"] - probe["click"]
+
+
+def test_experiment1_run_then_halt(dashboard, console):
+    """Issue 5: load, unbalanced payload, preset Experiment 1 with its safety report, a run whose
+    charts move, HALT within 200 ms with the server halted and the valves zero, then reset."""
+    d = dashboard()
+    page = d.page
+    d.wait_state("idle", "done")
+    page.wait_for_selector("[data-testid=token-state].rw")
+    d.screenshot("idle")
+
+    # The paper's unbalanced payload, one click away (+ apply).
+    page.click("[data-testid=payload-unbalanced]")
+    page.click("[data-testid=payload-apply]")
+    page.wait_for_selector("[data-testid=payload-msg].ok")
+    masses = httpx.get(f"{console}/api/payload").json()["masses"]
+    assert len(masses) == 1 and masses[0]["weight_kgf"] == 150
+    assert masses[0]["position_cm"] == pytest.approx(UNBALANCED_P1_CM, abs=1e-3)
+
+    # Preset Experiment 1: uploaded on choosing it, its safety report shown at once.
+    page.select_option("[data-testid=preset-select]", "experiment1")
+    page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
+    assert page.inner_text("[data-testid=safety-summary]").startswith("PASS")
+    assert page.evaluate("window.dashboard.safetyChartPoints()") == len(
+        httpx.get(f"{console}/api/trajectories/{page.evaluate('window.dashboard.trajectory.id')}").json()["check"]["samples"])
+    assert page.locator("[data-testid=violations] tbody tr").count() == 0
+    traj = page.evaluate("window.dashboard.trajectory")
+    stored = httpx.get(f"{console}/api/trajectories/{traj['id']}").json()
+    assert stored["check"]["ok"] is True
+
+    # Computed-force controller with the default τ of (49); Run is enabled only now.
+    page.check("[data-testid=ctl-computed]")
+    run_btn = page.locator("[data-testid=run-btn]")
+    assert run_btn.is_enabled()
+    run_btn.click()
+    page.wait_for_selector("[data-testid=run-msg].ok")
+    d.wait_state("running", timeout_ms=20000)
+    assert not run_btn.is_enabled()
+
+    # The charts move: frames arrive at >= 20 Hz and the charts redraw with more points.
+    frames0 = page.evaluate("window.dashboard.frames")
+    points0 = page.evaluate("window.dashboard.chartPoints()")
+    redraws0 = page.evaluate("window.dashboard.chartRedraws()")
+    time.sleep(1.0)
+    frames1 = page.evaluate("window.dashboard.frames")
+    points1 = page.evaluate("window.dashboard.chartPoints()")
+    redraws1 = page.evaluate("window.dashboard.chartRedraws()")
+    assert frames1 - frames0 >= 18, (frames0, frames1)    # >= 20 Hz, less the sampling slack
+    assert points1 > points0 and redraws1 > redraws0
+    frame = page.evaluate("window.dashboard.lastFrame")
+    assert frame["state"] == "running" and any(abs(u) > 0 for u in frame["u"])
+    assert page.inner_text("[data-testid=links-table] tbody tr[data-link='6'] td[data-col=length]") != "—"
+    d.screenshot("running")
+
+    # HALT: the banner within 200 ms of the click, measured in the page.
+    _install_halt_probe(page)
+    page.click("[data-testid=halt-btn]")
+    latency = _halt_latency_ms(page)
+    print(f"halt click -> banner halted: {latency:.1f} ms (in the page)")
+    assert latency <= HALT_BANNER_LIMIT_MS
+    state = httpx.get(f"{console}/api/state").json()
+    assert state["state"] == "halted" and state["halt_reason"]
+    run_id = state["run_id"]
+    page.wait_for_function("""() => { const f = window.dashboard.lastFrame;
+        return f && f.state === 'halted' && f.u.every(v => v === 0); }""", timeout=3000)
+    assert page.inner_text("[data-testid=state-reason]").strip("— ") == state["halt_reason"]
+    page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", timeout=10000)
+    d.screenshot("halted")
+
+    # The run's log ends with the halt cycle, valves zero.
+    rows = list(csv.DictReader(io.StringIO(httpx.get(f"{console}/api/runs/{run_id}/log.csv").text)))
+    assert rows and rows[-1]["state"] == "halted"
+    assert all(float(rows[-1][f"u{i}"]) == 0.0 for i in range(1, 7))
+
+    # Reset asks for confirmation, then the console is idle again.
+    page.click("[data-testid=reset-btn]")
+    page.wait_for_selector("[data-testid=reset-yes]", state="visible")
+    assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
+    page.click("[data-testid=reset-yes]")
+    d.wait_state("idle", timeout_ms=5000)
+    assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
+
+
+def _stored_ids(base: str) -> set[str]:
+    return {t["id"] for t in httpx.get(f"{base}/api/trajectories").json()}
+
+
+def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_path):
+    """Issue 5: a malformed file's error names the line (CSV) or sample (JSON) and the field, as
+    the server's message, and nothing is stored."""
+    d = dashboard()
+    page = d.page
+    d.wait_state("idle", "done")
+    before = _stored_ids(console)
+
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("t,x,y,z,alpha,beta,gamma\n0,0,0,65,0,0,0\n0.5,0,abc,65,0,0,0\n1.0,0,0,66,0,0,0\n")
+    page.set_input_files("[data-testid=file-input]", str(bad_csv))
+    error = page.wait_for_selector("[data-testid=traj-error]:visible")
+    text = error.inner_text()
+    assert "line 3" in text and "y" in text, text
+    assert page.locator("[data-testid=run-btn]").is_disabled()
+
+    samples = [{"t": t, "x": 0, "y": 0, "z": 65 + t, "alpha": 0, "beta": 0, "gamma": 0} for t in (0, 1, 2)]
+    samples[2]["z"] = "high"
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text(json.dumps({"name": "bad", "samples": samples}))
+    page.set_input_files("[data-testid=file-input]", str(bad_json))
+    page.wait_for_function("document.getElementById('traj-error').innerText.includes('sample 2')", timeout=5000)
+    text = page.inner_text("[data-testid=traj-error]")
+    assert "sample 2" in text and "z" in text, text
+
+    assert _stored_ids(console) == before
+    assert page.locator("[data-testid=run-btn]").is_disabled()
+
+
+def test_read_only_without_token_and_esc_halts(dashboard, console):
+    """Issue 5: without the token the page is read-only (controls disabled, saying why) and HALT
+    still works, here by its keyboard shortcut."""
+    d = dashboard(token=None)
+    page = d.page
+    d.wait_state("idle", "done")
+    assert "Read-only" in page.inner_text("[data-testid=token-state]")
+    for testid in ("preset-submit", "payload-apply", "threshold-apply", "run-btn"):
+        button = page.locator(f"[data-testid={testid}]")
+        assert button.is_disabled(), testid
+        assert "token" in (button.get_attribute("title") or ""), testid
+    assert page.locator("[data-testid=file-input]").is_disabled()
+
+    _install_halt_probe(page)
+    page.keyboard.press("Escape")
+    latency = _halt_latency_ms(page)
+    print(f"Esc -> banner halted: {latency:.1f} ms (in the page)")
+    assert latency <= HALT_BANNER_LIMIT_MS
+    assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
+    assert page.locator("[data-testid=reset-btn]").is_disabled()
+    assert httpx.post(f"{console}/api/halt/reset").status_code == 401
+
+    # Entering the token once enables control, kept in the browser.
+    page.fill("[data-testid=token-input]", TOKEN)
+    page.click("[data-testid=token-save]")
+    page.wait_for_selector("[data-testid=token-state].rw")
+    assert page.evaluate("localStorage.getItem('stewart-console.token')") == TOKEN
+    assert page.locator("[data-testid=reset-btn]").is_enabled()
