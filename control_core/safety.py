@@ -1,0 +1,370 @@
+"""The off-line safety check of a trajectory (issue 2, item 11; API.md "Safety report").
+
+Along every control period dt of the interpolated trajectory (:meth:`Trajectory.sampled`), all
+poses at once (batched numpy):
+
+- ``cond``: cond(D), the 2-norm condition number of the force matrix D of eq. (33), above the
+  halt threshold (default ``cfg.safety.cond_halt``). A singular D (cond(D) infinite, or too large
+  to solve, :data:`~control_core.statics.COND_SOLVE_LIMIT`) and a vertical link (the link frame
+  (18) undefined: the on-line statics refuses such a pose) are ``cond`` violations too.
+- ``length``: a link length l_i of eq. (7) outside [min_length_cm − tol, max_length_cm + tol],
+  tol = ``cfg.links.length_tolerance_cm`` (the semantics of :func:`kinematics.check_lengths`).
+- ``load_margin``: a push margin p_s·a_1 + f_P_ix or a pull margin p_s·a_2 − f_P_ix <= 0 kgf, the
+  radicands of (43)/(44), with f_P_ix the static link force of eq. (31).
+- ``speed``: the link speed the trajectory asks, |l_i(t_{k+1}) − l_i(t_k)| / (t_{k+1} − t_k) in
+  cm/s, above what the valve delivers at ±u_max_v under the static load, eq. (43)/(44)
+  (:func:`hydraulics.max_link_speeds`, the smaller of the two ends of the period) times
+  ``cfg.safety.speed_margin``. Extension is compared with the push speed, retraction with the
+  pull speed. The violation's time is the start of the control period.
+
+Violations are collapsed: consecutive control periods violating the same kind on the same link
+(and the same side: below/above the length range, push/pull margin) make ONE entry, reported at
+its worst value (largest cond, deepest excursion, smallest margin, largest excess speed) with
+``t_start`` and ``t_end`` of the run. At most :data:`MAX_VIOLATIONS` entries are listed (the
+earliest runs); ``violation_count`` is the number of runs before that cap and
+``violations_truncated`` how many were left out.
+
+``samples`` holds every control period when there are at most :data:`MAX_REPORT_SAMPLES` of
+them, else that many evenly spaced, always including the first, the last and the sample at
+``t_cond_max``.
+
+In :meth:`SafetyReport.to_dict`, numbers that are not finite (cond(D) of an exactly singular D,
+forces where D cannot be solved) are ``null``, so the report is always valid JSON.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .config import Config
+from .errors import ControlCoreError
+from .hydraulics import load_margins, max_link_speeds
+from .kinematics import Geometry
+from .statics import COND_SOLVE_LIMIT, Payload, StaticsModel
+from .trajectory import Trajectory
+
+#: Most entries of ``samples`` in a report.
+MAX_REPORT_SAMPLES = 2000
+#: Most entries of ``violations`` in a report (the earliest collapsed runs).
+MAX_VIOLATIONS = 100
+#: Poses evaluated per batch (bounds the memory of the (n, 6, 6) intermediates).
+CHUNK = 8192
+#: cond(D) above this from the fast eigenvalue route is recomputed by SVD (see :func:`cond_2norm`).
+COND_REFINE = 1e4
+#: Slack on the speed comparison, cm/s: keeps rounding noise of a held pose from counting.
+SPEED_SLACK_CM_S = 1e-9
+
+_VERTICAL = 1e-12  # as in statics: a link axis whose horizontal part is below this is vertical
+
+
+class SafetyCheckError(ControlCoreError):
+    """An invalid parameter of the check itself (dt, cond_halt)."""
+
+
+def cond_2norm(D: np.ndarray) -> np.ndarray:
+    """2-norm condition numbers of a batch of square matrices D (n, 6, 6) → (n,), dimensionless.
+
+    cond(D) = σ_max/σ_min = sqrt(λ_max(DᵀD) / λ_min(DᵀD)) from a batched symmetric eigensolver,
+    about 4× faster than the SVD in np.linalg.cond. Its relative rounding error grows like
+    ε·cond², so where the result exceeds :data:`COND_REFINE` it is recomputed from the singular
+    values (then as accurate as np.linalg.cond). An exactly singular D gives inf.
+    """
+    A = np.swapaxes(D, -1, -2) @ D
+    w = np.linalg.eigvalsh(A)
+    lo, hi = w[:, 0], w[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.sqrt(hi / np.where(lo > 0, lo, np.nan))
+    refine = ~(c <= COND_REFINE)
+    if refine.any():
+        s = np.linalg.svd(D[refine], compute_uv=False)
+        smin = s[:, -1]
+        with np.errstate(divide="ignore"):
+            c[refine] = np.where(smin > 0, s[:, 0] / np.where(smin > 0, smin, 1.0), np.inf)
+    return c
+
+
+def force_systems(model: StaticsModel, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Link lengths, D and p of eq. (5)-(7), (17)-(33) for a batch of poses, fast.
+
+    The same quantities as :func:`statics.force_system` (and the batched path of
+    :func:`statics.static_forces_batch`), restated with every vector component held as its own
+    (6 links, n poses) array instead of small trailing axes: about 3× faster, which the off-line
+    check needs (tests/test_safety.py holds the two implementations equal to rounding).
+
+    poses : shape (n, 6), cm/rad. Returns lengths (n, 6) cm, D (n, 6, 6), p (n, 6) kgf and the
+    horizontal fraction ‖(i_ix, i_iy)‖ of each link axis (n, 6): below 1e-12 the link is vertical,
+    its frame (18) is undefined and p is NaN there (statics refuses such a pose).
+    """
+    x, y, z, a, b, c = poses.T
+    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    r00, r01, r02 = ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg     # R of eq. (1),
+    r10, r11, r12 = sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg     # SPEC.md section 3
+    r20, r21, r22 = -sb, cb * sg, cb * cg
+    P, B = model.geom.P, model.geom.B
+    px, py, pz = P[:, 0:1], P[:, 1:2], P[:, 2:3]
+    vx = x + r00 * px + r01 * py + r02 * pz - B[:, 0:1]                        # B_iP_i, eq. (5)
+    vy = y + r10 * px + r11 * py + r12 * pz - B[:, 1:2]
+    vz = z + r20 * px + r21 * py + r22 * pz - B[:, 2:3]
+    lengths = np.sqrt(vx * vx + vy * vy + vz * vz)                               # eq. (7)
+    ix, iy, iz = vx / lengths, vy / lengths, vz / lengths                        # i_i
+    h = np.sqrt(ix * ix + iy * iy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kx, ky, kz = -iz * ix / h, -iz * iy / h, h                               # k_i = i_i × j_i
+    fz = (0.5 * model.link_weight) * kz                                          # f_P_iz, eq. (27)
+    arms = model.arms
+    ax, ay, az = arms[:, 0:1], arms[:, 1:2], arms[:, 2:3]
+    tx = r00 * ix + r10 * iy + r20 * iz                                          # t_i = Rᵀ i_i
+    ty = r01 * ix + r11 * iy + r21 * iz
+    tz = r02 * ix + r12 * iy + r22 * iz
+    n = poses.shape[0]
+    D = np.empty((6, 6, n))                                                      # eq. (33)
+    D[0] = ay * tx - ax * ty
+    D[1] = ax * tz - az * tx
+    D[2] = az * ty - ay * tz
+    D[3], D[4], D[5] = -ix, -iy, -iz
+    ux = r00 * kx + r10 * ky + r20 * kz                                          # Rᵀ k_i
+    uy = r01 * kx + r11 * ky + r21 * kz
+    uz = r02 * kx + r12 * ky + r22 * kz
+    p = np.empty((6, n))                                                         # eq. (32)
+    p[0] = (fz * (ax * uy - ay * ux)).sum(axis=0)
+    p[1] = (fz * (az * ux - ax * uz)).sum(axis=0)
+    p[2] = (fz * (ay * uz - az * uy)).sum(axis=0)
+    p[3] = (fz * kx).sum(axis=0)
+    p[4] = (fz * ky).sum(axis=0)
+    p[5] = (fz * kz).sum(axis=0) + model.total_weight
+    return lengths.T, np.ascontiguousarray(D.transpose(2, 0, 1)), np.ascontiguousarray(p.T), h.T
+
+
+def _evaluate(model: StaticsModel, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Lengths (n, 6) cm, cond(D) (n,), static forces f_P = D⁻¹p (n, 6) kgf, eq. (31) (NaN where D
+    cannot be solved or a link is vertical) and the vertical-link mask (n, 6), for poses (n, 6)."""
+    lengths, D, p, h = force_systems(model, poses)
+    vertical = h < _VERTICAL
+    cond = cond_2norm(D)
+    solvable = (cond < COND_SOLVE_LIMIT) & ~vertical.any(axis=1)
+    if solvable.all():
+        forces = np.linalg.solve(D, p[..., None])[..., 0]
+    else:
+        forces = np.full((poses.shape[0], 6), np.nan)
+        if solvable.any():
+            forces[solvable] = np.linalg.solve(D[solvable], p[solvable][..., None])[..., 0]
+    return lengths, cond, forces, vertical
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (inclusive) indices of the runs of True in a 1-D mask."""
+    d = np.diff(mask.astype(np.int8), prepend=0, append=0)
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class SafetyReport:
+    """Result of :func:`check_trajectory` (API.md "Safety report").
+
+    ok : True when there is no violation. cond_halt : the threshold used. cond_max : the largest
+    cond(D) along the trajectory, at t_cond_max (s). samples : tuple of dicts {"t": s, "cond",
+    "lengths": [6 × cm], "forces": [6 × kgf, static f_P_ix, negative in compression]}.
+    violations : tuple of dicts {"t": s, "kind", "link": 1-6 or None, "value", "limit",
+    "t_start": s, "t_end": s, "detail": str}; value and limit in the kind's unit (cond:
+    dimensionless; length: cm; load_margin: kgf; speed: cm/s). dt : control period checked, s.
+    checked_periods : number of poses checked. violation_count, violations_truncated : see the
+    module docstring. summary : extremes along the trajectory (lengths, margins, speeds).
+    """
+
+    ok: bool
+    cond_halt: float
+    cond_max: float
+    t_cond_max: float
+    samples: tuple[dict, ...]
+    violations: tuple[dict, ...]
+    dt: float = 0.01
+    duration: float = 0.0
+    checked_periods: int = 0
+    violation_count: int = 0
+    violations_truncated: int = 0
+    trajectory: str = ""
+    payload_kgf: float = 0.0
+    summary: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The safety report of API.md as a JSON-safe dict (non-finite numbers become null),
+        with the extra fields dt, duration, checked_periods, violation_count,
+        violations_truncated, trajectory, payload_kgf and summary."""
+        samples = []
+        for s in self.samples:
+            samples.append({
+                "t": s["t"], "cond": _finite_or_none(s["cond"]), "lengths": list(s["lengths"]),
+                "forces": [_finite_or_none(f) for f in s["forces"]]})
+        violations = []
+        for v in self.violations:
+            violations.append({**v, "value": _finite_or_none(v["value"]), "limit": _finite_or_none(v["limit"])})
+        return {
+            "ok": self.ok, "cond_halt": self.cond_halt, "cond_max": _finite_or_none(self.cond_max),
+            "t_cond_max": self.t_cond_max, "samples": samples, "violations": violations,
+            "dt": self.dt, "duration": self.duration, "checked_periods": self.checked_periods,
+            "violation_count": self.violation_count, "violations_truncated": self.violations_truncated,
+            "trajectory": self.trajectory, "payload_kgf": self.payload_kgf,
+            "summary": {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in self.summary.items()},
+        }
+
+
+@dataclass
+class _Category:
+    """One kind of violation on one link and side, over the checked periods."""
+
+    kind: str
+    link: int | None
+    mask: np.ndarray       # (K,) bool, violated
+    value: np.ndarray      # (K,) reported value
+    limit: np.ndarray      # (K,) reported limit
+    severity: np.ndarray   # (K,) larger is worse, used to pick the worst of a run
+    t_start: np.ndarray    # (K,) start time of each period, s
+    t_end: np.ndarray      # (K,) end time of each period, s
+    detail: str
+
+
+def _collapse(categories: list[_Category]) -> tuple[list[dict], int]:
+    """Collapse each category's runs of consecutive violations into one entry at its worst value.
+    Returns (the earliest MAX_VIOLATIONS entries sorted by t_start, total number of runs)."""
+    entries = []
+    total = 0
+    for c in categories:
+        if not c.mask.any():
+            continue
+        starts, ends = _runs(c.mask)
+        total += starts.shape[0]
+        for s, e in zip(starts[:MAX_VIOLATIONS], ends[:MAX_VIOLATIONS]):
+            w = int(s + np.argmax(c.severity[s:e + 1]))
+            entries.append({
+                "t": float(c.t_start[w]), "kind": c.kind, "link": c.link,
+                "value": float(c.value[w]), "limit": float(c.limit[w]),
+                "t_start": float(c.t_start[s]), "t_end": float(c.t_end[e]), "detail": c.detail})
+    entries.sort(key=lambda v: (v["t_start"], v["kind"], v["link"] or 0))
+    return entries[:MAX_VIOLATIONS], total
+
+
+def _sample_indices(m: int, i_cond_max: int) -> np.ndarray:
+    if m <= MAX_REPORT_SAMPLES:
+        return np.arange(m)
+    even = np.round(np.linspace(0, m - 1, MAX_REPORT_SAMPLES - 1)).astype(np.int64)
+    return np.unique(np.append(even, i_cond_max))
+
+
+def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,
+                     dt: float = 0.01, cond_halt: float | None = None) -> SafetyReport:
+    """The off-line safety check of a trajectory with a payload, at every control period dt (s).
+
+    cond(D) (33) against cond_halt (default cfg.safety.cond_halt), link lengths (7) against
+    their range ± tolerance, load margins of (43)/(44), link speeds against the valves at
+    ±u_max_v (see the module docstring for each rule, how violations are collapsed and capped,
+    and how samples are chosen). payload None is the bare platform. Returns a SafetyReport.
+    Raises SafetyCheckError for dt not finite > 0 or cond_halt not finite > 1, and ValueError
+    when dt gives more than trajectory.MAX_PERIODS control periods.
+    """
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise SafetyCheckError(f"dt must be a finite control period > 0 s, got {dt!r}")
+    halt = float(cfg.safety.cond_halt if cond_halt is None else cond_halt)
+    if not (math.isfinite(halt) and halt > 1):
+        raise SafetyCheckError(f"cond_halt must be a finite number > 1 (cond(D) >= 1 always), got {cond_halt!r}")
+    payload = payload if payload is not None else Payload()
+    model = StaticsModel.build(cfg, geom, payload)
+    times, poses = traj.sampled(dt)
+    m = times.shape[0]
+
+    lengths = np.empty((m, 6))
+    cond = np.empty(m)
+    forces = np.empty((m, 6))
+    vertical = np.empty((m, 6), dtype=bool)
+    for s in range(0, m, CHUNK):
+        lengths[s:s + CHUNK], cond[s:s + CHUNK], forces[s:s + CHUNK], vertical[s:s + CHUNK] = \
+            _evaluate(model, poses[s:s + CHUNK])
+
+    act = cfg.actuator
+    links = cfg.links
+    lo = links.min_length_cm - links.length_tolerance_cm
+    hi = links.max_length_cm + links.length_tolerance_cm
+    push, pull = load_margins(forces, act)
+    v_ext, v_ret = max_link_speeds(forces, act)
+    with np.errstate(invalid="ignore"):
+        speed = np.diff(lengths, axis=0) / np.diff(times)[:, None]           # (m−1, 6) cm/s
+        cap_ext = np.minimum(v_ext[:-1], v_ext[1:]) * cfg.safety.speed_margin
+        cap_ret = np.minimum(v_ret[:-1], v_ret[1:]) * cfg.safety.speed_margin
+        cap = np.where(speed >= 0, cap_ext, cap_ret)
+        too_fast = np.abs(speed) > cap + SPEED_SLACK_CM_S
+    abs_speed = np.abs(speed)
+
+    t_end = times
+    ts, te = times[:-1], times[1:]
+    full = np.full(m, 1.0)
+    singular = ~(cond < COND_SOLVE_LIMIT)
+    cats = [_Category("cond", None, cond > halt, cond, full * halt, cond, times, t_end,
+                      f"cond(D) above the halt threshold {halt:g}"
+                      + ("; D singular where cond is null" if singular.any() else ""))]
+    for i in range(6):
+        link = i + 1
+        if vertical[:, i].any():
+            cats.append(_Category("cond", link, vertical[:, i], full * np.inf, full * halt, full, times, t_end,
+                                  f"link {link} vertical: its frame (18) is undefined, the statics cannot be solved"))
+        li = lengths[:, i]
+        cats.append(_Category("length", link, li < lo, li, full * lo, lo - li, times, t_end,
+                              f"link {link} shorter than {links.min_length_cm} cm − tolerance"))
+        cats.append(_Category("length", link, li > hi, li, full * hi, li - hi, times, t_end,
+                              f"link {link} longer than {links.max_length_cm} cm + tolerance"))
+        with np.errstate(invalid="ignore"):
+            cats.append(_Category("load_margin", link, push[:, i] <= 0, push[:, i], full * 0.0, -push[:, i],
+                                  times, t_end, f"link {link} cannot push its load: p_s·a_1 + f_P <= 0 kgf"))
+            cats.append(_Category("load_margin", link, pull[:, i] <= 0, pull[:, i], full * 0.0, -pull[:, i],
+                                  times, t_end, f"link {link} cannot pull its load: p_s·a_2 − f_P <= 0 kgf"))
+        if m > 1:
+            cats.append(_Category("speed", link, too_fast[:, i], abs_speed[:, i], cap[:, i],
+                                  abs_speed[:, i] - cap[:, i], ts, te,
+                                  f"link {link} speed above what the valve delivers at ±{act.u_max_v:g} V"
+                                  f" (× speed_margin {cfg.safety.speed_margin:g})"))
+    violations, total = _collapse(cats)
+
+    i_max = int(np.argmax(cond))
+    idx = _sample_indices(m, i_max)
+    samples = tuple(
+        {"t": t, "cond": c, "lengths": l, "forces": f}
+        for t, c, l, f in zip(times[idx].tolist(), cond[idx].tolist(), lengths[idx].tolist(), forces[idx].tolist()))
+
+    summary = _summary(times, lengths, push, pull, abs_speed, cap, singular)
+    return SafetyReport(
+        ok=total == 0, cond_halt=halt, cond_max=float(cond[i_max]), t_cond_max=float(times[i_max]),
+        samples=samples, violations=tuple(violations), dt=dt, duration=traj.duration, checked_periods=m,
+        violation_count=total, violations_truncated=total - len(violations), trajectory=traj.name,
+        payload_kgf=payload.weight, summary=summary)
+
+
+def _summary(times: np.ndarray, lengths: np.ndarray, push: np.ndarray, pull: np.ndarray,
+             abs_speed: np.ndarray, cap: np.ndarray, singular: np.ndarray) -> dict:
+    """Extremes along the trajectory, each with its link (1-6) and time (s)."""
+    def at(a: np.ndarray, arg) -> tuple[float, int, float]:
+        k, i = np.unravel_index(int(arg), a.shape)
+        return float(a[k, i]), int(i) + 1, float(times[k])
+
+    out: dict[str, Any] = {}
+    out["length_min_cm"], out["length_min_link"], out["length_min_t"] = at(lengths, np.argmin(lengths))
+    out["length_max_cm"], out["length_max_link"], out["length_max_t"] = at(lengths, np.argmax(lengths))
+    if (~singular).any():
+        push_ok = np.where(singular[:, None], np.inf, push)
+        pull_ok = np.where(singular[:, None], np.inf, pull)
+        out["push_margin_min_kgf"], out["push_margin_min_link"], out["push_margin_min_t"] = \
+            at(push_ok, np.argmin(push_ok))
+        out["pull_margin_min_kgf"], out["pull_margin_min_link"], out["pull_margin_min_t"] = \
+            at(pull_ok, np.argmin(pull_ok))
+    if abs_speed.size:
+        out["speed_max_cm_s"], out["speed_max_link"], out["speed_max_t"] = at(abs_speed, np.argmax(abs_speed))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            use = np.where(abs_speed > SPEED_SLACK_CM_S, abs_speed / cap, 0.0)
+        use = np.where(np.isnan(use), 0.0, use)
+        out["speed_use_max"], out["speed_use_max_link"], out["speed_use_max_t"] = at(use, np.argmax(use))
+    return out
