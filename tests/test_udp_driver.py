@@ -196,13 +196,14 @@ def test_a_late_frame_is_flagged(unit, driver_on):
     others exceed late_after = 5 ms; frames sent at once after it are on time again."""
     d = driver_on(late_after=0.005)
     t = 1_000_000
+    t_sent = time.monotonic()
     unit.send(1, t_us=t)
     assert not d.read().late
     time.sleep(0.041)
-    unit.send(2, t_us=t + 1_000)        # sampled 1 ms after frame 1, arriving ~41 ms after it
+    unit.send(2, t_us=t + 1_000)        # sampled 1 ms after frame 1, arriving ≥ 41 ms after it
     f = d.read()
     assert f.valid and f.late and f.extra["delay_s"] > 0.03
-    unit.send(3, t_us=t + 42_000)
+    unit.send(3, t_us=t + round((time.monotonic() - t_sent) * 1e6))   # sampled as it is sent
     assert not d.read().late
     assert d.stats()["late"] == 1
 

@@ -172,18 +172,11 @@ class Emulator:
     @property
     def status(self) -> int:
         """The :class:`~control_core.drivers.protocol.Status` flags as they would be sent now."""
-        s = 0
-        if self._tripped:
-            s |= Status.WATCHDOG_TRIPPED
-        if self._enabled:
-            s |= Status.VALVES_ENABLED
-        if self._armed:
-            s |= Status.ARMED
-        if self.lockstep:
-            s |= Status.LOCKSTEP
-        if self._rejected_since_sensor:
-            s |= Status.COMMAND_REJECTED
-        return int(s)
+        return ((protocol.WATCHDOG_TRIPPED if self._tripped else 0)
+                | (protocol.VALVES_ENABLED if self._enabled else 0)
+                | (protocol.ARMED if self._armed else 0)
+                | (protocol.LOCKSTEP if self.lockstep else 0)
+                | (protocol.COMMAND_REJECTED if self._rejected_since_sensor else 0))
 
     def stats(self) -> dict:
         """Counters since start, plus the rejection reasons and the current state."""
@@ -250,9 +243,9 @@ class Emulator:
         if not isinstance(msg, CommandMsg):
             self._reject("type", f"SENSOR frame from {addr}: the I/O unit takes COMMAND and HELLO")
             return False
-        u = np.array(msg.valves_v)
-        if np.any(np.abs(u) > self.u_max_v):
-            self._reject("range", f"valve voltages {msg.valves_v} outside ±{self.u_max_v} V")
+        lim = self.u_max_v
+        if not all(-lim <= v <= lim for v in msg.valves_v):
+            self._reject("range", f"valve voltages {msg.valves_v} outside ±{lim} V")
             return False
         if addr != self._peer:
             self._last_cmd_seq = None
@@ -270,7 +263,7 @@ class Emulator:
             self._count("commands_refused_fault")
             return False
         if msg.enable:
-            self._set_valves(u, True)
+            self._set_valves(np.array(msg.valves_v), True)
         else:
             self._set_valves(np.zeros(6), False)
         self._count("commands_received")

@@ -37,6 +37,7 @@ _HELLO = struct.Struct("<II")
 HEADER_SIZE = _HEADER.size
 CRC_SIZE = _CRC.size
 SEQ_MOD = 1 << 32
+F32_MAX = 3.4028234663852886e38  # largest finite float32
 U16_MOD = 1 << 16
 
 
@@ -66,6 +67,12 @@ class Status(IntFlag):
     COMMAND_REJECTED = 0x10   # one or more frames were rejected since the previous SENSOR frame
 
 
+# Plain ints of the flags, for the hot paths (IntFlag arithmetic costs ~1 µs per operation).
+WATCHDOG_TRIPPED = int(Status.WATCHDOG_TRIPPED)
+VALVES_ENABLED = int(Status.VALVES_ENABLED)
+ARMED = int(Status.ARMED)
+LOCKSTEP = int(Status.LOCKSTEP)
+COMMAND_REJECTED = int(Status.COMMAND_REJECTED)
 KNOWN_STATUS = int(Status.WATCHDOG_TRIPPED | Status.VALVES_ENABLED | Status.ARMED
                    | Status.LOCKSTEP | Status.COMMAND_REJECTED)
 
@@ -160,8 +167,8 @@ def _finite(values, n: int, name: str, unit: str = "V") -> tuple[float, ...]:
     if len(vals) != n:
         raise ProtocolError(f"{name}: expected {n} values, got {len(vals)}", "encode")
     for i, v in enumerate(vals):
-        # float32 overflows to inf above 3.4e38: check the value as it will be sent.
-        if not math.isfinite(v) or abs(v) > 3.4e38:
+        # float32 overflows to inf beyond its largest value: check the value as it will be sent.
+        if not math.isfinite(v) or abs(v) > F32_MAX:
             raise ProtocolError(f"{name}[{i}] = {v!r} {unit} is not a finite float32", "non_finite")
     return vals
 

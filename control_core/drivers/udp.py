@@ -23,7 +23,7 @@ import numpy as np
 
 from . import protocol
 from .base import Driver, SensorFrame
-from .protocol import FrameType, ProtocolError, SensorMsg, Status, seq_diff
+from .protocol import ProtocolError, SensorMsg, Status, seq_diff
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +115,7 @@ class UdpHardwareDriver(Driver):
         if safe_repeats < 1:
             raise ValueError(f"safe_repeats = {safe_repeats} must be >= 1")
         self.u_max_v = u_max_v
+        self._limit = protocol.F32_MAX if u_max_v is None else float(u_max_v)
         self.safe_repeats = int(safe_repeats)
 
         family = socket.AF_INET6 if ":" in self.address[0] else socket.AF_INET
@@ -214,19 +215,22 @@ class UdpHardwareDriver(Driver):
         if self._closed:
             raise RuntimeError("UdpHardwareDriver is closed")
         arr = np.asarray(u, dtype=float)
-        problem = None
-        if arr.shape != (6,):
+        vals = arr.tolist() if arr.shape == (6,) else None
+        limit = self._limit
+        # NaN fails both comparisons, so the fast path admits finite values within range only.
+        if vals is not None and all(-limit <= v <= limit for v in vals):
+            self._command(True, vals)
+            return
+        if vals is None:
             problem = f"valve voltages must have shape (6,), got {arr.shape}"
-        elif not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > 3.4e38):
-            bad = [i + 1 for i in range(6) if not (math.isfinite(arr[i]) and abs(arr[i]) <= 3.4e38)]
-            problem = f"valve voltages of links {bad} are not finite: {arr.tolist()} V"
-        elif self.u_max_v is not None and np.any(np.abs(arr) > self.u_max_v):
-            bad = [i + 1 for i in range(6) if abs(arr[i]) > self.u_max_v]
-            problem = f"valve voltages of links {bad} exceed ±{self.u_max_v} V: {arr.tolist()} V"
-        if problem is not None:
-            self.safe()
-            raise ValueError(problem + "; enable=0 sent instead")
-        self._command(True, arr.tolist())
+        elif not all(math.isfinite(v) and abs(v) <= protocol.F32_MAX for v in vals):
+            bad = [i + 1 for i, v in enumerate(vals) if not (math.isfinite(v) and abs(v) <= protocol.F32_MAX)]
+            problem = f"valve voltages of links {bad} are not finite: {vals} V"
+        else:
+            bad = [i + 1 for i, v in enumerate(vals) if abs(v) > limit]
+            problem = f"valve voltages of links {bad} exceed ±{self.u_max_v} V: {vals} V"
+        self.safe()
+        raise ValueError(problem + "; enable=0 sent instead")
 
     def safe(self) -> None:
         """Close every valve: COMMAND enable=0, u = 0, sent ``safe_repeats`` times (one seq)."""
@@ -326,7 +330,7 @@ class UdpHardwareDriver(Driver):
                                gyro_v=_NAN3.copy(), lost=0, late=False, valid=False,
                                extra={"timeout": True})
         msg, delay = best
-        lockstep = bool(msg.status & Status.LOCKSTEP)
+        lockstep = bool(msg.status & protocol.LOCKSTEP)
         late = (not lockstep) and delay > self.late_after
         if late:
             self._stats["late"] += 1
@@ -342,8 +346,8 @@ class UdpHardwareDriver(Driver):
             lvdt_v=np.array(msg.lvdt_v), gyro_v=np.array(msg.gyro_v),
             lost=lost, late=late, valid=True,
             extra={"status": msg.status, "cmd_ack": msg.cmd_ack, "delay_s": delay,
-                   "watchdog_tripped": bool(msg.status & Status.WATCHDOG_TRIPPED),
-                   "valves_enabled": bool(msg.status & Status.VALVES_ENABLED),
+                   "watchdog_tripped": bool(msg.status & protocol.WATCHDOG_TRIPPED),
+                   "valves_enabled": bool(msg.status & protocol.VALVES_ENABLED),
                    "io_rejected": msg.rx_rejected, "io_watchdog_trips": msg.watchdog_trips})
 
     # ------------------------------------------------------------------ the rest

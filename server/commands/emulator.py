@@ -1,0 +1,113 @@
+"""`stewart-console emulator`: the platform's I/O unit stand-in (docs/PROTOCOL.md), serving the
+hardware driver's UDP protocol with the simulated plant behind it."""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(text)
+        return value
+    parse.__name__ = f"positive {kind.__name__}"
+    return parse
+
+
+def register(sub) -> None:
+    from control_core.drivers.emulator import DEFAULT_PORT
+
+    p = sub.add_parser(
+        "emulator", help="a stand-in for the platform's I/O unit: the hardware protocol over UDP, "
+                         "with the simulated plant behind it",
+        description="Serves the I/O unit protocol (docs/PROTOCOL.md) on UDP. Point the console at it "
+                    "with `stewart-console serve --hardware udp://HOST:PORT`.")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"UDP port (default {DEFAULT_PORT}; 0 picks a free one and prints it)")
+    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
+                   help="simulated plant fidelity (default realistic)")
+    p.add_argument("--rate", type=_positive(float), default=None,
+                   help="sampling rate in Hz (default: control.rate_hz of the configuration)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: config)")
+    p.add_argument("--payload", type=Path, default=None,
+                   help="payload document (JSON, API.md) on the simulated platform (default: none)")
+    p.add_argument("--duration", type=_positive(float), default=None,
+                   help="stop after this many seconds (default: run until interrupted)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance the plant one period per command instead of in real time")
+    p.add_argument("--watchdog-ms", type=_positive(float), default=50.0,
+                   help="valves zeroed when no valid command arrives for this long (default 50 ms)")
+    p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from control_core.config import load_config
+    from control_core.drivers.emulator import Emulator
+    from control_core.errors import ControlCoreError
+    from control_core.statics import Payload
+
+    try:
+        cfg = load_config(args.config)
+        payload = Payload()
+        if args.payload is not None:
+            payload = Payload.from_document(json.loads(args.payload.read_text()))
+    except (ControlCoreError, OSError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}")
+        return 2
+    rate = args.rate if args.rate is not None else cfg.control.rate_hz
+    if not 0 < rate <= 5000:
+        print(f"error: --rate {rate} Hz must be in (0, 5000]")
+        return 2
+    if not 1 <= args.port <= 65535 and args.port != 0:
+        print(f"error: --port {args.port} must be 0 or in 1..65535")
+        return 2
+    try:
+        from control_core.drivers.simulator import SimulatorDriver
+    except ImportError as exc:
+        print(f"error: the simulator is not available: {exc}")
+        return 2
+    plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
+    emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
+                   watchdog_s=args.watchdog_ms / 1000.0)
+    try:
+        emu.start()
+    except OSError as exc:
+        print(f"error: cannot listen on {args.host}:{args.port}: {exc}")
+        return 2
+    mode = "lockstep" if args.lockstep else f"free-running at {rate:g} Hz"
+    print(f"I/O unit emulator on {emu.url} ({args.plant} plant, {mode}, watchdog "
+          f"{args.watchdog_ms:g} ms); connect with --hardware {emu.url}", flush=True)
+
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while not stop.is_set():
+            wait = 10.0 if deadline is None else min(10.0, deadline - time.monotonic())
+            if wait <= 0 or stop.wait(wait):
+                break
+            s = emu.stats()
+            log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
+                     s["sensor_sent"], s["commands_received"], s["commands_rejected"],
+                     s["watchdog_trips"], "|".join(s["status"]) or "-")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        emu.stop()
+    stats = emu.stats()
+    print(json.dumps({k: stats[k] for k in (
+        "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
+        "watchdog_trips", "overruns", "steps", "fault")}), flush=True)
+    return 1 if stats["fault"] else 0
