@@ -11,7 +11,8 @@ What the view shows, and the conventions it uses:
   thin ring at the radius itself. The platform node's pose is the *estimated* pose of the
   telemetry frame; the joints P_i, their labels and the payload spheres are its children, so
   they move with it.
-- **Links** are cylinders from B_i to P_i (in {B}: p + R·P_i, eq. (5)), coloured by their load
+- **Links** are cylinders from B_i to P_i (in {B}: p + R·P_i, eq. (5)): the six instances of
+  one batched mesh ``/links`` (one pose message per frame for all six), coloured by their load
   margin (:func:`margin_colour`): green while min(push/p_s·a_1, pull/p_s·a_2) >= 50 % of the
   capacity, amber at 25 %, red at 0 % and below (linear in between). push and pull are the
   radicands of eq. (43)/(44) (``hydraulics.load_margins``), in kgf.
@@ -20,7 +21,8 @@ What the view shows, and the conventions it uses:
   |f_P_ix| · :data:`ARROW_CM_PER_KGF` (0.4 cm per kgf, so the paper's 127.8 kgf is 51 cm);
   it points the way the platform pushes the link: towards B_i (blue, :data:`COMPRESSION_RGB`)
   for compression (f < 0), away from B_i (red, :data:`TENSION_RGB`) for tension (f > 0). The
-  label beside it reads ``f<i> <value> kgf``.
+  label by the foot of the link reads ``f<i> <value> kgf`` (fixed in {B}, so it stays readable
+  while the platform moves).
 - **Ghost.** The commanded pose (``pose_cmd``) as a translucent platform plate, hidden while the
   frame carries none.
 - **Payload** point masses as spheres at their {P} positions (children of the platform), volume
@@ -96,6 +98,9 @@ _JOINT_RGB = (60, 60, 60)
 _STATUS_OK_COLOUR = "#1b5e20"
 _STATUS_WARN_COLOUR = "#d32f2f"
 _POSE_KEYS = ("x", "y", "z", "alpha", "beta", "gamma")
+#: The frame keys the scene shows; a frame equal to the last one on these is not re-applied.
+_SCENE_KEYS = ("pose", "pose_cmd", "f", "margins", "payload", "state", "cond", "cond_halt",
+               "warnings", "halt_reason")
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -210,9 +215,8 @@ def platform_joints_in_base(geom: Geometry, q: np.ndarray) -> np.ndarray:
     return q[:3] + geom.P @ R.T
 
 
-def force_arrow_points(b_cm: np.ndarray, p_cm: np.ndarray, f_kgf: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """Arrow start/end points (6, 2, 3) cm and unit outward offsets (6, 3) for link forces.
+def force_arrow_points(b_cm: np.ndarray, p_cm: np.ndarray, f_kgf: np.ndarray) -> np.ndarray:
+    """Arrow start/end points (6, 2, 3) cm for the link forces f_kgf (6,).
 
     Arrow i is parallel to link i, centred on the link midpoint shifted outwards by
     ARROW_OFFSET_CM, of length |f_i|·ARROW_CM_PER_KGF, pointing along f_i·i_i (i_i from B_i to
@@ -233,7 +237,46 @@ def force_arrow_points(b_cm: np.ndarray, p_cm: np.ndarray, f_kgf: np.ndarray
     f = np.where(np.isfinite(f_kgf), f_kgf, 0.0)
     half = 0.5 * ARROW_CM_PER_KGF * f[:, None] * d
     centre = mid + ARROW_OFFSET_CM * out
-    return np.stack([centre - half, centre + half], axis=1), out
+    return np.stack([centre - half, centre + half], axis=1)
+
+
+def unit_cylinder_mesh(segments: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """A cylinder of radius 1 and height 1 along z, centred at the origin: vertices, faces.
+
+    Caps and side have their own vertices so the shading keeps the edges sharp.
+    """
+    a = np.linspace(0.0, 2 * math.pi, segments, endpoint=False)
+    ring = np.column_stack([np.cos(a), np.sin(a)])
+    n = segments
+    side_top = np.column_stack([ring, np.full(n, 0.5)])
+    side_bottom = np.column_stack([ring, np.full(n, -0.5)])
+    vertices = np.vstack([side_top, side_bottom, side_top, side_bottom, [[0, 0, 0.5]], [[0, 0, -0.5]]])
+    ct, cb = 4 * n, 4 * n + 1
+    faces = []
+    for k in range(n):
+        j = (k + 1) % n
+        faces += [(k, n + k, n + j), (k, n + j, j)]                  # side
+        faces += [(ct, 2 * n + k, 2 * n + j), (cb, 3 * n + j, 3 * n + k)]   # caps
+    return vertices, np.asarray(faces, dtype=np.uint32)
+
+
+def link_instances(b_cm: np.ndarray, p_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Instance transforms of the six link cylinders from B_i to P_i (both (6, 3) cm, in {B}).
+
+    Returns positions (6, 3) m (midpoints), wxyzs (6, 4) (+z onto B_iP_i), scales (6, 3) m
+    (LINK_RADIUS_CM, LINK_RADIUS_CM, l_i) for :func:`unit_cylinder_mesh`.
+    """
+    v = p_cm - b_cm
+    lengths = np.linalg.norm(v, axis=1)
+    d = v / lengths[:, None]
+    wxyzs = np.column_stack([1.0 + d[:, 2], -d[:, 1], d[:, 0], np.zeros(len(d))])   # as quaternion_z_to
+    norms = np.linalg.norm(wxyzs, axis=1)
+    flipped = norms < 1e-9
+    wxyzs[flipped] = [0.0, 1.0, 0.0, 0.0]
+    norms[flipped] = 1.0
+    wxyzs /= norms[:, None]
+    scales = np.column_stack([np.full(6, LINK_RADIUS_CM), np.full(6, LINK_RADIUS_CM), lengths])
+    return 0.5 * (b_cm + p_cm) * SCENE_M_PER_CM, wxyzs, scales * SCENE_M_PER_CM
 
 
 def force_label(link: int, f_kgf: float) -> str:
@@ -286,6 +329,10 @@ class Viewer:
         self._fractions = np.full(6, np.nan)
         self._status: dict[str, Any] = {}
         self._frames = 0
+        self._skipped = 0
+        self._last_key: str | None = None
+        self._payload_repr: str | None = None
+        self._sent: dict[tuple, Any] = {}
         self._update_s: deque[float] = deque(maxlen=1000)
         self._update_t: deque[float] = deque(maxlen=1000)
         self._snapshot_errors = 0
@@ -411,25 +458,29 @@ class Viewer:
                                                  opacity=_GHOST_OPACITY, side="double",
                                                  cast_shadow=False, receive_shadow=False)
 
-        scene.add_frame("/links", show_axes=False)
+        # The six links are one batched mesh of six cylinder instances: one message per frame
+        # for their poses instead of eighteen.
+        p_world = platform_joints_in_base(g, q0)
+        cv, cf = unit_cylinder_mesh()
+        positions, wxyzs, scales = link_instances(g.B, p_world)
+        h["links"] = scene.add_batched_meshes_simple(
+            "/links", cv, cf, batched_wxyzs=wxyzs, batched_positions=positions,
+            batched_scales=scales, batched_colors=np.tile(MARGIN_GREEN_RGB, (6, 1)).astype(np.uint8),
+            lod="off", flat_shading=False)
         scene.add_frame("/forces", show_axes=False)
         scene.add_frame("/force_labels", show_axes=False)
-        p_world = platform_joints_in_base(g, q0)
-        h["links"], h["arrows"], h["force_labels"] = [], [], []
+        h["arrows"], h["force_labels"] = [], []
         zero_points = np.zeros((1, 2, 3))
         for i in range(6):
-            h["links"].append(scene.add_cylinder(
-                f"/links/L{i + 1}", radius=LINK_RADIUS_CM * s,
-                height=float(np.linalg.norm(p_world[i] - g.B[i])) * s, color=MARGIN_GREEN_RGB,
-                position=0.5 * (g.B[i] + p_world[i]) * s,
-                wxyz=quaternion_z_to((p_world[i] - g.B[i]) / np.linalg.norm(p_world[i] - g.B[i]))))
             h["arrows"].append(scene.add_arrows(
                 f"/forces/f{i + 1}", zero_points, np.array([COMPRESSION_RGB], dtype=np.uint8),
                 shaft_radius=ARROW_SHAFT_RADIUS_CM * s, head_radius=ARROW_HEAD_RADIUS_CM * s,
                 head_length=0.0, visible=False))
+            # Beside the foot of link i, fixed in {B}: the numbers stay put while the links move.
+            out = g.B[i] / np.linalg.norm(g.B[i])
             h["force_labels"].append(scene.add_label(
                 f"/force_labels/f{i + 1}", force_label(i + 1, math.nan), anchor="center-left",
-                position=0.5 * (g.B[i] + p_world[i]) * s))
+                position=(g.B[i] + 14.0 * out + np.array([0.0, 0.0, 18.0])) * s))
         h["status_label"] = scene.add_label("/status", "state: (no telemetry yet)",
                                             position=(-g.base_radius * s, -g.base_radius * s, 0.0),
                                             anchor="bottom-left", font_screen_scale=1.2)
@@ -488,11 +539,17 @@ class Viewer:
             server = self._server
             if server is None:
                 raise RuntimeError("the 3D view is not started: call start() first")
+            # An idle or halted console sends the same frame over and over: nothing to redraw.
+            key = repr([frame.get(k) for k in _SCENE_KEYS])
+            self._frames += 1
+            self._update_t.append(t0)
+            if key == self._last_key:
+                self._skipped += 1
+                return
             with server.atomic():
                 self._apply(frame)
-            self._frames += 1
+            self._last_key = key
             self._update_s.append(time.perf_counter() - t0)
-            self._update_t.append(t0)
 
     def _apply(self, frame: dict) -> None:
         s = SCENE_M_PER_CM
@@ -504,14 +561,14 @@ class Viewer:
             self._pose = q
         q = self._pose
         if q is not None:
-            h["platform"].position = q[:3] * s
-            h["platform"].wxyz = wxyz_from_angles(*q[3:])
+            self._set("platform", "position", q[:3] * s)
+            self._set("platform", "wxyz", wxyz_from_angles(*q[3:]))
 
         q_cmd = pose_from_document(frame.get("pose_cmd"))
         if q_cmd is not None:
-            h["ghost"].position = q_cmd[:3] * s
-            h["ghost"].wxyz = wxyz_from_angles(*q_cmd[3:])
-        h["ghost"].visible = q_cmd is not None
+            self._set("ghost", "position", q_cmd[:3] * s)
+            self._set("ghost", "wxyz", wxyz_from_angles(*q_cmd[3:]))
+        self._set("ghost", "visible", q_cmd is not None)
 
         f = _vector(frame, "f", (6,))
         f = np.full(6, np.nan) if f is None else f
@@ -530,37 +587,54 @@ class Viewer:
         self._update_payload(frame.get("payload"))
         self._update_status(frame)
 
+    def _set(self, which: str | tuple[str, int], prop: str, value: Any) -> None:
+        """Assign a handle property only when it differs from what was last sent.
+
+        viser compares too, but only after casting the value against the props' type hints
+        (~20 µs per assignment): with forty assignments a frame, skipping the unchanged ones
+        here halves the cost of a frame, and with it the GIL time taken from the control loop.
+        """
+        key = (which, prop)
+        old = self._sent.get(key)
+        if old is not None:
+            same = np.array_equal(old, value) if isinstance(value, np.ndarray) else old == value
+            if same:
+                return
+        handle = self._h[which[0]][which[1]] if isinstance(which, tuple) else self._h[which]
+        setattr(handle, prop, value)
+        self._sent[key] = value.copy() if isinstance(value, np.ndarray) else value
+
     def _update_links(self, b: np.ndarray, p: np.ndarray, f: np.ndarray) -> None:
         s = SCENE_M_PER_CM
         h = self._h
-        v = p - b
-        lengths = np.linalg.norm(v, axis=1)
-        d = v / lengths[:, None]
-        points, out = force_arrow_points(b, p, f)
-        for i in range(6):
-            link = h["links"][i]
-            link.position = 0.5 * (b[i] + p[i]) * s
-            link.wxyz = quaternion_z_to(d[i])
-            link.height = float(lengths[i] * s)
-            link.color = margin_colour(float(self._fractions[i]))
+        positions, wxyzs, scales = link_instances(b, p)
+        self._set("links", "batched_positions", positions.astype(np.float32))
+        self._set("links", "batched_wxyzs", wxyzs.astype(np.float32))
+        self._set("links", "batched_scales", scales.astype(np.float32))
+        self._set("links", "batched_colors",
+                  np.array([margin_colour(float(x)) for x in self._fractions], dtype=np.uint8))
 
-            arrow = h["arrows"][i]
+        points = force_arrow_points(b, p, f)
+        for i in range(6):
             finite = bool(np.isfinite(f[i]))
             length_cm = abs(float(f[i])) * ARROW_CM_PER_KGF if finite else 0.0
             if finite and length_cm > 0.0:
-                arrow.points = points[i:i + 1] * s
-                arrow.colors = np.array([COMPRESSION_RGB if f[i] < 0 else TENSION_RGB], dtype=np.uint8)
+                self._set(("arrows", i), "points", (points[i:i + 1] * s).astype(np.float32))
+                self._set(("arrows", i), "colors",
+                          np.array([COMPRESSION_RGB if f[i] < 0 else TENSION_RGB], dtype=np.uint8))
                 # The head is part of the arrow's length: a short arrow gets a short head.
-                arrow.head_length = float(min(ARROW_HEAD_LENGTH_CM, 0.5 * length_cm) * s)
-            arrow.visible = finite and length_cm > 0.0
-
-            label = h["force_labels"][i]
-            label.text = force_label(i + 1, float(f[i]))
-            label.position = (0.5 * (b[i] + p[i]) + (ARROW_OFFSET_CM + 4.0) * out[i]) * s
+                self._set(("arrows", i), "head_length",
+                          float(min(ARROW_HEAD_LENGTH_CM, 0.5 * length_cm) * s))
+            self._set(("arrows", i), "visible", finite and length_cm > 0.0)
+            self._set(("force_labels", i), "text", force_label(i + 1, float(f[i])))
 
     def _update_payload(self, doc: Any) -> None:
         if doc is None:
             return
+        doc_repr = repr(doc)
+        if doc_repr == self._payload_repr:
+            return
+        self._payload_repr = doc_repr
         try:
             payload = Payload.from_document(doc)
         except PayloadError as exc:
@@ -627,8 +701,8 @@ class Viewer:
             text = "NEAR HALT THRESHOLD | " + text
         if halt_reason:
             text += f" | halt: {halt_reason}"
-        self._h["status_label"].text = text
-        self._h["status_html"].content = self._status_html(state, cond, cond_halt, warnings, halt_reason)
+        self._set("status_label", "text", text)
+        self._set("status_html", "content", self._status_html(state, cond, cond_halt, warnings, halt_reason))
         self._status = {"state": state, "cond": cond, "cond_halt": cond_halt, "near_threshold": near,
                         "colour": _STATUS_WARN_COLOUR if near else _STATUS_OK_COLOUR,
                         "halt_reason": halt_reason, "warnings": warnings, "text": text}
@@ -636,13 +710,15 @@ class Viewer:
     # ------------------------------------------------------------------ introspection
 
     def timing(self) -> dict:
-        """Update statistics: frames applied, update time p50/p99 (ms), achieved rate (Hz)."""
+        """Update statistics: frames taken (of which unchanged, not redrawn), redraw time p50/p99
+        (ms), achieved rate of frames taken (Hz)."""
         with self._lock:
             durations = np.array(self._update_s) * 1e3
             stamps = np.array(self._update_t)
         rate = float((len(stamps) - 1) / (stamps[-1] - stamps[0])) if len(stamps) > 1 and stamps[-1] > stamps[0] else 0.0
         return {
             "frames": self._frames,
+            "unchanged_frames": self._skipped,
             "update_ms_p50": float(np.percentile(durations, 50)) if len(durations) else None,
             "update_ms_p99": float(np.percentile(durations, 99)) if len(durations) else None,
             "rate_hz": rate,
@@ -666,15 +742,18 @@ class Viewer:
             plat_wxyz = np.array(h["platform"].wxyz, dtype=float)
             R = vtf.SO3(plat_wxyz).as_matrix()
             links, arrows = [], []
+            link_positions = np.array(h["links"].batched_positions, dtype=float)
+            link_wxyzs = np.array(h["links"].batched_wxyzs, dtype=float)
+            link_scales = np.array(h["links"].batched_scales, dtype=float).reshape(6, 3)
+            link_colours = np.array(h["links"].batched_colors).reshape(6, 3)
             for i in range(6):
-                c = h["links"][i]
-                axis = vtf.SO3(np.array(c.wxyz, dtype=float)).as_matrix()[:, 2]
-                centre = np.array(c.position, dtype=float)
-                half = 0.5 * float(c.height) * axis
+                axis = vtf.SO3(link_wxyzs[i]).as_matrix()[:, 2]
+                half = 0.5 * link_scales[i, 2] * axis
                 links.append({
-                    "link": i + 1, "name": c.name, "start_m": (centre - half).tolist(),
-                    "end_m": (centre + half).tolist(), "length_cm": float(c.height) / s,
-                    "radius_m": float(c.radius), "color": tuple(int(x) for x in c.color),
+                    "link": i + 1, "name": f"{h['links'].name}[{i}]",
+                    "start_m": (link_positions[i] - half).tolist(),
+                    "end_m": (link_positions[i] + half).tolist(), "length_cm": float(link_scales[i, 2]) / s,
+                    "radius_m": float(link_scales[i, 0]), "color": tuple(int(x) for x in link_colours[i]),
                     "margin_fraction": float(self._fractions[i]),
                 })
                 a = h["arrows"][i]

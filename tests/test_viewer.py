@@ -84,7 +84,7 @@ class Latest:
     def __call__(self):
         with self._lock:
             self.calls += 1
-            return dict(self._frame)
+            return None if self._frame is None else dict(self._frame)
 
 
 @pytest.fixture
@@ -99,7 +99,9 @@ def frames(cfg, geom):
 @pytest.fixture
 def view(cfg, frames):
     halts: list[str] = []
-    latest = Latest(frames["z80"])
+    # The update thread runs from the start but finds no frame (None) until a test sets one, so
+    # the synchronous update_once() calls of the other tests are not overwritten behind them.
+    latest = Latest(None)
     v = Viewer(cfg, latest, halts.append, host="127.0.0.1", port=0, rate_hz=30.0)
     v.start()
     v.halts = halts
@@ -211,10 +213,11 @@ def test_scene_holds_base_platform_six_links_and_six_arrows(view, frames):
         view.update_once(frames["z80"])
     s = view.scene_summary()
     nodes = set(s["nodes"])
-    for name in ["/base/plate", "/platform", "/platform/plate", "/ghost/plate", "/status"]:
+    for name in ["/base/plate", "/platform", "/platform/plate", "/ghost/plate", "/status", "/links"]:
         assert name in nodes
+    assert len(s["links"]) == 6
     for i in range(1, 7):
-        assert {f"/links/L{i}", f"/forces/f{i}", f"/force_labels/f{i}", f"/base/joints/B{i}",
+        assert {f"/forces/f{i}", f"/force_labels/f{i}", f"/base/joints/B{i}",
                 f"/platform/joints/P{i}", f"/base/joint_labels/B{i}", f"/platform/joint_labels/P{i}"} <= nodes
     assert [j["label"] for j in s["base_joints"]] == [f"B{i}" for i in range(1, 7)]
     assert [j["label"] for j in s["platform_joints"]] == [f"P{i}" for i in range(1, 7)]
@@ -442,7 +445,13 @@ def test_viser_buffer_holds_the_scene(view, frames):
         assert node["type"] == "ArrowMessage" and node["visible"]
         assert _arrow_length_cm(node) == pytest.approx(abs(PAPER_F_Z80[i]) * ARROW_CM_PER_KGF, abs=0.01)
         assert state.nodes[f"/force_labels/f{i + 1}"]["props"]["text"].startswith(f"f{i + 1} ")
-        assert state.nodes[f"/links/L{i + 1}"]["type"] == "CylinderMessage"
+    links = state.nodes["/links"]
+    assert links["type"] == "BatchedMeshesMessage"
+    positions = np.asarray(links["props"]["batched_positions"], dtype=float).reshape(-1, 3)
+    scales = np.asarray(links["props"]["batched_scales"], dtype=float).reshape(-1, 3)
+    assert positions.shape == (6, 3)
+    lengths = inverse_kinematics(Geometry.from_config(view._cfg), frames["q80"])
+    assert np.allclose(scales[:, 2] * CM, lengths, atol=1e-4)
     assert state.nodes["/base/plate"]["type"] == "MeshMessage"
     assert state.nodes["/platform/plate"]["type"] == "MeshMessage"
     assert state.theme is not None and state.theme["show_share_button"] is False
@@ -451,7 +460,6 @@ def test_viser_buffer_holds_the_scene(view, frames):
 def test_headless_client_sees_the_scene_and_halt_button_halts(view, frames):
     """closed form, over viser's websocket on 127.0.0.1: the arrows' points on the wire match the
     forces; pressing HALT calls halt('operator halt (3D view)'); no share tunnel can be requested."""
-    view.latest.set(frames["z80"])
     view.update_once(frames["z80"])
     state = SceneState()
     uri = f"ws://127.0.0.1:{view.port}"
@@ -529,3 +537,18 @@ def test_quaternion_z_to_maps_z_onto_the_direction():
         d = np.asarray(d, dtype=float) / np.linalg.norm(d)
         R = vtf.SO3(quaternion_z_to(d)).as_matrix()
         assert np.allclose(R[:, 2], d, atol=1e-9)
+
+
+def test_an_unchanged_frame_is_not_redrawn(view, frames):
+    """property: a repeated frame (idle console) costs no scene messages; a changed one redraws."""
+    view.update_once(frames["z80"])
+    before = view.timing()
+    buf = view.server._websock_server._broadcast_buffer
+    counter = buf.message_counter
+    view.update_once(dict(frames["z80"], t=99.0))       # only t differs: not shown in the scene
+    assert view.timing()["unchanged_frames"] == before["unchanged_frames"] + 1
+    assert buf.message_counter == counter
+    view.update_once(frames["tilt"])
+    assert view.timing()["unchanged_frames"] == before["unchanged_frames"] + 1
+    assert buf.message_counter > counter
+    assert view.scene_summary()["platform"]["position_m"][2] * CM == pytest.approx(90.0)
