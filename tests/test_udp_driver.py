@@ -357,6 +357,7 @@ def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
         silence = time.monotonic() - t_stop
         assert 0.045 <= silence < 0.15, silence   # 50 ms nominal (~50-70 ms observed)
         assert emu.watchdog_trips == 1
+        assert 0.05 <= emu.last_trip_after_s < 0.1, emu.last_trip_after_s   # the unit's own clock
         for _ in range(50):                         # a HELLO does not feed the watchdog
             f = d.read()
             if f.valid and f.extra["watchdog_tripped"]:

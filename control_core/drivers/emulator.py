@@ -95,6 +95,7 @@ class Emulator:
         self._sample_time = 0.0
         self._steps = 0
         self.fault: str | None = None
+        self.last_trip_after_s: float | None = None  # s from the last valid command to zero valves
         self._counters = {
             "commands_received": 0,   # valid new COMMAND frames applied
             "commands_rejected": 0,   # datagrams refused (any reason), see rejected_by_reason
@@ -187,6 +188,7 @@ class Emulator:
         out["valves_v"] = self.valves.tolist()
         out["peer"] = None if self._peer is None else f"{self._peer[0]}:{self._peer[1]}"
         out["fault"] = self.fault
+        out["last_trip_after_s"] = self.last_trip_after_s
         return out
 
     @property
@@ -274,8 +276,9 @@ class Emulator:
             self._tripped = True
             self._set_valves(np.zeros(6), False)
             self._count("watchdog_trips")
+            self.last_trip_after_s = time.monotonic() - self._last_cmd_time
             log.warning("watchdog: no valid command for %.0f ms, valves zeroed",
-                        (now - self._last_cmd_time) * 1e3)
+                        self.last_trip_after_s * 1e3)
 
     def _advance(self) -> None:
         """One period of the platform with the valves applied now, then a sample."""
