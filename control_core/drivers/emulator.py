@@ -332,8 +332,10 @@ class Emulator:
                 data, addr = self._sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 return n_new
+            except ConnectionRefusedError:
+                continue   # an ICMP error for an earlier send: the datagram queue goes on
             except OSError:
-                continue
+                return n_new
             if self._handle(data, addr, now):
                 n_new += 1
                 if self.lockstep and self.fault is None:
@@ -349,6 +351,19 @@ class Emulator:
         self._send_sensor()
 
     def _run(self) -> None:
+        try:
+            self._serve()
+        except Exception as exc:  # never leave the valves driven by a dead I/O unit thread
+            log.exception("emulator thread failed")
+            self.fault = f"emulator thread failed: {type(exc).__name__}: {exc}"
+            self._valves = np.zeros(6)
+            self._enabled = False
+            try:
+                self.driver.safe()
+            except Exception:
+                log.exception("driver.safe() failed")
+
+    def _serve(self) -> None:
         poller = select.poll()
         poller.register(self._sock, select.POLLIN)
         next_tick = time.monotonic() + self.period
