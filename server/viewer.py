@@ -83,10 +83,10 @@ LINK_RADIUS_CM = 2.5
 JOINT_RADIUS_CM = 3.5
 BASE_THICKNESS_CM = 4.0
 PLATFORM_THICKNESS_CM = 3.0
-ARROW_SHAFT_RADIUS_CM = 1.0
-ARROW_HEAD_RADIUS_CM = 2.5
-ARROW_HEAD_LENGTH_CM = 5.0
-ARROW_OFFSET_CM = 7.0            # arrow axis to link axis
+ARROW_SHAFT_RADIUS_CM = 1.6
+ARROW_HEAD_RADIUS_CM = 3.6
+ARROW_HEAD_LENGTH_CM = 7.0
+ARROW_OFFSET_CM = 8.0            # arrow axis to link axis
 PAYLOAD_RADIUS_CM_PER_CBRT_KGF = 1.2
 
 _BASE_RGB = (110, 110, 120)
@@ -412,7 +412,7 @@ class Viewer:
         g = self._geom
         scene = server.scene
         h = self._h
-        server.initial_camera.position = (2.6, -2.6, 1.9)
+        server.initial_camera.position = (1.8, -1.9, 1.35)
         server.initial_camera.look_at = (0.0, 0.0, 0.45)
         scene.set_up_direction("+z")
 
@@ -481,9 +481,10 @@ class Viewer:
             h["force_labels"].append(scene.add_label(
                 f"/force_labels/f{i + 1}", force_label(i + 1, math.nan), anchor="center-left",
                 position=(g.B[i] + 14.0 * out + np.array([0.0, 0.0, 18.0])) * s))
+        top = self._cfg.links.max_length_cm + 25.0
         h["status_label"] = scene.add_label("/status", "state: (no telemetry yet)",
-                                            position=(-g.base_radius * s, -g.base_radius * s, 0.0),
-                                            anchor="bottom-left", font_screen_scale=1.2)
+                                            position=(0.0, 0.0, top * s), anchor="bottom-center",
+                                            font_screen_scale=1.2)
 
     def _build_gui(self, server: viser.ViserServer) -> None:
         gui = server.gui
