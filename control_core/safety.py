@@ -68,9 +68,10 @@ def cond_2norm(D: np.ndarray) -> np.ndarray:
     """2-norm condition numbers of a batch of square matrices D (n, 6, 6) → (n,), dimensionless.
 
     cond(D) = σ_max/σ_min = sqrt(λ_max(DᵀD) / λ_min(DᵀD)) from a batched symmetric eigensolver,
-    about 4× faster than the SVD in np.linalg.cond. Its relative rounding error grows like
-    ε·cond², so where the result exceeds :data:`COND_REFINE` it is recomputed from the singular
-    values (then as accurate as np.linalg.cond). An exactly singular D gives inf.
+    about 2× faster than the SVD in np.linalg.cond (bench/bench_offline_check.py). Its relative
+    rounding error grows like ε·cond², so where the result exceeds :data:`COND_REFINE` it is
+    recomputed from the singular values (then as accurate as np.linalg.cond). An exactly
+    singular D gives inf.
     """
     A = np.swapaxes(D, -1, -2) @ D
     w = np.linalg.eigvalsh(A)
@@ -221,13 +222,16 @@ class _Category:
 
     kind: str
     link: int | None
-    mask: np.ndarray       # (K,) bool, violated
-    value: np.ndarray      # (K,) reported value
-    limit: np.ndarray      # (K,) reported limit
-    severity: np.ndarray   # (K,) larger is worse, used to pick the worst of a run
-    t_start: np.ndarray    # (K,) start time of each period, s
-    t_end: np.ndarray      # (K,) end time of each period, s
+    mask: np.ndarray            # (K,) bool, violated
+    value: np.ndarray           # (K,) reported value
+    limit: np.ndarray | float   # (K,) or one reported limit
+    sign: float                 # +1: larger value − limit is worse; −1: smaller is worse
+    t_start: np.ndarray         # (K,) start time of each period, s
+    t_end: np.ndarray           # (K,) end time of each period, s
     detail: str
+
+    def limit_at(self, k: int) -> float:
+        return float(self.limit[k]) if isinstance(self.limit, np.ndarray) else float(self.limit)
 
 
 def _collapse(categories: list[_Category]) -> tuple[list[dict], int]:
@@ -236,15 +240,16 @@ def _collapse(categories: list[_Category]) -> tuple[list[dict], int]:
     entries = []
     total = 0
     for c in categories:
-        if not c.mask.any():
-            continue
         starts, ends = _runs(c.mask)
         total += starts.shape[0]
         for s, e in zip(starts[:MAX_VIOLATIONS], ends[:MAX_VIOLATIONS]):
-            w = int(s + np.argmax(c.severity[s:e + 1]))
+            limit = c.limit[s:e + 1] if isinstance(c.limit, np.ndarray) else c.limit
+            with np.errstate(invalid="ignore"):
+                severity = c.sign * (c.value[s:e + 1] - limit)
+            w = int(s + np.argmax(np.where(np.isnan(severity), -np.inf, severity)))
             entries.append({
                 "t": float(c.t_start[w]), "kind": c.kind, "link": c.link,
-                "value": float(c.value[w]), "limit": float(c.limit[w]),
+                "value": float(c.value[w]), "limit": c.limit_at(w),
                 "t_start": float(c.t_start[s]), "t_end": float(c.t_end[e]), "detail": c.detail})
     entries.sort(key=lambda v: (v["t_start"], v["kind"], v["link"] or 0))
     return entries[:MAX_VIOLATIONS], total
@@ -301,33 +306,32 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
         too_fast = np.abs(speed) > cap + SPEED_SLACK_CM_S
     abs_speed = np.abs(speed)
 
-    t_end = times
     ts, te = times[:-1], times[1:]
-    full = np.full(m, 1.0)
     singular = ~(cond < COND_SOLVE_LIMIT)
-    cats = [_Category("cond", None, cond > halt, cond, full * halt, cond, times, t_end,
-                      f"cond(D) above the halt threshold {halt:g}"
-                      + ("; D singular where cond is null" if singular.any() else ""))]
-    for i in range(6):
-        link = i + 1
-        if vertical[:, i].any():
-            cats.append(_Category("cond", link, vertical[:, i], full * np.inf, full * halt, full, times, t_end,
-                                  f"link {link} vertical: its frame (18) is undefined, the statics cannot be solved"))
-        li = lengths[:, i]
-        cats.append(_Category("length", link, li < lo, li, full * lo, lo - li, times, t_end,
-                              f"link {link} shorter than {links.min_length_cm} cm − tolerance"))
-        cats.append(_Category("length", link, li > hi, li, full * hi, li - hi, times, t_end,
-                              f"link {link} longer than {links.max_length_cm} cm + tolerance"))
-        with np.errstate(invalid="ignore"):
-            cats.append(_Category("load_margin", link, push[:, i] <= 0, push[:, i], full * 0.0, -push[:, i],
-                                  times, t_end, f"link {link} cannot push its load: p_s·a_1 + f_P <= 0 kgf"))
-            cats.append(_Category("load_margin", link, pull[:, i] <= 0, pull[:, i], full * 0.0, -pull[:, i],
-                                  times, t_end, f"link {link} cannot pull its load: p_s·a_2 − f_P <= 0 kgf"))
-        if m > 1:
-            cats.append(_Category("speed", link, too_fast[:, i], abs_speed[:, i], cap[:, i],
-                                  abs_speed[:, i] - cap[:, i], ts, te,
-                                  f"link {link} speed above what the valve delivers at ±{act.u_max_v:g} V"
-                                  f" (× speed_margin {cfg.safety.speed_margin:g})"))
+    with np.errstate(invalid="ignore"):
+        below, above = lengths < lo, lengths > hi
+        no_push, no_pull = push <= 0, pull <= 0
+    cats = []
+    if (cond > halt).any():
+        cats.append(_Category("cond", None, cond > halt, cond, halt, 1.0, times, times,
+                              f"cond(D) above the halt threshold {halt:g}"
+                              + ("; D singular where cond is null" if singular.any() else "")))
+    speed_detail = (f"speed above what the valve delivers at ±{act.u_max_v:g} V"
+                    f" (× speed_margin {cfg.safety.speed_margin:g})")
+    checks = [
+        (vertical, "cond", np.full(m, np.inf), halt, 1.0, times, times,
+         "vertical: its frame (18) is undefined, the statics cannot be solved"),
+        (below, "length", lengths, lo, -1.0, times, times, f"shorter than {links.min_length_cm} cm − tolerance"),
+        (above, "length", lengths, hi, 1.0, times, times, f"longer than {links.max_length_cm} cm + tolerance"),
+        (no_push, "load_margin", push, 0.0, -1.0, times, times, "cannot push its load: p_s·a_1 + f_P <= 0 kgf"),
+        (no_pull, "load_margin", pull, 0.0, -1.0, times, times, "cannot pull its load: p_s·a_2 − f_P <= 0 kgf"),
+        (too_fast, "speed", abs_speed, cap, 1.0, ts, te, speed_detail),
+    ]
+    for mask, kind, value, limit, sign, t0, t1, detail in checks:
+        for i in np.flatnonzero(mask.any(axis=0)):
+            v = value if value.ndim == 1 else value[:, i]
+            lim = limit[:, i] if isinstance(limit, np.ndarray) else limit
+            cats.append(_Category(kind, int(i) + 1, mask[:, i], v, lim, sign, t0, t1, f"link {i + 1} {detail}"))
     violations, total = _collapse(cats)
 
     i_max = int(np.argmax(cond))
