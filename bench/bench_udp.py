@@ -109,6 +109,8 @@ def report(name: str, rtt: np.ndarray, period: float) -> None:
 
 def serve(args) -> int:
     """Child process: a lockstep (or free-running) emulator; prints its port, runs until stdin closes."""
+    import logging
+    logging.basicConfig(level=logging.ERROR)   # the watchdog trips when the client leaves: expected
     cfg = load_config()
     emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=not args.serve_free).start()
     print(emu.port, flush=True)

@@ -484,3 +484,28 @@ def test_a_failing_platform_zeroes_the_valves_and_stops_the_frames(emulator):
         assert emu.fault is not None and "link 3" in emu.fault
         assert np.all(emu.valves == 0.0)
         assert not d.read().valid and valid <= 5
+
+
+@pytest.mark.parametrize("plant", ["ideal", "realistic"])
+def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
+    """closed form: the simulator behind a lockstep emulator, driven over UDP, samples exactly
+    what the same simulator (same seed) samples in-process for the same (float32) valve inputs."""
+    from control_core.drivers.simulator import SimulatorDriver
+
+    emu = emulator(SimulatorDriver(CFG, plant=plant, seed=7), lockstep=True)
+    local = SimulatorDriver(CFG, plant=plant, seed=7)
+    t = np.arange(60) * 0.01
+    commands = np.outer(np.sin(2 * np.pi * 2 * t), [1.0, -0.5, 0.8, 2.0, -1.5, 0.3]) + 0.5
+    first = None
+    with UdpHardwareDriver(emu.url, timeout=2.0) as d:
+        for u in commands:
+            f = d.read()
+            ref = local.read()
+            first = ref.lvdt_v.copy() if first is None else first
+            assert f.valid and f.lost == 0
+            np.testing.assert_array_equal(f.lvdt_v, np.float32(ref.lvdt_v))
+            np.testing.assert_array_equal(f.gyro_v, np.float32(ref.gyro_v))
+            assert f.timestamp == pytest.approx(ref.timestamp, abs=1e-6)
+            d.write(u)
+            local.write(np.float32(u).astype(float))   # what the wire carries
+    assert np.max(np.abs(ref.lvdt_v - first)) > 0.05   # the platform did move (V; 0.2 V/cm)
