@@ -117,6 +117,12 @@ class PlantConfig(_Frozen):
     gyro_bias_tau_s: float = Field(120.0, gt=0, description="warm-up time constant, s")
     gyro_bias_walk_dps_rts: float = Field(0.001, ge=0, description="bias random walk, °/s/√s")
     seed: int = Field(1, description="random seed of the realistic plant")
+    platform_inertia_xy_factor: float = Field(
+        0.25, gt=0, description="platform inertia about its x, y axes as a fraction of m·R_P², "
+                                "dimensionless (0.25: uniform disc; assumption)")
+    platform_inertia_z_factor: float = Field(
+        0.5, gt=0, description="platform inertia about its z axis as a fraction of m·R_P², "
+                               "dimensionless (0.5: uniform disc; assumption)")
 
 
 class Config(_Frozen):

@@ -1,0 +1,763 @@
+"""The simulated plant: an ideal and a realistic hydraulic Stewart platform (SPEC.md sections 9, 12).
+
+Two fidelities behind one interface (:class:`Plant`), chosen by :func:`make_plant`:
+
+``ideal``
+    Exactly the paper's model: link speeds from eq. (43)/(44) with the true static link forces
+    f_P_ix of the current pose (eq. (31), the plant's own payload), perfect sensors
+    (LVDT 0.2 V/cm · ξ_i, gyros the exact body rates (35) of the motion). State: ξ (6,) cm; the
+    pose follows from ξ by forward kinematics.
+
+``realistic`` (the default)
+    Not the controller's model: the true link forces are *dynamic* (rigid-body platform and
+    payload, links with their own inertia), the cylinders have Coulomb and viscous friction, the
+    valves saturate at ±u_max_v and lag, each link's c_w and friction differ (seeded), the LVDTs
+    are noisy and quantised, the gyros noisy, clipped and biased with a warm-up drift. Every
+    parameter is in ``config/platform.toml`` [plant] and is an engineering assumption.
+
+Units: cm, kgf, s, V, rad. Mass in kgf·s²/cm (a mass of m kg weighs m kgf; its mass is
+m / g_c with g_c = 980.665 cm/s²).
+
+Integration (both plants)
+-------------------------
+The valve voltage u is held over a step (zero-order hold, one control period). Inside a step the
+link speeds are integrated on a fixed internal grid of ``plant.internal_step_s`` with composite
+Simpson quadrature (nodes every half internal step). Because the oil is incompressible, ξ̇ is an
+algebraic function of the spool input and the link force, so along the grid only the force and
+the spool vary: the force is taken as its value at the start of the step plus the linear trend
+of the previous step (the forces change by hundredths of a kgf per control period in the paper's
+experiments); the spool follows its first-order lag in closed form. The pose at the end of the
+step is solved from the new lengths by Newton-Raphson forward kinematics (eq. (7)), warm-started
+with the first-order prediction q + J⁻¹Δξ, so the pose and ξ are always consistent to 1e-9 cm;
+the forces are then recomputed exactly at the new pose.
+
+Realistic dynamics (SPEC.md section 12)
+---------------------------------------
+The incompressible hydraulics set the motion, the rigid bodies set the forces:
+
+* link speeds from the orifice and continuity equations (38)-(41) with the load equation with
+  friction, p_1 a_1 − p_2 a_2 = −f_P_ix + F_c + b|ξ̇| (push; mirrored for pull). With
+  g = c_w |u_s| / sqrt(a_1³ + a_2³) this is the quadratic ξ̇²/g² + b ξ̇ = M − F_c in the speed,
+  M the load margin of (43)/(44), solved in closed form :func:`_friction_speed`;
+  M − F_c <= 0 is a stall (speed 0, flagged), never a NaN;
+* the true link force f_P_ix is dynamic: Newton-Euler for platform + payload (mass, combined
+  centre of mass, inertia of a uniform disc plus m r² of the point masses) and for each link (its
+  weight w_i as a point mass at mid-link, rotating about B_i, so its transverse force on the
+  platform is ½(w_i k_B + m_i a_Pi / 2)⊥). Link-space form f = f_base + W ξ̈ with
+  W = −J⁻ᵀ M₆ J⁻¹ (M₆ the spatial mass matrix about O_P, J the link-speed Jacobian with
+  respect to the twist) and f_base the static force plus the centripetal/gyroscopic terms;
+* the link acceleration ξ̈ in the inertial term is that of the quasi-static link speed, driven by
+  the moving valve spool: ξ̈ = ∂ξ̇/∂u_s · u̇_s (first-order singular perturbation). An explicit
+  "previous step's acceleration" lag is unstable here: the link-speed time constant
+  m ξ̇ / (2M) (1-3 ms) is longer than the internal step, so the lagged loop gain exceeds 1.
+  Neglected: the delay of that fast link-speed mode itself (≈ 1-3 ms) and the axial inertia of
+  the piston rods (as in the paper). With ``valve_lag_s = 0`` the impulse of a speed step is not
+  represented;
+* q̇ follows from ξ̇ through the inverse of the link Jacobian (the twist is J⁻¹ ξ̇), the pose
+  from forward kinematics as above;
+* the cylinders stop at the ends of their stroke (the link length range ± tolerance): speed 0,
+  flagged in ``at_end_stop`` (the load carried by a stop is not modelled).
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from .config import Config
+from .errors import ForwardKinematicsError, NonFiniteInput, SingularConfiguration
+from .kinematics import Geometry, check_lengths, rotation_matrix
+from .orientation import rates_to_gyro_volts
+from .statics import Payload
+
+#: Standard gravity, cm/s². A mass of m kg weighs m kgf and has mass m / GRAVITY_CM_S2 kgf·s²/cm.
+GRAVITY_CM_S2 = 980.665
+
+#: The fully retracted pose [x, y, z, α, β, γ] (cm, rad) where the paper's Experiment 1 starts.
+DEFAULT_INITIAL_POSE = np.array([0.0, 0.0, 65.0, 0.0, 0.0, 0.0])
+
+#: Forward kinematics inside the plant: convergence on the lengths, cm, and iteration cap.
+FK_TOL_CM = 1e-9
+FK_MAX_ITER = 25
+
+_K_B = np.array([0.0, 0.0, 1.0])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (np.cross costs ~10x more at this size)."""
+    ax, ay, az = a[:, 0], a[:, 1], a[:, 2]
+    bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
+
+
+_I3 = np.eye(3)
+_I6 = np.eye(6)
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for two 3-vectors (np.cross is slow at this size)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """[w]×, shape (3, 3): [w]× x = w × x."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _simpson_weights(n: int, dt: float) -> np.ndarray:
+    """Composite Simpson weights on 2n+1 nodes spaced dt/(2n): shape (2n+1,), s."""
+    w = np.full(2 * n + 1, 2.0)
+    w[1::2] = 4.0
+    w[0] = w[-1] = 1.0
+    return w * (dt / n / 6.0)
+
+
+class _Frame:
+    """Kinematic quantities of one pose, computed once and shared by FK, statics and dynamics.
+
+    Attributes: q (6,) cm/rad; R (3, 3); r (6, 3) cm, R·P_i in {B}; n (6, 3) link unit vectors
+    i_i; l (6,) cm; J (6, 6) link-speed Jacobian w.r.t. the twist [v_O; ω] in {B} (row i =
+    [i_iᵀ, (r_i × i_i)ᵀ], so ξ̇ = J [v_O; ω] and Jᵀ f is the wrench of the axial forces about
+    O_P); Jinv (6, 6); Jq_inv (6, 6), the inverse of ∂l/∂q (Euler angles), = blockdiag(I, T⁻¹) J⁻¹.
+    """
+
+    __slots__ = ("q", "R", "r", "n", "l", "J", "Jinv", "Jq_inv")
+
+    def __init__(self, q, R, r, n, l):
+        self.q, self.R, self.r, self.n, self.l = q, R, r, n, l
+        J = np.empty((6, 6))
+        J[:, :3] = n
+        rx, ry, rz = r[:, 0], r[:, 1], r[:, 2]
+        nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+        J[:, 3] = ry * nz - rz * ny                       # r_i × i_i, written in place
+        J[:, 4] = rz * nx - rx * nz
+        J[:, 5] = rx * ny - ry * nx
+        self.J = J
+        try:
+            self.Jinv = Jinv = np.linalg.inv(J)
+        except np.linalg.LinAlgError:
+            raise SingularConfiguration(
+                f"simulated plant: singular link Jacobian at pose {np.round(q, 4).tolist()}") from None
+        # ω = α̇ k_B + β̇ (−sin α, cos α, 0) + γ̇ R e_x, inverted: Euler rates from ω in {B}.
+        sa, ca = math.sin(q[3]), math.cos(q[3])
+        tb, cb = math.tan(q[4]), math.cos(q[4])
+        t_inv = np.array([[ca * tb, sa * tb, 1.0], [-sa, ca, 0.0], [ca / cb, sa / cb, 0.0]])
+        Jq_inv = np.empty((6, 6))
+        Jq_inv[:3] = Jinv[:3]
+        Jq_inv[3:] = t_inv @ Jinv[3:]
+        self.Jq_inv = Jq_inv
+
+
+class _FastKinematics:
+    """Inverse and forward kinematics (5)-(7) fused for the plant's inner loop.
+
+    Same mathematics as :mod:`control_core.kinematics` (the tests check that both agree), arranged
+    so that one pose costs one evaluation and its Jacobian serves the statics, the twist and the
+    next forward-kinematics solve.
+    """
+
+    def __init__(self, geom: Geometry):
+        self.B = np.array(geom.B)
+        self.P_T = np.ascontiguousarray(np.array(geom.P).T)
+
+    def evaluate(self, q: np.ndarray):
+        """R, r = R·P_i (6, 3), v = B_iP_i (6, 3) and l (6,) for pose q (cm, rad)."""
+        R = rotation_matrix(q[3], q[4], q[5])
+        r = (R @ self.P_T).T
+        v = r + (q[:3] - self.B)
+        l = np.sqrt(np.einsum("ij,ij->i", v, v))
+        return R, r, v, l
+
+    def frame(self, q: np.ndarray) -> _Frame:
+        R, r, v, l = self.evaluate(q)
+        return _Frame(q, R, r, v / l[:, None], l)
+
+    def solve(self, lengths: np.ndarray, guess: np.ndarray, near: _Frame) -> _Frame:
+        """The pose whose link lengths are `lengths` (cm), starting from `guess` (cm, rad).
+
+        Chord iterations with the inverse Jacobian of `near` (the previous step's pose), which cut
+        the error ~1000x per iteration for the moves of one control period; Newton iterations
+        after three. Raises ForwardKinematicsError when it does not converge to FK_TOL_CM.
+        """
+        q = guess
+        jq_inv = near.Jq_inv
+        for it in range(FK_MAX_ITER):
+            R, r, v, l = self.evaluate(q)
+            err = l - lengths
+            if err @ err < FK_TOL_CM * FK_TOL_CM:          # implies max |err| < FK_TOL_CM
+                return _Frame(q, R, r, v / l[:, None], l)
+            if it >= 3:
+                jq_inv = _Frame(q, R, r, v / l[:, None], l).Jq_inv
+            q = q - jq_inv @ err
+            if not (q[2] > 0.0 and abs(q[4]) < math.pi / 2):   # also False for NaN
+                break
+        raise ForwardKinematicsError(
+            f"simulated plant: forward kinematics failed for lengths {np.round(lengths, 4).tolist()} cm "
+            "(outside the reachable set or through a singular configuration)")
+
+
+class _MassModel:
+    """Weights and inertias of platform, payload and links (SPEC.md section 12), kgf and kgf·s²/cm.
+
+    The statics of the paper are the special case of zero velocity and acceleration.
+    """
+
+    def __init__(self, cfg: Config, payload: Payload):
+        pc = cfg.plant
+        self.payload = payload
+        self.link_weight = cfg.weights.link_kgf
+        self.link_mass = self.link_weight / GRAVITY_CM_S2
+        self.total_weight, self.com = payload.centre_of_mass(cfg.weights.platform_kgf)
+        self.mass = self.total_weight / GRAVITY_CM_S2
+        m_p = cfg.weights.platform_kgf / GRAVITY_CM_S2
+        rp2 = cfg.geometry.platform_radius_cm ** 2
+        c = self.com
+        inertia = np.diag([pc.platform_inertia_xy_factor, pc.platform_inertia_xy_factor,
+                           pc.platform_inertia_z_factor]) * m_p * rp2
+        inertia = inertia + m_p * (c @ c * np.eye(3) - np.outer(c, c))
+        for m in payload.masses:
+            s = np.asarray(m.position_cm) - c
+            inertia = inertia + (m.weight_kgf / GRAVITY_CM_S2) * (s @ s * np.eye(3) - np.outer(s, s))
+        self.inertia_p = inertia  # about the combined centre of mass, in {P}, kgf·cm·s²
+
+    def static_forces(self, fr: _Frame) -> np.ndarray:
+        """Static f_P_ix (6,) kgf at the pose of `fr`, eq. (31) solved as Jᵀ f = −(wrench of loads).
+
+        Force balance and moment balance about O_P in {B} (SPEC.md section 7: any moment point
+        and frame give the same solution as D f = p).
+        """
+        wl = self.link_weight
+        sr = fr.r.sum(axis=0)
+        rho = fr.R @ self.com
+        W = self.total_weight
+        g6 = np.array([0.0, 0.0, 3.0 * wl + W,
+                       0.5 * wl * sr[1] + W * rho[1], -0.5 * wl * sr[0] - W * rho[0], 0.0])
+        return 0.5 * wl * fr.n[:, 2] - fr.Jinv.T @ g6
+
+    def dynamics(self, fr: _Frame, twist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Link-space dynamics at the pose of `fr` moving with `twist` = [v_O; ω] ({B}, cm/s, rad/s).
+
+        Returns (f_static (6,), f_base (6,), W (6, 6)) such that the dynamic axial link forces are
+        f = f_base + W ξ̈ for link accelerations ξ̈ (cm/s²); kgf and kgf·s²/cm.
+
+        Newton-Euler about O_P: Jᵀ f = −M₆ a + (static and centripetal/gyroscopic wrenches), with
+        a = [a_O; ω̇] = J⁻¹(ξ̈ − ξ̈_v) and ξ̈_v the link accelerations at zero a (the moving
+        geometry). M₆ sums the rigid platform + payload (mass m, inertia about the combined centre
+        of mass) and the links: a link of mass m_l at mid-link rotating about B_i exerts on P_i the
+        transverse force ½(w_l k_B + m_l a_Pi / 2)⊥ (moment balance about B_i; its midpoint moves
+        with a_Pi / 2), i.e. an effective m_l/4 at P_i off the link axis (Σ_i S_iᵀ Π_i S_i with
+        S_i = [I, −[r_i]×], Π_i = I − i_i i_iᵀ, = G₆ − JᵀJ). The axial inertia of the piston rods
+        is neglected, as in the paper.
+        """
+        f_s = self.static_forces(fr)
+        r, n, R = fr.r, fr.n, fr.R
+        rho = R @ self.com
+        ml4 = 0.25 * self.link_mass
+        m = self.mass
+        inertia_b = R @ self.inertia_p @ R.T
+        sr = r.sum(axis=0)
+        M6 = np.empty((6, 6))
+        sk_r, sk_c = _skew(sr), _skew(rho)
+        M6[:3, :3] = (6.0 * ml4 + m) * _I3
+        M6[:3, 3:] = -(ml4 * sk_r + m * sk_c)
+        M6[3:, :3] = ml4 * sk_r + m * sk_c
+        M6[3:, 3:] = (ml4 * (np.einsum("ij,ij->", r, r) * _I3 - r.T @ r)
+                      + m * (rho @ rho * _I3 - np.outer(rho, rho)) + inertia_b)
+        Jinv = fr.Jinv
+        # −J⁻ᵀ (M6 − (m_l/4) JᵀJ) J⁻¹ = (m_l/4) I − J⁻ᵀ M6 J⁻¹.
+        W = ml4 * _I6 - Jinv.T @ M6 @ Jinv
+        if not twist.any():
+            return f_s, f_s.copy(), W
+        v_o, w = twist[:3], twist[3:]
+        ww = w @ w
+        cent = (r @ w)[:, None] * w - r * ww                  # ω × (ω × r_i), (6, 3), cm/s²
+        cent_c = (rho @ w) * w - rho * ww
+        n_cent = np.einsum("ij,ij->i", n, cent)
+        perp = cent - n_cent[:, None] * n                      # its part off the link axis
+        b_v = np.empty(6)
+        b_v[:3] = -ml4 * perp.sum(axis=0) - m * cent_c
+        b_v[3:] = (-ml4 * _cross(r, perp).sum(axis=0) - m * _cross3(rho, cent_c)
+                   - _cross3(w, inertia_b @ w))
+        v_p = v_o - _cross(r, np.broadcast_to(w, (6, 3)))    # v_O + ω × r_i
+        xi_dot_geo = np.einsum("ij,ij->i", n, v_p)
+        xi_ddot_v = (np.einsum("ij,ij->i", v_p, v_p) - xi_dot_geo * xi_dot_geo) / fr.l + n_cent
+        f_base = f_s + Jinv.T @ b_v - W @ xi_ddot_v
+        return f_s, f_base, W
+
+
+class Plant(ABC):
+    """A simulated platform. Drive it with ``step(u, dt)``; read it with ``sensors()``.
+
+    Common attributes (read-only properties): ``time`` s; ``pose`` (6,) cm/rad; ``xi`` (6,) cm
+    (ξ_i = l_i − retracted length); ``xi_dot`` (6,) cm/s at the end of the last step;
+    ``static_forces`` (6,) kgf, the static f_P_ix of the current pose (eq. (31), negative in
+    compression); ``dynamic_forces`` (6,) kgf, the true axial link forces (== static for the
+    ideal plant); ``stalled`` (6,) bool, a link that cannot move in the direction it is driven
+    (load margin <= 0); ``kind``.
+    """
+
+    kind: str = ""
+
+    def __init__(self, cfg: Config, payload: Payload | None, initial_pose: np.ndarray | None):
+        self.cfg = cfg
+        self.geom = Geometry.from_config(cfg)
+        self._kin = _FastKinematics(self.geom)
+        act = cfg.actuator
+        self._pa1 = act.push_capacity
+        self._pa2 = act.pull_capacity
+        self._area = act.area_factor
+        self._l0 = cfg.links.retracted_length_cm
+        lk = cfg.links
+        self._xi_min = lk.min_length_cm - lk.length_tolerance_cm - self._l0
+        self._xi_max = lk.max_length_cm + lk.length_tolerance_cm - self._l0
+        q0 = DEFAULT_INITIAL_POSE if initial_pose is None else np.asarray(initial_pose, dtype=float)
+        if q0.shape != (6,) or not np.all(np.isfinite(q0)):
+            raise NonFiniteInput(f"initial pose must be 6 finite numbers [x, y, z, alpha, beta, gamma] "
+                                 f"(cm, rad), got {initial_pose!r}")
+        fr = self._kin.frame(q0.copy())
+        check_lengths(fr.l, cfg.links)
+        self._frame = fr
+        self._xi = fr.l - self._l0
+        self._xi_dot = np.zeros(6)
+        self._twist = np.zeros(6)
+        self._time = 0.0
+        self._stalled = np.zeros(6, dtype=bool)
+        self._at_end_stop = np.zeros(6, dtype=bool)
+        self._near_stop = False
+        self._any_end_stop = False
+        self._grid_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._last_dt = 0.0
+        self._set_mass(Payload() if payload is None else payload)
+
+    # -- common machinery ---------------------------------------------------------------------
+
+    def _set_mass(self, payload: Payload) -> None:
+        if not isinstance(payload, Payload):
+            raise TypeError(f"payload must be a statics.Payload, got {type(payload).__name__}")
+        self._mass = _MassModel(self.cfg, payload)
+        self._refresh_forces(reset_trend=True)
+
+    @abstractmethod
+    def _refresh_forces(self, reset_trend: bool) -> None:
+        """Recompute the forces at the current frame (after a move or a payload change)."""
+
+    def _nodes(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The internal grid of a step of dt s: nodes every half internal step.
+
+        Returns (t (2n+1,) s, t/dt as a column (2n+1, 1), Simpson weights (2n+1,) s), cached.
+        """
+        grid = self._grid_cache.get(dt)
+        if grid is None:
+            n = max(1, math.ceil(dt / self.cfg.plant.internal_step_s - 1e-9))
+            t = np.linspace(0.0, dt, 2 * n + 1)
+            if len(self._grid_cache) > 16:
+                self._grid_cache.clear()
+            grid = self._grid_cache[dt] = (t, (t / dt)[:, None], _simpson_weights(n, dt))
+        return grid
+
+    @staticmethod
+    def _check_step(u: np.ndarray, dt: float) -> np.ndarray:
+        """u as a fresh float array (6,) V; ValueError (NonFiniteInput for NaN/inf) otherwise."""
+        u = np.array(u, dtype=float)
+        if u.shape != (6,):
+            raise ValueError(f"valve voltages u must have shape (6,) V, got shape {u.shape}")
+        if not math.isfinite(u.sum()):
+            bad = ~np.isfinite(u)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise NonFiniteInput(f"valve voltage u{i + 1} is not finite ({u[i]} V); nothing integrated")
+        if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"plant step dt must be a finite time > 0 s, got {dt!r}")
+        return u
+
+    def _move_to(self, xi_new: np.ndarray) -> None:
+        """Clamp to the stroke, solve the new pose by FK (warm-started), store ξ and the frame."""
+        lo, hi = xi_new.min(), xi_new.max()
+        self._near_stop = lo <= self._xi_min or hi >= self._xi_max
+        if lo < self._xi_min or hi > self._xi_max:
+            xi_new = np.clip(xi_new, self._xi_min, self._xi_max)
+        fr = self._frame
+        guess = fr.q + fr.Jq_inv @ (xi_new - self._xi)       # first-order prediction
+        self._frame = self._kin.solve(xi_new + self._l0, guess, fr)
+        self._xi = xi_new
+
+    def _end_stops(self, speed: np.ndarray) -> np.ndarray:
+        """Zero the speed of links pressed against an end of their stroke; flag them."""
+        if not self._near_stop:
+            if self._any_end_stop:
+                self._at_end_stop = np.zeros(6, dtype=bool)
+                self._any_end_stop = False
+            return speed
+        self._any_end_stop = True
+        self._at_end_stop = (((self._xi <= self._xi_min) & (speed < 0))
+                             | ((self._xi >= self._xi_max) & (speed > 0)))
+        return np.where(self._at_end_stop, 0.0, speed)
+
+    @abstractmethod
+    def step(self, u: np.ndarray, dt: float) -> None:
+        """Advance by dt s with valve voltages u (6,) V held (zero-order hold)."""
+
+    @abstractmethod
+    def sensors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sample taken at the end of the last step: (lvdt_v (6,) V, gyro_v (3,) V)."""
+
+    def set_payload(self, payload: Payload) -> None:
+        """Change the plant's payload (point masses in {P}); takes effect from the next step."""
+        self._set_mass(payload)
+
+    @property
+    def payload(self) -> Payload:
+        return self._mass.payload
+
+    @property
+    def time(self) -> float:
+        """Plant time, s (0 at construction)."""
+        return self._time
+
+    @property
+    def pose(self) -> np.ndarray:
+        """True pose [x, y, z, α, β, γ], cm and rad, shape (6,)."""
+        return self._frame.q.copy()
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """True link lengths l_i, cm, shape (6,)."""
+        return self._frame.l.copy()
+
+    @property
+    def xi(self) -> np.ndarray:
+        """True piston displacements ξ_i = l_i − retracted length, cm, shape (6,)."""
+        return self._xi.copy()
+
+    @property
+    def xi_dot(self) -> np.ndarray:
+        """Link speeds ξ̇_i at the end of the last step, cm/s, shape (6,)."""
+        return self._xi_dot.copy()
+
+    @property
+    def body_rates(self) -> np.ndarray:
+        """True body rates [P, Q, R] (roll, pitch, yaw about the axes of {P}), rad/s, shape (3,)."""
+        return self._frame.R.T @ self._twist[3:]
+
+    @property
+    def static_forces(self) -> np.ndarray:
+        """Static f_P_ix of the current pose with the plant's payload, eq. (31), kgf, shape (6,)."""
+        return self._f_static.copy()
+
+    @property
+    @abstractmethod
+    def dynamic_forces(self) -> np.ndarray:
+        """True axial link forces f_P_ix, kgf, shape (6,)."""
+
+    @property
+    def stalled(self) -> np.ndarray:
+        """Links driven (u ≠ 0) whose load margin in that direction is <= 0: they do not move."""
+        return self._stalled.copy()
+
+    @property
+    def at_end_stop(self) -> np.ndarray:
+        """Links held at an end of their stroke (the link length range ± its tolerance)."""
+        return self._at_end_stop.copy()
+
+    @property
+    def load_margins(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_s a_1 + f, p_s a_2 − f) of the true (dynamic) forces, kgf, shapes (6,)."""
+        f = self.dynamic_forces
+        return self._pa1 + f, self._pa2 - f
+
+
+class IdealPlant(Plant):
+    """The paper's model exactly: ξ̇ from (43)/(44) with the true static forces, perfect sensors.
+
+    No friction, no saturation, no valve lag, no noise; deterministic (no seed).
+    """
+
+    kind = "ideal"
+
+    def __init__(self, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None):
+        self._gain = cfg.actuator.c_w / cfg.actuator.area_factor   # c_w / sqrt(a_1³ + a_2³)
+        self._f_static = np.zeros(6)
+        self._trend = np.zeros(6)
+        super().__init__(cfg, payload, initial_pose)
+        self._u = np.zeros(6)
+        self._sample()
+
+    def _refresh_forces(self, reset_trend: bool) -> None:
+        f = self._mass.static_forces(self._frame)
+        self._trend = np.zeros(6) if reset_trend else f - self._f_static
+        self._f_static = f
+
+    def step(self, u: np.ndarray, dt: float) -> None:
+        """Integrate (43)/(44) over dt s with u (6,) V held; see the module docstring.
+
+        Along the internal grid the margin p_s a_1 + f (u >= 0) or p_s a_2 − f (u < 0) is the
+        start-of-step margin plus the previous step's trend; a margin <= 0 gives speed 0.
+        """
+        u = self._check_step(u, dt)
+        _, frac, w = self._nodes(dt)
+        push = u >= 0
+        c0 = np.where(push, self._pa1, self._pa2)
+        sgn = np.where(push, 1.0, -1.0)
+        # The force trend is per step; rescale it when the step length changes.
+        trend = self._trend * (dt / self._last_dt) if self._last_dt else self._trend
+        margin = (c0 + sgn * self._f_static) + frac * (sgn * trend)
+        root_integral = w @ np.sqrt(np.maximum(margin, 0.0))       # ∫ sqrt(margin) dt, (6,)
+        f_before = self._f_static
+        self._move_to(self._xi + self._gain * u * root_integral)
+        self._u = u
+        self._time += dt
+        self._last_dt = dt
+        f = self._mass.static_forces(self._frame)
+        self._trend = f - f_before
+        self._f_static = f
+        margin_end = c0 + sgn * f
+        self._stalled = (u != 0) & (margin_end <= 0)
+        v_end = self._gain * np.sqrt(np.maximum(margin_end, 0.0)) * u
+        self._xi_dot = v_end = self._end_stops(v_end)
+        self._twist = self._frame.Jinv @ v_end
+        self._sample()
+
+    def _sample(self) -> None:
+        s = self.cfg.sensors
+        self._lvdt = s.lvdt_v_per_cm * self._xi
+        self._gyro = rates_to_gyro_volts(self.body_rates, s)
+
+    def sensors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Perfect sensors: LVDT = 0.2 V/cm · ξ (6,), gyro = exact body rates in V (3,), unclipped."""
+        return self._lvdt.copy(), self._gyro.copy()
+
+    def set_payload(self, payload: Payload) -> None:
+        super().set_payload(payload)
+        self._sample()
+
+    @property
+    def dynamic_forces(self) -> np.ndarray:
+        """Equal to the static forces: the ideal plant has no dynamics."""
+        return self._f_static.copy()
+
+
+class RealisticPlant(Plant):
+    """Rigid-body forces, friction, valve saturation and lag, per-link spread, sensor errors.
+
+    Deterministic for a seed (numpy Generator): one stream draws the per-link parameters, an
+    independent one the sensor noise, so the noise does not depend on how many parameters exist.
+    """
+
+    kind = "realistic"
+
+    def __init__(self, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None,
+                 seed: int | None = None):
+        pc = cfg.plant
+        self.seed = pc.seed if seed is None else int(seed)
+        params_ss, noise_ss = np.random.SeedSequence(self.seed).spawn(2)
+        prng = np.random.default_rng(params_ss)
+        self._rng = np.random.default_rng(noise_ss)
+        spread = pc.spread_pct / 100.0
+        act = cfg.actuator
+        #: Per-link valve constants c_w (6,), Coulomb (6,) kgf and viscous (6,) kgf/(cm/s) friction.
+        self.c_w = act.c_w * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
+        self.coulomb_kgf = pc.coulomb_friction_kgf * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
+        self.viscous_kgf_s_cm = pc.viscous_friction_kgf_s_cm * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
+        #: Sign of each gyro axis' bias (3,): ±1.
+        self.gyro_bias_sign = np.where(prng.uniform(size=3) < 0.5, -1.0, 1.0)
+        self._g_per_v = self.c_w / act.area_factor                 # g = c_w |u| / sqrt(a_1³+a_2³) per V
+        self._u_max = act.u_max_v
+        self._lag = pc.valve_lag_s
+        self._spool = np.zeros(6)
+        self._u = np.zeros(6)
+        self._f_static = np.zeros(6)
+        self._f_base = np.zeros(6)
+        self._f_dyn = np.zeros(6)
+        self._trend = np.zeros(6)
+        self._W = np.zeros((6, 6))
+        self._bias_walk = np.zeros(3)
+        self._decay_cache: dict[float, np.ndarray] = {}
+        super().__init__(cfg, payload, initial_pose)
+        self._f_dyn = self._f_base.copy()
+        self._sample(1.0 / cfg.control.rate_hz)
+
+    # -- hydraulics ----------------------------------------------------------------------------
+
+    def _valve(self, spool: np.ndarray):
+        """Per-node valve terms for spool inputs (..., 6) V: direction sign (+1 push / −1 pull),
+        capacity minus Coulomb friction c0 = p_s a_{1|2} − F_c (kgf), g = c_w|u_s|/sqrt(a_1³+a_2³)
+        ((cm/s)/kgf^½), b·g and (b·g)²."""
+        push = spool >= 0
+        sgn = np.where(push, 1.0, -1.0)
+        c0 = np.where(push, self._pa1, self._pa2) - self.coulomb_kgf
+        g = self._g_per_v * np.abs(spool)
+        bg = self.viscous_kgf_s_cm * g
+        return sgn, c0, g, bg, bg * bg
+
+    @staticmethod
+    def _friction_speed(valve, f: np.ndarray):
+        """Link speeds with friction from the flow equations (38)-(41) and the load equation.
+
+        With M' = p_s a_1 + f − F_c (push; p_s a_2 − f − F_c for pull) the speed magnitude
+        solves ξ̇²/g² + b ξ̇ = M', i.e. ξ̇ = 2M'g / (b g + sqrt(b² g² + 4M')) (the stable root);
+        M' <= 0 is a stall, ξ̇ = 0. Returns (ξ̇ signed (..., 6) cm/s, M' (..., 6) kgf).
+        """
+        sgn, c0, g, bg, bg2 = valve
+        mp = c0 + sgn * f
+        m = np.maximum(mp, 0.0)
+        den = np.maximum(bg + np.sqrt(bg2 + 4.0 * m), 1e-12)   # 0 only where m = g = 0
+        return sgn * (2.0 * m * g / den), mp
+
+    def _speed_sensitivity(self, valve, f: np.ndarray) -> np.ndarray:
+        """∂ξ̇/∂u_s (..., 6), (cm/s)/V, of :meth:`_friction_speed` (>= 0 in both directions).
+
+        d|ξ̇|/dg = 2M'(s − b g) / (s (b g + s)), s = sqrt(b²g² + 4M'); sqrt(M') at g = 0.
+        """
+        sgn, c0, g, bg, bg2 = valve
+        m = np.maximum(c0 + sgn * f, 0.0)
+        s = np.sqrt(bg2 + 4.0 * m)
+        return (2.0 * self._g_per_v) * m * (s - bg) / np.maximum(s * (bg + s), 1e-24)
+
+    def _refresh_forces(self, reset_trend: bool) -> None:
+        f_s, f_base, W = self._mass.dynamics(self._frame, self._twist)
+        self._trend = np.zeros(6) if reset_trend else f_base - self._f_base
+        self._f_static, self._f_base, self._W = f_s, f_base, W
+        if reset_trend:
+            self._f_dyn = f_base.copy()
+
+    def step(self, u: np.ndarray, dt: float) -> None:
+        """Advance dt s with amplifier inputs u (6,) V held; saturation ±u_max_v, spool lag, friction."""
+        u = self._check_step(u, dt)
+        t, frac, w = self._nodes(dt)
+        u_sat = np.clip(u, -self._u_max, self._u_max)
+        if self._lag > 0:
+            decay = self._decay_cache.get(dt)
+            if decay is None:
+                if len(self._decay_cache) > 16:
+                    self._decay_cache.clear()
+                decay = self._decay_cache[dt] = np.exp(-t / self._lag)[:, None]
+            spool = u_sat + (self._spool - u_sat) * decay           # first-order lag, exact for ZOH
+            spool_rate = (u_sat - self._spool) * (decay / self._lag)
+        else:
+            spool = np.broadcast_to(u_sat, (t.size, 6))
+            spool_rate = np.zeros((t.size, 6))
+        trend = self._trend * (dt / self._last_dt) if self._last_dt else self._trend
+        f_base = self._f_base + frac * trend
+        valve = self._valve(spool)
+        xi_ddot = self._speed_sensitivity(valve, f_base) * spool_rate   # quasi-static ξ̈, cm/s²
+        f_dyn = f_base + xi_ddot @ self._W.T
+        v, mp = self._friction_speed(valve, f_dyn)
+        self._move_to(self._xi + w @ v)
+        v_end = self._end_stops(v[-1])
+        self._stalled = (spool[-1] != 0) & (mp[-1] <= 0)
+        self._spool = spool[-1].copy()
+        self._u = u
+        self._xi_dot = v_end
+        self._twist = self._frame.Jinv @ v_end
+        self._time += dt
+        self._last_dt = dt
+        self._refresh_forces(reset_trend=False)
+        # Inertial part at the end of the step, on the new pose's W.
+        self._f_dyn = self._f_base + self._W @ xi_ddot[-1]
+        self._sample(dt)
+
+    # -- sensors -------------------------------------------------------------------------------
+
+    def _gyro_bias_dps(self) -> np.ndarray:
+        pc = self.cfg.plant
+        decay = math.exp(-self._time / pc.gyro_bias_tau_s)
+        level = pc.gyro_bias_warm_dps + (pc.gyro_bias_cold_dps - pc.gyro_bias_warm_dps) * decay
+        return self.gyro_bias_sign * level + self._bias_walk
+
+    def _sample(self, dt: float) -> None:
+        """Sample the sensors at the end of a step of dt s (noise scaled to that sample interval)."""
+        pc, s = self.cfg.plant, self.cfg.sensors
+        z = self._rng.standard_normal(12)
+        lvdt = s.lvdt_v_per_cm * self._xi + pc.lvdt_noise_v * z[:6]
+        lsb = 2.0 * pc.adc_range_v / (1 << pc.adc_bits)
+        half = 1 << (pc.adc_bits - 1)
+        counts = np.minimum(np.maximum(np.rint(lvdt / lsb), -half), half - 1)   # two's complement ADC
+        self._lvdt = counts * lsb
+        # White rate noise of density N °/s/√Hz sampled every dt: σ = N/√dt (angle random walk N).
+        self._bias_walk = self._bias_walk + pc.gyro_bias_walk_dps_rts * math.sqrt(dt) * z[9:12]
+        dps = (np.degrees(self.body_rates) + self._gyro_bias_dps()
+               + pc.gyro_noise_dps_rthz / math.sqrt(dt) * z[6:9])
+        v_per_dps = s.gyro_full_scale_v / s.gyro_full_scale_dps
+        fs = s.gyro_full_scale_v
+        self._gyro = np.minimum(np.maximum(dps * v_per_dps, -fs), fs)
+
+    def sensors(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lvdt_v (6,) V: 0.2 V/cm · ξ + noise, quantised by the ADC; gyro_v (3,) V: body rates +
+        bias + noise, clipped at ±gyro_full_scale_v)."""
+        return self._lvdt.copy(), self._gyro.copy()
+
+    @property
+    def dynamic_forces(self) -> np.ndarray:
+        """True axial link forces f_P_ix including the inertia of platform, payload and links, kgf."""
+        return self._f_dyn.copy()
+
+    @property
+    def spool(self) -> np.ndarray:
+        """Valve spool positions as an equivalent input voltage (after saturation and lag), V (6,)."""
+        return self._spool.copy()
+
+    @property
+    def gyro_bias_dps(self) -> np.ndarray:
+        """The gyros' current true bias, °/s (3,)."""
+        return self._gyro_bias_dps()
+
+
+def trajectory_link_forces(cfg: Config, payload: Payload, times: np.ndarray,
+                           poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Static and dynamic link forces along a prescribed motion (inverse dynamics), kgf.
+
+    times (N,) s strictly increasing, poses (N, 6) cm/rad. The link speeds and accelerations are
+    the finite-difference derivatives (second order, np.gradient) of the link lengths; the
+    dynamic forces use the realistic plant's rigid-body model (platform, payload, links; see
+    :meth:`_MassModel.dynamics`). Returns (f_static (N, 6), f_dynamic (N, 6)). This is the
+    paper's comparison ("static vs dynamic forces along the trajectory", section 11), free of
+    sensor noise; where the motion has a kink (a velocity step) the finite-difference
+    acceleration, and so the dynamic force, spikes at that sample.
+    """
+    times = np.asarray(times, dtype=float)
+    poses = np.asarray(poses, dtype=float)
+    if times.ndim != 1 or poses.shape != (times.size, 6) or times.size < 3:
+        raise ValueError(f"need times (N,) and poses (N, 6) with N >= 3, got {times.shape} and {poses.shape}")
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(poses))):
+        raise NonFiniteInput("trajectory_link_forces: times and poses must be finite")
+    if not np.all(np.diff(times) > 0):
+        raise ValueError("trajectory_link_forces: times must be strictly increasing (s)")
+    kin = _FastKinematics(Geometry.from_config(cfg))
+    mass = _MassModel(cfg, payload)
+    frames = [kin.frame(q) for q in poses]
+    lengths = np.array([fr.l for fr in frames])
+    l_dot = np.gradient(lengths, times, axis=0, edge_order=2)
+    l_ddot = np.gradient(l_dot, times, axis=0, edge_order=2)
+    f_static = np.empty((times.size, 6))
+    f_dynamic = np.empty((times.size, 6))
+    for k, fr in enumerate(frames):
+        f_s, f_base, W = mass.dynamics(fr, fr.Jinv @ l_dot[k])
+        f_static[k] = f_s
+        f_dynamic[k] = f_base + W @ l_ddot[k]
+    return f_static, f_dynamic
+
+
+PLANT_KINDS = ("ideal", "realistic")
+
+
+def make_plant(kind: str, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None,
+               seed: int | None = None) -> Plant:
+    """The simulated plant of `kind` ("ideal" | "realistic") with the plant's own payload and an
+    initial pose (6,) cm/rad (default: fully retracted, DEFAULT_INITIAL_POSE). `seed` (realistic
+    only; default cfg.plant.seed) makes the per-link spread and the sensor noise reproducible.
+
+    Raises ValueError for an unknown kind, LinkLengthError for an initial pose outside the link
+    range, NonFiniteInput for a non-finite pose.
+    """
+    if kind == "ideal":
+        return IdealPlant(cfg, payload, initial_pose)
+    if kind == "realistic":
+        return RealisticPlant(cfg, payload, initial_pose, seed=seed)
+    raise ValueError(f"plant kind must be one of {PLANT_KINDS}, got {kind!r}")
+
+
+__all__ = ["Plant", "IdealPlant", "RealisticPlant", "make_plant", "trajectory_link_forces", "PLANT_KINDS",
+           "DEFAULT_INITIAL_POSE", "GRAVITY_CM_S2"]
