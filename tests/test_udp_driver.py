@@ -509,3 +509,48 @@ def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
             d.write(u)
             local.write(np.float32(u).astype(float))   # what the wire carries
     assert np.max(np.abs(ref.lvdt_v - first)) > 0.05   # the platform did move (V; 0.2 V/cm)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("number, plant", [(1, "ideal"), (2, "realistic")])
+def test_a_run_through_the_emulator_equals_the_in_process_run(number, plant):
+    """issue 3: the same run (paper's Experiment 1 or 2, computed-force gain, unbalanced payload)
+    through the lockstep emulator over UDP gives the in-process result, to float32 rounding."""
+    from control_core.drivers.simulator import SimulatorDriver
+    from control_core.kinematics import Geometry
+    from control_core.loop import ControlLoop, RunSpec
+    from control_core.statics import unbalanced_payload
+    from control_core.trajectory import preset
+
+    payload = unbalanced_payload(Geometry.from_config(CFG))
+    traj = preset(f"experiment{number}")
+    q0 = traj.pose_at(0.0)
+
+    def run(driver):
+        records = []
+        loop = ControlLoop(CFG, driver, payload, record_sink=records.append)
+        loop.step()
+        loop.start_run(RunSpec(run_id="r", trajectory=traj, controller="computed_force"))
+        for _ in range(3000):
+            loop.step()
+            if loop.state in ("done", "halted"):
+                break
+        return loop, np.array([r.xi for r in records])
+
+    local, xi_local = run(SimulatorDriver(CFG, plant=plant, payload=payload, initial_pose=q0, seed=5))
+    emu = Emulator(CFG, SimulatorDriver(CFG, plant=plant, payload=payload, initial_pose=q0, seed=5),
+                   port=0, lockstep=True).start()
+    try:
+        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=2.0) as d:
+            remote, xi_remote = run(d)
+            stats = d.stats()
+    finally:
+        emu.stop()
+    assert local.state == remote.state == "done", (local.halt_reason, remote.halt_reason)
+    assert xi_local.shape == xi_remote.shape
+    assert np.max(np.abs(xi_local - xi_remote)) < 1e-4          # cm
+    assert stats["lost"] == 0 and stats["timeouts"] == 0 and stats["rejected"] == 0
+    spread = remote.run_metrics("r")["spread_max_cm"]
+    assert spread == pytest.approx(local.run_metrics("r")["spread_max_cm"], abs=1e-4)
+    if plant == "ideal":
+        assert spread < 0.01    # issue 3: computed-force gain on the ideal plant
