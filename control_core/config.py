@@ -100,6 +100,10 @@ class SafetyConfig(_Frozen):
     stuck_sensor_cycles: int = Field(25, ge=0, description="cycles of bit-identical LVDT while driven; 0 = off")
     stuck_sensor_min_v: float = Field(1.0, ge=0, description="valve voltage above which a link must move, V")
     max_lost_frames: int = Field(3, ge=1, description="consecutive lost I/O frames before a halt")
+    sensor_range_margin_cm: float = Field(
+        0.1, ge=0, allow_inf_nan=False,
+        description="on-line: a measured length may pass its range by this much (LVDT noise and ADC "
+                    "counts at an end stop) before it is a fault, cm")
 
 
 class PlantConfig(_Frozen):

@@ -112,8 +112,8 @@ def analyse(cfg: Config, geom: Geometry, traj: Trajectory, run: ControllerRun, t
     spread_max_cm : max over time of (max ξ_i − min ξ_i), cm.
     max_abs_error : per pose variable (cm, deg), commanded minus the pose solved off-line by full
         FK from the logged link lengths (as the paper's Figs. 9-12).
-    static_dynamic_force_diff_max_pct : max over time and links of |f_dyn − f_static| / |f_static|
-        of the simulated plant's true forces, %.
+    static_dynamic_force_diff_max_pct : max over time and links of |f_dyn − f_static| divided by
+        the largest |f_static| of that instant, of the simulated plant's true forces, %.
     ideal_deviation_max_cm : max |ξ_i − ξ_ideal| against the sampled ideal system (47).
     """
     idx = run.running()
@@ -138,8 +138,11 @@ def analyse(cfg: Config, geom: Geometry, traj: Trajectory, run: ControllerRun, t
     spread = xi.max(axis=1) - xi.min(axis=1)
     st = np.array([run.truth[i]["static_forces"] for i in idx])
     dy = np.array([run.truth[i]["dynamic_forces"] for i in idx])
-    denom = np.maximum(np.abs(st), 1e-9)
+    # Relative to the largest static link force of the same instant: a link whose static force
+    # crosses zero would otherwise make any difference an "infinite" percentage.
+    denom = np.maximum(np.abs(st).max(axis=1, keepdims=True), 1e-9)
     diff_pct = float(np.max(np.abs(dy - st) / denom) * 100.0)
+    diff_kgf = float(np.max(np.abs(dy - st)))
     dt = 1.0 / cfg.control.rate_hz
     ideal = ideal_response(rr, xi[0], tau_ideal, dt)
     return {
@@ -153,6 +156,7 @@ def analyse(cfg: Config, geom: Geometry, traj: Trajectory, run: ControllerRun, t
         "max_abs_link_error_cm": float(np.max(np.abs(rr - xi))),
         "ideal_deviation_max_cm": float(np.max(np.abs(xi - ideal))),
         "static_dynamic_force_diff_max_pct": diff_pct,
+        "static_dynamic_force_diff_max_kgf": diff_kgf,
         "u_max_abs_v": float(np.max(np.abs(u))),
         "cond_max": float(max(r.cond for r in recs)),
         "cycles": len(recs),

@@ -479,7 +479,8 @@ class ControlLoop:
         """ξ (cm) from the LVDT volts, a fault (or None), and whether to hold the last values."""
         cfg = self.cfg
         stroke = cfg.links.max_length_cm - cfg.links.retracted_length_cm
-        tol = cfg.links.length_tolerance_cm + (cfg.links.retracted_length_cm - cfg.links.min_length_cm)
+        tol = (cfg.links.length_tolerance_cm + cfg.safety.sensor_range_margin_cm
+               + (cfg.links.retracted_length_cm - cfg.links.min_length_cm))
         if frame.lost:
             self._frames_lost += frame.lost
         if not frame.valid:
