@@ -50,7 +50,8 @@ def write_figures(result: ExperimentResult, cfg, out: Path) -> list[Path]:
     paths = []
 
     # Fig. 7: reference, ideal system, fastest and slowest links per controller.
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, (ax, ax_spread) = plt.subplots(2, 1, figsize=(8, 7), sharex=True,
+                                        gridspec_kw={"height_ratios": [3, 1.3]})
     ref_drawn = False
     for ctrl, run in result.runs.items():
         t, xi, r, _, _ = _series(run)
@@ -66,7 +67,12 @@ def write_figures(result: ExperimentResult, cfg, out: Path) -> list[Path]:
         fast, slow = int(np.argmax(mean)), int(np.argmin(mean))
         ax.plot(t, xi[:, fast], **STYLES[ctrl], label=f"{LABELS[ctrl]}: fastest link {fast + 1}")
         ax.plot(t, xi[:, slow], **STYLES[ctrl], alpha=0.6, label=f"{LABELS[ctrl]}: slowest link {slow + 1}")
-    ax.set_xlabel("t (s)")
+        spread = xi.max(axis=1) - xi.min(axis=1)
+        ax_spread.plot(t, spread, **STYLES[ctrl], label=f"{LABELS[ctrl]}: max {spread.max():.3f} cm")
+    ax_spread.set_xlabel("t (s)")
+    ax_spread.set_ylabel("spread max−min ξ_i (cm)")
+    ax_spread.grid(True, alpha=0.3)
+    ax_spread.legend(fontsize=8)
     ax.set_ylabel("ξ_i (cm)")
     ax.set_title(f"Experiment {n} ({result.plant} plant): link responses (cf. paper Fig. 7)")
     ax.grid(True, alpha=0.3)
