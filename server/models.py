@@ -113,7 +113,8 @@ class SafetyViolation(_Response):
     link: int | None = Field(None, description="link number 1-6, null when not about one link (count)")
     value: float | None = Field(description="the offending value, in the unit of its kind "
                                             "(cond: dimensionless, length: cm, load_margin: kgf, speed: cm/s)")
-    limit: float | None = Field(description="the limit it crosses, same unit as value")
+    limit: float | None = Field(description="the limit it crosses, in the unit of value (dimensionless, cm, kgf "
+                                            "or cm/s)")
     t_start: float | None = Field(None, description="start of the interval this violation stands for, s")
     t_end: float | None = Field(None, description="end of the interval this violation stands for, s")
     detail: str | None = Field(None, description="readable explanation (text)")
@@ -192,7 +193,8 @@ class TrajectoryErrorDetail(_Response):
     message: str = Field(description="what is wrong and where (text)")
     index: int | None = Field(None, description="sample index (JSON, 0-based) or CSV line (1-based, header = 1), "
                                                 "null when about the whole document (count)")
-    field: str | None = Field(None, description="the offending field (text), null when about the whole sample/document")
+    field: str | None = Field(None, description="the offending field (text): t, x, y, z, alpha, beta, gamma, "
+                                                "'pose' for a pose outside the workspace, null when about the document")
 
 
 # --- runs ---------------------------------------------------------------------------------------
@@ -300,6 +302,8 @@ class TelemetryFrame(_Response):
     margins: list[Annotated[list[float | None], Field(min_length=2, max_length=2)]] | None = Field(
         None, description="load margins [push p_s·a1 + f, pull p_s·a2 − f] of links 1-6, kgf")
     pose_cmd: Pose | None = Field(None, description="commanded pose (cm, deg)")
+    cycle: int | None = Field(None, description="control cycle number since start (count): a gap between two "
+                                                "frames is frames this client missed or the loop ran between them")
 
 
 class WsHaltMessage(_Request):

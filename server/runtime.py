@@ -18,8 +18,10 @@ import logging
 import threading
 import time
 
+import numpy as np
+
 from control_core.config import Config, load_config
-from control_core.kinematics import Geometry
+from control_core.kinematics import Geometry, inverse_kinematics_batch
 from control_core.statics import Payload
 
 from .settings import Settings
@@ -173,6 +175,20 @@ class Runtime:
             cond_halt = self.loop.thresholds()["cond_halt"]
         report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
         return report.to_dict()
+
+    def unreachable_sample(self, traj) -> tuple[int, str] | None:
+        """The first sample whose pose is outside the workspace (a link length of (7) outside
+        its range ± tolerance), as (sample index, what is wrong); None when all are reachable."""
+        links = self.cfg.links
+        lo = links.min_length_cm - links.length_tolerance_cm
+        hi = links.max_length_cm + links.length_tolerance_cm
+        lengths = inverse_kinematics_batch(self.geom, traj.poses)
+        bad = (lengths < lo) | (lengths > hi)
+        if not bad.any():
+            return None
+        k, i = (int(v) for v in np.argwhere(bad)[0])
+        return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
+                   f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""

@@ -119,9 +119,11 @@ class Store:
             (traj_id, name, now, duration, samples, _dumps(document), _dumps(check), int(bool(check["ok"])), now))
 
     def update_check(self, traj_id: str, check: dict) -> None:
-        """Replace a trajectory's last safety report."""
-        self._exec("UPDATE trajectories SET check_report = ?, check_ok = ?, checked = ? WHERE id = ?",
-                   (_dumps(check), int(bool(check["ok"])), time.time(), traj_id))
+        """Replace a trajectory's last safety report (kept as it is when the new one is the same)."""
+        text = _dumps(check)
+        self._exec("UPDATE trajectories SET check_report = ?, check_ok = ?, checked = ? "
+                   "WHERE id = ? AND check_report != ?",
+                   (text, int(bool(check["ok"])), time.time(), traj_id, text))
 
     def get_trajectory(self, traj_id: str) -> dict | None:
         row = self._one("SELECT * FROM trajectories WHERE id = ?", (traj_id,))
@@ -129,7 +131,8 @@ class Store:
             return None
         return {"id": row["id"], "name": row["name"], "created": row["created"], "duration": row["duration"],
                 "samples": row["samples"], "document": json.loads(row["document"]),
-                "check": json.loads(row["check_report"]), "checked": row["checked"]}
+                "check": json.loads(row["check_report"]), "check_ok": bool(row["check_ok"]),
+                "checked": row["checked"]}
 
     def list_trajectories(self) -> list[dict]:
         """Newest first, without documents or reports."""
@@ -296,7 +299,11 @@ class RunLogWriter:
         fh.close()
         self._closed.add(run_id)
         reason = self._halt_reason() if state == "halted" else None
-        metrics = self._metrics_for(run_id)
+        # The loop publishes a run's metrics just after sinking its last record: wait a little
+        # so that status and metrics are stored together.
+        deadline = time.monotonic() + 0.5
+        while (metrics := self._metrics_for(run_id)) is None and time.monotonic() < deadline:
+            time.sleep(0.005)
         self.store.finish_run(run_id, state, metrics, reason)
         if metrics is None:
             self._pending_metrics[run_id] = time.monotonic() + 2.0

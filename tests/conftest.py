@@ -68,6 +68,28 @@ class Console:
     def client(self, auth: bool = True, timeout: float = 10.0) -> httpx.Client:
         return httpx.Client(base_url=self.url, headers=self.headers if auth else {}, timeout=timeout)
 
+    def wait_state(self, states: tuple[str, ...], timeout: float) -> dict:
+        """Poll GET /api/state until the console is in one of `states`."""
+        deadline = time.monotonic() + timeout
+        with self.client(auth=False) as c:
+            while True:
+                state = c.get("/api/state").json()
+                if state["state"] in states:
+                    return state
+                assert time.monotonic() < deadline, f"console still {state['state']} after {timeout} s"
+                time.sleep(0.02)
+
+    def wait_run(self, run_id: str, statuses: tuple[str, ...], timeout: float) -> dict:
+        """Poll GET /api/runs/{id} until its status is one of `statuses`."""
+        deadline = time.monotonic() + timeout
+        with self.client(auth=False) as c:
+            while True:
+                run = c.get(f"/api/runs/{run_id}").json()
+                if run["status"] in statuses:
+                    return run
+                assert time.monotonic() < deadline, f"run {run_id} still {run['status']} after {timeout} s"
+                time.sleep(0.05)
+
     def stop(self, timeout: float = 20.0) -> int:
         """Graceful stop (SIGINT, as Ctrl-C): halts an active run, flushes, closes."""
         if self.proc.poll() is None:

@@ -96,5 +96,8 @@ def run(args: argparse.Namespace) -> int:
     shown = f"[{host}]" if ":" in host else host
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
     server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0))
-    server.run(sockets=[sock])
+    try:
+        server.run(sockets=[sock])
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
+        pass
     return 0

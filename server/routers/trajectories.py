@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from typing import Callable
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
@@ -43,15 +44,23 @@ def trajectory_error(message: str, index: int | None = None, field: str | None =
     return HTTPException(422, detail={"message": message, "index": index, "field": field})
 
 
-def parse_upload(body: bytes, content_type: str, name: str | None) -> Trajectory:
-    """A Trajectory from an upload body; HTTPException 415/422 naming what and where."""
+def _csv_line_numbers(text: str) -> list[int]:
+    """The CSV line number (1-based, header = 1) of each sample, as parse_csv counts them."""
+    return [n for n, line in enumerate(text.splitlines()[1:], start=2) if line.strip()]
+
+
+def parse_upload(body: bytes, content_type: str, name: str | None) -> tuple[Trajectory, str, Callable[[int], int]]:
+    """A Trajectory from an upload body, with how errors name a sample: ("sample", its index) or
+    ("line", its CSV line). HTTPException 415/422 naming what and where."""
     kind = content_type.split(";")[0].strip().lower() or "application/json"
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise trajectory_error(f"the body is not UTF-8 text (byte {exc.start})") from None
     if kind == "text/csv":
-        return parse_csv(text, name=name or "csv")
+        traj = parse_csv(text, name=name or "csv")
+        lines = _csv_line_numbers(text)
+        return traj, "line", lines.__getitem__
     if kind != "application/json" and not kind.endswith("+json"):
         raise HTTPException(415, detail=f"Content-Type {kind!r}: send application/json or text/csv")
     try:
@@ -60,18 +69,23 @@ def parse_upload(body: bytes, content_type: str, name: str | None) -> Trajectory
         raise trajectory_error(f"malformed JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
     if name is not None and isinstance(doc, dict):
         doc = {**doc, "name": name}
-    return parse_document(doc)
+    return parse_document(doc), "sample", lambda k: k
 
 
 @router.post("", status_code=201, response_model=TrajectoryCreated, openapi_extra=_UPLOAD_BODY, responses=_REFUSED)
 async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreDep, _: Authorized,
                             name: str | None = Query(None, max_length=200,
                                                      description="name to give the trajectory (text)")) -> dict:
-    """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). It is
-    checked off-line at once with the payload and halt threshold in force and stored with its
-    report, whether the check passes or not (a failing one cannot be run)."""
+    """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). A sample
+    whose pose is outside the workspace makes the document invalid (422, field "pose"). It is
+    then checked off-line at once with the payload and halt threshold in force and stored with
+    its report, whether the check passes or not (a failing one cannot be run)."""
     body = await request.body()
-    traj = parse_upload(body, request.headers.get("content-type", ""), name)
+    traj, where, index_of = parse_upload(body, request.headers.get("content-type", ""), name)
+    unreachable = runtime.unreachable_sample(traj)
+    if unreachable is not None:
+        k, what = unreachable
+        raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
     report = await run_in_threadpool(runtime.check, traj)
     doc = traj.to_document()
     traj_id = uuid.uuid4().hex[:16]

@@ -11,7 +11,7 @@ router = APIRouter(include_in_schema=False)
 _MISSING = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>Stewart console</title></head>
 <body><h1>Stewart platform console</h1>
-<p>The dashboard is not installed: <code>web/index.html</code> is missing.
+<p>The dashboard is not installed: web/index.html is missing.
 The REST API is documented at <a href="/docs">/docs</a>; emergency halt: <code>POST /api/halt</code>.</p>
 </body></html>
 """

@@ -1,0 +1,172 @@
+"""Runs through the real server: the whole path of a script, emergency halt (REST and websocket),
+reset, and the token.
+
+Sources: issue 4 ("upload {"preset": "experiment1"} with the unbalanced payload, start a
+computed-force run on --plant ideal, follow the telemetry, fetch log.csv when done, and find the
+link spread below 0.01 cm; the same with the constant gain shows the coupling"; "Halt during a
+run: the valve voltages in the very next logged cycle are all zero and the state is halted with
+the reason; reset without token → 401"); SPEC.md section 11 (Experiment 1, unbalanced payload of
+150 kgf at P_1); API.md (log.csv columns, halted run's last row is the halt cycle).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+
+import pytest
+from websockets.sync.client import connect
+
+from control_core.config import load_config
+from control_core.kinematics import Geometry
+from control_core.loop import LOG_COLUMNS
+from control_core.statics import unbalanced_payload
+
+FRAME_KEYS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"}
+U = [f"u{i}" for i in range(1, 7)]
+XI = [f"xi{i}" for i in range(1, 7)]
+
+
+def unbalanced_document() -> dict:
+    """SPEC.md section 11: 150 kgf point mass at P_1."""
+    return unbalanced_payload(Geometry.from_config(load_config())).to_document()
+
+
+def read_log(client, run_id: str) -> list[dict]:
+    r = client.get(f"/api/runs/{run_id}/log.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    reader = csv.DictReader(io.StringIO(r.text))
+    assert tuple(reader.fieldnames) == LOG_COLUMNS
+    return list(reader)
+
+
+def spread_cm(rows: list[dict]) -> float:
+    """Largest (longest − shortest ξ_i) over the running phase, cm (report.json's spread_max_cm)."""
+    return max(max(float(r[k]) for k in XI) - min(float(r[k]) for k in XI)
+               for r in rows if r["state"] == "running")
+
+
+def follow(ws_url: str, run_id: str, timeout: float) -> list[dict]:
+    """Telemetry frames of a run until it is done or halted (a frame after the run's last cycle
+    may carry no run_id any more: the run has ended)."""
+    frames = []
+    seen = False
+    deadline = time.monotonic() + timeout
+    with connect(ws_url, open_timeout=5) as ws:
+        while time.monotonic() < deadline:
+            frame = json.loads(ws.recv(timeout=5))
+            frames.append({**frame, "_received": time.monotonic()})
+            seen = seen or frame["run_id"] == run_id
+            if seen and frame["state"] in ("done", "halted"):
+                return frames
+    raise AssertionError(f"run {run_id} did not end within {timeout} s")
+
+
+@pytest.mark.slow
+def test_whole_path_of_a_script(start_console):
+    """Experiment 1 on the ideal plant, unbalanced payload: computed-force spread < 0.01 cm;
+    the constant gain shows the plant's coupling (a few mm)."""
+    console = start_console("--plant", "ideal", "--no-viewer", "--speed", "5")
+    with console.client() as c:
+        assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
+        r = c.post("/api/trajectories", json={"preset": "experiment1"})
+        assert r.status_code == 201, r.text
+        traj_id, check = r.json()["id"], r.json()["check"]
+        assert check["ok"] is True and check["samples"] and check["cond_max"] < check["cond_halt"]
+        assert c.get(f"/api/trajectories/{traj_id}").json()["check"]["ok"] is True
+
+        spreads, metrics = {}, {}
+        for controller in ("computed_force", "constant"):
+            r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
+            assert r.status_code == 201, r.text
+            run_id = r.json()["id"]
+            frames = follow(console.ws_url, run_id, timeout=30)
+            assert FRAME_KEYS <= set(frames[-1]) and frames[-1]["state"] == "done"
+            states = [f["state"] for f in frames if f["run_id"] == run_id]
+            assert {"initial_test", "homing", "running"} <= set(states)
+            span = frames[-1]["_received"] - frames[0]["_received"]
+            assert len(frames) / span >= 20.0  # API.md: at least 20 frames per second
+            run = console.wait_run(run_id, ("done",), timeout=10)
+            rows = read_log(c, run_id)
+            assert rows[-1]["state"] == "done"
+            assert float(rows[0]["t"]) < 0 and any(float(r["t"]) == 0.0 for r in rows)
+            spreads[controller] = spread_cm(rows)
+            metrics[controller] = run["metrics"]
+            assert run["controller"] == controller
+
+    assert spreads["computed_force"] < 0.01
+    assert spreads["constant"] > 0.05 and spreads["constant"] > 20 * spreads["computed_force"]
+    assert metrics["computed_force"]["spread_max_cm"] == pytest.approx(spreads["computed_force"], abs=1e-9)
+    assert metrics["computed_force"]["tau"] == pytest.approx(0.1629, abs=2e-4)  # paper, Experiment 1
+    assert metrics["constant"]["gain"] == 1.8
+
+
+def start_experiment1(c, controller: str = "computed_force") -> str:
+    assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
+    traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
+    r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def assert_halt_cycle_is_next(rows: list[dict], t_seen: float) -> dict:
+    """The row after the last running row is the halt cycle, valves zero, and it is the last row."""
+    last = rows[-1]
+    assert last["state"] == "halted"
+    assert all(float(last[k]) == 0.0 for k in U)
+    before = rows[-2]
+    assert before["state"] == "running" and any(float(before[k]) != 0.0 for k in U)
+    assert float(last["t"]) - float(before["t"]) == pytest.approx(0.01, abs=1e-6)  # the very next cycle
+    assert 0.0 <= float(last["t"]) - t_seen < 0.1  # within a few cycles of the request
+    return last
+
+
+@pytest.mark.slow
+def test_rest_halt_during_a_run(start_console):
+    console = start_console("--plant", "ideal", "--no-viewer")
+    with console.client() as c, console.client(auth=False) as anon:
+        run_id = start_experiment1(c)
+        console.wait_state(("running",), timeout=10)
+        time.sleep(0.5)
+        with connect(console.ws_url) as ws:
+            t_seen = json.loads(ws.recv(timeout=5))["t"]
+        r = anon.post("/api/halt")  # no token needed
+        assert r.status_code == 200 and r.json() == {"state": "halted"}
+        state = c.get("/api/state").json()
+        assert state["state"] == "halted" and state["halt_reason"] == "operator halt (REST)"
+        run = console.wait_run(run_id, ("halted",), timeout=5)
+        assert run["halt_reason"] == "operator halt (REST)"
+        assert run["metrics"]["status"] == "halted"
+        assert_halt_cycle_is_next(read_log(c, run_id), t_seen)
+
+        # Still latched: a new run is refused, reset needs the token.
+        traj_id = run["trajectory_id"]
+        assert c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "constant"}).status_code == 409
+        assert anon.post("/api/halt/reset").status_code == 401
+        assert c.get("/api/state").json()["state"] == "halted"
+        r = c.post("/api/halt/reset")
+        assert r.status_code == 200 and r.json() == {"state": "idle"}
+        assert c.get("/api/state").json()["state"] == "idle"
+
+
+@pytest.mark.slow
+def test_websocket_halt_during_a_run(start_console):
+    console = start_console("--plant", "ideal", "--no-viewer")
+    with console.client() as c:
+        run_id = start_experiment1(c, controller="constant")
+        console.wait_state(("running",), timeout=10)
+        time.sleep(0.3)
+        with connect(console.ws_url) as ws:
+            t_seen = json.loads(ws.recv(timeout=5))["t"]
+            ws.send(json.dumps({"type": "halt"}))
+            deadline = time.monotonic() + 2
+            while True:
+                frame = json.loads(ws.recv(timeout=2))
+                if frame["state"] == "halted":
+                    break
+                assert time.monotonic() < deadline
+        assert frame["halt_reason"] == "operator halt (websocket)" and frame["u"] == [0.0] * 6
+        run = console.wait_run(run_id, ("halted",), timeout=5)
+        assert run["halt_reason"] == "operator halt (websocket)"
+        assert_halt_cycle_is_next(read_log(c, run_id), t_seen)
