@@ -6,12 +6,37 @@ in cm, yaw-pitch-roll (intrinsic Z-Y-X) in radians. Lengths are cm.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import Config, GeometryConfig, LinksConfig
 from .errors import ForwardKinematicsError, LinkLengthError, NonFiniteInput, WorkspaceError
+
+
+def _lapack_gufuncs():
+    """numpy's own LAPACK gufuncs for singular values and a square solve, called without the
+    Python wrappers of np.linalg.svd / np.linalg.solve: for a 6×6 the wrappers cost more than
+    the factorisation (about 3 of 4 µs for solve, 6 of 8 µs for svd). They are checked against
+    the public functions here; if numpy's private module differs, the public ones are used.
+    Unlike np.linalg.solve they return NaN (with a RuntimeWarning) instead of raising on a
+    singular matrix: callers check cond(D) first, or the result's finiteness."""
+    public = (lambda a: np.linalg.svd(a, compute_uv=False)), np.linalg.solve
+    try:
+        from numpy.linalg import _umath_linalg as lapack
+        svd, solve1 = lapack.svd, lapack.solve1
+        a = np.array([[3.0, 1.0, 0.5], [1.0, 2.0, 0.0], [0.2, 0.0, 1.0]])
+        b = np.array([1.0, 2.0, 3.0])
+        if (np.allclose(svd(a), public[0](a), rtol=1e-14, atol=0)
+                and np.allclose(solve1(a, b), public[1](a, b), rtol=1e-14, atol=0)):
+            return svd, solve1
+    except (ImportError, AttributeError, TypeError, ValueError):
+        pass
+    return public
+
+
+#: singular values of a matrix, descending; solve of a square system (see :func:`_lapack_gufuncs`).
+_singular_values, _solve = _lapack_gufuncs()
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,6 +54,17 @@ class Geometry:
     P: np.ndarray
     base_radius: float
     platform_radius: float
+    #: [P_i]× for each joint, shape (6, 3, 3): skew_P[i] @ t = P_i × t (precomputed for the Jacobian).
+    skew_P: np.ndarray = field(init=False, repr=False)
+
+    #: [P_ix, P_iy, P_iz, 1] rows, shape (6, 4): P1 @ [[Rᵀ], [p]] = R P_i + p in one product.
+    _P1: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "skew_P", skew_matrices(self.P))
+        P1 = np.hstack([self.P, np.ones((6, 1))])
+        P1.setflags(write=False)
+        object.__setattr__(self, "_P1", P1)
 
     @classmethod
     def from_config(cls, cfg: Config | GeometryConfig) -> "Geometry":
@@ -57,6 +93,17 @@ def joint_angles(theta_b: float, theta_p: float) -> tuple[np.ndarray, np.ndarray
     return big, small
 
 
+def skew_matrices(vectors: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [a]× of vectors shape (N, 3): shape (N, 3, 3), [a]× b = a × b."""
+    a = np.asarray(vectors, dtype=float)
+    S = np.zeros((a.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -a[:, 2], a[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = a[:, 2], -a[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -a[:, 1], a[:, 0]
+    S.setflags(write=False)
+    return S
+
+
 def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
     """R = Rz(α)·Ry(β)·Rx(γ), eq. (1) as corrected in SPEC.md section 3. Angles in rad.
 
@@ -70,6 +117,18 @@ def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
         [sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg],
         [-sb, cb * sg, cb * cg],
     ])
+
+
+def _pose_matrix(x: float, y: float, z: float, alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """[[Rᵀ], [x y z]], shape (4, 3): Geometry._P1 @ it = R P_i + p for all joints in one product
+    (rows of eq. (5) before subtracting B_i). R itself is ``[:3].T``."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    return np.array([[ca * cb, sa * cb, -sb],
+                     [ca * sb * sg - sa * cg, sa * sb * sg + ca * cg, cb * sg],
+                     [ca * sb * cg + sa * sg, sa * sb * cg - ca * sg, cb * cg],
+                     [x, y, z]])
 
 
 def rotation_matrices(angles: np.ndarray) -> np.ndarray:
@@ -91,6 +150,8 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
 
 def _check_pose(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
+    if q.shape == (6,) and math.isfinite(sum(q.tolist())):
+        return q  # the common case, cheaply (NaN and ±inf make the sum non-finite)
     if q.shape[-1] != 6:
         raise WorkspaceError(f"a pose has 6 components [x, y, z, alpha, beta, gamma], got shape {q.shape}")
     if not np.all(np.isfinite(q)):
@@ -103,9 +164,7 @@ def _check_pose(q: np.ndarray) -> np.ndarray:
 
 def link_vectors(geom: Geometry, q: np.ndarray) -> np.ndarray:
     """B_iP_i in {B}, eq. (5): shape (6, 3), cm, for one pose q (cm, rad)."""
-    q = _check_pose(q)
-    R = rotation_matrix(q[3], q[4], q[5])
-    return q[:3] + geom.P @ R.T - geom.B
+    return geom._P1 @ _pose_matrix(*_check_pose(q).tolist()) - geom.B
 
 
 def inverse_kinematics(geom: Geometry, q: np.ndarray) -> np.ndarray:
@@ -157,54 +216,61 @@ class HalfForwardKinematics:
         self.M = np.hstack([2 * dP, -2 * dB])  # (5, 4), constant
         self.rows_xy = np.linalg.pinv(self.M)[2:4]  # (2, 5), the two rows needed
         self._const = geom.platform_radius ** 2 + geom.base_radius ** 2
-        self._Bxy = geom.B[:, :2].copy()
-        self._Pxy = geom.P[:, :2].copy()
+        # Everything below is linear in s_i = l_i² + 2 (R P_i)·B_i: b = s[1:] − s[0] (12) and
+        # z² = (1/6) Σ s_i − x² − y² − R_P² − R_B² (16). Since P_iz = B_iz = 0, (R P_i)·B_i =
+        # Σ_kj R_kj P_ij B_ik over the upper-left 2×2 block of R. So [x, y, (1/6)Σs] =
+        # A·l² + H·vec(R[:2, :2]) with constant A (3, 6) and H (3, 4), computed once here.
+        diff = np.hstack([-np.ones((5, 1)), np.eye(5)])              # b = diff @ s
+        A = np.vstack([self.rows_xy @ diff, np.full((1, 6), 1.0 / 6.0)])
+        G = np.einsum("ij,ik->ikj", geom.P[:, :2], geom.B[:, :2]).reshape(6, 4)  # G[i, 2k+j] = P_ij B_ik
+        self._A = A
+        self._H = 2.0 * A @ G
 
     def position(self, lengths: np.ndarray, R: np.ndarray) -> np.ndarray:
         """[x, y, z] in cm from lengths shape (6,) cm and rotation R shape (3, 3). Eq. (12)-(16).
 
-        Raises WorkspaceError when the lengths are inconsistent with the orientation (z² < 0).
+        Raises WorkspaceError when the lengths are inconsistent with the orientation (z² < 0),
+        NonFiniteInput (naming the link) when a length or R is NaN or infinite.
         """
-        l2 = lengths * lengths
-        RP = self._Pxy @ R[:2, :2].T          # (6, 2): (R P_i)_x, (R P_i)_y
-        c = np.einsum("ij,ij->i", RP, self._Bxy)  # (R P_i)·B_i
-        b = l2[1:] - l2[0] + 2.0 * (c[1:] - c[0])
-        x, y = self.rows_xy @ b
-        z2 = l2.mean() + c.sum() / 3.0 - x * x - y * y - self._const
-        if not z2 > 0.0:
+        lengths = np.asarray(lengths, dtype=float)
+        R = np.asarray(R, dtype=float)
+        x, y, m = (self._A @ (lengths * lengths) + self._H @ R[:2, :2].ravel()).tolist()
+        z2 = m - x * x - y * y - self._const
+        if not (0.0 < z2 < math.inf):
+            bad = ~np.isfinite(lengths)
+            if np.any(bad):
+                i = int(np.argmax(bad))
+                raise NonFiniteInput(f"half forward kinematics: link {i + 1} length is not finite ({lengths[i]})")
+            if not np.all(np.isfinite(R)):
+                raise NonFiniteInput("half forward kinematics: the orientation R is not finite")
             raise WorkspaceError(f"half forward kinematics: lengths inconsistent with the orientation (z² = {z2:.4g} cm²)")
         return np.array([x, y, math.sqrt(z2)])
 
 
-def _rotation_derivatives(alpha: float, beta: float, gamma: float) -> tuple[np.ndarray, ...]:
-    """∂R/∂α, ∂R/∂β, ∂R/∂γ of eq. (1), each shape (3, 3)."""
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    d_alpha = np.array([
-        [-sa * cb, -sa * sb * sg - ca * cg, -sa * sb * cg + ca * sg],
-        [ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg],
-        [0.0, 0.0, 0.0]])
-    d_beta = np.array([
-        [-ca * sb, ca * cb * sg, ca * cb * cg],
-        [-sa * sb, sa * cb * sg, sa * cb * cg],
-        [-cb, -sb * sg, -sb * cg]])
-    d_gamma = np.array([
-        [0.0, ca * sb * cg + sa * sg, -ca * sb * sg + sa * cg],
-        [0.0, sa * sb * cg - ca * sg, -sa * sb * sg - ca * cg],
-        [0.0, cb * cg, -cb * sg]])
-    return d_alpha, d_beta, d_gamma
+def _body_jacobian(geom: Geometry, n: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """∂l/∂[p, ω], shape (6, 6): row i = [n_iᵀ, (P_i × Rᵀn_i)ᵀ], with ω the body angular
+    velocity [P, Q, R] of (35). A small rotation ω·dt of the platform moves R P_i by
+    R (ω × P_i) dt, so dl_i = n_i·dp + (P_i × Rᵀ n_i)·ω dt."""
+    J = np.empty((6, 6))
+    J[:, :3] = n
+    J[:, 3:] = np.einsum("kij,kj->ki", geom.skew_P, n @ R)
+    return J
 
 
 def length_jacobian(geom: Geometry, q: np.ndarray) -> np.ndarray:
-    """Analytic ∂l/∂q, shape (6, 6): row i = [n_iᵀ, n_i·(∂R/∂α)P_i, n_i·(∂R/∂β)P_i, n_i·(∂R/∂γ)P_i]."""
-    R = rotation_matrix(q[3], q[4], q[5])
-    v = q[:3] + geom.P @ R.T - geom.B
-    n = v / np.linalg.norm(v, axis=1, keepdims=True)
-    J = np.empty((6, 6))
-    J[:, :3] = n
-    for k, dR in enumerate(_rotation_derivatives(q[3], q[4], q[5])):
-        J[:, 3 + k] = np.einsum("ij,ij->i", n, geom.P @ dR.T)
+    """Analytic ∂l/∂q, shape (6, 6), l in cm, q in cm and rad (SPEC section 6).
+
+    Row i = [n_iᵀ, (P_i × Rᵀ n_i)ᵀ·E(β, γ)] with n_i the link unit vector and E the matrix of
+    (35) that maps [α̇, β̇, γ̇] to the body rates [P, Q, R].
+    """
+    x, y, z, alpha, beta, gamma = _check_pose(q).tolist()
+    T = _pose_matrix(x, y, z, alpha, beta, gamma)
+    v = geom._P1 @ T - geom.B
+    n = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+    J = _body_jacobian(geom, n, T[:3].T)
+    sb, cb, sg, cg = math.sin(beta), math.cos(beta), math.sin(gamma), math.cos(gamma)
+    E = np.array([[-sb, 0.0, 1.0], [cb * sg, cg, 0.0], [cb * cg, -sg, 0.0]])  # eq. (35)
+    J[:, 3:] = J[:, 3:] @ E
     return J
 
 
@@ -218,6 +284,7 @@ class FKResult:
 
 
 DEFAULT_GUESS = np.array([0.0, 0.0, 80.0, 0.0, 0.0, 0.0])
+DEFAULT_GUESS.setflags(write=False)
 
 
 def forward_kinematics(geom: Geometry, lengths: np.ndarray, guess: np.ndarray | None = None,
@@ -229,38 +296,58 @@ def forward_kinematics(geom: Geometry, lengths: np.ndarray, guess: np.ndarray | 
     of the workspace). Returns FKResult. Raises ForwardKinematicsError when Newton does not
     converge to `tol` cm within `max_iter` iterations (poses outside the reachable set), and
     LinkLengthError when `links` is given and a length is outside its range.
+
+    Each step solves the analytic Jacobian J in [p, body rates] (:func:`_body_jacobian`) and maps
+    the rotational part to Euler-angle increments by (36). It is the Newton step of ∂l/∂q: with
+    ∂l/∂q = J·diag(I, E), Δq = diag(I, E⁻¹)·J⁻¹·err, and E⁻¹ is (36).
     """
     lengths = np.asarray(lengths, dtype=float)
-    if lengths.shape != (6,) or not np.all(np.isfinite(lengths)):
+    if lengths.shape != (6,) or not (math.isfinite(sum(lengths.tolist())) or np.all(np.isfinite(lengths))):
         raise NonFiniteInput(f"forward kinematics needs 6 finite link lengths, got {lengths!r}")
     if links is not None:
         check_lengths(lengths, links)
-    q = np.array(DEFAULT_GUESS if guess is None else guess, dtype=float)
+    g0 = DEFAULT_GUESS if guess is None else np.asarray(guess, dtype=float)
+    if g0.shape != (6,) or not (math.isfinite(sum(g0.tolist())) or np.all(np.isfinite(g0))):
+        raise NonFiniteInput(f"forward kinematics needs a finite guess [x, y, z, alpha, beta, gamma], got {g0!r}")
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return _newton(geom, lengths, g0.tolist(), tol, max_iter)
+
+
+def _newton(geom: Geometry, lengths: np.ndarray, q0: list[float], tol: float, max_iter: int) -> FKResult:
+    """The iterations of :func:`forward_kinematics` (floating-point warnings off: a singular
+    Jacobian shows as a non-finite step and is reported)."""
+    x, y, z, alpha, beta, gamma = q0
+    P1 = geom._P1
+    B = geom.B
+    skew_P = geom.skew_P
     residual = math.inf
+    half_pi = math.pi / 2
     for it in range(1, max_iter + 1):
-        R = rotation_matrix(q[3], q[4], q[5])
-        v = q[:3] + geom.P @ R.T - geom.B
-        lq = np.sqrt(np.einsum("ij,ij->i", v, v))
+        T = _pose_matrix(x, y, z, alpha, beta, gamma)
+        v = P1 @ T - B                                   # B_iP_i, eq. (5)
+        lq = np.sqrt(np.einsum("ij,ij->i", v, v))        # eq. (7)
         err = lq - lengths
-        residual = float(np.max(np.abs(err)))
+        residual = max(map(abs, err.tolist()))
         if residual < tol:
-            return FKResult(q, it - 1, residual)
+            return FKResult(np.array([x, y, z, alpha, beta, gamma]), it - 1, residual)
         n = v / lq[:, None]
         J = np.empty((6, 6))
         J[:, :3] = n
-        for k, dR in enumerate(_rotation_derivatives(q[3], q[4], q[5])):
-            J[:, 3 + k] = np.einsum("ij,ij->i", n, geom.P @ dR.T)
-        try:
-            step = np.linalg.solve(J, err)
-        except np.linalg.LinAlgError:
-            raise ForwardKinematicsError("forward kinematics: singular Jacobian (singular configuration)") from None
+        J[:, 3:] = np.einsum("kij,kj->ki", skew_P, n @ T[:3].T)   # _body_jacobian, inlined
+        dx, dy, dz, wp, wq, wr = _solve(J, err).tolist()
+        if not math.isfinite(dx + dy + dz + wp + wq + wr):
+            raise ForwardKinematicsError("forward kinematics: singular Jacobian (singular configuration)")
+        # Body rates → Euler-angle increments, eq. (36).
+        cb, sb = math.cos(beta), math.sin(beta)
+        cg, sg = math.cos(gamma), math.sin(gamma)
+        s = wq * sg + wr * cg
+        da, db, dg = s / cb, wq * cg - wr * sg, wp + sb / cb * s
         # Damp steps that would flip the platform or leave the plausible workspace.
-        scale = 1.0
-        big = max(np.max(np.abs(step[:3])) / 20.0, np.max(np.abs(step[3:])) / 0.5)
-        if big > 1.0:
-            scale = 1.0 / big
-        q = q - scale * step
-        if not np.all(np.isfinite(q)) or q[2] <= 0 or abs(q[4]) >= math.pi / 2:
+        big = max(abs(dx) / 20.0, abs(dy) / 20.0, abs(dz) / 20.0, abs(da) / 0.5, abs(db) / 0.5, abs(dg) / 0.5)
+        scale = 1.0 / big if big > 1.0 else 1.0
+        x, y, z = x - scale * dx, y - scale * dy, z - scale * dz
+        alpha, beta, gamma = alpha - scale * da, beta - scale * db, gamma - scale * dg
+        if (not math.isfinite(x + y + z + alpha + beta + gamma)) or z <= 0 or abs(beta) >= half_pi:
             raise ForwardKinematicsError(
                 f"forward kinematics diverged from lengths {np.round(lengths, 4).tolist()} cm (unreachable?)")
     raise ForwardKinematicsError(
