@@ -12,7 +12,8 @@ import numpy as np
 
 from .config import Config
 from .errors import NonFiniteInput, PayloadError, SingularConfiguration
-from .kinematics import Geometry, _check_pose, rotation_matrices, rotation_matrix
+from .kinematics import (Geometry, _check_pose, _pose_matrix, _singular_values, _solve, rotation_matrices,
+                         rotation_matrix, skew_matrices)
 
 #: Beyond this cond(D) the solve is refused: the result would be numerical garbage.
 COND_SOLVE_LIMIT = 1e10
@@ -92,9 +93,16 @@ class StaticsModel:
     com: np.ndarray              # combined centre of mass in {P}, shape (3,), cm
     link_weight: float           # w_i, kgf
     arms: np.ndarray = field(init=False)  # P_i − com in {P}, shape (6, 3), cm
+    # [a_i]× with its rows in the order z, y, x (the order of D's rows 0-2), shape (6, 3, 3).
+    _moment_rows: np.ndarray = field(init=False, repr=False)
+    # Σ_i a_i, shape (3,), cm.
+    _arm_sum: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "arms", self.geom.P - self.com)
+        arms = self.geom.P - self.com
+        object.__setattr__(self, "arms", arms)
+        object.__setattr__(self, "_moment_rows", np.ascontiguousarray(skew_matrices(arms)[:, ::-1, :]))
+        object.__setattr__(self, "_arm_sum", tuple(arms.sum(axis=0).tolist()))
 
     @classmethod
     def build(cls, cfg: Config, geom: Geometry, payload: Payload) -> "StaticsModel":
@@ -124,30 +132,53 @@ def force_system(model: StaticsModel, q: np.ndarray) -> tuple[np.ndarray, np.nda
 
     Column i of D: [−(a_i × t_i)_z, −(a_i × t_i)_y, −(a_i × t_i)_x, −i_ix, −i_iy, −i_iz] with a_i
     the arm from the combined centre of mass to P_i in {P} and t_i = Rᵀ i_i the link axis in {P}.
+    p: the moments (same order) and the sum of the transverse link forces f_P_iz k_i, plus the
+    total weight in p[5].
     """
-    R = rotation_matrix(q[3], q[4], q[5])
-    v = q[:3] + model.geom.P @ R.T - model.geom.B
-    D, p = _system(model, R[None], v[None])
-    return D[0], p[0]
+    return _single_system(model, _check_pose(q))
+
+
+def _single_system(model: StaticsModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D, p for one validated pose, with as few numpy calls as possible (it runs every cycle).
+
+    The transverse link force is f_P_iz k_i = ½ w_i k_iz k_i = ½ w (k_B − i_iz i_i), eq. (26),
+    (27) (k_i is the unit vector of k_B's part normal to i_i, k_iz its length). Its sums are then
+    linear in the columns of D: with A = Σ a_i and r = Rᵀ k_B,
+        p[:3] = ½ w (D[:3] i_z + [A×r]_(z,y,x)),   p[3:] = ½ w (D[3:] i_z + 6 k_B) + W k_B,
+    i.e. p = ½ w D i_z + c. The batched :func:`_system` computes the same D, p term by term.
+    """
+    x, y, z, alpha, beta, gamma = q.tolist()
+    T = _pose_matrix(x, y, z, alpha, beta, gamma)                # [[Rᵀ], [p]]
+    v = model.geom._P1 @ T - model.geom.B                        # B_iP_i in {B}, eq. (5)
+    minus_i = v * (-1.0 / np.sqrt(np.einsum("ij,ij->i", v, v)))[:, None]   # −i_i
+    # Column i of D (33): [−(a_i × t_i)_(z,y,x), −i_i], t_i = Rᵀ i_i.
+    Dt = np.concatenate((np.einsum("kij,kj->ki", model._moment_rows, minus_i @ T[:3].T), minus_i), axis=1)
+    D = Dt.T
+    half_w = 0.5 * model.link_weight
+    rx, ry, rz = T[:3, 2].tolist()                               # Rᵀ k_B
+    ax, ay, az = model._arm_sum
+    c = np.array((half_w * (ax * ry - ay * rx), half_w * (az * rx - ax * rz), half_w * (ay * rz - az * ry),
+                  0.0, 0.0, 6.0 * half_w + model.total_weight))
+    p = D @ (minus_i[:, 2] * -half_w) + c
+    return D, p
 
 
 def _system(model: StaticsModel, R: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Batched D, p from rotations (N, 3, 3) and link vectors (N, 6, 3)."""
     lengths = np.sqrt(np.einsum("nij,nij->ni", v, v))
     ii = v / lengths[..., None]                                  # i_i in {B}
-    # j_i = i_i × (−k_B) / ‖·‖ = [−i_y, i_x, 0]/‖·‖ ; k_i = i_i × j_i.
-    h = np.sqrt(ii[..., 0] ** 2 + ii[..., 1] ** 2)
-    if np.any(h < 1e-12):
-        raise SingularConfiguration("a link is vertical: its frame {J_i} (18) is undefined")
-    jj = np.stack([-ii[..., 1] / h, ii[..., 0] / h, np.zeros_like(h)], axis=-1)
-    kk = np.cross(ii, jj)
-    fz = 0.5 * kk[..., 2] * model.link_weight                   # f_P_iz, eq. (27)
-    # Link axes and k_i in {P}: t = Rᵀ v.
+    # f_P_iz k_i = ½ w_i k_iz k_i (27) = ½ w_i (k_B − i_iz i_i): k_i = i_i × j_i with
+    # j_i ∝ i_i × (−k_B) is the unit vector of k_B's part normal to i_i. Written this way it needs
+    # no division by ‖i_i × k_B‖, so a vertical link (frame {J_i} undefined) is no special case.
+    half_w = 0.5 * model.link_weight
+    g = ii * (ii[..., 2:3] * -half_w)
+    g[..., 2] += half_w
+    # Link axes and transverse forces in {P}: t = Rᵀ x.
     t_i = np.einsum("nji,nkj->nki", R, ii)
-    t_k = np.einsum("nji,nkj->nki", R, kk)
+    t_g = np.einsum("nji,nkj->nki", R, g)
     arms = model.arms[None]
     m_i = np.cross(arms, t_i)                                    # moment of a unit f_ix, in {P}
-    m_k = np.cross(arms, t_k)
+    m_g = np.cross(arms, t_g).sum(axis=1)
     N = v.shape[0]
     D = np.empty((N, 6, 6))
     D[:, 0, :] = -m_i[..., 2]
@@ -155,11 +186,10 @@ def _system(model: StaticsModel, R: np.ndarray, v: np.ndarray) -> tuple[np.ndarr
     D[:, 2, :] = -m_i[..., 0]
     D[:, 3:, :] = -np.swapaxes(ii, 1, 2)
     p = np.empty((N, 6))
-    mk = np.einsum("ni,nij->nj", fz, m_k)
-    p[:, 0] = mk[:, 2]
-    p[:, 1] = mk[:, 1]
-    p[:, 2] = mk[:, 0]
-    p[:, 3:] = np.einsum("ni,nij->nj", fz, kk)
+    p[:, 0] = m_g[:, 2]
+    p[:, 1] = m_g[:, 1]
+    p[:, 2] = m_g[:, 0]
+    p[:, 3:] = g.sum(axis=1)
     p[:, 5] += model.total_weight
     return D, p
 
@@ -167,15 +197,16 @@ def _system(model: StaticsModel, R: np.ndarray, v: np.ndarray) -> tuple[np.ndarr
 def static_forces(model: StaticsModel, q: np.ndarray) -> StaticResult:
     """Static link forces f_P = D⁻¹ p, eq. (31), and cond(D) for one pose q (cm, rad).
 
-    Returns StaticResult with f_p shape (6,) kgf (negative in compression). Raises
-    SingularConfiguration when cond(D) exceeds COND_SOLVE_LIMIT (the cond is attached).
+    Returns StaticResult with f_p shape (6,) kgf (negative in compression) and cond the 2-norm
+    condition number of D. Raises SingularConfiguration when cond(D) exceeds COND_SOLVE_LIMIT
+    (the cond is attached).
     """
-    q = _check_pose(q)
-    D, p = force_system(model, q)
-    cond = float(_cond_from_D(D))
-    if not cond < COND_SOLVE_LIMIT:
+    D, p = _single_system(model, _check_pose(q))
+    s = _singular_values(D).tolist()
+    cond = s[0] / s[5] if s[5] > 0.0 else math.inf
+    if not cond < COND_SOLVE_LIMIT:  # also NaN (a degenerate pose)
         raise SingularConfiguration(f"force matrix D is singular (cond(D) = {cond:.3g})", cond)
-    return StaticResult(np.linalg.solve(D, p), cond, D, p)
+    return StaticResult(_solve(D, p), cond, D, p)
 
 
 @dataclass(frozen=True)
