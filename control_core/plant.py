@@ -28,7 +28,7 @@ the spool vary: the force is taken as its value at the start of the step plus th
 of the previous step (the forces change by hundredths of a kgf per control period in the paper's
 experiments); the spool follows its first-order lag in closed form. The pose at the end of the
 step is solved from the new lengths by Newton-Raphson forward kinematics (eq. (7)), warm-started
-with the first-order prediction q + J⁻¹Δξ, so the pose and ξ are always consistent to 1e-9 cm;
+with the first-order prediction q + J⁻¹Δξ, so the pose and ξ are always consistent to FK_TOL_CM (1e-6 cm);
 the forces are then recomputed exactly at the new pose.
 
 Realistic dynamics (SPEC.md section 12)
@@ -77,12 +77,10 @@ GRAVITY_CM_S2 = 980.665
 #: The fully retracted pose [x, y, z, α, β, γ] (cm, rad) where the paper's Experiment 1 starts.
 DEFAULT_INITIAL_POSE = np.array([0.0, 0.0, 65.0, 0.0, 0.0, 0.0])
 
-#: Forward kinematics inside the plant: convergence on the lengths, cm, and iteration cap.
-FK_TOL_CM = 1e-9
+#: Forward kinematics inside the plant: convergence on the lengths, cm (10 nm; the pose is solved
+#: afresh from the integrated ξ every step, so this never accumulates), and iteration cap.
+FK_TOL_CM = 1e-6
 FK_MAX_ITER = 25
-
-_K_B = np.array([0.0, 0.0, 1.0])
-
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (N, 3) arrays (np.cross costs ~10x more at this size)."""
@@ -308,7 +306,6 @@ class Plant(ABC):
         act = cfg.actuator
         self._pa1 = act.push_capacity
         self._pa2 = act.pull_capacity
-        self._area = act.area_factor
         self._l0 = cfg.links.retracted_length_cm
         lk = cfg.links
         self._xi_min = lk.min_length_cm - lk.length_tolerance_cm - self._l0
@@ -328,6 +325,8 @@ class Plant(ABC):
         self._at_end_stop = np.zeros(6, dtype=bool)
         self._near_stop = False
         self._any_end_stop = False
+        self._fk_curvature = np.zeros(6)
+        self._fk_dd = 0.0
         self._grid_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._last_dt = 0.0
         self._set_mass(Payload() if payload is None else payload)
@@ -380,8 +379,16 @@ class Plant(ABC):
         if lo < self._xi_min or hi > self._xi_max:
             xi_new = np.clip(xi_new, self._xi_min, self._xi_max)
         fr = self._frame
-        guess = fr.q + fr.Jq_inv @ (xi_new - self._xi)       # first-order prediction
+        d = xi_new - self._xi
+        first = fr.q + fr.Jq_inv @ d                          # first-order prediction
+        # The second-order remainder changes little from one step to the next: reuse the last
+        # one, scaled with |Δξ|², so that the prediction usually meets FK_TOL_CM at once.
+        dd = d @ d
+        ratio = dd / self._fk_dd if self._fk_dd > 0 else 0.0
+        guess = first + self._fk_curvature * ratio if ratio < 4.0 else first
         self._frame = self._kin.solve(xi_new + self._l0, guess, fr)
+        self._fk_curvature = self._frame.q - first
+        self._fk_dd = dd
         self._xi = xi_new
 
     def _end_stops(self, speed: np.ndarray) -> np.ndarray:
