@@ -39,8 +39,8 @@ def computed_force_gain(tau: float, f_p: np.ndarray, error: np.ndarray, act: Act
     of the direction asked for is <= 0.
     """
     f_p = np.asarray(f_p, dtype=float)
-    margin = np.where(np.asarray(error) >= 0, act.push_capacity + f_p, act.pull_capacity - f_p)
-    if not np.all(margin > 0):
+    margin = np.where(np.asarray(error) >= 0.0, act.push_capacity + f_p, act.pull_capacity - f_p)
+    if not (margin > 0.0).all():  # NaN fails too
         i = int(np.argmax(~(margin > 0)))
         raise LoadMarginFault(f"link {i + 1}: load margin {margin[i]:.3f} kgf <= 0, no gain can be computed",
                               link=i + 1, margin=float(margin[i]))
