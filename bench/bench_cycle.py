@@ -1,6 +1,6 @@
 """Benchmark: one control cycle's computation, volts in → volts out (issue 2, "Speed").
 
-    python bench/bench_cycle.py [--cycles N]
+    python bench/bench_cycle.py [--cycles N] [--before REV]
 
 The cycle, as the loop runs it with the paper's on-line estimate:
 
@@ -19,175 +19,237 @@ precomputed table, as the loop does (the trajectory's references are computed be
 
 Prints the median, p90, p99 and max of the per-cycle time, against the 100 µs p99 target, and
 the same cycle with the statics done by the generic batched path (static_forces_batch on one
-pose, the off-line code) for comparison.
+pose, the off-line code) for comparison. With --before REV the same cycle is also run on
+control_core as of git revision REV (imported from `git archive`), interleaved with the current
+code so that both see the same machine load, and the before/after ratio is printed.
 """
 from __future__ import annotations
 
 import argparse
-import math
+import atexit
+import importlib
+import io
+import shutil
 import statistics
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
 
-from control_core.config import load_config  # noqa: E402
-from control_core.controller import computed_force_gain, control_signal, tau_from_k_star  # noqa: E402
-from control_core.errors import SingularConfiguration  # noqa: E402
-from control_core.kinematics import (Geometry, HalfForwardKinematics, inverse_kinematics,  # noqa: E402
-                                     inverse_kinematics_batch, rotation_matrix)
-from control_core.orientation import GyroOrientation, body_rates, rates_to_gyro_volts  # noqa: E402
-from control_core.statics import (StaticsModel, balanced_payload, static_forces, static_forces_batch,  # noqa: E402
-                                  unbalanced_payload)
-
+MODULES = ("config", "kinematics", "statics", "controller", "orientation", "errors")
 TARGET_P99_US = 100.0
 
 
-def experiment2_inputs(cfg, geom, dt: float, n: int):
-    """LVDT volts (n, 6), gyro volts (n, 3), references r (n, 6) cm along eq. (51)."""
+def current_modules() -> types.SimpleNamespace:
+    """The working tree's control_core modules."""
+    return types.SimpleNamespace(**{m: importlib.import_module(f"control_core.{m}") for m in MODULES})
+
+
+def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
+    """control_core (and config/) as of git revision `rev`, imported as package control_core_<sha>
+    from a temporary directory (removed at exit). Returns (short sha, modules)."""
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "control_core", "config"], capture_output=True,
+                             check=True).stdout
+    tmp = Path(tempfile.mkdtemp(prefix="bench-before-"))
+    atexit.register(shutil.rmtree, tmp, True)
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(tmp, filter="data")
+    name = f"control_core_{sha}"
+    (tmp / "control_core").rename(tmp / name)
+    sys.path.insert(0, str(tmp))
+    return sha, types.SimpleNamespace(**{m: importlib.import_module(f"{name}.{m}") for m in MODULES})
+
+
+def experiment2_inputs(mods, cfg, geom, dt: float, n: int):
+    """LVDT volts (n, 6), gyro volts (n, 3), references r (n, 6) cm along eq. (51), the gyro bias
+    (3,) V and the start pose."""
+    kin, ori = mods.kinematics, mods.orientation
     t = np.arange(n) * dt
     rates_deg = np.array([-2.5, -5.0, 5.0])
     poses = np.stack([5 * t, 5 * t, np.full(n, 90.0), *[np.radians(r * t) for r in rates_deg]], axis=1)
-    xi = inverse_kinematics_batch(geom, poses) - cfg.links.retracted_length_cm
+    xi = kin.inverse_kinematics_batch(geom, poses) - cfg.links.retracted_length_cm
     lvdt_v = xi * cfg.sensors.lvdt_v_per_cm
     bias_v = np.array([0.01, -0.006, 0.004])
-    gyro_v = np.array([rates_to_gyro_volts(body_rates(p[3:], np.radians(rates_deg)), cfg.sensors) + bias_v
+    gyro_v = np.array([ori.rates_to_gyro_volts(ori.body_rates(p[3:], np.radians(rates_deg)), cfg.sensors) + bias_v
                        for p in poses])
     ahead = poses.copy()
     ahead[:, :2] += 5 * 0.05
     ahead[:, 3:] += np.radians(rates_deg) * 0.05
-    r = inverse_kinematics_batch(geom, ahead) - cfg.links.retracted_length_cm
+    r = kin.inverse_kinematics_batch(geom, ahead) - cfg.links.retracted_length_cm
     return lvdt_v, gyro_v, r, bias_v, poses[0]
 
 
-def make_cycle(cfg, geom, model, tau, gyro, statics):
-    half = HalfForwardKinematics(geom)
-    v_per_cm = cfg.sensors.lvdt_v_per_cm
-    retracted = cfg.links.retracted_length_cm
-    act = cfg.actuator
-    u_max = act.u_max_v
-    cond_halt = cfg.safety.cond_halt
-    dt = 1.0 / cfg.control.rate_hz
+class Setup:
+    """Everything one variant of the cycle needs, built from one set of control_core modules."""
 
-    def cycle(lvdt_v: np.ndarray, gyro_v: np.ndarray, r: np.ndarray) -> np.ndarray:
-        xi = lvdt_v / v_per_cm
-        lengths = xi + retracted
-        angles = gyro.update(gyro_v, dt)
-        R = rotation_matrix(angles[0], angles[1], angles[2])
-        pos = half.position(lengths, R)
-        q = np.concatenate((pos, angles))
-        f, cond = statics(model, q)
-        if not cond < cond_halt:
-            raise SingularConfiguration(f"cond(D) = {cond:.1f} above the halt threshold", cond)
-        k = computed_force_gain(tau, f, r - xi, act)
-        u = control_signal(k, r, xi)
-        return np.clip(u, -u_max, u_max)
+    def __init__(self, mods, batched_statics: bool = False):
+        self.mods = mods
+        cfg = self.cfg = mods.config.load_config()
+        kin, st = mods.kinematics, mods.statics
+        geom = self.geom = kin.Geometry.from_config(cfg)
+        self.model = st.StaticsModel.build(cfg, geom, st.unbalanced_payload(geom))
+        balanced = st.StaticsModel.build(cfg, geom, st.balanced_payload(150.0))
+        f_star = st.static_forces(balanced, np.array([0, 0, 90.0, 0, 0, 0])).f_p[0]
+        self.tau = mods.controller.tau_from_k_star(cfg.control.k_star, f_star, cfg.actuator)
+        self.dt = 1.0 / cfg.control.rate_hz
+        (self.lvdt_v, self.gyro_v, self.r, bias_v,
+         self.start) = experiment2_inputs(mods, cfg, geom, self.dt, int(round(2.0 / self.dt)) + 1)
+        self.gyro = mods.orientation.GyroOrientation(cfg.sensors, angles=self.start[3:])
+        self.gyro.bias_v = bias_v
+        self.cycle = self._make_cycle(batched_statics)
 
-    return cycle
+    def _make_cycle(self, batched: bool):
+        mods, cfg, model, gyro, tau = self.mods, self.cfg, self.model, self.gyro, self.tau
+        kin, st, ctl = mods.kinematics, mods.statics, mods.controller
+        half = kin.HalfForwardKinematics(self.geom)
+        rotation_matrix, static_forces, static_forces_batch = kin.rotation_matrix, st.static_forces, st.static_forces_batch
+        computed_force_gain, control_signal = ctl.computed_force_gain, ctl.control_signal
+        SingularConfiguration = mods.errors.SingularConfiguration
+        v_per_cm = cfg.sensors.lvdt_v_per_cm
+        retracted = cfg.links.retracted_length_cm
+        act = cfg.actuator
+        u_max = act.u_max_v
+        cond_halt = cfg.safety.cond_halt
+        dt = self.dt
 
+        def cycle(lvdt_v: np.ndarray, gyro_v: np.ndarray, r: np.ndarray) -> np.ndarray:
+            xi = lvdt_v / v_per_cm                                   # volts in
+            lengths = xi + retracted
+            angles = gyro.update(gyro_v, dt)                         # (37)
+            R = rotation_matrix(angles[0], angles[1], angles[2])     # (1)
+            pos = half.position(lengths, R)                          # (9)-(16)
+            q = np.concatenate((pos, angles))
+            if batched:
+                res = static_forces_batch(model, q[None])
+                f, cond = res.f_p[0], float(res.cond[0])
+            else:
+                res = static_forces(model, q)                        # (17)-(33), cond(D)
+                f, cond = res.f_p, res.cond
+            if not cond < cond_halt:
+                raise SingularConfiguration(f"cond(D) = {cond:.1f} above the halt threshold", cond)
+            k = computed_force_gain(tau, f, r - xi, act)             # (46)
+            u = control_signal(k, r, xi)                             # (45)
+            return np.clip(u, -u_max, u_max)                         # volts out
 
-def statics_single(model, q):
-    res = static_forces(model, q)
-    return res.f_p, res.cond
+        return cycle
 
-
-def statics_batched(model, q):
-    res = static_forces_batch(model, q[None])
-    return res.f_p[0], float(res.cond[0])
-
-
-def run(cycle, gyro, lvdt_v, gyro_v, r, start, n_cycles: int) -> np.ndarray:
-    times = np.empty(n_cycles)
-    n = len(lvdt_v)
-    clock = time.perf_counter_ns
-    for k in range(n_cycles):
-        j = k % n
-        if j == 0:
-            gyro.reset(start[3:])
-        a, b, c = lvdt_v[j], gyro_v[j], r[j]
-        t0 = clock()
-        u = cycle(a, b, c)
-        times[k] = clock() - t0
-        if not np.all(np.isfinite(u)):
-            raise RuntimeError("non-finite valve command")
-    return times / 1000.0  # µs
+    def run(self, n_cycles: int) -> np.ndarray:
+        """Per-cycle times, µs, over n_cycles (the 2 s trajectory repeated)."""
+        times = np.empty(n_cycles)
+        n = len(self.lvdt_v)
+        clock = time.perf_counter_ns
+        cycle, gyro = self.cycle, self.gyro
+        for k in range(n_cycles):
+            j = k % n
+            if j == 0:
+                gyro.reset(self.start[3:])
+            a, b, c = self.lvdt_v[j], self.gyro_v[j], self.r[j]
+            t0 = clock()
+            u = cycle(a, b, c)
+            times[k] = clock() - t0
+            if not np.all(np.isfinite(u)):
+                raise RuntimeError("non-finite valve command")
+        return times / 1000.0
 
 
 def summary(name: str, us: np.ndarray) -> dict:
     d = {"median": float(np.median(us)), "p90": float(np.percentile(us, 90)),
          "p99": float(np.percentile(us, 99)), "max": float(us.max())}
-    print(f"{name:44s} median {d['median']:7.1f} µs   p90 {d['p90']:7.1f}   p99 {d['p99']:7.1f}   "
+    print(f"{name:46s} median {d['median']:7.1f} µs   p90 {d['p90']:7.1f}   p99 {d['p99']:7.1f}   "
           f"max {d['max']:8.1f}")
     return d
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=20000, help="timed cycles per variant")
-    parser.add_argument("--repeats", type=int, default=3, help="repeat and keep the best p99 (shared machine)")
-    args = parser.parse_args()
+def measure(setups: dict, cycles: int, repeats: int) -> dict:
+    """Run the variants interleaved in blocks (so they share the machine's load) and keep, per
+    variant, the repeat with the lowest p99."""
+    for s in setups.values():
+        s.run(2000)  # warm-up
+    best: dict = {}
+    block = 1000
+    for _ in range(repeats):
+        samples = {name: [] for name in setups}
+        for _ in range(max(1, cycles // block)):
+            for name, s in setups.items():
+                samples[name].append(s.run(block))
+        for name, parts in samples.items():
+            us = np.concatenate(parts)
+            if name not in best or np.percentile(us, 99) < np.percentile(best[name], 99):
+                best[name] = us
+    return {name: summary(name, us) for name, us in best.items()}
 
-    cfg = load_config()
-    geom = Geometry.from_config(cfg)
-    model = StaticsModel.build(cfg, geom, unbalanced_payload(geom))
-    balanced = StaticsModel.build(cfg, geom, balanced_payload(150.0))
-    f_star = static_forces(balanced, np.array([0, 0, 90.0, 0, 0, 0])).f_p[0]
-    tau = tau_from_k_star(cfg.control.k_star, f_star, cfg.actuator)
-    dt = 1.0 / cfg.control.rate_hz
-    lvdt_v, gyro_v, r, bias_v, start = experiment2_inputs(cfg, geom, dt, int(round(2.0 / dt)) + 1)
 
-    print(f"one control cycle (Experiment 2, unbalanced payload, computed-force gain, τ = {tau:.4f} s); "
-          f"{args.cycles} cycles x {args.repeats}, best repeat")
-    results = {}
-    for name, statics in (("cycle (static_forces, single-pose path)", statics_single),
-                          ("cycle with static_forces_batch(N=1)", statics_batched)):
-        gyro = GyroOrientation(cfg.sensors, angles=start[3:])
-        gyro.bias_v = bias_v
-        cycle = make_cycle(cfg, geom, model, tau, gyro, statics)
-        run(cycle, gyro, lvdt_v, gyro_v, r, start, 2000)  # warm-up
-        best = None
-        for _ in range(args.repeats):
-            us = run(cycle, gyro, lvdt_v, gyro_v, r, start, args.cycles)
-            if best is None or np.percentile(us, 99) < np.percentile(best, 99):
-                best = us
-        results[name] = summary(name, best)
-
-    # Where the time goes (single-pose path), median of each stage alone.
-    gyro = GyroOrientation(cfg.sensors, angles=start[3:])
-    gyro.bias_v = bias_v
-    half = HalfForwardKinematics(geom)
-    q = start.copy()
-    R = rotation_matrix(*q[3:])
-    lengths = inverse_kinematics(geom, q)
-    f = static_forces(model, q).f_p
-    e = r[0] - (lengths - cfg.links.retracted_length_cm)
-    k = computed_force_gain(tau, f, e, cfg.actuator)
+def stage_medians(s: Setup) -> str:
+    """Median µs of each stage alone (single-pose path)."""
+    kin, st, ctl = s.mods.kinematics, s.mods.statics, s.mods.controller
+    half = kin.HalfForwardKinematics(s.geom)
+    q = s.start.copy()
+    R = kin.rotation_matrix(*q[3:])
+    lengths = kin.inverse_kinematics(s.geom, q)
+    f = st.static_forces(s.model, q).f_p
+    e = s.r[0] - (lengths - s.cfg.links.retracted_length_cm)
+    k = ctl.computed_force_gain(s.tau, f, e, s.cfg.actuator)
+    gyro = s.mods.orientation.GyroOrientation(s.cfg.sensors, angles=q[3:])
     stages = {
-        "GyroOrientation.update": lambda: gyro.update(gyro_v[0], 0.0),
-        "rotation_matrix": lambda: rotation_matrix(q[3], q[4], q[5]),
+        "GyroOrientation.update": lambda: gyro.update(s.gyro_v[0], 0.0),
+        "rotation_matrix": lambda: kin.rotation_matrix(q[3], q[4], q[5]),
         "HalfForwardKinematics.position": lambda: half.position(lengths, R),
-        "static_forces (with cond)": lambda: static_forces(model, q),
-        "computed_force_gain": lambda: computed_force_gain(tau, f, e, cfg.actuator),
-        "control_signal + clip": lambda: np.clip(control_signal(k, r[0], lengths), -10.0, 10.0),
+        "static_forces (with cond)": lambda: st.static_forces(s.model, q),
+        "computed_force_gain": lambda: ctl.computed_force_gain(s.tau, f, e, s.cfg.actuator),
+        "control_signal + clip": lambda: np.clip(ctl.control_signal(k, s.r[0], lengths), -10.0, 10.0),
     }
-    print("stages (median µs):", end="")
+    out = []
     for name, fn in stages.items():
         samples = []
         for _ in range(3000):
             t0 = time.perf_counter_ns()
             fn()
             samples.append(time.perf_counter_ns() - t0)
-        print(f"  {name} {statistics.median(samples) / 1000:.1f}", end=";")
-    print()
+        out.append(f"{name} {statistics.median(samples) / 1000:.1f}")
+    return "; ".join(out)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cycles", type=int, default=20000, help="timed cycles per variant and repeat")
+    parser.add_argument("--repeats", type=int, default=3, help="repeat and keep the best p99 (shared machine)")
+    parser.add_argument("--before", metavar="REV", help="also time control_core as of this git revision")
+    args = parser.parse_args()
+
+    current = current_modules()
+    setups = {"cycle (static_forces, single-pose path)": Setup(current),
+              "cycle with static_forces_batch(N=1)": Setup(current, batched_statics=True)}
+    if args.before:
+        sha, before = revision_modules(args.before)
+        setups[f"cycle at {sha} (before)"] = Setup(before)
+    first = next(iter(setups.values()))
+    print(f"one control cycle (Experiment 2, unbalanced payload, computed-force gain, τ = {first.tau:.4f} s); "
+          f"{args.cycles} cycles x {args.repeats} repeats, interleaved, best p99 kept")
+    results = measure(setups, args.cycles, args.repeats)
+    print("stages (median µs):", stage_medians(first))
+    if args.before:
+        print(f"stages at {sha} (median µs):", stage_medians(setups[f"cycle at {sha} (before)"]))
 
     single = results["cycle (static_forces, single-pose path)"]
     batched = results["cycle with static_forces_batch(N=1)"]
     print(f"p99 {single['p99']:.1f} µs vs target {TARGET_P99_US:.0f} µs: "
           f"{'MET' if single['p99'] <= TARGET_P99_US else 'MISSED'} (ratio {single['p99'] / TARGET_P99_US:.2f}); "
           f"single-pose path {batched['median'] / single['median']:.2f}x faster than the batched path (median)")
+    if args.before:
+        old = results[f"cycle at {sha} (before)"]
+        print(f"before/after ({sha} → working tree): median {old['median']:.1f} → {single['median']:.1f} µs "
+              f"({old['median'] / single['median']:.2f}x), p99 {old['p99']:.1f} → {single['p99']:.1f} µs "
+              f"({old['p99'] / single['p99']:.2f}x)")
     return 0
 
 
