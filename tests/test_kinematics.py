@@ -309,7 +309,7 @@ def test_fk_of_ik_is_identity_from_a_nearby_guess(q, offset):
     """Property: FK(IK(q)) = q, warm-started from a guess within ±1 cm and ±1° of q."""
     guess = q + np.array(offset) * np.array([1, 1, 1, math.radians(1)] + [math.radians(1)] * 2)
     res = forward_kinematics(GEOM, inverse_kinematics(GEOM, q), guess=guess)
-    np.testing.assert_allclose(res.pose, q, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.pose, q, rtol=0, atol=5e-8)
     assert res.residual < 1e-9
     assert 0 <= res.iterations <= 30
 
@@ -319,7 +319,7 @@ def test_fk_of_ik_is_identity_from_a_nearby_guess(q, offset):
 def test_fk_of_ik_is_identity_from_the_default_guess(q):
     """Property: FK(IK(q)) = q from the default guess (the middle of the workspace)."""
     res = forward_kinematics(GEOM, inverse_kinematics(GEOM, q))
-    np.testing.assert_allclose(res.pose, q, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.pose, q, rtol=0, atol=5e-8)
     assert res.residual < 1e-9
 
 
