@@ -56,7 +56,6 @@ class Geometry:
     platform_radius: float
     #: [P_i]× for each joint, shape (6, 3, 3): skew_P[i] @ t = P_i × t (precomputed for the Jacobian).
     skew_P: np.ndarray = field(init=False, repr=False)
-
     #: [P_ix, P_iy, P_iz, 1] rows, shape (6, 4): P1 @ [[Rᵀ], [p]] = R P_i + p in one product.
     _P1: np.ndarray = field(init=False, repr=False)
 
