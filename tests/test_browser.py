@@ -206,6 +206,21 @@ def test_experiment1_run_then_halt(dashboard, console):
     page = d.page
     d.wait_state("idle", "done")
     page.wait_for_selector("[data-testid=token-state].rw")
+
+    # The 3D view: headless Chromium renders WebGL on the CPU (SwiftShader), so the page keeps
+    # it paused until asked; shown, it is the console's viser page; paused again for the rest.
+    viewer_url = httpx.get(f"{console}/api/viewer").json()["url"]
+    toggle = page.locator("[data-testid=viewer-toggle]")
+    toggle.wait_for(state="visible")
+    assert "CPU" in page.inner_text("[data-testid=viewer-msg]")
+    toggle.click()
+    iframe = page.wait_for_selector("[data-testid=viewer-iframe]")
+    assert iframe.get_attribute("src") == viewer_url
+    viser = iframe.content_frame()
+    viser.wait_for_load_state("load")
+    assert viser.url.rstrip("/") == viewer_url.rstrip("/") and viser.title() == "Viser"
+    toggle.click()
+    page.wait_for_selector("[data-testid=viewer-iframe]", state="detached")
     d.screenshot("idle")
 
     # The paper's unbalanced payload, one click away (+ apply).
@@ -217,21 +232,24 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert masses[0]["position_cm"] == pytest.approx(UNBALANCED_P1_CM, abs=1e-3)
 
     # Preset Experiment 1: uploaded on choosing it, its safety report shown at once.
-    page.select_option("[data-testid=preset-select]", "experiment1")
+    with page.expect_response(lambda r: r.url.endswith("/api/trajectories") and r.request.method == "POST") as upload:
+        page.select_option("[data-testid=preset-select]", "experiment1")
+    assert upload.value.status == 201
+    check = upload.value.json()["check"]
+    assert check["ok"] is True
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.inner_text("[data-testid=safety-summary]").startswith("PASS")
-    assert page.evaluate("window.dashboard.safetyChartPoints()") == len(
-        httpx.get(f"{console}/api/trajectories/{page.evaluate('window.dashboard.trajectory.id')}").json()["check"]["samples"])
+    assert page.evaluate("window.dashboard.safetyChartPoints()") == len(check["samples"])
     assert page.locator("[data-testid=violations] tbody tr").count() == 0
-    traj = page.evaluate("window.dashboard.trajectory")
-    stored = httpx.get(f"{console}/api/trajectories/{traj['id']}").json()
-    assert stored["check"]["ok"] is True
 
     # Computed-force controller with the default τ of (49); Run is enabled only now.
     page.check("[data-testid=ctl-computed]")
     run_btn = page.locator("[data-testid=run-btn]")
     assert run_btn.is_enabled()
-    run_btn.click()
+    with page.expect_response(lambda r: r.url.endswith("/api/runs") and r.request.method == "POST") as started:
+        run_btn.click()
+    assert started.value.status == 201
+    run_id = started.value.json()["id"]
     page.wait_for_selector("[data-testid=run-msg].ok")
     d.wait_state("running", timeout_ms=20000)
     assert not run_btn.is_enabled()
@@ -259,7 +277,6 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert latency <= HALT_BANNER_LIMIT_MS
     state = httpx.get(f"{console}/api/state").json()
     assert state["state"] == "halted" and state["halt_reason"]
-    run_id = state["run_id"]
     page.wait_for_function("""() => { const f = window.dashboard.lastFrame;
         return f && f.state === 'halted' && f.u.every(v => v === 0); }""", timeout=3000)
     assert page.inner_text("[data-testid=state-reason]").strip("— ") == state["halt_reason"]

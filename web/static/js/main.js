@@ -335,6 +335,7 @@ function wireRun() {
       app.runId = res.id;
       renderBanner();
       refreshRuns();
+      if (controller === "computed_force") showRunTau(res.id, body.tau === undefined);
     } catch (exc) {
       handleAuthError(exc);
       showMsg("run-msg", `Run refused (${exc.status || "no answer"}): ${exc.message}`, false);
@@ -342,6 +343,17 @@ function wireRun() {
       updateControls();
     }
   });
+}
+
+/** The τ a computed-force run uses, as the server recorded it (the default of (49) when none was given). */
+async function showRunTau(runId, isDefault) {
+  try {
+    const run = await request("GET", `/api/runs/${encodeURIComponent(runId)}`);
+    if (Number.isFinite(run?.tau)) {
+      showMsg("run-msg", `Run ${runId} started (computed force), τ = ${run.tau.toFixed(4)} s`
+        + `${isDefault ? ", the default of (49) computed by the server" : ""}.`, true);
+    }
+  } catch { /* the message without τ stays */ }
 }
 
 // ---------------------------------------------------------------- payload editor
@@ -434,6 +446,19 @@ async function loadThresholds() {
   }
 }
 
+/** Another operator may change the thresholds: follow them (the inputs only while not being edited). */
+async function refreshThresholds() {
+  try {
+    const t = await request("GET", "/api/safety/threshold", { timeoutMs: 2000 });
+    app.thresholds = t;
+    const active = document.activeElement;
+    if (active !== $("cond-halt-input") && active !== $("cond-rate-input")) {
+      $("cond-halt-input").value = String(t.cond_halt);
+      $("cond-rate-input").value = String(t.cond_rate_warn);
+    }
+  } catch { /* the next poll tries again */ }
+}
+
 function wireThresholds() {
   $("threshold-apply").addEventListener("click", async () => {
     const body = { cond_halt: $("cond-halt-input").valueAsNumber, cond_rate_warn: $("cond-rate-input").valueAsNumber };
@@ -452,13 +477,68 @@ function wireThresholds() {
 
 // ---------------------------------------------------------------- 3D view, run history, state
 
-async function loadViewer() {
+const VIEWER_KEY = "stewart-console.viewer";   // "on" | "off": the operator's choice, kept
+let viewerUrl = null;
+
+/** The WebGL renderer's name when it is a software one (no GPU), else null. */
+function softwareRenderer() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (!gl) return "no WebGL";
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    gl.getExtension("WEBGL_lose_context")?.loseContext();
+    return /swiftshader|llvmpipe|softpipe|software rasterizer|basic render/i.test(name) ? name : null;
+  } catch {
+    return null;
+  }
+}
+
+/**
+ * The viser view shown (an iframe) or paused (no iframe: nothing rendered, nothing sent to it).
+ * Default: shown, except where the browser renders 3D on the CPU. There a same-site iframe's
+ * rendering shares this page's thread and the machine's cores, and was measured to delay the
+ * HALT confirmation from ~20 ms to ~250 ms on a 2-core machine: paused until asked for.
+ */
+function renderViewer() {
   const box = $("viewer-box");
+  const toggle = $("viewer-toggle");
+  if (!viewerUrl) return;
+  let choice = null;
+  try { choice = localStorage.getItem(VIEWER_KEY); } catch { /* no storage: defaults */ }
+  const software = choice ? null : softwareRenderer();
+  const show = choice ? choice === "on" : !software;
+  toggle.hidden = false;
+  $("viewer-link").hidden = false;
+  $("viewer-link").href = viewerUrl;
+  if (show) {
+    if (!box.querySelector("iframe")) {
+      box.replaceChildren(el("iframe", { src: viewerUrl, title: "viser 3D view", "data-testid": "viewer-iframe" }));
+    }
+    toggle.textContent = "pause";
+    toggle.title = "stop rendering the 3D view (frees the CPU on a machine without a GPU)";
+  } else {
+    const why = software
+      ? `Paused: this browser renders 3D on the CPU (${software}), which would slow the whole console.`
+      : "Paused.";
+    box.replaceChildren(el("div", { class: "hint", id: "viewer-msg", "data-testid": "viewer-msg", text: `${why} Press “show” to display it.` }));
+    toggle.textContent = "show";
+    toggle.title = "display the 3D view here";
+  }
+  box.dataset.shown = String(show);
+}
+
+async function loadViewer() {
+  $("viewer-toggle").addEventListener("click", () => {
+    const shown = $("viewer-box").dataset.shown === "true";
+    try { localStorage.setItem(VIEWER_KEY, shown ? "off" : "on"); } catch { /* this page only */ }
+    renderViewer();
+  });
   try {
     const v = await request("GET", "/api/viewer");
     if (v && typeof v.url === "string") {
-      const frame = el("iframe", { src: v.url, title: "viser 3D view", "data-testid": "viewer-iframe" });
-      box.replaceChildren(frame);
+      viewerUrl = v.url;
+      renderViewer();
     } else {
       $("viewer-msg").textContent = "The 3D view is not running on this console.";
     }
@@ -509,7 +589,7 @@ function onFrame(frame, tRecv) {
   if (frame.cond_halt == null && app.thresholds) frame.cond_halt = app.thresholds.cond_halt;
   buffer.push(tRecv, frame);
   app.trajT = frame.t;
-  if ("run_id" in frame) app.runId = frame.run_id;
+  if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame");
   rateWindow.n++;
   const now = performance.now();
@@ -588,6 +668,7 @@ function start() {
   pollState();
   setInterval(() => { if (!telemetry.open) pollState(); }, STATE_POLL_MS);
   setInterval(() => { if (telemetry.open) pollState(); }, 5000);
+  setInterval(refreshThresholds, 5000);
   setInterval(refreshRuns, 5000);
   drawLoop();
 }

@@ -119,12 +119,30 @@ export function renderViolations(tbody, violations) {
   tbody.replaceChildren(frag);
 }
 
-function metricText(key, value) {
-  if (typeof value === "number") return `${key}: ${Math.abs(value) >= 100 ? value.toFixed(1) : +value.toPrecision(4)}`;
-  if (value && typeof value === "object" && !Array.isArray(value)) {
-    return Object.entries(value).map(([k, v]) => metricText(`${key}.${k}`, v)).join(" ");
+const num = (v, d) => (typeof v === "number" && Number.isFinite(v) ? v.toFixed(d) : null);
+
+/** The metrics an operator compares between runs, as short labelled items (units in the label). */
+function metricItems(m) {
+  const items = [];
+  const add = (label, value) => { if (value != null) items.push(`${label} ${value}`); };
+  add("spread (cm)", num(m.spread_max_cm, 4));
+  add("max link error (cm)", num(m.max_link_error_cm, 3));
+  const e = m.max_abs_error;
+  if (e && typeof e === "object") {
+    const pos = ["x", "y", "z"].map((k) => num(e[k], 3)).filter((v) => v != null);
+    const ang = ["alpha", "beta", "gamma"].map((k) => num(e[k], 3)).filter((v) => v != null);
+    if (pos.length) add("max |e| x,y,z (cm)", pos.join(", "));
+    if (ang.length) add("α,β,γ (deg)", ang.join(", "));
   }
-  return `${key}: ${JSON.stringify(value)}`;
+  add("cond max", num(m.cond_max, 1));
+  if (m.saturated_cycles) add("saturated cycles", String(m.saturated_cycles));
+  if (m.warnings) add("warnings", String(m.warnings));
+  if (m.frames_lost) add("frames lost", String(m.frames_lost));
+  if (m.loop && typeof m.loop === "object") {
+    add("jitter p99 (ms)", num(m.loop.jitter_ms_p99, 2));
+    add("overruns", m.loop.overruns != null ? String(m.loop.overruns) : null);
+  }
+  return items;
 }
 
 /** Figures of an experiment report, when the server lists them on the run (urls of PNGs). */
@@ -148,7 +166,8 @@ export function renderRuns(tbody, runs) {
   for (const run of runs) {
     const metrics = el("td", { class: "metrics" });
     if (run.metrics && typeof run.metrics === "object") {
-      for (const [k, v] of Object.entries(run.metrics)) metrics.append(el("span", { text: metricText(k, v) }));
+      for (const item of metricItems(run.metrics)) metrics.append(el("span", { text: item }));
+      metrics.title = JSON.stringify(run.metrics, null, 1);
     } else {
       metrics.textContent = "—";
     }
@@ -163,8 +182,8 @@ export function renderRuns(tbody, runs) {
     }
     tbody.append(el("tr", { "data-run": String(run.id) },
       el("td", { class: "left", text: String(run.id) }),
-      el("td", { class: "left", text: String(run.status ?? "") }),
-      el("td", { class: "left", text: `${run.controller ?? ""}${run.gain != null ? ` k=${run.gain}` : ""}${run.tau != null ? ` τ=${run.tau}` : ""}` }),
+      el("td", { class: "left", text: `${run.status ?? ""}${run.halt_reason ? ` (${run.halt_reason})` : ""}` }),
+      el("td", { class: "left", text: `${run.controller ?? ""}${run.gain != null ? ` k = ${run.gain} V/cm` : ""}${run.tau != null ? ` τ = ${(+run.tau).toFixed(4)} s` : ""}` }),
       el("td", { class: "left", text: String(run.trajectory_id ?? "") }),
       el("td", { class: "left", text: fmtTime(run.created) }),
       metrics, log, figs));

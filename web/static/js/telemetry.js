@@ -12,6 +12,7 @@ export function seriesNames() {
 }
 
 const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
+const DRIVEN_STATES = new Set(["homing", "running"]);
 
 function num(v) {
   return typeof v === "number" && Number.isFinite(v) ? v : null;
@@ -29,10 +30,13 @@ export class RollingBuffer {
 
   push(tRecv, frame) {
     const c = this.cols;
+    // A reference exists only while the platform is driven; outside homing and running the
+    // frame's r is a placeholder, and so would be the tracking errors.
+    const driven = DRIVEN_STATES.has(frame.state);
     this.x.push(tRecv);
     for (let i = 0; i < 6; i++) {
       const xi = num(frame.xi?.[i]);
-      const r = num(frame.r?.[i]);
+      const r = driven ? num(frame.r?.[i]) : null;
       c[`xi${i + 1}`].push(xi);
       c[`r${i + 1}`].push(r);
       c[`err${i + 1}`].push(xi != null && r != null ? r - xi : null);
@@ -41,7 +45,7 @@ export class RollingBuffer {
       c[`u${i + 1}`].push(num(frame.u?.[i]));
     }
     for (const key of POSE_KEYS) {
-      const cmd = num(frame.pose_cmd?.[key]);
+      const cmd = driven ? num(frame.pose_cmd?.[key]) : null;
       const est = num(frame.pose?.[key]);
       c[`pe_${key}`].push(cmd != null && est != null ? cmd - est : null);
     }
