@@ -218,6 +218,7 @@ class ControlLoop:
         self._recent_warnings: deque = deque(maxlen=32)
         self._latest: CycleRecord | None = None
         self._timing = _Timing()
+        self._t_frame = 0.0
         self.on_run_end: Callable[[str, str, dict], None] | None = None
 
     # ---------------------------------------------------------------- public, thread-safe
@@ -362,6 +363,25 @@ class ControlLoop:
         t0 = time.perf_counter()
         n = 0
         while not stop.is_set() and (max_cycles is None or n < max_cycles):
+            if getattr(self.driver, "paces_cycle", False):
+                # The device's clock sets the cycle: read() returns at frame arrival. Jitter is
+                # the arrival's deviation from one period after the previous one; a gap of more
+                # than 1.5 periods (a missed frame) is an overrun.
+                try:
+                    self.step()
+                except Exception:
+                    log.exception("control cycle failed; halting")
+                    self.halt("internal error in the control cycle")
+                    self._latch_if_requested_safe()
+                start = self._t_frame
+                last = self._timing.last_start
+                expected = start if last is None else last + period
+                if last is not None and start - last > 1.5 * period:
+                    self._timing.overruns += 1
+                    expected = start
+                self._timing.note(start, expected)
+                n += 1
+                continue
             deadline = t0 + n * period
             now = time.perf_counter()
             if deadline > now:
@@ -394,6 +414,7 @@ class ControlLoop:
     def step(self) -> CycleRecord:
         """Run one control cycle now and return its record."""
         frame = self.driver.read()
+        self._t_frame = time.perf_counter()
         self._cycle += 1
         cycle = self._cycle
         fault: str | None = None
@@ -490,7 +511,8 @@ class ControlLoop:
             if self._latest is not None:
                 return self._last_xi(), None, True
             return np.zeros(6), "no sensor frame from the I/O unit", False
-        self._lost_in_row = 0 if frame.lost == 0 else self._lost_in_row + frame.lost
+        # A valid frame reports the whole gap since the previous one (timeouts included).
+        self._lost_in_row = frame.lost
         if self._lost_in_row >= cfg.safety.max_lost_frames:
             return self._last_xi(), f"lost I/O frames: {self._lost_in_row} consecutive frames missing", False
         lv = np.asarray(frame.lvdt_v, dtype=float)

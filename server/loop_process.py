@@ -95,6 +95,12 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
                               "payload": loop.payload}
                 elif name == "run_metrics":
                     result = loop.run_metrics(*args)
+                elif name == "set_payload":
+                    # On the simulator the payload in force is also what sits on the simulated platform.
+                    loop.set_payload(*args)
+                    if hasattr(driver, "set_payload"):
+                        driver.set_payload(*args)
+                    result = None
                 else:
                     result = getattr(loop, name)(*args)
                 cmd_conn.send(("ok", result))

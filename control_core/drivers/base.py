@@ -42,6 +42,9 @@ class Driver(ABC):
     """One platform: real (over the network) or simulated (in-process)."""
 
     mode: str = "simulator"  # "simulator" | "hardware"
+    #: True when read() blocks until the device's own clock delivers the next frame, so the
+    #: loop should start each cycle at frame arrival rather than on deadlines of its own.
+    paces_cycle: bool = False
 
     @abstractmethod
     def read(self) -> SensorFrame:

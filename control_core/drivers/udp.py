@@ -350,6 +350,14 @@ class UdpHardwareDriver(Driver):
                    "valves_enabled": bool(msg.status & protocol.VALVES_ENABLED),
                    "io_rejected": msg.rx_rejected, "io_watchdog_trips": msg.watchdog_trips})
 
+    @property
+    def paces_cycle(self) -> bool:
+        """True when the I/O unit's clock sets the control cycle (free-running unit): the loop
+        then starts a cycle when a frame arrives instead of on deadlines of its own, so the two
+        clocks never drift out of phase. False in lockstep, where the controller paces."""
+        st = self._last_status
+        return st is None or not (st & protocol.LOCKSTEP)
+
     # ------------------------------------------------------------------ the rest
     def stats(self) -> dict:
         """Counters since construction (see the keys' comments in the source), plus the I/O

@@ -1,0 +1,64 @@
+"""The hardware path in real time: the loop paced by a free-running I/O unit emulator over UDP
+on loopback (issue 3: "the same run through the emulator over UDP gives the same result as
+in-process within noise"; the loop starts each cycle when the unit's frame arrives)."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from control_core.config import load_config
+from control_core.drivers.emulator import Emulator
+from control_core.drivers.simulator import SimulatorDriver
+from control_core.drivers.udp import UdpHardwareDriver
+from control_core.kinematics import Geometry
+from control_core.loop import ControlLoop, RunSpec
+from control_core.statics import unbalanced_payload
+from control_core.trajectory import preset
+
+BASE = load_config()
+CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3, "homing_min_s": 0.3})})
+
+
+@pytest.mark.slow
+def test_experiment1_in_real_time_through_the_free_running_emulator():
+    payload = unbalanced_payload(Geometry.from_config(CFG))
+    traj = preset("experiment1")
+    emu = Emulator(CFG, SimulatorDriver(CFG, plant="ideal", payload=payload, initial_pose=traj.pose_at(0.0)),
+                   port=0).start()
+    records = []
+    stop = threading.Event()
+    try:
+        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=0.05) as drv:
+            loop = ControlLoop(CFG, drv, payload, record_sink=records.append)
+            th = threading.Thread(target=loop.run_realtime, args=(stop,), kwargs={"max_cycles": 1500})
+            th.start()
+            try:
+                for _ in range(200):
+                    if loop.latest() is not None:
+                        break
+                    threading.Event().wait(0.01)
+                loop.start_run(RunSpec("hw", traj, "computed_force"))
+                for _ in range(1200):
+                    if loop.state in ("done", "halted"):
+                        break
+                    threading.Event().wait(0.01)
+            finally:
+                stop.set()
+                th.join(5)
+            stats = drv.stats()
+        assert loop.state == "done", loop.halt_reason
+        m = loop.run_metrics("hw")
+        # Ideal plant, computed-force gain: the links stay together (issue 3 asks < 0.01 cm in
+        # process; over a real socket a cycle may occasionally see a frame a period late).
+        assert m["spread_max_cm"] < 0.01
+        assert stats["timeouts"] <= 2 and stats["lost"] <= 2
+        timing = loop.timing()
+        assert timing["cycles"] >= 661 and timing["overruns"] <= 3  # 30 initial test + 30 homing + 601 running
+        running = [r for r in records if r.state == "running"]
+        assert len(running) == 601
+        # The platform reached the end of the trajectory: z = 95 cm gives l = 101.86 cm (paper).
+        assert np.allclose(running[-1].xi + 74.68, 101.86, atol=0.2)
+    finally:
+        emu.stop()
