@@ -100,7 +100,8 @@ def _auth() -> dict:
 
 
 def _ensure_idle(base: str) -> None:
-    """Leave the console idle or done, whatever an earlier test left (halted → reset)."""
+    """Leave the console idle or done with the configured thresholds, whatever an earlier test
+    left (halted → reset)."""
     state = httpx.get(f"{base}/api/state").json()["state"]
     if state in ("initial_test", "homing", "running"):
         httpx.post(f"{base}/api/halt")
@@ -108,6 +109,9 @@ def _ensure_idle(base: str) -> None:
     if state == "halted":
         assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
     assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
+    safety = httpx.get(f"{base}/api/config").json()["safety"]
+    defaults = {"cond_halt": safety["cond_halt"], "cond_rate_warn": safety["cond_rate_warn"]}
+    assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=_auth()).json() == defaults
 
 
 class Page:
@@ -297,6 +301,47 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
 
 
+def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_path):
+    """Issue 5: a trajectory faster than the valves (z 65 → 95 cm in 0.5 s: ~56 cm/s per link,
+    the valves deliver ~37 at ±10 V) gets a FAIL report listing every violation the server
+    sent, and Run stays disabled; a passing one (preset Experiment 1) enables it. The threshold
+    editor sets what the loop uses."""
+    d = dashboard()
+    page = d.page
+    d.wait_state("idle", "done")
+
+    page.fill("[data-testid=cond-halt-input]", "1500")
+    page.fill("[data-testid=cond-rate-input]", "400")
+    page.click("[data-testid=threshold-apply]")
+    page.wait_for_selector("[data-testid=threshold-msg].ok")
+    assert httpx.get(f"{console}/api/safety/threshold").json() == {"cond_halt": 1500, "cond_rate_warn": 400}
+
+    too_fast = tmp_path / "too-fast.json"
+    too_fast.write_text(json.dumps({"name": "too-fast", "samples": [
+        {"t": 0, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0},
+        {"t": 0.5, "x": 0, "y": 0, "z": 95, "alpha": 0, "beta": 0, "gamma": 0}]}))
+    with page.expect_response(lambda r: r.url.endswith("/api/trajectories") and r.request.method == "POST") as up:
+        page.set_input_files("[data-testid=file-input]", str(too_fast))
+    assert up.value.status == 201
+    check = up.value.json()["check"]
+    assert check["ok"] is False
+    kinds = {v["kind"] for v in check["violations"]}
+    assert "speed" in kinds
+    page.wait_for_selector("[data-testid=safety-summary][data-ok=false]")
+    assert page.inner_text("[data-testid=safety-summary]").startswith("FAIL")
+    rows = page.locator("[data-testid=violations] tbody tr")
+    assert rows.count() == len(check["violations"])
+    assert {rows.nth(n).get_attribute("data-kind") for n in range(rows.count())} == kinds
+    assert page.locator("[data-testid=run-btn]").is_disabled()
+    assert "failed its safety check" in page.get_attribute("[data-testid=run-btn]", "title")
+    d.screenshot("check-failed")
+
+    page.select_option("[data-testid=preset-select]", "experiment1")
+    page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
+    assert page.locator("[data-testid=violations] tbody tr").count() == 0
+    assert page.locator("[data-testid=run-btn]").is_enabled()
+
+
 def _stored_ids(base: str) -> set[str]:
     return {t["id"] for t in httpx.get(f"{base}/api/trajectories").json()}
 
@@ -351,6 +396,15 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
     assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
     assert page.locator("[data-testid=reset-btn]").is_disabled()
     assert httpx.post(f"{console}/api/halt/reset").status_code == 401
+
+    # A wrong token is refused by the server (401) and the page says so; nothing is stored.
+    before = _stored_ids(console)
+    page.fill("[data-testid=token-input]", "not-the-token-0000000000")
+    page.click("[data-testid=token-save]")
+    page.select_option("[data-testid=preset-select]", "experiment1")
+    page.wait_for_selector("[data-testid=token-state].bad")
+    assert "401" in page.inner_text("[data-testid=traj-msg]")
+    assert _stored_ids(console) == before
 
     # Entering the token once enables control, kept in the browser.
     page.fill("[data-testid=token-input]", TOKEN)

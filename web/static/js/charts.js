@@ -12,6 +12,11 @@ function linkSeries(prefix, label, extra = {}) {
   }));
 }
 
+/** Local wall-clock time hh:mm:ss of t (s since the epoch), one line under the live charts. */
+function clockTime(t) {
+  return t == null ? "" : new Date(t * 1000).toTimeString().slice(0, 8);
+}
+
 function fmt(decimals) {
   return (u, v) => (v == null ? "—" : v.toFixed(decimals));
 }
@@ -94,7 +99,10 @@ export class LiveCharts {
           x: { time: true, range: () => [this.latestX - this.windowS, this.latestX] },
           y: spec.logY ? { distr: 3, log: 10 } : { auto: true },
         },
-        axes: [{ space: 60 }, { size: 56, values: (u, vals) => vals.map((v) => (v == null ? "" : +v.toPrecision(4))) }],
+        axes: [
+          { space: 70, values: (u, splits) => splits.map(clockTime) },
+          { size: 56, values: (u, vals) => vals.map((v) => (v == null ? "" : +v.toPrecision(4))) },
+        ],
         series: [{ label: "time" }, ...spec.series.map((s) => ({ value: fmt(spec.digits), ...s }))],
       };
       this.plots[id] = makePlot(el, opts, this._data(spec), LIVE_HEIGHT);

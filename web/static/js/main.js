@@ -146,6 +146,7 @@ function wireToken() {
     app.tokenRejected = false;
     renderToken();
   });
+  if (!hasToken()) $("token-input").focus();   // asked once; Esc still halts from the field
   $("token-forget").addEventListener("click", () => {
     setToken("");
     app.tokenRejected = false;
@@ -581,7 +582,7 @@ let charts;
 let linksTable;
 let telemetry = null;
 let lastTableUpdate = 0;
-let rateWindow = { t0: performance.now(), n: 0, hz: 0 };
+let rateWindow = { t0: performance.now(), n: 0, hz: null };
 
 function onFrame(frame, tRecv) {
   app.frames++;
@@ -605,7 +606,7 @@ function onFrame(frame, tRecv) {
     if (now - rateWindow.t0 >= 1000) {
       rateWindow = { t0: now, n: 0, hz: (rateWindow.n * 1000) / (now - rateWindow.t0) };
     }
-    $("frame-counter").textContent = `${app.frames} frames, ${rateWindow.hz.toFixed(0)} Hz`;
+    $("frame-counter").textContent = `${app.frames} frames, ${rateWindow.hz == null ? "…" : rateWindow.hz.toFixed(0)} Hz`;
     $("frame-counter").dataset.frames = String(app.frames);
   }
 }

@@ -107,14 +107,13 @@ export function renderViolations(tbody, violations) {
   for (const v of Array.isArray(violations) ? violations : []) {
     const span = Number.isFinite(v.t_start) && Number.isFinite(v.t_end)
       ? `${fmtNum(v.t_start, 2)}–${fmtNum(v.t_end, 2)}` : "—";
-    frag.append(el("tr", { "data-kind": String(v.kind) },
+    frag.append(el("tr", { "data-kind": String(v.kind), title: v.detail ?? "" },
       el("td", { text: fmtNum(v.t, 3) }),
       el("td", { text: span }),
       el("td", { class: "left", text: String(v.kind) }),
       el("td", { text: v.link == null ? "—" : String(v.link) }),
       el("td", { text: fmtNum(v.value, 3) }),
-      el("td", { text: fmtNum(v.limit, 3) }),
-      el("td", { class: "left", text: v.detail ?? "" })));
+      el("td", { text: fmtNum(v.limit, 3) })));
   }
   tbody.replaceChildren(frag);
 }
