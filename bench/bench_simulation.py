@@ -8,8 +8,9 @@ paper's Experiment 1 (48) (z from 65 to 95 cm at 6 cm/s, then held), with the un
 payload (150 kgf at P_1): read() (which advances the plant one period), volts → ξ, u, write().
 The ratio of simulated to wall time is measured over whole runs (--seconds of simulated time),
 and the per-cycle wall time over every cycle; medians, p99 and the targets are printed:
-ideal >= 100x real time, realistic >= 10x. The ratio by process CPU time is printed beside it:
-on this shared 2-core machine other jobs stretch the wall time, not the CPU time.
+ideal >= 100x real time, realistic >= 10x (judged on the wall-time median). The ratio by process
+CPU time and the one implied by the median cycle are printed beside it: on this shared 2-core
+machine other jobs stretch the wall time (preemptions show in p99), much less the CPU time.
 """
 from __future__ import annotations
 
@@ -87,7 +88,8 @@ def main() -> int:
         ok &= passed
         print(f"  {kind:9s}: median {med:7.1f}x real time (min {min(ratios):6.1f}x, max {max(ratios):6.1f}x); "
               f"by CPU time {statistics.median(cpu_ratios):7.1f}x; "
-              f"per cycle median {np.median(cyc):6.1f} µs, p99 {np.percentile(cyc, 99):6.1f} µs; "
+              f"per cycle median {np.median(cyc):6.1f} µs (= {dt * 1e6 / np.median(cyc):5.0f}x), "
+              f"p99 {np.percentile(cyc, 99):6.1f} µs; "
               f"target >= {target:g}x: {'PASS' if passed else 'FAIL'}")
     return 0 if ok else 1
 

@@ -26,10 +26,12 @@ Simpson quadrature (nodes every half internal step). Because the oil is incompre
 algebraic function of the spool input and the link force, so along the grid only the force and
 the spool vary: the force is taken as its value at the start of the step plus the linear trend
 of the previous step (the forces change by hundredths of a kgf per control period in the paper's
-experiments); the spool follows its first-order lag in closed form. The pose at the end of the
-step is solved from the new lengths by Newton-Raphson forward kinematics (eq. (7)), warm-started
-with the first-order prediction q + J⁻¹Δξ, so the pose and ξ are always consistent to FK_TOL_CM (1e-6 cm);
-the forces are then recomputed exactly at the new pose.
+experiments; against an RK4 reference that re-evaluates them, ξ agrees to 2e-6 relative); the
+spool follows its first-order lag in closed form. The pose at the end of the step is solved from
+the new lengths by forward kinematics (eq. (7), chord/Newton iterations) warm-started with the
+prediction q + J⁻¹Δξ plus the previous step's second-order remainder, which usually meets the
+tolerance at once, so the pose and ξ are consistent to FK_TOL_CM (1e-6 cm); the forces are then
+recomputed exactly at the new pose.
 
 Realistic dynamics (SPEC.md section 12)
 ---------------------------------------
@@ -91,6 +93,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 _I3 = np.eye(3)
 _I6 = np.eye(6)
+_NONE_STALLED = np.zeros(6, dtype=bool)
+_NONE_STALLED.setflags(write=False)
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -119,10 +123,11 @@ class _Frame:
     Attributes: q (6,) cm/rad; R (3, 3); r (6, 3) cm, R·P_i in {B}; n (6, 3) link unit vectors
     i_i; l (6,) cm; J (6, 6) link-speed Jacobian w.r.t. the twist [v_O; ω] in {B} (row i =
     [i_iᵀ, (r_i × i_i)ᵀ], so ξ̇ = J [v_O; ω] and Jᵀ f is the wrench of the axial forces about
-    O_P); Jinv (6, 6); Jq_inv (6, 6), the inverse of ∂l/∂q (Euler angles), = blockdiag(I, T⁻¹) J⁻¹.
+    O_P); Jinv (6, 6); Jq_inv (6, 6), the inverse of ∂l/∂q (Euler angles), = blockdiag(I, T⁻¹) J⁻¹,
+    computed when first asked for.
     """
 
-    __slots__ = ("q", "R", "r", "n", "l", "J", "Jinv", "Jq_inv")
+    __slots__ = ("q", "R", "r", "n", "l", "J", "Jinv", "_jq_inv", "residual")
 
     def __init__(self, q, R, r, n, l):
         self.q, self.R, self.r, self.n, self.l = q, R, r, n, l
@@ -135,18 +140,36 @@ class _Frame:
         J[:, 5] = rx * ny - ry * nx
         self.J = J
         try:
-            self.Jinv = Jinv = np.linalg.inv(J)
+            self.Jinv = np.linalg.inv(J)
         except np.linalg.LinAlgError:
             raise SingularConfiguration(
                 f"simulated plant: singular link Jacobian at pose {np.round(q, 4).tolist()}") from None
-        # ω = α̇ k_B + β̇ (−sin α, cos α, 0) + γ̇ R e_x, inverted: Euler rates from ω in {B}.
-        sa, ca = math.sin(q[3]), math.cos(q[3])
-        tb, cb = math.tan(q[4]), math.cos(q[4])
-        t_inv = np.array([[ca * tb, sa * tb, 1.0], [-sa, ca, 0.0], [ca / cb, sa / cb, 0.0]])
-        Jq_inv = np.empty((6, 6))
-        Jq_inv[:3] = Jinv[:3]
-        Jq_inv[3:] = t_inv @ Jinv[3:]
-        self.Jq_inv = Jq_inv
+        self._jq_inv = None
+        self.residual = None     # l(q) − the lengths asked for, cm (6,), when solved by FK
+
+    def euler_step(self, d: np.ndarray) -> np.ndarray:
+        """Δq (6,) cm/rad to first order for link increments d (6,) cm: the twist J⁻¹d, its
+        rotation turned into Euler-angle increments (ω = α̇ k_B + β̇ (−sin α, cos α, 0) + γ̇ R e_x)."""
+        t = self.Jinv @ d
+        wx, wy, wz = float(t[3]), float(t[4]), float(t[5])
+        sa, ca = math.sin(self.q[3]), math.cos(self.q[3])
+        cb = math.cos(self.q[4])
+        g = (ca * wx + sa * wy) / cb
+        return np.array([t[0], t[1], t[2], wz + math.sin(self.q[4]) * g, ca * wy - sa * wx, g])
+
+    @property
+    def Jq_inv(self) -> np.ndarray:
+        """(∂l/∂q)⁻¹ (6, 6), q with Euler angles."""
+        if self._jq_inv is None:
+            q = self.q
+            sa, ca = math.sin(q[3]), math.cos(q[3])
+            tb, cb = math.tan(q[4]), math.cos(q[4])
+            t_inv = np.array([[ca * tb, sa * tb, 1.0], [-sa, ca, 0.0], [ca / cb, sa / cb, 0.0]])
+            jq = np.empty((6, 6))
+            jq[:3] = self.Jinv[:3]
+            jq[3:] = t_inv @ self.Jinv[3:]
+            self._jq_inv = jq
+        return self._jq_inv
 
 
 class _FastKinematics:
@@ -181,14 +204,18 @@ class _FastKinematics:
         after three. Raises ForwardKinematicsError when it does not converge to FK_TOL_CM.
         """
         q = guess
-        jq_inv = near.Jq_inv
+        jq_inv = None
         for it in range(FK_MAX_ITER):
             R, r, v, l = self.evaluate(q)
             err = l - lengths
-            if err @ err < FK_TOL_CM * FK_TOL_CM:          # implies max |err| < FK_TOL_CM
-                return _Frame(q, R, r, v / l[:, None], l)
+            if np.abs(err).max() < FK_TOL_CM:
+                fr = _Frame(q, R, r, v / l[:, None], l)
+                fr.residual = err
+                return fr
             if it >= 3:
                 jq_inv = _Frame(q, R, r, v / l[:, None], l).Jq_inv
+            elif jq_inv is None:
+                jq_inv = near.Jq_inv
             q = q - jq_inv @ err
             if not (q[2] > 0.0 and abs(q[4]) < math.pi / 2):   # also False for NaN
                 break
@@ -380,14 +407,15 @@ class Plant(ABC):
             xi_new = np.clip(xi_new, self._xi_min, self._xi_max)
         fr = self._frame
         d = xi_new - self._xi
-        first = fr.q + fr.Jq_inv @ d                          # first-order prediction
+        first = fr.q + fr.euler_step(d)                       # first-order prediction
         # The second-order remainder changes little from one step to the next: reuse the last
         # one, scaled with |Δξ|², so that the prediction usually meets FK_TOL_CM at once.
         dd = d @ d
         ratio = dd / self._fk_dd if self._fk_dd > 0 else 0.0
         guess = first + self._fk_curvature * ratio if ratio < 4.0 else first
-        self._frame = self._kin.solve(xi_new + self._l0, guess, fr)
-        self._fk_curvature = self._frame.q - first
+        self._frame = new = self._kin.solve(xi_new + self._l0, guess, fr)
+        # The remainder that would have been exact: what was added, minus the residual's share.
+        self._fk_curvature = (new.q - first) - new.euler_step(new.residual)
         self._fk_dd = dd
         self._xi = xi_new
 
@@ -403,9 +431,16 @@ class Plant(ABC):
                              | ((self._xi >= self._xi_max) & (speed > 0)))
         return np.where(self._at_end_stop, 0.0, speed)
 
-    @abstractmethod
     def step(self, u: np.ndarray, dt: float) -> None:
-        """Advance by dt s with valve voltages u (6,) V held (zero-order hold)."""
+        """Advance by dt s with valve voltages u (6,) V held (zero-order hold).
+
+        Raises ValueError (NonFiniteInput for NaN/inf) before anything is integrated.
+        """
+        self._advance(self._check_step(u, dt), dt)
+
+    @abstractmethod
+    def _advance(self, u: np.ndarray, dt: float) -> None:
+        """step() after validation: u a float array (6,) of finite V, dt a finite time > 0 s."""
 
     @abstractmethod
     def sensors(self) -> tuple[np.ndarray, np.ndarray]:
@@ -486,6 +521,8 @@ class IdealPlant(Plant):
 
     def __init__(self, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None):
         self._gain = cfg.actuator.c_w / cfg.actuator.area_factor   # c_w / sqrt(a_1³ + a_2³)
+        self._lvdt_scale = cfg.sensors.lvdt_v_per_cm
+        self._gyro_v_per_rad_s = float(rates_to_gyro_volts(1.0, cfg.sensors))   # Table 1 scaling
         self._f_static = np.zeros(6)
         self._trend = np.zeros(6)
         super().__init__(cfg, payload, initial_pose)
@@ -497,17 +534,19 @@ class IdealPlant(Plant):
         self._trend = np.zeros(6) if reset_trend else f - self._f_static
         self._f_static = f
 
-    def step(self, u: np.ndarray, dt: float) -> None:
+    def _advance(self, u: np.ndarray, dt: float) -> None:
         """Integrate (43)/(44) over dt s with u (6,) V held; see the module docstring.
 
         Along the internal grid the margin p_s a_1 + f (u >= 0) or p_s a_2 − f (u < 0) is the
         start-of-step margin plus the previous step's trend; a margin <= 0 gives speed 0.
         """
-        u = self._check_step(u, dt)
         _, frac, w = self._nodes(dt)
         push = u >= 0
-        c0 = np.where(push, self._pa1, self._pa2)
-        sgn = np.where(push, 1.0, -1.0)
+        if push.all():
+            c0, sgn = self._pa1, 1.0
+        else:
+            c0 = np.where(push, self._pa1, self._pa2)
+            sgn = np.where(push, 1.0, -1.0)
         # The force trend is per step; rescale it when the step length changes.
         trend = self._trend * (dt / self._last_dt) if self._last_dt else self._trend
         margin = (c0 + sgn * self._f_static) + frac * (sgn * trend)
@@ -521,16 +560,19 @@ class IdealPlant(Plant):
         self._trend = f - f_before
         self._f_static = f
         margin_end = c0 + sgn * f
-        self._stalled = (u != 0) & (margin_end <= 0)
-        v_end = self._gain * np.sqrt(np.maximum(margin_end, 0.0)) * u
+        if margin_end.min() > 0.0:
+            self._stalled = _NONE_STALLED
+            v_end = (self._gain * u) * np.sqrt(margin_end)
+        else:
+            self._stalled = (u != 0) & (margin_end <= 0)
+            v_end = (self._gain * u) * np.sqrt(np.maximum(margin_end, 0.0))
         self._xi_dot = v_end = self._end_stops(v_end)
         self._twist = self._frame.Jinv @ v_end
         self._sample()
 
     def _sample(self) -> None:
-        s = self.cfg.sensors
-        self._lvdt = s.lvdt_v_per_cm * self._xi
-        self._gyro = rates_to_gyro_volts(self.body_rates, s)
+        self._lvdt = self._lvdt_scale * self._xi
+        self._gyro = (self._frame.R.T @ self._twist[3:]) * self._gyro_v_per_rad_s
 
     def sensors(self) -> tuple[np.ndarray, np.ndarray]:
         """Perfect sensors: LVDT = 0.2 V/cm · ξ (6,), gyro = exact body rates in V (3,), unclipped."""
@@ -630,9 +672,8 @@ class RealisticPlant(Plant):
         if reset_trend:
             self._f_dyn = f_base.copy()
 
-    def step(self, u: np.ndarray, dt: float) -> None:
+    def _advance(self, u: np.ndarray, dt: float) -> None:
         """Advance dt s with amplifier inputs u (6,) V held; saturation ±u_max_v, spool lag, friction."""
-        u = self._check_step(u, dt)
         t, frac, w = self._nodes(dt)
         u_sat = np.clip(u, -self._u_max, self._u_max)
         if self._lag > 0:

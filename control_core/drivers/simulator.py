@@ -70,7 +70,7 @@ class SimulatorDriver(Driver):
         """
         with self._lock:
             u = self._u
-        self.plant.step(u, self.dt)
+        self.plant._advance(u, self.dt)     # u was validated by write() (or is the safe zero)
         lvdt, gyro = self.plant.sensors()
         self._seq += 1
         return SensorFrame(seq=self._seq, timestamp=self.plant.time, lvdt_v=lvdt, gyro_v=gyro)
