@@ -87,6 +87,8 @@ def console(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
+    if not os.access(CHROMIUM, os.X_OK):
+        pytest.fail(f"Debian's Chromium is not at {CHROMIUM}: apt-get install chromium (./scripts/test does)")
     with sync_api.sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -227,9 +229,8 @@ def test_experiment1_run_then_halt(dashboard, console):
     page.wait_for_selector("[data-testid=viewer-iframe]", state="detached")
     d.screenshot("idle")
 
-    # The paper's unbalanced payload, one click away (+ apply).
+    # The paper's unbalanced payload, one click away.
     page.click("[data-testid=payload-unbalanced]")
-    page.click("[data-testid=payload-apply]")
     page.wait_for_selector("[data-testid=payload-msg].ok")
     masses = httpx.get(f"{console}/api/payload").json()["masses"]
     assert len(masses) == 1 and masses[0]["weight_kgf"] == 150

@@ -28,7 +28,7 @@ const app = {
   runId: null,
   trajT: null,
   thresholds: null,
-  trajectory: null,      // {id, name, doc, check, defaultTau}
+  trajectory: null,      // {id, name, doc (null for CSV), check}
   lastFrame: null,
   frames: 0,
   haltPending: null,     // the halt timing record awaiting confirmation
@@ -158,17 +158,16 @@ function wireToken() {
 /** Enable what the token and the state allow; a disabled control says why in its tooltip. */
 function updateControls() {
   const token = hasToken();
-  for (const node of document.querySelectorAll("[data-needs-token]")) {
+  const needs = "needs the operator token (read-only without it)";
+  for (const node of [...document.querySelectorAll("[data-needs-token]"), $("file-input")]) {
+    if (node.dataset.title === undefined) node.dataset.title = node.title;   // its own tooltip
     node.disabled = !token;
-    if (!token) node.title = "needs the operator token (read-only without it)";
-    else if (node.title.startsWith("needs the operator token")) node.title = "";
+    node.title = token ? node.dataset.title : needs;
   }
-  $("file-input").disabled = !token;
-  $("file-input").title = token ? "" : "needs the operator token (read-only without it)";
 
   const run = $("run-btn");
   let why = "";
-  if (!token) why = "needs the operator token (read-only without it)";
+  if (!token) why = needs;
   else if (!app.trajectory) why = "upload a trajectory first";
   else if (!app.trajectory.check?.ok) why = "the trajectory failed its safety check";
   else if (!RUNNABLE_STATES.has(app.state)) why = `the console is ${app.state.replace("_", " ")}`;
@@ -219,32 +218,16 @@ function showReport(check) {
   renderViolations(tbody, check.violations);
 }
 
+/** The server computes the default τ of (49) per trajectory and exposes it once a run uses it. */
 function renderTauDefault() {
-  const tr = app.trajectory;
   const kStar = app.cfg?.control?.k_star;
-  const target = $("tau-default");
-  if (tr && Number.isFinite(tr.defaultTau)) {
-    target.textContent = `Empty τ: the default of (49), τ = ${tr.defaultTau.toFixed(4)} s for this trajectory`
-      + ` (k* = ${kStar ?? "?"} V/cm at its middle z, balanced payload).`;
-    $("tau-input").placeholder = `default ${tr.defaultTau.toFixed(4)}`;
-  } else {
-    target.textContent = "Empty τ: the server computes the default from (49) with k* = "
-      + `${kStar ?? "k*"} V/cm and the balanced force at the trajectory's middle z.`;
-    $("tau-input").placeholder = "default (eq. 49)";
-  }
-}
-
-function pickDefaultTau(res) {
-  for (const v of [res?.default_tau, res?.check?.default_tau, res?.default_tau_s]) {
-    if (typeof v === "number" && Number.isFinite(v)) return v;
-  }
-  return null;
+  $("tau-default").textContent = "Empty τ: the server computes the default from (49) with k* = "
+    + `${kStar ?? "k*"} V/cm and the balanced force at the trajectory's middle z; the run shows the value.`;
 }
 
 function setTrajectory(tr) {
   app.trajectory = tr;
   showReport(tr?.check ?? null);
-  renderTauDefault();
   updateControls();
 }
 
@@ -253,7 +236,7 @@ async function submitTrajectory(body, name, doc, query = "") {
   showMsg("traj-msg", `Uploading ${name} and checking it…`, true);
   try {
     const res = await request("POST", `/api/trajectories${query}`, { body, auth: true, timeoutMs: 60000 });
-    setTrajectory({ id: res.id, name, doc, check: res.check, defaultTau: pickDefaultTau(res) });
+    setTrajectory({ id: res.id, name, doc, check: res.check });
     showMsg("traj-msg", `Stored as ${res.id}: ${res.check?.ok ? "check passed" : "check FAILED"}.`, !!res.check?.ok);
   } catch (exc) {
     handleAuthError(exc);
@@ -299,7 +282,7 @@ async function recheck() {
   try {
     if (!doc) {
       const stored = await request("GET", `/api/trajectories/${encodeURIComponent(tr.id)}`);
-      doc = stored?.trajectory ?? stored?.document ?? null;
+      doc = stored?.document ?? null;
     }
     if (!doc) return;
     const check = await request("POST", "/api/safety/check", { body: { trajectory: doc }, auth: true, timeoutMs: 60000 });
@@ -409,30 +392,40 @@ async function loadPayload() {
   }
 }
 
+async function applyPayload(label) {
+  const body = { masses: readPayloadRows() };
+  try {
+    const res = await request("PUT", "/api/payload", { body, auth: true });
+    $("payload-inforce").textContent = describePayload(res?.masses ? res : body);
+    showMsg("payload-msg", `${label} applied.`, true);
+    recheck();
+  } catch (exc) {
+    handleAuthError(exc);
+    showMsg("payload-msg", `Payload refused (${exc.status || "no answer"}): ${exc.message}`, false);
+  }
+}
+
+/** The three standard payloads: one click puts them in the editor and in force (with the token). */
+function presetPayload(masses, label) {
+  setPayloadRows(masses);
+  if (hasToken()) applyPayload(label);
+  else showMsg("payload-msg", `${label} is in the editor; applying it needs the operator token.`, false);
+}
+
 function wirePayload() {
   $("payload-add").addEventListener("click", () => {
     $("payload-table").querySelector("tbody").append(payloadRow({ weight_kgf: 0, position_cm: [0, 0, 0] }));
   });
-  $("payload-bare").addEventListener("click", () => setPayloadRows([]));
-  $("payload-balanced").addEventListener("click", () => setPayloadRows([{ weight_kgf: 150, position_cm: [0, 0, 0] }]));
+  $("payload-bare").addEventListener("click", () => presetPayload([], "Bare platform"));
+  $("payload-balanced").addEventListener("click",
+    () => presetPayload([{ weight_kgf: 150, position_cm: [0, 0, 0] }], "Balanced payload (150 kgf at O_P)"));
   $("payload-unbalanced").addEventListener("click", () => {
     const p1 = platformJoint1();
     if (!p1) { showMsg("payload-msg", "Configuration not loaded yet: P₁ unknown.", false); return; }
-    setPayloadRows([{ weight_kgf: 150, position_cm: p1.map((c) => Math.round(c * 1000) / 1000) }]);
-    showMsg("payload-msg", "The paper's unbalanced payload is in the editor: press Apply.", true);
+    presetPayload([{ weight_kgf: 150, position_cm: p1.map((c) => Math.round(c * 1000) / 1000) }],
+      "The paper's unbalanced payload (150 kgf at P₁)");
   });
-  $("payload-apply").addEventListener("click", async () => {
-    const body = { masses: readPayloadRows() };
-    try {
-      const res = await request("PUT", "/api/payload", { body, auth: true });
-      $("payload-inforce").textContent = describePayload(res?.masses ? res : body);
-      showMsg("payload-msg", "Payload applied.", true);
-      recheck();
-    } catch (exc) {
-      handleAuthError(exc);
-      showMsg("payload-msg", `Payload refused (${exc.status || "no answer"}): ${exc.message}`, false);
-    }
-  });
+  $("payload-apply").addEventListener("click", () => applyPayload("Payload"));
 }
 
 // ---------------------------------------------------------------- thresholds
@@ -554,7 +547,7 @@ async function refreshRuns() {
   runsInFlight = true;
   try {
     const res = await request("GET", "/api/runs");
-    app.runs = Array.isArray(res) ? res : res?.runs ?? [];
+    app.runs = Array.isArray(res) ? res : [];
     renderRuns($("runs-table").querySelector("tbody"), app.runs);
   } catch { /* the next refresh tries again */ } finally {
     runsInFlight = false;
@@ -587,8 +580,7 @@ let rateWindow = { t0: performance.now(), n: 0, hz: null };
 function onFrame(frame, tRecv) {
   app.frames++;
   app.lastFrame = frame;
-  if (frame.cond_halt == null && app.thresholds) frame.cond_halt = app.thresholds.cond_halt;
-  buffer.push(tRecv, frame);
+  buffer.push(tRecv, frame, app.thresholds?.cond_halt ?? null);
   app.trajT = frame.t;
   if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame");

@@ -28,7 +28,8 @@ export class RollingBuffer {
     this.version = 0;
   }
 
-  push(tRecv, frame) {
+  /** tRecv: receive time, s since the epoch; condHalt: the halt threshold in force (the frame has none). */
+  push(tRecv, frame, condHalt) {
     const c = this.cols;
     // A reference exists only while the platform is driven; outside homing and running the
     // frame's r is a placeholder, and so would be the tracking errors.
@@ -51,7 +52,7 @@ export class RollingBuffer {
     }
     const cond = num(frame.cond);
     c.cond.push(cond);
-    c.cond_halt.push(num(frame.cond_halt));
+    c.cond_halt.push(num(condHalt));
     c.warn.push(Array.isArray(frame.warnings) && frame.warnings.length ? cond : null);
     c.period_ms.push(num(frame.loop?.period_ms));
     c.jitter_ms_p99.push(num(frame.loop?.jitter_ms_p99));
