@@ -287,3 +287,42 @@ def test_snapshot_has_the_telemetry_frame_shape():
     assert set(snap["pose"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
     assert set(snap["loop"]) >= {"period_ms", "jitter_ms_p99", "overruns"}
     assert len(snap["xi"]) == 6 and snap["state"] == "running"
+
+
+def _orientation_errors(source, initial_test_s=2.0, seed=2):
+    cfg = CFG.model_copy(update={"control": CFG.control.model_copy(
+        update={"orientation_source": source, "initial_test_s": initial_test_s})})
+    payload = unbalanced_payload(GEOM)
+    traj = preset("experiment2")
+    drv = SimulatorDriver(cfg, plant="realistic", payload=payload, initial_pose=traj.pose_at(0.0), seed=seed)
+    errs = []
+
+    def sink(rec):
+        if rec.state == "running":
+            errs.append(np.degrees(rec.pose[3:] - drv.truth()["pose"][3:]))
+
+    loop = ControlLoop(cfg, drv, payload, record_sink=sink)
+    loop.step()
+    loop.start_run(RunSpec("o", traj, "computed_force"))
+    run_until(loop, lambda r: r.state in ("done", "halted"), max_cycles=2000)
+    assert loop.state == "done", loop.halt_reason
+    assert loop.run_metrics("o")["orientation_source"] == source
+    return np.abs(np.array(errs)).max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["gyro", "fk", "fusion"])
+def test_each_orientation_source_tracks_the_true_attitude(source):
+    """Issue 3: orientation from gyro integration (37) with the bias removed, from full FK on the
+    LVDTs, or a fusion; the run reports which one it used. Realistic plant (noisy, biased gyros,
+    quantised LVDTs), Experiment 2: within 0.1 deg of the simulator's true attitude."""
+    assert _orientation_errors(source) < 0.1
+
+
+@pytest.mark.slow
+def test_initial_test_bias_removal_matters():
+    """Paper section III: without the initial test the gyro bias (0.2 deg/s at a cold start,
+    config [plant]) integrates into an attitude error; with it the error stays small."""
+    with_test = _orientation_errors("gyro", initial_test_s=2.0)
+    without = _orientation_errors("gyro", initial_test_s=0.0)
+    assert without > 3 * with_test, (without, with_test)
