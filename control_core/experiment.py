@@ -166,6 +166,28 @@ def analyse(cfg: Config, geom: Geometry, traj: Trajectory, run: ControllerRun, t
     }
 
 
+def commanded_force_difference(cfg: Config, traj: Trajectory, payload: Payload) -> float:
+    """The paper's comparison of static and dynamic link forces along the commanded motion, %.
+
+    Inverse dynamics of the realistic plant's rigid bodies along the trajectory sampled at the
+    control period (plant.trajectory_link_forces), relative to the largest static force of each
+    instant. Samples within two periods of a breakpoint of the piecewise-linear command are left
+    out: there the commanded velocity steps, an infinite acceleration no real motion has.
+    Paper: at most 1e-5 % (Experiment 1) and 0.1 % (Experiment 2).
+    """
+    from .plant import trajectory_link_forces
+
+    dt = 1.0 / cfg.control.rate_hz
+    times, poses = traj.sampled(dt)
+    f_s, f_d = trajectory_link_forces(cfg, payload, times, poses)
+    near_kink = np.min(np.abs(times[:, None] - traj.t[None, :]), axis=1) <= 2 * dt + 1e-9
+    keep = ~near_kink
+    if not np.any(keep):
+        return float("nan")
+    rel = np.abs(f_d - f_s)[keep].max(axis=1) / np.abs(f_s[keep]).max(axis=1)
+    return float(rel.max() * 100.0)
+
+
 @dataclass
 class ExperimentResult:
     number: int
@@ -203,6 +225,7 @@ def run_experiment(cfg: Config, number: int, plant: str = "realistic", seed: int
         "controllers": results,
         "paper": PAPER[number],
     }
+    report["static_dynamic_force_diff_commanded_pct"] = commanded_force_difference(cfg, traj, payload)
     c, f = results["constant"].get("spread_max_cm"), results["computed_force"].get("spread_max_cm")
     if c and f is not None:
         report["spread_ratio_computed_over_constant"] = f / c

@@ -63,9 +63,17 @@ def test_realistic_links_slower_than_ideal(exp1_realistic, exp1_ideal):
     assert real > ideal
 
 
+def test_static_and_dynamic_forces_nearly_equal_along_experiment1(exp1_ideal):
+    """Paper section V: static and dynamic link forces differ by at most 1e-5 % along
+    Experiment 1 (inverse dynamics of the rigid bodies along the command, away from its kinks)."""
+    assert exp1_ideal["static_dynamic_force_diff_commanded_pct"] < 1e-5
+
+
 def test_experiment2_smaller_x_and_beta_errors_with_computed_force():
-    """Paper Experiment 2 (eq. (51)): smaller maximal |x| and |β| tracking errors with (46)."""
+    """Paper Experiment 2 (eq. (51)): smaller maximal |x| and |β| tracking errors with (46);
+    static vs dynamic force difference of the order of the paper's 0.1 %."""
     rep = run_experiment(CFG, 2, plant="realistic").report
+    assert 0.01 < rep["static_dynamic_force_diff_commanded_pct"] < 0.5
     c, f = rep["controllers"]["constant"], rep["controllers"]["computed_force"]
     assert rep["tau_s"] == pytest.approx(0.1621, abs=1e-4)
     assert f["max_abs_error"]["x"] < c["max_abs_error"]["x"]
