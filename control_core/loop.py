@@ -233,11 +233,12 @@ class ControlLoop:
 
     @property
     def run_id(self) -> str | None:
+        """The current run, else the one starting, else the last one (None before any run)."""
         run = self._run
         if run is not None:
             return run.spec.run_id
         pending = self._pending
-        return pending.run_id if pending is not None else None
+        return pending.run_id if pending is not None else self._last_run_id
 
     @property
     def mode(self) -> str:
@@ -344,7 +345,7 @@ class ControlLoop:
                     "cond_halt": self._cond_halt, "cycle": 0}
         return {"t": rec.t, "state": rec.state, "xi": rec.xi.tolist(), "r": rec.r.tolist(),
                 "u": rec.u.tolist(), "k": rec.k.tolist(), "f": rec.f.tolist(), "pose": pose_to_dict(rec.pose),
-                "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": rec.run_id,
+                "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": self.run_id,
                 "halt_reason": rec.halt_reason, "margins": rec.margins.tolist(),
                 "pose_cmd": pose_to_dict(rec.pose_cmd), "payload": self._payload.to_document(),
                 "cond_halt": self._cond_halt, "cycle": rec.cycle}
