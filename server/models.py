@@ -238,6 +238,17 @@ class StateResponse(_Response):
     run_id: str | None = Field(description="the current or last run (text)")
 
 
+class TimingResponse(_Response):
+    """The control loop's schedule over its recent cycles (a window of about 60 s at 100 Hz)."""
+
+    period_ms: float = Field(description="median measured control period, ms")
+    jitter_ms_p50: float = Field(description="median lateness of a cycle's start after its deadline, ms")
+    jitter_ms_p99: float = Field(description="99th percentile of that lateness, ms")
+    jitter_ms_max: float = Field(description="largest lateness, ms")
+    overruns: int = Field(description="cycles that started more than one period late since start (count)")
+    cycles: int = Field(description="cycles run since start (count)")
+
+
 class HaltResponse(_Response):
     state: ConsoleState = Field(description="console state after the request (text)")
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 
 import httpx
+import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
@@ -93,3 +94,19 @@ def test_a_missing_dashboard_says_so(tmp_path):
     app = create_app(Settings(data_dir=tmp_path / "data", viewer=False, token="t" * 16, web_dir=tmp_path / "web"))
     r = TestClient(app).get("/")
     assert r.status_code == 200 and "index.html is missing" in r.text and "/api/halt" in r.text
+
+
+@pytest.mark.slow
+def test_viewer_url_is_reported(start_console):
+    """GET /api/viewer and GET /api/config name the viser view's URL (loopback, its real port);
+    null with --no-viewer."""
+    console = start_console("--plant", "ideal", "--viser-port", "0")
+    url = httpx.get(console.url + "/api/viewer").json()["url"]
+    assert re.fullmatch(r"http://127\.0\.0\.1:\d+", url) and not url.endswith(":0")
+    assert httpx.get(console.url + "/api/config").json()["viewer_url"] == url
+    assert httpx.get(url, timeout=10).status_code == 200  # viser serves its client page there
+
+
+def test_no_viewer_url_without_the_viewer(shared_console):
+    assert httpx.get(shared_console.url + "/api/viewer").json() == {"url": None}
+    assert httpx.get(shared_console.url + "/api/config").json()["viewer_url"] is None

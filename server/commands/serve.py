@@ -43,6 +43,10 @@ def register(subparsers) -> None:
     p.add_argument("--speed", type=float, default=1.0, metavar="N",
                    help="simulator only: run the control cycles N times faster than real time "
                         "(tests, demonstrations; default 1 = real time)")
+    p.add_argument("--loop-process", action="store_true",
+                   help="run the control loop in its own process (keeps its deadlines whatever the server does)")
+    p.add_argument("--rt-priority", type=int, default=10, metavar="N",
+                   help="SCHED_FIFO priority of the control loop thread, 1-99 (default 10; 0: normal scheduling)")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")
     p.set_defaults(func=run)
 
@@ -76,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port, config_file=args.config,
                             plant=args.plant, hardware=args.hardware, data_dir=args.data,
                             telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
-                            sim_speed=args.speed, seed=args.seed)
+                            sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
+                            rt_priority=args.rt_priority)
     except ValidationError as exc:
         for err in exc.errors():
             log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
@@ -95,7 +100,10 @@ def run(args: argparse.Namespace) -> int:
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0))
+    # No permessage-deflate: compressing every frame for every client costs more CPU than the
+    # ~1.5 kB frames are worth on a LAN, and that CPU is shared with the control loop.
+    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0,
+                                           ws_per_message_deflate=False))
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from ..models import StateResponse
+from ..models import StateResponse, TimingResponse
 from .deps import RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["state"], route_class=StrictJSONRoute)
@@ -16,3 +16,9 @@ def get_state(runtime: RuntimeDep) -> dict:
     snap = loop.snapshot()
     return {"mode": loop.mode, "state": loop.state, "halt_reason": loop.halt_reason,
             "pose": snap.get("pose"), "run_id": snap.get("run_id")}
+
+
+@router.get("/timing", response_model=TimingResponse)
+def get_timing(runtime: RuntimeDep) -> dict:
+    """Period, jitter (p50, p99, max) and overruns of the real-time loop."""
+    return runtime.loop.timing()

@@ -16,7 +16,6 @@ import time
 from typing import Callable
 
 from fastapi import APIRouter, WebSocket
-from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from ..models import TelemetryFrame, WsHaltMessage
@@ -130,7 +129,7 @@ async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
             if text is None and message.get("bytes") is not None:
                 text = message["bytes"].decode("utf-8", "replace")
             if text is not None and _is_halt(text):
-                await run_in_threadpool(runtime.loop.halt, WS_HALT_REASON)
+                runtime.loop.halt(WS_HALT_REASON)  # at once, as POST /api/halt
             elif text is not None:
                 log.info("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80s", text)
     finally:
