@@ -1,5 +1,6 @@
-"""What one console process runs beside its HTTP server: the driver, the control loop in its own
-thread, the run-log writer, and the viser 3D view, all built from the `Settings`.
+"""What one console process runs beside its HTTP server: the driver, the control loop (in its own
+thread at real-time priority, or with ``settings.loop_process`` in a process of its own), the
+run-log writer, and the viser 3D view, all built from the `Settings`.
 
 The loop is used only through the `control_core.loop.ControlLoop` interface (state, start_run,
 halt, reset, thresholds, payload, snapshot, step, run_realtime, timing, run_metrics), so a

@@ -13,9 +13,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
+import subprocess
+import sys
 import time
 
 import pytest
+from conftest import REPO
 from websockets.sync.client import connect
 
 from control_core.config import load_config
@@ -170,3 +174,63 @@ def test_websocket_halt_during_a_run(start_console):
         run = console.wait_run(run_id, ("halted",), timeout=5)
         assert run["halt_reason"] == "operator halt (websocket)"
         assert_halt_cycle_is_next(read_log(c, run_id), t_seen)
+
+
+@pytest.mark.slow
+def test_hardware_path_through_the_emulator(start_console, tmp_path):
+    """`serve --hardware udp://...` drives the I/O unit emulator over a real UDP socket: mode
+    "hardware", a run reaches the running phase, the halt zeroes the valves in the next cycle."""
+    out = open(tmp_path / "emulator.log", "wb")
+    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
+                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 30
+        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", (tmp_path / "emulator.log").read_text())):
+            assert emulator.poll() is None and time.monotonic() < deadline, (tmp_path / "emulator.log").read_text()
+            time.sleep(0.05)
+        console = start_console("--hardware", m.group(0), "--no-viewer")
+        with console.client() as c:
+            assert c.get("/api/state").json()["mode"] == "hardware"
+            assert c.get("/api/config").json()["console"] == {**c.get("/api/config").json()["console"],
+                                                              "mode": "hardware", "plant": None}
+            run_id = start_experiment1(c, controller="constant")
+            console.wait_state(("running",), timeout=15)
+            time.sleep(0.3)
+            with connect(console.ws_url) as ws:
+                t_seen = json.loads(ws.recv(timeout=5))["t"]
+            assert c.post("/api/halt").json() == {"state": "halted"}
+            run = console.wait_run(run_id, ("halted",), timeout=5)
+            assert run["halt_reason"] == "operator halt (REST)"
+            assert_halt_cycle_is_next(read_log(c, run_id), t_seen)
+    finally:
+        emulator.terminate()
+        emulator.wait(10)
+        out.close()
+
+
+@pytest.mark.slow
+def test_during_a_run_payload_and_new_runs_are_409_and_a_new_threshold_applies_next_cycle(start_console):
+    """API.md: 409 while another run is active; issue 4: the payload is refused during a run and
+    the halt threshold set at run time is used from the next cycle on (here set below the
+    current cond(D): the loop halts with that reason, valves zero)."""
+    console = start_console("--plant", "ideal", "--no-viewer", "--speed", "2")
+    with console.client() as c:
+        run_id = start_experiment1(c)
+        console.wait_state(("running",), timeout=10)
+        traj_id = c.get(f"/api/runs/{run_id}").json()["trajectory_id"]
+        r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "constant"})
+        assert r.status_code == 409 and "running" in r.json()["detail"]
+        r = c.put("/api/payload", json={"masses": []})
+        assert r.status_code == 409 and "payload" in r.json()["detail"]
+        assert c.get("/api/payload").json()["total_weight_kgf"] == 150.0
+        with connect(console.ws_url) as ws:
+            cond = json.loads(ws.recv(timeout=5))["cond"]
+        assert 100.0 < cond < 1000.0
+        r = c.put("/api/safety/threshold", json={"cond_halt": cond / 2})
+        assert r.status_code == 200 and r.json()["cond_halt"] == cond / 2
+        run = console.wait_run(run_id, ("halted",), timeout=5)
+        assert "above the halt threshold" in run["halt_reason"]
+        rows = read_log(c, run_id)
+        assert rows[-1]["state"] == "halted" and all(float(rows[-1][k]) == 0.0 for k in U)
+        assert rows[-2]["state"] == "running" and float(rows[-2]["cond"]) <= 1000.0
+        assert len(c.get("/api/runs").json()) == 1

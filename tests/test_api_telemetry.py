@@ -99,7 +99,8 @@ def test_stuck_and_slow_clients_do_not_delay_the_others_or_the_loop(start_consol
     console = start_console("--plant", "ideal", "--no-viewer", "--telemetry-hz", "100")
     stuck = [_stuck_client(console.port) for _ in range(3)]
     try:
-        with connect(console.ws_url) as slow, connect(console.ws_url) as fast:
+        # close_timeout: the slow client's unread backlog would delay its closing handshake.
+        with connect(console.ws_url, close_timeout=0.5) as slow, connect(console.ws_url) as fast:
             first = json.loads(fast.recv(timeout=5))
             frames = []
             t0 = time.monotonic()
@@ -117,6 +118,10 @@ def test_stuck_and_slow_clients_do_not_delay_the_others_or_the_loop(start_consol
         assert rate >= 50, f"{rate:.1f} frames/s at --telemetry-hz 100"
         cycles = [f["cycle"] for f in frames]
         assert cycles == sorted(cycles) and cycles[-1] > first["cycle"]
+        # Nor do stuck clients hold up a shutdown (Ctrl-C): the server ends cleanly.
+        t0 = time.monotonic()
+        assert console.stop() == 0
+        assert time.monotonic() - t0 < 15
     finally:
         for sock in stuck:
             sock.close()

@@ -173,13 +173,6 @@ CHECK_CASES = [
 ]
 
 
-@pytest.mark.parametrize("raw,word", [c[1:] for c in CHECK_CASES], ids=[c[0] for c in CHECK_CASES])
-def test_bad_safety_check(client, unchanged, raw, word):
-    r = _json(client, "/api/safety/check", raw)
-    assert r.status_code == 422, r.text
-    assert word.lower() in message_of(r).lower()
-
-
 def test_safety_check_oversized(client, unchanged):
     r = _json(client, "/api/safety/check", b'{"trajectory": ' + b" " * (FIVE_MB + 10) + b"{}}")
     assert r.status_code == 413
@@ -210,13 +203,6 @@ THRESHOLD_CASES = [
 ]
 
 
-@pytest.mark.parametrize("raw,word", [c[1:] for c in THRESHOLD_CASES], ids=[c[0] for c in THRESHOLD_CASES])
-def test_bad_threshold(client, unchanged, raw, word):
-    r = _json(client, "/api/safety/threshold", raw, method="PUT")
-    assert r.status_code == 422, r.text
-    assert word.lower() in message_of(r).lower()
-
-
 PAYLOAD_CASES = [
     ("negative weight", json.dumps({"masses": [{"weight_kgf": -1, "position_cm": [0, 0, 0]}]}), "greater"),
     ("zero weight", json.dumps({"masses": [{"weight_kgf": 0, "position_cm": [0, 0, 0]}]}), "greater"),
@@ -229,9 +215,15 @@ PAYLOAD_CASES = [
 ]
 
 
-@pytest.mark.parametrize("raw,word", [c[1:] for c in PAYLOAD_CASES], ids=[c[0] for c in PAYLOAD_CASES])
-def test_bad_payload(client, unchanged, raw, word):
-    r = _json(client, "/api/payload", raw, method="PUT")
+BODY_CASES = ([("POST", "/api/safety/check", *c) for c in CHECK_CASES]
+              + [("PUT", "/api/safety/threshold", *c) for c in THRESHOLD_CASES]
+              + [("PUT", "/api/payload", *c) for c in PAYLOAD_CASES])
+
+
+@pytest.mark.parametrize("method,path,raw,word", [(m, p, raw, w) for m, p, _, raw, w in BODY_CASES],
+                         ids=[f"{m} {p}: {name}" for m, p, name, _, _ in BODY_CASES])
+def test_bad_body(client, unchanged, method, path, raw, word):
+    r = _json(client, path, raw, method=method)
     assert r.status_code == 422, r.text
     assert word.lower() in message_of(r).lower()
 

@@ -12,13 +12,6 @@ from pydantic import ValidationError
 log = logging.getLogger("stewart.serve")
 
 
-def _hz(text: str) -> float:
-    value = float(text)
-    if not 20.0 <= value <= 100.0:
-        raise argparse.ArgumentTypeError(f"telemetry rate must be within 20..100 Hz, got {text}")
-    return value
-
-
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "serve", help="run the operator console",
@@ -36,7 +29,7 @@ def register(subparsers) -> None:
                    help="udp://host:port of the platform's I/O unit instead of the simulator")
     p.add_argument("--data", type=Path, default=Path("data"), metavar="DIR",
                    help="data directory: SQLite database and run logs (default ./data)")
-    p.add_argument("--telemetry-hz", type=_hz, default=30.0, help="websocket frame rate, 20..100 Hz (default 30)")
+    p.add_argument("--telemetry-hz", type=float, default=30.0, help="websocket frame rate, 20..100 Hz (default 30)")
     p.add_argument("--no-viewer", action="store_true", help="do not start the viser 3D view")
     p.add_argument("--token-file", type=Path, default=None, metavar="FILE",
                    help="file holding the bearer token (STEWART_TOKEN wins over it)")
@@ -103,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
     # No permessage-deflate: compressing every frame for every client costs more CPU than the
     # ~1.5 kB frames are worth on a LAN, and that CPU is shared with the control loop.
     server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0,
-                                           ws_per_message_deflate=False))
+                                           ws_per_message_deflate=False,
+                                           # a stuck client must not hold up a shutdown
+                                           timeout_graceful_shutdown=5))
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown

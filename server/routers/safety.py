@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 
+from control_core.errors import ControlCoreError
 from control_core.statics import Payload
 from control_core.trajectory import parse_document
 
@@ -20,7 +21,12 @@ def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
     whole trajectory at every dt (default: one control period). Stores and runs nothing."""
     traj = parse_document(req.trajectory)
     payload = Payload.from_document(req.payload.model_dump()) if req.payload is not None else None
-    return runtime.check(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
+    try:
+        return runtime.check(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
+    except ControlCoreError:
+        raise
+    except ValueError as exc:  # too many control periods for this dt
+        raise HTTPException(422, detail={"message": str(exc)}) from None
 
 
 @router.get("/threshold", response_model=Thresholds)
