@@ -21,16 +21,28 @@ def load_margins(f_p: np.ndarray, act: ActuatorConfig) -> tuple[np.ndarray, np.n
     return act.push_capacity + f_p, act.pull_capacity - f_p
 
 
+def _first_bad(ok: np.ndarray) -> tuple[tuple[int, ...], int, str]:
+    """Index, link number (1-6, the last axis) and a "sample (...), " prefix for the first False."""
+    where = np.unravel_index(int(np.argmax(~ok)), ok.shape)
+    sample = f"sample {tuple(int(w) for w in where[:-1])}, " if len(where) > 1 else ""
+    return where, int(where[-1]) + 1 if where else 1, sample
+
+
 def check_margins(f_p: np.ndarray, act: ActuatorConfig) -> None:
-    """Raise LoadMarginFault naming the first link (1-6) whose push or pull margin is <= 0."""
+    """Raise LoadMarginFault naming the first link (1-6) whose push or pull margin is <= 0 (or NaN).
+
+    f_p : shape (6,) or (N, 6), kgf; for (N, 6) the message names the sample too.
+    """
     push, pull = load_margins(f_p, act)
-    for i in range(len(push)):
-        if not push[i] > 0:
-            raise LoadMarginFault(f"link {i + 1} cannot push its load: p_s·a_1 + f = {push[i]:.3f} kgf <= 0",
-                                  link=i + 1, margin=float(push[i]))
-        if not pull[i] > 0:
-            raise LoadMarginFault(f"link {i + 1} cannot pull its load: p_s·a_2 − f = {pull[i]:.3f} kgf <= 0",
-                                  link=i + 1, margin=float(pull[i]))
+    ok = (push > 0) & (pull > 0)
+    if ok.all():
+        return
+    where, link, sample = _first_bad(ok)
+    if not push[where] > 0:
+        raise LoadMarginFault(f"{sample}link {link} cannot push its load: p_s·a_1 + f = {float(push[where]):.3f} kgf <= 0",
+                              link=link, margin=float(push[where]))
+    raise LoadMarginFault(f"{sample}link {link} cannot pull its load: p_s·a_2 − f = {float(pull[where]):.3f} kgf <= 0",
+                          link=link, margin=float(pull[where]))
 
 
 def link_velocity(u: np.ndarray, f_p: np.ndarray, act: ActuatorConfig,
@@ -44,11 +56,12 @@ def link_velocity(u: np.ndarray, f_p: np.ndarray, act: ActuatorConfig,
     u = np.asarray(u, dtype=float)
     push, pull = load_margins(f_p, act)
     margin = np.where(u >= 0, push, pull)
-    if np.any(margin <= 0):
-        i = int(np.argmax(margin <= 0))
-        kind = "push" if u[i] >= 0 else "pull"
-        raise LoadMarginFault(f"link {i + 1} cannot {kind}: load margin {margin[i]:.3f} kgf <= 0",
-                              link=i + 1, margin=float(margin[i]))
+    ok = margin > 0  # NaN (a NaN force) fails too
+    if not ok.all():
+        where, link, sample = _first_bad(ok)
+        kind = "push" if np.broadcast_to(u, margin.shape)[where] >= 0 else "pull"
+        raise LoadMarginFault(f"{sample}link {link} cannot {kind}: load margin {float(margin[where]):.3f} kgf <= 0",
+                              link=link, margin=float(margin[where]))
     cw = act.c_w if c_w is None else c_w
     return cw * np.sqrt(margin) / act.area_factor * u
 
