@@ -32,19 +32,35 @@ def constant_gain(k: float, error: np.ndarray) -> np.ndarray:
 
 
 def computed_force_gain(tau: float, f_p: np.ndarray, error: np.ndarray, act: ActuatorConfig) -> np.ndarray:
-    """The computed-force gains of eq. (46), shape (6,), V/cm.
+    """The computed-force gains of eq. (46), shape like f_p (usually (6,)), V/cm.
 
     k_i = sqrt(a_1³+a_2³)/(τ c_w sqrt(p_s a_1 + f_P_ix)) where r_i − ξ_i >= 0 (push), and with
     sqrt(p_s a_2 − f_P_ix) where r_i − ξ_i < 0 (pull). Raises LoadMarginFault when the margin
     of the direction asked for is <= 0.
     """
     f_p = np.asarray(f_p, dtype=float)
-    margin = np.where(np.asarray(error) >= 0.0, act.push_capacity + f_p, act.pull_capacity - f_p)
+    error = np.asarray(error, dtype=float)
+    scale = act.area_factor / (tau * act.c_w)   # sqrt(a_1³ + a_2³)/(τ c_w), V·kgf^½/cm
+    if f_p.ndim == 1 and f_p.shape == error.shape and f_p.shape[0] <= 16:
+        # One link at a time with floats: for six links this is several times faster than the
+        # numpy expression below (which handles any shape) and gives the same numbers.
+        push_cap, pull_cap = act.push_capacity, act.pull_capacity
+        gains = []
+        for i, (f, e) in enumerate(zip(f_p.tolist(), error.tolist())):
+            margin = push_cap + f if e >= 0.0 else pull_cap - f
+            if not margin > 0.0:  # NaN fails too
+                raise LoadMarginFault(f"link {i + 1}: load margin {margin:.3f} kgf <= 0, no gain can be computed",
+                                      link=i + 1, margin=float(margin))
+            gains.append(scale / math.sqrt(margin))
+        return np.array(gains)
+    margin = np.where(error >= 0.0, act.push_capacity + f_p, act.pull_capacity - f_p)
     if not (margin > 0.0).all():  # NaN fails too
-        i = int(np.argmax(~(margin > 0)))
-        raise LoadMarginFault(f"link {i + 1}: load margin {margin[i]:.3f} kgf <= 0, no gain can be computed",
-                              link=i + 1, margin=float(margin[i]))
-    return (act.area_factor / (tau * act.c_w)) / np.sqrt(margin)
+        where = np.unravel_index(int(np.argmax(~(margin > 0))), margin.shape)
+        link = int(where[-1]) + 1 if where else 1
+        sample = f"sample {tuple(int(w) for w in where[:-1])}, " if len(where) > 1 else ""
+        raise LoadMarginFault(f"{sample}link {link}: load margin {float(margin[where]):.3f} kgf <= 0, "
+                              "no gain can be computed", link=link, margin=float(margin[where]))
+    return scale / np.sqrt(margin)
 
 
 def control_signal(k: np.ndarray, r: np.ndarray, xi: np.ndarray) -> np.ndarray:
