@@ -12,11 +12,13 @@ import numpy as np
 
 from .config import Config
 from .errors import NonFiniteInput, PayloadError, SingularConfiguration
-from .kinematics import (Geometry, _check_pose, _pose_matrix, _singular_values, _solve, rotation_matrices,
-                         rotation_matrix, skew_matrices)
+from .kinematics import (Geometry, _check_pose, _singular_values, _solve, rotation_matrices, rotation_matrix,
+                         skew_matrices)
 
 #: Beyond this cond(D) the solve is refused: the result would be numerical garbage.
 COND_SOLVE_LIMIT = 1e10
+
+_ONES_3x1 = np.ones((3, 1))
 
 
 @dataclass(frozen=True)
@@ -93,16 +95,29 @@ class StaticsModel:
     com: np.ndarray              # combined centre of mass in {P}, shape (3,), cm
     link_weight: float           # w_i, kgf
     arms: np.ndarray = field(init=False)  # P_i − com in {P}, shape (6, 3), cm
-    # [a_i]× with its rows in the order z, y, x (the order of D's rows 0-2), shape (6, 3, 3).
-    _moment_rows: np.ndarray = field(init=False, repr=False)
+    # [a_i]× with its rows in the order z, y, x (the order of D's rows 0-2) for the six links as
+    # one block matrix, shape (18, 18): block[6 j + i, 3 i + m] = ([a_i]×)[2 − j, m], so that
+    # block @ vec(t) = vec(D[:3]) for t_i stacked by link.
+    _moment_block: np.ndarray = field(init=False, repr=False)
     # Σ_i a_i, shape (3,), cm.
     _arm_sum: tuple = field(init=False, repr=False)
+    _joints_minus_base: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         arms = self.geom.P - self.com
         object.__setattr__(self, "arms", arms)
-        object.__setattr__(self, "_moment_rows", np.ascontiguousarray(skew_matrices(arms)[:, ::-1, :]))
+        rows = skew_matrices(arms)[:, ::-1, :]
+        block = np.zeros((18, 18))
+        for i in range(6):
+            for j in range(3):
+                block[6 * j + i, 3 * i:3 * i + 3] = rows[i, j]
+        block.setflags(write=False)
+        object.__setattr__(self, "_moment_block", block)
         object.__setattr__(self, "_arm_sum", tuple(arms.sum(axis=0).tolist()))
+        # Rows [−P_i, −1, B_i], shape (6, 7): times [[Rᵀ], [p], [I]] gives −(R P_i + p − B_i).
+        rows = np.hstack([-self.geom.P, -np.ones((6, 1)), self.geom.B])
+        rows.setflags(write=False)
+        object.__setattr__(self, "_joints_minus_base", rows)
 
     @classmethod
     def build(cls, cfg: Config, geom: Geometry, payload: Payload) -> "StaticsModel":
@@ -148,18 +163,28 @@ def _single_system(model: StaticsModel, q: np.ndarray) -> tuple[np.ndarray, np.n
     i.e. p = ½ w D i_z + c. The batched :func:`_system` computes the same D, p term by term.
     """
     x, y, z, alpha, beta, gamma = q.tolist()
-    T = _pose_matrix(x, y, z, alpha, beta, gamma)                # [[Rᵀ], [p]]
-    v = model.geom._P1 @ T - model.geom.B                        # B_iP_i in {B}, eq. (5)
-    minus_i = v * (-1.0 / np.sqrt(np.einsum("ij,ij->i", v, v)))[:, None]   # −i_i
-    # Column i of D (33): [−(a_i × t_i)_(z,y,x), −i_i], t_i = Rᵀ i_i.
-    Dt = np.concatenate((np.einsum("kij,kj->ki", model._moment_rows, minus_i @ T[:3].T), minus_i), axis=1)
-    D = Dt.T
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    rx, ry, rz = -sb, cb * sg, cb * cg                           # Rᵀ k_B (the last row of R)
+    # [[Rᵀ], [p], [I]]: model._joints_minus_base @ it = B_i − P_i^B = −(link vector), eq. (5).
+    T = np.array((ca * cb, sa * cb, rx,
+                  ca * sb * sg - sa * cg, sa * sb * sg + ca * cg, ry,
+                  ca * sb * cg + sa * sg, sa * sb * cg - ca * sg, rz,
+                  x, y, z, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)).reshape(7, 3)
+    v = model._joints_minus_base @ T                             # −B_iP_i in {B}
+    minus_i = v / np.sqrt((v * v) @ _ONES_3x1)                   # −i_i, (6, 3)
+    # Column i of D (33): [−(a_i × t_i)_(z,y,x), −i_i], t_i = Rᵀ i_i; the moment rows of all six
+    # links in one (18, 18) block product, laid out as D[:3].
+    top = (model._moment_block @ (minus_i @ T[:3].T).reshape(18)).reshape(3, 6)
+    D = np.concatenate((top, minus_i.T))
     half_w = 0.5 * model.link_weight
-    rx, ry, rz = T[:3, 2].tolist()                               # Rᵀ k_B
+    p = D @ (D[5] * -half_w)                                     # D[5] = −i_z
     ax, ay, az = model._arm_sum
-    c = np.array((half_w * (ax * ry - ay * rx), half_w * (az * rx - ax * rz), half_w * (ay * rz - az * ry),
-                  0.0, 0.0, 6.0 * half_w + model.total_weight))
-    p = D @ (minus_i[:, 2] * -half_w) + c
+    p[0] += half_w * (ax * ry - ay * rx)
+    p[1] += half_w * (az * rx - ax * rz)
+    p[2] += half_w * (ay * rz - az * ry)
+    p[5] += 6.0 * half_w + model.total_weight
     return D, p
 
 
