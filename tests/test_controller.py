@@ -131,3 +131,27 @@ def test_tau_refuses_a_load_without_push_margin(f_star):
     """Bad input: an operating point with p_s a_1 + f* <= 0 has no τ (LoadMarginFault)."""
     with pytest.raises(LoadMarginFault, match="margin"):
         tau_from_k_star(1.8, f_star, ACT)
+
+
+@given(st.lists(st.tuples(*[st.floats(-230.0, 145.0)] * 6), min_size=1, max_size=5),
+       st.lists(st.tuples(*[st.floats(-5.0, 5.0)] * 6), min_size=5, max_size=5), st.floats(0.05, 1.0))
+@settings(max_examples=60, deadline=None)
+def test_computed_force_gain_batched_equals_single(forces, errors, tau):
+    """Property: gains for (N, 6) forces and errors (the general array path) equal the gains of
+    each row (the per-link float path of the control cycle)."""
+    f = np.array(forces)
+    e = np.array(errors[:len(forces)])
+    batch = computed_force_gain(tau, f, e, ACT)
+    assert batch.shape == f.shape
+    for k in range(len(f)):
+        np.testing.assert_allclose(batch[k], computed_force_gain(tau, f[k], e[k], ACT), rtol=1e-15)
+    np.testing.assert_allclose(computed_force_gain(tau, f[0], 1.0, ACT), computed_force_gain(tau, f[0], np.ones(6), ACT))
+
+
+def test_computed_force_gain_batched_zero_margin_is_a_fault():
+    """Bad input: a zero margin in a batch of forces is a LoadMarginFault too."""
+    f = np.full((3, 6), -50.0)
+    f[1, 3] = -ACT.push_capacity
+    with pytest.raises(LoadMarginFault, match=r"sample \(1,\), link 4") as info:
+        computed_force_gain(0.2, f, np.ones((3, 6)), ACT)
+    assert info.value.link == 4

@@ -147,6 +147,25 @@ def test_nan_force_is_a_fault_not_a_nan_velocity():
         computed_force_gain(0.2, f, np.ones(6), ACT)
     with pytest.raises(LoadMarginFault, match="link 2"):
         check_margins(f, ACT)
+    for u in (np.ones(6), -np.ones(6)):
+        with pytest.raises(LoadMarginFault, match="link 2"):
+            link_velocity(u, f, ACT)
+
+
+def test_batched_margins_name_sample_and_link():
+    """Bad input: for forces shape (N, 6) the fault names the sample and the link; velocities
+    keep the shape of u."""
+    f = np.full((4, 6), -50.0)
+    u = np.ones((4, 6))
+    assert link_velocity(u, f, ACT).shape == (4, 6)
+    check_margins(f, ACT)
+    f[2, 4] = 200.0  # cannot pull
+    link_velocity(u, f, ACT)  # pushing is fine
+    with pytest.raises(LoadMarginFault, match=r"sample \(2,\), link 5 cannot pull") as info:
+        link_velocity(-u, f, ACT)
+    assert info.value.link == 5
+    with pytest.raises(LoadMarginFault, match=r"sample \(2,\), link 5 cannot pull"):
+        check_margins(f, ACT)
 
 
 def test_check_margins_passes_for_the_paper_loads():
