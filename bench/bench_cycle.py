@@ -17,7 +17,9 @@ at 100 Hz: LVDT volts from the lengths along the trajectory, gyro volts from its
 (35) plus a bias, r_i(t) a little ahead of ξ (a realistic tracking error). r_i(t) is read from a
 precomputed table, as the loop does (the trajectory's references are computed before a run).
 
-Prints the median, p90, p99 and max of the per-cycle time, against the 100 µs p99 target, and
+Prints the median, p90, p99 and max of the per-cycle wall time, against the 100 µs p99 target,
+with the thread's CPU time per cycle beside it (it leaves out preemption by other processes,
+which dominates the wall-clock tail on a loaded 2-core machine), the load average, and
 the same cycle with the statics done by the generic batched path (static_forces_batch on one
 pose, the off-line code) for comparison. With --before REV the same cycle is also run on
 control_core as of git revision REV (imported from `git archive`), interleaved with the current
@@ -29,6 +31,7 @@ import argparse
 import atexit
 import importlib
 import io
+import os
 import shutil
 import statistics
 import subprocess
@@ -139,34 +142,42 @@ class Setup:
                 raise SingularConfiguration(f"cond(D) = {cond:.1f} above the halt threshold", cond)
             k = computed_force_gain(tau, f, r - xi, act)             # (46)
             u = control_signal(k, r, xi)                             # (45)
-            return np.clip(u, -u_max, u_max)                         # volts out
+            return np.minimum(np.maximum(u, -u_max), u_max)          # saturation, volts out
 
         return cycle
 
     def run(self, n_cycles: int) -> np.ndarray:
-        """Per-cycle times, µs, over n_cycles (the 2 s trajectory repeated)."""
-        times = np.empty(n_cycles)
+        """Per-cycle times over n_cycles (the 2 s trajectory repeated), shape (n_cycles, 2), µs:
+        wall clock, and the thread's CPU time (which leaves out the time the thread was
+        preempted by other processes on this shared machine)."""
+        times = np.empty((n_cycles, 2))
         n = len(self.lvdt_v)
-        clock = time.perf_counter_ns
+        clock, cpu = time.perf_counter_ns, time.thread_time_ns
         cycle, gyro = self.cycle, self.gyro
         for k in range(n_cycles):
             j = k % n
             if j == 0:
                 gyro.reset(self.start[3:])
             a, b, c = self.lvdt_v[j], self.gyro_v[j], self.r[j]
+            c0 = cpu()
             t0 = clock()
             u = cycle(a, b, c)
-            times[k] = clock() - t0
+            t1 = clock()
+            c1 = cpu()
+            times[k, 0] = t1 - t0
+            times[k, 1] = c1 - c0
             if not np.all(np.isfinite(u)):
                 raise RuntimeError("non-finite valve command")
         return times / 1000.0
 
 
 def summary(name: str, us: np.ndarray) -> dict:
-    d = {"median": float(np.median(us)), "p90": float(np.percentile(us, 90)),
-         "p99": float(np.percentile(us, 99)), "max": float(us.max())}
-    print(f"{name:46s} median {d['median']:7.1f} µs   p90 {d['p90']:7.1f}   p99 {d['p99']:7.1f}   "
-          f"max {d['max']:8.1f}")
+    wall, cpu = us[:, 0], us[:, 1]
+    d = {"median": float(np.median(wall)), "p90": float(np.percentile(wall, 90)),
+         "p99": float(np.percentile(wall, 99)), "max": float(wall.max()),
+         "cpu_median": float(np.median(cpu)), "cpu_p99": float(np.percentile(cpu, 99))}
+    print(f"{name:42s} wall: median {d['median']:6.1f} µs  p90 {d['p90']:6.1f}  p99 {d['p99']:7.1f}  "
+          f"max {d['max']:8.1f} | CPU: median {d['cpu_median']:6.1f}  p99 {d['cpu_p99']:6.1f}")
     return d
 
 
@@ -184,7 +195,7 @@ def measure(setups: dict, cycles: int, repeats: int) -> dict:
                 samples[name].append(s.run(block))
         for name, parts in samples.items():
             us = np.concatenate(parts)
-            if name not in best or np.percentile(us, 99) < np.percentile(best[name], 99):
+            if name not in best or np.percentile(us[:, 0], 99) < np.percentile(best[name][:, 0], 99):
                 best[name] = us
     return {name: summary(name, us) for name, us in best.items()}
 
@@ -206,7 +217,8 @@ def stage_medians(s: Setup) -> str:
         "HalfForwardKinematics.position": lambda: half.position(lengths, R),
         "static_forces (with cond)": lambda: st.static_forces(s.model, q),
         "computed_force_gain": lambda: ctl.computed_force_gain(s.tau, f, e, s.cfg.actuator),
-        "control_signal + clip": lambda: np.clip(ctl.control_signal(k, s.r[0], lengths), -10.0, 10.0),
+        "control_signal + saturation": lambda: np.minimum(np.maximum(ctl.control_signal(k, s.r[0], lengths), -10.0),
+                                                          10.0),
     }
     out = []
     for name, fn in stages.items():
@@ -242,9 +254,12 @@ def main() -> int:
 
     single = results["cycle (static_forces, single-pose path)"]
     batched = results["cycle with static_forces_batch(N=1)"]
-    print(f"p99 {single['p99']:.1f} µs vs target {TARGET_P99_US:.0f} µs: "
+    load = os.getloadavg()[0]
+    print(f"wall p99 {single['p99']:.1f} µs vs target {TARGET_P99_US:.0f} µs: "
           f"{'MET' if single['p99'] <= TARGET_P99_US else 'MISSED'} (ratio {single['p99'] / TARGET_P99_US:.2f}); "
-          f"single-pose path {batched['median'] / single['median']:.2f}x faster than the batched path (median)")
+          f"CPU-time p99 {single['cpu_p99']:.1f} µs (ratio {single['cpu_p99'] / TARGET_P99_US:.2f}); "
+          f"load average {load:.1f} on {os.cpu_count()} cores")
+    print(f"single-pose path {batched['median'] / single['median']:.2f}x faster than the batched path (median)")
     if args.before:
         old = results[f"cycle at {sha} (before)"]
         print(f"before/after ({sha} → working tree): median {old['median']:.1f} → {single['median']:.1f} µs "
