@@ -115,9 +115,9 @@ class StaticsModel:
         object.__setattr__(self, "_moment_block", block)
         object.__setattr__(self, "_arm_sum", tuple(arms.sum(axis=0).tolist()))
         # Rows [−P_i, −1, B_i], shape (6, 7): times [[Rᵀ], [p], [I]] gives −(R P_i + p − B_i).
-        rows = np.hstack([-self.geom.P, -np.ones((6, 1)), self.geom.B])
-        rows.setflags(write=False)
-        object.__setattr__(self, "_joints_minus_base", rows)
+        joints = np.hstack([-self.geom.P, -np.ones((6, 1)), self.geom.B])
+        joints.setflags(write=False)
+        object.__setattr__(self, "_joints_minus_base", joints)
 
     @classmethod
     def build(cls, cfg: Config, geom: Geometry, payload: Payload) -> "StaticsModel":
