@@ -18,7 +18,7 @@ What it does:
    from the client.
 
     python bench/bench_server_load.py [--seconds 60] [--clients 20] [--rps 100] [--halts 200]
-                                      [--plant realistic] [-- extra serve options]
+                                      [--plant realistic] [--viewer] [-- extra serve options]
 """
 from __future__ import annotations
 
@@ -55,11 +55,11 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
 
 
-def start_server(data: Path, token: str, plant: str, extra: list[str]) -> tuple[subprocess.Popen, str, Path]:
+def start_server(data: Path, token: str, plant: str, viewer: bool, extra: list[str]) -> tuple[subprocess.Popen, str, Path]:
     log_path = data / "server.log"
     log = open(log_path, "wb")
     cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0", "--data", str(data),
-           "--plant", plant, "--no-viewer", *extra]
+           "--plant", plant, *(["--viser-port", "0"] if viewer else ["--no-viewer"]), *extra]
     proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1"),
                             stdout=log, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 60
@@ -225,12 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--halts", type=int, default=200, help="timed POST /api/halt after the run (default 200)")
     p.add_argument("--halt-interval", type=float, default=0.05, help="s between those halts (default 0.05)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--viewer", action="store_true", help="with the viser 3D view running (default: --no-viewer)")
     p.add_argument("serve_args", nargs="*", help="extra `stewart-console serve` options (after --)")
     args = p.parse_args(argv)
 
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory(prefix="bench-server-") as tmp:
-        proc, url, log_path = start_server(Path(tmp), token, args.plant, args.serve_args)
+        proc, url, log_path = start_server(Path(tmp), token, args.plant, args.viewer, args.serve_args)
         try:
             out = asyncio.run(measure(args, url, token))
         finally:
@@ -243,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     t = out["timing"]
     halt, rest = out["halt_ms"], out["rest_ms"]
     print(f"console under load: {args.clients} websocket clients, {args.rps:g} REST requests/s, "
-          f"{out['seconds']:.1f} s, plant {args.plant}, serve {' '.join(args.serve_args) or '(defaults)'}")
+          f"{out['seconds']:.1f} s, plant {args.plant}, viewer {'on' if args.viewer else 'off'}, "
+          f"serve {' '.join(args.serve_args) or '(defaults)'}")
     print(f"  state at the end of the load: {out['during_load']['state_at_end']}"
           + (f" ({out['during_load']['halt_reason']})" if out['during_load']['halt_reason'] else ""))
     print(f"  loop period median      {t['period_ms']:.3f} ms over its last {min(t['cycles'], 6000)} cycles")
