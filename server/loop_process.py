@@ -36,11 +36,11 @@ def _build_driver(cfg, driver_spec: dict, payload):
                                initial_pose=driver_spec.get("initial_pose"), seed=driver_spec.get("seed"))
     if kind == "hardware":
         from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver(driver_spec["url"])
+        return UdpHardwareDriver.from_config(cfg, driver_spec["url"])
     raise ValueError(f"unknown driver kind {kind!r}")
 
 
-def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, ready) -> None:
+def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, ready, rt_priority: int = 0) -> None:
     """Entry point of the loop process."""
     sys.setswitchinterval(0.0005)  # the loop thread gets the GIL back quickly from the helpers
     from control_core.loop import ControlLoop, StateError
@@ -79,7 +79,7 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
             try:
                 if not cmd_conn.poll(0.2):
                     continue
-                name, args = cmd_conn.recv()
+                req_id, name, args = cmd_conn.recv()
             except (EOFError, OSError):
                 loop.halt("console server disconnected")
                 stop.set()
@@ -87,7 +87,7 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
             try:
                 if name == "stop":
                     stop.set()
-                    cmd_conn.send(("ok", None))
+                    cmd_conn.send((req_id, "ok", None))
                     return
                 if name == "query":
                     result = {"state": loop.state, "halt_reason": loop.halt_reason, "run_id": loop.run_id,
@@ -103,18 +103,21 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
                     result = None
                 else:
                     result = getattr(loop, name)(*args)
-                cmd_conn.send(("ok", result))
+                cmd_conn.send((req_id, "ok", result))
             except (StateError, ValueError) as exc:
-                cmd_conn.send(("error", (type(exc).__name__, str(exc))))
+                cmd_conn.send((req_id, "error", (type(exc).__name__, str(exc))))
             except Exception as exc:
                 log.exception("loop command %s failed", name)
-                cmd_conn.send(("error", (type(exc).__name__, str(exc))))
+                cmd_conn.send((req_id, "error", (type(exc).__name__, str(exc))))
 
     threads = [threading.Thread(target=publisher, daemon=True), threading.Thread(target=commands, daemon=True)]
     for t in threads:
         t.start()
     # Simulated time faster than real time: the same cycles on a shorter wall period.
     wall_period = loop.dt / speed if driver_spec["kind"] == "simulator" and speed > 0 else loop.dt
+    if rt_priority > 0:
+        from .runtime import set_realtime_priority
+        set_realtime_priority(rt_priority)  # this (the loop's) thread only; the helpers stay normal
     try:
         loop.run_realtime(stop, period=wall_period)
     finally:
@@ -131,7 +134,7 @@ class LoopProcess:
     """
 
     def __init__(self, cfg, driver_spec: dict, payload=None, record_sink: Callable | None = None,
-                 speed: float = 1.0):
+                 speed: float = 1.0, rt_priority: int = 0):
         from control_core.statics import Payload
 
         self.cfg = cfg
@@ -146,7 +149,8 @@ class LoopProcess:
         self._tel = tel_parent
         ready = ctx.Queue()
         self._proc = ctx.Process(target=_child_main, name="stewart-loop",
-                                 args=(cfg, driver_spec, self._payload, child_cmd, tel_child, speed, ready),
+                                 args=(cfg, driver_spec, self._payload, child_cmd, tel_child, speed, ready,
+                                       rt_priority),
                                  daemon=True)
         self._proc.start()
         status = ready.get(timeout=60)
@@ -154,6 +158,7 @@ class LoopProcess:
             self._proc.join(5)
             raise RuntimeError(f"the control loop process failed to start: {status}")
         self._lock = threading.Lock()
+        self._req = 0
         self._snapshot: dict | None = None
         self._state = ("idle", None, None)
         self._dead = False
@@ -167,10 +172,19 @@ class LoopProcess:
             self._dead = True
             raise RuntimeError("the control loop process is not running")
         with self._lock:
-            self._cmd.send((name, args))
-            if not self._cmd.poll(timeout):
-                raise RuntimeError(f"the control loop process did not answer {name!r} within {timeout} s")
-            status, result = self._cmd.recv()
+            self._req += 1
+            req_id = self._req
+            self._cmd.send((req_id, name, args))
+            deadline = time.monotonic() + timeout
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._cmd.poll(remaining):
+                    raise RuntimeError(f"the control loop process did not answer {name!r} within {timeout} s")
+                got_id, status, result = self._cmd.recv()
+                if got_id == req_id:
+                    break
+                # An answer to an earlier request that timed out: drop it, never mistake it for ours.
+                log.warning("dropping a late answer of the loop process (request %d)", got_id)
         if status == "ok":
             return result
         kind, message = result

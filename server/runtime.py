@@ -119,7 +119,7 @@ class Runtime:
         if loop is None and settings.loop_process:
             from .loop_process import LoopProcess
             loop = LoopProcess(self.cfg, driver_spec(settings), payload=Payload(), record_sink=self.writer.records,
-                               speed=settings.sim_speed)
+                               speed=settings.sim_speed, rt_priority=settings.rt_priority)
         if loop is None:
             if self.driver is None:
                 self.driver = build_driver(settings, self.cfg)

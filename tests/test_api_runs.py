@@ -67,11 +67,16 @@ def follow(ws_url: str, run_id: str, timeout: float) -> list[dict]:
     raise AssertionError(f"run {run_id} did not end within {timeout} s")
 
 
+LOOP_HOSTS = [pytest.param([], id="loop-thread"), pytest.param(["--loop-process"], id="loop-process")]
+
+
 @pytest.mark.slow
-def test_whole_path_of_a_script(start_console):
+@pytest.mark.parametrize("loop_host", LOOP_HOSTS)
+def test_whole_path_of_a_script(start_console, loop_host):
     """Experiment 1 on the ideal plant, unbalanced payload: computed-force spread < 0.01 cm;
-    the constant gain shows the plant's coupling (a few mm)."""
-    console = start_console("--plant", "ideal", "--no-viewer", "--speed", "5")
+    the constant gain shows the plant's coupling (a few mm). With the loop in the server's
+    thread and in a process of its own (server/loop_process.py)."""
+    console = start_console("--plant", "ideal", "--no-viewer", "--speed", "5", *loop_host)
     with console.client() as c:
         assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
         r = c.post("/api/trajectories", json={"preset": "experiment1"})
@@ -127,8 +132,9 @@ def assert_halt_cycle_is_next(rows: list[dict], t_seen: float) -> dict:
 
 
 @pytest.mark.slow
-def test_rest_halt_during_a_run(start_console):
-    console = start_console("--plant", "ideal", "--no-viewer")
+@pytest.mark.parametrize("loop_host", LOOP_HOSTS)
+def test_rest_halt_during_a_run(start_console, loop_host):
+    console = start_console("--plant", "ideal", "--no-viewer", *loop_host)
     with console.client() as c, console.client(auth=False) as anon:
         run_id = start_experiment1(c)
         console.wait_state(("running",), timeout=10)
