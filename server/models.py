@@ -170,6 +170,9 @@ class ThresholdsUpdate(_Request):
 class TrajectoryCreated(_Response):
     id: str = Field(description="identifier of the stored trajectory (text)")
     check: SafetyReport = Field(description="its off-line safety report (t in s, cm, kgf)")
+    default_tau_s: float | None = Field(
+        None, description="τ a computed-force run of it uses when none is given: eq. (49) with k* and the "
+                          "balanced force at the middle of its z range, with the payload in force, s")
 
 
 class TrajectorySummary(_Response):
@@ -185,6 +188,8 @@ class TrajectorySummary(_Response):
 class TrajectoryRecord(TrajectorySummary):
     document: TrajectoryDocument = Field(description="the trajectory as samples (t in s, cm, deg)")
     check: SafetyReport = Field(description="its last off-line safety report (t in s, cm, kgf)")
+    default_tau_s: float | None = Field(
+        None, description="default τ of a computed-force run of it with the payload in force, eq. (49), s")
 
 
 class TrajectoryErrorDetail(_Response):
@@ -313,6 +318,7 @@ class TelemetryFrame(_Response):
     margins: list[Annotated[list[float | None], Field(min_length=2, max_length=2)]] | None = Field(
         None, description="load margins [push p_s·a1 + f, pull p_s·a2 − f] of links 1-6, kgf")
     pose_cmd: Pose | None = Field(None, description="commanded pose (cm, deg)")
+    cond_halt: float | None = Field(None, description="the on-line halt threshold on cond(D) in force, dimensionless")
     cycle: int | None = Field(None, description="control cycle number since start (count): a gap between two "
                                                 "frames is frames this client missed or the loop ran between them")
 

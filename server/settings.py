@@ -44,7 +44,7 @@ class Settings(BaseModel):
     sim_speed: float = Field(1.0, ge=1.0, le=1000.0,
                              description="simulator only: control cycles run this many times faster than "
                                          "real time (tests); 1 = real time on absolute deadlines")
-    loop_process: bool = Field(False, description="run the control loop in a process of its own "
+    loop_process: bool = Field(True, description="run the control loop in a process of its own "
                                                   "(server/loop_process.py): no GIL jitter from the server")
     rt_priority: int = Field(10, ge=0, le=99, description="SCHED_FIFO priority of the in-process loop thread "
                                                           "(1-99; 0: normal scheduling)")

@@ -67,7 +67,7 @@ def follow(ws_url: str, run_id: str, timeout: float) -> list[dict]:
     raise AssertionError(f"run {run_id} did not end within {timeout} s")
 
 
-LOOP_HOSTS = [pytest.param([], id="loop-thread"), pytest.param(["--loop-process"], id="loop-process")]
+LOOP_HOSTS = [pytest.param(["--loop-thread"], id="loop-thread"), pytest.param([], id="loop-process")]
 
 
 @pytest.mark.slow
@@ -83,7 +83,9 @@ def test_whole_path_of_a_script(start_console, loop_host):
         assert r.status_code == 201, r.text
         traj_id, check = r.json()["id"], r.json()["check"]
         assert check["ok"] is True and check["samples"] and check["cond_max"] < check["cond_halt"]
-        assert c.get(f"/api/trajectories/{traj_id}").json()["check"]["ok"] is True
+        assert r.json()["default_tau_s"] == pytest.approx(0.1629, abs=2e-4)  # paper (49), Experiment 1
+        stored = c.get(f"/api/trajectories/{traj_id}").json()
+        assert stored["check"]["ok"] is True and stored["default_tau_s"] == r.json()["default_tau_s"]
 
         spreads, metrics = {}, {}
         for controller in ("computed_force", "constant"):
@@ -92,6 +94,7 @@ def test_whole_path_of_a_script(start_console, loop_host):
             run_id = r.json()["id"]
             frames = follow(console.ws_url, run_id, timeout=30)
             assert FRAME_KEYS <= set(frames[-1]) and frames[-1]["state"] == "done"
+            assert frames[-1]["cond_halt"] == 1000.0  # the threshold in force (config default)
             states = [f["state"] for f in frames if f["run_id"] == run_id]
             assert {"initial_test", "homing", "running"} <= set(states)
             span = frames[-1]["_received"] - frames[0]["_received"]

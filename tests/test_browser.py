@@ -244,6 +244,8 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert check["ok"] is True
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.inner_text("[data-testid=safety-summary]").startswith("PASS")
+    # The default τ of (49) for this trajectory and the paper's unbalanced payload: 0.1628 s.
+    assert "0.1628 s" in page.inner_text("[data-testid=tau-default]")
     assert page.evaluate("window.dashboard.safetyChartPoints()") == len(check["samples"])
     assert page.locator("[data-testid=violations] tbody tr").count() == 0
 

@@ -36,8 +36,13 @@ def register(subparsers) -> None:
     p.add_argument("--speed", type=float, default=1.0, metavar="N",
                    help="simulator only: run the control cycles N times faster than real time "
                         "(tests, demonstrations; default 1 = real time)")
-    p.add_argument("--loop-process", action="store_true",
-                   help="run the control loop in its own process (keeps its deadlines whatever the server does)")
+    host = p.add_mutually_exclusive_group()
+    host.add_argument("--loop-process", dest="loop_process", action="store_true", default=True,
+                      help="run the control loop in its own process (the default: it keeps its deadlines "
+                           "whatever the server and the 3D view do; measured jitter p99 0.60 ms vs 1.39 ms "
+                           "in-thread with the view on, bench/bench_server_load.py)")
+    host.add_argument("--loop-thread", dest="loop_process", action="store_false",
+                      help="run the control loop in a thread of the server process instead")
     p.add_argument("--rt-priority", type=int, default=10, metavar="N",
                    help="SCHED_FIFO priority of the control loop thread, 1-99 (default 10; 0: normal scheduling)")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")

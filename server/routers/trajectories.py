@@ -90,7 +90,14 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     doc = traj.to_document()
     traj_id = uuid.uuid4().hex[:16]
     await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]), report)
-    return {"id": traj_id, "check": report}
+    return {"id": traj_id, "check": report, "default_tau_s": _default_tau(runtime, traj)}
+
+
+def _default_tau(runtime, traj: Trajectory) -> float | None:
+    try:
+        return runtime.default_tau(traj)
+    except ValueError:  # e.g. no push margin at the calibration point: no default, a run says why
+        return None
 
 
 @router.get("", response_model=list[TrajectorySummary])
@@ -100,9 +107,9 @@ def list_trajectories(store: StoreDep) -> list[dict]:
 
 
 @router.get("/{traj_id}", response_model=TrajectoryRecord, responses={404: {"description": "no such trajectory"}})
-def get_trajectory(traj_id: str, store: StoreDep) -> dict:
-    """A stored trajectory (samples in s, cm, deg) and its last check."""
+def get_trajectory(traj_id: str, store: StoreDep, runtime: RuntimeDep) -> dict:
+    """A stored trajectory (samples in s, cm, deg), its last check and its default τ."""
     record = store.get_trajectory(traj_id)
     if record is None:
         raise HTTPException(404, detail=f"no trajectory {traj_id!r}")
-    return record
+    return {**record, "default_tau_s": _default_tau(runtime, parse_document(record["document"]))}

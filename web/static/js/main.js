@@ -218,16 +218,20 @@ function showReport(check) {
   renderViolations(tbody, check.violations);
 }
 
-/** The server computes the default τ of (49) per trajectory and exposes it once a run uses it. */
+/** The default τ of (49), computed by the server for the current trajectory and payload. */
 function renderTauDefault() {
   const kStar = app.cfg?.control?.k_star;
-  $("tau-default").textContent = "Empty τ: the server computes the default from (49) with k* = "
-    + `${kStar ?? "k*"} V/cm and the balanced force at the trajectory's middle z; the run shows the value.`;
+  const tau = app.trajectory?.default_tau_s;
+  $("tau-default").textContent = Number.isFinite(tau)
+    ? `Empty τ: the default from (49), ${tau.toFixed(4)} s (k* = ${kStar ?? "k*"} V/cm, balanced force at the trajectory's middle z).`
+    : "Empty τ: the server computes the default from (49) with k* = "
+      + `${kStar ?? "k*"} V/cm and the balanced force at the trajectory's middle z.`;
 }
 
 function setTrajectory(tr) {
   app.trajectory = tr;
   showReport(tr?.check ?? null);
+  renderTauDefault();
   updateControls();
 }
 
@@ -236,7 +240,7 @@ async function submitTrajectory(body, name, doc, query = "") {
   showMsg("traj-msg", `Uploading ${name} and checking it…`, true);
   try {
     const res = await request("POST", `/api/trajectories${query}`, { body, auth: true, timeoutMs: 60000 });
-    setTrajectory({ id: res.id, name, doc, check: res.check });
+    setTrajectory({ id: res.id, name, doc, check: res.check, default_tau_s: res.default_tau_s });
     showMsg("traj-msg", `Stored as ${res.id}: ${res.check?.ok ? "check passed" : "check FAILED"}.`, !!res.check?.ok);
   } catch (exc) {
     handleAuthError(exc);
@@ -289,6 +293,11 @@ async function recheck() {
     if (app.trajectory !== tr) return;
     tr.check = check;
     showReport(check);
+    try {  // the default τ depends on the payload's weight
+      const stored = await request("GET", `/api/trajectories/${encodeURIComponent(tr.id)}`);
+      if (app.trajectory === tr) tr.default_tau_s = stored?.default_tau_s;
+    } catch { /* keep the previous default */ }
+    renderTauDefault();
     updateControls();
     showMsg("traj-msg", `Re-checked ${tr.name} with the payload and threshold in force: ${check.ok ? "passed" : "FAILED"}.`, !!check.ok);
   } catch (exc) {
