@@ -2,16 +2,6 @@
 parser and sets `func` (called with the parsed args, returns the exit status)."""
 from __future__ import annotations
 
-import importlib
+from . import check, emulator, experiment, serve
 
-_MODULES = ["check", "experiment", "emulator", "serve"]
-
-REGISTRY = []
-for _name in _MODULES:
-    try:
-        _mod = importlib.import_module(f"{__name__}.{_name}")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"{__name__}.{_name}":
-            raise
-        continue
-    REGISTRY.append(_mod.register)
+REGISTRY = [serve.register, check.register, experiment.register, emulator.register]
