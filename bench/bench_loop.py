@@ -1,0 +1,68 @@
+"""The real-time loop alone at 100 Hz on the simulator (issue 3: jitter p99 <= 1 ms and zero
+overruns over 60 s). Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload) on
+the realistic plant, with the loop thread under SCHED_FIFO when allowed.
+
+    python bench/bench_loop.py [--seconds 60] [--plant realistic] [--rt-priority 10]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+
+from control_core.config import load_config
+from control_core.drivers.simulator import SimulatorDriver
+from control_core.kinematics import Geometry
+from control_core.loop import ControlLoop, RunSpec
+from control_core.statics import unbalanced_payload
+from control_core.trajectory import preset
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
+    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO priority (0: normal scheduling)")
+    args = p.parse_args()
+
+    cfg = load_config()
+    payload = unbalanced_payload(Geometry.from_config(cfg))
+    traj = preset("experiment1")
+    driver = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=traj.pose_at(0.0))
+    loop = ControlLoop(cfg, driver, payload, record_sink=lambda rec: None)
+    stop = threading.Event()
+    fifo = False
+
+    def body() -> None:
+        nonlocal fifo
+        if args.rt_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+                fifo = True
+            except (AttributeError, OSError):
+                pass
+        loop.run_realtime(stop)
+
+    th = threading.Thread(target=body, name="loop")
+    th.start()
+    t_end = time.monotonic() + args.seconds
+    runs = 0
+    while time.monotonic() < t_end:
+        if loop.state in ("idle", "done"):
+            loop.start_run(RunSpec(f"r{runs}", traj, "computed_force"))
+            runs += 1
+        time.sleep(0.05)
+    stop.set()
+    th.join(5)
+    t = loop.timing()
+    print(f"loop alone, {args.plant} plant, {args.seconds:.0f} s at {cfg.control.rate_hz:.0f} Hz, "
+          f"SCHED_FIFO {'on' if fifo else 'off'}, {runs} runs of Experiment 1 started, load average "
+          f"{os.getloadavg()[0]:.1f}")
+    print(f"  period median {t['period_ms']:.3f} ms; jitter p50 / p99 / max {t['jitter_ms_p50']:.3f} / "
+          f"{t['jitter_ms_p99']:.3f} / {t['jitter_ms_max']:.3f} ms (target p99 <= 1 ms: ratio "
+          f"{t['jitter_ms_p99'] / 1.0:.2f}); overruns {t['overruns']} in {t['cycles']} cycles (target 0)")
+
+
+if __name__ == "__main__":
+    main()
