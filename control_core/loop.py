@@ -460,7 +460,6 @@ class ControlLoop:
             if self._halt_request is not None:
                 fault = self._halt_request
                 self._halt_request = None
-            state_before = self._state
             if fault is not None and self._state != "halted":
                 log.warning("halt: %s", fault)
                 self._state = "halted"
@@ -473,11 +472,10 @@ class ControlLoop:
                 self._state = "halted"
                 self._halt_reason = "non-finite valve command (internal error)"
             if self._state == "halted":
+                # Every cycle while latched: the valves closed and (hardware) disabled, which also
+                # keeps the I/O unit's watchdog fed with an explicit "off".
                 u = np.zeros(6)
-                if state_before != "halted":
-                    self.driver.safe()
-                else:
-                    self.driver.write(u)
+                self.driver.safe()
             else:
                 self.driver.write(u)
             run = self._run
