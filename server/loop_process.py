@@ -249,7 +249,14 @@ class LoopProcess:
         self._call("start_run", spec)
 
     def halt(self, reason: str = "operator halt") -> None:
-        self._call("halt", reason, timeout=2.0)
+        """Halt; never raises. If the loop process cannot be reached it is treated as dead: the
+        console reports halted, and on hardware the I/O unit's watchdog zeroes the valves within
+        50 ms of the last command."""
+        try:
+            self._call("halt", reason, timeout=2.0)
+        except RuntimeError:
+            log.error("halt: the control loop process does not answer; treating it as dead")
+            self._dead = True
 
     def reset(self) -> None:
         self._call("reset")
