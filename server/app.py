@@ -64,6 +64,14 @@ class BodyLimit:
             return await self.app(scope, receive, send)
         length = Headers(scope=scope).get("content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            if int(length) <= 8 * self.max_bytes:
+                # Read (and drop) the body first: a server that closes a connection with unread
+                # data gets it reset, and the client may then lose the 413 itself (seen with
+                # uvicorn's h11 protocol). Far larger bodies are cut off without reading them.
+                while True:
+                    message = await receive()
+                    if message["type"] != "http.request" or not message.get("more_body", False):
+                        break
             response = JSONResponse({"detail": self._too_large().detail}, status_code=413,
                                     headers={"Connection": "close"})
             return await response(scope, receive, send)
