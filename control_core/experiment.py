@@ -79,6 +79,19 @@ def ideal_response_continuous(times: np.ndarray, r: np.ndarray, xi0: float, tau:
     return out
 
 
+def fk_poses(geom: Geometry, xi: np.ndarray, guess: np.ndarray, retracted: float) -> np.ndarray:
+    """Poses solved off-line by full FK from logged displacements ξ (N, 6) cm, as the paper's
+    Figs. 9-12; each solve warm-started from the previous pose (a failed solve repeats it)."""
+    out = np.empty((len(xi), 6))
+    for n in range(len(xi)):
+        try:
+            guess = forward_kinematics(geom, xi[n] + retracted, guess=guess).pose
+        except ControlCoreError:
+            pass
+        out[n] = guess
+    return out
+
+
 def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: str, plant: str,
                    seed: int | None = None, tau: float | None = None, gain: float | None = None,
                    max_seconds: float = 120.0) -> ControllerRun:
@@ -124,15 +137,7 @@ def analyse(cfg: Config, geom: Geometry, traj: Trajectory, run: ControllerRun, t
     rr = np.array([r.r for r in recs])
     u = np.array([r.u for r in recs])
     cmd = np.array([r.pose_cmd for r in recs])
-    retracted = cfg.links.retracted_length_cm
-    poses = np.empty_like(cmd)
-    guess = cmd[0]
-    for n in range(len(recs)):
-        try:
-            guess = forward_kinematics(geom, xi[n] + retracted, guess=guess).pose
-        except ControlCoreError:
-            pass
-        poses[n] = guess
+    poses = fk_poses(geom, xi, cmd[0], cfg.links.retracted_length_cm)
     err = cmd - poses
     err[:, 3:] = np.degrees(err[:, 3:])
     spread = xi.max(axis=1) - xi.min(axis=1)

@@ -368,12 +368,7 @@ class ControlLoop:
                 # The device's clock sets the cycle: read() returns at frame arrival. Jitter is
                 # the arrival's deviation from one period after the previous one; a gap of more
                 # than 1.5 periods (a missed frame) is an overrun.
-                try:
-                    self.step()
-                except Exception:
-                    log.exception("control cycle failed; halting")
-                    self.halt("internal error in the control cycle")
-                    self._latch_if_requested_safe()
+                self._guarded_step()
                 start = self._t_frame
                 last = self._timing.last_start
                 expected = start if last is None else last + period
@@ -394,14 +389,18 @@ class ControlLoop:
                 n += missed
                 deadline = t0 + n * period
             self._timing.note(now, deadline)
-            try:
-                self.step()
-            except Exception:
-                log.exception("control cycle failed; halting")
-                self.halt("internal error in the control cycle")
-                self._latch_if_requested_safe()
+            self._guarded_step()
             n += 1
         self.driver.safe()
+
+    def _guarded_step(self) -> None:
+        """One cycle; an exception inside it halts (latched, valves safe) instead of ending the loop."""
+        try:
+            self.step()
+        except Exception:
+            log.exception("control cycle failed; halting")
+            self.halt("internal error in the control cycle")
+            self._latch_if_requested_safe()
 
     def _latch_if_requested_safe(self) -> None:
         with self._lock:

@@ -9,9 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from control_core.experiment import ExperimentResult, ideal_response_continuous  # noqa: E402
-from control_core.kinematics import Geometry, forward_kinematics  # noqa: E402
-from control_core.errors import ControlCoreError  # noqa: E402
+from control_core.experiment import ExperimentResult, fk_poses, ideal_response_continuous  # noqa: E402
+from control_core.kinematics import Geometry  # noqa: E402
 
 STYLES = {"constant": dict(ls="--", color="tab:orange"), "computed_force": dict(ls="-", color="tab:blue")}
 LABELS = {"constant": "constant gain k* = 1.8", "computed_force": "computed-force gain (46)"}
@@ -27,17 +26,6 @@ def _series(run):
     u = np.array([rec.u for rec in recs])
     cmd = np.array([rec.pose_cmd for rec in recs])
     return t, xi, r, u, cmd
-
-
-def _fk_poses(geom, xi, guess, retracted):
-    out = np.empty((len(xi), 6))
-    for n in range(len(xi)):
-        try:
-            guess = forward_kinematics(geom, xi[n] + retracted, guess=guess).pose
-        except ControlCoreError:
-            pass
-        out[n] = guess
-    return out
 
 
 def write_figures(result: ExperimentResult, cfg, out: Path) -> list[Path]:
@@ -106,7 +94,7 @@ def write_figures(result: ExperimentResult, cfg, out: Path) -> list[Path]:
         t, xi, _, _, cmd = _series(run)
         if len(t) == 0:
             continue
-        poses = _fk_poses(geom, xi, cmd[0], retracted)
+        poses = fk_poses(geom, xi, cmd[0], retracted)
         err = cmd - poses
         for j in range(6):
             scale = 1.0 if j < 3 else 180.0 / np.pi

@@ -326,3 +326,19 @@ def test_initial_test_bias_removal_matters():
     with_test = _orientation_errors("gyro", initial_test_s=2.0)
     without = _orientation_errors("gyro", initial_test_s=0.0)
     assert without > 3 * with_test, (without, with_test)
+
+
+def test_an_exception_inside_a_cycle_halts_instead_of_ending_the_loop():
+    """Module docstring of control_core.loop: halted is latched with a reason; valves safe."""
+    loop, drv, _ = make_loop()
+    start_running(loop)
+
+    def explode(frame):
+        raise OSError("I/O unit link down")
+
+    drv.inject = explode
+    stop = threading.Event()
+    loop.run_realtime(stop, max_cycles=3, period=0.001)
+    assert loop.state == "halted" and "internal error" in loop.halt_reason
+    assert np.all(drv.written[-1] == 0.0)
+    assert loop.run_metrics("r")["status"] == "halted"
