@@ -143,6 +143,7 @@ class _Timing:
         self.overruns = 0
         self.cycles = 0
         self.last_start: float | None = None
+        self._cached: tuple[int, int, dict] | None = None
 
     def note(self, start: float, deadline: float) -> None:
         if self.last_start is not None:
@@ -151,7 +152,17 @@ class _Timing:
         self.jitters.append(max(0.0, start - deadline))
         self.cycles += 1
 
-    def summary(self, period: float) -> dict:
+    def summary(self, period: float, max_age_cycles: int = 25) -> dict:
+        """Timing over the window; recomputed at most every `max_age_cycles` cycles (the
+        percentiles over 6000 samples cost ~0.1 ms, too much to redo for every telemetry frame)."""
+        cached = self._cached
+        if cached is not None and self.cycles - cached[0] < max_age_cycles and cached[1] == self.overruns:
+            return dict(cached[2])
+        out = self._compute(period)
+        self._cached = (self.cycles, self.overruns, out)
+        return dict(out)
+
+    def _compute(self, period: float) -> dict:
         j = np.fromiter(self.jitters, float) * 1e3 if self.jitters else np.zeros(1)
         per = float(np.median(np.fromiter(self.periods, float))) * 1e3 if self.periods else period * 1e3
         return {"period_ms": per, "jitter_ms_p50": float(np.percentile(j, 50)),
