@@ -233,6 +233,79 @@ class RunRecord(_Response):
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
 
 
+# --- experiments --------------------------------------------------------------------------------
+
+ExperimentStatus = Literal["computing", "done", "failed", "interrupted"]
+
+
+class ExperimentRequest(_Request):
+    """Run one of the paper's experiments (SPEC.md section 11) with both controllers, on a simulator
+    of its own (never the live platform or loop): unbalanced payload, 150 kgf at P_1."""
+
+    number: int = Field(ge=1, le=2, json_schema_extra={"enum": [1, 2]},
+                        description="which experiment of the paper, dimensionless: 1 (command (48), z 65 → 95 cm "
+                                    "in 5 s) or 2 (command (51): x, y, α, β, γ ramps)")
+    plant: Literal["ideal", "realistic"] = Field(
+        "realistic", description="simulated plant fidelity (text): ideal (the model (43)/(44) exactly) or "
+                                 "realistic (rigid-body dynamics, friction, noise; config [plant])")
+    seed: int | None = Field(None, ge=0, le=2 ** 63 - 1,
+                             description="seed of the realistic plant's per-link spread and sensor noise, "
+                                         "dimensionless integer >= 0 (default: the config's [plant] seed; "
+                                         "no effect on the ideal plant)")
+
+
+class ExperimentCreated(_Response):
+    id: str = Field(description="identifier of the new experiment (text); follow it with GET /api/experiments/{id}")
+
+
+class ExperimentFile(_Response):
+    name: str = Field(description="file name (text): log_<controller>.csv, fig_*.png or report.json")
+    url: str = Field(description="where to fetch it (text): /api/experiments/{id}/files/{name}")
+    media_type: str = Field(description="its content type (text): image/png, text/csv or application/json")
+    bytes: int | None = Field(description="its size, bytes (null: missing on disk)")
+
+
+class ExperimentControllerSummary(_Response):
+    """One controller's figures of merit in an experiment's report (running phase only)."""
+
+    status: str | None = Field(description="how its run ended (text): done or halted")
+    halt_reason: str | None = Field(None, description="why its run was halted (text), null when done")
+    spread_max_cm: float | None = Field(description="largest, over time, longest minus shortest ξ_i, cm")
+    max_abs_error: dict[str, float | None] | None = Field(
+        description="max |commanded − pose by full FK of the logged lengths| per pose variable: x, y, z in cm; "
+                    "alpha, beta, gamma in deg")
+    static_dynamic_force_diff_max_pct: float | None = Field(
+        description="max |dynamic − static link force| over the largest static force of the instant, "
+                    "% (a dimensionless ratio × 100)")
+
+
+class ExperimentSummary(_Response):
+    """An experiment of the console's history with the key numbers of its report."""
+
+    id: str = Field(description="identifier of the experiment (text)")
+    number: int = Field(description="experiment of the paper, dimensionless: 1 or 2")
+    plant: str = Field(description="simulated plant (text): ideal or realistic")
+    seed: int | None = Field(description="seed of the realistic plant used, dimensionless integer")
+    status: ExperimentStatus = Field(description="computing, done, failed, or interrupted (the console process "
+                                                 "ended while it was computing) (text)")
+    created: float = Field(description="start time, s since the Unix epoch")
+    finished: float | None = Field(description="end time, s since the Unix epoch; null while computing")
+    error: str | None = Field(description="why it failed or was interrupted (text), null otherwise")
+    tau_s: float | None = Field(description="τ of the computed-force gain from (49), s (null until done)")
+    spread_ratio_computed_over_constant: float | None = Field(
+        description="largest link spread with the computed-force gain over that with the constant gain, "
+                    "dimensionless (paper, Experiment 1 on hardware: 0.952 / 2.393 = 0.40)")
+    controllers: dict[str, ExperimentControllerSummary] | None = Field(
+        description="per controller (constant, computed_force): status, spread cm, max errors cm/deg, force diff %")
+    files: list[ExperimentFile] = Field(description="its files (logs, PNG figures, report.json); empty until done")
+
+
+class ExperimentRecord(ExperimentSummary):
+    report: dict[str, Any] | None = Field(
+        description="report.json: per controller spread_max_cm (cm), max_abs_error (cm, deg), "
+                    "static_dynamic_force_diff_max_pct (%), ...; τ (s), payload (kgf, cm); null until done")
+
+
 # --- state, halt, misc --------------------------------------------------------------------------
 
 class StateResponse(_Response):

@@ -1,6 +1,7 @@
 """What one console process runs beside its HTTP server: the driver, the control loop (in its own
 thread at real-time priority, or with ``settings.loop_process`` in a process of its own), the
-run-log writer, and the viser 3D view, all built from the `Settings`.
+run-log writer, the viser 3D view, and the runner of the paper's experiments (each in a process
+of its own, server/experiments.py), all built from the `Settings`.
 
 The loop is used only through the `control_core.loop.ControlLoop` interface (state, start_run,
 halt, reset, thresholds, payload, snapshot, step, run_realtime, timing, run_metrics), so a
@@ -27,6 +28,7 @@ from control_core.config import Config, load_config
 from control_core.kinematics import Geometry, inverse_kinematics_batch
 from control_core.statics import Payload
 
+from .experiments import ExperimentRunner
 from .settings import Settings
 from .store import RecordQueue, RunLogWriter, Store
 
@@ -134,6 +136,7 @@ class Runtime:
                 viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self.loop.halt,
                              host=settings.host, port=settings.viser_port)
         self.viewer = viewer
+        self.experiments = ExperimentRunner(store, self.cfg)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # payload changes (loop + plant together)
@@ -161,8 +164,9 @@ class Runtime:
     # --- life cycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Recover the store, start the log writer, the loop thread and the viewer."""
+        """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer."""
         self.store.recover()
+        self.experiments.start()
         self.writer.start()
         if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself
             # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
@@ -180,10 +184,12 @@ class Runtime:
                 log.info("3D view at %s", self.viewer.url)
 
     def stop(self) -> None:
-        """Halt an active run (its log ends with the halt cycle), stop the loop, close everything."""
+        """Halt an active run (its log ends with the halt cycle), stop the loop, end a computing
+        experiment (interrupted), close everything."""
         if self.loop.state in ACTIVE_STATES:
             self.loop.halt("console shutdown")
             time.sleep(3.0 / (self.cfg.control.rate_hz * self.settings.sim_speed))
+        self.experiments.stop()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)

@@ -3,14 +3,15 @@ spec and metrics (SQLite from the standard library), and each run's per-cycle lo
 
 Layout of the data directory::
 
-    console.sqlite3        trajectories, runs
+    console.sqlite3        trajectories, runs, experiments
     logs/<run id>.csv      one row per control cycle, columns control_core.loop.LOG_COLUMNS
+    experiments/<id>/      an experiment's logs, figures and report.json (server/experiments.py)
 
 The per-cycle rows come from the loop's ``record_sink`` (called in the loop thread, so it only
 appends to a queue); `RunLogWriter` writes them in its own thread and flushes at least every
 ``flush_s`` seconds, so a process that dies loses at most that much of a log. On the next start
 `Store.recover()` marks the run that was active as ``interrupted`` and cuts its log after the last
-complete row.
+complete row; `Store.recover_experiments()` marks an experiment that was computing ``interrupted``.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ log = logging.getLogger(__name__)
 
 ACTIVE_STATUSES = ("initial_test", "homing", "running")
 FINAL_STATUSES = ("done", "halted", "interrupted")
+EXPERIMENT_STATUSES = ("computing", "done", "failed", "interrupted")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS trajectories (
@@ -54,6 +56,19 @@ CREATE TABLE IF NOT EXISTS runs (
     metrics TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_created ON runs (created);
+CREATE TABLE IF NOT EXISTS experiments (
+    id TEXT PRIMARY KEY,
+    number INTEGER NOT NULL,
+    plant TEXT NOT NULL,
+    seed INTEGER,
+    status TEXT NOT NULL,
+    created REAL NOT NULL,
+    finished REAL,
+    error TEXT,
+    report TEXT,
+    files TEXT
+);
+CREATE INDEX IF NOT EXISTS experiments_created ON experiments (created);
 """
 
 
@@ -81,6 +96,7 @@ class Store:
     def __init__(self, data_dir: str | Path):
         self.data_dir = Path(data_dir)
         self.logs_dir = self.data_dir / "logs"
+        self.experiments_dir = self.data_dir / "experiments"
         self.logs_dir.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._db = sqlite3.connect(self.data_dir / "console.sqlite3", check_same_thread=False,
@@ -192,6 +208,52 @@ class Store:
             truncate_partial_row(self.log_path(run_id))
             self.finish_run(run_id, "interrupted", None, "console process ended during the run")
             log.warning("run %s was active when the console stopped: marked interrupted", run_id)
+        return ids
+
+
+    # --- experiments --------------------------------------------------------------------------
+
+    def add_experiment(self, exp_id: str, number: int, plant: str, seed: int | None) -> None:
+        """A new experiment, computing (server/experiments.py)."""
+        self._exec("INSERT INTO experiments (id, number, plant, seed, status, created) VALUES (?, ?, ?, ?, ?, ?)",
+                   (exp_id, number, plant, seed, "computing", time.time()))
+
+    def finish_experiment(self, exp_id: str, status: str, report: dict | None = None,
+                          files: list[str] | None = None, error: str | None = None) -> None:
+        """Its end: ``done`` with its report and the names of its files, else ``failed`` or
+        ``interrupted`` with the reason."""
+        if status not in EXPERIMENT_STATUSES[1:]:
+            raise ValueError(f"an experiment ends done, failed or interrupted, not {status!r}")
+        self._exec("UPDATE experiments SET status = ?, finished = ?, error = ?, report = ?, files = ? WHERE id = ?",
+                   (status, time.time(), error, None if report is None else _dumps(report),
+                    None if files is None else _dumps(files), exp_id))
+
+    @staticmethod
+    def _experiment(row: sqlite3.Row) -> dict:
+        return {"id": row["id"], "number": row["number"], "plant": row["plant"], "seed": row["seed"],
+                "status": row["status"], "created": row["created"], "finished": row["finished"],
+                "error": row["error"], "report": json.loads(row["report"]) if row["report"] else None,
+                "files": json.loads(row["files"]) if row["files"] else []}
+
+    def get_experiment(self, exp_id: str) -> dict | None:
+        row = self._one("SELECT * FROM experiments WHERE id = ?", (exp_id,))
+        return None if row is None else self._experiment(row)
+
+    def list_experiments(self) -> list[dict]:
+        """Newest first."""
+        return [self._experiment(r) for r in self._all("SELECT * FROM experiments ORDER BY created DESC, rowid DESC")]
+
+    def experiment_dir(self, exp_id: str) -> Path:
+        """Directory of an experiment's files (ids are the console's own, never a client's text)."""
+        return self.experiments_dir / exp_id
+
+    def recover_experiments(self) -> list[str]:
+        """At start: an experiment still marked computing was cut off by a dying process; mark it
+        ``interrupted``. Returns their ids."""
+        ids = [r["id"] for r in self._all("SELECT id FROM experiments WHERE status = 'computing'")]
+        for exp_id in ids:
+            self.finish_experiment(exp_id, "interrupted", error="console process ended during the experiment")
+            log.warning("experiment %s was computing when the console stopped: marked interrupted", exp_id)
         return ids
 
 

@@ -1,8 +1,6 @@
 """`stewart-console experiment 1|2`: the paper's experiment in the simulator, both controllers."""
 from __future__ import annotations
 
-import csv
-import json
 import logging
 from pathlib import Path
 
@@ -23,7 +21,9 @@ def register(sub) -> None:
 def run(args) -> int:
     from control_core.config import load_config
     from control_core.errors import ControlCoreError
-    from control_core.experiment import LOG_COLUMNS, log_rows, run_experiment
+    from control_core.experiment import run_experiment
+
+    from ..experiments import REPORT_NAME, write_experiment
 
     try:
         cfg = load_config(args.config)
@@ -32,21 +32,8 @@ def run(args) -> int:
         return 2
     result = run_experiment(cfg, args.number, plant=args.plant, seed=args.seed)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
-    for ctrl, run_ in result.runs.items():
-        path = out / f"log_{ctrl}.csv"
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(LOG_COLUMNS)
-            w.writerows(log_rows(run_))
-        files.append(path.name)
-    if not args.no_figures:
-        from ..figures import write_figures
-        files += [p.name for p in write_figures(result, cfg, out)]
-    report = dict(result.report)
-    report["files"] = files
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    files = write_experiment(result, cfg, out, figures=not args.no_figures)
+    report = result.report
     print(f"Experiment {args.number} on the {args.plant} plant, τ = {result.tau:.4f} s")
     for ctrl, m in report["controllers"].items():
         if m.get("spread_max_cm") is None:
@@ -55,6 +42,7 @@ def run(args) -> int:
         err = m["max_abs_error"]
         print(f"  {ctrl:15s} spread max {m['spread_max_cm']:.4f} cm, |x| {err['x']:.3f} cm, "
               f"|β| {err['beta']:.3f} deg, static/dynamic force diff {m['static_dynamic_force_diff_max_pct']:.3g} %")
-    print(f"  wrote {out / 'report.json'} and {', '.join(files)}")
+    others = [name for name in files if name != REPORT_NAME]
+    print(f"  wrote {out / REPORT_NAME} and {', '.join(others)}")
     ok = all(m.get("status") == "done" for m in report["controllers"].values())
     return 0 if ok else 1
