@@ -415,3 +415,56 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
     page.wait_for_selector("[data-testid=token-state].rw")
     assert page.evaluate("localStorage.getItem('stewart-console.token')") == TOKEN
     assert page.locator("[data-testid=reset-btn]").is_enabled()
+
+
+def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, console):
+    """Issue 5 ("the figures of an experiment report where one exists"): Experiment 1 on the ideal
+    plant started from the run history computes (buttons disabled meanwhile) and its row shows the
+    key figures, report.json and the logs, and the figures as thumbnails that load and open full
+    size. Without the token the experiment buttons are disabled, saying why."""
+    ro = dashboard(token=None).page
+    ro.wait_for_selector("[data-testid=token-state].ro")
+    for testid in ("exp-run-1-ideal", "exp-run-2-realistic"):
+        button = ro.locator(f"[data-testid={testid}]")
+        assert button.is_disabled() and "token" in (button.get_attribute("title") or ""), testid
+
+    d = dashboard()
+    page = d.page
+    page.wait_for_selector("[data-testid=token-state].rw")
+    button = page.locator("[data-testid=exp-run-1-ideal]")
+    assert button.is_enabled()
+    with page.expect_response(lambda r: r.url.endswith("/api/experiments") and r.request.method == "POST") as started:
+        button.click()
+    assert started.value.status == 202
+    exp_id = started.value.json()["id"]
+    row = f"[data-testid=experiments-table] tr[data-experiment='{exp_id}']"
+    page.wait_for_selector(f"{row}[data-status=computing]", timeout=5000)
+    assert button.is_disabled() and "computing" in (button.get_attribute("title") or "")
+
+    page.wait_for_selector(f"{row}[data-status=done]", timeout=60000)
+    page.wait_for_function("document.querySelector('[data-testid=exp-msg]').textContent.includes('done')",
+                           timeout=5000)
+    assert button.is_enabled()
+    text = page.inner_text(row)
+    assert "Experiment 1, ideal plant" in text and "spread max" in text and "ratio computed/constant" in text
+    exp = httpx.get(f"{console}/api/experiments/{exp_id}").json()
+    assert f"{exp['report']['tau_s']:.4f}" in text
+    links = {a.get_attribute("data-file"): a.get_attribute("href") for a in page.locator(f"{row} a[data-file]").all()}
+    assert set(links) == {"report.json", "log_constant.csv", "log_computed_force.csv"}
+    assert all(httpx.get(console + href).status_code == 200 for href in links.values())
+
+    thumbs = page.locator(f"{row} td.figures img")
+    assert thumbs.count() == 3
+    page.wait_for_function("""sel => [...document.querySelectorAll(sel)]
+        .every(img => img.complete && img.naturalWidth > 0)""", arg=f"{row} td.figures img", timeout=10000)
+    widths = page.eval_on_selector_all(f"{row} td.figures img", "imgs => imgs.map(i => i.naturalWidth)")
+    assert all(w > 300 for w in widths), widths   # the full figures (~800-1100 px wide), shown small
+    d.screenshot("experiment")
+
+    src = thumbs.first.get_attribute("src")
+    with page.context.expect_page() as popup:
+        thumbs.first.click()
+    full = popup.value
+    full.wait_for_load_state()
+    assert full.url == console + src
+    full.close()

@@ -5,6 +5,7 @@ import { request, getToken, setToken, ApiError } from "./api.js";
 import { RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { LiveCharts, SafetyCharts, LINK_COLOURS } from "./charts.js";
 import { LinksTable, updatePoseTable, renderViolations, renderRuns, fmtNum, el } from "./panels.js";
+import { ExperimentsPanel } from "./experiments.js";
 
 const WINDOW_S = 12;          // rolling window of the live charts, s
 const CHART_FPS = 30;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
@@ -174,6 +175,7 @@ function updateControls() {
   run.disabled = !!why;
   run.title = why || `run trajectory ${app.trajectory.id}`;
   run.textContent = app.trajectory && !why ? `Run ${app.trajectory.name}` : "Run";
+  experiments?.updateButtons();
 }
 
 function showMsg(id, text, ok) {
@@ -550,6 +552,8 @@ async function loadViewer() {
   }
 }
 
+let experiments = null;   // the "Experiments" part of the run history (experiments.js)
+
 let runsInFlight = false;
 async function refreshRuns() {
   if (runsInFlight) return;
@@ -660,6 +664,7 @@ function start() {
   wirePayload();
   wireThresholds();
   $("runs-refresh").addEventListener("click", refreshRuns);
+  experiments = new ExperimentsPanel($("experiments"), { onAuthError: handleAuthError, onChange: updateControls });
   renderBanner();
   updateControls();
   loadConfig();
@@ -667,11 +672,13 @@ function start() {
   loadPayload();
   loadViewer();
   refreshRuns();
+  experiments.refresh();
   pollState();
   setInterval(() => { if (!telemetry.open) pollState(); }, STATE_POLL_MS);
   setInterval(() => { if (telemetry.open) pollState(); }, 5000);
   setInterval(refreshThresholds, 5000);
   setInterval(refreshRuns, 5000);
+  setInterval(() => experiments.refresh(), 5000);
   drawLoop();
 }
 
@@ -683,6 +690,7 @@ window.dashboard = {
   get lastFrame() { return app.lastFrame; },
   get haltTimings() { return window.stewartHalt.timings.map((r) => ({ ...r })); },
   get trajectory() { return app.trajectory ? { id: app.trajectory.id, ok: !!app.trajectory.check?.ok } : null; },
+  get experiments() { return experiments ? experiments.experiments.map((e) => ({ id: e.id, status: e.status })) : []; },
   chartPoints: () => (charts ? charts.points() : 0),
   chartRedraws: () => (charts ? charts.redraws : 0),
   safetyChartPoints: () => (safetyCharts?.cond?.data?.[0]?.length ?? 0),
