@@ -356,7 +356,7 @@ class ControlLoop:
                     "cond_halt": self._cond_halt, "cycle": 0}
         return {"t": rec.t, "state": rec.state, "xi": rec.xi.tolist(), "r": rec.r.tolist(),
                 "u": rec.u.tolist(), "k": rec.k.tolist(), "f": rec.f.tolist(), "pose": pose_to_dict(rec.pose),
-                "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": self.run_id,
+                "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": rec.run_id,
                 "halt_reason": rec.halt_reason, "margins": rec.margins.tolist(),
                 "pose_cmd": pose_to_dict(rec.pose_cmd), "payload": self._payload.to_document(),
                 "cond_halt": self._cond_halt, "cycle": rec.cycle}
@@ -489,7 +489,9 @@ class ControlLoop:
             else:
                 self.driver.write(u)
             run = self._run
-            rec = CycleRecord(run_id=run.spec.run_id if run is not None else None, cycle=cycle, t=t,
+            # A record names its run; between runs, the last one (so a frame never pairs a new
+            # run's id with the previous run's state).
+            rec = CycleRecord(run_id=run.spec.run_id if run is not None else self._last_run_id, cycle=cycle, t=t,
                               state=self._state, r=r, xi=xi, u=u, k=k, f=f, pose=self._pose.copy(),
                               cond=cond if math.isfinite(cond) else 0.0, margins=margins,
                               pose_cmd=pose_cmd, warnings=tuple(warnings), halt_reason=self._halt_reason)

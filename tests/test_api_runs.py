@@ -51,19 +51,18 @@ def spread_cm(rows: list[dict]) -> float:
                for r in rows if r["state"] == "running")
 
 
-def follow(ws_url: str, run_id: str, timeout: float) -> list[dict]:
-    """Telemetry frames of a run until it is done or halted (a frame after the run's last cycle
-    may carry no run_id any more: the run has ended)."""
+def follow(ws, run_id: str, timeout: float) -> list[dict]:
+    """Telemetry frames from an open websocket until the run is done or halted (the socket is
+    opened before the run is started, so no frame of the run can be missed)."""
     frames = []
     seen = False
     deadline = time.monotonic() + timeout
-    with connect(ws_url, open_timeout=5) as ws:
-        while time.monotonic() < deadline:
-            frame = json.loads(ws.recv(timeout=5))
-            frames.append({**frame, "_received": time.monotonic()})
-            seen = seen or frame["run_id"] == run_id
-            if seen and frame["state"] in ("done", "halted"):
-                return frames
+    while time.monotonic() < deadline:
+        frame = json.loads(ws.recv(timeout=5))
+        frames.append({**frame, "_received": time.monotonic()})
+        seen = seen or frame["run_id"] == run_id
+        if seen and frame["state"] in ("done", "halted"):
+            return frames
     raise AssertionError(f"run {run_id} did not end within {timeout} s")
 
 
@@ -89,10 +88,12 @@ def test_whole_path_of_a_script(start_console, loop_host):
 
         spreads, metrics = {}, {}
         for controller in ("computed_force", "constant"):
-            r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
-            assert r.status_code == 201, r.text
-            run_id = r.json()["id"]
-            frames = follow(console.ws_url, run_id, timeout=30)
+            with connect(console.ws_url, open_timeout=5) as ws:
+                ws.recv(timeout=5)  # telemetry flowing before the run starts
+                r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
+                assert r.status_code == 201, r.text
+                run_id = r.json()["id"]
+                frames = follow(ws, run_id, timeout=30)
             assert FRAME_KEYS <= set(frames[-1]) and frames[-1]["state"] == "done"
             assert frames[-1]["cond_halt"] == 1000.0  # the threshold in force (config default)
             states = [f["state"] for f in frames if f["run_id"] == run_id]

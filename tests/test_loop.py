@@ -342,3 +342,20 @@ def test_an_exception_inside_a_cycle_halts_instead_of_ending_the_loop():
     assert loop.state == "halted" and "internal error" in loop.halt_reason
     assert np.all(drv.written[-1] == 0.0)
     assert loop.run_metrics("r")["status"] == "halted"
+
+
+def test_a_frame_never_pairs_a_new_run_with_the_old_state():
+    """Telemetry consistency: between start_run and the next cycle the frame still shows the last
+    cycle (state done) with the run that cycle belonged to; the next cycle shows the new run."""
+    cfg = CFG.model_copy(update={"control": CFG.control.model_copy(update={"initial_test_s": 0.05, "homing_min_s": 0.05})})
+    loop, _, _ = make_loop(cfg=cfg)
+    loop.step()
+    loop.start_run(RunSpec("first", preset("experiment1"), "constant"))
+    run_until(loop, lambda r: r.state == "done")
+    loop.start_run(RunSpec("second", preset("experiment1"), "constant"))
+    snap = loop.snapshot()
+    assert (snap["state"], snap["run_id"]) == ("done", "first")
+    assert loop.run_id == "second"  # GET /api/state names the run being started
+    loop.step()
+    snap = loop.snapshot()
+    assert (snap["state"], snap["run_id"]) == ("initial_test", "second")

@@ -124,7 +124,7 @@ def test_force_systems_equal_statics(q, payload):
     np.testing.assert_allclose(D[0], D_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(p[0], p_ref, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(lengths[0], inverse_kinematics(GEOM, q), rtol=1e-14)
-    assert np.all(h > 0.1)
+    assert np.all(h > 0)  # no link vertical: every link frame {J_i} (18) is defined
 
 
 @settings(max_examples=80, deadline=None)
