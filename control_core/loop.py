@@ -416,8 +416,8 @@ class ControlLoop:
     def _latch_if_requested_safe(self) -> None:
         with self._lock:
             if self._halt_request is not None:
-                self._state = "halted"
                 self._halt_reason = self._halt_request
+                self._state = "halted"
                 self._halt_request = None
                 self._finish_run("halted")
 
@@ -467,20 +467,22 @@ class ControlLoop:
 
         with self._lock:
             # 4. State transitions; a halt request is honoured before anything is written.
+            # `state` and `halt_reason` are read without the lock: the reason is set before the
+            # state, and the request cleared only after both, so a reader never sees a gap.
             if self._halt_request is not None:
                 fault = self._halt_request
-                self._halt_request = None
             if fault is not None and self._state != "halted":
                 log.warning("halt: %s", fault)
-                self._state = "halted"
                 self._halt_reason = fault
+                self._state = "halted"
+            self._halt_request = None
             self._advance_state()
 
             # 5. Reference, gains, valves.
             r, k, u, pose_cmd, t = self._control(xi, f, warnings)
             if self._state != "halted" and not np.all(np.isfinite(u)):
-                self._state = "halted"
                 self._halt_reason = "non-finite valve command (internal error)"
+                self._state = "halted"
             if self._state == "halted":
                 # Every cycle while latched: the valves closed and (hardware) disabled, which also
                 # keeps the I/O unit's watchdog fed with an explicit "off".
@@ -677,8 +679,8 @@ class ControlLoop:
             try:
                 k = computed_force_gain(run.tau, f, e, self.cfg.actuator)
             except LoadMarginFault as exc:
-                self._state = "halted"
                 self._halt_reason = f"load margin fault: {exc}"
+                self._state = "halted"
                 return r, zeros, zeros, pose_cmd, t
         u = k * e
         u_max = self.cfg.actuator.u_max_v
