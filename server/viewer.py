@@ -407,6 +407,25 @@ class Viewer:
             if message_cls in ws._incoming_handlers:
                 ws.unregister_handler(message_cls)
 
+
+    @staticmethod
+    def _add_joints(scene, parent: str, letter: str, points: np.ndarray, lift: float) -> list:
+        """Joints `letter`1-6 (numbered as in the paper) as spheres with labels, under `parent`;
+        points (6, 3) cm in the parent's frame; labels pushed outwards and `lift` m up."""
+        s = SCENE_M_PER_CM
+        joints = []
+        for i in range(6):
+            pos = points[i] * s
+            out = points[i] / np.linalg.norm(points[i])
+            name = f"{letter}{i + 1}"
+            sphere = scene.add_icosphere(f"{parent}/joints/{name}", radius=JOINT_RADIUS_CM * s,
+                                         color=_JOINT_RGB, position=pos)
+            label = scene.add_label(f"{parent}/joint_labels/{name}", name,
+                                    position=pos + out * 0.08 + np.array([0.0, 0.0, lift]),
+                                    anchor="center-center")
+            joints.append((sphere, label))
+        return joints
+
     def _build_scene(self, server: viser.ViserServer) -> None:
         s = SCENE_M_PER_CM
         g = self._geom
@@ -422,15 +441,7 @@ class Viewer:
                                                 side="double", flat_shading=True)
         h["base_ring"] = scene.add_line_segments("/base/ring", ring_segments(g.base_radius, 0.0),
                                                  _BASE_RGB, thickness=0.004)
-        h["base_joints"] = []
-        for i in range(6):
-            pos = g.B[i] * s
-            out = g.B[i] / np.linalg.norm(g.B[i])
-            sphere = scene.add_icosphere(f"/base/joints/B{i + 1}", radius=JOINT_RADIUS_CM * s,
-                                         color=_JOINT_RGB, position=pos)
-            label = scene.add_label(f"/base/joint_labels/B{i + 1}", f"B{i + 1}",
-                                    position=pos + out * 0.08, anchor="center-center")
-            h["base_joints"].append((sphere, label))
+        h["base_joints"] = self._add_joints(scene, "/base", "B", g.B, lift=0.0)
 
         q0 = np.array([0.0, 0.0, 0.5 * (self._cfg.links.min_length_cm + self._cfg.links.max_length_cm),
                        0.0, 0.0, 0.0])
@@ -442,16 +453,7 @@ class Viewer:
         h["platform_ring"] = scene.add_line_segments(
             "/platform/ring", ring_segments(g.platform_radius, PLATFORM_THICKNESS_CM),
             _PLATFORM_RGB, thickness=0.004)
-        h["platform_joints"] = []
-        for i in range(6):
-            pos = g.P[i] * s
-            out = g.P[i] / np.linalg.norm(g.P[i])
-            sphere = scene.add_icosphere(f"/platform/joints/P{i + 1}", radius=JOINT_RADIUS_CM * s,
-                                         color=_JOINT_RGB, position=pos)
-            label = scene.add_label(f"/platform/joint_labels/P{i + 1}", f"P{i + 1}",
-                                    position=pos + out * 0.08 + np.array([0, 0, 0.04]),
-                                    anchor="center-center")
-            h["platform_joints"].append((sphere, label))
+        h["platform_joints"] = self._add_joints(scene, "/platform", "P", g.P, lift=0.04)
 
         h["ghost"] = scene.add_frame("/ghost", show_axes=False, visible=False, position=q0[:3] * s)
         h["ghost_plate"] = scene.add_mesh_simple("/ghost/plate", v, f, color=_GHOST_RGB,

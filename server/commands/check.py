@@ -23,24 +23,21 @@ EXIT_PASS, EXIT_FAIL, EXIT_INVALID = 0, 1, 2
 _UNITS = {"cond": "", "length": "cm", "load_margin": "kgf", "speed": "cm/s"}
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite period > 0 s, got {text!r}")
-    return value
+def _finite_above(lower: float, what: str, why: str = ""):
+    """An argparse type: a finite float > `lower`, refused with a message naming `what`."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number{what and ' of ' + what}: {text!r}") from None
+        if not (math.isfinite(value) and value > lower):
+            raise argparse.ArgumentTypeError(f"must be a finite number > {lower:g}{why}, got {text!r}")
+        return value
+    return parse
 
 
-def _cond_threshold(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 1):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 1 (cond(D) >= 1 always), got {text!r}")
-    return value
+_positive_seconds = _finite_above(0.0, "seconds", " s")
+_cond_threshold = _finite_above(1.0, "", " (cond(D) >= 1 always)")
 
 
 def register(subparsers: Any) -> None:
