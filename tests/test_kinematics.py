@@ -11,8 +11,9 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from workspace import PROPERTY, small_angles, workspace_poses  # the workspace of issue 2
 
 from control_core.config import load_config
 from control_core.errors import (ControlCoreError, ForwardKinematicsError, LinkLengthError, NonFiniteInput,
@@ -28,22 +29,6 @@ GEOM = Geometry.from_config(CFG)
 HALF = HalfForwardKinematics(GEOM)
 FIELDS = ["x", "y", "z", "alpha", "beta", "gamma"]
 
-PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-
-
-def _in_range(q: np.ndarray) -> bool:
-    try:
-        check_lengths(inverse_kinematics(GEOM, q), CFG.links)
-    except LinkLengthError:
-        return False
-    return True
-
-
-_lin = st.floats(-10.0, 10.0, allow_nan=False)
-_ang = st.floats(-10.0, 10.0, allow_nan=False).map(math.radians)
-#: The workspace of the brief: z 70..120 cm, x, y within ±10 cm, angles within ±10°, lengths in range.
-workspace_poses = st.builds(lambda x, y, z, a, b, g: np.array([x, y, z, a, b, g]),
-                            _lin, _lin, st.floats(70.0, 120.0), _ang, _ang, _ang).filter(_in_range)
 
 
 def _rz(a):
@@ -86,7 +71,7 @@ def test_geometry_arrays_are_read_only():
 
 # ----------------------------------------------------------------------------- rotation (1)
 
-@given(_ang, _ang, _ang)
+@given(small_angles, small_angles, small_angles)
 @settings(max_examples=200, deadline=None)
 def test_rotation_is_orthonormal_and_matches_rz_ry_rx(a, b, g):
     """SPEC section 3 (erratum of eq. (1)): R = Rz(α)·Ry(β)·Rx(γ), orthonormal with det 1."""

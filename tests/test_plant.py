@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from workspace import reachable
 
 from control_core.config import load_config
 from control_core.controller import computed_force_gain, tau_from_k_star
 from control_core.errors import ForwardKinematicsError, LinkLengthError, NonFiniteInput
 from control_core.hydraulics import link_velocity
-from control_core.kinematics import (Geometry, check_lengths, forward_kinematics, inverse_kinematics,
+from control_core.kinematics import (Geometry, forward_kinematics, inverse_kinematics,
                                      length_jacobian, rotation_matrix)
 from control_core.orientation import body_rates, gyro_volts_to_rates
 from control_core.plant import (DEFAULT_INITIAL_POSE, GRAVITY_CM_S2, IdealPlant, RealisticPlant, _FastKinematics,
@@ -40,16 +41,8 @@ def cfg_with(**plant) -> object:
     return CFG.model_copy(update={"plant": CFG.plant.model_copy(update=plant)})
 
 
-def in_range(q) -> bool:
-    try:
-        check_lengths(inverse_kinematics(GEOM, q), CFG.links)
-    except LinkLengthError:
-        return False
-    return True
-
-
 poses = st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(70, 100), st.floats(-0.12, 0.12),
-                  st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)).map(np.array).filter(in_range)
+                  st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)).map(np.array).filter(reachable)
 
 
 # ---------------------------------------------------------------------------- ideal plant, (43)/(44)

@@ -10,13 +10,13 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from workspace import PROPERTY, workspace_poses  # the workspace of issue 2
 
 from control_core.config import load_config
 from control_core.errors import NonFiniteInput, PayloadError, SingularConfiguration
-from control_core.kinematics import Geometry, check_lengths, inverse_kinematics, link_vectors, rotation_matrix
-from control_core.errors import LinkLengthError
+from control_core.kinematics import Geometry, inverse_kinematics, link_vectors, rotation_matrix
 from control_core.statics import (COND_SOLVE_LIMIT, Payload, PointMass, StaticsModel, balanced_payload,
                                   equilibrium_residual, force_system, static_forces, static_forces_batch,
                                   unbalanced_payload)
@@ -27,21 +27,6 @@ BALANCED = StaticsModel.build(CFG, GEOM, balanced_payload(150.0))
 UNBALANCED = StaticsModel.build(CFG, GEOM, unbalanced_payload(GEOM))
 E_Z = np.array([0.0, 0.0, 1.0])
 
-PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-
-
-def _in_range(q: np.ndarray) -> bool:
-    try:
-        check_lengths(inverse_kinematics(GEOM, q), CFG.links)
-    except LinkLengthError:
-        return False
-    return True
-
-
-_lin = st.floats(-10.0, 10.0)
-_ang = st.floats(-10.0, 10.0).map(math.radians)
-workspace_poses = st.builds(lambda x, y, z, a, b, g: np.array([x, y, z, a, b, g]),
-                            _lin, _lin, st.floats(70.0, 120.0), _ang, _ang, _ang).filter(_in_range)
 point_masses = st.builds(lambda w, x, y, z: PointMass(w, (x, y, z)),
                          st.floats(1.0, 200.0), st.floats(-56.0, 56.0), st.floats(-56.0, 56.0), st.floats(0.0, 60.0))
 payloads = st.lists(point_masses, max_size=3).map(lambda ms: Payload(tuple(ms)))
