@@ -517,6 +517,8 @@ class ControlLoop:
                + (cfg.links.retracted_length_cm - cfg.links.min_length_cm))
         if frame.lost:
             self._frames_lost += frame.lost
+        if frame.fault:
+            return self._last_xi(), frame.fault, False
         if not frame.valid:
             self._lost_in_row += 1
             if self._lost_in_row >= cfg.safety.max_lost_frames:

@@ -26,6 +26,9 @@ class SensorFrame:
     late : True when the frame arrived after its deadline (hardware driver).
     valid : False when no frame could be read at all this cycle (timeout); then the
         values are NaN and the loop must halt after `max_lost_frames` such cycles.
+    fault : a fault the driver itself detected on the device or its link (the unit's watchdog
+        tripped, valves disabled at the unit, a command not acknowledged, a unit restart, a
+        protocol error); the loop halts at once with this text as the reason. None when healthy.
     """
 
     seq: int
@@ -35,6 +38,7 @@ class SensorFrame:
     lost: int = 0
     late: bool = False
     valid: bool = True
+    fault: str | None = None
     extra: dict = field(default_factory=dict)
 
 
