@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -14,7 +15,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .errors import ConfigError
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "platform.toml"
+def _default_config_path() -> Path:
+    """``config/platform.toml`` of the repository checkout, else the copy shipped in the wheel."""
+    checkout = Path(__file__).resolve().parent.parent / "config" / "platform.toml"
+    if checkout.is_file():
+        return checkout
+    return Path(str(resources.files("control_core") / "_config" / "platform.toml"))
+
+
+DEFAULT_CONFIG_PATH = _default_config_path()
 
 
 class _Frozen(BaseModel):

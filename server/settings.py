@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import secrets
+from importlib import resources
 from pathlib import Path
 from typing import Literal
 from urllib.parse import urlsplit
@@ -20,7 +21,17 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_WEB_DIR = REPO_ROOT / "web"
+
+
+def _default_web_dir() -> Path:
+    """``web/`` of the repository checkout, else the copy shipped in the wheel (server/_web)."""
+    checkout = REPO_ROOT / "web"
+    if (checkout / "index.html").is_file():
+        return checkout
+    return Path(str(resources.files("server") / "_web"))
+
+
+DEFAULT_WEB_DIR = _default_web_dir()
 TOKEN_ENV = "STEWART_TOKEN"
 MAX_BODY_BYTES = 5 * 1024 * 1024
 
