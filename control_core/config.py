@@ -138,6 +138,53 @@ class PlantConfig(_Frozen):
                                "dimensionless (0.5: uniform disc; assumption)")
 
 
+def _six(name: str, v: tuple, positive: bool = True) -> tuple:
+    if len(v) != 6:
+        raise ValueError(f"{name} needs 6 values (x, y, z, alpha, beta, gamma), got {len(v)}")
+    if positive and any(not x > 0 for x in v):
+        raise ValueError(f"{name} must be > 0 for every DOF, got {list(v)}")
+    return v
+
+
+class MotionConfig(_Frozen):
+    """The online motion generator (park, engage, move, homing, streaming) and its envelope."""
+
+    park_pose: tuple[float, ...] = Field(
+        (0.0, 0.0, 65.0, 0.0, 0.0, 0.0),
+        description="park pose [x, y, z cm, alpha, beta, gamma deg]; default fully retracted")
+    neutral_pose: tuple[float, ...] = Field(
+        (0.0, 0.0, 92.65, 0.0, 0.0, 0.0),
+        description="neutral pose of engage [x, y, z cm, alpha, beta, gamma deg]; default mid-stroke")
+    max_velocity: tuple[float, ...] = Field(
+        (10.0, 10.0, 10.0, 15.0, 15.0, 15.0), description="per-DOF velocity limit, cm/s and deg/s")
+    max_acceleration: tuple[float, ...] = Field(
+        (25.0, 25.0, 25.0, 40.0, 40.0, 40.0), description="per-DOF acceleration limit, cm/s² and deg/s²")
+    max_jerk: tuple[float, ...] = Field(
+        (100.0, 100.0, 100.0, 160.0, 160.0, 160.0), description="per-DOF jerk limit, cm/s³ and deg/s³")
+    envelope_length_margin_cm: float = Field(
+        0.3, ge=0, lt=10, description="on-line envelope: links kept this far inside their stroke, cm")
+    envelope_load_margin_kgf: float = Field(
+        5.0, ge=0, description="on-line envelope: smallest load margin (43)/(44) a target may leave, kgf")
+    stream_cond_limit: float = Field(
+        800.0, gt=1, description="on-line envelope: cond(D) limit of generated poses (under cond_halt)")
+    stream_timeout_ms: float = Field(200.0, gt=0, description="no stream target for this long: hold, ms")
+    stream_park_s: float = Field(5.0, gt=0, description="no stream target for this long: park, s")
+    settle_tolerance_cm: float = Field(
+        0.1, gt=0, description="a move is over when every link is within this of its target length, cm")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "MotionConfig":
+        _six("motion.park_pose", self.park_pose, positive=False)
+        _six("motion.neutral_pose", self.neutral_pose, positive=False)
+        _six("motion.max_velocity", self.max_velocity)
+        _six("motion.max_acceleration", self.max_acceleration)
+        _six("motion.max_jerk", self.max_jerk)
+        if self.stream_park_s * 1000 <= self.stream_timeout_ms:
+            raise ValueError(f"motion.stream_park_s ({self.stream_park_s} s) must be longer than "
+                             f"motion.stream_timeout_ms ({self.stream_timeout_ms} ms)")
+        return self
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -147,6 +194,14 @@ class Config(_Frozen):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
+    motion: MotionConfig = MotionConfig()
+
+    @model_validator(mode="after")
+    def _stream_under_halt(self) -> "Config":
+        if self.motion.stream_cond_limit >= self.safety.cond_halt:
+            raise ValueError(f"motion.stream_cond_limit ({self.motion.stream_cond_limit:g}) must be below "
+                             f"safety.cond_halt ({self.safety.cond_halt:g})")
+        return self
 
 
 def _field_description(loc: tuple) -> str | None:
