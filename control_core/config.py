@@ -185,6 +185,25 @@ class MotionConfig(_Frozen):
         return self
 
 
+class StreamConfig(_Frozen):
+    """Text format of streamed targets over UDP (one datagram per pose): value = raw × scale + offset."""
+
+    fields: tuple[str, ...] = Field(("x", "y", "z", "alpha", "beta", "gamma"),
+                                    description="field order in a datagram; '-' for a field to ignore")
+    separator: str = Field(",", min_length=1, max_length=4, description="field separator (ASCII)")
+    scale: tuple[float, ...] = Field((1.0,) * 6, description="per pose field (x..gamma), to cm and degrees")
+    offset: tuple[float, ...] = Field((0.0,) * 6, description="per pose field (x..gamma), cm and degrees")
+
+    @model_validator(mode="after")
+    def _valid(self) -> "StreamConfig":
+        from .stream_format import StreamFormat, StreamFormatError
+        try:
+            StreamFormat(self.fields, self.separator, self.scale, self.offset)
+        except StreamFormatError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -195,6 +214,7 @@ class Config(_Frozen):
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
     motion: MotionConfig = MotionConfig()
+    stream: StreamConfig = StreamConfig()
 
     @model_validator(mode="after")
     def _stream_under_halt(self) -> "Config":
