@@ -95,8 +95,7 @@ class ControlConfig(_Frozen):
     rate_hz: float = Field(100.0, gt=0, le=5000, description="control loop rate, Hz")
     k_star: float = Field(1.8, gt=0, description="constant gain k*, V/cm")
     initial_test_s: float = Field(2.0, ge=0, description="gyro bias averaging at rest, s")
-    homing_speed_cm_s: float = Field(3.0, gt=0, description="peak link speed while homing, cm/s")
-    homing_min_s: float = Field(1.0, ge=0, description="shortest homing move, s")
+    homing_min_s: float = Field(1.0, ge=0, description="shortest homing move (the generator's [motion] limits set its speed), s")
     orientation_source: Literal["gyro", "fk", "fusion"] = Field(
         "gyro", description="on-line orientation: gyro integration (37), full FK, or a fusion")
     fusion_gain: float = Field(0.02, ge=0, le=1, description="complementary filter weight per cycle")
@@ -155,6 +154,8 @@ class MotionConfig(_Frozen):
     neutral_pose: tuple[float, ...] = Field(
         (0.0, 0.0, 92.65, 0.0, 0.0, 0.0),
         description="neutral pose of engage [x, y, z cm, alpha, beta, gamma deg]; default mid-stroke")
+    park_approach_cm: float = Field(
+        3.0, ge=0, le=20, description="parking goes level to this height above the park pose first, then down, cm")
     max_velocity: tuple[float, ...] = Field(
         (10.0, 10.0, 10.0, 15.0, 15.0, 15.0), description="per-DOF velocity limit, cm/s and deg/s")
     max_acceleration: tuple[float, ...] = Field(

@@ -15,6 +15,15 @@ States (one explicit machine; valves are non-zero only in ``homing`` and ``runni
 - ``done``: the trajectory ended; valves zero; a new run may start.
 - ``halted``: latched after an emergency halt or an on-line safety fault, with the reason;
   valves zero until ``reset()`` (→ ``idle``).
+- ``parking`` → ``parked``: a jerk-limited move to the park pose (config, default fully
+  retracted), then valves zero there.
+- ``moving`` → ``holding``: a jerk-limited move (engage: to the neutral pose; move: to a given
+  pose), then closed-loop at the target with the valves driven.
+- ``streaming``: following streamed targets through the generator and the on-line envelope
+  (control_core/modes.py); no target for a while → hold in place, for longer → park.
+
+Every motion that is not the trajectory itself — park, engage, move, a run's homing, streaming —
+is one online jerk-limited generator (control_core/motion.py) computed each cycle.
 
 The loop never touches a device except through :class:`~control_core.drivers.base.Driver`.
 """
@@ -36,13 +45,21 @@ from .drivers.base import Driver, SensorFrame
 from .errors import ControlCoreError, ForwardKinematicsError, LoadMarginFault, SingularConfiguration, WorkspaceError
 from .hydraulics import load_margins
 from .kinematics import Geometry, HalfForwardKinematics, forward_kinematics, inverse_kinematics, rotation_matrix
+from .modes import MotionTask, hold_due, is_finite_pose, pose_from_config, stream_rate
+from .motion import Envelope, MotionGenerator, MotionLimits
 from .orientation import GyroOrientation
 from .statics import Payload, StaticsModel, balanced_payload, static_forces
 
 log = logging.getLogger(__name__)
 
-STATES = ("idle", "initial_test", "homing", "running", "done", "halted")
-ACTIVE_STATES = ("initial_test", "homing", "running")
+STATES = ("idle", "initial_test", "homing", "running", "done", "halted",
+          "parking", "parked", "moving", "holding", "streaming")
+RUN_STATES = ("initial_test", "homing", "running")
+MOTION_STATES = ("parking", "moving", "holding", "streaming")
+#: States in which the platform is under way (a run or a motion): no payload change.
+ACTIVE_STATES = RUN_STATES + MOTION_STATES
+#: States from which a run, park, engage or move may start.
+START_STATES = ("idle", "done", "parked", "holding")
 CONTROLLERS = ("constant", "computed_force")
 
 LOG_COLUMNS: tuple[str, ...] = (
@@ -79,7 +96,11 @@ def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> fl
     Experiment 2.
     """
     z = trajectory.poses[:, 2]
-    z_mid = 0.5 * (float(z.min()) + float(z.max()))
+    return default_tau_at(cfg, geom, 0.5 * (float(z.min()) + float(z.max())), payload)
+
+
+def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) -> float:
+    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s."""
     model = StaticsModel.build(cfg, geom, balanced_payload(payload.weight) if payload.weight > 0 else Payload())
     f_star = static_forces(model, np.array([0.0, 0.0, z_mid, 0.0, 0.0, 0.0])).f_p
     return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
@@ -179,6 +200,7 @@ class _Run:
     homing_cycles: int = 0
     homing_from: np.ndarray | None = None
     homing_to: np.ndarray | None = None
+    homing: MotionGenerator | None = None
     running_start_cycle: int | None = None
     # metrics accumulators (running phase)
     spread_max: float = 0.0
@@ -231,6 +253,9 @@ class ControlLoop:
         self._timing = _Timing()
         self._t_frame = 0.0
         self.on_run_end: Callable[[str, str, dict], None] | None = None
+        self._task: MotionTask | None = None
+        self._envelope = Envelope(cfg, self.geom, self._statics, self.dt)
+        self._limits = MotionLimits.from_config(cfg)
 
     # ---------------------------------------------------------------- public, thread-safe
     @property
@@ -279,6 +304,7 @@ class ControlLoop:
             if self._state in ACTIVE_STATES or self._pending is not None:
                 raise StateError(f"cannot change the payload while a run is {self._state}")
             self._statics = StaticsModel.build(self.cfg, self.geom, payload)
+            self._envelope = Envelope(self.cfg, self.geom, self._statics, self.dt)
             self._payload = payload
 
     def start_run(self, spec: RunSpec) -> None:
@@ -297,10 +323,10 @@ class ControlLoop:
                 raise ValueError(f"tau = {tau} s is below two control periods ({2 * self.dt} s): the loop cannot realise it")
         with self._lock:
             state = self.state
-            if state not in ("idle", "done") or self._pending is not None:
+            if state not in START_STATES or self._pending is not None:
                 why = f" ({self.halt_reason})" if state == "halted" else ""
                 what = "a run is starting" if self._pending is not None else f"the console is {state}{why}"
-                raise StateError(f"a run can start only when idle or done; {what}")
+                raise StateError(f"a run can start only when {', '.join(START_STATES)}; {what}")
             self._pending = spec
             self._pending_tau = tau
 
@@ -325,8 +351,130 @@ class ControlLoop:
             self._state = "idle"
             self._halt_reason = None
             self._pending = None
+            self._task = None
             self._lost_in_row = 0
             self._stuck[:] = 0
+
+    # ---------------------------------------------------------------- operating modes
+    def park(self) -> None:
+        """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero)."""
+        self._start_motion("park", pose_from_config(self.cfg.motion.park_pose), 1.0, "to the park pose")
+
+    def engage(self) -> None:
+        """Move to the neutral pose (``motion.neutral_pose``) → ``moving`` → ``holding``."""
+        self._start_motion("move", pose_from_config(self.cfg.motion.neutral_pose), 1.0, "to the neutral pose")
+
+    def move(self, pose: np.ndarray, speed_scale: float = 1.0) -> None:
+        """Move to ``pose`` (cm, rad) at ``speed_scale`` of the configured limits → ``holding`` there.
+        ValueError (with the limit) when the target is outside the on-line envelope."""
+        self._start_motion("move", pose, speed_scale, "to the requested pose")
+
+    def _start_motion(self, kind: str, target: np.ndarray, speed_scale: float, label: str) -> None:
+        if not is_finite_pose(target):
+            raise ValueError(f"the target pose must be 6 finite numbers, got {target!r}")
+        if not (isinstance(speed_scale, (int, float)) and math.isfinite(speed_scale) and 0 < speed_scale <= 1):
+            raise ValueError(f"speed_scale must be in (0, 1], got {speed_scale!r}")
+        target = np.asarray(target, dtype=float)
+        margin = -self.cfg.links.length_tolerance_cm if kind == "park" else None
+        verdict = self._envelope.check(target, None, margin)[0]
+        if not verdict.ok:
+            raise ValueError(f"target outside the on-line envelope: {verdict.message}")
+        with self._lock:
+            state = self.state
+            if state not in START_STATES or self._pending is not None:
+                why = f" ({self.halt_reason})" if state == "halted" else ""
+                raise StateError(f"{'park' if kind == 'park' else 'a move'} can start only when "
+                                 f"{', '.join(START_STATES)}; the console is {state}{why}")
+            if not self._pose_known:
+                raise StateError("the platform's pose is not known yet (no sensor frame read)")
+            task = self._task
+            start = task.generator.pose if task is not None else self._pose.copy()
+            tau = default_tau_at(self.cfg, self.geom, 0.5 * (float(start[2]) + float(target[2])), self._payload)
+            self._task = MotionTask.create(kind, self.cfg, self.geom, self._envelope, start, target,
+                                           "computed_force", self.cfg.control.k_star, tau, speed_scale, label)
+            if task is not None:  # continue from the motion under way: no step in the reference
+                self._task.generator.reset(start)
+                self._task.generator.set_target(target)
+            self._state = "parking" if kind == "park" else "moving"
+            log.info("%s %s", self._state, label)
+
+    def stream_start(self, controller: str = "computed_force", gain: float | None = None,
+                     tau: float | None = None) -> None:
+        """From ``holding``: follow streamed targets (:meth:`stream_target`) → ``streaming``."""
+        gain, tau = self._controller_parameters(controller, gain, tau)
+        with self._lock:
+            if self.state != "holding" or self._task is None:
+                raise StateError(f"streaming starts from holding; the console is {self.state}")
+            task = self._task
+            task.kind, task.controller, task.gain, task.label = "stream", controller, gain, "streaming"
+            task.tau = tau if tau is not None else task.tau
+            task.stream.last_cycle = self._cycle
+            task.stream.held = False
+            self._state = "streaming"
+            log.info("streaming (%s)", controller)
+
+    def stream_stop(self) -> None:
+        """``streaming`` → ``holding`` where the platform is (a jerk-limited stop)."""
+        with self._lock:
+            if self.state != "streaming" or self._task is None:
+                raise StateError(f"no stream to stop; the console is {self.state}")
+            task = self._task
+            task.kind, task.label = "hold", "holding"
+            task.retarget(task.generator.pose)
+            self._state = "holding"
+
+    def stream_target(self, pose: np.ndarray, source: str = "") -> dict:
+        """One streamed target (cm, rad) from ``source``. Returns ``{"followed": bool, "reason"}``:
+        a target outside the envelope is not followed (the last admissible one is kept) and counted
+        as limited. StateError when not streaming or when another source is streaming."""
+        with self._lock:
+            task = self._task
+            if self.state != "streaming" or task is None:
+                raise StateError(f"not streaming; the console is {self.state}")
+            counters = task.stream
+            if counters.source is None:
+                counters.source = source
+            elif source != counters.source:
+                counters.dropped += 1
+                raise StateError(f"a stream from {counters.source} is active; {source} refused")
+            counters.received += 1
+            stream_rate(counters, self._cycle, self.dt)
+            if not is_finite_pose(pose):
+                counters.dropped += 1
+                return {"followed": False, "reason": "target is not 6 finite numbers"}
+            verdict = task.admissible(np.asarray(pose, float))
+            if not verdict.ok:
+                counters.limited += 1
+                self._recent_warnings.append((self._cycle, f"stream target not followed: {verdict.message}"))
+                return {"followed": False, "reason": verdict.message}
+            counters.held = False
+            task.retarget(pose)
+            return {"followed": True, "reason": None}
+
+    def stream_dropped(self, count: int = 1) -> None:
+        """Count targets refused before the loop (a garbled datagram, a second source)."""
+        with self._lock:
+            if self._task is not None:
+                self._task.stream.dropped += count
+
+    def motion_status(self) -> dict | None:
+        """The active mode for telemetry: kind, target, seconds left, stream counters."""
+        task = self._task
+        if task is None:
+            return None
+        return {"kind": task.kind, "label": task.label, "target": pose_to_dict(task.target),
+                "seconds_left": task.seconds_left(), "controller": task.controller,
+                "stream": task.stream.as_dict() if task.kind == "stream" else None}
+
+    def _controller_parameters(self, controller: str, gain: float | None, tau: float | None):
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+        gain = self.cfg.control.k_star if gain is None else gain
+        if not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain > 0):
+            raise ValueError(f"gain must be a finite number > 0 V/cm, got {gain!r}")
+        if tau is not None and not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau >= 2 * self.dt):
+            raise ValueError(f"tau must be a finite number >= two control periods ({2 * self.dt} s), got {tau!r}")
+        return float(gain), tau
 
     def timing(self) -> dict:
         return self._timing.summary(self.dt)
@@ -579,7 +727,7 @@ class ControlLoop:
         if state == "initial_test":
             self.gyro.add_bias_sample(frame.gyro_v)
             return None  # at rest: keep the pose
-        if state in ("idle", "done", "halted") and not self._run:
+        if state in ("idle", "done", "halted", "parked") and not self._run:
             # Not driving: full FK on the LVDTs keeps the estimate without gyro drift.
             try:
                 res = forward_kinematics(self.geom, lengths, guess=self._pose, max_iter=10)
@@ -588,7 +736,9 @@ class ControlLoop:
             except ControlCoreError:
                 pass
             return None
-        source = self.orientation_source
+        # Park, move, hold and stream have no initial test (no gyro bias estimate): their
+        # orientation comes from full FK on the LVDTs, which does not drift.
+        source = "fk" if state in MOTION_STATES else self.orientation_source
         try:
             if source == "fk":
                 res = forward_kinematics(self.geom, lengths, guess=self._pose, max_iter=10)
@@ -611,10 +761,12 @@ class ControlLoop:
     def _advance_state(self) -> None:
         """State transitions at the start of the control part of a cycle (lock held)."""
         if self._state == "halted":
+            self._task = None
             return
-        if self._pending is not None and self._state in ("idle", "done"):
+        if self._pending is not None and self._state in START_STATES:
             spec, tau = self._pending, self._pending_tau
             self._pending = None
+            self._task = None
             n_init = int(round(self.cfg.control.initial_test_s / self.dt))
             self._run = _Run(spec=spec, tau=tau, start_cycle=self._cycle, initial_test_cycles=n_init)
             self._last_run_id = spec.run_id
@@ -623,6 +775,8 @@ class ControlLoop:
             self._plan_homing(self._run)
             self._state = "initial_test"
             log.info("run %s: initial test (%d cycles)", spec.run_id, n_init)
+        if self._task is not None and self._state == "streaming":
+            self._stream_watchdog(self._task)
         run = self._run
         if run is None:
             return
@@ -630,8 +784,9 @@ class ControlLoop:
         if self._state == "initial_test" and elapsed >= run.initial_test_cycles:
             bias = self.gyro.finish_initial_test()
             log.info("run %s: gyro bias %s V; homing (%d cycles)", run.spec.run_id, np.round(bias, 5), run.homing_cycles)
-            # Re-anchor the homing start to the pose at rest now (the estimate did not move).
-            run.homing_from = self._pose.copy()
+            # Re-plan from the pose at rest now (the estimate did not move; the plan made at the
+            # start of the run gave the trajectory time of the initial test).
+            self._plan_homing(run)
             self._state = "homing"
         if self._state == "homing" and elapsed >= run.initial_test_cycles + run.homing_cycles:
             self._state = "running"
@@ -641,19 +796,42 @@ class ControlLoop:
             if t > run.spec.trajectory.duration + 1e-9:
                 self._state = "done"
 
+    def _stream_watchdog(self, task: MotionTask) -> None:
+        """Stream loss: no target for stream_timeout_ms → hold in place; for stream_park_s → park."""
+        m, counters = self.cfg.motion, task.stream
+        if hold_due(counters, self._cycle, self.dt, m.stream_park_s):
+            log.warning("stream lost for %.1f s: parking", m.stream_park_s)
+            self._recent_warnings.append((self._cycle, f"stream lost for {m.stream_park_s:g} s: parking"))
+            park = pose_from_config(m.park_pose)
+            self._task = MotionTask.create("park", self.cfg, self.geom, self._envelope, task.generator.pose, park,
+                                           "computed_force", self.cfg.control.k_star, task.tau, 1.0,
+                                           "to the park pose (stream lost)")
+            self._task.generator.reset(task.generator.pose)
+            self._task.generator.set_target(park)
+            self._state = "parking"
+        elif not counters.held and hold_due(counters, self._cycle, self.dt, m.stream_timeout_ms / 1000):
+            counters.held = True
+            task.retarget(task.generator.pose)
+            self._recent_warnings.append((self._cycle, f"stream: no target for {m.stream_timeout_ms:g} ms; holding"))
+
     def _plan_homing(self, run: _Run) -> None:
+        """The homing move: the online generator from the pose at rest to the trajectory's first
+        pose, within the motion limits, lasting at least ``homing_min_s``."""
         start = self._pose.copy()
         target = np.asarray(run.spec.trajectory.pose_at(0.0), dtype=float)
-        dl = np.abs(inverse_kinematics(self.geom, target) - inverse_kinematics(self.geom, start))
-        # A cosine profile peaks at π/2 times the mean speed.
-        duration = max(self.cfg.control.homing_min_s, math.pi / 2 * float(dl.max()) / self.cfg.control.homing_speed_cm_s)
-        run.homing_from, run.homing_to = start, target
-        run.homing_cycles = int(math.ceil(duration / self.dt))
+        gen = MotionGenerator(self._limits, self.dt)
+        gen.reset(start)
+        gen.set_target(target)
+        duration = max(self.cfg.control.homing_min_s, gen.planned_duration())
+        run.homing_from, run.homing_to, run.homing = start, target, gen
+        run.homing_cycles = int(math.ceil(duration / self.dt - 1e-9))
 
     def _control(self, xi: np.ndarray, f: np.ndarray, warnings: list[str]):
         """Reference, gains and valve voltages for the current state (lock held)."""
         run = self._run
         zeros = np.zeros(6)
+        if self._task is not None and self._state in MOTION_STATES:
+            return self._control_motion(self._task, xi, f, warnings)
         if run is None or self._state not in ("initial_test", "homing", "running", "done", "halted"):
             return zeros, zeros, zeros, None, 0.0
         elapsed = self._cycle - run.start_cycle
@@ -664,9 +842,7 @@ class ControlLoop:
             t = (elapsed - n_before_running) * self.dt
         retracted = self.cfg.links.retracted_length_cm
         if self._state == "homing":
-            s = (elapsed - run.initial_test_cycles) / max(run.homing_cycles, 1)
-            w = 0.5 - 0.5 * math.cos(math.pi * min(max(s, 0.0), 1.0))
-            pose_cmd = run.homing_from + w * (run.homing_to - run.homing_from)
+            pose_cmd = run.homing.step().pose
         elif self._state in ("running", "done"):
             pose_cmd = np.asarray(run.spec.trajectory.pose_at(min(max(t, 0.0), run.spec.trajectory.duration)), dtype=float)
         else:
@@ -674,16 +850,25 @@ class ControlLoop:
         r = inverse_kinematics(self.geom, pose_cmd) - retracted
         if self._state not in ("homing", "running"):
             return r, zeros, zeros, pose_cmd, t
-        e = r - xi
-        if run.spec.controller == "constant":
-            k = np.full(6, float(run.spec.gain))
+        k, u, saturated = self._valves(run.spec.controller, run.spec.gain, run.tau, r - xi, f, warnings)
+        if k is None:
+            return r, zeros, zeros, pose_cmd, t
+        run.saturated_cycles += saturated
+        return r, k, u, pose_cmd, t
+
+    def _valves(self, controller: str, gain: float, tau: float | None, e: np.ndarray, f: np.ndarray,
+                warnings: list[str]):
+        """Gains k (V/cm), valve voltages u = k·e (V) saturated at ±u_max, and whether it saturated;
+        (None, None, False) after a load-margin fault (the loop is then halted with its reason)."""
+        if controller == "constant":
+            k = np.full(6, float(gain))
         else:
             try:
-                k = computed_force_gain(run.tau, f, e, self.cfg.actuator)
+                k = computed_force_gain(tau, f, e, self.cfg.actuator)
             except LoadMarginFault as exc:
                 self._halt_reason = f"load margin fault: {exc}"
                 self._state = "halted"
-                return r, zeros, zeros, pose_cmd, t
+                return None, None, False
         u = k * e
         u_max = self.cfg.actuator.u_max_v
         sat = np.abs(u) > u_max
@@ -692,8 +877,28 @@ class ControlLoop:
             # and the operator is told (a warning each cycle it happens).
             u = np.clip(u, -u_max, u_max)
             warnings.append("valve saturated on link(s) " + ",".join(str(i + 1) for i in np.flatnonzero(sat)))
-            run.saturated_cycles += 1
-        return r, k, u, pose_cmd, t
+            return k, u, True
+        return k, u, False
+
+    def _control_motion(self, task: MotionTask, xi: np.ndarray, f: np.ndarray, warnings: list[str]):
+        """Park, move, hold or stream: one generator step through the envelope, then the valves."""
+        zeros = np.zeros(6)
+        pose_cmd = task.reference(warnings)
+        r = inverse_kinematics(self.geom, pose_cmd) - self.cfg.links.retracted_length_cm
+        k, u, _ = self._valves(task.controller, task.gain, task.tau, r - xi, f, warnings)
+        if k is None:
+            self._task = None
+            return r, zeros, zeros, pose_cmd, 0.0
+        if task.kind in ("park", "move") and task.settled(r, xi, self.cfg.motion.settle_tolerance_cm):
+            if task.kind == "park":
+                self._task = None
+                self._state = "parked"
+                log.info("parked")
+                return r, zeros, zeros, pose_cmd, 0.0
+            task.kind, task.label = "hold", "holding"
+            self._state = "holding"
+            log.info("holding")
+        return r, k, u, pose_cmd, 0.0
 
     def _accumulate(self, run: _Run, rec: CycleRecord) -> None:
         if rec.state != "running" or rec.pose_cmd is None:

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
 
 from .config import Config
 from .errors import ControlCoreError, SingularConfiguration
@@ -148,6 +148,14 @@ class MotionGenerator:
         return MotionStep(np.array(self._out.new_position), np.array(self._out.new_velocity),
                           np.array(self._out.new_acceleration), res == Result.Finished)
 
+    def planned_duration(self) -> float:
+        """Time to reach the target from the current state, s, computed now (no step taken)."""
+        traj = Trajectory(6)
+        res = self._otg.calculate(self._inp, traj)
+        if res not in (Result.Working, Result.Finished):
+            raise MotionError(f"trajectory generation failed ({res.name})")
+        return float(traj.duration)
+
     def duration(self) -> float:
         """Time left to reach the target from the current state, s (as last computed)."""
         return float(self._out.trajectory.duration) if self._out.trajectory is not None else 0.0
@@ -172,7 +180,8 @@ _OK = EnvelopeVerdict(True)
 class Envelope:
     """The on-line envelope for one pose (and the link speeds that reach it).
 
-    - ``length``: every link l_i of eq. (7) within [min + margin, max − margin] cm;
+    - ``length``: every link l_i of eq. (7) within [min + margin, max − margin] cm, or, inside the
+      margin (never past the range check's tolerance), moving back towards mid-stroke;
     - ``cond``: cond(D) of eq. (33) below ``cond_limit`` (the streaming limit, under the halt
       threshold);
     - ``load_margin``: both margins of (43)/(44) at the pose's static forces above ``margin_min_kgf``;
@@ -207,7 +216,17 @@ class Envelope:
         lo, hi = links.min_length_cm + margin, links.max_length_cm - margin
         ls = lengths.tolist()  # six floats: plain Python comparisons are the cheap path each cycle
         if min(ls) < lo or max(ls) > hi:
-            i = next(k for k, v in enumerate(ls) if v < lo or v > hi)
+            prev = previous_lengths.tolist() if previous_lengths is not None else None
+            tol = links.length_tolerance_cm
+            bad = [k for k, v in enumerate(ls)
+                   if (v < lo and (prev is None or v < prev[k] or v < links.min_length_cm - tol))
+                   or (v > hi and (prev is None or v > prev[k] or v > links.max_length_cm + tol))]
+            i = bad[0] if bad else None
+        else:
+            i = None
+        if i is not None:
+            # Inside the margin, a link may only move back towards mid-stroke (a motion that
+            # starts at an end stop, e.g. from the park pose, is not refused for where it starts).
             bound = lo if ls[i] < lo else hi
             return EnvelopeVerdict(False, "length", i + 1, ls[i], float(bound), "cm",
                                    f"link {i + 1} length {ls[i]:.2f} cm beyond {bound:.2f} cm "
