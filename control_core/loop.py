@@ -501,13 +501,13 @@ class ControlLoop:
                     "f": zeros, "pose": pose_to_dict(self._pose), "cond": 0.0, "warnings": warnings,
                     "loop": loop, "run_id": self.run_id, "halt_reason": self._halt_reason,
                     "margins": [[0.0, 0.0]] * 6, "pose_cmd": None, "payload": self._payload.to_document(),
-                    "cond_halt": self._cond_halt, "cycle": 0}
+                    "cond_halt": self._cond_halt, "cycle": 0, "motion": None}
         return {"t": rec.t, "state": rec.state, "xi": rec.xi.tolist(), "r": rec.r.tolist(),
                 "u": rec.u.tolist(), "k": rec.k.tolist(), "f": rec.f.tolist(), "pose": pose_to_dict(rec.pose),
                 "cond": rec.cond, "warnings": warnings, "loop": loop, "run_id": rec.run_id,
                 "halt_reason": rec.halt_reason, "margins": rec.margins.tolist(),
                 "pose_cmd": pose_to_dict(rec.pose_cmd), "payload": self._payload.to_document(),
-                "cond_halt": self._cond_halt, "cycle": rec.cycle}
+                "cond_halt": self._cond_halt, "cycle": rec.cycle, "motion": self.motion_status()}
 
     # ---------------------------------------------------------------- scheduling
     def run_realtime(self, stop: threading.Event, max_cycles: int | None = None,

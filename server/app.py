@@ -31,7 +31,7 @@ from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
 from .models import SCHEMA_ONLY_MODELS
-from .routers import (config, experiments, halt, health, payload, runs, safety, state, telemetry,
+from .routers import (config, experiments, halt, health, motion, payload, runs, safety, state, telemetry,
                       trajectories, web)
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
@@ -163,9 +163,10 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
 
-    for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, telemetry,
-                   web):
+    for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
+                   telemetry, web):
         app.include_router(module.router)
+    app.include_router(motion.ws_router)
     static = settings.web_dir / "static"
     if static.is_dir():
         app.mount("/static", StaticFiles(directory=static), name="static")

@@ -283,6 +283,28 @@ class LoopProcess:
             snap = dict(snap, state="halted", halt_reason="the control loop process died")
         return snap
 
+    # Operating modes: the same calls on the loop in the child process.
+    def park(self) -> None:
+        self._call("park")
+
+    def engage(self) -> None:
+        self._call("engage")
+
+    def move(self, pose, speed_scale: float = 1.0) -> None:
+        self._call("move", pose, speed_scale)
+
+    def stream_start(self, controller: str = "computed_force", gain=None, tau=None) -> None:
+        self._call("stream_start", controller, gain, tau)
+
+    def stream_stop(self) -> None:
+        self._call("stream_stop")
+
+    def stream_target(self, pose, source: str = "") -> dict:
+        return self._call("stream_target", pose, source, timeout=1.0)
+
+    def stream_dropped(self, count: int = 1) -> None:
+        self._call("stream_dropped", count, timeout=1.0)
+
     def timing(self) -> dict:
         return self._call("query")["timing"]
 

@@ -11,10 +11,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LinksConfig,
-                                 PlantConfig, SafetyConfig, SensorsConfig, WeightsConfig)
+from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LinksConfig, MotionConfig,
+                                 PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
+from control_core.loop import STATES
 
-ConsoleState = Literal["idle", "initial_test", "homing", "running", "done", "halted"]
+ConsoleState = Literal[STATES]  # the core's one list (control_core.loop.STATES)
 RunStatus = Literal["initial_test", "homing", "running", "done", "halted", "interrupted"]
 
 
@@ -360,6 +361,9 @@ class ConfigResponse(Config):
     control: ControlConfig = Field(description="control loop (Hz, V/cm, s, cm/s)")
     safety: SafetyConfig = Field(description="safety defaults at start (dimensionless, 1/s)")
     plant: PlantConfig = Field(description="realistic simulator's assumed parameters (kgf, s, V, deg/s)")
+    motion: MotionConfig = Field(description="park and neutral poses, generator limits, on-line envelope "
+                                             "(cm, deg, cm/s, deg/s, kgf, ms, s)")
+    stream: StreamConfig = Field(description="text format of streamed pose targets (text, cm, deg)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
     console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")
 
@@ -394,6 +398,8 @@ class TelemetryFrame(_Response):
     cond_halt: float | None = Field(None, description="the on-line halt threshold on cond(D) in force, dimensionless")
     cycle: int | None = Field(None, description="control cycle number since start (count): a gap between two "
                                                 "frames is frames this client missed or the loop ran between them")
+    motion: "MotionStatus | None" = Field(None, description="the active park / move / hold / stream motion; "
+                                                           "null during runs and at rest")
 
 
 class WsHaltMessage(_Request):
@@ -404,6 +410,72 @@ class WsHaltMessage(_Request):
     type: Literal["halt"] = Field(description="message type (text)")
 
 
+class TargetPose(_Request):
+    """A target pose: every field required and finite (cm, deg; SPEC.md section 3)."""
+
+    model_config = ConfigDict(extra="forbid", strict=False, allow_inf_nan=False)
+
+    x: float = Field(description="x of O_P in {B}, cm")
+    y: float = Field(description="y of O_P in {B}, cm")
+    z: float = Field(description="z of O_P in {B}, cm")
+    alpha: float = Field(description="yaw α about Z_B, deg")
+    beta: float = Field(description="pitch β about the new Y axis, deg")
+    gamma: float = Field(description="roll γ about the newest X axis, deg")
+
+
+class MoveRequest(_Request):
+    pose: TargetPose = Field(description="the target pose (cm, deg)")
+    speed_scale: float = Field(1.0, gt=0.0, le=1.0, description="fraction of the configured velocity limits; "
+                                                                 "acceleration and jerk scale with its square and "
+                                                                 "cube, dimensionless, 0 < s <= 1")
+
+
+class StreamStartRequest(_Request):
+    controller: Literal["constant", "computed_force"] = Field(
+        "computed_force", description="constant gain (45) or computed-force gain (46) (text)")
+    gain: float | None = Field(None, gt=0.0, le=100.0, description="constant gain, V/cm (default k*)")
+    tau: float | None = Field(None, gt=0.0, le=100.0, description="τ of the computed-force gain, s "
+                                                                  "(default from (49) at the pose held)")
+
+
+class StreamCounts(_Response):
+    source: str | None = Field(description="the stream's source: udp:HOST:PORT or ws:HOST:PORT (text)")
+    received: int = Field(description="targets received (count)")
+    limited: int = Field(description="targets outside the on-line envelope, not followed (count)")
+    dropped: int = Field(description="targets refused before the loop: garbled, a second source (count)")
+    rate_hz: float = Field(description="rate of received targets, Hz")
+    held: bool = Field(description="no target for stream_timeout_ms: holding in place")
+
+
+class MotionStatus(_Response):
+    kind: str = Field(description="park, move, hold or stream (text)")
+    label: str = Field(description="what the motion does, in words (text)")
+    target: Pose | None = Field(description="the motion's target pose (cm, deg)")
+    seconds_left: float = Field(description="time to reach the target at the motion limits, s")
+    controller: str = Field(description="constant or computed_force (text)")
+    stream: StreamCounts | None = Field(None, description="stream counters while streaming")
+
+
+class MotionAnswer(_Response):
+    state: ConsoleState = Field(description="console state after the request (text)")
+
+
+class WsStreamAuth(_Request):
+    """Client → server, first message on /ws/stream: the operator token."""
+
+    token: str = Field(min_length=1, max_length=512, description="the bearer token (text)")
+
+
+class WsStreamTarget(_Request):
+    """Client → server on /ws/stream after the token: one target pose."""
+
+    pose: TargetPose = Field(description="the target pose (cm, deg)")
+
+
+TelemetryFrame.model_rebuild()
+
+
 # Models that no HTTP route names (request bodies parsed by the core, websocket messages), added
 # to the OpenAPI components so that the page documents them too.
-SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage)
+SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage, WsStreamAuth,
+                      WsStreamTarget)

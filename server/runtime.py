@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import math
 import os
 import sys
 import threading
@@ -26,6 +27,7 @@ import numpy as np
 
 from control_core.config import Config, load_config
 from control_core.kinematics import Geometry, inverse_kinematics_batch
+from control_core.loop import ACTIVE_STATES
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
@@ -34,7 +36,6 @@ from .store import RecordQueue, RunLogWriter, Store
 
 log = logging.getLogger(__name__)
 
-ACTIVE_STATES = ("initial_test", "homing", "running")
 LOOP_SWITCH_INTERVAL_S = 0.0005
 
 
@@ -82,6 +83,10 @@ def viewer_class():
         if exc.name != "server.viewer":
             raise
         return None
+
+
+#: Longest move, park or engage path checked off-line, s.
+MAX_MOVE_S = 120.0
 
 
 class Runtime:
@@ -137,6 +142,7 @@ class Runtime:
                              host=settings.host, port=settings.viser_port)
         self.viewer = viewer
         self.experiments = ExperimentRunner(store, self.cfg)
+        self.stream_udp = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # payload changes (loop + plant together)
@@ -174,6 +180,13 @@ class Runtime:
             sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
             self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
             self._thread.start()
+        if self.settings.stream_udp_port is not None:
+            from control_core.stream_format import StreamFormat
+            from .stream_udp import UdpPoseStream
+            self.stream_udp = UdpPoseStream(self.settings.host, self.settings.stream_udp_port,
+                                            StreamFormat.from_config(self.cfg.stream),
+                                            self.loop.stream_target, self.loop.stream_dropped)
+            self.stream_udp.start()
         if self.viewer is not None:
             try:
                 self.viewer.start()
@@ -190,6 +203,8 @@ class Runtime:
             self.loop.halt("console shutdown")
             time.sleep(3.0 / (self.cfg.control.rate_hz * self.settings.sim_speed))
         self.experiments.stop()
+        if self.stream_udp is not None:
+            self.stream_udp.stop()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
@@ -250,6 +265,48 @@ class Runtime:
         k, i = (int(v) for v in np.argwhere(bad)[0])
         return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
                    f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
+
+    # --- operating modes ----------------------------------------------------------------------
+
+    def neutral_pose(self) -> np.ndarray:
+        """The engage target (``motion.neutral_pose``) in the loop's units (cm, rad)."""
+        from control_core.modes import pose_from_config
+        return pose_from_config(self.cfg.motion.neutral_pose)
+
+    def motion_start_pose(self) -> np.ndarray:
+        """Where a new motion starts: the reference of the motion under way, else the estimated pose."""
+        from control_core.loop import MOTION_STATES
+        snap = self.loop.snapshot()
+        pose = snap.get("pose_cmd") if snap.get("state") in MOTION_STATES and snap.get("pose_cmd") else snap["pose"]
+        return np.array([pose["x"], pose["y"], pose["z"], math.radians(pose["alpha"]),
+                         math.radians(pose["beta"]), math.radians(pose["gamma"])])
+
+    def check_motion(self, target: np.ndarray, speed_scale: float) -> dict:
+        """The off-line safety report of the path the generator takes from the current pose to
+        ``target`` (cm, rad) at ``speed_scale``. ValueError for a target it cannot aim at."""
+        from control_core.motion import MotionError, MotionGenerator, MotionLimits
+        from control_core.trajectory import Trajectory
+
+        dt = 1.0 / self.cfg.control.rate_hz
+        try:
+            limits = MotionLimits.from_config(self.cfg).scaled(speed_scale)
+            gen = MotionGenerator(limits, dt)
+            gen.reset(self.motion_start_pose())
+            gen.set_target(target)
+            poses = [gen.pose]
+            for _ in range(int(MAX_MOVE_S / dt)):
+                step = gen.step()
+                poses.append(step.pose)
+                if step.finished:
+                    break
+            else:
+                raise ValueError(f"the move would take longer than {MAX_MOVE_S:g} s at speed_scale {speed_scale:g}")
+        except MotionError as exc:
+            raise ValueError(str(exc)) from None
+        if len(poses) < 2:
+            poses.append(poses[0])
+        traj = Trajectory("move", np.arange(len(poses)) * dt, np.array(poses))
+        return self.check(traj)
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""

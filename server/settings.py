@@ -49,6 +49,8 @@ class Settings(BaseModel):
     hardware: str | None = Field(None, description="udp://host:port of the platform's I/O unit; None: simulator")
     data_dir: Path = Field(Path("data"), description="directory of the SQLite database and the run logs")
     telemetry_hz: float = Field(30.0, ge=20.0, le=100.0, description="websocket telemetry frame rate, Hz")
+    stream_udp_port: int | None = Field(None, ge=0, le=65535,
+                                        description="UDP port of the pose stream on the console's host (None: off; 0: a free one)")
     viewer: bool = Field(True, description="start the viser 3D view")
     token: str | None = Field(None, min_length=16,
                               description="bearer token; the environment's STEWART_TOKEN wins over it")

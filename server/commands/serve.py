@@ -45,6 +45,8 @@ def register(subparsers) -> None:
                       help="run the control loop in a thread of the server process instead")
     p.add_argument("--rt-priority", type=int, default=10, metavar="N",
                    help="SCHED_FIFO priority of the control loop thread, 1-99 (default 10; 0: normal scheduling)")
+    p.add_argument("--stream-udp", type=int, default=None, metavar="PORT",
+                   help="listen for streamed pose targets on this UDP port of --host (text datagrams, [stream] format)")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")
     p.set_defaults(func=run)
 
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                             plant=args.plant, hardware=args.hardware, data_dir=args.data,
                             telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
                             sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
-                            rt_priority=args.rt_priority)
+                            rt_priority=args.rt_priority, stream_udp_port=args.stream_udp)
     except ValidationError as exc:
         for err in exc.errors():
             log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])

@@ -7,7 +7,7 @@ import uuid
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import Response
 
-from control_core.loop import RunSpec, StateError
+from control_core.loop import START_STATES, RunSpec, StateError
 from control_core.trajectory import parse_document
 
 from ..models import RunCreated, RunRecord, RunRequest
@@ -16,7 +16,6 @@ from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRoute)
 
-_STARTABLE = ("idle", "done")
 
 
 @router.post("", status_code=201, response_model=RunCreated, responses={
@@ -30,9 +29,9 @@ def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authoriz
     failing check refuses the run."""
     loop = runtime.loop
     state = loop.state
-    if state not in _STARTABLE:
+    if state not in START_STATES:
         reason = f" ({loop.halt_reason})" if state == "halted" else ""
-        raise StateError(f"a run can start only when idle or done; the console is {state}{reason}")
+        raise StateError(f"a run can start only when {', '.join(START_STATES)}; the console is {state}{reason}")
     record = store.get_trajectory(req.trajectory_id)
     if record is None:
         raise HTTPException(404, detail=f"no trajectory {req.trajectory_id!r}")

@@ -1,0 +1,154 @@
+"""Operating modes (API.md, "Additions"): POST /api/park, /api/engage, /api/move,
+/api/stream/start, /api/stream/stop (token), and WS /ws/stream (targets; the token first).
+
+Each command answers 409 with the reason where the state does not allow it. A move's target and
+its whole generated path are checked off-line first (the safety report's rules); a target or
+path that fails → 422 with the violations, nothing moves. Streamed targets are checked on-line
+by the loop's envelope; one outside it is not followed (the reply says why)."""
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, WebSocket
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from control_core.loop import StateError
+
+from ..auth import token_matches
+from ..models import MotionAnswer, MoveRequest, StreamStartRequest, WsStreamAuth, WsStreamTarget
+from .deps import Authorized, RuntimeDep, StrictJSONRoute, parse_json
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/api", tags=["motion"], route_class=StrictJSONRoute)
+ws_router = APIRouter(tags=["motion"])
+
+#: Longest websocket message on /ws/stream, characters (a pose needs about 120).
+MAX_STREAM_MESSAGE = 1024
+_409 = {409: {"description": "the console's state does not allow it (the reason in detail)"},
+        401: {"description": "no valid token"}}
+
+
+def _pose_q(pose) -> np.ndarray:
+    """API Pose (cm, deg) → the loop's units (cm, rad)."""
+    return np.array([pose.x, pose.y, pose.z, math.radians(pose.alpha), math.radians(pose.beta),
+                     math.radians(pose.gamma)])
+
+
+def _refused(exc: ValueError) -> HTTPException:
+    return HTTPException(422, detail={"message": str(exc), "violations": []})
+
+
+def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
+    """The off-line check along the generated path to ``q``: 422 with its violations on failure."""
+    try:
+        report = runtime.check_motion(q, speed_scale)
+    except ValueError as exc:
+        raise _refused(exc) from None
+    if not report["ok"]:
+        raise HTTPException(422, detail={
+            "message": f"the path {what} fails the safety check "
+                       f"({report.get('violation_count', len(report['violations']))} violation(s))",
+            "violations": report["violations"]})
+
+
+@router.post("/park", response_model=MotionAnswer, responses=_409)
+def park(runtime: RuntimeDep, _: Authorized) -> dict:
+    """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
+    runtime.loop.park()
+    return {"state": runtime.loop.state}
+
+
+@router.post("/engage", response_model=MotionAnswer, responses={
+    **_409, 422: {"description": "the path to the neutral pose fails the check (detail.violations)"}})
+def engage(runtime: RuntimeDep, _: Authorized) -> dict:
+    """To the neutral pose (config): moving → holding there, closed-loop."""
+    _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
+    try:
+        runtime.loop.engage()
+    except ValueError as exc:
+        raise _refused(exc) from None
+    return {"state": runtime.loop.state}
+
+
+@router.post("/move", response_model=MotionAnswer, responses={
+    **_409, 422: {"description": "the target or its path is not admissible (detail.violations)"}})
+def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+    """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
+    q = _pose_q(req.pose)
+    _check_path(runtime, q, req.speed_scale, "to the pose")
+    try:
+        runtime.loop.move(q, req.speed_scale)
+    except ValueError as exc:
+        raise _refused(exc) from None
+    return {"state": runtime.loop.state}
+
+
+@router.post("/stream/start", response_model=MotionAnswer, responses={
+    **_409, 422: {"description": "bad controller parameters"}})
+def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+    """From holding: follow streamed targets (WS /ws/stream; UDP with serve --stream-udp) → streaming."""
+    try:
+        runtime.loop.stream_start(req.controller, req.gain, req.tau)
+    except ValueError as exc:
+        raise _refused(exc) from None
+    return {"state": runtime.loop.state}
+
+
+@router.post("/stream/stop", response_model=MotionAnswer, responses=_409)
+def stream_stop(runtime: RuntimeDep, _: Authorized) -> dict:
+    """streaming → holding where the platform is."""
+    runtime.loop.stream_stop()
+    return {"state": runtime.loop.state}
+
+
+async def _reply(ws: WebSocket, message: dict) -> None:
+    try:
+        await asyncio.wait_for(ws.send_text(json.dumps(message)), timeout=1.0)
+    except Exception:  # a client that does not read its replies only misses them
+        pass
+
+
+@ws_router.websocket("/ws/stream")
+async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
+    """Targets: the first message ``{"token": str}``, then one ``{"pose": Pose}`` per target.
+    Replies only when a target is not followed: ``{"followed": false, "reason": str}``, or
+    ``{"error": str}`` for a message that is not a target."""
+    await ws.accept()
+    try:
+        first = await asyncio.wait_for(ws.receive_text(), timeout=5.0)
+        auth = WsStreamAuth.model_validate(parse_json(first[:MAX_STREAM_MESSAGE]))
+    except Exception:
+        await ws.close(code=1008, reason="the first message must be {\"token\": ...}")
+        return
+    if not token_matches(ws.app.state.token, auth.token):
+        await ws.close(code=1008, reason="a valid token is required")
+        return
+    client = ws.client
+    source = f"ws:{client.host}:{client.port}" if client else "ws"
+    while True:
+        message = await ws.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        text = message.get("text")
+        if text is None or len(text) > MAX_STREAM_MESSAGE:
+            await _reply(ws, {"error": f"a target is a JSON text message of at most {MAX_STREAM_MESSAGE} characters"})
+            continue
+        try:
+            target = WsStreamTarget.model_validate(parse_json(text))
+        except (ValueError, ValidationError, RecursionError) as exc:
+            await run_in_threadpool(runtime.loop.stream_dropped, 1)
+            await _reply(ws, {"error": f"not a target {{\"pose\": Pose}}: {str(exc)[:200]}"})
+            continue
+        try:
+            answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)
+        except StateError as exc:
+            await _reply(ws, {"followed": False, "reason": str(exc)})
+            continue
+        if not answer.get("followed"):
+            await _reply(ws, {"followed": False, "reason": answer.get("reason")})
