@@ -45,7 +45,7 @@ from .drivers.base import Driver, SensorFrame
 from .errors import ControlCoreError, ForwardKinematicsError, LoadMarginFault, SingularConfiguration, WorkspaceError
 from .hydraulics import load_margins
 from .kinematics import Geometry, HalfForwardKinematics, forward_kinematics, inverse_kinematics, rotation_matrix
-from .modes import MotionTask, hold_due, is_finite_pose, pose_from_config, stream_rate
+from .modes import MotionTask, StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
 from .motion import Envelope, MotionGenerator, MotionLimits
 from .orientation import GyroOrientation
 from .statics import Payload, StaticsModel, balanced_payload, static_forces
@@ -392,9 +392,6 @@ class ControlLoop:
             tau = default_tau_at(self.cfg, self.geom, 0.5 * (float(start[2]) + float(target[2])), self._payload)
             self._task = MotionTask.create(kind, self.cfg, self.geom, self._envelope, start, target,
                                            "computed_force", self.cfg.control.k_star, tau, speed_scale, label)
-            if task is not None:  # continue from the motion under way: no step in the reference
-                self._task.generator.reset(start)
-                self._task.generator.set_target(target)
             self._state = "parking" if kind == "park" else "moving"
             log.info("%s %s", self._state, label)
 
@@ -408,8 +405,7 @@ class ControlLoop:
             task = self._task
             task.kind, task.controller, task.gain, task.label = "stream", controller, gain, "streaming"
             task.tau = tau if tau is not None else task.tau
-            task.stream.last_cycle = self._cycle
-            task.stream.held = False
+            task.stream = StreamCounters(last_cycle=self._cycle)  # a new stream: a new source and counts
             self._state = "streaming"
             log.info("streaming (%s)", controller)
 
@@ -806,8 +802,6 @@ class ControlLoop:
             self._task = MotionTask.create("park", self.cfg, self.geom, self._envelope, task.generator.pose, park,
                                            "computed_force", self.cfg.control.k_star, task.tau, 1.0,
                                            "to the park pose (stream lost)")
-            self._task.generator.reset(task.generator.pose)
-            self._task.generator.set_target(park)
             self._state = "parking"
         elif not counters.held and hold_due(counters, self._cycle, self.dt, m.stream_timeout_ms / 1000):
             counters.held = True

@@ -239,8 +239,8 @@ def test_stream_walking_out_of_the_stroke_is_held():
 def test_stream_loss_holds_then_parks():
     loop, driver = make_loop()
     _start_stream(loop)
-    for k in range(10):
-        loop.stream_target(NEUTRAL + np.array([0, 0, 0.2 * k, 0, 0, 0]), "udp:a")
+    for k in range(300):  # to a tilted pose first: the park from there must not cross a link's stop
+        loop.stream_target(sines(k * DT * 2), "udp:a")
         loop.step()
     n_hold = int(CFG.motion.stream_timeout_ms / 1000 / DT) + 2
     for _ in range(n_hold):
