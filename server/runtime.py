@@ -306,7 +306,15 @@ class Runtime:
         if len(poses) < 2:
             poses.append(poses[0])
         traj = Trajectory("move", np.arange(len(poses)) * dt, np.array(poses))
-        return self.check(traj)
+        # The path starts where the platform is, measured: at an end stop its lengths may read
+        # up to the on-line sensor margin past the range (LVDT noise), as the loop allows.
+        links = self.cfg.links
+        cfg = self.cfg.model_copy(update={"links": links.model_copy(update={
+            "length_tolerance_cm": links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm})})
+        from control_core.safety import check_trajectory
+        report = check_trajectory(cfg, self.geom, traj, self.loop.payload, dt=dt,
+                                  cond_halt=self.loop.thresholds()["cond_halt"])
+        return report.to_dict()
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""

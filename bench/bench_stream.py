@@ -1,0 +1,160 @@
+"""Benchmark: a live pose stream followed by the console, over UDP and over the websocket.
+
+    python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal]
+
+Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, engages (neutral pose), starts
+streaming with the computed-force gain, and sends a sum of sines in all six DOF (a few cm and
+degrees, 0.11-0.23 Hz) at --hz for --seconds, first as UDP datagrams (the [stream] text format),
+then as websocket messages on /ws/stream. For each transport it prints the received / limited /
+dropped counts, the link tracking error |ξ_i − r_i| (p50, p99, max, cm) from the telemetry
+frames, and the loop's overruns and jitter p99 during the stream (GET /api/timing), with the
+load average.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import secrets
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import websockets.sync.client as ws_client
+
+REPO = Path(__file__).resolve().parent.parent
+NEUTRAL = (0.0, 0.0, 92.65, 0.0, 0.0, 0.0)
+AMP = (3.0, 3.0, 4.0, 3.0, 3.0, 3.0)
+FREQ = (0.21, 0.17, 0.13, 0.19, 0.23, 0.11)
+NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
+
+
+def sines(t: float) -> list[float]:
+    return [b + a * math.sin(2 * math.pi * f * t) for b, a, f in zip(NEUTRAL, AMP, FREQ)]
+
+
+def pct(values, q):
+    s = sorted(values)
+    return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))] if s else math.nan
+
+
+class Telemetry(threading.Thread):
+    def __init__(self, url: str):
+        super().__init__(daemon=True)
+        self.url, self.frames, self.stop = url, [], threading.Event()
+
+    def run(self):
+        with ws_client.connect(self.url, open_timeout=10) as ws:
+            while not self.stop.is_set():
+                self.frames.append(json.loads(ws.recv(timeout=5)))
+
+
+def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while c.get("/api/state").json()["state"] != state:
+        if time.monotonic() > end:
+            raise SystemExit(f"console not {state} after {timeout} s: {c.get('/api/state').json()}")
+        time.sleep(0.05)
+
+
+def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: str, seconds: float, hz: float) -> dict:
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base, headers=headers, timeout=10) as c:
+        if c.get("/api/state").json()["state"] != "holding":
+            c.post("/api/engage").raise_for_status()
+            wait_state(c, "holding", 60)
+        c.post("/api/stream/start", json={"controller": "computed_force"}).raise_for_status()
+        before = c.get("/api/timing").json()
+        tel = Telemetry(ws_base + "/ws/telemetry")
+        tel.start()
+        t0 = time.monotonic()
+        n = 0
+        if transport == "udp":
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            send = lambda pose: sock.sendto(",".join(repr(v) for v in pose).encode(), ("127.0.0.1", udp_port))  # noqa: E731
+        else:
+            ws = ws_client.connect(ws_base + "/ws/stream", open_timeout=10)
+            ws.send(json.dumps({"token": token}))
+            send = lambda pose: ws.send(json.dumps({"pose": dict(zip(NAMES, pose))}))  # noqa: E731
+        while (t := time.monotonic() - t0) < seconds:
+            send(sines(t))
+            n += 1
+            time.sleep(max(0.0, t0 + n / hz - time.monotonic()))
+        time.sleep(0.3)
+        tel.stop.set()
+        tel.join(6)
+        after = c.get("/api/timing").json()
+        frames = [f for f in tel.frames if f["state"] == "streaming"]
+        stream = frames[-1]["motion"]["stream"] if frames else {}
+        c.post("/api/stream/stop").raise_for_status()
+        if transport != "udp":
+            ws.close()
+    errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in frames[int(len(frames) * 0.05):]]
+    return {"sent": n, "stream": stream, "frames": len(frames), "err_p50": pct(errors, 50),
+            "err_p99": pct(errors, 99), "err_max": max(errors) if errors else math.nan,
+            "overruns": after["overruns"] - before["overruns"], "jitter_ms_p99": after["jitter_ms_p99"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--hz", type=float, default=60.0)
+    ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
+    args = ap.parse_args()
+    token = secrets.token_urlsafe(24)
+    with tempfile.TemporaryDirectory() as tmp:
+        log_path = Path(tmp) / "serve.log"
+        log = open(log_path, "wb")
+        proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0",
+                                 "--no-viewer", "--plant", args.plant, "--data", str(Path(tmp) / "data"),
+                                 "--stream-udp", "0"], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1"))
+        try:
+            end = time.monotonic() + 60
+            port = udp = None
+            while port is None or udp is None:
+                text = log_path.read_text(errors="replace")
+                m = re.search(r"console listening on http://127\.0\.0\.1:(\d+)", text)
+                u = re.search(r"pose stream listening on udp://127\.0\.0\.1:(\d+)", text)
+                port, udp = (int(m.group(1)) if m else None), (int(u.group(1)) if u else None)
+                if time.monotonic() > end or proc.poll() is not None:
+                    print(text)
+                    return 1
+                time.sleep(0.05)
+            base, ws_base = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
+            while True:
+                try:
+                    httpx.get(base + "/api/health", timeout=2)
+                    break
+                except httpx.TransportError:
+                    time.sleep(0.05)
+            load = os.getloadavg()
+            print(f"pose stream, {args.plant} plant, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
+                  f"per transport; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+            for transport in ("udp", "ws"):
+                r = stream_once(base, ws_base, token, udp, transport, args.seconds, args.hz)
+                s = r["stream"]
+                print(f"  {transport:3s}: sent {r['sent']}, received {s.get('received')}, limited {s.get('limited')}, "
+                      f"dropped {s.get('dropped')}, rate {s.get('rate_hz', 0):.1f} Hz; link tracking error "
+                      f"p50 {r['err_p50']:.3f} cm, p99 {r['err_p99']:.3f} cm, max {r['err_max']:.3f} cm "
+                      f"({r['frames']} frames); overruns {r['overruns']}, jitter p99 {r['jitter_ms_p99']:.2f} ms")
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
