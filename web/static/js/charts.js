@@ -1,10 +1,22 @@
-// uPlot charts: the live telemetry charts (rolling window) and the safety report's charts.
+// uPlot charts: the live telemetry charts (trajectory time on x, fixed or minimum ranges, units on
+// the axes, phase shading, the halt instant and warnings on the chart they concern) and the
+// safety report's charts.
 /* global uPlot */
 
-export const LINK_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
-const POSE_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"];
-const POSE_LABELS = ["x (cm)", "y (cm)", "z (cm)", "α (deg)", "β (deg)", "γ (deg)"];
-const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
+import { fmtNum } from "./format.js";
+
+/** One colour per link; red is kept for limits and alarms. */
+export const LINK_COLOURS = ["#1f5fa8", "#b35300", "#2e7d32", "#7b2d8b", "#5d4037", "#00798a"];
+const POS_COLOURS = ["#1f5fa8", "#b35300", "#2e7d32"];
+const ANG_COLOURS = ["#7b2d8b", "#5d4037", "#00798a"];
+const LIMIT = "#8c1d18";          // limit lines (dark red, dashed)
+const AXIS_FONT = "14px system-ui, sans-serif";
+const LABEL_FONT = "600 14px system-ui, sans-serif";
+const SHADE = {                   // phase shading behind the curves
+  initial_test: "rgba(110, 118, 130, 0.16)", homing: "rgba(110, 118, 130, 0.16)",
+  parking: "rgba(110, 118, 130, 0.16)", moving: "rgba(110, 118, 130, 0.16)",
+  halted: "rgba(179, 38, 30, 0.13)",
+};
 
 function linkSeries(prefix, label, extra = {}) {
   return [1, 2, 3, 4, 5, 6].map((i) => ({
@@ -12,100 +24,235 @@ function linkSeries(prefix, label, extra = {}) {
   }));
 }
 
-/** Local wall-clock time hh:mm:ss of t (s since the epoch), one line under the live charts. */
-function clockTime(t) {
-  return t == null ? "" : new Date(t * 1000).toTimeString().slice(0, 8);
-}
-
 function fmt(decimals) {
   return (u, v) => (v == null ? "—" : v.toFixed(decimals));
 }
 
-/** Specs of the live charts: element id -> {series: [{key, label, stroke, ...}], y scale options}. */
-function liveSpecs() {
+/** A y range that is at least [lo, hi] and grows to hold the data. */
+function atLeast(lo, hi) {
+  return (u, min, max) => {
+    const a = Number.isFinite(min) ? Math.min(min, lo()) : lo();
+    const b = Number.isFinite(max) ? Math.max(max, hi()) : hi();
+    const pad = (b - a) * 0.04;
+    return [a - pad, b + pad];
+  };
+}
+
+/** Specs of the live charts. limits(): the configuration's limits, read at draw time. */
+function liveSpecs(limits) {
+  const L = limits;
   return {
     "chart-xi": {
       series: [...linkSeries("xi", "ξ"), ...linkSeries("r", "r", { dash: [5, 4], width: 1 })],
-      digits: 3,
+      digits: 3, unit: "ξ, r (cm)",
+      range: atLeast(() => -0.04 * L().stroke, () => 1.04 * L().stroke),
+      lines: () => [{ y: 0, label: "retracted" }, { y: L().stroke, label: "full stroke" }],
     },
-    "chart-err": { series: linkSeries("err", "e"), digits: 3 },
-    "chart-pose-err": {
-      series: POSE_KEYS.map((k, j) => ({ key: `pe_${k}`, label: POSE_LABELS[j], stroke: POSE_COLOURS[j], width: 1.5 })),
-      digits: 3,
-      legend: true,
+    "chart-u": {
+      series: linkSeries("u", "u"), digits: 3, unit: "u (V)",
+      range: atLeast(() => -1.15 * L().uMax, () => 1.15 * L().uMax),
+      lines: () => [{ y: L().uMax, label: "+u_max" }, { y: -L().uMax, label: "−u_max" }],
+      bands: () => [[L().uMax, Infinity], [-Infinity, -L().uMax]],
+      satMarks: true,
     },
-    "chart-k": { series: linkSeries("k", "k"), digits: 3 },
-    "chart-f": { series: linkSeries("f", "f"), digits: 2 },
-    "chart-u": { series: linkSeries("u", "u"), digits: 3 },
     "chart-cond": {
       series: [
-        { key: "cond", label: "cond(D)", stroke: "#333", width: 1.5 },
-        { key: "cond_halt", label: "halt threshold", stroke: "#d0021b", width: 2, dash: [8, 4] },
+        { key: "cond", label: "cond(D)", stroke: "#1d2330", width: 1.5 },
+        { key: "cond_halt", label: "halt threshold", stroke: LIMIT, width: 2, dash: [8, 4] },
         {
-          key: "warn", label: "warning", stroke: "#e69500", width: 0,
-          points: { show: true, size: 8, fill: "#e69500", stroke: "#e69500" }, paths: () => null,
+          key: "warn_cond", label: "rising fast", stroke: "#8a5a00", width: 0,
+          points: { show: true, size: 9, fill: "#e0a000", stroke: "#8a5a00" }, paths: () => null,
         },
       ],
-      digits: 1,
-      logY: true,
-      legend: true,
+      digits: 1, unit: "cond(D)", logY: true, legend: true,
+      range: (u, min, max) => {
+        const halt = L().condHalt ?? 1000;
+        const lo = Math.min(Number.isFinite(min) && min > 0 ? min : 100, 50);
+        const hi = Math.max(Number.isFinite(max) ? max : 0, halt * 1.6);
+        return [lo, hi];
+      },
+    },
+    "chart-err": {
+      series: linkSeries("err", "e"), digits: 3, unit: "r − ξ (cm)",
+      range: atLeast(() => -0.5, () => 0.5),
+    },
+    "chart-pose-err": {
+      series: ["x", "y", "z"].map((k, j) => ({ key: `pe_${k}`, label: `${k} (cm)`, stroke: POS_COLOURS[j], width: 1.5 })),
+      digits: 3, unit: "error (cm)", legend: true, range: atLeast(() => -0.5, () => 0.5),
+    },
+    "chart-ang-err": {
+      series: [["alpha", "α"], ["beta", "β"], ["gamma", "γ"]].map(([k, s], j) => ({ key: `pe_${k}`, label: `${s} (deg)`, stroke: ANG_COLOURS[j], width: 1.5 })),
+      digits: 3, unit: "error (deg)", legend: true, range: atLeast(() => -0.5, () => 0.5),
+    },
+    "chart-k": {
+      series: linkSeries("k", "k"), digits: 3, unit: "k (V/cm)",
+      range: atLeast(() => 0, () => 2 * (L().kStar ?? 1.8)),
+    },
+    "chart-f": {
+      series: linkSeries("f", "f"), digits: 2, unit: "f (kgf)",
+      range: atLeast(() => -100, () => 20),
     },
     "chart-loop": {
       series: [
-        { key: "period_ms", label: "period (ms)", stroke: "#1f77b4", width: 1.5 },
-        { key: "jitter_ms_p99", label: "jitter p99 (ms)", stroke: "#d62728", width: 1.5 },
+        { key: "period_ms", label: "period (ms)", stroke: "#1f5fa8", width: 1.5 },
+        { key: "jitter_ms_p99", label: "jitter p99 (ms)", stroke: "#b35300", width: 1.5 },
       ],
-      digits: 3,
-      legend: true,
+      digits: 3, unit: "ms", legend: true,
+      range: atLeast(() => 0, () => 2 * (L().periodMs ?? 10)),
     },
   };
 }
 
-const LIVE_HEIGHT = 170;      // px, plotting area and axes of a live chart
-const REPORT_HEIGHT = 150;    // px, of a safety report chart
-
-function widthOf(el) {
-  return Math.max(200, Math.floor(el.clientWidth || 400));
+function widthOf(node) {
+  return Math.max(200, Math.floor(node.clientWidth || 400));
 }
 
-function makePlot(el, opts, data, height) {
-  const plot = new uPlot({ width: widthOf(el), height, ...opts }, data, el);
-  let lastWidth = widthOf(el);
+function makePlot(node, opts, data, height) {
+  const plot = new uPlot({ width: widthOf(node), height, ...opts }, data, node);
+  let lastWidth = widthOf(node);
   const ro = new ResizeObserver(() => {
-    const w = widthOf(el);
-    if (w !== lastWidth) { lastWidth = w; plot.setSize({ width: w, height }); }
+    const w = widthOf(node);
+    if (w !== lastWidth) { lastWidth = w; plot.setSize({ width: w, height: plot.height }); }
   });
-  ro.observe(el);
+  ro.observe(node);
   return plot;
 }
 
+function xAxis(label) {
+  return { label, font: AXIS_FONT, labelFont: LABEL_FONT, labelSize: 22, size: 40, space: 60,
+    values: (u, splits) => splits.map((v) => (v == null ? "" : +v.toFixed(1))) };
+}
+
+function yAxis(label) {
+  return { label, font: AXIS_FONT, labelFont: LABEL_FONT, labelSize: 22, size: 58,
+    values: (u, vals) => vals.map((v) => (v == null ? "" : +v.toPrecision(4))) };
+}
+
+/** Shade the phases behind the curves and mark the halt instant (canvas pixels). */
+function drawPhases(u, states) {
+  if (!states || !states.length) return;
+  const xs = u.data[0];
+  const { ctx } = u;
+  const { top, height, left, width } = u.bbox;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(left, top, width, height);
+  ctx.clip();
+  let i = 0;
+  while (i < states.length) {
+    let j = i;
+    while (j + 1 < states.length && states[j + 1] === states[i]) j++;
+    const fill = SHADE[states[i]];
+    if (fill) {
+      const x0 = u.valToPos(xs[i], "x", true);
+      const x1 = u.valToPos(xs[Math.min(j + 1, xs.length - 1)], "x", true);
+      ctx.fillStyle = fill;
+      ctx.fillRect(x0, top, Math.max(1, x1 - x0), height);
+    }
+    i = j + 1;
+  }
+  ctx.restore();
+}
+
+function drawHaltMarks(u, states) {
+  if (!states || states.length < 2) return;
+  const xs = u.data[0];
+  const { ctx } = u;
+  const { top, height } = u.bbox;
+  const dpr = devicePixelRatio || 1;
+  for (let i = 1; i < states.length; i++) {
+    if (states[i] === "halted" && states[i - 1] !== "halted") {
+      const x = u.valToPos(xs[i], "x", true);
+      ctx.save();
+      ctx.strokeStyle = LIMIT;
+      ctx.lineWidth = 2 * dpr;
+      ctx.beginPath();
+      ctx.moveTo(x, top);
+      ctx.lineTo(x, top + height);
+      ctx.stroke();
+      ctx.fillStyle = LIMIT;
+      ctx.font = `700 ${13 * dpr}px system-ui, sans-serif`;
+      ctx.fillText(`HALT t=${fmtNum(xs[i - 1], 2)} s`, x + 4 * dpr, top + 14 * dpr);
+      ctx.restore();
+    }
+  }
+}
+
+function drawLimits(u, spec) {
+  const { ctx } = u;
+  const { top, height, left, width } = u.bbox;
+  const dpr = devicePixelRatio || 1;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(left, top, width, height);
+  ctx.clip();
+  for (const [a, b] of spec.bands ? spec.bands() : []) {
+    const y0 = u.valToPos(Math.min(b, u.scales.y.max), "y", true);
+    const y1 = u.valToPos(Math.max(a, u.scales.y.min), "y", true);
+    ctx.fillStyle = "rgba(224, 160, 0, 0.16)";
+    ctx.fillRect(left, Math.min(y0, y1), width, Math.abs(y1 - y0));
+  }
+  for (const line of spec.lines ? spec.lines() : []) {
+    if (!Number.isFinite(line.y)) continue;
+    const y = u.valToPos(line.y, "y", true);
+    ctx.strokeStyle = LIMIT;
+    ctx.lineWidth = 1.5 * dpr;
+    ctx.setLineDash([6 * dpr, 4 * dpr]);
+    ctx.beginPath();
+    ctx.moveTo(left, y);
+    ctx.lineTo(left + width, y);
+    ctx.stroke();
+  }
+  ctx.restore();
+}
+
+function drawSatMarks(u, marks) {
+  if (!marks) return;
+  const xs = u.data[0];
+  const { ctx } = u;
+  const { top } = u.bbox;
+  const dpr = devicePixelRatio || 1;
+  ctx.save();
+  for (let i = 0; i < marks.length; i++) {
+    if (!marks[i]) continue;
+    const x = u.valToPos(xs[i], "x", true);
+    ctx.fillStyle = "#a86a00";
+    ctx.fillRect(x - 1 * dpr, top, 2 * dpr, 8 * dpr);
+  }
+  ctx.restore();
+}
+
 export class LiveCharts {
-  /** buffer: a RollingBuffer; windowS: the x range shown, s. */
-  constructor(buffer, windowS) {
+  /** buffer: a RollingBuffer; windowS: the x range shown, s; limits(): {stroke, uMax, condHalt, kStar, periodMs}. */
+  constructor(buffer, windowS, limits) {
     this.buffer = buffer;
     this.windowS = windowS;
     this.plots = {};
-    this.specs = liveSpecs();
+    this.specs = liveSpecs(limits);
     this.drawnVersion = -1;
     this.redraws = 0;
-    this.latestX = Date.now() / 1000;
+    this.latestX = 0;
+    this.states = [];
+    this.sat = [];
+    this.height = 180;
     for (const [id, spec] of Object.entries(this.specs)) {
-      const el = document.getElementById(id);
+      const node = document.getElementById(id);
       const opts = {
         // The six links share one colour key above the charts; other charts keep their legend.
-        legend: { show: !!spec.legend, live: false },
+        legend: { show: false },   // the colour keys are in the titles and above the charts
         cursor: { drag: { x: false, y: false } },
         scales: {
-          x: { time: true, range: () => [this.latestX - this.windowS, this.latestX] },
-          y: spec.logY ? { distr: 3, log: 10 } : { auto: true },
+          x: { time: false, range: () => [this.latestX - this.windowS, this.latestX + 0.2] },
+          y: spec.logY ? { distr: 3, log: 10, range: spec.range } : { range: spec.range },
         },
-        axes: [
-          { space: 70, values: (u, splits) => splits.map(clockTime) },
-          { size: 56, values: (u, vals) => vals.map((v) => (v == null ? "" : +v.toPrecision(4))) },
-        ],
-        series: [{ label: "time" }, ...spec.series.map((s) => ({ value: fmt(spec.digits), ...s }))],
+        axes: [xAxis("t (s)"), yAxis(spec.unit)],
+        series: [{ label: "t (s)" }, ...spec.series.map((s) => ({ value: fmt(spec.digits), ...s }))],
+        hooks: {
+          drawClear: [(u) => { drawPhases(u, this.states); drawLimits(u, spec); }],
+          draw: [(u) => { drawHaltMarks(u, this.states); if (spec.satMarks) drawSatMarks(u, this.sat); }],
+        },
       };
-      this.plots[id] = makePlot(el, opts, this._data(spec), LIVE_HEIGHT);
+      this.plots[id] = makePlot(node, opts, this._data(spec), this.height);
     }
   }
 
@@ -114,12 +261,21 @@ export class LiveCharts {
     return [b.x, ...spec.series.map((s) => b.cols[s.key])];
   }
 
-  /** Redraw when new frames arrived since the last draw; cheap otherwise. */
-  redraw() {
+  /** Plot height (px) for every live chart: the layout fits it to the window. */
+  setHeight(h) {
+    if (h === this.height) return;
+    this.height = h;
+    for (const plot of Object.values(this.plots)) plot.setSize({ width: plot.width, height: h });
+  }
+
+  /** Redraw when new frames arrived since the last draw (or force); cheap otherwise. */
+  redraw(force = false) {
     const b = this.buffer;
-    if (b.version === this.drawnVersion) return false;
+    if (b.version === this.drawnVersion && !force) return false;
     this.drawnVersion = b.version;
-    if (b.x.length) this.latestX = b.x[b.x.length - 1];
+    this.latestX = b.latestX;
+    this.states = b.states.slice();
+    this.sat = b.cols.warn_sat.slice();
     for (const [id, spec] of Object.entries(this.specs)) {
       // uPlot keeps the arrays by reference; hand it copies of the window so the buffer may grow.
       const data = this._data(spec).map((a) => a.slice());
@@ -135,6 +291,8 @@ export class LiveCharts {
     return d && d[0] ? d[0].length : 0;
   }
 }
+
+const REPORT_HEIGHT = 190;    // px, of a safety report chart
 
 /** The safety report charts: cond(D) over trajectory time with the threshold, link lengths with limits. */
 export class SafetyCharts {
@@ -154,11 +312,11 @@ export class SafetyCharts {
     if (!this.cond) {
       this.cond = makePlot(this.condEl, {
         scales: { x: { time: false }, y: { distr: 3, log: 10 } },
-        axes: [{ label: "t (s)" }, { size: 56 }],
+        axes: [xAxis("t (s)"), yAxis("cond(D)")],
         series: [
           { label: "t (s)", value: fmt(3) },
-          { label: "cond(D)", stroke: "#333", width: 1.5, value: fmt(1) },
-          { label: "halt threshold", stroke: "#d0021b", width: 2, dash: [8, 4], value: fmt(0) },
+          { label: "cond(D)", stroke: "#1d2330", width: 1.5, value: fmt(1) },
+          { label: "halt threshold", stroke: LIMIT, width: 2, dash: [8, 4], value: fmt(0) },
         ],
         legend: { live: false },
       }, condData, REPORT_HEIGHT);
@@ -176,12 +334,12 @@ export class SafetyCharts {
     if (!this.length) {
       this.length = makePlot(this.lengthEl, {
         scales: { x: { time: false } },
-        axes: [{ label: "t (s)" }, { size: 56 }],
+        axes: [xAxis("t (s)"), yAxis("l (cm)")],
         series: [
           { label: "t (s)", value: fmt(3) },
           ...LINK_COLOURS.map((c, i) => ({ label: `l${i + 1}`, stroke: c, width: 1.5, value: fmt(2) })),
-          { label: "min", stroke: "#d0021b", width: 1.5, dash: [6, 4], value: fmt(2) },
-          { label: "max", stroke: "#d0021b", width: 1.5, dash: [6, 4], value: fmt(2) },
+          { label: "min", stroke: LIMIT, width: 1.5, dash: [6, 4], value: fmt(2) },
+          { label: "max", stroke: LIMIT, width: 1.5, dash: [6, 4], value: fmt(2) },
         ],
         legend: { live: false },
       }, lengthData, REPORT_HEIGHT);

@@ -1,24 +1,23 @@
 // The paper's experiments from the console (POST /api/experiments) and their reports in the run
-// history: status, key figures, report.json and the logs to download, the PNG figures as
-// thumbnails that open full size. Polls while one is computing.
+// history: status, key figures, report.json and the logs to download, the PNG figures at a
+// readable size with a caption each (click: full size). Polls while one is computing.
 
 import { request } from "./api.js";
-import { el } from "./panels.js";
+import { el, fmtDateTime, fmtNum, fmtSmall } from "./format.js";
 
 const POLL_MS = 1000;   // GET /api/experiments while one is computing (it takes a few seconds)
 const CONTROLLERS = [["constant", "constant k*"], ["computed_force", "computed force"]];
+const num = fmtNum;
+const small = fmtSmall;
+const fmtTime = fmtDateTime;
 
-const num = (v, d) => (typeof v === "number" && Number.isFinite(v) ? v.toFixed(d) : "—");
-/** A length or ratio that may be tiny (the ideal plant's computed-force spread is ~6e-5 cm). */
-const small = (v) => (typeof v !== "number" || !Number.isFinite(v) ? "—"
-  : v !== 0 && Math.abs(v) < 0.001 ? v.toExponential(1) : v.toFixed(4));
-
-function fmtTime(t) {
-  if (typeof t !== "number") return "";
-  const d = new Date(t * 1000);
-  const pad = (n) => String(n).padStart(2, "0");
-  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}:${pad(d.getSeconds())}`;
-}
+/** What each figure shows, for its caption. */
+const CAPTIONS = {
+  "fig_link_responses.png": "Link displacements ξ_i(t) of both controllers, and the spread max−min ξ_i over time (cf. paper Fig. 7). "
+    + "In Experiment 2 the links are commanded to different lengths, so the spread there is the commanded geometry, not a tracking error.",
+  "fig_control_link6.png": "Valve voltage u_6 of link 6 for both controllers (cf. paper Fig. 8).",
+  "fig_pose_errors.png": "Pose from the full forward kinematics of the logged lengths, and its tracking error, command − pose (cm, deg).",
+};
 
 /** The figures an operator compares: Exp. 1 the spread per controller and their ratio; Exp. 2 max |x|, |β|. */
 function keyFigures(exp) {
@@ -51,8 +50,11 @@ function experimentRow(exp) {
   const files = el("td", { class: "left files" });
   for (const f of exp.files ?? []) {
     if (f.media_type === "image/png") {
-      figures.append(el("a", { href: f.url, target: "_blank", rel: "noopener", title: `${f.name}: open full size` },
-        el("img", { src: f.url, alt: f.name, "data-figure": f.name })));
+      const caption = CAPTIONS[f.name] ?? f.name;
+      figures.append(el("figure", {},
+        el("a", { href: f.url, target: "_blank", rel: "noopener", title: `${f.name}: open full size` },
+          el("img", { src: f.url, alt: caption, "data-figure": f.name })),
+        el("figcaption", { text: caption })));
     } else if (f.media_type === "application/json") {
       files.append(el("a", { href: f.url, target: "_blank", rel: "noopener", "data-file": f.name, text: f.name }));
     } else {

@@ -1,5 +1,7 @@
 // Emergency halt, on its own: a classic script with no dependency, loaded before everything else,
-// so the HALT button and the Esc key work even if the charts or the rest of the page fail to load.
+// so the HALT button and its key work even if the charts or the rest of the page fail to load.
+// The key is F9 (or Pause): keys nobody presses by reflex. Esc does not halt: it closes dialogs,
+// and an operator pressing it to dismiss something must not stop the machine by surprise.
 // POST /api/halt needs no token (API.md). The dashboard (main.js) listens for the events
 //   "halt:request" {record}           at once, on the click or key press
 //   "halt:result"  {record, response} when the server confirmed the halt
@@ -66,15 +68,16 @@
     return null;
   }
 
-  window.stewartHalt = { halt, timings, sendWs: null };
+  window.stewartHalt = { halt, timings, sendWs: null, keys: ["F9", "Pause"] };
 
   function wire() {
     const btn = document.getElementById("halt-btn");
     if (btn) btn.addEventListener("click", () => halt("button"));
   }
   // Capture phase on the window, so no focused control can swallow the key.
+  const HALT_KEYS = new Set(["F9", "Pause"]);
   window.addEventListener("keydown", (ev) => {
-    if (ev.key === "Escape" && !ev.repeat) {
+    if (HALT_KEYS.has(ev.key) && !ev.repeat) {
       ev.preventDefault();
       halt("key");
     }

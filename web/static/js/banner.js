@@ -1,0 +1,78 @@
+// The state banner: the state word (≥ 48 px) with its phase in words, the SIMULATOR / LIVE
+// HARDWARE badge, the loudest display of an unconfirmed HALT, and the marking of stale data
+// (every live value greyed with its age when the telemetry stops).
+
+import { explainReason } from "./alarms.js";
+import { $, el, fmtAge, fmtClock, fmtNum } from "./format.js";
+import { homingDuration } from "./report.js";
+import { app } from "./session.js";
+import { phaseWords, RUN_STATES, STATE_LABELS, stateWords } from "./states.js";
+
+export const STALE_MS = 1000;   // no telemetry frame for this long: the values are stale
+
+/** The trajectory of the run in progress: its name, duration and check (for the phase words). */
+function runContext() {
+  const tr = app.runTrajectory ?? null;
+  const check = tr?.check ?? null;
+  return {
+    name: tr?.name ?? null,
+    duration: Number.isFinite(check?.duration) ? check.duration : null,
+    homingS: app.state === "initial_test" && check ? homingDuration(check, app.lastFrame?.xi, app.cfg) : null,
+  };
+}
+
+export function isStale() {
+  return !app.lastFrameAt || Date.now() - app.lastFrameAt > STALE_MS || !app.telemetryOpen;
+}
+
+export function renderBanner(alarms) {
+  const pending = app.haltPending && app.state !== "halted";
+  const shown = pending ? "halting" : app.state;
+  const banner = $("banner");
+  banner.dataset.state = shown;
+  $("state-label").textContent = STATE_LABELS[shown] ?? String(shown).toUpperCase();
+  const ctx = { ...runContext(), t: app.trajT };
+  if (shown === "halted") ctx.cause = explainReason(app.haltReason).cause;
+  let phase = phaseWords(shown, ctx);
+  if (shown === "unknown" && app.lastFrame) {
+    phase = `last known: ${stateWords(app.lastFrame.state).toUpperCase()}, ${fmtAge((Date.now() - app.lastFrameAt) / 1000)} ago`;
+  }
+  $("state-phase").textContent = phase ? `— ${phase}` : "";
+  $("state-reason").textContent = app.state === "halted" ? `— ${app.haltReason || "reason not given"}` : "";
+  $("state-run").textContent = app.runId ? `run ${app.runId}` : "";
+  $("state-t").textContent = Number.isFinite(app.trajT) && (RUN_STATES.has(app.state) || app.state === "halted")
+    ? `t = ${fmtNum(app.state === "halted" && app.lastTrackT != null ? app.lastTrackT : app.trajT, 2)} s` : "";
+  $("reset-area").hidden = app.state !== "halted";
+
+  const badge = $("mode-badge");
+  const mode = app.mode ?? app.cfg?.console?.mode ?? null;
+  badge.dataset.mode = mode ?? "unknown";
+  badge.replaceChildren(mode === "hardware" ? "LIVE HARDWARE" : mode === "simulator" ? "SIMULATOR" : "MODE UNKNOWN");
+  if (mode === "simulator" && app.cfg?.console?.plant) badge.append(el("small", { text: `${app.cfg.console.plant} plant` }));
+  badge.title = mode === "hardware" ? "the real platform moves" : mode === "simulator" ? "no real platform moves: the embedded simulator" : "";
+
+  const unconfirmed = alarms?.open("halt_unconfirmed");
+  const box = $("halt-unconfirmed");
+  box.hidden = !unconfirmed;
+  banner.dataset.alarm = unconfirmed ? "halt-unconfirmed" : "";
+  if (unconfirmed) {
+    $("halt-unconfirmed-detail").textContent = `HALT pressed at ${fmtClock(unconfirmed.time)}; the console did not confirm it `
+      + `(${unconfirmed.values}). The page keeps sending it.`;
+  }
+}
+
+/** Grey every live value and say its age while the telemetry is not live. */
+export function renderStale() {
+  const stale = isStale();
+  document.body.classList.toggle("stale", stale);
+  const age = app.lastFrameAt ? (Date.now() - app.lastFrameAt) / 1000 : null;
+  const text = stale ? (age == null ? "no data yet" : `NOT LIVE — values ${fmtAge(age)} old (at ${fmtClock(app.lastFrameAt / 1000)})`) : "";
+  $("links-age").textContent = text;
+  $("links-age").dataset.stale = String(stale);
+  $("telemetry-status").textContent = app.telemetryOpen ? (stale ? `telemetry: no frame for ${fmtAge(age)}` : "telemetry: live")
+    : `telemetry: disconnected${age != null ? `, last frame ${fmtAge(age)} ago` : ""}`;
+  const charts = document.querySelector(".charts-area");
+  charts.dataset.stale = String(stale);
+  charts.dataset.age = text;
+  return stale;
+}
