@@ -5,7 +5,7 @@ What is shown here: the page loads; the paper's unbalanced payload is one click 
 Experiment 1 gets its safety report at once; a run starts and the charts move; HALT turns the
 banner to halted within 200 ms of the click (measured in the page) and the server is halted with
 the valves at zero; a malformed upload names its line/sample and field and stores nothing; the
-page is read-only without the token and HALT (button and Esc key) still works; nothing is
+page is read-only without the token and HALT (button and its key, F9) still works; nothing is
 fetched from beyond 127.0.0.1. Screenshots of the dashboard idle, running and halted are saved to
 test-artifacts/ for review.
 """
@@ -191,12 +191,24 @@ def _install_halt_probe(page) -> None:
         document.getElementById('halt-btn').addEventListener(
             'click', () => { probe.click = performance.now(); }, {capture: true});
         window.addEventListener('keydown', (ev) => {
-            if (ev.key === 'Escape' && probe.click === undefined) probe.click = performance.now();
+            if (ev.key === 'F9' && probe.click === undefined) probe.click = performance.now();
         }, {capture: true});
         new MutationObserver(() => {
             if (banner.dataset.state === 'halted' && probe.banner === undefined) probe.banner = performance.now();
         }).observe(banner, {attributes: true, attributeFilter: ['data-state']});
     }""")
+
+
+def _choose_preset(page, preset: str) -> dict:
+    """Choose a preset in the run strip; its safety report (the page uploads the preset the first
+    time, and re-checks the stored copy after that)."""
+    def is_check(r):
+        return r.request.method == "POST" and (r.url.endswith("/api/trajectories") or r.url.endswith("/api/safety/check"))
+    with page.expect_response(is_check, timeout=30000) as answer:
+        page.select_option("[data-testid=preset-select]", preset)
+    body = answer.value.json()
+    assert answer.value.status in (200, 201), body
+    return body["check"] if "check" in body else body
 
 
 def _halt_latency_ms(page) -> float:
@@ -236,11 +248,9 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert len(masses) == 1 and masses[0]["weight_kgf"] == 150
     assert masses[0]["position_cm"] == pytest.approx(UNBALANCED_P1_CM, abs=1e-3)
 
-    # Preset Experiment 1: uploaded on choosing it, its safety report shown at once.
-    with page.expect_response(lambda r: r.url.endswith("/api/trajectories") and r.request.method == "POST") as upload:
-        page.select_option("[data-testid=preset-select]", "experiment1")
-    assert upload.value.status == 201
-    check = upload.value.json()["check"]
+    # Preset Experiment 1: uploaded on choosing it (or its stored copy re-checked), its safety
+    # report shown at once.
+    check = _choose_preset(page, "experiment1")
     assert check["ok"] is True
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.inner_text("[data-testid=safety-summary]").startswith("PASS")
@@ -339,7 +349,7 @@ def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_p
     assert "failed its safety check" in page.get_attribute("[data-testid=run-btn]", "title")
     d.screenshot("check-failed")
 
-    page.select_option("[data-testid=preset-select]", "experiment1")
+    _choose_preset(page, "experiment1")
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.locator("[data-testid=violations] tbody tr").count() == 0
     assert page.locator("[data-testid=run-btn]").is_enabled()
@@ -378,9 +388,9 @@ def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_
     assert page.locator("[data-testid=run-btn]").is_disabled()
 
 
-def test_read_only_without_token_and_esc_halts(dashboard, console):
+def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
     """Issue 5: without the token the page is read-only (controls disabled, saying why) and HALT
-    still works, here by its keyboard shortcut."""
+    still works, here by its keyboard shortcut (F9; Esc only closes dialogs and does not halt)."""
     d = dashboard(token=None)
     page = d.page
     d.wait_state("idle", "done")
@@ -391,10 +401,14 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
         assert "token" in (button.get_attribute("title") or ""), testid
     assert page.locator("[data-testid=file-input]").is_disabled()
 
-    _install_halt_probe(page)
     page.keyboard.press("Escape")
+    time.sleep(0.5)
+    assert httpx.get(f"{console}/api/state").json()["state"] in ("idle", "done")
+
+    _install_halt_probe(page)
+    page.keyboard.press("F9")
     latency = _halt_latency_ms(page)
-    print(f"Esc -> banner halted: {latency:.1f} ms (in the page)")
+    print(f"F9 -> banner halted: {latency:.1f} ms (in the page)")
     assert latency <= HALT_BANNER_LIMIT_MS
     assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
     assert page.locator("[data-testid=reset-btn]").is_disabled()
@@ -404,7 +418,11 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
     before = _stored_ids(console)
     page.fill("[data-testid=token-input]", "not-the-token-0000000000")
     page.click("[data-testid=token-save]")
-    page.select_option("[data-testid=preset-select]", "experiment1")
+    small = tmp_path / "small.json"
+    small.write_text(json.dumps({"name": "small", "samples": [
+        {"t": 0, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0},
+        {"t": 2, "x": 0, "y": 0, "z": 66, "alpha": 0, "beta": 0, "gamma": 0}]}))
+    page.set_input_files("[data-testid=file-input]", str(small))
     page.wait_for_selector("[data-testid=token-state].bad")
     assert "401" in page.inner_text("[data-testid=traj-msg]")
     assert _stored_ids(console) == before
