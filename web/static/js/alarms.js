@@ -31,7 +31,7 @@ export function explainReason(raw) {
   if ((x = m(/cond\(D\)\s*=\s*([\d.eE+-]+)\s*above the halt threshold\s*([\d.eE+-]+)/))) {
     return { cause: "Platform too close to a singular pose: cond(D) passed the halt threshold",
       values: `cond(D) ${fmtNum(+x[1], 1)} > threshold ${x[2]}`,
-      next: "Check the trajectory's safety report (cond(D) chart). Change the trajectory, or raise the threshold only if the report shows the pose is safe." };
+      next: "Check the trajectory's safety report (cond(D) chart). Before Reset, set the threshold above the cond(D) where the platform stands, or it halts again at once. Change the trajectory, or raise the threshold only if the report shows the pose is safe." };
   }
   if ((x = m(/link (\d) load margin (push|pull)\s*([\d.eE+-]+)\s*kgf/i))) {
     return { cause: `Cylinder of link ${x[1]} out of force (${x[2]} load margin used up)`,

@@ -40,8 +40,8 @@ export function renderBanner(alarms) {
   $("state-phase").textContent = phase ? `— ${phase}` : "";
   $("state-reason").textContent = app.state === "halted" ? `— ${app.haltReason || "reason not given"}` : "";
   $("state-run").textContent = app.runId ? `run ${app.runId}` : "";
-  $("state-t").textContent = Number.isFinite(app.trajT) && (RUN_STATES.has(app.state) || app.state === "halted")
-    ? `t = ${fmtNum(app.state === "halted" && app.lastTrackT != null ? app.lastTrackT : app.trajT, 2)} s` : "";
+  const t = app.state === "halted" ? app.haltT : RUN_STATES.has(app.state) ? app.trajT : null;
+  $("state-t").textContent = Number.isFinite(t) ? `t = ${fmtNum(t, 2)} s${app.state === "halted" ? " at the halt" : ""}` : "";
   $("reset-area").hidden = app.state !== "halted";
 
   const badge = $("mode-badge");

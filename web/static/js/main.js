@@ -43,11 +43,16 @@ const buffer = new RollingBuffer(WINDOW_S);
 
 // ---------------------------------------------------------------- state and halt alarms
 
+/** The trajectory time now if a run is in progress (or was when the data stopped), else null. */
+function runT() {
+  return app.lastFrame && RUN_STATES.has(app.lastFrame.state) ? app.lastFrame.t : null;
+}
+
 function raiseHaltAlarm() {
   const reason = app.haltReason;
   const words = explainReason(reason);
   const operator = /^operator halt/i.test(String(reason ?? ""));
-  const t = app.lastTrackT;
+  const t = app.haltT;
   alarms.raise({
     kind: operator ? "halt" : "fault", key: `halt:${app.runId ?? "-"}:${reason ?? ""}`,
     cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : ""].filter(Boolean).join("; "),
@@ -59,6 +64,7 @@ function setState(state, haltReason, source) {
   if (source === "frame" && state !== "halted" && performance.now() < app.haltLatchUntil) return;
   const prev = app.state;
   const changed = state !== app.state || haltReason !== app.haltReason;
+  if (state === "halted" && prev !== "halted") app.haltT = RUN_STATES.has(prev) ? app.lastTrackT : null;
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;
   if (state === "halted" && app.haltPending) {
@@ -103,7 +109,7 @@ function wireHalt() {
       kind: "halt_unconfirmed", key: "halt_unconfirmed",
       cause: "HALT NOT CONFIRMED — USE THE HARDWARE E-STOP", values: `the console did not answer: ${ev.detail.error}`,
       next: "Press the hardware emergency stop now. The page keeps sending HALT; acknowledge once the platform is safe.",
-      t: app.lastTrackT ?? app.trajT,
+      t: runT(),
     });
     renderBanner(alarms);
     clearTimeout(haltRetryTimer);
@@ -115,11 +121,14 @@ function wireHalt() {
     clearTimeout(haltRetryTimer);
   });
   $("reset-btn").addEventListener("click", async () => {
-    const ok = await confirmDialog({
-      title: "Clear the latched halt?",
-      body: "The console returns to idle; the valves stay closed until a new run starts. The alarm stays in the alarm list.",
-      ok: "Yes, reset", testid: "reset-yes",
-    });
+    const body = [el("p", { text: "The console returns to idle; the valves stay closed until a new run starts. The alarm stays in the alarm list." })];
+    const cond = app.lastFrame?.cond;
+    const halt = app.lastFrame?.cond_halt ?? app.thresholds?.cond_halt;
+    if (Number.isFinite(cond) && Number.isFinite(halt) && cond > halt) {
+      body.push(el("p", { class: "strong", text: `cond(D) is ${cond.toFixed(1)} at the pose where the platform stands, above the halt `
+        + `threshold ${fmtPlain(halt)}: the console will halt again at once. Raise the threshold first (On-line safety thresholds).` }));
+    }
+    const ok = await confirmDialog({ title: "Clear the latched halt?", body, ok: "Yes, reset", testid: "reset-yes" });
     if (!ok) return;
     try {
       const res = await request("POST", "/api/halt/reset", { auth: true });
@@ -144,9 +153,9 @@ function watchConnection() {
     alarms.raise({
       kind: "connection", key: `connection:${app.lastFrameAt}`,
       cause: "Connection to the console lost: the platform's state is unknown",
-      values: `last telemetry frame ${age.toFixed(1)} s ago, in state ${String(app.lastFrame?.state ?? "?").toUpperCase()}`,
+      values: `telemetry stopped at ${new Date(app.lastFrameAt).toTimeString().slice(0, 8)}${age >= 0.95 ? ` (${age.toFixed(1)} s without a frame)` : ""}, last state ${String(app.lastFrame?.state ?? "?").toUpperCase()}`,
       next: "If the platform may be moving, use the hardware E-stop. Check the console server and the network.",
-      t: app.lastTrackT ?? app.trajT,
+      t: runT(),
     });
   } else if (!stale) {
     connectionLostAt = 0;

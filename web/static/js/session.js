@@ -17,7 +17,8 @@ export const app = {
   runTrajectory: null,   // the trajectory of the run in progress (its check), when known
   lastFrame: null,
   lastFrameAt: 0,        // Date.now() of the last frame, ms
-  lastTrackT: null,      // trajectory time of the last frame of an active run (the halt moment)
+  lastTrackT: null,      // trajectory time of the last frame of an active run
+  haltT: null,           // trajectory time when the console halted (null: not during a run)
   frames: 0,
   haltPending: null,     // the halt timing record awaiting confirmation
   haltLatchUntil: 0,
