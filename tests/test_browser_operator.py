@@ -315,12 +315,36 @@ _CONTRAST = """sels => {
 }"""
 
 
+def _to_park(base: str) -> None:
+    """Bring the platform to the park pose [0, 0, 65, 0, 0, 0] and leave it at rest, valves zero:
+    POST /api/park where the console has it, else a run that stays at that pose."""
+    pose = httpx.get(f"{base}/api/state").json()["pose"]
+    if pose and abs(pose["z"] - 65) < 0.3 and abs(pose["x"]) < 0.3 and abs(pose["y"]) < 0.3:
+        return
+    parked = httpx.post(f"{base}/api/park", headers=_auth())
+    if parked.status_code in (200, 201, 202):
+        want = ("parked",)
+    else:
+        park = {"name": "stay-at-park", "samples": [
+            {"t": 0, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0},
+            {"t": 0.5, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0}]}
+        traj = httpx.post(f"{base}/api/trajectories", json=park, headers=_auth()).json()["id"]
+        started = httpx.post(f"{base}/api/runs", json={"trajectory_id": traj, "controller": "constant"}, headers=_auth())
+        assert started.status_code == 201, started.text
+        want = ("done",)
+    deadline = time.monotonic() + 60
+    while httpx.get(f"{base}/api/state").json()["state"] not in want:
+        assert time.monotonic() < deadline, "the platform did not reach the park pose in 60 s"
+        time.sleep(0.5)
+
+
 def test_idle_at_park_no_amber_or_red_and_contrast(dashboard, console):
-    """Idle at the park pose on the realistic plant (LVDT noise): no link cell amber or red for
+    """At rest at the park pose on the realistic plant (LVDT noise): no link cell amber or red for
     several seconds; text contrast WCAG AA (4.5:1), amber and red cells included."""
+    _to_park(console)
     d = dashboard()
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     _wait_frames(page, 30)
     pose = httpx.get(f"{console}/api/state").json()["pose"]
     assert pose["z"] == pytest.approx(65, abs=0.5)   # at park
