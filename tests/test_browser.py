@@ -108,12 +108,13 @@ def _ensure_idle(base: str) -> None:
     if state in ("initial_test", "homing", "running"):
         httpx.post(f"{base}/api/halt")
         state = "halted"
-    if state == "halted":
-        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
-    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
+    # The thresholds first: a platform resting above a lowered threshold would halt again at once.
     safety = httpx.get(f"{base}/api/config").json()["safety"]
     defaults = {"cond_halt": safety["cond_halt"], "cond_rate_warn": safety["cond_rate_warn"]}
     assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=_auth()).json() == defaults
+    if state == "halted":
+        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
+    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
 
 
 class Page:
@@ -152,10 +153,10 @@ class Page:
             arg=list(states), timeout=timeout_ms)
         return self.banner_state()
 
-    def screenshot(self, name: str) -> None:
+    def screenshot(self, name: str, full_page: bool = True) -> None:
         ARTIFACTS.mkdir(exist_ok=True)
         self.page.evaluate("window.scrollTo(0, 0)")   # the sticky banner at the top of the picture
-        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=True)
+        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=full_page)
 
     def close(self) -> None:
         """Asserts what every test needs: no script error, nothing beyond loopback attempted."""
@@ -284,7 +285,7 @@ def test_experiment1_run_then_halt(dashboard, console):
     frame = page.evaluate("window.dashboard.lastFrame")
     assert frame["state"] == "running" and any(abs(u) > 0 for u in frame["u"])
     assert page.inner_text("[data-testid=links-table] tbody tr[data-link='6'] td[data-col=length]") != "—"
-    d.screenshot("running")
+    d.screenshot("running", full_page=False)   # the live panels; quick, while the run lasts
 
     # HALT: the banner within 200 ms of the click, measured in the page.
     _install_halt_probe(page)
@@ -477,6 +478,10 @@ def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, consol
         .every(img => img.complete && img.naturalWidth > 0)""", arg=f"{row} td.figures img", timeout=10000)
     widths = page.eval_on_selector_all(f"{row} td.figures img", "imgs => imgs.map(i => i.naturalWidth)")
     assert all(w > 300 for w in widths), widths   # the full figures (~800-1100 px wide), shown small
+    shown = page.eval_on_selector_all(f"{row} td.figures img", "imgs => imgs.map(i => i.getBoundingClientRect().width)")
+    assert all(w >= 280 for w in shown), shown    # at a readable size, each with its caption
+    captions = page.eval_on_selector_all(f"{row} td.figures figcaption", "cs => cs.map(c => c.textContent)")
+    assert len(captions) == 3 and all(len(c) > 30 for c in captions), captions
     d.screenshot("experiment")
 
     src = thumbs.first.get_attribute("src")

@@ -263,6 +263,16 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     page.wait_for_function(f"document.querySelector(\"tr[data-alarm='{alarm['id']}']\").dataset.acked === 'true'")
     assert page.get_attribute("[data-testid=alarm-bar]", "data-level") == "none"
     assert row.count() == 1
+    # The run's history row: the trajectory's name, and a re-run loads it back into the run strip.
+    run_id = state["run_id"]
+    hist = page.locator(f"[data-testid=runs-table] tr[data-run='{run_id}']")
+    page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", timeout=10000)
+    assert "experiment1" in hist.inner_text() and "halted" in hist.inner_text()
+    hist.locator("button[data-rerun]").click()
+    page.wait_for_function("document.querySelector('[data-testid=run-msg]').textContent.includes('re-run')", timeout=10000)
+    page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
+    assert page.input_value("[data-testid=gain-input]") == "1.8"
+    assert page.locator("[data-testid=run-btn]").is_enabled()
     # The console's journal is listed, or its absence said plainly.
     note = page.inner_text("[data-testid=journal-note]")
     events = httpx.get(f"{console}/api/events")

@@ -3,7 +3,7 @@
 // (every live value greyed with its age when the telemetry stops).
 
 import { explainReason } from "./alarms.js";
-import { $, el, fmtAge, fmtClock, fmtNum } from "./format.js";
+import { $, el, fmtAge, fmtClock, fmtNum, setData, setText } from "./format.js";
 import { homingDuration } from "./report.js";
 import { app } from "./session.js";
 import { phaseWords, RUN_STATES, STATE_LABELS, stateWords } from "./states.js";
@@ -29,50 +29,54 @@ export function renderBanner(alarms) {
   const pending = app.haltPending && app.state !== "halted";
   const shown = pending ? "halting" : app.state;
   const banner = $("banner");
-  banner.dataset.state = shown;
-  $("state-label").textContent = STATE_LABELS[shown] ?? String(shown).toUpperCase();
+  setData(banner, "state", shown);
+  setText("state-label", STATE_LABELS[shown] ?? String(shown).toUpperCase());
   const ctx = { ...runContext(), t: app.trajT };
   if (shown === "halted") ctx.cause = explainReason(app.haltReason).cause;
   let phase = phaseWords(shown, ctx);
   if (shown === "unknown" && app.lastFrame) {
     phase = `last known: ${stateWords(app.lastFrame.state).toUpperCase()}, ${fmtAge((Date.now() - app.lastFrameAt) / 1000)} ago`;
   }
-  $("state-phase").textContent = phase ? `— ${phase}` : "";
-  $("state-reason").textContent = app.state === "halted" ? `— ${app.haltReason || "reason not given"}` : "";
-  $("state-run").textContent = app.runId ? `run ${app.runId}` : "";
+  setText("state-phase", phase ? `— ${phase}` : "");
+  setText("state-reason", app.state === "halted" ? `— ${app.haltReason || "reason not given"}` : "");
+  setText("state-run", app.runId ? `run ${app.runId}` : "");
   const t = app.state === "halted" ? app.haltT : RUN_STATES.has(app.state) ? app.trajT : null;
-  $("state-t").textContent = Number.isFinite(t) ? `t = ${fmtNum(t, 2)} s${app.state === "halted" ? " at the halt" : ""}` : "";
-  $("reset-area").hidden = app.state !== "halted";
+  setText("state-t", Number.isFinite(t) ? `t = ${fmtNum(t, 2)} s${app.state === "halted" ? " at the halt" : ""}` : "");
+  if ($("reset-area").hidden !== (app.state !== "halted")) $("reset-area").hidden = app.state !== "halted";
 
   const badge = $("mode-badge");
   const mode = app.mode ?? app.cfg?.console?.mode ?? null;
-  badge.dataset.mode = mode ?? "unknown";
-  badge.replaceChildren(mode === "hardware" ? "LIVE HARDWARE" : mode === "simulator" ? "SIMULATOR" : "MODE UNKNOWN");
-  if (mode === "simulator" && app.cfg?.console?.plant) badge.append(el("small", { text: `${app.cfg.console.plant} plant` }));
-  badge.title = mode === "hardware" ? "the real platform moves" : mode === "simulator" ? "no real platform moves: the embedded simulator" : "";
+  const plant = mode === "simulator" ? app.cfg?.console?.plant ?? "" : "";
+  if (badge.dataset.mode !== (mode ?? "unknown") || badge.dataset.plant !== plant) {
+    badge.dataset.mode = mode ?? "unknown";
+    badge.dataset.plant = plant;
+    badge.replaceChildren(mode === "hardware" ? "LIVE HARDWARE" : mode === "simulator" ? "SIMULATOR" : "MODE UNKNOWN");
+    if (plant) badge.append(el("small", { text: `${plant} plant` }));
+    badge.title = mode === "hardware" ? "the real platform moves" : mode === "simulator" ? "no real platform moves: the embedded simulator" : "";
+  }
 
   const unconfirmed = alarms?.open("halt_unconfirmed");
   const box = $("halt-unconfirmed");
-  box.hidden = !unconfirmed;
-  banner.dataset.alarm = unconfirmed ? "halt-unconfirmed" : "";
+  if (box.hidden !== !unconfirmed) box.hidden = !unconfirmed;
+  setData(banner, "alarm", unconfirmed ? "halt-unconfirmed" : "");
   if (unconfirmed) {
-    $("halt-unconfirmed-detail").textContent = `HALT pressed at ${fmtClock(unconfirmed.time)}; the console did not confirm it `
-      + `(${unconfirmed.values}). The page keeps sending it.`;
+    setText("halt-unconfirmed-detail", `HALT pressed at ${fmtClock(unconfirmed.time)}; the console did not confirm it `
+      + `(${unconfirmed.values}). The page keeps sending it.`);
   }
 }
 
 /** Grey every live value and say its age while the telemetry is not live. */
 export function renderStale() {
   const stale = isStale();
-  document.body.classList.toggle("stale", stale);
+  if (document.body.classList.contains("stale") !== stale) document.body.classList.toggle("stale", stale);
   const age = app.lastFrameAt ? (Date.now() - app.lastFrameAt) / 1000 : null;
   const text = stale ? (age == null ? "no data yet" : `NOT LIVE — values ${fmtAge(age)} old (at ${fmtClock(app.lastFrameAt / 1000)})`) : "";
-  $("links-age").textContent = text;
-  $("links-age").dataset.stale = String(stale);
-  $("telemetry-status").textContent = app.telemetryOpen ? (stale ? `telemetry: no frame for ${fmtAge(age)}` : "telemetry: live")
-    : `telemetry: disconnected${age != null ? `, last frame ${fmtAge(age)} ago` : ""}`;
+  setText("links-age", text);
+  setData("links-age", "stale", String(stale));
+  setText("telemetry-status", app.telemetryOpen ? (stale ? `telemetry: no frame for ${fmtAge(age)}` : "telemetry: live")
+    : `telemetry: disconnected${age != null ? `, last frame ${fmtAge(age)} ago` : ""}`);
   const charts = document.querySelector(".charts-area");
-  charts.dataset.stale = String(stale);
-  charts.dataset.age = text;
+  setData(charts, "stale", String(stale));
+  setData(charts, "age", text);
   return stale;
 }

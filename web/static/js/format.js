@@ -66,7 +66,8 @@ export function fmtLeft(s) {
 
 /** A percentage with one decimal. */
 export function fmtPct(v) {
-  return typeof v === "number" && Number.isFinite(v) ? `${v.toFixed(1)} %` : MISSING;
+  const s = fmtNum(v, 1);
+  return s === MISSING ? s : `${s} %`;
 }
 
 /** A DOM element: el("td", {class: "x", text: "…", title: "…"}, ...children). */
@@ -83,6 +84,18 @@ export function el(tag, attrs = {}, ...children) {
 }
 
 export const $ = (id) => document.getElementById(id);
+
+/** Set an element's text only when it changed: no style or layout work for a repeated value. */
+export function setText(node, text) {
+  const n = typeof node === "string" ? $(node) : node;
+  if (n && n.textContent !== text) n.textContent = text;
+}
+
+/** Set a data attribute only when it changed. */
+export function setData(node, key, value) {
+  const n = typeof node === "string" ? $(node) : node;
+  if (n && n.dataset[key] !== value) n.dataset[key] = value;
+}
 
 /** A status message in one of the page's message lines. */
 export function showMsg(id, text, ok) {

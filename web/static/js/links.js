@@ -8,7 +8,7 @@
 //           capacity p_s·a (cleared above 15 %);
 //   valve: red at ±u_max (saturated, the loop clips); amber from 90 % of u_max (cleared below 80 %).
 
-import { el, fmtNum, MISSING } from "./format.js";
+import { el, fmtNum, MISSING, setText } from "./format.js";
 
 const LENGTH_WARN_CM = 1.0;        // amber within this of an end while driven toward it, cm
 const LENGTH_CLEAR_CM = 1.5;       // ... cleared beyond this, cm
@@ -74,7 +74,7 @@ export class LinksTable {
 
   _set(i, key, node, cls) {
     this.prev[i][key] = cls;
-    node.className = cls;
+    if (node.className !== cls) node.className = cls;
   }
 
   update(frame) {
@@ -85,7 +85,7 @@ export class LinksTable {
       const xi = frame.xi?.[i];
       const u = frame.u?.[i];
       const length = Number.isFinite(xi) && L ? xi + L.retracted : null;
-      c.length.textContent = fmtNum(length, 2);
+      setText(c.length, fmtNum(length, 2));
       if (length != null) {
         const toMin = length - L.minLen;
         const toMax = L.maxLen - length;
@@ -100,7 +100,7 @@ export class LinksTable {
       }
 
       const f = frame.f?.[i];
-      c.force.textContent = fmtNum(f, 1);
+      setText(c.force, fmtNum(f, 1));
 
       const m = frame.margins?.[i];
       let push = Array.isArray(m) ? m[0] : null;
@@ -114,17 +114,22 @@ export class LinksTable {
         const pushSide = push / L.pushCap <= pull / L.pullCap;
         const margin = pushSide ? push : pull;
         const frac = margin / (pushSide ? L.pushCap : L.pullCap);
-        c.margin.replaceChildren(`${fmtNum(margin, 0)} `, el("small", { text: pushSide ? "push" : "pull" }));
+        const side = pushSide ? "push" : "pull";
+        if (c.margin.dataset.shown !== `${fmtNum(margin, 0)} ${side}`) {
+          c.margin.dataset.shown = `${fmtNum(margin, 0)} ${side}`;
+          c.margin.replaceChildren(`${fmtNum(margin, 0)} `, el("small", { text: side }));
+        }
         c.margin.title = `push p_s·a1 + f = ${fmtNum(push, 1)} kgf, pull p_s·a2 − f = ${fmtNum(pull, 1)} kgf`;
         this._set(i, "margin", c.margin, hysteresis(prev.margin,
           { bad: margin <= 0, warnEnter: frac < MARGIN_WARN, warnStay: frac <= MARGIN_CLEAR }));
       } else {
-        c.margin.textContent = MISSING;
+        setText(c.margin, MISSING);
+        c.margin.dataset.shown = "";
         this._set(i, "margin", c.margin, "");
       }
 
-      c.gain.textContent = fmtNum(frame.k?.[i], 2);
-      c.voltage.textContent = fmtNum(u, 2);
+      setText(c.gain, fmtNum(frame.k?.[i], 2));
+      setText(c.voltage, fmtNum(u, 2));
       if (Number.isFinite(u) && L) {
         const a = Math.abs(u) / L.uMax;
         this._set(i, "voltage", c.voltage, hysteresis(prev.voltage,
@@ -142,6 +147,6 @@ export function updatePoseTable(frame) {
   for (const [rowId, pose] of [["pose-est", frame.pose], ["pose-cmd", frame.pose_cmd]]) {
     const row = document.getElementById(rowId);
     while (row.children.length < 7) row.append(el("td"));
-    POSE_KEYS.forEach((k, j) => { row.children[j + 1].textContent = fmtNum(pose?.[k], 2); });
+    POSE_KEYS.forEach((k, j) => { setText(row.children[j + 1], fmtNum(pose?.[k], 2)); });
   }
 }

@@ -13,7 +13,7 @@ import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
 import { ExperimentsPanel } from "./experiments.js";
-import { $, el, fmtPlain, showMsg } from "./format.js";
+import { $, el, fmtPlain, setText, showMsg } from "./format.js";
 import { renderRuns } from "./history.js";
 import { LinksTable, updatePoseTable } from "./links.js";
 import { SafetyReportView } from "./report.js";
@@ -26,7 +26,7 @@ import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames
 import { loadViewer } from "./viewer.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
-const CHART_FPS = 30;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
+const CHART_FPS = 20;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
 const TABLE_HZ = 10;          // link table refresh rate, Hz
 const STATE_POLL_MS = 500;    // GET /api/state while the websocket is down
 const HALT_LATCH_MS = 1000;   // after a confirmed halt, ignore stale non-halted frames this long
@@ -60,11 +60,14 @@ function raiseHaltAlarm() {
   });
 }
 
-function setState(state, haltReason, source) {
+/** prevFrameState: the state the console was last seen in by a frame (the halt's context). */
+function setState(state, haltReason, source, prevFrameState = null) {
   if (source === "frame" && state !== "halted" && performance.now() < app.haltLatchUntil) return;
   const prev = app.state;
   const changed = state !== app.state || haltReason !== app.haltReason;
-  if (state === "halted" && prev !== "halted") app.haltT = RUN_STATES.has(prev) ? app.lastTrackT : null;
+  if (state === "halted" && prev !== "halted") {
+    app.haltT = RUN_STATES.has(prev) || RUN_STATES.has(prevFrameState) ? app.lastTrackT : null;
+  }
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;
   if (state === "halted" && app.haltPending) {
@@ -80,7 +83,7 @@ function setState(state, haltReason, source) {
     alarms.clear("halt", prev === "halted" ? "reset" : "no longer halted");
     alarms.clear("fault", prev === "halted" ? "reset" : "no longer halted");
   }
-  renderBanner(alarms);
+  if (changed || source !== "frame") renderBanner(alarms);
   if (changed) {
     updateControls();
     if (state === "done" || state === "halted" || state === "running") { refreshRuns(); alarms.refreshJournal(); }
@@ -196,6 +199,7 @@ async function resolveRunTrajectory(runId) {
 }
 
 function onFrame(frame, tRecv) {
+  const prevFrameState = app.lastFrame?.state ?? null;
   app.frames++;
   app.lastFrame = frame;
   app.lastFrameAt = tRecv * 1000;
@@ -207,7 +211,7 @@ function onFrame(frame, tRecv) {
   }
   if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (Number.isFinite(frame.cond_halt) && app.thresholds) app.thresholds.cond_halt = frame.cond_halt;
-  if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame");
+  if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);
   rateWindow.n++;
   const now = performance.now();
   if (now - lastTableUpdate >= 1000 / TABLE_HZ) {
@@ -219,9 +223,9 @@ function onFrame(frame, tRecv) {
     const w = classifyWarnings(frame.warnings);
     const parts = [...w.other, ...w.cond];
     if (w.sat.length) parts.push(`valve saturated: link ${[...new Set(w.sat)].join(", ")}`);
-    $("warnings").textContent = parts.length ? `⚠ ${parts.join("; ")}` : "";
+    setText("warnings", parts.length ? `⚠ ${parts.join("; ")}` : "");
     const loop = frame.loop ?? {};
-    $("overruns").textContent = `overruns since start: ${loop.overruns ?? "—"}`;
+    setText("overruns", `overruns since start: ${loop.overruns ?? "—"}`);
     if (now - rateWindow.t0 >= 1000) {
       rateWindow = { t0: now, n: 0, hz: (rateWindow.n * 1000) / (now - rateWindow.t0) };
     }

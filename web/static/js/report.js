@@ -41,14 +41,22 @@ export function closestApproach(check, cfg) {
   const s = check?.summary ?? {};
   const L = loopLimits(cfg);
   const rows = [];
-  const add = (label, worst, unit, digits, link, t, limitText, marginPct) => {
-    rows.push({ label, worst: fmtUnit(worst, digits, unit), link: link ?? MISSING, t: fmtNum(t, 2), limit: limitText, margin: fmtPct(marginPct),
-      low: Number.isFinite(marginPct) && marginPct < 10 });
-  };
   const stroke = L?.stroke;
+  // Amber below 10 % of margin, red past the limit; the shortest link at its retracted end
+  // (within the configured tolerance) is where a link rests, not a warning.
+  const tolPct = stroke ? (100 * (cfg?.links?.length_tolerance_cm ?? 0)) / stroke : 0;
+  const add = (label, worst, unit, digits, link, t, limitText, marginPct, restsAtLimit = false) => {
+    let level = "";
+    if (Number.isFinite(marginPct)) {
+      if (marginPct < -tolPct - 1e-9 || (!restsAtLimit && marginPct < 0)) level = "bad";
+      else if (!restsAtLimit && marginPct < 10) level = "warn";
+    }
+    rows.push({ label, worst: fmtUnit(worst, digits, unit), link: link ?? MISSING, t: fmtNum(t, 2), limit: limitText,
+      margin: fmtPct(restsAtLimit && marginPct < 0 && marginPct >= -tolPct ? 0 : marginPct), level });
+  };
   if (Number.isFinite(s.length_min_cm)) {
     add("shortest link", s.length_min_cm, "cm", 2, s.length_min_link, s.length_min_t, fmtUnit(cfg?.links?.min_length_cm, 2, "cm"),
-      stroke ? (100 * (s.length_min_cm - cfg.links.min_length_cm)) / stroke : null);
+      stroke ? (100 * (s.length_min_cm - cfg.links.min_length_cm)) / stroke : null, true);
   }
   if (Number.isFinite(s.length_max_cm)) {
     add("longest link", s.length_max_cm, "cm", 2, s.length_max_link, s.length_max_t, fmtUnit(cfg?.links?.max_length_cm, 2, "cm"),
@@ -119,9 +127,9 @@ export class SafetyReportView {
       + `with the payload ${Number.isFinite(check.payload_kgf) ? `${fmtNum(check.payload_kgf, 1)} kgf (besides the platform)` : "in force"} `
       + `and the halt threshold ${fmtPlain(check.cond_halt)}.${cut}`;
 
-    closest.replaceChildren(...closestApproach(check, this.cfg).map((r) => el("tr", { class: r.low ? "low" : "" },
+    closest.replaceChildren(...closestApproach(check, this.cfg).map((r) => el("tr", { class: r.level ? "low" : "" },
       el("td", { class: "left", text: r.label }), el("td", { text: r.worst }), el("td", { text: String(r.link) }),
-      el("td", { text: r.t }), el("td", { text: r.limit }), el("td", { class: r.low ? "warn" : "", text: r.margin }))));
+      el("td", { text: r.t }), el("td", { text: r.limit }), el("td", { class: r.level, text: r.margin }))));
 
     const frag = document.createDocumentFragment();
     for (const v of Array.isArray(check.violations) ? check.violations : []) {
