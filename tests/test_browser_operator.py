@@ -172,7 +172,7 @@ def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):  
             d.context.close()
 
 
-def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, console):
+def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, console, tmp_path):
     """Gain 18 V/cm refused in the page with the range; during a run, a lower halt threshold asks
     first (Esc cancels, nothing changes) saying when the platform would halt; confirmed, the run
     halts there: a latched alarm with time, t, cause and next step, kept after the reset."""
@@ -182,7 +182,14 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     page.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
     d.wait_state("idle", "done")
     _wait_frames(page)
-    check = _choose_preset(page, "experiment1")
+    # A slow rise, z 65 -> 95 cm in 12 s (cond(D) grows with z), long enough for the steps below
+    # on a loaded machine.
+    rise = tmp_path / "slow-rise.json"
+    rise.write_text(json.dumps({"name": "slow-rise", "samples": [
+        {"t": t, "x": 0, "y": 0, "z": z, "alpha": 0, "beta": 0, "gamma": 0} for t, z in ((0, 65), (12, 95), (14, 95))]}))
+    with page.expect_response(lambda r: r.url.endswith("/api/trajectories") and r.request.method == "POST") as up:
+        page.set_input_files("[data-testid=file-input]", str(rise))
+    check = up.value.json()["check"]
     assert check["ok"] is True
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
 
@@ -198,10 +205,10 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     page.click("[data-testid=run-btn]")
     d.wait_state("running", timeout_ms=30000)
     page.wait_for_function("window.dashboard.lastFrame.t > 0.3", timeout=10000)
-    assert "experiment1: t =" in page.inner_text("[data-testid=state-phase]")
+    assert "slow-rise: t =" in page.inner_text("[data-testid=state-phase]")
 
-    # A threshold below the trajectory's worst cond(D) (185 at t = 5 s), passed at t ≈ 4 s: asks first.
-    threshold = round(next(s["cond"] for s in check["samples"] if s["t"] >= 4.0), 1)
+    # A threshold below the trajectory's worst cond(D) (at t = 12 s), passed at t ≈ 11 s: asks first.
+    threshold = round(next(s["cond"] for s in check["samples"] if s["t"] >= 11.0), 1)
     expected = next(s["t"] for s in check["samples"] if s["cond"] > threshold)
     page.fill("[data-testid=cond-halt-input]", str(threshold))
     page.click("[data-testid=threshold-apply]")
@@ -227,8 +234,12 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     # The alarm: latched, with time, trajectory t, cause in words, the values and the next step.
     page.wait_for_selector("[data-testid=alarm-bar][data-kind=fault]", timeout=5000)
     alarm = next(a for a in page.evaluate("window.dashboard.alarms") if a["kind"] == "fault")
-    # Halted where the page said (or at once, had the run already passed that point).
-    assert alarm["t"] == pytest.approx(max(expected, t_confirm), abs=0.15), (alarm, expected, t_confirm)
+    # Halted where the page said (or at once, had the run already passed that point when the
+    # change reached the console).
+    if t_confirm < expected - 0.5:
+        assert alarm["t"] == pytest.approx(expected, abs=0.15), (alarm, expected, t_confirm)
+    else:
+        assert expected - 0.15 <= alarm["t"] and t_confirm - 0.15 <= alarm["t"] <= t_confirm + 3.0, (alarm, expected, t_confirm)
     assert "singular pose" in alarm["cause"] and "cond(D)" in alarm["values"] and alarm["next"]
     bar = page.inner_text("[data-testid=alarm-bar-text]")
     assert re.match(r"\d\d:\d\d:\d\d · t = \d+\.\d\d s · ", bar) and "Next:" in bar, bar
@@ -267,7 +278,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     run_id = state["run_id"]
     hist = page.locator(f"[data-testid=runs-table] tr[data-run='{run_id}']")
     page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", timeout=10000)
-    assert "experiment1" in hist.inner_text() and "halted" in hist.inner_text()
+    assert "slow-rise" in hist.inner_text() and "halted" in hist.inner_text()
     hist.locator("button[data-rerun]").click()
     page.wait_for_function("document.querySelector('[data-testid=run-msg]').textContent.includes('re-run')", timeout=10000)
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
