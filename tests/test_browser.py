@@ -5,7 +5,7 @@ What is shown here: the page loads; the paper's unbalanced payload is one click 
 Experiment 1 gets its safety report at once; a run starts and the charts move; HALT turns the
 banner to halted within 200 ms of the click (measured in the page) and the server is halted with
 the valves at zero; a malformed upload names its line/sample and field and stores nothing; the
-page is read-only without the token and HALT (button and Esc key) still works; nothing is
+page is read-only without the token and HALT (button and its key, F9) still works; nothing is
 fetched from beyond 127.0.0.1. Screenshots of the dashboard idle, running and halted are saved to
 test-artifacts/ for review.
 """
@@ -108,12 +108,13 @@ def _ensure_idle(base: str) -> None:
     if state in ("initial_test", "homing", "running"):
         httpx.post(f"{base}/api/halt")
         state = "halted"
-    if state == "halted":
-        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
-    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
+    # The thresholds first: a platform resting above a lowered threshold would halt again at once.
     safety = httpx.get(f"{base}/api/config").json()["safety"]
     defaults = {"cond_halt": safety["cond_halt"], "cond_rate_warn": safety["cond_rate_warn"]}
     assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=_auth()).json() == defaults
+    if state == "halted":
+        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
+    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
 
 
 class Page:
@@ -152,10 +153,10 @@ class Page:
             arg=list(states), timeout=timeout_ms)
         return self.banner_state()
 
-    def screenshot(self, name: str) -> None:
+    def screenshot(self, name: str, full_page: bool = True) -> None:
         ARTIFACTS.mkdir(exist_ok=True)
         self.page.evaluate("window.scrollTo(0, 0)")   # the sticky banner at the top of the picture
-        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=True)
+        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=full_page)
 
     def close(self) -> None:
         """Asserts what every test needs: no script error, nothing beyond loopback attempted."""
@@ -191,12 +192,24 @@ def _install_halt_probe(page) -> None:
         document.getElementById('halt-btn').addEventListener(
             'click', () => { probe.click = performance.now(); }, {capture: true});
         window.addEventListener('keydown', (ev) => {
-            if (ev.key === 'Escape' && probe.click === undefined) probe.click = performance.now();
+            if (ev.key === 'F9' && probe.click === undefined) probe.click = performance.now();
         }, {capture: true});
         new MutationObserver(() => {
             if (banner.dataset.state === 'halted' && probe.banner === undefined) probe.banner = performance.now();
         }).observe(banner, {attributes: true, attributeFilter: ['data-state']});
     }""")
+
+
+def _choose_preset(page, preset: str) -> dict:
+    """Choose a preset in the run strip; its safety report (the page uploads the preset the first
+    time, and re-checks the stored copy after that)."""
+    def is_check(r):
+        return r.request.method == "POST" and (r.url.endswith("/api/trajectories") or r.url.endswith("/api/safety/check"))
+    with page.expect_response(is_check, timeout=30000) as answer:
+        page.select_option("[data-testid=preset-select]", preset)
+    body = answer.value.json()
+    assert answer.value.status in (200, 201), body
+    return body["check"] if "check" in body else body
 
 
 def _halt_latency_ms(page) -> float:
@@ -236,11 +249,9 @@ def test_experiment1_run_then_halt(dashboard, console):
     assert len(masses) == 1 and masses[0]["weight_kgf"] == 150
     assert masses[0]["position_cm"] == pytest.approx(UNBALANCED_P1_CM, abs=1e-3)
 
-    # Preset Experiment 1: uploaded on choosing it, its safety report shown at once.
-    with page.expect_response(lambda r: r.url.endswith("/api/trajectories") and r.request.method == "POST") as upload:
-        page.select_option("[data-testid=preset-select]", "experiment1")
-    assert upload.value.status == 201
-    check = upload.value.json()["check"]
+    # Preset Experiment 1: uploaded on choosing it (or its stored copy re-checked), its safety
+    # report shown at once.
+    check = _choose_preset(page, "experiment1")
     assert check["ok"] is True
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.inner_text("[data-testid=safety-summary]").startswith("PASS")
@@ -274,7 +285,7 @@ def test_experiment1_run_then_halt(dashboard, console):
     frame = page.evaluate("window.dashboard.lastFrame")
     assert frame["state"] == "running" and any(abs(u) > 0 for u in frame["u"])
     assert page.inner_text("[data-testid=links-table] tbody tr[data-link='6'] td[data-col=length]") != "—"
-    d.screenshot("running")
+    d.screenshot("running", full_page=False)   # the live panels; quick, while the run lasts
 
     # HALT: the banner within 200 ms of the click, measured in the page.
     _install_halt_probe(page)
@@ -339,7 +350,7 @@ def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_p
     assert "failed its safety check" in page.get_attribute("[data-testid=run-btn]", "title")
     d.screenshot("check-failed")
 
-    page.select_option("[data-testid=preset-select]", "experiment1")
+    _choose_preset(page, "experiment1")
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     assert page.locator("[data-testid=violations] tbody tr").count() == 0
     assert page.locator("[data-testid=run-btn]").is_enabled()
@@ -378,9 +389,9 @@ def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_
     assert page.locator("[data-testid=run-btn]").is_disabled()
 
 
-def test_read_only_without_token_and_esc_halts(dashboard, console):
+def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
     """Issue 5: without the token the page is read-only (controls disabled, saying why) and HALT
-    still works, here by its keyboard shortcut."""
+    still works, here by its keyboard shortcut (F9; Esc only closes dialogs and does not halt)."""
     d = dashboard(token=None)
     page = d.page
     d.wait_state("idle", "done")
@@ -391,10 +402,14 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
         assert "token" in (button.get_attribute("title") or ""), testid
     assert page.locator("[data-testid=file-input]").is_disabled()
 
-    _install_halt_probe(page)
     page.keyboard.press("Escape")
+    time.sleep(0.5)
+    assert httpx.get(f"{console}/api/state").json()["state"] in ("idle", "done")
+
+    _install_halt_probe(page)
+    page.keyboard.press("F9")
     latency = _halt_latency_ms(page)
-    print(f"Esc -> banner halted: {latency:.1f} ms (in the page)")
+    print(f"F9 -> banner halted: {latency:.1f} ms (in the page)")
     assert latency <= HALT_BANNER_LIMIT_MS
     assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
     assert page.locator("[data-testid=reset-btn]").is_disabled()
@@ -404,7 +419,11 @@ def test_read_only_without_token_and_esc_halts(dashboard, console):
     before = _stored_ids(console)
     page.fill("[data-testid=token-input]", "not-the-token-0000000000")
     page.click("[data-testid=token-save]")
-    page.select_option("[data-testid=preset-select]", "experiment1")
+    small = tmp_path / "small.json"
+    small.write_text(json.dumps({"name": "small", "samples": [
+        {"t": 0, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0},
+        {"t": 2, "x": 0, "y": 0, "z": 66, "alpha": 0, "beta": 0, "gamma": 0}]}))
+    page.set_input_files("[data-testid=file-input]", str(small))
     page.wait_for_selector("[data-testid=token-state].bad")
     assert "401" in page.inner_text("[data-testid=traj-msg]")
     assert _stored_ids(console) == before
@@ -459,6 +478,10 @@ def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, consol
         .every(img => img.complete && img.naturalWidth > 0)""", arg=f"{row} td.figures img", timeout=10000)
     widths = page.eval_on_selector_all(f"{row} td.figures img", "imgs => imgs.map(i => i.naturalWidth)")
     assert all(w > 300 for w in widths), widths   # the full figures (~800-1100 px wide), shown small
+    shown = page.eval_on_selector_all(f"{row} td.figures img", "imgs => imgs.map(i => i.getBoundingClientRect().width)")
+    assert all(w >= 280 for w in shown), shown    # at a readable size, each with its caption
+    captions = page.eval_on_selector_all(f"{row} td.figures figcaption", "cs => cs.map(c => c.textContent)")
+    assert len(captions) == 3 and all(len(c) > 30 for c in captions), captions
     d.screenshot("experiment")
 
     src = thumbs.first.get_attribute("src")
