@@ -1,36 +1,36 @@
-"""The viser 3D view (issue 4, "3D view (viser)"): server/viewer.py.
+"""The viser 3D view: server/viewer.py drawing server/scene.py's geometry.
 
 Frames are computed from the real core (kinematics + statics with the paper's unbalanced payload)
-and the scene is checked three ways: through Viewer.scene_summary() (the viser handles), through
-viser's own Python-side persistent message buffer, and through a headless websocket client that
-speaks viser's wire protocol on 127.0.0.1 (it also presses HALT).
+and the scene is checked three ways: through the viser handles the view drew into
+(tests/viewer_support.scene_summary), through viser's own Python-side persistent message buffer,
+and through a headless websocket client that speaks viser's wire protocol on 127.0.0.1 (it also
+presses HALT). The client guards are tested in tests/test_viewer_guards.py.
 """
 from __future__ import annotations
 
 import re
 import socket
-import threading
 import time
 
 import msgspec
 import numpy as np
 import pytest
-import viser
 import viser.transforms as vtf
-import zstandard
-from websockets.sync.client import connect
+from viser import _messages as viser_messages
 
-from control_core import hydraulics, statics
+from control_core import hydraulics
 from control_core.config import load_config
 from control_core.kinematics import Geometry, inverse_kinematics, rotation_matrix
+from server import scene as sc
 from server import viewer as viewer_module
-from server.viewer import (ARROW_CM_PER_KGF, COMPRESSION_RGB, HALT_REASON, MARGIN_AMBER_RGB,
-                           MARGIN_GREEN_RGB, MARGIN_RED_RGB, SCENE_M_PER_CM, TENSION_RGB, Viewer,
-                           margin_colour, quaternion_z_to)
+from server.scene import (ARROW_M_PER_KGF, ARROW_MIN_M, COMPRESSION_RGB, MARGIN_AMBER_RGB,
+                          MARGIN_GREEN_RGB, MARGIN_RED_RGB, TENSION_RGB, margin_colour, quaternion_z_to)
+from server.viewer import HALT_REASON, Viewer
+from viewer_support import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,
+                            drain_until, make_frame, open_client, scene_summary)
 
 # paper, unbalanced payload (150 kgf at P_1) at [0, 0, 80, 0, 0, 0]: static link forces, kgf.
 PAPER_F_Z80 = np.array([-112.45, -23.72, -67.95, -20.74, 8.13, -127.81])
-CM = 1.0 / SCENE_M_PER_CM
 
 
 @pytest.fixture(scope="module")
@@ -41,50 +41,6 @@ def cfg():
 @pytest.fixture(scope="module")
 def geom(cfg):
     return Geometry.from_config(cfg)
-
-
-def _pose_doc(q):
-    return {"x": q[0], "y": q[1], "z": q[2], "alpha": float(np.degrees(q[3])),
-            "beta": float(np.degrees(q[4])), "gamma": float(np.degrees(q[5]))}
-
-
-def make_frame(cfg, geom, q, t=0.0, state="running", q_cmd=None, cond_halt=1000.0, with_margins=True):
-    """A telemetry frame of API.md (+ the loop's extra keys) for pose q (cm, rad), from the core."""
-    payload = statics.unbalanced_payload(geom)
-    model = statics.StaticsModel.build(cfg, geom, payload)
-    res = statics.static_forces(model, np.asarray(q, dtype=float))
-    push, pull = hydraulics.load_margins(res.f_p, cfg.actuator)
-    lengths = inverse_kinematics(geom, np.asarray(q, dtype=float))
-    frame = {
-        "t": t, "state": state, "xi": (lengths - cfg.links.retracted_length_cm).tolist(),
-        "r": (lengths - cfg.links.retracted_length_cm).tolist(), "u": [0.0] * 6, "k": [1.8] * 6,
-        "f": res.f_p.tolist(), "pose": _pose_doc(q), "cond": res.cond, "warnings": [],
-        "loop": {"period_ms": 10.0, "jitter_ms_p99": 0.1, "overruns": 0},
-        "halt_reason": None, "run_id": "r1",
-        "pose_cmd": _pose_doc(q if q_cmd is None else q_cmd),
-        "payload": payload.to_document(), "cond_halt": cond_halt,
-    }
-    if with_margins:
-        frame["margins"] = np.column_stack([push, pull]).tolist()
-    return frame
-
-
-class Latest:
-    """A thread-safe 'latest frame' holder, like the loop's snapshot()."""
-
-    def __init__(self, frame):
-        self._lock = threading.Lock()
-        self._frame = frame
-        self.calls = 0
-
-    def set(self, frame):
-        with self._lock:
-            self._frame = frame
-
-    def __call__(self):
-        with self._lock:
-            self.calls += 1
-            return None if self._frame is None else dict(self._frame)
 
 
 @pytest.fixture
@@ -112,106 +68,13 @@ def view(cfg, frames):
         v.stop()
 
 
-# --------------------------------------------------------------------------- headless client
-
-def _decode_frame(data: bytes) -> list[dict]:
-    """viser's wire format: [u64 raw size][u64 zstd size][zstd msgpack][8-aligned binary buffers]."""
-    raw_size = int.from_bytes(data[0:8], "little")
-    comp_size = int.from_bytes(data[8:16], "little")
-    inner = msgspec.msgpack.decode(
-        zstandard.ZstdDecompressor().decompress(data[16:16 + comp_size], max_output_size=raw_size))
-    offset = 16 + comp_size
-    buffers = []
-    for n in inner["binaryBufferLengths"]:
-        offset += (8 - offset % 8) % 8
-        buffers.append(data[offset:offset + n])
-        offset += n
-
-    def fill(obj):
-        if isinstance(obj, dict):
-            if "__binary_index" in obj and "dtype" in obj:
-                return np.frombuffer(buffers[obj["__binary_index"]], dtype=np.dtype(obj["dtype"]))
-            return {k: fill(v) for k, v in obj.items()}
-        if isinstance(obj, list):
-            return [fill(v) for v in obj]
-        return obj
-
-    return [fill(m) for m in inner["messages"]]
-
-
-class SceneState:
-    """The scene and GUI as a viser client would hold them, rebuilt from messages (dicts)."""
-
-    def __init__(self):
-        self.nodes: dict[str, dict] = {}
-        self.gui: dict[str, dict] = {}
-        self.theme: dict | None = None
-
-    def apply(self, m: dict) -> None:
-        kind = m["type"]
-        if kind == "ThemeConfigurationMessage":
-            self.theme = m
-        elif kind == "RemoveSceneNodeMessage":
-            self.nodes.pop(m["name"], None)
-        elif kind == "SetPositionMessage" and m["name"] in self.nodes:
-            self.nodes[m["name"]]["position"] = np.asarray(m["position"], dtype=float)
-        elif kind == "SetOrientationMessage" and m["name"] in self.nodes:
-            self.nodes[m["name"]]["wxyz"] = np.asarray(m["wxyz"], dtype=float)
-        elif kind == "SetSceneNodeVisibilityMessage" and m["name"] in self.nodes:
-            self.nodes[m["name"]]["visible"] = m["visible"]
-        elif kind == "SceneNodeUpdateMessage" and m["name"] in self.nodes:
-            self.nodes[m["name"]]["props"].update(m["updates"])
-        elif kind == "GuiUpdateMessage" and m["uuid"] in self.gui:
-            self.gui[m["uuid"]]["props"].update(m["updates"])
-        elif kind.startswith("Gui") and "uuid" in m and isinstance(m.get("props"), dict):
-            self.gui[m["uuid"]] = {"type": kind, "props": dict(m["props"])}
-        elif "name" in m and isinstance(m.get("props"), dict):
-            self.nodes[m["name"]] = {"type": kind, "props": dict(m["props"]),
-                                     "position": np.zeros(3), "wxyz": np.array([1.0, 0, 0, 0]),
-                                     "visible": True}
-
-    def button(self, label: str) -> str:
-        return next(u for u, g in self.gui.items()
-                    if g["type"] == "GuiButtonMessage" and g["props"]["label"] == label)
-
-
-def _as_dict(message) -> dict:
-    out = {"type": type(message).__name__}
-    for k, v in vars(message).items():
-        out[k] = dict(vars(v)) if hasattr(v, "__dataclass_fields__") else v
-    return out
-
-
-def buffer_state(v: Viewer) -> SceneState:
-    """viser's Python-side scene state: its persistent broadcast buffer, replayed in order."""
-    buf = v.server._websock_server._broadcast_buffer
-    with buf.buffer_lock:
-        messages = [buf.message_from_id[k] for k in sorted(buf.message_from_id)]
-    state = SceneState()
-    for m in messages:
-        state.apply(_as_dict(m))
-    return state
-
-
-def _camera_message() -> bytes:
-    return msgspec.msgpack.encode({
-        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [3.0, -3.0, 2.0],
-        "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640,
-        "look_at": [0.0, 0.0, 0.5], "up_direction": [0.0, 0.0, 1.0]})
-
-
-def _arrow_length_cm(node) -> float:
-    pts = np.asarray(node["props"]["points"], dtype=float).reshape(-1, 2, 3)[0]
-    return float(np.linalg.norm(pts[1] - pts[0])) * CM
-
-
 # --------------------------------------------------------------------------- tests
 
 def test_scene_holds_base_platform_six_links_and_six_arrows(view, frames):
     """closed form: the scene tree of issue 4 after a few updates."""
     for _ in range(3):
         view.update_once(frames["z80"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     nodes = set(s["nodes"])
     for name in ["/base/plate", "/platform", "/platform/plate", "/ghost/plate", "/status", "/links"]:
         assert name in nodes
@@ -221,16 +84,16 @@ def test_scene_holds_base_platform_six_links_and_six_arrows(view, frames):
                 f"/platform/joints/P{i}", f"/base/joint_labels/B{i}", f"/platform/joint_labels/P{i}"} <= nodes
     assert [j["label"] for j in s["base_joints"]] == [f"B{i}" for i in range(1, 7)]
     assert [j["label"] for j in s["platform_joints"]] == [f"P{i}" for i in range(1, 7)]
-    assert s["units"] == "m" and s["arrow_cm_per_kgf"] == ARROW_CM_PER_KGF
-    # the scale is documented where the operator and the reader look
-    assert f"{ARROW_CM_PER_KGF:g} cm per kgf" in viewer_module.__doc__
-    assert f"{ARROW_CM_PER_KGF:g} cm per kgf" in s["gui"]["legend"]
+    # the scale is documented, in the scene's unit, where the operator and the reader look
+    assert f"{ARROW_M_PER_KGF:g} m per kgf" in sc.__doc__
+    assert f"{ARROW_M_PER_KGF:g} m per kgf" in s["gui"]["legend"] and "metres" in s["gui"]["legend"]
+    assert "cm per" not in s["gui"]["legend"] and "cm per" not in sc.__doc__
 
 
 def test_plates_at_table1_geometry(view, geom, frames):
     """paper, Table 1: plate corners are B_i (R_B = 84 cm) and P_i (R_P = 56 cm)."""
     view.update_once(frames["z80"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     base = np.array(s["base"]["vertices_m"]) * CM
     top_ring = base[np.isclose(base[:, 2], 0.0)][:6]
     assert np.allclose(np.linalg.norm(top_ring[:, :2], axis=1), 84.0, atol=1e-3)
@@ -245,21 +108,59 @@ def test_plates_at_table1_geometry(view, geom, frames):
         assert np.allclose(np.array(j["position_m"]) * CM, b, atol=1e-6)
 
 
+def expected_arrow_m(f):
+    return np.maximum(np.abs(np.asarray(f, dtype=float)) * ARROW_M_PER_KGF, ARROW_MIN_M)
+
+
 def test_arrow_lengths_match_paper_forces(view, frames):
     """paper, unbalanced payload at z = 80: f = [-112.45, -23.72, -67.95, -20.74, 8.13, -127.81] kgf;
-    arrow length = |f| · 0.4 cm/kgf."""
+    arrow length = |f| · 0.004 m/kgf, at least 0.06 m (link 5's 8.13 kgf would be 0.033 m)."""
     view.update_once(frames["z80"])
-    arrows = view.scene_summary()["arrows"]
-    lengths = np.array([a["length_cm"] for a in arrows])
-    assert np.allclose(lengths, np.abs(PAPER_F_Z80) * ARROW_CM_PER_KGF, atol=0.01 * ARROW_CM_PER_KGF + 1e-4)
-    forces = np.array(frames["z80"]["f"])
-    assert np.allclose(lengths, np.abs(forces) * ARROW_CM_PER_KGF, rtol=1e-5, atol=1e-4)
+    arrows = scene_summary(view)["arrows"]
+    lengths = np.array([a["length_m"] for a in arrows])
+    assert np.allclose(lengths, expected_arrow_m(PAPER_F_Z80), atol=0.01 * ARROW_M_PER_KGF + 1e-6)
+    assert lengths[4] == pytest.approx(ARROW_MIN_M, abs=1e-6)
+    assert lengths[5] == pytest.approx(127.81 * ARROW_M_PER_KGF, abs=1e-4)      # 0.51 m
+    assert np.allclose(lengths, expected_arrow_m(frames["z80"]["f"]), rtol=1e-5, atol=1e-6)
+
+
+def test_tiny_forces_keep_a_visible_arrow_and_zero_has_none(view, frames):
+    """closed form: 0.01 kgf still draws ARROW_MIN_M along the link; 0 kgf and NaN draw nothing."""
+    f = [0.01, -0.01, 0.0, float("nan"), 1.0, -300.0]
+    view.update_once(dict(frames["z80"], f=f))
+    arrows = scene_summary(view)["arrows"]
+    assert [a["visible"] for a in arrows] == [True, True, False, False, True, True]
+    assert arrows[0]["length_m"] == pytest.approx(ARROW_MIN_M) and arrows[1]["length_m"] == pytest.approx(ARROW_MIN_M)
+    assert arrows[0]["kind"] == "tension" and arrows[1]["kind"] == "compression"
+    assert arrows[4]["length_m"] == pytest.approx(ARROW_MIN_M)
+    assert arrows[5]["length_m"] == pytest.approx(300.0 * ARROW_M_PER_KGF)
+    for a in arrows:
+        if a["visible"]:
+            assert 0 < a["head_length_m"] <= 0.5 * a["length_m"] + 1e-6
+    assert arrows[2]["label"] == "f3 +0.0 kgf" and arrows[3]["label"] == "f4 n/a"
+
+
+def test_force_labels_sit_beside_their_arrows_at_the_link_midpoints(view, frames, geom):
+    """closed form: each label is beside its arrow's centre (outwards), which is beside the
+    midpoint of its own link, and follows the link as the platform moves."""
+    for key in ("z80", "tilt"):
+        view.update_once(frames[key])
+        s = scene_summary(view)
+        for link, a in zip(s["links"], s["arrows"]):
+            mid = 0.5 * (np.array(link["start_m"]) + np.array(link["end_m"]))
+            centre = 0.5 * (np.array(a["start_m"]) + np.array(a["end_m"]))
+            label = np.array(a["label_m"])
+            assert np.linalg.norm(centre - mid) == pytest.approx(sc.ARROW_OFFSET_M, abs=1e-6)
+            assert np.linalg.norm(label - mid) == pytest.approx(sc.ARROW_OFFSET_M + sc.LABEL_OFFSET_M, abs=1e-6)
+            # nearer its own link's midpoint than any other link's
+            mids = [0.5 * (np.array(l["start_m"]) + np.array(l["end_m"])) for l in s["links"]]
+            assert int(np.argmin([np.linalg.norm(label - m) for m in mids])) == link["link"] - 1
 
 
 def test_arrow_colours_and_directions_tell_compression_from_tension(view, frames, geom):
     """paper, unbalanced at z = 80: links 1-4 and 6 in compression, link 5 (+8.13 kgf) in tension."""
     view.update_once(frames["z80"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     for a, link, f in zip(s["arrows"], s["links"], PAPER_F_Z80):
         axis = np.array(link["end_m"]) - np.array(link["start_m"])
         axis /= np.linalg.norm(axis)
@@ -277,7 +178,7 @@ def test_arrow_colours_and_directions_tell_compression_from_tension(view, frames
 def test_labels_carry_the_kgf_values(view, frames):
     """paper, unbalanced at z = 80: the label of each arrow reads its force in kgf."""
     view.update_once(frames["z80"])
-    for i, a in enumerate(view.scene_summary()["arrows"]):
+    for i, a in enumerate(scene_summary(view)["arrows"]):
         m = re.fullmatch(rf"f{i + 1} ([+-]\d+\.\d) kgf", a["label"])
         assert m, a["label"]
         assert abs(float(m.group(1)) - PAPER_F_Z80[i]) <= 0.051
@@ -288,7 +189,7 @@ def test_links_join_b_i_and_p_i_and_follow_the_pose(view, geom, frames):
     for key in ("z80", "tilt", "z80", "tilt"):
         view.update_once(frames[key])
     q = frames["q_tilt"]
-    s = view.scene_summary()
+    s = scene_summary(view)
     R = rotation_matrix(*q[3:])
     lengths = inverse_kinematics(geom, q)
     for i, link in enumerate(s["links"]):
@@ -298,17 +199,15 @@ def test_links_join_b_i_and_p_i_and_follow_the_pose(view, geom, frames):
     assert np.allclose(np.array(s["platform"]["position_m"]) * CM, q[:3], atol=1e-6)
     R_scene = vtf.SO3(np.array(s["platform"]["wxyz"])).as_matrix()
     assert np.allclose(R_scene, R, atol=1e-9)
-    pose = s["platform"]["pose"]
-    assert pose["alpha"] == pytest.approx(5.0) and pose["beta"] == pytest.approx(-4.0)
     # the tilted frame's forces are drawn, not the old ones
-    assert np.allclose([a["length_cm"] for a in s["arrows"]],
-                       np.abs(frames["tilt"]["f"]) * ARROW_CM_PER_KGF, rtol=1e-5, atol=1e-4)
+    assert np.allclose([a["length_m"] for a in s["arrows"]], expected_arrow_m(frames["tilt"]["f"]),
+                       rtol=1e-5, atol=1e-6)
 
 
 def test_ghost_shows_the_commanded_pose_and_hides_without_one(view, frames):
     """closed form: the ghost platform sits at pose_cmd; no pose_cmd, no ghost."""
     view.update_once(frames["tilt"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     q_cmd = frames["q_tilt"] + [1.0, 0, 0.5, 0, 0, 0]
     assert s["ghost"]["visible"]
     assert np.allclose(np.array(s["ghost"]["position_m"]) * CM, q_cmd[:3], atol=1e-6)
@@ -317,13 +216,13 @@ def test_ghost_shows_the_commanded_pose_and_hides_without_one(view, frames):
     assert 0 < s["ghost"]["opacity"] < 1
     frame = dict(frames["tilt"], pose_cmd=None)
     view.update_once(frame)
-    assert not view.scene_summary()["ghost"]["visible"]
+    assert not scene_summary(view)["ghost"]["visible"]
 
 
 def test_payload_sphere_at_p1_moves_with_the_platform(view, geom, frames):
     """paper, Fig. 6: the unbalanced 150 kgf mass sits at P_1 and moves with the pose."""
     view.update_once(frames["tilt"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     assert len(s["payload"]) == 1
     m = s["payload"][0]
     assert m["weight_kgf"] == 150.0 and m["label"] == "150 kgf"
@@ -345,7 +244,7 @@ def test_links_coloured_by_load_margin(view, cfg, frames):
     redness = [margin_colour(x)[0] - margin_colour(x)[1] for x in np.linspace(0.0, 0.6, 25)]
     assert all(b <= a for a, b in zip(redness, redness[1:]))
     view.update_once(frames["z80"])
-    s = view.scene_summary()
+    s = scene_summary(view)
     # paper forces: link 2 (-23.7 kgf) has a large margin → green
     assert s["links"][1]["color"] == MARGIN_GREEN_RGB
     # the loop's margins are used when present: link 3 nearly out of push margin → red-ish
@@ -355,7 +254,7 @@ def test_links_coloured_by_load_margin(view, cfg, frames):
     margins[3] = [-1.0, margins[3][1]]
     frame["margins"] = margins
     view.update_once(frame)
-    links = view.scene_summary()["links"]
+    links = scene_summary(view)["links"]
     assert links[3]["color"] == MARGIN_RED_RGB
     c = links[2]["color"]
     assert c[0] > 200 and c[1] < MARGIN_AMBER_RGB[1]
@@ -365,40 +264,69 @@ def test_links_coloured_by_load_margin(view, cfg, frames):
     view.update_once(frame)
     push, pull = hydraulics.load_margins(np.array(frame["f"]), cfg.actuator)
     frac = np.minimum(push / cfg.actuator.push_capacity, pull / cfg.actuator.pull_capacity)
-    assert np.allclose([l["margin_fraction"] for l in view.scene_summary()["links"]], frac)
+    assert [l["color"] for l in scene_summary(view)["links"]] == [margin_colour(float(x)) for x in frac]
 
 
 def test_status_turns_red_near_the_cond_threshold(view, frames):
     """closed form: cond(D) >= 80 % of cond_halt is shown red; state and cond are in the view."""
     view.update_once(frames["z80"])
-    st = view.scene_summary()["status"]
-    assert not st["near_threshold"] and st["state"] == "running"
+    st = scene_summary(view)["status"]
+    assert not st["near_threshold"] and "state: running" in st["label"] and "RUNNING" in st["state_html"]
     assert f"{frames['z80']['cond']:.1f}" in st["html"] and "#d32f2f" not in st["html"]
     assert "running" in st["label"]
     view.update_once(dict(frames["z80"], cond=850.0, cond_halt=1000.0))
-    st = view.scene_summary()["status"]
+    st = scene_summary(view)["status"]
     assert st["near_threshold"] and "#d32f2f" in st["html"] and "850.0" in st["html"]
     view.update_once(dict(frames["z80"], cond=700.0, cond_halt=800.0, state="halted",
                           halt_reason="cond(D) 1200 above 1000", warnings=["cond rising fast"]))
-    st = view.scene_summary()["status"]
+    st = scene_summary(view)["status"]
     assert st["near_threshold"] and "halted" in st["label"] and "cond(D) 1200 above 1000" in st["html"]
     assert "cond rising fast" in st["html"]
+
+
+@pytest.mark.parametrize("state", sorted(sc.STATE_STYLES))
+def test_every_console_state_has_its_colour_and_words(view, frames, state):
+    """closed form: the platform plate and the state panel take the state's style, by name, for
+    the states of today's loop and those of park/engage/stream (API.md) alike."""
+    view.update_once(dict(frames["z80"], state=state))
+    s = scene_summary(view)
+    style = sc.STATE_STYLES[state]
+    assert s["platform"]["color"] == style.platform_rgb
+    assert style.text_hex in s["status"]["state_html"] and state.upper() in s["status"]["state_html"]
+    assert style.words in s["status"]["state_html"]
+
+
+def test_state_colours_mark_motion_streaming_and_halts_and_stay_neutral_at_rest():
+    """property (ISA-101: neutral for normal, colour for what needs attention): states at rest
+    share the neutral plate; motion, streaming and halted each differ from it and from each other."""
+    rest = {sc.STATE_STYLES[k].platform_rgb for k in ("idle", "done", "parked")}
+    assert len(rest) == 1
+    neutral = rest.pop()
+    moving = sc.STATE_STYLES["moving"].platform_rgb
+    streaming = sc.STATE_STYLES["streaming"].platform_rgb
+    halted = sc.STATE_STYLES["halted"].platform_rgb
+    assert len({neutral, moving, streaming, halted}) == 4
+    assert sc.STATE_STYLES["parking"].platform_rgb != neutral
+    assert sc.STATE_STYLES["holding"].platform_rgb not in (neutral, halted)
+    assert halted[0] > max(halted[1:]) + 80                    # red
+    unknown = sc.state_style("levitating")
+    assert "levitating" in unknown.words and unknown.platform_rgb == neutral
 
 
 def test_robust_to_missing_and_bad_keys(view, frames):
     """property: a frame without forces/pose/payload or with NaN forces never breaks the view."""
     view.update_once(frames["z80"])
     view.update_once({"t": 0.0, "state": "idle"})
-    s = view.scene_summary()
+    s = scene_summary(view)
     assert all(not a["visible"] for a in s["arrows"])
     assert all(a["label"].endswith("n/a") for a in s["arrows"])
-    assert s["status"]["state"] == "idle" and s["status"]["cond"] is None
+    assert "state: idle" in s["status"]["label"] and "cond(D) n/a" in s["status"]["label"]
     assert np.allclose(np.array(s["platform"]["position_m"]) * CM, frames["q80"][:3])  # last pose kept
     f = list(frames["z80"]["f"])
     f[1] = float("nan")
     view.update_once(dict(frames["z80"], f=f, pose={"x": "bad"}, margins="x", payload={"masses": 3},
                           cond=None, warnings="not a list"))
-    s = view.scene_summary()
+    s = scene_summary(view)
     assert not s["arrows"][1]["visible"] and s["arrows"][0]["visible"]
     assert s["links"][1]["color"] == MARGIN_RED_RGB
     with pytest.raises(TypeError):
@@ -410,7 +338,7 @@ def test_update_thread_follows_the_snapshot(view, frames):
     view.latest.set(frames["tilt"])
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
-        s = view.scene_summary()
+        s = scene_summary(view)
         if s["timing"]["frames"] >= 5 and abs(s["platform"]["position_m"][2] * CM - 90.0) < 1e-6:
             break
         time.sleep(0.05)
@@ -443,7 +371,7 @@ def test_viser_buffer_holds_the_scene(view, frames):
     for i in range(6):
         node = state.nodes[f"/forces/f{i + 1}"]
         assert node["type"] == "ArrowMessage" and node["visible"]
-        assert _arrow_length_cm(node) == pytest.approx(abs(PAPER_F_Z80[i]) * ARROW_CM_PER_KGF, abs=0.01)
+        assert arrow_length_cm(node) == pytest.approx(expected_arrow_m(PAPER_F_Z80[i]) * CM, abs=0.01)
         assert state.nodes[f"/force_labels/f{i + 1}"]["props"]["text"].startswith(f"f{i + 1} ")
     links = state.nodes["/links"]
     assert links["type"] == "BatchedMeshesMessage"
@@ -462,34 +390,25 @@ def test_headless_client_sees_the_scene_and_halt_button_halts(view, frames):
     forces; pressing HALT calls halt('operator halt (3D view)'); no share tunnel can be requested."""
     view.update_once(frames["z80"])
     state = SceneState()
-    uri = f"ws://127.0.0.1:{view.port}"
-    with connect(uri, subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5,
-                 max_size=None) as ws:
-        ws.send(_camera_message())
+    with open_client(view.port) as ws:
+        ws.send(camera_message())
 
         def complete():
             try:
-                return (all(abs(_arrow_length_cm(state.nodes[f"/forces/f{i + 1}"])
-                                - abs(PAPER_F_Z80[i]) * ARROW_CM_PER_KGF) < 0.01 for i in range(6))
+                return (all(abs(arrow_length_cm(state.nodes[f"/forces/f{i + 1}"])
+                                - expected_arrow_m(PAPER_F_Z80[i]) * CM) < 0.01 for i in range(6))
                         and any(g["type"] == "GuiButtonMessage" for g in state.gui.values()))
             except KeyError:
                 return False
 
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not complete():
-            try:
-                data = ws.recv(timeout=1.0)
-            except TimeoutError:
-                continue
-            for m in _decode_frame(data):
-                state.apply(m)
-        assert complete()
+        assert drain_until(ws, state, complete)
         for i in range(6):
             node = state.nodes[f"/forces/f{i + 1}"]
             rgb = tuple(int(x) for x in np.asarray(node["props"]["colors"]).reshape(-1, 3)[0])
             assert rgb == (COMPRESSION_RGB if PAPER_F_Z80[i] < 0 else TENSION_RGB)
         assert state.theme["show_share_button"] is False
-        assert view.scene_summary()["gui"]["share_handler"] is False
+        handlers = view.server._websock_server._incoming_handlers
+        assert viser_messages.ShareUrlRequest not in handlers and viser_messages.ShareUrlDisconnect not in handlers
 
         uuid = state.button("HALT")
         ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid,
@@ -501,6 +420,43 @@ def test_headless_client_sees_the_scene_and_halt_button_halts(view, frames):
             except TimeoutError:
                 pass
         assert view.halts == [HALT_REASON]
+
+
+def test_embedded_layout_panel_minimised_halt_in_its_corner_camera_fitted(view, frames, cfg, geom):
+    """closed form: what a new client replays: viser's control panel minimised, HALT and the state
+    in a small floating panel in the top-right corner, the initial camera fitted to the scene."""
+    view.update_once(frames["z80"])
+    state = buffer_state(view)
+    kinds = state.kinds
+    assert "GuiSetPanelCollapsedMessage" in kinds and "GuiPanelMessage" in kinds
+    buf = view.server._websock_server._broadcast_buffer
+    with buf.buffer_lock:
+        messages = [buf.message_from_id[k] for k in sorted(buf.message_from_id)]
+    collapsed = [m for m in messages if type(m).__name__ == "GuiSetPanelCollapsedMessage"]
+    assert collapsed and collapsed[-1].collapsed is True
+    positions = [m for m in messages if type(m).__name__ == "GuiSetPanelPositionMessage"]
+    assert positions and positions[-1].position["kind"] == "float"
+    assert positions[-1].position["x"] < 0 and positions[-1].position["y"] >= 0     # top right
+    fit = view.handles["camera"]
+    cam = view.server.initial_camera
+    assert np.allclose(cam.position, fit.position) and np.allclose(cam.look_at, fit.look_at)
+    assert cam.fov == pytest.approx(fit.fov_rad)
+    # the whole workspace projects inside the frustum the camera was fitted for
+    pts = sc.scene_points(geom, cfg.links.min_length_cm, cfg.links.max_length_cm)
+    back = np.array(fit.position) - np.array(fit.look_at)
+    dist = np.linalg.norm(back)
+    back /= dist
+    right = np.cross([0, 0, 1.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    rel = pts - np.array(fit.position)
+    depth = -(rel @ back)
+    assert np.all(depth > 0)
+    tv = np.tan(fit.fov_rad / 2)
+    assert np.max(np.abs(rel @ up) / (depth * tv)) <= 1.0
+    assert np.max(np.abs(rel @ right) / (depth * tv * 4 / 3)) <= 1.0
+    # and fills it: not a speck in the distance
+    assert max(np.max(np.abs(rel @ up) / (depth * tv)), np.max(np.abs(rel @ right) / (depth * tv * 4 / 3))) > 0.85
 
 
 def test_port_moves_on_when_busy_and_binds_loopback(cfg, frames):
@@ -530,6 +486,15 @@ def test_rejects_a_bad_rate(cfg):
         Viewer(cfg, dict, print, rate_hz=0.0)
 
 
+def test_wxyz_from_angles_is_eq1_rotation():
+    """closed form: the quaternion of Rz(α)·Ry(β)·Rx(γ), eq. (1), for angles over the full circle."""
+    rng = np.random.default_rng(5)
+    for alpha, beta, gamma in [*rng.uniform(-np.pi, np.pi, size=(50, 3)), (0, 0, 0), (np.pi, 0, 0)]:
+        q = sc.wxyz_from_angles(alpha, beta, gamma)
+        assert np.linalg.norm(q) == pytest.approx(1.0) and q[0] >= 0
+        assert np.allclose(vtf.SO3(q).as_matrix(), rotation_matrix(alpha, beta, gamma), atol=1e-12)
+
+
 def test_quaternion_z_to_maps_z_onto_the_direction():
     """closed form: R(q)·e_z = d for any unit d (including −z)."""
     rng = np.random.default_rng(3)
@@ -551,4 +516,4 @@ def test_an_unchanged_frame_is_not_redrawn(view, frames):
     view.update_once(frames["tilt"])
     assert view.timing()["unchanged_frames"] == before["unchanged_frames"] + 1
     assert buf.message_counter > counter
-    assert view.scene_summary()["platform"]["position_m"][2] * CM == pytest.approx(90.0)
+    assert scene_summary(view)["platform"]["position_m"][2] * CM == pytest.approx(90.0)
