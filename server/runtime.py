@@ -134,7 +134,8 @@ class Runtime:
                 log.warning("server/viewer.py is not there: running without the 3D view")
             else:
                 viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self.loop.halt,
-                             host=settings.host, port=settings.viser_port)
+                             host=settings.viser_host, port=settings.viser_port,
+                             allowed_origins=settings.console_origins)
         self.viewer = viewer
         self.experiments = ExperimentRunner(store, self.cfg)
         self._stop = threading.Event()

@@ -33,6 +33,10 @@ class Settings(BaseModel):
     host: str = Field("127.0.0.1", description="address the REST/websocket server binds (loopback by default)")
     port: int = Field(8000, ge=0, le=65535, description="REST/websocket TCP port; 0 picks a free one")
     viser_port: int = Field(8080, ge=0, le=65535, description="viser 3D view TCP port")
+    viser_host: str = Field("127.0.0.1", description="address the viser 3D view binds: loopback unless set "
+                                                     "here, whatever `host` is (the view has no authentication)")
+    allowed_origins: tuple[str, ...] = Field((), description="browser origins (scheme://host[:port]) allowed besides "
+                                                             "the console's own, e.g. its name on the network")
     config_file: Path | None = Field(None, description="platform TOML (default config/platform.toml)")
     plant: Literal["ideal", "realistic"] = Field("realistic", description="simulated plant fidelity")
     hardware: str | None = Field(None, description="udp://host:port of the platform's I/O unit; None: simulator")
@@ -67,6 +71,22 @@ class Settings(BaseModel):
             raise ValueError(f"hardware must be udp://host:port, got {v!r}")
         return v
 
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for origin in v:
+            parts = urlsplit(origin)
+            try:
+                parts.port
+            except ValueError:
+                ok = False
+            else:
+                ok = (parts.scheme in ("http", "https") and bool(parts.hostname)
+                      and parts.path in ("", "/") and not parts.query and not parts.fragment)
+            if not ok:
+                raise ValueError(f"allowed origin must be scheme://host[:port] (http or https), got {origin!r}")
+        return tuple(o.rstrip("/") for o in v)
+
     @model_validator(mode="after")
     def _real_time_on_hardware(self) -> "Settings":
         if self.hardware is not None and self.sim_speed != 1.0:
@@ -80,6 +100,15 @@ class Settings(BaseModel):
             return None
         parts = urlsplit(self.hardware)
         return parts.hostname, parts.port
+
+    @property
+    def console_origins(self) -> tuple[str, ...]:
+        """The browser origins of the console's own pages (its loopback names and bind address on
+        its port) and the allowed ones."""
+        names = {"127.0.0.1", "localhost", "[::1]"}
+        if self.host not in ("0.0.0.0", "::", ""):
+            names.add(f"[{self.host}]" if ":" in self.host else self.host)
+        return tuple(sorted(f"http://{n}:{self.port}" for n in names)) + self.allowed_origins
 
     @property
     def database_path(self) -> Path:

@@ -16,11 +16,17 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "serve", help="run the operator console",
         description="The operator console: REST + websocket + dashboard on HOST:PORT, the viser 3D view "
-                    "on HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
+                    "on VISER_HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
                     "token comes from STEWART_TOKEN, else --token-file, else one is generated and logged.")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=int, default=8000, help="REST/websocket port (default 8000; 0: a free one)")
     p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
+    p.add_argument("--viser-host", default="127.0.0.1",
+                   help="address the viser 3D view binds (default 127.0.0.1 whatever --host is: the view "
+                        "has no authentication, anyone who reaches it can watch and press its HALT)")
+    p.add_argument("--allow-origin", dest="allowed_origins", action="append", default=[], metavar="ORIGIN",
+                   help="a browser origin (http://name:port) allowed besides the console's own, e.g. its "
+                        "name on the network; repeatable")
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="platform TOML (default config/platform.toml)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
@@ -75,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
             log.error("cannot read the token file: %s", exc)
             return 2
     try:
-        settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port, config_file=args.config,
+        settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port, viser_host=args.viser_host,
+                            allowed_origins=tuple(args.allowed_origins), config_file=args.config,
                             plant=args.plant, hardware=args.hardware, data_dir=args.data,
                             telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
                             sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
