@@ -174,6 +174,8 @@ class Viewer:
         self._last_error_log = 0.0
         self._halt_presses = 0
         self._halts_called = 0
+        self._first_press_t: float | None = None
+        self._halt_latency_s: deque[float] = deque(maxlen=1000)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -361,6 +363,8 @@ class Viewer:
     def _on_halt_press(self, _client_id: int) -> None:
         """A HALT press from a client (on viser's event loop): hand it to the halt thread."""
         self._halt_presses += 1
+        if self._first_press_t is None:
+            self._first_press_t = time.perf_counter()
         self._halt_pressed.set()
 
     def _halt_worker(self) -> None:
@@ -370,12 +374,15 @@ class Viewer:
             if self._stop.is_set():
                 return
             self._halt_pressed.clear()
-            log.warning("HALT pressed in the 3D view")
+            pressed_t, self._first_press_t = self._first_press_t, None
             try:
                 self._halt(HALT_REASON)
                 self._halts_called += 1
             except Exception:
                 log.exception("halt() from the 3D view failed")
+            if pressed_t is not None:
+                self._halt_latency_s.append(time.perf_counter() - pressed_t)
+            log.warning("HALT pressed in the 3D view")
 
     # ------------------------------------------------------------------ updates
 
@@ -578,10 +585,12 @@ class Viewer:
 
     def timing(self) -> dict:
         """Update statistics: frames taken (of which unchanged, not redrawn), redraw time p50/p99
-        (ms), achieved rate of frames taken (Hz), HALT presses and halt() calls."""
+        (ms), achieved rate of frames taken (Hz), HALT presses, halt() calls and the time from a
+        press reaching the view to halt() returning (ms, median and largest)."""
         with self._lock:
             durations = np.array(self._update_s) * 1e3
             stamps = np.array(self._update_t)
+        halt_ms = np.array(self._halt_latency_s) * 1e3
         rate = float((len(stamps) - 1) / (stamps[-1] - stamps[0])) if len(stamps) > 1 and stamps[-1] > stamps[0] else 0.0
         return {
             "frames": self._frames,
@@ -593,4 +602,6 @@ class Viewer:
             "errors": self._snapshot_errors,
             "halt_presses": self._halt_presses,
             "halts_called": self._halts_called,
+            "halt_ms_p50": float(np.median(halt_ms)) if len(halt_ms) else None,
+            "halt_ms_max": float(np.max(halt_ms)) if len(halt_ms) else None,
         }

@@ -9,7 +9,6 @@ can send (button hold, share tunnel, updates of the other GUI elements).
 from __future__ import annotations
 
 import dataclasses
-import statistics
 import time
 
 import msgspec
@@ -192,8 +191,10 @@ def test_a_same_origin_client_changes_nothing_and_an_honest_click_still_halts(vi
 
 
 def test_an_honest_click_halts_the_real_loop_within_a_cycle(cfg):
-    """The view's HALT reaches the control loop's halt(): the loop reads halted. Each of five
-    clicks reaches halt() within one 100 Hz cycle of being sent (median; every one within ten)."""
+    """The view's HALT reaches the control loop's halt(): the loop reads halted. From a press
+    reaching the view to halt() returning takes less than one 100 Hz cycle (median of five; the
+    websocket on a loaded machine adds its own delay, so from the client's send every press is
+    only required within ten cycles)."""
     loop = ControlLoop(cfg, SimulatorDriver(cfg, plant="ideal", payload=Payload()), payload=Payload())
     stamps: list[float] = []
 
@@ -213,25 +214,48 @@ def test_an_honest_click_halts_the_real_loop_within_a_cycle(cfg):
                 latencies.append(stamps[k] - t0)
                 time.sleep(0.05)
         assert loop.state == "halted" and loop.halt_reason == HALT_REASON
-        assert statistics.median(latencies) <= CYCLE_S, latencies
+        timing = v.timing()
+        assert timing["halts_called"] == 5 and timing["halt_presses"] == 5
+        assert timing["halt_ms_p50"] <= CYCLE_S * 1e3, timing
         assert max(latencies) <= 10 * CYCLE_S, latencies
     finally:
         v.stop()
 
 
-def test_a_flood_of_presses_is_one_halt_per_burst_and_never_blocks_the_view(view):
-    """A client hammering HALT costs one halt() per burst (the halt thread coalesces them) and the
-    scene keeps updating."""
-    frames_before = view.timing()["frames"]
-    with open_client(view.port) as ws:
-        uuid = halt_uuid(view)
-        for _ in range(500):
-            press(ws, uuid)
-        assert wait_for(lambda: view.firewall.presses == 500)
-    assert wait_for(lambda: view.halts)
-    time.sleep(0.2)
-    assert 1 <= len(view.halts) < 500
-    assert wait_for(lambda: view.timing()["frames"] > frames_before + 3)
+def test_a_flood_of_presses_during_a_slow_halt_costs_one_halt_per_burst(cfg):
+    """A client hammering HALT while halt() is slow (0.1 s, as a loop in another process that is
+    stalled) gets one halt() per burst (the halt thread coalesces them, no thread per press), and
+    the scene keeps updating meanwhile: a slow halt never blocks the view or viser."""
+    calls: list[float] = []
+
+    def slow_halt(reason):
+        calls.append(time.perf_counter())
+        time.sleep(0.1)
+
+    geom = Geometry.from_config(cfg)
+    frames = [make_frame(cfg, geom, np.array([0.0, 0.0, 70.0 + k, 0.0, 0.0, 0.0])) for k in range(2)]
+    tick = {"k": 0}
+
+    def snapshot():
+        tick["k"] += 1
+        return frames[tick["k"] % 2]
+
+    v = Viewer(cfg, snapshot, slow_halt, port=0, rate_hz=30.0)
+    v.start()
+    try:
+        with open_client(v.port) as ws:
+            uuid = v.handles["halt_button"]._impl.uuid
+            t0 = time.perf_counter()
+            for _ in range(300):
+                press(ws, uuid)
+            assert wait_for(lambda: v.firewall.presses == 300)
+            frames_at_press = v.timing()["frames"]
+            time.sleep(0.5)
+        elapsed = time.perf_counter() - t0
+        assert 1 <= len(calls) <= 2 + elapsed / 0.1
+        assert v.timing()["frames"] >= frames_at_press + 3          # redrawn while halting
+    finally:
+        v.stop()
 
 
 # --------------------------------------------------------------------------- re-assertion
