@@ -93,14 +93,14 @@ STATE_STYLES: dict[str, StateStyle] = {
     "idle": StateStyle(_NEUTRAL, _NEUTRAL_TEXT, "idle, valves off"),
     "initial_test": StateStyle((150, 185, 220), (21, 80, 150), "initial test, at rest"),
     "homing": StateStyle((120, 165, 235), (21, 80, 150), "homing to the start pose"),
-    "running": StateStyle((95, 150, 235), (13, 71, 161), "running a trajectory"),
+    "running": StateStyle((95, 150, 235), (13, 71, 161), "trajectory in progress"),
     "done": StateStyle(_NEUTRAL, _NEUTRAL_TEXT, "run done, valves off"),
     "parking": StateStyle((120, 165, 235), (21, 80, 150), "moving to the park pose"),
     "parked": StateStyle(_NEUTRAL, _NEUTRAL_TEXT, "parked, valves off"),
     "moving": StateStyle((95, 150, 235), (13, 71, 161), "moving to a pose"),
     "holding": StateStyle((150, 200, 205), (0, 96, 100), "holding a pose, closed loop"),
     "streaming": StateStyle((175, 130, 225), (94, 53, 177), "streaming targets"),
-    "halted": StateStyle((225, 95, 95), (198, 40, 40), "HALTED, valves off"),
+    "halted": StateStyle((225, 95, 95), (198, 40, 40), "valves off, latched until reset"),
 }
 _UNKNOWN_STYLE = StateStyle(_NEUTRAL, (230, 81, 0), "unknown state")
 

@@ -280,7 +280,10 @@ class Viewer:
         links = self._cfg.links
         scene = server.scene
         h = self._h
-        fit = sc.fit_camera(sc.scene_points(g, links.min_length_cm, links.max_length_cm))
+        # The status label floats above the highest level pose; the camera keeps it in view too.
+        top = sc.platform_height_range(g, links.min_length_cm, links.max_length_cm)[1] * s + 0.25
+        points = np.vstack([sc.scene_points(g, links.min_length_cm, links.max_length_cm), [[0.0, 0.0, top]]])
+        fit = sc.fit_camera(points)
         server.initial_camera.fov = fit.fov_rad
         server.initial_camera.position = fit.position
         server.initial_camera.look_at = fit.look_at
@@ -333,7 +336,6 @@ class Viewer:
             h["force_labels"].append(scene.add_label(
                 f"/force_labels/f{i + 1}", sc.force_label(i + 1, math.nan), anchor="center-left",
                 position=labels[i]))
-        top = (links.max_length_cm + 25.0) * s
         h["status_label"] = scene.add_label("/status", "state: (no telemetry yet)",
                                             position=(0.0, 0.0, top), anchor="bottom-center",
                                             font_screen_scale=1.2)
@@ -344,11 +346,11 @@ class Viewer:
         # HALT and the state word in a small panel of their own that stays open in a corner;
         # the details live in viser's control panel, minimised so it covers nothing.
         h["halt_panel"] = panel = gui.add_panel()
-        with panel.add_tab("Stewart platform"):
+        with panel.add_tab("Console"):
             h["halt_button"] = gui.add_button("HALT", color="red", icon=viser.Icon.HAND_STOP,
                                               hint="Emergency halt: valves to zero, latched")
-            h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)"))
-        panel.float(x=-8, y=8, width=210)
+            h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)", None, None))
+        panel.float(x=-8, y=8, width=190)
         self.firewall.guard_button(h["halt_button"], self._on_halt_press)
         h["status_html"] = gui.add_html(self._status_html(None, None, [], None))
         h["legend"] = gui.add_markdown(
@@ -532,11 +534,19 @@ class Viewer:
         self._h["payload"] = nodes
 
     @staticmethod
-    def _state_html(state: str) -> str:
+    def _state_html(state: str, cond: float | None, cond_halt: float | None) -> str:
         style = sc.state_style(state)
-        return (f'<div style="font-family: sans-serif; font-size: 15px; line-height: 1.4">'
-                f'<b style="color: {style.text_hex}">{html.escape(state.upper())}</b><br>'
-                f'<span style="color: {style.text_hex}">{html.escape(style.words)}</span></div>')
+        near = cond is not None and cond_halt is not None and (
+            not math.isfinite(cond) or cond >= COND_WARN_FRACTION * cond_halt)
+        cond_colour = _STATUS_WARN_COLOUR if near else "inherit"
+        cond_text = "n/a" if cond is None else f"{cond:.1f}"
+        halt_text = "" if cond_halt is None else f" / {cond_halt:g}"
+        return (f'<div style="font-family: sans-serif; line-height: 1.3">'
+                f'<div style="color: {style.text_hex}"><b style="font-size: 16px">'
+                f'{html.escape(state.upper())}</b> '
+                f'<span style="font-size: 13px">{html.escape(style.words)}</span></div>'
+                f'<div style="font-size: 13px; color: {cond_colour}">cond(D) {cond_text}{halt_text}</div>'
+                f'</div>')
 
     @staticmethod
     def _status_html(cond: float | None, cond_halt: float | None, warnings: list[str],
@@ -578,7 +588,7 @@ class Viewer:
         style = sc.state_style(state)
         self._set("platform_plate", "color", style.platform_rgb)
         self._set("status_label", "text", text)
-        self._set("state_html", "content", self._state_html(state))
+        self._set("state_html", "content", self._state_html(state, cond, cond_halt))
         self._set("status_html", "content", self._status_html(cond, cond_halt, warnings, halt_reason))
 
     # ------------------------------------------------------------------ figures
