@@ -5,15 +5,20 @@ Prints
 2. the update rate achieved by the 30 Hz thread with 0 and with 2 headless websocket clients
    draining the stream on 127.0.0.1;
 3. the jitter of a stand-in 100 Hz loop thread (absolute deadlines, sleeping only) without and
-   with the view running beside it in the same process, p50/p99/max ms, and the ratio.
+   with the view running beside it in the same process, p50/p99/max ms, and the ratio;
+4. HALT through the view's client firewall: a websocket client's press to halt() called
+   (median, p99, max over 50 presses, ms), the part inside the view (press reaching the view to
+   halt() returning), and the time to drop 2000 hostile updates to the button.
 Frames are precomputed from the core (statics with the unbalanced payload along a moving pose).
 """
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
 
+import msgspec
 import numpy as np
 import viser
 from websockets.sync.client import connect
@@ -78,6 +83,46 @@ def loop_jitter(seconds, rate=100.0):
     return np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
 
 
+def halt_figures(cfg, frames, presses=50):
+    """Section 4: HALT through the client firewall, and hostile updates dropped."""
+    called = []
+    v = Viewer(cfg, Cycler(frames), lambda reason: called.append(time.perf_counter()), port=0, rate_hz=30.0)
+    v.start()
+    try:
+        uuid = v.handles["halt_button"]._impl.uuid
+        with connect(f"ws://127.0.0.1:{v.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                     max_size=None, open_timeout=5) as ws:
+            lat = []
+            for k in range(presses):
+                t0 = time.perf_counter()
+                ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}}))
+                deadline = t0 + 2.0
+                while len(called) <= k and time.perf_counter() < deadline:
+                    time.sleep(0.0002)
+                if len(called) > k:
+                    lat.append(called[k] - t0)
+                time.sleep(0.02)
+            hostile = msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid,
+                                              "updates": {"update_cb": [], "disabled": True, "visible": False}})
+            before = sum(v.firewall.refused.values())
+            t0 = time.perf_counter()
+            for _ in range(2000):
+                ws.send(hostile)
+            while sum(v.firewall.refused.values()) < before + 2000 and time.perf_counter() < t0 + 20:
+                time.sleep(0.001)
+            drop_s = time.perf_counter() - t0
+        t = v.timing()
+        restored = v.firewall.reasserted
+    finally:
+        v.stop()
+    lat = np.array(lat) * 1e3
+    print(f"HALT press → halt() called: median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
+          f"max {lat.max():.2f} ms ({len(lat)}/{presses} presses); inside the view median "
+          f"{t['halt_ms_p50']:.3f} ms, max {t['halt_ms_max']:.3f} ms")
+    print(f"2000 hostile updates to HALT dropped in {drop_s * 1e3:.0f} ms "
+          f"({drop_s / 2000 * 1e6:.0f} µs each, sent and dropped); HALT state restorations needed: {restored}")
+
+
 def main():
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
     cfg = load_config()
@@ -127,6 +172,8 @@ def main():
     print(f"100 Hz stand-in loop jitter alone:      p50 {base[0]:.3f} ms  p99 {base[1]:.3f} ms  max {base[2]:.3f} ms")
     print(f"100 Hz stand-in loop jitter beside view: p50 {j_view[0]:.3f} ms  p99 {j_view[1]:.3f} ms  max {j_view[2]:.3f} ms")
     print(f"ratio p99 beside/alone: {j_view[1] / max(base[1], 1e-9):.2f}")
+    halt_figures(cfg, frames)
+    print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -541,10 +541,9 @@ class Viewer:
         cond_colour = _STATUS_WARN_COLOUR if near else "inherit"
         cond_text = "n/a" if cond is None else f"{cond:.1f}"
         halt_text = "" if cond_halt is None else f" / {cond_halt:g}"
-        return (f'<div style="font-family: sans-serif; line-height: 1.3">'
-                f'<div style="color: {style.text_hex}"><b style="font-size: 16px">'
-                f'{html.escape(state.upper())}</b> '
-                f'<span style="font-size: 13px">{html.escape(style.words)}</span></div>'
+        return (f'<div style="font-family: sans-serif; line-height: 1.3; white-space: normal">'
+                f'<div style="color: {style.text_hex}; font-size: 16px"><b>{html.escape(state.upper())}</b></div>'
+                f'<div style="color: {style.text_hex}; font-size: 13px">{html.escape(style.words)}</div>'
                 f'<div style="font-size: 13px; color: {cond_colour}">cond(D) {cond_text}{halt_text}</div>'
                 f'</div>')
 

@@ -104,6 +104,9 @@ def normalise_origin(origin: str) -> tuple[str, str, int] | None:
 _policies: dict[int, frozenset[tuple[str, str, int]]] = {}
 _policies_lock = threading.Lock()
 _guard_installed = False
+#: Websocket handshakes refused by the origin guard, and when that was last logged.
+refused_handshakes = 0
+_last_refusal_log = 0.0
 
 
 def allow_origins(port: int, origins: Iterable[str]) -> frozenset[tuple[str, str, int]]:
@@ -136,6 +139,18 @@ def origin_refusal(port: int, origin: str | None) -> str | None:
     if normalise_origin(origin) not in allowed:
         return f"origin {origin[:200]!r} is not allowed to open the 3D view's websocket"
     return None
+
+
+def _count_refusal(why: str) -> None:
+    global refused_handshakes, _last_refusal_log
+    with _policies_lock:
+        refused_handshakes += 1
+        now = time.monotonic()
+        if now - _last_refusal_log < 5.0:
+            return
+        _last_refusal_log = now
+        count = refused_handshakes
+    log.warning("3D view: websocket refused (%d so far): %s", count, why)
 
 
 class _Overlay:
@@ -173,7 +188,7 @@ def install_origin_guard() -> None:
                 if request.headers.get("Upgrade", "").lower() == "websocket":
                     why = origin_refusal(connection.local_address[1], request.headers.get("Origin"))
                     if why is not None:
-                        log.warning("3D view: websocket refused: %s", why)
+                        _count_refusal(why)
                         return connection.respond(HTTPStatus.FORBIDDEN, why + "\n")
                 return None if process_request is None else process_request(connection, request)
 
@@ -223,6 +238,7 @@ class ClientFirewall:
         self._ws_dispatch = self._ws._handle_incoming_message
         self._ws._handle_incoming_message = self._dispatch_server
         self._ws.on_client_connect(self._on_connect)
+        self._ws.on_client_disconnect(self._on_disconnect)
         # A client that connected before the firewall was in place reconnects through it.
         self._ws.disconnect_all_clients()
 
@@ -297,6 +313,10 @@ class ClientFirewall:
             # client-scoped elements. It is counted once, at the server-level dispatch.
 
         conn._handle_incoming_message = dispatch_connection
+
+    def _on_disconnect(self, conn: Any) -> None:
+        with self._lock:
+            self._admitted.discard(conn.client_id)
 
     def _is_admitted(self, client_id: int) -> bool:
         with self._lock:

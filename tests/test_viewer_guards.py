@@ -126,11 +126,13 @@ def test_a_foreign_origin_cannot_open_the_views_websocket(view, origin):
     """A browser page from another origin (or a sandboxed 'null' one) is refused at the handshake
     with 403: it cannot send anything, HALT included."""
     before = button_state(view)
+    refused_before = viser_compat.refused_handshakes
     with pytest.raises(InvalidStatus) as refused:
         with open_client(view.port, origin=origin) as ws:
             send_all(ws, hostile_messages(view))
     assert refused.value.response.status_code == 403
     assert b"not allowed" in refused.value.response.body
+    assert viser_compat.refused_handshakes == refused_before + 1
     assert button_state(view) == before and view.halts == []
 
 
