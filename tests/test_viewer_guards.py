@@ -144,15 +144,20 @@ def test_a_foreign_client_past_the_handshake_is_closed_and_every_message_dropped
     viser_compat.allow_origins(view.port, [*own_origins("127.0.0.1", view.port), CONSOLE_ORIGIN, foreign])
     before = button_state(view)
     refused_before = sum(view.firewall.refused.values())
+    closed = False
     with open_client(view.port, origin=foreign) as ws:
         try:
             send_all(ws, hostile_messages(view))
             press(ws, halt_uuid(view))
-            with pytest.raises(ConnectionClosed):
-                for _ in range(200):
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                try:
                     ws.recv(timeout=0.1)
+                except TimeoutError:
+                    pass
         except ConnectionClosed:
-            pass
+            closed = True
+    assert closed
     time.sleep(0.3)
     assert view.halts == [] and view.firewall.presses == 0
     assert button_state(view) == before
