@@ -315,9 +315,17 @@ class Viewer:
                                                  opacity=_GHOST_OPACITY, side="double",
                                                  cast_shadow=False, receive_shadow=False)
 
+        self._build_links(scene, sc.platform_joints_in_base(g, q0))
+        h["status_label"] = scene.add_label("/status", "state: (no telemetry yet)",
+                                            position=(0.0, 0.0, top), anchor="bottom-center",
+                                            font_screen_scale=1.2)
+
+    def _build_links(self, scene, p_world: np.ndarray) -> None:
+        """The links, their force arrows and labels, at the platform joints p_world (6, 3) cm."""
+        g = self._geom
+        h = self._h
         # The six links are one batched mesh of six cylinder instances: one message per frame
         # for their poses instead of eighteen.
-        p_world = sc.platform_joints_in_base(g, q0)
         cv, cf = sc.unit_cylinder_mesh()
         positions, wxyzs, scales = sc.link_instances(g.B, p_world)
         h["links"] = scene.add_batched_meshes_simple(
@@ -336,9 +344,6 @@ class Viewer:
             h["force_labels"].append(scene.add_label(
                 f"/force_labels/f{i + 1}", sc.force_label(i + 1, math.nan), anchor="center-left",
                 position=labels[i]))
-        h["status_label"] = scene.add_label("/status", "state: (no telemetry yet)",
-                                            position=(0.0, 0.0, top), anchor="bottom-center",
-                                            font_screen_scale=1.2)
 
     def _build_gui(self, server: viser.ViserServer) -> None:
         gui = server.gui
