@@ -355,7 +355,7 @@ class Viewer:
             h["halt_button"] = gui.add_button("HALT", color="red", icon=viser.Icon.HAND_STOP,
                                               hint="Emergency halt: valves to zero, latched")
             h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)", None, None))
-        panel.float(x=-8, y=8, width=190)
+        panel.float(x=-8, y=8, width=240)
         self.firewall.guard_button(h["halt_button"], self._on_halt_press)
         h["status_html"] = gui.add_html(self._status_html(None, None, [], None))
         h["legend"] = gui.add_markdown(
