@@ -136,14 +136,16 @@ def main():
     v.start()
     try:
         # 1. the cost of one update, measured here while the 30 Hz thread also runs
-        cost = []
+        cost, cpu = [], []
         for k in range(300):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             v.update_once(frames[k % len(frames)])
             cost.append(time.perf_counter() - t0)
-        cost = np.array(cost) * 1e3
+            cpu.append(time.thread_time() - c0)
+        cost, cpu = np.array(cost) * 1e3, np.array(cpu) * 1e3
         print(f"update_once: median {np.median(cost):.2f} ms, p99 {np.percentile(cost, 99):.2f} ms "
-              f"(300 frames, 0 clients, thread also running)")
+              f"(300 frames, 0 clients, thread also running); CPU time of the calling thread "
+              f"median {np.median(cpu):.2f} ms, p99 {np.percentile(cpu, 99):.2f} ms")
 
         # 2. achieved rate, 0 clients
         f0 = v.timing()["frames"]
@@ -172,7 +174,8 @@ def main():
     print(f"100 Hz stand-in loop jitter alone:      p50 {base[0]:.3f} ms  p99 {base[1]:.3f} ms  max {base[2]:.3f} ms")
     print(f"100 Hz stand-in loop jitter beside view: p50 {j_view[0]:.3f} ms  p99 {j_view[1]:.3f} ms  max {j_view[2]:.3f} ms")
     print(f"ratio p99 beside/alone: {j_view[1] / max(base[1], 1e-9):.2f}")
-    halt_figures(cfg, frames)
+    if hasattr(Viewer, "firewall"):        # the same bench also runs against an older view
+        halt_figures(cfg, frames)
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
