@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -212,6 +213,23 @@ def disable_sharing(server: viser.ViserServer) -> None:
 
 #: Client messages that only touch the sending client's own state (its camera).
 _PASS_THROUGH = (viser_messages.ViewerCameraMessage,)
+_CAMERA_VECTORS = {"wxyz": 4, "position": 3, "look_at": 3, "up_direction": 3}
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def camera_report_ok(message: Any) -> bool:
+    """A client's camera report is finite numbers of the right shapes (else viser's handler
+    would raise on its event loop)."""
+    for name, n in _CAMERA_VECTORS.items():
+        v = getattr(message, name, None)
+        if not isinstance(v, (tuple, list)) or len(v) != n or not all(map(_is_number, v)):
+            return False
+    sizes = (message.image_height, message.image_width)
+    return (all(_is_number(getattr(message, k, None)) for k in ("fov", "near", "far"))
+            and all(isinstance(k, int) and 0 < k < 100_000 for k in sizes))
 
 
 class ClientFirewall:
@@ -307,7 +325,7 @@ class ClientFirewall:
         own = conn._handle_incoming_message
 
         async def dispatch_connection(client_id: int, message: Any) -> None:
-            if isinstance(message, _PASS_THROUGH) and self._is_admitted(client_id):
+            if isinstance(message, _PASS_THROUGH) and self._is_admitted(client_id) and camera_report_ok(message):
                 await own(client_id, message)
             # Anything else addressed to this client's own scope is dropped: the view has no
             # client-scoped elements. It is counted once, at the server-level dispatch.
@@ -327,7 +345,10 @@ class ClientFirewall:
             self._refuse(client_id, f"{type(message).__name__} from a client not admitted")
             return
         if isinstance(message, _PASS_THROUGH):
-            await self._ws_dispatch(client_id, message)
+            if camera_report_ok(message):
+                await self._ws_dispatch(client_id, message)
+            else:
+                self._refuse(client_id, "malformed ViewerCameraMessage")
             return
         if isinstance(message, viser_messages.GuiUpdateMessage):
             on_press = self._buttons.get(message.uuid)

@@ -86,6 +86,9 @@ def hostile_messages(view) -> list[dict]:
         out.append({"type": "GuiUpdateMessage", "uuid": view.handles[other]._impl.uuid,
                     "updates": {"content": "<b>all is well</b>", "visible": False}})
     out.append({"type": "ShareUrlRequest"})
+    out.append({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0], "position": [float("nan"), 0.0, 0.0],
+                "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": -1, "image_width": 640,
+                "look_at": [0.0, 0.0, 0.5], "up_direction": [0.0, 0.0, 1.0]})
     out.append({"type": "GuiRemoveMessage", "uuid": uuid})
     return out
 
