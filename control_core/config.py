@@ -10,7 +10,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
 
@@ -129,6 +129,47 @@ class PlantConfig(_Frozen):
                                "dimensionless (0.5: uniform disc; assumption)")
 
 
+class UdpLinkConfig(_Frozen):
+    """The I/O link over UDP (docs/PROTOCOL.md). The shared key is looked up, in order, in the
+    environment variable STEWART_IO_KEY, in ``key``, in the file ``key_file``; it is never logged
+    and never part of a dump of the configuration."""
+
+    key: SecretStr | None = Field(
+        None, exclude=True, repr=False,
+        description="shared key of the I/O link (text, at least 16 bytes; better in STEWART_IO_KEY "
+                    "or key_file than here); empty: not set")
+    key_file: str | None = Field(
+        None, description="file holding the shared key (text; readable by its owner only, mode 0600); "
+                          "empty: ~/.config/stewart-console/io.key")
+    max_unacked_commands: int = Field(
+        3, ge=1, le=100, description="commands the I/O unit may leave unacknowledged before it is a "
+                                     "fault, count (3 = 30 ms at 100 Hz, below the unit's 50 ms watchdog)")
+    connect_timeout_s: float = Field(
+        1.0, gt=0, le=30, description="longest wait for the first sensor frame of a session, s")
+
+    @field_validator("key", mode="before")
+    @classmethod
+    def _key_length(cls, v):
+        if isinstance(v, SecretStr):
+            v = v.get_secret_value()
+        if v is None or v == "":
+            return None
+        if not isinstance(v, str):
+            raise ValueError("must be text")
+        if len(v.encode()) < 16:
+            raise ValueError(f"must be at least 16 bytes (has {len(v.encode())})")
+        return SecretStr(v)
+
+    @field_validator("key_file", mode="before")
+    @classmethod
+    def _empty_path(cls, v):
+        return None if v == "" else v
+
+
+class HardwareConfig(_Frozen):
+    udp: UdpLinkConfig = Field(UdpLinkConfig(), description="the I/O unit over UDP (udp://HOST:PORT)")
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -138,6 +179,7 @@ class Config(_Frozen):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
+    hardware: HardwareConfig = Field(HardwareConfig(), description="the links to the platform's I/O unit")
 
 
 def _field_description(loc: tuple) -> str | None:
@@ -158,7 +200,9 @@ def _describe(exc: ValidationError) -> str:
         loc = ".".join(str(p) for p in err["loc"])
         desc = _field_description(tuple(err["loc"]))
         what = f" [{desc}]" if desc else ""
-        parts.append(f"{loc}{what}: {err['msg']} (got {err.get('input')!r})")
+        # A secret is never echoed, not even when it is wrong.
+        got = "<hidden>" if err["loc"] and err["loc"][-1] == "key" else repr(err.get("input"))
+        parts.append(f"{loc}{what}: {err['msg']} (got {got})")
     return "; ".join(parts)
 
 

@@ -42,7 +42,7 @@ def build_driver(settings: Settings, cfg: Config):
     """The simulator (``settings.plant``) or, with ``settings.hardware``, the UDP hardware driver."""
     if settings.hardware_address is not None:
         from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver(settings.hardware, rate_hz=cfg.control.rate_hz, u_max_v=cfg.actuator.u_max_v)
+        return UdpHardwareDriver.from_config(cfg, settings.hardware)   # the link key from cfg/environment
     from control_core.drivers.simulator import SimulatorDriver
     return SimulatorDriver(cfg, plant=settings.plant, payload=Payload(), seed=settings.seed)
 

@@ -17,6 +17,7 @@ from control_core.loop import ControlLoop, RunSpec
 from control_core.statics import unbalanced_payload
 from control_core.trajectory import preset
 
+KEY = b"shared key of the test I/O link"
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3, "homing_min_s": 0.3})})
 
@@ -26,11 +27,14 @@ def test_experiment1_in_real_time_through_the_free_running_emulator():
     payload = unbalanced_payload(Geometry.from_config(CFG))
     traj = preset("experiment1")
     emu = Emulator(CFG, SimulatorDriver(CFG, plant="ideal", payload=payload, initial_pose=traj.pose_at(0.0)),
-                   port=0).start()
+                   # The unit's watchdog at 250 ms instead of 50: on a shared, loaded test machine a
+                   # normal-priority loop thread can stall for tens of ms, which on the platform is
+                   # (rightly) a halt; this test is about the run, not about the machine's load.
+                   port=0, key=KEY, watchdog_s=0.25).start()
     records = []
     stop = threading.Event()
     try:
-        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=0.05) as drv:
+        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=0.05, key=KEY) as drv:
             loop = ControlLoop(CFG, drv, payload, record_sink=records.append)
             th = threading.Thread(target=loop.run_realtime, args=(stop,), kwargs={"max_cycles": 1500})
             th.start()

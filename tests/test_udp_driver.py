@@ -7,10 +7,10 @@ for the I/O unit's behaviour (watchdog, enable flag, rejection, lockstep).
 from __future__ import annotations
 
 import math
+import os
 import socket
 import struct
 import time
-import zlib
 
 import numpy as np
 import pytest
@@ -19,11 +19,20 @@ from control_core.config import Config
 from control_core.drivers import protocol
 from control_core.drivers.base import Driver, SensorFrame
 from control_core.drivers.emulator import Emulator
-from control_core.drivers.protocol import CommandMsg, HelloMsg, SensorMsg, Status
+from control_core.drivers.protocol import (CommandMsg, FrameType, HelloMsg, PollMsg, SensorMsg, Status,
+                                           WelcomeMsg)
 from control_core.drivers.udp import UdpHardwareDriver, parse_udp_url
 
 CFG = Config()
 LVDT = 0.2  # V/cm, Table 1
+KEY = b"shared key of the test I/O link"
+HS = protocol.handshake_key(KEY)
+
+
+def Driver_(url, timeout=None, **kw):
+    """The driver under test with the test link's key."""
+    kw.setdefault("key", KEY)
+    return UdpHardwareDriver(url, timeout, **kw)
 
 
 class FakePlant(Driver):
@@ -65,14 +74,16 @@ def wait_for(predicate, timeout: float = 2.0, step: float = 0.001) -> bool:
 
 
 class FakeIOUnit:
-    """A bare socket playing the I/O unit: learns the driver's address from its HELLO and
-    sends whatever SENSOR frames the test writes."""
+    """A bare socket playing the I/O unit (with the key): answers the driver's HELLO with a
+    WELCOME and sends whatever SENSOR frames the test writes, under the session's key."""
 
     def __init__(self):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(2.0)
         self.peer = None
+        self.keys = None
+        self.boot = 1
         self.t0 = time.monotonic()
 
     @property
@@ -82,7 +93,10 @@ class FakeIOUnit:
     def recv(self):
         data, addr = self.sock.recvfrom(2048)
         self.peer = addr
-        return protocol.decode(data)
+        kind = protocol.frame_type(data)
+        if kind is FrameType.HELLO:
+            return protocol.decode(data, HS)
+        return protocol.decode(data, self.keys.command)
 
     def recv_until(self, kind):
         while True:
@@ -90,13 +104,26 @@ class FakeIOUnit:
             if isinstance(msg, kind):
                 return msg
 
-    def send(self, seq: int, t_us: int | None = None, lvdt=None, status: int = 0, boot: int = 1,
-             raw: bytes | None = None) -> None:
+    def accept(self, boot: int | None = None) -> None:
+        """Wait for a HELLO and answer it: a new session (of boot id ``boot``)."""
+        hello = self.recv_until(HelloMsg)
+        self.boot = self.boot if boot is None else boot
+        unit_nonce = os.urandom(16)
+        self.keys = protocol.derive_session(KEY, hello.nonce, unit_nonce, self.boot)
+        self.sock.sendto(protocol.encode_welcome(HS, WelcomeMsg(hello.nonce, unit_nonce, self.boot, 0)), self.peer)
+
+    def sensor(self, seq: int, t_us: int | None = None, lvdt=None, status: int = 0, ack: int = 0,
+               trips: int = 0) -> bytes:
+        if t_us is None:
+            t_us = round((time.monotonic() - self.t0) * 1e6)
+        lvdt = tuple(float(seq) * 0.01 + i for i in range(6)) if lvdt is None else lvdt
+        return protocol.encode_sensor(self.keys.sensor, SensorMsg(seq, t_us, self.boot, ack, status, 0, trips,
+                                                                  lvdt, (0.0, 0.0, 0.0)))
+
+    def send(self, seq: int, t_us: int | None = None, lvdt=None, status: int = 0, ack: int = 0,
+             trips: int = 0, raw: bytes | None = None) -> None:
         if raw is None:
-            if t_us is None:
-                t_us = round((time.monotonic() - self.t0) * 1e6)
-            lvdt = tuple(float(seq) * 0.01 + i for i in range(6)) if lvdt is None else lvdt
-            raw = protocol.encode_sensor(SensorMsg(seq, t_us, boot, 0, status, 0, 0, lvdt, (0.0, 0.0, 0.0)))
+            raw = self.sensor(seq, t_us, lvdt, status, ack, trips)
         self.sock.sendto(raw, self.peer)
 
     def close(self):
@@ -116,8 +143,9 @@ def driver_on(unit):
 
     def make(**kw):
         kw.setdefault("timeout", 0.2)
-        d = UdpHardwareDriver(unit.url, **kw)
-        assert isinstance(unit.recv(), HelloMsg)  # the driver announces itself at once
+        kw.setdefault("connect_timeout", 0.2)
+        d = Driver_(unit.url, **kw)
+        unit.accept()   # the driver opens a session at once
         drivers.append(d)
         return d
 
@@ -218,16 +246,16 @@ def test_timeout_returns_an_invalid_frame_of_nans(unit, driver_on):
     assert np.all(np.isnan(f.lvdt_v)) and np.all(np.isnan(f.gyro_v))
     assert 0.025 <= elapsed < 1.0           # it waited, and it did return
     assert d.stats()["timeouts"] == 1
-    # a read() with no write since the previous read sends a HELLO first (keep-alive / poll)
+    # a read() with no write since the previous read sends a POLL first (keep-alive / poll)
     assert not d.read().valid
-    assert isinstance(unit.recv(), HelloMsg)
+    assert isinstance(unit.recv_until(PollMsg), PollMsg)
 
 
 def test_corrupt_datagrams_are_rejected_and_counted(unit, driver_on):
-    """closed form: a bad CRC, a bad magic and a short datagram are counted by reason; the good
+    """closed form: a bad MAC, a bad magic and a short datagram are counted by reason; the good
     frame behind them is read."""
     d = driver_on()
-    good = protocol.encode_sensor(SensorMsg(1, 5, 1, 0, 0, 0, 0, (1.0,) * 6, (0.0,) * 3))
+    good = unit.sensor(1, t_us=5, lvdt=(1.0,) * 6)
     unit.send(0, raw=good[:-1] + bytes([good[-1] ^ 0xFF]))
     unit.send(0, raw=b"XXXX" + good[4:])
     unit.send(0, raw=good[:6])
@@ -237,19 +265,29 @@ def test_corrupt_datagrams_are_rejected_and_counted(unit, driver_on):
     assert f.valid and f.seq == 1
     s = d.stats()
     assert s["rejected"] == 3
-    assert s["rejected_by_reason"] == {"crc": 1, "magic": 1, "short": 1}
+    assert s["rejected_by_reason"] == {"mac": 1, "magic": 1, "short": 1}
+    assert d.link_stats()["bad_mac"] == 1 and d.link_stats()["malformed"] == 2
 
 
-def test_an_io_unit_restart_resynchronises(unit, driver_on):
-    """closed form: a new boot id restarts the sequence without counting it out of order."""
-    d = driver_on()
-    unit.send(500, boot=1)
+def test_an_io_unit_restart_is_a_fault(unit, driver_on):
+    """closed form: when the unit stops answering, the driver probes with a HELLO; a WELCOME with
+    a new boot id (the unit restarted, its outputs and sequence reset) is a fault naming both ids,
+    reported once; the new sequence then reads normally."""
+    d = driver_on(timeout=0.03)
+    unit.send(500)
     assert d.read().seq == 500
-    unit.send(1, boot=2)
+    f = d.read()                               # the unit is silent: a timeout, then a HELLO probe
+    assert not f.valid and f.fault is None
+    unit.accept(boot=2)
+    unit.send(1)
     f = d.read()
-    assert f.valid and f.seq == 1 and f.lost == 0
+    assert f.fault is not None and "restarted" in f.fault and "00000001 → 00000002" in f.fault
+    unit.send(2)
+    f = d.read()
+    assert f.valid and f.seq == 2 and f.fault is None
     s = d.stats()
-    assert s["resyncs"] == 1 and s["out_of_order"] == 0
+    assert s["resyncs"] == 1 and s["out_of_order"] == 0 and s["sessions"] == 2
+    assert d.link_stats()["faults"] == {"unit_restart": 1}
 
 
 def test_write_sends_enable_1_and_refuses_non_finite(unit, driver_on):
@@ -283,7 +321,7 @@ def test_nothing_listening_times_out_cleanly():
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()
-    with UdpHardwareDriver(f"udp://127.0.0.1:{port}", timeout=0.02) as d:
+    with Driver_(f"udp://127.0.0.1:{port}", timeout=0.02, connect_timeout=0.05) as d:
         assert not d.read().valid
         d.write(np.zeros(6))
         assert not d.read().valid
@@ -297,6 +335,7 @@ def emulator():
 
     def make(plant=None, **kw):
         kw.setdefault("port", 0)
+        kw.setdefault("key", KEY)
         emu = Emulator(CFG, plant or FakePlant(), **kw).start()
         emus.append(emu)
         return emu
@@ -310,7 +349,7 @@ def test_driver_controls_the_emulated_platform(emulator):
     """closed form: with u = 2 V the test platform moves 0.5·2 = 1 cm/s, i.e. LVDT 0.2 V/s."""
     plant = FakePlant()
     emu = emulator(plant)
-    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+    with Driver_(emu.url, timeout=0.1) as d:
         frames = []
         for _ in range(30):
             f = d.read()
@@ -330,7 +369,7 @@ def test_driver_controls_the_emulated_platform(emulator):
 def test_a_frame_dropped_by_the_emulator_is_lost_for_the_driver(emulator):
     """closed form: drop_sensor_frames(1) uses up one seq → the driver reports lost = 1."""
     emu = emulator()
-    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+    with Driver_(emu.url, timeout=0.1) as d:
         for _ in range(3):
             d.read()
             d.write(np.zeros(6))
@@ -347,7 +386,7 @@ def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
     """issue 3: the I/O unit zeroes its valves by itself when no valid command arrives for 50 ms,
     reports the trip in its status, and resumes with the next enable=1 command."""
     emu = emulator()
-    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+    with Driver_(emu.url, timeout=0.1) as d:
         for _ in range(5):
             d.read()
             d.write(np.full(6, 3.0))
@@ -358,11 +397,12 @@ def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
         assert 0.045 <= silence < 0.15, silence   # 50 ms nominal (~50-70 ms observed)
         assert emu.watchdog_trips == 1
         assert 0.05 <= emu.last_trip_after_s < 0.1, emu.last_trip_after_s   # the unit's own clock
-        for _ in range(50):                         # a HELLO does not feed the watchdog
+        for _ in range(50):                         # a POLL does not feed the watchdog
             f = d.read()
             if f.valid and f.extra["watchdog_tripped"]:
                 break
         assert f.extra["watchdog_tripped"] and not f.extra["valves_enabled"]
+        assert f.fault is not None and "watchdog tripped" in f.fault   # it cut valves being driven
         assert f.extra["io_watchdog_trips"] == 1
         assert np.all(emu.valves == 0.0)
         d.write(np.full(6, 1.0))                    # resumes only with a new enable=1 command
@@ -373,7 +413,7 @@ def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
 def test_enable_0_zeroes_the_valves(emulator):
     """closed form: safe() (enable=0) zeroes the outputs at once, without a watchdog trip."""
     emu = emulator()
-    with UdpHardwareDriver(emu.url, timeout=0.1) as d:
+    with Driver_(emu.url, timeout=0.1) as d:
         d.read()
         d.write(np.full(6, 4.0))
         assert wait_for(lambda: emu.valves[0] == 4.0)
@@ -385,34 +425,71 @@ def test_enable_0_zeroes_the_valves(emulator):
         assert wait_for(lambda: emu.stats()["commands_stale"] == 2)
 
 
-def _raw_command(seq: int, valves, enable: int = 1) -> bytes:
-    body = struct.pack("<IIB3x6f", seq, 0, enable, *valves)
-    head = struct.pack("<4sBBH", b"STWP", 1, 2, len(body))
-    return head + body + struct.pack("<I", zlib.crc32(head + body))
+class RawController:
+    """A bare socket with the key playing the controller: completes a handshake with the unit and
+    sends hand-made COMMAND/POLL frames under the session's key."""
+
+    def __init__(self, emu):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(1.0)
+        self.unit = ("127.0.0.1", emu.port)
+        self.keys = None
+
+    def handshake(self) -> None:
+        hello_nonce = os.urandom(16)
+        self.sock.sendto(protocol.encode_hello(HS, hello_nonce), self.unit)
+        while True:
+            data = self.sock.recv(2048)
+            if protocol.frame_type(data) is FrameType.WELCOME:
+                w = protocol.decode(data, HS)
+                if w.client_nonce == hello_nonce:
+                    break
+        self.keys = protocol.derive_session(KEY, hello_nonce, w.unit_nonce, w.boot_id)
+
+    def command(self, seq: int, valves, enable: bool = True) -> None:
+        self.sock.sendto(protocol.encode_command(self.keys.command, seq, 0, enable, valves), self.unit)
+
+    def raw_command(self, seq: int, valves, enable: int = 1) -> None:
+        """A COMMAND with an authentic MAC around any field values (the encoder would refuse them)."""
+        import hashlib
+        import hmac
+        body = struct.pack("<QQB7x6f", seq, 0, enable, *valves)
+        head = struct.pack("<4sBBH", b"STWP", 2, 2, len(body))
+        self.sock.sendto(head + body + hmac.new(self.keys.command, head + body, hashlib.sha256).digest()[:16],
+                         self.unit)
+
+    def sensors(self, n: int = 200):
+        for _ in range(n):
+            data = self.sock.recv(2048)
+            if protocol.frame_type(data) is FrameType.SENSOR:
+                yield protocol.decode(data, self.keys.sensor)
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 def test_non_finite_and_out_of_range_commands_are_rejected(emulator):
-    """closed form: a COMMAND with NaN (valid CRC) or |u| > 10 V is refused and counted; the
+    """closed form: an authentic COMMAND with NaN or |u| > 10 V is refused and counted; the
     valves keep the last valid command and then zero at the watchdog."""
     emu = emulator()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
+    ctl = RawController(emu)
+    sock = ctl.sock
     try:
-        sock.sendto(protocol.encode_command(1, 0, True, [2.0] * 6), ("127.0.0.1", emu.port))
+        ctl.handshake()
+        ctl.command(1, [2.0] * 6)
         assert wait_for(lambda: emu.valves[0] == 2.0)
-        sock.sendto(_raw_command(2, [math.nan, 0, 0, 0, 0, 0]), ("127.0.0.1", emu.port))
-        sock.sendto(_raw_command(3, [0, 0, 0, 0, 0, 12.0]), ("127.0.0.1", emu.port))
-        sock.sendto(_raw_command(4, [0, 0, 0, 0, 0, 0], enable=7), ("127.0.0.1", emu.port))
-        sock.sendto(b"garbage", ("127.0.0.1", emu.port))
+        ctl.raw_command(2, [math.nan, 0, 0, 0, 0, 0])
+        ctl.raw_command(3, [0, 0, 0, 0, 0, 12.0])
+        ctl.raw_command(4, [0, 0, 0, 0, 0, 0], enable=7)
+        sock.sendto(b"garbage", ctl.unit)
         assert wait_for(lambda: emu.commands_rejected == 4)
         assert emu.stats()["rejected_by_reason"] == {"non_finite": 1, "range": 1, "field": 1, "short": 1}
         assert np.all(emu.valves == 2.0) or emu.watchdog_trips == 1
         assert wait_for(lambda: emu.watchdog_trips == 1, timeout=1.0)
         assert np.all(emu.valves == 0.0)
         # the SENSOR frames tell the controller that frames were rejected
-        sock.settimeout(1.0)
-        for _ in range(200):
-            msg = protocol.decode(sock.recvfrom(2048)[0])
+        for msg in ctl.sensors():
             if msg.watchdog_trips == 1:
                 break
         assert isinstance(msg, SensorMsg) and msg.rx_rejected == 4 and msg.watchdog_trips == 1
@@ -424,21 +501,21 @@ def test_non_finite_and_out_of_range_commands_are_rejected(emulator):
 def test_stale_commands_are_ignored(emulator):
     """closed form: a COMMAND whose seq is not newer than the last applied one changes nothing."""
     emu = emulator()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
+    ctl = RawController(emu)
     try:
-        sock.sendto(protocol.encode_hello(9), ("127.0.0.1", emu.port))
-        sock.sendto(protocol.encode_command(10, 0, True, [1.0] * 6), ("127.0.0.1", emu.port))
-        sock.sendto(protocol.encode_command(9, 0, True, [5.0] * 6), ("127.0.0.1", emu.port))
-        sock.sendto(protocol.encode_command(10, 0, True, [5.0] * 6), ("127.0.0.1", emu.port))
+        ctl.handshake()
+        ctl.command(10, [1.0] * 6)
+        ctl.command(9, [5.0] * 6)
+        ctl.command(10, [5.0] * 6)
         assert wait_for(lambda: emu.stats()["commands_stale"] == 2)
         assert np.all(emu.valves == 1.0)
-        # a new session (HELLO with another id) starts its command sequence afresh
-        sock.sendto(protocol.encode_hello(10), ("127.0.0.1", emu.port))
-        sock.sendto(protocol.encode_command(1, 0, True, [3.0] * 6), ("127.0.0.1", emu.port))
+        assert emu.link_stats()["replayed"] == 1      # #9 after #10 (#10 again: a duplicate)
+        # a new session (a new handshake) starts its command sequence afresh
+        ctl.handshake()
+        ctl.command(1, [3.0] * 6)
         assert wait_for(lambda: emu.valves[0] == 3.0)
     finally:
-        sock.close()
+        ctl.close()
 
 
 def test_lockstep_matches_the_in_process_platform(emulator):
@@ -448,7 +525,7 @@ def test_lockstep_matches_the_in_process_platform(emulator):
     reference = FakePlant()
     rng = np.random.default_rng(3)
     commands = rng.uniform(-5, 5, size=(200, 6))
-    with UdpHardwareDriver(emu.url, timeout=1.0) as d:
+    with Driver_(emu.url, timeout=1.0) as d:
         for u in commands:
             f = d.read()
             ref = reference.read()
@@ -461,7 +538,7 @@ def test_lockstep_matches_the_in_process_platform(emulator):
         np.testing.assert_allclose(f.lvdt_v, ref.lvdt_v, atol=2e-6)
         assert f.timestamp == pytest.approx(reference.t, abs=1e-6)   # simulated time
         assert f.extra["status"] & Status.LOCKSTEP
-        # a read without a write polls with a HELLO: the same sample again, no advance
+        # a read without a write sends a POLL: the same sample again, no advance
         steps = emu.stats()["steps"]
         assert steps == 1 + len(commands)
         a = d.read()
@@ -476,7 +553,7 @@ def test_a_failing_platform_zeroes_the_valves_and_stops_the_frames(emulator):
     """closed form: when the simulated platform raises, the unit zeroes its valves and stops
     sending: the controller's reads time out (and its loop halts on lost frames)."""
     emu = emulator(FakePlant(fail_after=5))
-    with UdpHardwareDriver(emu.url, timeout=0.05) as d:
+    with Driver_(emu.url, timeout=0.05) as d:
         valid = 0
         for _ in range(15):
             valid += d.read().valid
@@ -497,7 +574,7 @@ def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
     t = np.arange(60) * 0.01
     commands = np.outer(np.sin(2 * np.pi * 2 * t), [1.0, -0.5, 0.8, 2.0, -1.5, 0.3]) + 0.5
     first = None
-    with UdpHardwareDriver(emu.url, timeout=2.0) as d:
+    with Driver_(emu.url, timeout=2.0) as d:
         for u in commands:
             f = d.read()
             ref = local.read()
@@ -539,9 +616,9 @@ def test_a_run_through_the_emulator_equals_the_in_process_run(number, plant):
 
     local, xi_local = run(SimulatorDriver(CFG, plant=plant, payload=payload, initial_pose=q0, seed=5))
     emu = Emulator(CFG, SimulatorDriver(CFG, plant=plant, payload=payload, initial_pose=q0, seed=5),
-                   port=0, lockstep=True).start()
+                   port=0, lockstep=True, key=KEY).start()
     try:
-        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=2.0) as d:
+        with UdpHardwareDriver.from_config(CFG, emu.url, timeout=2.0, key=KEY) as d:
             remote, xi_remote = run(d)
             stats = d.stats()
     finally:

@@ -5,8 +5,12 @@ socket, with a simulated platform behind it.
 ``read()`` advances the platform by one period and samples it (the SimulatorDriver, or a test
 double), and behaves like the I/O unit:
 
+- authenticated: it answers only HELLOs whose MAC verifies with the shared key, takes COMMAND
+  and POLL frames only under the session keys of a completed handshake, and only from the
+  session's address; once armed it stays bound to that controller until its watchdog trips.
+  Refused datagrams are counted by kind (:meth:`Emulator.link_stats`) and logged (throttled).
 - free-running (default): samples every 1/rate_hz s on absolute deadlines and sends a SENSOR
-  frame to its peer; applies each valid new COMMAND as it arrives; zeroes its valve outputs by
+  frame to its controller; applies each valid new COMMAND as it arrives; zeroes its valve outputs by
   itself when no valid new COMMAND has arrived for ``watchdog_s`` (50 ms).
 - lockstep (``lockstep=True``): advances the plant one period per new COMMAND, then sends the
   SENSOR frame; a HELLO is answered with the latest sample without advancing. Deterministic and
@@ -24,17 +28,33 @@ import select
 import socket
 import threading
 import time
+from collections import OrderedDict, deque
+from typing import Callable
 
 import numpy as np
 
 from . import protocol
 from .base import Driver
-from .protocol import CommandMsg, HelloMsg, ProtocolError, SensorMsg, Status, seq_diff
+from .protocol import CommandMsg, FrameType, HelloMsg, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status, WelcomeMsg
 
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 9900
 _MAX_CATCH_UP = 5  # periods; further behind than this, the schedule restarts from now
+_PENDING_MAX = 8      # handshakes awaiting their first POLL/COMMAND, one per source address
+_PENDING_TTL_S = 2.0  # a handshake not completed within this is forgotten
+_NONCES_KEPT = 4096   # HELLO nonces remembered (a HELLO with a nonce seen before is a replay)
+
+
+class _UnitSession:
+    __slots__ = ("addr", "keys", "last_rx_seq", "cmd_ack", "created")
+
+    def __init__(self, addr, keys: protocol.SessionKeys, created: float):
+        self.addr = addr
+        self.keys = keys
+        self.last_rx_seq = 0   # newest COMMAND/POLL seq accepted
+        self.cmd_ack = 0       # seq of the last COMMAND applied
+        self.created = created
 
 
 class Emulator:
@@ -45,16 +65,20 @@ class Emulator:
     cfg : Config; ``cfg.actuator.u_max_v`` is the valve output range (V) and
         ``cfg.control.rate_hz`` the default sampling rate.
     driver : in-process Driver; ``read()`` must advance the platform by 1/rate_hz s.
+    key : the shared key of the link (bytes, at least 16).
     host, port : where to listen (port 0: an ephemeral port, see :attr:`port`).
     rate_hz : Hz, sampling rate (default cfg.control.rate_hz).
     lockstep : advance one period per COMMAND instead of in real time.
     watchdog_s : s, valves zeroed when no valid new COMMAND arrives for this long.
-    peer_timeout_s : s, SENSOR frames stop when nothing valid came from the peer for this long.
+    peer_timeout_s : s, the session ends (SENSOR frames stop) when nothing valid came from its
+        controller for this long.
+    thread_init : called first in the I/O unit's thread (e.g. to ask for real-time priority);
+        its return value is kept in :attr:`thread_init_result`.
     """
 
     def __init__(self, cfg, driver: Driver, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
                  rate_hz: float | None = None, lockstep: bool = False, watchdog_s: float = 0.05,
-                 peer_timeout_s: float = 1.0):
+                 peer_timeout_s: float = 1.0, *, key: bytes, thread_init: Callable[[], object] | None = None):
         rate = cfg.control.rate_hz if rate_hz is None else float(rate_hz)
         if not (math.isfinite(rate) and 0 < rate <= 5000):
             raise ValueError(f"rate_hz = {rate_hz!r} Hz must be in (0, 5000]")
@@ -62,6 +86,11 @@ class Emulator:
             raise ValueError(f"watchdog_s = {watchdog_s!r} s must be a finite number > 0")
         if not (math.isfinite(peer_timeout_s) and peer_timeout_s > 0):
             raise ValueError(f"peer_timeout_s = {peer_timeout_s!r} s must be a finite number > 0")
+        try:
+            self._key = protocol.check_key(key)
+        except ProtocolError as exc:
+            raise ValueError(str(exc)) from None
+        self._hs_key = protocol.handshake_key(self._key)
         self.cfg = cfg
         self.driver = driver
         self.host = host
@@ -72,10 +101,14 @@ class Emulator:
         self.peer_timeout_s = float(peer_timeout_s)
         self.u_max_v = float(cfg.actuator.u_max_v)
         self._requested_port = int(port)
+        self._thread_init = thread_init
+        self.thread_init_result: object = None
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        self._started = threading.Event()
         self._stop = threading.Event()
         self._lock = threading.Lock()   # guards the counters and fault injection
+        self._events = LinkEvents(log, "I/O link (unit)")
 
         self.boot_id = int.from_bytes(os.urandom(4), "little")
         self._t0 = 0.0
@@ -84,13 +117,20 @@ class Emulator:
         self._armed = False
         self._tripped = False
         self._last_cmd_time = 0.0
-        self._last_cmd_seq: int | None = None
-        self._peer = None
-        self._peer_session: int | None = None
+        self._session: _UnitSession | None = None
+        self._pending: OrderedDict = OrderedDict()
+        self._retired: _UnitSession | None = None
+        self._nonces: deque = deque(maxlen=_NONCES_KEPT)
+        self._nonce_set: set[bytes] = set()
         self._peer_seen = 0.0
         self._seq = 0
         self._rejected_since_sensor = False
         self._drop_next = 0
+        self._restart_requested = False
+        self._interlock = False         # fault injection: the unit's valve enable line is off
+        self._ack_offset = 0            # fault injection: acknowledge a wrong command
+        self._boot_trips = 0            # watchdog trips since boot (sent in SENSOR frames)
+        self._boot_rejected = 0         # datagrams rejected since boot (sent in SENSOR frames)
         self._sample: tuple[np.ndarray, np.ndarray] | None = None
         self._sample_time = 0.0
         self._steps = 0
@@ -99,8 +139,11 @@ class Emulator:
         self._counters = {
             "commands_received": 0,   # valid new COMMAND frames applied
             "commands_rejected": 0,   # datagrams refused (any reason), see rejected_by_reason
-            "commands_stale": 0,      # valid COMMANDs not newer than the last applied: ignored
-            "hellos": 0,
+            "commands_stale": 0,      # authentic COMMANDs not newer than the last accepted: ignored
+            "duplicates": 0,          # ... of which copies of the last accepted one (safe() repeats)
+            "polls": 0,
+            "hellos": 0,              # authentic HELLOs answered with a WELCOME
+            "sessions": 0,            # sessions started (a controller proved its handshake)
             "watchdog_trips": 0,
             "sensor_sent": 0,
             "sensor_dropped": 0,      # by fault injection (drop_sensor_frames)
@@ -108,12 +151,14 @@ class Emulator:
             "overruns": 0,            # free-running: periods the schedule fell behind
             "steps": 0,               # plant periods advanced
             "commands_refused_fault": 0,  # valid COMMANDs not applied: the platform failed
+            "restarts": 0,            # simulated unit restarts (restart())
         }
-        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + ("range",)}
+        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + (
+            "range", "foreign", "replay", "forged_hello", "no_session")}
 
     # ------------------------------------------------------------------ public
     def start(self) -> "Emulator":
-        """Bind the socket and start the I/O unit's thread; returns self."""
+        """Bind the socket and start the I/O unit's thread; returns self once the thread runs."""
         if self._thread is not None:
             raise RuntimeError("emulator already started")
         family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
@@ -133,6 +178,7 @@ class Emulator:
             self._advance()   # the first sample, as the controller's first read() of the simulator
         self._thread = threading.Thread(target=self._run, name="io-unit-emulator", daemon=True)
         self._thread.start()
+        self._started.wait(5.0)
         return self
 
     def stop(self, timeout: float = 2.0) -> None:
@@ -171,6 +217,12 @@ class Emulator:
         return self._valves.copy()
 
     @property
+    def peer(self):
+        """(host, port) of the controller of the current session, or None."""
+        s = self._session
+        return None if s is None else s.addr
+
+    @property
     def status(self) -> int:
         """The :class:`~control_core.drivers.protocol.Status` flags as they would be sent now."""
         return ((protocol.WATCHDOG_TRIPPED if self._tripped else 0)
@@ -186,10 +238,30 @@ class Emulator:
             out["rejected_by_reason"] = {k: v for k, v in self._rejected_by_reason.items() if v}
         out["status"] = [f.name for f in Status if self.status & f]
         out["valves_v"] = self.valves.tolist()
-        out["peer"] = None if self._peer is None else f"{self._peer[0]}:{self._peer[1]}"
+        peer = self.peer
+        out["peer"] = None if peer is None else f"{peer[0]}:{peer[1]}"
+        out["boot_id"] = self.boot_id
         out["fault"] = self.fault
         out["last_trip_after_s"] = self.last_trip_after_s
         return out
+
+    def link_stats(self) -> dict:
+        """The unit's security counters: datagrams refused by kind (``bad_mac``,
+        ``forged_hello`` (a HELLO whose MAC does not verify), ``foreign`` (from an address that
+        is not the bound controller's, or a takeover while it drives), ``replayed`` (authentic but
+        not fresh: an old COMMAND/POLL seq or a HELLO nonce seen before), ``no_session``,
+        ``malformed``, ``range``), ``duplicates`` (copies of the last accepted command),
+        ``sessions`` and ``watchdog_trips``."""
+        with self._lock:
+            r = dict(self._rejected_by_reason)
+            c = dict(self._counters)
+        return {"bad_mac": r["mac"] + r["forged_hello"], "forged_hello": r["forged_hello"],
+                "foreign": r["foreign"], "replayed": r["replay"], "no_session": r["no_session"],
+                "range": r["range"],
+                "malformed": sum(v for k, v in r.items()
+                                 if k not in ("mac", "forged_hello", "foreign", "replay", "no_session", "range")),
+                "duplicates": c["duplicates"], "sessions": c["sessions"],
+                "watchdog_trips": c["watchdog_trips"]}
 
     @property
     def commands_received(self) -> int:
@@ -203,11 +275,31 @@ class Emulator:
     def watchdog_trips(self) -> int:
         return self._counters["watchdog_trips"]
 
+    # ------------------------------------------------------------------ fault injection
     def drop_sensor_frames(self, n: int = 1) -> None:
         """Fault injection: the next n SENSOR frames are not sent (their seq is used up), as if
         lost on the wire. For testing the controller's loss detection."""
         with self._lock:
             self._drop_next += int(n)
+
+    def restart(self) -> None:
+        """Fault injection: the unit restarts at once, as after a reset of its processor: a new
+        boot id, the session forgotten, valves zero, the watchdog disarmed, seq from 1 again."""
+        self._restart_requested = True
+
+    def disable_valves(self, disabled: bool = True) -> None:
+        """Fault injection: the unit's valve enable line is off (an interlock of the unit):
+        commands are acknowledged but the outputs stay zero and VALVES_ENABLED is clear."""
+        self._interlock = bool(disabled)
+        if disabled:
+            self._valves = np.zeros(6)
+            self._enabled = False
+            self.driver.write(np.zeros(6))
+
+    def corrupt_ack(self, offset: int) -> None:
+        """Fault injection: SENSOR frames acknowledge the command ``offset`` after the one applied
+        (a unit confusing its commands); 0 restores the truth."""
+        self._ack_offset = int(offset)
 
     # ------------------------------------------------------------------ the I/O unit
     def _count(self, key: str, n: int = 1) -> None:
@@ -218,67 +310,168 @@ class Emulator:
         with self._lock:
             self._counters["commands_rejected"] += 1
             self._rejected_by_reason[reason] += 1
+        self._boot_rejected += 1
         self._rejected_since_sensor = True
-        log.debug("rejected frame: %s", why)
+        kind = {"mac": "bad_mac", "forged_hello": "forged_hello", "foreign": "foreign",
+                "replay": "replayed", "no_session": "no_session", "range": "range"}.get(reason, "malformed")
+        self._events.note(kind, why)
 
     def _set_valves(self, u: np.ndarray, enabled: bool) -> None:
         self._valves = u
         self._enabled = enabled
         self.driver.write(u.copy())
 
+    def _send(self, data: bytes, addr) -> bool:
+        try:
+            self._sock.sendto(data, addr)
+            return True
+        except OSError:
+            self._count("send_errors")
+            return False
+
+    def _bound_and_driven(self) -> bool:
+        """True while the current session's controller drives the unit (armed, watchdog fed)."""
+        return self._session is not None and self._armed and not self._tripped
+
     def _handle(self, data, addr, now: float) -> bool:
         """One datagram. Returns True when lockstep must advance (a new COMMAND)."""
         try:
-            msg = protocol.decode(data)
+            kind = protocol.frame_type(data)
         except ProtocolError as exc:
-            self._reject(exc.reason, str(exc))
+            self._reject(exc.reason, f"malformed datagram from {addr[0]}:{addr[1]}: {exc}")
             return False
-        if isinstance(msg, HelloMsg):
-            if addr != self._peer or msg.session != self._peer_session:
-                self._last_cmd_seq = None   # a new controller: its command seq starts afresh
-                log.info("peer %s (session %08x)", addr, msg.session)
-            self._peer, self._peer_session, self._peer_seen = addr, msg.session, now
-            self._count("hellos")
+        if kind is FrameType.HELLO:
+            self._hello(data, addr, now)
+            return False
+        if kind not in (FrameType.COMMAND, FrameType.POLL):
+            self._reject("type", f"{kind.name} frame from {addr[0]}:{addr[1]}: the unit takes HELLO, POLL, COMMAND")
+            return False
+        active = self._session
+        candidates = []
+        if active is not None and addr == active.addr:
+            candidates.append(active)
+        pending = self._pending.get(addr)
+        if pending is not None:
+            candidates.append(pending)
+        if not candidates:
+            retired = self._retired
+            if retired is not None and addr == retired.addr and protocol.verify(data, retired.keys.command):
+                self._reject("no_session", f"{kind.name} of a finished session from {addr[0]}:{addr[1]}: dropped")
+            else:
+                self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
+                                        "with this unit: dropped")
+            return False
+        sess = next((c for c in candidates if protocol.verify(data, c.keys.command)), None)
+        if sess is None:
+            retired = self._retired
+            if retired is not None and addr == retired.addr and protocol.verify(data, retired.keys.command):
+                return False   # in flight across the controller's new handshake: harmless
+            self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
+            return False
+        try:
+            msg = protocol.decode_fields(data, kind)
+        except ProtocolError as exc:
+            self._reject(exc.reason, f"{kind.name} refused: {exc}")
+            return False
+        if isinstance(msg, CommandMsg):
+            lim = self.u_max_v
+            if not all(-lim <= v <= lim for v in msg.valves_v):
+                self._reject("range", f"valve voltages {msg.valves_v} outside ±{lim} V")
+                return False
+        if sess is not active:
+            if active is not None and active.addr != addr and self._bound_and_driven():
+                self._reject("foreign", f"takeover by {addr[0]}:{addr[1]} refused: the unit is bound to "
+                                        f"{active.addr[0]}:{active.addr[1]}, which drives it")
+                return False
+            self._promote(sess)
+        if msg.seq <= sess.last_rx_seq:
+            self._count("commands_stale")
+            if isinstance(msg, CommandMsg) and msg.seq == sess.cmd_ack:
+                self._count("duplicates")
+            else:
+                self._reject("replay", f"{kind.name} #{msg.seq} not newer than #{sess.last_rx_seq} "
+                                       "(replayed or reordered): ignored")
+            return False
+        sess.last_rx_seq = msg.seq
+        self._peer_seen = now
+        if isinstance(msg, PollMsg):
+            self._count("polls")
             if self.lockstep and self._sample is not None:
                 self._send_sensor()
             return False
-        if not isinstance(msg, CommandMsg):
-            self._reject("type", f"SENSOR frame from {addr}: the I/O unit takes COMMAND and HELLO")
-            return False
-        lim = self.u_max_v
-        if not all(-lim <= v <= lim for v in msg.valves_v):
-            self._reject("range", f"valve voltages {msg.valves_v} outside ±{lim} V")
-            return False
-        if addr != self._peer:
-            self._last_cmd_seq = None
-            self._peer, self._peer_session = addr, None
-            log.info("peer %s (by COMMAND)", addr)
-        self._peer_seen = now
-        if self._last_cmd_seq is not None and seq_diff(msg.seq, self._last_cmd_seq) <= 0:
-            self._count("commands_stale")
-            return False
-        self._last_cmd_seq = msg.seq
+        sess.cmd_ack = msg.seq
         self._last_cmd_time = now
         self._armed = True
         self._tripped = False
         if self.fault is not None:
             self._count("commands_refused_fault")
             return False
-        if msg.enable:
+        if msg.enable and not self._interlock:
             self._set_valves(np.array(msg.valves_v), True)
         else:
             self._set_valves(np.zeros(6), False)
         self._count("commands_received")
         return True
 
+    def _hello(self, data, addr, now: float) -> None:
+        try:
+            msg = protocol.decode(data, self._hs_key, FrameType.HELLO)
+        except ProtocolError as exc:
+            self._reject("forged_hello" if exc.reason == "mac" else exc.reason,
+                         f"HELLO from {addr[0]}:{addr[1]} refused: {exc}")
+            return
+        assert isinstance(msg, HelloMsg)
+        if msg.nonce in self._nonce_set:
+            self._reject("replay", f"HELLO from {addr[0]}:{addr[1]} with a nonce seen before (replayed): ignored")
+            return
+        if len(self._nonces) == self._nonces.maxlen:
+            self._nonce_set.discard(self._nonces[0])
+        self._nonces.append(msg.nonce)
+        self._nonce_set.add(msg.nonce)
+        for a in [a for a, p in self._pending.items() if now - p.created > _PENDING_TTL_S]:
+            del self._pending[a]
+        unit_nonce = os.urandom(protocol.NONCE_SIZE)
+        keys = protocol.derive_session(self._key, msg.nonce, unit_nonce, self.boot_id)
+        self._pending.pop(addr, None)
+        self._pending[addr] = _UnitSession(addr, keys, now)
+        while len(self._pending) > _PENDING_MAX:
+            self._pending.popitem(last=False)
+        self._count("hellos")
+        self._send(protocol.encode_welcome(self._hs_key, WelcomeMsg(msg.nonce, unit_nonce, self.boot_id,
+                                                                     self.status)), addr)
+
+    def _promote(self, sess: _UnitSession) -> None:
+        """A controller proved its handshake: its session becomes the unit's (SENSOR frames go
+        there, its commands are taken)."""
+        del self._pending[sess.addr]
+        old = self._session
+        if old is not None:
+            self._retired = old
+        self._session = sess
+        self._count("sessions")
+        log.info("I/O unit: session with %s:%d", sess.addr[0], sess.addr[1])
+
     def _check_watchdog(self, now: float) -> None:
         if self._armed and not self._tripped and now - self._last_cmd_time >= self.watchdog_s:
             self._tripped = True
             self._set_valves(np.zeros(6), False)
             self._count("watchdog_trips")
+            self._boot_trips += 1
             self.last_trip_after_s = time.monotonic() - self._last_cmd_time
-            log.warning("watchdog: no valid command for %.0f ms, valves zeroed",
-                        self.last_trip_after_s * 1e3)
+            self._events.note("watchdog", f"watchdog: no valid command for {self.last_trip_after_s * 1e3:.0f} ms, "
+                                          "valves zeroed and WATCHDOG_TRIPPED set")
+
+    def _do_restart(self) -> None:
+        self._restart_requested = False
+        self.boot_id = int.from_bytes(os.urandom(4), "little")
+        self._set_valves(np.zeros(6), False)
+        self._armed = self._tripped = False
+        self._session = self._retired = None
+        self._pending.clear()
+        self._seq = 0
+        self._boot_trips = self._boot_rejected = 0
+        self._count("restarts")
+        log.warning("I/O unit: restarted (boot id %08x)", self.boot_id)
 
     def _advance(self) -> None:
         """One period of the platform with the valves applied now, then a sample."""
@@ -289,32 +482,29 @@ class Emulator:
         self._sample_time = time.monotonic()
 
     def _send_sensor(self) -> None:
-        if self._sample is None or self._peer is None:
+        sess = self._session
+        if self._sample is None or sess is None:
             return
-        self._seq = (self._seq + 1) % protocol.SEQ_MOD or 1
+        self._seq += 1
         with self._lock:
             if self._drop_next > 0:
                 self._drop_next -= 1
                 self._counters["sensor_dropped"] += 1
                 return
-            trips = self._counters["watchdog_trips"]
-            n_rejected = self._counters["commands_rejected"]
         t_us = (round(self._steps * self.period * 1e6) if self.lockstep
                 else round((time.monotonic() - self._t0) * 1e6))
         lvdt, gyro = self._sample
+        ack = sess.cmd_ack + self._ack_offset if sess.cmd_ack or self._ack_offset > 0 else 0
         try:
-            data = protocol.encode_sensor(SensorMsg(
-                self._seq, t_us, self.boot_id, self._last_cmd_seq or 0, self.status,
-                n_rejected, trips, tuple(lvdt.tolist()), tuple(gyro.tolist())))
+            data = protocol.encode_sensor(sess.keys.sensor, SensorMsg(
+                self._seq, t_us, self.boot_id, max(0, ack), self.status,
+                self._boot_rejected, self._boot_trips, tuple(lvdt.tolist()), tuple(gyro.tolist())))
         except ProtocolError as exc:
             self._plant_fault(f"the platform's sensors gave {exc}")
             return
         self._rejected_since_sensor = False
-        try:
-            self._sock.sendto(data, self._peer)
+        if self._send(data, sess.addr):
             self._count("sensor_sent")
-        except OSError:
-            self._count("send_errors")
 
     def _plant_fault(self, why: str) -> None:
         """The simulated platform failed: valves zero, no more SENSOR frames (the controller sees
@@ -352,6 +542,12 @@ class Emulator:
 
     def _run(self) -> None:
         try:
+            if self._thread_init is not None:
+                try:
+                    self.thread_init_result = self._thread_init()
+                finally:
+                    self._started.set()
+            self._started.set()
             self._serve()
         except Exception as exc:  # never leave the valves driven by a dead I/O unit thread
             log.exception("emulator thread failed")
@@ -368,10 +564,14 @@ class Emulator:
         poller.register(self._sock, select.POLLIN)
         next_tick = time.monotonic() + self.period
         while not self._stop.is_set():
+            if self._restart_requested:
+                self._do_restart()
             now = time.monotonic()
-            if self._peer is not None and now - self._peer_seen > self.peer_timeout_s:
-                log.info("peer %s silent for %.1f s: SENSOR frames stop", self._peer, self.peer_timeout_s)
-                self._peer, self._peer_session = None, None
+            sess = self._session
+            if sess is not None and now - self._peer_seen > self.peer_timeout_s:
+                log.info("I/O unit: controller %s:%d silent for %.1f s: session ended, SENSOR frames stop",
+                         sess.addr[0], sess.addr[1], self.peer_timeout_s)
+                self._retired, self._session = sess, None
             wake = now + 0.05
             if self._armed and not self._tripped:
                 wake = min(wake, self._last_cmd_time + self.watchdog_s)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -47,8 +48,37 @@ def register(sub) -> None:
                    help="advance the plant one period per command instead of in real time")
     p.add_argument("--watchdog-ms", type=_positive(float), default=50.0,
                    help="valves zeroed when no valid command arrives for this long (default 50 ms)")
+    p.add_argument("--rt-priority", type=int, default=10, metavar="N",
+                   help="SCHED_FIFO priority of the I/O unit's thread, 1-99 (0: normal priority; "
+                        "default 10, as serve's loop); needs CAP_SYS_NICE, else it says so and runs "
+                        "at normal priority")
     p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
     p.set_defaults(func=run)
+
+
+def _key(cfg) -> tuple[bytes, str]:
+    """The link key as the console finds it (control_core.drivers.udp.link_key); when none is set
+    anywhere, a new one in the default key file, which the console then reads. Never printed."""
+    from control_core.drivers.udp import DEFAULT_KEY_FILE, KEY_ENV, create_key_file, key_file_path, link_key
+    from control_core.errors import ConfigError
+
+    udp = cfg.hardware.udp
+    if os.environ.get(KEY_ENV):
+        source = f"key from {KEY_ENV}"
+    elif udp.key is not None:
+        source = "key from [hardware.udp] key"
+    else:
+        path = key_file_path(cfg)
+        source = f"key from {path}"
+        if udp.key_file is None and not path.exists():
+            try:
+                create_key_file(DEFAULT_KEY_FILE)
+                source = f"new key written to {path} (mode 0600)"
+            except FileExistsError:
+                pass   # another process created it just now: use it
+            except OSError as exc:
+                raise ConfigError(f"cannot create the I/O link key file {path}: {exc.strerror}") from None
+    return link_key(cfg), source
 
 
 def run(args) -> int:
@@ -72,22 +102,40 @@ def run(args) -> int:
     if not 1 <= args.port <= 65535 and args.port != 0:
         print(f"error: --port {args.port} must be 0 or in 1..65535")
         return 2
+    if not 0 <= args.rt_priority <= 99:
+        print(f"error: --rt-priority {args.rt_priority} must be in 0..99")
+        return 2
+    try:
+        key, key_note = _key(cfg)
+    except ControlCoreError as exc:
+        print(f"error: {exc}")
+        return 2
     try:
         from control_core.drivers.simulator import SimulatorDriver
     except ImportError as exc:
         print(f"error: the simulator is not available: {exc}")
         return 2
+    from server.runtime import set_realtime_priority
+
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
     emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
-                   watchdog_s=args.watchdog_ms / 1000.0)
+                   watchdog_s=args.watchdog_ms / 1000.0, key=key,
+                   thread_init=lambda: set_realtime_priority(args.rt_priority))
     try:
         emu.start()
     except OSError as exc:
         print(f"error: cannot listen on {args.host}:{args.port}: {exc}")
         return 2
     mode = "lockstep" if args.lockstep else f"free-running at {rate:g} Hz"
+    if args.rt_priority == 0:
+        priority = "normal priority (--rt-priority 0)"
+    elif emu.thread_init_result:
+        priority = f"real-time priority SCHED_FIFO {args.rt_priority}"
+    else:
+        priority = (f"normal priority: SCHED_FIFO {args.rt_priority} refused (needs CAP_SYS_NICE), "
+                    "frames may come late on a busy machine")
     print(f"I/O unit emulator on {emu.url} ({args.plant} plant, {mode}, watchdog "
-          f"{args.watchdog_ms:g} ms); connect with --hardware {emu.url}", flush=True)
+          f"{args.watchdog_ms:g} ms, {priority}); {key_note}; connect with --hardware {emu.url}", flush=True)
 
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -107,7 +155,9 @@ def run(args) -> int:
         signal.signal(signal.SIGTERM, previous)
         emu.stop()
     stats = emu.stats()
-    print(json.dumps({k: stats[k] for k in (
+    summary = {k: stats[k] for k in (
         "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
-        "watchdog_trips", "overruns", "steps", "fault")}), flush=True)
+        "watchdog_trips", "overruns", "steps", "fault")}
+    summary["link"] = emu.link_stats()
+    print(json.dumps(summary), flush=True)
     return 1 if stats["fault"] else 0
