@@ -43,6 +43,7 @@ DEFAULT_PORT = 9900
 _MAX_CATCH_UP = 5  # periods; further behind than this, the schedule restarts from now
 _PENDING_MAX = 8      # handshakes awaiting their first POLL/COMMAND, one per source address
 _PENDING_TTL_S = 2.0  # a handshake not completed within this is forgotten
+_RETIRED_KEPT = 8     # finished sessions whose frames are recognised (as replays) rather than as forgeries
 _NONCES_KEPT = 4096   # HELLO nonces remembered (a HELLO with a nonce seen before is a replay)
 
 
@@ -119,7 +120,7 @@ class Emulator:
         self._last_cmd_time = 0.0
         self._session: _UnitSession | None = None
         self._pending: OrderedDict = OrderedDict()
-        self._retired: _UnitSession | None = None
+        self._retired: deque = deque(maxlen=_RETIRED_KEPT)   # finished sessions, newest last
         self._nonces: deque = deque(maxlen=_NONCES_KEPT)
         self._nonce_set: set[bytes] = set()
         self._peer_seen = 0.0
@@ -354,19 +355,17 @@ class Emulator:
         if pending is not None:
             candidates.append(pending)
         if not candidates:
-            retired = self._retired
-            if retired is not None and addr == retired.addr and protocol.verify(data, retired.keys.command):
-                self._reject("no_session", f"{kind.name} of a finished session from {addr[0]}:{addr[1]}: dropped")
-            else:
-                self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
-                                        "with this unit: dropped")
+            self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
+                                    "with this unit: dropped")
             return False
         sess = next((c for c in candidates if protocol.verify(data, c.keys.command)), None)
         if sess is None:
-            retired = self._retired
-            if retired is not None and addr == retired.addr and protocol.verify(data, retired.keys.command):
-                return False   # in flight across the controller's new handshake: harmless
-            self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
+            old = next((r for r in self._retired if r.addr == addr and protocol.verify(data, r.keys.command)), None)
+            if old is None:
+                self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
+            else:   # replayed, or (a few) in flight across the controller's own new handshake
+                self._reject("replay", f"{kind.name} of a finished session from {addr[0]}:{addr[1]} "
+                                       "(replayed, or in flight across a new handshake): dropped")
             return False
         try:
             msg = protocol.decode_fields(data, kind)
@@ -446,7 +445,7 @@ class Emulator:
         del self._pending[sess.addr]
         old = self._session
         if old is not None:
-            self._retired = old
+            self._retired.append(old)
         self._session = sess
         self._count("sessions")
         log.info("I/O unit: session with %s:%d", sess.addr[0], sess.addr[1])
@@ -466,7 +465,8 @@ class Emulator:
         self.boot_id = int.from_bytes(os.urandom(4), "little")
         self._set_valves(np.zeros(6), False)
         self._armed = self._tripped = False
-        self._session = self._retired = None
+        self._session = None
+        self._retired.clear()
         self._pending.clear()
         self._seq = 0
         self._boot_trips = self._boot_rejected = 0
@@ -571,7 +571,8 @@ class Emulator:
             if sess is not None and now - self._peer_seen > self.peer_timeout_s:
                 log.info("I/O unit: controller %s:%d silent for %.1f s: session ended, SENSOR frames stop",
                          sess.addr[0], sess.addr[1], self.peer_timeout_s)
-                self._retired, self._session = sess, None
+                self._retired.append(sess)
+                self._session = None
             wake = now + 0.05
             if self._armed and not self._tripped:
                 wake = min(wake, self._last_cmd_time + self.watchdog_s)
