@@ -22,15 +22,17 @@ class LinkProxy:
     """Parameters: ``unit_port`` (the I/O unit on 127.0.0.1); ``kind`` one of KINDS or None;
     ``rate`` the probability per datagram; ``delay_s`` how long a delayed datagram is held;
     ``directions`` which ways to impair ("up": driver → unit, "down": unit → driver);
-    ``drop`` an optional predicate(direction, data) → True to drop a datagram deterministically."""
+    ``drop`` an optional predicate(direction, data) → True to drop a datagram deterministically;
+    ``thread_init`` called first in the proxy's thread (e.g. to ask for real-time priority)."""
 
     def __init__(self, unit_port: int, kind: str | None = None, rate: float = 0.0, delay_s: float = 0.025,
-                 directions: tuple[str, ...] = ("up", "down"), seed: int = 1, drop=None):
+                 directions: tuple[str, ...] = ("up", "down"), seed: int = 1, drop=None, thread_init=None):
         if kind is not None and kind not in KINDS:
             raise ValueError(f"kind {kind!r} not in {KINDS}")
         self.unit = ("127.0.0.1", unit_port)
         self.kind, self.rate, self.delay_s, self.directions = kind, rate, delay_s, directions
         self.drop = drop
+        self._thread_init = thread_init
         self._rng = random.Random(seed)
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.front.bind(("127.0.0.1", 0))
@@ -106,6 +108,8 @@ class LinkProxy:
                 self._out(direction, held)
 
     def _run(self) -> None:
+        if self._thread_init is not None:
+            self._thread_init()
         poller = select.poll()
         poller.register(self.front, select.POLLIN)
         poller.register(self.back, select.POLLIN)

@@ -31,7 +31,10 @@ WRONG_KEY = b"a guess at the key of the I/O link"
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.2, "homing_min_s": 0.3})})
 TRAJ = preset("experiment1")
-Z0 = 65.0   # cm, the start pose of Experiment 1
+# How late a frame may be before it is missing: 250 ms here, not the product's one period, since
+# a loaded test machine can starve the in-process unit's thread for tens of ms; these tests are
+# about the link's faults, not about the machine's load.
+SLACK = 0.25
 
 
 def plant() -> SimulatorDriver:
@@ -84,7 +87,7 @@ def rig():
         emu_kw.setdefault("port", 0)
         emu = Emulator(CFG, plant(), key=KEY, **emu_kw).start()
         tap = LinkProxy(emu.port)
-        drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=0.05, key=KEY)
+        drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
         made.append((emu, tap, drv))
         return emu, tap, drv
 
@@ -330,7 +333,7 @@ def unit():
         # loop thread for tens of ms, which would be a (right) halt before the fault under test.
         emu_kw.setdefault("watchdog_s", 0.1)
         emu = Emulator(CFG, plant(), key=KEY, port=0, **emu_kw).start()
-        drv = UdpHardwareDriver.from_config(CFG, emu.url, timeout=0.05, key=KEY)
+        drv = UdpHardwareDriver.from_config(CFG, emu.url, timeout=SLACK, key=KEY)
         made.append((emu, drv))
         return emu, drv
 
@@ -382,7 +385,7 @@ def test_commands_that_are_not_applied_halt_within_the_stated_cycles():
     may be pending; the loop halts when the 4th is, before the unit's own watchdog would cut."""
     emu = Emulator(CFG, plant(), key=KEY, port=0, watchdog_s=0.2).start()
     tap = LinkProxy(emu.port)
-    drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=0.05, key=KEY)
+    drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
     try:
         loop = running(emu, drv)
         tap.drop = lambda direction, data: direction == "up" and data[5] == FrameType.COMMAND

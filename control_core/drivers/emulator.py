@@ -592,5 +592,9 @@ class Emulator:
             while next_tick <= now and not self._stop.is_set() and self.fault is None:
                 if now - next_tick > self.period:
                     self._count("overruns")
+                # Commands are taken as they come, also between the frames of a catch-up burst,
+                # so each frame acknowledges the newest command (as a unit on interrupts does).
+                self._drain(time.monotonic())
+                self._check_watchdog(time.monotonic())
                 self._step_and_send()
                 next_tick += self.period

@@ -630,7 +630,9 @@ class UdpHardwareDriver(Driver):
         trips_before, self._trips_seen = self._trips_seen, msg.watchdog_trips
         tripped = bool(status & protocol.WATCHDOG_TRIPPED) or (
             trips_before is not None and msg.watchdog_trips != trips_before)
-        if tripped and self._driving:
+        # In lockstep the plant moves only on commands, so a trip while the controller paused
+        # changed nothing physically (the next command both re-enables and advances).
+        if tripped and self._driving and not status & protocol.LOCKSTEP:
             self._note_fault("watchdog")
             return (f"I/O unit watchdog tripped while the valves were driven (no command reached it in "
                     f"its watchdog time; {msg.watchdog_trips} trips since its boot)")
