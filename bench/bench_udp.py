@@ -3,7 +3,8 @@
     python bench/bench_udp.py [--cycles N] [--plant null|ideal|realistic] [--free-running S]
 
 Measures
-1. encode/decode cost of the frames (µs, median);
+1. encode/decode cost of the frames including their HMAC-SHA256 (µs, median), next to the
+   HMAC alone, i.e. what authentication costs per frame;
 2. the command→sensor cycle: driver.write(u) then driver.read() returning the SENSOR frame that
    answers that COMMAND, with the emulator in lockstep (it advances the plant one period per
    command, then replies), the emulator in another process (as a real I/O unit would be) and
@@ -64,15 +65,22 @@ def pct(values, q) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
+KEY = b"benchmark key of the I/O link, 32"
+
+
 def bench_codec() -> None:
+    keys = protocol.derive_session(KEY, b"c" * 16, b"u" * 16, 3)
     msg = protocol.SensorMsg(1, 2, 3, 4, 6, 0, 0, (0.5,) * 6, (0.1,) * 3)
-    sensor = protocol.encode_sensor(msg)
-    command = protocol.encode_command(1, 2, True, [1.0] * 6)
+    sensor = protocol.encode_sensor(keys.sensor, msg)
+    command = protocol.encode_command(keys.command, 1, 2, True, [1.0] * 6)
     n = 20000
-    for name, fn in [("encode SENSOR", lambda: protocol.encode_sensor(msg)),
-                     ("decode SENSOR", lambda: protocol.decode(sensor)),
-                     ("encode COMMAND", lambda: protocol.encode_command(1, 2, True, [1.0] * 6)),
-                     ("decode COMMAND", lambda: protocol.decode(command))]:
+    kind = protocol.FrameType.SENSOR
+    for name, fn in [("encode SENSOR", lambda: protocol.encode_sensor(keys.sensor, msg)),
+                     ("decode SENSOR", lambda: protocol.decode(sensor, keys.sensor)),
+                     ("encode COMMAND", lambda: protocol.encode_command(keys.command, 1, 2, True, [1.0] * 6)),
+                     ("decode COMMAND", lambda: protocol.decode(command, keys.command)),
+                     ("  of which MAC", lambda: protocol.verify(sensor, keys.sensor)),
+                     ("decode, no MAC", lambda: protocol.decode_fields(sensor, kind))]:
         runs = [timeit.timeit(fn, number=n) / n * 1e6 for _ in range(5)]
         print(f"  {name:15s} median {np.median(runs):6.2f} µs")
 
@@ -80,7 +88,7 @@ def bench_codec() -> None:
 def round_trips(url: str, cycles: int) -> np.ndarray:
     """Seconds from write(u) to the read() that returns the frame answering it (lockstep)."""
     rtt = []
-    with UdpHardwareDriver(url, timeout=1.0) as d:
+    with UdpHardwareDriver(url, timeout=1.0, key=KEY) as d:
         f = d.read()
         if not f.valid:
             raise SystemExit(f"no SENSOR frame from {url}")
@@ -91,8 +99,8 @@ def round_trips(url: str, cycles: int) -> np.ndarray:
             d.write(u)
             f = d.read()
             t1 = time.perf_counter()
-            if not f.valid or f.extra["cmd_ack"] != d._cmd_seq:
-                raise SystemExit(f"cycle {i}: no answer to command {d._cmd_seq}")
+            if not f.valid or f.fault or f.extra["cmd_ack"] != d._tx_seq:
+                raise SystemExit(f"cycle {i}: no answer to command {d._tx_seq} ({f.fault})")
             if i >= 200:          # warm-up excluded
                 rtt.append(t1 - t0)
         stats = d.stats()
@@ -112,7 +120,7 @@ def serve(args) -> int:
     import logging
     logging.basicConfig(level=logging.ERROR)   # the watchdog trips when the client leaves: expected
     cfg = load_config()
-    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=not args.serve_free).start()
+    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=not args.serve_free, key=KEY).start()
     print(emu.port, flush=True)
     sys.stdin.read()
     emu.stop()
@@ -132,7 +140,7 @@ def free_running(args, seconds: float, period: float) -> None:
     proc, url = spawn(args, free=True)
     try:
         delays, waits = [], []
-        with UdpHardwareDriver(url, rate_hz=1.0 / period) as d:
+        with UdpHardwareDriver(url, rate_hz=1.0 / period, key=KEY) as d:
             next_t = time.monotonic()
             end = next_t + seconds
             while next_t < end:
@@ -170,7 +178,8 @@ def main() -> int:
 
     cfg = load_config()
     period = 1.0 / cfg.control.rate_hz
-    print("frame codec (pure Python struct + zlib.crc32):")
+    print(f"load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("frame codec (pure Python struct + hmac.digest SHA-256, 128-bit tag):")
     bench_codec()
 
     print(f"command→sensor round trip, lockstep, {args.plant} plant, {args.cycles} cycles:")
@@ -182,7 +191,7 @@ def main() -> int:
         proc.wait(5)
     report("emulator in another process", rtt_proc, period)
 
-    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=True).start()
+    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=True, key=KEY).start()
     try:
         rtt_thread = round_trips(emu.url, args.cycles)
     finally:
