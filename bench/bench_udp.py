@@ -11,7 +11,10 @@ Measures
    in-process (a thread of this process: shares the GIL with the loop);
 3. optionally (--free-running S), the emulator in real time at 100 Hz with a loop-like client
    (read → write every cycle): the transport delay of the SENSOR frames from kernel receive
-   timestamps, and lost / late counts.
+   timestamps, and lost / late counts;
+4. optionally (--idle S), an idle console (ControlLoop.run_realtime, SCHED_FIFO when permitted)
+   on the free-running emulator in another process (SCHED_FIFO too, as `stewart-console
+   emulator` asks) for S seconds: how often it halts, and why (reset after each halt).
 
 The ``null`` plant (default here) returns a constant sample and does no work, so figure 2 is
 the transport + protocol + emulator handling alone; ``ideal``/``realistic`` add one period of
@@ -120,7 +123,16 @@ def serve(args) -> int:
     import logging
     logging.basicConfig(level=logging.ERROR)   # the watchdog trips when the client leaves: expected
     cfg = load_config()
-    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=not args.serve_free, key=KEY).start()
+
+    def realtime():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            return True
+        except (AttributeError, OSError):
+            return False
+
+    emu = Emulator(cfg, make_plant(args.plant, cfg), port=0, lockstep=not args.serve_free, key=KEY,
+                   thread_init=realtime if args.serve_free else None).start()
     print(emu.port, flush=True)
     sys.stdin.read()
     emu.stop()
@@ -164,12 +176,53 @@ def free_running(args, seconds: float, period: float) -> None:
           f"lost {s['lost']}, late {s['late']}, superseded {s['superseded']}, timeouts {s['timeouts']}")
 
 
+def idle_console(args, seconds: float) -> None:
+    import threading
+
+    from control_core.loop import ControlLoop
+    from control_core.statics import Payload
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        rt = "SCHED_FIFO 10"
+    except (AttributeError, OSError):
+        rt = "normal priority"
+    proc, url = spawn(args, free=True)
+    cfg = load_config()
+    halts: dict[str, int] = {}
+    try:
+        with UdpHardwareDriver.from_config(cfg, url, key=KEY) as d:
+            loop = ControlLoop(cfg, d, Payload())
+            stop = threading.Event()
+            th = threading.Thread(target=loop.run_realtime, args=(stop,), daemon=True)
+            th.start()
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                time.sleep(0.05)
+                if loop.state == "halted":
+                    reason = loop.halt_reason or "?"
+                    halts[reason] = halts.get(reason, 0) + 1
+                    loop.reset()
+            stop.set()
+            th.join(5)
+            timing = loop.timing()
+            ls = d.link_stats()
+    finally:
+        proc.stdin.close()
+        proc.wait(5)
+    print(f"  loop thread at {rt}; {timing.get('cycles')} cycles, halts {sum(halts.values())}: {halts or 'none'}")
+    print(f"  link: lost {ls['lost']}, timeouts {ls['timeouts']}, late {ls['late']}, sessions {ls['sessions']}, "
+          f"faults {ls['faults'] or 'none'}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--plant", choices=("null", "ideal", "realistic"), default="null")
     ap.add_argument("--free-running", type=float, default=0.0, metavar="S",
                     help="also run S seconds against a real-time emulator")
+    ap.add_argument("--idle", type=float, default=0.0, metavar="S",
+                    help="also run an idle console S seconds on a free-running emulator; count its halts")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--serve-free", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -205,6 +258,9 @@ def main() -> int:
     if args.free_running > 0:
         print(f"free-running emulator at {cfg.control.rate_hz:g} Hz, {args.free_running:g} s, loop-like client:")
         free_running(args, args.free_running, period)
+    if args.idle > 0:
+        print(f"idle console on a free-running emulator (another process), {args.idle:g} s:")
+        idle_console(args, args.idle)
     return 0
 
 

@@ -22,6 +22,16 @@ BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3, "homing_min_s": 0.3})})
 
 
+def realtime() -> bool:
+    """SCHED_FIFO 10 for the calling thread when permitted, as `serve` and `emulator` ask."""
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 @pytest.mark.slow
 def test_experiment1_in_real_time_through_the_free_running_emulator():
     payload = unbalanced_payload(Geometry.from_config(CFG))
@@ -30,13 +40,17 @@ def test_experiment1_in_real_time_through_the_free_running_emulator():
                    # The unit's watchdog at 250 ms instead of 50: on a shared, loaded test machine a
                    # normal-priority loop thread can stall for tens of ms, which on the platform is
                    # (rightly) a halt; this test is about the run, not about the machine's load.
-                   port=0, key=KEY, watchdog_s=0.25).start()
+                   port=0, key=KEY, watchdog_s=0.25, thread_init=realtime).start()
     records = []
     stop = threading.Event()
     try:
         with UdpHardwareDriver.from_config(CFG, emu.url, timeout=0.05, key=KEY) as drv:
             loop = ControlLoop(CFG, drv, payload, record_sink=records.append)
-            th = threading.Thread(target=loop.run_realtime, args=(stop,), kwargs={"max_cycles": 1500})
+            def run():
+                realtime()
+                loop.run_realtime(stop, max_cycles=1500)
+
+            th = threading.Thread(target=run)
             th.start()
             try:
                 for _ in range(200):

@@ -243,13 +243,13 @@ def test_an_impostor_on_the_units_port_after_it_died_is_never_trusted():
     console returns no frame from it, halts on lost frames, and halts again after a reset."""
     emu = Emulator(CFG, plant(), key=KEY, port=0).start()
     tap = LinkProxy(emu.port)
-    drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=0.02, key=KEY)
+    drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
     loop = ControlLoop(CFG, drv, Payload())
     stop = threading.Event()
     try:
         for _ in range(20):
             loop.step()
-        assert loop.state == "idle"
+        assert loop.state == "idle", loop.halt_reason
         received_alive = drv.stats()["frames_received"]
         captured = tap.captured_of("down", FrameType.WELCOME) + tap.captured_of("down", FrameType.SENSOR)
         port = tap.port

@@ -354,14 +354,13 @@ class Emulator:
         pending = self._pending.get(addr)
         if pending is not None:
             candidates.append(pending)
-        if not candidates:
-            self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
-                                    "with this unit: dropped")
-            return False
         sess = next((c for c in candidates if protocol.verify(data, c.keys.command)), None)
         if sess is None:
             old = next((r for r in self._retired if r.addr == addr and protocol.verify(data, r.keys.command)), None)
-            if old is None:
+            if old is None and not candidates:
+                self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
+                                        "with this unit: dropped")
+            elif old is None:
                 self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
             else:   # replayed, or (a few) in flight across the controller's own new handshake
                 self._reject("replay", f"{kind.name} of a finished session from {addr[0]}:{addr[1]} "

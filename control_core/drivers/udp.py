@@ -642,11 +642,11 @@ class UdpHardwareDriver(Driver):
             acked = self._sent_by_seq.get(ack)
             if ack == 0:
                 lag = len(self._sent)
-            elif acked is not None:
+            elif acked is not None or (self._sent and ack < self._sent[0]):
                 lag = sum(1 for s in self._sent if s > ack)
             else:
                 lag = None
-        if ack != 0 and acked is None:
+        if ack != 0 and acked is None and not (self._sent and ack < self._sent[0]):
             self._note_fault("ack_mismatch")
             return (f"I/O unit acknowledges command #{ack}, which this console did not send in this "
                     f"session (last sent #{last})")
