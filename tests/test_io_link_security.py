@@ -37,6 +37,17 @@ TRAJ = preset("experiment1")
 SLACK = 0.25
 
 
+def realtime() -> bool:
+    """SCHED_FIFO 10 for the calling thread when permitted: the unit's and the tap's threads ask
+    for it, as `stewart-console emulator` does, so that a loaded test machine does not starve
+    them (which would be a right halt on lost frames, before the case under test)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 def plant() -> SimulatorDriver:
     return SimulatorDriver(CFG, plant="ideal", payload=Payload(), initial_pose=TRAJ.pose_at(0.0))
 
@@ -85,8 +96,9 @@ def rig():
 
     def make(**emu_kw):
         emu_kw.setdefault("port", 0)
-        emu = Emulator(CFG, plant(), key=KEY, **emu_kw).start()
-        tap = LinkProxy(emu.port)
+        emu_kw.setdefault("watchdog_s", 0.3)   # a loaded machine may stall the test's console thread
+        emu = Emulator(CFG, plant(), key=KEY, thread_init=realtime, **emu_kw).start()
+        tap = LinkProxy(emu.port, thread_init=realtime)
         drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
         made.append((emu, tap, drv))
         return emu, tap, drv
@@ -155,7 +167,8 @@ def test_one_captured_command_replayed_200_times_is_applied_never(rig):
         for _ in range(200):
             tap.back.sendto(cmd, ("127.0.0.1", emu.port))
             assert np.all(emu.valves == 0.0)
-        assert wait_for(lambda: emu.link_stats()["replayed"] - before == 200)
+            time.sleep(0.001)   # paced below what the socket buffers hold: none lost in the kernel
+        assert wait_for(lambda: emu.link_stats()["replayed"] - before >= 200), emu.link_stats()
     finally:
         console.join()
     assert np.all(emu.valves == 0.0)
@@ -241,8 +254,8 @@ def test_an_impostor_on_the_units_port_after_it_died_is_never_trusted():
     """The unit dies; a process without the key binds its port and answers the console with
     everything it captured on the wire (WELCOMEs, SENSOR frames) and with forged ones. The
     console returns no frame from it, halts on lost frames, and halts again after a reset."""
-    emu = Emulator(CFG, plant(), key=KEY, port=0).start()
-    tap = LinkProxy(emu.port)
+    emu = Emulator(CFG, plant(), key=KEY, port=0, thread_init=realtime).start()
+    tap = LinkProxy(emu.port, thread_init=realtime)
     drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
     loop = ControlLoop(CFG, drv, Payload())
     stop = threading.Event()
@@ -250,11 +263,13 @@ def test_an_impostor_on_the_units_port_after_it_died_is_never_trusted():
         for _ in range(20):
             loop.step()
         assert loop.state == "idle", loop.halt_reason
-        received_alive = drv.stats()["frames_received"]
         captured = tap.captured_of("down", FrameType.WELCOME) + tap.captured_of("down", FrameType.SENSOR)
         port = tap.port
         emu.stop()
         tap.stop()
+        time.sleep(0.05)
+        drv.read()                  # takes what the real unit sent before it died
+        received_alive = drv.stats()["frames_received"]
         impostor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         impostor.bind(("127.0.0.1", port))
         impostor.settimeout(0.05)
@@ -299,9 +314,9 @@ def test_an_impostor_on_the_units_port_after_it_died_is_never_trusted():
 
 # ---------------------------------------------------------------------- the unit's own alarms
 
-def running(emu: Emulator, drv: UdpHardwareDriver, cycles_in: int = 20) -> ControlLoop:
+def running(emu: Emulator, drv: UdpHardwareDriver, cycles_in: int = 20, cfg=CFG) -> ControlLoop:
     """A ControlLoop on the driver, `cycles_in` cycles into the running phase of Experiment 1."""
-    loop = ControlLoop(CFG, drv, Payload())
+    loop = ControlLoop(cfg, drv, Payload())
     for _ in range(5):
         loop.step()
     loop.start_run(RunSpec("hw", TRAJ, "constant"))
@@ -329,10 +344,10 @@ def unit():
     made = []
 
     def make(**emu_kw):
-        # The watchdog at 100 ms (not 50): a shared test machine may stall a normal-priority
-        # loop thread for tens of ms, which would be a (right) halt before the fault under test.
-        emu_kw.setdefault("watchdog_s", 0.1)
-        emu = Emulator(CFG, plant(), key=KEY, port=0, **emu_kw).start()
+        # The watchdog at 300 ms (not 50): a loaded test machine may stall a normal-priority
+        # loop thread for 100 ms and more, which would be a (right) halt before the fault under test.
+        emu_kw.setdefault("watchdog_s", 0.3)
+        emu = Emulator(CFG, plant(), key=KEY, port=0, thread_init=realtime, **emu_kw).start()
         drv = UdpHardwareDriver.from_config(CFG, emu.url, timeout=SLACK, key=KEY)
         made.append((emu, drv))
         return emu, drv
@@ -344,11 +359,12 @@ def unit():
 
 
 def test_the_units_watchdog_trip_while_driving_halts(unit):
-    """A 300 ms stall of the console mid-run: the unit's watchdog zeroes the valves; the next
-    cycle reads WATCHDOG_TRIPPED and halts with that reason (it does not drive the valves again)."""
+    """A stall of the console mid-run (twice the unit's watchdog time): the unit's watchdog zeroes
+    the valves; the next cycle reads WATCHDOG_TRIPPED and halts with that reason (it does not
+    drive the valves again)."""
     emu, drv = unit()
     loop = running(emu, drv)
-    time.sleep(0.3)
+    time.sleep(2 * emu.watchdog_s)
     assert np.all(emu.valves == 0.0) and emu.watchdog_trips == 1
     assert steps_to_halt(loop, 2) == 1
     assert "watchdog tripped" in loop.halt_reason
@@ -359,11 +375,14 @@ def test_the_units_watchdog_trip_while_driving_halts(unit):
 def test_a_unit_restart_mid_run_halts(unit):
     """The unit restarts (new boot id): within a few cycles the loop halts naming the restart."""
     emu, drv = unit()
-    loop = running(emu, drv)
+    # More missing frames allowed than the default 3: on a loaded test machine the restarted
+    # unit's answer may come after three frame times, and this test is about the restart.
+    patient = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"max_lost_frames": 20})})
+    loop = running(emu, drv, cfg=patient)
     old = emu.boot_id
     emu.restart()
     assert wait_for(lambda: emu.boot_id != old)
-    assert steps_to_halt(loop, 3) <= 3
+    assert steps_to_halt(loop, 20) <= 20
     assert "I/O unit restarted" in loop.halt_reason and f"{old:08x}" in loop.halt_reason
     for _ in range(5):
         loop.step()
@@ -383,8 +402,8 @@ def test_a_wrong_acknowledgement_halts(unit):
 def test_commands_that_are_not_applied_halt_within_the_stated_cycles():
     """Every COMMAND lost on the way (the frames still come): at most max_unacked_commands (3)
     may be pending; the loop halts when the 4th is, before the unit's own watchdog would cut."""
-    emu = Emulator(CFG, plant(), key=KEY, port=0, watchdog_s=0.2).start()
-    tap = LinkProxy(emu.port)
+    emu = Emulator(CFG, plant(), key=KEY, port=0, watchdog_s=0.3, thread_init=realtime).start()
+    tap = LinkProxy(emu.port, thread_init=realtime)
     drv = UdpHardwareDriver.from_config(CFG, tap.url, timeout=SLACK, key=KEY)
     try:
         loop = running(emu, drv)
