@@ -19,7 +19,6 @@ Units: valve and sensor values in V (float32 on the wire), timestamps in µs (u6
 """
 from __future__ import annotations
 
-import hashlib
 import hmac
 import logging
 import math
