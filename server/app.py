@@ -9,7 +9,10 @@ limit and the mapping of the core's typed errors to HTTP status codes:
 - any other ControlCoreError (payload, safety-check options, workspace) → 422
   ``{"detail": {"message"}}``;
 - StateError (the console is not in a state that allows it) → 409 ``{"detail": message}``;
-- a body over ``settings.max_body_bytes`` → 413 before it is parsed;
+- LoopUnavailable (the control loop process died, stalled or is being restarted) → 503
+  ``{"detail": message}`` naming the reason;
+- a body over ``settings.max_body_bytes`` → 413 before it is parsed (except the emergency halt,
+  which never reads its body);
 - malformed JSON (including the non-standard NaN/Infinity tokens), wrong types, missing or
   unknown fields → 422 with FastAPI's list of ``{"loc", "msg", "type"}``.
 """
@@ -33,6 +36,8 @@ from control_core.loop import StateError
 from .models import SCHEMA_ONLY_MODELS
 from .routers import (config, experiments, halt, health, payload, runs, safety, state, telemetry,
                       trajectories, web)
+from .loop_process import LoopUnavailable
+from .routers.halt import HALT_PATH
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
 from .settings import Settings, resolve_token
@@ -45,7 +50,9 @@ API_DESCRIPTION = """Operator console of a hydraulic Stewart platform with compu
 
 Every request that changes state, except the emergency halt, needs `Authorization: Bearer <token>`.
 Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
-default) are refused with 413. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
+default) are refused with 413 (the halt ignores its body, whatever its size). While the control
+loop process is down (died or stalled: the console is halted with that reason) the requests that
+need it answer 503 naming the reason, until `POST /api/halt/reset` starts a new one. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
 send `{"type": "halt"}` to halt)."""
 
 
@@ -61,7 +68,7 @@ class BodyLimit:
         return HTTPException(413, detail=f"request body larger than the limit of {self.max_bytes} bytes")
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
+        if scope["type"] != "http" or (scope["method"] == "POST" and scope["path"] == HALT_PATH):
             return await self.app(scope, receive, send)
         length = Headers(scope=scope).get("content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
@@ -113,6 +120,10 @@ def _state_error(request: Request, exc: StateError) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=503)
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -162,6 +173,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
+    app.add_exception_handler(LoopUnavailable, _loop_unavailable)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, telemetry,
                    web):

@@ -1,31 +1,132 @@
-"""The control loop in its own process, behind the same interface as ControlLoop.
+"""The control loop in its own process, behind the same interface as ControlLoop, supervised.
 
-Why: in one process, the web server's threads cost a 100 Hz loop 2-3 ms of GIL jitter (issue 4);
-in its own process the loop keeps its deadlines whatever the server does. The parent talks to it
-through two pipes:
+Why: in one process, the web server's threads cost a 100 Hz loop 2-3 ms of GIL jitter; in its
+own process the loop keeps its deadlines whatever the server does. The parent (the console
+server) and the child (the loop) share:
 
-- commands (parent → child, request/response): start_run, halt, reset, set_thresholds,
-  set_payload, and queries (state, thresholds, timing, run metrics);
+- a halt channel in shared memory (`_Channel`): a halt sequence number and the reason of each
+  request, plus a wake-up pipe. ``halt()`` writes the reason, bumps the number and writes one
+  byte without blocking, then returns: no lock to wait for, no answer to wait for. In the child
+  a watcher thread woken by that byte calls ``ControlLoop.halt`` at once (driver.safe()), and the
+  loop's driver, wrapped (`_SupervisedDriver`), looks at the number at the top of every cycle,
+  so the halt is latched within the cycle even if the watcher has not run yet;
+- a heartbeat in the same shared memory: the time of the last cycle's start, written by the
+  loop thread itself;
+- commands (parent → child, request/response): start_run, reset, set_thresholds, set_payload,
+  run_metrics, query;
 - telemetry (child → parent, one batch every control period): the cycle records of the run (for
-  the log), the latest snapshot, and run-end events.
+  the log), the latest snapshot, run-end events and the loop's status (state, halt reason, run,
+  thresholds, timing). Every read of the state in the parent comes from there: no read ever
+  waits for the child.
 
-A halt is also one command: the child calls ``ControlLoop.halt`` (driver.safe() at once) and
-answers only then, so ``halt()`` returning means the valves were zeroed and the halt latched.
-If the child dies, every call raises and the parent reports the console as halted.
+Supervision: a thread of the parent watches the child. A child that exits ("control loop process
+died (exit -9)") or whose heartbeat stops for `STALL_TIMEOUT_S` ("control loop stalled for
+0.5 s") is a halt with that reason: the halt is posted (a stopped process that resumes halts
+first thing), the child is killed (it never drives a valve again), the run it had is closed as
+halted with the reason (its log ends with a halt row, valves zero), the telemetry shows halted
+with zero valves, and every command answers `LoopUnavailable` (503 at the edge) until
+``reset()`` starts a new loop process with the same driver, payload and thresholds. On the
+hardware the I/O unit's watchdog zeroes the valves within its timeout of the last command.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import multiprocessing as mp
+import os
 import sys
 import threading
 import time
 from collections import deque
+from multiprocessing.connection import wait as wait_for_ready
 from typing import Callable
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
-_ERRORS = {"StateError", "ValueError", "ControlCoreError", "PayloadError", "TrajectoryError"}
+#: A loop whose heartbeat is older than this (s of wall time) is stalled: a halt.
+STALL_TIMEOUT_S = 0.5
+#: How often the supervisor looks at the heartbeat, s.
+SUPERVISE_PERIOD_S = 0.02
+#: A command not answered within this is refused with LoopUnavailable (the loop is not declared dead).
+COMMAND_TIMEOUT_S = 5.0
+_ACTIVE = ("initial_test", "homing", "running")
+
+
+class LoopUnavailable(RuntimeError):
+    """The control loop process is dead, stalled, being restarted or not answering (HTTP 503)."""
+
+
+# ---------------------------------------------------------------- shared between the two processes
+class _Channel:
+    """Shared memory of one loop process: the halt requests and the heartbeat.
+
+    ``halt_seq`` counts halt requests; the reason of request n is in slot n mod `SLOTS`
+    (`SLOT_BYTES` bytes of UTF-8, NUL-padded). ``heartbeat`` is the ``time.monotonic()`` of the
+    last cycle's start (the clock is system-wide: the parent compares it with its own).
+    """
+
+    SLOTS = 8
+    SLOT_BYTES = 256
+
+    def __init__(self, ctx) -> None:
+        self.halt_seq = ctx.RawValue("Q", 0)
+        self.reasons = ctx.RawArray("c", self.SLOTS * self.SLOT_BYTES)
+        self.heartbeat = ctx.RawValue("d", 0.0)
+        self.cycles = ctx.RawValue("Q", 0)
+
+    def write_reason(self, seq: int, reason: str) -> None:
+        data = reason.encode("utf-8", "replace")[: self.SLOT_BYTES - 1]
+        start = (seq % self.SLOTS) * self.SLOT_BYTES
+        self.reasons[start:start + self.SLOT_BYTES] = data.ljust(self.SLOT_BYTES, b"\0")
+
+    def reason(self, seq: int) -> str:
+        start = (seq % self.SLOTS) * self.SLOT_BYTES
+        text = bytes(self.reasons[start:start + self.SLOT_BYTES]).split(b"\0", 1)[0]
+        return text.decode("utf-8", "ignore") or "operator halt"
+
+
+class _HaltInbox:
+    """Child side: turns the posted halt requests into ``ControlLoop.halt`` calls (first one wins)."""
+
+    def __init__(self, channel: _Channel) -> None:
+        self.channel = channel
+        self.seen = 0
+        self.loop = None
+        self._lock = threading.Lock()
+
+    def take(self) -> None:
+        if self.channel.halt_seq.value == self.seen:
+            return
+        with self._lock:
+            seq = self.channel.halt_seq.value
+            if seq == self.seen:
+                return
+            self.loop.halt(self.channel.reason(self.seen + 1))
+            self.seen = seq  # only once the loop holds the request: the parent's "acknowledged"
+
+
+class _SupervisedDriver:
+    """The loop's driver as the loop sees it in its process: at the top of every cycle (its
+    read) it beats the heartbeat and honours a posted halt before the sensors are read."""
+
+    def __init__(self, driver, channel: _Channel, inbox: _HaltInbox) -> None:
+        self._driver = driver
+        self._channel = channel
+        self._inbox = inbox
+
+    def read(self):
+        channel = self._channel
+        channel.heartbeat.value = time.monotonic()
+        channel.cycles.value += 1
+        if channel.halt_seq.value != self._inbox.seen:
+            self._inbox.take()
+        return self._driver.read()
+
+    def __getattr__(self, name: str):
+        return getattr(self._driver, name)
 
 
 def _build_driver(cfg, driver_spec: dict, payload):
@@ -40,22 +141,40 @@ def _build_driver(cfg, driver_spec: dict, payload):
     raise ValueError(f"unknown driver kind {kind!r}")
 
 
-def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, ready, rt_priority: int = 0) -> None:
+def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel, speed: float,
+                ready, rt_priority: int = 0) -> None:
     """Entry point of the loop process."""
     sys.setswitchinterval(0.0005)  # the loop thread gets the GIL back quickly from the helpers
     from control_core.loop import ControlLoop, StateError
 
+    inbox = _HaltInbox(channel)
     try:
         driver = _build_driver(cfg, driver_spec, payload)
         pending: deque = deque()
         events: deque = deque()
-        loop = ControlLoop(cfg, driver, payload, record_sink=pending.append)
+        loop = ControlLoop(cfg, _SupervisedDriver(driver, channel, inbox), payload, record_sink=pending.append)
         loop.on_run_end = lambda run_id, status, metrics: events.append((run_id, status, metrics))
     except Exception as exc:  # report the failure to the parent instead of dying silently
         ready.put(f"{type(exc).__name__}: {exc}")
         return
-    ready.put("ok")
+    inbox.loop = loop
     stop = threading.Event()
+    status_lock = threading.Lock()
+    stamp = [0]
+    send_lock = threading.Lock()
+
+    def status() -> dict:
+        # The acknowledged halt number is read before the state: a status that acknowledges a
+        # halt always shows it (the loop holds the request by then).
+        with status_lock:
+            stamp[0] += 1
+            seen = inbox.seen
+            return {"stamp": stamp[0], "halt_seq": seen, "state": loop.state, "halt_reason": loop.halt_reason,
+                    "run_id": loop.run_id, "thresholds": loop.thresholds(), "timing": loop.timing()}
+
+    def disconnected() -> None:
+        stop.set()
+        loop.halt("console server disconnected")
 
     def publisher() -> None:
         period = loop.dt
@@ -68,10 +187,25 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
             while events:
                 ev.append(events.popleft())
             try:
-                tel_conn.send((batch, loop.snapshot(), ev, loop.state, loop.halt_reason, loop.run_id))
+                message = (batch, loop.snapshot(), ev, status())
+                with send_lock:
+                    tel_conn.send(message)
             except (BrokenPipeError, EOFError, OSError):
-                stop.set()
-                loop.halt("console server disconnected")
+                disconnected()
+                return
+
+    def halt_watcher() -> None:
+        fd = wake_conn.fileno()
+        while not stop.is_set():
+            try:
+                data = os.read(fd, 256)
+            except InterruptedError:
+                continue
+            except OSError:
+                data = b""
+            inbox.take()
+            if not data:  # the server's end is closed: it is gone
+                disconnected()
                 return
 
     def commands() -> None:
@@ -81,18 +215,16 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
                     continue
                 req_id, name, args = cmd_conn.recv()
             except (EOFError, OSError):
-                loop.halt("console server disconnected")
-                stop.set()
+                disconnected()
                 return
+            inbox.take()  # a halt posted before this command is in force before it runs
             try:
                 if name == "stop":
                     stop.set()
-                    cmd_conn.send((req_id, "ok", None))
+                    cmd_conn.send((req_id, "ok", None, status()))
                     return
                 if name == "query":
-                    result = {"state": loop.state, "halt_reason": loop.halt_reason, "run_id": loop.run_id,
-                              "mode": loop.mode, "thresholds": loop.thresholds(), "timing": loop.timing(),
-                              "payload": loop.payload}
+                    result = {"mode": loop.mode, "payload": loop.payload}
                 elif name == "run_metrics":
                     result = loop.run_metrics(*args)
                 elif name == "set_payload":
@@ -101,16 +233,27 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
                     if hasattr(driver, "set_payload"):
                         driver.set_payload(*args)
                     result = None
-                else:
+                elif name in ("start_run", "reset", "set_thresholds"):
                     result = getattr(loop, name)(*args)
-                cmd_conn.send((req_id, "ok", result))
+                else:
+                    raise ValueError(f"unknown loop command {name!r}")
+                answer = (req_id, "ok", result, status())
             except (StateError, ValueError) as exc:
-                cmd_conn.send((req_id, "error", (type(exc).__name__, str(exc))))
+                answer = (req_id, "error", (type(exc).__name__, str(exc)), status())
             except Exception as exc:
                 log.exception("loop command %s failed", name)
-                cmd_conn.send((req_id, "error", (type(exc).__name__, str(exc))))
+                answer = (req_id, "error", (type(exc).__name__, str(exc)), status())
+            try:
+                cmd_conn.send(answer)
+            except (BrokenPipeError, EOFError, OSError):
+                disconnected()
+                return
 
-    threads = [threading.Thread(target=publisher, daemon=True), threading.Thread(target=commands, daemon=True)]
+    channel.heartbeat.value = time.monotonic()
+    ready.put("ok")
+    threads = [threading.Thread(target=publisher, name="loop-publisher", daemon=True),
+               threading.Thread(target=commands, name="loop-commands", daemon=True),
+               threading.Thread(target=halt_watcher, name="loop-halt-watcher", daemon=True)]
     for t in threads:
         t.start()
     # Simulated time faster than real time: the same cycles on a shorter wall period.
@@ -125,113 +268,356 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
         driver.close()
 
 
+# ---------------------------------------------------------------- parent side
+class _Child:
+    """One loop process and the parent's ends of its channels."""
+
+    def __init__(self, proc, cmd, tel, wake, channel: _Channel, status: dict) -> None:
+        self.proc = proc
+        self.pid = proc.pid
+        self.cmd = cmd
+        self.tel = tel
+        self.wake = wake
+        self.channel = channel
+        self.lock = threading.Lock()          # one command at a time on the command pipe
+        self.req = 0
+        self.status = status
+        self.snapshot: dict | None = None
+        self.last_record = None
+        self.failure: str | None = None       # why this process is no longer the loop
+        self.closing = False                  # a requested stop: not a failure
+        self.finalized = False
+        self.receiver_done = threading.Event()
+        self.halt_sent = 0
+        self.halt_reasons: dict[int, str] = {}
+        self._post_lock = threading.Lock()
+
+    def apply_status(self, status: dict) -> None:
+        if status["stamp"] > self.status["stamp"]:
+            self.status = status
+
+    def post_halt(self, reason: str) -> None:
+        """Write the halt request to shared memory and wake the child's watcher; never blocks."""
+        if self._post_lock.acquire(blocking=False):  # else another thread is posting one right now
+            try:
+                seq = self.channel.halt_seq.value + 1
+                self.channel.write_reason(seq, reason)
+                self.halt_reasons[seq % _Channel.SLOTS] = reason
+                self.channel.halt_seq.value = seq
+                self.halt_sent = seq
+            finally:
+                self._post_lock.release()
+        try:
+            os.write(self.wake.fileno(), b"h")
+        except (BlockingIOError, OSError):  # full (the child has wake-ups to read) or closed
+            pass
+
+    def halt_pending(self) -> str | None:
+        """The reason of the first halt the child has not acknowledged yet, else None."""
+        acked = self.status["halt_seq"]
+        if self.halt_sent > acked:
+            return self.halt_reasons.get((acked + 1) % _Channel.SLOTS, "operator halt")
+        return None
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(5.0)
+
+    def close_pipes(self) -> None:
+        for conn in (self.cmd, self.wake):
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+
 class LoopProcess:
-    """Proxy with ControlLoop's interface; the loop runs in a child process.
+    """Proxy with ControlLoop's interface; the loop runs in a supervised child process.
 
     driver_spec : {"kind": "simulator", "plant": "ideal" | "realistic", "seed": int | None,
     "initial_pose": array | None} or {"kind": "hardware", "url": "udp://host:port"}.
     speed : simulated seconds per wall second (simulator only; 1 = real time).
+    stall_timeout_s : a heartbeat older than this (s) is a stalled loop: a halt.
     """
 
     def __init__(self, cfg, driver_spec: dict, payload=None, record_sink: Callable | None = None,
-                 speed: float = 1.0, rt_priority: int = 0):
+                 speed: float = 1.0, rt_priority: int = 0, stall_timeout_s: float = STALL_TIMEOUT_S):
         from control_core.statics import Payload
 
         self.cfg = cfg
         self.dt = 1.0 / cfg.control.rate_hz
         self.record_sink = record_sink
         self.on_run_end: Callable[[str, str, dict], None] | None = None
+        self.stall_timeout_s = float(stall_timeout_s)
+        self._driver_spec = dict(driver_spec)
+        self._speed = speed
+        self._rt_priority = rt_priority
         self._payload = payload or Payload()
         self._mode = "hardware" if driver_spec["kind"] == "hardware" else "simulator"
-        ctx = mp.get_context("spawn")
-        self._cmd, child_cmd = ctx.Pipe()
-        tel_parent, tel_child = ctx.Pipe(duplex=False)
-        self._tel = tel_parent
-        ready = ctx.Queue()
-        self._proc = ctx.Process(target=_child_main, name="stewart-loop",
-                                 args=(cfg, driver_spec, self._payload, child_cmd, tel_child, speed, ready,
-                                       rt_priority),
-                                 daemon=True)
-        self._proc.start()
-        status = ready.get(timeout=60)
-        if status != "ok":
-            self._proc.join(5)
-            raise RuntimeError(f"the control loop process failed to start: {status}")
-        self._lock = threading.Lock()
-        self._req = 0
-        self._snapshot: dict | None = None
-        self._state = ("idle", None, None)
-        self._dead = False
         self._metrics_cache: dict[str, dict] = {}
-        self._receiver = threading.Thread(target=self._receive, name="loop-telemetry", daemon=True)
-        self._receiver.start()
+        self._open_runs: set[str] = set()
+        self._runs_lock = threading.Lock()
+        self._last_run_id: str | None = None
+        self._restart_lock = threading.Lock()
+        self._halt_while_down: str | None = None
+        self._closing = False
+        self._child = self._spawn()
 
-    # ------------------------------------------------------------ plumbing
-    def _call(self, name: str, *args, timeout: float = 5.0):
-        if self._dead or not self._proc.is_alive():
-            self._dead = True
-            raise RuntimeError("the control loop process is not running")
-        with self._lock:
-            self._req += 1
-            req_id = self._req
-            self._cmd.send((req_id, name, args))
-            deadline = time.monotonic() + timeout
+    # ------------------------------------------------------------ life cycle of the child
+    def _spawn(self) -> _Child:
+        ctx = mp.get_context("spawn")
+        cmd, child_cmd = ctx.Pipe()
+        tel, tel_child = ctx.Pipe(duplex=False)
+        wake_child, wake = ctx.Pipe(duplex=False)
+        channel = _Channel(ctx)
+        ready = ctx.Queue()
+        proc = ctx.Process(target=_child_main, name="stewart-loop",
+                           args=(self.cfg, self._driver_spec, self._payload, child_cmd, tel_child, wake_child,
+                                 channel, self._speed, ready, self._rt_priority),
+                           daemon=True)
+        proc.start()
+        # The child holds its own copies: without ours, a dead child reads as EOF at once.
+        for conn in (child_cmd, tel_child, wake_child):
+            conn.close()
+        os.set_blocking(wake.fileno(), False)
+        try:
+            status = ready.get(timeout=60)
+        except Exception:
+            status = "no answer within 60 s"
+        finally:
+            ready.close()
+        if status != "ok":
+            if proc.is_alive():
+                proc.kill()
+            proc.join(5)
+            for conn in (cmd, tel, wake):
+                conn.close()
+            raise RuntimeError(f"the control loop process failed to start: {status}")
+        channel.heartbeat.value = max(channel.heartbeat.value, time.monotonic())
+        initial = {"stamp": 0, "halt_seq": 0, "state": "idle", "halt_reason": None, "run_id": None,
+                   "thresholds": {"cond_halt": self.cfg.safety.cond_halt,
+                                  "cond_rate_warn": self.cfg.safety.cond_rate_warn},
+                   "timing": None}
+        child = _Child(proc, cmd, tel, wake, channel, initial)
+        threading.Thread(target=self._receive, args=(child,), name="loop-telemetry", daemon=True).start()
+        threading.Thread(target=self._supervise, args=(child,), name="loop-supervisor", daemon=True).start()
+        log.info("control loop process %d started", proc.pid)
+        return child
+
+    def _supervise(self, child: _Child) -> None:
+        """Watch one child until it is stopped or fails: exit → died, no heartbeat → stalled."""
+        while True:
+            if wait_for_ready([child.proc.sentinel], timeout=SUPERVISE_PERIOD_S):
+                if child.closing:
+                    return
+                child.proc.join(1.0)
+                reason = f"control loop process died (exit {child.proc.exitcode})"
+                break
+            if child.closing or child.failure is not None:
+                return
+            gap = time.monotonic() - child.channel.heartbeat.value
+            if gap > self.stall_timeout_s:
+                reason = f"control loop stalled for {gap:.1f} s"
+                break
+        self._fail(child, reason)
+
+    def _fail(self, child: _Child, reason: str) -> None:
+        if child.failure is not None or child.closing:
+            return
+        child.failure = reason  # from here every reader sees halted with this reason
+        log.error("halt: %s (pid %d)", reason, child.pid)
+        child.post_halt(reason)  # a stopped process that resumes halts before anything else
+        child.kill()             # ... but it does not resume: it never drives a valve again
+        child.receiver_done.wait(0.5)  # the cycles it had sent are logged before the halt row
+        child.finalized = True
+        for run_id in sorted(self._open_runs):
+            self._close_run(child, run_id, reason)
+        child.close_pipes()
+
+    def _close_run(self, child: _Child, run_id: str, reason: str) -> None:
+        """The run of a failed loop process ends halted: a halt row (valves zero) and its metrics."""
+        from control_core.loop import CycleRecord
+
+        with self._runs_lock:  # closed once, by whoever comes first
+            if run_id not in self._open_runs:
+                return
+            self._open_runs.discard(run_id)
+        zeros = np.zeros(6)
+        last = child.last_record
+        if last is not None and last.run_id == run_id:
+            rec = dataclasses.replace(last, cycle=last.cycle + 1, t=last.t + self.dt, state="halted",
+                                      u=zeros, k=zeros.copy(), warnings=(), halt_reason=reason)
+        else:  # accepted, but no cycle of it ran: the latest estimate
+            snap = child.snapshot or {}
+            p = snap.get("pose") or {}
+            pose = np.array([p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0), math.radians(p.get("alpha", 0.0)),
+                             math.radians(p.get("beta", 0.0)), math.radians(p.get("gamma", 0.0))])
+            xi = np.asarray(snap.get("xi", zeros), dtype=float)
+            rec = CycleRecord(run_id=run_id, cycle=int(snap.get("cycle", 0)) + 1, t=0.0, state="halted",
+                              r=xi.copy(), xi=xi, u=zeros, k=zeros.copy(), f=np.asarray(snap.get("f", zeros), float),
+                              pose=pose, cond=float(snap.get("cond", 0.0)),
+                              margins=np.asarray(snap.get("margins", np.zeros((6, 2))), float), pose_cmd=None,
+                              halt_reason=reason)
+        metrics = {"status": "halted", "halt_reason": reason}
+        self._metrics_cache[run_id] = metrics
+        if self.record_sink is not None:
+            try:
+                self.record_sink(rec)
+            except Exception:
+                log.exception("record sink failed")
+        if self.on_run_end is not None:
+            try:
+                self.on_run_end(run_id, "halted", metrics)
+            except Exception:
+                log.exception("on_run_end failed")
+
+    def _receive(self, child: _Child) -> None:
+        try:
             while True:
+                try:
+                    batch, snap, events, status = child.tel.recv()
+                except (EOFError, OSError):
+                    return
+                if child.finalized:
+                    return
+                child.snapshot = snap
+                child.apply_status(status)
+                for rec in batch:
+                    child.last_record = rec
+                    if rec.state in ("done", "halted"):
+                        self._open_runs.discard(rec.run_id)
+                    if self.record_sink is not None:
+                        try:
+                            self.record_sink(rec)
+                        except Exception:
+                            log.exception("record sink failed")
+                for run_id, status_, metrics in events:
+                    self._metrics_cache[run_id] = metrics
+                    self._open_runs.discard(run_id)
+                    if self.on_run_end is not None:
+                        try:
+                            self.on_run_end(run_id, status_, metrics)
+                        except Exception:
+                            log.exception("on_run_end failed")
+        finally:
+            child.receiver_done.set()
+            try:
+                child.tel.close()
+            except OSError:
+                pass
+
+    def _restart(self) -> None:
+        """A new loop process in place of a failed one: same driver, payload and thresholds."""
+        with self._restart_lock:
+            old = self._child
+            if old.failure is None:
+                return
+            self._halt_while_down = None
+            old.kill()
+            thresholds = old.status["thresholds"]
+            try:
+                child = self._spawn()
+            except RuntimeError as exc:
+                raise LoopUnavailable(f"{old.failure}; a new control loop process did not start: {exc}") from None
+            try:
+                self._call_child(child, "set_thresholds", thresholds["cond_halt"], thresholds["cond_rate_warn"])
+            except Exception:
+                child.closing = True
+                child.kill()
+                raise
+            self._child = child
+            log.info("control loop process %d replaces %d (%s)", child.pid, old.pid, old.failure)
+        reason = self._halt_while_down
+        if reason is not None:
+            child.post_halt(reason)
+
+    # ------------------------------------------------------------ commands
+    def _unavailable(self, child: _Child) -> LoopUnavailable:
+        return LoopUnavailable(f"the control loop is not running: {child.failure}; POST /api/halt/reset "
+                               "starts a new one")
+
+    def _call(self, name: str, *args, timeout: float = COMMAND_TIMEOUT_S):
+        return self._call_child(self._child, name, *args, timeout=timeout)
+
+    def _call_child(self, child: _Child, name: str, *args, timeout: float = COMMAND_TIMEOUT_S):
+        deadline = time.monotonic() + timeout
+        while not child.lock.acquire(timeout=SUPERVISE_PERIOD_S):
+            if child.failure is not None:
+                raise self._unavailable(child)
+            if time.monotonic() > deadline:
+                raise LoopUnavailable(f"the control loop process is busy: {name!r} not sent within {timeout} s")
+        try:
+            if child.failure is not None:
+                raise self._unavailable(child)
+            child.req += 1
+            req_id = child.req
+            try:
+                child.cmd.send((req_id, name, args))
+            except (OSError, ValueError):
+                raise self._unavailable(child) if child.failure else LoopUnavailable(
+                    "the control loop process does not take commands") from None
+            while True:
+                if child.failure is not None:
+                    raise self._unavailable(child)
                 remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._cmd.poll(remaining):
-                    raise RuntimeError(f"the control loop process did not answer {name!r} within {timeout} s")
-                got_id, status, result = self._cmd.recv()
+                if remaining <= 0:
+                    raise LoopUnavailable(f"the control loop process did not answer {name!r} within {timeout} s")
+                try:
+                    if not child.cmd.poll(min(remaining, SUPERVISE_PERIOD_S)):
+                        continue
+                    got_id, kind, result, status = child.cmd.recv()
+                except (EOFError, OSError, ValueError):
+                    raise self._unavailable(child) if child.failure else LoopUnavailable(
+                        "the control loop process closed its command pipe") from None
+                child.apply_status(status)
                 if got_id == req_id:
                     break
                 # An answer to an earlier request that timed out: drop it, never mistake it for ours.
                 log.warning("dropping a late answer of the loop process (request %d)", got_id)
-        if status == "ok":
+        finally:
+            child.lock.release()
+        if kind == "ok":
             return result
-        kind, message = result
-        if kind == "StateError":
+        error, message = result
+        if error == "StateError":
             from control_core.loop import StateError
             raise StateError(message)
         raise ValueError(message)
 
-    def _receive(self) -> None:
-        while True:
-            try:
-                batch, snap, events, state, reason, run_id = self._tel.recv()
-            except (EOFError, OSError):
-                self._dead = True
-                return
-            self._snapshot = snap
-            self._state = (state, reason, run_id)
-            if self.record_sink is not None:
-                for rec in batch:
-                    try:
-                        self.record_sink(rec)
-                    except Exception:
-                        log.exception("record sink failed")
-            for run_id_, status, metrics in events:
-                self._metrics_cache[run_id_] = metrics
-                if self.on_run_end is not None:
-                    try:
-                        self.on_run_end(run_id_, status, metrics)
-                    except Exception:
-                        log.exception("on_run_end failed")
-
     # ------------------------------------------------------------ the ControlLoop interface
     @property
+    def pid(self) -> int:
+        """Process id of the current loop process."""
+        return self._child.pid
+
+    @property
+    def failure(self) -> str | None:
+        """Why the loop process is no longer running (died, stalled), or None while it runs."""
+        return self._child.failure
+
+    @property
     def state(self) -> str:
-        if self._dead:
+        child = self._child
+        if child.failure is not None or child.halt_pending() is not None:
             return "halted"
-        return self._call("query")["state"]
+        return child.status["state"]
 
     @property
     def halt_reason(self) -> str | None:
-        if self._dead:
-            return "the control loop process died"
-        return self._call("query")["halt_reason"]
+        child = self._child
+        if child.failure is not None:
+            return child.failure
+        status = child.status
+        pending = child.halt_pending()
+        if pending is not None and status["state"] != "halted":
+            return pending
+        return status["halt_reason"]
 
     @property
     def run_id(self) -> str | None:
-        return None if self._dead else self._call("query")["run_id"]
+        run_id = self._child.status["run_id"]
+        return run_id if run_id is not None else self._last_run_id
 
     @property
     def mode(self) -> str:
@@ -242,64 +628,102 @@ class LoopProcess:
         return self._payload
 
     def query(self) -> dict:
-        """state, halt_reason, run_id, mode, thresholds, timing in one round trip."""
-        return self._call("query")
+        """state, halt_reason, run_id, mode, thresholds, timing, payload (no round trip)."""
+        return {"state": self.state, "halt_reason": self.halt_reason, "run_id": self.run_id, "mode": self._mode,
+                "thresholds": self.thresholds(), "timing": self.timing(), "payload": self._payload}
 
     def start_run(self, spec) -> None:
-        self._call("start_run", spec)
+        self._open_runs.add(spec.run_id)
+        try:
+            self._call("start_run", spec)
+        except LoopUnavailable:
+            # The process failed with the run on its way: it ends halted with the failure's reason.
+            child = self._child
+            if child.finalized:
+                self._close_run(child, spec.run_id, child.failure)
+            raise
+        except BaseException:
+            self._open_runs.discard(spec.run_id)
+            raise
+        self._last_run_id = spec.run_id
 
     def halt(self, reason: str = "operator halt") -> None:
-        """Halt; never raises. If the loop process cannot be reached it is treated as dead: the
-        console reports halted, and on hardware the I/O unit's watchdog zeroes the valves within
-        50 ms of the last command."""
-        try:
-            self._call("halt", reason, timeout=2.0)
-        except RuntimeError:
-            log.error("halt: the control loop process does not answer; treating it as dead")
-            self._dead = True
+        """Emergency halt; never raises, never blocks: the request is in the child's shared memory
+        when this returns, and ``state`` reads halted from then on. A failed loop is halted
+        already; a halt during its restart is posted to the new process."""
+        child = self._child
+        if child.failure is None:
+            child.post_halt(reason)
+            return
+        if self._halt_while_down is None:
+            self._halt_while_down = reason
+        current = self._child
+        if current is not child and current.failure is None:  # the restart finished meanwhile
+            current.post_halt(reason)
 
     def reset(self) -> None:
+        """Clear a latched halt → idle; after a failure, start a new loop process (→ idle)."""
+        if self._child.failure is not None:
+            self._restart()
+            return
         self._call("reset")
 
     def set_thresholds(self, cond_halt=None, cond_rate_warn=None) -> None:
         self._call("set_thresholds", cond_halt, cond_rate_warn)
 
     def thresholds(self) -> dict:
-        return self._call("query")["thresholds"]
+        return dict(self._child.status["thresholds"])
 
     def set_payload(self, payload) -> None:
         self._call("set_payload", payload)
         self._payload = payload
 
     def snapshot(self) -> dict:
-        snap = self._snapshot
+        child = self._child
+        snap = child.snapshot
         if snap is None:
             from control_core.loop import pose_to_dict
             zeros = [0.0] * 6
-            return {"t": 0.0, "state": "idle", "xi": zeros, "r": zeros, "u": zeros, "k": zeros, "f": zeros,
-                    "pose": pose_to_dict([0, 0, 0, 0, 0, 0]), "cond": 0.0, "warnings": [],
-                    "loop": {"period_ms": 0.0, "jitter_ms_p99": 0.0, "overruns": 0}}
-        if self._dead:
-            snap = dict(snap, state="halted", halt_reason="the control loop process died")
+            snap = {"t": 0.0, "state": child.status["state"], "xi": zeros, "r": zeros, "u": zeros, "k": zeros,
+                    "f": zeros, "pose": pose_to_dict([0, 0, 0, 0, 0, 0]), "cond": 0.0, "warnings": [],
+                    "loop": {"period_ms": 0.0, "jitter_ms_p99": 0.0, "overruns": 0}, "halt_reason": None}
+        if child.failure is not None:
+            zeros = [0.0] * 6
+            snap = dict(snap, state="halted", halt_reason=child.failure, u=zeros, k=zeros)
         return snap
 
     def timing(self) -> dict:
-        return self._call("query")["timing"]
+        timing = self._child.status["timing"]
+        if timing is None:
+            period = self.dt * 1e3
+            return {"period_ms": period, "jitter_ms_p50": 0.0, "jitter_ms_p99": 0.0, "jitter_ms_max": 0.0,
+                    "overruns": 0, "cycles": 0}
+        return dict(timing)
 
     def run_metrics(self, run_id: str) -> dict | None:
         if run_id in self._metrics_cache:
             return self._metrics_cache[run_id]
-        return self._call("run_metrics", run_id)
+        if self._child.failure is not None:
+            return None
+        try:
+            return self._call("run_metrics", run_id, timeout=1.0)
+        except LoopUnavailable:
+            return None
 
     def close(self, timeout: float = 5.0) -> None:
         """Stop the loop (valves safe) and the process."""
-        if self._proc.is_alive():
+        self._closing = True
+        child = self._child
+        child.closing = True
+        if child.proc.is_alive() and child.failure is None:
             try:
-                self._call("stop", timeout=timeout)
+                self._call_child(child, "stop", timeout=timeout)
             except Exception:
                 pass
-            self._proc.join(timeout)
-            if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join(timeout)
-        self._dead = True
+            child.proc.join(timeout)
+        if child.proc.is_alive():
+            child.proc.terminate()
+            child.proc.join(timeout)
+        if child.failure is None:
+            child.failure = "the control loop was stopped"
+        child.close_pipes()

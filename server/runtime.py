@@ -168,10 +168,11 @@ class Runtime:
         self.store.recover()
         self.experiments.start()
         self.writer.start()
+        # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
+        # default): neither the loop thread waking at its deadline nor the event loop answering
+        # a halt while a worker parses an upload may wait that long.
+        sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
         if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself
-            # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
-            # default): the loop thread waking at its deadline must not wait that long.
-            sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
             self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
             self._thread.start()
         if self.viewer is not None:

@@ -1,4 +1,10 @@
-"""POST /api/halt (emergency halt, no token) and POST /api/halt/reset (token)."""
+"""POST /api/halt (emergency halt, no token) and POST /api/halt/reset (token).
+
+The halt is the first thing its request does and it waits for nothing: the handler is a
+coroutine with coroutine dependencies (no thread pool), reads no body (the body-size limit does
+not apply to it: a halt with a huge body still halts), and ``loop.halt`` only posts the request
+(server/loop_process.py). The reset may take a while: after a loop process failure it starts a
+new one."""
 from __future__ import annotations
 
 import time
@@ -16,21 +22,25 @@ REST_HALT_REASON = "operator halt (REST)"
 _LATCH_WAIT_CYCLES = 50  # 0.5 s at 100 Hz
 
 
+HALT_PATH = "/api/halt"
+
+
 @router.post("/halt", response_model=HaltResponse)
 async def halt(runtime: RuntimeDep) -> dict:
     """Emergency halt: valves to zero at once, latched (the next cycle logs it). No token needed;
-    any body is ignored."""
-    # Called on the event loop itself, ahead of anything queued for the thread pool: the halt
-    # only takes the loop's lock for the valve write.
+    any body, of any size, is ignored (never read)."""
     runtime.loop.halt(REST_HALT_REASON)
     return {"state": "halted"}
 
 
 @router.post("/halt/reset", response_model=HaltResponse,
-             responses={409: {"description": "the console is not halted"}, 401: {"description": "no valid token"}})
+             responses={409: {"description": "the console is not halted"}, 401: {"description": "no valid token"},
+                        503: {"description": "the control loop process failed and a new one did not start"}})
 def reset(runtime: RuntimeDep, _: Authorized) -> dict:
     """Clear a latched halt → idle (token needed; 409 when not halted). A halt requested less
-    than one cycle ago is latched by the next cycle: the reset waits for it (a few periods)."""
+    than one cycle ago is latched by the next cycle: the reset waits for it (a few periods).
+    After the control loop process died or stalled, the reset starts a new one (same driver,
+    payload and thresholds; a few seconds) and the console is idle again."""
     loop = runtime.loop
     period = 1.0 / runtime.cfg.control.rate_hz
     deadline = time.monotonic() + _LATCH_WAIT_CYCLES * period

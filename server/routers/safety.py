@@ -9,20 +9,20 @@ from control_core.statics import Payload
 from control_core.trajectory import parse_document
 
 from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate, TrajectoryErrorDetail
-from .deps import Authorized, RuntimeDep, StrictJSONRoute
+from .deps import Authorized, RuntimeDep, StrictJSONRoute, offload
 
 router = APIRouter(prefix="/api/safety", tags=["safety"], route_class=StrictJSONRoute)
 
 
 @router.post("/check", response_model=SafetyReport,
              responses={422: {"model": TrajectoryErrorDetail, "description": "invalid trajectory, payload or dt"}})
-def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
+async def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
     """The safety report of a trajectory and a payload (default: the one in force), along the
     whole trajectory at every dt (default: one control period). Stores and runs nothing."""
-    traj = parse_document(req.trajectory)
+    traj = await offload(parse_document, req.trajectory)
     payload = Payload.from_document(req.payload.model_dump()) if req.payload is not None else None
     try:
-        return runtime.check(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
+        return await offload(runtime.check, traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
     except ControlCoreError:
         raise
     except ValueError as exc:  # too many control periods for this dt

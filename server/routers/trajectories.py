@@ -12,7 +12,7 @@ from fastapi.concurrency import run_in_threadpool
 from control_core.trajectory import MAX_SAMPLES, Trajectory, parse_csv, parse_document
 
 from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryErrorDetail, TrajectoryRecord, TrajectorySummary
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, parse_json
+from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, parse_json
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
 
@@ -81,16 +81,16 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     then checked off-line at once with the payload and halt threshold in force and stored with
     its report, whether the check passes or not (a failing one cannot be run)."""
     body = await request.body()
-    traj, where, index_of = parse_upload(body, request.headers.get("content-type", ""), name)
-    unreachable = runtime.unreachable_sample(traj)
+    traj, where, index_of = await offload(parse_upload, body, request.headers.get("content-type", ""), name)
+    unreachable = await offload(runtime.unreachable_sample, traj)
     if unreachable is not None:
         k, what = unreachable
         raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
-    report = await run_in_threadpool(runtime.check, traj)
-    doc = traj.to_document()
+    report = await offload(runtime.check, traj)
+    doc = await offload(traj.to_document)
     traj_id = uuid.uuid4().hex[:16]
     await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]), report)
-    return {"id": traj_id, "check": report, "default_tau_s": _default_tau(runtime, traj)}
+    return {"id": traj_id, "check": report, "default_tau_s": await offload(_default_tau, runtime, traj)}
 
 
 def _default_tau(runtime, traj: Trajectory) -> float | None:
