@@ -33,10 +33,11 @@ from starlette.datastructures import Headers
 from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
+from . import workers
+from .loop_process import LoopUnavailable
 from .models import SCHEMA_ONLY_MODELS
 from .routers import (config, experiments, halt, health, payload, runs, safety, state, telemetry,
                       trajectories, web)
-from .loop_process import LoopUnavailable
 from .routers.halt import HALT_PATH
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
@@ -152,6 +153,8 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
         hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
         app.state.hub = hub
         runtime.start()
+        workers.start()
+        await halt.warm_up(app)
         hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
         try:
             yield
@@ -160,6 +163,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
             with contextlib.suppress(asyncio.CancelledError):
                 await hub_task
             await asyncio.to_thread(runtime.stop)
+            workers.stop()
             store.close()
 
     app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,

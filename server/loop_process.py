@@ -21,7 +21,7 @@ server) and the child (the loop) share:
 
 Supervision: a thread of the parent watches the child. A child that exits ("control loop process
 died (exit -9)") or whose heartbeat stops for `STALL_TIMEOUT_S` ("control loop stalled for
-0.5 s") is a halt with that reason: the halt is posted (a stopped process that resumes halts
+1.0 s") is a halt with that reason: the halt is posted (a stopped process that resumes halts
 first thing), the child is killed (it never drives a valve again), the run it had is closed as
 halted with the reason (its log ends with a halt row, valves zero), the telemetry shows halted
 with zero valves, and every command answers `LoopUnavailable` (503 at the edge) until
@@ -47,7 +47,11 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 #: A loop whose heartbeat is older than this (s of wall time) is stalled: a halt.
-STALL_TIMEOUT_S = 0.5
+STALL_TIMEOUT_S = 1.0
+#: The stall watch starts once the loop has run this many cycles (its first cycles import and
+#: warm up; a busy machine may delay them), or this long after the process reported ready (s).
+ARM_AFTER_CYCLES = 10
+ARM_AFTER_S = 10.0
 #: How often the supervisor looks at the heartbeat, s.
 SUPERVISE_PERIOD_S = 0.02
 #: A command not answered within this is refused with LoopUnavailable (the loop is not declared dead).
@@ -407,6 +411,8 @@ class LoopProcess:
 
     def _supervise(self, child: _Child) -> None:
         """Watch one child until it is stopped or fails: exit → died, no heartbeat → stalled."""
+        arm_deadline = time.monotonic() + ARM_AFTER_S
+        armed = False
         while True:
             if wait_for_ready([child.proc.sentinel], timeout=SUPERVISE_PERIOD_S):
                 if child.closing:
@@ -416,8 +422,10 @@ class LoopProcess:
                 break
             if child.closing or child.failure is not None:
                 return
-            gap = time.monotonic() - child.channel.heartbeat.value
-            if gap > self.stall_timeout_s:
+            now = time.monotonic()
+            armed = armed or child.channel.cycles.value >= ARM_AFTER_CYCLES or now > arm_deadline
+            gap = now - child.channel.heartbeat.value
+            if armed and gap > self.stall_timeout_s:
                 reason = f"control loop stalled for {gap:.1f} s"
                 break
         self._fail(child, reason)

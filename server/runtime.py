@@ -36,6 +36,9 @@ log = logging.getLogger(__name__)
 
 ACTIVE_STATES = ("initial_test", "homing", "running")
 LOOP_SWITCH_INTERVAL_S = 0.0005
+#: Nice value of the console server's threads (event loop, halt, telemetry) with real-time
+#: scheduling on; heavy request work runs in worker processes at normal priority.
+SERVER_NICE = -10
 
 
 def build_driver(settings: Settings, cfg: Config):
@@ -67,6 +70,18 @@ def set_realtime_priority(priority: int) -> bool:
     return True
 
 
+def raise_server_priority(nice: int = SERVER_NICE) -> bool:
+    """Give the calling thread, and the threads and processes it starts from now on, the nice
+    value `nice`: on a busy machine the event loop answering a halt is scheduled before the
+    normal-priority work. Needs CAP_SYS_NICE; without it, a warning."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: the calling thread
+    except (AttributeError, OSError) as exc:
+        log.warning("console server at normal priority (nice %d refused: %s)", nice, exc)
+        return False
+    return True
+
+
 def driver_spec(settings: Settings) -> dict:
     """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process."""
     if settings.hardware is not None:
@@ -82,6 +97,30 @@ def viewer_class():
         if exc.name != "server.viewer":
             raise
         return None
+
+
+def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
+    """The off-line safety report (API.md) of a trajectory with a payload, at every dt (s), as a
+    dict. A plain function, so that a worker process can run it (server/workers.py)."""
+    from control_core.safety import check_trajectory
+
+    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
+
+
+def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | None:
+    """The first sample whose pose is outside the workspace (a link length of (7) outside its
+    range ± tolerance), as (sample index, what is wrong); None when all are reachable. A plain
+    function, so that a worker process can run it (server/workers.py)."""
+    links = cfg.links
+    lo = links.min_length_cm - links.length_tolerance_cm
+    hi = links.max_length_cm + links.length_tolerance_cm
+    lengths = inverse_kinematics_batch(geom, traj.poses)
+    bad = (lengths < lo) | (lengths > hi)
+    if not bad.any():
+        return None
+    k, i = (int(v) for v in np.argwhere(bad)[0])
+    return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
+               f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
 
 
 class Runtime:
@@ -165,6 +204,8 @@ class Runtime:
 
     def start(self) -> None:
         """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer."""
+        if self.settings.rt_priority > 0:
+            raise_server_priority()
         self.store.recover()
         self.experiments.start()
         self.writer.start()
@@ -227,30 +268,30 @@ class Runtime:
               cond_halt: float | None = None) -> dict:
         """Off-line safety report (API.md) of a trajectory; defaults: the payload and the halt
         threshold in force, one control period as step."""
-        from control_core.safety import check_trajectory
+        return check_report(self.cfg, self.geom, traj, *self._check_options(payload, dt, cond_halt))
 
+    async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
+                              cond_halt: float | None = None) -> dict:
+        """`check` in a worker process (server/workers.py): the event loop, and the halt it
+        answers, never wait for a long check."""
+        from .workers import offload_process
+
+        options = self._check_options(payload, dt, cond_halt)
+        return await offload_process(check_report, self.cfg, self.geom, traj, *options)
+
+    def _check_options(self, payload: Payload | None, dt: float | None,
+                       cond_halt: float | None) -> tuple[Payload, float, float]:
         if payload is None:
             payload = self.loop.payload
         if dt is None:
             dt = 1.0 / self.cfg.control.rate_hz
         if cond_halt is None:
             cond_halt = self.loop.thresholds()["cond_halt"]
-        report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
-        return report.to_dict()
+        return payload, dt, cond_halt
 
     def unreachable_sample(self, traj) -> tuple[int, str] | None:
-        """The first sample whose pose is outside the workspace (a link length of (7) outside
-        its range ± tolerance), as (sample index, what is wrong); None when all are reachable."""
-        links = self.cfg.links
-        lo = links.min_length_cm - links.length_tolerance_cm
-        hi = links.max_length_cm + links.length_tolerance_cm
-        lengths = inverse_kinematics_batch(self.geom, traj.poses)
-        bad = (lengths < lo) | (lengths > hi)
-        if not bad.any():
-            return None
-        k, i = (int(v) for v in np.argwhere(bad)[0])
-        return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
-                   f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
+        """See `unreachable_sample`, with this console's platform."""
+        return unreachable_sample(self.cfg, self.geom, traj)
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""

@@ -1,25 +1,19 @@
-"""Dependencies shared by the routers, as ``Annotated`` aliases, strict JSON bodies, and the
-bounded executor of heavy request work.
+"""Dependencies shared by the routers, as ``Annotated`` aliases, and strict JSON bodies.
 
 Python's json module accepts the non-standard tokens NaN, Infinity and -Infinity; no NaN may
 ever reach a valve, so every JSON body of the API is parsed by `parse_json`, which refuses them
 (and refuses duplicate keys, which would silently drop a value).
 
-The event loop answers the emergency halt: nothing slow runs on it. Parsing and checking a
-trajectory, and parsing a large JSON body, run in worker threads through `offload`, at most
-`HEAVY_WORKERS` at a time (more threads would only compete with the event loop for the GIL).
-The dependencies are coroutines: a plain function would be sent to the thread pool, and a halt
-would wait there behind whatever fills it.
+The event loop answers the emergency halt: nothing slow runs on it (server/workers.py). A large
+JSON body is parsed in a worker thread. The dependencies are coroutines: a plain function would
+be sent to the thread pool, and a halt would wait there behind whatever fills it.
 """
 from __future__ import annotations
 
-import functools
 import json
 import re
-from typing import Annotated, Any, Callable, Coroutine, TypeVar
+from typing import Annotated, Any, Callable, Coroutine
 
-import anyio
-import anyio.to_thread
 from fastapi import Depends, Request, Response
 from starlette.requests import HTTPConnection
 from fastapi.routing import APIRoute
@@ -28,25 +22,13 @@ from ..auth import Authorized
 from ..runtime import Runtime
 from ..settings import Settings
 from ..store import Store
+from ..workers import offload, offload_process
 
-__all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "parse_json"]
+__all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",
+           "parse_json"]
 
-#: Heavy request work (parsing, checking) running at once, threads.
-HEAVY_WORKERS = 2
 #: A JSON body at least this large is parsed in a worker thread, bytes.
 OFFLOAD_JSON_BYTES = 64 * 1024
-
-_T = TypeVar("_T")
-_heavy_limiter: anyio.CapacityLimiter | None = None
-
-
-async def offload(fn: Callable[..., _T], *args: Any, **kwargs: Any) -> _T:
-    """``fn(*args, **kwargs)`` in a worker thread, at most HEAVY_WORKERS at a time; the event
-    loop stays free (for the halt) meanwhile."""
-    global _heavy_limiter
-    if _heavy_limiter is None:
-        _heavy_limiter = anyio.CapacityLimiter(HEAVY_WORKERS)
-    return await anyio.to_thread.run_sync(functools.partial(fn, *args, **kwargs), limiter=_heavy_limiter)
 
 
 class _NonFiniteToken(ValueError):

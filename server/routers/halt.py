@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 from fastapi import APIRouter
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.loop import StateError
 
@@ -23,6 +24,26 @@ _LATCH_WAIT_CYCLES = 50  # 0.5 s at 100 Hz
 
 
 HALT_PATH = "/api/halt"
+
+
+async def warm_up(app) -> None:
+    """Route one request that matches nothing through the app's router once, at start: FastAPI
+    builds the state of every route (their models) at the first request that reaches it, and
+    the first halt after a start must not wait for that."""
+    async def receive() -> dict:
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    async def send(message: dict) -> None:
+        pass
+
+    path = HALT_PATH + "/-"
+    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "GET",
+             "scheme": "http", "path": path, "raw_path": path.encode(), "root_path": "", "query_string": b"",
+             "headers": [], "client": ("127.0.0.1", 0), "server": ("127.0.0.1", 0), "app": app}
+    try:
+        await app.router(scope, receive, send)
+    except StarletteHTTPException:  # the 404 of the path that matches nothing
+        pass
 
 
 @router.post("/halt", response_model=HaltResponse)

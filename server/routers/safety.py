@@ -22,7 +22,7 @@ async def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
     traj = await offload(parse_document, req.trajectory)
     payload = Payload.from_document(req.payload.model_dump()) if req.payload is not None else None
     try:
-        return await offload(runtime.check, traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
+        return await runtime.check_in_worker(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
     except ControlCoreError:
         raise
     except ValueError as exc:  # too many control periods for this dt

@@ -7,12 +7,13 @@ import uuid
 from typing import Callable
 
 from fastapi import APIRouter, HTTPException, Query, Request
-from fastapi.concurrency import run_in_threadpool
 
 from control_core.trajectory import MAX_SAMPLES, Trajectory, parse_csv, parse_document
 
 from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryErrorDetail, TrajectoryRecord, TrajectorySummary
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, parse_json
+from ..runtime import unreachable_sample
+from ..workers import store_trajectory
+from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_process, parse_json
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
 
@@ -69,7 +70,11 @@ def parse_upload(body: bytes, content_type: str, name: str | None) -> tuple[Traj
         raise trajectory_error(f"malformed JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
     if name is not None and isinstance(doc, dict):
         doc = {**doc, "name": name}
-    return parse_document(doc), "sample", lambda k: k
+    return parse_document(doc), "sample", _same_index
+
+
+def _same_index(k: int) -> int:
+    return k
 
 
 @router.post("", status_code=201, response_model=TrajectoryCreated, openapi_extra=_UPLOAD_BODY, responses=_REFUSED)
@@ -81,15 +86,14 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     then checked off-line at once with the payload and halt threshold in force and stored with
     its report, whether the check passes or not (a failing one cannot be run)."""
     body = await request.body()
-    traj, where, index_of = await offload(parse_upload, body, request.headers.get("content-type", ""), name)
-    unreachable = await offload(runtime.unreachable_sample, traj)
+    traj, where, index_of = await offload_process(parse_upload, body, request.headers.get("content-type", ""), name)
+    unreachable = await offload_process(unreachable_sample, runtime.cfg, runtime.geom, traj)
     if unreachable is not None:
         k, what = unreachable
         raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
-    report = await offload(runtime.check, traj)
-    doc = await offload(traj.to_document)
+    report = await runtime.check_in_worker(traj)
     traj_id = uuid.uuid4().hex[:16]
-    await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]), report)
+    await offload_process(store_trajectory, store.data_dir, traj_id, traj, report)
     return {"id": traj_id, "check": report, "default_tau_s": await offload(_default_tau, runtime, traj)}
 
 

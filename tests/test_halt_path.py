@@ -1,0 +1,187 @@
+"""The emergency halt waits for nothing: not for a 100k-sample upload being parsed and checked,
+not for a stalled control loop process, not for a body over the size limit.
+
+Against a real `stewart-console serve` on loopback. Each halt is timed from the client: the
+answer must come within HALT_ANSWER_S (the product's limit in a test on a shared machine; the
+bench, bench/bench_halt.py, measures the p99 figures), be 200 {"state": "halted"}, and the
+console must then read halted with the halt's reason. The thread that times the halts runs at a
+raised priority where it may (as the console's own event loop does): on a machine busy with
+other work, it measures the console, not its own wait for a CPU.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import signal
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+
+HALT_ANSWER_S = 0.050
+REST_REASON = "operator halt (REST)"
+
+
+@contextlib.contextmanager
+def measuring_priority():
+    """The calling thread at nice -10 while measuring (where permitted)."""
+    try:
+        before = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, before)
+
+
+def loop_pid(console) -> int:
+    """The pid of the console's current control loop process (from its log)."""
+    pids = re.findall(r"control loop process (\d+) started", console.log())
+    assert pids, "the console did not log its loop process"
+    return int(pids[-1])
+
+
+def csv_trajectory(samples: int) -> str:
+    """`samples` CSV samples 10 ms apart: a slow heave around z = 80 cm with a little roll."""
+    lines = ["t,x,y,z,alpha,beta,gamma"]
+    for k in range(samples):
+        t = k * 0.01
+        lines.append(f"{t:.2f},0,0,{80 + 4 * math.sin(2 * math.pi * t / 20):.4f},0,0,"
+                     f"{1.5 * math.sin(2 * math.pi * t / 30):.4f}")
+    return "\n".join(lines) + "\n"
+
+
+def p99(values: list[float]) -> float:
+    ordered = sorted(values)
+    k = (len(ordered) - 1) * 0.99
+    lo, hi = math.floor(k), math.ceil(k)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
+
+
+def timed_halt(client: httpx.Client, **kwargs) -> float:
+    t0 = time.perf_counter()
+    r = client.post("/api/halt", **kwargs)
+    elapsed = time.perf_counter() - t0
+    assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
+    return elapsed
+
+
+def assert_halted(client: httpx.Client, reason: str | None = REST_REASON) -> dict:
+    state = client.get("/api/state").json()
+    assert state["state"] == "halted", state
+    if reason is not None:
+        assert state["halt_reason"] == reason, state
+    return state
+
+
+@pytest.fixture
+def console(start_console):
+    return start_console("--plant", "ideal", "--no-viewer")
+
+
+@pytest.mark.slow
+def test_halt_during_a_100k_sample_csv_upload(console):
+    """Halts sent while a 100k-sample CSV is uploaded, parsed and checked: every one halts and
+    is answered at once; the upload itself succeeds."""
+    body = csv_trajectory(100_000).encode()
+    assert len(body) < 5 * 1024 * 1024
+    uploads: list[httpx.Response] = []
+
+    def upload() -> None:
+        with console.client(timeout=120) as c:
+            uploads.append(c.post("/api/trajectories", content=body, headers={"Content-Type": "text/csv"}))
+
+    halts: list[float] = []
+    with measuring_priority(), console.client(auth=False) as anon, console.client() as c:
+        timed_halt(anon)  # connection up
+        c.post("/api/halt/reset")
+        worker = threading.Thread(target=upload)
+        worker.start()
+        time.sleep(0.05)
+        while worker.is_alive():
+            halts.append(timed_halt(anon))
+            assert_halted(anon)
+            assert c.post("/api/halt/reset").status_code == 200
+            time.sleep(0.01)
+        worker.join()
+    assert uploads[0].status_code == 201, uploads[0].text
+    assert uploads[0].json()["check"]["ok"]
+    assert len(halts) >= 10, f"only {len(halts)} halts during the upload: it was too quick to load the server"
+    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+
+
+@pytest.mark.slow
+def test_halt_while_the_loop_process_is_stalled(console):
+    """SIGSTOP of the loop process for 2.5 s: every halt is answered at once and the console
+    reads halted; the supervisor finds the stall (a halt with that reason) and 503s what needs
+    the loop; reset brings a new loop process and the console works again."""
+    halts: list[float] = []
+    with measuring_priority(), console.client(auth=False) as anon, console.client() as c:
+        timed_halt(anon)
+        assert c.post("/api/halt/reset").status_code == 200
+        pid = loop_pid(console)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            t_end = time.monotonic() + 2.5
+            while time.monotonic() < t_end:
+                halts.append(timed_halt(anon))
+                state = assert_halted(anon, reason=None)
+                assert state["halt_reason"] in (REST_REASON,) or "stalled" in state["halt_reason"], state
+                time.sleep(0.02)
+        finally:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:  # the supervisor killed the stalled process
+                pass
+        state = assert_halted(anon, reason=None)
+        assert re.fullmatch(r"control loop stalled for \d+\.\d s", state["halt_reason"]), state
+        r = c.put("/api/safety/threshold", json={"cond_halt": 900.0})
+        assert r.status_code == 503 and "stalled" in r.json()["detail"], r.text
+        assert c.post("/api/halt/reset").status_code == 200
+        assert c.get("/api/state").json()["state"] == "idle"
+        assert loop_pid(console) != pid
+        assert c.put("/api/safety/threshold", json={"cond_halt": 900.0}).status_code == 200
+    assert len(halts) >= 20
+    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+
+
+@pytest.mark.slow
+def test_halt_with_a_body_over_the_limit(console):
+    """A 6 MB body (over the 5 MB limit that answers 413 elsewhere), announced or chunked,
+    still halts at once; the connection stays usable."""
+    big = b"x" * (6 * 1024 * 1024)
+    halts: list[float] = []
+    with measuring_priority(), console.client(auth=False) as anon, console.client() as c:
+        assert c.post("/api/trajectories", content=big,
+                      headers={"Content-Type": "text/csv"}).status_code == 413  # the limit holds elsewhere
+        for k in range(24):
+            if k % 2:
+                halts.append(timed_halt(anon, content=big))
+            else:
+                halts.append(timed_halt(anon, content=iter([big[:1 << 20]] * 6)))  # chunked, no length
+            assert_halted(anon)
+            assert c.post("/api/halt/reset").status_code == 200
+    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+
+
+@pytest.mark.slow
+def test_halt_from_a_raw_socket_before_its_body(console):
+    """A halt whose headers announce a 6 MB body it never sends halts all the same: the body
+    is not waited for."""
+    with console.client(auth=False) as anon, console.client() as c:
+        timed_halt(anon)
+        assert c.post("/api/halt/reset").status_code == 200
+        with socket.create_connection(("127.0.0.1", console.port), timeout=5) as s:
+            s.sendall(b"POST /api/halt HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                      b"Content-Length: 6291456\r\n\r\n{")
+            answer = s.recv(4096)
+        assert answer.startswith(b"HTTP/1.1 200") and b'{"state":"halted"}' in answer, answer
+        assert_halted(anon)
