@@ -299,14 +299,19 @@ class _Child:
     def apply_status(self, status: dict) -> None:
         if status["stamp"] > self.status["stamp"]:
             self.status = status
+            for seq in [k for k in self.halt_reasons if k <= status["halt_seq"]]:
+                self.halt_reasons.pop(seq, None)
 
     def post_halt(self, reason: str) -> None:
         """Write the halt request to shared memory and wake the child's watcher; never blocks."""
         if self._post_lock.acquire(blocking=False):  # else another thread is posting one right now
             try:
                 seq = self.channel.halt_seq.value + 1
-                self.channel.write_reason(seq, reason)
-                self.halt_reasons[seq % _Channel.SLOTS] = reason
+                # The slot of the first halt the child has not taken keeps its reason: past
+                # SLOTS pending halts, later ones only count.
+                if seq - self.status["halt_seq"] <= _Channel.SLOTS:
+                    self.channel.write_reason(seq, reason)
+                self.halt_reasons[seq] = reason
                 self.channel.halt_seq.value = seq
                 self.halt_sent = seq
             finally:
@@ -320,7 +325,7 @@ class _Child:
         """The reason of the first halt the child has not acknowledged yet, else None."""
         acked = self.status["halt_seq"]
         if self.halt_sent > acked:
-            return self.halt_reasons.get((acked + 1) % _Channel.SLOTS, "operator halt")
+            return self.halt_reasons.get(acked + 1, "operator halt")
         return None
 
     def kill(self) -> None:
@@ -641,6 +646,10 @@ class LoopProcess:
                 "thresholds": self.thresholds(), "timing": self.timing(), "payload": self._payload}
 
     def start_run(self, spec) -> None:
+        failure = self._child.failure
+        if failure is not None:
+            from control_core.loop import StateError
+            raise StateError(f"a run can start only when idle or done; the console is halted ({failure})")
         self._open_runs.add(spec.run_id)
         try:
             self._call("start_run", spec)

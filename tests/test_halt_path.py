@@ -11,6 +11,7 @@ other work, it measures the console, not its own wait for a CPU.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import re
@@ -21,9 +22,11 @@ import time
 
 import httpx
 import pytest
+from websockets.sync.client import connect
 
 HALT_ANSWER_S = 0.050
 REST_REASON = "operator halt (REST)"
+WS_REASON = "operator halt (websocket)"
 
 
 @contextlib.contextmanager
@@ -121,20 +124,26 @@ def test_halt_during_a_100k_sample_csv_upload(console):
 @pytest.mark.slow
 def test_halt_while_the_loop_process_is_stalled(console):
     """SIGSTOP of the loop process for 2.5 s: every halt is answered at once and the console
-    reads halted; the supervisor finds the stall (a halt with that reason) and 503s what needs
+    reads halted (the websocket's halt too); the supervisor finds the stall (a halt with that reason) and 503s what needs
     the loop; reset brings a new loop process and the console works again."""
     halts: list[float] = []
-    with measuring_priority(), console.client(auth=False) as anon, console.client() as c:
+    with measuring_priority(), console.client(auth=False) as anon, console.client() as c, \
+            connect(console.ws_url) as ws:
         timed_halt(anon)
         assert c.post("/api/halt/reset").status_code == 200
         pid = loop_pid(console)
         os.kill(pid, signal.SIGSTOP)
         try:
+            t0 = time.perf_counter()
+            ws.send(json.dumps({"type": "halt"}))  # the websocket's halt takes the same path
+            while anon.get("/api/state").json()["state"] != "halted":
+                assert time.perf_counter() - t0 < HALT_ANSWER_S, "the websocket halt did not take at once"
+            assert_halted(anon, reason=WS_REASON)
             t_end = time.monotonic() + 2.5
             while time.monotonic() < t_end:
                 halts.append(timed_halt(anon))
                 state = assert_halted(anon, reason=None)
-                assert state["halt_reason"] in (REST_REASON,) or "stalled" in state["halt_reason"], state
+                assert state["halt_reason"] == WS_REASON or "stalled" in state["halt_reason"], state
                 time.sleep(0.02)
         finally:
             try:
