@@ -272,12 +272,12 @@ class Runtime:
 
     async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
                               cond_halt: float | None = None) -> dict:
-        """`check` in a worker process (server/workers.py): the event loop, and the halt it
-        answers, never wait for a long check."""
-        from .workers import offload_process
+        """`check` in a worker thread, or for a long trajectory a worker process
+        (server/workers.py): the event loop, and the halt it answers, never wait for a check."""
+        from .workers import offload_work
 
         options = self._check_options(payload, dt, cond_halt)
-        return await offload_process(check_report, self.cfg, self.geom, traj, *options)
+        return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options)
 
     def _check_options(self, payload: Payload | None, dt: float | None,
                        cond_halt: float | None) -> tuple[Payload, float, float]:

@@ -8,6 +8,8 @@ the event loop for the GIL). Work that holds the GIL for long stretches inside C
 call) would still stop the event loop from a thread; `offload_process` runs it in a worker
 process of its own (`HEAVY_PROCESSES`, started once, spawned, so they share nothing with the
 server but what is sent to them). Functions, arguments and results sent there must be picklable.
+`offload_work` picks one of the two by the size of what the work is on (`is_large`): a small
+upload is not worth the hop to another process.
 """
 from __future__ import annotations
 
@@ -27,12 +29,19 @@ import anyio.to_thread
 
 log = logging.getLogger(__name__)
 
-__all__ = ["HEAVY_PROCESSES", "HEAVY_THREADS", "offload", "offload_process", "start", "stop", "store_trajectory"]
+__all__ = ["HEAVY_PROCESSES", "HEAVY_THREADS", "is_large", "offload", "offload_process", "offload_work",
+           "save_trajectory", "start", "stop", "store_trajectory"]
 
 #: Heavy request work running at once in worker threads.
 HEAVY_THREADS = 2
 #: Worker processes for the work that holds the GIL in C code.
 HEAVY_PROCESSES = 1
+
+#: A body this large (bytes), or a trajectory with this many samples or this long (s), is worked
+#: on in a worker process; anything smaller in a worker thread.
+LARGE_BODY_BYTES = 256 * 1024
+LARGE_SAMPLES = 10_000
+LARGE_DURATION_S = 300.0
 
 _T = TypeVar("_T")
 _limiter: anyio.CapacityLimiter | None = None
@@ -85,6 +94,31 @@ async def offload_process(fn: Callable[..., _T], *args: Any, **kwargs: Any) -> _
     raise AssertionError("unreachable")
 
 
+def is_large(obj: Any) -> bool:
+    """Whether work on `obj` (a request body, or a trajectory) goes to a worker process."""
+    if isinstance(obj, (bytes, bytearray, str)):
+        return len(obj) >= LARGE_BODY_BYTES
+    t = getattr(obj, "t", None)
+    return (t is not None and len(t) >= LARGE_SAMPLES) or float(getattr(obj, "duration", 0.0)) >= LARGE_DURATION_S
+
+
+async def offload_work(obj: Any, fn: Callable[..., _T], *args: Any, **kwargs: Any) -> _T:
+    """``fn(*args, **kwargs)``, work on `obj`: in a worker process when `obj` is large, else in a
+    worker thread."""
+    if is_large(obj):
+        return await offload_process(fn, *args, **kwargs)
+    return await offload(fn, *args, **kwargs)
+
+
+async def save_trajectory(store, traj_id: str, traj, check: dict) -> None:
+    """Store a validated trajectory with its safety report (`store_trajectory`), a large one from
+    a worker process."""
+    if is_large(traj):
+        await offload_process(store_trajectory, store.data_dir, traj_id, traj, check)
+    else:
+        await offload(store_trajectory, store, traj_id, traj, check)
+
+
 def _ready() -> bool:
     return True
 
@@ -114,14 +148,17 @@ def stop() -> None:
 _stores: dict[Path, Any] = {}
 
 
-def store_trajectory(data_dir: Path, traj_id: str, traj, check: dict) -> int:
-    """Store a validated trajectory's document (degrees, API.md form) with its safety report, in
-    the worker: the 100k-sample document is built and encoded there. Returns its sample count."""
+def store_trajectory(store, traj_id: str, traj, check: dict) -> int:
+    """Store a validated trajectory's document (degrees, API.md form) with its safety report.
+    `store` is a Store, or (in a worker process) its data directory: the document is then built
+    and encoded in the worker. Returns its sample count."""
     from .store import Store
 
-    store = _stores.get(Path(data_dir))
-    if store is None:
-        store = _stores[Path(data_dir)] = Store(data_dir)
+    if not isinstance(store, Store):
+        data_dir = Path(store)
+        store = _stores.get(data_dir)
+        if store is None:
+            store = _stores[data_dir] = Store(data_dir)
     doc = traj.to_document()
     store.add_trajectory(traj_id, traj.name, doc, traj.duration, len(doc["samples"]), check)
     return len(doc["samples"])

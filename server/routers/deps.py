@@ -22,10 +22,10 @@ from ..auth import Authorized
 from ..runtime import Runtime
 from ..settings import Settings
 from ..store import Store
-from ..workers import offload, offload_process
+from ..workers import offload, offload_process, offload_work
 
 __all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",
-           "parse_json"]
+           "offload_work", "parse_json"]
 
 #: A JSON body at least this large is parsed in a worker thread, bytes.
 OFFLOAD_JSON_BYTES = 64 * 1024

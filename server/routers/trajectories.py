@@ -12,8 +12,8 @@ from control_core.trajectory import MAX_SAMPLES, Trajectory, parse_csv, parse_do
 
 from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryErrorDetail, TrajectoryRecord, TrajectorySummary
 from ..runtime import unreachable_sample
-from ..workers import store_trajectory
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_process, parse_json
+from ..workers import save_trajectory
+from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
 
@@ -86,14 +86,14 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     then checked off-line at once with the payload and halt threshold in force and stored with
     its report, whether the check passes or not (a failing one cannot be run)."""
     body = await request.body()
-    traj, where, index_of = await offload_process(parse_upload, body, request.headers.get("content-type", ""), name)
-    unreachable = await offload_process(unreachable_sample, runtime.cfg, runtime.geom, traj)
+    traj, where, index_of = await offload_work(body, parse_upload, body, request.headers.get("content-type", ""), name)
+    unreachable = await offload_work(traj, unreachable_sample, runtime.cfg, runtime.geom, traj)
     if unreachable is not None:
         k, what = unreachable
         raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
     report = await runtime.check_in_worker(traj)
     traj_id = uuid.uuid4().hex[:16]
-    await offload_process(store_trajectory, store.data_dir, traj_id, traj, report)
+    await save_trajectory(store, traj_id, traj, report)
     return {"id": traj_id, "check": report, "default_tau_s": await offload(_default_tau, runtime, traj)}
 
 
