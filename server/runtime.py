@@ -151,6 +151,10 @@ class Runtime:
 
         self.settings = settings
         self.store = store
+        if settings.rt_priority > 0:
+            # Before any thread is started: the loop proxy's telemetry thread holds the GIL
+            # while it unpickles, and must not be preempted with it held.
+            raise_server_priority()
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(loop_module.LOG_COLUMNS)
@@ -204,8 +208,6 @@ class Runtime:
 
     def start(self) -> None:
         """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer."""
-        if self.settings.rt_priority > 0:
-            raise_server_priority()
         self.store.recover()
         self.experiments.start()
         self.writer.start()
