@@ -119,17 +119,12 @@ async def save_trajectory(store, traj_id: str, traj, check: dict) -> None:
         await offload(store_trajectory, store, traj_id, traj, check)
 
 
-def _ready() -> bool:
-    return True
-
-
 def start() -> None:
-    """An application starts using the workers: start the processes now (they take a second or
-    two to import), not at the first upload."""
+    """An application starts using the workers (the processes start at the first large job: a
+    console that never gets one never pays for them)."""
     global _users
     with _pool_lock:
         _users += 1
-    _executor().submit(_ready)
 
 
 def stop() -> None:
