@@ -53,8 +53,8 @@ Every request that changes state, except the emergency halt, needs `Authorizatio
 Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
 default) are refused with 413 (the halt ignores its body, whatever its size). While the control
 loop process is down (died or stalled: the console is halted with that reason) the requests that
-need it answer 503 naming the reason, until `POST /api/halt/reset` starts a new one. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
-send `{"type": "halt"}` to halt)."""
+need it answer 503 naming the reason, until `POST /api/halt/reset` starts a new one. Live
+telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`; send `{"type": "halt"}` to halt)."""
 
 
 class BodyLimit:

@@ -124,11 +124,12 @@ def test_halt_during_a_100k_sample_csv_upload(console):
 @pytest.mark.slow
 def test_halt_while_the_loop_process_is_stalled(console):
     """SIGSTOP of the loop process for 2.5 s: every halt is answered at once and the console
-    reads halted (the websocket's halt too); the supervisor finds the stall (a halt with that reason) and 503s what needs
-    the loop; reset brings a new loop process and the console works again."""
+    reads halted (the websocket's halt too); the supervisor finds the stall (a halt with that
+    reason) and 503s what needs the loop; reset brings a new loop process and the console works
+    again."""
     halts: list[float] = []
-    with measuring_priority(), console.client(auth=False) as anon, console.client() as c, \
-            connect(console.ws_url) as ws:
+    with (measuring_priority(), console.client(auth=False) as anon, console.client() as c,
+          connect(console.ws_url) as ws):
         timed_halt(anon)
         assert c.post("/api/halt/reset").status_code == 200
         pid = loop_pid(console)

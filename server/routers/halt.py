@@ -20,10 +20,8 @@ from .deps import Authorized, RuntimeDep, StrictJSONRoute
 router = APIRouter(prefix="/api", tags=["halt"], route_class=StrictJSONRoute)
 
 REST_HALT_REASON = "operator halt (REST)"
-_LATCH_WAIT_CYCLES = 50  # 0.5 s at 100 Hz
-
-
 HALT_PATH = "/api/halt"
+_LATCH_WAIT_CYCLES = 50  # 0.5 s at 100 Hz
 
 
 async def warm_up(app) -> None:
