@@ -192,6 +192,10 @@ def test_halt_from_a_raw_socket_before_its_body(console):
         with socket.create_connection(("127.0.0.1", console.port), timeout=5) as s:
             s.sendall(b"POST /api/halt HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
                       b"Content-Length: 6291456\r\n\r\n{")
-            answer = s.recv(4096)
-        assert answer.startswith(b"HTTP/1.1 200") and b'{"state":"halted"}' in answer, answer
+            answer = b""
+            while b'{"state":"halted"}' not in answer:  # headers and body may come apart
+                chunk = s.recv(4096)
+                assert chunk, f"connection closed after {answer!r}"
+                answer += chunk
+        assert answer.startswith(b"HTTP/1.1 200"), answer
         assert_halted(anon)
