@@ -9,7 +9,10 @@ limit and the mapping of the core's typed errors to HTTP status codes:
 - any other ControlCoreError (payload, safety-check options, workspace) → 422
   ``{"detail": {"message"}}``;
 - StateError (the console is not in a state that allows it) → 409 ``{"detail": message}``;
-- a body over ``settings.max_body_bytes`` → 413 before it is parsed;
+- LoopUnavailable (the control loop process died, stalled or is being restarted) → 503
+  ``{"detail": message}`` naming the reason;
+- a body over ``settings.max_body_bytes`` → 413 before it is parsed (except the emergency halt,
+  which never reads its body);
 - malformed JSON (including the non-standard NaN/Infinity tokens), wrong types, missing or
   unknown fields → 422 with FastAPI's list of ``{"loc", "msg", "type"}``.
 """
@@ -30,9 +33,12 @@ from starlette.datastructures import Headers
 from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
+from . import workers
+from .loop_process import LoopUnavailable
 from .models import SCHEMA_ONLY_MODELS
 from .routers import (config, experiments, halt, health, motion, payload, runs, safety, state, telemetry,
                       trajectories, web)
+from .routers.halt import HALT_PATH
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
 from .settings import Settings, resolve_token
@@ -45,8 +51,10 @@ API_DESCRIPTION = """Operator console of a hydraulic Stewart platform with compu
 
 Every request that changes state, except the emergency halt, needs `Authorization: Bearer <token>`.
 Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
-default) are refused with 413. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
-send `{"type": "halt"}` to halt)."""
+default) are refused with 413 (the halt ignores its body, whatever its size). While the control
+loop process is down (died or stalled: the console is halted with that reason) the requests that
+need it answer 503 naming the reason, until `POST /api/halt/reset` starts a new one. Live
+telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`; send `{"type": "halt"}` to halt)."""
 
 
 class BodyLimit:
@@ -61,7 +69,7 @@ class BodyLimit:
         return HTTPException(413, detail=f"request body larger than the limit of {self.max_bytes} bytes")
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
+        if scope["type"] != "http" or (scope["method"] == "POST" and scope["path"] == HALT_PATH):
             return await self.app(scope, receive, send)
         length = Headers(scope=scope).get("content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
@@ -113,6 +121,10 @@ def _state_error(request: Request, exc: StateError) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=503)
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -141,6 +153,8 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
         hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
         app.state.hub = hub
         runtime.start()
+        workers.start()
+        await halt.warm_up(app)
         hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
         try:
             yield
@@ -149,6 +163,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
             with contextlib.suppress(asyncio.CancelledError):
                 await hub_task
             await asyncio.to_thread(runtime.stop)
+            workers.stop()
             store.close()
 
     app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
@@ -162,6 +177,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
+    app.add_exception_handler(LoopUnavailable, _loop_unavailable)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
                    telemetry, web):

@@ -37,6 +37,9 @@ from .store import RecordQueue, RunLogWriter, Store
 log = logging.getLogger(__name__)
 
 LOOP_SWITCH_INTERVAL_S = 0.0005
+#: Nice value of the console server's threads (event loop, halt, telemetry) with real-time
+#: scheduling on; heavy request work runs in worker processes at normal priority.
+SERVER_NICE = -10
 
 
 def build_driver(settings: Settings, cfg: Config):
@@ -68,6 +71,18 @@ def set_realtime_priority(priority: int) -> bool:
     return True
 
 
+def raise_server_priority(nice: int = SERVER_NICE) -> bool:
+    """Give the calling thread, and the threads and processes it starts from now on, the nice
+    value `nice`: on a busy machine the event loop answering a halt is scheduled before the
+    normal-priority work. Needs CAP_SYS_NICE; without it, a warning."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: the calling thread
+    except (AttributeError, OSError) as exc:
+        log.warning("console server at normal priority (nice %d refused: %s)", nice, exc)
+        return False
+    return True
+
+
 def driver_spec(settings: Settings) -> dict:
     """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process."""
     if settings.hardware is not None:
@@ -83,6 +98,30 @@ def viewer_class():
         if exc.name != "server.viewer":
             raise
         return None
+
+
+def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
+    """The off-line safety report (API.md) of a trajectory with a payload, at every dt (s), as a
+    dict. A plain function, so that a worker process can run it (server/workers.py)."""
+    from control_core.safety import check_trajectory
+
+    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
+
+
+def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | None:
+    """The first sample whose pose is outside the workspace (a link length of (7) outside its
+    range ± tolerance), as (sample index, what is wrong); None when all are reachable. A plain
+    function, so that a worker process can run it (server/workers.py)."""
+    links = cfg.links
+    lo = links.min_length_cm - links.length_tolerance_cm
+    hi = links.max_length_cm + links.length_tolerance_cm
+    lengths = inverse_kinematics_batch(geom, traj.poses)
+    bad = (lengths < lo) | (lengths > hi)
+    if not bad.any():
+        return None
+    k, i = (int(v) for v in np.argwhere(bad)[0])
+    return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
+               f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
 
 
 #: Longest move, park or engage path checked off-line, s.
@@ -117,6 +156,10 @@ class Runtime:
 
         self.settings = settings
         self.store = store
+        if settings.rt_priority > 0:
+            # Before any thread is started: the loop proxy's telemetry thread holds the GIL
+            # while it unpickles, and must not be preempted with it held.
+            raise_server_priority()
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(loop_module.LOG_COLUMNS)
@@ -175,10 +218,11 @@ class Runtime:
         self.store.recover()
         self.experiments.start()
         self.writer.start()
+        # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
+        # default): neither the loop thread waking at its deadline nor the event loop answering
+        # a halt while a worker parses an upload may wait that long.
+        sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
         if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself
-            # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
-            # default): the loop thread waking at its deadline must not wait that long.
-            sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
             self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
             self._thread.start()
         if self.settings.stream_udp_port is not None:
@@ -242,30 +286,30 @@ class Runtime:
               cond_halt: float | None = None) -> dict:
         """Off-line safety report (API.md) of a trajectory; defaults: the payload and the halt
         threshold in force, one control period as step."""
-        from control_core.safety import check_trajectory
+        return check_report(self.cfg, self.geom, traj, *self._check_options(payload, dt, cond_halt))
 
+    async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
+                              cond_halt: float | None = None) -> dict:
+        """`check` in a worker thread, or for a long trajectory a worker process
+        (server/workers.py): the event loop, and the halt it answers, never wait for a check."""
+        from .workers import offload_work
+
+        options = self._check_options(payload, dt, cond_halt)
+        return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options)
+
+    def _check_options(self, payload: Payload | None, dt: float | None,
+                       cond_halt: float | None) -> tuple[Payload, float, float]:
         if payload is None:
             payload = self.loop.payload
         if dt is None:
             dt = 1.0 / self.cfg.control.rate_hz
         if cond_halt is None:
             cond_halt = self.loop.thresholds()["cond_halt"]
-        report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
-        return report.to_dict()
+        return payload, dt, cond_halt
 
     def unreachable_sample(self, traj) -> tuple[int, str] | None:
-        """The first sample whose pose is outside the workspace (a link length of (7) outside
-        its range ± tolerance), as (sample index, what is wrong); None when all are reachable."""
-        links = self.cfg.links
-        lo = links.min_length_cm - links.length_tolerance_cm
-        hi = links.max_length_cm + links.length_tolerance_cm
-        lengths = inverse_kinematics_batch(self.geom, traj.poses)
-        bad = (lengths < lo) | (lengths > hi)
-        if not bad.any():
-            return None
-        k, i = (int(v) for v in np.argwhere(bad)[0])
-        return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
-                   f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
+        """See `unreachable_sample`, with this console's platform."""
+        return unreachable_sample(self.cfg, self.geom, traj)
 
     # --- operating modes ----------------------------------------------------------------------
 

@@ -3,6 +3,10 @@
 Python's json module accepts the non-standard tokens NaN, Infinity and -Infinity; no NaN may
 ever reach a valve, so every JSON body of the API is parsed by `parse_json`, which refuses them
 (and refuses duplicate keys, which would silently drop a value).
+
+The event loop answers the emergency halt: nothing slow runs on it (server/workers.py). A large
+JSON body is parsed in a worker thread. The dependencies are coroutines: a plain function would
+be sent to the thread pool, and a halt would wait there behind whatever fills it.
 """
 from __future__ import annotations
 
@@ -18,8 +22,13 @@ from ..auth import Authorized
 from ..runtime import Runtime
 from ..settings import Settings
 from ..store import Store
+from ..workers import offload, offload_process, offload_work
 
-__all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "parse_json"]
+__all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",
+           "offload_work", "parse_json"]
+
+#: A JSON body at least this large is parsed in a worker thread, bytes.
+OFFLOAD_JSON_BYTES = 64 * 1024
 
 
 class _NonFiniteToken(ValueError):
@@ -74,7 +83,10 @@ class _StrictJSONRequest(Request):
         if not hasattr(self, "_json"):
             body = await self.body()
             try:
-                self._json = parse_json(body)
+                if len(body) >= OFFLOAD_JSON_BYTES:
+                    self._json = await offload(parse_json, body)
+                else:
+                    self._json = parse_json(body)
             except UnicodeDecodeError as exc:
                 raise json.JSONDecodeError(f"body is not UTF-8 ({exc.reason} at byte {exc.start})", "", 0) from None
             except json.JSONDecodeError as exc:
@@ -96,15 +108,15 @@ class StrictJSONRoute(APIRoute):
         return strict_handler
 
 
-def get_runtime(conn: HTTPConnection) -> Runtime:
+async def get_runtime(conn: HTTPConnection) -> Runtime:
     return conn.app.state.runtime
 
 
-def get_settings(conn: HTTPConnection) -> Settings:
+async def get_settings(conn: HTTPConnection) -> Settings:
     return conn.app.state.settings
 
 
-def get_store(conn: HTTPConnection) -> Store:
+async def get_store(conn: HTTPConnection) -> Store:
     return conn.app.state.runtime.store
 
 
