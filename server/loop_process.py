@@ -145,6 +145,11 @@ def _build_driver(cfg, driver_spec: dict, payload):
     raise ValueError(f"unknown driver kind {kind!r}")
 
 
+#: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
+LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move", "stream_start", "stream_stop",
+                 "stream_target", "stream_dropped")
+
+
 def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel, speed: float,
                 ready, rt_priority: int = 0) -> None:
     """Entry point of the loop process."""
@@ -237,7 +242,7 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
                     if hasattr(driver, "set_payload"):
                         driver.set_payload(*args)
                     result = None
-                elif name in ("start_run", "reset", "set_thresholds"):
+                elif name in LOOP_COMMANDS:
                     result = getattr(loop, name)(*args)
                 else:
                     raise ValueError(f"unknown loop command {name!r}")
