@@ -129,6 +129,100 @@ class PlantConfig(_Frozen):
                                "dimensionless (0.5: uniform disc; assumption)")
 
 
+class PayloadLimits(_Frozen):
+    """What the platform may carry. The rated load is a balanced load (at O_P): with it every link
+    keeps a push and a pull margin over the rated workspace (z over the whole link range,
+    |x|, |y| <= rated_workspace_xy_cm, |α|, |β|, |γ| <= rated_workspace_angle_deg); an unbalanced
+    payload is further checked pose by pose (at the current pose, and along every trajectory)."""
+
+    rated_load_kgf: float = Field(250.0, gt=0, description="largest total payload weight (platform excluded), kgf")
+    rated_workspace_xy_cm: float = Field(10.0, ge=0, description="|x|, |y| of the rated workspace, cm")
+    rated_workspace_angle_deg: float = Field(10.0, ge=0, lt=90,
+                                             description="|α|, |β|, |γ| of the rated workspace, deg")
+    envelope_radius_cm: float = Field(60.0, gt=0, description="a mass's distance from the platform's z axis "
+                                                              "(in {P}) at most this, cm")
+    envelope_z_min_cm: float = Field(-20.0, description="a mass's z in {P} at least this (the top plate is z = 0), cm")
+    envelope_z_max_cm: float = Field(80.0, description="a mass's z in {P} at most this, cm")
+    max_masses: int = Field(20, ge=1, le=1000, description="most point masses in a payload document, count")
+
+    @model_validator(mode="after")
+    def _envelope(self) -> "PayloadLimits":
+        if not self.envelope_z_min_cm <= 0.0 <= self.envelope_z_max_cm:
+            raise ValueError(
+                f"limits.payload: the envelope's z range [{self.envelope_z_min_cm}, {self.envelope_z_max_cm}] cm "
+                "must contain the top plate (z = 0 cm)")
+        return self
+
+
+class ControllerLimits(_Frozen):
+    """Controller parameters a run may ask: the constant gain as multiples of k*, τ in seconds."""
+
+    gain_min_k_star: float = Field(0.1, gt=0, description="smallest constant gain, in multiples of k* "
+                                                          "(dimensionless)")
+    gain_max_k_star: float = Field(5.0, gt=0, le=100, description="largest constant gain, in multiples of k* "
+                                                                  "(dimensionless)")
+    tau_min_s: float = Field(0.04, gt=0, description="smallest τ of the computed-force gain, s (at least a few "
+                                                     "control periods and valve lags)")
+    tau_max_s: float = Field(2.0, gt=0, le=100, description="largest τ of the computed-force gain, s")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "ControllerLimits":
+        if self.gain_min_k_star >= self.gain_max_k_star:
+            raise ValueError(f"limits.controller: gain_min_k_star ({self.gain_min_k_star}) must be below "
+                             f"gain_max_k_star ({self.gain_max_k_star})")
+        if self.tau_min_s >= self.tau_max_s:
+            raise ValueError(f"limits.controller: tau_min_s ({self.tau_min_s} s) must be below "
+                             f"tau_max_s ({self.tau_max_s} s)")
+        return self
+
+
+class ThresholdLimits(_Frozen):
+    """Bounds of the on-line thresholds (PUT /api/safety/threshold and [safety])."""
+
+    cond_halt_min: float = Field(10.0, gt=1, description="smallest halt threshold on cond(D), dimensionless")
+    cond_halt_max: float = Field(10000.0, gt=1, le=1e9, description="largest halt threshold on cond(D), "
+                                                                    "dimensionless")
+    cond_rate_warn_min: float = Field(1.0, gt=0, description="smallest warning rate of cond(D), 1/s")
+    cond_rate_warn_max: float = Field(100000.0, gt=0, le=1e12, description="largest warning rate of cond(D), 1/s")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "ThresholdLimits":
+        if self.cond_halt_min >= self.cond_halt_max:
+            raise ValueError(f"limits.thresholds: cond_halt_min ({self.cond_halt_min}) must be below "
+                             f"cond_halt_max ({self.cond_halt_max})")
+        if self.cond_rate_warn_min >= self.cond_rate_warn_max:
+            raise ValueError(f"limits.thresholds: cond_rate_warn_min ({self.cond_rate_warn_min} 1/s) must be "
+                             f"below cond_rate_warn_max ({self.cond_rate_warn_max} 1/s)")
+        return self
+
+
+class TrajectoryLimits(_Frozen):
+    """Trajectory documents and the off-line check's cost."""
+
+    max_samples: int = Field(100_000, ge=2, le=1_000_000, description="most samples in a document, count")
+    max_duration_s: float = Field(3600.0, gt=0, le=86400, description="longest trajectory, s")
+    max_depth: int = Field(8, ge=4, le=64, description="deepest nesting of JSON arrays and objects in a "
+                                                       "request body, count")
+    max_name_chars: int = Field(200, ge=1, le=10_000, description="longest trajectory name, characters (count)")
+    check_dt_min_s: float = Field(0.001, gt=0, description="smallest step of the off-line check, s")
+    check_max_poses: int = Field(400_000, ge=1000, le=10_000_000,
+                                 description="most poses one off-line check evaluates (duration / dt + 1), count")
+    check_concurrency: int = Field(2, ge=1, le=8, description="off-line checks computed at once (uploads, runs "
+                                                              "and POST /api/safety/check together), count")
+    check_public_concurrency: int = Field(1, ge=1, le=8,
+                                          description="of those, at most this many for POST /api/safety/check "
+                                                      "(which needs no token), count")
+
+
+class LimitsConfig(_Frozen):
+    """What a request may ask of the machine. The same limits are in the OpenAPI schema."""
+
+    payload: PayloadLimits = PayloadLimits()
+    controller: ControllerLimits = ControllerLimits()
+    thresholds: ThresholdLimits = ThresholdLimits()
+    trajectory: TrajectoryLimits = TrajectoryLimits()
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -138,6 +232,39 @@ class Config(_Frozen):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
+    limits: LimitsConfig = LimitsConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Config":
+        th = self.limits.thresholds
+        if not th.cond_halt_min <= self.safety.cond_halt <= th.cond_halt_max:
+            raise ValueError(f"safety.cond_halt ({self.safety.cond_halt}) must be within limits.thresholds "
+                             f"[{th.cond_halt_min}, {th.cond_halt_max}] (dimensionless)")
+        if not th.cond_rate_warn_min <= self.safety.cond_rate_warn <= th.cond_rate_warn_max:
+            raise ValueError(f"safety.cond_rate_warn ({self.safety.cond_rate_warn} 1/s) must be within "
+                             f"limits.thresholds [{th.cond_rate_warn_min}, {th.cond_rate_warn_max}] 1/s")
+        ctl = self.limits.controller
+        if not ctl.tau_min_s * self.control.rate_hz >= 3.0:
+            raise ValueError(f"limits.controller.tau_min_s ({ctl.tau_min_s} s) must be at least 3 control periods "
+                             f"({3.0 / self.control.rate_hz:g} s at {self.control.rate_hz:g} Hz)")
+        if not ctl.tau_min_s >= 2.0 * self.plant.valve_lag_s:
+            raise ValueError(f"limits.controller.tau_min_s ({ctl.tau_min_s} s) must be at least twice the valve "
+                             f"lag plant.valve_lag_s ({self.plant.valve_lag_s} s)")
+        if not ctl.gain_min_k_star <= 1.0 <= ctl.gain_max_k_star:
+            raise ValueError(f"limits.controller: the gain range [{ctl.gain_min_k_star}, {ctl.gain_max_k_star}] k* "
+                             "must contain k* itself")
+        if self.limits.trajectory.check_dt_min_s > 1.0 / self.control.rate_hz:
+            raise ValueError(f"limits.trajectory.check_dt_min_s ({self.limits.trajectory.check_dt_min_s} s) must not "
+                             f"exceed the control period ({1.0 / self.control.rate_hz:g} s)")
+        if self.limits.trajectory.check_public_concurrency > self.limits.trajectory.check_concurrency:
+            raise ValueError("limits.trajectory.check_public_concurrency must not exceed check_concurrency")
+        return self
+
+    @property
+    def gain_range(self) -> tuple[float, float]:
+        """(smallest, largest) constant gain a run may ask, V/cm."""
+        ctl = self.limits.controller
+        return ctl.gain_min_k_star * self.control.k_star, ctl.gain_max_k_star * self.control.k_star
 
 
 def _field_description(loc: tuple) -> str | None:

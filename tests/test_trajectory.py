@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from control_core.config import load_config
 from control_core.errors import NonFiniteInput, TrajectoryError
 from control_core.kinematics import Geometry, inverse_kinematics, inverse_kinematics_batch
 from control_core.trajectory import (
-    FIELDS, MAX_DURATION_S, MAX_PERIODS, MAX_SAMPLES, Trajectory, load_file, parse_csv,
+    FIELDS, MAX_DURATION_S, MAX_NAME_CHARS, MAX_PERIODS, MAX_SAMPLES, Trajectory, load_file, parse_csv,
     parse_document, preset,
 )
 
@@ -270,8 +271,8 @@ def test_sanity_bounds_on_positions_and_angles():
 
 def test_sample_count_limits():
     """Bad input: at least 2 samples (hold = the same pose twice), at most MAX_SAMPLES."""
-    expect_error(doc(sample(0)), None, None, "at least 2")
-    expect_error(doc(), None, None, "at least 2")
+    expect_error(doc(sample(0)), None, "samples", "at least 2")
+    expect_error(doc(), None, "samples", "at least 2")
     too_many = doc(*[sample(0.001 * k) for k in range(MAX_SAMPLES + 1)])
     expect_error(too_many, None, "samples", str(MAX_SAMPLES))
     hold = parse_document(doc(sample(0), sample(10)))
@@ -331,8 +332,69 @@ def test_csv_errors_name_line_and_column():
     csv_error(HEADER + "\n0,0,0,65,0,0,0\n0,0,0,65,0,0,0\n", 3, "t", "line 3", "strictly increasing")
     csv_error(HEADER + "\n0.5,0,0,65,0,0,0\n1,0,0,65,0,0,0\n", 2, "t", "t = 0")
     csv_error(HEADER + "\n0,0,0,65,0,0,0\n\n\n1,0,0,65,0,95,0\n", 5, "beta", "line 5")
-    csv_error(HEADER + "\n0,0,0,65,0,0,0\n", None, None, "at least 2")
+    csv_error(HEADER + "\n0,0,0,65,0,0,0\n", None, "samples", "at least 2")
     csv_error(HEADER + "\n0,0,0,65,0,0,0\n1,0,0," + "9" * 400 + ",0,0,0\n", 3, "z", "finite")
+
+
+def test_csv_numbers_are_ascii_digits_only():
+    """Bad input: digits of other scripts (Arabic-Indic ٦٥, fullwidth ６５) are not numbers, though
+    Python's float() reads them; nothing is stored as 65."""
+    for digits in ("\u0666\u0665", "\uff16\uff15", "6\u0665"):
+        csv_error(HEADER + "\n0,0,0,65,0,0,0\n1,0,0," + digits + ",0,0,0\n", 3, "z", "ASCII digits")
+    csv_error(HEADER + "\n0,0,0,65,0,0,0\n1,0,0,\u00a065,0,0,0\n", 3, "z", "not a decimal number")
+
+
+@pytest.mark.parametrize("brk", ["\u2028", "\u2029", "\x0c", "\x0b", "\x85", "\x1c", "\r"])
+def test_csv_line_ends_are_lf_or_crlf_only(brk):
+    """Bad input: U+2028, form feed, a lone CR... are not line ends (str.splitlines() would split
+    there): refused with the line and the character's code."""
+    text = HEADER + "\n0,0,0,65,0,0,0" + brk + "1,0,0,66,0,0,0\n2,0,0,67,0,0,0\n"
+    with pytest.raises(TrajectoryError) as e:
+        parse_csv(text)
+    assert e.value.index == 2 and f"U+{ord(brk):04X}" in str(e.value)
+    assert e.value.value == f"U+{ord(brk):04X}"
+    crlf = parse_csv(HEADER + "\r\n0,0,0,65,0,0,0\r\n1,0,0,66,0,0,0\n")
+    assert crlf.t.tolist() == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("name", ["a\ud800", "\udfff", "x\u2028y", "tab\there", "nul\x00", " leading space",
+                                  "bidi\u202e", "zero\u200bwidth", "bom\ufeff", "", "   "])
+def test_names_refused(name):
+    """Bad input: a name with a control, separator, formatting character or a lone surrogate (which
+    cannot be stored as UTF-8), or blank; the message is printable (no surrogate in it)."""
+    with pytest.raises(TrajectoryError) as e:
+        parse_document({"name": name, "samples": [sample(0), sample(1)]})
+    assert e.value.field == "name"
+    str(e.value).encode("utf-8")
+
+
+def test_names_accepted_and_the_pattern_is_the_check():
+    from control_core.trajectory import NAME_PATTERN, check_name
+    for name in ("Exp. 1 — réglage", "試験", "a" * MAX_NAME_CHARS, "x y", "emoji \U0001F600"):
+        assert check_name(name) == name
+        assert re.fullmatch(NAME_PATTERN, name)
+    for name in ("a\ud800", " x", "a\nb"):
+        assert not re.fullmatch(NAME_PATTERN, name)
+    with pytest.raises(TrajectoryError) as e:
+        check_name("a" * (MAX_NAME_CHARS + 1))
+    assert (e.value.value, e.value.limit, e.value.unit) == (MAX_NAME_CHARS + 1, MAX_NAME_CHARS, "characters")
+
+
+def test_configured_limits_apply():
+    """[limits.trajectory]: a smaller configured limit applies to documents and CSV alike."""
+    from control_core.config import TrajectoryLimits
+    small = TrajectoryLimits(max_samples=3, max_duration_s=10.0, max_name_chars=5)
+    four = {"name": "ok", "samples": [sample(k) for k in range(4)]}
+    with pytest.raises(TrajectoryError) as e:
+        parse_document(four, small)
+    assert (e.value.field, e.value.value, e.value.limit, e.value.unit) == ("samples", 4, 3, "samples")
+    with pytest.raises(TrajectoryError) as e:
+        parse_document({"name": "ok", "samples": [sample(0), sample(11)]}, small)
+    assert (e.value.index, e.value.field, e.value.limit, e.value.unit) == (1, "t", 10.0, "s")
+    with pytest.raises(TrajectoryError) as e:
+        parse_document({"name": "toolong", "samples": [sample(0), sample(1)]}, small)
+    assert e.value.field == "name"
+    assert parse_document(four).t.shape == (4,)
 
 
 # ---- files ---------------------------------------------------------------------------------------
