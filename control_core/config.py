@@ -217,10 +217,14 @@ class TrajectoryLimits(_Frozen):
 class LimitsConfig(_Frozen):
     """What a request may ask of the machine. The same limits are in the OpenAPI schema."""
 
-    payload: PayloadLimits = PayloadLimits()
-    controller: ControllerLimits = ControllerLimits()
-    thresholds: ThresholdLimits = ThresholdLimits()
-    trajectory: TrajectoryLimits = TrajectoryLimits()
+    payload: PayloadLimits = Field(PayloadLimits(), description="rated load, kgf; workspace it holds in, cm, deg; "
+                                                                "envelope of the masses, cm")
+    controller: ControllerLimits = Field(ControllerLimits(), description="constant gain range in multiples of k* "
+                                                                         "(dimensionless); τ range, s")
+    thresholds: ThresholdLimits = Field(ThresholdLimits(), description="ranges of cond_halt (dimensionless) and "
+                                                                       "cond_rate_warn (1/s)")
+    trajectory: TrajectoryLimits = Field(TrajectoryLimits(), description="document limits (count, s, characters) "
+                                                                         "and the off-line check's cost (count, s)")
 
 
 class Config(_Frozen):

@@ -2,22 +2,33 @@
 
 `create_app` builds it from one `Settings`: the runtime (driver, control loop thread, run-log
 writer, viser view), the persistence, one router per resource, the bearer token, the body-size
-limit and the mapping of the core's typed errors to HTTP status codes:
+limit and the mapping of errors to HTTP status codes, all in ONE error shape
+(`server.models.ErrorResponse`, documented on every operation):
+``{"detail": ..., "message": str, "errors": [{"message", "field", "index", "value", "limit", "unit"}]}``
+where ``detail`` keeps its earlier form:
 
-- TrajectoryError → 422 ``{"detail": {"message", "index", "field"}}`` (index: sample index, or
-  CSV line with the header as line 1);
-- any other ControlCoreError (payload, safety-check options, workspace) → 422
-  ``{"detail": {"message"}}``;
-- StateError (the console is not in a state that allows it) → 409 ``{"detail": message}``;
+- TrajectoryError → 422, detail ``{"message", "index", "field", "value", "limit", "unit"}`` (index:
+  sample index, or CSV line with the header as line 1);
+- a value outside ``[limits]`` (server/limits.py `Refusal`) → 422 with the same detail object,
+  409 or 429 (with Retry-After) with detail the message;
+- any other ControlCoreError (payload, safety-check options, workspace) → 422, detail ``{"message"}``;
+- StateError (the console is not in a state that allows it) → 409, detail the message;
 - a body over ``settings.max_body_bytes`` → 413 before it is parsed;
-- malformed JSON (including the non-standard NaN/Infinity tokens), wrong types, missing or
-  unknown fields → 422 with FastAPI's list of ``{"loc", "msg", "type"}``.
+- malformed JSON (including NaN/Infinity, nesting deeper than ``limits.trajectory.max_depth``),
+  wrong types, missing or unknown fields → 422, detail FastAPI's list of ``{"loc", "msg", "type"}``.
+
+Text in an error never holds a lone UTF-16 surrogate (it is shown escaped), so every error body
+is valid UTF-8 JSON.
 """
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
+import math
+import re
+from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
@@ -26,10 +37,12 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic.json_schema import models_json_schema
 from starlette.datastructures import Headers
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
+from .limits import Refusal, apply_limits, item
 from .models import SCHEMA_ONLY_MODELS
 from .routers import (config, experiments, halt, health, payload, runs, safety, state, telemetry,
                       trajectories, web)
@@ -73,8 +86,7 @@ class BodyLimit:
                     message = await receive()
                     if message["type"] != "http.request" or not message.get("more_body", False):
                         break
-            response = JSONResponse({"detail": self._too_large().detail}, status_code=413,
-                                    headers={"Connection": "close"})
+            response = error_response(413, self._too_large().detail, headers={"Connection": "close"})
             return await response(scope, receive, send)
         received = 0
 
@@ -91,26 +103,124 @@ class BodyLimit:
         await self.app(scope, limited_receive, send)
 
 
+# --- the one error shape (server.models.ErrorResponse) ------------------------------------------
+
+_SURROGATE = re.compile("[\ud800-\udfff]")
+# Units of the request fields FastAPI's validation names (for its error items).
+_FIELD_UNITS = {"weight_kgf": "kgf", "position_cm": "cm", "gain": "V/cm", "tau": "s", "dt": "s", "cond_halt":
+                "dimensionless", "cond_rate_warn": "1/s", "t": "s", "x": "cm", "y": "cm", "z": "cm", "alpha": "deg",
+                "beta": "deg", "gamma": "deg", "name": "characters", "trajectory_id": "characters",
+                "seed": "dimensionless", "number": "dimensionless"}
+_VIOLATION_UNITS = {"cond": "dimensionless", "length": "cm", "load_margin": "kgf", "speed": "cm/s"}
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe: lone surrogates escaped in every string, non-finite floats as null."""
+    if isinstance(obj, str):
+        return _SURROGATE.sub(lambda m: f"\\u{ord(m.group()):04x}", obj)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {_clean(str(k)): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if obj is None or isinstance(obj, (bool, int)):
+        return obj
+    return _clean(str(obj))
+
+
+def error_response(status: int, message: str, errors: list[dict] | None = None, detail: Any = None,
+                   headers: dict[str, str] | None = None) -> JSONResponse:
+    """A 4xx answer in the console's error shape (for routers and middleware alike)."""
+    body = {"detail": message if detail is None else detail, "message": message,
+            "errors": errors if errors else [item(message)]}
+    return JSONResponse(_clean(body), status_code=status, headers=headers)
+
+
+def _scalar(v: Any) -> Any:
+    return v if v is None or isinstance(v, (bool, int, float, str)) else None
+
+
 def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    errors = []
+    detail, items = [], []
     for err in exc.errors():
         msg = err.get("msg", "invalid")
         if err.get("type") == "json_invalid":
             msg = f"malformed JSON: {err.get('ctx', {}).get('error', msg)}"
-        errors.append({"loc": list(err.get("loc", ())), "msg": msg, "type": err.get("type")})
-    return JSONResponse({"detail": errors}, status_code=422)
+        loc = list(err.get("loc", ()))
+        detail.append({"loc": loc, "msg": msg, "type": err.get("type")})
+        path = loc[1:] if loc and loc[0] in ("body", "query", "path", "header") else loc
+        field = ".".join(str(p) for p in path) or None
+        index = next((p for p in path if isinstance(p, int)), None)
+        ctx = err.get("ctx") or {}
+        limit = next((ctx[k] for k in ("gt", "ge", "lt", "le", "max_length", "min_length") if k in ctx), None)
+        name = next((p for p in reversed(path) if isinstance(p, str)), None)
+        items.append(item(f"{field}: {msg}" if field else msg, field, _scalar(err.get("input")), _scalar(limit),
+                          _FIELD_UNITS.get(name), index))
+    message = "; ".join(i["message"] for i in items[:5]) + (f" (and {len(items) - 5} more)" if len(items) > 5 else "")
+    return error_response(422, message or "invalid request", items, detail)
 
 
 def _trajectory_error(request: Request, exc: TrajectoryError) -> JSONResponse:
-    return JSONResponse({"detail": {"message": str(exc), "index": exc.index, "field": exc.field}}, status_code=422)
+    one = item(str(exc), exc.field, getattr(exc, "value", None), getattr(exc, "limit", None),
+               getattr(exc, "unit", None), exc.index)
+    return error_response(422, str(exc), [one], {"message": str(exc), "index": exc.index, "field": exc.field,
+                                                 "value": one["value"], "limit": one["limit"], "unit": one["unit"]})
 
 
 def _core_error(request: Request, exc: ControlCoreError) -> JSONResponse:
-    return JSONResponse({"detail": {"message": str(exc)}}, status_code=422)
+    return error_response(422, str(exc), detail={"message": str(exc)})
 
 
 def _state_error(request: Request, exc: StateError) -> JSONResponse:
-    return JSONResponse({"detail": str(exc)}, status_code=409)
+    return error_response(409, str(exc))
+
+
+def _refusal(request: Request, exc: Refusal) -> JSONResponse:
+    detail = {**exc.errors[0], "message": exc.message} if exc.status == 422 else exc.message
+    return error_response(exc.status, exc.message, exc.errors, detail, exc.headers)
+
+
+def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    detail = exc.detail
+    if isinstance(detail, dict):
+        message = str(detail.get("message", detail))
+        items = [item(f"t = {v.get('t'):g} s: {v.get('detail') or v.get('kind')}", v.get("kind"), v.get("value"),
+                      v.get("limit"), _VIOLATION_UNITS.get(v.get("kind")), link=v.get("link"), t=v.get("t"))
+                 for v in detail.get("violations", []) if isinstance(v, dict)]
+        items = items or [item(message, detail.get("field"), index=detail.get("index"))]
+    else:
+        message = str(detail)
+        items = None
+    return error_response(exc.status_code, message, items, detail, getattr(exc, "headers", None))
+
+
+_ERROR_REF = {"$ref": "#/components/schemas/ErrorResponse"}
+_UNUSED = ("HTTPValidationError", "ValidationError", "TrajectoryErrorDetail")
+
+
+def _document_errors(schema: dict) -> None:
+    """Every operation answers its 4xx in the ErrorResponse shape: each listed 4xx and a "4XX"."""
+    for path in schema.get("paths", {}).values():
+        for op in path.values():
+            if not isinstance(op, dict) or "responses" not in op:
+                continue
+            responses = op["responses"]
+            for code, resp in responses.items():
+                if code.startswith("4"):
+                    resp["content"] = {"application/json": {"schema": dict(_ERROR_REF)}}
+                    if code == "422" and resp.get("description") == "Validation Error":
+                        resp["description"] = ("invalid request: the value, field, index, limit and unit in "
+                                               "errors")
+            responses.setdefault("4XX", {"description": "refused (the console's error shape)",
+                                         "content": {"application/json": {"schema": dict(_ERROR_REF)}}})
+    components = schema.get("components", {}).get("schemas", {})
+    text = None
+    for name in _UNUSED:
+        if name in components:
+            text = text or json.dumps(schema.get("paths", {}))
+            if f"#/components/schemas/{name}" not in text:
+                del components[name]
 
 
 def _openapi(app: FastAPI):
@@ -121,6 +231,8 @@ def _openapi(app: FastAPI):
             _, defs = models_json_schema([(m, "validation") for m in SCHEMA_ONLY_MODELS],
                                          ref_template="#/components/schemas/{model}")
             schema.setdefault("components", {}).setdefault("schemas", {}).update(defs["$defs"])
+            apply_limits(schema, app.state.runtime.cfg)
+            _document_errors(schema)
             app.openapi_schema = schema
         return app.openapi_schema
     return build
@@ -162,6 +274,8 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
+    app.add_exception_handler(Refusal, _refusal)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, telemetry,
                    web):

@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LinksConfig,
+from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
                                  PlantConfig, SafetyConfig, SensorsConfig, WeightsConfig)
 
 ConsoleState = Literal["idle", "initial_test", "homing", "running", "done", "halted"]
@@ -33,6 +33,38 @@ def _six(what: str, unit: str) -> Any:
 
 
 Six = list[float | None]
+
+
+# --- errors -------------------------------------------------------------------------------------
+
+class ErrorItem(_Response):
+    """One thing wrong with a request: what, where, the value, the limit it crosses and its unit."""
+
+    message: str = Field(description="what is wrong and where (text)")
+    field: str | None = Field(None, description="the offending field (text), dotted for a nested one "
+                                                "(masses.0.weight_kgf); null when about the whole request")
+    index: int | None = Field(None, description="sample index (JSON, 0-based), CSV line (1-based, header = 1) or "
+                                                "list index (count); null when not about one element")
+    value: Any = Field(None, description="the offending value, in `unit` (null when not a JSON value)")
+    limit: Any = Field(None, description="the limit it crosses, in `unit` (null when there is none)")
+    unit: str | None = Field(None, description="unit of value and limit (text): cm, kgf, s, V/cm, 1/s, "
+                                               "dimensionless, samples, characters, count, ...")
+    link: int | None = Field(None, description="link number 1-6 when about one link (count)")
+    t: float | None = Field(None, description="trajectory time the error is about, s")
+
+
+class ErrorResponse(_Response):
+    """The body of every 4xx answer. `message` and `errors` are always there; `detail` keeps the
+    earlier forms: a string (401, 404, 409, 413, 415, 429), an object {message, index, field, ...}
+    (an invalid document or value, 422) or FastAPI's list of {loc, msg, type} (a body or
+    parameter of the wrong shape, 422)."""
+
+    detail: str | dict[str, Any] | list[dict[str, Any]] = Field(
+        description="the reason, as text, as an object with message/index/field/value/limit/unit, or as a list "
+                    "of {loc, msg, type} (text)")
+    message: str = Field(description="the reason in one line (text)")
+    errors: list[ErrorItem] = Field(min_length=1, description="every thing wrong, each with field, index, value, "
+                                                              "limit and unit where they apply")
 
 
 # --- shared objects ---------------------------------------------------------------------------
@@ -61,9 +93,12 @@ class TrajectorySample(BaseModel):
 
 
 class TrajectoryDocument(BaseModel):
-    """A trajectory as samples; the console interpolates linearly between them."""
+    """A trajectory as samples; the console interpolates linearly between them. Limits (GET
+    /api/config limits.trajectory): 2 to max_samples samples, at most max_duration_s, a name of
+    printable text up to max_name_chars characters, JSON nested at most max_depth deep."""
 
-    name: str = Field("trajectory", description="name of the trajectory (text)")
+    name: str = Field("trajectory", description="name of the trajectory (text): printable, not starting with a "
+                                                "space, no control, separator or formatting characters")
     samples: list[TrajectorySample] = Field(description="commanded poses in time order (t in s, cm, deg)")
 
 
@@ -78,7 +113,7 @@ TRAJECTORY_CSV_HEADER = "t,x,y,z,alpha,beta,gamma"
 
 
 class PayloadMass(_Request):
-    """One point mass on the platform."""
+    """One point mass on the platform, within the envelope of GET /api/config limits.payload."""
 
     weight_kgf: float = Field(gt=0, description="weight of the mass, kgf (> 0)")
     position_cm: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
@@ -86,7 +121,9 @@ class PayloadMass(_Request):
 
 
 class PayloadDocument(_Request):
-    """Point masses on the platform; an empty list is the bare platform (its own weight is in the config)."""
+    """Point masses on the platform; an empty list is the bare platform (its own weight is in the config).
+    The total is at most the rated load (GET /api/config limits.payload.rated_load_kgf); PUT /api/payload
+    also refuses a payload that leaves a link without push or pull margin at the current pose."""
 
     masses: list[PayloadMass] = Field(description="the point masses (weights in kgf, positions in cm in {P})")
 
@@ -95,7 +132,7 @@ class PayloadResponse(_Response):
     """The payload in force, with its totals."""
 
     masses: list[PayloadMass] = Field(description="the point masses (weights in kgf, positions in cm in {P})")
-    total_weight_kgf: float = Field(description="sum of the masses' weights, kgf (platform excluded)")
+    total_weight_kgf: float = Field(ge=0, description="sum of the masses' weights, kgf (platform excluded)")
 
 
 # --- safety -------------------------------------------------------------------------------------
@@ -149,7 +186,7 @@ class SafetyCheckRequest(_Request):
         json_schema_extra={"anyOf": [{"$ref": "#/components/schemas/TrajectoryDocument"},
                                      {"$ref": "#/components/schemas/PresetDocument"}]})
     payload: PayloadDocument | None = Field(None, description="point masses (kgf, cm in {P}); default: the payload in force")
-    dt: float | None = Field(None, ge=0.001, le=1.0, description="check step, s (default: the control period, 0.01)")
+    dt: float | None = Field(None, gt=0, le=1.0, description="check step, s (default: the control period, 0.01)")
     cond_halt: float | None = Field(None, gt=1.0, description="halt threshold on cond(D), dimensionless (default: the one in force)")
 
 
@@ -163,6 +200,8 @@ class ThresholdsUpdate(_Request):
 
     cond_halt: float | None = Field(None, gt=1.0, description="on-line halt threshold on cond(D), dimensionless (> 1)")
     cond_rate_warn: float | None = Field(None, gt=0.0, description="warning rate of cond(D), 1/s (> 0)")
+    force: bool = Field(False, description="lower cond_halt during a run even below the running trajectory's "
+                                           "largest cond(D), which will halt it (boolean; default false: 409)")
 
 
 # --- trajectories -------------------------------------------------------------------------------
@@ -208,8 +247,8 @@ class RunRequest(_Request):
     trajectory_id: str = Field(min_length=1, max_length=200, description="a stored trajectory's identifier (text)")
     controller: Literal["constant", "computed_force"] = Field(
         description="constant gain (45) or computed-force gain (46) (text)")
-    gain: float = Field(1.8, gt=0.0, le=100.0, description="constant gain k*, V/cm (constant controller)")
-    tau: float | None = Field(None, gt=0.0, le=100.0,
+    gain: float = Field(1.8, gt=0.0, description="constant gain k*, V/cm (constant controller)")
+    tau: float | None = Field(None, gt=0.0,
                               description="time constant τ of the ideal response (47), s (computed_force; "
                                           "default from (49) with k* = 1.8 at the trajectory's middle z)")
 
@@ -360,6 +399,8 @@ class ConfigResponse(Config):
     control: ControlConfig = Field(description="control loop (Hz, V/cm, s, cm/s)")
     safety: SafetyConfig = Field(description="safety defaults at start (dimensionless, 1/s)")
     plant: PlantConfig = Field(description="realistic simulator's assumed parameters (kgf, s, V, deg/s)")
+    limits: LimitsConfig = Field(description="what a request may ask: payload (kgf, cm), controller (k*, s), "
+                                             "thresholds (dimensionless, 1/s), trajectories (count, s)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
     console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")
 
@@ -406,4 +447,4 @@ class WsHaltMessage(_Request):
 
 # Models that no HTTP route names (request bodies parsed by the core, websocket messages), added
 # to the OpenAPI components so that the page documents them too.
-SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage)
+SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage, ErrorResponse)

@@ -29,6 +29,7 @@ from control_core.kinematics import Geometry, inverse_kinematics_batch
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
+from .limits import CheckGate, Refusal, check_payload_at_pose, check_poses, first_time_above, item
 from .settings import Settings
 from .store import RecordQueue, RunLogWriter, Store
 
@@ -140,6 +141,9 @@ class Runtime:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # payload changes (loop + plant together)
+        lim = self.cfg.limits.trajectory
+        self.check_gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
+        self._cond_cache: tuple[str, float, np.ndarray, np.ndarray] | None = None  # run_id, payload kgf, t, cond
 
     @property
     def mode(self) -> str:
@@ -215,17 +219,37 @@ class Runtime:
 
     def set_payload(self, payload: Payload) -> None:
         """The payload of the loop's statics and, on the simulator, of the simulated plant too
-        (the simulated world carries what the operator says it carries). StateError during a run."""
+        (the simulated world carries what the operator says it carries). StateError during a run;
+        Refusal 422 when it would leave a link without push or pull margin at the current pose."""
         with self._lock:
+            state = self.loop.state
+            if state in ACTIVE_STATES:
+                from control_core.loop import StateError
+                raise StateError(f"cannot change the payload while a run is {state}")
+            check_payload_at_pose(self.cfg, self.geom, payload, self.current_pose())
             self.loop.set_payload(payload)
             set_plant_payload = getattr(self.driver, "set_payload", None)
             if set_plant_payload is not None:
                 set_plant_payload(payload)
 
+    def current_pose(self) -> np.ndarray | None:
+        """The pose estimated on-line (cm, rad), or None when it is not known."""
+        pose = self.loop.snapshot().get("pose")
+        if not isinstance(pose, dict):
+            return None
+        try:
+            q = np.array([pose[k] for k in ("x", "y", "z", "alpha", "beta", "gamma")], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            return None
+        q[3:] = np.radians(q[3:])
+        return q if np.all(np.isfinite(q)) else None
+
     def check(self, traj, payload: Payload | None = None, dt: float | None = None,
-              cond_halt: float | None = None) -> dict:
+              cond_halt: float | None = None, public: bool = False) -> dict:
         """Off-line safety report (API.md) of a trajectory; defaults: the payload and the halt
-        threshold in force, one control period as step."""
+        threshold in force, one control period as step. Bounded: Refusal 422 beyond
+        ``limits.trajectory.check_max_poses`` poses, 429 when ``check_concurrency`` checks (of which
+        ``check_public_concurrency`` for ``public`` callers) are already being computed."""
         from control_core.safety import check_trajectory
 
         if payload is None:
@@ -234,8 +258,62 @@ class Runtime:
             dt = 1.0 / self.cfg.control.rate_hz
         if cond_halt is None:
             cond_halt = self.loop.thresholds()["cond_halt"]
-        report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
+        check_poses(self.cfg, traj, dt)
+        with self.check_gate.slot(public):
+            report = check_trajectory(self.cfg, self.geom, traj, payload, dt=dt, cond_halt=cond_halt)
         return report.to_dict()
+
+    def check_halt_lowering(self, cond_halt: float) -> None:
+        """Refusal 409 when, during a run, cond_halt (dimensionless) is below cond(D) of the
+        running trajectory at some time still ahead: it names that time (the run would halt
+        there). Nothing to check outside a run."""
+        snap = self.loop.snapshot()
+        state, run_id = snap.get("state"), snap.get("run_id")
+        if state not in ACTIVE_STATES or run_id is None:
+            return
+        run = self.store.get_run(run_id)
+        record = self.store.get_trajectory(run["trajectory_id"]) if run else None
+        if record is None:
+            return
+        times, cond = self._cond_along(run_id, record)
+        t_now = float(snap.get("t") or 0.0) if state == "running" else 0.0
+        t_halt = first_time_above(times, cond, cond_halt, max(t_now - 1.0 / self.cfg.control.rate_hz, 0.0))
+        live = snap.get("cond")
+        if t_halt is None and not (isinstance(live, (int, float)) and live > cond_halt):
+            return
+        ahead = cond[times >= (t_halt if t_halt is not None else t_now)]
+        worst = float(np.max(ahead)) if ahead.size else float(live)
+        when = f"at trajectory time t = {t_halt:.3f} s" if t_halt is not None else "at once"
+        msg = (f"cond_halt {cond_halt:g} is below the running trajectory's cond(D) (up to {worst:.4g}): the run would "
+               f"halt {when}; send \"force\": true to set it anyway")
+        raise Refusal(409, msg, [item(msg, "cond_halt", cond_halt, round(worst, 6), "dimensionless",
+                                      t=t_halt if t_halt is not None else t_now)])
+
+    def _cond_along(self, run_id: str, record: dict) -> tuple[np.ndarray, np.ndarray]:
+        """cond(D) of the running trajectory at every control period, with the payload in force
+        (computed once per run)."""
+        from control_core.safety import CHUNK, cond_2norm, force_systems
+        from control_core.statics import StaticsModel
+        from control_core.trajectory import parse_document
+
+        weight = self.loop.payload.weight
+        cached = self._cond_cache
+        if cached is not None and cached[0] == run_id and cached[1] == weight:
+            return cached[2], cached[3]
+        traj = parse_document(record["document"])
+        dt = 1.0 / self.cfg.control.rate_hz
+        check_poses(self.cfg, traj, dt)
+        with self.check_gate.slot(False):
+            model = StaticsModel.build(self.cfg, self.geom, self.loop.payload)
+            times, poses = traj.sampled(dt)
+            cond = np.empty(times.shape[0])
+            for s in range(0, times.shape[0], CHUNK):
+                _, D, _, h = force_systems(model, poses[s:s + CHUNK])
+                c = cond_2norm(D)
+                c[(h < 1e-12).any(axis=1)] = np.inf
+                cond[s:s + CHUNK] = c
+        self._cond_cache = (run_id, weight, times, cond)
+        return times, cond
 
     def unreachable_sample(self, traj) -> tuple[int, str] | None:
         """The first sample whose pose is outside the workspace (a link length of (7) outside

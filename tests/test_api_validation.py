@@ -272,7 +272,7 @@ RUN_CASES = [
     ("gain negative", {"controller": "constant", "gain": -1.8}, 422, "greater"),
     ("gain as text", {"controller": "constant", "gain": "1.8"}, 422, "number"),
     ("tau zero", {"controller": "computed_force", "tau": 0}, 422, "greater"),
-    ("tau below two periods", {"controller": "computed_force", "tau": 0.005}, 422, "two control periods"),
+    ("tau below a few periods", {"controller": "computed_force", "tau": 0.005}, 422, "control periods"),
     ("unknown option", {"controller": "constant", "k": 2}, 422, "extra"),
     ("missing controller", {}, 422, "required"),
 ]

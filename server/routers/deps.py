@@ -2,7 +2,8 @@
 
 Python's json module accepts the non-standard tokens NaN, Infinity and -Infinity; no NaN may
 ever reach a valve, so every JSON body of the API is parsed by `parse_json`, which refuses them
-(and refuses duplicate keys, which would silently drop a value).
+(and refuses duplicate keys, which would silently drop a value, and arrays/objects nested deeper
+than ``[limits.trajectory] max_depth``, which would exhaust the parser's recursion).
 """
 from __future__ import annotations
 
@@ -10,9 +11,12 @@ import json
 import re
 from typing import Annotated, Any, Callable, Coroutine
 
+import numpy as np
 from fastapi import Depends, Request, Response
 from starlette.requests import HTTPConnection
 from fastapi.routing import APIRoute
+
+from control_core.trajectory import MAX_DEPTH
 
 from ..auth import Authorized
 from ..runtime import Runtime
@@ -50,17 +54,49 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict:
     return out
 
 
-def parse_json(body: bytes | str, allow_non_finite: bool = False) -> Any:
+_QUOTE = ord('"')
+
+
+def nesting_depth(text: str) -> tuple[int, int]:
+    """(deepest nesting of arrays/objects, byte offset where it is first reached) of JSON text,
+    brackets inside strings left out; linear time, no recursion."""
+    if text.count("[") + text.count("{") == 0:
+        return 0, 0
+    raw = text.encode("utf-8", "surrogatepass")
+    if b"\\" in raw:  # escaped backslashes, then escaped quotes: what is left of '"' delimits strings
+        raw = raw.replace(b"\\\\", b"").replace(b'\\"', b"")
+    b = np.frombuffer(raw, np.uint8)
+    quotes = np.flatnonzero(b == _QUOTE)
+    brackets = np.flatnonzero((b == 91) | (b == 123) | (b == 93) | (b == 125))   # [ { ] }
+    # A bracket is outside every string when an even number of quotes precede it.
+    outside = (np.searchsorted(quotes, brackets) & 1) == 0
+    brackets = brackets[outside]
+    step = np.where((b[brackets] == 91) | (b[brackets] == 123), 1, -1)
+    if step.size == 0:
+        return 0, 0
+    depth = np.cumsum(step)
+    k = int(np.argmax(depth))
+    return int(depth[k]), int(brackets[k])
+
+
+def parse_json(body: bytes | str, allow_non_finite: bool = False, max_depth: int = MAX_DEPTH) -> Any:
     """Parse strict JSON. Raises json.JSONDecodeError saying what and where (line, column).
 
     allow_non_finite: let NaN/Infinity through as floats, for a caller that rejects them itself
-    with a better location (the trajectory parser names the sample index and field)."""
+    with a better location (the trajectory parser names the sample index and field).
+    max_depth: arrays and objects nested deeper are refused before parsing."""
     text = body.decode("utf-8") if isinstance(body, bytes) else body
+    depth, _ = nesting_depth(text)
+    if depth > max_depth:
+        raise json.JSONDecodeError(f"arrays/objects nested {depth} deep, more than the limit of {max_depth}",
+                                   text, 0)
     constant = float if allow_non_finite else _refuse_constant
     try:
         return json.loads(text, parse_constant=constant, object_pairs_hook=_no_duplicates)
     except json.JSONDecodeError:
         raise
+    except RecursionError:  # not reached within max_depth; a last guard
+        raise json.JSONDecodeError(f"arrays/objects nested too deeply (limit {max_depth})", text, 0) from None
     except _NonFiniteToken as exc:
         token = str(exc)
         raise json.JSONDecodeError(f"{token} is not a JSON number: send finite numbers", text,
@@ -74,7 +110,7 @@ class _StrictJSONRequest(Request):
         if not hasattr(self, "_json"):
             body = await self.body()
             try:
-                self._json = parse_json(body)
+                self._json = parse_json(body, max_depth=_max_depth(self))
             except UnicodeDecodeError as exc:
                 raise json.JSONDecodeError(f"body is not UTF-8 ({exc.reason} at byte {exc.start})", "", 0) from None
             except json.JSONDecodeError as exc:
@@ -82,6 +118,11 @@ class _StrictJSONRequest(Request):
                 raise json.JSONDecodeError(f"{exc.msg} (line {exc.lineno}, column {exc.colno})", exc.doc,
                                            exc.pos) from None
         return self._json
+
+
+def _max_depth(request: Request) -> int:
+    runtime = getattr(request.app.state, "runtime", None)
+    return runtime.cfg.limits.trajectory.max_depth if runtime is not None else MAX_DEPTH
 
 
 class StrictJSONRoute(APIRoute):

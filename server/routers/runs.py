@@ -10,6 +10,7 @@ from fastapi.responses import Response
 from control_core.loop import RunSpec, StateError
 from control_core.trajectory import parse_document
 
+from ..limits import check_run_parameters, compact_report
 from ..models import RunCreated, RunRecord, RunRequest
 from ..store import read_complete_rows
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
@@ -23,11 +24,15 @@ _STARTABLE = ("idle", "done")
     401: {"description": "no valid token"},
     404: {"description": "no such trajectory"},
     409: {"description": "a run is active or the console is halted"},
-    422: {"description": "the trajectory fails its safety check (detail.violations) or bad options"}})
+    422: {"description": "the trajectory fails its safety check (detail.violations, errors[] one per violation) or "
+                         "a gain or τ outside GET /api/config limits.controller"},
+    429: {"description": "limits.trajectory.check_concurrency off-line checks already being computed (Retry-After)"}})
 def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authorized) -> dict:
     """Start a stored trajectory: initial_test → homing → running → done. Its safety check is
     run again with the payload and halt threshold in force (and stored as its last check); a
-    failing check refuses the run."""
+    failing check refuses the run. The constant gain must be within limits.controller's
+    [gain_min_k_star, gain_max_k_star]·k* and τ within [tau_min_s, tau_max_s] (422 otherwise)."""
+    check_run_parameters(runtime.cfg, req.controller, req.gain, req.tau)
     loop = runtime.loop
     state = loop.state
     if state not in _STARTABLE:
@@ -38,7 +43,7 @@ def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authoriz
         raise HTTPException(404, detail=f"no trajectory {req.trajectory_id!r}")
     traj = parse_document(record["document"])
     check = runtime.check(traj)
-    store.update_check(req.trajectory_id, check)
+    store.update_check(req.trajectory_id, compact_report(check, len(record["document"]["samples"])))
     if not check["ok"]:
         raise HTTPException(422, detail={
             "message": f"trajectory {req.trajectory_id!r} fails its safety check "

@@ -2,31 +2,42 @@
 /api/safety/threshold (the on-line halt threshold on cond(D) and the warning rate)."""
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter
 
-from control_core.errors import ControlCoreError
 from control_core.statics import Payload
 from control_core.trajectory import parse_document
 
-from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate, TrajectoryErrorDetail
+from ..limits import check_payload, check_thresholds
+from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate
 from .deps import Authorized, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api/safety", tags=["safety"], route_class=StrictJSONRoute)
 
 
-@router.post("/check", response_model=SafetyReport,
-             responses={422: {"model": TrajectoryErrorDetail, "description": "invalid trajectory, payload or dt"}})
+def check_request(req: SafetyCheckRequest, runtime) -> dict:
+    """The safety report of a check request (the whole computation of POST /api/safety/check)."""
+    cfg = runtime.cfg
+    traj = parse_document(req.trajectory, cfg.limits.trajectory)
+    payload = None
+    if req.payload is not None:
+        masses = req.payload.model_dump()["masses"]
+        check_payload(cfg, masses)
+        payload = Payload.from_document({"masses": masses})
+    if req.cond_halt is not None:
+        check_thresholds(cfg, req.cond_halt, None)
+    return runtime.check(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt, public=True)
+
+
+@router.post("/check", response_model=SafetyReport, responses={
+    422: {"description": "invalid trajectory, payload, dt or cond_halt, or more poses (duration / dt + 1) than "
+                         "GET /api/config limits.trajectory.check_max_poses"},
+    429: {"description": "limits.trajectory.check_public_concurrency checks already being computed (Retry-After)"}})
 def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
     """The safety report of a trajectory and a payload (default: the one in force), along the
-    whole trajectory at every dt (default: one control period). Stores and runs nothing."""
-    traj = parse_document(req.trajectory)
-    payload = Payload.from_document(req.payload.model_dump()) if req.payload is not None else None
-    try:
-        return runtime.check(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt)
-    except ControlCoreError:
-        raise
-    except ValueError as exc:  # too many control periods for this dt
-        raise HTTPException(422, detail={"message": str(exc)}) from None
+    whole trajectory at every dt (default: one control period). Stores and runs nothing. At most
+    limits.trajectory.check_max_poses poses (422 beyond) and check_public_concurrency such checks
+    at once (429 with Retry-After beyond); worst case about 2 s and 200 MB."""
+    return check_request(req, runtime)
 
 
 @router.get("/threshold", response_model=Thresholds)
@@ -35,12 +46,18 @@ def get_threshold(runtime: RuntimeDep) -> dict:
     return runtime.loop.thresholds()
 
 
-@router.put("/threshold", response_model=Thresholds, responses={401: {"description": "no valid token"}})
+@router.put("/threshold", response_model=Thresholds, responses={
+    401: {"description": "no valid token"},
+    409: {"description": "during a run, cond_halt below the running trajectory's cond(D) still ahead: names the "
+                         "trajectory time at which it would halt (send force: true to set it anyway)"},
+    422: {"description": "a threshold outside GET /api/config limits.thresholds"}})
 def put_threshold(update: ThresholdsUpdate, runtime: RuntimeDep, _: Authorized) -> dict:
-    """Set the threshold and/or the rate (finite; cond_halt > 1, cond_rate_warn > 0); the loop
-    uses them from its next cycle."""
-    try:
-        runtime.loop.set_thresholds(cond_halt=update.cond_halt, cond_rate_warn=update.cond_rate_warn)
-    except ValueError as exc:  # the loop's own check (the model checks first)
-        raise HTTPException(422, detail={"message": str(exc)}) from None
+    """Set the threshold and/or the rate, within GET /api/config limits.thresholds (422 outside);
+    the loop uses them from its next cycle. During a run, a cond_halt below the cond(D) the
+    running trajectory still reaches is refused (409 naming the time it would halt) unless the
+    request says "force": true."""
+    check_thresholds(runtime.cfg, update.cond_halt, update.cond_rate_warn)
+    if update.cond_halt is not None and not update.force:
+        runtime.check_halt_lowering(update.cond_halt)
+    runtime.loop.set_thresholds(cond_halt=update.cond_halt, cond_rate_warn=update.cond_rate_warn)
     return runtime.loop.thresholds()

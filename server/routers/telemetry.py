@@ -102,9 +102,11 @@ async def _send_frames(ws: WebSocket, box: Mailbox) -> None:
 
 
 def _is_halt(text: str) -> bool:
+    """Whether a client message is {"type": "halt"}. Any other text (malformed, nested however
+    deep, huge numbers) is simply not a halt: parse_json refuses deep nesting before parsing."""
     try:
         WsHaltMessage.model_validate(parse_json(text))
-    except (ValueError, ValidationError):
+    except (ValueError, ValidationError, RecursionError):
         return False
     return True
 
@@ -131,7 +133,7 @@ async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
             if text is not None and _is_halt(text):
                 runtime.loop.halt(WS_HALT_REASON)  # at once, as POST /api/halt
             elif text is not None:
-                log.info("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80s", text)
+                log.debug("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80r", text)
     finally:
         hub.unsubscribe(box)
         sender.cancel()

@@ -9,9 +9,10 @@ from typing import Callable
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
-from control_core.trajectory import MAX_SAMPLES, Trajectory, parse_csv, parse_document
+from control_core.trajectory import MAX_SAMPLES, Trajectory, check_name, parse_csv_lines, parse_document
 
-from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryErrorDetail, TrajectoryRecord, TrajectorySummary
+from ..limits import compact_report
+from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord, TrajectorySummary
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, parse_json
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
@@ -19,14 +20,15 @@ router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_clas
 _UPLOAD_BODY = {
     "requestBody": {
         "required": True,
-        "description": f"a trajectory document (at most {MAX_SAMPLES} samples; body limit in GET /api/config "
-                       "console.max_body_bytes, larger → 413)",
+        "description": f"a trajectory document (at most {MAX_SAMPLES} samples by default: GET /api/config "
+                       "limits.trajectory; body limit console.max_body_bytes, larger → 413)",
         "content": {
             "application/json": {"schema": {"anyOf": [{"$ref": "#/components/schemas/TrajectoryDocument"},
                                                       {"$ref": "#/components/schemas/PresetDocument"}]}},
             "text/csv": {"schema": {"type": "string",
                                     "description": f"header {TRAJECTORY_CSV_HEADER} (t s; x y z cm; "
-                                                   "alpha beta gamma deg), one sample per line"}},
+                                                   "alpha beta gamma deg), one sample per line; lines end with "
+                                                   "LF or CR LF; numbers in ASCII digits"}},
         },
     }
 }
@@ -35,8 +37,9 @@ _REFUSED = {
     401: {"description": "no valid token"},
     413: {"description": "body larger than the limit"},
     415: {"description": "neither application/json nor text/csv"},
-    422: {"model": TrajectoryErrorDetail, "description": "invalid document: detail names the sample index "
-                                                         "(or CSV line) and the field"},
+    422: {"description": "invalid document: detail names the sample index (or CSV line) and the field; "
+                         "errors[] also the value, the limit and its unit"},
+    429: {"description": "limits.trajectory.check_concurrency off-line checks already being computed (Retry-After)"},
 }
 
 
@@ -44,44 +47,48 @@ def trajectory_error(message: str, index: int | None = None, field: str | None =
     return HTTPException(422, detail={"message": message, "index": index, "field": field})
 
 
-def _csv_line_numbers(text: str) -> list[int]:
-    """The CSV line number (1-based, header = 1) of each sample, as parse_csv counts them."""
-    return [n for n, line in enumerate(text.splitlines()[1:], start=2) if line.strip()]
-
-
-def parse_upload(body: bytes, content_type: str, name: str | None) -> tuple[Trajectory, str, Callable[[int], int]]:
+def parse_upload(body: bytes, content_type: str, name: str | None,
+                 limits=None) -> tuple[Trajectory, str, Callable[[int], int]]:
     """A Trajectory from an upload body, with how errors name a sample: ("sample", its index) or
-    ("line", its CSV line). HTTPException 415/422 naming what and where."""
+    ("line", its CSV line). HTTPException 415/422 naming what and where. limits: the configured
+    ``[limits.trajectory]`` (samples, duration, name length, JSON nesting depth)."""
+    from control_core.config import TrajectoryLimits
+    limits = limits if limits is not None else TrajectoryLimits()
+    if name is not None:
+        check_name(name, limits.max_name_chars)
     kind = content_type.split(";")[0].strip().lower() or "application/json"
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise trajectory_error(f"the body is not UTF-8 text (byte {exc.start})") from None
     if kind == "text/csv":
-        traj = parse_csv(text, name=name or "csv")
-        lines = _csv_line_numbers(text)
+        traj, lines = parse_csv_lines(text, name or "csv", limits)
         return traj, "line", lines.__getitem__
     if kind != "application/json" and not kind.endswith("+json"):
         raise HTTPException(415, detail=f"Content-Type {kind!r}: send application/json or text/csv")
     try:
-        doc = parse_json(text, allow_non_finite=True)
+        doc = parse_json(text, allow_non_finite=True, max_depth=limits.max_depth)
     except json.JSONDecodeError as exc:
         raise trajectory_error(f"malformed JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
     if name is not None and isinstance(doc, dict):
         doc = {**doc, "name": name}
-    return parse_document(doc), "sample", lambda k: k
+    return parse_document(doc, limits), "sample", lambda k: k
 
 
 @router.post("", status_code=201, response_model=TrajectoryCreated, openapi_extra=_UPLOAD_BODY, responses=_REFUSED)
 async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreDep, _: Authorized,
-                            name: str | None = Query(None, max_length=200,
-                                                     description="name to give the trajectory (text)")) -> dict:
+                            name: str | None = Query(None, description="name to give the trajectory (text): "
+                                                                       "printable, at most limits.trajectory."
+                                                                       "max_name_chars characters")) -> dict:
     """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). A sample
     whose pose is outside the workspace makes the document invalid (422, field "pose"). It is
     then checked off-line at once with the payload and halt threshold in force and stored with
-    its report, whether the check passes or not (a failing one cannot be run)."""
+    its report, whether the check passes or not (a failing one cannot be run). The report is
+    stored with at most two samples more than the document has (GET gives that; the upload's
+    answer and POST /api/safety/check give them all)."""
     body = await request.body()
-    traj, where, index_of = parse_upload(body, request.headers.get("content-type", ""), name)
+    traj, where, index_of = parse_upload(body, request.headers.get("content-type", ""), name,
+                                         runtime.cfg.limits.trajectory)
     unreachable = runtime.unreachable_sample(traj)
     if unreachable is not None:
         k, what = unreachable
@@ -89,7 +96,8 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     report = await run_in_threadpool(runtime.check, traj)
     doc = traj.to_document()
     traj_id = uuid.uuid4().hex[:16]
-    await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]), report)
+    await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]),
+                            compact_report(report, len(doc["samples"])))
     return {"id": traj_id, "check": report, "default_tau_s": _default_tau(runtime, traj)}
 
 
