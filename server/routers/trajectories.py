@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import uuid
 from typing import Callable
+from urllib.parse import parse_qsl
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
@@ -86,6 +87,8 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     its report, whether the check passes or not (a failing one cannot be run). The report is
     stored with at most two samples more than the document has (GET gives that; the upload's
     answer and POST /api/safety/check give them all)."""
+    if name is not None:
+        _query_is_utf8(request)
     body = await request.body()
     traj, where, index_of = parse_upload(body, request.headers.get("content-type", ""), name,
                                          runtime.cfg.limits.trajectory)
@@ -99,6 +102,18 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     await run_in_threadpool(store.add_trajectory, traj_id, traj.name, doc, traj.duration, len(doc["samples"]),
                             compact_report(report, len(doc["samples"])))
     return {"id": traj_id, "check": report, "default_tau_s": _default_tau(runtime, traj)}
+
+
+def _query_is_utf8(request: Request) -> None:
+    """422 when the query string's percent-encoded bytes are not UTF-8 (a lone UTF-16 surrogate
+    encoded as bytes, a truncated sequence): the name would otherwise be stored with U+FFFD
+    where the client's characters were."""
+    try:
+        parse_qsl(request.scope.get("query_string", b"").decode("latin-1"), keep_blank_values=True,
+                  encoding="utf-8", errors="strict")
+    except UnicodeDecodeError as exc:
+        raise HTTPException(422, detail={"message": f"name: the query string is not UTF-8 ({exc.reason} in its "
+                                                    "percent-encoded bytes)", "index": None, "field": "name"}) from None
 
 
 def _default_tau(runtime, traj: Trajectory) -> float | None:
