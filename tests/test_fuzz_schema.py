@@ -1,0 +1,158 @@
+"""Schema-driven fuzzing of a running console (simulator): schemathesis reads /openapi.json and
+sends every operation data that fits its schema (positive) and data that does not (negative),
+with the token. Every response must be below 500, match its documented status code, content
+type and schema, and refuse what the schema refuses; a refused request (4xx) changes nothing
+observable. After it, the same server runs Experiment 1 (preset, computed-force gain, ideal
+plant, the paper's unbalanced payload) to the ideal result.
+
+The example budget is fixed (hypothesis derandomized) so the test fits the suite; a longer run
+with counts is bench/bench_fuzz.py.
+"""
+from __future__ import annotations
+
+import secrets
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import httpx
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
+from schemathesis.checks import not_a_server_error
+from schemathesis.specs.openapi.checks import (content_type_conformance, negative_data_rejection,
+                                               response_schema_conformance, status_code_conformance)
+
+from conftest import Console
+
+CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
+NEGATIVE_CHECKS = CHECKS + [negative_data_rejection]
+EXAMPLES_PER_OPERATION = 8
+
+
+def observable(client: httpx.Client) -> dict:
+    """What a refused request must leave as it was."""
+    state = client.get("/api/state").json()
+    return {"state": state["state"], "halt_reason": state["halt_reason"], "run_id": state["run_id"],
+            "payload": client.get("/api/payload").json(),
+            "thresholds": client.get("/api/safety/threshold").json(),
+            "trajectories": [t["id"] for t in client.get("/api/trajectories").json()],
+            "runs": [(r["id"], r["status"]) for r in client.get("/api/runs").json()],
+            "experiments": [e["id"] for e in client.get("/api/experiments").json()]}
+
+
+@dataclass
+class FuzzResult:
+    cases: int = 0
+    statuses: Counter = field(default_factory=Counter)
+    per_operation: Counter = field(default_factory=Counter)
+    failures: list[str] = field(default_factory=list)
+    unsatisfiable: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        return (f"{self.cases} cases, statuses {dict(sorted(self.statuses.items()))}, "
+                f"{len(self.failures)} failures")
+
+
+def fuzz(console: Console, examples: int, modes=(GenerationMode.POSITIVE, GenerationMode.NEGATIVE),
+         seed_derandomize: bool = True, timeout: float = 60.0) -> FuzzResult:
+    """Run schemathesis over every operation of the console's schema; collect, do not raise."""
+    schema = schemathesis.openapi.from_url(console.url + "/openapi.json")
+    result = FuzzResult()
+    headers = dict(console.headers)
+    with console.client(timeout=timeout) as client:
+        for op_result in schema.get_all_operations():
+            operation = op_result.ok()
+            for mode in modes:
+                if mode == GenerationMode.NEGATIVE and operation.method.upper() == "GET":
+                    continue  # path identifiers are any text: nothing a GET could be sent that its schema refuses
+                checks = NEGATIVE_CHECKS if mode == GenerationMode.NEGATIVE else CHECKS
+
+                @settings(max_examples=examples, deadline=None, derandomize=seed_derandomize, database=None,
+                          phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck),
+                          report_multiple_bugs=False)
+                @given(case=operation.as_strategy(generation_mode=mode))
+                def run(case):
+                    changing = case.method.upper() != "GET"
+                    before = observable(client) if changing else None
+                    try:
+                        response = case.call(base_url=console.url, headers=headers, timeout=timeout)
+                    except Exception as exc:  # a transport error is a failure too (the server must answer)
+                        result.failures.append(f"{operation.label} [{mode}]: no answer: {exc!r}")
+                        return
+                    result.cases += 1
+                    result.statuses[response.status_code] += 1
+                    result.per_operation[operation.label] += 1
+                    try:
+                        case.validate_response(response, checks=checks, headers=headers)
+                    except Exception as exc:
+                        result.failures.append(f"{operation.label} [{mode}] → {response.status_code}: "
+                                               f"{str(exc)[:600]}")
+                    if changing and 400 <= response.status_code < 500:
+                        after = observable(client)
+                        if after != before:
+                            result.failures.append(f"{operation.label} [{mode}] refused with "
+                                                   f"{response.status_code} but changed {diff(before, after)}")
+                    if client.get("/api/state").json()["state"] == "halted":
+                        client.post("/api/halt/reset")  # a fuzzed halt is legitimate; keep fuzzing the rest
+
+                try:
+                    run()
+                except Unsatisfiable:  # nothing to negate (an operation without parameters or body)
+                    result.unsatisfiable.append(f"{operation.label} [{mode}]")
+    return result
+
+
+def diff(before: dict, after: dict) -> list[str]:
+    return [k for k in before if before[k] != after.get(k)]
+
+
+def experiment1_is_ideal(console: Console) -> dict:
+    """Experiment 1 (preset) with the computed-force gain on the ideal plant, the paper's
+    unbalanced payload: every link follows the same first-order system (spread ~1e-4 cm)."""
+    with console.client(timeout=60) as c:
+        state = c.get("/api/state").json()
+        if state["state"] == "halted":
+            assert c.post("/api/halt/reset").status_code == 200
+        while c.get("/api/state").json()["state"] not in ("idle", "done"):
+            time.sleep(0.1)
+        assert c.put("/api/safety/threshold", json={"cond_halt": 1000.0, "cond_rate_warn": 500.0}).status_code == 200
+        from control_core.config import load_config
+        from control_core.kinematics import Geometry
+        p1 = Geometry.from_config(load_config()).P[0].tolist()
+        r = c.put("/api/payload", json={"masses": [{"weight_kgf": 150.0, "position_cm": p1}]})
+        assert r.status_code == 200, r.text[:500]
+        up = c.post("/api/trajectories", json={"preset": "experiment1"})
+        assert up.status_code == 201 and up.json()["check"]["ok"], up.text[:500]
+        run = c.post("/api/runs", json={"trajectory_id": up.json()["id"], "controller": "computed_force"})
+        assert run.status_code == 201, run.text[:500]
+        record = console.wait_run(run.json()["id"], ("done", "halted"), timeout=120)
+    assert record["status"] == "done", record
+    return record["metrics"]
+
+
+@pytest.fixture(scope="module")
+def fuzz_console(tmp_path_factory):
+    base = tmp_path_factory.mktemp("fuzz-console")
+    console = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal", "--no-viewer", "--speed", "5"],
+                      base / "console.log")
+    yield console
+    console.stop()
+
+
+@pytest.mark.timeout(600)
+def test_schemathesis_finds_nothing_and_the_console_still_works(fuzz_console):
+    t0 = time.monotonic()
+    result = fuzz(fuzz_console, EXAMPLES_PER_OPERATION)
+    elapsed = time.monotonic() - t0
+    print(f"fuzz: {result.summary()} in {elapsed:.1f} s")
+    assert result.cases >= 100, result.summary()
+    assert not result.failures, "\n".join(result.failures[:20])
+    assert not [s for s in result.statuses if s >= 500]
+    log = fuzz_console.log()
+    assert "Traceback" not in log, log[-3000:]
+    metrics = experiment1_is_ideal(fuzz_console)
+    assert metrics["spread_max_cm"] < 1e-3, metrics
+    assert metrics["tau"] == pytest.approx(0.1629, abs=2e-4)
