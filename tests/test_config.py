@@ -146,3 +146,76 @@ def test_area_factor():
     """Paper (43)/(44): sqrt(a_1³ + a_2³) in cm³."""
     act = ActuatorConfig()
     assert act.area_factor == pytest.approx(math.sqrt(19.635 ** 3 + 12.584 ** 3), rel=1e-15)
+
+
+# ---- [limits]: what a request may ask of the machine ---------------------------------------------
+
+def test_limits_file_and_model_defaults_agree():
+    """The shipped [limits] tables are the model's defaults (the OpenAPI schema states them)."""
+    cfg = load_config()
+    assert cfg.limits == Config().limits
+    assert cfg.gain_range == pytest.approx((0.18, 9.0))  # [0.1 k*, 5 k*], k* = 1.8 V/cm
+
+
+def _rated_workspace(cfg, steps: int = 5):
+    """Reachable poses of the rated workspace: z over the whole link range, |x|, |y| and the three
+    angles at their bounds and between (cm, rad)."""
+    import itertools
+
+    import numpy as np
+
+    from control_core.kinematics import Geometry, inverse_kinematics_batch
+    lim = cfg.limits.payload
+    geom = Geometry.from_config(cfg)
+    xy = np.linspace(-lim.rated_workspace_xy_cm, lim.rated_workspace_xy_cm, 3)
+    ang = np.radians(np.linspace(-lim.rated_workspace_angle_deg, lim.rated_workspace_angle_deg, 3))
+    zs = np.linspace(60.0, 125.0, 4 * steps + 1)
+    q = np.array([[x, y, z, a, b, c] for x, y, z, a, b, c in itertools.product(xy, xy, zs, ang, ang, ang)])
+    lengths = inverse_kinematics_batch(geom, q)
+    reach = ((lengths >= cfg.links.min_length_cm) & (lengths <= cfg.links.max_length_cm)).all(axis=1)
+    return geom, q[reach]
+
+
+def test_rated_load_is_consistent_with_the_load_margins_over_the_workspace():
+    """limits.payload.rated_load_kgf at O_P (balanced) leaves every link a push and a pull margin
+    at every reachable pose of the rated workspace; 20 % more would not (the rating is not
+    arbitrarily small), and the paper's 150 kgf payload is within it."""
+    from control_core.hydraulics import load_margins
+    from control_core.statics import Payload, PointMass, StaticsModel, static_forces_batch
+    cfg = load_config()
+    geom, poses = _rated_workspace(cfg)
+    assert len(poses) > 1000
+    rated = cfg.limits.payload.rated_load_kgf
+
+    def worst_margin(weight):
+        model = StaticsModel.build(cfg, geom, Payload((PointMass(weight, (0.0, 0.0, 0.0)),)))
+        push, pull = load_margins(static_forces_batch(model, poses).f_p, cfg.actuator)
+        return min(float(push.min()), float(pull.min()))
+
+    assert worst_margin(rated) > 0.0
+    assert worst_margin(1.2 * rated) <= 0.0
+    assert 150.0 <= rated
+
+
+BAD_LIMITS = [
+    ({"limits": {"controller": {"gain_min_k_star": 2.0, "gain_max_k_star": 1.5}}}, "gain_min_k_star"),
+    ({"limits": {"controller": {"gain_min_k_star": 1.5, "gain_max_k_star": 3.0}}}, "contain k*"),
+    ({"limits": {"controller": {"tau_min_s": 0.02}}}, "control periods"),
+    ({"limits": {"controller": {"tau_min_s": 0.03}}, "plant": {"valve_lag_s": 0.02}}, "valve lag"),
+    ({"limits": {"controller": {"tau_min_s": 0.5, "tau_max_s": 0.4}}}, "tau_min_s"),
+    ({"limits": {"thresholds": {"cond_halt_max": 900.0}}}, "safety.cond_halt"),
+    ({"safety": {"cond_rate_warn": 1e6}}, "safety.cond_rate_warn"),
+    ({"limits": {"payload": {"envelope_z_min_cm": 5.0}}}, "top plate"),
+    ({"limits": {"payload": {"rated_load_kgf": -1.0}}}, "kgf"),
+    ({"limits": {"trajectory": {"check_public_concurrency": 3, "check_concurrency": 2}}}, "check_public_concurrency"),
+    ({"limits": {"trajectory": {"check_dt_min_s": 0.05}}}, "control period"),
+    ({"limits": {"trajectory": {"max_depth": 2}}}, "max_depth"),
+]
+
+
+@pytest.mark.parametrize("data,word", BAD_LIMITS)
+def test_inconsistent_limits_are_refused(data, word):
+    """Bad input: limits that contradict each other or the platform are refused, naming them."""
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data)
+    assert word in str(info.value)
