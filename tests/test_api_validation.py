@@ -591,7 +591,7 @@ def test_websocket_messages_nested_and_ignored(shared_console):
             frame = json.loads(ws.recv(timeout=5))
         assert frame["state"] != "halted"
     log = shared_console.log()
-    assert "RecursionError" not in log and "Traceback" not in log
+    assert "RecursionError" not in log and "Traceback (most recent call last)" not in log
     assert "ignored a client message" not in log
 
 

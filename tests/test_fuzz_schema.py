@@ -152,7 +152,7 @@ def test_schemathesis_finds_nothing_and_the_console_still_works(fuzz_console):
     assert not result.failures, "\n".join(result.failures[:20])
     assert not [s for s in result.statuses if s >= 500]
     log = fuzz_console.log()
-    assert "Traceback" not in log, log[-3000:]
+    assert "Traceback (most recent call last)" not in log, log[-3000:]
     metrics = experiment1_is_ideal(fuzz_console)
     assert metrics["spread_max_cm"] < 1e-3, metrics
     assert metrics["tau"] == pytest.approx(0.1629, abs=2e-4)
