@@ -62,11 +62,12 @@ def main() -> int:
         for failure in result.failures[:50]:
             print("FAILURE", failure)
         log = console.log()
-        print(f"tracebacks in the server log: {log.count("Traceback (most recent call last)")}")
+        tracebacks = log.count("Traceback (most recent call last)")
+        print(f"tracebacks in the server log: {tracebacks}")
         print(f"server RSS: {rss0:.0f} MB before, {rss1:.0f} MB after")
         metrics = experiment1_is_ideal(console)
         print(f"Experiment 1 afterwards: spread {metrics['spread_max_cm']:.2e} cm, tau {metrics['tau']:.4f} s")
-        ok = not result.failures and log.count("Traceback (most recent call last)") == 0 and metrics["spread_max_cm"] < 1e-3
+        ok = not result.failures and tracebacks == 0 and metrics["spread_max_cm"] < 1e-3
         print("PASS" if ok else "FAIL")
         return 0 if ok else 1
     finally:
