@@ -138,7 +138,12 @@ def error_response(status: int, message: str, errors: list[dict] | None = None, 
 
 
 def _scalar(v: Any) -> Any:
-    return v if v is None or isinstance(v, (bool, int, float, str)) else None
+    """A JSON scalar to echo in an error item (a long text shortened), else null."""
+    if isinstance(v, str):
+        return v if len(v) <= 200 else v[:200] + "…"
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10 ** 18:
+        return None
+    return v if v is None or isinstance(v, (bool, int, float)) else None
 
 
 def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -185,7 +190,7 @@ def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     detail = exc.detail
     if isinstance(detail, dict):
         message = str(detail.get("message", detail))
-        items = [item(f"t = {v.get('t'):g} s: {v.get('detail') or v.get('kind')}", v.get("kind"), v.get("value"),
+        items = [item(f"t = {v.get('t')} s: {v.get('detail') or v.get('kind')}", v.get("kind"), v.get("value"),
                       v.get("limit"), _VIOLATION_UNITS.get(v.get("kind")), link=v.get("link"), t=v.get("t"))
                  for v in detail.get("violations", []) if isinstance(v, dict)]
         items = items or [item(message, detail.get("field"), index=detail.get("index"))]

@@ -128,12 +128,13 @@ def check_payload_at_pose(cfg: Config, geom: Geometry, payload: Payload, pose: n
 
 # --- controller parameters and thresholds -----------------------------------------------------
 
-def check_run_parameters(cfg: Config, controller: str, gain: float | None, tau: float | None) -> None:
+def check_run_parameters(cfg: Config, gain: float | None, tau: float | None) -> None:
     """Refusal 422 for a constant gain outside [gain_min_k_star, gain_max_k_star]·k* (V/cm) or a
-    τ outside [tau_min_s, tau_max_s] (s)."""
+    τ outside [tau_min_s, tau_max_s] (s), whichever controller they are given with (the schema
+    states both ranges; a value outside is refused, not ignored)."""
     lim = cfg.limits.controller
     items = []
-    if controller == "constant" and gain is not None:
+    if gain is not None:
         lo, hi = cfg.gain_range
         if not lo <= gain <= hi:
             bound = lo if gain < lo else hi
@@ -141,7 +142,7 @@ def check_run_parameters(cfg: Config, controller: str, gain: float | None, tau: 
                 f"gain: {gain:g} V/cm is outside the constant gain range [{lo:.4g}, {hi:.4g}] V/cm "
                 f"([{lim.gain_min_k_star:g}, {lim.gain_max_k_star:g}] × k* = {cfg.control.k_star:g} V/cm)",
                 "gain", gain, round(bound, 12), "V/cm"))
-    if controller == "computed_force" and tau is not None:
+    if tau is not None:
         if not lim.tau_min_s <= tau <= lim.tau_max_s:
             bound = lim.tau_min_s if tau < lim.tau_min_s else lim.tau_max_s
             periods = lim.tau_min_s * cfg.control.rate_hz

@@ -407,6 +407,9 @@ RUN_LIMIT_CASES = [
     ("gain a twentieth of k*", {"controller": "constant", "gain": 0.09}, "gain", 0.18, "V/cm"),
     ("tau of three seconds", {"controller": "computed_force", "tau": 3.0}, "tau", 2.0, "s"),
     ("tau of three periods", {"controller": "computed_force", "tau": 0.03}, "tau", 0.04, "s"),
+    ("gain out of range with the computed-force gain", {"controller": "computed_force", "gain": 1e300}, "gain", 9.0,
+     "V/cm"),
+    ("tau out of range with the constant gain", {"controller": "constant", "tau": 1e-9}, "tau", 0.04, "s"),
 ]
 
 

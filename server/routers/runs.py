@@ -32,7 +32,7 @@ def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authoriz
     run again with the payload and halt threshold in force (and stored as its last check); a
     failing check refuses the run. The constant gain must be within limits.controller's
     [gain_min_k_star, gain_max_k_star]·k* and τ within [tau_min_s, tau_max_s] (422 otherwise)."""
-    check_run_parameters(runtime.cfg, req.controller, req.gain, req.tau)
+    check_run_parameters(runtime.cfg, req.gain, req.tau)
     loop = runtime.loop
     state = loop.state
     if state not in _STARTABLE:
