@@ -14,8 +14,13 @@ Document forms (API.md, "Trajectory document"):
 Validation (shape and finiteness only; whether the platform can follow it is the safety check's
 job, :mod:`control_core.safety`):
 
-- at least 2 and at most :data:`MAX_SAMPLES` samples; a trajectory always has a positive
-  duration, at most :data:`MAX_DURATION_S`. To hold a pose, give it twice (t = 0 and t = T);
+- at least 2 and at most ``max_samples`` samples (``[limits.trajectory]``, default
+  :data:`MAX_SAMPLES`); a trajectory always has a positive duration, at most ``max_duration_s``
+  (default :data:`MAX_DURATION_S`). To hold a pose, give it twice (t = 0 and t = T);
+- a name of 1 to ``max_name_chars`` characters matching :data:`NAME_PATTERN` (printable text:
+  no control, separator or formatting character, no lone surrogate, not starting with a space);
+- CSV: lines end with ``\\n`` or ``\\r\\n`` only (U+2028, form feed, a lone CR... are refused) and
+  numbers are written with ASCII digits (``٦٥`` is not 65);
 - every sample has exactly the seven fields, each a finite JSON number (not a bool, not a
   string); an unknown field is an error, never ignored;
 - t[0] = 0 exactly and t strictly increasing;

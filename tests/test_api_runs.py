@@ -237,6 +237,8 @@ def test_during_a_run_payload_and_new_runs_are_409_and_a_new_threshold_applies_n
             cond = json.loads(ws.recv(timeout=5))["cond"]
         assert 100.0 < cond < 1000.0
         r = c.put("/api/safety/threshold", json={"cond_halt": cond / 2})
+        assert r.status_code == 409 and "force" in r.json()["detail"]  # it would halt the run: say so
+        r = c.put("/api/safety/threshold", json={"cond_halt": cond / 2, "force": True})
         assert r.status_code == 200 and r.json()["cond_halt"] == cond / 2
         run = console.wait_run(run_id, ("halted",), timeout=5)
         assert "above the halt threshold" in run["halt_reason"]
