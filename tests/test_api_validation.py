@@ -634,3 +634,42 @@ def test_lowering_cond_halt_below_the_running_trajectory_is_409(start_console):
         assert r.status_code == 200 and r.json()["cond_halt"] == mid
         state = console.wait_state(("halted", "done"), timeout=40)
         assert state["state"] == "halted" and "cond" in state["halt_reason"]
+
+
+# --- server/limits.py on its own -------------------------------------------------------------------
+
+def test_payload_at_a_pose_without_margin_is_refused_with_the_default_limits():
+    """Within the rated load and the envelope, 250 kgf at the plate's far edge leaves a link
+    without push margin once the platform stands at x = 20 cm: refused there, accepted at the
+    retracted start pose."""
+    import math
+
+    import numpy as np
+
+    from control_core.config import load_config
+    from control_core.kinematics import Geometry
+    from control_core.statics import Payload, PointMass
+    from server.limits import Refusal, check_payload, check_payload_at_pose
+    cfg = load_config()
+    geom = Geometry.from_config(cfg)
+    edge = [{"weight_kgf": 250.0, "position_cm": [-56.0, 0.0, 80.0]}]
+    check_payload(cfg, edge)  # within [limits.payload]
+    payload = Payload((PointMass(250.0, (-56.0, 0.0, 80.0)),))
+    check_payload_at_pose(cfg, geom, payload, np.array([0.0, 0.0, 65.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(Refusal) as e:
+        check_payload_at_pose(cfg, geom, payload, np.array([20.0, 0.0, 80.0, 0.0, 0.0, 0.0]))
+    first = e.value.errors[0]
+    assert e.value.status == 422 and first["unit"] == "kgf" and first["limit"] == 0.0 and first["value"] <= 0
+    assert "push" in first["message"] and "20.00" in first["message"] and first["link"] in range(1, 7)
+    check_payload_at_pose(cfg, geom, payload, None)  # pose not known: nothing to check
+    check_payload_at_pose(cfg, geom, payload, np.array([math.nan] * 6))
+
+
+def test_compact_report_keeps_the_extremes():
+    from server.limits import compact_report
+    samples = [{"t": k * 0.01, "cond": 100.0 + (k == 377)} for k in range(601)]
+    report = {"samples": samples, "t_cond_max": 3.77, "cond_max": 101.0}
+    small = compact_report(report, 3)
+    ts = [s["t"] for s in small["samples"]]
+    assert len(ts) <= 6 and ts[0] == 0.0 and ts[-1] == pytest.approx(6.0) and 3.77 in ts
+    assert compact_report({"samples": samples[:4], "t_cond_max": 0.0}, 3)["samples"] == samples[:4]
