@@ -113,10 +113,11 @@ def experiment1_is_ideal(console: Console) -> dict:
     """Experiment 1 (preset) with the computed-force gain on the ideal plant, the paper's
     unbalanced payload: every link follows the same first-order system (spread ~1e-4 cm)."""
     with console.client(timeout=60) as c:
-        state = c.get("/api/state").json()
-        if state["state"] == "halted":
-            assert c.post("/api/halt/reset").status_code == 200
-        while c.get("/api/state").json()["state"] not in ("idle", "done"):
+        deadline = time.monotonic() + 60
+        while (state := c.get("/api/state").json()["state"]) not in ("idle", "done"):
+            if state == "halted":
+                assert c.post("/api/halt/reset").status_code == 200
+            assert time.monotonic() < deadline, f"the console is still {state}: a run cannot start"
             time.sleep(0.1)
         assert c.put("/api/safety/threshold", json={"cond_halt": 1000.0, "cond_rate_warn": 500.0}).status_code == 200
         from control_core.config import load_config
