@@ -129,6 +129,106 @@ class PlantConfig(_Frozen):
                                "dimensionless (0.5: uniform disc; assumption)")
 
 
+#: Volts per count of a signed 16-bit ±10 V channel: raw × 10 / 32767.
+MODBUS_V_PER_COUNT = 10.0 / 32767.0
+#: Registers one Modbus request may read (function 4) or write (function 16).
+MODBUS_MAX_READ = 125
+MODBUS_MAX_WRITE = 123
+
+
+def _addresses(values: tuple[int, ...], n: int, name: str) -> None:
+    if len(values) != n:
+        raise ValueError(f"hardware.modbus.{name}: expected {n} register addresses, got {len(values)}")
+    for i, a in enumerate(values):
+        if not 0 <= a <= 65535:
+            raise ValueError(f"hardware.modbus.{name}[{i}] = {a}: a register address is in 0..65535")
+
+
+def _channels(values: tuple[float, ...], n: int, name: str, nonzero: bool) -> None:
+    if len(values) != n:
+        raise ValueError(f"hardware.modbus.{name}: expected {n} values (one per channel), got {len(values)}")
+    for i, v in enumerate(values):
+        if nonzero and v == 0:
+            raise ValueError(f"hardware.modbus.{name}[{i}] = 0 V per count: a scale must not be zero")
+
+
+def _block(named: dict[str, int], limit: int, kind: str) -> None:
+    seen: dict[int, str] = {}
+    for name, a in named.items():
+        if a in seen:
+            raise ValueError(f"hardware.modbus: {kind} register {a} is used twice ({seen[a]} and {name})")
+        seen[a] = name
+    span = max(seen) - min(seen) + 1
+    if span > limit:
+        raise ValueError(f"hardware.modbus: the {kind} registers span {min(seen)}..{max(seen)} ({span} registers); "
+                         f"one request carries at most {limit}")
+
+
+class ModbusConfig(_Frozen):
+    """The register map and link settings of a Modbus TCP I/O unit (docs/PROTOCOL.md, Modbus).
+
+    Analog values are signed 16-bit registers: volts = raw × scale + offset per channel.
+    """
+
+    unit_id: int = Field(1, ge=0, le=255, description="Modbus unit identifier (a URL's ?unit= wins)")
+    timeout_ms: float = Field(10.0, gt=0, le=1000, description="longest wait for the answer to one request, ms")
+    watchdog_ms: float = Field(50.0, gt=0, le=10000,
+                               description="the unit zeroes and disables the valves this long after the "
+                                           "heartbeat register stops changing, ms")
+    heartbeat_max_lag: int = Field(0, ge=0, le=100,
+                                   description="writes the unit's heartbeat echo may lag behind the last "
+                                               "heartbeat written before it is stale (0: it must be the last)")
+    reconnect_interval_s: float = Field(1.0, gt=0, le=60,
+                                        description="shortest time between two reconnection attempts while the "
+                                                    "valves are commanded off, s")
+    lvdt_registers: tuple[int, ...] = Field((0, 1, 2, 3, 4, 5), description="input registers of LVDT 1-6")
+    gyro_registers: tuple[int, ...] = Field((6, 7, 8), description="input registers of gyros P, Q, R")
+    status_register: int = Field(9, ge=0, le=65535,
+                                 description="input register of the status bits (bit 0: watchdog tripped, "
+                                             "bit 1: valves enabled)")
+    heartbeat_echo_register: int = Field(10, ge=0, le=65535,
+                                         description="input register of the heartbeat the unit last received")
+    valve_registers: tuple[int, ...] = Field((0, 1, 2, 3, 4, 5), description="holding registers of valves 1-6")
+    enable_register: int = Field(6, ge=0, le=65535, description="holding register of the enable (1 = valves enabled)")
+    heartbeat_register: int = Field(7, ge=0, le=65535,
+                                    description="holding register of the heartbeat (+1 every cycle)")
+    lvdt_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 6, description="LVDT 1-6, V per count")
+    lvdt_offset_v: tuple[float, ...] = Field((0.0,) * 6, description="LVDT 1-6, V at raw 0")
+    gyro_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 3, description="gyros P, Q, R, V per count")
+    gyro_offset_v: tuple[float, ...] = Field((0.0,) * 3, description="gyros P, Q, R, V at raw 0")
+    valve_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 6, description="valves 1-6, V per count")
+    valve_offset_v: tuple[float, ...] = Field((0.0,) * 6, description="valves 1-6, V at raw 0")
+    lvdt_range_v: tuple[float, float] = Field((-10.0, 10.0),
+                                              description="an LVDT reading outside [min, max] V is a fault")
+    gyro_range_v: tuple[float, float] = Field((-10.0, 10.0),
+                                              description="a gyro reading outside [min, max] V is a fault")
+
+    @model_validator(mode="after")
+    def _map(self) -> "ModbusConfig":
+        _addresses(self.lvdt_registers, 6, "lvdt_registers")
+        _addresses(self.gyro_registers, 3, "gyro_registers")
+        _addresses(self.valve_registers, 6, "valve_registers")
+        for name, n in (("lvdt", 6), ("gyro", 3), ("valve", 6)):
+            _channels(getattr(self, f"{name}_scale_v"), n, f"{name}_scale_v", True)
+            _channels(getattr(self, f"{name}_offset_v"), n, f"{name}_offset_v", False)
+        for name in ("lvdt_range_v", "gyro_range_v"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"hardware.modbus.{name} = [{lo}, {hi}] V: min must be below max")
+        inputs = {f"lvdt_registers[{i}]": a for i, a in enumerate(self.lvdt_registers)}
+        inputs.update({f"gyro_registers[{i}]": a for i, a in enumerate(self.gyro_registers)})
+        inputs.update(status_register=self.status_register, heartbeat_echo_register=self.heartbeat_echo_register)
+        _block(inputs, MODBUS_MAX_READ, "input")
+        holding = {f"valve_registers[{i}]": a for i, a in enumerate(self.valve_registers)}
+        holding.update(enable_register=self.enable_register, heartbeat_register=self.heartbeat_register)
+        _block(holding, MODBUS_MAX_WRITE, "holding")
+        return self
+
+
+class HardwareConfig(_Frozen):
+    modbus: ModbusConfig = ModbusConfig()
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -138,6 +238,21 @@ class Config(_Frozen):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
+    hardware: HardwareConfig = HardwareConfig()
+
+    @model_validator(mode="after")
+    def _modbus_valve_range(self) -> "Config":
+        # Every valve voltage the loop may command (±u_max_v) must fit a signed 16-bit register.
+        mb = self.hardware.modbus
+        u = self.actuator.u_max_v
+        for i, (scale, offset) in enumerate(zip(mb.valve_scale_v, mb.valve_offset_v)):
+            for v in (-u, u):
+                raw = (v - offset) / scale
+                if not -32768 <= round(raw) <= 32767:
+                    raise ValueError(f"hardware.modbus valve {i + 1}: {v:+g} V (actuator.u_max_v) is raw "
+                                     f"{raw:.0f} with valve_scale_v {scale:g} and valve_offset_v {offset:g} V, "
+                                     f"outside the signed 16-bit range -32768..32767")
+        return self
 
 
 def _field_description(loc: tuple) -> str | None:

@@ -10,11 +10,13 @@ elsewhere (server/figures.py): this module is numbers only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from .config import Config
-from .drivers.simulator import SimulatorDriver
+from .drivers.base import Driver
+from .drivers.registry import build_driver, simulator_url
 from .errors import ControlCoreError
 from .kinematics import Geometry, forward_kinematics
 from .loop import LOG_COLUMNS, POSE_NAMES, ControlLoop, CycleRecord, RunSpec, default_tau
@@ -94,16 +96,24 @@ def fk_poses(geom: Geometry, xi: np.ndarray, guess: np.ndarray, retracted: float
 
 def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: str, plant: str,
                    seed: int | None = None, tau: float | None = None, gain: float | None = None,
-                   max_seconds: float = 120.0) -> ControllerRun:
-    """Run one controller on the simulator from rest at the trajectory's first pose."""
-    q0 = traj.pose_at(0.0)
-    driver = SimulatorDriver(cfg, plant=plant, payload=payload, initial_pose=q0, seed=seed)
+                   max_seconds: float = 120.0, driver: Driver | None = None,
+                   truth_of: Callable[[], dict] | None = None) -> ControllerRun:
+    """Run one controller from rest at the trajectory's first pose, cycle after cycle as fast as
+    the driver answers.
+
+    driver : default the simulator ``sim:<plant>`` of the driver registry, carrying `payload`
+        and started at the trajectory's first pose; a given driver must have its platform there.
+    truth_of : the platform's true state per cycle (default ``driver.truth``), for the analysis.
+    """
+    if driver is None:
+        driver = build_driver(simulator_url(plant, seed), cfg, payload=payload, initial_pose=traj.pose_at(0.0))
+    truth_fn = driver.truth if truth_of is None else truth_of
     records: list[CycleRecord] = []
     truth: list[dict] = []
 
     def sink(rec: CycleRecord) -> None:
         records.append(rec)
-        truth.append(driver.truth())
+        truth.append(truth_fn())
 
     loop = ControlLoop(cfg, driver, payload, record_sink=sink)
     loop.step()  # one cycle at rest: the pose estimate from full FK

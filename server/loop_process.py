@@ -28,16 +28,21 @@ log = logging.getLogger(__name__)
 _ERRORS = {"StateError", "ValueError", "ControlCoreError", "PayloadError", "TrajectoryError"}
 
 
+def _spec_url(driver_spec: dict) -> str:
+    """The driver registry's URL of a driver spec: its "url", else one made of the simulator's
+    "plant" and "seed"."""
+    if driver_spec.get("url"):
+        return driver_spec["url"]
+    kind = driver_spec.get("kind")
+    if kind != "simulator":
+        raise ValueError(f"driver spec {driver_spec!r}: a url is needed unless kind is 'simulator'")
+    from control_core.drivers.registry import simulator_url
+    return simulator_url(driver_spec.get("plant", "realistic"), driver_spec.get("seed"))
+
+
 def _build_driver(cfg, driver_spec: dict, payload):
-    kind = driver_spec["kind"]
-    if kind == "simulator":
-        from control_core.drivers.simulator import SimulatorDriver
-        return SimulatorDriver(cfg, plant=driver_spec.get("plant", "realistic"), payload=payload,
-                               initial_pose=driver_spec.get("initial_pose"), seed=driver_spec.get("seed"))
-    if kind == "hardware":
-        from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver.from_config(cfg, driver_spec["url"])
-    raise ValueError(f"unknown driver kind {kind!r}")
+    from control_core.drivers.registry import build_driver
+    return build_driver(_spec_url(driver_spec), cfg, payload=payload, initial_pose=driver_spec.get("initial_pose"))
 
 
 def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, ready, rt_priority: int = 0) -> None:
@@ -114,7 +119,7 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
     for t in threads:
         t.start()
     # Simulated time faster than real time: the same cycles on a shorter wall period.
-    wall_period = loop.dt / speed if driver_spec["kind"] == "simulator" and speed > 0 else loop.dt
+    wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
     if rt_priority > 0:
         from .runtime import set_realtime_priority
         set_realtime_priority(rt_priority)  # this (the loop's) thread only; the helpers stay normal
@@ -128,8 +133,9 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, speed: float, rea
 class LoopProcess:
     """Proxy with ControlLoop's interface; the loop runs in a child process.
 
-    driver_spec : {"kind": "simulator", "plant": "ideal" | "realistic", "seed": int | None,
-    "initial_pose": array | None} or {"kind": "hardware", "url": "udp://host:port"}.
+    driver_spec : {"url": a driver registry URL (sim:ideal, udp://host:port, modbus-tcp://...),
+    "initial_pose": array | None}; or, for the simulator, {"kind": "simulator", "plant": "ideal" |
+    "realistic", "seed": int | None}.
     speed : simulated seconds per wall second (simulator only; 1 = real time).
     """
 
@@ -142,7 +148,8 @@ class LoopProcess:
         self.record_sink = record_sink
         self.on_run_end: Callable[[str, str, dict], None] | None = None
         self._payload = payload or Payload()
-        self._mode = "hardware" if driver_spec["kind"] == "hardware" else "simulator"
+        from control_core.drivers.registry import driver_mode
+        self._mode = driver_mode(_spec_url(driver_spec))
         ctx = mp.get_context("spawn")
         self._cmd, child_cmd = ctx.Pipe()
         tel_parent, tel_child = ctx.Pipe(duplex=False)

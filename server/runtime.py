@@ -39,12 +39,10 @@ LOOP_SWITCH_INTERVAL_S = 0.0005
 
 
 def build_driver(settings: Settings, cfg: Config):
-    """The simulator (``settings.plant``) or, with ``settings.hardware``, the UDP hardware driver."""
-    if settings.hardware_address is not None:
-        from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver(settings.hardware, rate_hz=cfg.control.rate_hz, u_max_v=cfg.actuator.u_max_v)
-    from control_core.drivers.simulator import SimulatorDriver
-    return SimulatorDriver(cfg, plant=settings.plant, payload=Payload(), seed=settings.seed)
+    """The driver of ``settings.driver_url`` from the driver registry (the simulator of
+    ``settings.plant``, or the hardware driver of ``settings.hardware``)."""
+    from control_core.drivers.registry import build_driver as build_from_url
+    return build_from_url(settings.driver_url, cfg, payload=Payload())
 
 
 def set_realtime_priority(priority: int) -> bool:
@@ -68,10 +66,10 @@ def set_realtime_priority(priority: int) -> bool:
 
 
 def driver_spec(settings: Settings) -> dict:
-    """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process."""
-    if settings.hardware is not None:
-        return {"kind": "hardware", "url": settings.hardware}
-    return {"kind": "simulator", "plant": settings.plant, "seed": settings.seed}
+    """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process: the
+    driver registry's URL and the mode it names."""
+    kind = "hardware" if settings.hardware is not None else "simulator"
+    return {"kind": kind, "url": settings.driver_url}
 
 
 def viewer_class():

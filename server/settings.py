@@ -1,8 +1,8 @@
 """The console server's one `Settings` object (STYLE.md point 8).
 
 Everything `stewart-console serve` can be told lives here, validated on construction: an unsafe
-or impossible value (a telemetry rate outside 20..100 Hz, a hardware URL that is not
-``udp://host:port``, faster-than-real-time simulation on the real platform) is refused with the
+or impossible value (a telemetry rate outside 20..100 Hz, a hardware URL that names no hardware
+driver of the registry, faster-than-real-time simulation on the real platform) is refused with the
 field named. The platform itself (Table 1, controller, safety defaults) is the control core's
 `Config`, loaded from ``config_file``.
 """
@@ -13,7 +13,6 @@ import os
 import secrets
 from pathlib import Path
 from typing import Literal
-from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -35,7 +34,8 @@ class Settings(BaseModel):
     viser_port: int = Field(8080, ge=0, le=65535, description="viser 3D view TCP port")
     config_file: Path | None = Field(None, description="platform TOML (default config/platform.toml)")
     plant: Literal["ideal", "realistic"] = Field("realistic", description="simulated plant fidelity")
-    hardware: str | None = Field(None, description="udp://host:port of the platform's I/O unit; None: simulator")
+    hardware: str | None = Field(None, description="URL of the platform's I/O unit (udp://host:port or "
+                                                   "modbus-tcp://host:port?unit=N); None: simulator")
     data_dir: Path = Field(Path("data"), description="directory of the SQLite database and the run logs")
     telemetry_hz: float = Field(30.0, ge=20.0, le=100.0, description="websocket telemetry frame rate, Hz")
     viewer: bool = Field(True, description="start the viser 3D view")
@@ -58,13 +58,11 @@ class Settings(BaseModel):
     def _hardware_url(cls, v: str | None) -> str | None:
         if v is None:
             return v
-        parts = urlsplit(v)
-        try:
-            port = parts.port
-        except ValueError:
-            port = None
-        if parts.scheme != "udp" or not parts.hostname or port is None:
-            raise ValueError(f"hardware must be udp://host:port, got {v!r}")
+        from control_core.drivers.registry import driver_mode
+
+        if driver_mode(v) != "hardware":   # DriverUrlError (a ValueError) names the wrong part
+            raise ValueError(f"hardware must be the URL of a hardware driver (udp://host:port or "
+                             f"modbus-tcp://host:port?unit=N), got the simulator URL {v!r}; use plant instead")
         return v
 
     @model_validator(mode="after")
@@ -78,8 +76,20 @@ class Settings(BaseModel):
         """(host, port) of the I/O unit, or None on the simulator."""
         if self.hardware is None:
             return None
-        parts = urlsplit(self.hardware)
-        return parts.hostname, parts.port
+        from control_core.drivers.registry import parse_driver_url
+
+        url = parse_driver_url(self.hardware)
+        return url.target, url.port
+
+    @property
+    def driver_url(self) -> str:
+        """The driver registry's URL of the console's driver: the hardware URL, else the
+        simulator's (``sim:<plant>``, with ``?seed=`` on the realistic plant when one is set)."""
+        if self.hardware is not None:
+            return self.hardware
+        from control_core.drivers.registry import simulator_url
+
+        return simulator_url(self.plant, self.seed)
 
     @property
     def database_path(self) -> Path:

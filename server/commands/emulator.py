@@ -1,5 +1,6 @@
 """`stewart-console emulator`: the platform's I/O unit stand-in (docs/PROTOCOL.md), serving the
-hardware driver's UDP protocol with the simulated plant behind it."""
+hardware driver's UDP protocol (or, with ``--protocol modbus``, Modbus TCP on the register map of
+``[hardware.modbus]``) with the simulated plant behind it."""
 from __future__ import annotations
 
 import json
@@ -25,6 +26,7 @@ def _positive(kind):
 
 def register(sub) -> None:
     from control_core.drivers.emulator import DEFAULT_PORT
+    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
 
     p = sub.add_parser(
         "emulator", help="a stand-in for the platform's I/O unit: the hardware protocol over UDP, "
@@ -32,8 +34,12 @@ def register(sub) -> None:
         description="Serves the I/O unit protocol (docs/PROTOCOL.md) on UDP. Point the console at it "
                     "with `stewart-console serve --hardware udp://HOST:PORT`.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT,
-                   help=f"UDP port (default {DEFAULT_PORT}; 0 picks a free one and prints it)")
+    p.add_argument("--protocol", choices=("udp", "modbus"), default="udp",
+                   help="udp: the console's own protocol (the default); modbus: Modbus TCP, a commodity "
+                        "analog I/O unit (connect with --hardware modbus-tcp://HOST:PORT?unit=N)")
+    p.add_argument("--port", type=int, default=None,
+                   help=f"port (default {DEFAULT_PORT} for udp, {MODBUS_PORT} for modbus; 0 picks a free one "
+                        "and prints it)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
                    help="simulated plant fidelity (default realistic)")
     p.add_argument("--rate", type=_positive(float), default=None,
@@ -45,8 +51,9 @@ def register(sub) -> None:
                    help="stop after this many seconds (default: run until interrupted)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance the plant one period per command instead of in real time")
-    p.add_argument("--watchdog-ms", type=_positive(float), default=50.0,
-                   help="valves zeroed when no valid command arrives for this long (default 50 ms)")
+    p.add_argument("--watchdog-ms", type=_positive(float), default=None,
+                   help="valves zeroed when no valid command (modbus: no heartbeat change) arrives for this "
+                        "long (default 50 ms; modbus: hardware.modbus.watchdog_ms of the configuration)")
     p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
     p.set_defaults(func=run)
 
@@ -69,15 +76,23 @@ def run(args) -> int:
     if not 0 < rate <= 5000:
         print(f"error: --rate {rate} Hz must be in (0, 5000]")
         return 2
+    if args.port is None:
+        from control_core.drivers.emulator import DEFAULT_PORT
+        from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
+        args.port = MODBUS_PORT if args.protocol == "modbus" else DEFAULT_PORT
     if not 1 <= args.port <= 65535 and args.port != 0:
         print(f"error: --port {args.port} must be 0 or in 1..65535")
         return 2
+    if args.watchdog_ms is None:
+        args.watchdog_ms = cfg.hardware.modbus.watchdog_ms if args.protocol == "modbus" else 50.0
     try:
         from control_core.drivers.simulator import SimulatorDriver
     except ImportError as exc:
         print(f"error: the simulator is not available: {exc}")
         return 2
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
+    if args.protocol == "modbus":
+        from control_core.drivers.modbus_emulator import ModbusEmulator as Emulator  # noqa: F811
     emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
                    watchdog_s=args.watchdog_ms / 1000.0)
     try:
@@ -98,6 +113,10 @@ def run(args) -> int:
             if wait <= 0 or stop.wait(wait):
                 break
             s = emu.stats()
+            if args.protocol == "modbus":
+                log.info("reads %d, writes %d (refused %d), watchdog trips %d, status 0x%04x",
+                         s["reads"], s["writes"], s["writes_refused"], s["watchdog_trips"], s["status"])
+                continue
             log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
                      s["sensor_sent"], s["commands_received"], s["commands_rejected"],
                      s["watchdog_trips"], "|".join(s["status"]) or "-")
@@ -107,6 +126,10 @@ def run(args) -> int:
         signal.signal(signal.SIGTERM, previous)
         emu.stop()
     stats = emu.stats()
+    if args.protocol == "modbus":
+        print(json.dumps({k: stats[k] for k in ("reads", "writes", "writes_refused", "heartbeat_changes",
+                                                "watchdog_trips", "overruns", "steps", "fault")}), flush=True)
+        return 1 if stats["fault"] else 0
     print(json.dumps({k: stats[k] for k in (
         "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
         "watchdog_trips", "overruns", "steps", "fault")}), flush=True)

@@ -26,7 +26,9 @@ def register(subparsers) -> None:
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
                    help="simulated plant fidelity (default realistic)")
     p.add_argument("--hardware", default=None, metavar="URL",
-                   help="udp://host:port of the platform's I/O unit instead of the simulator")
+                   help="the platform's I/O unit instead of the simulator: udp://HOST:PORT (the console's "
+                        "own protocol) or modbus-tcp://HOST:PORT?unit=N (a Modbus TCP analog I/O unit, "
+                        "register map in config/platform.toml [hardware.modbus])")
     p.add_argument("--data", type=Path, default=Path("data"), metavar="DIR",
                    help="data directory: SQLite database and run logs (default ./data)")
     p.add_argument("--telemetry-hz", type=float, default=30.0, help="websocket frame rate, 20..100 Hz (default 30)")
