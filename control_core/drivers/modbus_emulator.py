@@ -14,8 +14,13 @@ behaves as the unit's program does:
   first change, the valves are zeroed and disabled and status bit 0 set; the trip stays latched
   until a write with enable = 0;
 - free-running (default): the platform advances one period every 1/rate_hz s on absolute
-  deadlines with the valves applied then; lockstep (``lockstep=True``): the platform advances one
-  period per write of the heartbeat register, so a run is deterministic.
+  deadlines with the valves applied then. Its phase is set once, half a period after the first
+  heartbeat change, as a unit whose sampling is synchronised to its fieldbus cycle, then it runs
+  free: each console cycle then reads the sample of one tick and its command is applied at the
+  next, as in-process. A tick that applies no new command, or a command that no tick applied,
+  is counted in ``stats()["slips"]`` (a console cycle later than half a period);
+- lockstep (``lockstep=True``): the platform advances one period per write of the heartbeat
+  register, so a run is deterministic.
 
 Faults can be injected for tests (an exception answer, a delayed answer, a frozen heartbeat echo,
 a tripped watchdog, valves disabled at the unit, an input register forced to a raw value, the
@@ -102,6 +107,10 @@ class ModbusEmulator:
         self._wd_handle = None
         self._echo = 0
         self._sample = (np.zeros(6), np.zeros(3))
+        self._sample_truth: dict | None = None
+        self._read_truth: dict | None = None
+        self._ticker = None
+        self._changes_since_tick = 0
         self.fault: str | None = None
         self.last_trip_after_s: float | None = None
         # fault injection
@@ -111,7 +120,8 @@ class ModbusEmulator:
         self._locally_disabled = False
         self._forced: dict[int, int] = {}
         self._counters = {"reads": 0, "writes": 0, "writes_refused": 0, "heartbeat_changes": 0,
-                          "watchdog_trips": 0, "steps": 0, "overruns": 0, "exceptions_injected": 0}
+                          "watchdog_trips": 0, "steps": 0, "overruns": 0, "exceptions_injected": 0,
+                          "slips": 0}
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> "ModbusEmulator":
@@ -170,6 +180,11 @@ class ModbusEmulator:
     def status(self) -> int:
         return ((STATUS_WATCHDOG_TRIPPED if self._tripped else 0)
                 | (STATUS_VALVES_ENABLED if self._enabled else 0))
+
+    def truth_at_read(self) -> dict | None:
+        """The platform's true state (the plant driver's ``truth()``) when the sample that the last
+        read of the input registers returned was taken; None before any read."""
+        return self._read_truth
 
     @property
     def watchdog_trips(self) -> int:
@@ -281,10 +296,11 @@ class ModbusEmulator:
         self._publish()
         self._stopping = asyncio.Event()
         self._ready.set()
-        ticker = None if self.lockstep else asyncio.ensure_future(self._tick())
+        if not self.lockstep:
+            self._ticker = asyncio.ensure_future(self._tick(asyncio.get_running_loop().time() + self.period))
         await self._stopping.wait()
-        if ticker is not None:
-            ticker.cancel()
+        if self._ticker is not None:
+            self._ticker.cancel()
         await self._server.shutdown()
 
     async def _shutdown(self) -> None:
@@ -306,6 +322,7 @@ class ModbusEmulator:
             if self.fault is not None:
                 return ExcCodes.DEVICE_FAILURE
             registers[:self._in_n] = self._inputs
+            self._read_truth = self._sample_truth
             return None
         if fc in (_FC_WRITE_SINGLE, _FC_WRITE_MULTIPLE) and set_values is not None:
             return self._write(address - start_address, list(set_values), registers)
@@ -346,6 +363,11 @@ class ModbusEmulator:
     def _heartbeat_changed(self) -> None:
         now = time.monotonic()
         self._counters["heartbeat_changes"] += 1
+        self._changes_since_tick += 1
+        if not self._armed and self._ticker is not None:
+            self._ticker.cancel()   # sample half a period after the console's writes from now on
+            self._changes_since_tick = 0
+            self._ticker = asyncio.ensure_future(self._tick(self._loop.time() + 0.5 * self.period))
         self._armed = True
         self._last_change = now
         if self._wd_handle is not None:
@@ -374,6 +396,7 @@ class ModbusEmulator:
         frame = self.driver.read()
         self._counters["steps"] += 1
         self._sample = (np.asarray(frame.lvdt_v, dtype=float), np.asarray(frame.gyro_v, dtype=float))
+        self._sample_truth = self.driver.truth()
 
     def _step(self) -> None:
         try:
@@ -404,9 +427,8 @@ class ModbusEmulator:
                 regs[a - self._in_lo] = to_register(r)
         self._inputs = regs
 
-    async def _tick(self) -> None:
+    async def _tick(self, next_tick: float) -> None:
         loop = asyncio.get_running_loop()
-        next_tick = loop.time() + self.period
         while True:
             await asyncio.sleep(max(0.0, next_tick - loop.time()))
             now = loop.time()
@@ -414,6 +436,9 @@ class ModbusEmulator:
             if behind > 5:
                 self._counters["overruns"] += behind
                 next_tick = now
+            if self._armed:
+                n, self._changes_since_tick = self._changes_since_tick, 0
+                self._counters["slips"] += 1 if n == 0 else n - 1
             if self.fault is None:
                 self._step()
             next_tick += self.period
