@@ -199,7 +199,7 @@ class ModbusEmulator:
     # ------------------------------------------------------------------ fault injection
     def _call(self, fn, *args) -> None:
         """Run fn in the emulator's thread (no race with a request being answered)."""
-        if self._loop is None:
+        if self._loop is None or self._loop.is_closed():
             fn(*args)
             return
         done = threading.Event()
@@ -238,6 +238,7 @@ class ModbusEmulator:
             self._locally_disabled = bool(disabled)
             if disabled:
                 self._set_valves(np.zeros(6), False)
+            self._publish()
         self._call(apply)
 
     def force_input(self, address: int, raw: int | None) -> None:
