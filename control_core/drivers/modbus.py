@@ -4,8 +4,10 @@ I/O) as the platform's I/O, through pymodbus' synchronous client (register map i
 
 Each control cycle is two Modbus transactions: ``read()`` reads the input registers (LVDTs,
 gyros, status, heartbeat echo) in one request (function 4), ``write(u)`` writes the holding
-registers (valves, enable = 1, heartbeat + 1) in one request (function 16); ``safe()`` writes
-zero valves with enable = 0. The synchronous client is used because it is the shorter path: one
+registers (valves, enable, heartbeat + 1) in one request (function 16); ``safe()`` writes zero
+valves with enable = 0. The enable is 1 only while a valve is driven (some u_i ≠ 0): a console
+that commands zero (idle, initial test, done) keeps the unit's valves disabled, so a pause of
+its cycle then trips nothing that matters, while the same pause during a run is a fault. The synchronous client is used because it is the shorter path: one
 ``send`` and one ``select``/``recv`` in the calling thread, no event loop to hand the request to
 and back.
 
@@ -300,7 +302,8 @@ class ModbusTcpDriver(Driver):
             self._pending_fault = fault
 
     def write(self, u: np.ndarray) -> None:
-        """Write six valve voltages u, shape (6,), V, with enable = 1 and the next heartbeat.
+        """Write six valve voltages u, shape (6,), V, with the next heartbeat; enable = 1 unless
+        every u_i is zero.
 
         A wrong shape, a non-finite value or |u_i| > u_max_v: ``safe()`` is written instead and
         ValueError raised (nothing clipped, no NaN reaches a valve). A link fault is reported by
@@ -319,11 +322,12 @@ class ModbusTcpDriver(Driver):
             problem = f"valve voltages of links {bad} exceed ±{self.u_max_v:g} V: {arr.tolist()} V"
         else:
             raw = np.rint((arr - self._valve_offset) / self._valve_scale).astype(np.int64)
+            driving = bool(np.any(arr != 0.0))
             with self._lock:
-                if np.any(arr != 0.0):
+                if driving:
                     self._off = False
                 self._stats["writes"] += 1
-                self._send(True, raw.tolist())
+                self._send(driving, raw.tolist())
             return
         self._stats["refused_commands"] += 1
         self.safe()

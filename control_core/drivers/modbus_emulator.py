@@ -14,11 +14,13 @@ behaves as the unit's program does:
   first change, the valves are zeroed and disabled and status bit 0 set; the trip stays latched
   until a write with enable = 0;
 - free-running (default): the platform advances one period every 1/rate_hz s on absolute
-  deadlines with the valves applied then. Its phase is set once, half a period after the first
-  heartbeat change, as a unit whose sampling is synchronised to its fieldbus cycle, then it runs
-  free: each console cycle then reads the sample of one tick and its command is applied at the
-  next, as in-process. A tick that applies no new command, or a command that no tick applied,
-  is counted in ``stats()["slips"]`` (a console cycle later than half a period);
+  deadlines with the valves applied then. Its phase is set once, as a unit whose sampling is
+  synchronised to its fieldbus cycle: after the first ``SYNC_READS`` reads of the console it
+  samples ``SYNC_MARGIN_S`` before the earliest of them (a console's cycles can start late, never
+  early), then runs free. Each console cycle then reads the sample of one tick and its command is
+  applied at the next, as in-process. Once synchronised, a tick that applies no new command or a
+  command that no tick applied is counted in ``stats()["slips"]`` (a console cycle late by
+  nearly a period);
 - lockstep (``lockstep=True``): the platform advances one period per write of the heartbeat
   register, so a run is deterministic.
 
@@ -46,6 +48,10 @@ __all__ = ["ModbusEmulator", "DEFAULT_PORT"]
 #: Modbus TCP's own port is 502 (privileged); the emulator's default is the usual unprivileged one.
 DEFAULT_PORT = 5020
 _FC_READ_INPUT, _FC_READ_HOLDING, _FC_WRITE_SINGLE, _FC_WRITE_MULTIPLE = 4, 3, 6, 16
+#: Free-running: console reads observed before the sampling phase is set, and how long before the
+#: earliest of them (modulo a period) the unit samples.
+SYNC_READS = 25
+SYNC_MARGIN_S = 0.001
 
 
 class ModbusEmulator:
@@ -111,6 +117,7 @@ class ModbusEmulator:
         self._read_truth: dict | None = None
         self._ticker = None
         self._changes_since_tick = 0
+        self._read_times: list[float] | None = []   # None once the phase is set
         self.fault: str | None = None
         self.last_trip_after_s: float | None = None
         # fault injection
@@ -324,6 +331,8 @@ class ModbusEmulator:
                 return ExcCodes.DEVICE_FAILURE
             registers[:self._in_n] = self._inputs
             self._read_truth = self._sample_truth
+            if self._read_times is not None and not self.lockstep:
+                self._sync(self._loop.time())
             return None
         if fc in (_FC_WRITE_SINGLE, _FC_WRITE_MULTIPLE) and set_values is not None:
             return self._write(address - start_address, list(set_values), registers)
@@ -365,15 +374,29 @@ class ModbusEmulator:
         now = time.monotonic()
         self._counters["heartbeat_changes"] += 1
         self._changes_since_tick += 1
-        if not self._armed and self._ticker is not None:
-            self._ticker.cancel()   # sample half a period after the console's writes from now on
-            self._changes_since_tick = 0
-            self._ticker = asyncio.ensure_future(self._tick(self._loop.time() + 0.5 * self.period))
         self._armed = True
         self._last_change = now
         if self._wd_handle is not None:
             self._wd_handle.cancel()
         self._wd_handle = self._loop.call_later(self.watchdog_s, self._watchdog)
+
+    def _sync(self, now: float) -> None:
+        """Collect the console's read times; after SYNC_READS of them, move the sampling phase to
+        SYNC_MARGIN_S before the earliest (offsets taken modulo a period around the first)."""
+        times = self._read_times
+        times.append(now)
+        if len(times) < SYNC_READS:
+            return
+        p = self.period
+        offsets = [((t - times[0] + 0.5 * p) % p) - 0.5 * p for t in times]
+        phase = times[0] + min(offsets) - SYNC_MARGIN_S
+        first = phase + math.ceil((now - phase) / p + 1e-9) * p
+        self._read_times = None
+        if self._ticker is not None:
+            self._ticker.cancel()
+        self._changes_since_tick = 0
+        self._ticker = asyncio.ensure_future(self._tick(first))
+        log.info("sampling synchronised to the console's cycle")
 
     def _watchdog(self) -> None:
         self._wd_handle = None
@@ -437,7 +460,7 @@ class ModbusEmulator:
             if behind > 5:
                 self._counters["overruns"] += behind
                 next_tick = now
-            if self._armed:
+            if self._read_times is None:
                 n, self._changes_since_tick = self._changes_since_tick, 0
                 self._counters["slips"] += 1 if n == 0 else n - 1
             if self.fault is None:

@@ -128,7 +128,8 @@ def run(args) -> int:
     stats = emu.stats()
     if args.protocol == "modbus":
         print(json.dumps({k: stats[k] for k in ("reads", "writes", "writes_refused", "heartbeat_changes",
-                                                "watchdog_trips", "overruns", "steps", "fault")}), flush=True)
+                                                "watchdog_trips", "last_trip_after_s", "slips", "overruns",
+                                                "steps", "fault")}), flush=True)
         return 1 if stats["fault"] else 0
     print(json.dumps({k: stats[k] for k in (
         "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
