@@ -1,0 +1,98 @@
+"""`serve --hardware modbus-tcp://127.0.0.1:PORT?unit=1` end to end: a real console process drives
+the Modbus emulator (`stewart-console emulator --protocol modbus`, a process of its own) through
+the API; a run completes; a console killed mid-run leaves the valves to the unit's watchdog."""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+from test_api_runs import read_log, spread_cm, start_experiment1, unbalanced_document
+
+from control_core.config import DEFAULT_CONFIG_PATH, load_config
+from control_core.kinematics import Geometry
+from control_core.statics import unbalanced_payload
+
+
+def _config(tmp_path: Path, timeout_ms: float) -> Path:
+    """The platform's configuration with another request timeout."""
+    text = DEFAULT_CONFIG_PATH.read_text()
+    text, n = re.subn(r"(?m)^timeout_ms = [0-9.]+", f"timeout_ms = {timeout_ms}", text)
+    assert n == 1
+    path = tmp_path / "platform.toml"
+    path.write_text(text)
+    return path
+
+
+def _emulator(tmp_path: Path, *args: str):
+    payload = tmp_path / "payload.json"
+    payload.write_text(json.dumps(unbalanced_payload(Geometry.from_config(load_config())).to_document()))
+    log_path = tmp_path / "modbus-emulator.log"
+    log = open(log_path, "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--protocol", "modbus", "--port", "0",
+                             "--plant", "ideal", "--payload", str(payload), *args],
+                            cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 30
+    while not (m := re.search(r"modbus-tcp://127\.0\.0\.1:\d+\?unit=1", log_path.read_text())):
+        assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
+        time.sleep(0.05)
+    return proc, log, m.group(0), log_path
+
+
+def _stop(proc, log, log_path: Path) -> dict:
+    proc.terminate()
+    proc.wait(10)
+    log.close()
+    return json.loads([line for line in log_path.read_text().splitlines() if line.startswith("{")][-1])
+
+
+@pytest.mark.slow
+def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, tmp_path):
+    # A timeout of 0.5 s and a watchdog of 1 s: this test is about the path, and a loaded shared
+    # machine can pause a process for longer than the 10 ms and 50 ms a real installation uses.
+    proc, log, url, log_path = _emulator(tmp_path, "--lockstep", "--watchdog-ms", "1000")
+    try:
+        console = start_console("--hardware", url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
+        with console.client() as c:
+            state = c.get("/api/state").json()
+            assert state["mode"] == "hardware" and state["state"] == "idle", state
+            assert c.get("/api/config").json()["console"]["plant"] is None
+            assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
+            run_id = start_experiment1(c, controller="computed_force")
+            run = console.wait_run(run_id, ("done", "halted"), timeout=60)
+            assert run["status"] == "done", run
+            rows = read_log(c, run_id)
+            assert rows[-1]["state"] == "done" and sum(r["state"] == "running" for r in rows) == 601
+            # Ideal plant behind 16-bit registers: the links stay together within a few counts.
+            assert spread_cm(rows) < 0.01 and run["metrics"]["spread_max_cm"] < 0.01
+            assert abs(float(rows[-1]["xi1"]) + 74.68 - 101.86) < 0.05   # z = 95 cm: l = 101.86 cm (paper)
+    finally:
+        stats = _stop(proc, log, log_path)
+    assert stats["fault"] is None and stats["writes"] > 900 and stats["writes_refused"] == 0
+
+
+@pytest.mark.slow
+def test_a_console_killed_mid_run_leaves_the_valves_to_the_units_watchdog(start_console, tmp_path):
+    """SIGKILL of a console whose loop runs in its own thread: no safe() is ever written; the
+    unit zeroes and disables the valves 50 ms after the last heartbeat change."""
+    proc, log, url, log_path = _emulator(tmp_path)
+    try:
+        console = start_console("--hardware", url, "--no-viewer", "--loop-thread",
+                                "--config", str(_config(tmp_path, 500.0)))
+        with console.client() as c:
+            start_experiment1(c, controller="constant")
+            console.wait_state(("running",), timeout=30)
+            time.sleep(0.3)
+            assert c.get("/api/state").json()["state"] == "running"
+        console.kill()
+        time.sleep(0.5)
+    finally:
+        stats = _stop(proc, log, log_path)
+    assert stats["watchdog_trips"] == 1, stats
+    assert 0.05 <= stats["last_trip_after_s"] < 0.1, stats
+    assert "watchdog: heartbeat unchanged for" in log_path.read_text()
