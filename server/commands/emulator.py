@@ -58,6 +58,12 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _default_port(protocol: str) -> int:
+    from control_core.drivers.emulator import DEFAULT_PORT
+    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
+    return MODBUS_PORT if protocol == "modbus" else DEFAULT_PORT
+
+
 def run(args) -> int:
     from control_core.config import load_config
     from control_core.drivers.emulator import Emulator
@@ -76,10 +82,7 @@ def run(args) -> int:
     if not 0 < rate <= 5000:
         print(f"error: --rate {rate} Hz must be in (0, 5000]")
         return 2
-    if args.port is None:
-        from control_core.drivers.emulator import DEFAULT_PORT
-        from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
-        args.port = MODBUS_PORT if args.protocol == "modbus" else DEFAULT_PORT
+    args.port = _default_port(args.protocol) if args.port is None else args.port
     if not 1 <= args.port <= 65535 and args.port != 0:
         print(f"error: --port {args.port} must be 0 or in 1..65535")
         return 2
@@ -112,26 +115,30 @@ def run(args) -> int:
             wait = 10.0 if deadline is None else min(10.0, deadline - time.monotonic())
             if wait <= 0 or stop.wait(wait):
                 break
-            s = emu.stats()
-            if args.protocol == "modbus":
-                log.info("reads %d, writes %d (refused %d), watchdog trips %d, status 0x%04x",
-                         s["reads"], s["writes"], s["writes_refused"], s["watchdog_trips"], s["status"])
-                continue
-            log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
-                     s["sensor_sent"], s["commands_received"], s["commands_rejected"],
-                     s["watchdog_trips"], "|".join(s["status"]) or "-")
+            _log_stats(args.protocol, emu.stats())
     except KeyboardInterrupt:
         pass
     finally:
         signal.signal(signal.SIGTERM, previous)
         emu.stop()
     stats = emu.stats()
-    if args.protocol == "modbus":
-        print(json.dumps({k: stats[k] for k in ("reads", "writes", "writes_refused", "heartbeat_changes",
-                                                "watchdog_trips", "last_trip_after_s", "slips", "overruns",
-                                                "steps", "fault")}), flush=True)
-        return 1 if stats["fault"] else 0
-    print(json.dumps({k: stats[k] for k in (
-        "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
-        "watchdog_trips", "overruns", "steps", "fault")}), flush=True)
+    print(json.dumps({k: stats[k] for k in _FINAL_STATS[args.protocol]}), flush=True)
     return 1 if stats["fault"] else 0
+
+
+_FINAL_STATS = {
+    "udp": ("sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
+            "watchdog_trips", "overruns", "steps", "fault"),
+    "modbus": ("reads", "writes", "writes_refused", "heartbeat_changes", "watchdog_trips", "last_trip_after_s",
+               "slips", "overruns", "steps", "fault"),
+}
+
+
+def _log_stats(protocol: str, s: dict) -> None:
+    if protocol == "modbus":
+        log.info("reads %d, writes %d (refused %d), watchdog trips %d, status 0x%04x",
+                 s["reads"], s["writes"], s["writes_refused"], s["watchdog_trips"], s["status"])
+    else:
+        log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
+                 s["sensor_sent"], s["commands_received"], s["commands_rejected"],
+                 s["watchdog_trips"], "|".join(s["status"]) or "-")
