@@ -4,7 +4,9 @@ the API; a run completes; a console killed mid-run leaves the valves to the unit
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -76,19 +78,38 @@ def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, 
     assert stats["fault"] is None and stats["writes"] > 900 and stats["writes_refused"] == 0
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def _realtime_priority(pid: int) -> None:
+    """SCHED_FIFO for the emulator's threads when the machine allows it (a real unit is a device
+    of its own; on a shared machine its stand-in should not wait behind other work)."""
+    for tid in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            os.sched_setscheduler(int(tid.name), os.SCHED_FIFO, os.sched_param(10))
+        except (AttributeError, OSError):
+            return
+
+
 @pytest.mark.slow
 def test_a_console_killed_mid_run_leaves_the_valves_to_the_units_watchdog(start_console, tmp_path):
-    """SIGKILL of a console whose loop runs in its own thread: no safe() is ever written; the
-    unit zeroes and disables the valves 50 ms after the last heartbeat change."""
+    """SIGKILL of the console mid-run, its loop process first (so nothing can write safe()):
+    the unit zeroes and disables the valves 50 ms after the last heartbeat change."""
     proc, log, url, log_path = _emulator(tmp_path)
+    _realtime_priority(proc.pid)
     try:
-        console = start_console("--hardware", url, "--no-viewer", "--loop-thread",
-                                "--config", str(_config(tmp_path, 500.0)))
+        console = start_console("--hardware", url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
         with console.client() as c:
             start_experiment1(c, controller="constant")
             console.wait_state(("running",), timeout=30)
             time.sleep(0.3)
             assert c.get("/api/state").json()["state"] == "running"
+        for child in _children(console.proc.pid):
+            os.kill(child, signal.SIGKILL)
         console.kill()
         time.sleep(0.5)
     finally:

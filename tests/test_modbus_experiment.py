@@ -13,6 +13,7 @@ at most B. In-process the ideal plant's sensors are exact, so this is the whole 
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -93,6 +94,18 @@ def test_experiment1_in_lockstep_equals_in_process_within_16_bit_quantisation(co
     assert float(np.abs(t0 - t1).max()) <= b - Q_S / 2
 
 
+def _realtime_priority(pid: int | None = None) -> None:
+    """SCHED_FIFO for a process's threads (None: the calling thread), when the machine allows it:
+    a real unit is a device of its own; on a shared machine its stand-in and the loop should not
+    wait behind other work. Without the permission they run at normal priority."""
+    tids = [0] if pid is None else [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+        except (AttributeError, OSError):
+            return
+
+
 def _emulator(tmp_path: Path, *args: str):
     tmp_path.mkdir(parents=True, exist_ok=True)
     (tmp_path / "payload.json").write_text(json.dumps(PAYLOAD.to_document()))
@@ -104,6 +117,7 @@ def _emulator(tmp_path: Path, *args: str):
     while not (m := re.search(r"modbus-tcp://127\.0\.0\.1:(\d+)\?unit=1", (tmp_path / "emulator.log").read_text())):
         assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "emulator.log").read_text()
         time.sleep(0.05)
+    _realtime_priority(proc.pid)
     return proc, log, int(m.group(1))
 
 
@@ -122,7 +136,11 @@ def _realtime_run(tmp_path: Path, controller: str):
     try:
         with ModbusTcpDriver.from_config(CFG, "127.0.0.1", port) as drv:
             loop = ControlLoop(CFG, drv, PAYLOAD, record_sink=records.append)
-            th = threading.Thread(target=loop.run_realtime, args=(stop,), daemon=True)
+
+            def run() -> None:
+                _realtime_priority()
+                loop.run_realtime(stop)
+            th = threading.Thread(target=run, daemon=True)
             th.start()
             try:
                 deadline = time.monotonic() + 10   # idle cycles while the unit synchronises
