@@ -29,6 +29,18 @@ from control_core.drivers.modbus_emulator import ModbusEmulator  # noqa: E402
 from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
 
 
+def realtime(pid: int = 0) -> bool:
+    """SCHED_FIFO 10 for every thread of `pid` (0: this thread) when the machine allows it, as the
+    console's loop runs (``serve --rt-priority``) and as a real unit is a device of its own."""
+    tids = [0] if pid == 0 else [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
 def pct(a, q: float) -> float:
     return float(np.percentile(a, q))
 
@@ -44,7 +56,10 @@ def serve(args) -> int:
     return 0
 
 
-def cycles(port: int, n: int, cfg) -> np.ndarray:
+CPU: dict[str, float] = {}   # the client's own CPU time per cycle, s (thread time: no waiting)
+
+
+def cycles(port: int, n: int, cfg, name: str = "sync") -> np.ndarray:
     """n cycles of read() + write(u) through the driver, s each."""
     out = np.empty(n)
     u = np.full(6, 0.5)   # the sign alternates each cycle: the platform stays where it is
@@ -52,6 +67,7 @@ def cycles(port: int, n: int, cfg) -> np.ndarray:
         for i in range(50):   # warm-up
             d.read()
             d.write(u if i % 2 else -u)
+        cpu0 = time.thread_time()
         for i in range(n):
             t0 = time.perf_counter()
             f = d.read()
@@ -59,6 +75,29 @@ def cycles(port: int, n: int, cfg) -> np.ndarray:
             out[i] = time.perf_counter() - t0
             if f.fault is not None:
                 raise RuntimeError(f"fault during the bench: {f.fault}")
+        CPU[name] = (time.thread_time() - cpu0) / n
+    return out
+
+
+def sync_raw_cycles(port: int, n: int) -> np.ndarray:
+    """The same two requests through pymodbus' synchronous client alone (no driver)."""
+    from pymodbus.client import ModbusTcpClient
+
+    client = ModbusTcpClient("127.0.0.1", port=port, timeout=1.0, retries=0)
+    client.connect()
+    out = np.empty(n)
+    try:
+        for i in range(n + 50):
+            if i == 50:
+                cpu0 = time.thread_time()
+            t0 = time.perf_counter()
+            client.read_input_registers(0, count=11, device_id=1)
+            client.write_registers(0, [0] * 6 + [0, i % 65536], device_id=1)
+            if i >= 50:
+                out[i - 50] = time.perf_counter() - t0
+    finally:
+        CPU["sync_raw"] = (time.thread_time() - cpu0) / n
+        client.close()
     return out
 
 
@@ -71,12 +110,15 @@ def async_cycles(port: int, n: int) -> np.ndarray:
         out = np.empty(n)
         try:
             for i in range(n + 50):
+                if i == 50:
+                    cpu0 = time.thread_time()
                 t0 = time.perf_counter()
                 await client.read_input_registers(0, count=11, device_id=1)
                 await client.write_registers(0, [0] * 6 + [0, i % 65536], device_id=1)
                 if i >= 50:
                     out[i - 50] = time.perf_counter() - t0
         finally:
+            CPU["async"] = (time.thread_time() - cpu0) / n
             client.close()
         return out
     return asyncio.run(run())
@@ -110,10 +152,15 @@ def main() -> int:
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         port = int(proc.stdout.readline())
+        rt = realtime() and realtime(proc.pid)
+        print(f"  SCHED_FIFO for the client and the emulator process: {'yes' if rt else 'refused (normal priority)'}")
         rtt = cycles(port, args.cycles, cfg)
         report("emulator in another process", rtt, period)
         if args.async_client:
-            report("same, pymodbus asyncio client", async_cycles(port, args.cycles), period)
+            report("the two requests alone, pymodbus synchronous client", sync_raw_cycles(port, args.cycles), period)
+            report("the two requests alone, pymodbus asyncio client", async_cycles(port, args.cycles), period)
+            print(f"  the client's own CPU time per cycle: the driver {CPU['sync'] * 1e6:.0f} µs; the two "
+                  f"requests alone: synchronous {CPU['sync_raw'] * 1e6:.0f} µs, asyncio {CPU['async'] * 1e6:.0f} µs")
     finally:
         proc.stdin.close()
         proc.wait(10)

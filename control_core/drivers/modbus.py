@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
 import threading
 import time
 from collections import deque
@@ -153,6 +154,8 @@ class ModbusTcpDriver(Driver):
     def _try_connect(self) -> bool:
         self._last_attempt = time.monotonic()
         if self._client.connect():
+            # One small request per transaction: never hold it back to coalesce (Nagle).
+            self._client.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._connected, self._lost = True, None
             self._history.clear()
             self._stats["connects"] += 1
