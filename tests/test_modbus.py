@@ -24,14 +24,16 @@ Q = MODBUS_V_PER_COUNT   # V per count
 
 
 def make_cfg(**modbus):
-    """Short initial test and homing; a generous timeout on a shared machine unless given."""
+    """Short initial test and homing; a timeout of 1 s unless given (a shared machine can pause a
+    process for a few hundred ms)."""
     data = BASE.model_dump()
     data["control"].update(initial_test_s=0.1, homing_min_s=0.1)
-    data["hardware"]["modbus"].update({"timeout_ms": 200.0, "reconnect_interval_s": 0.05, **modbus})
+    data["hardware"]["modbus"].update({"timeout_ms": 1000.0, "reconnect_interval_s": 0.05, **modbus})
     return config_from_dict(data)
 
 
 CFG = make_cfg()
+CFG_FAST = make_cfg(timeout_ms=100.0)   # for the timeout faults
 
 
 @pytest.fixture
@@ -173,7 +175,7 @@ def test_the_unit_refuses_an_out_of_range_valve_register(unit):
 # ---------------------------------------------------------------- faults halt the loop
 FAULTS = {
     "exception": (lambda emu: emu.inject_exception(2), "Modbus exception 2 (illegal data address)"),
-    "timeout": (lambda emu: emu.delay_answers(0.5), "no answer within 200 ms"),
+    "timeout": (lambda emu: emu.delay_answers(0.5), "no answer within 100 ms"),
     "watchdog": (lambda emu: emu.trip_watchdog(), "watchdog has tripped"),
     "disabled": (lambda emu: emu.disable_valves(), "valves disabled at the I/O unit while driving"),
     "stale": (lambda emu: emu.freeze_heartbeat_echo(), "heartbeat echo stale"),
@@ -185,8 +187,9 @@ FAULTS = {
 
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_each_fault_halts_within_one_cycle_with_its_reason(unit, fault):
-    emu, drv, payload = unit()
-    loop = running_loop(CFG, drv, payload)
+    cfg = CFG_FAST if fault == "timeout" else CFG
+    emu, drv, payload = unit(cfg)
+    loop = running_loop(cfg, drv, payload)
     inject, reason = FAULTS[fault]
     inject(emu)
     time.sleep(0.02)   # a dropped connection reaches the client's socket
@@ -213,14 +216,14 @@ def test_each_fault_halts_within_one_cycle_with_its_reason(unit, fault):
 
 
 def test_a_fault_while_writing_is_reported_by_the_next_read(unit):
-    emu, drv, payload = unit()
-    loop = running_loop(CFG, drv, payload)
+    emu, drv, payload = unit(CFG_FAST)
+    loop = running_loop(CFG_FAST, drv, payload)
     drv.read()
     emu.delay_answers(0.5)
     drv.write(loop.latest().u)        # times out: no exception, the fault waits for the read
     emu.delay_answers(0.0)
     rec = loop.step()
-    assert rec.state == "halted" and "no answer within 200 ms to the write of holding registers 0-7" in loop.halt_reason
+    assert rec.state == "halted" and "no answer within 100 ms to the write of holding registers 0-7" in loop.halt_reason
 
 
 def test_a_wrong_unit_id_is_a_modbus_exception(unit):

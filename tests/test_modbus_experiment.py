@@ -37,7 +37,7 @@ from control_core.trajectory import preset
 REPO = Path(__file__).resolve().parent.parent
 BASE = load_config()
 _data = BASE.model_dump()
-_data["hardware"]["modbus"]["timeout_ms"] = 200.0    # a shared machine: no timeout fault by load
+_data["hardware"]["modbus"]["timeout_ms"] = 1000.0   # a shared machine: no timeout fault by load
 CFG = config_from_dict(_data)
 GEOM = Geometry.from_config(CFG)
 TRAJ = preset("experiment1")

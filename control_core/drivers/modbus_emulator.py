@@ -10,8 +10,8 @@ behaves as the unit's program does:
 - a write of the holding registers applies the valves (enable = 1) or zeroes and disables them
   (enable = 0); a valve value beyond ±u_max_v or an enable other than 0/1 is refused with
   exception 3 (illegal data value) and changes nothing;
-- watchdog: when the heartbeat register has not changed for ``watchdog_s`` (50 ms) since the
-  first change, the valves are zeroed and disabled and status bit 0 set; the trip stays latched
+- watchdog: when the heartbeat register has not changed for ``watchdog_s`` (50 ms) while the
+  valves are enabled, they are zeroed and disabled and status bit 0 set; the trip stays latched
   until a write with enable = 0;
 - free-running (default): the platform advances one period every 1/rate_hz s on absolute
   deadlines with the valves applied then. Its phase is set once, as a unit whose sampling is
@@ -400,7 +400,7 @@ class ModbusEmulator:
 
     def _watchdog(self) -> None:
         self._wd_handle = None
-        if self._armed and not self._tripped:
+        if self._armed and not self._tripped and self._enabled:
             self.last_trip_after_s = time.monotonic() - self._last_change
             self._trip()
             log.warning("watchdog: heartbeat unchanged for %.1f ms, valves zeroed", self.last_trip_after_s * 1e3)
