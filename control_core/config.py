@@ -226,7 +226,8 @@ class ModbusConfig(_Frozen):
 
 
 class HardwareConfig(_Frozen):
-    modbus: ModbusConfig = ModbusConfig()
+    modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus TCP I/O unit: register map (addresses), "
+                                                              "scaling (V per count, V), timeout and watchdog (ms)")
 
 
 class Config(_Frozen):
@@ -238,7 +239,8 @@ class Config(_Frozen):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     plant: PlantConfig = PlantConfig()
-    hardware: HardwareConfig = HardwareConfig()
+    hardware: HardwareConfig = Field(HardwareConfig(), description="hardware drivers' settings (Modbus TCP "
+                                                                   "register map and scaling: addresses, V, ms)")
 
     @model_validator(mode="after")
     def _modbus_valve_range(self) -> "Config":
