@@ -67,7 +67,7 @@ def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, 
             assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
             run_id = start_experiment1(c, controller="computed_force")
             run = console.wait_run(run_id, ("done", "halted"), timeout=60)
-            assert run["status"] == "done", run
+            assert run["status"] == "done", (run["metrics"]["halt_reason"], log_path.read_text()[-2000:])
             rows = read_log(c, run_id)
             assert rows[-1]["state"] == "done" and sum(r["state"] == "running" for r in rows) == 601
             # Ideal plant behind 16-bit registers: the links stay together within a few counts.

@@ -16,11 +16,10 @@ behaves as the unit's program does:
 - free-running (default): the platform advances one period every 1/rate_hz s on absolute
   deadlines with the valves applied then. Its phase is set once, as a unit whose sampling is
   synchronised to its fieldbus cycle: after the first ``SYNC_READS`` reads of the console it
-  samples ``SYNC_MARGIN_S`` before the earliest of them (a console's cycles can start late, never
-  early), then runs free. Each console cycle then reads the sample of one tick and its command is
+  samples a quarter of a period (``SYNC_MARGIN``) before the earliest of them (a console's
+  cycles can start late, never early), then runs free. Each console cycle then reads the sample of one tick and its command is
   applied at the next, as in-process. Once synchronised, a tick that applies no new command or a
-  command that no tick applied is counted in ``stats()["slips"]`` (a console cycle late by
-  nearly a period);
+  command that no tick applied is counted in ``stats()["slips"]``;
 - lockstep (``lockstep=True``): the platform advances one period per write of the heartbeat
   register, so a run is deterministic.
 
@@ -49,9 +48,11 @@ __all__ = ["ModbusEmulator", "DEFAULT_PORT"]
 DEFAULT_PORT = 5020
 _FC_READ_INPUT, _FC_READ_HOLDING, _FC_WRITE_SINGLE, _FC_WRITE_MULTIPLE = 4, 3, 6, 16
 #: Free-running: console reads observed before the sampling phase is set, and how long before the
-#: earliest of them (modulo a period) the unit samples.
+#: earliest of them (modulo a period), as a fraction of the period, the unit samples: a tick may
+#: then fire that much late, and a console cycle (its read and write) nearly three quarters of a
+#: period late, before a command misses its tick.
 SYNC_READS = 25
-SYNC_MARGIN_S = 0.001
+SYNC_MARGIN = 0.25
 
 
 class ModbusEmulator:
@@ -382,14 +383,14 @@ class ModbusEmulator:
 
     def _sync(self, now: float) -> None:
         """Collect the console's read times; after SYNC_READS of them, move the sampling phase to
-        SYNC_MARGIN_S before the earliest (offsets taken modulo a period around the first)."""
+        SYNC_MARGIN periods before the earliest (offsets taken modulo a period around the first)."""
         times = self._read_times
         times.append(now)
         if len(times) < SYNC_READS:
             return
         p = self.period
         offsets = [((t - times[0] + 0.5 * p) % p) - 0.5 * p for t in times]
-        phase = times[0] + min(offsets) - SYNC_MARGIN_S
+        phase = times[0] + min(offsets) - SYNC_MARGIN * p
         first = phase + math.ceil((now - phase) / p + 1e-9) * p
         self._read_times = None
         if self._ticker is not None:
