@@ -133,16 +133,21 @@ class _SupervisedDriver:
         return getattr(self._driver, name)
 
 
+def _spec_url(driver_spec: dict) -> str:
+    """The driver registry's URL of a driver spec: its "url", else one made of the simulator's
+    "plant" and "seed"."""
+    if driver_spec.get("url"):
+        return driver_spec["url"]
+    kind = driver_spec.get("kind")
+    if kind != "simulator":
+        raise ValueError(f"driver spec {driver_spec!r}: a url is needed unless kind is 'simulator'")
+    from control_core.drivers.registry import simulator_url
+    return simulator_url(driver_spec.get("plant", "realistic"), driver_spec.get("seed"))
+
+
 def _build_driver(cfg, driver_spec: dict, payload):
-    kind = driver_spec["kind"]
-    if kind == "simulator":
-        from control_core.drivers.simulator import SimulatorDriver
-        return SimulatorDriver(cfg, plant=driver_spec.get("plant", "realistic"), payload=payload,
-                               initial_pose=driver_spec.get("initial_pose"), seed=driver_spec.get("seed"))
-    if kind == "hardware":
-        from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver.from_config(cfg, driver_spec["url"])
-    raise ValueError(f"unknown driver kind {kind!r}")
+    from control_core.drivers.registry import build_driver
+    return build_driver(_spec_url(driver_spec), cfg, payload=payload, initial_pose=driver_spec.get("initial_pose"))
 
 
 #: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
@@ -266,7 +271,7 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
     for t in threads:
         t.start()
     # Simulated time faster than real time: the same cycles on a shorter wall period.
-    wall_period = loop.dt / speed if driver_spec["kind"] == "simulator" and speed > 0 else loop.dt
+    wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
     if rt_priority > 0:
         from .runtime import set_realtime_priority
         set_realtime_priority(rt_priority)  # this (the loop's) thread only; the helpers stay normal
@@ -349,8 +354,9 @@ class _Child:
 class LoopProcess:
     """Proxy with ControlLoop's interface; the loop runs in a supervised child process.
 
-    driver_spec : {"kind": "simulator", "plant": "ideal" | "realistic", "seed": int | None,
-    "initial_pose": array | None} or {"kind": "hardware", "url": "udp://host:port"}.
+    driver_spec : {"url": a driver registry URL (sim:ideal, udp://host:port, modbus-tcp://...),
+    "initial_pose": array | None}; or, for the simulator, {"kind": "simulator", "plant": "ideal" |
+    "realistic", "seed": int | None}.
     speed : simulated seconds per wall second (simulator only; 1 = real time).
     stall_timeout_s : a heartbeat older than this (s) is a stalled loop: a halt.
     """
@@ -368,7 +374,8 @@ class LoopProcess:
         self._speed = speed
         self._rt_priority = rt_priority
         self._payload = payload or Payload()
-        self._mode = "hardware" if driver_spec["kind"] == "hardware" else "simulator"
+        from control_core.drivers.registry import driver_mode
+        self._mode = driver_mode(_spec_url(driver_spec))
         self._metrics_cache: dict[str, dict] = {}
         self._open_runs: set[str] = set()
         self._runs_lock = threading.Lock()

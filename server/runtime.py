@@ -44,12 +44,10 @@ SERVER_NICE = -10
 
 
 def build_driver(settings: Settings, cfg: Config):
-    """The simulator (``settings.plant``) or, with ``settings.hardware``, the UDP hardware driver."""
-    if settings.hardware_address is not None:
-        from control_core.drivers.udp import UdpHardwareDriver
-        return UdpHardwareDriver.from_config(cfg, settings.hardware)   # the link key from cfg/environment
-    from control_core.drivers.simulator import SimulatorDriver
-    return SimulatorDriver(cfg, plant=settings.plant, payload=Payload(), seed=settings.seed)
+    """The driver of ``settings.driver_url`` from the driver registry (the simulator of
+    ``settings.plant``, or the hardware driver of ``settings.hardware``)."""
+    from control_core.drivers.registry import build_driver as build_from_url
+    return build_from_url(settings.driver_url, cfg, payload=Payload())
 
 
 def set_realtime_priority(priority: int) -> bool:
@@ -85,10 +83,10 @@ def raise_server_priority(nice: int = SERVER_NICE) -> bool:
 
 
 def driver_spec(settings: Settings) -> dict:
-    """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process."""
-    if settings.hardware is not None:
-        return {"kind": "hardware", "url": settings.hardware}
-    return {"kind": "simulator", "plant": settings.plant, "seed": settings.seed}
+    """What `server.loop_process.LoopProcess` builds its driver from, in the loop's process: the
+    driver registry's URL and the mode it names."""
+    kind = "hardware" if settings.hardware is not None else "simulator"
+    return {"kind": kind, "url": settings.driver_url}
 
 
 def viewer_class():

@@ -1,5 +1,6 @@
 """`stewart-console emulator`: the platform's I/O unit stand-in (docs/PROTOCOL.md), serving the
-hardware driver's UDP protocol with the simulated plant behind it."""
+hardware driver's UDP protocol (or, with ``--protocol modbus``, Modbus TCP on the register map of
+``[hardware.modbus]``) with the simulated plant behind it."""
 from __future__ import annotations
 
 import json
@@ -26,6 +27,7 @@ def _positive(kind):
 
 def register(sub) -> None:
     from control_core.drivers.emulator import DEFAULT_PORT
+    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
 
     p = sub.add_parser(
         "emulator", help="a stand-in for the platform's I/O unit: the hardware protocol over UDP, "
@@ -33,8 +35,12 @@ def register(sub) -> None:
         description="Serves the I/O unit protocol (docs/PROTOCOL.md) on UDP. Point the console at it "
                     "with `stewart-console serve --hardware udp://HOST:PORT`.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT,
-                   help=f"UDP port (default {DEFAULT_PORT}; 0 picks a free one and prints it)")
+    p.add_argument("--protocol", choices=("udp", "modbus"), default="udp",
+                   help="udp: the console's own protocol (the default); modbus: Modbus TCP, a commodity "
+                        "analog I/O unit (connect with --hardware modbus-tcp://HOST:PORT?unit=N)")
+    p.add_argument("--port", type=int, default=None,
+                   help=f"port (default {DEFAULT_PORT} for udp, {MODBUS_PORT} for modbus; 0 picks a free one "
+                        "and prints it)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
                    help="simulated plant fidelity (default realistic)")
     p.add_argument("--rate", type=_positive(float), default=None,
@@ -46,12 +52,13 @@ def register(sub) -> None:
                    help="stop after this many seconds (default: run until interrupted)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance the plant one period per command instead of in real time")
-    p.add_argument("--watchdog-ms", type=_positive(float), default=50.0,
-                   help="valves zeroed when no valid command arrives for this long (default 50 ms)")
+    p.add_argument("--watchdog-ms", type=_positive(float), default=None,
+                   help="valves zeroed when no valid command (modbus: no heartbeat change) arrives for this "
+                        "long (default 50 ms; modbus: hardware.modbus.watchdog_ms of the configuration)")
     p.add_argument("--rt-priority", type=int, default=10, metavar="N",
                    help="SCHED_FIFO priority of the I/O unit's thread, 1-99 (0: normal priority; "
                         "default 10, as serve's loop); needs CAP_SYS_NICE, else it says so and runs "
-                        "at normal priority")
+                        "at normal priority (UDP protocol)")
     p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
     p.set_defaults(func=run)
 
@@ -81,6 +88,12 @@ def _key(cfg) -> tuple[bytes, str]:
     return link_key(cfg), source
 
 
+def _default_port(protocol: str) -> int:
+    from control_core.drivers.emulator import DEFAULT_PORT
+    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
+    return MODBUS_PORT if protocol == "modbus" else DEFAULT_PORT
+
+
 def run(args) -> int:
     from control_core.config import load_config
     from control_core.drivers.emulator import Emulator
@@ -99,17 +112,22 @@ def run(args) -> int:
     if not 0 < rate <= 5000:
         print(f"error: --rate {rate} Hz must be in (0, 5000]")
         return 2
+    args.port = _default_port(args.protocol) if args.port is None else args.port
     if not 1 <= args.port <= 65535 and args.port != 0:
         print(f"error: --port {args.port} must be 0 or in 1..65535")
         return 2
     if not 0 <= args.rt_priority <= 99:
         print(f"error: --rt-priority {args.rt_priority} must be in 0..99")
         return 2
-    try:
-        key, key_note = _key(cfg)
-    except ControlCoreError as exc:
-        print(f"error: {exc}")
-        return 2
+    if args.watchdog_ms is None:
+        args.watchdog_ms = cfg.hardware.modbus.watchdog_ms if args.protocol == "modbus" else 50.0
+    key, key_note = None, "no link key (Modbus TCP has none: use a dedicated link)"
+    if args.protocol != "modbus":
+        try:
+            key, key_note = _key(cfg)
+        except ControlCoreError as exc:
+            print(f"error: {exc}")
+            return 2
     try:
         from control_core.drivers.simulator import SimulatorDriver
     except ImportError as exc:
@@ -118,9 +136,14 @@ def run(args) -> int:
     from server.runtime import set_realtime_priority
 
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
-    emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
-                   watchdog_s=args.watchdog_ms / 1000.0, key=key,
-                   thread_init=lambda: set_realtime_priority(args.rt_priority))
+    if args.protocol == "modbus":
+        from control_core.drivers.modbus_emulator import ModbusEmulator
+        emu = ModbusEmulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
+                             watchdog_s=args.watchdog_ms / 1000.0)
+    else:
+        emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
+                       watchdog_s=args.watchdog_ms / 1000.0, key=key,
+                       thread_init=lambda: set_realtime_priority(args.rt_priority))
     try:
         emu.start()
     except OSError as exc:
@@ -129,7 +152,7 @@ def run(args) -> int:
     mode = "lockstep" if args.lockstep else f"free-running at {rate:g} Hz"
     if args.rt_priority == 0:
         priority = "normal priority (--rt-priority 0)"
-    elif emu.thread_init_result:
+    elif getattr(emu, "thread_init_result", False):
         priority = f"real-time priority SCHED_FIFO {args.rt_priority}"
     else:
         priority = (f"normal priority: SCHED_FIFO {args.rt_priority} refused (needs CAP_SYS_NICE), "
@@ -145,19 +168,33 @@ def run(args) -> int:
             wait = 10.0 if deadline is None else min(10.0, deadline - time.monotonic())
             if wait <= 0 or stop.wait(wait):
                 break
-            s = emu.stats()
-            log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
-                     s["sensor_sent"], s["commands_received"], s["commands_rejected"],
-                     s["watchdog_trips"], "|".join(s["status"]) or "-")
+            _log_stats(args.protocol, emu.stats())
     except KeyboardInterrupt:
         pass
     finally:
         signal.signal(signal.SIGTERM, previous)
         emu.stop()
     stats = emu.stats()
-    summary = {k: stats[k] for k in (
-        "sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
-        "watchdog_trips", "overruns", "steps", "fault")}
-    summary["link"] = emu.link_stats()
+    summary = {k: stats[k] for k in _FINAL_STATS[args.protocol]}
+    if args.protocol != "modbus":
+        summary["link"] = emu.link_stats()
     print(json.dumps(summary), flush=True)
     return 1 if stats["fault"] else 0
+
+
+_FINAL_STATS = {
+    "udp": ("sensor_sent", "commands_received", "commands_rejected", "rejected_by_reason", "commands_stale",
+            "watchdog_trips", "overruns", "steps", "fault"),
+    "modbus": ("reads", "writes", "writes_refused", "heartbeat_changes", "watchdog_trips", "last_trip_after_s",
+               "slips", "overruns", "steps", "fault"),
+}
+
+
+def _log_stats(protocol: str, s: dict) -> None:
+    if protocol == "modbus":
+        log.info("reads %d, writes %d (refused %d), watchdog trips %d, status 0x%04x",
+                 s["reads"], s["writes"], s["writes_refused"], s["watchdog_trips"], s["status"])
+    else:
+        log.info("sent %d, commands %d (rejected %d), watchdog trips %d, status %s",
+                 s["sensor_sent"], s["commands_received"], s["commands_rejected"],
+                 s["watchdog_trips"], "|".join(s["status"]) or "-")
