@@ -100,6 +100,19 @@ class SafetyConfig(_Frozen):
     stuck_sensor_cycles: int = Field(25, ge=0, description="cycles of bit-identical LVDT while driven; 0 = off")
     stuck_sensor_min_v: float = Field(1.0, ge=0, description="valve voltage above which a link must move, V")
     max_lost_frames: int = Field(3, ge=1, description="consecutive lost I/O frames before a halt")
+    stall_periods: float = Field(
+        2.0, ge=1.0, le=50.0, allow_inf_nan=False,
+        description="a cycle that starts more than this many control periods late is a stall: a fault "
+                    "during a run (halt), counted otherwise, periods")
+    lvdt_jump_factor: float = Field(
+        1.5, ge=1.0, le=10.0, allow_inf_nan=False,
+        description="an LVDT whose reading changes in one cycle by more than this factor times the "
+                    "fastest link speed the valves allow (plus sensor_range_margin_cm) has jumped: a "
+                    "fault, dimensionless")
+    gyro_step_dps: float = Field(
+        10.0, gt=0, allow_inf_nan=False,
+        description="while the valves are driven, a gyro whose rate changes by more than this in one "
+                    "cycle has jumped (a bias jump or a sensor fault): a fault, deg/s per cycle")
     sensor_range_margin_cm: float = Field(
         0.1, ge=0, allow_inf_nan=False,
         description="on-line: a measured length may pass its range by this much (LVDT noise and ADC "

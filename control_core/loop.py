@@ -16,6 +16,13 @@ States (one explicit machine; valves are non-zero only in ``homing`` and ``runni
 - ``halted``: latched after an emergency halt or an on-line safety fault, with the reason;
   valves zero until ``reset()`` (→ ``idle``).
 
+Faults of the loop itself: a cycle that starts more than ``safety.stall_periods`` control
+periods late (the loop was stalled) halts an active run with a stall reason and is counted in
+any other state; an exception inside a cycle halts once with its cause named (its traceback
+logged once, repeats summarised at most every ``LOG_REPEAT_S``), the halt cycle is logged with
+the valves zero, and ``reset()`` asks the driver to ``recover()`` (the simulator puts a plant
+whose state is no longer finite back at rest) before it returns to ``idle``.
+
 The loop never touches a device except through :class:`~control_core.drivers.base.Driver`.
 """
 from __future__ import annotations
@@ -56,6 +63,33 @@ LOG_COLUMNS: tuple[str, ...] = (
 )
 
 POSE_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
+GYRO_AXES = "PQR"
+#: Repeats of one failure are logged at most once per this many seconds (with their count).
+LOG_REPEAT_S = 10.0
+
+
+class _LogThrottle:
+    """The first occurrence of each kind of trouble is logged; repeats are counted and summarised
+    at most once every `interval_s` seconds, so an error that recurs every cycle cannot flood the log."""
+
+    def __init__(self, interval_s: float = LOG_REPEAT_S):
+        self.interval_s = interval_s
+        self._seen: dict[object, list] = {}   # key -> [time of the last line, repeats since]
+
+    def check(self, key: object) -> int | None:
+        """None: stay quiet; 0: first occurrence (log it in full); n > 0: log a summary of n repeats."""
+        now = time.monotonic()
+        entry = self._seen.get(key)
+        if entry is None:
+            if len(self._seen) > 256:
+                self._seen.clear()
+            self._seen[key] = [now, 0]
+            return 0
+        entry[1] += 1
+        if now - entry[0] < self.interval_s:
+            return None
+        repeats, entry[0], entry[1] = entry[1], now, 0
+        return repeats
 
 
 class StateError(RuntimeError):
@@ -141,6 +175,7 @@ class _Timing:
         self.periods = deque(maxlen=window)
         self.jitters = deque(maxlen=window)
         self.overruns = 0
+        self.stalls = 0
         self.cycles = 0
         self.last_start: float | None = None
         self._cached: tuple[int, int, dict] | None = None
@@ -156,18 +191,29 @@ class _Timing:
         """Timing over the window; recomputed at most every `max_age_cycles` cycles (the
         percentiles over 6000 samples cost ~0.1 ms, too much to redo for every telemetry frame)."""
         cached = self._cached
-        if cached is not None and self.cycles - cached[0] < max_age_cycles and cached[1] == self.overruns:
+        if (cached is not None and self.cycles - cached[0] < max_age_cycles
+                and cached[1] == (self.overruns, self.stalls)):
             return dict(cached[2])
         out = self._compute(period)
-        self._cached = (self.cycles, self.overruns, out)
+        self._cached = (self.cycles, (self.overruns, self.stalls), out)
         return dict(out)
 
     def _compute(self, period: float) -> dict:
         j = np.fromiter(self.jitters, float) * 1e3 if self.jitters else np.zeros(1)
-        per = float(np.median(np.fromiter(self.periods, float))) * 1e3 if self.periods else period * 1e3
-        return {"period_ms": per, "jitter_ms_p50": float(np.percentile(j, 50)),
+        periods = np.fromiter(self.periods, float) if self.periods else np.full(1, period)
+        return {"period_ms": float(np.median(periods)) * 1e3, "jitter_ms_p50": float(np.percentile(j, 50)),
                 "jitter_ms_p99": float(np.percentile(j, 99)), "jitter_ms_max": float(j.max()),
-                "overruns": self.overruns, "cycles": self.cycles}
+                "gap_ms_max": float(periods.max()) * 1e3, "overruns": self.overruns, "stalls": self.stalls,
+                "cycles": self.cycles}
+
+    def recent(self, n: int) -> dict:
+        """Jitter p50/p99/max (ms) over the last `n` cycles (at most the window)."""
+        n = max(1, min(int(n), len(self.jitters)))
+        if not self.jitters:
+            return {"jitter_ms_p50": 0.0, "jitter_ms_p99": 0.0, "jitter_ms_max": 0.0}
+        j = np.fromiter(self.jitters, float)[-n:] * 1e3
+        return {"jitter_ms_p50": float(np.percentile(j, 50)), "jitter_ms_p99": float(np.percentile(j, 99)),
+                "jitter_ms_max": float(j.max())}
 
 
 @dataclass
@@ -188,6 +234,11 @@ class _Run:
     saturated_cycles: int = 0
     warnings: int = 0
     cycles_running: int = 0
+    # loop health over this run only
+    frames_lost: int = 0
+    stalls: int = 0
+    overruns_at_start: int = 0
+    late_max: float = 0.0
 
 
 class ControlLoop:
@@ -226,10 +277,26 @@ class ControlLoop:
         self._cond_hist: deque = deque(maxlen=max(2, int(round(0.1 / self.dt)) + 1))
         self._stuck = np.zeros(6, dtype=int)
         self._last_lvdt: np.ndarray | None = None
+        self._last_lvdt_cycle = 0
+        self._last_gyro: np.ndarray | None = None
+        self._last_gyro_cycle = 0
         self._recent_warnings: deque = deque(maxlen=32)
         self._latest: CycleRecord | None = None
         self._timing = _Timing()
         self._t_frame = 0.0
+        self._prev_t_frame: float | None = None
+        self._prev_seq: int | None = None
+        # Real-time schedule, set by run_realtime: the wall period, the lateness of the cycle
+        # about to run (s) and the lateness above which a cycle is a stall (s).
+        self._wall_period: float | None = None
+        self._late_s = 0.0
+        self._stall_after_s: float | None = None
+        self._throttle = _LogThrottle()
+        act = cfg.actuator
+        # The fastest link speed any valve opening gives at any load the links can carry
+        # (eqs. (43)/(44) with p_s a_1 + f and p_s a_2 - f both positive), cm/s.
+        self._v_link_max = act.c_w * math.sqrt(act.push_capacity + act.pull_capacity) / act.area_factor * act.u_max_v
+        self._gyro_dps_per_v = cfg.sensors.gyro_full_scale_dps / cfg.sensors.gyro_full_scale_v
         self.on_run_end: Callable[[str, str, dict], None] | None = None
 
     # ---------------------------------------------------------------- public, thread-safe
@@ -316,19 +383,42 @@ class ControlLoop:
                 log.exception("driver.safe() failed during halt")
 
     def reset(self) -> None:
-        """Clear a latched halt → idle. StateError when not halted."""
+        """Clear a latched halt → idle. StateError when not halted.
+
+        The driver is asked to ``recover()`` first (the simulator puts a plant whose state is not
+        finite back at rest); when it cannot, StateError says why and the halt stays latched.
+        The loop's own history (pose estimate, sensor and cond(D) histories) starts afresh: the
+        next cycle re-estimates the pose from the LVDTs by full forward kinematics.
+        """
         with self._lock:
             if self._state != "halted" and self._halt_request is None:
                 raise StateError(f"reset clears a halt; the console is {self._state}")
             if self._halt_request is not None and self._state != "halted":
                 raise StateError("the halt is being latched; retry")
+            recover = getattr(self.driver, "recover", None)
+            if recover is not None:
+                try:
+                    recover()
+                except Exception as exc:
+                    raise StateError(f"cannot reset: {exc}") from None
+            if self._run is not None:
+                self._finish_run("halted")
             self._state = "idle"
             self._halt_reason = None
             self._pending = None
             self._lost_in_row = 0
             self._stuck[:] = 0
+            self._last_lvdt = None
+            self._last_gyro = None
+            self._cond_hist.clear()
+            self._pose_known = False
+            if not np.all(np.isfinite(self._pose)):
+                self._pose = np.array([0.0, 0.0, 80.0, 0.0, 0.0, 0.0])
 
     def timing(self) -> dict:
+        """Period (median), lateness of the cycles' starts (jitter p50/p99/max: the real lateness,
+        however late), the largest gap between two cycle starts, overruns (more than one period
+        late) and stalls (more than ``safety.stall_periods`` late), ms and counts."""
         return self._timing.summary(self.dt)
 
     def run_metrics(self, run_id: str) -> dict | None:
@@ -367,72 +457,139 @@ class ControlLoop:
         """Run cycles on absolute deadlines at cfg.control.rate_hz until `stop` is set.
 
         A cycle that starts more than one period late counts as an overrun; the schedule then
-        skips the missed deadlines instead of bursting to catch up. `period` (s of wall time)
-        overrides the schedule for a simulator run faster than real time; the control period
-        of the computation stays 1/rate_hz.
+        skips the missed deadlines instead of bursting to catch up (the lateness recorded is the
+        real one, against the deadline that was missed). A cycle that starts more than
+        ``safety.stall_periods`` control periods late is a stall: it halts an active run (and
+        is counted otherwise). `period` (s of wall time) overrides the schedule for a simulator
+        run faster than real time; the control period of the computation stays 1/rate_hz, and
+        so does the stall limit (``stall_periods`` control periods of wall time).
         """
         period = self.dt if period is None else float(period)
+        self._wall_period = period
+        self._stall_after_s = self.cfg.safety.stall_periods * max(period, self.dt)
+        self._prev_t_frame = None
+        self._prev_seq = None
+        paced = getattr(self.driver, "paces_cycle", False)
         t0 = time.perf_counter()
         n = 0
-        while not stop.is_set() and (max_cycles is None or n < max_cycles):
-            if getattr(self.driver, "paces_cycle", False):
-                # The device's clock sets the cycle: read() returns at frame arrival. Jitter is
-                # the arrival's deviation from one period after the previous one; a gap of more
-                # than 1.5 periods (a missed frame) is an overrun.
-                self._guarded_step()
-                start = self._t_frame
-                last = self._timing.last_start
-                expected = start if last is None else last + period
-                if last is not None and start - last > 1.5 * period:
-                    self._timing.overruns += 1
-                    expected = start
-                self._timing.note(start, expected)
-                n += 1
-                continue
-            deadline = t0 + n * period
-            now = time.perf_counter()
-            if deadline > now:
-                time.sleep(deadline - now)
-                now = time.perf_counter()
-            if now - deadline > period:
-                self._timing.overruns += 1
-                missed = int((now - deadline) // period)
-                n += missed
+        try:
+            while not stop.is_set() and (max_cycles is None or n < max_cycles):
+                if paced:
+                    # The device's clock sets the cycle: read() returns at frame arrival. Jitter
+                    # is the arrival's lateness after one period from the previous one (step()
+                    # judges a stall from it); a gap of more than 1.5 periods is an overrun.
+                    self._guarded_step()
+                    start = self._t_frame
+                    last = self._timing.last_start
+                    expected = start if last is None else last + period
+                    if last is not None and start - last > 1.5 * period:
+                        self._timing.overruns += 1
+                    self._timing.note(start, expected)
+                    n += 1
+                    continue
                 deadline = t0 + n * period
-            self._timing.note(now, deadline)
-            self._guarded_step()
-            n += 1
-        self.driver.safe()
+                now = time.perf_counter()
+                if deadline > now:
+                    time.sleep(deadline - now)
+                    now = time.perf_counter()
+                self._timing.note(now, deadline)
+                late = now - deadline
+                if late > period:
+                    self._timing.overruns += 1
+                    n += int(late // period)   # skip the missed deadlines; no burst
+                self._late_s = late
+                self._guarded_step()
+                n += 1
+        finally:
+            self._wall_period = None
+            self._stall_after_s = None
+            self._late_s = 0.0
+            self.driver.safe()
 
     def _guarded_step(self) -> None:
         """One cycle; an exception inside it halts (latched, valves safe) instead of ending the loop."""
         try:
             self.step()
-        except Exception:
-            log.exception("control cycle failed; halting")
-            self.halt("internal error in the control cycle")
-            self._latch_if_requested_safe()
+        except Exception as exc:
+            self._internal_fault(exc)
 
-    def _latch_if_requested_safe(self) -> None:
+    def _log_throttled(self, key: object, level: int, msg: str, *args, exc_info: bool = False) -> None:
+        repeats = self._throttle.check(key)
+        if repeats is None:
+            return
+        if repeats:
+            log.log(level, msg + " (%d more times in the last %.0f s)", *args, repeats, LOG_REPEAT_S)
+        else:
+            log.log(level, msg, *args, exc_info=exc_info)
+
+    def _internal_fault(self, exc: BaseException) -> None:
+        """An exception escaped a cycle: halt once with its cause named, close the valves, log the
+        halt cycle (valves zero) and end the run. Repeats (a cycle that keeps failing while halted)
+        only close the valves again; the log gets one traceback, then a summary now and then."""
+        cause = f"{type(exc).__name__}: {exc}"
+        if len(cause) > 300:
+            cause = cause[:297] + "..."
+        tb = exc.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        where = (tb.tb_frame.f_code.co_filename, tb.tb_lineno) if tb is not None else None
+        self._log_throttled(("cycle", type(exc).__name__, where), logging.ERROR,
+                            "control cycle failed (%s); halting", cause, exc_info=True)
         with self._lock:
-            if self._halt_request is not None:
-                self._halt_reason = self._halt_request
-                self._state = "halted"
+            try:
+                self.driver.safe()
+            except Exception as safe_exc:
+                self._log_throttled(("safe", type(safe_exc).__name__), logging.ERROR,
+                                    "driver.safe() failed after a failed cycle: %s", safe_exc)
+            if self._state == "halted":
                 self._halt_request = None
+                return
+            reason = self._halt_request or (f"internal error in the control cycle ({cause}); valves "
+                                            f"closed; reset to continue")
+            log.warning("halt: %s", reason)
+            self._halt_reason = reason
+            self._state = "halted"
+            self._halt_request = None
+            run = self._run
+            xi = self._last_xi()
+            zeros = np.zeros(6)
+            rec = CycleRecord(run_id=run.spec.run_id if run is not None else self._last_run_id,
+                              cycle=self._cycle, t=self._run_time(run) if run is not None else 0.0,
+                              state="halted", r=zeros, xi=xi, u=zeros, k=zeros, f=zeros,
+                              pose=self._pose.copy(), cond=0.0, margins=np.zeros((6, 2)), pose_cmd=None,
+                              halt_reason=reason)
+            if run is not None:
+                if self.record_sink is not None:
+                    try:
+                        self.record_sink(rec)
+                    except Exception:
+                        log.exception("record sink failed for the halt cycle")
                 self._finish_run("halted")
+            self._latest = rec
+
+    def _run_time(self, run: _Run) -> float:
+        """Trajectory time of the current cycle, s (negative before the running phase)."""
+        if run.running_start_cycle is not None:
+            return (self._cycle - run.running_start_cycle) * self.dt
+        return (self._cycle - run.start_cycle - run.initial_test_cycles - run.homing_cycles) * self.dt
 
     # ---------------------------------------------------------------- one cycle
     def step(self) -> CycleRecord:
         """Run one control cycle now and return its record."""
-        frame = self.driver.read()
-        self._t_frame = time.perf_counter()
         self._cycle += 1
         cycle = self._cycle
+        frame = self.driver.read()
+        self._t_frame = t_frame = time.perf_counter()
         fault: str | None = None
         warnings: list[str] = []
 
+        # 0. Was the loop stalled? Judged before anything of this cycle is written.
+        stall = self._stall_check(t_frame, frame)
+
         # 1. Volts → ξ, with sensor checks. A single missing frame holds the last values.
         xi, fault, hold = self._measure(frame)
+        if stall is not None:
+            fault = stall
 
         # 2. Orientation and position.
         if fault is None and not hold:
@@ -517,6 +674,8 @@ class ControlLoop:
                + (cfg.links.retracted_length_cm - cfg.links.min_length_cm))
         if frame.lost:
             self._frames_lost += frame.lost
+            if self._run is not None:
+                self._run.frames_lost += frame.lost
         if frame.fault:
             return self._last_xi(), frame.fault, False
         if not frame.valid:
@@ -549,6 +708,9 @@ class ControlLoop:
         if np.any(np.abs(gv) >= fs):
             i = int(np.argmax(np.abs(gv) >= fs))
             return xi, f"gyro {'PQR'[i]} saturated ({gv[i]:.3f} V, range ±{fs} V)", False
+        jump = self._jump_check(lv, gv)
+        if jump is not None:
+            return xi, jump, False
         n_stuck = cfg.safety.stuck_sensor_cycles
         if n_stuck and self._last_lvdt is not None and self._latest is not None:
             driven = np.abs(self._latest.u) > cfg.safety.stuck_sensor_min_v
@@ -559,7 +721,77 @@ class ControlLoop:
                 self._last_lvdt = lv
                 return xi, f"LVDT {i + 1} stuck at {lv[i]:.4f} V for {self._stuck[i]} cycles while driven", False
         self._last_lvdt = lv
+        self._last_lvdt_cycle = self._cycle
         return xi, None, False
+
+    def _stall_check(self, t_frame: float, frame: SensorFrame) -> str | None:
+        """The stall fault of this cycle, or None. Under run_realtime only: a cycle that starts
+        more than ``stall_periods`` control periods late.
+
+        On deadlines of its own, the lateness is the cycle's start after its deadline. When the
+        device paces the cycle (one frame per period, the newest returned), the loop was late by
+        the frames that arrived while it was not reading: the sequence numbers skipped since the
+        previous frame, less those the driver reports lost on the way. A device that is late or
+        silent is not a stall of the loop (the lost-frame check judges it).
+        """
+        limit = self._stall_after_s
+        prev, self._prev_t_frame = self._prev_t_frame, t_frame
+        prev_seq, self._prev_seq = self._prev_seq, (frame.seq if frame.valid else self._prev_seq)
+        if limit is None:
+            return None
+        if getattr(self.driver, "paces_cycle", False):
+            if prev is None or prev_seq is None or not frame.valid:
+                return None
+            skipped = int(frame.seq) - int(prev_seq) - 1 - max(0, int(frame.lost))
+            late = skipped * self._wall_period
+            detail = f"{skipped} frames of the I/O unit arrived meanwhile; "
+        else:
+            late, self._late_s = self._late_s, 0.0
+            detail = ""
+        run = self._run
+        if run is not None:
+            run.late_max = max(run.late_max, late)
+        if late <= limit:
+            return None
+        self._timing.stalls += 1
+        if run is not None:
+            run.stalls += 1
+        what = (f"control loop stalled: cycle started {late * 1e3:.0f} ms late "
+                f"({detail}limit {limit * 1e3:.0f} ms, {self.cfg.safety.stall_periods:g} control periods)")
+        if self._state in ACTIVE_STATES:
+            return what
+        self._log_throttled("stall", logging.WARNING, "%s; no run active, nothing halted", what)
+        return None
+
+    def _jump_check(self, lv: np.ndarray, gv: np.ndarray) -> str | None:
+        """A reading that changed more in one cycle than the platform can move: an LVDT jump
+        (beyond the fastest valve-driven link speed), or, while the valves are driven, a gyro
+        step beyond ``safety.gyro_step_dps`` (a bias jump). Records the readings it judged."""
+        cfg = self.cfg
+        out = None
+        last_lv = self._last_lvdt
+        if last_lv is not None:
+            periods = max(1, self._cycle - self._last_lvdt_cycle)
+            limit_cm = (cfg.safety.lvdt_jump_factor * self._v_link_max * self.dt * periods
+                        + cfg.safety.sensor_range_margin_cm)
+            dxi = np.abs(lv - last_lv) / cfg.sensors.lvdt_v_per_cm
+            if np.any(dxi > limit_cm):
+                i = int(np.argmax(dxi))
+                out = (f"LVDT {i + 1} jumped by {dxi[i]:.3f} cm in {periods} cycle(s) "
+                       f"({last_lv[i]:.3f} V → {lv[i]:.3f} V; the links can move at most {limit_cm:.3f} cm): "
+                       f"dropout or sensor fault")
+        last_gv = self._last_gyro
+        if (out is None and last_gv is not None and self._state in ("homing", "running")
+                and self._cycle - self._last_gyro_cycle == 1):
+            step = np.abs(gv - last_gv) * self._gyro_dps_per_v
+            if np.any(step > cfg.safety.gyro_step_dps):
+                i = int(np.argmax(step))
+                out = (f"gyro {GYRO_AXES[i]} jumped by {step[i]:.1f} °/s in one cycle "
+                       f"({last_gv[i]:.4f} V → {gv[i]:.4f} V; limit {cfg.safety.gyro_step_dps:g} °/s): "
+                       f"bias jump or sensor fault")
+        self._last_gyro = gv
+        self._last_gyro_cycle = self._cycle
+        return out
 
     def _last_xi(self) -> np.ndarray:
         return self._latest.xi.copy() if self._latest is not None else np.zeros(6)
@@ -616,7 +848,8 @@ class ControlLoop:
             spec, tau = self._pending, self._pending_tau
             self._pending = None
             n_init = int(round(self.cfg.control.initial_test_s / self.dt))
-            self._run = _Run(spec=spec, tau=tau, start_cycle=self._cycle, initial_test_cycles=n_init)
+            self._run = _Run(spec=spec, tau=tau, start_cycle=self._cycle, initial_test_cycles=n_init,
+                             overruns_at_start=self._timing.overruns)
             self._last_run_id = spec.run_id
             self.gyro.finish_initial_test()  # discard stale samples
             self.gyro.bias_v = np.zeros(3)
@@ -712,7 +945,12 @@ class ControlLoop:
         if run is None:
             return
         self._run = None
-        timing = self.timing()
+        cycles = self._cycle - run.start_cycle + 1
+        timing = self._timing.recent(cycles)
+        timing["period_ms"] = self.timing()["period_ms"]
+        timing["overruns"] = self._timing.overruns - run.overruns_at_start
+        timing["stalls"] = run.stalls
+        timing["jitter_ms_max"] = max(timing["jitter_ms_max"], run.late_max * 1e3)
         metrics = {
             "status": status,
             "halt_reason": self._halt_reason if status == "halted" else None,
@@ -727,8 +965,11 @@ class ControlLoop:
             "cycles_running": run.cycles_running,
             "saturated_cycles": run.saturated_cycles,
             "warnings": run.warnings,
-            "frames_lost": self._frames_lost,
-            "loop": {k: timing[k] for k in ("period_ms", "jitter_ms_p50", "jitter_ms_p99", "jitter_ms_max", "overruns")},
+            "frames_lost": run.frames_lost,
+            "cycles": cycles,
+            # over this run's cycles (p50/p99 over its last minute at most; max and counts exact)
+            "loop": {k: timing[k] for k in ("period_ms", "jitter_ms_p50", "jitter_ms_p99", "jitter_ms_max",
+                                            "overruns", "stalls")},
         }
         self._metrics[run.spec.run_id] = metrics
         log.info("run %s %s: spread %.4f cm", run.spec.run_id, status, run.spread_max)

@@ -450,6 +450,51 @@ class Plant(ABC):
         """Change the plant's payload (point masses in {P}); takes effect from the next step."""
         self._set_mass(payload)
 
+    def is_finite(self) -> bool:
+        """True when the whole state (pose, ξ, speeds, forces, time, sensor sample) is finite."""
+        parts = (self._frame.q, self._xi, self._xi_dot, self._twist, self._f_static, self.dynamic_forces,
+                 *self.sensors())
+        return math.isfinite(self._time) and all(np.all(np.isfinite(p)) for p in parts)
+
+    def reset_at_rest(self, pose: np.ndarray | None = None) -> None:
+        """Put the plant at rest at `pose` (6,) cm/rad (default: DEFAULT_INITIAL_POSE): speeds,
+        valves and force trends zero, forces recomputed, sensors sampled again; the payload,
+        the per-link parameters and (when finite) the time are kept. For a simulated plant
+        whose state stopped being finite (a reset after an internal error).
+
+        Raises NonFiniteInput for a non-finite pose, LinkLengthError for one outside the link range.
+        """
+        q = DEFAULT_INITIAL_POSE.copy() if pose is None else np.array(pose, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise NonFiniteInput(f"rest pose must be 6 finite numbers [x, y, z, alpha, beta, gamma] "
+                                 f"(cm, rad), got {pose!r}")
+        fr = self._kin.frame(q)
+        check_lengths(fr.l, self.cfg.links)
+        self._frame = fr
+        self._xi = fr.l - self._l0
+        self._xi_dot = np.zeros(6)
+        self._twist = np.zeros(6)
+        if not math.isfinite(self._time):
+            self._time = 0.0
+        self._stalled = np.zeros(6, dtype=bool)
+        self._at_end_stop = np.zeros(6, dtype=bool)
+        self._near_stop = False
+        self._any_end_stop = False
+        self._fk_curvature = np.zeros(6)
+        self._fk_dd = 0.0
+        self._last_dt = 0.0
+        self._rest()
+        self._refresh_forces(reset_trend=True)
+        self._resample()
+
+    @abstractmethod
+    def _rest(self) -> None:
+        """reset_at_rest(): zero the subclass's own dynamic state (valves, spools, trends)."""
+
+    @abstractmethod
+    def _resample(self) -> None:
+        """reset_at_rest(): sample the sensors again at the current state."""
+
     @property
     def payload(self) -> Payload:
         return self._mass.payload
@@ -573,6 +618,13 @@ class IdealPlant(Plant):
     def _sample(self) -> None:
         self._lvdt = self._lvdt_scale * self._xi
         self._gyro = (self._frame.R.T @ self._twist[3:]) * self._gyro_v_per_rad_s
+
+    def _rest(self) -> None:
+        self._u = np.zeros(6)
+        self._trend = np.zeros(6)
+
+    def _resample(self) -> None:
+        self._sample()
 
     def sensors(self) -> tuple[np.ndarray, np.ndarray]:
         """Perfect sensors: LVDT = 0.2 V/cm · ξ (6,), gyro = exact body rates in V (3,), unclipped."""
@@ -706,6 +758,16 @@ class RealisticPlant(Plant):
         # Inertial part at the end of the step, on the new pose's W.
         self._f_dyn = self._f_base + self._W @ xi_ddot[-1]
         self._sample(dt)
+
+    def _rest(self) -> None:
+        self._spool = np.zeros(6)
+        self._u = np.zeros(6)
+        self._trend = np.zeros(6)
+        if not np.all(np.isfinite(self._bias_walk)):
+            self._bias_walk = np.zeros(3)
+
+    def _resample(self) -> None:
+        self._sample(1.0 / self.cfg.control.rate_hz)
 
     # -- sensors -------------------------------------------------------------------------------
 

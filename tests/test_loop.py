@@ -129,7 +129,10 @@ def test_operator_halt_zeroes_valves_in_the_next_cycle():
 
 def test_halt_from_another_thread_while_realtime():
     """halt() is thread-safe: a halt from another thread latches within one period."""
-    loop, drv, records = make_loop()
+    # A thread at normal priority on a busy machine can be late by far more than the stall limit
+    # (which would halt first): the limit is raised to its maximum here; test_stall.py tests it.
+    cfg = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"stall_periods": 50.0})})
+    loop, drv, records = make_loop(cfg=cfg)
     loop.step()
     loop.start_run(RunSpec("r", preset("experiment1"), "computed_force"))
     stop = threading.Event()

@@ -62,6 +62,11 @@ class Driver(ABC):
     def safe(self) -> None:
         """Close every valve at once (u = 0)."""
 
+    def recover(self) -> None:
+        """Called by the loop's reset, before it leaves a halt: bring the device back to a state
+        from which a run can start. Raises (with the reason and what to do) when it cannot;
+        the halt then stays latched. Default: nothing to do."""
+
     def close(self) -> None:
         """Release the device; the valves are made safe first."""
         self.safe()
