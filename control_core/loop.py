@@ -461,12 +461,16 @@ class ControlLoop:
         real one, against the deadline that was missed). A cycle that starts more than
         ``safety.stall_periods`` control periods late is a stall: it halts an active run (and
         is counted otherwise). `period` (s of wall time) overrides the schedule for a simulator
-        run faster than real time; the control period of the computation stays 1/rate_hz, and
-        so does the stall limit (``stall_periods`` control periods of wall time).
+        run faster than real time; the control period of the computation stays 1/rate_hz.
+        Faster than real time there is no stall detection: the simulated plant advances only
+        when the loop reads it, so a late cycle delays simulated time with it and nothing is
+        left driven meanwhile (at real time the simulator stands for the platform, and a stall
+        halts as it would on hardware).
         """
         period = self.dt if period is None else float(period)
         self._wall_period = period
-        self._stall_after_s = self.cfg.safety.stall_periods * max(period, self.dt)
+        real_time = period >= self.dt * (1.0 - 1e-9)
+        self._stall_after_s = self.cfg.safety.stall_periods * period if real_time else None
         self._prev_t_frame = None
         self._prev_seq = None
         paced = getattr(self.driver, "paces_cycle", False)

@@ -18,7 +18,12 @@ from control_core.statics import unbalanced_payload
 from control_core.trajectory import preset
 
 BASE = load_config()
-CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3, "homing_min_s": 0.3})})
+CFG = BASE.model_copy(update={
+    "control": BASE.control.model_copy(update={"initial_test_s": 0.3, "homing_min_s": 0.3}),
+    # The emulator shares this process (and its GIL) with the loop at normal priority: on a busy
+    # machine the loop is late by more than the stall limit now and then; tests/test_stall.py
+    # tests stall detection itself.
+    "safety": BASE.safety.model_copy(update={"stall_periods": 50.0})})
 
 
 @pytest.mark.slow

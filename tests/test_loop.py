@@ -46,6 +46,9 @@ class FaultyDriver(Driver):
         self.written.append(np.zeros(6))
         self.inner.safe()
 
+    def recover(self):
+        self.inner.recover()
+
     def truth(self):
         return self.inner.truth()
 
@@ -362,3 +365,81 @@ def test_a_frame_never_pairs_a_new_run_with_the_old_state():
     loop.step()
     snap = loop.snapshot()
     assert (snap["state"], snap["run_id"]) == ("initial_test", "second")
+
+
+def test_an_internal_error_every_cycle_halts_once_logs_once_and_reset_brings_the_plant_back(caplog):
+    """No state a cycle cannot leave: a simulated plant whose state became NaN makes every read
+    raise; the loop halts once with the cause named, logs one traceback (not one per cycle), logs
+    the halt cycle with zero valves and closes the run; reset puts the plant back at rest at a
+    finite pose and a new run completes."""
+    cfg = CFG.model_copy(update={"control": CFG.control.model_copy(update={"initial_test_s": 0.05, "homing_min_s": 0.05})})
+    loop, drv, records = make_loop(cfg=cfg)
+    start_running(loop, "constant")
+    drv.inner.plant._xi[:] = math.nan   # the plant's state is corrupt: every later step raises
+    stop = threading.Event()
+    with caplog.at_level("WARNING", logger="control_core.loop"):
+        loop.run_realtime(stop, max_cycles=200, period=0.0005)
+    assert loop.state == "halted"
+    assert loop.halt_reason.startswith("internal error in the control cycle (ForwardKinematicsError: ")
+    assert "reset to continue" in loop.halt_reason
+    tracebacks = [r for r in caplog.records if r.exc_info]
+    assert len(tracebacks) == 1, [r.getMessage() for r in caplog.records]
+    assert len([r for r in caplog.records if r.getMessage().startswith("halt:")]) == 1
+    assert len(caplog.records) <= 3
+    halt_rows = [r for r in records if r.state == "halted"]
+    assert len(halt_rows) == 1 and np.all(halt_rows[0].u == 0) and halt_rows[0].halt_reason == loop.halt_reason
+    assert loop.run_metrics("r")["status"] == "halted"
+    assert np.all(drv.inner.valves == 0)
+
+    loop.reset()
+    assert drv.inner.plant.is_finite() and np.all(drv.inner.plant.xi_dot == 0)
+    assert loop.state == "idle"
+    rec = loop.step()
+    assert rec.state == "idle" and np.all(np.isfinite(rec.pose))
+    loop.start_run(RunSpec("again", preset("experiment1"), "constant"))
+    rec = run_until(loop, lambda r: r.state in ("done", "halted"))
+    assert rec.state == "done", loop.halt_reason
+
+
+def test_reset_that_cannot_recover_the_plant_says_why_and_stays_halted():
+    """A payload that makes the simulated plant's forces non-finite even at rest: the cycle fails,
+    the console halts, and reset answers with the reason and what to do; once a physical payload
+    is in force, reset works."""
+    loop, drv, _ = make_loop()
+    loop.step()
+    absurd = Payload((PointMass(1e200, (1e200, 0.0, 0.0)),))
+    with np.errstate(all="ignore"):
+        drv.inner.set_payload(absurd)
+        stop = threading.Event()
+        loop.run_realtime(stop, max_cycles=5, period=0.0005)
+        assert loop.state == "halted" and "internal error" in loop.halt_reason
+        with pytest.raises(StateError, match=r"cannot reset: .*not finite.*PUT /api/payload"):
+            loop.reset()
+    assert loop.state == "halted"
+    drv.inner.set_payload(unbalanced_payload(GEOM))
+    loop.reset()
+    assert loop.step().state == "idle"
+
+
+def test_run_metrics_count_per_run():
+    """frames_lost, stalls and overruns in a run's metrics are that run's, not the loop's lifetime."""
+    cfg = CFG.model_copy(update={"control": CFG.control.model_copy(update={"initial_test_s": 0.05, "homing_min_s": 0.05})})
+    loop, drv, _ = make_loop(cfg=cfg)
+    loop.step()
+    drv.inject = lambda frame: replace(frame, lost=1)
+    for _ in range(10):
+        loop.step()     # idle: 10 frames lost before any run
+    drv.inject = None
+    loop.start_run(RunSpec("a", preset("experiment1"), "constant"))
+    lost_once = {"n": 0}
+
+    def lose_two(frame):
+        lost_once["n"] += 1
+        return replace(frame, lost=2) if lost_once["n"] == 30 else frame
+
+    drv.inject = lose_two
+    run_until(loop, lambda r: r.state == "done")
+    m = loop.run_metrics("a")
+    assert m["frames_lost"] == 2
+    assert m["loop"]["overruns"] == 0 and m["loop"]["stalls"] == 0
+    assert m["cycles"] > 600
