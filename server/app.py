@@ -9,6 +9,8 @@ limit and the mapping of the core's typed errors to HTTP status codes:
 - any other ControlCoreError (payload, safety-check options, workspace) → 422
   ``{"detail": {"message"}}``;
 - StateError (the console is not in a state that allows it) → 409 ``{"detail": message}``;
+- StorageError (the data directory is full or read-only: 507; the database unusable: 503) →
+  ``{"detail": {"message"}}``;
 - a body over ``settings.max_body_bytes`` → 413 before it is parsed;
 - malformed JSON (including the non-standard NaN/Infinity tokens), wrong types, missing or
   unknown fields → 422 with FastAPI's list of ``{"loc", "msg", "type"}``.
@@ -36,7 +38,7 @@ from .routers import (config, experiments, halt, health, payload, runs, safety, 
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
 from .settings import Settings, resolve_token
-from .store import RecordQueue, Store
+from .store import RecordQueue, StorageError, Store
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +115,10 @@ def _state_error(request: Request, exc: StateError) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+def _storage_error(request: Request, exc: StorageError) -> JSONResponse:
+    return JSONResponse({"detail": {"message": str(exc)}}, status_code=exc.status)
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -162,6 +168,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
+    app.add_exception_handler(StorageError, _storage_error)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, telemetry,
                    web):

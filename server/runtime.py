@@ -116,7 +116,8 @@ class Runtime:
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(loop_module.LOG_COLUMNS)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
-                                   halt_reason=self._halt_reason, records=records)
+                                   halt_reason=self._halt_reason, records=records,
+                                   on_failure=self._log_failed)
         self.driver = driver
         if loop is None and settings.loop_process:
             from .loop_process import LoopProcess
@@ -161,11 +162,25 @@ class Runtime:
     def _halt_reason(self) -> str | None:
         return self.loop.halt_reason
 
+    def _log_failed(self, run_id: str, reason: str) -> None:
+        """The run's log cannot be written: a run must not go on unrecorded."""
+        self.loop.halt(f"{reason}: run halted")
+
     # --- life cycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer."""
-        self.store.recover()
+        """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer.
+
+        On hardware, a run the previous console process left active (it died mid-run) latches
+        the console halted until an operator has looked at the platform and reset."""
+        interrupted = self.store.recover()
+        if interrupted and self.loop.mode == "hardware":
+            self.loop.halt(f"previous run interrupted: run {interrupted[-1]} was active when the console "
+                           f"process ended; check the platform, then reset")
+        free = self.store.free_bytes()
+        if free is not None and free < self.store.min_free_bytes:
+            log.warning("data directory %s has %.1f MB free: runs are refused until space is freed",
+                        self.store.data_dir, free / 1e6)
         self.experiments.start()
         self.writer.start()
         if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself

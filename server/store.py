@@ -9,17 +9,28 @@ Layout of the data directory::
 
 The per-cycle rows come from the loop's ``record_sink`` (called in the loop thread, so it only
 appends to a queue); `RunLogWriter` writes them in its own thread and flushes at least every
-``flush_s`` seconds, so a process that dies loses at most that much of a log. On the next start
-`Store.recover()` marks the run that was active as ``interrupted`` and cuts its log after the last
-complete row; `Store.recover_experiments()` marks an experiment that was computing ``interrupted``.
+``flush_s`` seconds (0.05 s), so a process that dies loses at most that much of a log. On the next
+start `Store.recover()` marks the run that was active as ``interrupted`` (ended at its log's last
+flush) and cuts its log after the last complete row; `Store.recover_experiments()` marks an
+experiment that was computing ``interrupted``.
+
+Storage faults are `StorageError` (507 at the edge for a full or read-only data directory, 503
+when the database cannot be used at all), never a raw OSError or sqlite3 error: a data directory
+that cannot be written at start refuses the store (``serve`` exits with status 2 and the reason),
+a run whose log cannot be created is refused before anything moves, and a log that stops being
+writable mid-run is reported once to ``on_failure`` (the console halts the run) while the run's
+record is still closed when the loop ends it.
 """
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import logging
 import math
+import os
 import queue
+import shutil
 import sqlite3
 import threading
 import time
@@ -72,6 +83,52 @@ CREATE INDEX IF NOT EXISTS experiments_created ON experiments (created);
 """
 
 
+#: A run is refused when the data directory has less free space than its log needs plus this, bytes.
+MIN_FREE_BYTES = 8 * 1024 * 1024
+#: Bytes of one log row (about 450 in practice) and cycles per second assumed to size a run's log.
+LOG_ROW_BYTES = 600
+LOG_RATE_HZ = 100.0
+#: Seconds of initial test and homing assumed before the trajectory in that estimate.
+LOG_EXTRA_S = 30.0
+_FULL_OR_READ_ONLY = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG}
+
+
+class StorageError(OSError):
+    """The data directory cannot be written (``status`` 507: full, read-only, no permission) or
+    the database cannot be used at all (503). The message says which and what to do."""
+
+    def __init__(self, message: str, status: int = 507):
+        super().__init__(message)
+        self.status = status
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror + (f": {exc.filename}" if exc.filename else "")
+    return str(exc) or type(exc).__name__
+
+
+def storage_error(what: str, exc: BaseException) -> StorageError:
+    """A StorageError for `exc` raised while doing `what`: 507 for a full or read-only directory
+    (ENOSPC, EROFS, EACCES, ... or SQLite's "disk is full" / "readonly database"), else 503."""
+    if isinstance(exc, StorageError):
+        return exc
+    text = str(exc).lower()
+    full = (isinstance(exc, OSError) and exc.errno in _FULL_OR_READ_ONLY) or any(
+        w in text for w in ("full", "readonly", "read-only", "permission", "unable to open"))
+    hint = ("free space in the data directory or make it writable" if full
+            else "check the data directory and the console's log")
+    return StorageError(f"storage: cannot {what}: {_describe(exc)} ({hint})", 507 if full else 503)
+
+
+def open_log(path: Path, mode: str = "a"):
+    """Open a run log (text, newline="", 64 kB buffer). The one place logs are opened."""
+    return open(path, mode, newline="", buffering=1 << 16)
+
+
 def to_jsonable(obj: Any) -> Any:
     """Plain JSON values from what the core returns: numpy scalars and arrays become numbers and
     lists, NaN and infinities become None (strict JSON has no such literals)."""
@@ -93,35 +150,82 @@ def _dumps(obj: Any) -> str:
 class Store:
     """SQLite store, safe to use from several threads (one connection behind a lock)."""
 
-    def __init__(self, data_dir: str | Path):
+    def __init__(self, data_dir: str | Path, min_free_bytes: int = MIN_FREE_BYTES, log_header: str | None = None):
+        """Open (or create) the store in `data_dir`, checking that both the database and the logs
+        directory can be written. StorageError (with the reason) when they cannot.
+
+        min_free_bytes : reserve of free space a run needs beyond its log's estimate, bytes.
+        log_header : the first line of every run log (default: control_core.loop.LOG_COLUMNS).
+        """
+        if log_header is None:
+            from control_core.loop import LOG_COLUMNS
+            log_header = ",".join(LOG_COLUMNS)
+        self.log_header = log_header
         self.data_dir = Path(data_dir)
         self.logs_dir = self.data_dir / "logs"
         self.experiments_dir = self.data_dir / "experiments"
-        self.logs_dir.mkdir(parents=True, exist_ok=True)
+        self.min_free_bytes = min_free_bytes
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.data_dir / "console.sqlite3", check_same_thread=False,
-                                   isolation_level=None)
-        self._db.row_factory = sqlite3.Row
-        with self._lock:
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
+        self._db = None
+        try:
+            self.logs_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.logs_dir / ".write-probe"
+            with open(probe, "w") as fh:
+                fh.write("probe\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            probe.unlink()
+            self._db = sqlite3.connect(self.data_dir / "console.sqlite3", check_same_thread=False,
+                                       isolation_level=None)
+            self._db.row_factory = sqlite3.Row
+            with self._lock:
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=NORMAL")
+                self._db.executescript(_SCHEMA)
+                # The database must take writes, not only open: take the write lock once.
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.execute("CREATE TABLE IF NOT EXISTS write_probe (x INTEGER)")
+                self._db.execute("INSERT INTO write_probe VALUES (1)")
+                self._db.execute("ROLLBACK")
+        except (OSError, sqlite3.Error) as exc:
+            if self._db is not None:
+                try:
+                    self._db.close()
+                except sqlite3.Error:
+                    pass
+            raise storage_error(f"use the data directory {self.data_dir}", exc) from None
 
     def close(self) -> None:
         with self._lock:
             self._db.close()
 
     def _exec(self, sql: str, args: Iterable = ()) -> sqlite3.Cursor:
-        with self._lock:
-            return self._db.execute(sql, tuple(args))
+        try:
+            with self._lock:
+                return self._db.execute(sql, tuple(args))
+        except sqlite3.Error as exc:
+            raise storage_error(f"write the database in {self.data_dir}", exc) from None
 
     def _one(self, sql: str, args: Iterable = ()) -> sqlite3.Row | None:
-        with self._lock:
-            return self._db.execute(sql, tuple(args)).fetchone()
+        try:
+            with self._lock:
+                return self._db.execute(sql, tuple(args)).fetchone()
+        except sqlite3.Error as exc:
+            raise storage_error(f"read the database in {self.data_dir}", exc) from None
 
     def _all(self, sql: str, args: Iterable = ()) -> list[sqlite3.Row]:
-        with self._lock:
-            return self._db.execute(sql, tuple(args)).fetchall()
+        try:
+            with self._lock:
+                return self._db.execute(sql, tuple(args)).fetchall()
+        except sqlite3.Error as exc:
+            raise storage_error(f"read the database in {self.data_dir}", exc) from None
+
+    def free_bytes(self) -> int | None:
+        """Free space in the data directory, bytes (None when it cannot be told)."""
+        try:
+            return shutil.disk_usage(self.data_dir).free
+        except OSError:
+            return None
 
     # --- trajectories ------------------------------------------------------------------------
 
@@ -161,8 +265,31 @@ class Store:
     # --- runs ---------------------------------------------------------------------------------
 
     def add_run(self, run_id: str, trajectory_id: str, spec: dict, status: str = "initial_test") -> None:
-        self._exec("INSERT INTO runs (id, trajectory_id, created, status, spec) VALUES (?, ?, ?, ?, ?)",
-                   (run_id, trajectory_id, time.time(), status, _dumps(spec)))
+        """Record a run about to start and create its log (its header line), so that a run whose log cannot be written is refused before anything moves: StorageError
+        when the data directory lacks the space the log needs (estimated from the trajectory's
+        duration) or cannot be written."""
+        free = self.free_bytes()
+        row = self._one("SELECT duration FROM trajectories WHERE id = ?", (trajectory_id,))
+        duration = float(row["duration"]) if row is not None else 0.0
+        needed = int((duration + LOG_EXTRA_S) * LOG_RATE_HZ * LOG_ROW_BYTES) + self.min_free_bytes
+        if free is not None and free < needed:
+            raise StorageError(f"storage: the data directory {self.data_dir} has {free / 1e6:.1f} MB free, "
+                               f"a run of this trajectory needs {needed / 1e6:.1f} MB for its log and the "
+                               f"reserve: free space, then start the run again")
+        path = self.log_path(run_id)
+        try:
+            with open_log(path, "w") as fh:
+                fh.write(self.log_header + "\n")
+                fh.flush()
+        except OSError as exc:
+            path.unlink(missing_ok=True)
+            raise storage_error(f"create the run log {path.name}", exc) from None
+        try:
+            self._exec("INSERT INTO runs (id, trajectory_id, created, status, spec) VALUES (?, ?, ?, ?, ?)",
+                       (run_id, trajectory_id, time.time(), status, _dumps(spec)))
+        except StorageError:
+            path.unlink(missing_ok=True)
+            raise
 
     def delete_run(self, run_id: str) -> None:
         """Remove a run the loop refused to start (nothing of it ran)."""
@@ -200,14 +327,26 @@ class Store:
 
     def recover(self) -> list[str]:
         """At start: every run still marked active was cut off by a dying process; mark it
-        ``interrupted`` and cut its log after the last complete row. Returns their ids."""
+        ``interrupted``, ended at its log's last flush (the file's modification time), and cut
+        its log after the last complete row. Returns their ids."""
         marks = ",".join("?" * len(ACTIVE_STATUSES))
-        rows = self._all(f"SELECT id FROM runs WHERE status IN ({marks})", ACTIVE_STATUSES)
+        rows = self._all(f"SELECT id, created FROM runs WHERE status IN ({marks})", ACTIVE_STATUSES)
         ids = [r["id"] for r in rows]
-        for run_id in ids:
-            truncate_partial_row(self.log_path(run_id))
-            self.finish_run(run_id, "interrupted", None, "console process ended during the run")
-            log.warning("run %s was active when the console stopped: marked interrupted", run_id)
+        for r in rows:
+            run_id, path = r["id"], self.log_path(r["id"])
+            try:
+                truncate_partial_row(path)
+            except OSError as exc:
+                log.error("run %s: cannot cut the log after its last complete row: %s", run_id, exc)
+            try:
+                ended = path.stat().st_mtime
+            except OSError:
+                ended = r["created"]
+            last_t = last_logged_time(path)
+            where = f" (its log ends at t = {last_t:.2f} s)" if last_t is not None else ""
+            self._exec("UPDATE runs SET status = ?, halt_reason = ?, ended = ? WHERE id = ?",
+                       ("interrupted", f"console process ended during the run{where}", ended, run_id))
+            log.warning("run %s was active when the console stopped: marked interrupted%s", run_id, where)
         return ids
 
 
@@ -269,6 +408,25 @@ def truncate_partial_row(path: Path) -> None:
         pass
 
 
+def last_logged_time(path: Path) -> float | None:
+    """The trajectory time t (s) of a log's last complete row; None without one."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 8192))
+            tail = fh.read()
+    except OSError:
+        return None
+    lines = [ln for ln in tail.split(b"\n")[:-1] if ln]
+    if not lines:
+        return None
+    try:
+        return float(lines[-1].split(b",", 1)[0])
+    except ValueError:   # the header: no row yet
+        return None
+
+
 def read_complete_rows(path: Path, header: str) -> bytes:
     """A log's bytes up to its last complete row; the header alone when nothing was written."""
     try:
@@ -295,14 +453,21 @@ class RunLogWriter:
     """Writes the loop's cycle records to the per-run CSV logs and follows each run's status.
 
     It consumes the records of a `RecordQueue` (the loop's ``record_sink``). Its thread appends the rows,
-    flushes at least every ``flush_s``, updates the run's status in the store when the logged
-    state changes, and closes the run when its state becomes ``done`` or ``halted`` (that row,
-    the halt cycle itself, is the last one written), storing ``metrics_for(run_id)``.
+    flushes at least every ``flush_s`` (a process killed loses at most that much of a log), updates
+    the run's status in the store when the logged state changes, and closes the run when its state
+    becomes ``done`` or ``halted`` (that row, the halt cycle itself, is the last one written),
+    storing ``metrics_for(run_id)``.
+
+    A log that cannot be written (disk full, read-only, I/O error) is reported once per run to
+    ``on_failure(run_id, reason)`` (the console halts the run) and logged once; the run's later
+    rows are dropped, but its record is still closed when its terminal state arrives. Every
+    failure of the store is logged at most once per ``log_repeat_s`` with a count of repeats.
     """
 
     def __init__(self, store: Store, columns: Iterable[str], metrics_for: Callable[[str], dict | None],
                  halt_reason: Callable[[], str | None], records: RecordQueue | None = None,
-                 flush_s: float = 0.25):
+                 flush_s: float = 0.05, on_failure: Callable[[str, str], None] | None = None,
+                 log_repeat_s: float = 10.0):
         self.store = store
         self.columns = tuple(columns)
         self.header = ",".join(self.columns)
@@ -310,13 +475,22 @@ class RunLogWriter:
         self._metrics_for = metrics_for
         self._halt_reason = halt_reason
         self.flush_s = flush_s
+        self.on_failure = on_failure
         self.records = records if records is not None else RecordQueue()
         self._queue = self.records.queue
         self._files: dict[str, tuple[Any, Any]] = {}
         self._status: dict[str, str] = {}
         self._closed: set[str] = set()
+        self._failed: dict[str, str] = {}
         self._pending_metrics: dict[str, float] = {}
+        self._log_repeat_s = log_repeat_s
+        self._last_error: dict[str, list] = {}   # kind -> [time of the last line, repeats since]
         self._thread = threading.Thread(target=self._run, name="run-log-writer", daemon=True)
+
+    @property
+    def failed(self) -> dict[str, str]:
+        """Runs whose log could not be written: {run id: reason}."""
+        return dict(self._failed)
 
     def start(self) -> None:
         self._thread.start()
@@ -332,22 +506,57 @@ class RunLogWriter:
         self._queue.put(done)
         return done.wait(timeout)
 
+    def _error(self, kind: str, msg: str, *args) -> None:
+        """Log a failure once, then at most once per log_repeat_s with the count of repeats."""
+        now = time.monotonic()
+        entry = self._last_error.get(kind)
+        if entry is None:
+            self._last_error[kind] = [now, 0]
+            log.error(msg, *args)
+            return
+        entry[1] += 1
+        if now - entry[0] >= self._log_repeat_s:
+            log.error(msg + " (%d more times in the last %.0f s)", *args, entry[1], now - entry[0])
+            entry[0], entry[1] = now, 0
+
     def _open(self, run_id: str):
-        path = self.store.log_path(run_id)
-        fh = open(path, "a", newline="", buffering=1 << 16)
+        fh = open_log(self.store.log_path(run_id), "a")
         if fh.tell() == 0:
             fh.write(self.header + "\n")
         return fh, csv.writer(fh, lineterminator="\n")
+
+    def _fail(self, run_id: str, exc: BaseException) -> None:
+        """The log of `run_id` cannot be written: drop its file, report once."""
+        entry = self._files.pop(run_id, None)
+        if entry is not None:
+            try:
+                entry[0].close()
+            except OSError:
+                pass   # the buffered rows cannot be written either
+        if run_id in self._failed:
+            return
+        reason = f"the run log cannot be written ({_describe(exc)})"
+        self._failed[run_id] = reason
+        self._error(f"log:{run_id}", "run %s: %s; the run is halted and its later rows dropped", run_id, reason)
+        if self.on_failure is not None:
+            try:
+                self.on_failure(run_id, reason)
+            except Exception:
+                log.exception("run log writer: on_failure callback failed")
 
     def _write(self, record) -> None:
         run_id = record.run_id
         if run_id in self._closed:
             return
-        entry = self._files.get(run_id)
-        if entry is None:
-            entry = self._files[run_id] = self._open(run_id)
         row = record.row
-        entry[1].writerow(row)
+        if run_id not in self._failed:
+            try:
+                entry = self._files.get(run_id)
+                if entry is None:
+                    entry = self._files[run_id] = self._open(run_id)
+                entry[1].writerow(row)
+            except OSError as exc:
+                self._fail(run_id, exc)
         state = row[self._state_index]
         if state != self._status.get(run_id):
             self._status[run_id] = state
@@ -357,15 +566,21 @@ class RunLogWriter:
                 self.store.set_run_status(run_id, state)
 
     def _close(self, run_id: str, state: str) -> None:
-        fh, _ = self._files.pop(run_id)
-        fh.close()
+        entry = self._files.pop(run_id, None)
         self._closed.add(run_id)
+        if entry is not None:
+            try:
+                entry[0].close()
+            except OSError as exc:
+                self._fail(run_id, exc)
         reason = self._halt_reason() if state == "halted" else None
         # The loop publishes a run's metrics just after sinking its last record: wait a little
         # so that status and metrics are stored together.
         deadline = time.monotonic() + 0.5
         while (metrics := self._metrics_for(run_id)) is None and time.monotonic() < deadline:
             time.sleep(0.005)
+        if run_id in self._failed and metrics is not None:
+            metrics = {**metrics, "log_error": self._failed[run_id]}
         self.store.finish_run(run_id, state, metrics, reason)
         if metrics is None:
             self._pending_metrics[run_id] = time.monotonic() + 2.0
@@ -380,8 +595,11 @@ class RunLogWriter:
                 del self._pending_metrics[run_id]
 
     def _flush(self) -> None:
-        for fh, _ in self._files.values():
-            fh.flush()
+        for run_id, (fh, _) in list(self._files.items()):
+            try:
+                fh.flush()
+            except OSError as exc:
+                self._fail(run_id, exc)
 
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_s
@@ -400,13 +618,16 @@ class RunLogWriter:
                     self._write(item)
                 if time.monotonic() >= next_flush:
                     self._flush()
-                    self._retry_metrics()
                     next_flush = time.monotonic() + self.flush_s
-            except Exception:  # one bad record or a full disk must not end the logging of later cycles
-                log.exception("run log writer: failed to write a record")
+                    self._retry_metrics()
+            except Exception as exc:  # one bad record or a failing store must not end the logging of later cycles
+                self._error(type(exc).__name__, "run log writer: %s", exc)
         self._flush()
         for fh, _ in self._files.values():
-            fh.close()
+            try:
+                fh.close()
+            except OSError:
+                pass
         self._files.clear()
 
 

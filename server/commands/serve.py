@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..app import create_app
     from ..settings import Settings
+    from ..store import StorageError
 
     token = None
     if args.token_file is not None:
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         app = create_app(settings)
-    except ConfigError as exc:
+    except (ConfigError, StorageError) as exc:
         log.error("%s", exc)
         sock.close()
         return 2
