@@ -8,11 +8,21 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import os
+import re
+import subprocess
+import sys
 import time
 
 import pytest
+from conftest import REPO
+from websockets.sync.client import connect
 
 from control_core.loop import LOG_COLUMNS
+from server.store import Store
+
+PAYLOAD = {"masses": [{"weight_kgf": 150.0, "position_cm": [56.0 * 0.9396926207859084, 56.0 * 0.3420201433256687, 0.0]}]}
 
 
 def log_rows(client, run_id: str) -> list[list[str]]:
@@ -55,6 +65,7 @@ def test_everything_survives_a_restart_and_a_killed_run_is_interrupted(start_con
         rows = log_rows(c, killed_id)
         assert len(rows) >= rows_before_kill  # everything flushed before the kill is kept
         assert rows[-1][1] == "running"
+        assert f"its log ends at t = {float(rows[-1][0]):.2f} s" in killed["halt_reason"]
         # The console starts idle and can run again.
         assert c.get("/api/state").json()["state"] == "idle"
         r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "constant"})
@@ -79,3 +90,88 @@ def test_a_graceful_stop_halts_the_active_run(start_console, tmp_path):
         rows = log_rows(c, run_id)
         assert rows[-1][1] == "halted"
         assert all(float(v) == 0.0 for v in rows[-1][LOG_COLUMNS.index("u1"):LOG_COLUMNS.index("u6") + 1])
+
+
+def _latest_frame(ws_url: str, seconds: float = 0.3) -> tuple[float, float]:
+    """(trajectory time t of the newest telemetry frame, monotonic time it was received)."""
+    with connect(ws_url) as ws:
+        end = time.monotonic() + seconds
+        t, got = None, None
+        while time.monotonic() < end:
+            frame = json.loads(ws.recv(timeout=5))
+            t, got = frame["t"], time.monotonic()
+    return t, got
+
+
+def _realtime_priority() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+    except (AttributeError, OSError):
+        pass
+
+
+@pytest.mark.slow
+def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0_1_s(start_console, tmp_path):
+    """SIGKILL of the console during a run on the I/O unit (the emulator over UDP): on restart the
+    run is interrupted, its log readable and ending at most 0.1 s before the kill, its stored
+    trajectory, payload and thresholds intact; the console is latched halted ("previous run
+    interrupted") until an operator resets it."""
+    log_path = tmp_path / "emulator.log"
+    out = open(log_path, "wb")
+    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
+                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_realtime_priority)
+    try:
+        deadline = time.monotonic() + 30
+        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", log_path.read_text())):
+            assert emulator.poll() is None and time.monotonic() < deadline, log_path.read_text()
+            time.sleep(0.05)
+        data = tmp_path / "data"
+        args = ("--hardware", m.group(0), "--no-viewer")
+        first = start_console(*args, data_dir=data)
+        with first.client() as c:
+            traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
+            trajectory = c.get(f"/api/trajectories/{traj_id}").json()
+            assert c.put("/api/payload", json=PAYLOAD).status_code == 200
+            assert c.put("/api/safety/threshold", json={"cond_halt": 900.0, "cond_rate_warn": 400.0}).status_code == 200
+            r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "computed_force"})
+            assert r.status_code == 201, r.text
+            run_id = r.json()["id"]
+            first.wait_state(("running",), timeout=20)
+            time.sleep(1.0)
+        t_seen, seen_at = _latest_frame(first.ws_url)
+        killed_at = time.monotonic()
+        first.kill()
+        # The running phase advances in real time: t at the kill is at least this.
+        t_kill = t_seen + (killed_at - seen_at)
+
+        second = start_console(*args, data_dir=data)
+        with second.client() as c:
+            state = c.get("/api/state").json()
+            if state["state"] != "halted":
+                state = second.wait_state(("halted",), timeout=5)
+            assert state["halt_reason"].startswith("previous run interrupted"), state
+            assert run_id in state["halt_reason"]
+            r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "constant"})
+            assert r.status_code == 409 and "previous run interrupted" in r.text
+            run = c.get(f"/api/runs/{run_id}").json()
+            assert run["status"] == "interrupted" and run["ended"] is not None
+            assert run["halt_reason"].startswith("console process ended during the run")
+            stored = Store(data)
+            try:
+                spec = stored.get_run(run_id)["spec"]   # the payload and thresholds the run ran with
+            finally:
+                stored.close()
+            assert spec["payload"] == PAYLOAD and spec["thresholds"] == {"cond_halt": 900.0, "cond_rate_warn": 400.0}
+            assert c.get(f"/api/trajectories/{traj_id}").json()["document"] == trajectory["document"]
+            rows = log_rows(c, run_id)
+            assert rows[-1][1] == "running"
+            t_last = float(rows[-1][0])
+            print(f"\nlog ends {1e3 * (t_kill - t_last):.0f} ms before the kill (at most; t_kill {t_kill:.3f} s)")
+            assert t_last >= t_kill - 0.1, (t_last, t_kill)
+            # An operator reset clears the latch; the console works again.
+            assert c.post("/api/halt/reset").status_code == 200
+            assert c.get("/api/state").json()["state"] == "idle"
+    finally:
+        emulator.terminate()
+        emulator.wait(10)
+        out.close()
