@@ -294,7 +294,10 @@ class Store:
     def delete_run(self, run_id: str) -> None:
         """Remove a run the loop refused to start (nothing of it ran)."""
         self._exec("DELETE FROM runs WHERE id = ?", (run_id,))
-        self.log_path(run_id).unlink(missing_ok=True)
+        try:
+            self.log_path(run_id).unlink(missing_ok=True)
+        except OSError as exc:
+            log.warning("run %s: cannot remove its empty log: %s", run_id, exc)
 
     def set_run_status(self, run_id: str, status: str) -> None:
         self._exec("UPDATE runs SET status = ? WHERE id = ?", (status, run_id))
@@ -433,6 +436,8 @@ def read_complete_rows(path: Path, header: str) -> bytes:
         data = path.read_bytes()
     except FileNotFoundError:
         return (header + "\n").encode()
+    except OSError as exc:
+        raise storage_error(f"read the run log {path.name}", exc) from None
     end = data.rfind(b"\n") + 1
     return data[:end] if end else (header + "\n").encode()
 
