@@ -778,19 +778,19 @@ class ControlLoop:
             periods = max(1, self._cycle - self._last_lvdt_cycle)
             limit_cm = (cfg.safety.lvdt_jump_factor * self._v_link_max * self.dt * periods
                         + cfg.safety.sensor_range_margin_cm)
-            dxi = np.abs(lv - last_lv) / cfg.sensors.lvdt_v_per_cm
-            if np.any(dxi > limit_cm):
-                i = int(np.argmax(dxi))
-                out = (f"LVDT {i + 1} jumped by {dxi[i]:.3f} cm in {periods} cycle(s) "
+            dv = np.abs(lv - last_lv)
+            i = int(dv.argmax())     # argmax and one element: cheaper than a max() reduction
+            if dv[i] > limit_cm * cfg.sensors.lvdt_v_per_cm:
+                out = (f"LVDT {i + 1} jumped by {dv[i] / cfg.sensors.lvdt_v_per_cm:.3f} cm in {periods} cycle(s) "
                        f"({last_lv[i]:.3f} V → {lv[i]:.3f} V; the links can move at most {limit_cm:.3f} cm): "
                        f"dropout or sensor fault")
         last_gv = self._last_gyro
         if (out is None and last_gv is not None and self._state in ("homing", "running")
                 and self._cycle - self._last_gyro_cycle == 1):
-            step = np.abs(gv - last_gv) * self._gyro_dps_per_v
-            if np.any(step > cfg.safety.gyro_step_dps):
-                i = int(np.argmax(step))
-                out = (f"gyro {GYRO_AXES[i]} jumped by {step[i]:.1f} °/s in one cycle "
+            step = np.abs(gv - last_gv)
+            i = int(step.argmax())
+            if step[i] * self._gyro_dps_per_v > cfg.safety.gyro_step_dps:
+                out = (f"gyro {GYRO_AXES[i]} jumped by {step[i] * self._gyro_dps_per_v:.1f} °/s in one cycle "
                        f"({last_gv[i]:.4f} V → {gv[i]:.4f} V; limit {cfg.safety.gyro_step_dps:g} °/s): "
                        f"bias jump or sensor fault")
         self._last_gyro = gv
