@@ -473,12 +473,11 @@ class ControlLoop:
         self._stall_after_s = self.cfg.safety.stall_periods * period if real_time else None
         self._prev_t_frame = None
         self._prev_seq = None
-        paced = getattr(self.driver, "paces_cycle", False)
         t0 = time.perf_counter()
         n = 0
         try:
             while not stop.is_set() and (max_cycles is None or n < max_cycles):
-                if paced:
+                if getattr(self.driver, "paces_cycle", False):   # may change once the device answers
                     # The device's clock sets the cycle: read() returns at frame arrival. Jitter
                     # is the arrival's lateness after one period from the previous one (step()
                     # judges a stall from it); a gap of more than 1.5 periods is an overrun.
