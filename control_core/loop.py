@@ -733,9 +733,10 @@ class ControlLoop:
 
         On deadlines of its own, the lateness is the cycle's start after its deadline. When the
         device paces the cycle (one frame per period, the newest returned), the loop was late by
-        the frames that arrived while it was not reading: the sequence numbers skipped since the
-        previous frame, less those the driver reports lost on the way. A device that is late or
-        silent is not a stall of the loop (the lost-frame check judges it).
+        the frames that arrived while it was not reading (the sequence numbers skipped since the
+        previous frame, less those the driver reports lost on the way), and at most by the time
+        since the previous frame's arrival. A device that is late, silent or sends a burst is
+        not a stall of the loop (the lost-frame check judges it).
         """
         limit = self._stall_after_s
         prev, self._prev_t_frame = self._prev_t_frame, t_frame
@@ -746,7 +747,7 @@ class ControlLoop:
             if prev is None or prev_seq is None or not frame.valid:
                 return None
             skipped = int(frame.seq) - int(prev_seq) - 1 - max(0, int(frame.lost))
-            late = skipped * self._wall_period
+            late = min(skipped * self._wall_period, t_frame - prev - self._wall_period)
             detail = f"{skipped} frames of the I/O unit arrived meanwhile; "
         else:
             late, self._late_s = self._late_s, 0.0
