@@ -13,6 +13,8 @@ where ``detail`` keeps its earlier form:
   409 or 429 (with Retry-After) with detail the message;
 - any other ControlCoreError (payload, safety-check options, workspace) → 422, detail ``{"message"}``;
 - StateError (the console is not in a state that allows it) → 409, detail the message;
+- StorageError (the data directory is full or read-only: 507; the database unusable: 503),
+  detail ``{"message"}``;
 - LoopUnavailable (the control loop process died, stalled or is being restarted) → 503, detail
   the message naming the reason;
 - a body over ``settings.max_body_bytes`` → 413 before it is parsed (except the emergency halt,
@@ -55,7 +57,7 @@ from .routers.halt import HALT_PATH
 from .routers.telemetry import TelemetryHub
 from .runtime import Runtime
 from .settings import Settings, resolve_token
-from .store import RecordQueue, Store
+from .store import RecordQueue, StorageError, Store
 
 log = logging.getLogger(__name__)
 
@@ -240,6 +242,10 @@ def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
     return error_response(503, str(exc))
 
 
+def _storage_error(request: Request, exc: StorageError) -> JSONResponse:
+    return error_response(exc.status, str(exc), detail={"message": str(exc)})
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -297,6 +303,7 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(LoopUnavailable, _loop_unavailable)
     app.add_exception_handler(Refusal, _refusal)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(StorageError, _storage_error)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
                    telemetry, web):

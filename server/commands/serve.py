@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..app import create_app
     from ..settings import Settings
+    from ..store import StorageError
 
     token = None
     if args.token_file is not None:
@@ -102,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         app = create_app(settings)
-    except ConfigError as exc:
+    except (ConfigError, StorageError) as exc:
         log.error("%s", exc)
         sock.close()
         return 2
