@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sys
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
@@ -30,11 +31,14 @@ from starlette.datastructures import Headers
 from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
+from .auth import FailureThrottle
+from .journal import CommandJournal, StateWatcher
 from .models import SCHEMA_ONLY_MODELS
-from .routers import (config, experiments, halt, health, payload, runs, safety, state, telemetry,
+from .routers import (config, docs, events, experiments, halt, health, payload, runs, safety, state, telemetry,
                       trajectories, web)
-from .routers.telemetry import TelemetryHub
+from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import Runtime
+from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .store import RecordQueue, Store
 
@@ -44,7 +48,8 @@ API_DESCRIPTION = """Operator console of a hydraulic Stewart platform with compu
 (Hsu & Fong 2001). Units everywhere: cm, degrees (poses), kgf, s, V.
 
 Every request that changes state, except the emergency halt, needs `Authorization: Bearer <token>`.
-Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
+Commands are accepted from the console's own origin (or one allowed with `--allow-origin`), with a
+JSON body (CSV for trajectory uploads); the halt from anywhere. Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
 default) are refused with 413. Live telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`;
 send `{"type": "halt"}` to halt)."""
 
@@ -126,6 +131,30 @@ def _openapi(app: FastAPI):
     return build
 
 
+JOURNAL_POLL_S = 0.05
+
+
+def _operator_sources() -> dict[str, str]:
+    """Halt reasons of the halts an operator or the console asks for → journal source."""
+    from .routers.halt import REST_HALT_REASON
+    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli"}
+    viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
+    if viewer is not None and hasattr(viewer, "HALT_REASON"):
+        sources[viewer.HALT_REASON] = "viewer"
+    return sources
+
+
+async def _watch(watcher: StateWatcher) -> None:
+    """Journal what the loop does by itself (halts, faults, warnings, state changes)."""
+    while True:
+        try:
+            watcher.poll()
+        except Exception:  # a snapshot the watcher cannot read must not end the journaling
+            log.exception("event journal: could not read the loop's state")
+            await asyncio.sleep(1.0)
+        await asyncio.sleep(JOURNAL_POLL_S)
+
+
 def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = None, driver=None,
                viewer=None, store: Store | None = None, cfg=None, loop_factory=None) -> FastAPI:
     """Build the console app. Without ``loop`` the runtime builds the driver and the loop from
@@ -136,36 +165,55 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     runtime = Runtime(settings, store, cfg=cfg, loop=loop, records=records, driver=driver, viewer=viewer,
                       loop_factory=loop_factory)
 
+    journal = runtime.journal
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
         app.state.hub = hub
         runtime.start()
+        journal.record("state", "cli", f"console started ({runtime.mode}, {settings.host}:{settings.port})",
+                       {"mode": runtime.mode, "host": settings.host, "port": settings.port,
+                        "plant": settings.plant if settings.hardware is None else None})
         hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
+        watch_task = asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
+                                         name="journal-watcher")
         try:
             yield
         finally:
-            hub_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await hub_task
+            for task in (hub_task, watch_task):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            snap = runtime.loop.snapshot()
+            journal.record("state", "cli", "console stopping", {"state": snap.get("state"), "run_id": snap.get("run_id")})
             await asyncio.to_thread(runtime.stop)
             store.close()
 
     app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
-                  lifespan=lifespan)
+                  lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.token = resolve_token(settings)
+    app.state.journal = journal
+    app.state.auth_throttle = FailureThrottle()
+    journal.add_secret(app.state.token)
 
+    # Security and journal middleware (outermost last): the journal sees every refusal, the
+    # guard refuses foreign hosts, origins and content types before anything is parsed.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(WebGuard, policy=HostPolicy(settings.host, settings.allowed_hosts, settings.allowed_origins),
+                       journal=journal)
+    app.add_middleware(CommandJournal, journal=journal)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
     app.add_exception_handler(StateError, _state_error)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, telemetry,
-                   web):
+                   events, docs, web):
         app.include_router(module.router)
+    app.mount(docs.ASSETS_PATH, StaticFiles(directory=docs.ASSETS_DIR), name="docs-assets")
     static = settings.web_dir / "static"
     if static.is_dir():
         app.mount("/static", StaticFiles(directory=static), name="static")

@@ -29,6 +29,7 @@ from control_core.kinematics import Geometry, inverse_kinematics_batch
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
+from .journal import Journal
 from .settings import Settings
 from .store import RecordQueue, RunLogWriter, Store
 
@@ -115,6 +116,7 @@ class Runtime:
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(loop_module.LOG_COLUMNS)
+        self.journal = Journal(store, max_events=settings.journal_max_events)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, records=records)
         self.driver = driver
@@ -133,8 +135,8 @@ class Runtime:
             if cls is None:
                 log.warning("server/viewer.py is not there: running without the 3D view")
             else:
-                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self.loop.halt,
-                             host=settings.host, port=settings.viser_port)
+                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self._viewer_halt,
+                             host=settings.viser_host, port=settings.viser_port)
         self.viewer = viewer
         self.experiments = ExperimentRunner(store, self.cfg)
         self._stop = threading.Event()
@@ -155,6 +157,10 @@ class Runtime:
         except RuntimeError:  # not started (or stopped)
             return None
 
+    def _viewer_halt(self, reason: str) -> None:
+        self.loop.halt(reason)
+        self.journal.record("command", "viewer", f"halt (3D view): {reason}")
+
     def _run_metrics(self, run_id: str) -> dict | None:
         return self.loop.run_metrics(run_id)
 
@@ -165,6 +171,7 @@ class Runtime:
 
     def start(self) -> None:
         """Recover the store (runs and experiments), start the log writer, the loop thread and the viewer."""
+        self.journal.start()
         self.store.recover()
         self.experiments.start()
         self.writer.start()
@@ -200,6 +207,7 @@ class Runtime:
         if self.driver is not None:
             self.driver.close()
         self.writer.stop()
+        self.journal.stop()
 
     def _run_loop(self) -> None:
         set_realtime_priority(self.settings.rt_priority)

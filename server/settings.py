@@ -9,7 +9,9 @@ field named. The platform itself (Table 1, controller, safety defaults) is the c
 from __future__ import annotations
 
 import logging
+import ipaddress
 import os
+import re
 import secrets
 from pathlib import Path
 from typing import Literal
@@ -23,6 +25,8 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_WEB_DIR = REPO_ROOT / "web"
 TOKEN_ENV = "STEWART_TOKEN"
 MAX_BODY_BYTES = 5 * 1024 * 1024
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+_HOST_NAME = re.compile(r"(\*\.)?[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?|[0-9A-Fa-f:.]{2,45}")
 
 
 class Settings(BaseModel):
@@ -52,6 +56,25 @@ class Settings(BaseModel):
     max_body_bytes: int = Field(MAX_BODY_BYTES, gt=0, le=64 * 1024 * 1024,
                                 description="largest accepted request body, bytes (larger: 413)")
     web_dir: Path = Field(DEFAULT_WEB_DIR, description="the dashboard's directory (index.html, static/)")
+    viser_host: str = Field("127.0.0.1", description="address the viser 3D view binds (it has no authentication: "
+                                                     "loopback unless set on purpose)")
+    allowed_hosts: tuple[str, ...] = Field((), max_length=64, description=(
+        "names the console answers to besides 127.0.0.1, localhost, ::1 and the bound host (Host header "
+        "check against DNS rebinding); a name, an IP address or *.domain"))
+    allowed_origins: tuple[str, ...] = Field((), max_length=64, description=(
+        "web origins (scheme://host[:port]) allowed besides the console's own to send commands and open "
+        "websockets (CORS)"))
+    max_ws_clients: int = Field(64, ge=1, le=1024, description="websocket clients served at once; more are refused")
+    max_connections: int = Field(256, ge=16, le=4096,
+                                 description="concurrent connections and requests uvicorn serves (beyond: 503)")
+    ws_send_timeout_s: float = Field(2.0, ge=0.1, le=30.0,
+                                     description="a websocket client that takes longer than this to take a "
+                                                 "frame is dropped, s")
+    ws_ping_interval_s: float = Field(1.0, ge=0.2, le=60.0,
+                                      description="websocket ping period (a client that does not answer is dropped), s")
+    ws_ping_timeout_s: float = Field(4.0, ge=0.5, le=60.0, description="time allowed for a websocket pong, s")
+    journal_max_events: int = Field(100_000, ge=1000, le=10_000_000,
+                                    description="events kept in the journal (older ones are pruned)")
 
     @field_validator("hardware")
     @classmethod
@@ -66,6 +89,25 @@ class Settings(BaseModel):
         if parts.scheme != "udp" or not parts.hostname or port is None:
             raise ValueError(f"hardware must be udp://host:port, got {v!r}")
         return v
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _host_names(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for name in v:
+            if not _HOST_NAME.fullmatch(name):
+                raise ValueError(f"allowed host {name!r} is not a host name, an IP address or *.domain")
+        return tuple(name.lower() for name in v)
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        out = []
+        for origin in v:
+            parts = urlsplit(origin)
+            if parts.scheme not in ("http", "https") or not parts.hostname or parts.path or parts.query:
+                raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] (http or https)")
+            out.append(origin.lower().rstrip("/"))
+        return tuple(out)
 
     @model_validator(mode="after")
     def _real_time_on_hardware(self) -> "Settings":
@@ -90,13 +132,27 @@ class Settings(BaseModel):
         return self.data_dir / "logs"
 
 
+def is_loopback(host: str) -> bool:
+    """True for an address that only this machine can reach (127.0.0.0/8, ::1, localhost)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def explicit_token(settings: Settings) -> str | None:
+    """The token the operator set (STEWART_TOKEN or the settings'), None when one would be generated."""
+    return os.environ.get(TOKEN_ENV) or settings.token
+
+
 def resolve_token(settings: Settings) -> str:
-    """The bearer token: STEWART_TOKEN, else the settings', else a new random one logged once."""
+    """The bearer token: STEWART_TOKEN, else the settings', else a new random one (never logged:
+    `stewart-console serve` shows it once, see server/commands/serve.py)."""
     env = os.environ.get(TOKEN_ENV)
     if env:
         return env
     if settings.token:
         return settings.token
-    token = secrets.token_urlsafe(24)
-    log.warning("no %s set: generated the console token for this run: %s", TOKEN_ENV, token)
-    return token
+    return secrets.token_urlsafe(24)

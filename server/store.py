@@ -69,6 +69,16 @@ CREATE TABLE IF NOT EXISTS experiments (
     files TEXT
 );
 CREATE INDEX IF NOT EXISTS experiments_created ON experiments (created);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    time REAL NOT NULL,
+    kind TEXT NOT NULL,
+    source TEXT NOT NULL,
+    message TEXT NOT NULL,
+    data TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_kind ON events (kind, id);
+CREATE INDEX IF NOT EXISTS events_time ON events (time);
 """
 
 
@@ -210,6 +220,43 @@ class Store:
             log.warning("run %s was active when the console stopped: marked interrupted", run_id)
         return ids
 
+
+    # --- event journal (server/journal.py) ----------------------------------------------------
+
+    def add_events(self, rows: list[tuple[float, str, str, str, str]]) -> None:
+        """Append journal events: (time unix s, kind, source, message, data as JSON text)."""
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._db.executemany("INSERT INTO events (time, kind, source, message, data) VALUES (?, ?, ?, ?, ?)",
+                                     rows)
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def list_events(self, kinds: tuple[str, ...] | None = None, since: float | None = None,
+                    after_id: int | None = None, limit: int = 100) -> list[dict]:
+        """Journal events, newest first: of these kinds, at or after ``since`` (unix s), with an
+        id above ``after_id``; at most ``limit``."""
+        where, args = [], []
+        if kinds:
+            where.append(f"kind IN ({','.join('?' * len(kinds))})")
+            args.extend(kinds)
+        if since is not None:
+            where.append("time >= ?")
+            args.append(since)
+        if after_id is not None:
+            where.append("id > ?")
+            args.append(after_id)
+        sql = "SELECT * FROM events" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id DESC LIMIT ?"
+        rows = self._all(sql, (*args, limit))
+        return [{"id": r["id"], "time": r["time"], "kind": r["kind"], "source": r["source"],
+                 "message": r["message"], "data": json.loads(r["data"])} for r in rows]
+
+    def prune_events(self, keep: int) -> None:
+        """Keep only the newest ``keep`` journal events."""
+        self._exec("DELETE FROM events WHERE id <= (SELECT MAX(id) FROM events) - ?", (keep,))
 
     # --- experiments --------------------------------------------------------------------------
 

@@ -92,7 +92,7 @@ def test_the_dashboard_is_served(shared_console):
 def test_a_missing_dashboard_says_so(tmp_path):
     """Without web/index.html, "/" is a short page saying so (the lifespan is not started here)."""
     app = create_app(Settings(data_dir=tmp_path / "data", viewer=False, token="t" * 16, web_dir=tmp_path / "web"))
-    r = TestClient(app).get("/")
+    r = TestClient(app, base_url="http://127.0.0.1").get("/")
     assert r.status_code == 200 and "index.html is missing" in r.text and "/api/halt" in r.text
 
 

@@ -180,12 +180,13 @@ def test_settings_defaults_bind_loopback():
 
 
 def test_token_from_env_then_settings_then_generated(monkeypatch, caplog):
-    """API.md Authentication: STEWART_TOKEN, else the config/settings, else generated and printed once."""
+    """API.md Authentication: STEWART_TOKEN, else the config/settings, else generated (and shown
+    once by `serve`, never logged)."""
     monkeypatch.setenv("STEWART_TOKEN", "from-the-environment")
     assert resolve_token(Settings(token="t" * 16)) == "from-the-environment"
     monkeypatch.delenv("STEWART_TOKEN")
     assert resolve_token(Settings(token="t" * 16)) == "t" * 16
     with caplog.at_level(logging.WARNING, logger="server.settings"):
         generated = resolve_token(Settings())
-    assert len(generated) >= 24 and generated in caplog.text
+    assert len(generated) >= 24 and generated not in caplog.text
     assert resolve_token(Settings()) != generated

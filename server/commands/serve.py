@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import socket
 from pathlib import Path
 
@@ -17,7 +18,7 @@ def register(subparsers) -> None:
         "serve", help="run the operator console",
         description="The operator console: REST + websocket + dashboard on HOST:PORT, the viser 3D view "
                     "on HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
-                    "token comes from STEWART_TOKEN, else --token-file, else one is generated and logged.")
+                    "token comes from STEWART_TOKEN, else --token-file, else one is generated and shown once (never logged).")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=int, default=8000, help="REST/websocket port (default 8000; 0: a free one)")
     p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
@@ -46,6 +47,18 @@ def register(subparsers) -> None:
     p.add_argument("--rt-priority", type=int, default=10, metavar="N",
                    help="SCHED_FIFO priority of the control loop thread, 1-99 (default 10; 0: normal scheduling)")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")
+    p.add_argument("--viser-host", default="127.0.0.1",
+                   help="address the viser 3D view binds (default 127.0.0.1; it has no authentication)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a name the console answers to besides 127.0.0.1, localhost and --host "
+                        "(Host header check; repeatable; *.domain allowed)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="a web origin (scheme://host[:port]) allowed to send commands besides the console's own "
+                        "(repeatable)")
+    p.add_argument("--max-ws-clients", type=int, default=64, metavar="N",
+                   help="websocket clients served at once (default 64; more are refused with the reason)")
+    p.add_argument("--max-connections", type=int, default=256, metavar="N",
+                   help="concurrent connections uvicorn serves (default 256; beyond them 503)")
     p.set_defaults(func=run)
 
 
@@ -59,13 +72,40 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _show_generated_token(data_dir: Path) -> str:
+    """A new token for this run, shown once and never logged: on the terminal when there is one,
+    else in ``<data>/token`` (readable by its owner only), whose path is logged."""
+    import secrets
+    import sys
+
+    token = secrets.token_urlsafe(24)
+    if sys.stderr.isatty():
+        sys.stderr.write(f"console token for this run (set STEWART_TOKEN to choose one): {token}\n")
+        sys.stderr.flush()
+        return token
+    path = data_dir / "token"
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(token + "\n")
+    except OSError as exc:
+        log.warning("no STEWART_TOKEN set and %s cannot be written (%s): commands need a token that nobody "
+                    "knows; restart with STEWART_TOKEN set", path, exc)
+    else:
+        log.warning("no STEWART_TOKEN set: generated a token for this run, written to %s", path)
+    return token
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from control_core.errors import ConfigError
 
     from ..app import create_app
-    from ..settings import Settings
+    from ..settings import Settings, explicit_token, is_loopback
+    from ..ws_transport import ConsoleWebSocketProtocol
 
     token = None
     if args.token_file is not None:
@@ -79,11 +119,24 @@ def run(args: argparse.Namespace) -> int:
                             plant=args.plant, hardware=args.hardware, data_dir=args.data,
                             telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
                             sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
-                            rt_priority=args.rt_priority)
+                            rt_priority=args.rt_priority, viser_host=args.viser_host,
+                            allowed_hosts=tuple(args.allow_host), allowed_origins=tuple(args.allow_origin),
+                            max_ws_clients=args.max_ws_clients, max_connections=args.max_connections)
     except ValidationError as exc:
         for err in exc.errors():
             log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
         return 2
+    if not is_loopback(settings.host) and explicit_token(settings) is None:
+        log.error("--host %s is reachable beyond this machine: set the token explicitly (STEWART_TOKEN or "
+                  "--token-file); a generated one is refused there", settings.host)
+        return 2
+    for what, host in (("--host", settings.host), ("--viser-host", settings.viser_host)):
+        if not is_loopback(host):
+            log.warning("%s %s: reachable from the network%s", what, host,
+                        " (the 3D view has no authentication: anyone who reaches it sees the platform and can "
+                        "halt it)" if what == "--viser-host" else "; commands need the token")
+    if explicit_token(settings) is None:
+        settings = settings.model_copy(update={"token": _show_generated_token(settings.data_dir)})
     try:
         sock = _bind(settings.host, settings.port)
     except OSError as exc:
@@ -100,7 +153,12 @@ def run(args: argparse.Namespace) -> int:
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
     # No permessage-deflate: compressing every frame for every client costs more CPU than the
     # ~1.5 kB frames are worth on a LAN, and that CPU is shared with the control loop.
-    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws_ping_interval=20.0,
+    # A websocket client that does not answer its pings within a few seconds is dropped and its
+    # socket reset (ConsoleWebSocketProtocol); connections beyond max_connections get 503.
+    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws=ConsoleWebSocketProtocol,
+                                           ws_ping_interval=settings.ws_ping_interval_s,
+                                           ws_ping_timeout=settings.ws_ping_timeout_s,
+                                           limit_concurrency=settings.max_connections,
                                            ws_per_message_deflate=False,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))

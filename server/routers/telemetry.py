@@ -7,10 +7,17 @@ a slow or stuck client only ever misses frames; it never delays the hub, the oth
 the control loop (which runs in its own thread and is only read through snapshot()).
 
 A client may send ``{"type": "halt"}`` at any time: the halt is latched at once (no token).
+
+Bounded cost: at most ``settings.max_ws_clients`` clients (one more is accepted only to be closed
+with code 1013 and the reason); a client that has not taken a frame within
+``settings.ws_send_timeout_s`` is dropped and its socket reset (server/ws_transport.py), as is
+one that misses its keepalive pong. Foreign origins are refused before this handler
+(server/security.py).
 """
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from typing import Callable
@@ -19,6 +26,7 @@ from fastapi import APIRouter, WebSocket
 from pydantic import ValidationError
 
 from ..models import TelemetryFrame, WsHaltMessage
+from ..ws_transport import ABORT_EXTENSION
 from .deps import RuntimeDep, parse_json
 
 log = logging.getLogger(__name__)
@@ -96,9 +104,33 @@ class TelemetryHub:
             await asyncio.sleep(max(0.0, delay))
 
 
-async def _send_frames(ws: WebSocket, box: Mailbox) -> None:
+WS_BUSY_CODE = 1013  # "try again later"
+WS_SLOW_CODE = 1008  # policy violation: the client does not read
+
+
+async def _drop(ws: WebSocket) -> None:
+    """End the connection now: reset and released where the server allows it, else a close."""
+    abort = ws.scope.get("extensions", {}).get(ABORT_EXTENSION)
+    if abort is not None:
+        abort()
+        return
+    with contextlib.suppress(Exception):
+        await asyncio.wait_for(ws.close(code=WS_SLOW_CODE, reason="the client does not read its frames"), 1.0)
+
+
+async def _send_frames(ws: WebSocket, box: Mailbox, timeout: float, journal=None) -> None:
     while True:
-        await ws.send_text(await box.get())
+        text = await box.get()
+        try:
+            await asyncio.wait_for(ws.send_text(text), timeout)
+        except asyncio.TimeoutError:
+            client = ws.client.host if ws.client else "?"
+            log.info("telemetry: dropped client %s: it took no frame for %.1f s", client, timeout)
+            if journal is not None:
+                journal.record("warning", "ws", f"telemetry client {client} dropped: it took no frame for "
+                               f"{timeout:g} s", {"client": client, "timeout_s": timeout}, key=f"ws-slow:{client}")
+            await _drop(ws)
+            return
 
 
 def _is_halt(text: str) -> bool:
@@ -113,13 +145,28 @@ def _is_halt(text: str) -> bool:
 async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
     """Telemetry frames at the configured rate; accepts {"type": "halt"} messages."""
     hub: TelemetryHub = ws.app.state.hub
-    await ws.accept()
-    box = hub.subscribe()
+    settings = ws.app.state.settings
+    journal = getattr(ws.app.state, "journal", None)
+    if len(hub.clients) >= settings.max_ws_clients:
+        reason = f"too many telemetry clients: {len(hub.clients)} connected, the limit is {settings.max_ws_clients}"
+        if journal is not None:
+            journal.record("refused", "ws", f"refused a telemetry client: {reason}",
+                           {"client": ws.client.host if ws.client else None, "limit": settings.max_ws_clients},
+                           key="ws-full")
+        await ws.accept()
+        await ws.close(code=WS_BUSY_CODE, reason=reason)
+        return
+    box = hub.subscribe()  # before the first await: the count above stays exact
+    try:
+        await ws.accept()
+    except BaseException:
+        hub.unsubscribe(box)
+        raise
     try:
         box.put(hub.frame_json())  # the first frame at once, not one period later
     except Exception:
         log.exception("telemetry: could not build a frame")
-    sender = asyncio.create_task(_send_frames(ws, box))
+    sender = asyncio.create_task(_send_frames(ws, box, settings.ws_send_timeout_s, journal))
     try:
         while True:
             message = await ws.receive()
@@ -130,6 +177,8 @@ async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
                 text = message["bytes"].decode("utf-8", "replace")
             if text is not None and _is_halt(text):
                 runtime.loop.halt(WS_HALT_REASON)  # at once, as POST /api/halt
+                if journal is not None:
+                    journal.record("command", "ws", "halt (websocket)", {"client": ws.client.host if ws.client else None})
             elif text is not None:
                 log.info("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80s", text)
     finally:
