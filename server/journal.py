@@ -370,10 +370,11 @@ class CommandJournal:
     def _journal(self, scope, status: int, body: bytes, reply: bytes) -> None:
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", ())}
         route = scope.get("route")
-        what = getattr(route, "name", None) or "unknown endpoint"
+        name = getattr(route, "name", None)  # None: refused before routing
+        what = name.replace("_", " ") if name else None
         client = (scope.get("client") or ("?", 0))[0]
         request = f"{scope['method']} {scope['path']}"
-        data = {"request": request, "endpoint": what, "status": status, "client": client,
+        data = {"request": request, "endpoint": name, "status": status, "client": client,
                 "origin": headers.get("origin"), "body": _summary(body, headers.get("content-type", ""))}
         if status < 400:
             if reply and len(reply) <= _BODY_KEEP:
@@ -381,7 +382,7 @@ class CommandJournal:
                     data["response"] = json.loads(reply)
                 except ValueError:
                     pass
-            self.journal.record("command", "rest", f"{what}: {request} → {status}", data)
+            self.journal.record("command", "rest", f"{what or request}: {request} → {status}", data)
         else:
             reason = _reason(reply) if len(reply) <= _BODY_KEEP else f"{len(reply)} bytes of error"
             data["reason"] = reason

@@ -45,10 +45,17 @@ _REDOC = """<!doctype html>
 """
 
 
+# Nothing of these pages is loaded from elsewhere: ReDoc's "powered by" logo, which it would
+# fetch from its vendor's site, is not requested at all.
+DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' blob:; worker-src 'self' blob:; "
+            "style-src 'self' 'unsafe-inline'; img-src 'self' data:; font-src 'self' data:; connect-src 'self'; "
+            "object-src 'none'; base-uri 'self'; frame-ancestors 'self'")
+
+
 def _page(template: str, request: Request) -> HTMLResponse:
     app = request.app
     text = template.format(title=html.escape(app.title), assets=ASSETS_PATH, openapi=html.escape(app.openapi_url))
-    return HTMLResponse(text, headers={"Cache-Control": "no-cache"})
+    return HTMLResponse(text, headers={"Cache-Control": "no-cache", "Content-Security-Policy": DOCS_CSP})
 
 
 @router.get("/docs")
