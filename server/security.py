@@ -142,7 +142,8 @@ class WebGuard:
             return await self._halt(scope, receive, send)
         headers = _headers(scope)
         host = headers.get("host")
-        if not self.policy.host_allowed(host):
+        hosts = sum(1 for k, _ in scope.get("headers", ()) if k.lower() == b"host")
+        if hosts > 1 or not self.policy.host_allowed(host):
             shown = (host or "")[:100]
             return await self._deny(scope, receive, send, 400,
                                     f"Host {shown!r} is not a name of this console (allowed: "
