@@ -218,3 +218,46 @@ class WebGuard:
                 await send({"type": "websocket.close", "code": 1008, "reason": message[:120]})
             return
         await _refuse(send, status, message, extra)
+
+
+class RedactingFilter(logging.Filter):
+    """Replaces secrets (the bearer token) in every log record that passes a handler."""
+
+    def __init__(self, secrets: Iterable[str]):
+        super().__init__()
+        self.secrets = tuple(s for s in secrets if s)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            text = record.getMessage()
+        except Exception:  # a malformed record is the logging module's business
+            return True
+        if any(s in text for s in self.secrets):
+            # Redact the arguments in place (formatters such as uvicorn's access log read them),
+            # the whole message only if that is not enough.
+            if isinstance(record.msg, str):
+                record.msg = self._redact(record.msg)
+            if isinstance(record.args, tuple):
+                record.args = tuple(self._redact(a) if isinstance(a, str) else a for a in record.args)
+            elif isinstance(record.args, dict):
+                record.args = {k: self._redact(v) if isinstance(v, str) else v for k, v in record.args.items()}
+            if any(s in record.getMessage() for s in self.secrets):
+                record.msg, record.args = self._redact(text), ()
+        if record.exc_text:
+            record.exc_text = self._redact(record.exc_text)
+        return True
+
+    def _redact(self, text: str) -> str:
+        for s in self.secrets:
+            text = text.replace(s, "[redacted]")
+        return text
+
+
+def redact_logs(*secrets: str) -> None:
+    """Put a `RedactingFilter` on every handler configured now (root and named loggers)."""
+    flt = RedactingFilter(secrets)
+    loggers = [logging.getLogger()] + [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)]
+    for logger in loggers:
+        for handler in getattr(logger, "handlers", ()):
+            if not any(isinstance(f, RedactingFilter) for f in handler.filters):
+                handler.addFilter(flt)

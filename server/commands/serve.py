@@ -105,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..app import create_app
     from ..settings import Settings, explicit_token, is_loopback
+    from ..security import redact_logs
     from ..ws_transport import ConsoleWebSocketProtocol
 
     token = None
@@ -162,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
                                            ws_per_message_deflate=False,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))
+    redact_logs(app.state.token)  # uvicorn's logging is configured now: no handler writes the token
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
