@@ -167,6 +167,14 @@ class WebGuard:
                                         {"field": "Content-Type", "value": content_type[:100]})
         if kind == "http":
             cors = origin is not None and origin.strip().lower().rstrip("/") in self.policy.extra_origins
+            if cors and method == "OPTIONS" and "access-control-request-method" in headers:
+                await send({"type": "http.response.start", "status": 204, "headers": [
+                    (b"access-control-allow-origin", origin.encode("latin-1")), (b"vary", b"Origin"),
+                    (b"access-control-allow-methods", b"GET, POST, PUT, DELETE, OPTIONS"),
+                    (b"access-control-allow-headers", b"authorization, content-type"),
+                    (b"access-control-max-age", b"600")]})
+                await send({"type": "http.response.body", "body": b""})
+                return
             return await self.app(scope, receive, self._decorate(send, origin if cors else None))
         return await self.app(scope, receive, send)
 

@@ -86,6 +86,20 @@ def test_a_command_from_a_foreign_origin_is_refused_and_changes_nothing(shared_c
     assert own.status_code == 200
 
 
+def test_an_allowed_origin_gets_cors_and_may_send_commands(start_console):
+    c = start_console("--plant", "ideal", "--no-viewer", "--allow-origin", "http://panel.lab:9000")
+    pre = httpx.options(c.url + THRESHOLDS, headers={"Origin": "http://panel.lab:9000",
+                                                     "Access-Control-Request-Method": "PUT"})
+    assert pre.status_code == 204 and pre.headers["access-control-allow-origin"] == "http://panel.lab:9000"
+    assert "authorization" in pre.headers["access-control-allow-headers"]
+    r = httpx.put(c.url + THRESHOLDS, headers={**c.headers, "Origin": "http://panel.lab:9000"},
+                  json=_thresholds(c))
+    assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "http://panel.lab:9000"
+    other = httpx.put(c.url + THRESHOLDS, headers={**c.headers, "Origin": "http://panel.lab:9001"},
+                      json=_thresholds(c))
+    assert other.status_code == 403
+
+
 def test_a_read_from_another_site_gets_no_cors_permission(shared_console):
     r = httpx.get(shared_console.url + "/api/state", headers={"Origin": "http://evil.example"})
     assert r.status_code == 200 and "access-control-allow-origin" not in r.headers

@@ -1,0 +1,412 @@
+"""The console under hostile load: many websocket clients, some of which never read, and a
+steady REST load, during a run.
+
+Targets: 50 websocket clients (5 of them never reading) + 200 REST requests/s for 60 s during a
+run: 0 loop overruns, jitter p99 <= 1 ms, >= 20 frames/s to every reading client, POST /api/halt
+answered <= 20 ms p99 and effective the next cycle, server memory growth bounded.
+
+What it does:
+1. starts `stewart-console serve` (realistic plant, no 3D view unless --viewer) on 127.0.0.1 with
+   a fresh data directory and starts a computed-force run of a slow trajectory that outlasts the
+   measurement;
+2. connects the reading clients (each counts its frames) and the never-reading ones (a websocket
+   handshake by hand, then nothing: the console must drop them; each reconnects at once when
+   dropped, so the pressure stays), and sends REST requests open-loop at --rps (GETs of
+   state/runs/trajectories/threshold/timing/payload/events, one PUT threshold in ten);
+3. after --seconds: the loop's overruns and jitter, frames/s per reading client, REST latency and
+   errors, how long the console took to drop each never-reading client, the server's memory
+   (RSS of the server process and of the loop process) and the console's sockets still held for
+   dropped clients;
+4. under the same load: a halt of the active run (its log must end with the halt cycle, the very
+   next cycle, valves zero), then --halts timed halts each followed by a reset.
+
+    python bench/bench_load.py [--seconds 60] [--clients 50] [--stuck 5] [--rps 200] [--halts 200]
+                               [--plant realistic] [--viewer] [-- extra serve options]
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import csv
+import io
+import json
+import math
+import multiprocessing as mp
+import os
+import queue
+import re
+import secrets
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import websockets
+
+REPO = Path(__file__).resolve().parent.parent
+LISTENING = re.compile(r"console listening on http://127\.0\.0\.1:(\d+)")
+
+
+def percentile(values: list[float], q: float) -> float:
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    k = (len(ordered) - 1) * q / 100.0
+    lo, hi = math.floor(k), math.ceil(k)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def children(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def server_sockets(port: int) -> tuple[int, int]:
+    """(connections held by the console's port, bytes queued on them for their peers)."""
+    count = queued = 0
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if int(fields[1].split(":")[1], 16) == port and fields[3] not in ("0A", "06"):  # not LISTEN, TIME_WAIT
+            count += 1
+            queued += int(fields[4].split(":")[0], 16)
+    return count, queued
+
+
+def start_server(data: Path, token: str, plant: str, viewer: bool, extra: list[str]):
+    log_path = data / "server.log"
+    log = open(log_path, "wb")
+    cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0", "--data", str(data),
+           "--plant", plant, *(["--viser-port", "0"] if viewer else ["--no-viewer"]), *extra]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1"),
+                            stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 90
+    while True:
+        m = LISTENING.search(log_path.read_text(errors="replace"))
+        if m:
+            break
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise SystemExit(f"the console did not start:\n{log_path.read_text(errors='replace')}")
+        time.sleep(0.05)
+    url = f"http://127.0.0.1:{m.group(1)}"
+    while True:
+        try:
+            if httpx.get(url + "/api/health", timeout=2).status_code == 200:
+                return proc, url, int(m.group(1))
+        except httpx.TransportError:
+            time.sleep(0.05)
+
+
+def slow_trajectory(duration_s: float) -> dict:
+    """z oscillating between 75 and 85 cm with a 10 s period, a little roll: a long, easy run."""
+    samples = []
+    for k in range(int(duration_s * 10) + 1):
+        t = k * 0.1
+        samples.append({"t": round(t, 6), "x": 0.0, "y": 0.0, "z": 80.0 - 5.0 * math.cos(2 * math.pi * t / 10.0),
+                        "alpha": 0.0, "beta": 0.0, "gamma": 2.0 * math.sin(2 * math.pi * t / 10.0)})
+    return {"name": "bench: slow oscillation", "samples": samples}
+
+
+class Load:
+    """Reading and never-reading websocket clients and R REST requests per second, each kind in a
+    process of its own (one client process could not keep up with them all), until stopped."""
+
+    def __init__(self, url: str, port: int, headers: dict, readers: int, stuck: int, rps: float):
+        ctx = mp.get_context("fork")
+        self.frames = ctx.Array("l", readers, lock=False)
+        self.stop = ctx.Event()
+        self.results = ctx.Queue()
+        args = (url, port, headers, readers, stuck, rps, self.frames, self.stop, self.results)
+        self.procs = [ctx.Process(target=_worker, args=(kind, *args), daemon=True)
+                      for kind in ("readers", "stuck", "rest")]
+
+    def start(self) -> None:
+        for proc in self.procs:
+            proc.start()
+
+    def finish(self, timeout: float = 30.0) -> dict:
+        self.stop.set()
+        out: dict = {}
+        deadline = time.monotonic() + timeout
+        while len(out) < len(self.procs) and time.monotonic() < deadline:
+            try:
+                kind, result = self.results.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            out[kind] = result
+        for proc in self.procs:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+        return out
+
+
+def _worker(kind, url, port, headers, readers, stuck, rps, frames, stop, results) -> None:
+    ws_url = url.replace("http://", "ws://") + "/ws/telemetry"
+
+    async def reader(i: int, drops: list) -> None:
+        while not stop.is_set():
+            try:
+                async with websockets.connect(ws_url, max_size=2 ** 22, open_timeout=10) as ws:
+                    while not stop.is_set():
+                        try:
+                            await asyncio.wait_for(ws.recv(), 1.0)
+                        except asyncio.TimeoutError:
+                            continue
+                        frames[i] += 1
+            except (websockets.WebSocketException, OSError, asyncio.TimeoutError):
+                drops.append(i)
+                await asyncio.sleep(0.1)
+
+    async def never_reader(lifetimes: list, refused: list) -> None:
+        """Handshake by hand, then never read; when the console drops it, connect again."""
+        loop = asyncio.get_running_loop()
+        while not stop.is_set():
+            sock = socket.socket()
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            sock.setblocking(False)
+            try:
+                await loop.sock_connect(sock, ("127.0.0.1", port))
+                await loop.sock_sendall(sock, (
+                    f"GET /ws/telemetry HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                    "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                    "Sec-WebSocket-Version: 13\r\n\r\n").encode())
+                head = b""
+                while b"\r\n\r\n" not in head:
+                    chunk = await asyncio.wait_for(loop.sock_recv(sock, 1), 10)
+                    if not chunk:
+                        break
+                    head += chunk
+                if not head.startswith(b"HTTP/1.1 101"):
+                    refused.append(head[:40])
+                    await asyncio.sleep(0.5)
+                    continue
+                mine = sock.getsockname()[1]
+                t0 = time.monotonic()
+                while not stop.is_set() and _held(port, mine):
+                    await asyncio.sleep(0.25)
+                if not stop.is_set():
+                    lifetimes.append(time.monotonic() - t0)
+            except (OSError, asyncio.TimeoutError) as exc:
+                refused.append(type(exc).__name__)
+                await asyncio.sleep(0.5)
+            finally:
+                sock.close()
+
+    async def rest(latency: list, errors: dict) -> None:
+        gets = ["/api/state", "/api/runs", "/api/trajectories", "/api/safety/threshold", "/api/timing",
+                "/api/payload", "/api/health", "/api/config", "/api/events?limit=20"]
+        limits = httpx.Limits(max_connections=64, max_keepalive_connections=32)
+
+        async def timed(coro) -> None:
+            t0 = time.perf_counter()
+            try:
+                r = await coro
+            except httpx.HTTPError as exc:
+                errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
+                return
+            if r.status_code >= 400:
+                errors[str(r.status_code)] = errors.get(str(r.status_code), 0) + 1
+            latency.append((time.perf_counter() - t0) * 1e3)
+
+        async with httpx.AsyncClient(base_url=url, headers=headers, timeout=10, limits=limits) as client:
+            threshold = (await client.get("/api/safety/threshold")).json()
+            period = 1.0 / rps
+            start = time.perf_counter()
+            pending: set[asyncio.Task] = set()
+            k = 0
+            while not stop.is_set():
+                delay = start + k * period - time.perf_counter()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                coro = (client.put("/api/safety/threshold", json=threshold) if k % 10 == 9
+                        else client.get(gets[k % len(gets)]))
+                task = asyncio.create_task(timed(coro))
+                pending.add(task)
+                task.add_done_callback(pending.discard)
+                k += 1
+            if pending:
+                await asyncio.wait(pending, timeout=10)
+        return time.perf_counter() - start
+
+    async def main():
+        if kind == "readers":
+            drops: list = []
+            await asyncio.gather(*(reader(i, drops) for i in range(readers)))
+            return {"drops": len(drops)}
+        if kind == "stuck":
+            lifetimes: list = []
+            refused: list = []
+            await asyncio.gather(*(never_reader(lifetimes, refused) for _ in range(stuck)))
+            return {"lifetimes": lifetimes, "refused": len(refused)}
+        latency: list = []
+        errors: dict = {}
+        seconds = await rest(latency, errors)
+        return {"latency": latency, "errors": errors, "seconds": seconds}
+
+    results.put((kind, asyncio.run(main())))
+
+
+def _held(port: int, client_port: int) -> bool:
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if (int(fields[1].split(":")[1], 16) == port and int(fields[2].split(":")[1], 16) == client_port
+                and fields[3] != "06"):
+            return True
+    return False
+
+
+async def timed_halt(client: httpx.AsyncClient) -> float:
+    t0 = time.perf_counter()
+    r = await client.post("/api/halt")
+    dt = (time.perf_counter() - t0) * 1e3
+    assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
+    return dt
+
+
+def memory(pid: int) -> dict:
+    kids = children(pid)
+    return {"server_kib": rss_kib(pid), "loop_kib": sum(rss_kib(k) for k in kids)}
+
+
+async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
+    headers = {"Authorization": f"Bearer {token}"}
+    out: dict = {}
+    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=30) as c:
+        traj = (await c.post("/api/trajectories", json=slow_trajectory(args.seconds + 60))).json()
+        assert traj["check"]["ok"], traj["check"]["violations"][:3]
+        run_id = (await c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "computed_force"})).json()["id"]
+        while (await c.get("/api/state")).json()["state"] != "running":
+            await asyncio.sleep(0.05)
+
+        print("run started; connecting the clients", file=sys.stderr, flush=True)
+        load = Load(url, port, headers, args.clients - args.stuck, args.stuck, args.rps)
+        mem0 = memory(pid)
+        load.start()
+        await asyncio.sleep(3.0)  # connections up
+        before = (await c.get("/api/timing")).json()
+        frames_before = list(load.frames)
+        mem_start = memory(pid)
+        t0 = time.monotonic()
+        print(f"load on for {args.seconds:g} s", file=sys.stderr, flush=True)
+        await asyncio.sleep(args.seconds)
+        after = (await c.get("/api/timing")).json()
+        elapsed = time.monotonic() - t0
+        frames = [b - a for a, b in zip(frames_before, load.frames)]
+        mem_end = memory(pid)
+        state = (await c.get("/api/state")).json()
+        out.update(state_at_end=state["state"], halt_reason=state["halt_reason"], timing=after,
+                   overruns=after["overruns"] - before["overruns"], cycles=after["cycles"] - before["cycles"],
+                   seconds=elapsed, fps_min=min(frames) / elapsed, fps_median=statistics.median(frames) / elapsed,
+                   fps_below_20=sum(1 for f in frames if f / elapsed < 20.0), mem0=mem0, mem_start=mem_start,
+                   mem_end=mem_end, sockets=server_sockets(port))
+
+        print("halting under the load", file=sys.stderr, flush=True)
+        halts = [await timed_halt(c)]
+        while (await c.get(f"/api/runs/{run_id}")).json()["status"] != "halted":
+            await asyncio.sleep(0.02)
+        rows = list(csv.DictReader(io.StringIO((await c.get(f"/api/runs/{run_id}/log.csv")).text)))
+        last, before_last = rows[-1], rows[-2]
+        out["halt_row"] = {"state": last["state"],
+                           "valves_zero": all(float(last[f"u{i}"]) == 0.0 for i in range(1, 7)),
+                           "cycles_after": round((float(last["t"]) - float(before_last["t"])) / 0.01),
+                           "previous_state": before_last["state"]}
+        await c.post("/api/halt/reset")
+        for _ in range(args.halts):
+            halts.append(await timed_halt(c))
+            r = await c.post("/api/halt/reset")
+            assert r.status_code == 200, r.text
+            await asyncio.sleep(args.halt_interval)
+        out["halt_ms"] = halts
+        results = await asyncio.to_thread(load.finish)
+        rest = results.get("rest", {"latency": [], "errors": {"no result": 1}, "seconds": math.nan})
+        out["rest_ms"], out["rest_errors"] = rest["latency"], rest["errors"]
+        out["rest_rps"] = len(rest["latency"]) / rest["seconds"]
+        out["stuck_lifetimes"] = results.get("stuck", {}).get("lifetimes", [])
+        out["stuck_refused"] = results.get("stuck", {}).get("refused")
+        out["reader_drops"] = results.get("readers", {}).get("drops")
+        await asyncio.sleep(6.0)  # the last never-readers dropped
+        out["sockets_after"] = server_sockets(port)
+        out["mem_after"] = memory(pid)
+        out["journal_events"] = len((await c.get("/api/events", params={"limit": 1000})).json())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seconds", type=float, default=60.0, help="load duration, s (default 60)")
+    p.add_argument("--clients", type=int, default=50, help="websocket clients in all (default 50)")
+    p.add_argument("--stuck", type=int, default=5, help="of which never read (default 5)")
+    p.add_argument("--rps", type=float, default=200.0, help="REST requests per second (default 200)")
+    p.add_argument("--halts", type=int, default=200, help="timed POST /api/halt under the load (default 200)")
+    p.add_argument("--halt-interval", type=float, default=0.05, help="s between those halts (default 0.05)")
+    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--viewer", action="store_true", help="with the viser 3D view running (default: --no-viewer)")
+    p.add_argument("serve_args", nargs="*", help="extra `stewart-console serve` options (after --)")
+    args = p.parse_args(argv)
+
+    token = secrets.token_urlsafe(24)
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
+        proc, url, port = start_server(Path(tmp), token, args.plant, args.viewer, args.serve_args)
+        try:
+            out = asyncio.run(measure(args, url, port, proc.pid, token))
+        except BaseException:
+            print((Path(tmp) / "server.log").read_text(errors="replace")[-4000:], file=sys.stderr)
+            raise
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+    t, halt, rest = out["timing"], out["halt_ms"], out["rest_ms"]
+    m0, ms, me, ma = out["mem0"], out["mem_start"], out["mem_end"], out["mem_after"]
+    life = out["stuck_lifetimes"]
+    print(f"console under load: {args.clients} websocket clients ({args.stuck} never reading), {args.rps:g} REST "
+          f"requests/s, {out['seconds']:.1f} s, plant {args.plant}, viewer {'on' if args.viewer else 'off'}, "
+          f"serve {' '.join(args.serve_args) or '(defaults)'}; load average before {load_before[0]:.1f}, "
+          f"after {os.getloadavg()[0]:.1f}")
+    print(f"  state at the end of the load: {out['state_at_end']}"
+          + (f" ({out['halt_reason']})" if out["halt_reason"] else ""))
+    print(f"  loop jitter p50 / p99 / max   {t['jitter_ms_p50']:.3f} / {t['jitter_ms_p99']:.3f} / "
+          f"{t['jitter_ms_max']:.3f} ms   (target p99 <= 1 ms)")
+    print(f"  overruns during the load      {out['overruns']} in {out['cycles']} cycles (target 0)")
+    print(f"  frames/s per reading client   min {out['fps_min']:.1f} / median {out['fps_median']:.1f}; "
+          f"{out['fps_below_20']} client(s) below 20; reader reconnects {out['reader_drops']}")
+    print(f"  never-reading clients: {len(life)} dropped, after median {percentile(life, 50):.1f} s / max "
+          f"{max(life) if life else math.nan:.1f} s; {out['stuck_refused']} refused or failed connects")
+    print(f"  REST: {out['rest_rps']:.1f} requests/s answered, latency p50 / p99 {percentile(rest, 50):.2f} / "
+          f"{percentile(rest, 99):.2f} ms, errors {out['rest_errors'] or 0}")
+    print(f"  POST /api/halt ({len(halt)} halts under load) p50 / p99 / max   {percentile(halt, 50):.2f} / "
+          f"{percentile(halt, 99):.2f} / {max(halt):.2f} ms   (target p99 <= 20 ms)")
+    h = out["halt_row"]
+    print(f"  halt of the active run: logged {h['cycles_after']} cycle(s) after the last {h['previous_state']} "
+          f"row, state {h['state']}, valves zero: {h['valves_zero']}")
+    print(f"  server RSS: before the clients {m0['server_kib'] / 1024:.1f} MiB, load start "
+          f"{ms['server_kib'] / 1024:.1f}, load end {me['server_kib'] / 1024:.1f} (growth during the load "
+          f"{(me['server_kib'] - ms['server_kib']) / 1024:+.1f} MiB), after {ma['server_kib'] / 1024:.1f}; "
+          f"loop process {ms['loop_kib'] / 1024:.1f} → {me['loop_kib'] / 1024:.1f} MiB")
+    print(f"  console sockets at the end of the load {out['sockets'][0]} ({out['sockets'][1]} bytes queued); "
+          f"after the clients left {out['sockets_after'][0]} ({out['sockets_after'][1]} bytes queued)")
+    print(f"  journal: {out['journal_events']} most recent events readable (GET /api/events?limit=1000)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
