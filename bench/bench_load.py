@@ -138,7 +138,7 @@ class Load:
         for proc in self.procs:
             proc.start()
 
-    def finish(self, timeout: float = 30.0) -> dict:
+    def finish(self, timeout: float = 60.0) -> dict:
         self.stop.set()
         out: dict = {}
         deadline = time.monotonic() + timeout
@@ -258,7 +258,10 @@ def _worker(kind, url, port, headers, readers, stuck, rps, frames, stop, results
         seconds = await rest(latency, errors)
         return {"latency": latency, "errors": errors, "seconds": seconds}
 
-    results.put((kind, asyncio.run(main())))
+    try:
+        results.put((kind, asyncio.run(main())))
+    except Exception as exc:  # say what failed instead of leaving the figures silently empty
+        results.put((kind, {"error": f"{type(exc).__name__}: {exc}"}))
 
 
 def _held(port: int, client_port: int) -> bool:
@@ -333,7 +336,9 @@ async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
             await asyncio.sleep(args.halt_interval)
         out["halt_ms"] = halts
         results = await asyncio.to_thread(load.finish)
-        rest = results.get("rest", {"latency": [], "errors": {"no result": 1}, "seconds": math.nan})
+        rest = {"latency": [], "errors": {}, "seconds": math.nan, **results.get("rest", {"error": "no result"})}
+        if "error" in rest:
+            rest["errors"] = {**rest["errors"], rest["error"]: 1}
         out["rest_ms"], out["rest_errors"] = rest["latency"], rest["errors"]
         out["rest_rps"] = len(rest["latency"]) / rest["seconds"]
         out["stuck_lifetimes"] = results.get("stuck", {}).get("lifetimes", [])

@@ -118,6 +118,27 @@ def _state_error(request: Request, exc: StateError) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+_GUARD_RESPONSES = {
+    "400": "the Host header is not one of the console's names (DNS rebinding guard)",
+    "403": "the Origin header is a foreign site's",
+    "415": "the body is not JSON (or CSV where CSV is accepted)",
+}
+
+
+def _document_guard_responses(schema: dict) -> None:
+    """The refusals of `WebGuard` and of the token throttle, on the operations they apply to."""
+    for path, item in schema.get("paths", {}).items():
+        for method, op in item.items():
+            if method not in ("post", "put", "patch", "delete") or path == "/api/halt":
+                continue
+            responses = op.setdefault("responses", {})
+            for code, text in _GUARD_RESPONSES.items():
+                responses.setdefault(code, {"description": text})
+            if any("console token" in sec for sec in op.get("security", ())):
+                responses.setdefault("429", {"description": "too many failed authentications from this client "
+                                                            "are pending; retry later with the right token"})
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -126,6 +147,7 @@ def _openapi(app: FastAPI):
             _, defs = models_json_schema([(m, "validation") for m in SCHEMA_ONLY_MODELS],
                                          ref_template="#/components/schemas/{model}")
             schema.setdefault("components", {}).setdefault("schemas", {}).update(defs["$defs"])
+            _document_guard_responses(schema)
             app.openapi_schema = schema
         return app.openapi_schema
     return build
