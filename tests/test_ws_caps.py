@@ -1,13 +1,14 @@
 """Bounded cost of the websocket: at most --max-ws-clients telemetry clients (one more is told
 why and closed), and a client that never reads is dropped within a few seconds with its socket
 released on the server (no connection of the console left to it), while the others keep their
-frames."""
+frames; connections beyond --max-connections are answered 503."""
 from __future__ import annotations
 
 import asyncio
 import socket
 import time
 
+import httpx
 import pytest
 import websockets
 
@@ -92,3 +93,19 @@ def test_a_client_that_never_reads_is_dropped_and_its_socket_released(start_cons
         stuck.close()
     assert frames > 0
     print(f"never-reading client dropped after {dropped_after:.1f} s; the reader got {frames} frames meanwhile")
+
+
+def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
+    c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
+    idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
+    try:
+        time.sleep(0.5)
+        r = httpx.get(c.url + "/api/health", timeout=10)
+        assert r.status_code == 503
+    finally:
+        for sock in idle:
+            sock.close()
+    deadline = time.monotonic() + 10
+    while httpx.get(c.url + "/api/health", timeout=10).status_code != 200:
+        assert time.monotonic() < deadline, "the console did not serve again after the connections closed"
+        time.sleep(0.1)
