@@ -239,9 +239,11 @@ def _worker(kind, url, port, headers, readers, stuck, rps, frames, stop, results
                 pending.add(task)
                 task.add_done_callback(pending.discard)
                 k += 1
+            seconds = time.perf_counter() - start
             if pending:
-                await asyncio.wait(pending, timeout=10)
-        return time.perf_counter() - start
+                await asyncio.wait(pending, timeout=5)
+            # Reported before the client closes its connections (that can take long on a busy machine).
+            results.put(("rest", {"latency": list(latency), "errors": dict(errors), "seconds": seconds}))
 
     async def main():
         if kind == "readers":
@@ -253,13 +255,13 @@ def _worker(kind, url, port, headers, readers, stuck, rps, frames, stop, results
             refused: list = []
             await asyncio.gather(*(never_reader(lifetimes, refused) for _ in range(stuck)))
             return {"lifetimes": lifetimes, "refused": len(refused)}
-        latency: list = []
-        errors: dict = {}
-        seconds = await rest(latency, errors)
-        return {"latency": latency, "errors": errors, "seconds": seconds}
+        await rest([], {})
+        return None
 
     try:
-        results.put((kind, asyncio.run(main())))
+        result = asyncio.run(main())
+        if result is not None:
+            results.put((kind, result))
     except Exception as exc:  # say what failed instead of leaving the figures silently empty
         results.put((kind, {"error": f"{type(exc).__name__}: {exc}"}))
 

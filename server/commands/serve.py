@@ -106,7 +106,10 @@ def run(args: argparse.Namespace) -> int:
     from ..app import create_app
     from ..settings import Settings, explicit_token, is_loopback
     from ..security import redact_logs
-    from ..ws_transport import ConsoleWebSocketProtocol
+    try:
+        from ..ws_transport import ConsoleWebSocketProtocol as ws_protocol
+    except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
+        ws_protocol = "auto"
 
     token = None
     if args.token_file is not None:
@@ -156,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     # ~1.5 kB frames are worth on a LAN, and that CPU is shared with the control loop.
     # A websocket client that does not answer its pings within a few seconds is dropped and its
     # socket reset (ConsoleWebSocketProtocol); connections beyond max_connections get 503.
-    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws=ConsoleWebSocketProtocol,
+    server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws=ws_protocol,
                                            ws_ping_interval=settings.ws_ping_interval_s,
                                            ws_ping_timeout=settings.ws_ping_timeout_s,
                                            limit_concurrency=settings.max_connections,
