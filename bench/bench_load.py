@@ -230,9 +230,11 @@ def _worker(kind, url, port, headers, readers, stuck, rps, frames, stop, results
             pending: set[asyncio.Task] = set()
             k = 0
             while not stop.is_set():
-                delay = start + k * period - time.perf_counter()
-                if delay > 0:
-                    await asyncio.sleep(delay)
+                await asyncio.sleep(max(0.0, start + k * period - time.perf_counter()))
+                if len(pending) >= 256:  # the client itself is behind: say so rather than pile up
+                    errors["not sent (client behind)"] = errors.get("not sent (client behind)", 0) + 1
+                    k += 1
+                    continue
                 coro = (client.put("/api/safety/threshold", json=threshold) if k % 10 == 9
                         else client.get(gets[k % len(gets)]))
                 task = asyncio.create_task(timed(coro))
