@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from .config import Config
 from .errors import ControlCoreError, SingularConfiguration
@@ -141,7 +141,10 @@ class MotionGenerator:
 
     def step(self) -> MotionStep:
         """One period: the next reference pose within the limits."""
-        res = self._otg.update(self._inp, self._out)
+        try:
+            res = self._otg.update(self._inp, self._out)
+        except RuckigError as exc:  # an input it cannot plan (e.g. a target beyond its numeric range)
+            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
         if res not in (Result.Working, Result.Finished):
             raise MotionError(f"trajectory generation failed ({res.name})")
         self._out.pass_to_input(self._inp)
@@ -151,7 +154,10 @@ class MotionGenerator:
     def planned_duration(self) -> float:
         """Time to reach the target from the current state, s, computed now (no step taken)."""
         traj = Trajectory(6)
-        res = self._otg.calculate(self._inp, traj)
+        try:
+            res = self._otg.calculate(self._inp, traj)
+        except RuckigError as exc:
+            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
         if res not in (Result.Working, Result.Finished):
             raise MotionError(f"trajectory generation failed ({res.name})")
         return float(traj.duration)

@@ -33,6 +33,7 @@ import json
 import logging
 import math
 import re
+import sys
 from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
@@ -48,14 +49,17 @@ from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
 
 from . import workers
+from .auth import FailureThrottle
+from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
 from .models import SCHEMA_ONLY_MODELS
-from .routers import (config, experiments, halt, health, motion, payload, runs, safety, state, telemetry,
-                      trajectories, web)
+from .routers import (config, docs, events, experiments, halt, health, motion, payload, runs, safety, state,
+                      telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
-from .routers.telemetry import TelemetryHub
+from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import Runtime
+from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .store import RecordQueue, StorageError, Store
 
@@ -65,11 +69,13 @@ API_DESCRIPTION = """Operator console of a hydraulic Stewart platform with compu
 (Hsu & Fong 2001). Units everywhere: cm, degrees (poses), kgf, s, V.
 
 Every request that changes state, except the emergency halt, needs `Authorization: Bearer <token>`.
-Request bodies larger than the limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by
-default) are refused with 413 (the halt ignores its body, whatever its size). While the control
-loop process is down (died or stalled: the console is halted with that reason) the requests that
-need it answer 503 naming the reason, until `POST /api/halt/reset` starts a new one. Live
-telemetry: `WS /ws/telemetry` (frames of `TelemetryFrame`; send `{"type": "halt"}` to halt)."""
+Commands are accepted from the console's own origin (or one allowed with `--allow-origin`), with a
+JSON body (CSV for trajectory uploads); the halt from anywhere. Request bodies larger than the
+limit in `GET /api/config` (`console.max_body_bytes`, 5 MB by default) are refused with 413 (the
+halt ignores its body, whatever its size). While the control loop process is down (died or
+stalled: the console is halted with that reason) the requests that need it answer 503 naming the
+reason, until `POST /api/halt/reset` starts a new one. Live telemetry: `WS /ws/telemetry` (frames
+of `TelemetryFrame`; send `{"type": "halt"}` to halt)."""
 
 
 class BodyLimit:
@@ -246,6 +252,27 @@ def _storage_error(request: Request, exc: StorageError) -> JSONResponse:
     return error_response(exc.status, str(exc), detail={"message": str(exc)})
 
 
+_GUARD_RESPONSES = {
+    "400": "the Host header is not one of the console's names (DNS rebinding guard)",
+    "403": "the Origin header is a foreign site's",
+    "415": "the body is not JSON (or CSV where CSV is accepted)",
+}
+
+
+def _document_guard_responses(schema: dict) -> None:
+    """The refusals of `WebGuard` and of the token throttle, on the operations they apply to."""
+    for path, item in schema.get("paths", {}).items():
+        for method, op in item.items():
+            if method not in ("post", "put", "patch", "delete") or path == "/api/halt":
+                continue
+            responses = op.setdefault("responses", {})
+            for code, text in _GUARD_RESPONSES.items():
+                responses.setdefault(code, {"description": text})
+            if any("console token" in sec for sec in op.get("security", ())):
+                responses.setdefault("429", {"description": "too many failed authentications from this client "
+                                                            "are pending; retry later with the right token"})
+
+
 def _openapi(app: FastAPI):
     def build() -> dict:
         if app.openapi_schema is None:
@@ -255,10 +282,35 @@ def _openapi(app: FastAPI):
                                          ref_template="#/components/schemas/{model}")
             schema.setdefault("components", {}).setdefault("schemas", {}).update(defs["$defs"])
             apply_limits(schema, app.state.runtime.cfg)
+            _document_guard_responses(schema)
             _document_errors(schema)
             app.openapi_schema = schema
         return app.openapi_schema
     return build
+
+
+JOURNAL_POLL_S = 0.05
+
+
+def _operator_sources() -> dict[str, str]:
+    """Halt reasons of the halts an operator or the console asks for → journal source."""
+    from .routers.halt import REST_HALT_REASON
+    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli"}
+    viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
+    if viewer is not None and hasattr(viewer, "HALT_REASON"):
+        sources[viewer.HALT_REASON] = "viewer"
+    return sources
+
+
+async def _watch(watcher: StateWatcher) -> None:
+    """Journal what the loop does by itself (halts, faults, warnings, state changes)."""
+    while True:
+        try:
+            watcher.poll()
+        except Exception:  # a snapshot the watcher cannot read must not end the journaling
+            log.exception("event journal: could not read the loop's state")
+            await asyncio.sleep(1.0)
+        await asyncio.sleep(JOURNAL_POLL_S)
 
 
 def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = None, driver=None,
@@ -271,6 +323,8 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     runtime = Runtime(settings, store, cfg=cfg, loop=loop, records=records, driver=driver, viewer=viewer,
                       loop_factory=loop_factory)
 
+    journal = runtime.journal
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
@@ -278,24 +332,40 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
         runtime.start()
         workers.start()
         await halt.warm_up(app)
+        journal.record("state", "cli", f"console started ({runtime.mode}, {settings.host}:{settings.port})",
+                       {"mode": runtime.mode, "host": settings.host, "port": settings.port,
+                        "plant": settings.plant if settings.hardware is None else None})
         hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
+        watch_task = asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
+                                         name="journal-watcher")
         try:
             yield
         finally:
-            hub_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await hub_task
+            for task in (hub_task, watch_task):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            snap = runtime.loop.snapshot()
+            journal.record("state", "cli", "console stopping", {"state": snap.get("state"), "run_id": snap.get("run_id")})
             await asyncio.to_thread(runtime.stop)
             workers.stop()
             store.close()
 
     app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
-                  lifespan=lifespan)
+                  lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.token = resolve_token(settings)
+    app.state.journal = journal
+    app.state.auth_throttle = FailureThrottle()
+    journal.add_secret(app.state.token)
 
+    # Security and journal middleware (outermost last): the journal sees every refusal, the
+    # guard refuses foreign hosts, origins and content types before anything is parsed.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(WebGuard, policy=HostPolicy(settings.host, settings.allowed_hosts, settings.allowed_origins),
+                       journal=journal)
+    app.add_middleware(CommandJournal, journal=journal)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(TrajectoryError, _trajectory_error)
     app.add_exception_handler(ControlCoreError, _core_error)
@@ -306,9 +376,10 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     app.add_exception_handler(StorageError, _storage_error)
 
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
-                   telemetry, web):
+                   telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)
+    app.mount(docs.ASSETS_PATH, StaticFiles(directory=docs.ASSETS_DIR), name="docs-assets")
     static = settings.web_dir / "static"
     if static.is_dir():
         app.mount("/static", StaticFiles(directory=static), name="static")

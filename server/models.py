@@ -459,12 +459,12 @@ class TargetPose(_Request):
 
     model_config = ConfigDict(extra="forbid", strict=False, allow_inf_nan=False)
 
-    x: float = Field(description="x of O_P in {B}, cm")
-    y: float = Field(description="y of O_P in {B}, cm")
-    z: float = Field(description="z of O_P in {B}, cm")
-    alpha: float = Field(description="yaw α about Z_B, deg")
-    beta: float = Field(description="pitch β about the new Y axis, deg")
-    gamma: float = Field(description="roll γ about the newest X axis, deg")
+    x: float = Field(ge=-500, le=500, description="x of O_P in {B}, cm")
+    y: float = Field(ge=-500, le=500, description="y of O_P in {B}, cm")
+    z: float = Field(ge=-500, le=500, description="z of O_P in {B}, cm")
+    alpha: float = Field(ge=-180, le=180, description="yaw α about Z_B, deg")
+    beta: float = Field(ge=-180, le=180, description="pitch β about the new Y axis, deg")
+    gamma: float = Field(ge=-180, le=180, description="roll γ about the newest X axis, deg")
 
 
 class MoveRequest(_Request):

@@ -31,6 +31,7 @@ from control_core.loop import ACTIVE_STATES
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
+from .journal import Journal
 from .limits import CheckGate, Refusal, check_payload_at_pose, check_poses, first_time_above, item
 from .settings import Settings
 from .store import RecordQueue, RunLogWriter, Store
@@ -162,6 +163,7 @@ class Runtime:
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(loop_module.LOG_COLUMNS)
+        self.journal = Journal(store, max_events=settings.journal_max_events)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, records=records,
                                    on_failure=self._log_failed)
@@ -181,7 +183,7 @@ class Runtime:
             if cls is None:
                 log.warning("server/viewer.py is not there: running without the 3D view")
             else:
-                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self.loop.halt,
+                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self._viewer_halt,
                              host=settings.viser_host, port=settings.viser_port,
                              allowed_origins=settings.console_origins)
         self.viewer = viewer
@@ -208,6 +210,10 @@ class Runtime:
         except RuntimeError:  # not started (or stopped)
             return None
 
+    def _viewer_halt(self, reason: str) -> None:
+        self.loop.halt(reason)
+        self.journal.record("command", "viewer", f"halt (3D view): {reason}")
+
     def _run_metrics(self, run_id: str) -> dict | None:
         return self.loop.run_metrics(run_id)
 
@@ -225,6 +231,7 @@ class Runtime:
 
         On hardware, a run the previous console process left active (it died mid-run) latches
         the console halted until an operator has looked at the platform and reset."""
+        self.journal.start()
         interrupted = self.store.recover()
         if interrupted and self.loop.mode == "hardware":
             self.loop.halt(f"previous run interrupted: run {interrupted[-1]} was active when the console "
@@ -277,6 +284,7 @@ class Runtime:
         if self.driver is not None:
             self.driver.close()
         self.writer.stop()
+        self.journal.stop()
 
     def _run_loop(self) -> None:
         set_realtime_priority(self.settings.rt_priority)
@@ -428,6 +436,14 @@ class Runtime:
         from control_core.trajectory import Trajectory
 
         dt = 1.0 / self.cfg.control.rate_hz
+        links = self.cfg.links
+        lengths = inverse_kinematics_batch(self.geom, np.asarray(target, float)[None, :])[0]
+        bad = np.flatnonzero((lengths < links.min_length_cm - links.length_tolerance_cm)
+                             | (lengths > links.max_length_cm + links.length_tolerance_cm))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"target outside the workspace: link {i + 1} length {lengths[i]:.3f} cm, "
+                             f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
         try:
             limits = MotionLimits.from_config(self.cfg).scaled(speed_scale)
             gen = MotionGenerator(limits, dt)

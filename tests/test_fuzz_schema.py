@@ -95,7 +95,13 @@ def fuzz(console: Console, examples: int, modes=(GenerationMode.POSITIVE, Genera
                         if after != before:
                             result.failures.append(f"{operation.label} [{mode}] refused with "
                                                    f"{response.status_code} but changed {diff(before, after)}")
-                    if client.get("/api/state").json()["state"] == "halted":
+                    state = client.get("/api/state").json()["state"]
+                    if state in ("parking", "moving", "holding", "streaming", "initial_test", "homing", "running"):
+                        # A fuzzed command that was accepted set the platform moving: it would change
+                        # the state by itself during the next case. Back to rest first.
+                        client.post("/api/halt")
+                        state = "halted"
+                    if state == "halted":
                         client.post("/api/halt/reset")  # a fuzzed halt is legitimate; keep fuzzing the rest
 
                 try:
@@ -114,9 +120,13 @@ def experiment1_is_ideal(console: Console) -> dict:
     unbalanced payload: every link follows the same first-order system (spread ~1e-4 cm)."""
     with console.client(timeout=60) as c:
         deadline = time.monotonic() + 60
-        while (state := c.get("/api/state").json()["state"]) not in ("idle", "done"):
+        while (state := c.get("/api/state").json()["state"]) not in ("idle", "done", "parked"):
             if state == "halted":
                 assert c.post("/api/halt/reset").status_code == 200
+            elif state == "streaming":  # the fuzzer may have left a mode running: back to rest
+                c.post("/api/stream/stop")
+            elif state == "holding":
+                c.post("/api/park")
             assert time.monotonic() < deadline, f"the console is still {state}: a run cannot start"
             time.sleep(0.1)
         assert c.put("/api/safety/threshold", json={"cond_halt": 1000.0, "cond_rate_warn": 500.0}).status_code == 200
