@@ -31,7 +31,7 @@ export function renderBanner(alarms) {
   const banner = $("banner");
   setData(banner, "state", shown);
   setText("state-label", STATE_LABELS[shown] ?? String(shown).toUpperCase());
-  const ctx = { ...runContext(), t: app.trajT };
+  const ctx = { ...runContext(), t: app.trajT, motion: app.lastFrame?.motion ?? null, motionCfg: app.cfg?.motion ?? null };
   if (shown === "halted") ctx.cause = explainReason(app.haltReason).cause;
   let phase = phaseWords(shown, ctx);
   if (shown === "unknown" && app.lastFrame) {

@@ -5,7 +5,7 @@
 //   charts.js   live and report charts                 | links.js    link and pose tables
 //   report.js   safety report                          | trajectory.js, runctl.js, setup.js
 //   history.js  run history                            | experiments.js, viewer.js, dialog.js
-//   format.js   every number, time and age
+//   modes.js    park, engage, move, stream              | format.js   every number, time and age
 
 import { request } from "./api.js";
 import { Alarms, explainReason } from "./alarms.js";
@@ -20,6 +20,7 @@ import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRun } from "./runctl.js";
 import { app, handleAuthError, onControls, updateControls, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
+import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
 import { RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
@@ -218,6 +219,7 @@ function onFrame(frame, tRecv) {
     lastTableUpdate = now;
     linksTable.update(frame);
     updatePoseTable(frame);
+    updateMotion(frame);
     renderBanner(alarms);
     renderStale();
     const w = classifyWarnings(frame.warnings);
@@ -298,6 +300,7 @@ async function loadConfig() {
       $("gain-input").title = `constant gain k, V/cm: ${fmtPlain(0.1 * k)} to ${fmtPlain(5 * k)} (0.1 k* to 5 k*; k* = ${k})`;
     }
     if (app.trajectory) reportView.show(app.trajectory.check, app.trajectory.name);
+    renderEnvelope();
   } catch (exc) {
     showMsg("run-msg", `Configuration unavailable: ${exc.message}`, false);
   }
@@ -340,6 +343,7 @@ function start() {
   wireRun();
   wirePayload();
   wireThresholds();
+  wireModes();
   $("runs-refresh").addEventListener("click", refreshRuns);
   experiments = new ExperimentsPanel($("experiments"), { onAuthError: handleAuthError, onChange: updateControls });
   onControls(() => experiments?.updateButtons());

@@ -8,7 +8,7 @@ const KIND_WORDS = {
   cond: "cond(D) above the halt threshold", length: "link length outside its range",
   load_margin: "cylinder out of force (load margin)", speed: "link faster than its valve can drive",
 };
-const KIND_UNITS = { cond: "", length: "cm", load_margin: "kgf", speed: "cm/s" };
+export const KIND_UNITS = { cond: "", length: "cm", load_margin: "kgf", speed: "cm/s" };
 
 /** A suggested fix for one violation (check: the whole report, for the duration). */
 export function suggestFix(v, check, cfg) {

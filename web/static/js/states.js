@@ -1,7 +1,7 @@
 // The console's states (API.md) as the page shows them: the state word, what the phase means in
-// words, which states move the platform, and which allow a new run. States the loop does not have
-// yet (parking, parked, moving, holding, streaming) are handled by name so they show correctly
-// the day they appear; an unknown name is shown as it is.
+// words (the operating modes' from the frame's `motion`), which states move the platform, and
+// which allow a new run, a park, an engage or a move, and a stream. An unknown name is shown as
+// it is.
 
 import { fmtLeft, fmtNum } from "./format.js";
 
@@ -16,7 +16,28 @@ export const DRIVEN_STATES = new Set(["initial_test", "homing", "running", "park
 /** States of a run (a trajectory being executed). */
 export const RUN_STATES = new Set(["initial_test", "homing", "running"]);
 /** States from which a new run may start. */
-export const RUNNABLE_STATES = new Set(["idle", "done", "parked"]);
+export const RUNNABLE_STATES = new Set(["idle", "done", "parked", "holding"]);
+/** States from which park, engage and a move may start (the loop's START_STATES). */
+export const MOTION_START_STATES = new Set(["idle", "done", "parked", "holding"]);
+/** States from which a stream may start. */
+export const STREAM_START_STATES = new Set(["holding"]);
+
+const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
+
+/** Whether a Pose {x.. cm, alpha.. deg} is the configured pose [x, y, z cm, α, β, γ deg]. */
+function samePose(pose, arr) {
+  return !!pose && Array.isArray(arr) && arr.length === 6
+    && POSE_KEYS.every((k, i) => Number.isFinite(pose[k]) && Math.abs(pose[k] - arr[i]) < 0.01);
+}
+
+/** The held pose in words: "at the neutral pose", or its six values. */
+export function holdWords(target, motionCfg) {
+  if (samePose(target, motionCfg?.neutral_pose)) return "at the neutral pose";
+  if (samePose(target, motionCfg?.park_pose)) return "at the park pose";
+  if (!target) return "at a fixed pose";
+  return `at x ${fmtNum(target.x, 1)}, y ${fmtNum(target.y, 1)}, z ${fmtNum(target.z, 1)} cm, `
+    + `α ${fmtNum(target.alpha, 1)}, β ${fmtNum(target.beta, 1)}, γ ${fmtNum(target.gamma, 1)} deg`;
+}
 /** States where a reference exists (the tracking errors mean something). */
 export const TRACKING_STATES = new Set(["homing", "running", "moving", "holding", "streaming", "parking"]);
 
@@ -24,7 +45,9 @@ export const TRACKING_STATES = new Set(["homing", "running", "moving", "holding"
  * The phase in words: "to the start pose, 11 s left".
  * ctx: {t: trajectory time (s, negative before running), duration: the trajectory's (s),
  *       homingS: the homing move's duration estimated from the check (s) or null,
- *       name: trajectory name, cause: the halt cause in operator words}
+ *       name: trajectory name, cause: the halt cause in operator words,
+ *       motion: the frame's `motion` (label, target, seconds_left, stream) or null,
+ *       motionCfg: /api/config's `motion` (neutral_pose, park_pose, stream_timeout_ms)}
  */
 export function phaseWords(state, ctx = {}) {
   const t = typeof ctx.t === "number" && Number.isFinite(ctx.t) ? ctx.t : null;
@@ -48,11 +71,23 @@ export function phaseWords(state, ctx = {}) {
     }
     case "done": return "trajectory complete, valves closed";
     case "halted": return ctx.cause ? ctx.cause : "valves closed, latched: reset needed";
-    case "parking": return "to the park pose";
+    case "parking":
+    case "moving": {
+      const m = ctx.motion;
+      const words = m?.label || (state === "parking" ? "to the park pose" : "to the target pose");
+      const left = Number.isFinite(m?.seconds_left) ? `, ${fmtLeft(m.seconds_left)}` : "";
+      return `${words}${left}`;
+    }
     case "parked": return "at the park pose, valves closed";
-    case "moving": return "to the target pose";
-    case "holding": return "closed loop at a fixed pose";
-    case "streaming": return "following streamed targets";
+    case "holding": return ctx.motion ? `${holdWords(ctx.motion.target, ctx.motionCfg)}, closed loop` : "closed loop at a fixed pose";
+    case "streaming": {
+      const s = ctx.motion?.stream;
+      if (!s) return "following streamed targets";
+      if (!s.source) return "waiting for the first target";
+      const timeout = ctx.motionCfg?.stream_timeout_ms;
+      const held = s.held ? `, HELD: no target for ${Number.isFinite(timeout) ? `${timeout} ms` : "the stream timeout"}` : "";
+      return `${s.source}, ${fmtNum(s.rate_hz, 1)} Hz${held}`;
+    }
     case "halting": return "HALT sent, waiting for the console to confirm";
     case "unknown": return "no data from the console";
     default: return "";
