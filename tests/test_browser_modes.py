@@ -291,3 +291,55 @@ def test_stream_status_while_streaming(modes, console):  # noqa: F811
     page.click("[data-testid=stream-stop-btn]")
     d.wait_state("holding", timeout_ms=10000)
     page.wait_for_function("document.getElementById('stream-source').textContent === 'not streaming'", timeout=5000)
+
+
+def test_phase_words_envelope_and_violations_in_the_page(modes, console):  # noqa: F811
+    """The pure parts of the panel, in the page's own modules: the banner's words for the new
+    states, the envelope verdict (hostile entries included) and a violation with its units."""
+    d = modes()
+    cfg = httpx.get(f"{console}/api/config").json()
+    got = d.page.evaluate("""async (cfg) => {
+        const s = await import('/static/js/states.js');
+        const m = await import('/static/js/modes.js');
+        const mc = cfg.motion;
+        const neutral = {x: 0, y: 0, z: mc.neutral_pose[2], alpha: 0, beta: 0, gamma: 0};
+        const base = {x: 0, y: 0, z: 90, alpha: 0, beta: 0, gamma: 0};
+        const stream = {source: 'udp:127.0.0.1:5000', received: 10, limited: 1, dropped: 0, rate_hz: 59.84, held: false};
+        return {
+          parking: s.phaseWords('parking', {motion: {label: 'to the park pose', seconds_left: 2.3, target: null}}),
+          moving: s.phaseWords('moving', {motion: {label: 'to the neutral pose', seconds_left: 0.2}}),
+          holdNeutral: s.phaseWords('holding', {motion: {target: neutral}, motionCfg: mc}),
+          holdOther: s.phaseWords('holding', {motion: {target: {...base, x: 1.25}}, motionCfg: mc}),
+          streaming: s.phaseWords('streaming', {motion: {stream}, motionCfg: mc}),
+          held: s.phaseWords('streaming', {motion: {stream: {...stream, held: true}}, motionCfg: mc}),
+          waiting: s.phaseWords('streaming', {motion: {stream: {...stream, source: null}}, motionCfg: mc}),
+          parked: s.phaseWords('parked', {}),
+          starts: ['idle', 'done', 'parked', 'holding', 'running', 'halted', 'streaming', 'moving'].filter((x) => s.MOTION_START_STATES.has(x)),
+          inside: m.targetEnvelope(base, cfg).inside,
+          tooHigh: m.targetEnvelope({...base, z: 140}, cfg).outside.map((o) => [o.link, o.side]),
+          tooLow: m.targetEnvelope({...base, z: 60}, cfg).outside.length,
+          nan: m.targetEnvelope({...base, beta: NaN}, cfg),
+          noCfg: m.targetEnvelope(base, null),
+          range: m.envelopeRange(cfg),
+          violation: m.violationText({t: 1.234, kind: 'speed', link: 4, value: 12.345, limit: 10.2, detail: 'too fast'}),
+          cond: m.violationText({t: 2, kind: 'cond', link: null, value: 1234.56, limit: 1000}),
+        };
+    }""", cfg)
+    assert got["parking"] == "to the park pose, 3 s left"
+    assert got["moving"] == "to the neutral pose, 1 s left"
+    assert got["holdNeutral"] == "at the neutral pose, closed loop"
+    assert got["holdOther"] == "at x 1.3, y 0.0, z 90.0 cm; α 0.0°, β 0.0°, γ 0.0°"
+    assert got["streaming"] == "udp:127.0.0.1:5000, 59.8 Hz"
+    assert got["held"] == f"udp:127.0.0.1:5000, 59.8 Hz, HELD: no target for {cfg['motion']['stream_timeout_ms']:g} ms"
+    assert got["waiting"] == "waiting for the first target"
+    assert got["parked"] == "at the park pose, valves closed"
+    assert got["starts"] == ["idle", "done", "parked", "holding"]
+    assert got["inside"] is True
+    assert got["tooHigh"] == [[i, "long"] for i in range(1, 7)]
+    assert got["tooLow"] == 6
+    assert got["nan"] is None and got["noCfg"] is None
+    m = cfg["motion"]["envelope_length_margin_cm"]
+    assert got["range"]["min"] == pytest.approx(cfg["links"]["min_length_cm"] + m)
+    assert got["range"]["max"] == pytest.approx(cfg["links"]["max_length_cm"] - m)
+    assert got["violation"] == "link 4 speed 12.35 cm/s, limit 10.20 cm/s, at t = 1.23 s of the move (too fast)"
+    assert got["cond"] == "cond(D) 1234.6, limit 1000, at t = 2.00 s of the move"

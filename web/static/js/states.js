@@ -35,8 +35,8 @@ export function holdWords(target, motionCfg) {
   if (samePose(target, motionCfg?.neutral_pose)) return "at the neutral pose";
   if (samePose(target, motionCfg?.park_pose)) return "at the park pose";
   if (!target) return "at a fixed pose";
-  return `at x ${fmtNum(target.x, 1)}, y ${fmtNum(target.y, 1)}, z ${fmtNum(target.z, 1)} cm, `
-    + `α ${fmtNum(target.alpha, 1)}, β ${fmtNum(target.beta, 1)}, γ ${fmtNum(target.gamma, 1)} deg`;
+  return `at x ${fmtNum(target.x, 1)}, y ${fmtNum(target.y, 1)}, z ${fmtNum(target.z, 1)} cm; `
+    + `α ${fmtNum(target.alpha, 1)}°, β ${fmtNum(target.beta, 1)}°, γ ${fmtNum(target.gamma, 1)}°`;
 }
 /** States where a reference exists (the tracking errors mean something). */
 export const TRACKING_STATES = new Set(["homing", "running", "moving", "holding", "streaming", "parking"]);
@@ -79,7 +79,11 @@ export function phaseWords(state, ctx = {}) {
       return `${words}${left}`;
     }
     case "parked": return "at the park pose, valves closed";
-    case "holding": return ctx.motion ? `${holdWords(ctx.motion.target, ctx.motionCfg)}, closed loop` : "closed loop at a fixed pose";
+    case "holding": {
+      if (!ctx.motion) return "closed loop at a fixed pose";
+      const words = holdWords(ctx.motion.target, ctx.motionCfg);
+      return words.startsWith("at the") ? `${words}, closed loop` : words;
+    }
     case "streaming": {
       const s = ctx.motion?.stream;
       if (!s) return "following streamed targets";
