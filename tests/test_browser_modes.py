@@ -343,3 +343,23 @@ def test_phase_words_envelope_and_violations_in_the_page(modes, console):  # noq
     assert got["range"]["max"] == pytest.approx(cfg["links"]["max_length_cm"] - m)
     assert got["violation"] == "link 4 speed 12.35 cm/s, limit 10.20 cm/s, at t = 1.23 s of the move (too fast)"
     assert got["cond"] == "cond(D) 1234.6, limit 1000, at t = 2.00 s of the move"
+
+
+def test_halt_while_holding_is_an_alarm_naming_the_mode(modes, console):  # noqa: F811
+    """HALT in a mode outside a run: the latched alarm says which mode, t does not apply."""
+    d = modes()
+    page = d.page
+    _wait_frames(page)
+    if _state(console)["state"] != "holding":
+        _engage(d, console)
+    page.click("[data-testid=halt-btn]")
+    d.wait_state("halted", timeout_ms=5000)
+    page.wait_for_selector("[data-testid=alarm-bar][data-kind=halt]", timeout=5000)
+    alarm = next(a for a in page.evaluate("window.dashboard.alarms") if a["kind"] == "halt")
+    assert "while holding" in alarm["values"] and alarm["t"] is None, alarm
+    # Park, Engage and Move say why they are refused while halted.
+    assert page.locator("[data-testid=park-btn]").is_disabled()
+    assert "the console is halted" in page.inner_text("[data-testid=modes-why]")
+    assert httpx.post(f"{console}/api/halt/reset", headers=_auth()).status_code == 200
+    d.wait_state("idle", "done", timeout_ms=10000)
+    page.wait_for_function("!document.getElementById('park-btn').disabled", timeout=5000)

@@ -21,7 +21,7 @@ import { loadForRerun, wireRun } from "./runctl.js";
 import { app, handleAuthError, onControls, updateControls, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
 import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
-import { RUN_STATES } from "./states.js";
+import { MODE_STATES, RUN_STATES, stateWords } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
 import { loadViewer } from "./viewer.js";
@@ -54,9 +54,10 @@ function raiseHaltAlarm() {
   const words = explainReason(reason);
   const operator = /^operator halt/i.test(String(reason ?? ""));
   const t = app.haltT;
+  const during = app.haltMode ? `while ${stateWords(app.haltMode)} (no run: t does not apply)` : "";
   alarms.raise({
     kind: operator ? "halt" : "fault", key: `halt:${app.runId ?? "-"}:${reason ?? ""}`,
-    cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : ""].filter(Boolean).join("; "),
+    cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : "", during].filter(Boolean).join("; "),
     next: words.next, t, raw: reason, time: alarms.journalTime(reason) ?? Date.now() / 1000,
   });
 }
@@ -68,6 +69,7 @@ function setState(state, haltReason, source, prevFrameState = null) {
   const changed = state !== app.state || haltReason !== app.haltReason;
   if (state === "halted" && prev !== "halted") {
     app.haltT = RUN_STATES.has(prev) || RUN_STATES.has(prevFrameState) ? app.lastTrackT : null;
+    app.haltMode = [prev, prevFrameState].find((s) => MODE_STATES.has(s)) ?? null;
   }
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;

@@ -19,6 +19,7 @@ export const app = {
   lastFrameAt: 0,        // Date.now() of the last frame, ms
   lastTrackT: null,      // trajectory time of the last frame of an active run
   haltT: null,           // trajectory time when the console halted (null: not during a run)
+  haltMode: null,        // the operating mode the console halted in (parking, moving, holding, streaming) or null
   frames: 0,
   haltPending: null,     // the halt timing record awaiting confirmation
   haltLatchUntil: 0,

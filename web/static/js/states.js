@@ -19,6 +19,8 @@ export const RUN_STATES = new Set(["initial_test", "homing", "running"]);
 export const RUNNABLE_STATES = new Set(["idle", "done", "parked", "holding"]);
 /** States from which park, engage and a move may start (the loop's START_STATES). */
 export const MOTION_START_STATES = new Set(["idle", "done", "parked", "holding"]);
+/** The operating modes outside runs in which the valves are driven. */
+export const MODE_STATES = new Set(["parking", "moving", "holding", "streaming"]);
 /** States from which a stream may start. */
 export const STREAM_START_STATES = new Set(["holding"]);
 
