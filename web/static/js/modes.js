@@ -5,7 +5,7 @@
 // with their units) or 409 with the reason; the page's own envelope is advisory.
 
 import { request } from "./api.js";
-import { $, el, fmtNum, fmtPlain, fmtUnit, setText, showMsg } from "./format.js";
+import { $, el, fmtClock, fmtNum, fmtPlain, fmtUnit, setText, showMsg } from "./format.js";
 import { KIND_UNITS } from "./report.js";
 import { gainError, tauError } from "./runctl.js";
 import { app, handleAuthError, hasToken, onControls } from "./session.js";
@@ -161,7 +161,7 @@ export function renderEnvelope() {
     const what = `link ${worst.link} ${fmtNum(worst.value, 2)} cm ${worst.side === "long" ? ">" : "<"} ${fmtNum(worst.limit, 2)} cm`
       + (more ? `, ${more} more link${more === 1 ? "" : "s"} outside` : "");
     if (dirty) { text = `Target outside the link range: ${what}. The console will refuse this move.`; level = "bad"; }
-    else { text = `The pose the platform is at is outside the move envelope : ${what}. Park goes there, Move does not.`; level = "info"; }
+    else { text = `The pose the platform is at is outside the move envelope: ${what}. Park goes there, Move does not.`; level = "info"; }
   }
   setText(verdict, text);
   verdict.dataset.level = level;
@@ -184,7 +184,7 @@ async function command(label, path, body) {
   clearMoveError();
   try {
     const res = await request("POST", path, { body, auth: true });
-    showMsg("modes-msg", `${label}: accepted, the console is ${stateWords(res?.state)}.`, true);
+    showMsg("modes-msg", `${label} accepted at ${fmtClock(Date.now() / 1000)} (the console was then ${stateWords(res?.state)}); the banner shows its progress.`, true);
     return res;
   } catch (exc) {
     handleAuthError(exc);
