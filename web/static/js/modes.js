@@ -139,10 +139,10 @@ export function renderEnvelope() {
   const m = cfg?.motion;
   const lines = [];
   if (range) {
-    lines.push(`Links ${fmtNum(range.min, 2)} to ${fmtNum(range.max, 2)} cm (range ${fmtPlain(cfg.links.min_length_cm)}–${fmtPlain(cfg.links.max_length_cm)} cm less the ${fmtPlain(range.margin)} cm envelope margin).`);
+    lines.push(`Envelope: links ${fmtNum(range.min, 2)}–${fmtNum(range.max, 2)} cm (${fmtPlain(cfg.links.min_length_cm)}–${fmtPlain(cfg.links.max_length_cm)} cm less ${fmtPlain(range.margin)} cm).`);
   }
   if (m && Number.isFinite(m.stream_cond_limit)) {
-    lines.push(`Streaming: cond(D) below ${fmtPlain(m.stream_cond_limit)} (halt above ${fmtPlain(app.thresholds?.cond_halt ?? cfg?.safety?.cond_halt)}); a move's whole path is checked by the console.`);
+    lines.push(`Streaming: cond(D) < ${fmtPlain(m.stream_cond_limit)} (halt > ${fmtPlain(app.thresholds?.cond_halt ?? cfg?.safety?.cond_halt)}). The console checks a move's whole path.`);
   }
   $("move-envelope-ranges").replaceChildren(...lines.map((t) => el("div", { text: t })));
   const verdict = $("move-verdict");
@@ -184,7 +184,7 @@ async function command(label, path, body) {
   clearMoveError();
   try {
     const res = await request("POST", path, { body, auth: true });
-    showMsg("modes-msg", `${label} accepted at ${fmtClock(Date.now() / 1000)} (the console was then ${stateWords(res?.state)}); the banner shows its progress.`, true);
+    showMsg("modes-msg", `${label} accepted at ${fmtClock(Date.now() / 1000)}.`, true);
     return res;
   } catch (exc) {
     handleAuthError(exc);
