@@ -5,7 +5,7 @@
 //   charts.js   live and report charts                 | links.js    link and pose tables
 //   report.js   safety report                          | trajectory.js, runctl.js, setup.js
 //   history.js  run history                            | experiments.js, viewer.js, dialog.js
-//   format.js   every number, time and age
+//   modes.js    park, engage, move, stream              | format.js   every number, time and age
 
 import { request } from "./api.js";
 import { Alarms, explainReason } from "./alarms.js";
@@ -20,7 +20,8 @@ import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRun } from "./runctl.js";
 import { app, handleAuthError, onControls, updateControls, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
-import { RUN_STATES } from "./states.js";
+import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
+import { MODE_STATES, RUN_STATES, stateWords } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
 import { loadViewer } from "./viewer.js";
@@ -53,9 +54,10 @@ function raiseHaltAlarm() {
   const words = explainReason(reason);
   const operator = /^operator halt/i.test(String(reason ?? ""));
   const t = app.haltT;
+  const during = app.haltMode ? `while ${stateWords(app.haltMode)} (no run: t does not apply)` : "";
   alarms.raise({
     kind: operator ? "halt" : "fault", key: `halt:${app.runId ?? "-"}:${reason ?? ""}`,
-    cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : ""].filter(Boolean).join("; "),
+    cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : "", during].filter(Boolean).join("; "),
     next: words.next, t, raw: reason, time: alarms.journalTime(reason) ?? Date.now() / 1000,
   });
 }
@@ -67,6 +69,7 @@ function setState(state, haltReason, source, prevFrameState = null) {
   const changed = state !== app.state || haltReason !== app.haltReason;
   if (state === "halted" && prev !== "halted") {
     app.haltT = RUN_STATES.has(prev) || RUN_STATES.has(prevFrameState) ? app.lastTrackT : null;
+    app.haltMode = [prev, prevFrameState].find((s) => MODE_STATES.has(s)) ?? null;
   }
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;
@@ -218,6 +221,7 @@ function onFrame(frame, tRecv) {
     lastTableUpdate = now;
     linksTable.update(frame);
     updatePoseTable(frame);
+    updateMotion(frame);
     renderBanner(alarms);
     renderStale();
     const w = classifyWarnings(frame.warnings);
@@ -298,6 +302,7 @@ async function loadConfig() {
       $("gain-input").title = `constant gain k, V/cm: ${fmtPlain(0.1 * k)} to ${fmtPlain(5 * k)} (0.1 k* to 5 k*; k* = ${k})`;
     }
     if (app.trajectory) reportView.show(app.trajectory.check, app.trajectory.name);
+    renderEnvelope();
   } catch (exc) {
     showMsg("run-msg", `Configuration unavailable: ${exc.message}`, false);
   }
@@ -340,6 +345,7 @@ function start() {
   wireRun();
   wirePayload();
   wireThresholds();
+  wireModes();
   $("runs-refresh").addEventListener("click", refreshRuns);
   experiments = new ExperimentsPanel($("experiments"), { onAuthError: handleAuthError, onChange: updateControls });
   onControls(() => experiments?.updateButtons());
