@@ -105,7 +105,7 @@ def _ensure_idle(base: str) -> None:
     """Leave the console idle or done with the configured thresholds, whatever an earlier test
     left (halted → reset)."""
     state = httpx.get(f"{base}/api/state").json()["state"]
-    if state in ("initial_test", "homing", "running"):
+    if state in ("initial_test", "homing", "running", "parking", "moving", "holding", "streaming"):
         httpx.post(f"{base}/api/halt")
         state = "halted"
     # The thresholds first: a platform resting above a lowered threshold would halt again at once.
@@ -114,7 +114,7 @@ def _ensure_idle(base: str) -> None:
     assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=_auth()).json() == defaults
     if state == "halted":
         assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
-    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done")
+    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
 
 
 class Page:

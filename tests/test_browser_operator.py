@@ -250,7 +250,11 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     # says so; with the threshold back at 1000 the console is idle, and the alarm stays
     # (unacknowledged) in the bar and the list.
     page.click("[data-testid=reset-btn]")
-    assert "will halt again" in page.wait_for_selector("[data-testid=confirm-body]", state="visible").inner_text()
+    body = page.wait_for_selector("[data-testid=confirm-body]", state="visible").inner_text()
+    frame = page.evaluate("window.dashboard.lastFrame")
+    # Where the platform settled after the halt decides: above the lowered threshold the dialog
+    # warns that a reset halts again at once; below it, it must not.
+    assert ("will halt again" in body) == (frame["cond"] > frame["cond_halt"]), (body, frame["cond"], frame["cond_halt"])
     page.keyboard.press("Escape")
     page.fill("[data-testid=cond-halt-input]", "1000")
     page.click("[data-testid=threshold-apply]")
