@@ -16,6 +16,7 @@ import io
 import json
 import os
 import shutil
+import sys
 import socket
 import subprocess
 import time
@@ -49,7 +50,7 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def console(tmp_path_factory):
     """A real console on loopback: its base URL; the process is killed at the end."""
-    exe = shutil.which("stewart-console")
+    exe = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))
     if exe is None:
         pytest.fail("stewart-console is not installed (pip install -e .)")
     port, viser_port = _free_port(), _free_port()

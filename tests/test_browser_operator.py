@@ -18,6 +18,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import signal
 import subprocess
 import time
@@ -38,7 +39,7 @@ LOST_ALARM_LIMIT_MS = 1000.0  # a lost connection is an alarm within 1 s
 @contextlib.contextmanager
 def _serve(data: Path, plant: str):
     """A console on loopback: (base URL, process); killed at the end if still running."""
-    exe = shutil.which("stewart-console")
+    exe = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))
     if exe is None:
         pytest.fail("stewart-console is not installed (pip install -e .)")
     port, viser_port = _free_port(), _free_port()

@@ -94,7 +94,8 @@ def fuzz(console: Console, examples: int, modes=(GenerationMode.POSITIVE, Genera
                         after = observable(client)
                         if after != before:
                             result.failures.append(f"{operation.label} [{mode}] refused with "
-                                                   f"{response.status_code} but changed {diff(before, after)}")
+                                                   f"{response.status_code} but changed {diff(before, after)}: "
+                                                   f"{ {k: (before[k], after.get(k)) for k in diff(before, after)} }")
                     state = client.get("/api/state").json()["state"]
                     if state in ("parking", "moving", "holding", "streaming", "initial_test", "homing", "running"):
                         # A fuzzed command that was accepted set the platform moving: it would change

@@ -163,7 +163,8 @@ def _realtime_run(tmp_path: Path, controller: str):
 def test_experiment1_in_real_time_equals_in_process_within_16_bit_quantisation(tmp_path):
     """The free-running emulator in a process of its own (the unit's own 100 Hz clock, its phase
     set once from the console's first reads), the loop on its own deadlines. A cycle late by
-    nearly a period makes one tick apply a command twice (a "slip"), and a cycle later than 50 ms trips the unit's watchdog (a halt, as it must):
+    nearly a period makes one tick apply a command twice (a "slip"), a cycle two periods late is the
+    loop's own stall halt, and one later than 50 ms trips the unit's watchdog (a halt, as it must):
     a loaded shared machine can cause either, and such a run is not a like-for-like comparison.
     So each controller gets up to three runs; one must complete slip-free, and it equals the
     in-process run within the bound."""
@@ -175,8 +176,9 @@ def test_experiment1_in_real_time_equals_in_process_within_16_bit_quantisation(t
             loop, records, stats = _realtime_run(tmp_path / f"{controller}{attempt}", controller)
             assert stats["fault"] is None
             attempts.append((loop.state, loop.halt_reason, stats["slips"], stats["watchdog_trips"]))
-            if loop.state == "halted":
-                assert "watchdog has tripped" in loop.halt_reason and stats["watchdog_trips"] >= 1
+            if loop.state == "halted":  # the loop late: its own stall check, or the unit's watchdog
+                assert ("control loop stalled" in loop.halt_reason
+                        or ("watchdog has tripped" in loop.halt_reason and stats["watchdog_trips"] >= 1)), loop.halt_reason
             if loop.state == "done" and stats["slips"] == 0:
                 break
         assert attempts[-1][0] == "done" and attempts[-1][2] == 0, f"{controller}: {attempts}"

@@ -157,7 +157,7 @@ def console(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", plant="ideal", viewer=False, loop_process=False,
                         rt_priority=0, sim_speed=5.0, token=TOKEN)
     app = create_app(settings)
-    with TestClient(app, raise_server_exceptions=False) as client:
+    with TestClient(app, raise_server_exceptions=False, base_url="http://127.0.0.1") as client:
         client.headers.update(AUTH)
         yield client, app.state.runtime
 

@@ -376,7 +376,7 @@ def test_the_view_binds_its_own_address_not_the_consoles(tmp_path, host, viser_h
                         data_dir=tmp_path / "data", token="t" * 16, loop_process=False, rt_priority=0,
                         plant="ideal")
     app = create_app(settings)
-    with TestClient(app) as client:
+    with TestClient(app, base_url="http://127.0.0.1") as client:
         url = client.get("/api/viewer").json()["url"]
         assert url.startswith(f"http://{expected}:")
         port = int(url.rsplit(":", 1)[1])
