@@ -265,16 +265,29 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
 
     channel.heartbeat.value = time.monotonic()
     ready.put("ok")
-    threads = [threading.Thread(target=publisher, name="loop-publisher", daemon=True),
-               threading.Thread(target=commands, name="loop-commands", daemon=True),
-               threading.Thread(target=halt_watcher, name="loop-halt-watcher", daemon=True)]
+    def helper(target):
+        # The loop's helpers share its GIL: at normal priority, one preempted by another process
+        # while it holds the GIL stalls the real-time loop behind it (a priority inversion). Under
+        # SCHED_FIFO one level below the loop they finish their short work and let go.
+        def run() -> None:
+            if rt_priority > 1:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority - 1))
+                except (AttributeError, OSError):
+                    pass  # the loop itself says whether real-time scheduling is allowed
+            target()
+        return run
+
+    threads = [threading.Thread(target=helper(publisher), name="loop-publisher", daemon=True),
+               threading.Thread(target=helper(commands), name="loop-commands", daemon=True),
+               threading.Thread(target=helper(halt_watcher), name="loop-halt-watcher", daemon=True)]
     for t in threads:
         t.start()
     # Simulated time faster than real time: the same cycles on a shorter wall period.
     wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
     if rt_priority > 0:
         from .runtime import set_realtime_priority
-        set_realtime_priority(rt_priority)  # this (the loop's) thread only; the helpers stay normal
+        set_realtime_priority(rt_priority)  # this (the loop's) thread; its helpers one level below
     try:
         loop.run_realtime(stop, period=wall_period)
     finally:

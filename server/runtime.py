@@ -441,9 +441,15 @@ class Runtime:
         bad = np.flatnonzero((lengths < links.min_length_cm - links.length_tolerance_cm)
                              | (lengths > links.max_length_cm + links.length_tolerance_cm))
         if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"target outside the workspace: link {i + 1} length {lengths[i]:.3f} cm, "
-                             f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
+            # The target itself is unreachable: the report of its first sample says so (no path).
+            violations = []
+            for i in (int(k) for k in bad):
+                limit = links.max_length_cm if lengths[i] > links.max_length_cm else links.min_length_cm
+                violations.append({"t": None, "kind": "length", "link": i + 1, "value": float(lengths[i]),
+                                   "limit": float(limit), "unit": "cm"})
+            return {"ok": False, "violation_count": len(violations), "violations": violations,
+                    "message": f"target outside the workspace: link {int(bad[0]) + 1} length "
+                               f"{lengths[bad[0]]:.3f} cm, outside [{links.min_length_cm}, {links.max_length_cm}] cm"}
         try:
             limits = MotionLimits.from_config(self.cfg).scaled(speed_scale)
             gen = MotionGenerator(limits, dt)

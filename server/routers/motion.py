@@ -52,7 +52,7 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
         raise _refused(exc) from None
     if not report["ok"]:
         raise HTTPException(422, detail={
-            "message": f"the path {what} fails the safety check "
+            "message": report.get("message") or f"the path {what} fails the safety check "
                        f"({report.get('violation_count', len(report['violations']))} violation(s))",
             "violations": report["violations"]})
 
