@@ -73,6 +73,7 @@ class MotionTask:
     last_lengths: np.ndarray | None = None
     finished: bool = False
     waypoints: list = field(default_factory=list)
+    path_margin: float = 0.0
     stream: StreamCounters = field(default_factory=StreamCounters)
 
     @classmethod
@@ -97,9 +98,10 @@ class MotionTask:
             if not np.allclose(np.asarray(start, float), target, atol=1e-6):
                 waypoints = [above, target]
         gen.set_target(waypoints[0])
+        path_margin = -(cfg.links.length_tolerance_cm + cfg.safety.sensor_range_margin_cm)
         return cls(kind, controller, gain, tau, gen, envelope, target, margin, label,
                    last_ok=np.asarray(start, float).copy(), last_lengths=inverse_kinematics(geom, start),
-                   waypoints=waypoints[1:])
+                   waypoints=waypoints[1:], path_margin=path_margin)
 
     def admissible(self, pose: np.ndarray) -> EnvelopeVerdict:
         """The envelope's verdict on a target pose (cm, rad), static rules only."""
@@ -114,12 +116,17 @@ class MotionTask:
     def reference(self, warnings: list[str]) -> np.ndarray:
         """One cycle: the next admissible reference pose (cm, rad)."""
         step = self.generator.step()
-        verdict, lengths = self.envelope.check(step.pose, self.last_lengths, self.length_margin)
+        # Targets are admitted with the envelope's margin (`admissible`); the generated path
+        # between admitted poses is held to the range the on-line check itself allows.
+        verdict, lengths = self.envelope.check(step.pose, self.last_lengths, self.path_margin)
         if not verdict.ok:
+            # Not followed: the reference stays at the last admissible pose, at rest, still aimed
+            # where it was going (a stream's next target, or a move's, retried from here).
             warnings.append(f"envelope: {verdict.message}; holding the last admissible pose")
+            aim = self.generator.target
             self.generator.reset(self.last_ok)
-            self.generator.set_target(self.last_ok)
-            self.finished = True
+            self.generator.set_target(aim if aim is not None else self.last_ok)
+            self.finished = False
             return self.last_ok.copy()
         self.last_ok = step.pose
         self.last_lengths = lengths

@@ -223,7 +223,9 @@ class Envelope:
         ls = lengths.tolist()  # six floats: plain Python comparisons are the cheap path each cycle
         if min(ls) < lo or max(ls) > hi:
             prev = previous_lengths.tolist() if previous_lengths is not None else None
-            tol = links.length_tolerance_cm
+            # Never past the range by more than the on-line check allows a measured length (the
+            # tolerance and the sensor margin: a motion starts from a noisy measured pose).
+            tol = links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm
             bad = [k for k, v in enumerate(ls)
                    if (v < lo and (prev is None or v < prev[k] or v < links.min_length_cm - tol))
                    or (v > hi and (prev is None or v > prev[k] or v > links.max_length_cm + tol))]

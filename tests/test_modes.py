@@ -271,3 +271,13 @@ def test_halt_cancels_a_motion_and_zeroes_the_valves():
     rec = loop.step()
     assert rec.state == "halted" and np.all(rec.u == 0)
     assert loop.motion_status() is None
+
+
+def test_engage_from_a_noisy_parked_realistic_platform():
+    """At the retracted stop the realistic LVDTs read a link a little past its range: the motion
+    out of there must not be refused for where it starts (it once stayed 'moving' for ever)."""
+    loop, driver = make_loop("realistic", payload=unbalanced_payload(GEOM))
+    loop.engage()
+    run_until(loop, ("holding",), 30.0)
+    assert loop.halt_reason is None
+    np.testing.assert_allclose(link_lengths(driver), inverse_kinematics(GEOM, NEUTRAL), atol=0.15)
