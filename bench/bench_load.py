@@ -29,7 +29,6 @@ import argparse
 import asyncio
 import csv
 import io
-import json
 import math
 import multiprocessing as mp
 import os

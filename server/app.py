@@ -261,8 +261,8 @@ _GUARD_RESPONSES = {
 
 def _document_guard_responses(schema: dict) -> None:
     """The refusals of `WebGuard` and of the token throttle, on the operations they apply to."""
-    for path, item in schema.get("paths", {}).items():
-        for method, op in item.items():
+    for path, path_item in schema.get("paths", {}).items():
+        for method, op in path_item.items():
             if method not in ("post", "put", "patch", "delete") or path == "/api/halt":
                 continue
             responses = op.setdefault("responses", {})

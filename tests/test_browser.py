@@ -224,7 +224,7 @@ def test_experiment1_run_then_halt(dashboard, console):
     charts move, HALT within 200 ms with the server halted and the valves zero, then reset."""
     d = dashboard()
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     page.wait_for_selector("[data-testid=token-state].rw")
 
     # The 3D view: headless Chromium renders WebGL on the CPU (SwiftShader), so the page keeps
@@ -323,7 +323,7 @@ def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_p
     editor sets what the loop uses."""
     d = dashboard()
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
 
     page.fill("[data-testid=cond-halt-input]", "1500")
     page.fill("[data-testid=cond-rate-input]", "400")
@@ -366,7 +366,7 @@ def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_
     the server's message, and nothing is stored."""
     d = dashboard()
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     before = _stored_ids(console)
 
     bad_csv = tmp_path / "bad.csv"
@@ -395,7 +395,7 @@ def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
     still works, here by its keyboard shortcut (F9; Esc only closes dialogs and does not halt)."""
     d = dashboard(token=None)
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     assert "Read-only" in page.inner_text("[data-testid=token-state]")
     for testid in ("preset-submit", "payload-apply", "threshold-apply", "run-btn"):
         button = page.locator(f"[data-testid={testid}]")

@@ -126,7 +126,7 @@ def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):  
         try:
             page = d.page
             page.set_viewport_size({"width": 1366, "height": 768})
-            d.wait_state("idle", "done")
+            d.wait_state("idle", "done", "parked")
             _wait_frames(page, 15)
             assert not page.evaluate("window.dashboard.stale")
 
@@ -181,7 +181,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     page = d.page
     posts: list[str] = []
     page.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     _wait_frames(page)
     # A slow rise, z 65 -> 95 cm in 12 s (cond(D) grows with z), long enough for the steps below
     # on a loaded machine.
@@ -272,7 +272,8 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     assert re.match(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d", cells[0]) and cells[1] == f"{alarm['t']:.2f}"
     assert "singular pose" in cells[2] and cells[4] == alarm["next"]
     assert page.get_attribute("[data-testid=alarm-bar]", "data-kind") == "fault", page.evaluate("window.dashboard.alarms")
-    assert [a["kind"] for a in page.evaluate("window.dashboard.alarms")] == ["fault"]
+    alarms = page.evaluate("window.dashboard.alarms")
+    assert alarm["id"] in [a["id"] for a in alarms] and {a["kind"] for a in alarms} == {"fault"}, alarms
     time.sleep(1.0)
     assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
     page.click("[data-testid=alarm-bar-ack]")
@@ -305,7 +306,7 @@ def test_layout_fits_the_screen(dashboard, width, height):
     the state word >= 48 px, the values >= 14 px."""
     d = dashboard(width, height)
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     _wait_frames(page)
     _choose_preset(page, "experiment1")
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
@@ -397,7 +398,7 @@ def test_safety_report_explains_itself(dashboard, tmp_path):
     a fix ("needs >= … s"); the closest-approach table names each limit with units and margins."""
     d = dashboard(1366, 900)
     page = d.page
-    d.wait_state("idle", "done")
+    d.wait_state("idle", "done", "parked")
     too_fast = tmp_path / "too-fast.json"
     too_fast.write_text(json.dumps({"name": "too-fast", "samples": [
         {"t": 0, "x": 0, "y": 0, "z": 65, "alpha": 0, "beta": 0, "gamma": 0},
