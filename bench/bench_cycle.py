@@ -1,4 +1,4 @@
-"""Benchmark: one control cycle's computation, volts in → volts out (issue 2, "Speed").
+"""Benchmark: one control cycle's computation, volts in → volts out (speed).
 
     python bench/bench_cycle.py [--cycles N] [--before REV]
 

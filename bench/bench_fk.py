@@ -1,10 +1,10 @@
-"""Benchmark: full forward kinematics (Newton-Raphson on (7)), per solve (issue 2, "Speed").
+"""Benchmark: full forward kinematics (Newton-Raphson on (7)), per solve (speed).
 
     python bench/bench_fk.py [--solves N] [--before REV]
 
 Cases (the paper's Experiment 2 (51) sampled at 100 Hz, lengths from inverse kinematics):
   * warm, tracking: each solve starts from the previous cycle's pose, as the loop's "fk" and
-    "fusion" orientation sources do (the target of issue 2: <= 50 µs median);
+    "fusion" orientation sources do (target <= 50 µs median);
   * warm, perturbed: the guess is the true pose plus ±1 cm / ±1° (a cold-ish start);
   * default guess: from the middle of the workspace (the first solve of a session).
 

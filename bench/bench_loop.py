@@ -1,4 +1,4 @@
-"""The real-time loop alone at 100 Hz on the simulator (issue 3: jitter p99 <= 1 ms and zero
+"""The real-time loop alone at 100 Hz on the simulator (jitter p99 <= 1 ms and zero
 overruns over 60 s). Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload) on
 the realistic plant, with the loop thread under SCHED_FIFO when allowed.
 

@@ -1,4 +1,4 @@
-"""Benchmark: the off-line safety check, batched (issue 2: >= 200,000 poses per second).
+"""Benchmark: the off-line safety check, batched (>= 200,000 poses per second).
 
 A 10-minute trajectory at 100 Hz (60,001 control periods) moving all six pose variables, with the
 paper's unbalanced payload (150 kgf at P_1), checked end to end by

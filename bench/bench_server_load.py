@@ -1,6 +1,6 @@
 """The console under load: loop jitter and overruns, and the emergency-halt latency.
 
-Issue 4, Speed: "With 20 websocket clients connected and REST requests arriving at 100/s on
+Speed target: "With 20 websocket clients connected and REST requests arriving at 100/s on
 loopback, the loop keeps jitter p99 <= 1 ms and zero overruns over 60 s; POST /api/halt answers
 in <= 20 ms p99 and the valves are zero within one cycle."
 

@@ -1,4 +1,4 @@
-"""Benchmark: simulated seconds per wall second of both plants (issue 3, "Speed").
+"""Benchmark: simulated seconds per wall second of both plants (speed).
 
     python bench/bench_simulation.py [--runs N] [--seconds S]
 

@@ -1,4 +1,4 @@
-"""The off-line safety check of a trajectory (issue 2, item 11; API.md "Safety report").
+"""The off-line safety check of a trajectory (API.md "Safety report").
 
 Along every control period dt of the interpolated trajectory (:meth:`Trajectory.sampled`), all
 poses at once (batched numpy):

@@ -1,4 +1,4 @@
-"""The paper's experiments run from the console (issue 5: the run history shows "the figures of an
+"""The paper's experiments run from the console (the run history shows "the figures of an
 experiment report where one exists").
 
 `write_experiment` writes what `stewart-console experiment` writes (both use it): the two logs,

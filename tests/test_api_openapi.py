@@ -2,7 +2,7 @@
 
 Sources: API.md ("FastAPI's generated OpenAPI page must document all of it"; "Units everywhere
 at the interfaces ... Every field's description says its unit"; Authentication: every request
-that changes state, except halting, carries the token, 401 without), issue 4 (the server serves
+that changes state, except halting, carries the token, 401 without), the console's requirements (the server serves
 the dashboard at /).
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Persistence across restarts of the server process, with the same --data directory.
 
-Source: issue 4 ("trajectories, runs, their reports and logs survive a restart of the server
+Source: the console's requirements ("trajectories, runs, their reports and logs survive a restart of the server
 (embedded SQLite ..., --data DIR); a run in progress when the process dies is marked as
 interrupted on the next start, its log kept up to the last flushed cycle").
 """

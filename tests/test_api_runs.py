@@ -1,7 +1,7 @@
 """Runs through the real server: the whole path of a script, emergency halt (REST and websocket),
 reset, and the token.
 
-Sources: issue 4 ("upload {"preset": "experiment1"} with the unbalanced payload, start a
+Sources: the console's requirements ("upload {"preset": "experiment1"} with the unbalanced payload, start a
 computed-force run on --plant ideal, follow the telemetry, fetch log.csv when done, and find the
 link spread below 0.01 cm; the same with the constant gain shows the coupling"; "Halt during a
 run: the valve voltages in the very next logged cycle are all zero and the state is halted with
@@ -220,7 +220,7 @@ def test_hardware_path_through_the_emulator(start_console, tmp_path):
 
 @pytest.mark.slow
 def test_during_a_run_payload_and_new_runs_are_409_and_a_new_threshold_applies_next_cycle(start_console):
-    """API.md: 409 while another run is active; issue 4: the payload is refused during a run and
+    """API.md: 409 while another run is active; the console: the payload is refused during a run and
     the halt threshold set at run time is used from the next cycle on (here set below the
     current cond(D): the loop halts with that reason, valves zero)."""
     console = start_console("--plant", "ideal", "--no-viewer", "--speed", "2")

@@ -1,6 +1,6 @@
 """Persistence (server/store.py) and settings (server/settings.py), without a server.
 
-Sources: API.md (log.csv columns, run statuses), issue 4 (a run active when the process dies is
+Sources: API.md (log.csv columns, run statuses), the console's requirements (a run active when the process dies is
 "interrupted", its log kept up to the last flushed cycle; the writer flushes at least every 0.5 s).
 """
 from __future__ import annotations
@@ -54,7 +54,7 @@ def test_trajectories_and_runs_round_trip(tmp_path):
 
 
 def test_recover_marks_active_runs_interrupted_and_cuts_partial_row(tmp_path):
-    """issue 4: a run in progress when the process died is interrupted, its log kept up to the
+    """A run in progress when the process died is interrupted, its log kept up to the
     last complete row."""
     store = Store(tmp_path)
     store.add_run("r1", "t1", {})
@@ -114,7 +114,7 @@ def test_writer_logs_rows_follows_status_and_stores_metrics(tmp_path):
 
 
 def test_writer_flushes_within_half_a_second_without_drain(tmp_path):
-    """issue 4: the writer flushes at least every 0.5 s, so a dying process loses at most that."""
+    """The writer flushes at least every 0.5 s, so a dying process loses at most that."""
     store = Store(tmp_path)
     store.add_run("r1", "t1", {})
     records = RecordQueue()

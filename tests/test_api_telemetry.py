@@ -1,7 +1,7 @@
 """Live telemetry (WS /ws/telemetry): frame shape and rate, slow and stuck clients.
 
 Sources: API.md Websocket (frame fields, at least 20 frames per second, a slow client misses
-frames instead of slowing the loop); issue 4 (rate configurable up to 100 Hz; a slow or stuck
+frames instead of slowing the loop); the console's requirements (rate configurable up to 100 Hz; a slow or stuck
 client loses frames, it never delays the loop or other clients).
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Every endpoint's bad inputs against a real server: 4xx with a message, nothing stored (the
 list endpoints unchanged), nothing moving (state still idle, valves zero).
 
-Source: issue 4 ("Every endpoint's bad inputs: malformed JSON, wrong types, NaN, t not
+Source: the console's requirements ("Every endpoint's bad inputs: malformed JSON, wrong types, NaN, t not
 increasing, out-of-workspace poses, oversized bodies (a documented limit) → 4xx with a message,
 nothing stored, nothing moving") and API.md (422 detail names the sample index and the field).
 """

@@ -1,4 +1,4 @@
-"""The browser dashboard (issue 5) in Debian's Chromium, driven by Playwright, against a real
+"""The browser dashboard in Debian's Chromium, driven by Playwright, against a real
 `stewart-console serve --plant ideal` on loopback.
 
 What is shown here: the page loads; the paper's unbalanced payload is one click away; preset
@@ -37,7 +37,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
 LOOPBACK = "127.0.0.1"
-HALT_BANNER_LIMIT_MS = 200.0      # issue 5: the banner says halted within 200 ms of the click
+HALT_BANNER_LIMIT_MS = 200.0      # the banner says halted within 200 ms of the click
 UNBALANCED_P1_CM = [52.623, 19.153, 0.0]   # paper: 150 kgf at P_1 = R_P [cos 20°, sin 20°, 0]
 
 
@@ -220,7 +220,7 @@ def _halt_latency_ms(page) -> float:
 
 
 def test_experiment1_run_then_halt(dashboard, console):
-    """Issue 5: load, unbalanced payload, preset Experiment 1 with its safety report, a run whose
+    """Load, unbalanced payload, preset Experiment 1 with its safety report, a run whose
     charts move, HALT within 200 ms with the server halted and the valves zero, then reset."""
     d = dashboard()
     page = d.page
@@ -317,7 +317,7 @@ def test_experiment1_run_then_halt(dashboard, console):
 
 
 def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_path):
-    """Issue 5: a trajectory faster than the valves (z 65 → 95 cm in 0.5 s: ~56 cm/s per link,
+    """A trajectory faster than the valves (z 65 → 95 cm in 0.5 s: ~56 cm/s per link,
     the valves deliver ~37 at ±10 V) gets a FAIL report listing every violation the server
     sent, and Run stays disabled; a passing one (preset Experiment 1) enables it. The threshold
     editor sets what the loop uses."""
@@ -362,7 +362,7 @@ def _stored_ids(base: str) -> set[str]:
 
 
 def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_path):
-    """Issue 5: a malformed file's error names the line (CSV) or sample (JSON) and the field, as
+    """A malformed file's error names the line (CSV) or sample (JSON) and the field, as
     the server's message, and nothing is stored."""
     d = dashboard()
     page = d.page
@@ -391,7 +391,7 @@ def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_
 
 
 def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
-    """Issue 5: without the token the page is read-only (controls disabled, saying why) and HALT
+    """Without the token the page is read-only (controls disabled, saying why) and HALT
     still works, here by its keyboard shortcut (F9; Esc only closes dialogs and does not halt)."""
     d = dashboard(token=None)
     page = d.page
@@ -438,7 +438,7 @@ def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
 
 
 def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, console):
-    """Issue 5 ("the figures of an experiment report where one exists"): Experiment 1 on the ideal
+    """The dashboard ("the figures of an experiment report where one exists"): Experiment 1 on the ideal
     plant started from the run history computes (buttons disabled meanwhile) and its row shows the
     key figures, report.json and the logs, and the figures as thumbnails that load and open full
     size. Without the token the experiment buttons are disabled, saying why."""

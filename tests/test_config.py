@@ -1,6 +1,6 @@
 """Validated configuration (Table 1 of the paper plus the product's settings).
 
-Sources: "paper" (Table 1), "SPEC" (section 2 and the config rules of issue 2), "property".
+Sources: "paper" (Table 1), "SPEC" (section 2 and the configuration rules), "property".
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ BAD_VALUES = [
 
 @pytest.mark.parametrize("section,field,value,unit", BAD_VALUES)
 def test_impossible_values_are_refused_naming_field_and_unit(section, field, value, unit):
-    """SPEC / issue 2: an impossible value (negative radius or area, θ outside (0, 2π/3),
+    """SPEC: an impossible value (negative radius or area, θ outside (0, 2π/3),
     p_s <= 0, ...) raises ConfigError naming the field and its unit."""
     with pytest.raises(ConfigError) as info:
         config_from_dict({section: {field: value}})
@@ -90,7 +90,7 @@ def test_non_finite_values_are_refused(section, field, value):
 
 @pytest.mark.parametrize("lo,hi", [(124.68, 124.68), (130.0, 124.68)])
 def test_min_length_not_below_max_length_is_refused(lo, hi):
-    """SPEC / issue 2: min length >= max length raises ConfigError naming both fields in cm."""
+    """SPEC: min length >= max length raises ConfigError naming both fields in cm."""
     with pytest.raises(ConfigError) as info:
         config_from_dict({"links": {"min_length_cm": lo, "max_length_cm": hi}})
     message = str(info.value)

@@ -1,4 +1,4 @@
-"""The paper's experiments reproduced in the simulator (issue 3, "What must be shown").
+"""The paper's experiments reproduced in the simulator (the published figures, SPEC.md sections 10 and 11).
 
 Sources: paper section V, Experiment 1 (eq. (48), Fig. 7: spread 2.393 cm constant vs 0.952 cm
 computed-force on hardware) and Experiment 2 (eq. (51): smaller x and β errors with the
@@ -49,7 +49,7 @@ def test_ideal_plant_constant_gain_shows_the_coupling(exp1_ideal):
 
 
 def test_realistic_plant_computed_force_spread_at_most_40_percent(exp1_realistic):
-    """Issue 3 from paper Experiment 1 (0.952 / 2.393 = 40 % on hardware)."""
+    """The realistic plant against paper Experiment 1 (0.952 / 2.393 = 40 % on hardware)."""
     c = exp1_realistic["controllers"]["constant"]["spread_max_cm"]
     f = exp1_realistic["controllers"]["computed_force"]["spread_max_cm"]
     assert f <= 0.4 * c, (f, c)

@@ -1,5 +1,5 @@
 """The hardware path in real time: the loop paced by a free-running I/O unit emulator over UDP
-on loopback (issue 3: "the same run through the emulator over UDP gives the same result as
+on loopback ("the same run through the emulator over UDP gives the same result as
 in-process within noise"; the loop starts each cycle when the unit's frame arrives)."""
 from __future__ import annotations
 

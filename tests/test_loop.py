@@ -1,4 +1,4 @@
-"""The real-time loop: state machine and on-line safety (issue 3), on the simulator driver.
+"""The real-time loop: state machine and on-line safety, on the simulator driver.
 
 Each fault must halt within one cycle with the right reason and write zero valves.
 """
@@ -196,7 +196,7 @@ def test_bad_thresholds_refused():
     ("lost_gap", "lost I/O frames"),
 ])
 def test_sensor_faults_halt_within_one_cycle(kind, expect):
-    """On-line safety (issue 3): NaN / out-of-range sensors and lost I/O frames halt with the reason."""
+    """On-line safety: NaN / out-of-range sensors and lost I/O frames halt with the reason."""
     loop, drv, _ = make_loop()
     start_running(loop)
     count = {"n": 0}
@@ -319,7 +319,7 @@ def _orientation_errors(source, initial_test_s=2.0, seed=2):
 @pytest.mark.slow
 @pytest.mark.parametrize("source", ["gyro", "fk", "fusion"])
 def test_each_orientation_source_tracks_the_true_attitude(source):
-    """Issue 3: orientation from gyro integration (37) with the bias removed, from full FK on the
+    """Orientation from gyro integration (37) with the bias removed, from full FK on the
     LVDTs, or a fusion; the run reports which one it used. Realistic plant (noisy, biased gyros,
     quantised LVDTs), Experiment 2: within 0.1 deg of the simulator's true attitude."""
     assert _orientation_errors(source) < 0.1

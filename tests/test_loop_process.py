@@ -44,7 +44,7 @@ def test_run_halt_reset_and_errors_cross_the_process_boundary():
             lp.start_run(RunSpec("b", preset("experiment1"), "constant"))
         wait_for(lambda: lp.state == "done")
         m = lp.run_metrics("a")
-        assert m["status"] == "done" and m["spread_max_cm"] < 0.01  # ideal plant, issue 3
+        assert m["status"] == "done" and m["spread_max_cm"] < 0.01  # ideal plant
         # Records arrive in batches, one period behind the state.
         wait_for(lambda: records and records[-1].state == "done", timeout=2)
         assert [r for r in records if r.state == "running"]

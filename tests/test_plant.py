@@ -1,4 +1,4 @@
-"""The simulated plant (issue 3, "The simulated plant"; SPEC.md sections 9 and 12).
+"""The simulated plant ("The simulated plant"; SPEC.md sections 9 and 12).
 
 Sources: "paper" (Hsu & Fong 2001, eq. numbers), "closed form" (derived in the test),
 "property" (hypothesis or an invariant), "independent" (the same quantity computed another way

@@ -1,4 +1,4 @@
-"""The simulator driver (issue 3, "One driver interface, two drivers": the plant in-process).
+"""The simulator driver ("One driver interface, two drivers": the plant in-process).
 
 Sources: "interface" (INTERFACES.md / drivers/base.py), "paper" (Table 1 scalings), "property".
 """

@@ -383,7 +383,7 @@ def test_a_frame_dropped_by_the_emulator_is_lost_for_the_driver(emulator):
 
 
 def test_watchdog_zeroes_the_valves_when_commands_stop(emulator):
-    """issue 3: the I/O unit zeroes its valves by itself when no valid command arrives for 50 ms,
+    """The I/O unit zeroes its valves by itself when no valid command arrives for 50 ms,
     reports the trip in its status, and resumes with the next enable=1 command."""
     emu = emulator()
     with Driver_(emu.url, timeout=0.1) as d:
@@ -591,7 +591,7 @@ def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
 @pytest.mark.slow
 @pytest.mark.parametrize("number, plant", [(1, "ideal"), (2, "realistic")])
 def test_a_run_through_the_emulator_equals_the_in_process_run(number, plant):
-    """issue 3: the same run (paper's Experiment 1 or 2, computed-force gain, unbalanced payload)
+    """The same run (paper's Experiment 1 or 2, computed-force gain, unbalanced payload)
     through the lockstep emulator over UDP gives the in-process result, to float32 rounding."""
     from control_core.drivers.simulator import SimulatorDriver
     from control_core.kinematics import Geometry
@@ -630,4 +630,4 @@ def test_a_run_through_the_emulator_equals_the_in_process_run(number, plant):
     spread = remote.run_metrics("r")["spread_max_cm"]
     assert spread == pytest.approx(local.run_metrics("r")["spread_max_cm"], abs=1e-4)
     if plant == "ideal":
-        assert spread < 0.01    # issue 3: computed-force gain on the ideal plant
+        assert spread < 0.01    # computed-force gain on the ideal plant

@@ -71,7 +71,7 @@ def view(cfg, frames):
 # --------------------------------------------------------------------------- tests
 
 def test_scene_holds_base_platform_six_links_and_six_arrows(view, frames):
-    """closed form: the scene tree of issue 4 after a few updates."""
+    """closed form: the scene tree after a few updates."""
     for _ in range(3):
         view.update_once(frames["z80"])
     s = scene_summary(view)

@@ -1,4 +1,4 @@
-"""Shared hypothesis pieces for the property tests: the workspace of issue 2 (z 70..120 cm,
+"""Shared hypothesis pieces for the property tests: the property-test workspace (z 70..120 cm,
 x, y within ±10 cm, angles within ±10°, every link length in range)."""
 from __future__ import annotations
 
