@@ -121,6 +121,11 @@ def pose_to_dict(q: np.ndarray | None) -> dict | None:
             "alpha": math.degrees(q[3]), "beta": math.degrees(q[4]), "gamma": math.degrees(q[5])}
 
 
+def pose_from_dict(pose: dict) -> np.ndarray:
+    """API Pose dict (cm, degrees) → core pose (cm, rad): the inverse of :func:`pose_to_dict`."""
+    return pose_from_config([pose[k] for k in POSE_NAMES])
+
+
 def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> float:
     """Default τ of the computed-force controller, eq. (49), s (API.md, POST /api/runs).
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import importlib
 import logging
-import math
 import os
 import sys
 import threading
@@ -27,7 +26,7 @@ import numpy as np
 
 from control_core.config import Config, load_config
 from control_core.kinematics import Geometry, inverse_kinematics_batch
-from control_core.loop import ACTIVE_STATES
+from control_core.loop import ACTIVE_STATES, pose_from_dict
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
@@ -319,10 +318,9 @@ class Runtime:
         if not isinstance(pose, dict):
             return None
         try:
-            q = np.array([pose[k] for k in ("x", "y", "z", "alpha", "beta", "gamma")], dtype=float)
+            q = pose_from_dict(pose)
         except (KeyError, TypeError, ValueError):
             return None
-        q[3:] = np.radians(q[3:])
         return q if np.all(np.isfinite(q)) else None
 
     def check(self, traj, payload: Payload | None = None, dt: float | None = None,
@@ -426,8 +424,7 @@ class Runtime:
         from control_core.loop import MOTION_STATES
         snap = self.loop.snapshot()
         pose = snap.get("pose_cmd") if snap.get("state") in MOTION_STATES and snap.get("pose_cmd") else snap["pose"]
-        return np.array([pose["x"], pose["y"], pose["z"], math.radians(pose["alpha"]),
-                         math.radians(pose["beta"]), math.radians(pose["gamma"])])
+        return pose_from_dict(pose)
 
     def check_motion(self, target: np.ndarray, speed_scale: float) -> dict:
         """The off-line safety report of the path the generator takes from the current pose to
@@ -473,10 +470,8 @@ class Runtime:
         links = self.cfg.links
         cfg = self.cfg.model_copy(update={"links": links.model_copy(update={
             "length_tolerance_cm": links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm})})
-        from control_core.safety import check_trajectory
-        report = check_trajectory(cfg, self.geom, traj, self.loop.payload, dt=dt,
-                                  cond_halt=self.loop.thresholds()["cond_halt"])
-        return report.to_dict()
+        with self.check_gate.slot(False):  # the same bound on concurrent checks as every other check
+            return check_report(cfg, self.geom, traj, self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""

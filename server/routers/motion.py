@@ -10,14 +10,13 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, WebSocket
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from control_core.loop import StateError
+from control_core.loop import StateError, pose_from_dict
 
 from ..auth import token_matches
 from ..models import MotionAnswer, MoveRequest, StreamStartRequest, WsStreamAuth, WsStreamTarget
@@ -36,8 +35,7 @@ _409 = {409: {"description": "the console's state does not allow it (the reason 
 
 def _pose_q(pose) -> np.ndarray:
     """API Pose (cm, deg) → the loop's units (cm, rad)."""
-    return np.array([pose.x, pose.y, pose.z, math.radians(pose.alpha), math.radians(pose.beta),
-                     math.radians(pose.gamma)])
+    return pose_from_dict(pose.model_dump())
 
 
 def _refused(exc: ValueError) -> HTTPException:
