@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from control_core.loop import StateError
+from control_core.modes import pose_from_config
 from control_core.stream_format import MAX_DATAGRAM_BYTES, StreamFormat, StreamFormatError
 
 log = logging.getLogger(__name__)
@@ -82,10 +83,8 @@ class UdpPoseStream:
             self._call_dropped()
             self._throttled("garbled", "pose stream: datagram from %s refused: %s", source, exc)
             return
-        q = pose.copy()
-        q[3:] = np.radians(q[3:])
         try:
-            answer = self.on_target(q, source)
+            answer = self.on_target(pose_from_config(pose), source)
         except StateError as exc:
             self.counts["refused"] += 1
             self._throttled("refused", "pose stream: target from %s not taken: %s", source, exc)
