@@ -1,169 +1,26 @@
-"""Geometry, rotation, inverse and forward kinematics (SPEC.md sections 2-6).
+"""Inverse and forward kinematics (SPEC.md sections 2-6).
 
 Poses inside the core are arrays ``q = [x, y, z, alpha, beta, gamma]``: position of O_P in {B}
-in cm, yaw-pitch-roll (intrinsic Z-Y-X) in radians. Lengths are cm.
+in cm, yaw-pitch-roll (intrinsic Z-Y-X) in radians. Lengths are cm. The joints, the rotation and
+the link vectors come from the kernel :mod:`control_core.geometry` (re-exported here).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config, GeometryConfig, LinksConfig
+from .config import LinksConfig
 from .errors import ForwardKinematicsError, LinkLengthError, NonFiniteInput, WorkspaceError
+from .geometry import (Geometry, check_pose, joint_angles, link_lengths_batch, link_vectors, link_vectors_batch,
+                       pose_matrix, rotation_matrices, rotation_matrix, skew_matrices, solve)
 
-
-def _lapack_gufuncs():
-    """numpy's own LAPACK gufuncs for singular values and a square solve, called without the
-    Python wrappers of np.linalg.svd / np.linalg.solve: for a 6×6 the wrappers cost more than
-    the factorisation (about 3 of 4 µs for solve, 6 of 8 µs for svd). They are checked against
-    the public functions here; if numpy's private module differs, the public ones are used.
-    Unlike np.linalg.solve they return NaN (with a RuntimeWarning) instead of raising on a
-    singular matrix: callers check cond(D) first, or the result's finiteness."""
-    public = (lambda a: np.linalg.svd(a, compute_uv=False)), np.linalg.solve
-    try:
-        from numpy.linalg import _umath_linalg as lapack
-        svd, solve1 = lapack.svd, lapack.solve1
-        a = np.array([[3.0, 1.0, 0.5], [1.0, 2.0, 0.0], [0.2, 0.0, 1.0]])
-        b = np.array([1.0, 2.0, 3.0])
-        if (np.allclose(svd(a), public[0](a), rtol=1e-14, atol=0)
-                and np.allclose(solve1(a, b), public[1](a, b), rtol=1e-14, atol=0)):
-            return svd, solve1
-    except (ImportError, AttributeError, TypeError, ValueError):
-        pass
-    return public
-
-
-#: singular values of a matrix, descending; solve of a square system (see :func:`_lapack_gufuncs`).
-_singular_values, _solve = _lapack_gufuncs()
-
-
-@dataclass(frozen=True, eq=False)
-class Geometry:
-    """Joint positions of the platform, eq. (2)-(4).
-
-    Attributes
-    ----------
-    B : shape (6, 3), cm, base joints B_i in {B} (z = 0).
-    P : shape (6, 3), cm, platform joints P_i in {P} (z = 0).
-    base_radius, platform_radius : cm.
-    """
-
-    B: np.ndarray
-    P: np.ndarray
-    base_radius: float
-    platform_radius: float
-    #: [P_i]× for each joint, shape (6, 3, 3): skew_P[i] @ t = P_i × t (precomputed for the Jacobian).
-    skew_P: np.ndarray = field(init=False, repr=False)
-    #: [P_ix, P_iy, P_iz, 1] rows, shape (6, 4): P1 @ [[Rᵀ], [p]] = R P_i + p in one product.
-    _P1: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "skew_P", skew_matrices(self.P))
-        P1 = np.hstack([self.P, np.ones((6, 1))])
-        P1.setflags(write=False)
-        object.__setattr__(self, "_P1", P1)
-
-    @classmethod
-    def from_config(cls, cfg: Config | GeometryConfig) -> "Geometry":
-        g = cfg.geometry if isinstance(cfg, Config) else cfg
-        big, small = joint_angles(g.theta_b_rad, g.theta_p_rad)
-        B = np.stack([g.base_radius_cm * np.cos(big), g.base_radius_cm * np.sin(big), np.zeros(6)], axis=1)
-        P = np.stack([g.platform_radius_cm * np.cos(small), g.platform_radius_cm * np.sin(small),
-                      np.zeros(6)], axis=1)
-        B.setflags(write=False)
-        P.setflags(write=False)
-        return cls(B=B, P=P, base_radius=g.base_radius_cm, platform_radius=g.platform_radius_cm)
-
-
-def joint_angles(theta_b: float, theta_p: float) -> tuple[np.ndarray, np.ndarray]:
-    """Joint angles Λ_i (base) and λ_i (platform), eq. (2), radians, shapes (6,), (6,).
-
-    Λ_i = iπ/3 − θ_B/2 and Λ_{i+1} = Λ_i + θ_B for i = 1, 3, 5 (likewise λ with θ_P).
-    """
-    big = np.empty(6)
-    small = np.empty(6)
-    for i in (1, 3, 5):
-        big[i - 1] = i * math.pi / 3 - theta_b / 2
-        big[i] = big[i - 1] + theta_b
-        small[i - 1] = i * math.pi / 3 - theta_p / 2
-        small[i] = small[i - 1] + theta_p
-    return big, small
-
-
-def skew_matrices(vectors: np.ndarray) -> np.ndarray:
-    """Cross-product matrices [a]× of vectors shape (N, 3): shape (N, 3, 3), [a]× b = a × b."""
-    a = np.asarray(vectors, dtype=float)
-    S = np.zeros((a.shape[0], 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = -a[:, 2], a[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = a[:, 2], -a[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = -a[:, 1], a[:, 0]
-    S.setflags(write=False)
-    return S
-
-
-def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """R = Rz(α)·Ry(β)·Rx(γ), eq. (1) as corrected in SPEC.md section 3. Angles in rad.
-
-    Returns shape (3, 3); maps coordinates in {P} to coordinates in {B}.
-    """
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    return np.array([
-        [ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg],
-        [sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg],
-        [-sb, cb * sg, cb * cg],
-    ])
-
-
-def _pose_matrix(x: float, y: float, z: float, alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """[[Rᵀ], [x y z]], shape (4, 3): Geometry._P1 @ it = R P_i + p for all joints in one product
-    (rows of eq. (5) before subtracting B_i). R itself is ``[:3].T``."""
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    return np.array([[ca * cb, sa * cb, -sb],
-                     [ca * sb * sg - sa * cg, sa * sb * sg + ca * cg, cb * sg],
-                     [ca * sb * cg + sa * sg, sa * sb * cg - ca * sg, cb * cg],
-                     [x, y, z]])
-
-
-def rotation_matrices(angles: np.ndarray) -> np.ndarray:
-    """Batched :func:`rotation_matrix`: angles shape (N, 3) rad → shape (N, 3, 3)."""
-    a, b, g = angles[:, 0], angles[:, 1], angles[:, 2]
-    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
-    R = np.empty((angles.shape[0], 3, 3))
-    R[:, 0, 0] = ca * cb
-    R[:, 0, 1] = ca * sb * sg - sa * cg
-    R[:, 0, 2] = ca * sb * cg + sa * sg
-    R[:, 1, 0] = sa * cb
-    R[:, 1, 1] = sa * sb * sg + ca * cg
-    R[:, 1, 2] = sa * sb * cg - ca * sg
-    R[:, 2, 0] = -sb
-    R[:, 2, 1] = cb * sg
-    R[:, 2, 2] = cb * cg
-    return R
-
-
-def _check_pose(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    if q.shape == (6,) and math.isfinite(sum(q.tolist())):
-        return q  # the common case, cheaply (NaN and ±inf make the sum non-finite)
-    if q.shape[-1] != 6:
-        raise WorkspaceError(f"a pose has 6 components [x, y, z, alpha, beta, gamma], got shape {q.shape}")
-    if not np.all(np.isfinite(q)):
-        bad = np.argwhere(~np.isfinite(q))[0]
-        names = ["x", "y", "z", "alpha", "beta", "gamma"]
-        where = f"pose {int(bad[0])}, " if q.ndim == 2 else ""
-        raise NonFiniteInput(f"{where}field {names[int(bad[-1])]} is not finite ({q[tuple(bad)]})")
-    return q
-
-
-def link_vectors(geom: Geometry, q: np.ndarray) -> np.ndarray:
-    """B_iP_i in {B}, eq. (5): shape (6, 3), cm, for one pose q (cm, rad)."""
-    return geom._P1 @ _pose_matrix(*_check_pose(q).tolist()) - geom.B
+__all__ = [
+    "Geometry", "joint_angles", "skew_matrices", "rotation_matrix", "rotation_matrices", "link_vectors",
+    "link_vectors_batch", "inverse_kinematics", "inverse_kinematics_batch", "check_lengths",
+    "HalfForwardKinematics", "length_jacobian", "FKResult", "DEFAULT_GUESS", "forward_kinematics",
+]
 
 
 def inverse_kinematics(geom: Geometry, q: np.ndarray) -> np.ndarray:
@@ -172,17 +29,9 @@ def inverse_kinematics(geom: Geometry, q: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
-def link_vectors_batch(geom: Geometry, q: np.ndarray) -> np.ndarray:
-    """Batched eq. (5): poses shape (N, 6) (cm, rad) → link vectors shape (N, 6, 3), cm."""
-    q = _check_pose(np.atleast_2d(q))
-    R = rotation_matrices(q[:, 3:])
-    return q[:, None, :3] + np.einsum("nij,kj->nki", R, geom.P) - geom.B[None]
-
-
 def inverse_kinematics_batch(geom: Geometry, q: np.ndarray) -> np.ndarray:
     """Batched eq. (7): poses shape (N, 6) (cm, rad) → lengths shape (N, 6), cm."""
-    v = link_vectors_batch(geom, q)
-    return np.sqrt(np.einsum("nij,nij->ni", v, v))
+    return link_lengths_batch(geom, q)
 
 
 def check_lengths(lengths: np.ndarray, links: LinksConfig) -> None:
@@ -262,9 +111,9 @@ def length_jacobian(geom: Geometry, q: np.ndarray) -> np.ndarray:
     Row i = [n_iᵀ, (P_i × Rᵀ n_i)ᵀ·E(β, γ)] with n_i the link unit vector and E the matrix of
     (35) that maps [α̇, β̇, γ̇] to the body rates [P, Q, R].
     """
-    x, y, z, alpha, beta, gamma = _check_pose(q).tolist()
-    T = _pose_matrix(x, y, z, alpha, beta, gamma)
-    v = geom._P1 @ T - geom.B
+    x, y, z, alpha, beta, gamma = check_pose(q).tolist()
+    T = pose_matrix(x, y, z, alpha, beta, gamma)
+    v = geom.P1 @ T - geom.B
     n = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
     J = _body_jacobian(geom, n, T[:3].T)
     sb, cb, sg, cg = math.sin(beta), math.cos(beta), math.sin(gamma), math.cos(gamma)
@@ -316,13 +165,13 @@ def _newton(geom: Geometry, lengths: np.ndarray, q0: list[float], tol: float, ma
     """The iterations of :func:`forward_kinematics` (floating-point warnings off: a singular
     Jacobian shows as a non-finite step and is reported)."""
     x, y, z, alpha, beta, gamma = q0
-    P1 = geom._P1
+    P1 = geom.P1
     B = geom.B
     skew_P = geom.skew_P
     residual = math.inf
     half_pi = math.pi / 2
     for it in range(1, max_iter + 1):
-        T = _pose_matrix(x, y, z, alpha, beta, gamma)
+        T = pose_matrix(x, y, z, alpha, beta, gamma)
         v = P1 @ T - B                                   # B_iP_i, eq. (5)
         lq = np.sqrt(np.einsum("ij,ij->i", v, v))        # eq. (7)
         err = lq - lengths
@@ -333,7 +182,7 @@ def _newton(geom: Geometry, lengths: np.ndarray, q0: list[float], tol: float, ma
         J = np.empty((6, 6))
         J[:, :3] = n
         J[:, 3:] = np.einsum("kij,kj->ki", skew_P, n @ T[:3].T)   # _body_jacobian, inlined
-        dx, dy, dz, wp, wq, wr = _solve(J, err).tolist()
+        dx, dy, dz, wp, wq, wr = solve(J, err).tolist()
         if not math.isfinite(dx + dy + dz + wp + wq + wr):
             raise ForwardKinematicsError("forward kinematics: singular Jacobian (singular configuration)")
         # Body rates → Euler-angle increments, eq. (36).

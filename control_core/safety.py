@@ -42,9 +42,15 @@ import numpy as np
 from .config import Config
 from .errors import ControlCoreError
 from .hydraulics import load_margins, max_link_speeds
-from .kinematics import Geometry
-from .statics import COND_SOLVE_LIMIT, Payload, StaticsModel
+from .geometry import COND_REFINE, VERTICAL_LINK_TOL, Geometry, StaticsModel, force_systems
+from .geometry import condition_numbers_fast as cond_2norm
+from .statics import COND_SOLVE_LIMIT, Payload
 from .trajectory import Trajectory
+
+__all__ = [
+    "MAX_REPORT_SAMPLES", "MAX_VIOLATIONS", "CHUNK", "COND_REFINE", "SPEED_SLACK_CM_S", "SafetyCheckError",
+    "SafetyReport", "check_trajectory", "cond_2norm", "force_systems",
+]
 
 #: Most entries of ``samples`` in a report.
 MAX_REPORT_SAMPLES = 2000
@@ -52,98 +58,19 @@ MAX_REPORT_SAMPLES = 2000
 MAX_VIOLATIONS = 100
 #: Poses evaluated per batch (bounds the memory of the (n, 6, 6) intermediates).
 CHUNK = 8192
-#: cond(D) above this from the fast eigenvalue route is recomputed by SVD (see :func:`cond_2norm`).
-COND_REFINE = 1e4
 #: Slack on the speed comparison, cm/s: keeps rounding noise of a held pose from counting.
 SPEED_SLACK_CM_S = 1e-9
-
-_VERTICAL = 1e-12  # as in statics: a link axis whose horizontal part is below this is vertical
 
 
 class SafetyCheckError(ControlCoreError):
     """An invalid parameter of the check itself (dt, cond_halt)."""
 
 
-def cond_2norm(D: np.ndarray) -> np.ndarray:
-    """2-norm condition numbers of a batch of square matrices D (n, 6, 6) → (n,), dimensionless.
-
-    cond(D) = σ_max/σ_min = sqrt(λ_max(DᵀD) / λ_min(DᵀD)) from a batched symmetric eigensolver,
-    about 2× faster than the SVD in np.linalg.cond (bench/bench_offline_check.py). Its relative
-    rounding error grows like ε·cond², so where the result exceeds :data:`COND_REFINE` it is
-    recomputed from the singular values (then as accurate as np.linalg.cond). An exactly
-    singular D gives inf.
-    """
-    A = np.swapaxes(D, -1, -2) @ D
-    w = np.linalg.eigvalsh(A)
-    lo, hi = w[:, 0], w[:, -1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.sqrt(hi / np.where(lo > 0, lo, np.nan))
-    refine = ~(c <= COND_REFINE)
-    if refine.any():
-        s = np.linalg.svd(D[refine], compute_uv=False)
-        smin = s[:, -1]
-        with np.errstate(divide="ignore"):
-            c[refine] = np.where(smin > 0, s[:, 0] / np.where(smin > 0, smin, 1.0), np.inf)
-    return c
-
-
-def force_systems(model: StaticsModel, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Link lengths, D and p of eq. (5)-(7), (17)-(33) for a batch of poses, fast.
-
-    The same quantities as :func:`statics.force_system` (and the batched path of
-    :func:`statics.static_forces_batch`), restated with every vector component held as its own
-    (6 links, n poses) array instead of small trailing axes: about 3× faster, which the off-line
-    check needs (tests/test_safety.py holds the two implementations equal to rounding).
-
-    poses : shape (n, 6), cm/rad. Returns lengths (n, 6) cm, D (n, 6, 6), p (n, 6) kgf and the
-    horizontal fraction ‖(i_ix, i_iy)‖ of each link axis (n, 6): below 1e-12 the link is vertical,
-    its frame (18) is undefined and p is NaN there (statics refuses such a pose).
-    """
-    x, y, z, a, b, c = poses.T
-    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    r00, r01, r02 = ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg     # R of eq. (1),
-    r10, r11, r12 = sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg     # SPEC.md section 3
-    r20, r21, r22 = -sb, cb * sg, cb * cg
-    P, B = model.geom.P, model.geom.B
-    px, py, pz = P[:, 0:1], P[:, 1:2], P[:, 2:3]
-    vx = x + r00 * px + r01 * py + r02 * pz - B[:, 0:1]                        # B_iP_i, eq. (5)
-    vy = y + r10 * px + r11 * py + r12 * pz - B[:, 1:2]
-    vz = z + r20 * px + r21 * py + r22 * pz - B[:, 2:3]
-    lengths = np.sqrt(vx * vx + vy * vy + vz * vz)                               # eq. (7)
-    ix, iy, iz = vx / lengths, vy / lengths, vz / lengths                        # i_i
-    h = np.sqrt(ix * ix + iy * iy)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        kx, ky, kz = -iz * ix / h, -iz * iy / h, h                               # k_i = i_i × j_i
-    fz = (0.5 * model.link_weight) * kz                                          # f_P_iz, eq. (27)
-    arms = model.arms
-    ax, ay, az = arms[:, 0:1], arms[:, 1:2], arms[:, 2:3]
-    tx = r00 * ix + r10 * iy + r20 * iz                                          # t_i = Rᵀ i_i
-    ty = r01 * ix + r11 * iy + r21 * iz
-    tz = r02 * ix + r12 * iy + r22 * iz
-    n = poses.shape[0]
-    D = np.empty((6, 6, n))                                                      # eq. (33)
-    D[0] = ay * tx - ax * ty
-    D[1] = ax * tz - az * tx
-    D[2] = az * ty - ay * tz
-    D[3], D[4], D[5] = -ix, -iy, -iz
-    ux = r00 * kx + r10 * ky + r20 * kz                                          # Rᵀ k_i
-    uy = r01 * kx + r11 * ky + r21 * kz
-    uz = r02 * kx + r12 * ky + r22 * kz
-    p = np.empty((6, n))                                                         # eq. (32)
-    p[0] = (fz * (ax * uy - ay * ux)).sum(axis=0)
-    p[1] = (fz * (az * ux - ax * uz)).sum(axis=0)
-    p[2] = (fz * (ay * uz - az * uy)).sum(axis=0)
-    p[3] = (fz * kx).sum(axis=0)
-    p[4] = (fz * ky).sum(axis=0)
-    p[5] = (fz * kz).sum(axis=0) + model.total_weight
-    return lengths.T, np.ascontiguousarray(D.transpose(2, 0, 1)), np.ascontiguousarray(p.T), h.T
-
-
 def _evaluate(model: StaticsModel, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lengths (n, 6) cm, cond(D) (n,), static forces f_P = D⁻¹p (n, 6) kgf, eq. (31) (NaN where D
     cannot be solved or a link is vertical) and the vertical-link mask (n, 6), for poses (n, 6)."""
     lengths, D, p, h = force_systems(model, poses)
-    vertical = h < _VERTICAL
+    vertical = h < VERTICAL_LINK_TOL
     cond = cond_2norm(D)
     solvable = (cond < COND_SOLVE_LIMIT) & ~vertical.any(axis=1)
     if solvable.all():
@@ -273,17 +200,51 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
     Raises SafetyCheckError for dt not finite > 0 or cond_halt not finite > 1, and ValueError
     when dt gives more than trajectory.MAX_PERIODS control periods.
     """
+    dt, halt = _check_parameters(dt, cfg.safety.cond_halt if cond_halt is None else cond_halt, cond_halt)
+    payload = payload if payload is not None else Payload()
+    times, poses = traj.sampled(dt)
+    ev = _evaluate_all(StaticsModel.build(cfg, geom, payload), poses)
+    push, pull = load_margins(ev.forces, cfg.actuator)
+    abs_speed, cap, too_fast = _speed_limits(cfg, times, ev.lengths, ev.forces)
+    cats = _cond_categories(ev.cond, halt, times) + _link_categories(
+        cfg, times, ev, halt, push, pull, abs_speed, cap, too_fast)
+    violations, total = _collapse(cats)
+
+    i_max = int(np.argmax(ev.cond))
+    singular = ~(ev.cond < COND_SOLVE_LIMIT)
+    return SafetyReport(
+        ok=total == 0, cond_halt=halt, cond_max=float(ev.cond[i_max]), t_cond_max=float(times[i_max]),
+        samples=_report_samples(times, ev, i_max), violations=tuple(violations), dt=dt, duration=traj.duration,
+        checked_periods=times.shape[0], violation_count=total, violations_truncated=total - len(violations),
+        trajectory=traj.name, payload_kgf=payload.weight,
+        summary=_summary(times, ev.lengths, push, pull, abs_speed, cap, singular))
+
+
+def _check_parameters(dt, halt, asked) -> tuple[float, float]:
+    """(dt, cond_halt) as floats; SafetyCheckError naming the bad one."""
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0):
         raise SafetyCheckError(f"dt must be a finite control period > 0 s, got {dt!r}")
-    halt = float(cfg.safety.cond_halt if cond_halt is None else cond_halt)
+    halt = float(halt)
     if not (math.isfinite(halt) and halt > 1):
-        raise SafetyCheckError(f"cond_halt must be a finite number > 1 (cond(D) >= 1 always), got {cond_halt!r}")
-    payload = payload if payload is not None else Payload()
-    model = StaticsModel.build(cfg, geom, payload)
-    times, poses = traj.sampled(dt)
-    m = times.shape[0]
+        raise SafetyCheckError(f"cond_halt must be a finite number > 1 (cond(D) >= 1 always), got {asked!r}")
+    return dt, halt
 
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """The statics at every checked period: lengths (m, 6) cm, cond (m,), forces (m, 6) kgf,
+    vertical (m, 6) bool."""
+
+    lengths: np.ndarray
+    cond: np.ndarray
+    forces: np.ndarray
+    vertical: np.ndarray
+
+
+def _evaluate_all(model: StaticsModel, poses: np.ndarray) -> _Evaluation:
+    """:func:`_evaluate` over all poses, CHUNK at a time (bounded memory)."""
+    m = poses.shape[0]
     lengths = np.empty((m, 6))
     cond = np.empty(m)
     forces = np.empty((m, 6))
@@ -291,35 +252,52 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
     for s in range(0, m, CHUNK):
         lengths[s:s + CHUNK], cond[s:s + CHUNK], forces[s:s + CHUNK], vertical[s:s + CHUNK] = \
             _evaluate(model, poses[s:s + CHUNK])
+    return _Evaluation(lengths, cond, forces, vertical)
 
-    act = cfg.actuator
-    links = cfg.links
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
-    push, pull = load_margins(forces, act)
-    v_ext, v_ret = max_link_speeds(forces, act)
+
+def _speed_limits(cfg: Config, times: np.ndarray, lengths: np.ndarray,
+                  forces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per control period (m−1, 6): |link speed| asked (cm/s), the valve's speed at ±u_max_v
+    under the static load (the smaller of the period's two ends, × speed_margin, cm/s), and
+    whether the speed asked exceeds it."""
+    v_ext, v_ret = max_link_speeds(forces, cfg.actuator)
+    margin = cfg.safety.speed_margin
     with np.errstate(invalid="ignore"):
-        speed = np.diff(lengths, axis=0) / np.diff(times)[:, None]           # (m−1, 6) cm/s
-        cap_ext = np.minimum(v_ext[:-1], v_ext[1:]) * cfg.safety.speed_margin
-        cap_ret = np.minimum(v_ret[:-1], v_ret[1:]) * cfg.safety.speed_margin
+        speed = np.diff(lengths, axis=0) / np.diff(times)[:, None]
+        cap_ext = np.minimum(v_ext[:-1], v_ext[1:]) * margin
+        cap_ret = np.minimum(v_ret[:-1], v_ret[1:]) * margin
         cap = np.where(speed >= 0, cap_ext, cap_ret)
         too_fast = np.abs(speed) > cap + SPEED_SLACK_CM_S
-    abs_speed = np.abs(speed)
+    return np.abs(speed), cap, too_fast
 
-    ts, te = times[:-1], times[1:]
+
+def _cond_categories(cond: np.ndarray, halt: float, times: np.ndarray) -> list[_Category]:
+    """The ``cond`` rule over the whole platform (no link): cond(D) above the halt threshold."""
+    if not (cond > halt).any():
+        return []
     singular = ~(cond < COND_SOLVE_LIMIT)
+    return [_Category("cond", None, cond > halt, cond, halt, 1.0, times, times,
+                      f"cond(D) above the halt threshold {halt:g}"
+                      + ("; D singular where cond is null" if singular.any() else ""))]
+
+
+def _link_categories(cfg: Config, times: np.ndarray, ev: _Evaluation, halt: float, push: np.ndarray,
+                     pull: np.ndarray, abs_speed: np.ndarray, cap: np.ndarray,
+                     too_fast: np.ndarray) -> list[_Category]:
+    """The per-link rules (vertical link, length range, load margins, speed), one category per
+    rule, side and link that is violated somewhere."""
+    links, act = cfg.links, cfg.actuator
+    lo = links.min_length_cm - links.length_tolerance_cm
+    hi = links.max_length_cm + links.length_tolerance_cm
+    lengths = ev.lengths
     with np.errstate(invalid="ignore"):
         below, above = lengths < lo, lengths > hi
         no_push, no_pull = push <= 0, pull <= 0
-    cats = []
-    if (cond > halt).any():
-        cats.append(_Category("cond", None, cond > halt, cond, halt, 1.0, times, times,
-                              f"cond(D) above the halt threshold {halt:g}"
-                              + ("; D singular where cond is null" if singular.any() else "")))
     speed_detail = (f"speed above what the valve delivers at ±{act.u_max_v:g} V"
                     f" (× speed_margin {cfg.safety.speed_margin:g})")
+    ts, te = times[:-1], times[1:]
     checks = [
-        (vertical, "cond", np.full(m, np.inf), halt, 1.0, times, times,
+        (ev.vertical, "cond", np.full(times.shape[0], np.inf), halt, 1.0, times, times,
          "vertical: its frame (18) is undefined, the statics cannot be solved"),
         (below, "length", lengths, lo, -1.0, times, times, f"shorter than {links.min_length_cm} cm − tolerance"),
         (above, "length", lengths, hi, 1.0, times, times, f"longer than {links.max_length_cm} cm + tolerance"),
@@ -327,25 +305,22 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
         (no_pull, "load_margin", pull, 0.0, -1.0, times, times, "cannot pull its load: p_s·a_2 − f_P <= 0 kgf"),
         (too_fast, "speed", abs_speed, cap, 1.0, ts, te, speed_detail),
     ]
+    cats = []
     for mask, kind, value, limit, sign, t0, t1, detail in checks:
         for i in np.flatnonzero(mask.any(axis=0)):
             v = value if value.ndim == 1 else value[:, i]
             lim = limit[:, i] if isinstance(limit, np.ndarray) else limit
             cats.append(_Category(kind, int(i) + 1, mask[:, i], v, lim, sign, t0, t1, f"link {i + 1} {detail}"))
-    violations, total = _collapse(cats)
+    return cats
 
-    i_max = int(np.argmax(cond))
-    idx = _sample_indices(m, i_max)
-    samples = tuple(
+
+def _report_samples(times: np.ndarray, ev: _Evaluation, i_cond_max: int) -> tuple[dict, ...]:
+    """The report's samples (see the module docstring for which)."""
+    idx = _sample_indices(times.shape[0], i_cond_max)
+    return tuple(
         {"t": t, "cond": c, "lengths": l, "forces": f}
-        for t, c, l, f in zip(times[idx].tolist(), cond[idx].tolist(), lengths[idx].tolist(), forces[idx].tolist()))
-
-    summary = _summary(times, lengths, push, pull, abs_speed, cap, singular)
-    return SafetyReport(
-        ok=total == 0, cond_halt=halt, cond_max=float(cond[i_max]), t_cond_max=float(times[i_max]),
-        samples=samples, violations=tuple(violations), dt=dt, duration=traj.duration, checked_periods=m,
-        violation_count=total, violations_truncated=total - len(violations), trajectory=traj.name,
-        payload_kgf=payload.weight, summary=summary)
+        for t, c, l, f in zip(times[idx].tolist(), ev.cond[idx].tolist(), ev.lengths[idx].tolist(),
+                              ev.forces[idx].tolist()))
 
 
 def _summary(times: np.ndarray, lengths: np.ndarray, push: np.ndarray, pull: np.ndarray,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.kinematics import Geometry, rotation_matrix
+from control_core.geometry import Geometry, platform_joints, rotation_quaternion
 
 __all__ = [
     "SCENE_M_PER_CM", "ARROW_M_PER_KGF", "ARROW_MIN_M", "ARROW_OFFSET_M", "LABEL_OFFSET_M",
@@ -126,20 +126,8 @@ def quaternion_z_to(direction: np.ndarray) -> np.ndarray:
 
 
 def wxyz_from_angles(alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """wxyz of R = Rz(α)·Ry(β)·Rx(γ), eq. (1); angles in rad. Shape (4,), w >= 0.
-
-    The product of the three axis quaternions qz(α)·qy(β)·qx(γ), written out.
-    """
-    ca, sa = math.cos(alpha / 2), math.sin(alpha / 2)
-    cb, sb = math.cos(beta / 2), math.sin(beta / 2)
-    cg, sg = math.cos(gamma / 2), math.sin(gamma / 2)
-    q = np.array([
-        ca * cb * cg + sa * sb * sg,
-        ca * cb * sg - sa * sb * cg,
-        ca * sb * cg + sa * cb * sg,
-        sa * cb * cg - ca * sb * sg,
-    ])
-    return -q if q[0] < 0 else q
+    """wxyz of R = Rz(α)·Ry(β)·Rx(γ), eq. (1); angles in rad. Shape (4,), w >= 0."""
+    return rotation_quaternion(alpha, beta, gamma)
 
 
 # --------------------------------------------------------------------------- colours
@@ -225,9 +213,8 @@ def unit_cylinder_mesh(segments: int = 24) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- links and forces
 
 def platform_joints_in_base(geom: Geometry, q: np.ndarray) -> np.ndarray:
-    """P_i in {B}: p + R·P_i, eq. (5); q (6,) cm/rad → (6, 3) cm."""
-    R = rotation_matrix(q[3], q[4], q[5])
-    return q[:3] + geom.P @ R.T
+    """P_i in {B}: p + R·P_i, eq. (5); q (6,) cm/rad → (6, 3) cm (no validation: drawing only)."""
+    return platform_joints(geom, q)
 
 
 def link_instances(b_cm: np.ndarray, p_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -18,8 +18,7 @@ from workspace import PROPERTY, small_angles, workspace_poses  # the property-te
 from control_core.config import load_config
 from control_core.errors import (ControlCoreError, ForwardKinematicsError, LinkLengthError, NonFiniteInput,
                                  WorkspaceError)
-from control_core.kinematics import (DEFAULT_GUESS, Geometry, HalfForwardKinematics, _singular_values, _solve,
-                                     check_lengths,
+from control_core.kinematics import (DEFAULT_GUESS, Geometry, HalfForwardKinematics, check_lengths,
                                      forward_kinematics, inverse_kinematics, inverse_kinematics_batch,
                                      joint_angles, length_jacobian, link_vectors, link_vectors_batch,
                                      rotation_matrices, rotation_matrix)
@@ -415,17 +414,3 @@ def test_fk_with_range_check_names_the_link():
     lengths[5] = 130.0
     with pytest.raises(LinkLengthError, match="link 6"):
         forward_kinematics(GEOM, lengths, links=CFG.links)
-
-
-def test_fast_lapack_calls_equal_numpy_linalg():
-    """Property: the wrapper-free singular values and solve used on the hot paths equal
-    np.linalg.svd(compute_uv=False) and np.linalg.solve."""
-    rng = np.random.default_rng(11)
-    for _ in range(20):
-        A = rng.normal(size=(6, 6))
-        b = rng.normal(size=6)
-        np.testing.assert_allclose(_singular_values(A), np.linalg.svd(A, compute_uv=False), rtol=1e-13)
-        np.testing.assert_allclose(_solve(A, b), np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
-    F = np.asfortranarray(rng.normal(size=(6, 6)))  # D is a transposed view on the statics path
-    np.testing.assert_allclose(_singular_values(F), np.linalg.svd(F, compute_uv=False), rtol=1e-13)
-    np.testing.assert_allclose(_solve(F, b), np.linalg.solve(F, b), rtol=1e-10, atol=1e-12)

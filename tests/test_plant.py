@@ -21,8 +21,9 @@ from control_core.hydraulics import link_velocity
 from control_core.kinematics import (Geometry, forward_kinematics, inverse_kinematics,
                                      length_jacobian, rotation_matrix)
 from control_core.orientation import body_rates, gyro_volts_to_rates
-from control_core.plant import (DEFAULT_INITIAL_POSE, GRAVITY_CM_S2, IdealPlant, RealisticPlant, _FastKinematics,
-                                _MassModel, make_plant, trajectory_link_forces)
+from control_core.plant import (DEFAULT_INITIAL_POSE, GRAVITY_CM_S2, IdealPlant, RealisticPlant, make_plant,
+                                trajectory_link_forces)
+from control_core.rigid_body import MassModel, PlantKinematics
 from control_core.statics import (Payload, PointMass, StaticsModel, balanced_payload, static_forces,
                                   unbalanced_payload)
 
@@ -441,7 +442,7 @@ def test_default_initial_pose_is_fully_retracted():
 def test_fast_kinematics_agree_with_library(q):
     """independent: the plant's fused IK/FK/Jacobian equal kinematics.inverse_kinematics,
     forward_kinematics and length_jacobian."""
-    kin = _FastKinematics(GEOM)
+    kin = PlantKinematics(GEOM)
     fr = kin.frame(q)
     np.testing.assert_allclose(fr.l, inverse_kinematics(GEOM, q), rtol=1e-13)
     np.testing.assert_allclose(fr.Jq_inv @ length_jacobian(GEOM, q), np.eye(6), atol=1e-9)
@@ -457,15 +458,15 @@ def test_static_forces_agree_with_statics(q, w, x, y):
     """independent: the plant's static forces (Jᵀ f = loads, moments about O_P) equal
     statics.static_forces (D f = p, eq. (31)) for any pose and payload, to 1e-9 relative."""
     payload = Payload((PointMass(w, (x, y, 3.0)),))
-    kin = _FastKinematics(GEOM)
-    f = _MassModel(CFG, payload).static_forces(kin.frame(q))
+    kin = PlantKinematics(GEOM)
+    f = MassModel(CFG, payload).static_forces(kin.frame(q))
     ref = static_forces(StaticsModel.build(CFG, GEOM, payload), q).f_p
     np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref)))
 
 
 def test_fast_fk_refuses_unreachable_lengths():
     """property: unreachable lengths raise ForwardKinematicsError, never a garbage pose."""
-    kin = _FastKinematics(GEOM)
+    kin = PlantKinematics(GEOM)
     fr = kin.frame(Z80)
     with pytest.raises(ForwardKinematicsError):
         kin.solve(np.array([75.0, 124.0, 75.0, 124.0, 75.0, 124.0]) * np.array([1, 1, 1, 1, 1, 0.5]), Z80, fr)
@@ -499,7 +500,7 @@ def test_dynamic_forces_power_balance():
     l_dot = np.gradient(lengths, t, axis=0, edge_order=2)
     power = -np.einsum("ni,ni->n", f_d, l_dot)
     # energy: m = W/g; T = ½ m |v_C|² + ½ ω_Bᵀ I_B ω_B; V = W z_C
-    mass = _MassModel(cfg, UNBALANCED)
+    mass = MassModel(cfg, UNBALANCED)
     R = np.array([rotation_matrix(*q[3:]) for q in poses_])
     c_b = poses_[:, :3] + np.einsum("nij,j->ni", R, mass.com)
     v_c = np.gradient(c_b, t, axis=0, edge_order=2)
