@@ -50,8 +50,9 @@ from .config import Config
 from .controller import computed_force_gain, tau_from_k_star
 from .drivers.base import Driver, SensorFrame
 from .errors import ControlCoreError, ForwardKinematicsError, LoadMarginFault, SingularConfiguration, WorkspaceError
+from .geometry import Geometry, rotation_matrix
 from .hydraulics import load_margins
-from .kinematics import Geometry, HalfForwardKinematics, forward_kinematics, inverse_kinematics, rotation_matrix
+from .kinematics import HalfForwardKinematics, forward_kinematics, inverse_kinematics
 from .modes import MotionTask, StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
 from .motion import Envelope, MotionGenerator, MotionLimits
 from .orientation import GyroOrientation

@@ -24,7 +24,8 @@ from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError,
 
 from .config import Config
 from .errors import ControlCoreError, SingularConfiguration
-from .kinematics import Geometry, inverse_kinematics
+from .geometry import Geometry
+from .kinematics import inverse_kinematics
 from .statics import StaticsModel, static_forces
 
 __all__ = ["MotionError", "MotionLimits", "MotionStep", "MotionGenerator", "Envelope", "EnvelopeVerdict"]

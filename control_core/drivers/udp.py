@@ -155,6 +155,29 @@ class _DelayBaseline:
         return min(self._prev, self._cur)
 
 
+#: The driver's counters (:meth:`UdpHardwareDriver.stats`), each with its meaning.
+_DRIVER_COUNTERS = {
+    "frames_received": "valid new SENSOR frames",
+    "frames_returned": "returned by read()",
+    "lost": "sequence gaps: frames never received",
+    "late": "returned frames whose transport delay exceeded late_after",
+    "out_of_order": "older than the newest received: discarded",
+    "duplicates": "same seq as the newest received: discarded",
+    "superseded": "received but a newer one arrived before read(): skipped",
+    "timeouts": "read() with no new frame in time",
+    "rejected": "datagrams refused (all reasons, see rejected_by_reason)",
+    "previous_session": "authentic frames of the session before a new handshake: dropped",
+    "sessions": "sessions established (handshakes completed)",
+    "resyncs": "sessions with a unit of another boot id (the unit restarted)",
+    "faults": "frames returned with a fault",
+    "commands_sent": "COMMAND frames sent",
+    "polls_sent": "POLL frames sent",
+    "hellos_sent": "HELLO frames sent",
+    "safe_sent": "enable=0 COMMAND copies sent by safe()",
+    "send_errors": "datagrams the socket did not take",
+}
+
+
 class _Session:
     __slots__ = ("keys", "boot_id", "lockstep", "started")
 
@@ -202,10 +225,26 @@ class UdpHardwareDriver(Driver):
             self._key = protocol.check_key(key)
         except ProtocolError as exc:
             raise ValueError(str(exc)) from None
-        period = 1.0 / rate_hz
         self.url = url
         self.address = parse_udp_url(url)
-        self.period = period
+        self.period = 1.0 / rate_hz
+        self._set_limits(timeout, late_after, u_max_v, safe_repeats, max_unacked, connect_timeout)
+        self._hs_key = protocol.handshake_key(self._key)
+        self._open_socket(bind)
+        self._send_lock = threading.Lock()
+        self._closed = False
+        self._events = LinkEvents(log, "I/O link (controller)")
+        self._init_session_state()
+        self._init_stream_state()
+        self._stats = dict.fromkeys(_DRIVER_COUNTERS, 0)
+        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + ("foreign", "replay", "no_session")}
+        self._faults_by_kind: dict[str, int] = {}
+        self._max_delay = 0.0
+        self._hello()
+
+    def _set_limits(self, timeout, late_after, u_max_v, safe_repeats, max_unacked, connect_timeout) -> None:
+        """Validate and keep the link's time limits and ranges (ValueError naming the bad one)."""
+        period = self.period
         self.timeout = period if timeout is None else float(timeout)
         self.late_after = 0.5 * period if late_after is None else float(late_after)
         self.connect_timeout = float(connect_timeout)
@@ -225,8 +264,9 @@ class UdpHardwareDriver(Driver):
         self._limit = protocol.F32_MAX if u_max_v is None else float(u_max_v)
         self.safe_repeats = int(safe_repeats)
         self.max_unacked = int(max_unacked)
-        self._hs_key = protocol.handshake_key(self._key)
 
+    def _open_socket(self, bind: tuple[str, int] | None) -> None:
+        """The unconnected, non-blocking UDP socket (kernel receive timestamps where available)."""
         family = socket.AF_INET6 if ":" in self.address[0] else socket.AF_INET
         infos = socket.getaddrinfo(self.address[0], self.address[1], family, socket.SOCK_DGRAM)
         self._peer = infos[0][4][:2]
@@ -251,11 +291,8 @@ class UdpHardwareDriver(Driver):
         self._buf = bytearray(2048)
         self._anc = socket.CMSG_SPACE(_TIMESPEC.size)
 
-        self._send_lock = threading.Lock()
-        self._closed = False
-        self._events = LinkEvents(log, "I/O link (controller)")
-
-        # handshake and session
+    def _init_session_state(self) -> None:
+        """No handshake yet, no session, no command sent."""
         self._nonce: bytes | None = None        # nonce of the HELLO awaiting its WELCOME
         self._hello_at = -math.inf
         self._session: _Session | None = None
@@ -269,7 +306,8 @@ class UdpHardwareDriver(Driver):
         self._driving = False                   # the last COMMAND had enable=1 and a non-zero valve
         self._sent_since_read = False
 
-        # sensor stream
+    def _init_stream_state(self) -> None:
+        """No sensor frame received yet."""
         self._last_seq: int | None = None       # newest sensor seq received (this boot)
         self._last_t_io: float | None = None    # its I/O unit timestamp, s
         self._returned_seq = 0                  # seq of the last frame read() returned
@@ -279,30 +317,6 @@ class UdpHardwareDriver(Driver):
         self._last_status = 0
         self._last_msg: SensorMsg | None = None
         self._trips_seen: int | None = None
-        self._stats = {
-            "frames_received": 0,     # valid new SENSOR frames
-            "frames_returned": 0,     # returned by read()
-            "lost": 0,                # sequence gaps: frames never received
-            "late": 0,                # returned frames whose transport delay exceeded late_after
-            "out_of_order": 0,        # older than the newest received: discarded
-            "duplicates": 0,          # same seq as the newest received: discarded
-            "superseded": 0,          # received but a newer one arrived before read(): skipped
-            "timeouts": 0,            # read() with no new frame in time
-            "rejected": 0,            # datagrams refused (all reasons, see rejected_by_reason)
-            "previous_session": 0,    # authentic frames of the session before a new handshake: dropped
-            "sessions": 0,            # sessions established (handshakes completed)
-            "resyncs": 0,             # sessions with a unit of another boot id (the unit restarted)
-            "faults": 0,              # frames returned with a fault
-            "commands_sent": 0,
-            "polls_sent": 0,
-            "hellos_sent": 0,
-            "safe_sent": 0,
-            "send_errors": 0,
-        }
-        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + ("foreign", "replay", "no_session")}
-        self._faults_by_kind: dict[str, int] = {}
-        self._max_delay = 0.0
-        self._hello()
 
     @classmethod
     def from_config(cls, cfg, url: str, timeout: float | None = None, **kw) -> "UdpHardwareDriver":
@@ -555,13 +569,27 @@ class UdpHardwareDriver(Driver):
         if self._closed:
             raise RuntimeError("UdpHardwareDriver is closed")
         now = time.monotonic()
+        self._keep_alive(now)
+        deadline, scheduled = self._deadline(now, time.time())
+        best = self._newest_frame(deadline)
+        if best is None:
+            return self._missing_frame(scheduled)
+        return self._frame_of(*best)
+
+    def _keep_alive(self, now: float) -> None:
+        """Before waiting: a HELLO while there is no session (at most one per connect timeout),
+        else a POLL when nothing went to the unit since the previous read."""
         if self._session is None:
             if now - self._hello_at >= max(self.connect_timeout, _HELLO_MIN_INTERVAL_S):
                 self._hello()
         elif not self._sent_since_read:
             self._poll_unit()
         self._sent_since_read = False
-        deadline, scheduled = self._deadline(now, time.time())
+
+    def _newest_frame(self, deadline: float) -> tuple[SensorMsg, float] | None:
+        """(message, transport delay s) of the newest new SENSOR frame that arrives by the
+        monotonic `deadline` (older ones queued with it are counted as superseded), or None; it
+        returns early when a fault is pending."""
         best = None
         while True:
             while (got := self._recv()) is not None:
@@ -571,27 +599,32 @@ class UdpHardwareDriver(Driver):
                         self._stats["superseded"] += 1
                     best = new
             if best is not None or self._pending_fault is not None:
-                break
+                return best
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                break
+                return None
             self._poll.poll(remaining * 1000.0)
-        if best is None:
-            self._stats["timeouts"] += 1
-            self._missed += 1
-            standby, self._standby = self._standby, None
-            if standby is not None and time.monotonic() - standby[1] < _STANDBY_TTL_S:
-                # The unit answered our probe but still sends nothing under the old session: it
-                # has lost it (its peer timeout). Continue with the new one.
-                self._establish(standby[0])
-            elif self._nonce is None or time.monotonic() - self._hello_at >= _HELLO_MIN_INTERVAL_S:
-                # The unit may have lost our session (restart, peer timeout): probe with a HELLO.
-                self._hello()
-            fault = self._take_fault()
-            return SensorFrame(seq=self._returned_seq, timestamp=math.nan, lvdt_v=_NAN6.copy(),
-                               gyro_v=_NAN3.copy(), lost=0, late=False, valid=False, fault=fault,
-                               extra={"timeout": True, "scheduled": scheduled})
-        msg, delay = best
+
+    def _missing_frame(self, scheduled: bool) -> SensorFrame:
+        """No frame in time: an invalid frame of NaN values; the session is probed or renewed."""
+        self._stats["timeouts"] += 1
+        self._missed += 1
+        standby, self._standby = self._standby, None
+        if standby is not None and time.monotonic() - standby[1] < _STANDBY_TTL_S:
+            # The unit answered our probe but still sends nothing under the old session: it
+            # has lost it (its peer timeout). Continue with the new one.
+            self._establish(standby[0])
+        elif self._nonce is None or time.monotonic() - self._hello_at >= _HELLO_MIN_INTERVAL_S:
+            # The unit may have lost our session (restart, peer timeout): probe with a HELLO.
+            self._hello()
+        fault = self._take_fault()
+        return SensorFrame(seq=self._returned_seq, timestamp=math.nan, lvdt_v=_NAN6.copy(),
+                           gyro_v=_NAN3.copy(), lost=0, late=False, valid=False, fault=fault,
+                           extra={"timeout": True, "scheduled": scheduled})
+
+    def _frame_of(self, msg: SensorMsg, delay: float) -> SensorFrame:
+        """The SensorFrame of a received SENSOR message: lateness, the gap before it, the unit's
+        acknowledgement and alarms judged (:meth:`_check_unit`)."""
         lockstep = bool(msg.status & protocol.LOCKSTEP)
         late = (not lockstep) and delay > self.late_after
         if late:
