@@ -36,15 +36,37 @@ import numpy as np
 from . import protocol
 from .base import Driver
 from .protocol import CommandMsg, FrameType, HelloMsg, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status, WelcomeMsg
+from .unit_platform import TickSchedule, UnitPlatform
 
 log = logging.getLogger(__name__)
 
+__all__ = ["Emulator", "DEFAULT_PORT"]
+
 DEFAULT_PORT = 9900
-_MAX_CATCH_UP = 5  # periods; further behind than this, the schedule restarts from now
 _PENDING_MAX = 8      # handshakes awaiting their first POLL/COMMAND, one per source address
 _PENDING_TTL_S = 2.0  # a handshake not completed within this is forgotten
 _RETIRED_KEPT = 8     # finished sessions whose frames are recognised (as replays) rather than as forgeries
 _NONCES_KEPT = 4096   # HELLO nonces remembered (a HELLO with a nonce seen before is a replay)
+
+
+#: The unit's counters (:meth:`Emulator.stats`), each with its meaning.
+_UNIT_COUNTERS = {
+    "commands_received": "valid new COMMAND frames applied",
+    "commands_rejected": "datagrams refused (any reason), see rejected_by_reason",
+    "commands_stale": "authentic COMMANDs not newer than the last accepted: ignored",
+    "duplicates": "... of which copies of the last accepted one (safe() repeats)",
+    "polls": "POLL frames answered",
+    "hellos": "authentic HELLOs answered with a WELCOME",
+    "sessions": "sessions started (a controller proved its handshake)",
+    "watchdog_trips": "watchdog trips",
+    "sensor_sent": "SENSOR frames sent",
+    "sensor_dropped": "by fault injection (drop_sensor_frames)",
+    "send_errors": "datagrams the socket did not take",
+    "overruns": "free-running: periods the schedule fell behind",
+    "steps": "plant periods advanced",
+    "commands_refused_fault": "valid COMMANDs not applied: the platform failed",
+    "restarts": "simulated unit restarts (restart())",
+}
 
 
 class _UnitSession:
@@ -83,8 +105,7 @@ class Emulator:
         rate = cfg.control.rate_hz if rate_hz is None else float(rate_hz)
         if not (math.isfinite(rate) and 0 < rate <= 5000):
             raise ValueError(f"rate_hz = {rate_hz!r} Hz must be in (0, 5000]")
-        if not (math.isfinite(watchdog_s) and watchdog_s > 0):
-            raise ValueError(f"watchdog_s = {watchdog_s!r} s must be a finite number > 0")
+        self.platform = UnitPlatform(driver, watchdog_s)
         if not (math.isfinite(peer_timeout_s) and peer_timeout_s > 0):
             raise ValueError(f"peer_timeout_s = {peer_timeout_s!r} s must be a finite number > 0")
         try:
@@ -98,7 +119,7 @@ class Emulator:
         self.rate_hz = rate
         self.period = 1.0 / rate
         self.lockstep = bool(lockstep)
-        self.watchdog_s = float(watchdog_s)
+        self.watchdog_s = self.platform.watchdog_s
         self.peer_timeout_s = float(peer_timeout_s)
         self.u_max_v = float(cfg.actuator.u_max_v)
         self._requested_port = int(port)
@@ -110,14 +131,15 @@ class Emulator:
         self._stop = threading.Event()
         self._lock = threading.Lock()   # guards the counters and fault injection
         self._events = LinkEvents(log, "I/O link (unit)")
-
-        self.boot_id = int.from_bytes(os.urandom(4), "little")
         self._t0 = 0.0
-        self._valves = np.zeros(6)
-        self._enabled = False
-        self._armed = False
-        self._tripped = False
-        self._last_cmd_time = 0.0
+        self._init_link_state()
+        self._counters = dict.fromkeys(_UNIT_COUNTERS, 0)
+        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + (
+            "range", "foreign", "replay", "forged_hello", "no_session")}
+
+    def _init_link_state(self) -> None:
+        """A unit just booted: no session, no handshake pending, no fault injected."""
+        self.boot_id = int.from_bytes(os.urandom(4), "little")
         self._session: _UnitSession | None = None
         self._pending: OrderedDict = OrderedDict()
         self._retired: deque = deque(maxlen=_RETIRED_KEPT)   # finished sessions, newest last
@@ -132,30 +154,6 @@ class Emulator:
         self._ack_offset = 0            # fault injection: acknowledge a wrong command
         self._boot_trips = 0            # watchdog trips since boot (sent in SENSOR frames)
         self._boot_rejected = 0         # datagrams rejected since boot (sent in SENSOR frames)
-        self._sample: tuple[np.ndarray, np.ndarray] | None = None
-        self._sample_time = 0.0
-        self._steps = 0
-        self.fault: str | None = None
-        self.last_trip_after_s: float | None = None  # s from the last valid command to zero valves
-        self._counters = {
-            "commands_received": 0,   # valid new COMMAND frames applied
-            "commands_rejected": 0,   # datagrams refused (any reason), see rejected_by_reason
-            "commands_stale": 0,      # authentic COMMANDs not newer than the last accepted: ignored
-            "duplicates": 0,          # ... of which copies of the last accepted one (safe() repeats)
-            "polls": 0,
-            "hellos": 0,              # authentic HELLOs answered with a WELCOME
-            "sessions": 0,            # sessions started (a controller proved its handshake)
-            "watchdog_trips": 0,
-            "sensor_sent": 0,
-            "sensor_dropped": 0,      # by fault injection (drop_sensor_frames)
-            "send_errors": 0,
-            "overruns": 0,            # free-running: periods the schedule fell behind
-            "steps": 0,               # plant periods advanced
-            "commands_refused_fault": 0,  # valid COMMANDs not applied: the platform failed
-            "restarts": 0,            # simulated unit restarts (restart())
-        }
-        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + (
-            "range", "foreign", "replay", "forged_hello", "no_session")}
 
     # ------------------------------------------------------------------ public
     def start(self) -> "Emulator":
@@ -172,9 +170,9 @@ class Emulator:
         sock.setblocking(False)
         self._sock = sock
         self._t0 = time.monotonic()
-        self._last_cmd_time = self._t0
+        self.platform.last_command = self._t0
         self._peer_seen = self._t0
-        self.driver.write(self._valves.copy())
+        self.driver.write(self.platform.valves)
         if self.lockstep:
             self._advance()   # the first sample, as the controller's first read() of the simulator
         self._thread = threading.Thread(target=self._run, name="io-unit-emulator", daemon=True)
@@ -187,10 +185,8 @@ class Emulator:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
-        self._valves = np.zeros(6)
-        self._enabled = False
         try:
-            self.driver.safe()
+            self.platform.make_safe()
         finally:
             if self._sock is not None:
                 self._sock.close()
@@ -215,7 +211,17 @@ class Emulator:
     @property
     def valves(self) -> np.ndarray:
         """The valve outputs currently applied to the platform, shape (6,), V."""
-        return self._valves.copy()
+        return self.platform.valves
+
+    @property
+    def fault(self) -> str | None:
+        """Why the simulated platform failed (valves zero, no more SENSOR frames), or None."""
+        return self.platform.fault
+
+    @property
+    def last_trip_after_s(self) -> float | None:
+        """s from the last valid command to the watchdog zeroing the valves (the last trip)."""
+        return self.platform.last_trip_after_s
 
     @property
     def peer(self):
@@ -226,9 +232,10 @@ class Emulator:
     @property
     def status(self) -> int:
         """The :class:`~control_core.drivers.protocol.Status` flags as they would be sent now."""
-        return ((protocol.WATCHDOG_TRIPPED if self._tripped else 0)
-                | (protocol.VALVES_ENABLED if self._enabled else 0)
-                | (protocol.ARMED if self._armed else 0)
+        pf = self.platform
+        return ((protocol.WATCHDOG_TRIPPED if pf.tripped else 0)
+                | (protocol.VALVES_ENABLED if pf.enabled else 0)
+                | (protocol.ARMED if pf.armed else 0)
                 | (protocol.LOCKSTEP if self.lockstep else 0)
                 | (protocol.COMMAND_REJECTED if self._rejected_since_sensor else 0))
 
@@ -293,9 +300,7 @@ class Emulator:
         commands are acknowledged but the outputs stay zero and VALVES_ENABLED is clear."""
         self._interlock = bool(disabled)
         if disabled:
-            self._valves = np.zeros(6)
-            self._enabled = False
-            self.driver.write(np.zeros(6))
+            self.platform.zero_valves()
 
     def corrupt_ack(self, offset: int) -> None:
         """Fault injection: SENSOR frames acknowledge the command ``offset`` after the one applied
@@ -317,11 +322,6 @@ class Emulator:
                 "replay": "replayed", "no_session": "no_session", "range": "range"}.get(reason, "malformed")
         self._events.note(kind, why)
 
-    def _set_valves(self, u: np.ndarray, enabled: bool) -> None:
-        self._valves = u
-        self._enabled = enabled
-        self.driver.write(u.copy())
-
     def _send(self, data: bytes, addr) -> bool:
         try:
             self._sock.sendto(data, addr)
@@ -332,7 +332,7 @@ class Emulator:
 
     def _bound_and_driven(self) -> bool:
         """True while the current session's controller drives the unit (armed, watchdog fed)."""
-        return self._session is not None and self._armed and not self._tripped
+        return self._session is not None and self.platform.armed and not self.platform.tripped
 
     def _handle(self, data, addr, now: float) -> bool:
         """One datagram. Returns True when lockstep must advance (a new COMMAND)."""
@@ -347,6 +347,23 @@ class Emulator:
         if kind not in (FrameType.COMMAND, FrameType.POLL):
             self._reject("type", f"{kind.name} frame from {addr[0]}:{addr[1]}: the unit takes HELLO, POLL, COMMAND")
             return False
+        sess = self._authenticate(data, addr, kind)
+        if sess is None:
+            return False
+        msg = self._decode(data, kind)
+        if msg is None or not self._take_session(sess, addr) or not self._fresh(msg, sess, kind):
+            return False
+        self._peer_seen = now
+        if isinstance(msg, PollMsg):
+            self._count("polls")
+            if self.lockstep and self.platform.sample is not None:
+                self._send_sensor()
+            return False
+        return self._apply_command(msg, sess, now)
+
+    def _authenticate(self, data, addr, kind: FrameType) -> _UnitSession | None:
+        """The session (current, or pending from a handshake) under whose command key the
+        COMMAND/POLL verifies; None (counted and logged) when it is foreign, forged or replayed."""
         active = self._session
         candidates = []
         if active is not None and addr == active.addr:
@@ -355,59 +372,75 @@ class Emulator:
         if pending is not None:
             candidates.append(pending)
         sess = next((c for c in candidates if protocol.verify(data, c.keys.command)), None)
-        if sess is None:
-            old = next((r for r in self._retired if r.addr == addr and protocol.verify(data, r.keys.command)), None)
-            if old is None and not candidates:
-                self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
-                                        "with this unit: dropped")
-            elif old is None:
-                self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
-            else:   # replayed, or (a few) in flight across the controller's own new handshake
-                self._reject("replay", f"{kind.name} of a finished session from {addr[0]}:{addr[1]} "
-                                       "(replayed, or in flight across a new handshake): dropped")
-            return False
+        if sess is not None:
+            return sess
+        old = next((r for r in self._retired if r.addr == addr and protocol.verify(data, r.keys.command)), None)
+        if old is None and not candidates:
+            self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
+                                    "with this unit: dropped")
+        elif old is None:
+            self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
+        else:   # replayed, or (a few) in flight across the controller's own new handshake
+            self._reject("replay", f"{kind.name} of a finished session from {addr[0]}:{addr[1]} "
+                                   "(replayed, or in flight across a new handshake): dropped")
+        return None
+
+    def _decode(self, data, kind: FrameType) -> CommandMsg | PollMsg | None:
+        """The fields of an authentic COMMAND/POLL; None (counted) when malformed or, for a
+        COMMAND, a valve voltage beyond ±u_max_v."""
         try:
             msg = protocol.decode_fields(data, kind)
         except ProtocolError as exc:
             self._reject(exc.reason, f"{kind.name} refused: {exc}")
-            return False
+            return None
         if isinstance(msg, CommandMsg):
             lim = self.u_max_v
             if not all(-lim <= v <= lim for v in msg.valves_v):
                 self._reject("range", f"valve voltages {msg.valves_v} outside ±{lim} V")
-                return False
-        if sess is not active:
-            if active is not None and active.addr != addr and self._bound_and_driven():
-                self._reject("foreign", f"takeover by {addr[0]}:{addr[1]} refused: the unit is bound to "
-                                        f"{active.addr[0]}:{active.addr[1]}, which drives it")
-                return False
-            self._promote(sess)
-        if msg.seq <= sess.last_rx_seq:
-            self._count("commands_stale")
-            if isinstance(msg, CommandMsg) and msg.seq == sess.cmd_ack:
-                self._count("duplicates")
-            else:
-                self._reject("replay", f"{kind.name} #{msg.seq} not newer than #{sess.last_rx_seq} "
-                                       "(replayed or reordered): ignored")
+                return None
+        return msg
+
+    def _take_session(self, sess: _UnitSession, addr) -> bool:
+        """A pending session proved its handshake: it becomes the unit's, unless another
+        controller drives the unit (a takeover, refused). True when `sess` is the unit's session."""
+        active = self._session
+        if sess is active:
+            return True
+        if active is not None and active.addr != addr and self._bound_and_driven():
+            self._reject("foreign", f"takeover by {addr[0]}:{addr[1]} refused: the unit is bound to "
+                                    f"{active.addr[0]}:{active.addr[1]}, which drives it")
             return False
-        sess.last_rx_seq = msg.seq
-        self._peer_seen = now
-        if isinstance(msg, PollMsg):
-            self._count("polls")
-            if self.lockstep and self._sample is not None:
-                self._send_sensor()
-            return False
+        self._promote(sess)
+        return True
+
+    def _fresh(self, msg, sess: _UnitSession, kind: FrameType) -> bool:
+        """True for a message newer than the session's last (its seq is then taken); a copy of
+        the last command (safe() repeats it) or an older one is counted and ignored."""
+        if msg.seq > sess.last_rx_seq:
+            sess.last_rx_seq = msg.seq
+            return True
+        self._count("commands_stale")
+        if isinstance(msg, CommandMsg) and msg.seq == sess.cmd_ack:
+            self._count("duplicates")
+        else:
+            self._reject("replay", f"{kind.name} #{msg.seq} not newer than #{sess.last_rx_seq} "
+                                   "(replayed or reordered): ignored")
+        return False
+
+    def _apply_command(self, msg: CommandMsg, sess: _UnitSession, now: float) -> bool:
+        """A new valid COMMAND: acknowledged, the watchdog fed and cleared, the valves applied
+        (zero when disabled, by the command or the interlock). True when applied."""
         sess.cmd_ack = msg.seq
-        self._last_cmd_time = now
-        self._armed = True
-        self._tripped = False
-        if self.fault is not None:
+        pf = self.platform
+        pf.feed(now)
+        pf.clear_trip()
+        if pf.fault is not None:
             self._count("commands_refused_fault")
             return False
         if msg.enable and not self._interlock:
-            self._set_valves(np.array(msg.valves_v), True)
+            pf.set_valves(msg.valves_v, True)
         else:
-            self._set_valves(np.zeros(6), False)
+            pf.zero_valves()
         self._count("commands_received")
         return True
 
@@ -450,20 +483,19 @@ class Emulator:
         log.info("I/O unit: session with %s:%d", sess.addr[0], sess.addr[1])
 
     def _check_watchdog(self, now: float) -> None:
-        if self._armed and not self._tripped and now - self._last_cmd_time >= self.watchdog_s:
-            self._tripped = True
-            self._set_valves(np.zeros(6), False)
+        pf = self.platform
+        if pf.watchdog_expired(now):
+            pf.trip(time.monotonic())
             self._count("watchdog_trips")
             self._boot_trips += 1
-            self.last_trip_after_s = time.monotonic() - self._last_cmd_time
-            self._events.note("watchdog", f"watchdog: no valid command for {self.last_trip_after_s * 1e3:.0f} ms, "
+            self._events.note("watchdog", f"watchdog: no valid command for {pf.last_trip_after_s * 1e3:.0f} ms, "
                                           "valves zeroed and WATCHDOG_TRIPPED set")
 
     def _do_restart(self) -> None:
         self._restart_requested = False
         self.boot_id = int.from_bytes(os.urandom(4), "little")
-        self._set_valves(np.zeros(6), False)
-        self._armed = self._tripped = False
+        self.platform.zero_valves()
+        self.platform.disarm()
         self._session = None
         self._retired.clear()
         self._pending.clear()
@@ -474,15 +506,13 @@ class Emulator:
 
     def _advance(self) -> None:
         """One period of the platform with the valves applied now, then a sample."""
-        frame = self.driver.read()
-        self._steps += 1
+        self.platform.advance()
         self._count("steps")
-        self._sample = (np.asarray(frame.lvdt_v, dtype=float), np.asarray(frame.gyro_v, dtype=float))
-        self._sample_time = time.monotonic()
 
     def _send_sensor(self) -> None:
         sess = self._session
-        if self._sample is None or sess is None:
+        pf = self.platform
+        if pf.sample is None or sess is None:
             return
         self._seq += 1
         with self._lock:
@@ -490,28 +520,20 @@ class Emulator:
                 self._drop_next -= 1
                 self._counters["sensor_dropped"] += 1
                 return
-        t_us = (round(self._steps * self.period * 1e6) if self.lockstep
+        t_us = (round(pf.steps * self.period * 1e6) if self.lockstep
                 else round((time.monotonic() - self._t0) * 1e6))
-        lvdt, gyro = self._sample
+        lvdt, gyro = pf.sample
         ack = sess.cmd_ack + self._ack_offset if sess.cmd_ack or self._ack_offset > 0 else 0
         try:
             data = protocol.encode_sensor(sess.keys.sensor, SensorMsg(
                 self._seq, t_us, self.boot_id, max(0, ack), self.status,
                 self._boot_rejected, self._boot_trips, tuple(lvdt.tolist()), tuple(gyro.tolist())))
         except ProtocolError as exc:
-            self._plant_fault(f"the platform's sensors gave {exc}")
+            pf.fail(f"the platform's sensors gave {exc}")
             return
         self._rejected_since_sensor = False
         if self._send(data, sess.addr):
             self._count("sensor_sent")
-
-    def _plant_fault(self, why: str) -> None:
-        """The simulated platform failed: valves zero, no more SENSOR frames (the controller sees
-        its frames stop and halts on lost frames)."""
-        if self.fault is None:
-            log.error("emulator fault: %s", why)
-        self.fault = why
-        self._set_valves(np.zeros(6), False)
 
     def _drain(self, now: float) -> int:
         """Handle every queued datagram; returns how many were new COMMANDs."""
@@ -527,17 +549,14 @@ class Emulator:
                 return n_new
             if self._handle(data, addr, now):
                 n_new += 1
-                if self.lockstep and self.fault is None:
+                if self.lockstep and self.platform.fault is None:
                     self._step_and_send()
             now = time.monotonic()
 
     def _step_and_send(self) -> None:
-        try:
-            self._advance()
-        except Exception as exc:  # the plant refused (e.g. a pose outside its range)
-            self._plant_fault(f"{type(exc).__name__}: {exc}")
-            return
-        self._send_sensor()
+        if self.platform.step():   # a platform that refuses (a pose outside its range) is a fault
+            self._count("steps")
+            self._send_sensor()
 
     def _run(self) -> None:
         try:
@@ -550,50 +569,54 @@ class Emulator:
             self._serve()
         except Exception as exc:  # never leave the valves driven by a dead I/O unit thread
             log.exception("emulator thread failed")
-            self.fault = f"emulator thread failed: {type(exc).__name__}: {exc}"
-            self._valves = np.zeros(6)
-            self._enabled = False
+            self.platform.fault = f"emulator thread failed: {type(exc).__name__}: {exc}"
             try:
-                self.driver.safe()
+                self.platform.make_safe()
             except Exception:
                 log.exception("driver.safe() failed")
 
     def _serve(self) -> None:
         poller = select.poll()
         poller.register(self._sock, select.POLLIN)
-        next_tick = time.monotonic() + self.period
+        ticks = TickSchedule(self.period, time.monotonic() + self.period)
+        pf = self.platform
         while not self._stop.is_set():
             if self._restart_requested:
                 self._do_restart()
             now = time.monotonic()
-            sess = self._session
-            if sess is not None and now - self._peer_seen > self.peer_timeout_s:
-                log.info("I/O unit: controller %s:%d silent for %.1f s: session ended, SENSOR frames stop",
-                         sess.addr[0], sess.addr[1], self.peer_timeout_s)
-                self._retired.append(sess)
-                self._session = None
+            self._end_silent_session(now)
             wake = now + 0.05
-            if self._armed and not self._tripped:
-                wake = min(wake, self._last_cmd_time + self.watchdog_s)
+            deadline = pf.watchdog_deadline()
+            if deadline is not None:
+                wake = min(wake, deadline)
             if not self.lockstep:
-                wake = min(wake, next_tick)
-            timeout_ms = max(0.0, (wake - now) * 1000.0)
-            if poller.poll(timeout_ms):
+                wake = min(wake, ticks.next_tick)
+            if poller.poll(max(0.0, (wake - now) * 1000.0)):
                 self._drain(time.monotonic())
             now = time.monotonic()
             self._check_watchdog(now)
-            if self.lockstep or now < next_tick or self.fault is not None:
-                continue
-            behind = int((now - next_tick) / self.period)
-            if behind > _MAX_CATCH_UP:
-                self._count("overruns", behind)
-                next_tick = now
-            while next_tick <= now and not self._stop.is_set() and self.fault is None:
-                if now - next_tick > self.period:
-                    self._count("overruns")
-                # Commands are taken as they come, also between the frames of a catch-up burst,
-                # so each frame acknowledges the newest command (as a unit on interrupts does).
-                self._drain(time.monotonic())
-                self._check_watchdog(time.monotonic())
-                self._step_and_send()
-                next_tick += self.period
+            if not (self.lockstep or pf.fault is not None) and ticks.due(now):
+                self._run_ticks(ticks, now)
+
+    def _end_silent_session(self, now: float) -> None:
+        sess = self._session
+        if sess is not None and now - self._peer_seen > self.peer_timeout_s:
+            log.info("I/O unit: controller %s:%d silent for %.1f s: session ended, SENSOR frames stop",
+                     sess.addr[0], sess.addr[1], self.peer_timeout_s)
+            self._retired.append(sess)
+            self._session = None
+
+    def _run_ticks(self, ticks: TickSchedule, now: float) -> None:
+        """Free-running: every tick due by `now`, each a platform period and a SENSOR frame."""
+        missed = ticks.catch_up(now)
+        if missed:
+            self._count("overruns", missed)
+        while ticks.due(now) and not self._stop.is_set() and self.platform.fault is None:
+            if ticks.late(now):
+                self._count("overruns")
+            # Commands are taken as they come, also between the frames of a catch-up burst,
+            # so each frame acknowledges the newest command (as a unit on interrupts does).
+            self._drain(time.monotonic())
+            self._check_watchdog(time.monotonic())
+            self._step_and_send()
+            ticks.advance()

@@ -39,6 +39,7 @@ import numpy as np
 
 from .base import Driver
 from .modbus import STATUS_VALVES_ENABLED, STATUS_WATCHDOG_TRIPPED, to_register, to_signed
+from .unit_platform import TickSchedule, UnitPlatform
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +82,8 @@ class ModbusEmulator:
         wd = m.watchdog_ms / 1000.0 if watchdog_s is None else float(watchdog_s)
         if not (math.isfinite(wd) and wd > 0):
             raise ValueError(f"watchdog_s = {watchdog_s!r} s must be a finite number > 0")
+        self.platform = UnitPlatform(driver, wd, record_truth=True)
+        self.platform.sample = (np.zeros(6), np.zeros(3))
         self.unit = m.unit_id if unit is None else int(unit)
         if not 0 <= self.unit <= 255:
             raise ValueError(f"unit = {unit!r} must be a Modbus unit id in 0..255")
@@ -106,21 +109,12 @@ class ModbusEmulator:
         self._start_error: BaseException | None = None
         self._port: int | None = None
 
-        self._valves = np.zeros(6)
-        self._enabled = False
-        self._tripped = False
-        self._armed = False
-        self._last_change = 0.0
         self._wd_handle = None
         self._echo = 0
-        self._sample = (np.zeros(6), np.zeros(3))
-        self._sample_truth: dict | None = None
         self._read_truth: dict | None = None
         self._ticker = None
         self._changes_since_tick = 0
         self._read_times: list[float] | None = []   # None once the phase is set
-        self.fault: str | None = None
-        self.last_trip_after_s: float | None = None
         # fault injection
         self._exception_next: list[int] = []
         self._delay_s = 0.0
@@ -157,9 +151,7 @@ class ModbusEmulator:
             except Exception:   # the thread may already be gone
                 log.debug("emulator shutdown", exc_info=True)
             self._thread.join(timeout)
-        self._valves = np.zeros(6)
-        self._enabled = False
-        self.driver.safe()
+        self.platform.make_safe()
 
     def __enter__(self) -> "ModbusEmulator":
         return self.start() if self._thread is None else self
@@ -182,12 +174,22 @@ class ModbusEmulator:
     @property
     def valves(self) -> np.ndarray:
         """The valve outputs applied to the platform now, shape (6,), V."""
-        return self._valves.copy()
+        return self.platform.valves
+
+    @property
+    def fault(self) -> str | None:
+        """Why the simulated platform failed (valves zero, reads answered with exception 4), or None."""
+        return self.platform.fault
+
+    @property
+    def last_trip_after_s(self) -> float | None:
+        """s from the last heartbeat change to the watchdog zeroing the valves (the last trip)."""
+        return self.platform.last_trip_after_s
 
     @property
     def status(self) -> int:
-        return ((STATUS_WATCHDOG_TRIPPED if self._tripped else 0)
-                | (STATUS_VALVES_ENABLED if self._enabled else 0))
+        return ((STATUS_WATCHDOG_TRIPPED if self.platform.tripped else 0)
+                | (STATUS_VALVES_ENABLED if self.platform.enabled else 0))
 
     def truth_at_read(self) -> dict | None:
         """The platform's true state (the plant driver's ``truth()``) when the sample that the last
@@ -245,7 +247,7 @@ class ModbusEmulator:
         def apply():
             self._locally_disabled = bool(disabled)
             if disabled:
-                self._set_valves(np.zeros(6), False)
+                self.platform.zero_valves()
             self._publish()
         self._call(apply)
 
@@ -279,11 +281,9 @@ class ModbusEmulator:
                 self._ready.set()
             else:
                 log.exception("Modbus emulator thread failed")
-                self.fault = f"emulator thread failed: {type(exc).__name__}: {exc}"
-            self._valves = np.zeros(6)
-            self._enabled = False
+                self.platform.fault = f"emulator thread failed: {type(exc).__name__}: {exc}"
             try:
-                self.driver.safe()
+                self.platform.make_safe()
             except Exception:
                 log.exception("driver.safe() failed")
         finally:
@@ -331,7 +331,7 @@ class ModbusEmulator:
             if self.fault is not None:
                 return ExcCodes.DEVICE_FAILURE
             registers[:self._in_n] = self._inputs
-            self._read_truth = self._sample_truth
+            self._read_truth = self.platform.sample_truth
             if self._read_times is not None and not self.lockstep:
                 self._sync(self._loop.time())
             return None
@@ -360,11 +360,12 @@ class ModbusEmulator:
         self._hold = hold
         if touched and not self._echo_frozen:
             self._echo = hb
+        pf = self.platform
         if enable == 0:
-            self._tripped = False
-            self._set_valves(np.zeros(6), False)
-        elif not self._tripped and not self._locally_disabled and self.fault is None:
-            self._set_valves(u, True)
+            pf.clear_trip()
+            pf.zero_valves()
+        elif not pf.tripped and not self._locally_disabled and pf.fault is None:
+            pf.set_valves(u, True)
         if self.lockstep and touched and self.fault is None:
             self._step()
         else:
@@ -372,11 +373,9 @@ class ModbusEmulator:
         return None
 
     def _heartbeat_changed(self) -> None:
-        now = time.monotonic()
         self._counters["heartbeat_changes"] += 1
         self._changes_since_tick += 1
-        self._armed = True
-        self._last_change = now
+        self.platform.feed(time.monotonic())
         if self._wd_handle is not None:
             self._wd_handle.cancel()
         self._wd_handle = self._loop.call_later(self.watchdog_s, self._watchdog)
@@ -401,35 +400,23 @@ class ModbusEmulator:
 
     def _watchdog(self) -> None:
         self._wd_handle = None
-        if self._armed and not self._tripped and self._enabled:
-            self.last_trip_after_s = time.monotonic() - self._last_change
-            self._trip()
-            log.warning("watchdog: heartbeat unchanged for %.1f ms, valves zeroed", self.last_trip_after_s * 1e3)
+        pf = self.platform
+        if pf.armed and not pf.tripped and pf.enabled:
+            self._trip(time.monotonic())
+            log.warning("watchdog: heartbeat unchanged for %.1f ms, valves zeroed", pf.last_trip_after_s * 1e3)
 
-    def _trip(self) -> None:
-        self._tripped = True
+    def _trip(self, now: float | None = None) -> None:
+        self.platform.trip(now)
         self._counters["watchdog_trips"] += 1
-        self._set_valves(np.zeros(6), False)
         self._publish()
 
-    def _set_valves(self, u: np.ndarray, enabled: bool) -> None:
-        self._valves = np.array(u, dtype=float)
-        self._enabled = enabled
-        self.driver.write(self._valves.copy())
-
     def _advance(self) -> None:
-        frame = self.driver.read()
+        self.platform.advance()
         self._counters["steps"] += 1
-        self._sample = (np.asarray(frame.lvdt_v, dtype=float), np.asarray(frame.gyro_v, dtype=float))
-        self._sample_truth = self.driver.truth()
 
     def _step(self) -> None:
-        try:
-            self._advance()
-        except Exception as exc:   # the platform refused (e.g. a pose outside its range)
-            self.fault = f"{type(exc).__name__}: {exc}"
-            log.error("emulator fault: %s", self.fault)
-            self._set_valves(np.zeros(6), False)
+        if self.platform.step():   # a platform that refuses (a pose outside its range) is a fault
+            self._counters["steps"] += 1
         self._publish()
 
     def _encode(self, volts: np.ndarray, scale, offset) -> np.ndarray:
@@ -439,7 +426,7 @@ class ModbusEmulator:
     def _publish(self) -> None:
         """The input registers from the latest sample, the status and the echo."""
         m = self.map
-        lv, gv = self._sample
+        lv, gv = self.platform.sample
         regs = [0] * self._in_n
         for a, r in zip(m.lvdt_registers, self._encode(lv, m.lvdt_scale_v, m.lvdt_offset_v)):
             regs[a - self._in_lo] = to_register(r)
@@ -452,18 +439,15 @@ class ModbusEmulator:
                 regs[a - self._in_lo] = to_register(r)
         self._inputs = regs
 
-    async def _tick(self, next_tick: float) -> None:
+    async def _tick(self, first: float) -> None:
         loop = asyncio.get_running_loop()
+        ticks = TickSchedule(self.period, first)
         while True:
-            await asyncio.sleep(max(0.0, next_tick - loop.time()))
-            now = loop.time()
-            behind = int((now - next_tick) / self.period)
-            if behind > 5:
-                self._counters["overruns"] += behind
-                next_tick = now
+            await asyncio.sleep(max(0.0, ticks.next_tick - loop.time()))
+            self._counters["overruns"] += ticks.catch_up(loop.time())
             if self._read_times is None:
                 n, self._changes_since_tick = self._changes_since_tick, 0
                 self._counters["slips"] += 1 if n == 0 else n - 1
-            if self.fault is None:
+            if self.platform.fault is None:
                 self._step()
-            next_tick += self.period
+            ticks.advance()
