@@ -10,6 +10,10 @@ import numpy as np
 from .config import ActuatorConfig
 from .errors import LoadMarginFault
 
+__all__ = [
+    "load_margins", "check_margins", "link_velocity", "max_link_speeds",
+]
+
 
 def load_margins(f_p: np.ndarray, act: ActuatorConfig) -> tuple[np.ndarray, np.ndarray]:
     """Push and pull load margins p_s·a_1 + f_P_ix and p_s·a_2 − f_P_ix, kgf, shapes like f_p.

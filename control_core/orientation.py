@@ -12,6 +12,11 @@ import numpy as np
 from .config import SensorsConfig
 from .errors import NonFiniteInput
 
+__all__ = [
+    "gyro_volts_to_rates", "rates_to_gyro_volts", "euler_rates", "body_rates", "integrate_step",
+    "GyroOrientation",
+]
+
 
 def gyro_volts_to_rates(volts: np.ndarray, sensors: SensorsConfig) -> np.ndarray:
     """Body rates [P, Q, R] in rad/s from gyro voltages shape (3,) in V (Table 1 scaling)."""

@@ -182,3 +182,39 @@ def test_no_private_name_is_imported_across_core_modules():
             if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("control_core")):
                 bad += [f"{path.name}: {a.name}" for a in node.names if a.name.startswith("_")]
     assert bad == []
+
+
+KERNEL_MODULES = ("geometry", "kinematics", "statics", "safety", "plant", "rigid_body", "hydraulics", "orientation",
+                  "drivers.protocol", "drivers.udp", "drivers.emulator", "drivers.modbus_emulator",
+                  "drivers.unit_platform")
+
+
+@pytest.mark.parametrize("name", KERNEL_MODULES)
+def test_public_modules_declare_what_they_export(name):
+    """Structure: each of these modules has ``__all__`` and every name in it exists."""
+    import importlib
+
+    mod = importlib.import_module(f"control_core.{name}")
+    assert isinstance(mod.__all__, list) and mod.__all__
+    assert [n for n in mod.__all__ if not hasattr(mod, n)] == []
+
+
+@pytest.mark.parametrize("name", KERNEL_MODULES)
+def test_no_function_is_longer_than_60_lines(name):
+    """Structure: every function of these modules fits in 60 lines (named steps instead)."""
+    path = CORE / (name.replace(".", "/") + ".py")
+    long = [f"{n.name} ({n.end_lineno - n.lineno + 1} lines)" for n in ast.walk(ast.parse(path.read_text()))
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > 60]
+    assert long == []
+
+
+def test_rotation_quaternion_is_the_rotation_matrix():
+    """Closed form: the quaternion of (α, β, γ) rotates like R of eq. (1); w >= 0."""
+    rng = np.random.default_rng(3)
+    for a, b, c in rng.uniform(-1.4, 1.4, size=(20, 3)):
+        w, x, y, z = gm.rotation_quaternion(a, b, c)
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        assert w >= 0
+        np.testing.assert_allclose(R, gm.rotation_matrix(a, b, c), atol=1e-14)

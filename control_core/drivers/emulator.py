@@ -36,7 +36,7 @@ import numpy as np
 from . import protocol
 from .base import Driver
 from .protocol import CommandMsg, FrameType, HelloMsg, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status, WelcomeMsg
-from .unit_platform import TickSchedule, UnitPlatform
+from .unit_platform import StandIn, TickSchedule, UnitPlatform
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +80,7 @@ class _UnitSession:
         self.created = created
 
 
-class Emulator:
+class Emulator(StandIn):
     """The I/O unit: UDP server of the protocol with ``driver`` as the platform behind it.
 
     Parameters
@@ -191,12 +191,6 @@ class Emulator:
             if self._sock is not None:
                 self._sock.close()
 
-    def __enter__(self) -> "Emulator":
-        return self.start() if self._thread is None else self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
     @property
     def port(self) -> int:
         """The UDP port actually bound (useful with port=0)."""
@@ -207,21 +201,6 @@ class Emulator:
     @property
     def url(self) -> str:
         return f"udp://{self.host}:{self.port}"
-
-    @property
-    def valves(self) -> np.ndarray:
-        """The valve outputs currently applied to the platform, shape (6,), V."""
-        return self.platform.valves
-
-    @property
-    def fault(self) -> str | None:
-        """Why the simulated platform failed (valves zero, no more SENSOR frames), or None."""
-        return self.platform.fault
-
-    @property
-    def last_trip_after_s(self) -> float | None:
-        """s from the last valid command to the watchdog zeroing the valves (the last trip)."""
-        return self.platform.last_trip_after_s
 
     @property
     def peer(self):

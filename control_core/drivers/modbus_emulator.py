@@ -39,7 +39,7 @@ import numpy as np
 
 from .base import Driver
 from .modbus import STATUS_VALVES_ENABLED, STATUS_WATCHDOG_TRIPPED, to_register, to_signed
-from .unit_platform import TickSchedule, UnitPlatform
+from .unit_platform import StandIn, TickSchedule, UnitPlatform
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ SYNC_READS = 25
 SYNC_MARGIN = 0.25
 
 
-class ModbusEmulator:
+class ModbusEmulator(StandIn):
     """The I/O unit: a Modbus TCP server on the configured register map with ``driver`` behind it.
 
     Parameters
@@ -153,12 +153,6 @@ class ModbusEmulator:
             self._thread.join(timeout)
         self.platform.make_safe()
 
-    def __enter__(self) -> "ModbusEmulator":
-        return self.start() if self._thread is None else self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
     @property
     def port(self) -> int:
         if self._port is None:
@@ -170,21 +164,6 @@ class ModbusEmulator:
         """The console's driver URL for this unit."""
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"modbus-tcp://{host}:{self.port}?unit={self.unit}"
-
-    @property
-    def valves(self) -> np.ndarray:
-        """The valve outputs applied to the platform now, shape (6,), V."""
-        return self.platform.valves
-
-    @property
-    def fault(self) -> str | None:
-        """Why the simulated platform failed (valves zero, reads answered with exception 4), or None."""
-        return self.platform.fault
-
-    @property
-    def last_trip_after_s(self) -> float | None:
-        """s from the last heartbeat change to the watchdog zeroing the valves (the last trip)."""
-        return self.platform.last_trip_after_s
 
     @property
     def status(self) -> int:

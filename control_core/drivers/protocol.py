@@ -29,6 +29,16 @@ from enum import IntEnum, IntFlag
 
 from ..errors import ControlCoreError
 
+__all__ = [
+    "MAGIC", "VERSION", "MAC_SIZE", "NONCE_SIZE", "MIN_KEY_BYTES", "HEADER_SIZE", "SEQ_MAX", "F32_MAX", "U16_MOD",
+    "FrameType", "FRAME_SIZE", "SENSOR_FRAME_SIZE", "COMMAND_FRAME_SIZE", "HELLO_FRAME_SIZE", "WELCOME_FRAME_SIZE",
+    "POLL_FRAME_SIZE", "MAX_FRAME_SIZE", "Status", "WATCHDOG_TRIPPED", "VALVES_ENABLED", "ARMED", "LOCKSTEP",
+    "COMMAND_REJECTED", "KNOWN_STATUS", "ProtocolError", "SensorMsg", "CommandMsg", "PollMsg", "HelloMsg",
+    "WelcomeMsg", "Message", "handshake_key", "SessionKeys", "derive_session", "check_key", "encode_sensor",
+    "encode_command", "encode_poll", "encode_hello", "encode_welcome", "frame_type", "verify", "decode",
+    "decode_fields", "LinkEvents",
+]
+
 MAGIC = b"STWP"
 VERSION = 2
 

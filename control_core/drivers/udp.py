@@ -36,6 +36,9 @@ from .protocol import FrameType, LinkEvents, ProtocolError, SensorMsg, Status, W
 
 log = logging.getLogger(__name__)
 
+__all__ = ["KEY_ENV", "DEFAULT_KEY_FILE", "read_key_file", "key_file_path", "link_key", "create_key_file",
+           "parse_udp_url", "UdpHardwareDriver"]
+
 KEY_ENV = "STEWART_IO_KEY"
 DEFAULT_KEY_FILE = "~/.config/stewart-console/io.key"
 

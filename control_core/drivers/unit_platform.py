@@ -8,6 +8,8 @@ by one period and samples it) and behave like a unit's program:
   a time with its sample, a latched platform fault (a step that raised: valves zero; the
   stand-ins step no more), and the unit's command watchdog (armed by the first command, fed by each one, tripped
   when none came for ``watchdog_s``: valves zero until the protocol clears it);
+- :class:`StandIn`: what a stand-in shows of its platform (valves, fault, last watchdog trip)
+  and its use as a context manager;
 - :class:`TickSchedule`: free-running sampling on absolute deadlines, every period, restarted
   from now when it has fallen more than a few periods behind (lockstep stand-ins step once per
   command instead and need no schedule).
@@ -20,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from abc import ABC, abstractmethod
 
 import numpy as np
 
@@ -27,7 +30,7 @@ from .base import Driver
 
 log = logging.getLogger(__name__)
 
-__all__ = ["UnitPlatform", "TickSchedule", "MAX_CATCH_UP"]
+__all__ = ["UnitPlatform", "TickSchedule", "StandIn", "MAX_CATCH_UP"]
 
 #: Periods a free-running schedule may fall behind before it restarts from now.
 MAX_CATCH_UP = 5
@@ -178,3 +181,42 @@ class TickSchedule:
     def advance(self) -> None:
         """The due tick was run: the next one is a period later."""
         self.next_tick += self.period
+
+
+class StandIn(ABC):
+    """Base of the I/O-unit stand-ins: the views of the platform behind them (``self.platform``,
+    a :class:`UnitPlatform`) and ``with stand_in:`` = ``start()`` ... ``stop()``. A subclass
+    sets ``platform`` and ``_thread`` (None until started) and defines ``start`` and ``stop``."""
+
+    platform: UnitPlatform
+    _thread = None
+
+    @abstractmethod
+    def start(self):
+        """Bind and start serving; returns self."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop serving, zero the valves, make the platform safe."""
+
+    def __enter__(self):
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def valves(self) -> np.ndarray:
+        """The valve outputs applied to the platform now, shape (6,), V."""
+        return self.platform.valves
+
+    @property
+    def fault(self) -> str | None:
+        """Why the simulated platform failed (valves zero, no more samples served), or None."""
+        return self.platform.fault
+
+    @property
+    def last_trip_after_s(self) -> float | None:
+        """s from the last command (UDP) or heartbeat change (Modbus) to the watchdog zeroing the
+        valves, at the last trip; None before any."""
+        return self.platform.last_trip_after_s
