@@ -293,7 +293,6 @@ class StaticsModel:
 
 
 _ONES_3x1 = np.ones((3, 1))
-_IDENTITY_ROWS = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 #: A link axis whose horizontal part ‖(i_ix, i_iy)‖ is below this is vertical: its frame (18)
 #: is undefined (the transverse force is still well defined, and zero).
@@ -314,10 +313,11 @@ def force_system(model: StaticsModel, q: np.ndarray) -> tuple[np.ndarray, np.nda
         p[:3] = ½ w (D[:3] i_z + [A×r]_(z,y,x)),   p[3:] = ½ w (D[3:] i_z + 6 k_B) + W k_B,
     i.e. p = ½ w D i_z + c, computed with as few numpy calls as possible (it runs every cycle).
     """
-    rows = _pose_rows(*check_pose(q).tolist())
-    rx, ry, rz = rows[2], rows[5], rows[8]                       # Rᵀ k_B (the last row of R)
+    x, y, z, alpha, beta, gamma = check_pose(q).tolist()
+    r00, r01, r02, r10, r11, r12, rx, ry, rz = _rotation_entries(alpha, beta, gamma)   # (rx, ry, rz) = Rᵀ k_B
     # [[Rᵀ], [p], [I]]: model._joints_minus_base @ it = B_i − P_i^B = −(link vector), eq. (5).
-    T = np.array(rows + _IDENTITY_ROWS).reshape(7, 3)
+    T = np.array((r00, r10, rx, r01, r11, ry, r02, r12, rz, x, y, z,
+                  1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)).reshape(7, 3)
     v = model._joints_minus_base @ T                             # −B_iP_i in {B}
     minus_i = v / np.sqrt((v * v) @ _ONES_3x1)                   # −i_i, (6, 3)
     # The moment rows of all six links in one (18, 18) block product, laid out as D[:3].
