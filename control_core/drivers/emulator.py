@@ -31,8 +31,6 @@ import time
 from collections import OrderedDict, deque
 from typing import Callable
 
-import numpy as np
-
 from . import protocol
 from .base import Driver
 from .protocol import CommandMsg, FrameType, HelloMsg, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status, WelcomeMsg
