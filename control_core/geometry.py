@@ -3,6 +3,8 @@
 - the joints B_i, P_i of eq. (2)-(4) (:class:`Geometry`);
 - the rotation R = Rz(α)·Ry(β)·Rx(γ) of eq. (1) (SPEC.md section 3), for one pose
   (:func:`rotation_matrix`, :func:`pose_matrix`) and batched (:func:`rotation_matrices`);
+- the Euler-angle rates and body rates of eq. (35)/(36) (:func:`body_rate_matrix`,
+  :func:`euler_rates_from_body`);
 - the link vectors B_iP_i of eq. (5), single and batched (:func:`link_vectors`,
   :func:`link_vectors_batch`);
 - the force matrix D and right-hand side p of eq. (31)-(33) (SPEC.md section 7), single
@@ -30,7 +32,7 @@ from .errors import NonFiniteInput, WorkspaceError
 __all__ = [
     "Geometry", "StaticsModel", "joint_angles", "skew_matrices",
     "rotation_matrix", "rotation_matrices", "rotation_quaternion", "pose_matrix", "POSE_FIELDS", "check_pose",
-    "platform_joints", "link_vectors", "link_vectors_batch", "link_lengths_batch",
+    "body_rate_matrix", "euler_rates_from_body", "platform_joints", "link_vectors", "link_vectors_batch", "link_lengths_batch",
     "force_system", "force_systems", "VERTICAL_LINK_TOL",
     "condition_number", "condition_numbers", "condition_numbers_fast", "COND_REFINE",
     "singular_values", "solve", "LINALG_BACKEND", "LAPACK_GUFUNCS", "PUBLIC_LINALG",
@@ -200,6 +202,26 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
     angles = np.asarray(angles, dtype=float)
     entries = _rotation_entries(angles[:, 0], angles[:, 1], angles[:, 2], np.cos, np.sin)
     return np.stack(entries, axis=-1).reshape(angles.shape[0], 3, 3)
+
+
+# --------------------------------------------------------------------------- angle rates
+
+def body_rate_matrix(beta: float, gamma: float) -> np.ndarray:
+    """E(β, γ) of eq. (35), shape (3, 3): body rates [P, Q, R] = E · [α̇, β̇, γ̇] (rad/s) for
+    the Euler angles of eq. (1); angles in rad."""
+    sb, cb, sg, cg = math.sin(beta), math.cos(beta), math.sin(gamma), math.cos(gamma)
+    return np.array([[-sb, 0.0, 1.0], [cb * sg, cg, 0.0], [cb * cg, -sg, 0.0]])
+
+
+def euler_rates_from_body(beta: float, gamma: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """(α̇, β̇, γ̇) from body rates (P, Q, R), eq. (36), the inverse of :func:`body_rate_matrix`:
+
+        α̇ = (Q sin γ + R cos γ)/cos β,  β̇ = Q cos γ − R sin γ,  γ̇ = P + tan β (Q sin γ + R cos γ).
+
+    Floats in rad and rad/s (any unit of rate: the map is linear in the rates)."""
+    sg, cg = math.sin(gamma), math.cos(gamma)
+    s = q * sg + r * cg
+    return s / math.cos(beta), q * cg - r * sg, p + math.tan(beta) * s
 
 
 # --------------------------------------------------------------------------- link vectors

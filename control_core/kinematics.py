@@ -13,8 +13,9 @@ import numpy as np
 
 from .config import LinksConfig
 from .errors import ForwardKinematicsError, LinkLengthError, NonFiniteInput, WorkspaceError
-from .geometry import (Geometry, check_pose, joint_angles, link_lengths_batch, link_vectors, link_vectors_batch,
-                       pose_matrix, rotation_matrices, rotation_matrix, skew_matrices, solve)
+from .geometry import (Geometry, body_rate_matrix, check_pose, euler_rates_from_body, joint_angles, link_lengths_batch,
+                       link_vectors, link_vectors_batch, pose_matrix, rotation_matrices, rotation_matrix, skew_matrices,
+                       solve)
 
 __all__ = [
     "Geometry", "joint_angles", "skew_matrices", "rotation_matrix", "rotation_matrices", "link_vectors",
@@ -116,9 +117,7 @@ def length_jacobian(geom: Geometry, q: np.ndarray) -> np.ndarray:
     v = geom.P1 @ T - geom.B
     n = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
     J = _body_jacobian(geom, n, T[:3].T)
-    sb, cb, sg, cg = math.sin(beta), math.cos(beta), math.sin(gamma), math.cos(gamma)
-    E = np.array([[-sb, 0.0, 1.0], [cb * sg, cg, 0.0], [cb * cg, -sg, 0.0]])  # eq. (35)
-    J[:, 3:] = J[:, 3:] @ E
+    J[:, 3:] = J[:, 3:] @ body_rate_matrix(beta, gamma)   # eq. (35)
     return J
 
 
@@ -185,11 +184,7 @@ def _newton(geom: Geometry, lengths: np.ndarray, q0: list[float], tol: float, ma
         dx, dy, dz, wp, wq, wr = solve(J, err).tolist()
         if not math.isfinite(dx + dy + dz + wp + wq + wr):
             raise ForwardKinematicsError("forward kinematics: singular Jacobian (singular configuration)")
-        # Body rates → Euler-angle increments, eq. (36).
-        cb, sb = math.cos(beta), math.sin(beta)
-        cg, sg = math.cos(gamma), math.sin(gamma)
-        s = wq * sg + wr * cg
-        da, db, dg = s / cb, wq * cg - wr * sg, wp + sb / cb * s
+        da, db, dg = euler_rates_from_body(beta, gamma, wp, wq, wr)   # body rates → Euler increments, (36)
         # Damp steps that would flip the platform or leave the plausible workspace.
         big = max(abs(dx) / 20.0, abs(dy) / 20.0, abs(dz) / 20.0, abs(da) / 0.5, abs(db) / 0.5, abs(dg) / 0.5)
         scale = 1.0 / big if big > 1.0 else 1.0

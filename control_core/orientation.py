@@ -11,6 +11,7 @@ import numpy as np
 
 from .config import SensorsConfig
 from .errors import NonFiniteInput
+from .geometry import body_rate_matrix, euler_rates_from_body
 
 __all__ = [
     "gyro_volts_to_rates", "rates_to_gyro_volts", "euler_rates", "body_rates", "integrate_step",
@@ -37,20 +38,13 @@ def euler_rates(angles: np.ndarray, body_rates: np.ndarray) -> np.ndarray:
     """
     _, beta, gamma = angles
     P, Q, R = body_rates
-    s = Q * math.sin(gamma) + R * math.cos(gamma)
-    cb = math.cos(beta)
-    return np.array([s / cb, Q * math.cos(gamma) - R * math.sin(gamma), P + math.tan(beta) * s])
+    return np.array(euler_rates_from_body(beta, gamma, P, Q, R))
 
 
 def body_rates(angles: np.ndarray, angle_rates: np.ndarray) -> np.ndarray:
     """Body rates [P, Q, R] from Euler angle rates, eq. (35); rad/s."""
     _, beta, gamma = angles
-    da, db, dg = angle_rates
-    return np.array([
-        dg - da * math.sin(beta),
-        da * math.cos(beta) * math.sin(gamma) + db * math.cos(gamma),
-        da * math.cos(beta) * math.cos(gamma) - db * math.sin(gamma),
-    ])
+    return body_rate_matrix(beta, gamma) @ np.asarray(angle_rates, dtype=float)
 
 
 def integrate_step(angles: np.ndarray, body_rates_now: np.ndarray, dt: float) -> np.ndarray:
@@ -110,10 +104,6 @@ class GyroOrientation:
             i = [math.isfinite(p), math.isfinite(q), math.isfinite(r)].index(False)
             raise NonFiniteInput(f"gyro {'PQR'[i]} reading is not finite ({[v0, v1, v2][i]} V)")
         alpha, beta, gamma = self.angles.tolist()
-        # Eq. (36) at the previous angles with the current rates, inlined (this runs every cycle).
-        sg, cg = math.sin(gamma), math.cos(gamma)
-        s = q * sg + r * cg
-        self.angles = np.array([alpha + s / math.cos(beta) * dt,
-                                beta + (q * cg - r * sg) * dt,
-                                gamma + (p + math.tan(beta) * s) * dt])
+        da, db, dg = euler_rates_from_body(beta, gamma, p, q, r)   # eq. (36) at the previous angles
+        self.angles = np.array([alpha + da * dt, beta + db * dt, gamma + dg * dt])
         return self.angles

@@ -15,6 +15,10 @@ Two fidelities behind one interface (:class:`Plant`), chosen by :func:`make_plan
     are noisy and quantised, the gyros noisy, clipped and biased with a warm-up drift. Every
     parameter is in ``config/platform.toml`` [plant] and is an engineering assumption.
 
+The rigid-body parts (the kinematics of a pose with its link-speed Jacobian, forward kinematics
+fused for the inner loop, the mass model and its Newton-Euler link forces) are in
+:mod:`control_core.rigid_body`; this module integrates them over time.
+
 Units: cm, kgf, s, V, rad. Mass in kgf·s²/cm (a mass of m kg weighs m kgf; its mass is
 m / g_c with g_c = 980.665 cm/s²).
 

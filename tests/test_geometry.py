@@ -218,3 +218,23 @@ def test_rotation_quaternion_is_the_rotation_matrix():
                       [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
         assert w >= 0
         np.testing.assert_allclose(R, gm.rotation_matrix(a, b, c), atol=1e-14)
+
+
+@given(st.floats(-1.4, 1.4), st.floats(-math.pi, math.pi), st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3))
+@settings(max_examples=60, deadline=None)
+def test_euler_rates_invert_the_body_rate_matrix(beta, gamma, rates):
+    """Property: eq. (36) inverts eq. (35): E(β, γ)·(36)(P, Q, R) = (P, Q, R)."""
+    angle_rates = gm.euler_rates_from_body(beta, gamma, *rates)
+    np.testing.assert_allclose(gm.body_rate_matrix(beta, gamma) @ angle_rates, rates, atol=1e-9)
+
+
+def test_body_rate_matrix_is_the_rotation_derivative():
+    """Closed form: Rᵀ·dR/dt = [ω]× with ω = E(β, γ)·[α̇, β̇, γ̇] (body rates, SPEC section 8),
+    by central differences of eq. (1)."""
+    q = np.array([0.3, -0.2, 0.4])
+    qd = np.array([0.5, -0.7, 0.9])
+    h = 1e-6
+    dR = (gm.rotation_matrix(*(q + h * qd)) - gm.rotation_matrix(*(q - h * qd))) / (2 * h)
+    W = gm.rotation_matrix(*q).T @ dR
+    w = gm.body_rate_matrix(q[1], q[2]) @ qd
+    np.testing.assert_allclose([W[2, 1], W[0, 2], W[1, 0]], w, atol=1e-8)
