@@ -6,15 +6,23 @@ control_core.safety.check_trajectory. Also times the parts: the batched force sy
 ways of computing cond(D) (eigenvalues of DᵀD as used, against np.linalg.cond's SVD), and the
 statics module's own batched path for comparison.
 
-    python bench/bench_offline_check.py [--runs N]
+    python bench/bench_offline_check.py [--runs N] [--before REV]
 
-Prints the median (and min/max) of N runs and poses per second.
+Prints the median (and min/max) of N runs and poses per second. With --before REV the end-to-end
+check and the statics module's batched path are also timed on control_core as of git revision
+REV, interleaved with the current code (both see the same machine load), with the ratio of
+medians and the load average.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
+import os
 import statistics
+import sys
 import time
+import types
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +33,7 @@ from control_core.statics import StaticsModel, static_forces_batch, unbalanced_p
 from control_core.trajectory import Trajectory
 
 TARGET_POSES_PER_S = 200_000
+BEFORE_MODULES = ("config", "kinematics", "statics", "safety", "trajectory")
 
 
 def long_trajectory(duration_s: float = 600.0, sample_step_s: float = 0.1) -> Trajectory:
@@ -53,9 +62,52 @@ def line(label: str, seconds: list[float], n: int) -> float:
     return med
 
 
+def _modules(package: str) -> types.SimpleNamespace:
+    return types.SimpleNamespace(**{m: importlib.import_module(f"{package}.{m}") for m in BEFORE_MODULES})
+
+
+def check_cases(mods) -> tuple:
+    """(end-to-end check, statics batch) of the 10-minute trajectory with modules `mods`."""
+    cfg = mods.config.load_config()
+    geom = mods.kinematics.Geometry.from_config(cfg)
+    payload = mods.statics.unbalanced_payload(geom)
+    long = long_trajectory()
+    traj = mods.trajectory.Trajectory(long.name, long.t, long.poses)
+    dt = 1.0 / cfg.control.rate_hz
+    poses = traj.sampled(dt)[1]
+    model = mods.statics.StaticsModel.build(cfg, geom, payload)
+    return (lambda: mods.safety.check_trajectory(cfg, geom, traj, payload, dt=dt),
+            lambda: mods.statics.static_forces_batch(model, poses))
+
+
+def before_after(rev: str, runs: int) -> None:
+    """The end-to-end check and the statics batch, old and new interleaved; ratio of medians."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_cycle import revision_modules
+
+    sha, _ = revision_modules(rev)
+    cases = {"now": check_cases(_modules("control_core")), sha: check_cases(_modules(f"control_core_{sha}"))}
+    times = {(label, k): [] for label in cases for k in range(2)}
+    for fns in cases.values():
+        for fn in fns:
+            fn()  # warm up
+    for r in range(runs):
+        for label in (("now", sha) if r % 2 == 0 else (sha, "now")):
+            for k, fn in enumerate(cases[label]):
+                t0 = time.perf_counter()
+                fn()
+                times[(label, k)].append(time.perf_counter() - t0)
+    load = os.getloadavg()[0]
+    for k, name in enumerate(("check_trajectory (end to end)", "statics.static_forces_batch")):
+        before, after = statistics.median(times[(sha, k)]), statistics.median(times[("now", k)])
+        print(f"before/after ({sha} → working tree), {name}: median {before * 1e3:.1f} → {after * 1e3:.1f} ms "
+              f"(after/before {after / before:.2f}), {runs} runs each, interleaved; load average {load:.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--before", metavar="REV", help="also time control_core as of this git revision")
     args = parser.parse_args()
 
     cfg = load_config()
@@ -85,7 +137,10 @@ def main() -> None:
     print(f"ratio cond: SVD / eigvalsh = {svd / fast:.2f}x; statics batch / whole check = {ref / med:.2f}x")
     rate = n / med
     print(f"RESULT: {rate:,.0f} poses/s, a 10-minute trajectory at 100 Hz in {med * 1e3:.0f} ms "
-          f"(target >= {TARGET_POSES_PER_S:,} poses/s: {'met' if rate >= TARGET_POSES_PER_S else 'NOT met'})")
+          f"(target >= {TARGET_POSES_PER_S:,} poses/s: {'met' if rate >= TARGET_POSES_PER_S else 'NOT met'}); "
+          f"load average {os.getloadavg()[0]:.1f}")
+    if args.before:
+        before_after(args.before, args.runs)
 
 
 if __name__ == "__main__":
