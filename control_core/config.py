@@ -101,17 +101,26 @@ class ControlConfig(_Frozen):
     fusion_gain: float = Field(0.02, ge=0, le=1, description="complementary filter weight per cycle")
 
 
+#: Rules once counted in control cycles, now set in seconds: (old name, new name, how to convert).
+_RENAMED_SAFETY = (("stuck_sensor_cycles", "stuck_sensor_s", "cycles / rate_hz; 25 at 100 Hz = 0.25 s"),
+                   ("max_lost_frames", "lost_frames_s", "frames / rate_hz; 3 at 100 Hz = 0.03 s"),
+                   ("stall_periods", "stall_s", "periods / rate_hz; 2 at 100 Hz = 0.02 s"))
+
+
 class SafetyConfig(_Frozen):
     cond_halt: float = Field(1000.0, gt=1, description="halt threshold on cond(D), dimensionless")
     cond_rate_warn: float = Field(500.0, gt=0, description="warning rate of cond(D), 1/s")
     speed_margin: float = Field(1.0, gt=0, le=1, description="fraction of valve speed a trajectory may use")
-    stuck_sensor_cycles: int = Field(25, ge=0, description="cycles of bit-identical LVDT while driven; 0 = off")
+    stuck_sensor_s: float = Field(
+        0.25, ge=0, le=10.0, description="time an LVDT may read bit-identical while its valve is driven before "
+                                         "it is a stuck-sensor fault, s; 0 = off")
     stuck_sensor_min_v: float = Field(1.0, ge=0, description="valve voltage above which a link must move, V")
-    max_lost_frames: int = Field(3, ge=1, description="consecutive lost I/O frames before a halt")
-    stall_periods: float = Field(
-        2.0, ge=1.0, le=50.0, allow_inf_nan=False,
-        description="a cycle that starts more than this many control periods late is a stall: a fault "
-                    "during a run (halt), counted otherwise, periods")
+    lost_frames_s: float = Field(
+        0.03, gt=0, le=1.0, description="I/O frames lost in a row for this long (at least one frame) halt, s")
+    stall_s: float = Field(
+        0.02, gt=0, le=1.0, allow_inf_nan=False,
+        description="a cycle that starts more than this late is a stall: a fault during a run (halt), "
+                    "counted otherwise, s (at least one control period)")
     lvdt_jump_factor: float = Field(
         1.5, ge=1.0, le=10.0, allow_inf_nan=False,
         description="an LVDT whose reading changes in one cycle by more than this factor times the "
@@ -126,6 +135,16 @@ class SafetyConfig(_Frozen):
         description="on-line: a measured length may pass its range by this much (LVDT noise and ADC "
                     "counts at an end stop) before it is a fault, cm")
 
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        if isinstance(data, dict):
+            for old, new, unit in _RENAMED_SAFETY:
+                if old in data:
+                    raise ValueError(f"safety.{old} is no longer read: the rule is set in seconds by "
+                                     f"safety.{new} ({unit}), so it keeps its meaning at any control rate")
+        return data
 
 class PlantConfig(_Frozen):
     internal_step_s: float = Field(0.0005, gt=0, le=0.01, description="integration step, s")
@@ -470,6 +489,20 @@ class Config(_Frozen):
     stream: StreamConfig = StreamConfig()
     hardware: HardwareConfig = Field(HardwareConfig(), description="the links to the platform's I/O unit")
     limits: LimitsConfig = LimitsConfig()
+
+    @model_validator(mode="after")
+    def _seconds_at_rate(self) -> "Config":
+        """Rules set in seconds must span at least one control period at control.rate_hz."""
+        dt = 1.0 / self.control.rate_hz
+        s = self.safety
+        for name, value, allow_zero in (("stall_s", s.stall_s, False), ("lost_frames_s", s.lost_frames_s, False),
+                                        ("stuck_sensor_s", s.stuck_sensor_s, True)):
+            if allow_zero and value == 0:
+                continue
+            if value < dt * (1 - 1e-9):
+                raise ValueError(f"safety.{name} ({value:g} s) must be at least one control period "
+                                 f"({dt:g} s at {self.control.rate_hz:g} Hz)" + (" or 0 (off)" if allow_zero else ""))
+        return self
 
     @model_validator(mode="after")
     def _stream_under_halt(self) -> "Config":

@@ -9,7 +9,7 @@ generator is put at rest there) and a warning names the limit and the value. Str
 are checked when they arrive; one outside the envelope is not taken (the last admissible target
 is kept) and counted as limited.
 
-States (control_core.loop): ``parking`` → ``parked`` (valves zero at the park pose), ``moving``
+States (control_core.states): ``parking`` → ``parked`` (valves zero at the park pose), ``moving``
 → ``holding`` (closed-loop at the target), ``streaming`` (following streamed targets; no
 target for ``stream_timeout_ms`` → hold in place, for ``stream_park_s`` → park).
 """
@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import Config
+from .controllers import Controller
 from .kinematics import Geometry, inverse_kinematics
 from .motion import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
 
-__all__ = ["MotionTask", "StreamCounters", "pose_from_config"]
+__all__ = ["MotionTask", "StreamCounters", "pose_from_config", "stream_rate", "hold_due", "is_finite_pose"]
 
 
 def pose_from_config(values) -> np.ndarray:
@@ -57,12 +58,12 @@ class MotionTask:
     """The current park / engage / move / hold / stream motion of the platform.
 
     kind : "park" | "move" (engage is a move to the neutral pose) | "hold" | "stream".
-    controller, gain (V/cm, constant), tau (s, computed force): the law that drives the valves.
+    controller : the law that drives the valves (control_core.controllers). tau : the motion's
+    computed-force time constant, s (what a park after a lost stream uses again).
     """
 
     kind: str
-    controller: str
-    gain: float
+    controller: Controller
     tau: float | None
     generator: MotionGenerator
     envelope: Envelope
@@ -78,7 +79,7 @@ class MotionTask:
 
     @classmethod
     def create(cls, kind: str, cfg: Config, geom: Geometry, envelope: Envelope, start: np.ndarray,
-               target: np.ndarray, controller: str, gain: float, tau: float | None,
+               target: np.ndarray, controller: Controller, tau: float | None,
                speed_scale: float = 1.0, label: str = "") -> "MotionTask":
         limits = MotionLimits.from_config(cfg)
         if speed_scale != 1.0:
@@ -99,7 +100,7 @@ class MotionTask:
                 waypoints = [above, target]
         gen.set_target(waypoints[0])
         path_margin = -(cfg.links.length_tolerance_cm + cfg.safety.sensor_range_margin_cm)
-        return cls(kind, controller, gain, tau, gen, envelope, target, margin, label,
+        return cls(kind, controller, tau, gen, envelope, target, margin, label,
                    last_ok=np.asarray(start, float).copy(), last_lengths=inverse_kinematics(geom, start),
                    waypoints=waypoints[1:], path_margin=path_margin)
 

@@ -60,6 +60,23 @@ SPEED_SLACK_CM_S = 1e-9
 _VERTICAL = 1e-12  # as in statics: a link axis whose horizontal part is below this is vertical
 
 
+def length_range(links, margin_cm: float = 0.0) -> tuple[float, float]:
+    """The admissible link lengths [lo, hi], cm: [min_length_cm, max_length_cm] ± the range
+    tolerance ``length_tolerance_cm``, widened by `margin_cm` (the on-line rule adds the sensor
+    margin). The off-line ``length`` rule and the loop's on-line range rule both use it."""
+    tol = links.length_tolerance_cm + margin_cm
+    return links.min_length_cm - tol, links.max_length_cm + tol
+
+
+def margin_violation(margins: np.ndarray) -> tuple[int, ...] | None:
+    """The index of the first load margin <= 0 kgf (or NaN) in `margins`, None when every one is
+    positive: the ``load_margin`` rule, off-line (its masks) and on-line (its first link)."""
+    bad = ~(np.asarray(margins) > 0)
+    if not bad.any():
+        return None
+    return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+
+
 class SafetyCheckError(ControlCoreError):
     """An invalid parameter of the check itself (dt, cond_halt)."""
 
@@ -294,8 +311,7 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
 
     act = cfg.actuator
     links = cfg.links
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
+    lo, hi = length_range(links)
     push, pull = load_margins(forces, act)
     v_ext, v_ret = max_link_speeds(forces, act)
     with np.errstate(invalid="ignore"):

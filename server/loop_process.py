@@ -160,14 +160,13 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
     """Entry point of the loop process."""
     sys.setswitchinterval(0.0005)  # the loop thread gets the GIL back quickly from the helpers
     from control_core.loop import ControlLoop, StateError
+    from .telemetry_frame import telemetry_frame
 
     inbox = _HaltInbox(channel)
     try:
         driver = _build_driver(cfg, driver_spec, payload)
         pending: deque = deque()
-        events: deque = deque()
         loop = ControlLoop(cfg, _SupervisedDriver(driver, channel, inbox), payload, record_sink=pending.append)
-        loop.on_run_end = lambda run_id, status, metrics: events.append((run_id, status, metrics))
     except Exception as exc:  # report the failure to the parent instead of dying silently
         ready.put(f"{type(exc).__name__}: {exc}")
         return
@@ -197,11 +196,8 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
             batch = []
             while pending:
                 batch.append(pending.popleft())
-            ev = []
-            while events:
-                ev.append(events.popleft())
             try:
-                message = (batch, loop.snapshot(), ev, status())
+                message = (batch, telemetry_frame(loop.status()), status())
                 with send_lock:
                     tel_conn.send(message)
             except (BrokenPipeError, EOFError, OSError):
@@ -476,16 +472,19 @@ class LoopProcess:
     def _close_run(self, child: _Child, run_id: str, reason: str) -> None:
         """The run of a failed loop process ends halted: a halt row (valves zero) and its metrics."""
         from control_core.loop import CycleRecord
+        from control_core.run_metrics import RunEnd
 
         with self._runs_lock:  # closed once, by whoever comes first
             if run_id not in self._open_runs:
                 return
             self._open_runs.discard(run_id)
         zeros = np.zeros(6)
+        metrics = {"status": "halted", "halt_reason": reason}
+        end = RunEnd(run_id, "halted", metrics, reason)
         last = child.last_record
         if last is not None and last.run_id == run_id:
             rec = dataclasses.replace(last, cycle=last.cycle + 1, t=last.t + self.dt, state="halted",
-                                      u=zeros, k=zeros.copy(), warnings=(), halt_reason=reason)
+                                      u=zeros, k=zeros.copy(), warnings=(), halt_reason=reason, run_end=end)
         else:  # accepted, but no cycle of it ran: the latest estimate
             snap = child.snapshot or {}
             p = snap.get("pose") or {}
@@ -496,8 +495,7 @@ class LoopProcess:
                               r=xi.copy(), xi=xi, u=zeros, k=zeros.copy(), f=np.asarray(snap.get("f", zeros), float),
                               pose=pose, cond=float(snap.get("cond", 0.0)),
                               margins=np.asarray(snap.get("margins", np.zeros((6, 2))), float), pose_cmd=None,
-                              halt_reason=reason)
-        metrics = {"status": "halted", "halt_reason": reason}
+                              halt_reason=reason, run_end=end)
         self._metrics_cache[run_id] = metrics
         if self.record_sink is not None:
             try:
@@ -514,7 +512,7 @@ class LoopProcess:
         try:
             while True:
                 try:
-                    batch, snap, events, status = child.tel.recv()
+                    batch, snap, status = child.tel.recv()
                 except (EOFError, OSError):
                     return
                 if child.finalized:
@@ -522,28 +520,32 @@ class LoopProcess:
                 child.snapshot = snap
                 child.apply_status(status)
                 for rec in batch:
-                    child.last_record = rec
-                    if rec.state in ("done", "halted"):
-                        self._open_runs.discard(rec.run_id)
-                    if self.record_sink is not None:
-                        try:
-                            self.record_sink(rec)
-                        except Exception:
-                            log.exception("record sink failed")
-                for run_id, status_, metrics in events:
-                    self._metrics_cache[run_id] = metrics
-                    self._open_runs.discard(run_id)
-                    if self.on_run_end is not None:
-                        try:
-                            self.on_run_end(run_id, status_, metrics)
-                        except Exception:
-                            log.exception("on_run_end failed")
+                    self._forward(child, rec)
         finally:
             child.receiver_done.set()
             try:
                 child.tel.close()
             except OSError:
                 pass
+
+    def _forward(self, child: _Child, rec) -> None:
+        """One cycle record of the child to the sink; a run's terminal record carries its end."""
+        child.last_record = rec
+        end = rec.run_end
+        if end is not None:
+            self._metrics_cache[end.run_id] = end.metrics
+        if rec.state in ("done", "halted"):
+            self._open_runs.discard(rec.run_id)
+        if self.record_sink is not None:
+            try:
+                self.record_sink(rec)
+            except Exception:
+                log.exception("record sink failed")
+        if end is not None and self.on_run_end is not None:
+            try:
+                self.on_run_end(end.run_id, end.status, end.metrics)
+            except Exception:
+                log.exception("on_run_end failed")
 
     def _restart(self) -> None:
         """A new loop process in place of a failed one: same driver, payload and thresholds."""

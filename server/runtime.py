@@ -143,7 +143,8 @@ class Runtime:
         the payload).
     viewer : a viewer to start and stop; default: `server.viewer.Viewer` unless
         ``settings.viewer`` is False or that module is missing.
-    loop_factory : builds the loop when none is given (default `control_core.loop.ControlLoop`,
+    loop_factory : builds the loop when none is given (default `server.telemetry_frame.ThreadLoop`,
+        the core's ControlLoop with the telemetry frame built here,
         or with ``settings.loop_process`` the process-hosted `server.loop_process.LoopProcess`).
         A loop without ``run_realtime`` runs by itself: no thread is started for it, and its
         ``close()`` is called at stop.
@@ -174,7 +175,8 @@ class Runtime:
         if loop is None:
             if self.driver is None:
                 self.driver = build_driver(settings, self.cfg)
-            factory = loop_factory or loop_module.ControlLoop
+            from .telemetry_frame import ThreadLoop
+            factory = loop_factory or ThreadLoop
             loop = factory(self.cfg, self.driver, payload=Payload(), record_sink=self.writer.records)
         self.loop = loop
         if viewer is None and settings.viewer:

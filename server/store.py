@@ -508,7 +508,8 @@ class RunLogWriter:
     flushes at least every ``flush_s`` (a process killed loses at most that much of a log), updates
     the run's status in the store when the logged state changes, and closes the run when its state
     becomes ``done`` or ``halted`` (that row, the halt cycle itself, is the last one written),
-    storing ``metrics_for(run_id)``.
+    storing the metrics that terminal record carries (its ``run_end``; ``metrics_for(run_id)``
+    for a record without one).
 
     A log that cannot be written (disk full, read-only, I/O error) is reported once per run to
     ``on_failure(run_id, reason)`` (the console halts the run) and logged once; the run's later
@@ -534,7 +535,6 @@ class RunLogWriter:
         self._status: dict[str, str] = {}
         self._closed: set[str] = set()
         self._failed: dict[str, str] = {}
-        self._pending_metrics: dict[str, float] = {}
         self._log_repeat_s = log_repeat_s
         self._last_error: dict[str, list] = {}   # kind -> [time of the last line, repeats since]
         self._thread = threading.Thread(target=self._run, name="run-log-writer", daemon=True)
@@ -613,11 +613,14 @@ class RunLogWriter:
         if state != self._status.get(run_id):
             self._status[run_id] = state
             if state in ("done", "halted"):
-                self._close(run_id, state)
+                self._close(run_id, state, getattr(record, "run_end", None))
             else:
                 self.store.set_run_status(run_id, state)
 
-    def _close(self, run_id: str, state: str) -> None:
+    def _close(self, run_id: str, state: str, end=None) -> None:
+        """The run's terminal row was written: close its log and store its end. `end` is the run's
+        end the terminal record carries (status, metrics, halt reason); a record without one gets
+        the metrics ``metrics_for`` knows at that moment."""
         entry = self._files.pop(run_id, None)
         self._closed.add(run_id)
         if entry is not None:
@@ -625,26 +628,15 @@ class RunLogWriter:
                 entry[0].close()
             except OSError as exc:
                 self._fail(run_id, exc)
-        reason = self._halt_reason() if state == "halted" else None
-        # The loop publishes a run's metrics just after sinking its last record: wait a little
-        # so that status and metrics are stored together.
-        deadline = time.monotonic() + 0.5
-        while (metrics := self._metrics_for(run_id)) is None and time.monotonic() < deadline:
-            time.sleep(0.005)
+        if end is not None:
+            metrics = end.metrics
+            reason = (end.halt_reason or self._halt_reason()) if state == "halted" else None
+        else:
+            metrics = self._metrics_for(run_id)
+            reason = self._halt_reason() if state == "halted" else None
         if run_id in self._failed and metrics is not None:
             metrics = {**metrics, "log_error": self._failed[run_id]}
         self.store.finish_run(run_id, state, metrics, reason)
-        if metrics is None:
-            self._pending_metrics[run_id] = time.monotonic() + 2.0
-
-    def _retry_metrics(self) -> None:
-        # The loop may publish a run's metrics a moment after its last cycle record.
-        for run_id, deadline in list(self._pending_metrics.items()):
-            metrics = self._metrics_for(run_id)
-            if metrics is not None:
-                self.store.set_run_metrics(run_id, metrics)
-            if metrics is not None or time.monotonic() > deadline:
-                del self._pending_metrics[run_id]
 
     def _flush(self) -> None:
         for run_id, (fh, _) in list(self._files.items()):
@@ -671,7 +663,6 @@ class RunLogWriter:
                 if time.monotonic() >= next_flush:
                     self._flush()
                     next_flush = time.monotonic() + self.flush_s
-                    self._retry_metrics()
             except Exception as exc:  # one bad record or a failing store must not end the logging of later cycles
                 self._error(type(exc).__name__, "run log writer: %s", exc)
         self._flush()

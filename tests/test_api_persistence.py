@@ -130,7 +130,7 @@ def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0
         # stall limit now and then; stall detection is tested in test_stall.py.
         config = tmp_path / "platform.toml"
         text = (REPO / "config" / "platform.toml").read_text()
-        config.write_text(re.sub(r"(?m)^stall_periods = [0-9.]+", "stall_periods = 10.0", text))
+        config.write_text(re.sub(r"(?m)^stall_s = [0-9.]+", "stall_s = 0.1", text))
         args = ("--hardware", m.group(0), "--no-viewer", "--config", str(config))
         first = start_console(*args, data_dir=data)
         with first.client() as c:

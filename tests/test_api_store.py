@@ -15,6 +15,7 @@ import pytest
 from pydantic import ValidationError
 
 from control_core.loop import LOG_COLUMNS
+from control_core.run_metrics import RunEnd
 from server.settings import Settings, resolve_token
 from server.store import RecordQueue, RunLogWriter, Store, read_complete_rows
 
@@ -25,6 +26,13 @@ class Record:
 
     run_id: str | None
     row: tuple
+
+
+@dataclass
+class EndRecord(Record):
+    """A run's terminal record with its end."""
+
+    run_end: RunEnd | None = None
 
 
 def row(t: float, state: str) -> tuple:
@@ -135,24 +143,24 @@ def test_writer_flushes_within_half_a_second_without_drain(tmp_path):
         store.close()
 
 
-def test_writer_retries_metrics_published_after_the_last_row(tmp_path):
-    """The loop may publish a run's metrics a moment after its last cycle record."""
+def test_writer_stores_the_run_end_its_terminal_record_carries(tmp_path):
+    """A run's end is one event: the terminal record carries status, halt reason and metrics, and
+    the writer stores them with the status at once (nothing asked of the loop afterwards)."""
     store = Store(tmp_path)
     store.add_run("r1", "t1", {})
-    metrics: dict = {}
+    asked: list[str] = []
     records = RecordQueue()
-    writer = RunLogWriter(store, LOG_COLUMNS, metrics_for=metrics.get, halt_reason=lambda: None,
-                          records=records, flush_s=0.05)
+    writer = RunLogWriter(store, LOG_COLUMNS, metrics_for=lambda run_id: asked.append(run_id),
+                          halt_reason=lambda: "the loop's reason now", records=records, flush_s=0.05)
     writer.start()
     try:
-        records(Record("r1", row(0.0, "done")))
+        records(Record("r1", row(0.0, "running")))
+        end = RunEnd("r1", "halted", {"spread_max_cm": 0.002}, "LVDT 3 stuck")
+        records(EndRecord("r1", row(0.01, "halted"), end))
         assert writer.drain()
-        assert store.get_run("r1")["status"] == "done" and store.get_run("r1")["metrics"] is None
-        metrics["r1"] = {"spread_max_cm": 0.002}
-        deadline = time.monotonic() + 2.0
-        while store.get_run("r1")["metrics"] is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert store.get_run("r1")["metrics"] == {"spread_max_cm": 0.002}
+        run = store.get_run("r1")
+        assert run["status"] == "halted" and run["metrics"] == {"spread_max_cm": 0.002}
+        assert run["halt_reason"] == "LVDT 3 stuck" and asked == []
     finally:
         writer.stop()
         store.close()

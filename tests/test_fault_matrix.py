@@ -1,6 +1,6 @@
 """The sensor fault matrix: each fault injected through the simulator driver
 (`SimulatorDriver.inject`) mid-run on the realistic plant halts the run within one cycle (a
-stuck LVDT: within `safety.stuck_sensor_cycles`) with a reason naming the channel, the valves
+stuck LVDT: within `safety.stuck_sensor_s`) with a reason naming the channel, the valves
 zero from the halt cycle on, and the run's data kept: the log holds every cycle up to the halt
 cycle (its last row), the run record is closed as halted with the reason and its metrics.
 
@@ -29,7 +29,7 @@ GEOM = Geometry.from_config(CFG)
 #: (fault kind, channel, value, expected reason part, cycles allowed)
 MATRIX = [
     ("lvdt_dropout", 3, None, "LVDT 3 jumped", 1),
-    ("lvdt_stuck", 5, None, "LVDT 5 stuck", CFG.safety.stuck_sensor_cycles + 1),
+    ("lvdt_stuck", 5, None, "LVDT 5 stuck", round(CFG.safety.stuck_sensor_s * CFG.control.rate_hz) + 1),
     ("lvdt_jump", 2, 2.0, "LVDT 2 jumped", 1),
     ("lvdt_jump", 6, -1.0, "LVDT 6 jumped", 1),
     ("lvdt_range", 4, None, "link 4 length", 1),

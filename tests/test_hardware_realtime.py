@@ -24,7 +24,7 @@ CFG = BASE.model_copy(update={
     # The emulator shares this process (and its GIL) with the loop at normal priority: on a busy
     # machine the loop is late by more than the stall limit now and then; tests/test_stall.py
     # tests stall detection itself.
-    "safety": BASE.safety.model_copy(update={"stall_periods": 50.0})})
+    "safety": BASE.safety.model_copy(update={"stall_s": 0.5})})
 
 
 def realtime() -> bool:

@@ -377,7 +377,7 @@ def test_a_unit_restart_mid_run_halts(unit):
     emu, drv = unit()
     # More missing frames allowed than the default 3: on a loaded test machine the restarted
     # unit's answer may come after three frame times, and this test is about the restart.
-    patient = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"max_lost_frames": 20})})
+    patient = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"lost_frames_s": 0.2})})
     loop = running(emu, drv, cfg=patient)
     old = emu.boot_id
     emu.restart()

@@ -18,9 +18,11 @@ from control_core.kinematics import Geometry
 from control_core.loop import LOG_COLUMNS, ControlLoop, RunSpec, StateError, default_tau
 from control_core.statics import Payload, PointMass, unbalanced_payload
 from control_core.trajectory import preset
+from server.telemetry_frame import telemetry_frame
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
+MAX_LOST = round(CFG.safety.lost_frames_s * CFG.control.rate_hz)   # frames lost in a row that halt
 
 
 class FaultyDriver(Driver):
@@ -134,7 +136,7 @@ def test_halt_from_another_thread_while_realtime():
     """halt() is thread-safe: a halt from another thread latches within one period."""
     # A thread at normal priority on a busy machine can be late by far more than the stall limit
     # (which would halt first): the limit is raised to its maximum here; test_stall.py tests it.
-    cfg = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"stall_periods": 50.0})})
+    cfg = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"stall_s": 0.5})})
     loop, drv, records = make_loop(cfg=cfg)
     loop.step()
     loop.start_run(RunSpec("r", preset("experiment1"), "computed_force"))
@@ -176,7 +178,7 @@ def test_cond_rising_fast_warns():
     rec = run_until(loop, lambda r: bool(r.warnings), max_cycles=50)
     assert "cond(D) rising" in rec.warnings[0]
     assert loop.state == "running"
-    assert any("cond(D) rising" in w for w in loop.snapshot()["warnings"])
+    assert any("cond(D) rising" in w for w in telemetry_frame(loop.status())["warnings"])
 
 
 def test_bad_thresholds_refused():
@@ -215,13 +217,13 @@ def test_sensor_faults_halt_within_one_cycle(kind, expect):
             count["n"] += 1
             return SensorFrame(frame.seq, frame.timestamp, np.full(6, np.nan), np.full(3, np.nan), valid=False)
         elif kind == "lost_gap":
-            return replace(frame, lost=CFG.safety.max_lost_frames)
+            return replace(frame, lost=MAX_LOST)
         return replace(frame, lvdt_v=lv, gyro_v=gv)
 
     drv.inject = inject
     if kind == "lost":
-        # One or two missing frames are held over; the max_lost_frames-th one halts.
-        for _ in range(CFG.safety.max_lost_frames - 1):
+        # One or two missing frames are held over; the lost_frames_s-th one halts.
+        for _ in range(MAX_LOST - 1):
             rec = loop.step()
             assert rec.state == "running"
     rec = loop.step()
@@ -287,7 +289,7 @@ def test_snapshot_has_the_telemetry_frame_shape():
     """API.md websocket frame keys."""
     loop, _, _ = make_loop()
     start_running(loop)
-    snap = loop.snapshot()
+    snap = telemetry_frame(loop.status())
     for key in ("t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"):
         assert key in snap
     assert set(snap["pose"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
@@ -359,11 +361,11 @@ def test_a_frame_never_pairs_a_new_run_with_the_old_state():
     loop.start_run(RunSpec("first", preset("experiment1"), "constant"))
     run_until(loop, lambda r: r.state == "done")
     loop.start_run(RunSpec("second", preset("experiment1"), "constant"))
-    snap = loop.snapshot()
+    snap = telemetry_frame(loop.status())
     assert (snap["state"], snap["run_id"]) == ("done", "first")
     assert loop.run_id == "second"  # GET /api/state names the run being started
     loop.step()
-    snap = loop.snapshot()
+    snap = telemetry_frame(loop.status())
     assert (snap["state"], snap["run_id"]) == ("initial_test", "second")
 
 

@@ -20,6 +20,7 @@ from control_core.loop import ControlLoop, RunSpec, StateError
 from control_core.motion import MotionLimits
 from control_core.statics import Payload, unbalanced_payload
 from control_core.trajectory import preset
+from server.telemetry_frame import telemetry_frame
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
@@ -221,7 +222,7 @@ def test_stream_into_high_cond_is_held_at_the_envelope_without_a_halt():
     assert results[-1]["followed"]  # back inside: followed again
     run_until(loop, ("streaming",), 1.0)
     assert loop.motion_status()["stream"]["limited"] == len(refused)
-    assert any("stream target not followed" in w for w in loop.snapshot()["warnings"]) or refused
+    assert any("stream target not followed" in w for w in telemetry_frame(loop.status())["warnings"]) or refused
 
 
 def test_stream_walking_out_of_the_stroke_is_held():

@@ -1,4 +1,4 @@
-"""Stall detection of the real-time loop: a cycle that starts more than `safety.stall_periods`
+"""Stall detection of the real-time loop: a cycle that starts more than `safety.stall_s`
 control periods late halts an active run with a stall reason and is counted (not halted) in
 idle; the timing figures report the real lateness, however large.
 
@@ -97,7 +97,7 @@ def _wait(pred, timeout, what):
 # An in-process loop thread may run at normal priority on a shared machine (without the right to
 # real-time scheduling): its limit here is 10 periods (100 ms), below the 200 ms stall.
 # The console tests below use the configured default (2 periods) with the loop's real-time priority.
-LENIENT = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"stall_periods": 10.0})})
+LENIENT = CFG.model_copy(update={"safety": CFG.safety.model_copy(update={"stall_s": 0.1})})
 
 
 def test_a_stall_mid_run_halts_it_with_a_stall_reason_and_zero_valves():
@@ -196,9 +196,9 @@ def _stop_for(pid: int, seconds: float) -> None:
 
 
 def _config_with_stall_limit(tmp_path: Path, periods: float) -> Path:
-    """config/platform.toml with another safety.stall_periods."""
+    """config/platform.toml with another safety.stall_s (given in control periods at 100 Hz)."""
     text = (REPO / "config" / "platform.toml").read_text()
-    text, n = re.subn(r"(?m)^stall_periods = [0-9.]+", f"stall_periods = {periods}", text)
+    text, n = re.subn(r"(?m)^stall_s = [0-9.]+", f"stall_s = {periods / 100.0}", text)
     assert n == 1
     path = tmp_path / "platform.toml"
     path.write_text(text)

@@ -21,9 +21,9 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from control_core.config import load_config
 from control_core.drivers.simulator import SimulatorDriver
 from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop
 from control_core.statics import Payload
 from server import viser_compat
+from server.telemetry_frame import ThreadLoop
 from server.viewer import HALT_REASON, Viewer, own_origins
 from viewer_support import Latest, SceneState, buffer_state, camera_message, drain_until, make_frame, open_client
 
@@ -205,7 +205,7 @@ def test_an_honest_click_halts_the_real_loop_within_a_cycle(cfg):
     reaching the view to halt() returning takes less than one 100 Hz cycle (median of five; the
     websocket on a loaded machine adds its own delay, so from the client's send every press is
     only required within ten cycles)."""
-    loop = ControlLoop(cfg, SimulatorDriver(cfg, plant="ideal", payload=Payload()), payload=Payload())
+    loop = ThreadLoop(cfg, SimulatorDriver(cfg, plant="ideal", payload=Payload()), payload=Payload())
     stamps: list[float] = []
 
     def halt(reason):
