@@ -1,6 +1,7 @@
 """Benchmark: the step the loop really runs each period, the plant excluded.
 
     python bench/bench_step.py [--runs N] [--plant realistic|ideal] [--controller computed_force|constant]
+                               [--before REV]
 
 `ControlLoop.step()` as the loop schedules it — sensor checks, the state machine, the pose
 estimator, statics and cond(D), the on-line rules, the controller, saturation, the cycle record,
@@ -10,13 +11,25 @@ inside the driver's read()/write()/safe() (the simulated plant) is measured sepa
 subtracted per cycle, so the figure is the console's own work in one cycle.
 
 Prints median, p90, p99 and max per cycle against the targets (median <= 100 µs, p99 <= 250 µs),
-the same split by state, and the load average. The math-only figure is bench_cycle.py.
+the thread's CPU time per cycle beside the wall time (it leaves out preemption by other
+processes), the same split by state, and the load average. With --before REV the same runs are
+also made with control_core as of git revision REV (imported from `git archive`), run for run
+interleaved with the working tree so that both see the same machine load, and the before/after
+ratios are printed. The math-only figure is bench_cycle.py.
 """
 from __future__ import annotations
 
 import argparse
+import atexit
+import importlib
+import io
 import os
 import queue
+import shutil
+import subprocess
+import tarfile
+import tempfile
+import types
 import statistics
 import sys
 import time
@@ -27,13 +40,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
-
-from control_core.config import load_config  # noqa: E402
-from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
-from control_core.loop import ControlLoop, RunSpec  # noqa: E402
-from control_core.kinematics import Geometry  # noqa: E402
-from control_core.statics import unbalanced_payload  # noqa: E402
-from control_core.trajectory import parse_document  # noqa: E402
 
 TARGET_MEDIAN_US = 100.0
 TARGET_P99_US = 250.0
@@ -47,13 +53,15 @@ class TimedDriver:
         self.mode = inner.mode
         self.paces_cycle = inner.paces_cycle
         self.spent = 0.0
+        self.spent_cpu = 0.0
 
     def _timed(self, fn, *args):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return fn(*args)
         finally:
             self.spent += time.perf_counter() - t0
+            self.spent_cpu += time.thread_time() - c0
 
     def read(self):
         return self._timed(self.inner.read)
@@ -78,49 +86,120 @@ def pct(values: list[float], p: float) -> float:
     return float(np.percentile(values, p)) if values else float("nan")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3, help="whole Experiment 1 runs (about 30 s each at 100 Hz)")
-    ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
-    ap.add_argument("--controller", default="computed_force", choices=("computed_force", "constant"))
-    args = ap.parse_args()
+def current_modules() -> types.SimpleNamespace:
+    return _modules("control_core")
 
-    cfg = load_config()
-    payload = unbalanced_payload(Geometry.from_config(cfg))
-    traj = parse_document({"preset": "experiment1"})
-    driver = TimedDriver(SimulatorDriver(cfg, plant=args.plant, payload=payload,
-                                         initial_pose=traj.pose_at(0.0), seed=1))
-    sink = queue.SimpleQueue()
-    loop = ControlLoop(cfg, driver, payload, record_sink=lambda rec: sink.put(rec))
-    per_state: dict[str, list[float]] = defaultdict(list)
-    every: list[float] = []
-    for n in range(args.runs):
+
+def _modules(package: str) -> types.SimpleNamespace:
+    names = {"config": "config", "simulator": "drivers.simulator", "loop": "loop", "kinematics": "kinematics",
+             "statics": "statics", "trajectory": "trajectory"}
+    return types.SimpleNamespace(**{k: importlib.import_module(f"{package}.{m}") for k, m in names.items()})
+
+
+def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
+    """control_core (and config/) as of git revision `rev`, imported as package control_core_<sha>
+    from a temporary directory (removed at exit). Returns (short sha, modules)."""
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "control_core", "config"], capture_output=True,
+                             check=True).stdout
+    tmp = Path(tempfile.mkdtemp(prefix="bench-step-before-"))
+    atexit.register(shutil.rmtree, tmp, True)
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(tmp, filter="data")
+    name = f"control_core_{sha}"
+    (tmp / "control_core").rename(tmp / name)
+    sys.path.insert(0, str(tmp))
+    return sha, _modules(name)
+
+
+class Variant:
+    """One loop (one set of control_core modules) on its own simulator, and its samples."""
+
+    def __init__(self, mods, plant: str, controller: str):
+        cfg = mods.config.load_config()
+        payload = mods.statics.unbalanced_payload(mods.kinematics.Geometry.from_config(cfg))
+        self.mods, self.controller = mods, controller
+        self.traj = mods.trajectory.parse_document({"preset": "experiment1"})
+        self.driver = TimedDriver(mods.simulator.SimulatorDriver(cfg, plant=plant, payload=payload,
+                                                                 initial_pose=self.traj.pose_at(0.0), seed=1))
+        self.sink = queue.SimpleQueue()
+        self.loop = mods.loop.ControlLoop(cfg, self.driver, payload, record_sink=self.sink.put)
+        self.per_state: dict[str, list[float]] = defaultdict(list)
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self.runs = 0
+
+    def run(self) -> str | None:
+        """One whole Experiment 1 run; the halt reason if it halted."""
+        loop, driver, sink = self.loop, self.driver, self.sink
         loop.step()
-        loop.start_run(RunSpec(run_id=f"bench-{n}", trajectory=traj, controller=args.controller))
+        loop.start_run(self.mods.loop.RunSpec(run_id=f"bench-{self.runs}", trajectory=self.traj,
+                                              controller=self.controller))
+        self.runs += 1
+        clock, cpu = time.perf_counter, time.thread_time
         for _ in range(int(120 / loop.dt)):
-            driver.spent = 0.0
-            t0 = time.perf_counter()
+            driver.spent = driver.spent_cpu = 0.0
+            c0 = cpu()
+            t0 = clock()
             rec = loop.step()
-            us = (time.perf_counter() - t0 - driver.spent) * 1e6
-            every.append(us)
-            per_state[rec.state].append(us)
+            t1 = clock()
+            c1 = cpu()
+            us = (t1 - t0 - driver.spent) * 1e6
+            self.wall.append(us)
+            self.cpu.append((c1 - c0 - driver.spent_cpu) * 1e6)
+            self.per_state[rec.state].append(us)
             while not sink.empty():
                 sink.get_nowait()
             if loop.state in ("done", "halted"):
                 break
-        if loop.state == "halted":
-            print(f"run {n} halted: {loop.halt_reason}")
-            return 1
+        return loop.halt_reason if loop.state == "halted" else None
+
+    def report(self, name: str) -> dict:
+        med, p99 = statistics.median(self.wall), pct(self.wall, 99)
+        print(f"{name}: {len(self.wall)} cycles over {self.runs} runs")
+        print(f"  wall: median {med:7.1f} µs  p90 {pct(self.wall, 90):7.1f} µs  p99 {p99:7.1f} µs  "
+              f"max {max(self.wall):7.1f} µs | CPU: median {statistics.median(self.cpu):7.1f} µs  "
+              f"p99 {pct(self.cpu, 99):7.1f} µs")
+        print(f"  targets: median <= {TARGET_MEDIAN_US:.0f} µs (ratio {med / TARGET_MEDIAN_US:.2f}), "
+              f"p99 <= {TARGET_P99_US:.0f} µs (ratio {p99 / TARGET_P99_US:.2f})")
+        for state, values in self.per_state.items():
+            print(f"  {state:13s} {len(values):6d} cycles  median {statistics.median(values):7.1f} µs  "
+                  f"p99 {pct(values, 99):7.1f} µs")
+        return {"median": med, "p99": p99, "cpu_median": statistics.median(self.cpu), "cpu_p99": pct(self.cpu, 99)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3, help="whole Experiment 1 runs (about 9 s each at 100 Hz)")
+    ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
+    ap.add_argument("--controller", default="computed_force", choices=("computed_force", "constant"))
+    ap.add_argument("--before", metavar="REV", help="also time the loop of control_core as of this git revision")
+    args = ap.parse_args()
+
+    variants = {"working tree": Variant(current_modules(), args.plant, args.controller)}
+    if args.before:
+        sha, mods = revision_modules(args.before)
+        variants[f"{sha} (before)"] = Variant(mods, args.plant, args.controller)
+    for v in variants.values():   # warm-up run, not counted
+        v.run()
+        v.wall.clear(), v.cpu.clear(), v.per_state.clear()
+        v.runs = 0
+    for _ in range(args.runs):
+        for name, v in variants.items():
+            reason = v.run()
+            if reason is not None:
+                print(f"{name}: run halted: {reason}")
+                return 1
     load = os.getloadavg()
-    med, p99 = statistics.median(every), pct(every, 99)
-    print(f"loop step (plant excluded), {args.plant} plant, {args.controller}, {len(every)} cycles "
-          f"over {args.runs} Experiment 1 runs; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print(f"  median {med:7.1f} µs  p90 {pct(every, 90):7.1f} µs  p99 {p99:7.1f} µs  max {max(every):7.1f} µs")
-    print(f"  targets: median <= {TARGET_MEDIAN_US:.0f} µs (ratio {med / TARGET_MEDIAN_US:.2f}), "
-          f"p99 <= {TARGET_P99_US:.0f} µs (ratio {p99 / TARGET_P99_US:.2f})")
-    for state, values in per_state.items():
-        print(f"  {state:13s} {len(values):6d} cycles  median {statistics.median(values):7.1f} µs  "
-              f"p99 {pct(values, 99):7.1f} µs")
+    print(f"loop step (plant excluded), {args.plant} plant, {args.controller}, Experiment 1 runs interleaved; "
+          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores")
+    results = {name: v.report(name) for name, v in variants.items()}
+    if args.before:
+        new, old = results["working tree"], results[f"{sha} (before)"]
+        print(f"before/after ({sha} → working tree): median {old['median']:.1f} → {new['median']:.1f} µs "
+              f"({old['median'] / new['median']:.2f}x), p99 {old['p99']:.1f} → {new['p99']:.1f} µs "
+              f"({old['p99'] / new['p99']:.2f}x); CPU median {old['cpu_median']:.1f} → {new['cpu_median']:.1f} µs")
     return 0
 
 

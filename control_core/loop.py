@@ -43,6 +43,7 @@ from .kinematics import Geometry, inverse_kinematics
 from .modes import MotionTask, StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
 from .monitors import SENSOR_RULES, STATICS_RULES, CycleData, LostFrames, Stall, build_rules
 from .motion import Envelope, MotionGenerator, MotionLimits
+from .reference import TrajectoryReference
 from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, pose_from_dict, pose_to_dict
 from .run_metrics import RunEnd, RunMetrics
 from .scheduler import LOG_REPEAT_S, LogThrottle, Scheduler, Timing
@@ -80,14 +81,16 @@ def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) 
 class _Run:
     """A run under way: its request, controller, phase boundaries (cycles), homing move and metrics."""
 
-    def __init__(self, spec: RunSpec, controller: Controller, start_cycle: int, initial_test_cycles: int,
-                 overruns_at_start: int):
+    def __init__(self, spec: RunSpec, controller: Controller, reference: TrajectoryReference, start_cycle: int,
+                 initial_test_cycles: int, overruns_at_start: int):
         self.spec = spec
         self.controller = controller
+        self.reference = reference
         self.start_cycle = start_cycle
         self.initial_test_cycles = initial_test_cycles
         self.homing_cycles = 0
         self.homing_from: np.ndarray | None = None
+        self.r_at_rest: np.ndarray | None = None      # r of homing_from, cm
         self.homing: MotionGenerator | None = None
         self.running_start_cycle: int | None = None
         self.metrics = RunMetrics(overruns_at_start)
@@ -121,7 +124,7 @@ class ControlLoop:
         self._sm = StateMachine()
         self._halt_reason: str | None = None
         self._halt_request: str | None = None
-        self._pending: tuple[RunSpec, Controller] | None = None
+        self._pending: tuple[RunSpec, Controller, TrajectoryReference] | None = None
         self._run: _Run | None = None
         self._metrics: dict[str, dict] = {}
         self._last_run_id: str | None = None
@@ -209,13 +212,15 @@ class ControlLoop:
         controller = build_controller(
             spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
             default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self._payload))
+        # The trajectory's references, computed here rather than in the control cycle.
+        reference = TrajectoryReference(spec.trajectory, self.geom, self._retracted, self.dt)
         with self._lock:
             state = self.state
             if state not in START_STATES or self._pending is not None:
                 why = f" ({self.halt_reason})" if state == "halted" else ""
                 what = "a run is starting" if self._pending is not None else f"the console is {state}{why}"
                 raise StateError(f"a run can start only when {', '.join(START_STATES)}; {what}")
-            self._pending = (spec, controller)
+            self._pending = (spec, controller, reference)
 
     def halt(self, reason: str = "operator halt") -> None:
         """Emergency halt: valves to zero at once (driver.safe()), latched; the loop logs the halt cycle next."""
@@ -536,12 +541,13 @@ class ControlLoop:
             return self._last_xi(), lost, False
         c.lv = lv = np.asarray(frame.lvdt_v, dtype=float)
         c.gv = gv = np.asarray(frame.gyro_v, dtype=float)
+        c.lv_list, c.gv_list = lv.tolist(), gv.tolist()
         rules = self._sensor_rules
         fault = rules[0].check(c)                      # shape and finiteness: nothing to convert otherwise
         if fault is not None:
             return self._last_xi(), fault, False
         xi = lv / self._v_per_cm
-        c.lv_list, c.gv_list, c.xi_list = lv.tolist(), gv.tolist(), xi.tolist()
+        c.xi_list = xi.tolist()
         c.u_last = latest.u if latest is not None else None
         for rule in rules[1:]:
             fault = rule.check(c)
@@ -695,12 +701,12 @@ class ControlLoop:
         if sm.state == "running" and run.time(self._cycle, self.dt) > run.spec.trajectory.duration + 1e-9:
             sm.fire(Event.TRAJECTORY_END)
 
-    def _begin_run(self, spec: RunSpec, controller: Controller) -> None:
+    def _begin_run(self, spec: RunSpec, controller: Controller, reference: TrajectoryReference) -> None:
         self._pending = None
         self._task = None
         self._pending_motion = None
         n_init = int(round(self.cfg.control.initial_test_s / self.dt))
-        self._run = _Run(spec, controller, self._cycle, n_init, self._timing.overruns)
+        self._run = _Run(spec, controller, reference, self._cycle, n_init, self._timing.overruns)
         self._last_run_id = spec.run_id
         self.estimator.start_bias()
         self._plan_homing(self._run)
@@ -733,6 +739,8 @@ class ControlLoop:
         gen.set_target(target)
         duration = max(self.cfg.control.homing_min_s, gen.planned_duration())
         run.homing_from, run.homing = start, gen
+        run.r_at_rest = inverse_kinematics(self.geom, start) - self._retracted
+        run.r_at_rest.setflags(write=False)   # shared by the records of the cycles at rest
         run.homing_cycles = int(math.ceil(duration / self.dt - 1e-9))
 
     def _control(self, xi: np.ndarray, f: np.ndarray, warnings: list[str]):
@@ -744,14 +752,13 @@ class ControlLoop:
         if run is None or state not in ("initial_test", "homing", "running", "done", "halted"):
             return np.zeros(6), np.zeros(6), np.zeros(6), None, 0.0
         t = run.time(self._cycle, self.dt)
-        if state == "homing":
+        if state in ("running", "done"):
+            pose_cmd, r = run.reference.at(self._cycle - run.running_start_cycle)
+        elif state == "homing":
             pose_cmd = run.homing.step().pose
-        elif state in ("running", "done"):
-            traj = run.spec.trajectory
-            pose_cmd = np.asarray(traj.pose_at(min(max(t, 0.0), traj.duration)), dtype=float)
-        else:
-            pose_cmd = run.homing_from if run.homing_from is not None else self.estimator.pose.copy()
-        r = inverse_kinematics(self.geom, pose_cmd) - self._retracted
+            r = inverse_kinematics(self.geom, pose_cmd) - self._retracted
+        else:   # at rest before homing (the initial test), or the cycle that halted the run
+            pose_cmd, r = run.homing_from, run.r_at_rest
         if state not in ("homing", "running"):
             return r, np.zeros(6), np.zeros(6), pose_cmd, t
         k, u, saturated = self._valves(run.controller, r - xi, f, warnings)

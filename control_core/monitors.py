@@ -83,12 +83,13 @@ class SensorValues(Rule):
         if lv.shape != (6,) or gv.shape != (3,):
             return f"malformed sensor frame (lvdt {lv.shape}, gyro {gv.shape})"
         # One sum each: finite unless a value is not (or they overflow, then looked at one by one).
-        if not math.isfinite(lv.sum()):
-            for i, v in enumerate(lv.tolist()):
+        lvl, gvl = c.lv_list, c.gv_list
+        if not math.isfinite(sum(lvl)):
+            for i, v in enumerate(lvl):
                 if not math.isfinite(v):
                     return f"LVDT {i + 1} reads a non-finite value ({v})"
-        if not math.isfinite(gv.sum()):
-            for i, v in enumerate(gv.tolist()):
+        if not math.isfinite(sum(gvl)):
+            for i, v in enumerate(gvl):
                 if not math.isfinite(v):
                     return f"gyro {GYRO_AXES[i]} reads a non-finite value ({v})"
         return None
