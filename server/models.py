@@ -13,9 +13,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
                                  MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
+from control_core.controllers import CONTROLLERS
 from control_core.loop import STATES
 
 ConsoleState = Literal[STATES]  # the core's one list (control_core.loop.STATES)
+ControllerName = Literal[CONTROLLERS]  # the core's registry (control_core.controllers.REGISTRY)
 RunStatus = Literal["initial_test", "homing", "running", "done", "halted", "interrupted"]
 
 
@@ -246,7 +248,7 @@ class TrajectoryErrorDetail(_Response):
 
 class RunRequest(_Request):
     trajectory_id: str = Field(min_length=1, max_length=200, description="a stored trajectory's identifier (text)")
-    controller: Literal["constant", "computed_force"] = Field(
+    controller: ControllerName = Field(
         description="constant gain (45) or computed-force gain (46) (text)")
     gain: float = Field(1.8, gt=0.0, description="constant gain k*, V/cm (constant controller)")
     tau: float | None = Field(None, gt=0.0,
@@ -475,7 +477,7 @@ class MoveRequest(_Request):
 
 
 class StreamStartRequest(_Request):
-    controller: Literal["constant", "computed_force"] = Field(
+    controller: ControllerName = Field(
         "computed_force", description="constant gain (45) or computed-force gain (46) (text)")
     gain: float | None = Field(None, gt=0.0, le=100.0, description="constant gain, V/cm (default k*)")
     tau: float | None = Field(None, gt=0.0, le=100.0, description="τ of the computed-force gain, s "
