@@ -1,32 +1,45 @@
-"""The real-time loop alone at 100 Hz on the simulator (jitter p99 <= 1 ms and zero
-overruns over 60 s). Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload) on
-the realistic plant, with the loop thread under SCHED_FIFO when allowed.
+"""The real-time loop alone on the simulator (jitter p99 <= 1 ms and zero overruns over 60 s).
+Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload), with the loop thread
+under SCHED_FIFO when allowed.
 
-    python bench/bench_loop.py [--seconds 60] [--plant realistic] [--rt-priority 10]
+    python bench/bench_loop.py [--seconds 60] [--plant realistic|ideal] [--rate-hz 100] [--rt-priority 10]
+
+--rate-hz sets control.rate_hz (default: the configuration's, 100 Hz); the rules configured in
+seconds keep their meaning at that rate. Prints the period, the jitter, the overruns per 10,000
+cycles and the load average.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import threading
 import time
+from pathlib import Path
 
-from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from control_core.config import config_from_dict, load_config  # noqa: E402
+from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
+from control_core.kinematics import Geometry  # noqa: E402
+from control_core.loop import ControlLoop, RunSpec  # noqa: E402
+from control_core.statics import unbalanced_payload  # noqa: E402
+from control_core.trajectory import preset  # noqa: E402
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--rate-hz", type=float, default=None, help="control.rate_hz (default: the configuration's)")
     p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO priority (0: normal scheduling)")
     args = p.parse_args()
 
     cfg = load_config()
+    if args.rate_hz is not None:
+        doc = cfg.model_dump()
+        doc["control"]["rate_hz"] = args.rate_hz
+        cfg = config_from_dict(doc)
     payload = unbalanced_payload(Geometry.from_config(cfg))
     traj = preset("experiment1")
     driver = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=traj.pose_at(0.0))
@@ -56,12 +69,15 @@ def main() -> None:
     stop.set()
     th.join(5)
     t = loop.timing()
+    halted = f"; halted: {loop.halt_reason}" if loop.state == "halted" else ""
     print(f"loop alone, {args.plant} plant, {args.seconds:.0f} s at {cfg.control.rate_hz:.0f} Hz, "
           f"SCHED_FIFO {'on' if fifo else 'off'}, {runs} runs of Experiment 1 started, load average "
-          f"{os.getloadavg()[0]:.1f}")
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores{halted}")
+    per_10k = t["overruns"] / max(1, t["cycles"]) * 1e4
     print(f"  period median {t['period_ms']:.3f} ms; jitter p50 / p99 / max {t['jitter_ms_p50']:.3f} / "
           f"{t['jitter_ms_p99']:.3f} / {t['jitter_ms_max']:.3f} ms (target p99 <= 1 ms: ratio "
-          f"{t['jitter_ms_p99'] / 1.0:.2f}); overruns {t['overruns']} in {t['cycles']} cycles (target 0)")
+          f"{t['jitter_ms_p99'] / 1.0:.2f}); overruns {t['overruns']} in {t['cycles']} cycles "
+          f"({per_10k:.1f} per 10,000; target 0); stalls {t['stalls']}")
 
 
 if __name__ == "__main__":

@@ -777,7 +777,8 @@ class ControlLoop:
             return None, None, False
         u = k * e
         u_max = self._u_max
-        if max(u.max(), -u.min()) > u_max:
+        ul = u.tolist()
+        if max(ul) > u_max or min(ul) < -u_max:
             # The amplifier's input range is a physical limit: the command is saturated there,
             # and the operator is told (a warning each cycle it happens).
             sat = np.abs(u) > u_max

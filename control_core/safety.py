@@ -70,7 +70,8 @@ def length_range(links, margin_cm: float = 0.0) -> tuple[float, float]:
 
 def margin_violation(margins: np.ndarray) -> tuple[int, ...] | None:
     """The index of the first load margin <= 0 kgf (or NaN) in `margins`, None when every one is
-    positive: the ``load_margin`` rule, off-line (its masks) and on-line (its first link)."""
+    positive: the ``load_margin`` rule (a margin must be > 0 kgf) as the on-line rule applies it
+    to one pose's (6, 2) push/pull margins; the off-line check masks the same ``<= 0``."""
     bad = ~(np.asarray(margins) > 0)
     if not bad.any():
         return None

@@ -367,8 +367,8 @@ class TimingResponse(_Response):
     jitter_ms_max: float = Field(description="largest lateness, ms")
     overruns: int = Field(description="cycles that started more than one period late since start (count)")
     gap_ms_max: float = Field(0.0, description="largest interval between two cycle starts, ms")
-    stalls: int = Field(0, description="cycles that started more than safety.stall_periods periods late since "
-                                       "start (count; each halts an active run)")
+    stalls: int = Field(0, description="cycles that started more than safety.stall_s late since start "
+                                       "(count; each halts an active run)")
     cycles: int = Field(description="cycles run since start (count)")
 
 
