@@ -326,8 +326,9 @@ class ControlLoop:
             task = self._task
             if self.state != "holding" or task is None:
                 raise StateError(f"streaming starts from holding; the console is {self.state}")
-            task.tau = tau if tau is not None else task.tau
-            task.controller = build_controller(controller, self.cfg, self.dt, gain=gain, tau=task.tau)
+            new_tau = tau if tau is not None else task.tau
+            law = build_controller(controller, self.cfg, self.dt, gain=gain, tau=new_tau)  # before any change
+            task.tau, task.controller = new_tau, law
             task.kind, task.label = "stream", "streaming"
             task.stream = StreamCounters(last_cycle=self._cycle)  # a new stream: a new source and counts
             self._sm.fire(Event.STREAM_START)

@@ -54,7 +54,7 @@ class RunSpec:
     tau: float | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class CycleRecord:
     """One control cycle, as logged (API.md log.csv) and shown live.
 
