@@ -3,6 +3,7 @@ Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload), with the
 under SCHED_FIFO when allowed.
 
     python bench/bench_loop.py [--seconds 60] [--plant realistic|ideal] [--rate-hz 100] [--rt-priority 10]
+                               [--switch-interval 0.0005]
 
 --rate-hz sets control.rate_hz (default: the configuration's, 100 Hz); the rules configured in
 seconds keep their meaning at that rate. Prints the period, the jitter, the overruns per 10,000
@@ -33,7 +34,10 @@ def main() -> None:
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
     p.add_argument("--rate-hz", type=float, default=None, help="control.rate_hz (default: the configuration's)")
     p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO priority (0: normal scheduling)")
+    p.add_argument("--switch-interval", type=float, default=0.0005,
+                   help="sys.setswitchinterval, s (default 0.0005, as the console and its loop process set it)")
     args = p.parse_args()
+    sys.setswitchinterval(args.switch_interval)   # the loop thread gets the GIL back quickly
 
     cfg = load_config()
     if args.rate_hz is not None:
