@@ -2,11 +2,13 @@
 
 The running phase samples the trajectory at t = n·dt (n cycles since it began), held at the last
 pose after the end. Those poses and their reference displacements r_i = l_i(pose) − retracted
-length (eq. (7)) are computed once, batched, when the run is accepted (outside the control
-cycle), so a cycle only looks them up. A trajectory with more periods than
+length (eq. (7)) are computed once, batched, when the run is accepted (in the caller's thread,
+in short chunks, outside the control cycle), so a cycle only looks them up. A trajectory with more periods than
 :data:`TABLE_MAX_PERIODS` (memory) is evaluated cycle by cycle instead, with the same results.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -16,6 +18,9 @@ __all__ = ["TrajectoryReference", "TABLE_MAX_PERIODS"]
 
 #: The most control periods tabulated (two (M, 6) float tables: about 35 MB at this size).
 TABLE_MAX_PERIODS = 360_000
+#: Poses per batch: short enough that the thread building the table never holds the GIL for
+#: long (it runs beside the control loop's thread).
+CHUNK = 256
 
 
 class TrajectoryReference:
@@ -31,7 +36,11 @@ class TrajectoryReference:
         self.r: np.ndarray | None = None
         if trajectory.duration / dt + 2 <= max_periods:
             _, poses = trajectory.sampled(dt)   # t = n·dt up to the duration, which is always last
-            r = inverse_kinematics_batch(geom, poses) - retracted_cm
+            r = np.empty_like(poses)
+            for i in range(0, poses.shape[0], CHUNK):
+                r[i:i + CHUNK] = inverse_kinematics_batch(geom, poses[i:i + CHUNK])
+                time.sleep(0)   # the caller's thread hands the GIL to the control loop between chunks
+            r -= retracted_cm
             poses.setflags(write=False)
             r.setflags(write=False)
             self.poses, self.r = poses, r
