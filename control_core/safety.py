@@ -62,6 +62,24 @@ CHUNK = 8192
 SPEED_SLACK_CM_S = 1e-9
 
 
+def length_range(links, margin_cm: float = 0.0) -> tuple[float, float]:
+    """The admissible link lengths [lo, hi], cm: [min_length_cm, max_length_cm] ± the range
+    tolerance ``length_tolerance_cm``, widened by `margin_cm` (the on-line rule adds the sensor
+    margin). The off-line ``length`` rule and the loop's on-line range rule both use it."""
+    tol = links.length_tolerance_cm + margin_cm
+    return links.min_length_cm - tol, links.max_length_cm + tol
+
+
+def margin_violation(margins: np.ndarray) -> tuple[int, ...] | None:
+    """The index of the first load margin <= 0 kgf (or NaN) in `margins`, None when every one is
+    positive: the ``load_margin`` rule (a margin must be > 0 kgf) as the on-line rule applies it
+    to one pose's (6, 2) push/pull margins; the off-line check masks the same ``<= 0``."""
+    bad = ~(np.asarray(margins) > 0)
+    if not bad.any():
+        return None
+    return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), bad.shape))
+
+
 class SafetyCheckError(ControlCoreError):
     """An invalid parameter of the check itself (dt, cond_halt)."""
 
@@ -287,8 +305,7 @@ def _link_categories(cfg: Config, times: np.ndarray, ev: _Evaluation, halt: floa
     """The per-link rules (vertical link, length range, load margins, speed), one category per
     rule, side and link that is violated somewhere."""
     links, act = cfg.links, cfg.actuator
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
+    lo, hi = length_range(links)
     lengths = ev.lengths
     with np.errstate(invalid="ignore"):
         below, above = lengths < lo, lengths > hi
