@@ -61,7 +61,7 @@ from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
-from .store import RecordQueue, StorageError, Store
+from .store import StorageError, Store
 
 log = logging.getLogger(__name__)
 
@@ -297,7 +297,7 @@ def _operator_sources() -> dict[str, str]:
     from .routers.halt import REST_HALT_REASON
     sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli"}
     viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
-    if viewer is not None and hasattr(viewer, "HALT_REASON"):
+    if viewer is not None:
         sources[viewer.HALT_REASON] = "viewer"
     return sources
 
@@ -313,17 +313,32 @@ async def _watch(watcher: StateWatcher) -> None:
         await asyncio.sleep(JOURNAL_POLL_S)
 
 
-def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = None, driver=None,
-               viewer=None, store: Store | None = None, cfg=None, loop_factory=None) -> FastAPI:
-    """Build the console app. Without ``loop`` the runtime builds the driver and the loop from
-    the settings; a given loop must write its cycle records to ``records`` (see `Runtime`).
-    The loop thread, the log writer, the viewer and the telemetry hub start with the app's
-    lifespan and stop with it."""
+def create_app(settings: Settings, *, store: Store | None = None) -> FastAPI:
+    """Build the console app from its settings: the runtime (driver, control loop, run-log
+    writer, 3D view), the security and journal middleware, the error handlers and the routers.
+    The loop, the log writer, the viewer and the telemetry hub start with the app's lifespan
+    and stop with it. ``store``: the persistence (default: ``settings.data_dir``)."""
     store = store if store is not None else Store(settings.data_dir)
-    runtime = Runtime(settings, store, cfg=cfg, loop=loop, records=records, driver=driver, viewer=viewer,
-                      loop_factory=loop_factory)
+    runtime = Runtime(settings, store)
+    app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
+                  lifespan=_lifespan(runtime), docs_url=None, redoc_url=None)
+    app.state.settings = settings
+    app.state.runtime = runtime
+    app.state.token = resolve_token(settings)
+    app.state.journal = runtime.journal
+    app.state.auth_throttle = FailureThrottle()
+    runtime.journal.add_secret(app.state.token)
+    _add_middleware(app, settings, runtime.journal)
+    _add_error_handlers(app)
+    _add_routes(app, settings)
+    app.openapi = _openapi(app)
+    return app
 
-    journal = runtime.journal
+
+def _lifespan(runtime: Runtime):
+    """Start the runtime, the worker pool and the telemetry hub with the app; journal the start
+    and the stop; stop everything in the reverse order."""
+    settings, journal = runtime.settings, runtime.journal
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -335,13 +350,13 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
         journal.record("state", "cli", f"console started ({runtime.mode}, {settings.host}:{settings.port})",
                        {"mode": runtime.mode, "host": settings.host, "port": settings.port,
                         "plant": settings.plant if settings.hardware is None else None})
-        hub_task = asyncio.create_task(hub.run(), name="telemetry-hub")
-        watch_task = asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
-                                         name="journal-watcher")
+        tasks = [asyncio.create_task(hub.run(), name="telemetry-hub"),
+                 asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
+                                     name="journal-watcher")]
         try:
             yield
         finally:
-            for task in (hub_task, watch_task):
+            for task in tasks:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
@@ -349,32 +364,34 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
             journal.record("state", "cli", "console stopping", {"state": snap.get("state"), "run_id": snap.get("run_id")})
             await asyncio.to_thread(runtime.stop)
             workers.stop()
-            store.close()
+            runtime.store.close()
 
-    app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
-                  lifespan=lifespan, docs_url=None, redoc_url=None)
-    app.state.settings = settings
-    app.state.runtime = runtime
-    app.state.token = resolve_token(settings)
-    app.state.journal = journal
-    app.state.auth_throttle = FailureThrottle()
-    journal.add_secret(app.state.token)
+    return lifespan
 
-    # Security and journal middleware (outermost last): the journal sees every refusal, the
-    # guard refuses foreign hosts, origins and content types before anything is parsed.
+
+def _add_middleware(app: FastAPI, settings: Settings, journal) -> None:
+    """Security and journal middleware (outermost last): the journal sees every refusal, the
+    guard refuses foreign hosts, origins and content types before anything is parsed."""
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(WebGuard, policy=HostPolicy(settings.host, settings.allowed_hosts, settings.allowed_origins),
                        journal=journal)
     app.add_middleware(CommandJournal, journal=journal)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(TrajectoryError, _trajectory_error)
-    app.add_exception_handler(ControlCoreError, _core_error)
-    app.add_exception_handler(StateError, _state_error)
-    app.add_exception_handler(LoopUnavailable, _loop_unavailable)
-    app.add_exception_handler(Refusal, _refusal)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(StorageError, _storage_error)
 
+
+#: Each error the core, the limits, the store or the loop process raises → its HTTP answer.
+_ERROR_HANDLERS = ((RequestValidationError, _validation_error), (TrajectoryError, _trajectory_error),
+                   (ControlCoreError, _core_error), (StateError, _state_error),
+                   (LoopUnavailable, _loop_unavailable), (Refusal, _refusal),
+                   (StarletteHTTPException, _http_error), (StorageError, _storage_error))
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    for error, handler in _ERROR_HANDLERS:
+        app.add_exception_handler(error, handler)
+
+
+def _add_routes(app: FastAPI, settings: Settings) -> None:
+    """One router per resource, the API pages' assets and the dashboard's static files."""
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
                    telemetry, events, docs, web):
         app.include_router(module.router)
@@ -383,5 +400,3 @@ def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = N
     static = settings.web_dir / "static"
     if static.is_dir():
         app.mount("/static", StaticFiles(directory=static), name="static")
-    app.openapi = _openapi(app)
-    return app

@@ -29,6 +29,8 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
+import numpy as np
+
 log = logging.getLogger(__name__)
 
 KINDS = ("command", "refused", "halt", "fault", "warning", "state")
@@ -62,7 +64,7 @@ def _scrub(obj: Any, secrets: tuple[str, ...], depth: int = 0) -> Any:
                 for k, v in list(obj.items())[:50]}
     if isinstance(obj, (list, tuple)):
         return [_scrub(v, secrets, depth + 1) for v in list(obj)[:50]]
-    if hasattr(obj, "tolist"):
+    if isinstance(obj, (np.ndarray, np.generic)):
         return _scrub(obj.tolist(), secrets, depth)
     return _scrub_text(str(obj)[:MAX_MESSAGE_CHARS], secrets)
 

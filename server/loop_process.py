@@ -1,4 +1,4 @@
-"""The control loop in its own process, behind the same interface as ControlLoop, supervised.
+"""The control loop in its own process, behind the loop-handle interface, supervised.
 
 Why: in one process, the web server's threads cost a 100 Hz loop 2-3 ms of GIL jitter; in its
 own process the loop keeps its deadlines whatever the server does. The parent (the console
@@ -44,6 +44,8 @@ from typing import Callable
 
 import numpy as np
 
+from .realtime import LOOP_SWITCH_INTERVAL_S, set_realtime_priority
+
 log = logging.getLogger(__name__)
 
 #: A loop whose heartbeat is older than this (s of wall time) is stalled: a halt.
@@ -56,7 +58,6 @@ ARM_AFTER_S = 10.0
 SUPERVISE_PERIOD_S = 0.02
 #: A command not answered within this is refused with LoopUnavailable (the loop is not declared dead).
 COMMAND_TIMEOUT_S = 5.0
-_ACTIVE = ("initial_test", "homing", "running")
 
 
 class LoopUnavailable(RuntimeError):
@@ -157,142 +158,171 @@ LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move
 
 def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel, speed: float,
                 ready, rt_priority: int = 0) -> None:
-    """Entry point of the loop process."""
-    sys.setswitchinterval(0.0005)  # the loop thread gets the GIL back quickly from the helpers
-    from control_core.loop import ControlLoop, StateError
-
-    inbox = _HaltInbox(channel)
+    """Entry point of the loop process: build the loop on its driver (or report why not), start
+    its helper threads, then cycle in this thread until stopped or disconnected."""
+    sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)  # the loop thread gets the GIL back quickly from the helpers
     try:
-        driver = _build_driver(cfg, driver_spec, payload)
-        pending: deque = deque()
-        events: deque = deque()
-        loop = ControlLoop(cfg, _SupervisedDriver(driver, channel, inbox), payload, record_sink=pending.append)
-        loop.on_run_end = lambda run_id, status, metrics: events.append((run_id, status, metrics))
+        child = _LoopChild(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel, rt_priority)
     except Exception as exc:  # report the failure to the parent instead of dying silently
         ready.put(f"{type(exc).__name__}: {exc}")
         return
-    inbox.loop = loop
-    stop = threading.Event()
-    status_lock = threading.Lock()
-    stamp = [0]
-    send_lock = threading.Lock()
+    channel.heartbeat.value = time.monotonic()
+    ready.put("ok")
+    child.start_helpers()
+    child.cycle(speed)
 
-    def status() -> dict:
-        # The acknowledged halt number is read before the state: a status that acknowledges a
-        # halt always shows it (the loop holds the request by then).
-        with status_lock:
-            stamp[0] += 1
-            seen = inbox.seen
-            return {"stamp": stamp[0], "halt_seq": seen, "state": loop.state, "halt_reason": loop.halt_reason,
+
+class _LoopChild:
+    """The loop process's side: the `ControlLoop` on its supervised driver, and the three helper
+    threads that serve it (telemetry publisher, command server, halt watcher)."""
+
+    def __init__(self, cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel,
+                 rt_priority: int) -> None:
+        from control_core.loop import ControlLoop
+
+        self.cmd_conn, self.tel_conn, self.wake_conn = cmd_conn, tel_conn, wake_conn
+        self.rt_priority = rt_priority
+        self.inbox = _HaltInbox(channel)
+        self.driver = _build_driver(cfg, driver_spec, payload)
+        self.pending: deque = deque()   # cycle records not yet published
+        self.events: deque = deque()    # run ends not yet published
+        self.loop = ControlLoop(cfg, _SupervisedDriver(self.driver, channel, self.inbox), payload,
+                                record_sink=self.pending.append)
+        self.loop.on_run_end = lambda run_id, status, metrics: self.events.append((run_id, status, metrics))
+        self.inbox.loop = self.loop
+        self.stop = threading.Event()
+        self._status_lock = threading.Lock()
+        self._stamp = 0
+
+    def status(self) -> dict:
+        """The loop's status, stamped. The acknowledged halt number is read before the state: a
+        status that acknowledges a halt always shows it (the loop holds the request by then)."""
+        loop = self.loop
+        with self._status_lock:
+            self._stamp += 1
+            seen = self.inbox.seen
+            return {"stamp": self._stamp, "halt_seq": seen, "state": loop.state, "halt_reason": loop.halt_reason,
                     "run_id": loop.run_id, "thresholds": loop.thresholds(), "timing": loop.timing()}
 
-    def disconnected() -> None:
-        stop.set()
-        loop.halt("console server disconnected")
+    def disconnected(self) -> None:
+        self.stop.set()
+        self.loop.halt("console server disconnected")
 
-    def publisher() -> None:
-        period = loop.dt
-        while not stop.is_set():
+    def publisher(self) -> None:
+        """Every control period: the new cycle records, the snapshot, run ends and the status."""
+        period = self.loop.dt
+        while not self.stop.is_set():
             time.sleep(period)
-            batch = []
-            while pending:
-                batch.append(pending.popleft())
-            ev = []
-            while events:
-                ev.append(events.popleft())
+            batch = _drain(self.pending)
+            events = _drain(self.events)
             try:
-                message = (batch, loop.snapshot(), ev, status())
-                with send_lock:
-                    tel_conn.send(message)
+                self.tel_conn.send((batch, self.loop.snapshot(), events, self.status()))
             except (BrokenPipeError, EOFError, OSError):
-                disconnected()
+                self.disconnected()
                 return
 
-    def halt_watcher() -> None:
-        fd = wake_conn.fileno()
-        while not stop.is_set():
+    def halt_watcher(self) -> None:
+        """Woken by the parent's byte on the wake pipe: take the posted halt at once."""
+        fd = self.wake_conn.fileno()
+        while not self.stop.is_set():
             try:
                 data = os.read(fd, 256)
             except InterruptedError:
                 continue
             except OSError:
                 data = b""
-            inbox.take()
+            self.inbox.take()
             if not data:  # the server's end is closed: it is gone
-                disconnected()
+                self.disconnected()
                 return
 
-    def commands() -> None:
-        while not stop.is_set():
+    def commands(self) -> None:
+        """Serve the parent's commands, one at a time, each answered with the status after it."""
+        while not self.stop.is_set():
             try:
-                if not cmd_conn.poll(0.2):
+                if not self.cmd_conn.poll(0.2):
                     continue
-                req_id, name, args = cmd_conn.recv()
+                req_id, name, args = self.cmd_conn.recv()
             except (EOFError, OSError):
-                disconnected()
+                self.disconnected()
                 return
-            inbox.take()  # a halt posted before this command is in force before it runs
+            self.inbox.take()  # a halt posted before this command is in force before it runs
+            answer = self._answer(req_id, name, args)
             try:
-                if name == "stop":
-                    stop.set()
-                    cmd_conn.send((req_id, "ok", None, status()))
-                    return
-                if name == "query":
-                    result = {"mode": loop.mode, "payload": loop.payload}
-                elif name == "run_metrics":
-                    result = loop.run_metrics(*args)
-                elif name == "set_payload":
-                    # On the simulator the payload in force is also what sits on the simulated platform.
-                    loop.set_payload(*args)
-                    if hasattr(driver, "set_payload"):
-                        driver.set_payload(*args)
-                    result = None
-                elif name in LOOP_COMMANDS:
-                    result = getattr(loop, name)(*args)
-                else:
-                    raise ValueError(f"unknown loop command {name!r}")
-                answer = (req_id, "ok", result, status())
-            except (StateError, ValueError) as exc:
-                answer = (req_id, "error", (type(exc).__name__, str(exc)), status())
-            except Exception as exc:
-                log.exception("loop command %s failed", name)
-                answer = (req_id, "error", (type(exc).__name__, str(exc)), status())
-            try:
-                cmd_conn.send(answer)
+                self.cmd_conn.send(answer)
             except (BrokenPipeError, EOFError, OSError):
-                disconnected()
+                self.disconnected()
+                return
+            if name == "stop":
                 return
 
-    channel.heartbeat.value = time.monotonic()
-    ready.put("ok")
-    def helper(target):
-        # The loop's helpers share its GIL: at normal priority, one preempted by another process
-        # while it holds the GIL stalls the real-time loop behind it (a priority inversion). Under
-        # SCHED_FIFO one level below the loop they finish their short work and let go.
+    def _answer(self, req_id: int, name: str, args: tuple) -> tuple:
+        from control_core.loop import StateError
+
+        try:
+            return (req_id, "ok", self._run_command(name, args), self.status())
+        except (StateError, ValueError) as exc:
+            return (req_id, "error", (type(exc).__name__, str(exc)), self.status())
+        except Exception as exc:
+            log.exception("loop command %s failed", name)
+            return (req_id, "error", (type(exc).__name__, str(exc)), self.status())
+
+    def _run_command(self, name: str, args: tuple):
+        loop = self.loop
+        if name == "stop":
+            self.stop.set()
+            return None
+        if name == "query":
+            return {"mode": loop.mode, "payload": loop.payload}
+        if name == "run_metrics":
+            return loop.run_metrics(*args)
+        if name == "set_payload":
+            # On the simulator the payload in force is also what sits on the simulated platform.
+            loop.set_payload(*args)
+            self.driver.set_payload(*args)
+            return None
+        if name in LOOP_COMMANDS:
+            return getattr(loop, name)(*args)
+        raise ValueError(f"unknown loop command {name!r}")
+
+    def _helper(self, target: Callable[[], None]) -> Callable[[], None]:
+        """`target` for a helper thread. The helpers share the loop's GIL: at normal priority, one
+        preempted by another process while it holds the GIL stalls the real-time loop behind it (a
+        priority inversion). Under SCHED_FIFO one level below the loop they finish their short
+        work and let go."""
         def run() -> None:
-            if rt_priority > 1:
+            if self.rt_priority > 1:
                 try:
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority - 1))
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority - 1))
                 except (AttributeError, OSError):
                     pass  # the loop itself says whether real-time scheduling is allowed
             target()
         return run
 
-    threads = [threading.Thread(target=helper(publisher), name="loop-publisher", daemon=True),
-               threading.Thread(target=helper(commands), name="loop-commands", daemon=True),
-               threading.Thread(target=helper(halt_watcher), name="loop-halt-watcher", daemon=True)]
-    for t in threads:
-        t.start()
-    # Simulated time faster than real time: the same cycles on a shorter wall period.
-    wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
-    if rt_priority > 0:
-        from .runtime import set_realtime_priority
-        set_realtime_priority(rt_priority)  # this (the loop's) thread; its helpers one level below
-    try:
-        loop.run_realtime(stop, period=wall_period)
-    finally:
-        stop.set()
-        driver.close()
+    def start_helpers(self) -> None:
+        for name, target in (("loop-publisher", self.publisher), ("loop-commands", self.commands),
+                             ("loop-halt-watcher", self.halt_watcher)):
+            threading.Thread(target=self._helper(target), name=name, daemon=True).start()
+
+    def cycle(self, speed: float) -> None:
+        """Run the loop in this thread until stopped; the driver is closed (valves safe) at the end.
+        Simulated time faster than real time: the same cycles on a shorter wall period."""
+        loop = self.loop
+        wall_period = loop.dt / speed if self.driver.mode == "simulator" and speed > 0 else loop.dt
+        if self.rt_priority > 0:
+            set_realtime_priority(self.rt_priority)  # this (the loop's) thread; its helpers one level below
+        try:
+            loop.run_realtime(self.stop, period=wall_period)
+        finally:
+            self.stop.set()
+            self.driver.close()
+
+
+def _drain(queue: deque) -> list:
+    out = []
+    while queue:
+        out.append(queue.popleft())
+    return out
 
 
 # ---------------------------------------------------------------- parent side
@@ -365,7 +395,8 @@ class _Child:
 
 
 class LoopProcess:
-    """Proxy with ControlLoop's interface; the loop runs in a supervised child process.
+    """The process variant of `server.loop_handle.LoopHandle`: a proxy of the `ControlLoop` that
+    runs in a supervised child process (spawned, and cycling, from construction).
 
     driver_spec : {"url": a driver registry URL (sim:ideal, udp://host:port, modbus-tcp://...),
     "initial_pose": array | None}; or, for the simulator, {"kind": "simulator", "plant": "ideal" |
@@ -623,7 +654,7 @@ class LoopProcess:
             raise StateError(message)
         raise ValueError(message)
 
-    # ------------------------------------------------------------ the ControlLoop interface
+    # ------------------------------------------------------------ the LoopHandle interface
     @property
     def pid(self) -> int:
         """Process id of the current loop process."""
@@ -773,6 +804,9 @@ class LoopProcess:
             return self._call("run_metrics", run_id, timeout=1.0)
         except LoopUnavailable:
             return None
+
+    def start(self) -> None:
+        """Nothing to do: the loop process cycles from its spawn (`LoopHandle.start`)."""
 
     def close(self, timeout: float = 5.0) -> None:
         """Stop the loop (valves safe) and the process."""

@@ -3,21 +3,18 @@ thread at real-time priority, or with ``settings.loop_process`` in a process of 
 run-log writer, the viser 3D view, and the runner of the paper's experiments (each in a process
 of its own, server/experiments.py), all built from the `Settings`.
 
-The loop is used only through the `control_core.loop.ControlLoop` interface (state, start_run,
-halt, reset, thresholds, payload, snapshot, step, run_realtime, timing, run_metrics), so a
-process-hosted proxy with the same interface can take its place.
+The loop is used only through the `server.loop_handle.LoopHandle` interface: the in-thread
+`ThreadedLoop` and the process-hosted `server.loop_process.LoopProcess` both implement it.
 
-Pacing: the thread runs ``loop.run_realtime(stop, period=...)`` on absolute deadlines at the
-configured rate. With ``settings.sim_speed = N > 1`` (simulator only, for tests and
-demonstrations) the deadlines are N times closer together: the simulator advances one control
-period per cycle whatever the wall clock does, so a run takes 1/N of its real duration and is
-otherwise identical.
+Pacing: the loop runs on absolute deadlines at the configured rate. With ``settings.sim_speed =
+N > 1`` (simulator only, for tests and demonstrations) the deadlines are N times closer together:
+the simulator advances one control period per cycle whatever the wall clock does, so a run takes
+1/N of its real duration and is otherwise identical.
 """
 from __future__ import annotations
 
 import importlib
 import logging
-import os
 import sys
 import threading
 import time
@@ -25,61 +22,28 @@ import time
 import numpy as np
 
 from control_core.config import Config, load_config
+from control_core.drivers.base import Driver
+from control_core.drivers.registry import build_driver as build_from_url
 from control_core.kinematics import Geometry, inverse_kinematics_batch
-from control_core.loop import ACTIVE_STATES, pose_from_dict
+from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, StateError, pose_from_dict
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
 from .journal import Journal
 from .limits import CheckGate, Refusal, check_payload_at_pose, check_poses, first_time_above, item
+from .loop_handle import LoopHandle, ThreadedLoop
+from .loop_process import LoopProcess
+from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
-from .store import RecordQueue, RunLogWriter, Store
+from .store import RunLogWriter, Store
 
 log = logging.getLogger(__name__)
 
-LOOP_SWITCH_INTERVAL_S = 0.0005
-#: Nice value of the console server's threads (event loop, halt, telemetry) with real-time
-#: scheduling on; heavy request work runs in worker processes at normal priority.
-SERVER_NICE = -10
 
-
-def build_driver(settings: Settings, cfg: Config):
+def build_driver(settings: Settings, cfg: Config) -> Driver:
     """The driver of ``settings.driver_url`` from the driver registry (the simulator of
     ``settings.plant``, or the hardware driver of ``settings.hardware``)."""
-    from control_core.drivers.registry import build_driver as build_from_url
     return build_from_url(settings.driver_url, cfg, payload=Payload())
-
-
-def set_realtime_priority(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO at `priority` (1-99; 0: leave it as it is).
-
-    Woken at its deadline, a real-time thread gets a CPU at once instead of waiting behind the
-    other processes of the machine (measured here: loop jitter p99 3.7 ms → 0.12 ms on a busy
-    2-core machine). It needs CAP_SYS_NICE; without it the loop runs at normal priority, with a
-    warning. Linux's real-time throttling keeps a runaway FIFO thread from freezing the machine.
-    """
-    if priority <= 0:
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError) as exc:
-        log.warning("control loop at normal priority (SCHED_FIFO %d refused: %s): expect more jitter",
-                    priority, exc)
-        return False
-    log.info("control loop thread at real-time priority SCHED_FIFO %d", priority)
-    return True
-
-
-def raise_server_priority(nice: int = SERVER_NICE) -> bool:
-    """Give the calling thread, and the threads and processes it starts from now on, the nice
-    value `nice`: on a busy machine the event loop answering a halt is scheduled before the
-    normal-priority work. Needs CAP_SYS_NICE; without it, a warning."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: the calling thread
-    except (AttributeError, OSError) as exc:
-        log.warning("console server at normal priority (nice %d refused: %s)", nice, exc)
-        return False
-    return True
 
 
 def driver_spec(settings: Settings) -> dict:
@@ -127,32 +91,43 @@ def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | N
 MAX_MOVE_S = 120.0
 
 
+def build_loop(settings: Settings, cfg: Config, record_sink) -> LoopHandle:
+    """The console's control loop, writing its cycle records to `record_sink`: in a supervised
+    process of its own (``settings.loop_process``, the default) or in a thread of this process,
+    on the driver of ``settings.driver_url``. With ``settings.sim_speed = N`` the simulator's
+    cycles run on deadlines N times closer together."""
+    if settings.loop_process:
+        return LoopProcess(cfg, driver_spec(settings), payload=Payload(), record_sink=record_sink,
+                           speed=settings.sim_speed, rt_priority=settings.rt_priority)
+    wall_period = 1.0 / (cfg.control.rate_hz * settings.sim_speed)
+    return ThreadedLoop(cfg, build_driver(settings, cfg), Payload(), record_sink=record_sink,
+                        wall_period=wall_period, rt_priority=settings.rt_priority)
+
+
+def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt):
+    """The viser 3D view of `loop`'s snapshots, its HALT calling ``halt(reason)``; None when
+    ``settings.viewer`` is off or server/viewer.py is not there."""
+    if not settings.viewer:
+        return None
+    cls = viewer_class()
+    if cls is None:
+        log.warning("server/viewer.py is not there: running without the 3D view")
+        return None
+    return cls(cfg, snapshot=loop.snapshot, halt=halt, host=settings.viser_host, port=settings.viser_port,
+               allowed_origins=settings.console_origins)
+
+
 class Runtime:
-    """Driver + loop + log writer + viewer of one console process.
+    """Driver + loop + log writer + viewer of one console process, built from the settings.
 
     Parameters
     ----------
     settings : the console's settings.
     store : persistence (the data directory).
     cfg : the platform configuration; default: loaded from ``settings.config_file``.
-    loop : an already-built loop (or a proxy with its interface), built with
-        ``record_sink=records``; default: ``loop_factory(cfg, driver, payload=Payload(),
-        record_sink=records)`` on `build_driver`'s driver.
-    records : the `RecordQueue` the given loop writes its cycle records to (a new one by default).
-    driver : the loop's driver, when given (closed at stop; on the simulator it also carries
-        the payload).
-    viewer : a viewer to start and stop; default: `server.viewer.Viewer` unless
-        ``settings.viewer`` is False or that module is missing.
-    loop_factory : builds the loop when none is given (default `control_core.loop.ControlLoop`,
-        or with ``settings.loop_process`` the process-hosted `server.loop_process.LoopProcess`).
-        A loop without ``run_realtime`` runs by itself: no thread is started for it, and its
-        ``close()`` is called at stop.
     """
 
-    def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None, loop=None,
-                 records: RecordQueue | None = None, driver=None, viewer=None, loop_factory=None):
-        from control_core import loop as loop_module
-
+    def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None):
         self.settings = settings
         self.store = store
         if settings.rt_priority > 0:
@@ -161,35 +136,14 @@ class Runtime:
             raise_server_priority()
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
-        self.log_columns = tuple(loop_module.LOG_COLUMNS)
+        self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
-                                   halt_reason=self._halt_reason, records=records,
-                                   on_failure=self._log_failed)
-        self.driver = driver
-        if loop is None and settings.loop_process:
-            from .loop_process import LoopProcess
-            loop = LoopProcess(self.cfg, driver_spec(settings), payload=Payload(), record_sink=self.writer.records,
-                               speed=settings.sim_speed, rt_priority=settings.rt_priority)
-        if loop is None:
-            if self.driver is None:
-                self.driver = build_driver(settings, self.cfg)
-            factory = loop_factory or loop_module.ControlLoop
-            loop = factory(self.cfg, self.driver, payload=Payload(), record_sink=self.writer.records)
-        self.loop = loop
-        if viewer is None and settings.viewer:
-            cls = viewer_class()
-            if cls is None:
-                log.warning("server/viewer.py is not there: running without the 3D view")
-            else:
-                viewer = cls(self.cfg, snapshot=self.loop.snapshot, halt=self._viewer_halt,
-                             host=settings.viser_host, port=settings.viser_port,
-                             allowed_origins=settings.console_origins)
-        self.viewer = viewer
+                                   halt_reason=self._halt_reason, on_failure=self._log_failed)
+        self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)
+        self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt)
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         lim = self.cfg.limits.trajectory
         self.check_gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
@@ -245,9 +199,7 @@ class Runtime:
         # default): neither the loop thread waking at its deadline nor the event loop answering
         # a halt while a worker parses an upload may wait that long.
         sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
-        if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself
-            self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
-            self._thread.start()
+        self.loop.start()
         if self.settings.stream_udp_port is not None:
             from control_core.stream_format import StreamFormat
             from .stream_udp import UdpPoseStream
@@ -273,27 +225,11 @@ class Runtime:
         self.experiments.stop()
         if self.stream_udp is not None:
             self.stream_udp.stop()
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-        elif hasattr(self.loop, "close"):
-            self.loop.close()
+        self.loop.close()
         if self.viewer is not None:
             self.viewer.stop()
-        if self.driver is not None:
-            self.driver.close()
         self.writer.stop()
         self.journal.stop()
-
-    def _run_loop(self) -> None:
-        set_realtime_priority(self.settings.rt_priority)
-        # sim_speed N: the same cycles on deadlines N times closer together (simulator only).
-        period = 1.0 / (self.cfg.control.rate_hz * self.settings.sim_speed)
-        try:
-            self.loop.run_realtime(self._stop, period=period)
-        except Exception:
-            log.exception("the control loop ended with an error")
-            raise
 
     # --- operations the routers need beyond the loop's own interface --------------------------
 
@@ -304,13 +240,9 @@ class Runtime:
         with self._lock:
             state = self.loop.state
             if state in ACTIVE_STATES:
-                from control_core.loop import StateError
                 raise StateError(f"cannot change the payload while a run is {state}")
             check_payload_at_pose(self.cfg, self.geom, payload, self.current_pose())
             self.loop.set_payload(payload)
-            set_plant_payload = getattr(self.driver, "set_payload", None)
-            if set_plant_payload is not None:
-                set_plant_payload(payload)
 
     def current_pose(self) -> np.ndarray | None:
         """The pose estimated on-line (cm, rad), or None when it is not known."""

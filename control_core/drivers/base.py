@@ -71,6 +71,10 @@ class Driver(ABC):
         """Release the device; the valves are made safe first."""
         self.safe()
 
+    def set_payload(self, payload) -> None:
+        """The payload the operator declared (`control_core.statics.Payload`). A simulator puts it
+        on its simulated platform; real hardware carries what it carries: nothing to do (default)."""
+
     def truth(self) -> dict | None:
         """Simulator only: the plant's true state for logging/tests (pose, forces). None on hardware."""
         return None

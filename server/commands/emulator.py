@@ -133,7 +133,7 @@ def run(args) -> int:
     except ImportError as exc:
         print(f"error: the simulator is not available: {exc}")
         return 2
-    from server.runtime import set_realtime_priority
+    from server.realtime import set_realtime_priority
 
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
     if args.protocol == "modbus":

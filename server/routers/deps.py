@@ -114,9 +114,14 @@ def parse_json(body: bytes | str, allow_non_finite: bool = False, max_depth: int
         raise json.JSONDecodeError(str(exc), text, 0) from None
 
 
+_UNPARSED = object()
+
+
 class _StrictJSONRequest(Request):
+    _json: Any = _UNPARSED
+
     async def json(self) -> Any:
-        if not hasattr(self, "_json"):
+        if self._json is _UNPARSED:
             body = await self.body()
             try:
                 depth = _max_depth(self)

@@ -1,0 +1,141 @@
+"""The one interface the console server has to its control loop (`LoopHandle`), and its
+in-thread variant (`ThreadedLoop`).
+
+Two variants implement it: `ThreadedLoop`, the core's `ControlLoop` cycling in a thread of the
+console process, and `server.loop_process.LoopProcess`, a proxy of a `ControlLoop` cycling in a
+supervised process of its own. The runtime, the routers, the telemetry hub, the journal and the
+3D view use only what `LoopHandle` declares, so either variant can take the other's place;
+neither is told apart from the other anywhere.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from control_core.drivers.base import Driver
+from control_core.loop import ControlLoop, RunSpec
+from control_core.statics import Payload
+
+from .realtime import set_realtime_priority
+
+__all__ = ["LoopHandle", "ThreadedLoop"]
+
+log = logging.getLogger(__name__)
+
+
+@runtime_checkable
+class LoopHandle(Protocol):
+    """A control loop as the console server drives it (units: cm, rad, s, V).
+
+    Reads (``state``, ``halt_reason``, ``snapshot()``, ``timing()``...) never wait for a cycle;
+    ``halt()`` never raises and never blocks. Commands raise `control_core.loop.StateError`
+    when the console's state does not allow them, ValueError for a bad argument, and (process
+    variant) `server.loop_process.LoopUnavailable` while the loop is down.
+    """
+
+    #: Called with (run_id, status, metrics) when a run ends.
+    on_run_end: Callable[[str, str, dict], None] | None
+
+    @property
+    def state(self) -> str: ...
+
+    @property
+    def halt_reason(self) -> str | None: ...
+
+    @property
+    def run_id(self) -> str | None: ...
+
+    @property
+    def mode(self) -> str:
+        """"simulator" or "hardware": the driver the loop runs on."""
+
+    @property
+    def payload(self) -> Payload: ...
+
+    # --- life cycle
+    def start(self) -> None:
+        """Begin cycling at the configured rate (idempotent)."""
+
+    def close(self) -> None:
+        """Stop cycling, valves safe, driver released."""
+
+    # --- commands
+    def start_run(self, spec: RunSpec) -> None: ...
+
+    def halt(self, reason: str = "operator halt") -> None: ...
+
+    def reset(self) -> None: ...
+
+    def set_thresholds(self, cond_halt: float | None = None, cond_rate_warn: float | None = None) -> None: ...
+
+    def thresholds(self) -> dict: ...
+
+    def set_payload(self, payload: Payload) -> None:
+        """The payload of the loop's statics and, on the simulator, of the simulated platform."""
+
+    def park(self) -> None: ...
+
+    def engage(self) -> None: ...
+
+    def move(self, pose: np.ndarray, speed_scale: float = 1.0) -> None: ...
+
+    def stream_start(self, controller: str = "computed_force", gain: float | None = None,
+                     tau: float | None = None) -> None: ...
+
+    def stream_stop(self) -> None: ...
+
+    def stream_target(self, pose: np.ndarray, source: str = "") -> dict: ...
+
+    def stream_dropped(self, count: int = 1) -> None: ...
+
+    # --- reads
+    def snapshot(self) -> dict: ...
+
+    def timing(self) -> dict: ...
+
+    def run_metrics(self, run_id: str) -> dict | None: ...
+
+
+class ThreadedLoop(ControlLoop):
+    """The control loop in a thread of the console process (``serve --loop-thread``).
+
+    `start` runs ``run_realtime`` in a daemon thread under SCHED_FIFO ``rt_priority`` (0: normal
+    scheduling) on deadlines ``wall_period`` s apart (default one control period; shorter for a
+    simulator run faster than real time); `close` stops the thread and releases the driver.
+    `set_payload` also puts the payload on the simulated platform.
+    """
+
+    def __init__(self, cfg, driver: Driver, payload: Payload | None = None, record_sink=None, *,
+                 wall_period: float | None = None, rt_priority: int = 0) -> None:
+        super().__init__(cfg, driver, payload, record_sink=record_sink)
+        self.wall_period = self.dt if wall_period is None else float(wall_period)
+        self.rt_priority = int(rt_priority)
+        self._stop_cycling = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._thread = threading.Thread(target=self._cycle_forever, name="control-loop", daemon=True)
+        self._thread.start()
+
+    def _cycle_forever(self) -> None:
+        set_realtime_priority(self.rt_priority)
+        try:
+            self.run_realtime(self._stop_cycling, period=self.wall_period)
+        except Exception:
+            log.exception("the control loop ended with an error")
+            raise
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._stop_cycling.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self.driver.close()
+
+    def set_payload(self, payload: Payload) -> None:
+        super().set_payload(payload)
+        self.driver.set_payload(payload)
