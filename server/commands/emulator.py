@@ -29,6 +29,8 @@ def register(sub) -> None:
     from control_core.drivers.emulator import DEFAULT_PORT
     from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
 
+    from ..settings import Settings
+
     p = sub.add_parser(
         "emulator", help="a stand-in for the platform's I/O unit: the hardware protocol over UDP, "
                          "with the simulated plant behind it",
@@ -55,9 +57,10 @@ def register(sub) -> None:
     p.add_argument("--watchdog-ms", type=_positive(float), default=None,
                    help="valves zeroed when no valid command (modbus: no heartbeat change) arrives for this "
                         "long (default 50 ms; modbus: hardware.modbus.watchdog_ms of the configuration)")
-    p.add_argument("--rt-priority", type=int, default=10, metavar="N",
-                   help="SCHED_FIFO priority of the I/O unit's thread, 1-99 (0: normal priority; "
-                        "default 10, as serve's loop); needs CAP_SYS_NICE, else it says so and runs "
+    rt_priority = Settings.model_fields["rt_priority"].default
+    p.add_argument("--rt-priority", type=int, default=rt_priority, metavar="N",
+                   help=f"SCHED_FIFO priority of the I/O unit's thread, 1-99 (0: normal priority; "
+                        f"default {rt_priority}, as serve's loop); needs CAP_SYS_NICE, else it says so and runs "
                         "at normal priority (UDP protocol)")
     p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
     p.set_defaults(func=run)
@@ -94,9 +97,42 @@ def _default_port(protocol: str) -> int:
     return MODBUS_PORT if protocol == "modbus" else DEFAULT_PORT
 
 
+class _Refused(Exception):
+    """An option or input the emulator cannot start with (printed as "error: ...", exit 2)."""
+
+
 def run(args) -> int:
+    """Serve the I/O unit until --duration, Ctrl-C or SIGTERM; print its final counters as JSON.
+    Exit 2 on a bad option or input, 1 when the unit ended on a fault."""
+    try:
+        cfg, payload = _load_inputs(args)
+        rate = _check_options(args, cfg)
+        key, key_note = _link_key(args, cfg)
+        emu = _build_emulator(args, cfg, payload, rate, key)
+    except _Refused as exc:
+        print(f"error: {exc}")
+        return 2
+    try:
+        emu.start()
+    except OSError as exc:
+        print(f"error: cannot listen on {args.host}:{args.port}: {exc}")
+        return 2
+    mode = "lockstep" if args.lockstep else f"free-running at {rate:g} Hz"
+    print(f"I/O unit emulator on {emu.url} ({args.plant} plant, {mode}, watchdog "
+          f"{args.watchdog_ms:g} ms, {_priority_words(args, emu)}); {key_note}; connect with --hardware {emu.url}",
+          flush=True)
+    _serve_until_stopped(args, emu)
+    stats = emu.stats()
+    summary = {k: stats[k] for k in _FINAL_STATS[args.protocol]}
+    if args.protocol != "modbus":
+        summary["link"] = emu.link_stats()
+    print(json.dumps(summary), flush=True)
+    return 1 if stats["fault"] else 0
+
+
+def _load_inputs(args):
+    """(the platform configuration, the payload on the simulated platform)."""
     from control_core.config import load_config
-    from control_core.drivers.emulator import Emulator
     from control_core.errors import ControlCoreError
     from control_core.statics import Payload
 
@@ -106,60 +142,67 @@ def run(args) -> int:
         if args.payload is not None:
             payload = Payload.from_document(json.loads(args.payload.read_text()))
     except (ControlCoreError, OSError, json.JSONDecodeError) as exc:
-        print(f"error: {exc}")
-        return 2
+        raise _Refused(exc) from None
+    return cfg, payload
+
+
+def _check_options(args, cfg) -> float:
+    """The sampling rate, Hz; the port and the watchdog filled in from their defaults."""
     rate = args.rate if args.rate is not None else cfg.control.rate_hz
     if not 0 < rate <= 5000:
-        print(f"error: --rate {rate} Hz must be in (0, 5000]")
-        return 2
+        raise _Refused(f"--rate {rate} Hz must be in (0, 5000]")
     args.port = _default_port(args.protocol) if args.port is None else args.port
     if not 1 <= args.port <= 65535 and args.port != 0:
-        print(f"error: --port {args.port} must be 0 or in 1..65535")
-        return 2
+        raise _Refused(f"--port {args.port} must be 0 or in 1..65535")
     if not 0 <= args.rt_priority <= 99:
-        print(f"error: --rt-priority {args.rt_priority} must be in 0..99")
-        return 2
+        raise _Refused(f"--rt-priority {args.rt_priority} must be in 0..99")
     if args.watchdog_ms is None:
         args.watchdog_ms = cfg.hardware.modbus.watchdog_ms if args.protocol == "modbus" else 50.0
-    key, key_note = None, "no link key (Modbus TCP has none: use a dedicated link)"
-    if args.protocol != "modbus":
-        try:
-            key, key_note = _key(cfg)
-        except ControlCoreError as exc:
-            print(f"error: {exc}")
-            return 2
+    return rate
+
+
+def _link_key(args, cfg) -> tuple[bytes | None, str]:
+    """(the UDP link key, where it comes from); Modbus TCP has none."""
+    from control_core.errors import ControlCoreError
+
+    if args.protocol == "modbus":
+        return None, "no link key (Modbus TCP has none: use a dedicated link)"
+    try:
+        return _key(cfg)
+    except ControlCoreError as exc:
+        raise _Refused(exc) from None
+
+
+def _build_emulator(args, cfg, payload, rate: float, key: bytes | None):
+    """The I/O unit of ``args.protocol`` with the simulated plant of ``args.plant`` behind it."""
     try:
         from control_core.drivers.simulator import SimulatorDriver
     except ImportError as exc:
-        print(f"error: the simulator is not available: {exc}")
-        return 2
-    from server.realtime import set_realtime_priority
+        raise _Refused(f"the simulator is not available: {exc}") from None
+    from ..realtime import set_realtime_priority
 
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
     if args.protocol == "modbus":
         from control_core.drivers.modbus_emulator import ModbusEmulator
-        emu = ModbusEmulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
-                             watchdog_s=args.watchdog_ms / 1000.0)
-    else:
-        emu = Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
-                       watchdog_s=args.watchdog_ms / 1000.0, key=key,
-                       thread_init=lambda: set_realtime_priority(args.rt_priority))
-    try:
-        emu.start()
-    except OSError as exc:
-        print(f"error: cannot listen on {args.host}:{args.port}: {exc}")
-        return 2
-    mode = "lockstep" if args.lockstep else f"free-running at {rate:g} Hz"
-    if args.rt_priority == 0:
-        priority = "normal priority (--rt-priority 0)"
-    elif getattr(emu, "thread_init_result", False):
-        priority = f"real-time priority SCHED_FIFO {args.rt_priority}"
-    else:
-        priority = (f"normal priority: SCHED_FIFO {args.rt_priority} refused (needs CAP_SYS_NICE), "
-                    "frames may come late on a busy machine")
-    print(f"I/O unit emulator on {emu.url} ({args.plant} plant, {mode}, watchdog "
-          f"{args.watchdog_ms:g} ms, {priority}); {key_note}; connect with --hardware {emu.url}", flush=True)
+        return ModbusEmulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
+                              watchdog_s=args.watchdog_ms / 1000.0)
+    from control_core.drivers.emulator import Emulator
+    return Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
+                    watchdog_s=args.watchdog_ms / 1000.0, key=key,
+                    thread_init=lambda: set_realtime_priority(args.rt_priority))
 
+
+def _priority_words(args, emu) -> str:
+    if args.rt_priority == 0:
+        return "normal priority (--rt-priority 0)"
+    if args.protocol != "modbus" and emu.thread_init_result:
+        return f"real-time priority SCHED_FIFO {args.rt_priority}"
+    return (f"normal priority: SCHED_FIFO {args.rt_priority} refused (needs CAP_SYS_NICE), "
+            "frames may come late on a busy machine")
+
+
+def _serve_until_stopped(args, emu) -> None:
+    """Log the counters every 10 s until --duration, Ctrl-C or SIGTERM; then stop the unit."""
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -174,12 +217,6 @@ def run(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
         emu.stop()
-    stats = emu.stats()
-    summary = {k: stats[k] for k in _FINAL_STATS[args.protocol]}
-    if args.protocol != "modbus":
-        summary["link"] = emu.link_stats()
-    print(json.dumps(summary), flush=True)
-    return 1 if stats["fault"] else 0
 
 
 _FINAL_STATS = {

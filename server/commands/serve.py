@@ -13,57 +13,69 @@ from pydantic import ValidationError
 log = logging.getLogger("stewart.serve")
 
 
+def _default(name: str):
+    """The default of a `Settings` field: every default lives there, the options only show it."""
+    from ..settings import Settings
+    return Settings.model_fields[name].default
+
+
 def register(subparsers) -> None:
+    d = _default
     p = subparsers.add_parser(
         "serve", help="run the operator console",
         description="The operator console: REST + websocket + dashboard on HOST:PORT, the viser 3D view "
                     "on VISER_HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
                     "token comes from STEWART_TOKEN, else --token-file, else one is generated and shown once (never logged).")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
-    p.add_argument("--port", type=int, default=8000, help="REST/websocket port (default 8000; 0: a free one)")
-    p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
-    p.add_argument("--viser-host", default="127.0.0.1",
-                   help="address the viser 3D view binds (default 127.0.0.1 whatever --host is: the view "
+    p.add_argument("--host", default=d("host"), help=f"address to bind (default {d('host')}, loopback only)")
+    p.add_argument("--port", type=int, default=d("port"),
+                   help=f"REST/websocket port (default {d('port')}; 0: a free one)")
+    p.add_argument("--viser-port", type=int, default=d("viser_port"),
+                   help=f"viser 3D view port (default {d('viser_port')})")
+    p.add_argument("--viser-host", default=d("viser_host"),
+                   help=f"address the viser 3D view binds (default {d('viser_host')} whatever --host is: the view "
                         "has no authentication, anyone who reaches it can watch and press its HALT)")
     p.add_argument("--allow-origin", dest="allowed_origins", action="append", default=[], metavar="ORIGIN",
                    help="a browser origin (http://name:port) allowed besides the console's own to send "
                         "commands, open websockets and the 3D view (CORS), e.g. its name on the network; repeatable")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+    p.add_argument("--config", type=Path, default=d("config_file"), metavar="FILE",
                    help="platform TOML (default config/platform.toml)")
-    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic",
-                   help="simulated plant fidelity (default realistic)")
-    p.add_argument("--hardware", default=None, metavar="URL",
+    p.add_argument("--plant", choices=("ideal", "realistic"), default=d("plant"),
+                   help=f"simulated plant fidelity (default {d('plant')})")
+    p.add_argument("--hardware", default=d("hardware"), metavar="URL",
                    help="the platform's I/O unit instead of the simulator: udp://HOST:PORT (the console's "
                         "own protocol) or modbus-tcp://HOST:PORT?unit=N (a Modbus TCP analog I/O unit, "
                         "register map in config/platform.toml [hardware.modbus])")
-    p.add_argument("--data", type=Path, default=Path("data"), metavar="DIR",
-                   help="data directory: SQLite database and run logs (default ./data)")
-    p.add_argument("--telemetry-hz", type=float, default=30.0, help="websocket frame rate, 20..100 Hz (default 30)")
-    p.add_argument("--no-viewer", action="store_true", help="do not start the viser 3D view")
+    p.add_argument("--data", type=Path, default=d("data_dir"), metavar="DIR",
+                   help=f"data directory: SQLite database and run logs (default ./{d('data_dir')})")
+    p.add_argument("--telemetry-hz", type=float, default=d("telemetry_hz"),
+                   help=f"websocket frame rate, 20..100 Hz (default {d('telemetry_hz'):g})")
+    p.add_argument("--no-viewer", dest="viewer", action="store_false", default=d("viewer"),
+                   help="do not start the viser 3D view")
     p.add_argument("--token-file", type=Path, default=None, metavar="FILE",
                    help="file holding the bearer token (STEWART_TOKEN wins over it)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="N",
+    p.add_argument("--speed", type=float, default=d("sim_speed"), metavar="N",
                    help="simulator only: run the control cycles N times faster than real time "
-                        "(tests, demonstrations; default 1 = real time)")
+                        f"(tests, demonstrations; default {d('sim_speed'):g} = real time)")
     host = p.add_mutually_exclusive_group()
-    host.add_argument("--loop-process", dest="loop_process", action="store_true", default=True,
+    host.add_argument("--loop-process", dest="loop_process", action="store_true", default=d("loop_process"),
                       help="run the control loop in its own process (the default: it keeps its deadlines "
-                           "whatever the server and the 3D view do; measured jitter p99 0.60 ms vs 1.39 ms "
-                           "in-thread with the view on, bench/bench_server_load.py)")
+                           "whatever the server and the 3D view do, bench/bench_server_load.py)")
     host.add_argument("--loop-thread", dest="loop_process", action="store_false",
                       help="run the control loop in a thread of the server process instead")
-    p.add_argument("--rt-priority", type=int, default=10, metavar="N",
-                   help="SCHED_FIFO priority of the control loop thread, 1-99 (default 10; 0: normal scheduling)")
-    p.add_argument("--stream-udp", type=int, default=None, metavar="PORT",
+    p.add_argument("--rt-priority", type=int, default=d("rt_priority"), metavar="N",
+                   help=f"SCHED_FIFO priority of the control loop thread, 1-99 (default {d('rt_priority')}; "
+                        "0: normal scheduling)")
+    p.add_argument("--stream-udp", type=int, default=d("stream_udp_port"), metavar="PORT",
                    help="listen for streamed pose targets on this UDP port of --host (text datagrams, [stream] format)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: the config's)")
+    p.add_argument("--seed", type=int, default=d("seed"), help="seed of the realistic plant (default: the config's)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="a name the console answers to besides 127.0.0.1, localhost and --host "
                         "(Host header check; repeatable; *.domain allowed)")
-    p.add_argument("--max-ws-clients", type=int, default=64, metavar="N",
-                   help="websocket clients served at once (default 64; more are refused with the reason)")
-    p.add_argument("--max-connections", type=int, default=256, metavar="N",
-                   help="concurrent connections uvicorn serves (default 256; beyond them 503)")
+    p.add_argument("--max-ws-clients", type=int, default=d("max_ws_clients"), metavar="N",
+                   help=f"websocket clients served at once (default {d('max_ws_clients')}; more are refused "
+                        "with the reason)")
+    p.add_argument("--max-connections", type=int, default=d("max_connections"), metavar="N",
+                   help=f"concurrent connections uvicorn serves (default {d('max_connections')}; beyond them 503)")
     p.set_defaults(func=run)
 
 
@@ -104,50 +116,17 @@ def _show_generated_token(data_dir: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
+    """Check the options, bind, build the app and serve until Ctrl-C or SIGTERM; 2 on a bad option."""
     from control_core.errors import ConfigError
 
     from ..app import create_app
-    from ..settings import Settings, explicit_token, is_loopback
-    from ..security import redact_logs
     from ..store import StorageError
-    try:
-        from ..ws_transport import ConsoleWebSocketProtocol as ws_protocol
-    except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
-        ws_protocol = "auto"
 
-    token = None
-    if args.token_file is not None:
-        try:
-            token = args.token_file.read_text().strip()
-        except OSError as exc:
-            log.error("cannot read the token file: %s", exc)
-            return 2
-    try:
-        settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port, viser_host=args.viser_host,
-                            allowed_origins=tuple(args.allowed_origins), config_file=args.config,
-                            plant=args.plant, hardware=args.hardware, data_dir=args.data,
-                            telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
-                            sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
-                            rt_priority=args.rt_priority, stream_udp_port=args.stream_udp,
-                            allowed_hosts=tuple(args.allow_host),
-                            max_ws_clients=args.max_ws_clients, max_connections=args.max_connections)
-    except ValidationError as exc:
-        for err in exc.errors():
-            log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
+    token, ok = _read_token_file(args.token_file)
+    settings = _settings(args, token) if ok else None
+    if settings is None or not _exposure_allowed(settings):
         return 2
-    if not is_loopback(settings.host) and explicit_token(settings) is None:
-        log.error("--host %s is reachable beyond this machine: set the token explicitly (STEWART_TOKEN or "
-                  "--token-file); a generated one is refused there", settings.host)
-        return 2
-    for what, host in (("--host", settings.host), ("--viser-host", settings.viser_host)):
-        if not is_loopback(host):
-            log.warning("%s %s: reachable from the network%s", what, host,
-                        " (the 3D view has no authentication: anyone who reaches it sees the platform and can "
-                        "halt it)" if what == "--viser-host" else "; commands need the token")
-    if explicit_token(settings) is None:
-        settings = settings.model_copy(update={"token": _show_generated_token(settings.data_dir)})
+    settings = _with_token(settings)
     try:
         sock = _bind(settings.host, settings.port)
     except OSError as exc:
@@ -159,6 +138,79 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         sock.close()
         return 2
+    _serve(app, sock, settings)
+    return 0
+
+
+def _read_token_file(path: Path | None) -> tuple[str | None, bool]:
+    """(the token in --token-file or None, whether it could be read)."""
+    if path is None:
+        return None, True
+    try:
+        return path.read_text().strip(), True
+    except OSError as exc:
+        log.error("cannot read the token file: %s", exc)
+        return None, False
+
+
+#: `Settings` field ← serve option (argparse dest), where the names differ.
+_OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed", "stream_udp_port": "stream_udp",
+              "allowed_hosts": "allow_host"}
+_SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
+                 "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
+                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections")
+
+
+def _settings(args: argparse.Namespace, token: str | None):
+    """The `Settings` of the options, or None (each invalid option logged with its reason)."""
+    from ..settings import Settings
+
+    values = {name: getattr(args, _OPTION_OF.get(name, name)) for name in _SERVE_FIELDS}
+    for name in ("allowed_origins", "allowed_hosts"):
+        values[name] = tuple(values[name])
+    try:
+        return Settings(token=token, **values)
+    except ValidationError as exc:
+        for err in exc.errors():
+            log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
+        return None
+
+
+def _exposure_allowed(settings) -> bool:
+    """A console reachable beyond this machine needs a token set on purpose; say what is exposed."""
+    from ..settings import explicit_token, is_loopback
+
+    if not is_loopback(settings.host) and explicit_token(settings) is None:
+        log.error("--host %s is reachable beyond this machine: set the token explicitly (STEWART_TOKEN or "
+                  "--token-file); a generated one is refused there", settings.host)
+        return False
+    for what, host in (("--host", settings.host), ("--viser-host", settings.viser_host)):
+        if not is_loopback(host):
+            log.warning("%s %s: reachable from the network%s", what, host,
+                        " (the 3D view has no authentication: anyone who reaches it sees the platform and can "
+                        "halt it)" if what == "--viser-host" else "; commands need the token")
+    return True
+
+
+def _with_token(settings):
+    """The settings with a generated token when none was set (shown once, never logged)."""
+    from ..settings import explicit_token
+
+    if explicit_token(settings) is not None:
+        return settings
+    return settings.model_copy(update={"token": _show_generated_token(settings.data_dir)})
+
+
+def _serve(app, sock: socket.socket, settings) -> None:
+    """uvicorn on the bound socket until Ctrl-C or SIGTERM (graceful shutdown)."""
+    import uvicorn
+
+    from ..security import redact_logs
+    try:
+        from ..ws_transport import ConsoleWebSocketProtocol as ws_protocol
+    except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
+        ws_protocol = "auto"
+
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
@@ -178,4 +230,3 @@ def run(args: argparse.Namespace) -> int:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
         pass
-    return 0
