@@ -58,7 +58,7 @@ from .routers import (config, docs, events, experiments, halt, health, motion, p
                       telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
-from .runtime import Runtime
+from .runtime import RunRefused, Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .store import StorageError, Store
@@ -244,6 +244,10 @@ def _document_errors(schema: dict) -> None:
                 del components[name]
 
 
+def _run_refused(request: Request, exc: RunRefused) -> JSONResponse:
+    return _http_error(request, HTTPException(exc.status, detail=exc.detail))
+
+
 def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
     return error_response(503, str(exc))
 
@@ -382,7 +386,7 @@ def _add_middleware(app: FastAPI, settings: Settings, journal) -> None:
 _ERROR_HANDLERS = ((RequestValidationError, _validation_error), (TrajectoryError, _trajectory_error),
                    (ControlCoreError, _core_error), (StateError, _state_error),
                    (LoopUnavailable, _loop_unavailable), (Refusal, _refusal),
-                   (StarletteHTTPException, _http_error), (StorageError, _storage_error))
+                   (StarletteHTTPException, _http_error), (StorageError, _storage_error), (RunRefused, _run_refused))
 
 
 def _add_error_handlers(app: FastAPI) -> None:

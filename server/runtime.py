@@ -18,6 +18,7 @@ import logging
 import sys
 import threading
 import time
+import uuid
 
 import numpy as np
 
@@ -25,12 +26,14 @@ from control_core.config import Config, load_config
 from control_core.drivers.base import Driver
 from control_core.drivers.registry import build_driver as build_from_url
 from control_core.kinematics import Geometry, inverse_kinematics_batch
-from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, StateError, pose_from_dict
+from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError, pose_from_dict
+from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
 from .journal import Journal
-from .limits import CheckGate, Refusal, check_payload_at_pose, check_poses, first_time_above, item
+from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
+                     item)
 from .loop_handle import LoopHandle, ThreadedLoop
 from .loop_process import LoopProcess
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
@@ -89,6 +92,17 @@ def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | N
 
 #: Longest move, park or engage path checked off-line, s.
 MAX_MOVE_S = 120.0
+
+
+class RunRefused(Exception):
+    """A run the console will not start, with the status and detail of its HTTP answer: 404 (no
+    such trajectory), 422 (its safety check fails, detail with the violations; or the loop
+    refuses the run's parameters)."""
+
+    def __init__(self, status: int, detail: str | dict) -> None:
+        super().__init__(detail if isinstance(detail, str) else detail.get("message", ""))
+        self.status = status
+        self.detail = detail
 
 
 def build_loop(settings: Settings, cfg: Config, record_sink) -> LoopHandle:
@@ -343,6 +357,55 @@ class Runtime:
     def unreachable_sample(self, traj) -> tuple[int, str] | None:
         """See `unreachable_sample`, with this console's platform."""
         return unreachable_sample(self.cfg, self.geom, traj)
+
+    # --- runs ---------------------------------------------------------------------------------
+
+    def start_run(self, trajectory_id: str, controller: str, gain: float, tau: float | None) -> str:
+        """Start a stored trajectory (initial_test → homing → running → done) and record the run;
+        its identifier. The trajectory's safety check is run again with the payload and the halt
+        threshold in force and stored as its last check. StateError unless the console is in a
+        state a run starts from; RunRefused 404 for an unknown trajectory, 422 for a failing
+        check or parameters the loop refuses (nothing recorded then)."""
+        self._require_start_state()
+        record = self.store.get_trajectory(trajectory_id)
+        if record is None:
+            raise RunRefused(404, f"no trajectory {trajectory_id!r}")
+        traj = parse_document(record["document"])
+        check = self.check(traj)
+        self.store.update_check(trajectory_id, compact_report(check, len(record["document"]["samples"])))
+        if not check["ok"]:
+            raise RunRefused(422, {
+                "message": f"trajectory {trajectory_id!r} fails its safety check "
+                           f"({check.get('violation_count', len(check['violations']))} violation(s))",
+                "violations": check["violations"]})
+        computed_force = controller == "computed_force"
+        if computed_force and tau is None:
+            tau = self.default_tau(traj)
+        spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
+                       tau=tau if computed_force else None)
+        self.store.add_run(spec.run_id, trajectory_id, {
+            "trajectory_id": trajectory_id, "trajectory_name": traj.name, "controller": controller,
+            "gain": None if computed_force else gain, "tau": spec.tau, "payload": self.loop.payload.to_document(),
+            "thresholds": self.loop.thresholds()})
+        self._start_recorded_run(spec)
+        return spec.run_id
+
+    def _require_start_state(self) -> None:
+        state = self.loop.state
+        if state not in START_STATES:
+            reason = f" ({self.loop.halt_reason})" if state == "halted" else ""
+            raise StateError(f"a run can start only when {', '.join(START_STATES)}; the console is {state}{reason}")
+
+    def _start_recorded_run(self, spec: RunSpec) -> None:
+        """Hand the recorded run to the loop; its record is deleted when the loop refuses it."""
+        try:
+            self.loop.start_run(spec)
+        except StateError:
+            self.store.delete_run(spec.run_id)
+            raise
+        except ValueError as exc:  # the loop's own validation of the spec
+            self.store.delete_run(spec.run_id)
+            raise RunRefused(422, {"message": str(exc)}) from None
 
     # --- operating modes ----------------------------------------------------------------------
 

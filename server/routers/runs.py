@@ -2,21 +2,15 @@
 GET /api/runs/{id}, GET /api/runs/{id}/log.csv (every control cycle of the run)."""
 from __future__ import annotations
 
-import uuid
-
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import Response
 
-from control_core.loop import START_STATES, RunSpec, StateError
-from control_core.trajectory import parse_document
-
-from ..limits import check_run_parameters, compact_report
+from ..limits import check_run_parameters
 from ..models import RunCreated, RunRecord, RunRequest
 from ..store import read_complete_rows
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRoute)
-
 
 
 @router.post("", status_code=201, response_model=RunCreated, responses={
@@ -26,47 +20,13 @@ router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRout
     422: {"description": "the trajectory fails its safety check (detail.violations, errors[] one per violation) or "
                          "a gain or τ outside GET /api/config limits.controller"},
     429: {"description": "limits.trajectory.check_concurrency off-line checks already being computed (Retry-After)"}})
-def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authorized) -> dict:
+def start_run(req: RunRequest, runtime: RuntimeDep, _: Authorized) -> dict:
     """Start a stored trajectory: initial_test → homing → running → done. Its safety check is
     run again with the payload and halt threshold in force (and stored as its last check); a
     failing check refuses the run. The constant gain must be within limits.controller's
     [gain_min_k_star, gain_max_k_star]·k* and τ within [tau_min_s, tau_max_s] (422 otherwise)."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
-    loop = runtime.loop
-    state = loop.state
-    if state not in START_STATES:
-        reason = f" ({loop.halt_reason})" if state == "halted" else ""
-        raise StateError(f"a run can start only when {', '.join(START_STATES)}; the console is {state}{reason}")
-    record = store.get_trajectory(req.trajectory_id)
-    if record is None:
-        raise HTTPException(404, detail=f"no trajectory {req.trajectory_id!r}")
-    traj = parse_document(record["document"])
-    check = runtime.check(traj)
-    store.update_check(req.trajectory_id, compact_report(check, len(record["document"]["samples"])))
-    if not check["ok"]:
-        raise HTTPException(422, detail={
-            "message": f"trajectory {req.trajectory_id!r} fails its safety check "
-                       f"({check.get('violation_count', len(check['violations']))} violation(s))",
-            "violations": check["violations"]})
-    tau = req.tau
-    if req.controller == "computed_force" and tau is None:
-        tau = runtime.default_tau(traj)
-    gain = req.gain if req.controller == "constant" else None
-    run_id = uuid.uuid4().hex[:16]
-    spec = RunSpec(run_id=run_id, trajectory=traj, controller=req.controller,
-                   gain=req.gain, tau=tau if req.controller == "computed_force" else None)
-    store.add_run(run_id, req.trajectory_id, {
-        "trajectory_id": req.trajectory_id, "trajectory_name": traj.name, "controller": req.controller,
-        "gain": gain, "tau": spec.tau, "payload": loop.payload.to_document(), "thresholds": loop.thresholds()})
-    try:
-        loop.start_run(spec)
-    except StateError:
-        store.delete_run(run_id)
-        raise
-    except ValueError as exc:  # the loop's own validation of the spec
-        store.delete_run(run_id)
-        raise HTTPException(422, detail={"message": str(exc)}) from None
-    return {"id": run_id}
+    return {"id": runtime.start_run(req.trajectory_id, req.controller, req.gain, req.tau)}
 
 
 @router.get("", response_model=list[RunRecord])
