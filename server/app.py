@@ -53,7 +53,7 @@ from .auth import FailureThrottle
 from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
-from .models import SCHEMA_ONLY_MODELS
+from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
 from .routers import (config, docs, events, experiments, halt, health, motion, payload, runs, safety, state,
                       telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
@@ -124,9 +124,8 @@ class BodyLimit:
 _SURROGATE = re.compile("[\ud800-\udfff]")
 # Units of the request fields FastAPI's validation names (for its error items).
 _FIELD_UNITS = {"weight_kgf": "kgf", "position_cm": "cm", "gain": "V/cm", "tau": "s", "dt": "s", "cond_halt":
-                "dimensionless", "cond_rate_warn": "1/s", "t": "s", "x": "cm", "y": "cm", "z": "cm", "alpha": "deg",
-                "beta": "deg", "gamma": "deg", "name": "characters", "trajectory_id": "characters",
-                "seed": "dimensionless", "number": "dimensionless"}
+                "dimensionless", "cond_rate_warn": "1/s", "t": "s", **POSE_UNITS, "name": "characters",
+                "trajectory_id": "characters", "seed": "dimensionless", "number": "dimensionless"}
 _VIOLATION_UNITS = {"cond": "dimensionless", "length": "cm", "load_margin": "kgf", "speed": "cm/s"}
 
 

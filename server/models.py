@@ -9,14 +9,23 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
                                  MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
-from control_core.loop import STATES
+from control_core.loop import CONTROLLERS, POSE_NAMES, RUN_STATUSES, STATES
+from control_core.trajectory import FIELDS as TRAJECTORY_FIELDS
 
-ConsoleState = Literal[STATES]  # the core's one list (control_core.loop.STATES)
-RunStatus = Literal["initial_test", "homing", "running", "done", "halted", "interrupted"]
+# The core's lists, each defined once there (control_core.loop).
+ConsoleState = Literal[STATES]
+RunStatus = Literal[RUN_STATUSES]
+Controller = Literal[CONTROLLERS]
+
+#: Each pose field of the API (control_core.loop.POSE_NAMES): what it is and its unit.
+POSE_FIELD_TEXT = dict(zip(POSE_NAMES, ("x of O_P in {B}, cm", "y of O_P in {B}, cm", "z of O_P in {B}, cm",
+                                        "yaw α about Z_B, deg", "pitch β about the new Y axis, deg",
+                                        "roll γ about the newest X axis, deg"), strict=True))
+POSE_UNITS = {name: text.rsplit(", ", 1)[1] for name, text in POSE_FIELD_TEXT.items()}
 
 
 class _Request(BaseModel):
@@ -70,27 +79,19 @@ class ErrorResponse(_Response):
 
 # --- shared objects ---------------------------------------------------------------------------
 
-class Pose(BaseModel):
-    """Position of O_P in {B} and the Z-Y-X Euler angles (SPEC.md section 3)."""
-
-    x: float | None = Field(description="x of O_P in {B}, cm")
-    y: float | None = Field(description="y of O_P in {B}, cm")
-    z: float | None = Field(description="z of O_P in {B}, cm")
-    alpha: float | None = Field(description="yaw α about Z_B, deg")
-    beta: float | None = Field(description="pitch β about the new Y axis, deg")
-    gamma: float | None = Field(description="roll γ about the newest X axis, deg")
+def _pose_fields(kind: Any, bounds: dict[str, dict] | None = None) -> dict[str, Any]:
+    """The six pose fields of a model, typed `kind`, with their descriptions and optional bounds."""
+    return {name: (kind, Field(description=text, **(bounds or {}).get(POSE_UNITS[name], {})))
+            for name, text in POSE_FIELD_TEXT.items()}
 
 
-class TrajectorySample(BaseModel):
-    """One commanded pose of a trajectory document."""
+Pose = create_model("Pose", __doc__="Position of O_P in {B} and the Z-Y-X Euler angles (SPEC.md section 3).",
+                    __module__=__name__, **_pose_fields(float | None))
 
-    t: float = Field(description="time from the start of the trajectory, s (strictly increasing, first 0)")
-    x: float = Field(description="x of O_P in {B}, cm")
-    y: float = Field(description="y of O_P in {B}, cm")
-    z: float = Field(description="z of O_P in {B}, cm")
-    alpha: float = Field(description="yaw α, deg")
-    beta: float = Field(description="pitch β, deg")
-    gamma: float = Field(description="roll γ, deg")
+TrajectorySample = create_model(
+    "TrajectorySample", __doc__="One commanded pose of a trajectory document.", __module__=__name__,
+    t=(float, Field(description="time from the start of the trajectory, s (strictly increasing, first 0)")),
+    **_pose_fields(float))
 
 
 class TrajectoryDocument(BaseModel):
@@ -109,7 +110,7 @@ class PresetDocument(BaseModel):
     preset: Literal["experiment1", "experiment2"] = Field(description="name of the paper's command (text)")
 
 
-TRAJECTORY_CSV_HEADER = "t,x,y,z,alpha,beta,gamma"
+TRAJECTORY_CSV_HEADER = ",".join(TRAJECTORY_FIELDS)
 
 
 
@@ -246,8 +247,7 @@ class TrajectoryErrorDetail(_Response):
 
 class RunRequest(_Request):
     trajectory_id: str = Field(min_length=1, max_length=200, description="a stored trajectory's identifier (text)")
-    controller: Literal["constant", "computed_force"] = Field(
-        description="constant gain (45) or computed-force gain (46) (text)")
+    controller: Controller = Field(description="constant gain (45) or computed-force gain (46) (text)")
     gain: float = Field(1.8, gt=0.0, description="constant gain k*, V/cm (constant controller)")
     tau: float | None = Field(None, gt=0.0,
                               description="time constant τ of the ideal response (47), s (computed_force; "
@@ -390,6 +390,27 @@ class ConsoleSettings(_Response):
     max_body_bytes: int = Field(description="largest accepted request body, bytes")
 
 
+class Vocabulary(_Response):
+    """The names the API uses, each list defined once in the control core: a client derives its
+    own lists from these instead of spelling them out."""
+
+    states: list[ConsoleState] = Field(description="every console state (text)")
+    run_states: list[ConsoleState] = Field(description="the states of a run, in order (text)")
+    motion_states: list[ConsoleState] = Field(description="the operating modes outside runs in which the valves "
+                                                           "are driven (text)")
+    active_states: list[ConsoleState] = Field(description="states in which the loop drives the valves: a run or "
+                                                           "a motion (text)")
+    start_states: list[ConsoleState] = Field(description="states from which a run, park, engage or move may "
+                                                          "start (text)")
+    stream_start_states: list[ConsoleState] = Field(description="states from which a stream may start (text)")
+    tracking_states: list[ConsoleState] = Field(description="states in which the loop follows a reference, so "
+                                                             "that tracking errors mean something (text)")
+    run_statuses: list[RunStatus] = Field(description="every status of a run in the history (text)")
+    controllers: list[Controller] = Field(description="the controllers a run or a stream may use (text)")
+    pose_fields: list[str] = Field(description="the fields of a pose, in order: x, y, z in cm, then the Z-Y-X "
+                                               "angles in deg (text)")
+
+
 class ConfigResponse(Config):
     """The configuration in force (Table 1, controller, safety, plant) and where to find the 3D view."""
 
@@ -409,6 +430,8 @@ class ConfigResponse(Config):
     limits: LimitsConfig = Field(description="what a request may ask: payload (kgf, cm), controller (k*, s), "
                                              "thresholds (dimensionless, 1/s), trajectories (count, s)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
+    vocabulary: Vocabulary = Field(description="the names of states, run statuses, controllers and pose fields "
+                                               "(text)")
     console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")
 
 
@@ -454,17 +477,14 @@ class WsHaltMessage(_Request):
     type: Literal["halt"] = Field(description="message type (text)")
 
 
-class TargetPose(_Request):
-    """A target pose: every field required and finite (cm, deg; SPEC.md section 3)."""
-
+class _TargetPoseBase(_Request):
     model_config = ConfigDict(extra="forbid", strict=False, allow_inf_nan=False)
 
-    x: float = Field(ge=-500, le=500, description="x of O_P in {B}, cm")
-    y: float = Field(ge=-500, le=500, description="y of O_P in {B}, cm")
-    z: float = Field(ge=-500, le=500, description="z of O_P in {B}, cm")
-    alpha: float = Field(ge=-180, le=180, description="yaw α about Z_B, deg")
-    beta: float = Field(ge=-180, le=180, description="pitch β about the new Y axis, deg")
-    gamma: float = Field(ge=-180, le=180, description="roll γ about the newest X axis, deg")
+
+TargetPose = create_model(
+    "TargetPose", __base__=_TargetPoseBase, __module__=__name__,
+    __doc__="A target pose: every field required and finite (cm, deg; SPEC.md section 3).",
+    **_pose_fields(float, {"cm": {"ge": -500, "le": 500}, "deg": {"ge": -180, "le": 180}}))
 
 
 class MoveRequest(_Request):
@@ -475,8 +495,8 @@ class MoveRequest(_Request):
 
 
 class StreamStartRequest(_Request):
-    controller: Literal["constant", "computed_force"] = Field(
-        "computed_force", description="constant gain (45) or computed-force gain (46) (text)")
+    controller: Controller = Field("computed_force",
+                                   description="constant gain (45) or computed-force gain (46) (text)")
     gain: float | None = Field(None, gt=0.0, le=100.0, description="constant gain, V/cm (default k*)")
     tau: float | None = Field(None, gt=0.0, le=100.0, description="τ of the computed-force gain, s "
                                                                   "(default from (49) at the pose held)")

@@ -40,10 +40,13 @@ from typing import Any
 
 import numpy as np
 
+from control_core.loop import RUN_STATES, RUN_STATUSES
+
 log = logging.getLogger(__name__)
 
-ACTIVE_STATUSES = ("initial_test", "homing", "running")
-FINAL_STATUSES = ("done", "halted", "interrupted")
+#: A run's statuses while it is active, and once it ended (the core's run states and statuses).
+ACTIVE_STATUSES = RUN_STATES
+FINAL_STATUSES = tuple(s for s in RUN_STATUSES if s not in RUN_STATES)
 EXPERIMENT_STATUSES = ("computing", "done", "failed", "interrupted")
 
 _SCHEMA = """

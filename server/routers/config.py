@@ -3,10 +3,18 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from control_core import loop
+
 from ..models import ConfigResponse, ViewerResponse
 from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
+
+#: `ConfigResponse.vocabulary`: the core's lists of names, as they are there.
+VOCABULARY = {"states": loop.STATES, "run_states": loop.RUN_STATES, "motion_states": loop.MOTION_STATES,
+              "active_states": loop.ACTIVE_STATES, "start_states": loop.START_STATES,
+              "stream_start_states": loop.STREAM_START_STATES, "tracking_states": loop.TRACKING_STATES,
+              "run_statuses": loop.RUN_STATUSES, "controllers": loop.CONTROLLERS, "pose_fields": loop.POSE_NAMES}
 
 
 @router.get("/config", response_model=ConfigResponse)
@@ -14,7 +22,7 @@ def get_config(runtime: RuntimeDep, settings: SettingsDep) -> dict:
     """Platform, actuator, sensor, controller, safety and plant parameters in force, the viser
     view's URL and the server's own settings."""
     mode = runtime.mode
-    return {**runtime.cfg.model_dump(), "viewer_url": runtime.viewer_url,
+    return {**runtime.cfg.model_dump(), "vocabulary": VOCABULARY, "viewer_url": runtime.viewer_url,
             "console": {"mode": mode, "plant": settings.plant if mode == "simulator" else None,
                         "telemetry_hz": settings.telemetry_hz, "sim_speed": settings.sim_speed,
                         "max_body_bytes": settings.max_body_bytes}}
