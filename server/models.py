@@ -409,6 +409,7 @@ class Vocabulary(_Response):
     controllers: list[Controller] = Field(description="the controllers a run or a stream may use (text)")
     pose_fields: list[str] = Field(description="the fields of a pose, in order: x, y, z in cm, then the Z-Y-X "
                                                "angles in deg (text)")
+    pose_units: dict[str, str] = Field(description="the unit of each pose field (text): cm or deg")
 
 
 class ConfigResponse(Config):

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from server.routers.config import VOCABULARY
+
 JS = Path(__file__).resolve().parent.parent / "web" / "static" / "js"
 NODE = shutil.which("node")
 
@@ -25,11 +27,13 @@ CFG = {
 
 
 def _run(body: str):
-    """Run an ES-module snippet that ends with `out(value)`; returns the value."""
+    """Run an ES-module snippet that ends with `out(value)`; returns the value. The page's names
+    are adopted first from the vocabulary GET /api/config gives, as the dashboard does at start."""
     imports = "\n".join(
         f'import * as {name} from "{(JS / f"{name}.js").as_uri()}";'
-        for name in ("alarms", "format", "links", "report", "runctl", "states", "telemetry"))
-    script = f"{imports}\nconst cfg = {json.dumps(CFG)};\nconst out = (v) => console.log(JSON.stringify(v));\n{body}\n"
+        for name in ("alarms", "format", "links", "report", "runctl", "states", "telemetry", "vocabulary"))
+    script = (f"{imports}\nvocabulary.adoptVocabulary({json.dumps(VOCABULARY)});\nconst cfg = {json.dumps(CFG)};\n"
+              f"const out = (v) => console.log(JSON.stringify(v));\n{body}\n")
     res = subprocess.run([NODE, "--input-type=module", "-e", script], capture_output=True, text=True, timeout=30)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])

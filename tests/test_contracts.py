@@ -60,7 +60,8 @@ def test_get_config_gives_the_vocabulary(tmp_path):
                  "motion_states": list(loop.MOTION_STATES), "active_states": list(loop.ACTIVE_STATES),
                  "start_states": list(loop.START_STATES), "stream_start_states": list(loop.STREAM_START_STATES),
                  "tracking_states": list(loop.TRACKING_STATES), "run_statuses": list(loop.RUN_STATUSES),
-                 "controllers": list(loop.CONTROLLERS), "pose_fields": list(loop.POSE_NAMES)}
+                 "controllers": list(loop.CONTROLLERS), "pose_fields": list(loop.POSE_NAMES),
+                 "pose_units": {"x": "cm", "y": "cm", "z": "cm", "alpha": "deg", "beta": "deg", "gamma": "deg"}}
 
 
 def _js_lists() -> list[str]:

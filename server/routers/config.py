@@ -5,7 +5,7 @@ from fastapi import APIRouter
 
 from control_core import loop
 
-from ..models import ConfigResponse, ViewerResponse
+from ..models import POSE_UNITS, ConfigResponse, ViewerResponse
 from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
@@ -14,7 +14,8 @@ router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
 VOCABULARY = {"states": loop.STATES, "run_states": loop.RUN_STATES, "motion_states": loop.MOTION_STATES,
               "active_states": loop.ACTIVE_STATES, "start_states": loop.START_STATES,
               "stream_start_states": loop.STREAM_START_STATES, "tracking_states": loop.TRACKING_STATES,
-              "run_statuses": loop.RUN_STATUSES, "controllers": loop.CONTROLLERS, "pose_fields": loop.POSE_NAMES}
+              "run_statuses": loop.RUN_STATUSES, "controllers": loop.CONTROLLERS, "pose_fields": loop.POSE_NAMES,
+              "pose_units": POSE_UNITS}
 
 
 @router.get("/config", response_model=ConfigResponse)

@@ -4,6 +4,7 @@
 /* global uPlot */
 
 import { fmtNum } from "./format.js";
+import { poseKeysIn, poseLabel } from "./vocabulary.js";
 
 /** One colour per link; red is kept for limits and alarms. */
 export const LINK_COLOURS = ["#1f5fa8", "#b35300", "#2e7d32", "#7b2d8b", "#5d4037", "#00798a"];
@@ -77,11 +78,11 @@ function liveSpecs(limits) {
       range: atLeast(() => -0.5, () => 0.5),
     },
     "chart-pose-err": {
-      series: ["x", "y", "z"].map((k, j) => ({ key: `pe_${k}`, label: `${k} (cm)`, stroke: POS_COLOURS[j], width: 1.5 })),
+      series: poseKeysIn("cm").map((k, j) => ({ key: `pe_${k}`, label: `${k} (cm)`, stroke: POS_COLOURS[j], width: 1.5 })),
       digits: 3, unit: "error (cm)", legend: true, range: atLeast(() => -0.5, () => 0.5),
     },
     "chart-ang-err": {
-      series: [["alpha", "α"], ["beta", "β"], ["gamma", "γ"]].map(([k, s], j) => ({ key: `pe_${k}`, label: `${s} (deg)`, stroke: ANG_COLOURS[j], width: 1.5 })),
+      series: poseKeysIn("deg").map((k, j) => ({ key: `pe_${k}`, label: `${poseLabel(k)} (deg)`, stroke: ANG_COLOURS[j], width: 1.5 })),
       digits: 3, unit: "error (deg)", legend: true, range: atLeast(() => -0.5, () => 0.5),
     },
     "chart-k": {

@@ -4,9 +4,11 @@
 
 import { request } from "./api.js";
 import { el, fmtDateTime, fmtNum, fmtSmall } from "./format.js";
+import { CONTROLLERS } from "./vocabulary.js";
 
 const POLL_MS = 1000;   // GET /api/experiments while one is computing (it takes a few seconds)
-const CONTROLLERS = [["constant", "constant k*"], ["computed_force", "computed force"]];
+/** A controller in the experiments' words. */
+const CONTROLLER_WORDS = { constant: "constant k*", computed_force: "computed force" };
 const num = fmtNum;
 const small = fmtSmall;
 const fmtTime = fmtDateTime;
@@ -23,7 +25,8 @@ const CAPTIONS = {
 function keyFigures(exp) {
   const items = [];
   const ctrls = exp.controllers ?? {};
-  for (const [key, label] of CONTROLLERS) {
+  for (const key of CONTROLLERS) {
+    const label = CONTROLLER_WORDS[key] ?? key.replaceAll("_", " ");
     const m = ctrls[key];
     if (!m) continue;
     if (m.status && m.status !== "done") {

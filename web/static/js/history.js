@@ -3,6 +3,7 @@
 // the run's trajectory and controller into the run strip (the operator then presses Run).
 
 import { el, fmtDateTime, fmtNum, MISSING } from "./format.js";
+import { poseKeysIn, poseLabel } from "./vocabulary.js";
 
 /** The metrics an operator compares between runs, as short labelled items (units in the label). */
 function metricItems(m) {
@@ -15,8 +16,9 @@ function metricItems(m) {
   add("max link error (cm)", fmtNum(m.max_link_error_cm, 3));
   const e = m.max_abs_error;
   if (e && typeof e === "object") {
-    add("max |e| x, y, z (cm)", ["x", "y", "z"].map((k) => fmtNum(e[k], 3)).join(", "));
-    add("α, β, γ (deg)", ["alpha", "beta", "gamma"].map((k) => fmtNum(e[k], 3)).join(", "));
+    const cm = poseKeysIn("cm"), deg = poseKeysIn("deg");
+    add(`max |e| ${cm.join(", ")} (cm)`, cm.map((k) => fmtNum(e[k], 3)).join(", "));
+    add(`${deg.map(poseLabel).join(", ")} (deg)`, deg.map((k) => fmtNum(e[k], 3)).join(", "));
   }
   add("cond max", fmtNum(m.cond_max, 1));
   if (Number.isFinite(m.cycles_running)) add("running cycles", String(m.cycles_running));

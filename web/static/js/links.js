@@ -9,6 +9,7 @@
 //   valve: red at ±u_max (saturated, the loop clips); amber from 90 % of u_max (cleared below 80 %).
 
 import { el, fmtNum, MISSING, setText } from "./format.js";
+import { POSE_KEYS } from "./vocabulary.js";
 
 const LENGTH_WARN_CM = 1.0;        // amber within this of an end while driven toward it, cm
 const LENGTH_CLEAR_CM = 1.5;       // ... cleared beyond this, cm
@@ -140,8 +141,6 @@ export class LinksTable {
     }
   }
 }
-
-const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
 
 export function updatePoseTable(frame) {
   for (const [rowId, pose] of [["pose-est", frame.pose], ["pose-cmd", frame.pose_cmd]]) {

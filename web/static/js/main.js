@@ -24,6 +24,7 @@ import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
 import { MODE_STATES, RUN_STATES, stateWords } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
+import { adoptVocabulary } from "./vocabulary.js";
 import { loadViewer } from "./viewer.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
@@ -40,7 +41,7 @@ let experiments = null;
 let charts = null;
 let linksTable = null;
 let safetyCharts = null;
-const buffer = new RollingBuffer(WINDOW_S);
+let buffer = null;              // built once the vocabulary is adopted (its pose columns)
 
 // ---------------------------------------------------------------- state and halt alarms
 
@@ -326,9 +327,24 @@ function chartLimits() {
 
 let reportView = null;
 
-function start() {
-  wireHalt();
+const VOCABULARY_RETRY_MS = 1000;
+
+/** GET /api/config's vocabulary (the names of states, controllers, pose fields); retried until it comes. */
+async function loadVocabulary() {
+  for (;;) {
+    try {
+      const cfg = await request("GET", "/api/config");
+      if (cfg?.vocabulary) return cfg.vocabulary;
+    } catch { /* the console is not answering yet: try again */ }
+    await new Promise((resolve) => setTimeout(resolve, VOCABULARY_RETRY_MS));
+  }
+}
+
+async function start() {
+  wireHalt();       // the HALT button (halt.js) needs nothing else: wired before anything is waited for
   wireToken();
+  adoptVocabulary(await loadVocabulary());
+  buffer = new RollingBuffer(WINDOW_S);
   $("window-s").textContent = String(WINDOW_S);
   $("link-key").replaceChildren(
     ...LINK_COLOURS.map((c, i) => { const s = el("span", { text: `link ${i + 1}` }); s.style.setProperty("--c", c); return s; }),

@@ -10,11 +10,12 @@ import { KIND_UNITS } from "./report.js";
 import { gainError, tauError } from "./runctl.js";
 import { app, handleAuthError, hasToken, onControls } from "./session.js";
 import { MOTION_START_STATES, STREAM_START_STATES, stateWords } from "./states.js";
+import { POSE_KEYS, POSE_UNITS, poseLabel } from "./vocabulary.js";
 
-export const POSE_FIELDS = [
-  { key: "x", unit: "cm" }, { key: "y", unit: "cm" }, { key: "z", unit: "cm" },
-  { key: "alpha", unit: "deg", label: "α" }, { key: "beta", unit: "deg", label: "β" }, { key: "gamma", unit: "deg", label: "γ" },
-];
+/** The pose fields of the move form: key, unit and the label the page writes (the server's vocabulary). */
+export function poseFields() {
+  return POSE_KEYS.map((key) => ({ key, unit: POSE_UNITS[key], label: poseLabel(key) }));
+}
 
 // ---------------------------------------------------------------- the platform's inverse kinematics
 
@@ -71,7 +72,7 @@ export function envelopeRange(cfg) {
  * value, limit, side}]}; null without the configuration or with a non-finite field.
  */
 export function targetEnvelope(pose, cfg) {
-  if (!pose || POSE_FIELDS.some((f) => !Number.isFinite(pose[f.key]))) return null;
+  if (!pose || poseFields().some((f) => !Number.isFinite(pose[f.key]))) return null;
   const range = envelopeRange(cfg);
   const lengths = linkLengths(pose, cfg?.geometry);
   if (!range || !lengths) return null;
@@ -102,13 +103,13 @@ let busy = false;           // a command is in flight
 
 function enteredPose() {
   const pose = {};
-  for (const f of POSE_FIELDS) pose[f.key] = $(`move-${f.key}`).valueAsNumber;
+  for (const f of poseFields()) pose[f.key] = $(`move-${f.key}`).valueAsNumber;
   return pose;
 }
 
 function fillPose(pose) {
   if (!pose) return;
-  for (const f of POSE_FIELDS) {
+  for (const f of poseFields()) {
     const v = pose[f.key];
     if (Number.isFinite(v)) $(`move-${f.key}`).value = (+v.toFixed(2)).toString();
   }
@@ -147,7 +148,7 @@ export function renderEnvelope() {
   $("move-envelope-ranges").replaceChildren(...lines.map((t) => el("div", { text: t })));
   const verdict = $("move-verdict");
   const pose = enteredPose();
-  const bad = POSE_FIELDS.find((f) => !Number.isFinite(pose[f.key]));
+  const bad = poseFields().find((f) => !Number.isFinite(pose[f.key]));
   const env = bad ? null : targetEnvelope(pose, cfg);
   let text, level;
   if (bad) { text = `Field ${bad.label ?? bad.key} is empty or not a number (${bad.unit}).`; level = "bad"; }
@@ -251,12 +252,12 @@ export function updateMotion(frame) {
 
 export function wireModes() {
   const grid = $("move-fields");
-  grid.replaceChildren(...POSE_FIELDS.map((f) => el("label", { class: "move-field" },
+  grid.replaceChildren(...poseFields().map((f) => el("label", { class: "move-field" },
     el("span", { class: "move-name", text: f.label ?? f.key }),
     el("input", { id: `move-${f.key}`, "data-testid": `move-${f.key}`, type: "number", step: f.unit === "cm" ? "0.5" : "0.5",
       "aria-label": `${f.key}, ${f.unit}` }),
     el("span", { class: "unit", text: f.unit }))));
-  for (const f of POSE_FIELDS) {
+  for (const f of poseFields()) {
     $(`move-${f.key}`).addEventListener("input", () => { dirty = true; renderEnvelope(); });
   }
   $("move-current").addEventListener("click", () => { dirty = false; fillPose(app.lastFrame?.pose); });
@@ -264,7 +265,7 @@ export function wireModes() {
   $("engage-btn").addEventListener("click", async () => { if (await command("Engage", "/api/engage")) dirty = false; });
   $("move-btn").addEventListener("click", async () => {
     const pose = enteredPose();
-    const bad = POSE_FIELDS.find((f) => !Number.isFinite(pose[f.key]));
+    const bad = poseFields().find((f) => !Number.isFinite(pose[f.key]));
     if (bad) { showMsg("modes-msg", `Move: field ${bad.label ?? bad.key} is empty or not a number (${bad.unit}). Nothing was sent.`, false); return; }
     const speed = $("move-speed").valueAsNumber;
     if (!(speed > 0 && speed <= 1)) {

@@ -4,31 +4,27 @@
 // it is.
 
 import { fmtLeft, fmtNum } from "./format.js";
+import {
+  DRIVEN_STATES, MODE_STATES, POSE_KEYS, RUN_STATES, START_STATES, STREAM_START_STATES, TRACKING_STATES,
+} from "./vocabulary.js";
 
-export const STATE_LABELS = {
-  idle: "IDLE", initial_test: "INITIAL TEST", homing: "HOMING", running: "RUNNING",
-  done: "DONE", halted: "HALTED", parking: "PARKING", parked: "PARKED", moving: "MOVING",
-  holding: "HOLDING", streaming: "STREAMING", halting: "HALTING…", unknown: "NO CONNECTION",
-};
-
-/** States in which the loop drives the valves (the platform may move). */
-export const DRIVEN_STATES = new Set(["initial_test", "homing", "running", "parking", "moving", "holding", "streaming"]);
-/** States of a run (a trajectory being executed). */
-export const RUN_STATES = new Set(["initial_test", "homing", "running"]);
-/** States from which a new run may start. */
-export const RUNNABLE_STATES = new Set(["idle", "done", "parked", "holding"]);
+// The groups of states come from the server (vocabulary.js); re-exported under the page's names.
+export { DRIVEN_STATES, MODE_STATES, RUN_STATES, STREAM_START_STATES, TRACKING_STATES };
+/** States from which a new run may start (the loop's START_STATES). */
+export const RUNNABLE_STATES = START_STATES;
 /** States from which park, engage and a move may start (the loop's START_STATES). */
-export const MOTION_START_STATES = new Set(["idle", "done", "parked", "holding"]);
-/** The operating modes outside runs in which the valves are driven. */
-export const MODE_STATES = new Set(["parking", "moving", "holding", "streaming"]);
-/** States from which a stream may start. */
-export const STREAM_START_STATES = new Set(["holding"]);
+export const MOTION_START_STATES = START_STATES;
 
-const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
+/** The page's own states besides the console's: a HALT sent but not confirmed, no connection. */
+const PAGE_LABELS = { halting: "HALTING…", unknown: "NO CONNECTION" };
+/** The state word shown in the banner: a console state in capitals, its underscores as spaces. */
+export const STATE_LABELS = new Proxy(PAGE_LABELS, {
+  get: (labels, name) => labels[name] ?? (typeof name === "string" ? name.replaceAll("_", " ").toUpperCase() : undefined),
+});
 
 /** Whether a Pose {x.. cm, alpha.. deg} is the configured pose [x, y, z cm, α, β, γ deg]. */
 function samePose(pose, arr) {
-  return !!pose && Array.isArray(arr) && arr.length === 6
+  return !!pose && Array.isArray(arr) && arr.length === POSE_KEYS.length && arr.length > 0
     && POSE_KEYS.every((k, i) => Number.isFinite(pose[k]) && Math.abs(pose[k] - arr[i]) < 0.01);
 }
 
@@ -40,8 +36,6 @@ export function holdWords(target, motionCfg) {
   return `at x ${fmtNum(target.x, 1)}, y ${fmtNum(target.y, 1)}, z ${fmtNum(target.z, 1)} cm; `
     + `α ${fmtNum(target.alpha, 1)}°, β ${fmtNum(target.beta, 1)}°, γ ${fmtNum(target.gamma, 1)}°`;
 }
-/** States where a reference exists (the tracking errors mean something). */
-export const TRACKING_STATES = new Set(["homing", "running", "moving", "holding", "streaming", "parking"]);
 
 /**
  * The phase in words: "to the start pose, 11 s left".

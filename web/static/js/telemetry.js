@@ -5,8 +5,7 @@
 
 import { num } from "./format.js";
 import { RUN_STATES, TRACKING_STATES } from "./states.js";
-
-const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
+import { POSE_KEYS } from "./vocabulary.js";
 
 /** Columns kept per frame; each is a plain array aligned with `x` (s). */
 export function seriesNames() {
