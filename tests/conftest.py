@@ -139,3 +139,13 @@ def shared_console(tmp_path_factory):
                       base / "console.log")
     yield console
     console.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(request):
+    """Debian's Chromium (Playwright), one per test module, with the module's ``CHROMIUM_ARGS``
+    if it sets them (else tests/browser_support.py's)."""
+    import browser_support
+
+    with browser_support.chromium(getattr(request.module, "CHROMIUM_ARGS", browser_support.CHROMIUM_ARGS)) as b:
+        yield b

@@ -14,88 +14,30 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import shutil
-import sys
-import socket
-import subprocess
 import time
-from pathlib import Path
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
+from browser_support import LOOPBACK, REPO, LoopbackContext, free_port, serve
+
 pytestmark = pytest.mark.browser
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
-REPO = Path(__file__).resolve().parent.parent
 ARTIFACTS = REPO / "test-artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
-LOOPBACK = "127.0.0.1"
 HALT_BANNER_LIMIT_MS = 200.0      # the banner says halted within 200 ms of the click
 UNBALANCED_P1_CM = [52.623, 19.153, 0.0]   # paper: 150 kgf at P_1 = R_P [cos 20°, sin 20°, 0]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind((LOOPBACK, 0))
-        return s.getsockname()[1]
+_free_port = free_port
 
 
 @pytest.fixture(scope="module")
 def console(tmp_path_factory):
-    """A real console on loopback: its base URL; the process is killed at the end."""
-    exe = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))
-    if exe is None:
-        pytest.fail("stewart-console is not installed (pip install -e .)")
-    port, viser_port = _free_port(), _free_port()
-    data = tmp_path_factory.mktemp("console-data")
-    log_path = data / "server.log"
-    env = {**os.environ, "STEWART_TOKEN": TOKEN}
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            [exe, "serve", "--host", LOOPBACK, "--port", str(port), "--viser-port", str(viser_port),
-             "--data", str(data), "--plant", "ideal"],
-            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
-    base = f"http://{LOOPBACK}:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"the console exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"the console did not answer /api/health in 60 s:\n{log_path.read_text()[-3000:]}")
-            time.sleep(0.2)
+    """A real console on loopback: its base URL; the process is stopped at the end."""
+    with serve(tmp_path_factory.mktemp("console-data"), "ideal", TOKEN) as (base, _):
         yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not os.access(CHROMIUM, os.X_OK):
-        pytest.fail(f"Debian's Chromium is not at {CHROMIUM}: apt-get install chromium (./scripts/test does)")
-    with sync_api.sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def _auth() -> dict:
@@ -118,32 +60,18 @@ def _ensure_idle(base: str) -> None:
     assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
 
 
-class Page:
+class Page(LoopbackContext):
     """A fresh browser context on the dashboard that records every request it attempts and
     aborts any that would leave 127.0.0.1."""
 
     def __init__(self, browser, base: str, token: str | None):
-        self.context = browser.new_context(viewport={"width": 1680, "height": 1250})
-        self.requested: list[str] = []
-        self.blocked: list[str] = []
+        super().__init__(browser, {"width": 1680, "height": 1250})
         self.websockets: list[str] = []
-        self.errors: list[str] = []
         if token is not None:
             self.context.add_init_script(f"localStorage.setItem('stewart-console.token', {json.dumps(token)})")
-        self.context.route("**/*", self._route)
-        self.page = self.context.new_page()
-        self.page.on("pageerror", lambda exc: self.errors.append(str(exc)))
+        self.page = self.open_page()
         self.page.on("websocket", lambda ws: self.websockets.append(ws.url))
         self.page.goto(base + "/")
-
-    def _route(self, route):
-        url = route.request.url
-        self.requested.append(url)
-        if urlsplit(url).hostname == LOOPBACK or url.startswith(("data:", "blob:")):
-            route.continue_()
-        else:
-            self.blocked.append(url)
-            route.abort()
 
     def banner_state(self) -> str:
         return self.page.get_attribute("[data-testid=banner]", "data-state")
@@ -167,7 +95,7 @@ class Page:
             for url in self.requested + self.websockets:
                 assert urlsplit(url).hostname == LOOPBACK, url
         finally:
-            self.context.close()
+            super().close()
 
 
 @pytest.fixture

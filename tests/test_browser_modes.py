@@ -26,7 +26,7 @@ from control_core.config import load_config
 from control_core.kinematics import Geometry, inverse_kinematics
 
 from test_browser import ARTIFACTS, TOKEN, Page, _auth
-from test_browser import browser, console  # noqa: F401  (the fixtures)
+from test_browser import console  # noqa: F401  (the fixture)
 
 pytestmark = pytest.mark.browser
 

@@ -13,22 +13,18 @@ test-artifacts/ for review.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
-import shutil
-import sys
 import signal
-import subprocess
 import time
 from pathlib import Path
 
 import httpx
 import pytest
 
-from test_browser import ARTIFACTS, LOOPBACK, REPO, TOKEN, Page, _auth, _choose_preset, _ensure_idle, _free_port
-from test_browser import browser  # noqa: F401  (the fixture)
+from browser_support import serve
+from test_browser import ARTIFACTS, TOKEN, Page, _auth, _choose_preset, _ensure_idle
 
 pytestmark = pytest.mark.browser
 
@@ -36,43 +32,9 @@ UNCONFIRMED_HOLD_S = 10.5     # "HALT NOT CONFIRMED" must stay at least 10 s unt
 LOST_ALARM_LIMIT_MS = 1000.0  # a lost connection is an alarm within 1 s
 
 
-@contextlib.contextmanager
 def _serve(data: Path, plant: str):
-    """A console on loopback: (base URL, process); killed at the end if still running."""
-    exe = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))
-    if exe is None:
-        pytest.fail("stewart-console is not installed (pip install -e .)")
-    port, viser_port = _free_port(), _free_port()
-    log_path = data / "server.log"
-    env = {**os.environ, "STEWART_TOKEN": TOKEN}
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            [exe, "serve", "--host", LOOPBACK, "--port", str(port), "--viser-port", str(viser_port),
-             "--data", str(data), "--plant", plant],
-            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO, start_new_session=True)
-    base = f"http://{LOOPBACK}:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"the console exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"the console did not answer /api/health in 60 s:\n{log_path.read_text()[-3000:]}")
-            time.sleep(0.2)
-        yield base, proc
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+    """A console on loopback in a session of its own (a test kills it): (base URL, process)."""
+    return serve(data, plant, TOKEN, new_session=True)
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +45,7 @@ def console(tmp_path_factory):
 
 
 @pytest.fixture
-def dashboard(browser, console):  # noqa: F811
+def dashboard(browser, console):
     _ensure_idle(console)
     pages: list[Page] = []
 
@@ -118,7 +80,7 @@ def _in_viewport(page, selector: str) -> dict:
     return box
 
 
-def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):  # noqa: F811
+def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):
     """The server killed with the page open: a lost-connection alarm within 1 s, every value
     greyed with its age; HALT then cannot be confirmed and says so, loudest, until acknowledged."""
     with _serve(tmp_path, "ideal") as (base, proc):

@@ -4,21 +4,17 @@ Chromium render every operation of the console's OpenAPI schema with every reque
 the console (its Content-Security-Policy)."""
 from __future__ import annotations
 
-import os
 import re
-from urllib.parse import urlsplit
 
 import httpx
 import pytest
+
+from browser_support import LoopbackContext
 
 pytestmark = pytest.mark.browser
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-LOOPBACK = "127.0.0.1"
 _URL = re.compile(r"""(?:src|href|url)\s*[=(]\s*["']?\s*((?:https?:)?//[^"')\s>]+)""", re.I)
 
 
@@ -27,49 +23,20 @@ def console(shared_console):
     return shared_console
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not os.access(CHROMIUM, os.X_OK):
-        pytest.fail(f"Debian's Chromium is not at {CHROMIUM}: apt-get install chromium (./scripts/test does)")
-    with sync_api.sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
-
-
 def _operations(console) -> int:
     schema = httpx.get(console.url + "/openapi.json").json()
     return sum(1 for item in schema["paths"].values() for method in item
                if method in ("get", "put", "post", "delete", "patch"))
 
 
-class OfflinePage:
+class OfflinePage(LoopbackContext):
     """A browser context whose every request beyond 127.0.0.1 is aborted (and recorded)."""
 
     def __init__(self, browser):
-        self.context = browser.new_context(viewport={"width": 1400, "height": 1000})
-        self.requested: list[str] = []
-        self.blocked: list[str] = []
-        self.errors: list[str] = []
+        super().__init__(browser, {"width": 1400, "height": 1000})
         self.console: list[str] = []
-        self.context.route("**/*", self._route)
-        self.page = self.context.new_page()
-        self.page.on("pageerror", lambda exc: self.errors.append(str(exc)))
+        self.page = self.open_page()
         self.page.on("console", lambda msg: self.console.append(msg.text))
-
-    def _route(self, route):
-        url = route.request.url
-        self.requested.append(url)
-        if urlsplit(url).hostname == LOOPBACK or url.startswith(("data:", "blob:")):
-            route.continue_()
-        else:
-            self.blocked.append(url)
-            route.abort()
-
-    def close(self):
-        self.context.close()
 
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])

@@ -17,25 +17,14 @@ import pytest
 from control_core.config import load_config
 from control_core.kinematics import Geometry
 from server.viewer import HALT_REASON, Viewer
+from browser_support import WEBGL_ARGS
 from viewer_support import make_frame
 
 pytestmark = pytest.mark.browser
 sync_api = pytest.importorskip("playwright.sync_api")
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not os.access(CHROMIUM, os.X_OK):
-        pytest.fail(f"Debian's Chromium is not at {CHROMIUM}: apt-get install chromium")
-    with sync_api.sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+#: The 3D view needs WebGL: Chromium's software renderer (the `browser` fixture reads this).
+CHROMIUM_ARGS = WEBGL_ARGS
 
 
 @pytest.fixture
