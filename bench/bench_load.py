@@ -33,12 +33,9 @@ import math
 import multiprocessing as mp
 import os
 import queue
-import re
 import secrets
-import signal
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,8 +44,9 @@ from pathlib import Path
 import httpx
 import websockets
 
-REPO = Path(__file__).resolve().parent.parent
-LISTENING = re.compile(r"console listening on http://127\.0\.0\.1:(\d+)")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _console import start_console, stop_console  # noqa: E402
+
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -86,28 +84,9 @@ def server_sockets(port: int) -> tuple[int, int]:
 
 
 def start_server(data: Path, token: str, plant: str, viewer: bool, extra: list[str]):
-    log_path = data / "server.log"
-    log = open(log_path, "wb")
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0", "--data", str(data),
-           "--plant", plant, *(["--viser-port", "0"] if viewer else ["--no-viewer"]), *extra]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1"),
-                            stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 90
-    while True:
-        m = LISTENING.search(log_path.read_text(errors="replace"))
-        if m:
-            break
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise SystemExit(f"the console did not start:\n{log_path.read_text(errors='replace')}")
-        time.sleep(0.05)
-    url = f"http://127.0.0.1:{m.group(1)}"
-    while True:
-        try:
-            if httpx.get(url + "/api/health", timeout=2).status_code == 200:
-                return proc, url, int(m.group(1))
-        except httpx.TransportError:
-            time.sleep(0.05)
+    """(process, base URL, port) of a console started by `_console.start_console`."""
+    console = start_console(data, token, plant, viewer, extra)
+    return console.proc, console.url, console.port
 
 
 def slow_trajectory(duration_s: float) -> dict:
@@ -377,11 +356,7 @@ def main(argv: list[str] | None = None) -> int:
             print((Path(tmp) / "server.log").read_text(errors="replace")[-4000:], file=sys.stderr)
             raise
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_console(proc)
 
     t, halt, rest = out["timing"], out["halt_ms"], out["rest_ms"]
     m0, ms, me, ma = out["mem0"], out["mem_start"], out["mem_end"], out["mem_after"]

@@ -28,10 +28,7 @@ import csv
 import io
 import json
 import math
-import os
-import re
 import secrets
-import signal
 import statistics
 import subprocess
 import sys
@@ -42,8 +39,9 @@ from pathlib import Path
 import httpx
 import websockets
 
-REPO = Path(__file__).resolve().parent.parent
-LISTENING = re.compile(r"console listening on http://127\.0\.0\.1:(\d+)")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _console import start_console, stop_console  # noqa: E402
+
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -56,28 +54,9 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def start_server(data: Path, token: str, plant: str, viewer: bool, extra: list[str]) -> tuple[subprocess.Popen, str, Path]:
-    log_path = data / "server.log"
-    log = open(log_path, "wb")
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0", "--data", str(data),
-           "--plant", plant, *(["--viser-port", "0"] if viewer else ["--no-viewer"]), *extra]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1"),
-                            stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 60
-    while True:
-        m = LISTENING.search(log_path.read_text(errors="replace"))
-        if m:
-            break
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise SystemExit(f"the console did not start:\n{log_path.read_text(errors='replace')}")
-        time.sleep(0.05)
-    url = f"http://127.0.0.1:{m.group(1)}"
-    while True:
-        try:
-            if httpx.get(url + "/api/health", timeout=2).status_code == 200:
-                return proc, url, log_path
-        except httpx.TransportError:
-            time.sleep(0.05)
+    """(process, base URL, log path) of a console started by `_console.start_console`."""
+    console = start_console(data, token, plant, viewer, extra, startup_s=60.0)
+    return console.proc, console.url, console.log_path
 
 
 def slow_trajectory(duration_s: float) -> dict:
@@ -235,11 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             out = asyncio.run(measure(args, url, token))
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_console(proc)
 
     t = out["timing"]
     halt, rest = out["halt_ms"], out["rest_ms"]
