@@ -48,12 +48,13 @@ from .reference import TrajectoryReference
 from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, pose_from_dict, pose_to_dict
 from .run_metrics import RunEnd, RunMetrics
 from .scheduler import LOG_REPEAT_S, LogThrottle, Scheduler, Timing
-from .states import (ACTIVE_STATES, MOTION_STATES, RESTING_STATES, RUN_STATES, START_STATES, STATES, Event,
-                     StateError, StateMachine)
+from .states import (ACTIVE_STATES, MOTION_STATES, RESTING_STATES, RUN_STATES, RUN_STATUSES, START_STATES, STATES,
+                     STREAM_START_STATES, TRACKING_STATES, Event, StateError, StateMachine)
 from .statics import Payload, StaticsModel, balanced_payload, static_forces
 
 __all__ = ["ControlLoop", "RunSpec", "CycleRecord", "LoopStatus", "StateError", "STATES", "RUN_STATES",
-           "MOTION_STATES", "ACTIVE_STATES", "START_STATES", "CONTROLLERS", "LOG_COLUMNS", "POSE_NAMES",
+           "MOTION_STATES", "ACTIVE_STATES", "START_STATES", "STREAM_START_STATES", "TRACKING_STATES",
+           "RUN_STATUSES", "CONTROLLERS", "LOG_COLUMNS", "POSE_NAMES",
            "GYRO_AXES", "LOG_REPEAT_S", "pose_to_dict", "pose_from_dict", "default_tau", "default_tau_at"]
 
 log = logging.getLogger(__name__)

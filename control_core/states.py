@@ -23,7 +23,8 @@ from __future__ import annotations
 from enum import Enum
 
 __all__ = ["State", "Event", "TRANSITIONS", "StateMachine", "StateError", "STATES", "RUN_STATES",
-           "MOTION_STATES", "ACTIVE_STATES", "START_STATES", "RESTING_STATES"]
+           "MOTION_STATES", "ACTIVE_STATES", "START_STATES", "RESTING_STATES",
+           "STREAM_START_STATES", "TRACKING_STATES", "RUN_STATUSES"]
 
 
 class StateError(RuntimeError):
@@ -92,6 +93,13 @@ ACTIVE_STATES: tuple[str, ...] = RUN_STATES + MOTION_STATES
 START_STATES: tuple[str, ...] = tuple(s.value for s in _START)
 #: States in which the valves are zero and no run or motion is under way.
 RESTING_STATES: tuple[str, ...] = ("idle", "done", "halted", "parked")
+#: States from which a stream of targets may start.
+STREAM_START_STATES: tuple[str, ...] = tuple(s.value for (s, e) in TRANSITIONS if e is Event.STREAM_START)
+#: States in which the loop follows a reference (the tracking errors mean something).
+TRACKING_STATES: tuple[str, ...] = ("homing", "running") + MOTION_STATES
+#: A run's status in the run history: its state while active, how it ended, or "interrupted"
+#: (the console process ended during it).
+RUN_STATUSES: tuple[str, ...] = RUN_STATES + ("done", "halted", "interrupted")
 
 # (state value, event) → next state value: what `fire` looks up each time (no enum hashing).
 _TABLE: dict[tuple[str, Event], str] = {(s.value, e): n.value for (s, e), n in TRANSITIONS.items()}

@@ -38,10 +38,15 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from control_core.loop import RUN_STATES, RUN_STATUSES
+
 log = logging.getLogger(__name__)
 
-ACTIVE_STATUSES = ("initial_test", "homing", "running")
-FINAL_STATUSES = ("done", "halted", "interrupted")
+#: A run's statuses while it is active, and once it ended (the core's run states and statuses).
+ACTIVE_STATUSES = RUN_STATES
+FINAL_STATUSES = tuple(s for s in RUN_STATUSES if s not in RUN_STATES)
 EXPERIMENT_STATUSES = ("computing", "done", "failed", "interrupted")
 
 _SCHEMA = """
@@ -146,7 +151,7 @@ def to_jsonable(obj: Any) -> Any:
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):  # numpy array or scalar
+    if isinstance(obj, (np.ndarray, np.generic)):
         return to_jsonable(obj.tolist())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None

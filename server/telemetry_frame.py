@@ -1,15 +1,11 @@
 """The API's telemetry frame (API.md websocket shape plus run_id, halt_reason, margins, pose_cmd,
 payload, cond_halt, cycle, motion), built at the server's edge from the loop's plain status.
-
-:class:`ThreadLoop` is the core's ControlLoop run in the server's own process, with the
-``snapshot()`` the server's readers use.
 """
 from __future__ import annotations
 
-from control_core.loop import ControlLoop
 from control_core.records import LoopStatus, pose_to_dict
 
-__all__ = ["telemetry_frame", "ThreadLoop"]
+__all__ = ["telemetry_frame"]
 
 
 def telemetry_frame(status: LoopStatus) -> dict:
@@ -27,11 +23,3 @@ def telemetry_frame(status: LoopStatus) -> dict:
             "k": rec.k.tolist(), "f": rec.f.tolist(), "pose": pose_to_dict(rec.pose), "cond": rec.cond,
             **common, "run_id": rec.run_id, "halt_reason": rec.halt_reason, "margins": rec.margins.tolist(),
             "pose_cmd": pose_to_dict(rec.pose_cmd), "cycle": rec.cycle, "motion": status.motion}
-
-
-class ThreadLoop(ControlLoop):
-    """The control loop in the server's process (its thread started by the runtime)."""
-
-    def snapshot(self) -> dict:
-        """The latest telemetry frame."""
-        return telemetry_frame(self.status())
