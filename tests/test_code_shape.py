@@ -8,17 +8,12 @@ from pathlib import Path
 
 import pytest
 
-# TEMPORARY allow-list: files whose long functions are being split on other branches right now
-# (the loop's parts; the safety check; the UDP driver and its emulator). Empty it as they land;
-# a file listed here that no longer has a long function fails the test, so the list only shrinks.
-LONG_FUNCTIONS_BEING_SPLIT = ("control_core/loop.py", "control_core/safety.py", "control_core/drivers/emulator.py",
-                              "control_core/drivers/udp.py")
-
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
-        "stream_format", "config", "errors")
+        "stream_format", "config", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
+        "estimator", "records", "reference", "run_metrics")
 
 
 def modules() -> dict[str, Path]:
@@ -73,13 +68,8 @@ def long_functions() -> dict[str, list[str]]:
 
 def test_no_function_longer_than_60_lines():
     long = long_functions()
-    found = [f for rel, fs in long.items() if rel not in LONG_FUNCTIONS_BEING_SPLIT for f in fs]
+    found = [f for fs in long.values() for f in fs]
     assert not found, "functions longer than 60 lines:\n" + "\n".join(found)
-
-
-def test_the_allow_list_names_only_files_that_still_need_it():
-    done = [rel for rel in LONG_FUNCTIONS_BEING_SPLIT if rel not in long_functions()]
-    assert not done, f"no long function left in {done}: remove them from LONG_FUNCTIONS_BEING_SPLIT"
 
 
 def test_no_import_cycle():
