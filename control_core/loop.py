@@ -67,13 +67,6 @@ MOTION_STATES = ("parking", "moving", "holding", "streaming")
 ACTIVE_STATES = RUN_STATES + MOTION_STATES
 #: States from which a run, park, engage or move may start.
 START_STATES = ("idle", "done", "parked", "holding")
-#: States from which a stream of targets may start.
-STREAM_START_STATES = ("holding",)
-#: States in which the loop follows a reference (the tracking errors mean something).
-TRACKING_STATES = ("homing", "running") + MOTION_STATES
-#: A run's status in the run history: its state while active, how it ended, or "interrupted"
-#: (the console process ended during it).
-RUN_STATUSES = RUN_STATES + ("done", "halted", "interrupted")
 CONTROLLERS = ("constant", "computed_force")
 
 LOG_COLUMNS: tuple[str, ...] = (

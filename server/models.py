@@ -13,10 +13,11 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
                                  MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
-from control_core.loop import CONTROLLERS, POSE_NAMES, RUN_STATUSES, STATES
+from control_core.loop import CONTROLLERS, POSE_NAMES, STATES
 from control_core.trajectory import FIELDS as TRAJECTORY_FIELDS
+from control_core.vocabulary import RUN_STATUSES
 
-# The core's lists, each defined once there (control_core.loop).
+# The core's lists, each defined once there (control_core.loop, control_core.vocabulary).
 ConsoleState = Literal[STATES]
 RunStatus = Literal[RUN_STATUSES]
 Controller = Literal[CONTROLLERS]

@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from control_core.loop import RUN_STATES, RUN_STATUSES
+from control_core.loop import RUN_STATES
+from control_core.vocabulary import RUN_STATUSES
 
 log = logging.getLogger(__name__)
 

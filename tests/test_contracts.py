@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from control_core import loop
+from control_core import loop, vocabulary
 from control_core.trajectory import FIELDS
 from server import models, store
 from server.app import create_app
@@ -22,20 +22,20 @@ JS = REPO / "web" / "static" / "js"
 
 def test_the_models_take_their_lists_from_the_core():
     assert typing.get_args(models.ConsoleState) == loop.STATES
-    assert typing.get_args(models.RunStatus) == loop.RUN_STATUSES
+    assert typing.get_args(models.RunStatus) == vocabulary.RUN_STATUSES
     assert typing.get_args(models.Controller) == loop.CONTROLLERS
     for model in (models.Pose, models.TargetPose):
         assert tuple(model.model_fields) == loop.POSE_NAMES, model.__name__
     assert tuple(models.TrajectorySample.model_fields) == FIELDS == ("t",) + loop.POSE_NAMES
     assert models.TRAJECTORY_CSV_HEADER == ",".join(FIELDS)
-    assert store.ACTIVE_STATUSES + store.FINAL_STATUSES == loop.RUN_STATUSES
+    assert store.ACTIVE_STATUSES + store.FINAL_STATUSES == vocabulary.RUN_STATUSES
 
 
 def test_the_core_lists_are_consistent():
     assert set(loop.ACTIVE_STATES) <= set(loop.STATES)
-    assert set(loop.START_STATES) <= set(loop.STATES) and set(loop.STREAM_START_STATES) <= set(loop.STATES)
-    assert set(loop.TRACKING_STATES) <= set(loop.ACTIVE_STATES)
-    assert set(loop.RUN_STATUSES) - {"interrupted"} <= set(loop.STATES)
+    assert set(loop.START_STATES) <= set(loop.STATES) and set(vocabulary.STREAM_START_STATES) <= set(loop.STATES)
+    assert set(vocabulary.TRACKING_STATES) <= set(loop.ACTIVE_STATES)
+    assert set(vocabulary.RUN_STATUSES) - {"interrupted"} <= set(loop.STATES)
 
 
 def test_a_target_pose_keeps_its_bounds_and_units():
@@ -58,8 +58,8 @@ def test_get_config_gives_the_vocabulary(tmp_path):
         v = client.get("/api/config").json()["vocabulary"]
     assert v == {"states": list(loop.STATES), "run_states": list(loop.RUN_STATES),
                  "motion_states": list(loop.MOTION_STATES), "active_states": list(loop.ACTIVE_STATES),
-                 "start_states": list(loop.START_STATES), "stream_start_states": list(loop.STREAM_START_STATES),
-                 "tracking_states": list(loop.TRACKING_STATES), "run_statuses": list(loop.RUN_STATUSES),
+                 "start_states": list(loop.START_STATES), "stream_start_states": list(vocabulary.STREAM_START_STATES),
+                 "tracking_states": list(vocabulary.TRACKING_STATES), "run_statuses": list(vocabulary.RUN_STATUSES),
                  "controllers": list(loop.CONTROLLERS), "pose_fields": list(loop.POSE_NAMES),
                  "pose_units": {"x": "cm", "y": "cm", "z": "cm", "alpha": "deg", "beta": "deg", "gamma": "deg"}}
 
@@ -74,7 +74,7 @@ def _js_lists() -> list[str]:
 
 
 def test_the_dashboard_spells_out_no_list_of_states_controllers_or_pose_fields():
-    core = set(loop.STATES) | set(loop.CONTROLLERS) | set(loop.POSE_NAMES) | set(loop.RUN_STATUSES)
+    core = set(loop.STATES) | set(loop.CONTROLLERS) | set(loop.POSE_NAMES) | set(vocabulary.RUN_STATUSES)
     spelled = [entry for entry in _js_lists()
                if len(set(re.findall(r"\"([a-z_]+)\"", entry.split(": ", 1)[1])) & core) >= 2]
     assert not spelled, "lists the dashboard should take from GET /api/config vocabulary:\n" + "\n".join(spelled)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from control_core import loop
+from control_core import loop, vocabulary
 
 from ..models import POSE_UNITS, ConfigResponse, ViewerResponse
 from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
@@ -13,9 +13,9 @@ router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
 #: `ConfigResponse.vocabulary`: the core's lists of names, as they are there.
 VOCABULARY = {"states": loop.STATES, "run_states": loop.RUN_STATES, "motion_states": loop.MOTION_STATES,
               "active_states": loop.ACTIVE_STATES, "start_states": loop.START_STATES,
-              "stream_start_states": loop.STREAM_START_STATES, "tracking_states": loop.TRACKING_STATES,
-              "run_statuses": loop.RUN_STATUSES, "controllers": loop.CONTROLLERS, "pose_fields": loop.POSE_NAMES,
-              "pose_units": POSE_UNITS}
+              "stream_start_states": vocabulary.STREAM_START_STATES, "tracking_states": vocabulary.TRACKING_STATES,
+              "run_statuses": vocabulary.RUN_STATUSES, "controllers": loop.CONTROLLERS,
+              "pose_fields": loop.POSE_NAMES, "pose_units": POSE_UNITS}
 
 
 @router.get("/config", response_model=ConfigResponse)
