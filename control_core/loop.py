@@ -118,6 +118,7 @@ class ControlLoop:
         self.on_run_end: Callable[[str, str, dict], None] | None = None
         self._payload = payload or Payload()
         self._statics = StaticsModel.build(cfg, self.geom, self._payload)
+        self._statics_last: tuple | None = None   # (pose, model, f, cond, margins) of the last statics
         self._envelope = Envelope(cfg, self.geom, self._statics, self.dt)
         self._limits = MotionLimits.from_config(cfg)
         self._lock = threading.RLock()     # guards state changes and the write of valves
@@ -597,24 +598,34 @@ class ControlLoop:
         return self.estimator.update(frame, xi + self._retracted, mode)
 
     def _statics_stage(self, c: CycleData, fault: str | None):
-        """Static forces, cond(D) and load margins of the estimated pose, and the statics rules."""
+        """Static forces, cond(D) and load margins of the estimated pose, and the statics rules.
+
+        The estimator keeps the same pose object while the pose is held (the initial test, a
+        frame held over): its statics are then those of the previous cycle, not recomputed."""
         if fault is not None:
             return np.zeros(6), float("nan"), np.zeros((6, 2)), fault
-        try:
-            res = static_forces(self._statics, self.estimator.pose)
-        except SingularConfiguration as exc:
-            return np.zeros(6), exc.cond, np.zeros((6, 2)), f"singular configuration: {exc}"
-        f = res.f_p
-        push, pull = load_margins(f, self.cfg.actuator)
-        margins = np.empty((6, 2))
-        margins[:, 0] = push
-        margins[:, 1] = pull
-        c.cond, c.margins = res.cond, margins
+        pose, model, last = self.estimator.pose, self._statics, self._statics_last
+        if last is not None and last[0] is pose and last[1] is model:
+            f, cond, margins = last[2], last[3], last[4]
+        else:
+            try:
+                res = static_forces(model, pose)
+            except SingularConfiguration as exc:
+                return np.zeros(6), exc.cond, np.zeros((6, 2)), f"singular configuration: {exc}"
+            f, cond = res.f_p, res.cond
+            push, pull = load_margins(f, self.cfg.actuator)
+            margins = np.empty((6, 2))
+            margins[:, 0] = push
+            margins[:, 1] = pull
+            f.setflags(write=False)        # shared by the records of the cycles that reuse them
+            margins.setflags(write=False)
+            self._statics_last = (pose, model, f, cond, margins)
+        c.cond, c.margins = cond, margins
         for rule in self._statics_rules:
             fault = rule.check(c)
             if fault is not None:
                 break
-        return f, res.cond, margins, fault
+        return f, cond, margins, fault
 
     # ---------------------------------------------------------------- control and write
     def _control_stage(self, c: CycleData, xi: np.ndarray, f: np.ndarray, cond: float, margins: np.ndarray,

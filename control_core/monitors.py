@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import numpy as np
 
 from .config import Config
 from .safety import length_range, margin_violation
