@@ -16,6 +16,7 @@ __all__ = ["RunMetrics", "RunEnd", "POSE_NAMES", "LOOP_FIELDS"]
 
 POSE_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
 #: The loop-timing fields of a run's metrics (over the run's cycles).
+_DEG = 180.0 / math.pi
 LOOP_FIELDS = ("period_ms", "jitter_ms_p50", "jitter_ms_p99", "jitter_ms_max", "overruns", "stalls")
 
 
@@ -55,12 +56,13 @@ class RunMetrics:
         if spread > self.spread_max:
             self.spread_max = spread
         acc = self.max_abs_error
-        deg = 180.0 / math.pi
-        for i, (p, q) in enumerate(zip(pose.tolist(), pose_cmd.tolist())):
-            e = abs(p - q) if i < 3 else abs(p - q) * deg
+        p, q = pose.tolist(), pose_cmd.tolist()
+        for i in range(6):
+            e = abs(p[i] - q[i]) if i < 3 else abs(p[i] - q[i]) * _DEG
             if e > acc[i]:
                 acc[i] = e
-        link = max(abs(a - b) for a, b in zip(r.tolist(), xs))
+        rs = r.tolist()
+        link = max([abs(rs[i] - xs[i]) for i in range(6)])
         if link > self.max_link_error:
             self.max_link_error = link
         if cond > self.cond_max:
