@@ -58,15 +58,26 @@ class MotionLimits:
         return MotionLimits(self.velocity * s, self.acceleration * s * s, self.jerk * s ** 3)
 
 
-@dataclass(frozen=True)
 class MotionStep:
     """One cycle of the generator: the reference pose (cm, rad), its velocity and acceleration
-    (units of :class:`MotionLimits`), and whether the target is reached at rest."""
+    (units of :class:`MotionLimits`; made arrays only when asked: the loop uses the pose), and
+    whether the target is reached at rest."""
 
-    pose: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-    finished: bool
+    __slots__ = ("pose", "finished", "_velocity", "_acceleration")
+
+    def __init__(self, pose: np.ndarray, velocity, acceleration, finished: bool):
+        self.pose = pose
+        self.finished = finished
+        self._velocity = velocity
+        self._acceleration = acceleration
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array(self._velocity, dtype=float)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        return np.array(self._acceleration, dtype=float)
 
 
 class MotionGenerator:
@@ -148,8 +159,8 @@ class MotionGenerator:
         if res not in (Result.Working, Result.Finished):
             raise MotionError(f"trajectory generation failed ({res.name})")
         self._out.pass_to_input(self._inp)
-        return MotionStep(np.array(self._out.new_position), np.array(self._out.new_velocity),
-                          np.array(self._out.new_acceleration), res == Result.Finished)
+        out = self._out
+        return MotionStep(np.array(out.new_position), out.new_velocity, out.new_acceleration, res == Result.Finished)
 
     def planned_duration(self) -> float:
         """Time to reach the target from the current state, s, computed now (no step taken)."""
