@@ -25,7 +25,7 @@ class SensorFrame:
     lost : frames lost since the previous read (0 when none); the driver counts them.
     late : True when the frame arrived after its deadline (hardware driver).
     valid : False when no frame could be read at all this cycle (timeout); then the
-        values are NaN and the loop must halt after `max_lost_frames` such cycles.
+        values are NaN and the loop must halt once such cycles span `safety.lost_frames_s`.
     fault : a fault the driver itself detected on the device or its link (the unit's watchdog
         tripped, valves disabled at the unit, a command not acknowledged, a unit restart, a
         protocol error); the loop halts at once with this text as the reason. None when healthy.
