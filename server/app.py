@@ -294,8 +294,10 @@ JOURNAL_POLL_S = 0.05
 
 def _operator_sources() -> dict[str, str]:
     """Halt reasons of the halts an operator or the console asks for → journal source."""
+    from .halt_port import HALT_PORT_REASON, JOURNAL_SOURCE
     from .routers.halt import REST_HALT_REASON
-    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli"}
+    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli",
+               HALT_PORT_REASON: JOURNAL_SOURCE}
     viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
     if viewer is not None and hasattr(viewer, "HALT_REASON"):
         sources[viewer.HALT_REASON] = "viewer"
@@ -314,14 +316,15 @@ async def _watch(watcher: StateWatcher) -> None:
 
 
 def create_app(settings: Settings, *, loop=None, records: RecordQueue | None = None, driver=None,
-               viewer=None, store: Store | None = None, cfg=None, loop_factory=None) -> FastAPI:
+               viewer=None, store: Store | None = None, cfg=None, loop_factory=None, halt_socket=None) -> FastAPI:
     """Build the console app. Without ``loop`` the runtime builds the driver and the loop from
     the settings; a given loop must write its cycle records to ``records`` (see `Runtime`).
     The loop thread, the log writer, the viewer and the telemetry hub start with the app's
-    lifespan and stop with it."""
+    lifespan and stop with it; so does the halt port's listener when ``halt_socket`` (its bound,
+    listening socket) is given (server/halt_port.py)."""
     store = store if store is not None else Store(settings.data_dir)
     runtime = Runtime(settings, store, cfg=cfg, loop=loop, records=records, driver=driver, viewer=viewer,
-                      loop_factory=loop_factory)
+                      loop_factory=loop_factory, halt_socket=halt_socket)
 
     journal = runtime.journal
 

@@ -32,7 +32,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 KINDS = ("command", "refused", "halt", "fault", "warning", "state")
-SOURCES = ("rest", "ws", "viewer", "cli", "loop", "io")
+SOURCES = ("rest", "ws", "viewer", "cli", "loop", "io", "halt port")
 
 REDACTED = "[redacted]"
 MAX_MESSAGE_CHARS = 500

@@ -68,8 +68,10 @@ class _Channel:
     """Shared memory of one loop process: the halt requests and the heartbeat.
 
     ``halt_seq`` counts halt requests; the reason of request n is in slot n mod `SLOTS`
-    (`SLOT_BYTES` bytes of UTF-8, NUL-padded). ``heartbeat`` is the ``time.monotonic()`` of the
-    last cycle's start (the clock is system-wide: the parent compares it with its own).
+    (`SLOT_BYTES` bytes of UTF-8, NUL-padded). ``acked`` is the number of the last request the
+    loop holds (a poster leaves the reason of the first pending one alone). ``heartbeat`` is the
+    ``time.monotonic()`` of the last cycle's start (the clock is system-wide: the parent compares
+    it with its own). The halt port's listener (server/halt_port.py) posts to the same fields.
     """
 
     SLOTS = 8
@@ -77,6 +79,7 @@ class _Channel:
 
     def __init__(self, ctx) -> None:
         self.halt_seq = ctx.RawValue("Q", 0)
+        self.acked = ctx.RawValue("Q", 0)
         self.reasons = ctx.RawArray("c", self.SLOTS * self.SLOT_BYTES)
         self.heartbeat = ctx.RawValue("d", 0.0)
         self.cycles = ctx.RawValue("Q", 0)
@@ -110,6 +113,7 @@ class _HaltInbox:
                 return
             self.loop.halt(self.channel.reason(self.seen + 1))
             self.seen = seq  # only once the loop holds the request: the parent's "acknowledged"
+            self.channel.acked.value = seq
 
 
 class _SupervisedDriver:
@@ -345,10 +349,11 @@ class _Child:
             pass
 
     def halt_pending(self) -> str | None:
-        """The reason of the first halt the child has not acknowledged yet, else None."""
+        """The reason of the first halt the child has not acknowledged yet, else None (halts
+        posted by another process, the halt port's listener, count too: read in shared memory)."""
         acked = self.status["halt_seq"]
-        if self.halt_sent > acked:
-            return self.halt_reasons.get(acked + 1, "operator halt")
+        if max(self.halt_sent, self.channel.halt_seq.value) > acked:
+            return self.halt_reasons.get(acked + 1) or self.channel.reason(acked + 1)
         return None
 
     def kill(self) -> None:
@@ -628,6 +633,17 @@ class LoopProcess:
     def pid(self) -> int:
         """Process id of the current loop process."""
         return self._child.pid
+
+    def halt_handles(self) -> dict | None:
+        """What another process needs to post halts to the current loop process as `halt` does
+        (server/halt_port.py): its shared halt fields and wake-up pipe, ``gen`` its pid; None
+        while it is down."""
+        child = self._child
+        if child.failure is not None:
+            return None
+        ch = child.channel
+        return {"gen": child.pid, "halt_seq": ch.halt_seq, "acked": ch.acked, "reasons": ch.reasons,
+                "wake": child.wake, "slots": _Channel.SLOTS, "slot_bytes": _Channel.SLOT_BYTES}
 
     @property
     def failure(self) -> str | None:

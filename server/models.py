@@ -374,8 +374,22 @@ class HaltResponse(_Response):
     state: ConsoleState = Field(description="console state after the request (text)")
 
 
+class HaltPortStatus(_Response):
+    """The halt port's listener process (server/halt_port.py)."""
+
+    url: str = Field(description="where it answers POST /api/halt, http://host:port/api/halt (text)")
+    state: Literal["starting", "listening", "restarting", "stopped"] = Field(
+        description="listening, or restarting after its listener died or stopped answering (text)")
+    pid: int | None = Field(description="process id of the listener, null while none runs (dimensionless)")
+    realtime: bool = Field(description="whether the listener runs at real-time priority (SCHED_FIFO)")
+    restarts: int = Field(description="listeners started again after a failure since the console started (count)")
+    last_failure: str | None = Field(description="why the last listener was replaced, null if none was (text)")
+    halts: int = Field(description="halts taken on the halt port since the console started (count)")
+
+
 class HealthResponse(_Response):
     status: Literal["ok"] = Field(description="always ok while the server answers (text)")
+    halt_port: HaltPortStatus | None = Field(None, description="the halt port, null when it is off")
 
 
 class ViewerResponse(_Response):
@@ -388,6 +402,8 @@ class ConsoleSettings(_Response):
     telemetry_hz: float = Field(description="websocket telemetry frame rate, Hz")
     sim_speed: float = Field(description="simulated cycles per real-time cycle, dimensionless (1: real time)")
     max_body_bytes: int = Field(description="largest accepted request body, bytes")
+    halt_port: int | None = Field(None, description="TCP port of the halt port on the console's host (POST "
+                                                     "/api/halt there, no token), null when it is off (dimensionless)")
 
 
 class ConfigResponse(Config):
@@ -409,6 +425,7 @@ class ConfigResponse(Config):
     limits: LimitsConfig = Field(description="what a request may ask: payload (kgf, cm), controller (k*, s), "
                                              "thresholds (dimensionless, 1/s), trajectories (count, s)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")
+    halt_url: str | None = Field(None, description="URL of the halt port's POST /api/halt (text), null when it is off")
     console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")
 
 

@@ -143,6 +143,8 @@ class Runtime:
         the payload).
     viewer : a viewer to start and stop; default: `server.viewer.Viewer` unless
         ``settings.viewer`` is False or that module is missing.
+    halt_socket : the bound, listening socket of the halt port (server/halt_port.py), whose
+        listener process starts with the runtime and stops after the loop; None: no halt port.
     loop_factory : builds the loop when none is given (default `control_core.loop.ControlLoop`,
         or with ``settings.loop_process`` the process-hosted `server.loop_process.LoopProcess`).
         A loop without ``run_realtime`` runs by itself: no thread is started for it, and its
@@ -150,7 +152,8 @@ class Runtime:
     """
 
     def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None, loop=None,
-                 records: RecordQueue | None = None, driver=None, viewer=None, loop_factory=None):
+                 records: RecordQueue | None = None, driver=None, viewer=None, loop_factory=None,
+                 halt_socket=None):
         from control_core import loop as loop_module
 
         self.settings = settings
@@ -188,6 +191,12 @@ class Runtime:
         self.viewer = viewer
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
+        self.halt_port = None
+        if halt_socket is not None:
+            from .halt_port import HaltPort
+            self.halt_port = HaltPort(halt_socket, self.loop, journal=self.journal,
+                                      rt_priority=max(1, settings.rt_priority - 1) if settings.rt_priority > 0 else 0,
+                                      origins=settings.console_origins)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # payload changes (loop + plant together)
@@ -208,6 +217,11 @@ class Runtime:
             return self.viewer.url
         except RuntimeError:  # not started (or stopped)
             return None
+
+    @property
+    def halt_url(self) -> str | None:
+        """http://host:port/api/halt of the halt port; None when there is none."""
+        return self.halt_port.url if self.halt_port is not None else None
 
     def _viewer_halt(self, reason: str) -> None:
         self.loop.halt(reason)
@@ -248,6 +262,8 @@ class Runtime:
         if hasattr(self.loop, "run_realtime"):  # a process-hosted loop runs itself
             self._thread = threading.Thread(target=self._run_loop, name="control-loop", daemon=True)
             self._thread.start()
+        if self.halt_port is not None:
+            self.halt_port.start()  # never raises: without its listener the other halts still work
         if self.settings.stream_udp_port is not None:
             from control_core.stream_format import StreamFormat
             from .stream_udp import UdpPoseStream
@@ -278,6 +294,8 @@ class Runtime:
             self._thread.join(5.0)
         elif hasattr(self.loop, "close"):
             self.loop.close()
+        if self.halt_port is not None:  # after the loop: a halt is possible as long as it runs
+            self.halt_port.stop()
         if self.viewer is not None:
             self.viewer.stop()
         if self.driver is not None:

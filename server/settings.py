@@ -67,6 +67,9 @@ class Settings(BaseModel):
     rt_priority: int = Field(10, ge=0, le=99, description="SCHED_FIFO priority of the in-process loop thread "
                                                           "(1-99; 0: normal scheduling)")
     seed: int | None = Field(None, description="seed of the realistic plant (None: the config's)")
+    halt_port: int | None = Field(None, ge=0, le=65535, description=(
+        "TCP port of the halt port, a listener process of its own answering POST /api/halt on the console's "
+        "host (server/halt_port.py); None: off, 0: a free one. `serve` sets it to the console's port + 1"))
     max_body_bytes: int = Field(MAX_BODY_BYTES, gt=0, le=64 * 1024 * 1024,
                                 description="largest accepted request body, bytes (larger: 413)")
     web_dir: Path = Field(DEFAULT_WEB_DIR, description="the dashboard's directory (index.html, static/)")

@@ -22,6 +22,10 @@ def register(subparsers) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=int, default=8000, help="REST/websocket port (default 8000; 0: a free one)")
     p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
+    p.add_argument("--halt-port", type=int, default=None, metavar="PORT",
+                   help="the halt port: a listener process of its own on HOST:PORT answering POST /api/halt "
+                        "(no token) whatever the main server is doing (default: --port + 1, a free one with "
+                        "--port 0; 0: off)")
     p.add_argument("--viser-host", default="127.0.0.1",
                    help="address the viser 3D view binds (default 127.0.0.1 whatever --host is: the view "
                         "has no authentication, anyone who reaches it can watch and press its HALT)")
@@ -75,6 +79,14 @@ def _bind(host: str, port: int) -> socket.socket:
     sock.listen(128)
     sock.set_inheritable(True)
     return sock
+
+
+def _halt_port(args: argparse.Namespace) -> int | None:
+    """Settings.halt_port of the options: --port + 1 by default (a free one with --port 0), None
+    (off) for --halt-port 0."""
+    if args.halt_port is None:
+        return args.port + 1 if args.port else 0
+    return args.halt_port or None
 
 
 def _show_generated_token(data_dir: Path) -> str:
@@ -131,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
                             telemetry_hz=args.telemetry_hz, viewer=not args.no_viewer, token=token,
                             sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
                             rt_priority=args.rt_priority, stream_udp_port=args.stream_udp,
-                            allowed_hosts=tuple(args.allow_host),
+                            allowed_hosts=tuple(args.allow_host), halt_port=_halt_port(args),
                             max_ws_clients=args.max_ws_clients, max_connections=args.max_connections)
     except ValidationError as exc:
         for err in exc.errors():
@@ -153,11 +165,24 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         log.error("cannot bind %s:%d: %s", settings.host, settings.port, exc)
         return 2
+    if settings.port == 0:  # a free one: the console's origins (CORS, the 3D view) name the port bound
+        settings = settings.model_copy(update={"port": sock.getsockname()[1]})
+    halt_sock = None
+    if settings.halt_port is not None:
+        try:
+            halt_sock = _bind(settings.host, settings.halt_port)
+        except OSError as exc:
+            log.error("cannot bind the halt port %s:%d: %s (choose another with --halt-port PORT, or run without "
+                      "it with --halt-port 0)", settings.host, settings.halt_port, exc)
+            sock.close()
+            return 2
     try:
-        app = create_app(settings)
+        app = create_app(settings, halt_socket=halt_sock)
     except (ConfigError, StorageError) as exc:
         log.error("%s", exc)
         sock.close()
+        if halt_sock is not None:
+            halt_sock.close()
         return 2
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host

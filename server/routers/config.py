@@ -12,12 +12,14 @@ router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)
 @router.get("/config", response_model=ConfigResponse)
 def get_config(runtime: RuntimeDep, settings: SettingsDep) -> dict:
     """Platform, actuator, sensor, controller, safety and plant parameters in force, the viser
-    view's URL and the server's own settings."""
+    view's URL, the halt port's URL and the server's own settings."""
     mode = runtime.mode
-    return {**runtime.cfg.model_dump(), "viewer_url": runtime.viewer_url,
+    halt_port = runtime.halt_port
+    return {**runtime.cfg.model_dump(), "viewer_url": runtime.viewer_url, "halt_url": runtime.halt_url,
             "console": {"mode": mode, "plant": settings.plant if mode == "simulator" else None,
                         "telemetry_hz": settings.telemetry_hz, "sim_speed": settings.sim_speed,
-                        "max_body_bytes": settings.max_body_bytes}}
+                        "max_body_bytes": settings.max_body_bytes,
+                        "halt_port": halt_port.port if halt_port is not None else None}}
 
 
 @router.get("/viewer", response_model=ViewerResponse)

@@ -11,7 +11,7 @@ from ..journal import KINDS
 router = APIRouter(prefix="/api", tags=["events"])
 
 EventKind = Literal["command", "refused", "halt", "fault", "warning", "state"]
-EventSource = Literal["rest", "ws", "viewer", "cli", "loop", "io"]
+EventSource = Literal["rest", "ws", "viewer", "cli", "loop", "io", "halt port"]
 MAX_LIMIT = 1000
 
 
@@ -26,7 +26,7 @@ class Event(BaseModel):
                                          "reason), halt (an operator's or the console's halt), fault (a halt "
                                          "the loop decided), warning, state (a state change) (text)")
     source: EventSource = Field(description="where it came from: rest, ws (websocket), viewer (3D view), "
-                                            "cli, loop, io (text)")
+                                            "cli, loop, io, halt port (the halt port's listener) (text)")
     message: str = Field(description="what happened and why (text)")
     data: dict[str, Any] = Field(description="the details: request, status, reason, values, trajectory t (s), "
                                              "run id (JSON object)")

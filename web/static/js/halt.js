@@ -2,10 +2,13 @@
 // so the HALT button and its key work even if the charts or the rest of the page fail to load.
 // The key is F9 (or Pause): keys nobody presses by reflex. Esc does not halt: it closes dialogs,
 // and an operator pressing it to dismiss something must not stop the machine by surprise.
-// POST /api/halt needs no token (API.md). The dashboard (main.js) listens for the events
+// POST /api/halt needs no token (API.md). Each halt goes at once to the console's halt port (a
+// listener of its own, answering whatever the main server is doing; its port comes from
+// GET /api/config, console.halt_port), to POST /api/halt on the main port, and to the websocket;
+// the first answer confirms it. The dashboard (main.js) listens for the events
 //   "halt:request" {record}           at once, on the click or key press
-//   "halt:result"  {record, response} when the server confirmed the halt
-//   "halt:error"   {record, error}    when it could not be confirmed after the retries
+//   "halt:result"  {record, response} when the console confirmed the halt (record.via: which way)
+//   "halt:error"   {record, error}    when no way could confirm it after the retries
 // and may set window.stewartHalt.sendWs to also send {"type": "halt"} on its websocket.
 (function () {
   "use strict";
@@ -13,13 +16,32 @@
   const RETRY_MS = 100;        // pause between attempts, ms
   const TIMEOUT_MS = 1000;     // per attempt, ms
 
+  const CONFIG_RETRY_MS = 2000; // until the halt port's number is known
   const timings = [];
 
-  async function postOnce() {
+  // The halt port, on the host this page came from (so it works under any of the console's names).
+  function haltPortUrl(port) {
+    if (!Number.isInteger(port) || port <= 0 || port > 65535) return null;
+    return `http://${location.hostname}:${port}/api/halt`;
+  }
+
+  async function learnHaltPort() {
+    try {
+      const resp = await fetch("/api/config", { cache: "no-store" });
+      if (resp.ok) {
+        const cfg = await resp.json();
+        window.stewartHalt.haltUrl = haltPortUrl(cfg && cfg.console && cfg.console.halt_port);
+        return;
+      }
+    } catch { /* the main port is busy or down: try again later */ }
+    setTimeout(learnHaltPort, CONFIG_RETRY_MS);
+  }
+
+  async function postOnce(url) {
     const ctl = new AbortController();
     const timer = setTimeout(() => ctl.abort(), TIMEOUT_MS);
     try {
-      const resp = await fetch("/api/halt", { method: "POST", signal: ctl.signal, cache: "no-store" });
+      const resp = await fetch(url, { method: "POST", signal: ctl.signal, cache: "no-store" });
       const text = await resp.text();
       let data = null;
       try { data = text ? JSON.parse(text) : null; } catch { data = { text }; }
@@ -36,25 +58,13 @@
     if (label) label.textContent = text;
   }
 
-  async function halt(trigger) {
-    const record = { trigger, t_click: performance.now(), ws_sent: false };
-    timings.push(record);
-    const api = window.stewartHalt;
-    if (typeof api.sendWs === "function") {
-      try { record.ws_sent = !!api.sendWs(); } catch { record.ws_sent = false; }
-    }
-    document.dispatchEvent(new CustomEvent("halt:request", { detail: { record } }));
+  // POST to one URL until it answers 2xx (resolves {data, attempts}) or gives up (rejects).
+  async function postUntil(url, done) {
     let lastError = "no answer";
-    for (let attempt = 0; attempt < RETRIES; attempt++) {
+    for (let attempt = 0; attempt < RETRIES && !done.value; attempt++) {
       try {
-        const { status, data } = await postOnce();
-        if (status >= 200 && status < 300) {
-          record.t_post = performance.now();
-          record.attempts = attempt + 1;
-          fallbackBanner("HALTED");
-          document.dispatchEvent(new CustomEvent("halt:result", { detail: { record, response: data } }));
-          return data;
-        }
+        const { status, data } = await postOnce(url);
+        if (status >= 200 && status < 300) return { data, attempts: attempt + 1 };
         lastError = `HTTP ${status}: ${data && (data.detail || data.text) || ""}`;
         if (status < 500) break;
       } catch (exc) {
@@ -62,13 +72,40 @@
       }
       await new Promise((r) => setTimeout(r, RETRY_MS));
     }
-    record.error = lastError;
-    fallbackBanner("HALT NOT CONFIRMED");
-    document.dispatchEvent(new CustomEvent("halt:error", { detail: { record, error: lastError } }));
-    return null;
+    throw new Error(lastError);
   }
 
-  window.stewartHalt = { halt, timings, sendWs: null, keys: ["F9", "Pause"] };
+  async function halt(trigger) {
+    const record = { trigger, t_click: performance.now(), ws_sent: false };
+    timings.push(record);
+    const api = window.stewartHalt;
+    const done = { value: false };
+    const ways = [postUntil("/api/halt", done).then((r) => ({ ...r, via: "rest" }))];
+    if (api.haltUrl) ways.unshift(postUntil(api.haltUrl, done).then((r) => ({ ...r, via: "halt port" })));
+    if (typeof api.sendWs === "function") {
+      try { record.ws_sent = !!api.sendWs(); } catch { record.ws_sent = false; }
+    }
+    document.dispatchEvent(new CustomEvent("halt:request", { detail: { record } }));
+    try {
+      const first = await Promise.any(ways);
+      done.value = true;
+      record.t_post = performance.now();
+      record.attempts = first.attempts;
+      record.via = first.via;
+      fallbackBanner("HALTED");
+      document.dispatchEvent(new CustomEvent("halt:result", { detail: { record, response: first.data } }));
+      return first.data;
+    } catch (all) {
+      const lastError = (all && all.errors ? all.errors : [all]).map((e) => (e && e.message) || String(e)).join("; ");
+      record.error = lastError;
+      fallbackBanner("HALT NOT CONFIRMED");
+      document.dispatchEvent(new CustomEvent("halt:error", { detail: { record, error: lastError } }));
+      return null;
+    }
+  }
+
+  window.stewartHalt = { halt, timings, sendWs: null, haltUrl: null, keys: ["F9", "Pause"] };
+  learnHaltPort();
 
   function wire() {
     const btn = document.getElementById("halt-btn");

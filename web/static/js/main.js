@@ -105,7 +105,8 @@ function wireHalt() {
     app.haltLatchUntil = performance.now() + HALT_LATCH_MS;
     if (app.haltPending !== ev.detail.record && app.state !== "halted") app.haltPending = ev.detail.record;
     setState(res?.state ?? "halted", res?.halt_reason ?? app.haltReason ?? null, "post");
-    alarms.resolve("halt_unconfirmed", "the console confirmed the halt (POST /api/halt)");
+    const via = ev.detail.record.via === "halt port" ? "POST /api/halt on the halt port" : "POST /api/halt";
+    alarms.resolve("halt_unconfirmed", `the console confirmed the halt (${via})`);
     clearTimeout(haltRetryTimer);
     showMsg("reset-msg", "", true);
   });
