@@ -1,4 +1,6 @@
-"""The emergency halt's round trip, POST /api/halt timed from the client, in five situations.
+"""The emergency halt's round trip, POST /api/halt timed from the client, in five situations, on
+both endpoints: the console's main port and its halt port (a listener process of its own,
+server/halt_port.py; `serve --halt-port 0` leaves it off and only the main port is timed).
 
 Target: p99 <= 20 ms under load and with the loop stalled.
 
@@ -12,10 +14,12 @@ Target: p99 <= 20 ms under load and with the loop stalled.
 5. body: each halt carries a 6 MB body (over the 5 MB limit that answers 413 elsewhere).
 
 Each halt is followed by a check that the console reads halted and, except while the loop is
-stalled, by a reset. The timing thread runs at nice -10 where permitted (so that on a busy
-machine it measures the console, not its own wait for a CPU).
+stalled, by a reset; the halts alternate between the two endpoints. The timing thread runs at
+nice -10 where permitted (--timer fifo: SCHED_FIFO 5, below the console's loop and halt port), so
+that on a busy machine it measures the console, not its own wait for a CPU.
 
-    python bench/bench_halt.py [--halts 200] [--clients 20] [--rps 100] [--stall 2.5] [-- serve options]
+    python bench/bench_halt.py [--halts 200] [--clients 20] [--rps 100] [--stall 2.5] [--timer fifo|nice|normal]
+                               [-- serve options]
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ from pathlib import Path
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_load import timer_priority  # noqa: E402
 from bench_server_load import Load, percentile, start_server  # noqa: E402
 
 BODY_BYTES = 6 * 1024 * 1024
@@ -51,24 +56,19 @@ def csv_trajectory(samples: int) -> bytes:
     return ("\n".join(lines) + "\n").encode()
 
 
-def raise_priority() -> bool:
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
-    except OSError:
-        return False
-    return True
-
-
 class Halter:
     """Sends timed halts from its own connection."""
 
     def __init__(self, url: str, headers: dict):
         self.anon = httpx.Client(base_url=url, timeout=10)
         self.auth = httpx.Client(base_url=url, headers=headers, timeout=30)
+        self.port = httpx.Client(timeout=10)  # its own connection to the halt port
+        self.port_url = self.anon.get("/api/config").json().get("halt_url")
 
-    def halt(self, **kwargs) -> float:
+    def halt(self, via_port: bool = False, **kwargs) -> float:
+        client, target = (self.port, self.port_url) if via_port else (self.anon, "/api/halt")
         t0 = time.perf_counter()
-        r = self.anon.post("/api/halt", **kwargs)
+        r = client.post(target, **kwargs)
         dt = (time.perf_counter() - t0) * 1e3
         if r.status_code != 200 or r.json() != {"state": "halted"}:
             raise SystemExit(f"halt answered {r.status_code}: {r.text}")
@@ -82,13 +82,16 @@ class Halter:
         if r.status_code != 200:
             raise SystemExit(f"reset answered {r.status_code}: {r.text}")
 
-    def series(self, n: int, interval: float, reset: bool = True, until=None, **kwargs) -> list[float]:
-        out = []
-        while len(out) < n if until is None else not until():
-            out.append(self.halt(**kwargs))
-            if reset:
-                self.reset()
-            time.sleep(interval)
+    def series(self, n: int, interval: float, reset: bool = True, until=None, **kwargs) -> dict[str, list[float]]:
+        """n halts on each endpoint in turn (or until ``until()``): {"main": ms, "port": ms}."""
+        out: dict[str, list[float]] = {"main": [], "port": []}
+        ways = ("main", "port") if self.port_url else ("main",)
+        while len(out["main"]) < n if until is None else not until():
+            for way in ways:
+                out[way].append(self.halt(via_port=way == "port", **kwargs))
+                if reset:
+                    self.reset()
+                time.sleep(interval)
         return out
 
 
@@ -130,7 +133,9 @@ class BackgroundLoad:
 
 
 def summary(name: str, values: list[float]) -> str:
-    return (f"  {name:34s} n={len(values):4d}  p50 {percentile(values, 50):6.2f}  p99 {percentile(values, 99):6.2f}"
+    if not values:
+        return f"  {name:46s} (not timed)"
+    return (f"  {name:46s} n={len(values):4d}  p50 {percentile(values, 50):6.2f}  p99 {percentile(values, 99):6.2f}"
             f"  max {max(values):7.2f} ms   (target p99 <= 20 ms: ratio {percentile(values, 99) / 20.0:.2f})")
 
 
@@ -142,13 +147,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rps", type=float, default=100.0, help="REST requests per second of the load (default 100)")
     p.add_argument("--stall", type=float, default=2.5, help="s the loop process is stopped (default 2.5)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--timer", choices=("fifo", "nice", "normal"), default="nice",
+                   help="priority of the thread that times the halts: SCHED_FIFO 5, nice -10 (default) or normal")
     p.add_argument("serve_args", nargs="*", help="extra `stewart-console serve` options (after --)")
     args = p.parse_args(argv)
 
     token = secrets.token_urlsafe(24)
     headers = {"Authorization": f"Bearer {token}"}
-    results: dict[str, list[float]] = {}
-    prioritised = raise_priority()
+    results: dict[str, dict[str, list[float]]] = {}
+    prioritised = timer_priority(args.timer)
     with tempfile.TemporaryDirectory(prefix="bench-halt-") as tmp:
         proc, url, log_path = start_server(Path(tmp), token, args.plant, False, args.serve_args)
         try:
@@ -207,9 +214,10 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"POST /api/halt round trip, plant {args.plant}, serve {' '.join(args.serve_args) or '(defaults)'}; "
           f"load average {' / '.join(f'{v:.2f}' for v in os.getloadavg())}; timing thread at "
-          f"{'nice -10' if prioritised else 'normal priority'}")
-    for name, values in results.items():
-        print(summary(name, values))
+          f"{prioritised}; halt port {h.port_url or 'off'}")
+    for name, by_way in results.items():
+        print(summary(f"{name}, main port", by_way["main"]))
+        print(summary(f"{name}, halt port", by_way["port"]))
     print(f"  load: REST latency p50 / p99 {percentile(rest_ms, 50):.2f} / {percentile(rest_ms, 99):.2f} ms, "
           f"errors {rest_errors}")
     print(f"  uploads during the halts: {len(uploads)}, median {percentile(uploads, 50):.2f} s each")

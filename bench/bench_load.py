@@ -3,7 +3,8 @@ steady REST load, during a run.
 
 Targets: 50 websocket clients (5 of them never reading) + 200 REST requests/s for 60 s during a
 run: 0 loop overruns, jitter p99 <= 1 ms, >= 20 frames/s to every reading client, POST /api/halt
-answered <= 20 ms p99 and effective the next cycle, server memory growth bounded.
+answered <= 20 ms p99 and effective the next cycle, server memory growth bounded. The halt is
+timed on both endpoints: POST /api/halt on the main port and on the halt port (server/halt_port.py).
 
 What it does:
 1. starts `stewart-console serve` (realistic plant, no 3D view unless --viewer) on 127.0.0.1 with
@@ -17,8 +18,9 @@ What it does:
    errors, how long the console took to drop each never-reading client, the server's memory
    (RSS of the server process and of the loop process) and the console's sockets still held for
    dropped clients;
-4. under the same load: a halt of the active run (its log must end with the halt cycle, the very
-   next cycle, valves zero), then --halts timed halts each followed by a reset.
+4. under the same load: a halt of the active run through the halt port (the main port's with
+   --halt-port 0; its log must end with the halt cycle, the very next cycle, valves zero), then
+   --halts timed halts on each endpoint in turn, each followed by a reset.
 
     python bench/bench_load.py [--seconds 60] [--clients 50] [--stuck 5] [--rps 200] [--halts 200]
                                [--plant realistic] [--viewer] [-- extra serve options]
@@ -276,12 +278,56 @@ def _held(port: int, client_port: int) -> bool:
     return False
 
 
-async def timed_halt(client: httpx.AsyncClient) -> float:
-    t0 = time.perf_counter()
-    r = await client.post("/api/halt")
-    dt = (time.perf_counter() - t0) * 1e3
-    assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
-    return dt
+def timer_priority(kind: str) -> str:
+    """Put the calling thread at the halt timer's priority: "fifo" (SCHED_FIFO 5, below the
+    console's loop and halt port; nice -10 where refused), "nice" (-10) or "normal". On a busy
+    machine a timer at normal priority measures its own wait for a CPU, not the console."""
+    if kind == "fifo":
+        try:
+            # Reset on fork: threads and processes started from here on run at normal priority.
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(5))
+            return "SCHED_FIFO 5"
+        except (AttributeError, OSError):
+            kind = "nice"
+    if kind == "nice":
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, -10)
+            return "nice -10"
+        except OSError:
+            pass
+    return "normal priority"
+
+
+def halt_series(url: str, headers: dict, port_url: str | None, n: int, interval: float, priority: str,
+                run_halt: bool = False) -> dict:
+    """In a thread of its own at the timer's priority: one halt of the active run (through the
+    halt port when there is one), or n halts on each endpoint in turn, each checked (the console
+    reads halted) and followed by a reset. Round trips in ms."""
+    out: dict = {"priority": timer_priority(priority), "main": [], "port": []}
+    with (httpx.Client(base_url=url, timeout=30) as anon, httpx.Client(base_url=url, headers=headers, timeout=30) as auth,
+          httpx.Client(timeout=30) as direct):
+        ways = [("port", direct, port_url)] if port_url else []
+        if run_halt:
+            way, client, target = ways[0] if ways else ("main", anon, "/api/halt")
+            t0 = time.perf_counter()
+            r = client.post(target)
+            out[way].append((time.perf_counter() - t0) * 1e3)
+            assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
+            out["via"] = "halt port" if way == "port" else "main port"
+            return out
+        ways.insert(0, ("main", anon, "/api/halt"))
+        for _ in range(n):
+            for way, client, target in ways:
+                t0 = time.perf_counter()
+                r = client.post(target)
+                out[way].append((time.perf_counter() - t0) * 1e3)
+                assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
+                state = anon.get("/api/state").json()
+                assert state["state"] == "halted", state
+                r = auth.post("/api/halt/reset")
+                assert r.status_code == 200, r.text
+                time.sleep(interval)
+    return out
 
 
 def memory(pid: int) -> dict:
@@ -293,6 +339,8 @@ async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
     headers = {"Authorization": f"Bearer {token}"}
     out: dict = {}
     async with httpx.AsyncClient(base_url=url, headers=headers, timeout=30) as c:
+        port_url = (await c.get("/api/config")).json().get("halt_url")
+        out["halt_port_url"] = port_url
         traj = (await c.post("/api/trajectories", json=slow_trajectory(args.seconds + 60))).json()
         assert traj["check"]["ok"], traj["check"]["violations"][:3]
         run_id = (await c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "computed_force"})).json()["id"]
@@ -322,7 +370,8 @@ async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
                    mem_end=mem_end, sockets=server_sockets(port))
 
         print("halting under the load", file=sys.stderr, flush=True)
-        halts = [await timed_halt(c)]
+        first = await asyncio.to_thread(halt_series, url, headers, port_url, 1, 0.0, args.timer, True)
+        out["run_halt"] = {"via": first["via"], "ms": (first["port"] or first["main"])[0]}
         while (await c.get(f"/api/runs/{run_id}")).json()["status"] != "halted":
             await asyncio.sleep(0.02)
         rows = list(csv.DictReader(io.StringIO((await c.get(f"/api/runs/{run_id}/log.csv")).text)))
@@ -332,12 +381,9 @@ async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
                            "cycles_after": round((float(last["t"]) - float(before_last["t"])) / 0.01),
                            "previous_state": before_last["state"]}
         await c.post("/api/halt/reset")
-        for _ in range(args.halts):
-            halts.append(await timed_halt(c))
-            r = await c.post("/api/halt/reset")
-            assert r.status_code == 200, r.text
-            await asyncio.sleep(args.halt_interval)
-        out["halt_ms"] = halts
+        timed = await asyncio.to_thread(halt_series, url, headers, port_url, args.halts, args.halt_interval,
+                                        args.timer)
+        out["halt_ms"], out["port_halt_ms"], out["timer"] = timed["main"], timed["port"], timed["priority"]
         results = await asyncio.to_thread(load.finish)
         rest = {"latency": [], "errors": {}, "seconds": math.nan, **results.get("rest", {"error": "no result"})}
         if "error" in rest:
@@ -362,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rps", type=float, default=200.0, help="REST requests per second (default 200)")
     p.add_argument("--halts", type=int, default=200, help="timed POST /api/halt under the load (default 200)")
     p.add_argument("--halt-interval", type=float, default=0.05, help="s between those halts (default 0.05)")
+    p.add_argument("--timer", choices=("fifo", "nice", "normal"), default="nice",
+                   help="priority of the thread that times the halts: SCHED_FIFO 5, nice -10 (default) or normal")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
     p.add_argument("--viewer", action="store_true", help="with the viser 3D view running (default: --no-viewer)")
     p.add_argument("serve_args", nargs="*", help="extra `stewart-console serve` options (after --)")
@@ -401,15 +449,22 @@ def main(argv: list[str] | None = None) -> int:
           f"{max(life) if life else math.nan:.1f} s; {out['stuck_refused']} refused or failed connects")
     print(f"  REST: {out['rest_rps']:.1f} requests/s answered, latency p50 / p99 {percentile(rest, 50):.2f} / "
           f"{percentile(rest, 99):.2f} ms, errors {out['rest_errors'] or 0}")
-    print(f"  POST /api/halt ({len(halt)} halts under load) p50 / p99 / max   {percentile(halt, 50):.2f} / "
-          f"{percentile(halt, 99):.2f} / {max(halt):.2f} ms   (target p99 <= 20 ms)")
-    h = out["halt_row"]
-    print(f"  halt of the active run: logged {h['cycles_after']} cycle(s) after the last {h['previous_state']} "
-          f"row, state {h['state']}, valves zero: {h['valves_zero']}")
+    print(f"  POST /api/halt, main port ({len(halt)} halts under load) p50 / p99 / max   "
+          f"{percentile(halt, 50):.2f} / {percentile(halt, 99):.2f} / {max(halt):.2f} ms   (target p99 <= 20 ms)")
+    ph = out["port_halt_ms"]
+    if ph:
+        print(f"  POST /api/halt, halt port ({len(ph)} halts under load) p50 / p99 / max   "
+              f"{percentile(ph, 50):.2f} / {percentile(ph, 99):.2f} / {max(ph):.2f} ms   (target p99 <= 20 ms)")
+    else:
+        print("  halt port: off")
+    print(f"  (halts timed from a thread at {out['timer']})")
+    h, rh = out["halt_row"], out["run_halt"]
+    print(f"  halt of the active run ({rh['via']}, answered in {rh['ms']:.2f} ms): logged {h['cycles_after']} "
+          f"cycle(s) after the last {h['previous_state']} row, state {h['state']}, valves zero: {h['valves_zero']}")
     print(f"  server RSS: before the clients {m0['server_kib'] / 1024:.1f} MiB, load start "
           f"{ms['server_kib'] / 1024:.1f}, load end {me['server_kib'] / 1024:.1f} (growth during the load "
           f"{(me['server_kib'] - ms['server_kib']) / 1024:+.1f} MiB), after {ma['server_kib'] / 1024:.1f}; "
-          f"loop process {ms['loop_kib'] / 1024:.1f} → {me['loop_kib'] / 1024:.1f} MiB")
+          f"child processes (loop, halt port) {ms['loop_kib'] / 1024:.1f} → {me['loop_kib'] / 1024:.1f} MiB")
     print(f"  console sockets at the end of the load {out['sockets'][0]} ({out['sockets'][1]} bytes queued); "
           f"after the clients left {out['sockets_after'][0]} ({out['sockets_after'][1]} bytes queued)")
     print(f"  journal: {out['journal_events']} most recent events readable (GET /api/events?limit=1000)")

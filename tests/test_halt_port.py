@@ -587,3 +587,45 @@ def test_serve_refuses_a_halt_port_in_use(start_console, tmp_path):
         port = busy.getsockname()[1]
         with pytest.raises(RuntimeError, match=rf"cannot bind the halt port 127\.0\.0\.1:{port}.*--halt-port 0"):
             start_console("--plant", "ideal", "--no-viewer", "--halt-port", str(port), data_dir=tmp_path / "busy")
+
+
+@pytest.mark.browser
+def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clients):
+    """The dashboard's HALT with the console's server process stopped (SIGSTOP: its event loop,
+    REST and websocket all silent): the halt port answers, the banner says halted, and the loop
+    is halted by the port."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    chromium = "/usr/bin/chromium"
+    if not os.access(chromium, os.X_OK):
+        pytest.fail(f"Debian's Chromium is not at {chromium}")
+    anon, auth, _ = clients
+    if anon.get("/api/state").json()["state"] == "halted":
+        reset(auth)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--disable-gpu",
+                                                                     "--no-first-run", "--disable-sync"])
+        try:
+            page = browser.new_page()
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.goto(console.url + "/")
+            page.wait_for_function("window.stewartHalt && window.stewartHalt.haltUrl", timeout=20000)
+            assert page.evaluate("window.stewartHalt.haltUrl") == halt_url(console)
+            page.wait_for_function("['idle', 'done'].includes(document.getElementById('banner').dataset.state)",
+                                   timeout=20000)
+            os.kill(console.proc.pid, signal.SIGSTOP)
+            try:
+                t0 = time.monotonic()
+                page.click("[data-testid=halt-btn]")
+                page.wait_for_function("document.getElementById('banner').dataset.state === 'halted'", timeout=5000)
+                elapsed = time.monotonic() - t0
+                record = page.evaluate("window.stewartHalt.timings[window.stewartHalt.timings.length - 1]")
+            finally:
+                os.kill(console.proc.pid, signal.SIGCONT)
+            assert record["via"] == "halt port" and record["t_post"] - record["t_click"] < 1000, record
+            assert elapsed < 2.0
+            assert errors == [], errors
+        finally:
+            browser.close()
+    assert_halted(anon)  # the port's halt came first (the REST and websocket ones were held up)
+    reset(auth)
