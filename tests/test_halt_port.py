@@ -629,3 +629,22 @@ def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clien
             browser.close()
     assert_halted(anon)  # the port's halt came first (the REST and websocket ones were held up)
     reset(auth)
+
+
+def test_the_default_halt_port_steps_aside(start_console, tmp_path):
+    """The default halt port (the console's port + 1) taken, or the 3D view's: the halt port
+    listens on a free one, says so, and /api/config names it."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+    if base >= 65534:
+        pytest.skip("no room above the picked port")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", base + 1))
+        busy.listen(1)
+        c = start_console("--plant", "ideal", "--no-viewer", "--port", str(base), data_dir=tmp_path / "taken")
+        url = httpx.get(c.url + "/api/config").json()["halt_url"]
+        assert url and not url.startswith(f"http://127.0.0.1:{base + 1}/"), url
+        assert f"halt port: {base + 1} (the console's port + 1) is not free" in c.log()
+        assert httpx.post(url).json() == {"state": "halted"}
+        c.stop()

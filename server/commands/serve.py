@@ -24,8 +24,8 @@ def register(subparsers) -> None:
     p.add_argument("--viser-port", type=int, default=8080, help="viser 3D view port (default 8080)")
     p.add_argument("--halt-port", type=int, default=None, metavar="PORT",
                    help="the halt port: a listener process of its own on HOST:PORT answering POST /api/halt "
-                        "(no token) whatever the main server is doing (default: --port + 1, a free one with "
-                        "--port 0; 0: off)")
+                        "(no token) whatever the main server is doing (default: --port + 1, or a free one when "
+                        "that is taken or with --port 0: GET /api/config names it; 0: off)")
     p.add_argument("--viser-host", default="127.0.0.1",
                    help="address the viser 3D view binds (default 127.0.0.1 whatever --host is: the view "
                         "has no authentication, anyone who reaches it can watch and press its HALT)")
@@ -170,12 +170,19 @@ def run(args: argparse.Namespace) -> int:
     halt_sock = None
     if settings.halt_port is not None:
         try:
+            if args.halt_port is None and settings.viewer and settings.halt_port == settings.viser_port:
+                raise OSError(f"it is the 3D view's port (--viser-port {settings.viser_port})")
             halt_sock = _bind(settings.host, settings.halt_port)
         except OSError as exc:
-            log.error("cannot bind the halt port %s:%d: %s (choose another with --halt-port PORT, or run without "
-                      "it with --halt-port 0)", settings.host, settings.halt_port, exc)
-            sock.close()
-            return 2
+            if args.halt_port is not None:  # asked for: that one or none
+                log.error("cannot bind the halt port %s:%d: %s (choose another with --halt-port PORT, or run "
+                          "without it with --halt-port 0)", settings.host, settings.halt_port, exc)
+                sock.close()
+                return 2
+            # The default (the console's port + 1) is taken: a free one (GET /api/config names it).
+            halt_sock = _bind(settings.host, 0)
+            log.warning("halt port: %d (the console's port + 1) is not free (%s): listening on %d instead",
+                        settings.halt_port, exc, halt_sock.getsockname()[1])
     try:
         app = create_app(settings, halt_socket=halt_sock)
     except (ConfigError, StorageError) as exc:
