@@ -35,6 +35,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import re
 import selectors
 import socket
 import sys
@@ -139,6 +140,17 @@ def _head_end(buf: bytearray) -> tuple[int, int] | None:
     ends = [(i, i + 4) for i in (buf.find(b"\r\n\r\n"),) if i >= 0]
     ends += [(i, i + 2) for i in (buf.find(b"\n\n"),) if i >= 0]
     return min(ends) if ends else None
+
+
+_TOKEN_LIST = re.compile(rb"[A-Za-z0-9!#$%&'*+.^_`|~ ,-]{1,512}")
+
+
+def _path(target: bytes) -> bytes:
+    """The path of a request target (origin form, or absolute form as a proxy sends it)."""
+    if target.startswith((b"http://", b"https://")):
+        rest = target.split(b"://", 1)[1]
+        target = b"/" + rest.split(b"/", 1)[1] if b"/" in rest else b"/"
+    return target.split(b"?", 1)[0]
 
 
 def _error_body(message: str) -> bytes:
@@ -309,7 +321,7 @@ class Listener:
         self._process(conn)
 
     def _process(self, conn: _Conn) -> None:
-        while not conn.close_after:
+        while not conn.close_after and self.conns.get(conn.sock.fileno()) is conn:
             buf = conn.buf
             if not conn.halted:
                 eol = buf.find(b"\n")
@@ -350,7 +362,7 @@ class Listener:
         parts = line.split(b" ")
         if len(parts) != 3 or parts[0] != b"POST" or not parts[2].startswith(b"HTTP/1."):
             return False
-        return parts[1].split(b"?", 1)[0] in HALT_PATHS
+        return _path(parts[1]) in HALT_PATHS
 
     def _handle(self, conn: _Conn, head: bytes) -> bool:
         """Answer one complete request head; whether the connection stays open for another."""
@@ -373,7 +385,7 @@ class Listener:
             return False
         keep_alive = (version == b"HTTP/1.1" and not has_body
                       and headers.get(b"connection", b"").lower() != b"close")
-        path = target.split(b"?", 1)[0]
+        path = _path(target)
         if path not in HALT_PATHS:
             self._answer(conn, 404, _error_body("the halt port answers POST /api/halt (and POST /halt) only"),
                          keep_alive=keep_alive)
@@ -386,8 +398,8 @@ class Listener:
         if method == b"OPTIONS":  # a CORS preflight of a page that wants to halt
             extra = [(b"Access-Control-Allow-Methods", b"POST, OPTIONS"), (b"Access-Control-Max-Age", b"600")]
             asked = headers.get(b"access-control-request-headers")
-            if asked:
-                extra.append((b"Access-Control-Allow-Headers", asked[:512]))
+            if asked and _TOKEN_LIST.fullmatch(asked):  # header names only: nothing else is echoed
+                extra.append((b"Access-Control-Allow-Headers", asked))
             if b"access-control-request-private-network" in headers:
                 extra.append((b"Access-Control-Allow-Private-Network", b"true"))
             self._answer(conn, 204, b"", keep_alive=keep_alive, extra=extra, content_type=None)
@@ -462,6 +474,20 @@ def _set_realtime(priority: int) -> int:
     except (AttributeError, OSError):
         return 0
     return priority
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket for the halt port on host:port (0: a free one)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 def listener_main(sock, board: Board, target: LoopTarget, lifeline, board_wake, origins: tuple[str, ...],

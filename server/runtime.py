@@ -144,7 +144,8 @@ class Runtime:
     viewer : a viewer to start and stop; default: `server.viewer.Viewer` unless
         ``settings.viewer`` is False or that module is missing.
     halt_socket : the bound, listening socket of the halt port (server/halt_port.py), whose
-        listener process starts with the runtime and stops after the loop; None: no halt port.
+        listener process starts with the runtime and stops after the loop; None: one bound on
+        ``settings.halt_port`` when that is set (OSError when it cannot be), else no halt port.
     loop_factory : builds the loop when none is given (default `control_core.loop.ControlLoop`,
         or with ``settings.loop_process`` the process-hosted `server.loop_process.LoopProcess`).
         A loop without ``run_realtime`` runs by itself: no thread is started for it, and its
@@ -192,6 +193,9 @@ class Runtime:
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
         self.halt_port = None
+        if halt_socket is None and settings.halt_port is not None:
+            from .halt_port import bind
+            halt_socket = bind(settings.host, settings.halt_port)
         if halt_socket is not None:
             from .halt_port import HaltPort
             self.halt_port = HaltPort(halt_socket, self.loop, journal=self.journal,

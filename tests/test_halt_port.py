@@ -110,13 +110,15 @@ def test_halt_answers_and_is_passed_on(port):
             assert r.status_code == 200 and r.json() == {"state": "halted"}, r.text
             assert r.headers["access-control-allow-origin"] == "*"
             assert r.headers["cache-control"] == "no-store"
-    port.loop_.wait_halts(3)
+    out = raw(port, b"POST http://127.0.0.1/api/halt HTTP/1.1\r\nConnection: close\r\n\r\n")  # proxy form
+    assert out.startswith(b"HTTP/1.1 200"), out
+    port.loop_.wait_halts(4)
     assert {reason for _, reason in port.loop_.halts} == {REASON}
     commands = [e for e in port.journal_.events if e[0] == "command"]
-    assert len(commands) == 3 and all(e[1] == "halt port" for e in commands)
+    assert len(commands) == 4 and all(e[1] == "halt port" for e in commands)
     assert commands[0][3]["to_loop"] == "through the server" and commands[0][3]["client"].startswith("127.0.0.1:")
     status = port.status()
-    assert status["state"] == "listening" and status["halts"] == 3 and status["pid"] > 0
+    assert status["state"] == "listening" and status["halts"] == 4 and status["pid"] > 0
     assert status["url"] == f"http://127.0.0.1:{port.port}/api/halt"
 
 
@@ -142,6 +144,9 @@ def test_keep_alive_pipelining_and_cors(port):
                     b"Connection: close\r\n\r\n")
     assert pre.startswith(b"HTTP/1.1 204") and b"Access-Control-Allow-Methods: POST, OPTIONS" in pre
     assert b"Access-Control-Allow-Headers: content-type" in pre
+    sneaky = raw(port, b"OPTIONS /api/halt HTTP/1.1\r\nAccess-Control-Request-Headers: x\rSet-Cookie: a=b\r\n"
+                       b"Connection: close\r\n\r\n")
+    assert sneaky.startswith(b"HTTP/1.1 204") and b"Set-Cookie" not in sneaky  # no header is echoed raw
     port.loop_.wait_halts(3)
     time.sleep(0.1)
     assert port.status()["halts"] == 3, "the preflight must not halt"
@@ -159,6 +164,8 @@ def test_keep_alive_pipelining_and_cors(port):
     (b"POST  /api/halt HTTP/1.1\r\n\r\n", b"400"),
     (b"GET /" + b"a" * 9000 + b" HTTP/1.1\r\n\r\n", (b"400", b"431")),
     (b"GET / HTTP/1.1\r\n" + b"X-Pad: " + b"a" * 9000 + b"\r\n\r\n", b"431"),
+    (b"post /api/halt HTTP/1.1\r\nConnection: close\r\n\r\n", b"405"),
+    (b"GET http://127.0.0.1/api/halt HTTP/1.1\r\nConnection: close\r\n\r\n", b"405"),
 ])
 def test_what_is_not_a_halt_is_refused_and_does_not_halt(port, request_bytes, status):
     """Other methods, paths, protocols, malformed or oversized heads: a clear error in the
@@ -634,13 +641,19 @@ def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clien
 def test_the_default_halt_port_steps_aside(start_console, tmp_path):
     """The default halt port (the console's port + 1) taken, or the 3D view's: the halt port
     listens on a free one, says so, and /api/config names it."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-    if base >= 65534:
-        pytest.skip("no room above the picked port")
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", base + 1))
+    busy = socket.socket()
+    for _ in range(50):  # a free port whose next one is free too (then taken here)
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        try:
+            busy.bind(("127.0.0.1", base + 1))
+            break
+        except OSError:
+            continue
+    else:
+        pytest.skip("no pair of free ports found")
+    with busy:
         busy.listen(1)
         c = start_console("--plant", "ideal", "--no-viewer", "--port", str(base), data_dir=tmp_path / "taken")
         url = httpx.get(c.url + "/api/config").json()["halt_url"]
@@ -648,3 +661,23 @@ def test_the_default_halt_port_steps_aside(start_console, tmp_path):
         assert f"halt port: {base + 1} (the console's port + 1) is not free" in c.log()
         assert httpx.post(url).json() == {"state": "halted"}
         c.stop()
+
+
+def test_halt_port_with_the_loop_in_the_server_thread(start_console, tmp_path):
+    """--loop-thread (no loop process, no shared channel): the server passes the port's halts on
+    to its loop (journaled "through the server")."""
+    c = start_console("--plant", "ideal", "--no-viewer", "--loop-thread", data_dir=tmp_path / "thread")
+    with c.client(auth=False) as anon, c.client() as auth, httpx.Client(timeout=10) as port:
+        url = halt_url(c)
+        for _ in range(5):
+            timed_port_halt(port, url)
+            deadline = time.monotonic() + 2.0
+            while anon.get("/api/state").json()["state"] != "halted":
+                assert time.monotonic() < deadline, "the halt was not passed on"
+                time.sleep(0.01)
+            assert_halted(anon)
+            reset(auth)
+        time.sleep(0.3)
+        last = next(e for e in anon.get("/api/events", params={"limit": 50}).json()
+                    if e["source"] == "halt port" and e["kind"] == "command")
+        assert last["data"]["to_loop"] == "through the server", last
