@@ -700,7 +700,7 @@ class HaltPort:
         # Past a few failures in a row, wait a little between attempts (a listener that cannot
         # start must not take the machine's CPU); the REST and websocket halts still work.
         if len(self._failures) > 3:
-            self._stop.wait(min(5.0, 0.1 * 2 ** (len(self._failures) - 3)))
+            self._stop.wait(min(1.0, 0.05 * 2 ** (len(self._failures) - 3)))
             if self._stop.is_set():
                 return
         try:
