@@ -297,8 +297,10 @@ JOURNAL_POLL_S = 0.05
 
 def _operator_sources() -> dict[str, str]:
     """Halt reasons of the halts an operator or the console asks for → journal source."""
+    from .halt_port import HALT_PORT_REASON, JOURNAL_SOURCE
     from .routers.halt import REST_HALT_REASON
-    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli"}
+    sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli",
+               HALT_PORT_REASON: JOURNAL_SOURCE}
     viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
     if viewer is not None:
         sources[viewer.HALT_REASON] = "viewer"
@@ -316,13 +318,15 @@ async def _watch(watcher: StateWatcher) -> None:
         await asyncio.sleep(JOURNAL_POLL_S)
 
 
-def create_app(settings: Settings, *, store: Store | None = None) -> FastAPI:
+def create_app(settings: Settings, *, store: Store | None = None, halt_socket=None) -> FastAPI:
     """Build the console app from its settings: the runtime (driver, control loop, run-log
     writer, 3D view), the security and journal middleware, the error handlers and the routers.
     The loop, the log writer, the viewer and the telemetry hub start with the app's lifespan
-    and stop with it. ``store``: the persistence (default: ``settings.data_dir``)."""
+    and stop with it. ``store``: the persistence (default: ``settings.data_dir``); ``halt_socket``:
+    the bound, listening socket of the halt port (server/halt_port.py), whose listener starts and
+    stops with the runtime (default: one bound on ``settings.halt_port`` when that is set)."""
     store = store if store is not None else Store(settings.data_dir)
-    runtime = Runtime(settings, store)
+    runtime = Runtime(settings, store, halt_socket=halt_socket)
     app = FastAPI(title="Stewart platform console", version="0.1.0", description=API_DESCRIPTION,
                   lifespan=_lifespan(runtime), docs_url=None, redoc_url=None)
     app.state.settings = settings

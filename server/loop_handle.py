@@ -92,6 +92,19 @@ class LoopHandle(Protocol):
 
     def stream_dropped(self, count: int = 1) -> None: ...
 
+    # --- the shared halt channel (server/halt_port.py posts to it from a process of its own)
+    def halt_handles(self) -> dict | None:
+        """What another process needs to post halts straight to the loop; None when it cannot
+        (a loop in this process, or a loop process that is down)."""
+
+    @property
+    def pid(self) -> int:
+        """Process id of the process cycling the loop (0: this process)."""
+
+    @property
+    def failure(self) -> str | None:
+        """Why the loop is down (process variant), None while it works."""
+
     # --- reads
     def snapshot(self) -> dict: ...
 
@@ -120,6 +133,19 @@ class ThreadedLoop(ControlLoop):
     def snapshot(self) -> dict:
         """The latest telemetry frame (built here, at the server's edge, from the loop's status)."""
         return telemetry_frame(self.status())
+
+    def halt_handles(self) -> dict | None:
+        """None: a loop in this process has no shared halt channel; the halt port's halts reach
+        it through the server (``halt``)."""
+        return None
+
+    @property
+    def pid(self) -> int:
+        return 0
+
+    @property
+    def failure(self) -> str | None:
+        return None
 
     def start(self) -> None:
         if self._thread is not None:

@@ -131,6 +131,20 @@ def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt):
                allowed_origins=settings.console_origins)
 
 
+def build_halt_port(settings: Settings, loop: LoopHandle, journal: Journal, halt_socket=None):
+    """The halt port's supervisor (server/halt_port.py) on `halt_socket`, or on one bound on
+    ``settings.halt_port`` (OSError when it cannot be); None when there is neither. Its listener
+    runs one SCHED_FIFO level below the loop (normal scheduling when the loop has none)."""
+    if halt_socket is None and settings.halt_port is not None:
+        from .halt_port import bind
+        halt_socket = bind(settings.host, settings.halt_port)
+    if halt_socket is None:
+        return None
+    from .halt_port import HaltPort
+    rt_priority = max(1, settings.rt_priority - 1) if settings.rt_priority > 0 else 0
+    return HaltPort(halt_socket, loop, journal=journal, rt_priority=rt_priority, origins=settings.console_origins)
+
+
 class Runtime:
     """Driver + loop + log writer + viewer of one console process, built from the settings.
 
@@ -139,9 +153,12 @@ class Runtime:
     settings : the console's settings.
     store : persistence (the data directory).
     cfg : the platform configuration; default: loaded from ``settings.config_file``.
+    halt_socket : the bound, listening socket of the halt port (server/halt_port.py), whose
+        listener process starts with the runtime and stops after the loop; None: one bound on
+        ``settings.halt_port`` when that is set (OSError when it cannot be), else no halt port.
     """
 
-    def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None):
+    def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None, halt_socket=None):
         self.settings = settings
         self.store = store
         if settings.rt_priority > 0:
@@ -158,6 +175,7 @@ class Runtime:
         self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt)
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
+        self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         lim = self.cfg.limits.trajectory
         self.check_gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
@@ -176,6 +194,11 @@ class Runtime:
             return self.viewer.url
         except RuntimeError:  # not started (or stopped)
             return None
+
+    @property
+    def halt_url(self) -> str | None:
+        """http://host:port/api/halt of the halt port; None when there is none."""
+        return self.halt_port.url if self.halt_port is not None else None
 
     def _viewer_halt(self, reason: str) -> None:
         self.loop.halt(reason)
@@ -214,6 +237,8 @@ class Runtime:
         # a halt while a worker parses an upload may wait that long.
         sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
         self.loop.start()
+        if self.halt_port is not None:
+            self.halt_port.start()  # never raises: without its listener the other halts still work
         if self.settings.stream_udp_port is not None:
             from control_core.stream_format import StreamFormat
             from .stream_udp import UdpPoseStream
@@ -240,6 +265,8 @@ class Runtime:
         if self.stream_udp is not None:
             self.stream_udp.stop()
         self.loop.close()
+        if self.halt_port is not None:  # after the loop: a halt is possible as long as it runs
+            self.halt_port.stop()
         if self.viewer is not None:
             self.viewer.stop()
         self.writer.stop()

@@ -31,6 +31,10 @@ def register(subparsers) -> None:
                    help=f"REST/websocket port (default {d('port')}; 0: a free one)")
     p.add_argument("--viser-port", type=int, default=d("viser_port"),
                    help=f"viser 3D view port (default {d('viser_port')})")
+    p.add_argument("--halt-port", type=int, default=None, metavar="PORT",
+                   help="the halt port: a listener process of its own on HOST:PORT answering POST /api/halt "
+                        "(no token) whatever the main server is doing (default: --port + 1, or a free one when "
+                        "that is taken or with --port 0: GET /api/config names it; 0: off)")
     p.add_argument("--viser-host", default=d("viser_host"),
                    help=f"address the viser 3D view binds (default {d('viser_host')} whatever --host is: the view "
                         "has no authentication, anyone who reaches it can watch and press its HALT)")
@@ -89,6 +93,14 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _halt_port(args: argparse.Namespace) -> int | None:
+    """Settings.halt_port of the options: --port + 1 by default (a free one with --port 0), None
+    (off) for --halt-port 0."""
+    if args.halt_port is None:
+        return args.port + 1 if args.port else 0
+    return args.halt_port or None
+
+
 def _show_generated_token(data_dir: Path) -> str:
     """A new token for this run, shown once and never logged: on the terminal when there is one,
     else in ``<data>/token`` (readable by its owner only), whose path is logged."""
@@ -132,14 +144,44 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         log.error("cannot bind %s:%d: %s", settings.host, settings.port, exc)
         return 2
+    if settings.port == 0:  # a free one: the console's origins (CORS, the 3D view) name the port bound
+        settings = settings.model_copy(update={"port": sock.getsockname()[1]})
+    ok, halt_sock = _bind_halt_port(args, settings)
+    if not ok:
+        sock.close()
+        return 2
     try:
-        app = create_app(settings)
+        app = create_app(settings, halt_socket=halt_sock)
     except (ConfigError, StorageError) as exc:
         log.error("%s", exc)
         sock.close()
+        if halt_sock is not None:
+            halt_sock.close()
         return 2
     _serve(app, sock, settings)
     return 0
+
+
+def _bind_halt_port(args: argparse.Namespace, settings) -> tuple[bool, socket.socket | None]:
+    """(False, None) when an explicit --halt-port cannot be bound (logged); else (True, the bound
+    socket of the halt port, or None when it is off). The default (the console's port + 1) steps
+    aside to a free port when it is taken or is the 3D view's."""
+    if settings.halt_port is None:
+        return True, None
+    try:
+        if args.halt_port is None and settings.viewer and settings.halt_port == settings.viser_port:
+            raise OSError(f"it is the 3D view's port (--viser-port {settings.viser_port})")
+        return True, _bind(settings.host, settings.halt_port)
+    except OSError as exc:
+        if args.halt_port is not None:  # asked for: that one or none
+            log.error("cannot bind the halt port %s:%d: %s (choose another with --halt-port PORT, or run "
+                      "without it with --halt-port 0)", settings.host, settings.halt_port, exc)
+            return False, None
+        # The default (the console's port + 1) is taken: a free one (GET /api/config names it).
+        halt_sock = _bind(settings.host, 0)
+        log.warning("halt port: %d (the console's port + 1) is not free (%s): listening on %d instead",
+                    settings.halt_port, exc, halt_sock.getsockname()[1])
+        return True, halt_sock
 
 
 def _read_token_file(path: Path | None) -> tuple[str | None, bool]:
@@ -168,6 +210,7 @@ def _settings(args: argparse.Namespace, token: str | None):
     values = {name: getattr(args, _OPTION_OF.get(name, name)) for name in _SERVE_FIELDS}
     for name in ("allowed_origins", "allowed_hosts"):
         values[name] = tuple(values[name])
+    values["halt_port"] = _halt_port(args)
     try:
         return Settings(token=token, **values)
     except ValidationError as exc:
