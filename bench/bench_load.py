@@ -13,7 +13,10 @@ What it does:
    handshake by hand, then nothing: the console must drop them; each reconnects at once when
    dropped, so the pressure stays), and sends REST requests open-loop at --rps (GETs of
    state/runs/trajectories/threshold/timing/payload/events, one PUT threshold in ten);
-3. after --seconds: the loop's overruns and jitter, frames/s per reading client, REST latency and
+3. after --seconds: the loop's overruns and jitter, beside those of a reference timer probe
+   (a process that only wakes every 10 ms at the loop's priority: the machine's own lateness),
+   the hypervisor's steal time and the loop process's page faults and context switches,
+   frames/s per reading client, REST latency and
    errors, how long the console took to drop each never-reading client, the server's memory
    (RSS of the server process and of the loop process) and the console's sockets still held for
    dropped clients;
@@ -72,6 +75,70 @@ def children(pid: int) -> list[int]:
         return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+
+
+def steal_and_total_jiffies() -> tuple[int, int]:
+    """(CPU time the hypervisor gave to others while this machine wanted it, all CPU time), jiffies."""
+    fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    return int(fields[7]), sum(int(f) for f in fields[:8])
+
+
+def process_counters(pid: int) -> dict:
+    """Page faults (minor, major) and context switches (voluntary, involuntary) summed over the
+    threads of a process."""
+    out = {"minflt": 0, "majflt": 0, "voluntary": 0, "involuntary": 0}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            status = (task / "status").read_text()
+        except OSError:
+            continue
+        out["minflt"] += int(stat[7])
+        out["majflt"] += int(stat[9])
+        for line in status.splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                out["voluntary"] += int(line.split()[1])
+            elif line.startswith("nonvoluntary_ctxt_switches:"):
+                out["involuntary"] += int(line.split()[1])
+    return out
+
+
+def timer_probe(seconds: float, period: float, priority: int, results) -> None:
+    """A reference for the loop's jitter: a process that does nothing but wake on absolute
+    deadlines (half a period out of phase with the loop, at the loop's SCHED_FIFO priority) and
+    measure its own lateness. What it sees is the machine's (scheduler, hypervisor), not the
+    console's."""
+    fifo = False
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            fifo = True
+        except (AttributeError, OSError):
+            pass
+    late = []
+    t0 = time.perf_counter() + period / 2
+    n = 0
+    while n * period < seconds:
+        deadline = t0 + n * period
+        now = time.perf_counter()
+        if deadline > now:
+            time.sleep(deadline - now)
+        late.append((time.perf_counter() - deadline) * 1e3)
+        n += 1
+    results.put({"late_ms": late, "fifo": fifo})
+
+
+def loop_process_pid(server_pid: int) -> int | None:
+    """The console's control loop process: its child with a real-time thread, else its largest child."""
+    kids = children(server_pid)
+    for kid in kids:
+        try:
+            if any(int((task / "stat").read_text().rsplit(")", 1)[1].split()[38]) != 0
+                   for task in Path(f"/proc/{kid}/task").iterdir()):
+                return kid
+        except (OSError, ValueError, IndexError):
+            continue
+    return max(kids, key=rss_kib, default=None)
 
 
 def server_sockets(port: int) -> tuple[int, int]:
@@ -304,14 +371,25 @@ async def measure(args, url: str, port: int, pid: int, token: str) -> dict:
         mem0 = memory(pid)
         load.start()
         await asyncio.sleep(3.0)  # connections up
+        loop_pid = loop_process_pid(pid) or pid
+        probe_results = mp.get_context("fork").Queue()
+        probe = mp.get_context("fork").Process(target=timer_probe, args=(args.seconds, 0.01, args.probe_priority,
+                                                                         probe_results), daemon=True)
         before = (await c.get("/api/timing")).json()
         frames_before = list(load.frames)
         mem_start = memory(pid)
+        steal0, counters0 = steal_and_total_jiffies(), process_counters(loop_pid)
         t0 = time.monotonic()
+        probe.start()
         print(f"load on for {args.seconds:g} s", file=sys.stderr, flush=True)
         await asyncio.sleep(args.seconds)
         after = (await c.get("/api/timing")).json()
         elapsed = time.monotonic() - t0
+        steal1, counters1 = steal_and_total_jiffies(), process_counters(loop_pid)
+        out["probe"] = await asyncio.to_thread(probe_results.get, True, 30)
+        probe.join(5)
+        out["steal_pct"] = 100.0 * (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1])
+        out["loop_counters"] = {k: counters1[k] - counters0[k] for k in counters0}
         frames = [b - a for a, b in zip(frames_before, load.frames)]
         mem_end = memory(pid)
         state = (await c.get("/api/state")).json()
@@ -364,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--halt-interval", type=float, default=0.05, help="s between those halts (default 0.05)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic")
     p.add_argument("--viewer", action="store_true", help="with the viser 3D view running (default: --no-viewer)")
+    p.add_argument("--probe-priority", type=int, default=10,
+                   help="SCHED_FIFO priority of the reference timer probe (default 10, the loop's; 0: normal)")
+    p.add_argument("--server-log", type=Path, default=None, metavar="FILE",
+                   help="keep a copy of the console's log (its stdout and stderr) in FILE")
     p.add_argument("serve_args", nargs="*", help="extra `stewart-console serve` options (after --)")
     args = p.parse_args(argv)
 
@@ -382,6 +464,8 @@ def main(argv: list[str] | None = None) -> int:
                 proc.wait(20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+            if args.server_log is not None:
+                args.server_log.write_bytes((Path(tmp) / "server.log").read_bytes())
 
     t, halt, rest = out["timing"], out["halt_ms"], out["rest_ms"]
     m0, ms, me, ma = out["mem0"], out["mem_start"], out["mem_end"], out["mem_after"]
@@ -395,6 +479,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  loop jitter p50 / p99 / max   {t['jitter_ms_p50']:.3f} / {t['jitter_ms_p99']:.3f} / "
           f"{t['jitter_ms_max']:.3f} ms   (target p99 <= 1 ms)")
     print(f"  overruns during the load      {out['overruns']} in {out['cycles']} cycles (target 0)")
+    late = out["probe"]["late_ms"]
+    print(f"  reference timer probe (SCHED_FIFO {args.probe_priority if out['probe']['fifo'] else 'refused'}, "
+          f"wakes only): lateness p50 / p99 / max {percentile(late, 50):.3f} / {percentile(late, 99):.3f} / "
+          f"{max(late):.3f} ms; {sum(1 for v in late if v > 1.0)} wake-ups > 1 ms, "
+          f"{sum(1 for v in late if v > 10.0)} > 10 ms in {len(late)}")
+    lc = out["loop_counters"]
+    print(f"  machine: hypervisor steal {out['steal_pct']:.2f} % of CPU time during the load; loop process: "
+          f"{lc['majflt']} major / {lc['minflt']} minor page faults, {lc['involuntary']} involuntary / "
+          f"{lc['voluntary']} voluntary context switches")
     print(f"  frames/s per reading client   min {out['fps_min']:.1f} / median {out['fps_median']:.1f}; "
           f"{out['fps_below_20']} client(s) below 20; reader reconnects {out['reader_drops']}")
     print(f"  never-reading clients: {len(life)} dropped, after median {percentile(life, 50):.1f} s / max "

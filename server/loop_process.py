@@ -31,6 +31,7 @@ hardware the I/O unit's watchdog zeroes the valves within its timeout of the las
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import math
 import multiprocessing as mp
@@ -263,6 +264,11 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
                 disconnected()
                 return
 
+    # A full collection of the heap built so far (imports, config, the plant) holds the GIL for
+    # longer than a control period: freeze it out of the collector's scans, so that a collection
+    # during the run only walks what was allocated since.
+    gc.collect()
+    gc.freeze()
     channel.heartbeat.value = time.monotonic()
     ready.put("ok")
     def helper(target):

@@ -263,6 +263,8 @@ class Runtime:
                 self.viewer = None
             else:
                 log.info("3D view at %s", self.viewer.url)
+        from .in_force import restore
+        restore(self)  # the payload and thresholds last accepted, validated again
 
     def stop(self) -> None:
         """Halt an active run (its log ends with the halt cycle), stop the loop, end a computing

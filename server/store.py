@@ -3,7 +3,8 @@ spec and metrics (SQLite from the standard library), and each run's per-cycle lo
 
 Layout of the data directory::
 
-    console.sqlite3        trajectories, runs, experiments
+    console.sqlite3        trajectories, runs, experiments, the event journal, and the payload
+                           and thresholds last accepted (restored at the next start)
     logs/<run id>.csv      one row per control cycle, columns control_core.loop.LOG_COLUMNS
     experiments/<id>/      an experiment's logs, figures and report.json (server/experiments.py)
 
@@ -90,6 +91,11 @@ CREATE TABLE IF NOT EXISTS events (
 );
 CREATE INDEX IF NOT EXISTS events_kind ON events (kind, id);
 CREATE INDEX IF NOT EXISTS events_time ON events (time);
+CREATE TABLE IF NOT EXISTS in_force (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL,
+    updated REAL NOT NULL
+);
 """
 
 
@@ -362,6 +368,27 @@ class Store:
             log.warning("run %s was active when the console stopped: marked interrupted%s", run_id, where)
         return ids
 
+
+    # --- what is in force (server/in_force.py) ------------------------------------------------
+
+    def save_in_force(self, key: str, value: dict) -> None:
+        """Keep the last accepted value of `key` ("payload", "thresholds") for the next start."""
+        self._exec("INSERT INTO in_force (key, value, updated) VALUES (?, ?, ?) "
+                   "ON CONFLICT(key) DO UPDATE SET value = excluded.value, updated = excluded.updated",
+                   (key, _dumps(value), time.time()))
+
+    def load_in_force(self, key: str) -> tuple[Any, float] | None:
+        """(the stored value of `key`, unix time it was stored) or None when none is stored.
+        The value is whatever JSON the row holds (ValueError when it is not JSON): the caller
+        validates it."""
+        row = self._one("SELECT value, updated FROM in_force WHERE key = ?", (key,))
+        if row is None:
+            return None
+        return json.loads(row["value"]), row["updated"]
+
+    def forget_in_force(self, key: str) -> None:
+        """Drop the stored value of `key`: the default is in force."""
+        self._exec("DELETE FROM in_force WHERE key = ?", (key,))
 
     # --- event journal (server/journal.py) ----------------------------------------------------
 

@@ -5,6 +5,7 @@ from fastapi import APIRouter
 
 from control_core.statics import Payload
 
+from .. import in_force
 from ..limits import check_payload
 from ..models import PayloadDocument, PayloadResponse
 from .deps import Authorized, RuntimeDep, StrictJSONRoute
@@ -26,13 +27,16 @@ def get_payload(runtime: RuntimeDep) -> dict:
             responses={409: {"description": "a run is active"}, 401: {"description": "no valid token"},
                        422: {"description": "a weight or position outside GET /api/config limits.payload (finite, "
                                             "weight > 0, total within the rated load, within the envelope), or a "
-                                            "link left without push or pull margin at the current pose"}})
+                                            "link left without push or pull margin at the current pose"},
+                       507: {"description": "the data directory cannot be written: not stored, nothing changed"}})
 def put_payload(doc: PayloadDocument, runtime: RuntimeDep, _: Authorized) -> dict:
     """Set the payload in force (409 while a run is active). Refused (422, nothing changed) when
     outside the limits of GET /api/config limits.payload or when it would leave a link without
-    load margin at the current pose. On the simulator the simulated plant carries it too."""
+    load margin at the current pose. On the simulator the simulated plant carries it too. It is
+    stored and in force again after a restart (checked again then; 507 when it cannot be stored,
+    nothing changed)."""
     masses = doc.model_dump()["masses"]
     check_payload(runtime.cfg, masses)
     payload = Payload.from_document({"masses": masses})
-    runtime.set_payload(payload)
+    in_force.set_payload(runtime, payload)
     return _document(payload)

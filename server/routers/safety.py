@@ -7,6 +7,7 @@ from fastapi import APIRouter
 from control_core.statics import Payload
 from control_core.trajectory import parse_document
 
+from .. import in_force
 from ..limits import check_payload, check_thresholds
 from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate
 from .deps import Authorized, RuntimeDep, StrictJSONRoute, offload
@@ -51,14 +52,15 @@ def get_threshold(runtime: RuntimeDep) -> dict:
     401: {"description": "no valid token"},
     409: {"description": "during a run, cond_halt below the running trajectory's cond(D) still ahead: names the "
                          "trajectory time at which it would halt (send force: true to set it anyway)"},
-    422: {"description": "a threshold outside GET /api/config limits.thresholds"}})
+    422: {"description": "a threshold outside GET /api/config limits.thresholds"},
+    507: {"description": "the data directory cannot be written: not stored, nothing changed"}})
 def put_threshold(update: ThresholdsUpdate, runtime: RuntimeDep, _: Authorized) -> dict:
     """Set the threshold and/or the rate, within GET /api/config limits.thresholds (422 outside);
     the loop uses them from its next cycle. During a run, a cond_halt below the cond(D) the
     running trajectory still reaches is refused (409 naming the time it would halt) unless the
-    request says "force": true."""
+    request says "force": true. They are stored and in force again after a restart (checked
+    again then; 507 when they cannot be stored, nothing changed)."""
     check_thresholds(runtime.cfg, update.cond_halt, update.cond_rate_warn)
     if update.cond_halt is not None and not update.force:
         runtime.check_halt_lowering(update.cond_halt)
-    runtime.loop.set_thresholds(cond_halt=update.cond_halt, cond_rate_warn=update.cond_rate_warn)
-    return runtime.loop.thresholds()
+    return in_force.set_thresholds(runtime, update.cond_halt, update.cond_rate_warn)
