@@ -68,6 +68,7 @@ CREATE TABLE IF NOT EXISTS runs (
     metrics TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_created ON runs (created);
+CREATE INDEX IF NOT EXISTS trajectories_created ON trajectories (created);
 CREATE TABLE IF NOT EXISTS experiments (
     id TEXT PRIMARY KEY,
     number INTEGER NOT NULL,
@@ -270,10 +271,11 @@ class Store:
                 "check": json.loads(row["check_report"]), "check_ok": bool(row["check_ok"]),
                 "checked": row["checked"]}
 
-    def list_trajectories(self) -> list[dict]:
-        """Newest first, without documents or reports."""
+    def list_trajectories(self, limit: int = -1, offset: int = 0) -> list[dict]:
+        """Newest first, without documents or reports; at most `limit` (-1: all) after skipping
+        `offset`."""
         rows = self._all("SELECT id, name, created, duration, samples, check_ok, checked FROM trajectories"
-                         " ORDER BY created DESC, rowid DESC")
+                         " ORDER BY created DESC, rowid DESC LIMIT ? OFFSET ?", (limit, offset))
         return [{"id": r["id"], "name": r["name"], "created": r["created"], "duration": r["duration"],
                  "samples": r["samples"], "check_ok": bool(r["check_ok"]), "checked": r["checked"]}
                 for r in rows]
@@ -337,9 +339,16 @@ class Store:
         row = self._one("SELECT * FROM runs WHERE id = ?", (run_id,))
         return None if row is None else self._run(row)
 
-    def list_runs(self) -> list[dict]:
-        """Newest first."""
-        return [self._run(r) for r in self._all("SELECT * FROM runs ORDER BY created DESC, rowid DESC")]
+    def list_runs(self, limit: int = -1, offset: int = 0) -> list[dict]:
+        """Newest first; at most `limit` (-1: all) after skipping `offset`."""
+        return [self._run(r) for r in self._all("SELECT * FROM runs ORDER BY created DESC, rowid DESC LIMIT ? OFFSET ?",
+                                                (limit, offset))]
+
+    def count(self, table: str) -> int:
+        """Rows of one of the listed tables (trajectories, runs, experiments)."""
+        if table not in ("trajectories", "runs", "experiments"):
+            raise ValueError(f"no listed table {table!r}")
+        return int(self._one(f"SELECT COUNT(*) AS n FROM {table}")["n"])
 
     def log_path(self, run_id: str) -> Path:
         return self.logs_dir / f"{run_id}.csv"
@@ -404,10 +413,8 @@ class Store:
                 raise
             self._db.execute("COMMIT")
 
-    def list_events(self, kinds: tuple[str, ...] | None = None, since: float | None = None,
-                    after_id: int | None = None, limit: int = 100) -> list[dict]:
-        """Journal events, newest first: of these kinds, at or after ``since`` (unix s), with an
-        id above ``after_id``; at most ``limit``."""
+    @staticmethod
+    def _event_filter(kinds, since, after_id, before_id) -> tuple[str, list]:
         where, args = [], []
         if kinds:
             where.append(f"kind IN ({','.join('?' * len(kinds))})")
@@ -418,8 +425,17 @@ class Store:
         if after_id is not None:
             where.append("id > ?")
             args.append(after_id)
-        sql = "SELECT * FROM events" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id DESC LIMIT ?"
-        rows = self._all(sql, (*args, limit))
+        if before_id is not None:
+            where.append("id < ?")
+            args.append(before_id)
+        return (" WHERE " + " AND ".join(where) if where else ""), args
+
+    def list_events(self, kinds: tuple[str, ...] | None = None, since: float | None = None,
+                    after_id: int | None = None, limit: int = 100, before_id: int | None = None) -> list[dict]:
+        """Journal events, newest first: of these kinds, at or after ``since`` (unix s), with an
+        id above ``after_id`` and below ``before_id``; at most ``limit``."""
+        where, args = self._event_filter(kinds, since, after_id, before_id)
+        rows = self._all("SELECT * FROM events" + where + " ORDER BY id DESC LIMIT ?", (*args, limit))
         return [{"id": r["id"], "time": r["time"], "kind": r["kind"], "source": r["source"],
                  "message": r["message"], "data": json.loads(r["data"])} for r in rows]
 
@@ -455,9 +471,10 @@ class Store:
         row = self._one("SELECT * FROM experiments WHERE id = ?", (exp_id,))
         return None if row is None else self._experiment(row)
 
-    def list_experiments(self) -> list[dict]:
-        """Newest first."""
-        return [self._experiment(r) for r in self._all("SELECT * FROM experiments ORDER BY created DESC, rowid DESC")]
+    def list_experiments(self, limit: int = -1, offset: int = 0) -> list[dict]:
+        """Newest first; at most `limit` (-1: all) after skipping `offset`."""
+        return [self._experiment(r) for r in self._all(
+            "SELECT * FROM experiments ORDER BY created DESC, rowid DESC LIMIT ? OFFSET ?", (limit, offset))]
 
     def experiment_dir(self, exp_id: str) -> Path:
         """Directory of an experiment's files (ids are the console's own, never a client's text)."""
@@ -504,16 +521,69 @@ def last_logged_time(path: Path) -> float | None:
         return None
 
 
-def read_complete_rows(path: Path, header: str) -> bytes:
-    """A log's bytes up to its last complete row; the header alone when nothing was written."""
+#: Bytes read at a time when a run log is streamed.
+LOG_CHUNK_BYTES = 64 * 1024
+
+
+def complete_rows_size(fh) -> int:
+    """Bytes of an open log up to its last complete row (its last newline), 0 without one.
+    Reads backwards from the end one chunk at a time: at most the last (partial) row is read."""
+    fh.seek(0, os.SEEK_END)
+    end = fh.tell()
+    while end > 0:
+        start = max(0, end - LOG_CHUNK_BYTES)
+        fh.seek(start)
+        chunk = fh.read(end - start)
+        k = chunk.rfind(b"\n")
+        if k >= 0:
+            return start + k + 1
+        end = start
+    return 0
+
+
+def open_complete_rows(path: Path, header: str) -> tuple[Iterable[bytes], int]:
+    """A run log to send: (an iterator over its bytes up to its last complete row as of now, in
+    chunks of at most LOG_CHUNK_BYTES, and their total size). The header alone when the file
+    does not exist or has no complete line. Rows appended meanwhile are not sent (the size
+    announced stays true); memory is one chunk whatever the log's size."""
     try:
-        data = path.read_bytes()
+        fh = open(path, "rb")
     except FileNotFoundError:
-        return (header + "\n").encode()
+        data = (header + "\n").encode()
+        return iter((data,)), len(data)
     except OSError as exc:
         raise storage_error(f"read the run log {path.name}", exc) from None
-    end = data.rfind(b"\n") + 1
-    return data[:end] if end else (header + "\n").encode()
+    try:
+        size = complete_rows_size(fh)
+    except OSError as exc:
+        fh.close()
+        raise storage_error(f"read the run log {path.name}", exc) from None
+    if size == 0:
+        fh.close()
+        data = (header + "\n").encode()
+        return iter((data,)), len(data)
+
+    def chunks():
+        try:
+            fh.seek(0)
+            left = size
+            while left > 0:
+                data = fh.read(min(LOG_CHUNK_BYTES, left))
+                if not data:  # cut shorter meanwhile (never by the console): end here
+                    return
+                left -= len(data)
+                yield data
+        finally:
+            fh.close()
+
+    return chunks(), size
+
+
+def read_complete_rows(path: Path, header: str) -> bytes:
+    """A log's bytes up to its last complete row; the header alone when nothing was written
+    (the whole of `open_complete_rows` in memory: for small logs and tests)."""
+    chunks, _ = open_complete_rows(path, header)
+    return b"".join(chunks)
 
 
 class RecordQueue:

@@ -1,4 +1,8 @@
-"""GET /api/events: the console's event journal (server/journal.py), newest first."""
+"""GET /api/events: the console's event journal (server/journal.py), newest first, a bounded
+page at a time (``limit``; ``before_id`` pages further back, ``after_id`` asks for what is newer).
+
+Worst-case cost: one indexed query returning at most MAX_LIMIT events, each at most a few kB
+(the journal bounds message and data sizes), over a table pruned to its configured size."""
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
@@ -7,6 +11,7 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..journal import KINDS
+from .deps import StoreDep
 
 router = APIRouter(prefix="/api", tags=["events"])
 
@@ -53,11 +58,15 @@ def list_events(request: Request,
                                                      description="only events at or after this unix time, s")] = None,
                 after_id: Annotated[int | None, Query(ge=0, le=2**62,
                                                       description="only events with a larger id (dimensionless)")] = None,
+                before_id: Annotated[int | None, Query(ge=0, le=2**62, description=(
+                    "only events with a smaller id: the next page back is before_id = the last id of "
+                    "this one (dimensionless)"))] = None,
                 limit: Annotated[int, Query(ge=1, le=MAX_LIMIT,
                                             description=f"at most this many events, 1..{MAX_LIMIT} (dimensionless)")] = 100,
-                ) -> list[dict]:
+                *, store: StoreDep) -> list[dict]:
     """The event journal, newest first: commands (accepted and refused), halts, faults, warning
-    bursts and state changes, each with its time, source, message and details."""
+    bursts and state changes, each with its time, source, message and details. One page of at
+    most `limit`; before_id pages back through the history."""
     journal = request.app.state.journal
     journal.flush(timeout=0.5)
-    return journal.events(kinds=_kinds(kind), since=since, after_id=after_id, limit=limit)
+    return store.list_events(kinds=_kinds(kind), since=since, after_id=after_id, before_id=before_id, limit=limit)

@@ -1,14 +1,15 @@
 """POST /api/experiments (run one of the paper's experiments in a child process), GET
-/api/experiments (history, newest first), GET /api/experiments/{id} (status, report, files),
+/api/experiments (history, newest first, paged), GET /api/experiments/{id} (status, report, files),
 GET /api/experiments/{id}/files/{name} (one of its listed files)."""
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Response
 from fastapi.responses import FileResponse
 
 from ..experiments import key_numbers, media_type
 from ..models import ExperimentCreated, ExperimentRecord, ExperimentRequest, ExperimentSummary
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
+from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"], route_class=StrictJSONRoute)
 
@@ -48,10 +49,12 @@ def start_experiment(req: ExperimentRequest, runtime: RuntimeDep, _: Authorized)
     return {"id": runtime.experiments.submit(req.number, req.plant, req.seed)}
 
 
-@router.get("", response_model=list[ExperimentSummary])
-def list_experiments(store: StoreDep) -> list[dict]:
-    """Every experiment, newest first, with its status and the key numbers of its report."""
-    return [_summary(store, r) for r in store.list_experiments()]
+@router.get("", response_model=list[ExperimentSummary], responses=PAGED_200)
+def list_experiments(store: StoreDep, page: PageDep, response: Response) -> list[dict]:
+    """The experiments, newest first, with their status and the key numbers of their reports:
+    one page (limit, offset; X-Total-Count says how many there are)."""
+    set_total(response, store.count("experiments"))
+    return [_summary(store, r) for r in store.list_experiments(page.limit, page.offset)]
 
 
 @router.get("/{exp_id}", response_model=ExperimentRecord, responses={404: {"description": "no such experiment"}})

@@ -1,19 +1,25 @@
-"""POST /api/runs (start a stored trajectory), GET /api/runs (history, newest first),
-GET /api/runs/{id}, GET /api/runs/{id}/log.csv (every control cycle of the run)."""
+"""POST /api/runs (start a stored trajectory), GET /api/runs (history, newest first, paged),
+GET /api/runs/{id}, GET /api/runs/{id}/log.csv (every control cycle of the run, streamed).
+
+Worst-case cost: GET /api/runs one page (at most paging.MAX_LIMIT runs, each a few kB of spec
+and metrics; one indexed query and a count); GET /api/runs/{id} one row; log.csv streamed from
+the file in chunks of store.LOG_CHUNK_BYTES (memory: one chunk; time: the log's size, about
+0.5 kB per control cycle)."""
 from __future__ import annotations
 
 import uuid
 
 from fastapi import APIRouter, HTTPException
-from fastapi.responses import Response
+from fastapi.responses import Response, StreamingResponse
 
 from control_core.loop import START_STATES, RunSpec, StateError
 from control_core.trajectory import parse_document
 
 from ..limits import check_run_parameters, compact_report
 from ..models import RunCreated, RunRecord, RunRequest
-from ..store import read_complete_rows
+from ..store import open_complete_rows
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
+from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRoute)
 
@@ -69,10 +75,12 @@ def start_run(req: RunRequest, runtime: RuntimeDep, store: StoreDep, _: Authoriz
     return {"id": run_id}
 
 
-@router.get("", response_model=list[RunRecord])
-def list_runs(store: StoreDep) -> list[dict]:
-    """Every run, newest first, with its metrics."""
-    return store.list_runs()
+@router.get("", response_model=list[RunRecord], responses=PAGED_200)
+def list_runs(store: StoreDep, page: PageDep, response: Response) -> list[dict]:
+    """The runs, newest first, with their metrics: one page (limit, offset; X-Total-Count says
+    how many there are)."""
+    set_total(response, store.count("runs"))
+    return store.list_runs(page.limit, page.offset)
 
 
 def _run_or_404(store, run_id: str) -> dict:
@@ -93,10 +101,12 @@ def get_run(run_id: str, store: StoreDep) -> dict:
           "xi1..xi6 cm, u1..u6 V, k1..k6 V/cm, f1..f6 kgf, x y z cm, alpha beta gamma deg, cond"},
     404: {"description": "no such run"}})
 def get_log(run_id: str, runtime: RuntimeDep, store: StoreDep) -> Response:
-    """Every control cycle of the run so far (complete rows only); a halted run's last row is the
-    halt cycle, valves zero."""
+    """Every control cycle of the run so far (complete rows only, as of the request); a halted
+    run's last row is the halt cycle, valves zero. Streamed from the file (Content-Length
+    given), whatever its size."""
     _run_or_404(store, run_id)
     header = ",".join(runtime.log_columns)
-    body = read_complete_rows(store.log_path(run_id), header)
-    return Response(body, media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'})
+    chunks, size = open_complete_rows(store.log_path(run_id), header)
+    return StreamingResponse(chunks, media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"',
+                                      "Content-Length": str(size)})

@@ -1,5 +1,10 @@
 """POST /api/trajectories (upload: JSON samples, CSV or preset; checked off-line at once and
-stored with its report), GET /api/trajectories (list), GET /api/trajectories/{id}."""
+stored with its report), GET /api/trajectories (list, paged), GET /api/trajectories/{id}.
+
+Worst-case cost: the upload is bounded by the body limit and limits.trajectory (samples, the
+off-line check's poses and concurrency); the list one page (at most paging.MAX_LIMIT summaries
+of a few hundred bytes; an indexed query and a count); GET of one trajectory its document (at
+most limits.trajectory.max_samples samples) and its stored report."""
 from __future__ import annotations
 
 import json
@@ -7,7 +12,7 @@ import uuid
 from typing import Callable
 from urllib.parse import parse_qsl
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 
 from control_core.trajectory import MAX_SAMPLES, Trajectory, check_name, parse_csv_lines, parse_document
 
@@ -16,6 +21,7 @@ from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord,
 from ..runtime import unreachable_sample
 from ..workers import save_trajectory
 from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
+from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
 
@@ -126,10 +132,12 @@ def _default_tau(runtime, traj: Trajectory) -> float | None:
         return None
 
 
-@router.get("", response_model=list[TrajectorySummary])
-def list_trajectories(store: StoreDep) -> list[dict]:
-    """Stored trajectories, newest first (without their samples)."""
-    return store.list_trajectories()
+@router.get("", response_model=list[TrajectorySummary], responses=PAGED_200)
+def list_trajectories(store: StoreDep, page: PageDep, response: Response) -> list[dict]:
+    """Stored trajectories, newest first (without their samples): one page (limit, offset;
+    X-Total-Count says how many there are)."""
+    set_total(response, store.count("trajectories"))
+    return store.list_trajectories(page.limit, page.offset)
 
 
 @router.get("/{traj_id}", response_model=TrajectoryRecord, responses={404: {"description": "no such trajectory"}})
