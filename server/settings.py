@@ -87,6 +87,10 @@ class Settings(BaseModel):
     ws_ping_interval_s: float = Field(1.0, ge=0.2, le=60.0,
                                       description="websocket ping period (a client that does not answer is dropped), s")
     ws_ping_timeout_s: float = Field(4.0, ge=0.5, le=60.0, description="time allowed for a websocket pong, s")
+    access_log: bool = Field(False, description=(
+        "log every HTTP request and websocket connection at INFO (uvicorn's access lines); off by default: "
+        "the event journal records every state-changing request, and a line per request is a log flood "
+        "anyone who reaches the port can cause"))
     journal_max_events: int = Field(100_000, ge=1000, le=10_000_000,
                                     description="events kept in the journal (older ones are pruned)")
 

@@ -64,7 +64,20 @@ def register(subparsers) -> None:
                    help="websocket clients served at once (default 64; more are refused with the reason)")
     p.add_argument("--max-connections", type=int, default=256, metavar="N",
                    help="concurrent connections uvicorn serves (default 256; beyond them 503)")
+    p.add_argument("--access-log", action="store_true",
+                   help="log every HTTP request and websocket connection (off by default: the event journal "
+                        "records every state-changing request; a line per request is a log flood anyone can cause)")
     p.set_defaults(func=run)
+
+
+class _ConnectionLines(logging.Filter):
+    """Drops uvicorn's line per websocket connection ('"WebSocket /ws/telemetry" [accepted]',
+    'connection open', 'connection closed') when the access log is off."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.msg
+        return not (isinstance(msg, str) and (msg.startswith('%s - "WebSocket %s"')
+                                              or msg in ("connection open", "connection closed")))
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -132,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
                             sim_speed=args.speed, seed=args.seed, loop_process=args.loop_process,
                             rt_priority=args.rt_priority, stream_udp_port=args.stream_udp,
                             allowed_hosts=tuple(args.allow_host),
-                            max_ws_clients=args.max_ws_clients, max_connections=args.max_connections)
+                            max_ws_clients=args.max_ws_clients, max_connections=args.max_connections,
+                            access_log=args.access_log)
     except ValidationError as exc:
         for err in exc.errors():
             log.error("invalid option %s: %s", ".".join(str(p) for p in err["loc"]) or "", err["msg"])
@@ -170,10 +184,12 @@ def run(args: argparse.Namespace) -> int:
                                            ws_ping_interval=settings.ws_ping_interval_s,
                                            ws_ping_timeout=settings.ws_ping_timeout_s,
                                            limit_concurrency=settings.max_connections,
-                                           ws_per_message_deflate=False,
+                                           ws_per_message_deflate=False, access_log=settings.access_log,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))
     redact_logs(app.state.token)  # uvicorn's logging is configured now: no handler writes the token
+    if not settings.access_log:
+        logging.getLogger("uvicorn.error").addFilter(_ConnectionLines())
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
