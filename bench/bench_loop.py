@@ -1,15 +1,20 @@
 """The real-time loop alone at 100 Hz on the simulator (jitter p99 <= 1 ms and zero
 overruns over 60 s). Runs Experiment 1 repeatedly (computed-force gain, unbalanced payload) on
-the realistic plant, with the loop thread under SCHED_FIFO when allowed.
+the realistic plant, with the loop thread under SCHED_FIFO when allowed. Beside it, a reference
+timer probe (a process that only wakes every 10 ms at the same priority, half a period out of
+phase) shows the machine's own wake-up lateness over the same time.
 
     python bench/bench_loop.py [--seconds 60] [--plant realistic] [--rt-priority 10]
 """
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
+import sys
 import threading
 import time
+from pathlib import Path
 
 from control_core.config import load_config
 from control_core.drivers.simulator import SimulatorDriver
@@ -17,6 +22,9 @@ from control_core.kinematics import Geometry
 from control_core.loop import ControlLoop, RunSpec
 from control_core.statics import unbalanced_payload
 from control_core.trajectory import preset
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_load import percentile, timer_probe  # noqa: E402
 
 
 def main() -> None:
@@ -46,6 +54,10 @@ def main() -> None:
 
     th = threading.Thread(target=body, name="loop")
     th.start()
+    probe_results = mp.get_context("fork").Queue()
+    probe = mp.get_context("fork").Process(target=timer_probe, args=(args.seconds, 0.01, args.rt_priority,
+                                                                     probe_results), daemon=True)
+    probe.start()
     t_end = time.monotonic() + args.seconds
     runs = 0
     while time.monotonic() < t_end:
@@ -55,6 +67,8 @@ def main() -> None:
         time.sleep(0.05)
     stop.set()
     th.join(5)
+    late = probe_results.get(timeout=30)["late_ms"]
+    probe.join(5)
     t = loop.timing()
     print(f"loop alone, {args.plant} plant, {args.seconds:.0f} s at {cfg.control.rate_hz:.0f} Hz, "
           f"SCHED_FIFO {'on' if fifo else 'off'}, {runs} runs of Experiment 1 started, load average "
@@ -62,6 +76,9 @@ def main() -> None:
     print(f"  period median {t['period_ms']:.3f} ms; jitter p50 / p99 / max {t['jitter_ms_p50']:.3f} / "
           f"{t['jitter_ms_p99']:.3f} / {t['jitter_ms_max']:.3f} ms (target p99 <= 1 ms: ratio "
           f"{t['jitter_ms_p99'] / 1.0:.2f}); overruns {t['overruns']} in {t['cycles']} cycles (target 0)")
+    print(f"  reference timer probe: lateness p50 / p99 / max {percentile(late, 50):.3f} / {percentile(late, 99):.3f} / "
+          f"{max(late):.3f} ms; {sum(1 for v in late if v > 1.0)} wake-ups > 1 ms, "
+          f"{sum(1 for v in late if v > 10.0)} > 10 ms in {len(late)}")
 
 
 if __name__ == "__main__":
