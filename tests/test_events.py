@@ -124,7 +124,7 @@ def test_the_journal_survives_a_restart(start_console, tmp_path):
 
 
 def test_the_token_appears_in_no_journal_log_or_telemetry(start_console):
-    c = start_console("--plant", "ideal", "--no-viewer")
+    c = start_console("--plant", "ideal", "--no-viewer", "--access-log")  # the query's name is in the access log
     token = c.token
     with c.client() as client:
         # The token sent where it does not belong: in a body, a query, a name.
