@@ -151,6 +151,18 @@ def _build_driver(cfg, driver_spec: dict, payload):
     return build_driver(_spec_url(driver_spec), cfg, payload=payload, initial_pose=driver_spec.get("initial_pose"))
 
 
+def publish_time(beat: float, last: float, period: float, wall_period: float) -> float:
+    """When the loop process sends its next telemetry message (monotonic s): half a wall cycle
+    after a cycle started (`beat`, the heartbeat), when the loop thread is idle, so building and
+    pickling the message never holds the GIL at a deadline; about one message per control
+    `period` after the `last` one (s), however fast the cycles run (`wall_period`, s)."""
+    wake = beat + 0.5 * wall_period
+    earliest = last + period - 0.5 * wall_period
+    if wake < earliest:
+        wake += math.ceil((earliest - wake) / wall_period) * wall_period
+    return wake
+
+
 #: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
 LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move", "stream_start", "stream_stop",
                  "stream_target", "stream_dropped")
@@ -193,8 +205,11 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
 
     def publisher() -> None:
         period = loop.dt
+        last = time.monotonic()
         while not stop.is_set():
-            time.sleep(period)
+            wake = publish_time(channel.heartbeat.value, last, period, wall_period)
+            time.sleep(max(0.0, min(wake - time.monotonic(), period)))
+            last = time.monotonic()
             batch = []
             while pending:
                 batch.append(pending.popleft())
@@ -284,13 +299,13 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
             target()
         return run
 
+    # Simulated time faster than real time: the same cycles on a shorter wall period.
+    wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
     threads = [threading.Thread(target=helper(publisher), name="loop-publisher", daemon=True),
                threading.Thread(target=helper(commands), name="loop-commands", daemon=True),
                threading.Thread(target=helper(halt_watcher), name="loop-halt-watcher", daemon=True)]
     for t in threads:
         t.start()
-    # Simulated time faster than real time: the same cycles on a shorter wall period.
-    wall_period = loop.dt / speed if driver.mode == "simulator" and speed > 0 else loop.dt
     if rt_priority > 0:
         from .runtime import set_realtime_priority
         set_realtime_priority(rt_priority)  # this (the loop's) thread; its helpers one level below

@@ -1,0 +1,45 @@
+"""When the loop process's helpers work: the telemetry message of each control period is built
+and pickled half a cycle after the cycle started, when the loop thread is idle, never at a
+deadline (server/loop_process.py `publish_time`)."""
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from server.loop_process import publish_time
+
+PERIOD = 0.01
+
+
+def test_mid_cycle_once_per_period_in_real_time():
+    # The cycle started at 0; the last message went out at 5.1 ms: the next one mid-way through
+    # the next cycle, not in the rest of this one.
+    assert publish_time(0.0, 0.0051, PERIOD, PERIOD) == pytest.approx(0.015)
+    # The heartbeat moved on (the cycle of 10 ms ran): the same instant.
+    assert publish_time(0.010, 0.0051, PERIOD, PERIOD) == pytest.approx(0.015)
+    # A first message right after start, the cycle half over: that cycle's middle.
+    assert publish_time(0.0, -1.0, PERIOD, PERIOD) == pytest.approx(0.005)
+
+
+def test_a_stalled_loop_still_gets_one_message_a_period():
+    """No heartbeat for 100 ms: the messages go on (the status says what the loop is doing)."""
+    assert publish_time(0.0, 0.1051, PERIOD, PERIOD) == pytest.approx(0.115)
+
+
+def test_faster_than_real_time_still_about_one_message_per_control_period():
+    wall = PERIOD / 5
+    wake = publish_time(0.0, 0.0011, PERIOD, wall)
+    assert wake == pytest.approx(0.011)
+    assert wake - 0.0011 >= PERIOD - wall / 2
+
+
+@given(beat=st.floats(0, 1000), behind=st.floats(0, 2), speed=st.sampled_from([1.0, 2.0, 5.0, 10.0]))
+def test_always_mid_cycle_and_never_two_in_one_period(beat, behind, speed):
+    wall = PERIOD / speed
+    last = beat - behind
+    wake = publish_time(beat, last, PERIOD, wall)
+    phase = ((wake - beat) / wall) % 1.0
+    assert phase == pytest.approx(0.5, abs=1e-6)
+    assert wake - last >= PERIOD - wall / 2 - 1e-9
+    assert wake - max(beat, last + PERIOD - wall / 2) <= wall + 1e-9  # the first such instant
