@@ -31,6 +31,7 @@ hardware the I/O unit's watchdog zeroes the valves within its timeout of the las
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import math
 import multiprocessing as mp
@@ -155,6 +156,18 @@ def _build_driver(cfg, driver_spec: dict, payload):
     return build_driver(_spec_url(driver_spec), cfg, payload=payload, initial_pose=driver_spec.get("initial_pose"))
 
 
+def publish_time(beat: float, last: float, period: float, wall_period: float) -> float:
+    """When the loop process sends its next telemetry message (monotonic s): half a wall cycle
+    after a cycle started (`beat`, the heartbeat), when the loop thread is idle, so building and
+    pickling the message never holds the GIL at a deadline; about one message per control
+    `period` after the `last` one (s), however fast the cycles run (`wall_period`, s)."""
+    wake = beat + 0.5 * wall_period
+    earliest = last + period - 0.5 * wall_period
+    if wake < earliest:
+        wake += math.ceil((earliest - wake) / wall_period) * wall_period
+    return wake
+
+
 #: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
 LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move", "stream_start", "stream_stop",
                  "stream_target", "stream_dropped")
@@ -166,14 +179,19 @@ def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channe
     its helper threads, then cycle in this thread until stopped or disconnected."""
     sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)  # the loop thread gets the GIL back quickly from the helpers
     try:
-        child = _LoopChild(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel, rt_priority)
+        child = _LoopChild(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel, rt_priority, speed)
     except Exception as exc:  # report the failure to the parent instead of dying silently
         ready.put(f"{type(exc).__name__}: {exc}")
         return
+    # A full collection of the heap built so far (imports, config, the plant) holds the GIL for
+    # longer than a control period: freeze it out of the collector's scans, so that a collection
+    # during the run only walks what was allocated since.
+    gc.collect()
+    gc.freeze()
     channel.heartbeat.value = time.monotonic()
     ready.put("ok")
     child.start_helpers()
-    child.cycle(speed)
+    child.cycle()
 
 
 class _LoopChild:
@@ -181,7 +199,7 @@ class _LoopChild:
     threads that serve it (telemetry publisher, command server, halt watcher)."""
 
     def __init__(self, cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel,
-                 rt_priority: int) -> None:
+                 rt_priority: int, speed: float = 1.0) -> None:
         from control_core.loop import ControlLoop
 
         from .telemetry_frame import telemetry_frame
@@ -194,6 +212,9 @@ class _LoopChild:
         self.loop = ControlLoop(cfg, _SupervisedDriver(self.driver, channel, self.inbox), payload,
                                 record_sink=self.pending.append)
         self.inbox.loop = self.loop
+        # Simulated time faster than real time: the same cycles on a shorter wall period.
+        dt = self.loop.dt
+        self.wall_period = dt / speed if self.driver.mode == "simulator" and speed > 0 else dt
         self.stop = threading.Event()
         self._status_lock = threading.Lock()
         self._stamp = 0
@@ -216,8 +237,12 @@ class _LoopChild:
         """Every control period: the new cycle records (a run's terminal record carries its end), the
         telemetry frame and the status."""
         period = self.loop.dt
+        beat = self.inbox.channel.heartbeat
+        last = time.monotonic()
         while not self.stop.is_set():
-            time.sleep(period)
+            wake = publish_time(beat.value, last, period, self.wall_period)
+            time.sleep(max(0.0, min(wake - time.monotonic(), period)))
+            last = time.monotonic()
             batch = _drain(self.pending)
             try:
                 self.tel_conn.send((batch, self.telemetry_frame(self.loop.status()), self.status()))
@@ -308,15 +333,14 @@ class _LoopChild:
                              ("loop-halt-watcher", self.halt_watcher)):
             threading.Thread(target=self._helper(target), name=name, daemon=True).start()
 
-    def cycle(self, speed: float) -> None:
-        """Run the loop in this thread until stopped; the driver is closed (valves safe) at the end.
-        Simulated time faster than real time: the same cycles on a shorter wall period."""
+    def cycle(self) -> None:
+        """Run the loop in this thread until stopped (deadlines `wall_period` apart); the driver is
+        closed (valves safe) at the end."""
         loop = self.loop
-        wall_period = loop.dt / speed if self.driver.mode == "simulator" and speed > 0 else loop.dt
         if self.rt_priority > 0:
             set_realtime_priority(self.rt_priority)  # this (the loop's) thread; its helpers one level below
         try:
-            loop.run_realtime(self.stop, period=wall_period)
+            loop.run_realtime(self.stop, period=self.wall_period)
         finally:
             self.stop.set()
             self.driver.close()

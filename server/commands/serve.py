@@ -80,7 +80,20 @@ def register(subparsers) -> None:
                         "with the reason)")
     p.add_argument("--max-connections", type=int, default=d("max_connections"), metavar="N",
                    help=f"concurrent connections uvicorn serves (default {d('max_connections')}; beyond them 503)")
+    p.add_argument("--access-log", action="store_true", default=d("access_log"),
+                   help="log every HTTP request and websocket connection (off by default: the event journal "
+                        "records every state-changing request; a line per request is a log flood anyone can cause)")
     p.set_defaults(func=run)
+
+
+class _ConnectionLines(logging.Filter):
+    """Drops uvicorn's line per websocket connection ('"WebSocket /ws/telemetry" [accepted]',
+    'connection open', 'connection closed') when the access log is off."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.msg
+        return not (isinstance(msg, str) and (msg.startswith('%s - "WebSocket %s"')
+                                              or msg in ("connection open", "connection closed")))
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -200,7 +213,7 @@ _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed",
               "allowed_hosts": "allow_host"}
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
                  "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
-                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections")
+                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log")
 
 
 def _settings(args: argparse.Namespace, token: str | None):
@@ -265,10 +278,12 @@ def _serve(app, sock: socket.socket, settings) -> None:
                                            ws_ping_interval=settings.ws_ping_interval_s,
                                            ws_ping_timeout=settings.ws_ping_timeout_s,
                                            limit_concurrency=settings.max_connections,
-                                           ws_per_message_deflate=False,
+                                           ws_per_message_deflate=False, access_log=settings.access_log,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))
     redact_logs(app.state.token)  # uvicorn's logging is configured now: no handler writes the token
+    if not settings.access_log:
+        logging.getLogger("uvicorn.error").addFilter(_ConnectionLines())
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
