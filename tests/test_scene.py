@@ -46,22 +46,28 @@ def test_platform_height_range_is_the_level_workspace():
 @given(az=st.floats(-180, 180), el=st.floats(5, 80), fov=st.floats(20, 90), aspect=st.floats(0.5, 2.5),
        seed=st.integers(0, 1000))
 def test_fit_camera_keeps_every_point_in_view_and_fills_it(az, el, fov, aspect, seed):
-    """property: every point projects inside the frustum, and one of them touches its edge
-    within the margin (the camera is as close as it can be)."""
+    """property: every point projects inside the frustum, and without the margin's slack (the
+    camera `margin` times closer to the look-at point) one of them touches its edge exactly: the
+    camera is as close as it can be."""
     pts = np.random.default_rng(seed).normal(size=(30, 3)) + [0.0, 0.0, 1.0]
-    fit = sc.fit_camera(pts, azimuth_deg=az, elevation_deg=el, fov_deg=fov, aspect=aspect, margin=1.05)
+    margin = 1.05
+    fit = sc.fit_camera(pts, azimuth_deg=az, elevation_deg=el, fov_deg=fov, aspect=aspect, margin=margin)
     pos, look = np.array(fit.position), np.array(fit.look_at)
-    back = (pos - look) / np.linalg.norm(pos - look)
-    right = np.cross([0, 0, 1.0], back)
-    right /= np.linalg.norm(right)
-    up = np.cross(back, right)
-    rel = pts - pos
-    depth = -(rel @ back)
-    assert np.all(depth > 0)
     tv = math.tan(math.radians(fov) / 2)
-    extent = np.maximum(np.abs(rel @ up) / (depth * tv), np.abs(rel @ right) / (depth * tv * aspect))
-    assert extent.max() <= 1.0 + 1e-9
-    assert extent.max() > 0.8
+
+    def extents(camera: np.ndarray) -> np.ndarray:
+        back = (camera - look) / np.linalg.norm(camera - look)
+        right = np.cross([0, 0, 1.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        rel = pts - camera
+        depth = -(rel @ back)
+        assert np.all(depth > 0)
+        return np.maximum(np.abs(rel @ up) / (depth * tv), np.abs(rel @ right) / (depth * tv * aspect))
+
+    assert extents(pos).max() <= 1.0 + 1e-9
+    tight = look + (pos - look) / margin
+    assert extents(tight).max() == pytest.approx(1.0, abs=1e-9)
 
 
 def test_arrow_geometry_rules():
