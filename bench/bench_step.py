@@ -20,15 +20,9 @@ ratios are printed. The math-only figure is bench_cycle.py.
 from __future__ import annotations
 
 import argparse
-import atexit
 import importlib
-import io
 import os
 import queue
-import shutil
-import subprocess
-import tarfile
-import tempfile
 import types
 import statistics
 import sys
@@ -97,20 +91,13 @@ def _modules(package: str) -> types.SimpleNamespace:
 
 
 def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
-    """control_core (and config/) as of git revision `rev`, imported as package control_core_<sha>
-    from a temporary directory (removed at exit). Returns (short sha, modules)."""
-    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "control_core", "config"], capture_output=True,
-                             check=True).stdout
-    tmp = Path(tempfile.mkdtemp(prefix="bench-step-before-"))
-    atexit.register(shutil.rmtree, tmp, True)
-    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
-        tar.extractall(tmp, filter="data")
-    name = f"control_core_{sha}"
-    (tmp / "control_core").rename(tmp / name)
-    sys.path.insert(0, str(tmp))
-    return sha, _modules(name)
+    """control_core as of git revision `rev`, imported beside the current one as package
+    control_core_<sha> (see bench_cycle.revision_modules). Returns (short sha, modules)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_cycle import revision_modules as extract
+
+    sha, _ = extract(rev)
+    return sha, _modules(f"control_core_{sha}")
 
 
 class Variant:
