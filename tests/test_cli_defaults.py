@@ -1,5 +1,6 @@
-"""Settings owns every default of the console: `serve` with no options is exactly `Settings()`,
-and each option's help shows the default it gets from there."""
+"""Settings owns every default of the console: `serve` with no options is exactly `Settings()`
+(but for the halt port, which `serve` derives from the console's port), and each option's help
+shows the default it gets from there."""
 from __future__ import annotations
 
 import argparse
@@ -16,9 +17,21 @@ def _parse(module, argv: list[str]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+#: `Settings()` as `serve` fills it in without options: the halt port on the console's port + 1.
+SERVE_DEFAULTS = Settings(halt_port=Settings().port + 1)
+
+
 def test_serve_without_options_is_the_default_settings():
     settings = serve._settings(_parse(serve, ["serve"]), None)
-    assert settings == Settings()
+    assert settings == SERVE_DEFAULTS
+
+
+@pytest.mark.parametrize("argv, halt_port", [([], Settings().port + 1), (["--port", "9000"], 9001),
+                                             (["--port", "0"], 0), (["--halt-port", "0"], None),
+                                             (["--halt-port", "9100"], 9100)])
+def test_the_halt_port_follows_the_console_port_unless_given(argv, halt_port):
+    """--port + 1 by default, a free one (0) with --port 0, off (None) with --halt-port 0."""
+    assert serve._settings(_parse(serve, ["serve", *argv]), None).halt_port == halt_port
 
 
 @pytest.mark.parametrize("argv, field, value", [
@@ -30,8 +43,8 @@ def test_each_serve_option_reaches_its_settings_field(argv, field, value):
     settings = serve._settings(_parse(serve, ["serve", *argv]), None)
     got = getattr(settings, field)
     assert (str(got) if field == "data_dir" else got) == value
-    others = {k: v for k, v in settings.model_dump().items() if k != field}
-    assert others == {k: v for k, v in Settings().model_dump().items() if k != field}
+    others = {k: v for k, v in settings.model_dump().items() if k not in (field, "halt_port")}
+    assert others == {k: v for k, v in SERVE_DEFAULTS.model_dump().items() if k not in (field, "halt_port")}
 
 
 def test_an_invalid_option_is_refused_with_its_field_named(caplog):

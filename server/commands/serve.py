@@ -20,12 +20,20 @@ def _default(name: str):
 
 
 def register(subparsers) -> None:
-    d = _default
     p = subparsers.add_parser(
         "serve", help="run the operator console",
         description="The operator console: REST + websocket + dashboard on HOST:PORT, the viser 3D view "
                     "on VISER_HOST:VISER_PORT, the control loop on the simulator (or --hardware). The bearer "
                     "token comes from STEWART_TOKEN, else --token-file, else one is generated and shown once (never logged).")
+    _network_options(p)
+    _platform_options(p)
+    _limit_options(p)
+    p.set_defaults(func=run)
+
+
+def _network_options(p) -> None:
+    """Where the console listens and whom it answers."""
+    d = _default
     p.add_argument("--host", default=d("host"), help=f"address to bind (default {d('host')}, loopback only)")
     p.add_argument("--port", type=int, default=d("port"),
                    help=f"REST/websocket port (default {d('port')}; 0: a free one)")
@@ -41,6 +49,18 @@ def register(subparsers) -> None:
     p.add_argument("--allow-origin", dest="allowed_origins", action="append", default=[], metavar="ORIGIN",
                    help="a browser origin (http://name:port) allowed besides the console's own to send "
                         "commands, open websockets and the 3D view (CORS), e.g. its name on the network; repeatable")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a name the console answers to besides 127.0.0.1, localhost and --host "
+                        "(Host header check; repeatable; *.domain allowed)")
+    p.add_argument("--token-file", type=Path, default=None, metavar="FILE",
+                   help="file holding the bearer token (STEWART_TOKEN wins over it)")
+    p.add_argument("--stream-udp", type=int, default=d("stream_udp_port"), metavar="PORT",
+                   help="listen for streamed pose targets on this UDP port of --host (text datagrams, [stream] format)")
+
+
+def _platform_options(p) -> None:
+    """The platform (or its simulator), its configuration, the loop and the data directory."""
+    d = _default
     p.add_argument("--config", type=Path, default=d("config_file"), metavar="FILE",
                    help="platform TOML (default config/platform.toml)")
     p.add_argument("--plant", choices=("ideal", "realistic"), default=d("plant"),
@@ -51,12 +71,8 @@ def register(subparsers) -> None:
                         "register map in config/platform.toml [hardware.modbus])")
     p.add_argument("--data", type=Path, default=d("data_dir"), metavar="DIR",
                    help=f"data directory: SQLite database and run logs (default ./{d('data_dir')})")
-    p.add_argument("--telemetry-hz", type=float, default=d("telemetry_hz"),
-                   help=f"websocket frame rate, 20..100 Hz (default {d('telemetry_hz'):g})")
     p.add_argument("--no-viewer", dest="viewer", action="store_false", default=d("viewer"),
                    help="do not start the viser 3D view")
-    p.add_argument("--token-file", type=Path, default=None, metavar="FILE",
-                   help="file holding the bearer token (STEWART_TOKEN wins over it)")
     p.add_argument("--speed", type=float, default=d("sim_speed"), metavar="N",
                    help="simulator only: run the control cycles N times faster than real time "
                         f"(tests, demonstrations; default {d('sim_speed'):g} = real time)")
@@ -69,12 +85,14 @@ def register(subparsers) -> None:
     p.add_argument("--rt-priority", type=int, default=d("rt_priority"), metavar="N",
                    help=f"SCHED_FIFO priority of the control loop thread, 1-99 (default {d('rt_priority')}; "
                         "0: normal scheduling)")
-    p.add_argument("--stream-udp", type=int, default=d("stream_udp_port"), metavar="PORT",
-                   help="listen for streamed pose targets on this UDP port of --host (text datagrams, [stream] format)")
     p.add_argument("--seed", type=int, default=d("seed"), help="seed of the realistic plant (default: the config's)")
-    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
-                   help="a name the console answers to besides 127.0.0.1, localhost and --host "
-                        "(Host header check; repeatable; *.domain allowed)")
+
+
+def _limit_options(p) -> None:
+    """What the server serves at once, and what it logs."""
+    d = _default
+    p.add_argument("--telemetry-hz", type=float, default=d("telemetry_hz"),
+                   help=f"websocket frame rate, 20..100 Hz (default {d('telemetry_hz'):g})")
     p.add_argument("--max-ws-clients", type=int, default=d("max_ws_clients"), metavar="N",
                    help=f"websocket clients served at once (default {d('max_ws_clients')}; more are refused "
                         "with the reason)")
@@ -83,7 +101,6 @@ def register(subparsers) -> None:
     p.add_argument("--access-log", action="store_true", default=d("access_log"),
                    help="log every HTTP request and websocket connection (off by default: the event journal "
                         "records every state-changing request; a line per request is a log flood anyone can cause)")
-    p.set_defaults(func=run)
 
 
 class _ConnectionLines(logging.Filter):
