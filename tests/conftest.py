@@ -17,6 +17,22 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 _LISTENING = re.compile(r"console listening on http://127\.0\.0\.1:(\d+)")
 
+#: `safety.stall_s` of the consoles the tests start without a --config of their own. The shared
+#: test machine's host pauses its CPUs for up to about 50 ms now and then (bench_loop.py's
+#: reference timer probe sees it with nothing else running), which the product's 20 ms limit
+#: rightly calls a stall; a test of something else must not halt on it. The stall rule itself is
+#: tested at its own limits (tests/test_stall.py, tests/test_halt_path.py: 200 ms stalls).
+TEST_STALL_S = 0.1
+
+
+def lenient_stall_config(directory: Path) -> Path:
+    """config/platform.toml with ``safety.stall_s = TEST_STALL_S``, written into `directory`."""
+    text, n = re.subn(r"(?m)^stall_s = [0-9.]+", f"stall_s = {TEST_STALL_S}", (REPO / "config/platform.toml").read_text())
+    assert n == 1, "config/platform.toml has no safety.stall_s line"
+    path = directory / "platform-test.toml"
+    path.write_text(text)
+    return path
+
 
 class Console:
     """One console server process. ``url``: http://127.0.0.1:<port>; ``ws_url``: ws://...;
@@ -27,6 +43,8 @@ class Console:
         self.token = token
         self.log_path = log_path
         env = dict(os.environ, STEWART_TOKEN=token, PYTHONUNBUFFERED="1")
+        if "--config" not in args:
+            args = ["--config", str(lenient_stall_config(log_path.parent)), *args]
         cmd = [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", "0",
                "--data", str(data_dir), *args]
         self._log = open(log_path, "ab")

@@ -199,7 +199,7 @@ def test_stream_loss_holds_then_parks(console):
                 time.sleep(1 / 60)
         time.sleep(0.6)
         snap = collect_frames(console, 0.2)[-1]
-        assert snap["state"] == "streaming" and snap["motion"]["stream"]["held"]
+        assert snap["state"] == "streaming" and snap["motion"]["stream"]["held"], snap.get("halt_reason")
         to_state(console, c, ("parking", "parked"), timeout=CFG.motion.stream_park_s + 5)
         to_state(console, c, ("parked",), timeout=40)
 
