@@ -399,6 +399,15 @@ def test_console_halt_port_during_a_100k_sample_upload(console, clients):
 
 
 @pytest.mark.slow
+def _alive(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+
+
 def test_console_halt_port_with_the_loop_process_stopped(console, clients):
     """The loop process stopped (SIGSTOP) 2.5 s: every halt through the port is answered at once
     and the console reads halted; the supervisor finds the stall; after the reset (a new loop
@@ -432,6 +441,11 @@ def test_console_halt_port_with_the_loop_process_stopped(console, clients):
     deadline = time.monotonic() + 30
     while anon.get("/api/health").json()["halt_port"]["pid"] == listener:
         assert time.monotonic() < deadline, "no listener on the new loop process"
+        time.sleep(0.05)
+    # The old listener answers what it is answering, then ends; until it has, it may still take a
+    # connection (its halt then goes through the server: still a halt).
+    while _alive(listener):
+        assert time.monotonic() < deadline, f"the old listener {listener} did not end"
         time.sleep(0.05)
     timed_port_halt(port, url)
     assert_halted(anon)
