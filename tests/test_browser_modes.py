@@ -166,7 +166,6 @@ def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
 
     # A target past the stroke: the page flags it, the console's 422 is shown with every
     # violation and its unit, and nothing moves.
-    before = _state(console)["pose"]
     far = {**target, "z": 128.0}
     _enter_target(page, far, 1.0)
     page.wait_for_function("document.getElementById('move-verdict').dataset.level === 'bad'", timeout=5000)
@@ -188,7 +187,8 @@ def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
     time.sleep(1.0)
     after = _state(console)
     assert after["state"] == "holding"
-    assert _length_error(after["pose"], before) <= 0.02
+    # Still holding the accepted target (it may still be settling onto it), nowhere near z = 128.
+    assert _length_error(after["pose"], target) <= 0.02
     _no_side_scroll(page)
     _shot(page, "move-refused")
 
