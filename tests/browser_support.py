@@ -87,10 +87,13 @@ def serve(data: Path, plant: str, token: str, *, new_session: bool = False):
     port, viser_port = free_port(), free_port()
     log_path = data / "server.log"
     env = {**os.environ, "STEWART_TOKEN": token}
+    from conftest import lenient_stall_config  # a browser test is not about stalls either
+
+    config = lenient_stall_config(data)
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
             [exe, "serve", "--host", LOOPBACK, "--port", str(port), "--viser-port", str(viser_port),
-             "--data", str(data), "--plant", plant],
+             "--data", str(data), "--plant", plant, "--config", str(config)],
             stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO, start_new_session=new_session)
     base = f"http://{LOOPBACK}:{port}"
     try:

@@ -46,6 +46,9 @@ def test_commands_accepted_and_refused_are_journaled_with_their_source(start_con
         assert client.put("/api/safety/threshold", json={"cond_halt": -5.0}).status_code == 422
     assert httpx.put(c.url + "/api/safety/threshold", json={"cond_halt": 900.0}).status_code == 401
     assert httpx.post(c.url + "/api/halt").status_code == 200
+    # The journal's state watcher looks at the loop every JOURNAL_POLL_S: as an operator would,
+    # reset once the halt is on record (a halt cleared within one look is journaled as its command).
+    _wait_for(c, lambda e: e["kind"] == "halt")
     with c.client() as client:
         assert client.post("/api/halt/reset").status_code == 200
         assert client.post("/api/halt/reset").status_code == 409  # not halted any more

@@ -232,7 +232,10 @@ def _stall_mid_run(console) -> dict:
         u = last[LOG_COLUMNS.index("u1"):LOG_COLUMNS.index("u6") + 1]
         assert all(float(v) == 0.0 for v in u)
         assert run["metrics"]["loop"]["stalls"] >= 1
-        assert c.get("/api/timing").json()["jitter_ms_max"] >= 100
+        # The real largest gap between cycle starts is reported (on a free-running unit the
+        # jitter is the frame's lateness, which the unit's own clock keeps small).
+        timing = c.get("/api/timing").json()
+        assert timing["gap_ms_max"] >= 100, timing
         # The halt is latched and a reset brings the console back.
         assert c.post("/api/halt/reset").status_code == 200
         assert c.get("/api/state").json()["state"] == "idle"
