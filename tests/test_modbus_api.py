@@ -22,9 +22,14 @@ from control_core.statics import unbalanced_payload
 
 
 def _config(tmp_path: Path, timeout_ms: float) -> Path:
-    """The platform's configuration with another request timeout."""
+    """The platform's configuration with another request timeout, and the stall limit of the
+    tests that are not about stalls (conftest.TEST_STALL_S)."""
+    from conftest import TEST_STALL_S
+
     text = DEFAULT_CONFIG_PATH.read_text()
     text, n = re.subn(r"(?m)^timeout_ms = [0-9.]+", f"timeout_ms = {timeout_ms}", text)
+    assert n == 1
+    text, n = re.subn(r"(?m)^stall_s = [0-9.]+", f"stall_s = {TEST_STALL_S}", text)
     assert n == 1
     path = tmp_path / "platform.toml"
     path.write_text(text)
