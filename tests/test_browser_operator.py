@@ -238,8 +238,15 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     assert alarm["id"] in [a["id"] for a in alarms] and {a["kind"] for a in alarms} == {"fault"}, alarms
     time.sleep(1.0)
     assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
-    page.click("[data-testid=alarm-bar-ack]")
-    page.wait_for_function(f"document.querySelector(\"tr[data-alarm='{alarm['id']}']\").dataset.acked === 'true'")
+    # The bar acknowledges its top alarm; acknowledge until this one is (another latched alarm of
+    # the same halt, if any, comes first or after it).
+    acked = f"document.querySelector(\"tr[data-alarm='{alarm['id']}']\").dataset.acked === 'true'"
+    for _ in range(5):
+        if page.evaluate(acked) or not page.is_visible("[data-testid=alarm-bar-ack]"):
+            break
+        page.click("[data-testid=alarm-bar-ack]")
+        page.wait_for_timeout(200)
+    page.wait_for_function(acked, timeout=5000)
     assert page.get_attribute("[data-testid=alarm-bar]", "data-level") == "none"
     assert row.count() == 1
     # The run's history row: the trajectory's name, and a re-run loads it back into the run strip.
