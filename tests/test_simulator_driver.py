@@ -66,7 +66,7 @@ def test_zero_order_hold_matches_the_plant_stepped_directly():
 
 
 def test_nan_write_raises_and_closes_the_valves():
-    """interface (TEAM.md: no NaN ever reaches a valve): writing a NaN or inf raises ValueError
+    """interface (no NaN ever reaches a valve): writing a NaN or inf raises ValueError
     naming the valve, sets every valve to zero, and nothing moves on the next read."""
     d = SimulatorDriver(CFG, plant="ideal", payload=balanced_payload(), initial_pose=Z80)
     d.write(np.full(6, 2.0))

@@ -1,7 +1,7 @@
 """Static link forces, eq. (17)-(33), D, p and cond(D) (SPEC.md section 7).
 
 Sources: "paper" (Hsu & Fong 2001), "SPEC", "closed form" (derived in the test), "property"
-(hypothesis over the workspace), "regression" (a value computed by the lead, TEAM.md, and
+(hypothesis over the workspace), "regression" (a value computed once by an independent solve, and
 cross-checked here by an independent solve).
 """
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_paper_unbalanced_payload_link6_largest_along_experiment1():
 
 
 def test_regression_unbalanced_forces_at_z80():
-    """Regression (TEAM.md, the lead's computation) cross-checked by the independent solve about
+    """Regression (a value computed once) cross-checked by the independent solve about
     O_B: f = [−112.45, −23.72, −67.95, −20.74, 8.13, −127.81] kgf, cond(D) ≈ 203."""
     q = np.array([0, 0, 80.0, 0, 0, 0])
     res = static_forces(UNBALANCED, q)
@@ -226,7 +226,7 @@ def test_force_matrix_columns_follow_eq33():
 
 
 def test_normal_cond_range_in_the_paper_workspace():
-    """Regression (TEAM.md: "normal cond(D) is 150-300", the default halt is 1000): along the
+    """Regression (normal cond(D) is 150-300 on this platform, the default halt is 1000): along the
     paper's Experiment 1 cond(D) stays within 100-300 for both payloads (127 at z = 65, balanced)."""
     q = np.array([[0, 0, z, 0, 0, 0] for z in np.linspace(65.0, 95.0, 31)])
     for model in (BALANCED, UNBALANCED):
