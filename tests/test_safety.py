@@ -57,7 +57,7 @@ def test_experiment1_with_unbalanced_payload_passes():
 
 
 def test_experiment1_sample_at_z80_matches_statics():
-    """TEAM.md reproduced values: unbalanced payload at z = 80 (t = 2.5 s of (48)):
+    """Reproduced values: unbalanced payload at z = 80 (t = 2.5 s of (48)):
     f = [-112.45, -23.72, -67.95, -20.74, 8.13, -127.81] kgf, cond(D) ≈ 203."""
     report = check_trajectory(CFG, GEOM, preset("experiment1"), UNBALANCED)
     s = next(s for s in report.samples if abs(s["t"] - 2.5) < 1e-9)
