@@ -65,7 +65,8 @@ class ModbusEmulator(StandIn):
         the valve range (V), ``cfg.control.rate_hz`` the default sampling rate.
     driver : in-process Driver; ``read()`` must advance the platform by 1/rate_hz s.
     host, port : where to listen (port 0: an ephemeral port, see :attr:`port`).
-    unit : the unit id it answers (default ``cfg.hardware.modbus.unit_id``); others get exception 4.
+    unit : the unit id it answers (default ``cfg.hardware.modbus.unit_id``); a request to another
+        unit gets a Modbus exception answer (its code is the Modbus library's choice).
     rate_hz : Hz, free-running sampling rate (default cfg.control.rate_hz).
     lockstep : advance one period per heartbeat write instead of in real time.
     watchdog_s : s, valves zeroed when the heartbeat does not change for this long
