@@ -63,7 +63,7 @@ GYRO_AXES = "PQR"
 
 
 def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> float:
-    """Default τ of the computed-force controller, eq. (49), s (API.md, POST /api/runs).
+    """Default τ of the computed-force controller, eq. (49), s (docs/API.md, POST /api/runs).
 
     k* = cfg.control.k_star and f* the static link force at [0, 0, z_mid, 0, 0, 0] with the
     payload's total weight moved to O_P (the paper's balanced calibration), z_mid the middle of

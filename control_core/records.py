@@ -56,7 +56,7 @@ class RunSpec:
 
 @dataclass(frozen=True, slots=True)
 class CycleRecord:
-    """One control cycle, as logged (API.md log.csv) and shown live.
+    """One control cycle, as logged (docs/API.md log.csv) and shown live.
 
     t : trajectory time, s (negative before the running phase). r, xi : cm, shape (6,).
     u : V. k : V/cm. f : static f_P_ix, kgf. pose : estimated on-line, cm/rad. cond : cond(D).

@@ -1,4 +1,4 @@
-"""A run's metrics (API.md ``metrics`` of a run) accumulated cycle by cycle, and the run's end event.
+"""A run's metrics (docs/API.md ``metrics`` of a run) accumulated cycle by cycle, and the run's end event.
 
 Tracking figures are taken over the running phase only: the largest spread of the six link
 extensions, the largest absolute pose error per axis (cm, degrees), the largest link error, the

@@ -1,4 +1,4 @@
-"""The off-line safety check of a trajectory (API.md "Safety report").
+"""The off-line safety check of a trajectory (docs/API.md "Safety report").
 
 Along every control period dt of the interpolated trajectory (:meth:`Trajectory.sampled`), all
 poses at once (batched numpy):
@@ -112,7 +112,7 @@ def _finite_or_none(x: float) -> float | None:
 
 @dataclass(frozen=True)
 class SafetyReport:
-    """Result of :func:`check_trajectory` (API.md "Safety report").
+    """Result of :func:`check_trajectory` (docs/API.md "Safety report").
 
     ok : True when there is no violation. cond_halt : the threshold used. cond_max : the largest
     cond(D) along the trajectory, at t_cond_max (s). samples : tuple of dicts {"t": s, "cond",
@@ -140,7 +140,7 @@ class SafetyReport:
     summary: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """The safety report of API.md as a JSON-safe dict (non-finite numbers become null),
+        """The safety report of docs/API.md as a JSON-safe dict (non-finite numbers become null),
         with the extra fields dt, duration, checked_periods, violation_count,
         violations_truncated, trajectory, payload_kgf and summary."""
         samples = []

@@ -42,7 +42,7 @@ class Payload:
 
     @classmethod
     def from_document(cls, doc: dict | None) -> "Payload":
-        """Parse the payload document of API.md: {"masses": [{"weight_kgf", "position_cm"}]}."""
+        """Parse the payload document of docs/API.md: {"masses": [{"weight_kgf", "position_cm"}]}."""
         if doc is None:
             return cls()
         if not isinstance(doc, dict) or "masses" not in doc:

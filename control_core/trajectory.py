@@ -1,11 +1,11 @@
-"""Commanded trajectories: the documents of API.md, validation, interpolation, r_i(t).
+"""Commanded trajectories: the documents of docs/API.md, validation, interpolation, r_i(t).
 
 A trajectory is a list of samples (t, pose) with t strictly increasing from exactly 0 s; the
 commanded pose between samples is the linear interpolation of the six pose variables (each
 Euler angle interpolated on its own). Documents carry positions in cm and angles in degrees;
 inside the core poses are ``[x, y, z, alpha, beta, gamma]`` in cm and radians.
 
-Document forms (API.md, "Trajectory document"):
+Document forms (docs/API.md, "Trajectory document"):
 
 - JSON ``{"name": str, "samples": [{"t", "x", "y", "z", "alpha", "beta", "gamma"}, ...]}``;
 - CSV text with the header ``t,x,y,z,alpha,beta,gamma``;
@@ -197,7 +197,7 @@ class Trajectory:
         return times, inverse_kinematics_batch(geom, poses) - cfg.links.retracted_length_cm
 
     def to_document(self) -> dict:
-        """The JSON samples document of API.md (t in s, positions in cm, angles in degrees)."""
+        """The JSON samples document of docs/API.md (t in s, positions in cm, angles in degrees)."""
         deg = np.degrees(self.poses[:, 3:])
         samples = [
             {"t": float(self.t[k]), "x": float(self.poses[k, 0]), "y": float(self.poses[k, 1]),

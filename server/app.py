@@ -1,4 +1,4 @@
-"""The console's FastAPI application (API.md, HTTP endpoints and Websocket).
+"""The console's FastAPI application (docs/API.md, HTTP endpoints and Websocket).
 
 `create_app` builds it from one `Settings`: the runtime (driver, control loop thread, run-log
 writer, viser view), the persistence, one router per resource, the bearer token, the body-size

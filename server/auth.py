@@ -1,4 +1,4 @@
-"""Bearer-token authentication of state-changing requests (API.md, Authentication).
+"""Bearer-token authentication of state-changing requests (docs/API.md, Authentication).
 
 Every request that changes state carries ``Authorization: Bearer <token>``, compared in constant
 time; halting never needs it (anyone must be able to stop the platform).

@@ -1,4 +1,4 @@
-"""`stewart-console`: one console script, one subcommand per module (API.md, Command line)."""
+"""`stewart-console`: one console script, one subcommand per module (docs/API.md, Command line)."""
 from __future__ import annotations
 
 import argparse

@@ -13,7 +13,7 @@ Layout of an experiment's directory (every name is listed in the store; only tho
 
     log_constant.csv, log_computed_force.csv     control_core.experiment.LOG_COLUMNS
     fig_link_responses.png, fig_control_link6.png, fig_pose_errors.png   (cf. paper Figs. 7-12)
-    report.json                                  API.md's report, plus "files"
+    report.json                                  docs/API.md's report, plus "files"
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The console's event journal (API.md, GET /api/events): every state-changing command, accepted
+"""The console's event journal (docs/API.md, GET /api/events): every state-changing command, accepted
 or refused, every halt, fault, warning burst, reset and state change, kept in the SQLite store.
 
 One entry point, `Journal.record(kind, source, message, data)`: it scrubs the console's secrets

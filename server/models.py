@@ -1,4 +1,4 @@
-"""The console's API and telemetry messages (API.md), as pydantic models.
+"""The console's API and telemetry messages (docs/API.md), as pydantic models.
 
 Every field has a description with its unit (cm, deg, kgf, s, V, V/cm, Hz, ms; "dimensionless"
 or "text" where there is none), so FastAPI's OpenAPI page documents all of it. Request models
@@ -161,7 +161,7 @@ class SafetyViolation(_Response):
 
 
 class SafetyReport(_Response):
-    """Off-line check along every control period of a trajectory (API.md, Safety report)."""
+    """Off-line check along every control period of a trajectory (docs/API.md, Safety report)."""
 
     ok: bool = Field(description="true when no violation was found (boolean)")
     cond_halt: float = Field(description="halt threshold on cond(D) the check used, dimensionless")
@@ -463,7 +463,7 @@ class LoopTiming(_Response):
 
 
 class TelemetryFrame(_Response):
-    """One websocket frame (API.md, Websocket): the latest control cycle."""
+    """One websocket frame (docs/API.md, Websocket): the latest control cycle."""
 
     t: float | None = Field(description="trajectory time, s (negative during initial test and homing)")
     state: ConsoleState = Field(description="console state (text)")

@@ -67,7 +67,7 @@ def viewer_class():
 
 
 def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
-    """The off-line safety report (API.md) of a trajectory with a payload, at every dt (s), as a
+    """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
     dict. A plain function, so that a worker process can run it (server/workers.py)."""
     from control_core.safety import check_trajectory
 
@@ -300,7 +300,7 @@ class Runtime:
 
     def check(self, traj, payload: Payload | None = None, dt: float | None = None,
               cond_halt: float | None = None, public: bool = False) -> dict:
-        """Off-line safety report (API.md) of a trajectory; defaults: the payload and the halt
+        """Off-line safety report (docs/API.md) of a trajectory; defaults: the payload and the halt
         threshold in force, one control period as step. Bounded: Refusal 422 beyond
         ``limits.trajectory.check_max_poses`` poses, 429 when ``check_concurrency`` checks (of which
         ``check_public_concurrency`` for ``public`` callers) are already being computed."""
@@ -498,6 +498,6 @@ class Runtime:
             return check_report(cfg, self.geom, traj, self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
 
     def default_tau(self, traj) -> float:
-        """τ of (49) for a trajectory with the payload in force (API.md, POST /api/runs), s."""
+        """τ of (49) for a trajectory with the payload in force (docs/API.md, POST /api/runs), s."""
         from control_core.loop import default_tau
         return float(default_tau(self.cfg, self.geom, traj, self.loop.payload))

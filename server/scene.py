@@ -87,7 +87,7 @@ class StateStyle:
 
 _NEUTRAL = (170, 175, 190)
 _NEUTRAL_TEXT = (60, 64, 72)
-#: Every console state the view knows, by name (API.md). At rest: neutral; in motion under the
+#: Every console state the view knows, by name (docs/API.md). At rest: neutral; in motion under the
 #: console's control: blue; following an external stream: violet; halted: red.
 STATE_STYLES: dict[str, StateStyle] = {
     "idle": StateStyle(_NEUTRAL, _NEUTRAL_TEXT, "idle, valves off"),

@@ -254,7 +254,7 @@ class Store:
 
     def add_trajectory(self, traj_id: str, name: str, document: dict, duration: float, samples: int,
                        check: dict) -> None:
-        """Store a validated trajectory document (degrees, API.md form) with its safety report."""
+        """Store a validated trajectory document (degrees, docs/API.md form) with its safety report."""
         now = time.time()
         self._exec(
             "INSERT INTO trajectories (id, name, created, duration, samples, document, check_report,"

@@ -1,4 +1,4 @@
-"""The API's telemetry frame (API.md websocket shape plus run_id, halt_reason, margins, pose_cmd,
+"""The API's telemetry frame (docs/API.md websocket shape plus run_id, halt_reason, margins, pose_cmd,
 payload, cond_halt, cycle, motion), built at the server's edge from the loop's plain status.
 """
 from __future__ import annotations

@@ -65,7 +65,7 @@ _LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 # --------------------------------------------------------------------------- frame reading
 
 def pose_from_document(doc: Any) -> np.ndarray | None:
-    """API.md Pose {"x","y","z" cm, "alpha","beta","gamma" deg} → (6,) cm/rad, or None when
+    """docs/API.md Pose {"x","y","z" cm, "alpha","beta","gamma" deg} → (6,) cm/rad, or None when
     absent or not six finite numbers."""
     if not isinstance(doc, dict):
         return None
@@ -122,7 +122,7 @@ class Viewer:
     Parameters
     ----------
     cfg : the platform config (geometry, actuator capacities, default cond_halt).
-    snapshot : returns the latest telemetry frame (API.md websocket frame plus "run_id",
+    snapshot : returns the latest telemetry frame (docs/API.md websocket frame plus "run_id",
         "halt_reason", "margins", "pose_cmd", "payload", "cond_halt"); must be cheap and never
         block on the control cycle.
     halt : called with HALT_REASON when the operator presses HALT in the view.

@@ -144,7 +144,7 @@ _stores: dict[Path, Any] = {}
 
 
 def store_trajectory(store, traj_id: str, traj, check: dict) -> int:
-    """Store a validated trajectory's document (degrees, API.md form) with its safety report.
+    """Store a validated trajectory's document (degrees, docs/API.md form) with its safety report.
     `store` is a Store, or (in a worker process) its data directory: the document is then built
     and encoded in the worker. Returns its sample count."""
     from .store import Store

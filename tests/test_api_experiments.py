@@ -4,7 +4,7 @@ Sources: the console's requirements ("Run history: ... the figures of an experim
 paper, Experiment 1 (SPEC.md section 11: unbalanced payload 150 kgf at P_1; on the ideal plant
 the computed-force gain leaves every link on the ideal response (47), spread < 0.01 cm, the
 constant gain shows the plant's coupling, a few mm; τ = 0.1629 s from k* = 1.8 by (49));
-API.md (report.json: spread_max_cm, max_abs_error per pose variable, static/dynamic force
+docs/API.md (report.json: spread_max_cm, max_abs_error per pose variable, static/dynamic force
 difference; authentication; extend, never break); the console's requirements (persistence across restarts, work
 in progress when the process dies marked interrupted).
 """

@@ -1,6 +1,6 @@
 """The OpenAPI page, the token on every state-changing route, and the dashboard files.
 
-Sources: API.md ("FastAPI's generated OpenAPI page must document all of it"; "Units everywhere
+Sources: docs/API.md ("FastAPI's generated OpenAPI page must document all of it"; "Units everywhere
 at the interfaces ... Every field's description says its unit"; Authentication: every request
 that changes state, except halting, carries the token, 401 without), the console's requirements (the server serves
 the dashboard at /).

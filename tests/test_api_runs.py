@@ -6,7 +6,7 @@ computed-force run on --plant ideal, follow the telemetry, fetch log.csv when do
 link spread below 0.01 cm; the same with the constant gain shows the coupling"; "Halt during a
 run: the valve voltages in the very next logged cycle are all zero and the state is halted with
 the reason; reset without token → 401"); SPEC.md section 11 (Experiment 1, unbalanced payload of
-150 kgf at P_1); API.md (log.csv columns, halted run's last row is the halt cycle).
+150 kgf at P_1); docs/API.md (log.csv columns, halted run's last row is the halt cycle).
 """
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ def test_whole_path_of_a_script(start_console, loop_host):
             states = [f["state"] for f in frames if f["run_id"] == run_id]
             assert {"initial_test", "homing", "running"} <= set(states)
             span = frames[-1]["_received"] - frames[0]["_received"]
-            assert len(frames) / span >= 20.0  # API.md: at least 20 frames per second
+            assert len(frames) / span >= 20.0  # docs/API.md: at least 20 frames per second
             run = console.wait_run(run_id, ("done",), timeout=10)
             rows = read_log(c, run_id)
             assert rows[-1]["state"] == "done"
@@ -220,7 +220,7 @@ def test_hardware_path_through_the_emulator(start_console, tmp_path):
 
 @pytest.mark.slow
 def test_during_a_run_payload_and_new_runs_are_409_and_a_new_threshold_applies_next_cycle(start_console):
-    """API.md: 409 while another run is active; the console: the payload is refused during a run and
+    """docs/API.md: 409 while another run is active; the console: the payload is refused during a run and
     the halt threshold set at run time is used from the next cycle on (here set below the
     current cond(D): the loop halts with that reason, valves zero)."""
     console = start_console("--plant", "ideal", "--no-viewer", "--speed", "2")

@@ -1,6 +1,6 @@
 """Persistence (server/store.py) and settings (server/settings.py), without a server.
 
-Sources: API.md (log.csv columns, run statuses), the console's requirements (a run active when the process dies is
+Sources: docs/API.md (log.csv columns, run statuses), the console's requirements (a run active when the process dies is
 "interrupted", its log kept up to the last flushed cycle; the writer flushes at least every 0.5 s).
 """
 from __future__ import annotations
@@ -91,7 +91,7 @@ def test_read_complete_rows_never_returns_a_half_row(tmp_path):
 
 
 def test_writer_logs_rows_follows_status_and_stores_metrics(tmp_path):
-    """API.md log.csv: header LOG_COLUMNS, one row per cycle; the terminal (done/halted) row is the
+    """docs/API.md log.csv: header LOG_COLUMNS, one row per cycle; the terminal (done/halted) row is the
     last; run status follows the logged state; metrics stored when the run ends."""
     store = Store(tmp_path)
     store.add_run("r1", "t1", {})
@@ -181,14 +181,14 @@ def test_settings_refuse_unsafe_values(bad):
 
 
 def test_settings_defaults_bind_loopback():
-    """API.md: the console binds 127.0.0.1 unless told otherwise; telemetry 30 Hz by default."""
+    """docs/API.md: the console binds 127.0.0.1 unless told otherwise; telemetry 30 Hz by default."""
     s = Settings()
     assert s.host == "127.0.0.1" and s.port == 8000 and s.viser_port == 8080 and s.telemetry_hz == 30.0
     assert Settings(hardware="udp://10.0.0.2:9100").hardware_address == ("10.0.0.2", 9100)
 
 
 def test_token_from_env_then_settings_then_generated(monkeypatch, caplog):
-    """API.md Authentication: STEWART_TOKEN, else the config/settings, else generated (and shown
+    """docs/API.md Authentication: STEWART_TOKEN, else the config/settings, else generated (and shown
     once by `serve`, never logged)."""
     monkeypatch.setenv("STEWART_TOKEN", "from-the-environment")
     assert resolve_token(Settings(token="t" * 16)) == "from-the-environment"

@@ -1,6 +1,6 @@
 """Live telemetry (WS /ws/telemetry): frame shape and rate, slow and stuck clients.
 
-Sources: API.md Websocket (frame fields, at least 20 frames per second, a slow client misses
+Sources: docs/API.md Websocket (frame fields, at least 20 frames per second, a slow client misses
 frames instead of slowing the loop); the console's requirements (rate configurable up to 100 Hz; a slow or stuck
 client loses frames, it never delays the loop or other clients).
 """
@@ -71,7 +71,7 @@ def test_hub_rate_is_kept_while_one_client_is_stuck():
 
 
 def test_frame_model_is_the_api_shape():
-    """API.md Websocket frame: exactly these fields, JSON-safe (non-finite numbers → null)."""
+    """docs/API.md Websocket frame: exactly these fields, JSON-safe (non-finite numbers → null)."""
     frame = json.loads(TelemetryFrame.model_validate({**SNAPSHOT, "cond": float("inf"), "payload": {}}).model_dump_json())
     assert {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"} <= set(frame)
     assert set(frame["loop"]) == {"period_ms", "jitter_ms_p99", "overruns"}

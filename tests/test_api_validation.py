@@ -3,7 +3,7 @@ list endpoints unchanged), nothing moving (state still idle, valves zero).
 
 Source: the console's requirements ("Every endpoint's bad inputs: malformed JSON, wrong types, NaN, t not
 increasing, out-of-workspace poses, oversized bodies (a documented limit) → 4xx with a message,
-nothing stored, nothing moving") and API.md (422 detail names the sample index and the field).
+nothing stored, nothing moving") and docs/API.md (422 detail names the sample index and the field).
 """
 from __future__ import annotations
 
@@ -207,7 +207,7 @@ def test_safety_check_oversized(client, unchanged):
 
 
 def test_safety_check_stores_nothing_and_reports_the_workspace(client, unchanged):
-    """API.md: the off-line check runs nothing and stores nothing; an unreachable pose is in
+    """docs/API.md: the off-line check runs nothing and stores nothing; an unreachable pose is in
     its report as a length violation."""
     r = client.post("/api/safety/check", json={"trajectory": {"samples": samples_with(2, z=200)}})
     assert r.status_code == 200
@@ -314,7 +314,7 @@ def test_bad_run_options(client, stored_ids, unchanged, extra, status, word):
 
 
 def test_run_of_a_failing_trajectory_is_422_with_violations(client, stored_ids, unchanged):
-    """API.md: 422 when the trajectory fails its safety check; the detail lists the violations."""
+    """docs/API.md: 422 when the trajectory fails its safety check; the detail lists the violations."""
     r = client.post("/api/runs", json={"trajectory_id": stored_ids[1], "controller": "computed_force"})
     assert r.status_code == 422
     detail = r.json()["detail"]

@@ -1,4 +1,4 @@
-"""`stewart-console check FILE` through the installed console script (API.md, Command line)."""
+"""`stewart-console check FILE` through the installed console script (docs/API.md, Command line)."""
 from __future__ import annotations
 
 import json
@@ -34,7 +34,7 @@ def test_experiment1_with_unbalanced_payload_passes():
 
 
 def test_experiment2_csv_passes_as_json_report():
-    """Paper, Experiment 2 (51) as CSV, --json: exit 0 and the API.md safety report on stdout."""
+    """Paper, Experiment 2 (51) as CSV, --json: exit 0 and the docs/API.md safety report on stdout."""
     res = check(EXAMPLES / "experiment2.csv", "--payload", UNBALANCED, "--json")
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)

@@ -81,7 +81,7 @@ def test_experiment2_smaller_x_and_beta_errors_with_computed_force():
 
 
 def test_experiment_command_writes_report_logs_and_figures(tmp_path):
-    """API.md: `stewart-console experiment 1` writes report.json (spread_max_cm, max_abs_error,
+    """docs/API.md: `stewart-console experiment 1` writes report.json (spread_max_cm, max_abs_error,
     static_dynamic_force_diff_max_pct per controller), both logs and PNG figures."""
     out = tmp_path / "exp"
     proc = subprocess.run([sys.executable, "-m", "server.cli", "experiment", "1", "--plant", "ideal",

@@ -114,7 +114,7 @@ def test_states_follow_initial_test_homing_running_done():
 
 
 def test_operator_halt_zeroes_valves_in_the_next_cycle():
-    """API.md: a halted run's last row is the halt cycle itself, valves zero."""
+    """docs/API.md: a halted run's last row is the halt cycle itself, valves zero."""
     loop, drv, records = make_loop()
     rec = start_running(loop)
     assert np.any(rec.u != 0)
@@ -278,7 +278,7 @@ def test_run_refused_while_active_and_bad_specs():
 
 
 def test_default_tau_matches_paper():
-    """API.md / paper eq. (49): default τ is 0.1629 s for Experiment 1 and 0.1621 s for Experiment 2
+    """docs/API.md / paper eq. (49): default τ is 0.1629 s for Experiment 1 and 0.1621 s for Experiment 2
     (the formula gives 0.16279 for Experiment 1; the paper rounds up, hence the 2e-4 s tolerance)."""
     pl = unbalanced_payload(GEOM)
     assert default_tau(CFG, GEOM, preset("experiment1"), pl) == pytest.approx(0.1629, abs=2e-4)
@@ -286,7 +286,7 @@ def test_default_tau_matches_paper():
 
 
 def test_snapshot_has_the_telemetry_frame_shape():
-    """API.md websocket frame keys."""
+    """docs/API.md websocket frame keys."""
     loop, _, _ = make_loop()
     start_running(loop)
     snap = telemetry_frame(loop.status())

@@ -23,7 +23,7 @@ from server.telemetry_frame import telemetry_frame
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
 DT = 1.0 / CFG.control.rate_hz
-#: The telemetry frame's fields (API.md websocket shape plus the console's own).
+#: The telemetry frame's fields (docs/API.md websocket shape plus the console's own).
 FRAME_FIELDS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop", "run_id", "halt_reason",
                 "margins", "pose_cmd", "payload", "cond_halt", "cycle", "motion"}
 

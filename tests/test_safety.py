@@ -311,7 +311,7 @@ def test_vertical_link_is_reported_not_raised():
 # ---- the report's shape -----------------------------------------------------------------------
 
 def test_report_dict_has_the_api_shape():
-    """API.md safety report: ok, cond_halt, cond_max, t_cond_max, samples {t, cond, lengths[6],
+    """docs/API.md safety report: ok, cond_halt, cond_max, t_cond_max, samples {t, cond, lengths[6],
     forces[6]}, violations {t, kind, link 1-6 or null, value, limit}; valid strict JSON."""
     traj = ramp([(0, 0, 0, 100, 0, 0, 0), (3, 0, 0, 130, 0, 0, 0)])
     d = json.loads(json.dumps(check_trajectory(CFG, GEOM, traj, UNBALANCED).to_dict(), allow_nan=False))

@@ -297,7 +297,7 @@ def test_non_finite_pose_names_the_field(field, name):
 # ----------------------------------------------------------------------------- payload documents
 
 def test_payload_document_round_trip():
-    """API.md payload document: {"masses": [{"weight_kgf", "position_cm"}]} parses and round-trips."""
+    """docs/API.md payload document: {"masses": [{"weight_kgf", "position_cm"}]} parses and round-trips."""
     doc = {"masses": [{"weight_kgf": 150.0, "position_cm": [52.6, 19.2, 0.0]},
                       {"weight_kgf": 20, "position_cm": [0, 0, 10]}]}
     payload = Payload.from_document(doc)

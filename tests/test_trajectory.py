@@ -76,7 +76,7 @@ def test_experiment2_starts_at_rest_pose():
 
 
 def test_preset_documents_and_unknown_preset():
-    """API.md: {"preset": "experiment1"|"experiment2"}; anything else names the field preset."""
+    """docs/API.md: {"preset": "experiment1"|"experiment2"}; anything else names the field preset."""
     assert parse_document({"preset": "experiment2"}).name == "experiment2"
     assert parse_document({"preset": "experiment1", "name": "mine"}).name == "mine"
     with pytest.raises(TrajectoryError) as e:
@@ -305,7 +305,7 @@ def test_trajectory_constructor_validates():
 # ---- CSV ----------------------------------------------------------------------------------------
 
 def test_csv_parses_with_blank_lines_crlf_and_bom():
-    """API.md CSV form: header t,x,y,z,alpha,beta,gamma; CRLF, a BOM and blank lines are tolerated."""
+    """docs/API.md CSV form: header t,x,y,z,alpha,beta,gamma; CRLF, a BOM and blank lines are tolerated."""
     text = "\ufeff" + HEADER + "\r\n0,0,0,65,0,0,0\r\n\r\n5,0,0,95,0,0,0\r\n6,0,0,95,0,0,0\r\n"
     traj = parse_csv(text)
     np.testing.assert_allclose(traj.pose_at(2.5), [0, 0, 80, 0, 0, 0])

@@ -287,7 +287,7 @@ def test_status_turns_red_near_the_cond_threshold(view, frames):
 @pytest.mark.parametrize("state", sorted(sc.STATE_STYLES))
 def test_every_console_state_has_its_colour_and_words(view, frames, state):
     """closed form: the platform plate and the state panel take the state's style, by name, for
-    the states of today's loop and those of park/engage/stream (API.md) alike."""
+    the states of today's loop and those of park/engage/stream (docs/API.md) alike."""
     view.update_once(dict(frames["z80"], state=state))
     s = scene_summary(view)
     style = sc.STATE_STYLES[state]

@@ -30,7 +30,7 @@ def pose_doc(q):
 
 
 def make_frame(cfg, geom, q, t=0.0, state="running", q_cmd=None, cond_halt=1000.0, with_margins=True):
-    """A telemetry frame of API.md (+ the loop's extra keys) for pose q (cm, rad), from the core."""
+    """A telemetry frame of docs/API.md (+ the loop's extra keys) for pose q (cm, rad), from the core."""
     payload = statics.unbalanced_payload(geom)
     model = statics.StaticsModel.build(cfg, geom, payload)
     res = statics.static_forces(model, np.asarray(q, dtype=float))

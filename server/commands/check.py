@@ -1,10 +1,10 @@
-"""`stewart-console check FILE`: the off-line safety check of a trajectory file (API.md, CLI).
+"""`stewart-console check FILE`: the off-line safety check of a trajectory file (docs/API.md, CLI).
 
 FILE is a trajectory document, JSON (samples or preset) or CSV (control_core.trajectory).
 Options: ``--payload FILE`` (a payload document; default: the bare platform), ``--dt S`` (the
 control period checked; default: the config's 1 / control.rate_hz, 0.01 s with Table 1),
 ``--cond-halt X`` (default: the config's safety.cond_halt), ``--json`` (print the safety report
-of API.md instead of the summary), ``--config FILE`` (default: config/platform.toml).
+of docs/API.md instead of the summary), ``--config FILE`` (default: config/platform.toml).
 
 Exit status: 0 when the trajectory passes, 1 when it has a violation, 2 when a file (trajectory,
 payload or configuration) cannot be read or is invalid; the reason goes to stderr (and, with
@@ -54,7 +54,7 @@ def register(subparsers: Any) -> None:
                    help="control period to check at, s (default: 1 / control.rate_hz of the config)")
     p.add_argument("--cond-halt", metavar="X", type=_cond_threshold, default=None,
                    help="halt threshold on cond(D) (default: safety.cond_halt of the config)")
-    p.add_argument("--json", action="store_true", help="print the safety report (API.md) as JSON")
+    p.add_argument("--json", action="store_true", help="print the safety report (docs/API.md) as JSON")
     p.add_argument("--config", metavar="FILE", help="platform configuration TOML (default: config/platform.toml)")
     p.set_defaults(func=run)
 

@@ -49,7 +49,7 @@ def register(sub) -> None:
                    help="sampling rate in Hz (default: control.rate_hz of the configuration)")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: config)")
     p.add_argument("--payload", type=Path, default=None,
-                   help="payload document (JSON, API.md) on the simulated platform (default: none)")
+                   help="payload document (JSON, docs/API.md) on the simulated platform (default: none)")
     p.add_argument("--duration", type=_positive(float), default=None,
                    help="stop after this many seconds (default: run until interrupted)")
     p.add_argument("--lockstep", action="store_true",

@@ -1,5 +1,5 @@
 """`stewart-console serve`: the console (REST + websocket + dashboard, viser 3D view) on the
-embedded simulator or, with --hardware, on the platform's I/O unit (API.md, Command line)."""
+embedded simulator or, with --hardware, on the platform's I/O unit (docs/API.md, Command line)."""
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,4 @@
-"""Operating modes (API.md, "Additions"): POST /api/park, /api/engage, /api/move,
+"""Operating modes (docs/API.md, "Additions"): POST /api/park, /api/engage, /api/move,
 /api/stream/start, /api/stream/stop (token), and WS /ws/stream (targets; the token first).
 
 Each command answers 409 with the reason where the state does not allow it. A move's target and

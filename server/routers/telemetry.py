@@ -1,4 +1,4 @@
-"""WS /ws/telemetry: live frames (API.md, Websocket) and the websocket halt message.
+"""WS /ws/telemetry: live frames (docs/API.md, Websocket) and the websocket halt message.
 
 One `TelemetryHub` task samples ``loop.snapshot()`` at the configured rate, builds the
 `TelemetryFrame` JSON once, and drops it into every client's one-slot mailbox, replacing a frame

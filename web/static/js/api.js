@@ -1,4 +1,4 @@
-// REST client of the console (API.md). Keeps the operator token in localStorage; every request
+// REST client of the console (docs/API.md). Keeps the operator token in localStorage; every request
 // that changes state carries it as a bearer token, except the emergency halt which never needs it.
 
 const TOKEN_KEY = "stewart-console.token";

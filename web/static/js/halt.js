@@ -2,7 +2,7 @@
 // so the HALT button and its key work even if the charts or the rest of the page fail to load.
 // The key is F9 (or Pause): keys nobody presses by reflex. Esc does not halt: it closes dialogs,
 // and an operator pressing it to dismiss something must not stop the machine by surprise.
-// POST /api/halt needs no token (API.md). Each halt goes at once to the console's halt port (a
+// POST /api/halt needs no token (docs/API.md). Each halt goes at once to the console's halt port (a
 // listener of its own, answering whatever the main server is doing; its port comes from
 // GET /api/config, console.halt_port), to POST /api/halt on the main port, and to the websocket;
 // the first answer confirms it. The dashboard (main.js) listens for the events

@@ -1,4 +1,4 @@
-// The console's states (API.md) as the page shows them: the state word, what the phase means in
+// The console's states (docs/API.md) as the page shows them: the state word, what the phase means in
 // words (the operating modes' from the frame's `motion`), which states move the platform, and
 // which allow a new run, a park, an engage or a move, and a stream. An unknown name is shown as
 // it is.

@@ -1,4 +1,4 @@
-// Live telemetry: the WS /ws/telemetry frames of API.md, kept in a rolling buffer for the charts.
+// Live telemetry: the WS /ws/telemetry frames of docs/API.md, kept in a rolling buffer for the charts.
 // The x axis is trajectory time: during a run the frame's t (negative in initial test and
 // homing, 0 when the running phase starts); outside a run it keeps counting seconds from the
 // last value, so the axis never jumps back while nothing runs. A new run starts a new buffer.
