@@ -1,4 +1,4 @@
-"""Controllers, eq. (45), (46), (49) (SPEC.md section 10).
+"""Controllers, eq. (45), (46), (49) (docs/SPEC.md section 10).
 
 u_i = k_i (r_i − ξ_i). Gains in V/cm, τ in s, forces in kgf.
 """

@@ -1,4 +1,4 @@
-"""The paper's two experiments, run in the simulator faster than real time (SPEC.md section 11).
+"""The paper's two experiments, run in the simulator faster than real time (docs/SPEC.md section 11).
 
 Both use the unbalanced payload (150 kgf point mass at P_1 on the 150 kgf platform) and are run
 once with the constant gain k* = 1.8 V/cm and once with the computed-force gain (46) with τ from

@@ -1,13 +1,13 @@
 """The geometry and statics kernel: one implementation of each quantity every other module uses.
 
 - the joints B_i, P_i of eq. (2)-(4) (:class:`Geometry`);
-- the rotation R = Rz(α)·Ry(β)·Rx(γ) of eq. (1) (SPEC.md section 3), for one pose
+- the rotation R = Rz(α)·Ry(β)·Rx(γ) of eq. (1) (docs/SPEC.md section 3), for one pose
   (:func:`rotation_matrix`, :func:`pose_matrix`) and batched (:func:`rotation_matrices`);
 - the Euler-angle rates and body rates of eq. (35)/(36) (:func:`body_rate_matrix`,
   :func:`euler_rates_from_body`);
 - the link vectors B_iP_i of eq. (5), single and batched (:func:`link_vectors`,
   :func:`link_vectors_batch`);
-- the force matrix D and right-hand side p of eq. (31)-(33) (SPEC.md section 7), single
+- the force matrix D and right-hand side p of eq. (31)-(33) (docs/SPEC.md section 7), single
   (:func:`force_system`) and batched (:func:`force_systems`), over the constants of one
   platform and payload (:class:`StaticsModel`);
 - cond(D), the 2-norm condition number, single (:func:`condition_number`) and batched
@@ -161,7 +161,7 @@ def _rotation_entries(a, b, c, cos=math.cos, sin=math.sin) -> tuple:
 
 
 def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """R = Rz(α)·Ry(β)·Rx(γ), eq. (1) as corrected in SPEC.md section 3. Angles in rad.
+    """R = Rz(α)·Ry(β)·Rx(γ), eq. (1) as corrected in docs/SPEC.md section 3. Angles in rad.
 
     Returns shape (3, 3); maps coordinates in {P} to coordinates in {B}.
     """

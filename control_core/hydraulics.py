@@ -1,4 +1,4 @@
-"""The hydraulic link model, eq. (43)/(44) (SPEC.md section 9).
+"""The hydraulic link model, eq. (43)/(44) (docs/SPEC.md section 9).
 
 Single-rod cylinder behind a proportional valve, incompressible oil, no leakage, no friction.
 Velocities in cm/s, forces in kgf, valve voltages in V.

@@ -1,4 +1,4 @@
-"""Inverse and forward kinematics (SPEC.md sections 2-6).
+"""Inverse and forward kinematics (docs/SPEC.md sections 2-6).
 
 Poses inside the core are arrays ``q = [x, y, z, alpha, beta, gamma]``: position of O_P in {B}
 in cm, yaw-pitch-roll (intrinsic Z-Y-X) in radians. Lengths are cm. The joints, the rotation and
@@ -107,7 +107,7 @@ def _body_jacobian(geom: Geometry, n: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 def length_jacobian(geom: Geometry, q: np.ndarray) -> np.ndarray:
-    """Analytic ∂l/∂q, shape (6, 6), l in cm, q in cm and rad (SPEC section 6).
+    """Analytic ∂l/∂q, shape (6, 6), l in cm, q in cm and rad (docs/SPEC.md section 6).
 
     Row i = [n_iᵀ, (P_i × Rᵀ n_i)ᵀ·E(β, γ)] with n_i the link unit vector and E the matrix of
     (35) that maps [α̇, β̇, γ̇] to the body rates [P, Q, R].

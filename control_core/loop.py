@@ -1,4 +1,4 @@
-"""The real-time control loop (SPEC.md sections 8-10, Fig. 4): read → estimate → monitor → control → write.
+"""The real-time control loop (docs/SPEC.md sections 8-10, Fig. 4): read → estimate → monitor → control → write.
 
 One cycle, in the paper's order: read the frame and convert volts → the sensor rules
 (control_core.monitors) → the pose (control_core.estimator: gyro integration (37), full FK or a

@@ -2,7 +2,7 @@
 must stay inside before it becomes the reference.
 
 Every motion that is not a trajectory file — park, engage, move to a pose, a run's homing and
-streaming — is one :class:`MotionGenerator`: six degrees of freedom (the pose of SPEC.md section 3) with per-DOF limits on velocity, acceleration and jerk,
+streaming — is one :class:`MotionGenerator`: six degrees of freedom (the pose of docs/SPEC.md section 3) with per-DOF limits on velocity, acceleration and jerk,
 in the loop's units (x, y, z in cm; α, β, γ in rad; the configured limits are in cm and
 degrees and converted once), one cycle computed per control period (ruckig's ``update(input, output)`` then
 ``output.pass_to_input(input)``). The target may change at any cycle (streaming): the generator

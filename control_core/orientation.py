@@ -1,4 +1,4 @@
-"""Orientation from strapdown rate gyros, eq. (34)-(37) (SPEC.md section 8).
+"""Orientation from strapdown rate gyros, eq. (34)-(37) (docs/SPEC.md section 8).
 
 Gyro voltages in V (±2.5 V ↔ ±50 °/s, Table 1), body rates in rad/s, angles in rad.
 Body rates are [P, Q, R]: roll, pitch, yaw rates about the axes of {P}.

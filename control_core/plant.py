@@ -1,4 +1,4 @@
-"""The simulated plant: an ideal and a realistic hydraulic Stewart platform (SPEC.md sections 9, 12).
+"""The simulated plant: an ideal and a realistic hydraulic Stewart platform (docs/SPEC.md sections 9, 12).
 
 Two fidelities behind one interface (:class:`Plant`), chosen by :func:`make_plant`:
 
@@ -37,7 +37,7 @@ prediction q + J⁻¹Δξ plus the previous step's second-order remainder, which
 tolerance at once, so the pose and ξ are consistent to FK_TOL_CM (1e-6 cm); the forces are then
 recomputed exactly at the new pose.
 
-Realistic dynamics (SPEC.md section 12)
+Realistic dynamics (docs/SPEC.md section 12)
 ---------------------------------------
 The incompressible hydraulics set the motion, the rigid bodies set the forces:
 

@@ -1,4 +1,4 @@
-"""Rigid-body helpers of the simulated plant (SPEC.md section 12): the kinematics of one pose
+"""Rigid-body helpers of the simulated plant (docs/SPEC.md section 12): the kinematics of one pose
 with its link-speed Jacobian (:class:`PoseFrame`), inverse and forward kinematics fused for the
 plant's inner loop (:class:`PlantKinematics`), and the weights, inertias and Newton-Euler link
 forces of platform, payload and links (:class:`MassModel`).
@@ -159,7 +159,7 @@ class PlantKinematics:
 
 
 class MassModel:
-    """Weights and inertias of platform, payload and links (SPEC.md section 12), kgf and kgf·s²/cm.
+    """Weights and inertias of platform, payload and links (docs/SPEC.md section 12), kgf and kgf·s²/cm.
 
     The statics of the paper are the special case of zero velocity and acceleration.
     """
@@ -185,7 +185,7 @@ class MassModel:
     def static_forces(self, fr: PoseFrame) -> np.ndarray:
         """Static f_P_ix (6,) kgf at the pose of `fr`, eq. (31) solved as Jᵀ f = −(wrench of loads).
 
-        Force balance and moment balance about O_P in {B} (SPEC.md section 7: any moment point
+        Force balance and moment balance about O_P in {B} (docs/SPEC.md section 7: any moment point
         and frame give the same solution as D f = p).
         """
         wl = self.link_weight

@@ -1,4 +1,4 @@
-"""Static link forces, eq. (17)-(33) (SPEC.md section 7): payloads, f_P = D⁻¹p and cond(D).
+"""Static link forces, eq. (17)-(33) (docs/SPEC.md section 7): payloads, f_P = D⁻¹p and cond(D).
 
 Sign convention: f_P_ix is the component, along i_i (from B_i to P_i), of the force the platform
 exerts on link i; negative in compression. Forces in kgf, lengths in cm. The force matrix D, the

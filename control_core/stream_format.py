@@ -1,7 +1,7 @@
 """The text format of streamed pose targets (motion-cueing software such as FlyPT Mover or
 SimTools sends one UDP datagram per pose, 50-100 per second, in a configurable text format).
 
-Default: ``x,y,z,alpha,beta,gamma`` — cm and degrees, the pose of SPEC.md section 3. The field
+Default: ``x,y,z,alpha,beta,gamma`` — cm and degrees, the pose of docs/SPEC.md section 3. The field
 order, the separator, and a scale and offset per field are configurable ([stream] in the
 config): value_in_console_units = raw × scale + offset. A field named ``-`` is read and ignored
 (a sender's extra channel). Parsing is strict: ASCII only, exactly the configured number of

@@ -24,7 +24,7 @@ job, :mod:`control_core.safety`):
 - every sample has exactly the seven fields, each a finite JSON number (not a bool, not a
   string); an unknown field is an error, never ignored;
 - t[0] = 0 exactly and t strictly increasing;
-- |beta| < 90° (at ±90° the Z-Y-X angles of SPEC.md section 3 lose a degree of freedom);
+- |beta| < 90° (at ±90° the Z-Y-X angles of docs/SPEC.md section 3 lose a degree of freedom);
   |alpha|, |gamma| <= :data:`MAX_ABS_ANGLE_DEG` and |x|, |y|, |z| <= :data:`MAX_ABS_POSITION_CM`
   (sanity bounds far outside the workspace that keep the arithmetic of the check finite).
 
@@ -188,7 +188,7 @@ class Trajectory:
         return times, self._interpolate(times)
 
     def reference_displacements(self, geom: Geometry, cfg: Config, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Reference piston displacements r_i(t) = l_i(pose(t)) − retracted length (SPEC.md 10).
+        """Reference piston displacements r_i(t) = l_i(pose(t)) − retracted length (docs/SPEC.md section 10).
 
         l_i from the inverse kinematics (7) at the times of :meth:`sampled`. Returns times (M,) s
         and r (M, 6) cm (cfg.links.retracted_length_cm is 74.68 cm with Table 1).

@@ -86,7 +86,7 @@ def _pose_fields(kind: Any, bounds: dict[str, dict] | None = None) -> dict[str, 
             for name, text in POSE_FIELD_TEXT.items()}
 
 
-Pose = create_model("Pose", __doc__="Position of O_P in {B} and the Z-Y-X Euler angles (SPEC.md section 3).",
+Pose = create_model("Pose", __doc__="Position of O_P in {B} and the Z-Y-X Euler angles (docs/SPEC.md section 3).",
                     __module__=__name__, **_pose_fields(float | None))
 
 TrajectorySample = create_model(
@@ -280,7 +280,7 @@ ExperimentStatus = Literal["computing", "done", "failed", "interrupted"]
 
 
 class ExperimentRequest(_Request):
-    """Run one of the paper's experiments (SPEC.md section 11) with both controllers, on a simulator
+    """Run one of the paper's experiments (docs/SPEC.md section 11) with both controllers, on a simulator
     of its own (never the live platform or loop): unbalanced payload, 150 kgf at P_1."""
 
     number: int = Field(ge=1, le=2, json_schema_extra={"enum": [1, 2]},
@@ -502,7 +502,7 @@ class _TargetPoseBase(_Request):
 
 TargetPose = create_model(
     "TargetPose", __base__=_TargetPoseBase, __module__=__name__,
-    __doc__="A target pose: every field required and finite (cm, deg; SPEC.md section 3).",
+    __doc__="A target pose: every field required and finite (cm, deg; docs/SPEC.md section 3).",
     **_pose_fields(float, {"cm": {"ge": -500, "le": 500}, "deg": {"ge": -180, "le": 180}}))
 
 

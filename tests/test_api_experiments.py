@@ -1,7 +1,7 @@
 """The paper's experiments run from the console (POST /api/experiments) through the real server.
 
 Sources: the console's requirements ("Run history: ... the figures of an experiment report where one exists");
-paper, Experiment 1 (SPEC.md section 11: unbalanced payload 150 kgf at P_1; on the ideal plant
+paper, Experiment 1 (docs/SPEC.md section 11: unbalanced payload 150 kgf at P_1; on the ideal plant
 the computed-force gain leaves every link on the ideal response (47), spread < 0.01 cm, the
 constant gain shows the plant's coupling, a few mm; τ = 0.1629 s from k* = 1.8 by (49));
 API.md (report.json: spread_max_cm, max_abs_error per pose variable, static/dynamic force

@@ -5,7 +5,7 @@ Sources: the console's requirements ("upload {"preset": "experiment1"} with the 
 computed-force run on --plant ideal, follow the telemetry, fetch log.csv when done, and find the
 link spread below 0.01 cm; the same with the constant gain shows the coupling"; "Halt during a
 run: the valve voltages in the very next logged cycle are all zero and the state is halted with
-the reason; reset without token → 401"); SPEC.md section 11 (Experiment 1, unbalanced payload of
+the reason; reset without token → 401"); docs/SPEC.md section 11 (Experiment 1, unbalanced payload of
 150 kgf at P_1); API.md (log.csv columns, halted run's last row is the halt cycle).
 """
 from __future__ import annotations
@@ -33,7 +33,7 @@ XI = [f"xi{i}" for i in range(1, 7)]
 
 
 def unbalanced_document() -> dict:
-    """SPEC.md section 11: 150 kgf point mass at P_1."""
+    """docs/SPEC.md section 11: 150 kgf point mass at P_1."""
     return unbalanced_payload(Geometry.from_config(load_config())).to_document()
 
 

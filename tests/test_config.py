@@ -1,6 +1,6 @@
 """Validated configuration (Table 1 of the paper plus the product's settings).
 
-Sources: "paper" (Table 1), "SPEC" (section 2 and the configuration rules), "property".
+Sources: "paper" (Table 1), "SPEC" (docs/SPEC.md section 2 and the configuration rules), "property".
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from control_core.errors import ConfigError, ControlCoreError
 
 
 def test_paper_table1_is_the_default_platform():
-    """Paper, Table 1 (SPEC section 2): the shipped config/platform.toml holds the paper's platform."""
+    """Paper, Table 1 (docs/SPEC.md section 2): the shipped config/platform.toml holds the paper's platform."""
     cfg = load_config()
     g, w, links, act, s = cfg.geometry, cfg.weights, cfg.links, cfg.actuator, cfg.sensors
     assert (g.base_radius_cm, g.platform_radius_cm) == (84.0, 56.0)
@@ -68,7 +68,7 @@ BAD_VALUES = [
 
 @pytest.mark.parametrize("section,field,value,unit", BAD_VALUES)
 def test_impossible_values_are_refused_naming_field_and_unit(section, field, value, unit):
-    """SPEC: an impossible value (negative radius or area, θ outside (0, 2π/3),
+    """docs/SPEC.md: an impossible value (negative radius or area, θ outside (0, 2π/3),
     p_s <= 0, ...) raises ConfigError naming the field and its unit."""
     with pytest.raises(ConfigError) as info:
         config_from_dict({section: {field: value}})
@@ -90,7 +90,7 @@ def test_non_finite_values_are_refused(section, field, value):
 
 @pytest.mark.parametrize("lo,hi", [(124.68, 124.68), (130.0, 124.68)])
 def test_min_length_not_below_max_length_is_refused(lo, hi):
-    """SPEC: min length >= max length raises ConfigError naming both fields in cm."""
+    """docs/SPEC.md: min length >= max length raises ConfigError naming both fields in cm."""
     with pytest.raises(ConfigError) as info:
         config_from_dict({"links": {"min_length_cm": lo, "max_length_cm": hi}})
     message = str(info.value)

@@ -1,6 +1,6 @@
-"""Controllers (45), (46) and τ from k* (49) (SPEC.md section 10).
+"""Controllers (45), (46) and τ from k* (49) (docs/SPEC.md section 10).
 
-Sources: "paper" (Hsu & Fong 2001, text after (49) and (52), eq. (50), (53)), "SPEC" (its
+Sources: "paper" (Hsu & Fong 2001, text after (49) and (52), eq. (50), (53)), "SPEC" (docs/SPEC.md, its
 erratum for (53)), "closed form", "property".
 """
 from __future__ import annotations
@@ -60,7 +60,7 @@ def test_paper_gain_constant_eq50():
 
 
 def test_spec_erratum_gain_constant_eq53():
-    """SPEC section 10 erratum for (53): for τ = 0.1621 s the constant is 24.13, not the printed 24.02."""
+    """docs/SPEC.md section 10 erratum for (53): for τ = 0.1621 s the constant is 24.13, not the printed 24.02."""
     value = ACT.area_factor / (0.1621 * ACT.c_w)
     assert value == pytest.approx(24.13, abs=0.005)
     assert abs(value - 24.02) > 0.1

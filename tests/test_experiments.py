@@ -1,8 +1,8 @@
-"""The paper's experiments reproduced in the simulator (the published figures, SPEC.md sections 10 and 11).
+"""The paper's experiments reproduced in the simulator (the published figures, docs/SPEC.md sections 10 and 11).
 
 Sources: paper section V, Experiment 1 (eq. (48), Fig. 7: spread 2.393 cm constant vs 0.952 cm
 computed-force on hardware) and Experiment 2 (eq. (51): smaller x and β errors with the
-computed-force gain); SPEC.md section 10 (the ideal system (47)).
+computed-force gain); docs/SPEC.md section 10 (the ideal system (47)).
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def exp1_realistic():
 
 
 def test_ideal_plant_computed_force_is_the_ideal_first_order_system(exp1_ideal):
-    """SPEC.md section 10: with the model (43)/(44), (46) makes every link follow (47) exactly
+    """docs/SPEC.md section 10: with the model (43)/(44), (46) makes every link follow (47) exactly
     (sampled at the control period) whatever its load; the links are decoupled."""
     cf = exp1_ideal["controllers"]["computed_force"]
     assert cf["status"] == "done"

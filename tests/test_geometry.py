@@ -1,7 +1,7 @@
 """The geometry and statics kernel (control_core.geometry): rotation, link vectors, D and p,
 cond(D) and the LAPACK shortcut, single-pose and batched forms against each other.
 
-Sources: "SPEC" (shared/SPEC.md), "closed form" (derived in the test), "property" (hypothesis
+Sources: "SPEC" (docs/SPEC.md), "closed form" (derived in the test), "property" (hypothesis
 over the workspace).
 """
 from __future__ import annotations
@@ -76,7 +76,7 @@ def test_lapack_solve_of_a_singular_matrix_is_not_finite():
 @given(st.floats(-math.pi, math.pi), st.floats(-1.5, 1.5), st.floats(-math.pi, math.pi))
 @settings(max_examples=60, deadline=None)
 def test_rotation_is_rz_ry_rx_in_every_form(a, b, c):
-    """SPEC section 3: R = Rz(α)·Ry(β)·Rx(γ); the single, the pose-matrix and the batched form
+    """docs/SPEC.md section 3: R = Rz(α)·Ry(β)·Rx(γ); the single, the pose-matrix and the batched form
     are the same matrix."""
     R = _axis_rotations(a, b, c)
     np.testing.assert_allclose(gm.rotation_matrix(a, b, c), R, atol=1e-14)
@@ -229,7 +229,7 @@ def test_euler_rates_invert_the_body_rate_matrix(beta, gamma, rates):
 
 
 def test_body_rate_matrix_is_the_rotation_derivative():
-    """Closed form: Rᵀ·dR/dt = [ω]× with ω = E(β, γ)·[α̇, β̇, γ̇] (body rates, SPEC section 8),
+    """Closed form: Rᵀ·dR/dt = [ω]× with ω = E(β, γ)·[α̇, β̇, γ̇] (body rates, docs/SPEC.md section 8),
     by central differences of eq. (1)."""
     q = np.array([0.3, -0.2, 0.4])
     qd = np.array([0.5, -0.7, 0.9])

@@ -1,6 +1,6 @@
-"""The hydraulic link model (43)/(44) and its load margins (SPEC.md section 9).
+"""The hydraulic link model (43)/(44) and its load margins (docs/SPEC.md section 9).
 
-Sources: "paper" (Hsu & Fong 2001, Table 1 and eq. (50)), "SPEC", "closed form", "property".
+Sources: "paper" (Hsu & Fong 2001, Table 1 and eq. (50)), "SPEC" (docs/SPEC.md), "closed form", "property".
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def test_paper_push_and_pull_capacities():
 
 
 def test_load_margins_move_with_the_force():
-    """SPEC section 9: push margin p_s a_1 + f, pull margin p_s a_2 − f (f < 0 in compression)."""
+    """docs/SPEC.md section 9: push margin p_s a_1 + f, pull margin p_s a_2 − f (f < 0 in compression)."""
     f = np.array([-57.4245, -127.81, 8.13, 0.0, -235.62, 151.008])
     push, pull = load_margins(f, ACT)
     np.testing.assert_allclose(push, 235.62 + f, atol=1e-12)
@@ -63,7 +63,7 @@ def test_compression_helps_retraction_and_slows_extension():
 
 
 def test_per_link_valve_constants():
-    """SPEC section 12 (per-link spread): c_w may be given per link; ξ̇ scales with it."""
+    """docs/SPEC.md section 12 (per-link spread): c_w may be given per link; ξ̇ scales with it."""
     f = np.full(6, -50.0)
     u = np.full(6, 2.0)
     cw = 25.0 * np.array([0.95, 1.0, 1.05, 0.97, 1.02, 1.0])
@@ -76,7 +76,7 @@ def test_per_link_valve_constants():
        xi=st.lists(st.floats(-5.0, 55.0), min_size=6, max_size=6))
 @settings(max_examples=300, deadline=None)
 def test_computed_force_gain_linearises_the_link(tau, f, r, xi):
-    """Property (SPEC section 10, eq. (47)): with the model (43)/(44), the gain (46) gives
+    """Property (docs/SPEC.md section 10, eq. (47)): with the model (43)/(44), the gain (46) gives
     exactly ξ̇ = (r − ξ)/τ for push and pull and any load with positive margin."""
     f, r, xi = np.array(f), np.array(r), np.array(xi)
     k = computed_force_gain(tau, f, r - xi, ACT)
@@ -120,7 +120,7 @@ def test_zero_pull_margin_is_a_fault_naming_the_link(link):
 
 
 def test_margin_only_matters_in_the_direction_asked():
-    """SPEC section 9: a link that cannot push may still pull (and the other way round)."""
+    """docs/SPEC.md section 9: a link that cannot push may still pull (and the other way round)."""
     f = np.full(6, -50.0)
     f[2] = -ACT.push_capacity  # no push margin on link 3
     u = np.full(6, -1.0)

@@ -1,7 +1,7 @@
-"""Geometry, rotation, inverse and forward kinematics (SPEC.md sections 2-6).
+"""Geometry, rotation, inverse and forward kinematics (docs/SPEC.md sections 2-6).
 
 Sources are named in every test: "paper" (Hsu & Fong 2001, its text or Table 1), "SPEC" (the
-restated equations in shared/SPEC.md), "closed form" (an independent derivation in the test) or
+restated equations in docs/SPEC.md), "closed form" (an independent derivation in the test) or
 "property" (an invariant checked with hypothesis over the workspace).
 """
 from __future__ import annotations
@@ -48,7 +48,7 @@ def _rx(g):
 # ----------------------------------------------------------------------------- geometry (2)-(4)
 
 def test_joint_angles_match_spec_section_2():
-    """SPEC section 2 / paper eq. (2): Λ = 40, 80, 160, 200, 280, 320°, λ = 20, 100, 140, 220, 260, 340°."""
+    """docs/SPEC.md section 2 / paper eq. (2): Λ = 40, 80, 160, 200, 280, 320°, λ = 20, 100, 140, 220, 260, 340°."""
     big, small = joint_angles(CFG.geometry.theta_b_rad, CFG.geometry.theta_p_rad)
     np.testing.assert_allclose(np.degrees(big), [40, 80, 160, 200, 280, 320], atol=1e-12)
     np.testing.assert_allclose(np.degrees(small), [20, 100, 140, 220, 260, 340], atol=1e-12)
@@ -73,7 +73,7 @@ def test_geometry_arrays_are_read_only():
 @given(small_angles, small_angles, small_angles)
 @settings(max_examples=200, deadline=None)
 def test_rotation_is_orthonormal_and_matches_rz_ry_rx(a, b, g):
-    """SPEC section 3 (erratum of eq. (1)): R = Rz(α)·Ry(β)·Rx(γ), orthonormal with det 1."""
+    """docs/SPEC.md section 3 (erratum of eq. (1)): R = Rz(α)·Ry(β)·Rx(γ), orthonormal with det 1."""
     R = rotation_matrix(a, b, g)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
     assert abs(np.linalg.det(R) - 1.0) < 1e-14
@@ -83,12 +83,12 @@ def test_rotation_is_orthonormal_and_matches_rz_ry_rx(a, b, g):
 @given(st.floats(-math.pi, math.pi), st.floats(-1.5, 1.5), st.floats(-math.pi, math.pi))
 @settings(max_examples=100, deadline=None)
 def test_rotation_matches_rz_ry_rx_beyond_the_workspace(a, b, g):
-    """SPEC section 3: the Z-Y-X composition holds for any angles, not only small ones."""
+    """docs/SPEC.md section 3: the Z-Y-X composition holds for any angles, not only small ones."""
     np.testing.assert_allclose(rotation_matrix(a, b, g), _rz(a) @ _ry(b) @ _rx(g), atol=1e-14)
 
 
 def test_rotation_maps_platform_coordinates_to_base_coordinates():
-    """SPEC section 3: R maps {P} to {B}; a yaw of +90° turns X_P into Y_B, a pitch of +90° turns X_P into −Z_B."""
+    """docs/SPEC.md section 3: R maps {P} to {B}; a yaw of +90° turns X_P into Y_B, a pitch of +90° turns X_P into −Z_B."""
     np.testing.assert_allclose(rotation_matrix(math.pi / 2, 0, 0) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
     np.testing.assert_allclose(rotation_matrix(0, math.pi / 2, 0) @ [1, 0, 0], [0, 0, -1], atol=1e-15)
     np.testing.assert_allclose(rotation_matrix(0, 0, math.pi / 2) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
@@ -107,7 +107,7 @@ def test_batched_rotations_equal_single():
 # ----------------------------------------------------------------------------- inverse kinematics (5)-(7)
 
 def test_paper_length_at_z65_is_the_retracted_length():
-    """Paper, Experiment 1 and SPEC section 2 note: l_i = 74.68 cm at [0 0 65 0 0 0] (exactly 74.6751 cm)."""
+    """Paper, Experiment 1 and docs/SPEC.md section 2 note: l_i = 74.68 cm at [0 0 65 0 0 0] (exactly 74.6751 cm)."""
     lengths = inverse_kinematics(GEOM, np.array([0, 0, 65.0, 0, 0, 0]))
     np.testing.assert_allclose(lengths, 74.6751, atol=5e-5)
     np.testing.assert_allclose(lengths, 74.68, atol=0.005)  # the paper's rounding
@@ -130,7 +130,7 @@ def test_zero_rotation_lengths_closed_form(z):
 
 
 def test_link_vectors_join_base_joint_to_platform_joint():
-    """SPEC section 4: B_iP_i = p + R·P_i − B_i (checked against R built from elementary rotations)."""
+    """docs/SPEC.md section 4: B_iP_i = p + R·P_i − B_i (checked against R built from elementary rotations)."""
     q = np.array([3.0, -2.0, 85.0, 0.1, -0.05, 0.07])
     R = _rz(q[3]) @ _ry(q[4]) @ _rx(q[5])
     expected = np.array([q[:3] + R @ GEOM.P[i] - GEOM.B[i] for i in range(6)])
@@ -159,7 +159,7 @@ def test_inverse_kinematics_accepts_lists():
 # ----------------------------------------------------------------------------- length range
 
 def test_length_check_accepts_the_paper_start_and_end_poses():
-    """SPEC section 2 note / paper Experiment 1: [0 0 65 0 0 0] (74.6751 cm) and z = 95 pass the range check."""
+    """docs/SPEC.md section 2 note / paper Experiment 1: [0 0 65 0 0 0] (74.6751 cm) and z = 95 pass the range check."""
     check_lengths(inverse_kinematics(GEOM, np.array([0, 0, 65.0, 0, 0, 0])), CFG.links)
     check_lengths(inverse_kinematics(GEOM, np.array([0, 0, 95.0, 0, 0, 0])), CFG.links)
     check_lengths(np.full(6, 124.68), CFG.links)
@@ -265,7 +265,7 @@ def test_half_fk_non_finite_orientation_is_refused():
 @given(workspace_poses)
 @settings(PROPERTY, max_examples=80)
 def test_length_jacobian_matches_finite_differences(q):
-    """Property: the analytic ∂l/∂q (SPEC section 6) equals central finite differences of eq. (7)."""
+    """Property: the analytic ∂l/∂q (docs/SPEC.md section 6) equals central finite differences of eq. (7)."""
     J = length_jacobian(GEOM, q)
     assert J.shape == (6, 6)
     fd = np.empty((6, 6))
@@ -278,7 +278,7 @@ def test_length_jacobian_matches_finite_differences(q):
 
 
 def test_length_jacobian_position_columns_are_the_link_unit_vectors():
-    """SPEC section 6: the position columns of ∂l/∂q are the unit vectors i_i (transpose of D's force rows)."""
+    """docs/SPEC.md section 6: the position columns of ∂l/∂q are the unit vectors i_i (transpose of D's force rows)."""
     q = np.array([2.0, -1.0, 90.0, 0.05, 0.02, -0.03])
     v = link_vectors(GEOM, q)
     np.testing.assert_allclose(length_jacobian(GEOM, q)[:, :3], v / np.linalg.norm(v, axis=1)[:, None],

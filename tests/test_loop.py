@@ -248,7 +248,7 @@ def test_stuck_lvdt_halts():
 
 
 def test_load_margin_fault_halts_not_nan():
-    """SPEC section 9: a load margin <= 0 is a fault, never a NaN reaching a valve."""
+    """docs/SPEC.md section 9: a load margin <= 0 is a fault, never a NaN reaching a valve."""
     loop, drv, _ = make_loop()
     loop.step()
     heavy = Payload((PointMass(3000.0, (0.0, 0.0, 0.0)),))

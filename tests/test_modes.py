@@ -4,7 +4,7 @@ park, engage, move, hold, streaming through the jerk-limited generator and the o
 Sources: the park and neutral poses and the generator's limits are the configuration's
 ([motion]); link lengths from inverse kinematics, eq. (7); the logged reference must respect the
 velocity, acceleration and jerk limits (finite differences); the envelope's limits are those of
-the off-line check (SPEC.md sections 7-9)."""
+the off-line check (docs/SPEC.md sections 7-9)."""
 from __future__ import annotations
 
 import math

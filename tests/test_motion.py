@@ -2,7 +2,7 @@
 
 Sources: the limits are the configuration's ([motion]); finite differences of the generated
 reference must respect them (velocity, acceleration, jerk per DOF); the envelope uses the
-definitions of the off-line check (SPEC.md sections 7-9: link range, cond(D) of (33), load margins
+definitions of the off-line check (docs/SPEC.md sections 7-9: link range, cond(D) of (33), load margins
 (43)/(44), valve speed)."""
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Orientation from strapdown rate gyros, eq. (34)-(37) (SPEC.md section 8).
+"""Orientation from strapdown rate gyros, eq. (34)-(37) (docs/SPEC.md section 8).
 
-Sources: "paper" (Table 1 gyro scaling, eq. (35)-(37)), "SPEC", "closed form", "property".
+Sources: "paper" (Table 1 gyro scaling, eq. (35)-(37)), "SPEC" (docs/SPEC.md), "closed form", "property".
 """
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def test_euler_rates_inverts_body_rates(angles, rates):
 @given(angles_st, rates_st)
 @settings(max_examples=100, deadline=None)
 def test_body_rates_are_the_body_frame_angular_velocity(angles, rates):
-    """Closed form (SPEC section 8: the formulas are the body-frame rates): (35) equals the body
+    """Closed form (docs/SPEC.md section 8: the formulas are the body-frame rates): (35) equals the body
     angular velocity from Rᵀ·dR/dt = [ω]×, dR/dt by central differences of R(α, β, γ)."""
     h = 1e-6
     Rp = rotation_matrix(*(angles + h * rates))

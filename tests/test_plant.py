@@ -1,4 +1,4 @@
-"""The simulated plant ("The simulated plant"; SPEC.md sections 9 and 12).
+"""The simulated plant ("The simulated plant"; docs/SPEC.md sections 9 and 12).
 
 Sources: "paper" (Hsu & Fong 2001, eq. numbers), "closed form" (derived in the test),
 "property" (hypothesis or an invariant), "independent" (the same quantity computed another way
@@ -155,7 +155,7 @@ def test_ideal_constant_gain_shows_the_coupling():
 
 
 def test_stall_when_margin_not_positive_no_nan():
-    """paper section 9 / SPEC: a push margin p_s a_1 + f <= 0 is a physical stall: the link does
+    """paper (43)/(44), docs/SPEC.md section 9: a push margin p_s a_1 + f <= 0 is a physical stall: the link does
     not extend (speed 0), the flag is set, nothing is NaN; pulling still works."""
     heavy = balanced_payload(1600.0)
     p = make_plant("ideal", CFG, heavy, Z80)
@@ -222,7 +222,7 @@ def test_gyro_scale_known_rate():
 
 
 def test_realistic_lvdt_quantised_and_noisy():
-    """SPEC section 12: 12-bit ADC over ±10 V (LSB 4.88 mV) and ≈ 2 mV RMS white noise."""
+    """docs/SPEC.md section 12: 12-bit ADC over ±10 V (LSB 4.88 mV) and ≈ 2 mV RMS white noise."""
     p = make_plant("realistic", CFG, BALANCED, Z80, seed=4)
     lsb = 20.0 / 4096
     dev = []
@@ -236,7 +236,7 @@ def test_realistic_lvdt_quantised_and_noisy():
 
 
 def test_realistic_gyro_bias_cold_start_and_warm_up():
-    """SPEC section 12: gyro bias ≈ 0.2 °/s at a cold start, decaying (τ ≈ 120 s) to ≈ 0.05 °/s;
+    """docs/SPEC.md section 12: gyro bias ≈ 0.2 °/s at a cold start, decaying (τ ≈ 120 s) to ≈ 0.05 °/s;
     the mean reading at rest shows the cold bias."""
     p = make_plant("realistic", CFG, BALANCED, Z80, seed=5)
     readings = []
@@ -252,7 +252,7 @@ def test_realistic_gyro_bias_cold_start_and_warm_up():
 
 
 def test_realistic_gyro_saturates():
-    """SPEC section 12: the gyro output clips at ±2.5 V (here with a 1 °/s full scale so that an
+    """docs/SPEC.md section 12: the gyro output clips at ±2.5 V (here with a 1 °/s full scale so that an
     ordinary motion exceeds it)."""
     cfg = CFG.model_copy(update={"sensors": CFG.sensors.model_copy(update={"gyro_full_scale_dps": 1.0})})
     p = make_plant("realistic", cfg, UNBALANCED, Z80, seed=1)
@@ -299,7 +299,7 @@ def test_realistic_different_seeds_differ():
 
 
 def test_realistic_friction_makes_links_slower_than_ideal():
-    """SPEC section 11 (the paper's hardware was slower than the ideal): with the same u, every
+    """docs/SPEC.md section 11 (the paper's hardware was slower than the ideal): with the same u, every
     link of the realistic plant (no per-link spread) lags the ideal plant, push and pull."""
     cfg = cfg_with(spread_pct=0.0)
     for u in (np.full(6, 2.0), np.full(6, -2.0)):
@@ -335,7 +335,7 @@ def test_realistic_reduces_to_eq43_without_friction_lag_or_spread():
 
 
 def test_realistic_valve_saturation_at_10_v():
-    """SPEC section 12: the amplifier input saturates at ±10 V: 20 V moves exactly as 10 V."""
+    """docs/SPEC.md section 12: the amplifier input saturates at ±10 V: 20 V moves exactly as 10 V."""
     a = make_plant("realistic", CFG, UNBALANCED, Z80, seed=3)
     b = make_plant("realistic", CFG, UNBALANCED, Z80, seed=3)
     c = make_plant("realistic", CFG, UNBALANCED, Z80, seed=3)
@@ -350,7 +350,7 @@ def test_realistic_valve_saturation_at_10_v():
 
 
 def test_realistic_valve_lag_first_order():
-    """SPEC section 12: the spool follows a first-order lag (≈ 10 ms) of the held input."""
+    """docs/SPEC.md section 12: the spool follows a first-order lag (≈ 10 ms) of the held input."""
     p = make_plant("realistic", CFG, BALANCED, Z80, seed=1)
     p.step(np.full(6, 4.0), DT)
     np.testing.assert_allclose(p.spool, 4.0 * (1 - math.exp(-DT / CFG.plant.valve_lag_s)), rtol=1e-12)

@@ -43,7 +43,7 @@ def kinds(report, kind):
 
 def test_experiment1_with_unbalanced_payload_passes():
     """Paper, Experiment 1 (48) with 150 kgf at P_1: passes; its start is fully retracted, 74.6751 cm,
-    inside [74.68, 124.68] cm thanks to the 0.01 cm tolerance (SPEC.md section 2)."""
+    inside [74.68, 124.68] cm thanks to the 0.01 cm tolerance (docs/SPEC.md section 2)."""
     report = check_trajectory(CFG, GEOM, preset("experiment1"), UNBALANCED)
     assert report.ok, report.violations
     assert report.violations == () and report.violation_count == 0
@@ -66,7 +66,7 @@ def test_experiment1_sample_at_z80_matches_statics():
 
 
 def test_experiment1_fails_without_the_length_tolerance():
-    """SPEC.md section 2: with a zero tolerance the paper's own start pose (74.6751 < 74.68) would be
+    """docs/SPEC.md section 2: with a zero tolerance the paper's own start pose (74.6751 < 74.68) would be
     a length violation of all six links at t = 0 only."""
     cfg = config_from_dict({"links": {"length_tolerance_cm": 0.0}})
     report = check_trajectory(cfg, GEOM, preset("experiment1"), UNBALANCED)
@@ -208,7 +208,7 @@ def test_violation_list_is_capped():
 
 
 def test_near_the_yaw_singularity():
-    """Numerical search (SPEC.md 7): at z = 40 cm a yaw from 70° to 90° keeps every length in range
+    """Numerical search (docs/SPEC.md section 7): at z = 40 cm a yaw from 70° to 90° keeps every length in range
     but D becomes singular at 90°: a cond violation whose worst is at t = 2 s, forces null there."""
     traj = ramp([(0, 0, 0, 40, 70, 0, 0), (2, 0, 0, 40, 90, 0, 0)])
     report = check_trajectory(CFG, GEOM, traj, Payload())

@@ -1,6 +1,6 @@
-"""Static link forces, eq. (17)-(33), D, p and cond(D) (SPEC.md section 7).
+"""Static link forces, eq. (17)-(33), D, p and cond(D) (docs/SPEC.md section 7).
 
-Sources: "paper" (Hsu & Fong 2001), "SPEC", "closed form" (derived in the test), "property"
+Sources: "paper" (Hsu & Fong 2001), "SPEC" (docs/SPEC.md), "closed form" (derived in the test), "property"
 (hypothesis over the workspace), "regression" (a value computed once by an independent solve, and
 cross-checked here by an independent solve).
 """
@@ -81,7 +81,7 @@ def _independent_solve(model: StaticsModel, q: np.ndarray) -> np.ndarray:
 
 def test_paper_balanced_force_at_z80():
     """Paper, after (49): f_P_ix = −57.4245 kgf for every link at [0 0 80 0 0 0], 150 kgf at O_P
-    (platform 150 kgf, links 25 kgf). SPEC section 7: negative in compression."""
+    (platform 150 kgf, links 25 kgf). docs/SPEC.md section 7: negative in compression."""
     res = static_forces(BALANCED, np.array([0, 0, 80.0, 0, 0, 0]))
     np.testing.assert_allclose(res.f_p, -57.4245, atol=5e-5)
 
@@ -166,7 +166,7 @@ def test_forces_satisfy_equilibrium(q, payload):
 @settings(PROPERTY, max_examples=80)
 def test_forces_equal_the_independent_solve(q, payload):
     """Property: D⁻¹p (moments about the centre of mass in {P}) equals the solve of force and
-    moment balance about O_B in {B} (the solution does not depend on the moment point; SPEC 7)."""
+    moment balance about O_B in {B} (the solution does not depend on the moment point; docs/SPEC.md section 7)."""
     model = StaticsModel.build(CFG, GEOM, payload)
     f = static_forces(model, q).f_p
     np.testing.assert_allclose(f, _independent_solve(model, q), rtol=1e-9, atol=1e-9 * np.abs(f).max())
@@ -197,7 +197,7 @@ def test_batched_statics_equal_single(poses, payload):
 
 
 def test_static_result_holds_d_p_and_the_2_norm_condition_number():
-    """SPEC section 7: cond(D) is the 2-norm condition number of D (33); D f = p (31)."""
+    """docs/SPEC.md section 7: cond(D) is the 2-norm condition number of D (33); D f = p (31)."""
     q = np.array([3.0, -4.0, 90.0, 0.05, 0.08, -0.06])
     res = static_forces(UNBALANCED, q)
     assert res.D.shape == (6, 6) and res.p.shape == (6,) and res.f_p.shape == (6,)
@@ -210,7 +210,7 @@ def test_static_result_holds_d_p_and_the_2_norm_condition_number():
 
 
 def test_force_matrix_columns_follow_eq33():
-    """SPEC section 7, eq. (33): column i of D is [−(a_i×t_i)_z, −(a_i×t_i)_y, −(a_i×t_i)_x, −i_i],
+    """docs/SPEC.md section 7, eq. (33): column i of D is [−(a_i×t_i)_z, −(a_i×t_i)_y, −(a_i×t_i)_x, −i_i],
     t_i = Rᵀ i_i, a_i the arm from the centre of mass to P_i in {P}; p[3:] is the transverse link
     forces plus the weight."""
     q = np.array([-2.0, 5.0, 95.0, -0.1, 0.04, 0.09])

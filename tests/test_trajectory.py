@@ -159,7 +159,7 @@ def test_interpolation_stays_between_neighbours(traj, w):
 @settings(max_examples=40, deadline=None)
 @given(trajectories(), st.sampled_from([0.01, 0.05, 0.3]))
 def test_reference_displacements_are_ik_minus_retracted(traj, dt):
-    """Property (SPEC.md 10): r_i(t) = l_i(pose(t)) − 74.68 cm at every sampled time."""
+    """Property (docs/SPEC.md section 10): r_i(t) = l_i(pose(t)) − 74.68 cm at every sampled time."""
     times, r = traj.reference_displacements(GEOM, CFG, dt)
     for k in (0, len(times) // 2, len(times) - 1):
         np.testing.assert_allclose(r[k], inverse_kinematics(GEOM, traj.pose_at(times[k])) - 74.68, atol=1e-10)
@@ -259,7 +259,7 @@ def test_missing_and_unknown_fields():
 
 @pytest.mark.parametrize("beta", [90.0, -90.0, 120.0])
 def test_beta_at_90_degrees_is_refused(beta):
-    """Bad input (SPEC.md section 3): |beta| >= 90 deg breaks the Z-Y-X representation."""
+    """Bad input (docs/SPEC.md section 3): |beta| >= 90 deg breaks the Z-Y-X representation."""
     expect_error(doc(sample(0), sample(1, beta=beta)), 1, "beta", "90")
 
 
