@@ -27,8 +27,9 @@ _HEADING = re.compile(r"^## (\d+[a-z]?)\. \S", re.M)
 _SECTION = r"\d+[a-z]?"
 _CITATION = re.compile(
     rf"docs/SPEC\.md,?\s+(?:(?:sections?|§)\s*)?({_SECTION}(?:\s*(?:-|–|,|and)\s*{_SECTION})*)")
-#: A mention of the specification that does not name its place in the repository.
-_BARE = re.compile(r"(?<![\w/])SPEC\.md|(?<![\w/\"])SPEC (?:sections? )?\d")
+#: A mention of the specification that does not name its place in the repository (a relative
+#: Markdown link target inside docs/, "](SPEC.md)", is a path too).
+_BARE = re.compile(r"(?<![\w/])(?<!\]\()SPEC\.md|(?<![\w/\"])SPEC (?:sections? )?\d")
 
 
 def _files() -> list[Path]:
