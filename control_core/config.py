@@ -203,6 +203,11 @@ class MotionConfig(_Frozen):
         5.0, ge=0, description="on-line envelope: smallest load margin (43)/(44) a target may leave, kgf")
     stream_cond_limit: float = Field(
         800.0, gt=1, description="on-line envelope: cond(D) limit of generated poses (under cond_halt)")
+    stream_cond_margin: float = Field(
+        0.2, gt=0, lt=1, allow_inf_nan=False,
+        description="on-line envelope: its cond(D) limit stays this fraction of the halt threshold in force "
+                    "below it, whatever the threshold is set to: limit = min(stream_cond_limit, "
+                    "(1 - stream_cond_margin) × cond_halt), dimensionless")
     stream_timeout_ms: float = Field(200.0, gt=0, description="no stream target for this long: hold, ms")
     stream_park_s: float = Field(5.0, gt=0, description="no stream target for this long: park, s")
     settle_tolerance_cm: float = Field(
@@ -503,6 +508,13 @@ class Config(_Frozen):
                 raise ValueError(f"safety.{name} ({value:g} s) must be at least one control period "
                                  f"({dt:g} s at {self.control.rate_hz:g} Hz)" + (" or 0 (off)" if allow_zero else ""))
         return self
+
+    def envelope_cond_limit(self, cond_halt: float | None = None) -> float:
+        """The on-line envelope's cond(D) limit under the halt threshold ``cond_halt`` (default
+        ``safety.cond_halt``): min(stream_cond_limit, (1 − stream_cond_margin) × cond_halt),
+        dimensionless. A threshold lowered at run time lowers the envelope with it."""
+        halt = self.safety.cond_halt if cond_halt is None else float(cond_halt)
+        return min(self.motion.stream_cond_limit, (1.0 - self.motion.stream_cond_margin) * halt)
 
     @model_validator(mode="after")
     def _stream_under_halt(self) -> "Config":

@@ -18,7 +18,7 @@ from .config import ActuatorConfig, Config
 from .controller import computed_force_gain, constant_gain
 
 __all__ = ["Controller", "ConstantGain", "ComputedForceGain", "REGISTRY", "CONTROLLERS", "build_controller",
-           "check_name"]
+           "check_name", "ParameterLimitError", "parameter_violations", "check_parameters"]
 
 
 def _finite_positive(value) -> bool:
@@ -87,6 +87,57 @@ class ComputedForceGain(Controller):
         return computed_force_gain(self.tau, f, e, self.act)
 
 
+class ParameterLimitError(ValueError):
+    """A controller parameter outside ``[limits.controller]``. ``items``: one per offending value,
+    ``{"message", "field", "value", "limit", "unit"}`` (the console's error items)."""
+
+    def __init__(self, items: list[dict]):
+        super().__init__("; ".join(i["message"] for i in items))
+        self.items = items
+
+
+def parameter_violations(cfg: Config, gain: float | None, tau: float | None) -> list[dict]:
+    """The controller limits, the one definition every entry point uses (a run, a stream, a
+    mode's own controller): a constant gain within [gain_min_k_star, gain_max_k_star]·k* (V/cm)
+    and a τ within [tau_min_s, tau_max_s] (s), whichever controller they are given with. A
+    value given is checked; None is not. Returns one item per value outside (empty: within)."""
+    lim = cfg.limits.controller
+    items = []
+    if gain is not None:
+        lo, hi = cfg.gain_range
+        if not (_finite_positive(gain) and lo <= gain <= hi):
+            bound = hi if _finite_positive(gain) and gain > hi else lo
+            items.append({"message": f"gain: {gain:g} V/cm is outside the constant gain range [{lo:.4g}, {hi:.4g}] "
+                                     f"V/cm ([{lim.gain_min_k_star:g}, {lim.gain_max_k_star:g}] × k* = "
+                                     f"{cfg.control.k_star:g} V/cm)" if isinstance(gain, (int, float))
+                          else f"gain: {gain!r} is not a number of V/cm",
+                          "field": "gain", "value": _plain(gain), "limit": round(bound, 12), "unit": "V/cm"})
+    if tau is not None:
+        if not (_finite_positive(tau) and lim.tau_min_s <= tau <= lim.tau_max_s):
+            bound = lim.tau_max_s if _finite_positive(tau) and tau > lim.tau_max_s else lim.tau_min_s
+            periods = lim.tau_min_s * cfg.control.rate_hz
+            items.append({"message": f"tau: {tau:g} s is outside the range [{lim.tau_min_s:g}, {lim.tau_max_s:g}] s "
+                                     f"the valves can follow (the smallest is {periods:g} control periods at "
+                                     f"{cfg.control.rate_hz:g} Hz)" if isinstance(tau, (int, float))
+                          else f"tau: {tau!r} is not a number of s",
+                          "field": "tau", "value": _plain(tau), "limit": bound, "unit": "s"})
+    return items
+
+
+def check_parameters(cfg: Config, gain: float | None, tau: float | None) -> None:
+    """ParameterLimitError for a gain or τ outside ``[limits.controller]`` (see `parameter_violations`)."""
+    items = parameter_violations(cfg, gain, tau)
+    if items:
+        raise ParameterLimitError(items)
+
+
+def _plain(v):
+    """A value as it can go into a JSON error item (a non-finite number as None)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v) if math.isfinite(v) else None
+
+
 #: name → controller class: the one place a controller is registered.
 REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ConstantGain, ComputedForceGain)}
 CONTROLLERS: tuple[str, ...] = tuple(REGISTRY)
@@ -101,9 +152,15 @@ def check_name(name: str) -> type[Controller]:
 
 def build_controller(name: str, cfg: Config, dt: float, gain: float | None = None, tau: float | None = None,
                      default_tau: Callable[[], float] | None = None) -> Controller:
-    """The controller `name` with its parameter validated (ValueError naming it, value and unit).
+    """The controller `name` with its parameters validated against ``[limits.controller]``
+    (`check_parameters`: the given values, and the law's own parameter once resolved, a default
+    included; ParameterLimitError, a ValueError, naming field, value, limit and unit).
 
     gain : V/cm, constant gain (None: ``control.k_star``). tau : s, computed force (None:
     ``default_tau()``, eq. (49)).
     """
-    return check_name(name).create(cfg, dt, gain=gain, tau=tau, default_tau=default_tau)
+    cls = check_name(name)
+    check_parameters(cfg, gain, tau)
+    law = cls.create(cfg, dt, gain=gain, tau=tau, default_tau=default_tau)
+    check_parameters(cfg, law.gain, law.tau)
+    return law

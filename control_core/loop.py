@@ -34,7 +34,7 @@ import numpy as np
 
 from .config import Config
 from .controller import tau_from_k_star
-from .controllers import CONTROLLERS, Controller, build_controller, check_name
+from .controllers import CONTROLLERS, Controller, build_controller, check_name, check_parameters
 from .drivers.base import Driver, SensorFrame
 from .errors import LoadMarginFault, SingularConfiguration
 from .estimator import PoseEstimator
@@ -121,7 +121,7 @@ class ControlLoop:
         self._payload = payload or Payload()
         self._statics = StaticsModel.build(cfg, self.geom, self._payload)
         self._statics_last: tuple | None = None   # (pose, model, f, cond, margins) of the last statics
-        self._envelope = Envelope(cfg, self.geom, self._statics, self.dt)
+        self._envelope = Envelope(cfg, self.geom, self._statics, self.dt, cfg.envelope_cond_limit())
         self._limits = MotionLimits.from_config(cfg)
         self._lock = threading.RLock()     # guards state changes and the write of valves
         self._sm = StateMachine()
@@ -190,6 +190,11 @@ class ControlLoop:
     def thresholds(self) -> dict:
         return {"cond_halt": self._cond_halt_rule.halt, "cond_rate_warn": self._cond_rate_rule.warn}
 
+    @property
+    def envelope_cond_limit(self) -> float:
+        """The on-line envelope's cond(D) limit in force (under the halt threshold in force)."""
+        return self._envelope.cond_limit
+
     def set_thresholds(self, cond_halt: float | None = None, cond_rate_warn: float | None = None) -> None:
         """Set the on-line halt threshold on cond(D) and the warning rate (1/s); used from the next cycle."""
         for name, v, lo in (("cond_halt", cond_halt, 1.0), ("cond_rate_warn", cond_rate_warn, 0.0)):
@@ -198,6 +203,10 @@ class ControlLoop:
         with self._lock:
             if cond_halt is not None:
                 self._cond_halt_rule.halt = float(cond_halt)
+                # The envelope follows the threshold (a margin below it): a streamed or generated
+                # pose above it is not followed, rather than accepted and halted on mid-motion.
+                # The motion under way keeps the envelope object and sees the new limit next cycle.
+                self._envelope.cond_limit = self.cfg.envelope_cond_limit(cond_halt)
             if cond_rate_warn is not None:
                 self._cond_rate_rule.warn = float(cond_rate_warn)
 
@@ -207,7 +216,8 @@ class ControlLoop:
             if self._sm.state in ACTIVE_STATES or self._pending is not None:
                 raise StateError(f"cannot change the payload while a run is {self._sm.state}")
             self._statics = StaticsModel.build(self.cfg, self.geom, payload)
-            self._envelope = Envelope(self.cfg, self.geom, self._statics, self.dt)
+            self._envelope = Envelope(self.cfg, self.geom, self._statics, self.dt,
+                                      self.cfg.envelope_cond_limit(self._cond_halt_rule.halt))
             self._payload = payload
 
     def start_run(self, spec: RunSpec) -> None:
@@ -296,6 +306,11 @@ class ControlLoop:
                 why = f" ({self.halt_reason})" if state == "halted" else ""
                 raise StateError(f"{'park' if kind == 'park' else 'a move'} can start only when "
                                  f"{', '.join(START_STATES)}; the console is {state}{why}")
+            # The mode's own controller, checked against [limits.controller] before anything
+            # changes (the task built at the next cycle after a reset uses the same law).
+            task = self._task
+            start = task.generator.pose if task is not None else self.estimator.pose
+            self._motion_controller(self._default_motion_tau(start, target))
             if self.estimator.known:
                 self._create_task(kind, target, speed_scale, label)
             else:  # just after a reset: the task starts at the next cycle's pose estimate
@@ -305,46 +320,60 @@ class ControlLoop:
             log.info("%s %s", self._sm.state, label)
 
     def _motion_controller(self, tau: float) -> Controller:
+        """The computed-force law of a mode (park, engage, move, hold), checked against
+        ``[limits.controller]`` like every controller."""
         return build_controller("computed_force", self.cfg, self.dt, tau=tau)
+
+    def _default_motion_tau(self, start: np.ndarray, target: np.ndarray) -> float:
+        """τ of (49) for a motion from ``start`` to ``target``: at their middle z, with the payload in force, s."""
+        return default_tau_at(self.cfg, self.geom, 0.5 * (float(start[2]) + float(target[2])), self._payload)
 
     def _create_task(self, kind: str, target: np.ndarray, speed_scale: float, label: str) -> None:
         """The motion task from where the platform is (the motion under way's reference, else the
         estimated pose) to ``target`` (lock held)."""
         task = self._task
         start = task.generator.pose if task is not None else self.estimator.pose.copy()
-        tau = default_tau_at(self.cfg, self.geom, 0.5 * (float(start[2]) + float(target[2])), self._payload)
+        tau = self._default_motion_tau(start, target)
         self._task = MotionTask.create(kind, self.cfg, self.geom, self._envelope, start, target,
                                        self._motion_controller(tau), tau, speed_scale, label)
 
     def stream_start(self, controller: str = "computed_force", gain: float | None = None,
                      tau: float | None = None) -> None:
-        """From ``holding``: follow streamed targets (:meth:`stream_target`) → ``streaming``."""
+        """From ``holding``: follow streamed targets (:meth:`stream_target`) → ``streaming``.
+
+        The stream's controller is built from what this request gives and the defaults, never
+        from an earlier mode's: ``gain`` None is k*, ``tau`` None is τ of (49) at the pose held.
+        Both are checked against ``[limits.controller]`` (the limits of a run, one definition:
+        control_core.controllers.check_parameters); ValueError naming field, value, limit and
+        unit, and nothing changes."""
         check_name(controller)
-        gain = self.cfg.control.k_star if gain is None else gain
-        if not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain > 0):
-            raise ValueError(f"gain must be a finite number > 0 V/cm, got {gain!r}")
-        if tau is not None and not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau >= 2 * self.dt):
-            raise ValueError(f"tau must be a finite number >= two control periods ({2 * self.dt} s), got {tau!r}")
+        check_parameters(self.cfg, gain, tau)
         with self._lock:
             task = self._task
             if self.state != "holding" or task is None:
                 raise StateError(f"streaming starts from holding; the console is {self.state}")
-            new_tau = tau if tau is not None else task.tau
+            new_tau = tau if tau is not None else self._default_motion_tau(task.generator.pose, task.generator.pose)
             law = build_controller(controller, self.cfg, self.dt, gain=gain, tau=new_tau)  # before any change
             task.tau, task.controller = new_tau, law
             task.kind, task.label = "stream", "streaming"
             task.stream = StreamCounters(last_cycle=self._cycle)  # a new stream: a new source and counts
             self._sm.fire(Event.STREAM_START)
-            log.info("streaming (%s)", controller)
+            log.info("streaming (%s, gain %s V/cm, tau %s s)", controller, law.gain, law.tau)
 
     def stream_stop(self) -> None:
-        """``streaming`` → ``holding`` where the platform is (a jerk-limited stop)."""
+        """``streaming`` → ``holding`` where the platform is (a jerk-limited stop), with the
+        holding controller's own validated parameters again (the computed-force gain, τ of (49)
+        at the pose): nothing of the stream's controller stays in force."""
         with self._lock:
             if self.state != "streaming" or self._task is None:
                 raise StateError(f"no stream to stop; the console is {self.state}")
             task = self._task
+            pose = task.generator.pose
+            tau = self._default_motion_tau(pose, pose)
+            law = self._motion_controller(tau)   # before any change
+            task.tau, task.controller = tau, law
             task.kind, task.label = "hold", "holding"
-            task.retarget(task.generator.pose)
+            task.retarget(pose)
             self._sm.fire(Event.STREAM_STOP)
 
     def stream_target(self, pose: np.ndarray, source: str = "") -> dict:
@@ -388,6 +417,7 @@ class ControlLoop:
             return None
         return {"kind": task.kind, "label": task.label, "target": pose_to_dict(task.target),
                 "seconds_left": task.seconds_left(), "controller": task.controller.name,
+                "gain": task.controller.gain, "tau": task.controller.tau,
                 "stream": task.stream.as_dict() if task.kind == "stream" else None}
 
     def timing(self) -> dict:
@@ -734,8 +764,10 @@ class ControlLoop:
             log.warning("stream lost for %.1f s: parking", m.stream_park_s)
             self._recent_warnings.append((self._cycle, f"stream lost for {m.stream_park_s:g} s: parking"))
             park = pose_from_config(m.park_pose)
+            # A mode change: the park's own controller (τ of (49)), not the stream's.
+            tau = self._default_motion_tau(task.generator.pose, park)
             self._task = MotionTask.create("park", self.cfg, self.geom, self._envelope, task.generator.pose, park,
-                                           self._motion_controller(task.tau), task.tau, 1.0,
+                                           self._motion_controller(tau), tau, 1.0,
                                            "to the park pose (stream lost)")
             self._sm.fire(Event.STREAM_LOST)
         elif not counters.held and hold_due(counters, self._cycle, self.dt, m.stream_timeout_ms / 1000):

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from control_core.config import Config
+from control_core.controllers import parameter_violations
 from control_core.errors import ControlCoreError
 from control_core.hydraulics import load_margins
 from control_core.kinematics import Geometry
@@ -131,26 +132,12 @@ def check_payload_at_pose(cfg: Config, geom: Geometry, payload: Payload, pose: n
 def check_run_parameters(cfg: Config, gain: float | None, tau: float | None) -> None:
     """Refusal 422 for a constant gain outside [gain_min_k_star, gain_max_k_star]·k* (V/cm) or a
     τ outside [tau_min_s, tau_max_s] (s), whichever controller they are given with (the schema
-    states both ranges; a value outside is refused, not ignored)."""
-    lim = cfg.limits.controller
-    items = []
-    if gain is not None:
-        lo, hi = cfg.gain_range
-        if not lo <= gain <= hi:
-            bound = lo if gain < lo else hi
-            items.append(item(
-                f"gain: {gain:g} V/cm is outside the constant gain range [{lo:.4g}, {hi:.4g}] V/cm "
-                f"([{lim.gain_min_k_star:g}, {lim.gain_max_k_star:g}] × k* = {cfg.control.k_star:g} V/cm)",
-                "gain", gain, round(bound, 12), "V/cm"))
-    if tau is not None:
-        if not lim.tau_min_s <= tau <= lim.tau_max_s:
-            bound = lim.tau_min_s if tau < lim.tau_min_s else lim.tau_max_s
-            periods = lim.tau_min_s * cfg.control.rate_hz
-            items.append(item(
-                f"tau: {tau:g} s is outside the range [{lim.tau_min_s:g}, {lim.tau_max_s:g}] s the valves can follow "
-                f"(the smallest is {periods:g} control periods at {cfg.control.rate_hz:g} Hz)",
-                "tau", tau, bound, "s"))
-    _refuse(items)
+    states both ranges; a value outside is refused, not ignored). The limits are the core's own
+    (control_core.controllers.parameter_violations): the loop checks every controller it builds
+    (a run's, a stream's, a mode's) with the same definition; this check answers with the items
+    before anything is sent to the loop. Runs, streams and modes call it alike."""
+    _refuse([item(i["message"], i["field"], i["value"], i["limit"], i["unit"])
+             for i in parameter_violations(cfg, gain, tau)])
 
 
 def check_thresholds(cfg: Config, cond_halt: float | None, cond_rate_warn: float | None) -> None:
@@ -301,6 +288,10 @@ def apply_limits(schema: dict, cfg: Config) -> dict:
     _bound(schema, "RunRequest", "gain", round(lo, 12), round(hi, 12),
            f"within [{ctl.gain_min_k_star:g}, {ctl.gain_max_k_star:g}] k*")
     _bound(schema, "RunRequest", "tau", ctl.tau_min_s, ctl.tau_max_s,
+           f"within [{ctl.tau_min_s:g}, {ctl.tau_max_s:g}] s")
+    _bound(schema, "StreamStartRequest", "gain", round(lo, 12), round(hi, 12),
+           f"within [{ctl.gain_min_k_star:g}, {ctl.gain_max_k_star:g}] k*")
+    _bound(schema, "StreamStartRequest", "tau", ctl.tau_min_s, ctl.tau_max_s,
            f"within [{ctl.tau_min_s:g}, {ctl.tau_max_s:g}] s")
     _bound(schema, "ThresholdsUpdate", "cond_halt", th.cond_halt_min, th.cond_halt_max)
     _bound(schema, "ThresholdsUpdate", "cond_rate_warn", th.cond_rate_warn_min, th.cond_rate_warn_max)

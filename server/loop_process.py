@@ -288,8 +288,12 @@ class _LoopChild:
     def _answer(self, req_id: int, name: str, args: tuple) -> tuple:
         from control_core.loop import StateError
 
+        from control_core.controllers import ParameterLimitError
+
         try:
             return (req_id, "ok", self._run_command(name, args), self.status())
+        except ParameterLimitError as exc:   # its items (field, value, limit, unit) cross too
+            return (req_id, "error", (type(exc).__name__, str(exc), exc.items), self.status())
         except (StateError, ValueError) as exc:
             return (req_id, "error", (type(exc).__name__, str(exc)), self.status())
         except Exception as exc:
@@ -683,7 +687,10 @@ class LoopProcess:
             child.lock.release()
         if kind == "ok":
             return result
-        error, message = result
+        error, message = result[0], result[1]
+        if error == "ParameterLimitError":
+            from control_core.controllers import ParameterLimitError
+            raise ParameterLimitError(result[2])
         if error == "StateError":
             from control_core.loop import StateError
             raise StateError(message)

@@ -516,9 +516,10 @@ class MoveRequest(_Request):
 class StreamStartRequest(_Request):
     controller: Controller = Field("computed_force",
                                    description="constant gain (45) or computed-force gain (46) (text)")
-    gain: float | None = Field(None, gt=0.0, le=100.0, description="constant gain, V/cm (default k*)")
-    tau: float | None = Field(None, gt=0.0, le=100.0, description="τ of the computed-force gain, s "
-                                                                  "(default from (49) at the pose held)")
+    gain: float | None = Field(None, gt=0.0, description="constant gain, V/cm (default k*); the limits of a "
+                                                          "run (GET /api/config limits.controller)")
+    tau: float | None = Field(None, gt=0.0, description="τ of the computed-force gain, s (default from (49) at the "
+                                                        "pose held, never an earlier mode's); the limits of a run")
 
 
 class StreamCounts(_Response):
@@ -536,6 +537,8 @@ class MotionStatus(_Response):
     target: Pose | None = Field(description="the motion's target pose (cm, deg)")
     seconds_left: float = Field(description="time to reach the target at the motion limits, s")
     controller: str = Field(description="constant or computed_force (text)")
+    gain: float | None = Field(None, description="the constant gain in force, V/cm (constant controller)")
+    tau: float | None = Field(None, description="τ of the computed-force gain in force, s (computed_force)")
     stream: StreamCounts | None = Field(None, description="stream counters while streaming")
 
 

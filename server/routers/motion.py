@@ -16,9 +16,11 @@ from fastapi import APIRouter, HTTPException, WebSocket
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
+from control_core.controllers import ParameterLimitError
 from control_core.loop import StateError, pose_from_dict
 
 from ..auth import token_matches
+from ..limits import Refusal, check_run_parameters, item
 from ..models import MotionAnswer, MoveRequest, StreamStartRequest, WsStreamAuth, WsStreamTarget
 from .deps import Authorized, RuntimeDep, StrictJSONRoute, parse_json
 
@@ -38,7 +40,12 @@ def _pose_q(pose) -> np.ndarray:
     return pose_from_dict(pose.model_dump())
 
 
-def _refused(exc: ValueError) -> HTTPException:
+def _refused(exc: ValueError) -> Exception:
+    """422 for a value the loop refused: with its items (field, value, limit, unit) when it names
+    them (a controller parameter outside [limits.controller]), else its message."""
+    if isinstance(exc, ParameterLimitError):
+        return Refusal(422, str(exc), [item(i["message"], i["field"], i["value"], i["limit"], i["unit"])
+                                       for i in exc.items])
     return HTTPException(422, detail={"message": str(exc), "violations": []})
 
 
@@ -58,7 +65,10 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 @router.post("/park", response_model=MotionAnswer, responses=_409)
 def park(runtime: RuntimeDep, _: Authorized) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
-    runtime.loop.park()
+    try:
+        runtime.loop.park()
+    except ValueError as exc:
+        raise _refused(exc) from None
     return {"state": runtime.loop.state}
 
 
@@ -88,9 +98,14 @@ def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
 
 
 @router.post("/stream/start", response_model=MotionAnswer, responses={
-    **_409, 422: {"description": "bad controller parameters"}})
+    **_409, 422: {"description": "a gain or τ outside GET /api/config limits.controller (the limits of a run; "
+                                 "errors[] names field, value, limit and unit)"}})
 def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) -> dict:
-    """From holding: follow streamed targets (WS /ws/stream; UDP with serve --stream-udp) → streaming."""
+    """From holding: follow streamed targets (WS /ws/stream; UDP with serve --stream-udp) → streaming.
+    The constant gain must be within limits.controller's [gain_min_k_star, gain_max_k_star]·k* and
+    τ within [tau_min_s, tau_max_s], as for a run (422 otherwise, nothing changed). Without τ the
+    stream's τ is (49)'s at the pose held, never an earlier stream's."""
+    check_run_parameters(runtime.cfg, req.gain, req.tau)
     try:
         runtime.loop.stream_start(req.controller, req.gain, req.tau)
     except ValueError as exc:

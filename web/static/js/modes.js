@@ -143,7 +143,11 @@ export function renderEnvelope() {
     lines.push(`Envelope: links ${fmtNum(range.min, 2)}–${fmtNum(range.max, 2)} cm (${fmtPlain(cfg.links.min_length_cm)}–${fmtPlain(cfg.links.max_length_cm)} cm less ${fmtPlain(range.margin)} cm).`);
   }
   if (m && Number.isFinite(m.stream_cond_limit)) {
-    lines.push(`Streaming: cond(D) < ${fmtPlain(m.stream_cond_limit)} (halt > ${fmtPlain(app.thresholds?.cond_halt ?? cfg?.safety?.cond_halt)}). The console checks a move's whole path.`);
+    // The envelope follows the halt threshold in force (a margin below it): GET /api/config motion.
+    const halt = app.thresholds?.cond_halt ?? cfg?.safety?.cond_halt;
+    const margin = Number.isFinite(m.stream_cond_margin) ? m.stream_cond_margin : 0;
+    const limit = Number.isFinite(halt) ? Math.min(m.stream_cond_limit, (1 - margin) * halt) : m.stream_cond_limit;
+    lines.push(`Streaming: cond(D) < ${fmtPlain(limit)} (halt > ${fmtPlain(halt)}). The console checks a move's whole path.`);
   }
   $("move-envelope-ranges").replaceChildren(...lines.map((t) => el("div", { text: t })));
   const verdict = $("move-verdict");
