@@ -134,6 +134,24 @@ class SafetyConfig(_Frozen):
         0.1, ge=0, allow_inf_nan=False,
         description="on-line: a measured length may pass its range by this much (LVDT noise and ADC "
                     "counts at an end stop) before it is a fault, cm")
+    standstill_tolerance_cm: float = Field(
+        0.3, gt=0, le=5.0, allow_inf_nan=False,
+        description="while the console commands zero (idle, initial test, done, parked, halted) or holds: a "
+                    "link that moves more than this within standstill_window_s is moving on a command the "
+                    "console did not give (a foreign master, a valve fault): a halt (a warning and the halt "
+                    "reason while already halted), cm. Above the LVDT noise and ADC counts")
+    standstill_window_s: float = Field(
+        1.0, gt=0, le=60.0, allow_inf_nan=False,
+        description="the window of standstill_tolerance_cm: motion slower than tolerance / window is left "
+                    "to standstill_drift_cm, s")
+    standstill_drift_cm: float = Field(
+        2.0, gt=0, le=20.0, allow_inf_nan=False,
+        description="while the console commands zero or holds: a link further than this from where it "
+                    "stood still (however slowly it got there) is a halt too, cm")
+    standstill_settle_s: float = Field(
+        0.3, ge=0, le=10.0, allow_inf_nan=False,
+        description="after a commanded motion ends (a halt, a park, a run's end, a hold), the platform "
+                    "settles this long before where it stands becomes the reference, s")
 
 
     @model_validator(mode="before")
@@ -501,7 +519,9 @@ class Config(_Frozen):
         dt = 1.0 / self.control.rate_hz
         s = self.safety
         for name, value, allow_zero in (("stall_s", s.stall_s, False), ("lost_frames_s", s.lost_frames_s, False),
-                                        ("stuck_sensor_s", s.stuck_sensor_s, True)):
+                                        ("stuck_sensor_s", s.stuck_sensor_s, True),
+                                        ("standstill_window_s", s.standstill_window_s, False),
+                                        ("standstill_settle_s", s.standstill_settle_s, True)):
             if allow_zero and value == 0:
                 continue
             if value < dt * (1 - 1e-9):
@@ -515,6 +535,22 @@ class Config(_Frozen):
         dimensionless. A threshold lowered at run time lowers the envelope with it."""
         halt = self.safety.cond_halt if cond_halt is None else float(cond_halt)
         return min(self.motion.stream_cond_limit, (1.0 - self.motion.stream_cond_margin) * halt)
+
+    @model_validator(mode="after")
+    def _standstill_above_noise(self) -> "Config":
+        """The standstill rule's tolerance must stand above the LVDT's resolution and the drift
+        limit above the tolerance, or the rule would halt on noise."""
+        s = self.safety
+        count_cm = 2 * self.plant.adc_range_v / 2 ** self.plant.adc_bits / self.sensors.lvdt_v_per_cm
+        floor = 4 * max(count_cm, s.sensor_range_margin_cm / 2)
+        if s.standstill_tolerance_cm < floor:
+            raise ValueError(f"safety.standstill_tolerance_cm ({s.standstill_tolerance_cm:g} cm) must be at least "
+                             f"{floor:.3g} cm: four ADC counts of the LVDTs ({count_cm:.3g} cm each) and twice "
+                             f"safety.sensor_range_margin_cm, above the noise")
+        if s.standstill_drift_cm <= s.standstill_tolerance_cm:
+            raise ValueError(f"safety.standstill_drift_cm ({s.standstill_drift_cm:g} cm) must be above "
+                             f"safety.standstill_tolerance_cm ({s.standstill_tolerance_cm:g} cm)")
+        return self
 
     @model_validator(mode="after")
     def _stream_under_halt(self) -> "Config":

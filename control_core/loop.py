@@ -42,7 +42,7 @@ from .hydraulics import load_margins
 from .geometry import Geometry
 from .kinematics import inverse_kinematics
 from .modes import MotionTask, StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
-from .monitors import SENSOR_RULES, STATICS_RULES, CycleData, LostFrames, Stall, build_rules
+from .monitors import SENSOR_RULES, STATICS_RULES, CycleData, LostFrames, Stall, Standstill, build_rules
 from .motion import Envelope, MotionGenerator, MotionLimits
 from .reference import TrajectoryReference
 from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, pose_from_dict, pose_to_dict
@@ -145,6 +145,7 @@ class ControlLoop:
         self._sensor_rules = build_rules(SENSOR_RULES, cfg, self.dt)
         self._statics_rules = build_rules(STATICS_RULES, cfg, self.dt)
         self._cond_halt_rule, self._cond_rate_rule = self._statics_rules[0], self._statics_rules[1]
+        self._standstill = next(r for r in self._sensor_rules if isinstance(r, Standstill))
         self._lost = LostFrames(cfg, self.dt)
         self._stall = Stall(cfg, self.dt)
         self._retracted = cfg.links.retracted_length_cm
@@ -672,6 +673,11 @@ class ControlLoop:
             log.warning("halt: %s", fault)
             self._latch(fault)
         self._halt_request = None
+        alarm = self._standstill.take_alarm()
+        if alarm is not None and self._sm.state == "halted" and "platform moving while" not in (self._halt_reason or ""):
+            # Motion while halted: the halt stays latched (its cause first), the reason says it too.
+            log.warning("%s", alarm)
+            self._halt_reason = f"{self._halt_reason}; then {alarm}" if self._halt_reason else alarm
         self._advance_state()
         warnings = c.warnings
         r, k, u, pose_cmd, t = self._control(xi, f, warnings)

@@ -5,7 +5,7 @@ first rule that returns a reason halts the console with it (a warning goes into
 ``CycleData.warnings`` instead). Stages:
 
 - sensor rules (:data:`SENSOR_RULES`), on the volts of a valid frame: their shape and finiteness,
-  the link-length range, gyro saturation, a reading that jumped, an LVDT stuck while driven;
+  motion the console did not command (:class:`Standstill`), the link-length range, gyro saturation, a reading that jumped, an LVDT stuck while driven;
 - statics rules (:data:`STATICS_RULES`), on the estimated pose's statics: cond(D) above the halt
   threshold, cond(D) rising fast (a warning), a load margin <= 0;
 - :class:`LostFrames` and :class:`Stall`, on the frame and the schedule.
@@ -25,7 +25,7 @@ from collections import deque
 from .config import Config
 from .safety import length_range, margin_violation
 
-__all__ = ["CycleData", "SensorValues", "LinkRange", "GyroSaturation", "Jump", "StuckSensor", "CondHalt",
+__all__ = ["CycleData", "SensorValues", "Standstill", "LinkRange", "GyroSaturation", "Jump", "StuckSensor", "CondHalt",
            "CondRate", "LoadMargin", "LostFrames", "Stall", "SENSOR_RULES", "STATICS_RULES", "build_rules", "cycles_for"]
 
 GYRO_AXES = "PQR"
@@ -213,6 +213,90 @@ class StuckSensor(Rule):
         return None
 
 
+#: States in which the console commands zero valves, and the state in which it holds a pose.
+ZERO_COMMAND_STATES = ("idle", "initial_test", "done", "parked", "halted")
+HOLD_STATES = ("holding",)
+QUIET_STATES = ZERO_COMMAND_STATES + HOLD_STATES
+
+
+class Standstill(Rule):
+    """Motion the console did not command: while it commands zero valves (idle, the initial test,
+    done, parked, halted) or holds a pose, a link that moves more than
+    ``safety.standstill_tolerance_cm`` within ``safety.standstill_window_s``, or further than
+    ``safety.standstill_drift_cm`` from where it stood still, is driven by something else: a
+    foreign master on the I/O unit, a valve stuck open or an amplifier offset. A halt naming the
+    link, the distance and the limit; while already halted, a warning every time it moves by the
+    tolerance again, and :attr:`alarm` (the loop adds it to the halt reason once).
+
+    The reference is where the links stand ``safety.standstill_settle_s`` after the console
+    stopped commanding motion (entering a quiet state from a moving one, or a reset); moving
+    between quiet states (parked → halted, holding → halted, halted → idle) keeps it. Every
+    ``standstill_window_s`` the window's reference moves to where the links are, so a link may
+    creep (a leak) slower than tolerance / window until it reaches the drift limit.
+    """
+
+    def __init__(self, cfg: Config, dt: float):
+        s = cfg.safety
+        self.tol = s.standstill_tolerance_cm
+        self.drift = s.standstill_drift_cm
+        self.window = cycles_for(s.standstill_window_s, dt)
+        self.window_s = s.standstill_window_s
+        self.settle = cycles_for(s.standstill_settle_s, dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self.quiet_since: int | None = None   # first cycle of the quiet period
+        self.home: list[float] | None = None  # where the links stood still, cm (the drift reference)
+        self.ref: list[float] | None = None   # the window's reference, cm
+        self.ref_cycle = 0
+        self.alarm: str | None = None
+
+    def check(self, c: CycleData) -> str | None:
+        state = c.state
+        if state not in QUIET_STATES:
+            self.quiet_since = self.home = self.ref = None
+            return None
+        xs = c.xi_list
+        if self.quiet_since is None:
+            self.quiet_since = c.cycle
+        if self.home is None:
+            if c.cycle - self.quiet_since < self.settle:
+                return None
+            self.home, self.ref, self.ref_cycle = xs, xs, c.cycle
+            return None
+        ref, home, tol = self.ref, self.home, self.tol
+        worst, link, what = 0.0, -1, ""
+        for i in range(6):
+            d = abs(xs[i] - ref[i])
+            if d > tol and d - tol > worst:
+                worst, link, what = d - tol, i, f"moved {d:.2f} cm within {self.window_s:g} s (limit {tol:g} cm)"
+            dd = abs(xs[i] - home[i])
+            if dd > self.drift and dd - self.drift > worst:
+                worst, link, what = dd - self.drift, i, (f"is {dd:.2f} cm from where it stood still "
+                                                         f"(limit {self.drift:g} cm)")
+        if link >= 0:
+            reason = (f"platform moving while {state} — external command or valve fault: link {link + 1} "
+                      f"{what}; the console commands {'zero' if state in ZERO_COMMAND_STATES else 'a hold'}")
+            if state != "halted":
+                return reason
+            # Already halted: say so, and look again from here (a warning each time it moves on).
+            c.warnings.append(reason)
+            if self.alarm is None:
+                self.alarm = reason
+            self.ref, self.ref_cycle = xs, c.cycle
+            if abs(xs[link] - home[link]) > self.drift:
+                self.home = xs
+            return None
+        if c.cycle - self.ref_cycle >= self.window:
+            self.ref, self.ref_cycle = xs, c.cycle
+        return None
+
+    def take_alarm(self) -> str | None:
+        """The first motion seen while halted since the last call (None: none)."""
+        alarm, self.alarm = self.alarm, None
+        return alarm
+
+
 class CondHalt(Rule):
     """cond(D) above the halt threshold (settable at run time): the off-line ``cond`` rule's limit."""
 
@@ -328,7 +412,7 @@ class Stall(Rule):
 
 
 #: The sensor stage, in the order the rules run (the first fault wins).
-SENSOR_RULES = (SensorValues, LinkRange, GyroSaturation, Jump, StuckSensor)
+SENSOR_RULES = (SensorValues, Standstill, LinkRange, GyroSaturation, Jump, StuckSensor)
 #: The statics stage.
 STATICS_RULES = (CondHalt, CondRate, LoadMargin)
 

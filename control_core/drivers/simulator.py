@@ -7,6 +7,10 @@ stores u; it refuses a wrong shape or a NaN/inf (ValueError) and then closes eve
 NaN is ever integrated. ``truth()`` exposes the plant's true state for logs and tests; the loop
 must not use it.
 
+A command the console did not give, for tests and demonstrations: ``external_command(u)`` drives
+the valves with u whatever the console writes (a foreign master, a valve stuck open) until
+``external_command(None)``.
+
 Sensor faults for tests and demonstrations: ``inject(kind, link, value)`` corrupts one channel of
 every frame from the next read() on, until ``clear_faults()`` (a broken sensor stays broken
 across a reset). ``recover()``, called by the loop's reset, puts a plant whose state stopped
@@ -72,6 +76,7 @@ class SimulatorDriver(Driver):
         self._faults: dict[tuple[str, int], tuple[str, float | None]] = {}
         self._stuck_at: dict[tuple[str, int], float] = {}
         self._rest_pose = self.plant.pose
+        self._external: np.ndarray | None = None
 
     @property
     def kind(self) -> str:
@@ -90,7 +95,7 @@ class SimulatorDriver(Driver):
         seq counts the frames from 1; timestamp is the plant time at sampling, s.
         """
         with self._lock:
-            u = self._u
+            u = self._u if self._external is None else self._external
         with self._plant_lock:
             self.plant._advance(u, self.dt)     # u was validated by write() (or is the safe zero)
             lvdt, gyro = self.plant.sensors()
@@ -135,6 +140,20 @@ class SimulatorDriver(Driver):
         with self._lock:
             self._faults[channel] = (kind, None if value is None else float(value))
             self._stuck_at.pop(channel, None)
+
+    def external_command(self, u: np.ndarray | None) -> None:
+        """Drive the valves with ``u`` (6,) V whatever the console writes, from the next read() on,
+        until called with None: a command the console did not give (a foreign master on the I/O
+        unit writing last, a valve stuck open, an amplifier offset). ValueError for a wrong shape
+        or a value beyond ±u_max_v; nothing changes then."""
+        if u is not None:
+            arr = np.array(u, dtype=float)
+            u_max = self.cfg.actuator.u_max_v
+            if arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > u_max):
+                raise ValueError(f"an external command is 6 finite voltages within ±{u_max:g} V, got {u!r}")
+            u = arr
+        with self._lock:
+            self._external = u
 
     def clear_faults(self) -> None:
         """Remove every injected fault (the sensors read true again from the next read() on)."""
