@@ -41,7 +41,8 @@ from .estimator import PoseEstimator
 from .hydraulics import load_margins
 from .geometry import Geometry
 from .kinematics import inverse_kinematics
-from .modes import MotionTask, StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
+from .modes import (MotionTask, StreamCounters, canonical_source, hold_due, is_finite_pose, pose_from_config,
+                    stream_rate)
 from .monitors import SENSOR_RULES, STATICS_RULES, CycleData, LostFrames, Stall, Standstill, build_rules
 from .motion import Envelope, MotionGenerator, MotionLimits
 from .reference import TrajectoryReference
@@ -339,16 +340,18 @@ class ControlLoop:
                                        self._motion_controller(tau), tau, speed_scale, label)
 
     def stream_start(self, controller: str = "computed_force", gain: float | None = None,
-                     tau: float | None = None) -> None:
+                     tau: float | None = None, source: str | None = None) -> None:
         """From ``holding``: follow streamed targets (:meth:`stream_target`) → ``streaming``.
 
         The stream's controller is built from what this request gives and the defaults, never
         from an earlier mode's: ``gain`` None is k*, ``tau`` None is τ of (49) at the pose held.
         Both are checked against ``[limits.controller]`` (the limits of a run, one definition:
         control_core.controllers.check_parameters); ValueError naming field, value, limit and
-        unit, and nothing changes."""
+        unit, and nothing changes. ``source`` (e.g. "udp:127.0.0.1:5000"): the only sender
+        followed; None: the first sender after the start is bound."""
         check_name(controller)
         check_parameters(self.cfg, gain, tau)
+        source = canonical_source(source) if source is not None else None
         with self._lock:
             task = self._task
             if self.state != "holding" or task is None:
@@ -357,9 +360,25 @@ class ControlLoop:
             law = build_controller(controller, self.cfg, self.dt, gain=gain, tau=new_tau)  # before any change
             task.tau, task.controller = new_tau, law
             task.kind, task.label = "stream", "streaming"
-            task.stream = StreamCounters(last_cycle=self._cycle)  # a new stream: a new source and counts
+            # A new stream: a new source (the named one, else the first sender) and counts.
+            task.stream = StreamCounters(source=source, named=source is not None, last_cycle=self._cycle)
             self._sm.fire(Event.STREAM_START)
             log.info("streaming (%s, gain %s V/cm, tau %s s)", controller, law.gain, law.tau)
+
+    def stream_accept(self, source: str | None = None) -> str | None:
+        """While streaming: follow ``source`` from now on instead of the bound one (a sender that
+        restarted on another port), or, with None, the first sender from now on. Returns the
+        source given up (None when none was bound). StateError when not streaming."""
+        source = canonical_source(source) if source is not None else None
+        with self._lock:
+            task = self._task
+            if self.state != "streaming" or task is None:
+                raise StateError(f"not streaming; the console is {self.state}")
+            counters = task.stream
+            old = counters.source
+            counters.source, counters.named = source, source is not None
+            log.info("stream source %s → %s", old, source or "the next sender")
+            return old
 
     def stream_stop(self) -> None:
         """``streaming`` → ``holding`` where the platform is (a jerk-limited stop), with the

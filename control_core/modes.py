@@ -25,7 +25,38 @@ from .controllers import Controller
 from .kinematics import Geometry, inverse_kinematics
 from .motion import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
 
-__all__ = ["MotionTask", "StreamCounters", "pose_from_config", "stream_rate", "hold_due", "is_finite_pose"]
+__all__ = ["MotionTask", "StreamCounters", "pose_from_config", "stream_rate", "hold_due", "is_finite_pose",
+           "check_source", "parse_udp_source", "canonical_source"]
+
+
+def parse_udp_source(source: str) -> tuple[str, int]:
+    """``"udp:HOST:PORT"`` (HOST an IPv4 address literal, PORT 1-65535) → (host, port), the
+    address as the listener (IPv4) sees a datagram's sender. ValueError naming what is wrong."""
+    import ipaddress
+
+    if not isinstance(source, str) or not source.startswith("udp:") or len(source) > 64:
+        raise ValueError(f"source: {source!r} is not udp:HOST:PORT (an IP address and a port)")
+    host, sep, port = source[4:].rpartition(":")
+    try:
+        addr = ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ValueError(f"source: {source!r}: {host!r} is not an IPv4 address (udp:HOST:PORT, HOST as the "
+                         f"datagrams' sender address, e.g. 127.0.0.1)") from None
+    if not (sep and port.isascii() and port.isdigit() and 1 <= int(port) <= 65535):
+        raise ValueError(f"source: {source!r}: the port must be a number 1-65535")
+    return str(addr), int(port)
+
+
+def check_source(source: str | None) -> None:
+    """None (the first sender is bound) or a valid ``udp:HOST:PORT`` (`parse_udp_source`)."""
+    if source is not None:
+        parse_udp_source(source)
+
+
+def canonical_source(source: str) -> str:
+    """The form in which the loop names a UDP sender: ``udp:HOST:PORT`` with the address as parsed."""
+    host, port = parse_udp_source(source)
+    return f"udp:{host}:{port}"
 
 
 def pose_from_config(values) -> np.ndarray:
@@ -38,9 +69,12 @@ def pose_from_config(values) -> np.ndarray:
 @dataclass
 class StreamCounters:
     """Streamed targets: received, limited (outside the envelope, not followed), dropped (refused
-    before the loop: a second source, a garbled datagram), and the source in use."""
+    before the loop: a second source, a garbled datagram, foreign datagrams counted by the
+    listener), and the source in use: named by the operator (``named``) or the first sender
+    after the start (or after an accept of a new source)."""
 
     source: str | None = None
+    named: bool = False
     received: int = 0
     limited: int = 0
     dropped: int = 0
@@ -49,7 +83,7 @@ class StreamCounters:
     held: bool = False
 
     def as_dict(self) -> dict:
-        return {"source": self.source, "received": self.received, "limited": self.limited,
+        return {"source": self.source, "named": self.named, "received": self.received, "limited": self.limited,
                 "dropped": self.dropped, "rate_hz": self.rate_hz, "held": self.held}
 
 

@@ -170,7 +170,7 @@ def publish_time(beat: float, last: float, period: float, wall_period: float) ->
 
 #: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
 LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move", "stream_start", "stream_stop",
-                 "stream_target", "stream_dropped")
+                 "stream_accept", "stream_target", "stream_dropped")
 
 
 def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel, speed: float,
@@ -828,8 +828,11 @@ class LoopProcess:
     def move(self, pose, speed_scale: float = 1.0) -> None:
         self._call("move", pose, speed_scale)
 
-    def stream_start(self, controller: str = "computed_force", gain=None, tau=None) -> None:
-        self._call("stream_start", controller, gain, tau)
+    def stream_start(self, controller: str = "computed_force", gain=None, tau=None, source=None) -> None:
+        self._call("stream_start", controller, gain, tau, source)
+
+    def stream_accept(self, source=None):
+        return self._call("stream_accept", source)
 
     def stream_stop(self) -> None:
         self._call("stream_stop")

@@ -355,6 +355,7 @@ class StateResponse(_Response):
     halt_reason: str | None = Field(description="why the console is halted (text), null when not halted")
     pose: Pose | None = Field(description="pose estimated on-line (cm, deg)")
     run_id: str | None = Field(description="the current or last run (text)")
+    stream: "StreamCounts | None" = Field(None, description="while streaming: the source followed and the counts")
 
 
 class TimingResponse(_Response):
@@ -520,10 +521,29 @@ class StreamStartRequest(_Request):
                                                           "run (GET /api/config limits.controller)")
     tau: float | None = Field(None, gt=0.0, description="τ of the computed-force gain, s (default from (49) at the "
                                                         "pose held, never an earlier mode's); the limits of a run")
+    source: str | None = Field(None, max_length=64,
+                               description="udp:HOST:PORT (HOST an IPv4 address): only datagrams from that "
+                                           "sender are followed (the listener drops every other one, counted); "
+                                           "default: the first sender after the start is bound (text)")
+
+
+class StreamAcceptRequest(_Request):
+    source: str | None = Field(None, max_length=64,
+                               description="udp:HOST:PORT to follow from now on instead of the bound source "
+                                           "(a sender restarted on another port); null: the first sender from "
+                                           "now on is bound (text)")
+
+
+class StreamAcceptAnswer(_Response):
+    state: ConsoleState = Field(description="console state after the command (text)")
+    source: str | None = Field(description="the source now followed, null until the next sender (text)")
+    previous: str | None = Field(description="the source given up, null when none was bound (text)")
 
 
 class StreamCounts(_Response):
     source: str | None = Field(description="the stream's source: udp:HOST:PORT or ws:HOST:PORT (text)")
+    named: bool = Field(False, description="true: the source was named by stream/start or an accept; false: the "
+                                           "first sender after the start was bound (or none yet)")
     received: int = Field(description="targets received (count)")
     limited: int = Field(description="targets outside the on-line envelope, not followed (count)")
     dropped: int = Field(description="targets refused before the loop: garbled, a second source (count)")
@@ -559,6 +579,7 @@ class WsStreamTarget(_Request):
 
 
 TelemetryFrame.model_rebuild()
+StateResponse.model_rebuild()
 
 
 # Models that no HTTP route names (request bodies parsed by the core, websocket messages), added

@@ -244,7 +244,8 @@ class Runtime:
             from .stream_udp import UdpPoseStream
             self.stream_udp = UdpPoseStream(self.settings.host, self.settings.stream_udp_port,
                                             StreamFormat.from_config(self.cfg.stream),
-                                            self.loop.stream_target, self.loop.stream_dropped)
+                                            self.loop.stream_target, self.loop.stream_dropped,
+                                            streaming=lambda: self.loop.state == "streaming")
             self.stream_udp.start()
         if self.viewer is not None:
             try:

@@ -18,10 +18,12 @@ from starlette.concurrency import run_in_threadpool
 
 from control_core.controllers import ParameterLimitError
 from control_core.loop import StateError, pose_from_dict
+from control_core.modes import canonical_source
 
 from ..auth import token_matches
 from ..limits import Refusal, check_run_parameters, item
-from ..models import MotionAnswer, MoveRequest, StreamStartRequest, WsStreamAuth, WsStreamTarget
+from ..models import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest, StreamStartRequest,
+                      WsStreamAuth, WsStreamTarget)
 from .deps import Authorized, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)
@@ -106,18 +108,52 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) ->
     τ within [tau_min_s, tau_max_s], as for a run (422 otherwise, nothing changed). Without τ the
     stream's τ is (49)'s at the pose held, never an earlier stream's."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
+    source = _check_source(req.source)
     try:
-        runtime.loop.stream_start(req.controller, req.gain, req.tau)
+        runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
     except ValueError as exc:
         raise _refused(exc) from None
+    if runtime.stream_udp is not None:
+        runtime.stream_udp.follow(source)
     return {"state": runtime.loop.state}
+
+
+@router.post("/stream/source/accept", response_model=StreamAcceptAnswer, responses={
+    **_409, 422: {"description": "source is not udp:HOST:PORT (field, value, limit, unit in errors[])"}})
+def stream_accept(runtime: RuntimeDep, _: Authorized, req: StreamAcceptRequest | None = None) -> dict:
+    """While streaming: follow another source from now on — ``{"source": "udp:HOST:PORT"}`` (a
+    sender restarted on another port), or with no body / ``{"source": null}`` the first sender
+    from now on. The source given up is named in the answer and journaled; 409 when not
+    streaming."""
+    source = _check_source(req.source if req is not None else None)
+    try:
+        previous = runtime.loop.stream_accept(source)
+    except ValueError as exc:
+        raise _refused(exc) from None
+    if runtime.stream_udp is not None:
+        runtime.stream_udp.follow(source)
+    log.info("stream source accepted: %s (was %s)", source or "the next sender", previous)
+    return {"state": runtime.loop.state, "source": source, "previous": previous}
 
 
 @router.post("/stream/stop", response_model=MotionAnswer, responses=_409)
 def stream_stop(runtime: RuntimeDep, _: Authorized) -> dict:
     """streaming → holding where the platform is."""
     runtime.loop.stream_stop()
+    if runtime.stream_udp is not None:
+        runtime.stream_udp.idle()
     return {"state": runtime.loop.state}
+
+
+def _check_source(source: str | None) -> str | None:
+    """A named stream source in its canonical form; Refusal 422 naming the field otherwise."""
+    if source is None:
+        return None
+    try:
+        return canonical_source(source)
+    except ValueError as exc:
+        raise Refusal(422, str(exc), [item(str(exc), "source", source[:64], "udp:IPv4:PORT (PORT 1-65535)",
+                                           "text")]) from None
 
 
 async def _reply(ws: WebSocket, message: dict) -> None:

@@ -14,8 +14,9 @@ def get_state(runtime: RuntimeDep) -> dict:
     """The console's state now (the pose is the latest cycle's on-line estimate, cm and deg)."""
     loop = runtime.loop
     snap = loop.snapshot()
+    motion = snap.get("motion") or {}
     return {"mode": loop.mode, "state": loop.state, "halt_reason": loop.halt_reason,
-            "pose": snap.get("pose"), "run_id": snap.get("run_id")}
+            "pose": snap.get("pose"), "run_id": snap.get("run_id"), "stream": motion.get("stream")}
 
 
 @router.get("/timing", response_model=TimingResponse)

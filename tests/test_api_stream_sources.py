@@ -1,0 +1,214 @@
+"""Named stream sources through a real console on loopback (`serve --stream-udp`): a stream that
+names its source (``"source": "udp:HOST:PORT"``) follows that sender only; a sender that was
+there first never takes it; a foreign flood is dropped in the listener (counted, never a target);
+without a source the first sender after the start is bound and named; ``POST
+/api/stream/source/accept`` moves the stream to a restarted sender.
+
+Sources: the datagram format of ``[stream]`` (config/platform.toml); the contract in
+docs/API.md."""
+from __future__ import annotations
+
+import json
+import math
+import re
+import socket
+import threading
+import time
+
+import pytest
+import websockets.sync.client as ws_client
+
+from control_core.config import load_config
+
+CFG = load_config()
+
+
+def sines(t: float) -> list[float]:
+    amp = [2.0, 2.0, 3.0, 2.0, 2.0, 2.0]
+    freq = [0.21, 0.17, 0.13, 0.19, 0.23, 0.11]
+    return [b + a * math.sin(2 * math.pi * f * t) for b, a, f in zip(CFG.motion.neutral_pose, amp, freq)]
+
+
+def datagram(values) -> bytes:
+    return ",".join(f"{v:.4f}" for v in values).encode()
+
+
+#: A target the foreign senders send: far from the operator's (if it were followed, it would show).
+FOREIGN = datagram([6.0, -6.0, 100.0, 8.0, -8.0, 8.0])
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    from conftest import Console
+    import secrets
+    base = tmp_path_factory.mktemp("sources-console")
+    c = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal", "--no-viewer", "--stream-udp", "0"],
+                base / "console.log")
+    deadline = time.monotonic() + 20
+    m = None
+    while m is None and time.monotonic() < deadline:
+        m = re.search(r"pose stream listening on udp://127\.0\.0\.1:(\d+)", c.log())
+        time.sleep(0.05)
+    assert m, c.log()
+    c.udp = ("127.0.0.1", int(m.group(1)))
+    yield c
+    c.stop()
+
+
+def sender() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def name_of(s: socket.socket) -> str:
+    return "udp:%s:%d" % s.getsockname()
+
+
+def ensure_holding(console, c) -> None:
+    state = c.get("/api/state").json()["state"]
+    if state == "streaming":
+        assert c.post("/api/stream/stop").status_code == 200
+    if state == "halted":
+        assert c.post("/api/halt/reset").status_code == 200
+    if c.get("/api/state").json()["state"] != "holding":
+        assert c.post("/api/engage").status_code == 200
+    console.wait_state(("holding",), 60)
+
+
+def stream_counts(c) -> dict:
+    return c.get("/api/state").json()["stream"]
+
+
+def send_sines(s: socket.socket, console, n: int, rate_hz: float = 60.0) -> int:
+    t0 = time.monotonic()
+    for k in range(n):
+        s.sendto(datagram(sines(k / rate_hz)), console.udp)
+        time.sleep(max(0.0, t0 + (k + 1) / rate_hz - time.monotonic()))
+    return n
+
+
+def wait_counts(c, predicate, timeout: float = 5.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        counts = stream_counts(c)
+        if counts is not None and predicate(counts):
+            return counts
+        assert time.monotonic() < deadline, counts
+        time.sleep(0.02)
+
+
+class Background:
+    """A sender thread: `burst` datagrams every `period` s until stopped; counts what it sent."""
+
+    def __init__(self, console, burst: int, period: float, payload: bytes = FOREIGN):
+        self.sock = sender()
+        self.console, self.burst, self.period, self.payload = console, burst, period, payload
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            for _ in range(self.burst):
+                try:
+                    self.sock.sendto(self.payload, self.console.udp)
+                    self.sent += 1
+                except OSError:   # the kernel's buffer full: the flood goes on
+                    pass
+            next_t += self.period
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def __enter__(self) -> "Background":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.sock.close()
+
+
+def test_a_pre_emptive_sender_never_takes_a_stream_that_names_its_source(console):
+    with console.client() as c, sender() as mine:
+        ensure_holding(console, c)
+        with Background(console, 1, 0.01) as early:          # 100 Hz, from before the start
+            time.sleep(0.2)
+            r = c.post("/api/stream/start", json={"source": name_of(mine)})
+            assert r.status_code == 200, r.text
+            counts = stream_counts(c)
+            assert counts["source"] == name_of(mine) and counts["named"] is True, counts
+            sent = send_sines(mine, console, 120)
+            counts = wait_counts(c, lambda k: k["received"] >= 0.9 * sent)
+        assert early.sent > 100
+        assert counts["source"] == name_of(mine) and counts["received"] <= sent, counts
+        assert counts["dropped"] > 0       # the early sender's datagrams, counted in the listener
+        frames = []
+        with ws_client.connect(console.ws_url, open_timeout=10) as tel:
+            for _ in range(5):
+                frames.append(json.loads(tel.recv(timeout=5)))
+        # The foreign target (z = 100 cm) was never followed: the target is one of the sines.
+        target = frames[-1]["motion"]["target"]
+        assert abs(target["z"] - CFG.motion.neutral_pose[2]) <= 3.01, target
+        assert c.post("/api/stream/stop").status_code == 200
+
+
+def test_a_foreign_flood_does_not_reach_the_loop(console):
+    """About 10,000 datagrams/s from a foreign port for the whole stream: every one is dropped in
+    the listener, and the operator's 60 Hz stream arrives whole."""
+    with console.client() as c, sender() as mine:
+        ensure_holding(console, c)
+        assert c.post("/api/stream/start", json={"source": name_of(mine)}).status_code == 200
+        with Background(console, 100, 0.01) as flood:
+            time.sleep(0.2)
+            sent = send_sines(mine, console, 300)
+        counts = wait_counts(c, lambda k: k["received"] >= 0.95 * sent, timeout=5)
+        print(f"\nflood: {flood.sent} foreign datagrams in {300 / 60:.0f} s; the operator's {sent}: "
+              f"{counts['received']} received, {counts['dropped']} dropped (foreign, counted in the listener)")
+        assert flood.sent >= 20000, flood.sent
+        assert counts["received"] <= sent and counts["limited"] == 0, counts
+        assert c.get("/api/state").json()["state"] == "streaming"
+        assert c.post("/api/stream/stop").status_code == 200
+
+
+def test_the_first_sender_is_bound_and_named_and_a_new_source_can_be_accepted(console):
+    with console.client() as c, sender() as first, sender() as restarted:
+        ensure_holding(console, c)
+        assert c.post("/api/stream/start", json={}).status_code == 200
+        assert stream_counts(c)["source"] is None
+        send_sines(first, console, 30)
+        counts = wait_counts(c, lambda k: k["received"] >= 25)
+        assert counts["source"] == name_of(first) and counts["named"] is False, counts
+        # The sender restarts on another port: not followed until accepted.
+        send_sines(restarted, console, 30)
+        time.sleep(0.3)
+        assert stream_counts(c)["received"] == counts["received"]
+        r = c.post("/api/stream/source/accept", json={"source": name_of(restarted)})
+        assert r.status_code == 200, r.text
+        assert r.json() == {"state": "streaming", "source": name_of(restarted), "previous": name_of(first)}
+        send_sines(restarted, console, 30)
+        after = wait_counts(c, lambda k: k["received"] >= counts["received"] + 25)
+        assert after["source"] == name_of(restarted) and after["named"] is True
+        # Accept with no body: the next sender is bound.
+        r = c.post("/api/stream/source/accept")
+        assert r.status_code == 200 and r.json()["source"] is None, r.text
+        send_sines(first, console, 10)
+        assert wait_counts(c, lambda k: k["source"] is not None)["source"] == name_of(first)
+        assert c.post("/api/stream/stop").status_code == 200
+        assert c.post("/api/stream/source/accept", json={}).status_code == 409
+        with console.client(auth=False) as anon:
+            assert anon.post("/api/stream/source/accept", json={}).status_code == 401
+
+
+@pytest.mark.parametrize("source", ["udp:localhost:5000", "udp:127.0.0.1:0", "udp:127.0.0.1:65536",
+                                    "udp:127.0.0.1", "tcp:127.0.0.1:5000", "udp:::1:5000", "", "udp:1.2.3.4:5x",
+                                    "udp:" + "1" * 60, "udp:127.0.0.1:+5000", "udp:127.0.0.1:٥٠٠٠"])
+def test_a_bad_source_is_refused_naming_it_and_changes_nothing(console, source):
+    with console.client() as c:
+        ensure_holding(console, c)
+        r = c.post("/api/stream/start", json={"source": source})
+        assert r.status_code == 422, r.text
+        err = r.json()["errors"][0]
+        assert err["field"] == "source", err
+        assert c.get("/api/state").json()["state"] == "holding"
