@@ -42,6 +42,9 @@ __all__ = ["SUPPORTED_VISER_VERSION", "ViserCompatibilityError", "ClientFirewall
            "check_viser", "disable_sharing", "forget_origins", "install_origin_guard",
            "normalise_origin"]
 
+#: Largest message a 3D view client may send, bytes (its camera reports and GUI updates are a
+#: few hundred bytes); longer closes its connection with 1009 before the message is read.
+VISER_MAX_MESSAGE_BYTES = 64 * 1024
 #: The one viser version whose internals this module was written against and tested with.
 SUPPORTED_VISER_VERSION = "1.1.1"
 
@@ -193,6 +196,9 @@ def install_origin_guard() -> None:
                         return connection.respond(HTTPStatus.FORBIDDEN, why + "\n")
                 return None if process_request is None else process_request(connection, request)
 
+            # viser asks for 50 MB messages (for renders the console never requests): a client's
+            # message is bounded here, checked on each frame's header before its payload is read.
+            kwargs["max_size"] = VISER_MAX_MESSAGE_BYTES
             return real_serve(handler, host, port, process_request=guarded, **kwargs)
 
         _infra.websockets = _Overlay(real, asyncio=_Overlay(

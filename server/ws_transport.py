@@ -8,7 +8,12 @@ protocol (passed to uvicorn as ``ws=``) differs in three points:
   client pins little memory and its sender notices quickly;
 - the app can drop a client at once through the scope extension ``console.abort``: the socket is
   reset (SO_LINGER 0) and released, queued data discarded;
-- a client that misses its keepalive pong is dropped the same way.
+- a client that misses its keepalive pong is dropped the same way;
+- each websocket path has its own largest message (``MAX_MESSAGE_BYTES``: the telemetry's
+  halt message and the stream's targets are small), enforced by the frame parser on a frame's
+  header, before its payload is read or anything is parsed: a longer message closes the
+  connection with 1009 (message too big). The uvicorn-wide ``ws_max_size`` (``WS_MAX_SIZE``)
+  bounds any other path.
 """
 from __future__ import annotations
 
@@ -22,6 +27,12 @@ log = logging.getLogger(__name__)
 
 ABORT_EXTENSION = "console.abort"
 SEND_BUFFER_BYTES = 128 * 1024
+#: Largest message a client may send on each websocket path, bytes. The telemetry takes
+#: {"type": "halt"} (a few dozen bytes); the stream takes {"token"} then {"pose": Pose} messages
+#: of at most server.routers.motion.MAX_STREAM_MESSAGE characters (4 bytes each at most in UTF-8).
+MAX_MESSAGE_BYTES = {"/ws/telemetry": 4096, "/ws/stream": 4096}
+#: Any other websocket path (uvicorn's ws_max_size), bytes.
+WS_MAX_SIZE = 64 * 1024
 
 
 def reset_socket(transport) -> None:
@@ -46,6 +57,10 @@ class ConsoleWebSocketProtocol(WebSocketsSansIOProtocol):
                 pass
 
     def handle_connect(self, event) -> None:
+        # Before the handshake is answered: no frame of this connection is parsed before it.
+        limit = MAX_MESSAGE_BYTES.get(event.path.partition("?")[0])
+        if limit is not None:
+            self.conn.max_message_size = limit
         super().handle_connect(event)
         scope = getattr(self, "scope", None)
         if scope is not None:  # the app's task has not run yet: it sees the extension

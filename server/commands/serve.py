@@ -280,9 +280,9 @@ def _serve(app, sock: socket.socket, settings) -> None:
 
     from ..security import redact_logs
     try:
-        from ..ws_transport import ConsoleWebSocketProtocol as ws_protocol
+        from ..ws_transport import WS_MAX_SIZE, ConsoleWebSocketProtocol as ws_protocol
     except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
-        ws_protocol = "auto"
+        ws_protocol, WS_MAX_SIZE = "auto", 4096   # every path at the telemetry's bound
 
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
@@ -294,6 +294,9 @@ def _serve(app, sock: socket.socket, settings) -> None:
     server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on", ws=ws_protocol,
                                            ws_ping_interval=settings.ws_ping_interval_s,
                                            ws_ping_timeout=settings.ws_ping_timeout_s,
+                                           # every websocket message bounded before it is parsed:
+                                           # per path in ConsoleWebSocketProtocol, this for the rest
+                                           ws_max_size=WS_MAX_SIZE,
                                            limit_concurrency=settings.max_connections,
                                            ws_per_message_deflate=False, access_log=settings.access_log,
                                            # a stuck client must not hold up a shutdown
