@@ -178,7 +178,9 @@ def test_udp_stream_and_a_second_source_refused(console):
                 ws.send(json.dumps({"pose": as_pose(sines(0))}))
                 reply = json.loads(ws.recv(timeout=5))
                 assert reply["followed"] is False and "is active" in reply["reason"]
-                ws.send("[" * 100000)
+                # Longer than a target may be (1024 characters), within the websocket's message
+                # bound (4 KiB; longer closes the connection: tests/test_ws_message_limits.py).
+                ws.send("[" * 4000)
                 assert "error" in json.loads(ws.recv(timeout=5))
         snap = collect_frames(console, 0.3)[-1]
         assert snap["state"] == "streaming"

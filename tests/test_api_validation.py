@@ -583,12 +583,16 @@ def test_concurrent_checks_get_429_not_memory(shared_console, unchanged):
 # --- websocket messages --------------------------------------------------------------------------
 
 def test_websocket_messages_nested_and_ignored(shared_console):
-    """A deeply nested websocket message is not a halt and raises nothing; frames keep coming;
-    ignored messages are logged at DEBUG, not INFO (no log flood)."""
+    """A deeply nested websocket message (as deep as the telemetry's message bound allows) is
+    not a halt and raises nothing; frames keep coming; ignored messages are logged at DEBUG, not
+    INFO (no log flood). A longer one closes the connection (tests/test_ws_message_limits.py)."""
     from websockets.sync.client import connect
+
+    from server.ws_transport import MAX_MESSAGE_BYTES
+    bound = MAX_MESSAGE_BYTES["/ws/telemetry"]
     with connect(shared_console.ws_url, open_timeout=5) as ws:
         ws.recv(timeout=5)
-        for text in ("[" * 200_000, '{"type":' * 30_000, '{"type": "stop"}', "not json"):
+        for text in ("[" * bound, '{"type":' * (bound // 8), '{"type": "stop"}', "not json"):
             ws.send(text)
         for _ in range(5):
             frame = json.loads(ws.recv(timeout=5))
