@@ -50,3 +50,27 @@ def test_stream_refuses_a_bad_address_and_a_bad_file(tmp_path):
     res = subprocess.run([sys.executable, "-m", "server.cli", "stream", "--udp", "127.0.0.1:9", str(bad)],
                          cwd=REPO, capture_output=True, text=True, timeout=30)
     assert res.returncode == 2 and "line 3, column t" in res.stderr, res.stderr
+
+
+def test_stream_sends_from_the_port_it_is_told(tmp_path):
+    """--from-port P: every datagram comes from local port P (a stream may name it as its source)."""
+    csv = tmp_path / "poses.csv"
+    csv.write_text("t,x,y,z,alpha,beta,gamma\n0,0,0,90,0,0,0\n0.02,0,0,90.1,0,0,0\n0.04,0,0,90.2,0,0,0\n")
+    free = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    free.bind(("127.0.0.1", 0))
+    from_port = free.getsockname()[1]
+    free.close()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5.0)
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "stream", "--udp", f"127.0.0.1:{rx.getsockname()[1]}",
+                             "--from-port", str(from_port), str(csv)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with rx:
+        senders = {rx.recvfrom(1024)[1][1] for _ in range(3)}
+    out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and senders == {from_port}, out
+    assert f":{from_port}" in out
+    res = subprocess.run([sys.executable, "-m", "server.cli", "stream", "--udp", "127.0.0.1:9", "--from-port", "70000",
+                          str(csv)], cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2 and "0..65535" in res.stderr, res.stderr

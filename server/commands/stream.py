@@ -5,7 +5,9 @@ of `serve --stream-udp PORT`; motion-cueing software sends the same datagrams).
 FILE is a trajectory document (CSV ``t,x,y,z,alpha,beta,gamma`` or JSON, control_core.trajectory).
 The datagram text follows the [stream] table of the configuration (default
 ``x,y,z,alpha,beta,gamma`` in cm and degrees). ``--speed N`` plays N times faster; ``--repeat K``
-plays the file K times. Exit status 0 when every datagram was sent, 2 for an invalid file or
+plays the file K times; ``--from-port P`` sends from local port P, so that ``POST
+/api/stream/start {"source": "udp:HOST:P"}`` can name this sender before it starts (the sender's
+address is printed either way). Exit status 0 when every datagram was sent, 2 for an invalid file or
 address (with the reason).
 """
 from __future__ import annotations
@@ -33,6 +35,16 @@ def _address(text: str) -> tuple[str, int]:
     return host, number
 
 
+def _port(text: str) -> int:
+    try:
+        number = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 0 <= number < 65536:
+        raise argparse.ArgumentTypeError(f"port must be in 0..65535, got {number}")
+    return number
+
+
 def _speed(text: str) -> float:
     try:
         value = float(text)
@@ -52,6 +64,8 @@ def register(subparsers: Any) -> None:
                    help="where the console listens (serve --stream-udp PORT)")
     p.add_argument("--speed", metavar="N", type=_speed, default=1.0, help="play N times faster (default 1)")
     p.add_argument("--repeat", metavar="K", type=int, default=1, help="play the file K times (default 1)")
+    p.add_argument("--from-port", metavar="P", type=_port, default=0,
+                   help="send from this local port (default: any), to name it as the stream's source")
     p.add_argument("--config", metavar="FILE", help="platform configuration TOML (its [stream] format)")
     p.set_defaults(func=run)
 
@@ -76,10 +90,16 @@ def run(args: argparse.Namespace) -> int:
     datagrams = [fmt.format(p).encode("ascii") for p in poses]
     try:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if args.from_port:
+            sock.bind(("", args.from_port))
         sock.connect(args.udp)
     except OSError as exc:
-        print(f"stewart-console stream: cannot reach {args.udp[0]}:{args.udp[1]}: {exc}", file=sys.stderr)
+        sock.close()
+        print(f"stewart-console stream: cannot send from port {args.from_port} to {args.udp[0]}:{args.udp[1]}: "
+              f"{exc}", file=sys.stderr)
         return EXIT_INVALID
+    local = sock.getsockname()
+    print(f"sending from udp:{local[0]}:{local[1]}", flush=True)
     sent = 0
     with sock:
         for _ in range(args.repeat):
