@@ -193,3 +193,25 @@ def test_the_envelope_follows_the_halt_threshold(console):
             assert c.post("/api/stream/stop").status_code == 200
         finally:
             assert c.put("/api/safety/threshold", json={"cond_halt": CFG.safety.cond_halt}).status_code == 200
+
+
+def test_a_mode_whose_own_tau_is_outside_the_limits_is_refused_over_http(start_console, tmp_path):
+    """A configuration whose τ range excludes τ of (49) at the neutral pose (0.16 s): engage,
+    park and a move are refused with 422 naming tau, its value, the limit and the unit, and the
+    console stays idle."""
+    import re as _re
+    from conftest import lenient_stall_config
+    path = lenient_stall_config(tmp_path)
+    text, n = _re.subn(r"(?m)^tau_min_s = [0-9.]+", "tau_min_s = 0.5", path.read_text())
+    assert n == 1
+    path.write_text(text)
+    console = start_console("--plant", "ideal", "--no-viewer", "--config", str(path))
+    with console.client() as c:
+        for method, body in (("/api/engage", None), ("/api/park", None),
+                             ("/api/move", {"pose": as_pose(CFG.motion.neutral_pose)})):
+            r = c.post(method, json=body)
+            assert r.status_code == 422, (method, r.text)
+            err = r.json()["errors"][0]
+            assert (err["field"], err["unit"], err["limit"]) == ("tau", "s", 0.5), (method, err)
+            assert 0.1 < err["value"] < 0.5
+            assert c.get("/api/state").json()["state"] == "idle"
