@@ -61,7 +61,7 @@ def motion_now(console) -> dict:
     """The motion of the latest telemetry frame (polled until one carries it)."""
     deadline = time.monotonic() + 5
     while True:
-        f = frames(console, 0.15)[-1]
+        f = frames(console, 0.3)[-1]
         if f.get("motion") is not None or time.monotonic() > deadline:
             return f
         time.sleep(0.02)
@@ -122,12 +122,16 @@ def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(console):
         u_peak = max(max(abs(v) for v in f["u"]) for f in held)
         xi = np.array([f["xi"] for f in held])
         assert u_peak < 1.0, u_peak
-        assert float(np.max(xi.max(axis=0) - xi.min(axis=0))) < 0.05
+        # Peak to peak within a few ADC counts of the realistic plant's LVDTs (0.024 cm each); the
+        # unstable loop a gain of 50 V/cm gave swung the links by 1.4-1.7 cm.
+        assert float(np.max(xi.max(axis=0) - xi.min(axis=0))) < 0.15
         # The limits themselves are accepted: the largest constant gain holds without a target.
         r = c.post("/api/stream/start", json={"controller": "constant", "gain": HI})
         assert r.status_code == 200, r.text
         streamed = frames(console, 1.5)
-        assert all(f["state"] == "streaming" for f in streamed), [f["halt_reason"] for f in streamed][-1]
+        while streamed and streamed[0]["state"] == "holding":   # frames built before the start
+            streamed.pop(0)
+        assert len(streamed) > 20 and all(f["state"] == "streaming" for f in streamed), streamed[-1]["halt_reason"]
         assert streamed[-1]["motion"]["gain"] == pytest.approx(HI)
         xi = np.array([f["xi"] for f in streamed[20:]])
         assert float(np.max(xi.max(axis=0) - xi.min(axis=0))) < 0.2

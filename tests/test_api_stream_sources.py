@@ -137,7 +137,8 @@ def test_a_pre_emptive_sender_never_takes_a_stream_that_names_its_source(console
             time.sleep(0.2)
             r = c.post("/api/stream/start", json={"source": name_of(mine)})
             assert r.status_code == 200, r.text
-            counts = stream_counts(c)
+            # The state's stream is the latest telemetry frame's: it follows the start within a frame.
+            counts = wait_counts(c, lambda k: k["source"] is not None)
             assert counts["source"] == name_of(mine) and counts["named"] is True, counts
             sent = send_sines(mine, console, 120)
             counts = wait_counts(c, lambda k: k["received"] >= 0.9 * sent)
@@ -176,7 +177,7 @@ def test_the_first_sender_is_bound_and_named_and_a_new_source_can_be_accepted(co
     with console.client() as c, sender() as first, sender() as restarted:
         ensure_holding(console, c)
         assert c.post("/api/stream/start", json={}).status_code == 200
-        assert stream_counts(c)["source"] is None
+        assert wait_counts(c, lambda k: True)["source"] is None
         send_sines(first, console, 30)
         counts = wait_counts(c, lambda k: k["received"] >= 25)
         assert counts["source"] == name_of(first) and counts["named"] is False, counts
@@ -194,7 +195,7 @@ def test_the_first_sender_is_bound_and_named_and_a_new_source_can_be_accepted(co
         r = c.post("/api/stream/source/accept")
         assert r.status_code == 200 and r.json()["source"] is None, r.text
         send_sines(first, console, 10)
-        assert wait_counts(c, lambda k: k["source"] is not None)["source"] == name_of(first)
+        wait_counts(c, lambda k: k["source"] == name_of(first) and k["named"] is False)
         assert c.post("/api/stream/stop").status_code == 200
         assert c.post("/api/stream/source/accept", json={}).status_code == 409
         with console.client(auth=False) as anon:
