@@ -170,7 +170,7 @@ def publish_time(beat: float, last: float, period: float, wall_period: float) ->
 
 #: The loop's own commands the child runs as they come (an allow-list: nothing else is callable).
 LOOP_COMMANDS = ("start_run", "reset", "set_thresholds", "park", "engage", "move", "stream_start", "stream_stop",
-                 "stream_target", "stream_dropped")
+                 "stream_accept", "stream_target", "stream_dropped")
 
 
 def _child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: _Channel, speed: float,
@@ -288,8 +288,12 @@ class _LoopChild:
     def _answer(self, req_id: int, name: str, args: tuple) -> tuple:
         from control_core.loop import StateError
 
+        from control_core.controllers import ParameterLimitError
+
         try:
             return (req_id, "ok", self._run_command(name, args), self.status())
+        except ParameterLimitError as exc:   # its items (field, value, limit, unit) cross too
+            return (req_id, "error", (type(exc).__name__, str(exc), exc.items), self.status())
         except (StateError, ValueError) as exc:
             return (req_id, "error", (type(exc).__name__, str(exc)), self.status())
         except Exception as exc:
@@ -683,7 +687,10 @@ class LoopProcess:
             child.lock.release()
         if kind == "ok":
             return result
-        error, message = result
+        error, message = result[0], result[1]
+        if error == "ParameterLimitError":
+            from control_core.controllers import ParameterLimitError
+            raise ParameterLimitError(result[2])
         if error == "StateError":
             from control_core.loop import StateError
             raise StateError(message)
@@ -821,8 +828,11 @@ class LoopProcess:
     def move(self, pose, speed_scale: float = 1.0) -> None:
         self._call("move", pose, speed_scale)
 
-    def stream_start(self, controller: str = "computed_force", gain=None, tau=None) -> None:
-        self._call("stream_start", controller, gain, tau)
+    def stream_start(self, controller: str = "computed_force", gain=None, tau=None, source=None) -> None:
+        self._call("stream_start", controller, gain, tau, source)
+
+    def stream_accept(self, source=None):
+        return self._call("stream_accept", source)
 
     def stream_stop(self) -> None:
         self._call("stream_stop")
