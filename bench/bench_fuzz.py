@@ -24,8 +24,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO))
 
-from conftest import Console  # noqa: E402
-from test_fuzz_schema import experiment1_is_ideal, fuzz  # noqa: E402
+from support.console import Console  # noqa: E402
+from support.fuzz import experiment1_is_ideal, fuzz  # noqa: E402
 
 
 def rss_mb(pid: int) -> float | None:

@@ -38,28 +38,23 @@ def as_pose(values) -> dict:
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
-    from conftest import Console
+def modes_console(tmp_path_factory):
+    from support.console import Console
     import secrets
     base = tmp_path_factory.mktemp("modes-console")
     c = Console(base / "data", secrets.token_urlsafe(24),
                 ["--plant", "ideal", "--no-viewer", "--stream-udp", "0"], base / "console.log")
-    m = None
-    deadline = time.monotonic() + 20
-    while m is None and time.monotonic() < deadline:
-        m = re.search(r"pose stream listening on udp://127\.0\.0\.1:(\d+)", c.log())
-        time.sleep(0.05)
-    assert m, c.log()
+    m = c.wait_log(r"pose stream listening on udp://127\.0\.0\.1:(\d+)")
     c.udp_port = int(m.group(1))
     yield c
     c.stop()
 
 
-def to_state(console, c: httpx.Client, states: tuple[str, ...], timeout: float = 40.0) -> dict:
-    return console.wait_state(states, timeout)
+def to_state(modes_console, c: httpx.Client, states: tuple[str, ...], timeout: float = 40.0) -> dict:
+    return modes_console.wait_state(states, timeout)
 
 
-def ensure_holding(console, c: httpx.Client) -> None:
+def ensure_holding(modes_console, c: httpx.Client) -> None:
     state = c.get("/api/state").json()["state"]
     if state == "streaming":
         assert c.post("/api/stream/stop").status_code == 200
@@ -68,31 +63,31 @@ def ensure_holding(console, c: httpx.Client) -> None:
     if c.get("/api/state").json()["state"] != "holding":
         r = c.post("/api/engage")
         assert r.status_code == 200, r.text
-    to_state(console, c, ("holding",))
+    to_state(modes_console, c, ("holding",))
 
 
-def test_park_engage_move_over_rest(console):
-    with console.client() as c:
+def test_park_engage_move_over_rest(modes_console):
+    with modes_console.client() as c:
         assert c.post("/api/park").status_code == 200
-        to_state(console, c, ("parked",))
+        to_state(modes_console, c, ("parked",))
         pose = c.get("/api/state").json()["pose"]
         park = np.array(CFG.motion.park_pose, float)
         park[3:] = np.radians(park[3:])
         np.testing.assert_allclose(lengths_of(pose), inverse_kinematics(GEOM, park), atol=0.1)
         r = c.post("/api/engage")
         assert r.status_code == 200 and r.json()["state"] == "moving", r.text
-        to_state(console, c, ("holding",))
+        to_state(modes_console, c, ("holding",))
         target = {"x": 2.0, "y": -1.5, "z": 96.0, "alpha": 2.0, "beta": -1.0, "gamma": 3.0}
         r = c.post("/api/move", json={"pose": target, "speed_scale": 0.8})
         assert r.status_code == 200, r.text
-        to_state(console, c, ("holding",))
+        to_state(modes_console, c, ("holding",))
         time.sleep(0.3)
         np.testing.assert_allclose(lengths_of(c.get("/api/state").json()["pose"]), lengths_of(target), atol=0.1)
 
 
-def test_refusals_name_the_reason_and_change_nothing(console):
-    with console.client() as c:
-        ensure_holding(console, c)
+def test_refusals_name_the_reason_and_change_nothing(modes_console):
+    with modes_console.client() as c:
+        ensure_holding(modes_console, c)
         before = c.get("/api/state").json()
         r = c.post("/api/move", json={"pose": {"x": 0, "y": 0, "z": 124, "alpha": 0, "beta": 0, "gamma": 0}})
         assert r.status_code == 422 and "length" in r.text, r.text
@@ -106,7 +101,7 @@ def test_refusals_name_the_reason_and_change_nothing(console):
         after = c.get("/api/state").json()
         assert after["state"] == "holding"
         np.testing.assert_allclose(lengths_of(after["pose"]), lengths_of(before["pose"]), atol=0.05)
-    with console.client(auth=False) as anon:
+    with modes_console.client(auth=False) as anon:
         for path in ("/api/park", "/api/engage", "/api/stream/start", "/api/stream/stop"):
             assert anon.post(path, json={}).status_code == 401, path
         assert anon.post("/api/move", json={"pose": as_pose([0, 0, 90, 0, 0, 0])}).status_code == 401
@@ -119,24 +114,24 @@ def sines(t: float) -> list[float]:
     return [b + a * math.sin(2 * math.pi * f * t) for b, a, f in zip(base, amp, freq)]
 
 
-def collect_frames(console, seconds: float) -> list[dict]:
+def collect_frames(modes_console, seconds: float) -> list[dict]:
     frames = []
-    with ws_client.connect(console.ws_url, open_timeout=10) as ws:
+    with ws_client.connect(modes_console.ws_url, open_timeout=10) as ws:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             frames.append(json.loads(ws.recv(timeout=5)))
     return frames
 
 
-def test_websocket_stream_of_sines_is_followed(console):
-    with console.client() as c:
-        ensure_holding(console, c)
+def test_websocket_stream_of_sines_is_followed(modes_console):
+    with modes_console.client() as c:
+        ensure_holding(modes_console, c)
         assert c.post("/api/stream/start", json={"controller": "computed_force"}).status_code == 200
-        with ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
-            ws.send(json.dumps({"token": console.token}))
+        with ws_client.connect(modes_console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
+            ws.send(json.dumps({"token": modes_console.token}))
             t0 = time.monotonic()
             n = 0
-            with ws_client.connect(console.ws_url, open_timeout=10) as tel:
+            with ws_client.connect(modes_console.ws_url, open_timeout=10) as tel:
                 frames = []
                 while (t := time.monotonic() - t0) < 8.0:
                     ws.send(json.dumps({"pose": as_pose(sines(t))}))
@@ -159,28 +154,28 @@ def test_websocket_stream_of_sines_is_followed(console):
         assert c.post("/api/stream/stop").json()["state"] == "holding"
 
 
-def test_udp_stream_and_a_second_source_refused(console):
-    with console.client() as c:
-        ensure_holding(console, c)
+def test_udp_stream_and_a_second_source_refused(modes_console):
+    with modes_console.client() as c:
+        ensure_holding(modes_console, c)
         assert c.post("/api/stream/start", json={}).status_code == 200
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         with sender:
             t0 = time.monotonic()
             k = 0
             while time.monotonic() - t0 < 2.0:
-                sender.sendto(",".join(repr(v) for v in sines(k / 60)).encode(), ("127.0.0.1", console.udp_port))
-                sender.sendto(b"garbled,datagram", ("127.0.0.1", console.udp_port))
+                sender.sendto(",".join(repr(v) for v in sines(k / 60)).encode(), ("127.0.0.1", modes_console.udp_port))
+                sender.sendto(b"garbled,datagram", ("127.0.0.1", modes_console.udp_port))
                 k += 1
                 time.sleep(1 / 60)
             # A second source while the first is active: refused and counted.
-            with ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
-                ws.send(json.dumps({"token": console.token}))
+            with ws_client.connect(modes_console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
+                ws.send(json.dumps({"token": modes_console.token}))
                 ws.send(json.dumps({"pose": as_pose(sines(0))}))
                 reply = json.loads(ws.recv(timeout=5))
                 assert reply["followed"] is False and "is active" in reply["reason"]
                 ws.send("[" * 100000)
                 assert "error" in json.loads(ws.recv(timeout=5))
-        snap = collect_frames(console, 0.3)[-1]
+        snap = collect_frames(modes_console, 0.3)[-1]
         assert snap["state"] == "streaming"
         counts = snap["motion"]["stream"]
         assert counts["source"].startswith("udp:127.0.0.1:")
@@ -188,24 +183,24 @@ def test_udp_stream_and_a_second_source_refused(console):
         assert c.post("/api/stream/stop").status_code == 200
 
 
-def test_stream_loss_holds_then_parks(console):
-    with console.client() as c:
-        ensure_holding(console, c)
+def test_stream_loss_holds_then_parks(modes_console):
+    with modes_console.client() as c:
+        ensure_holding(modes_console, c)
         assert c.post("/api/stream/start", json={}).status_code == 200
-        with ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
-            ws.send(json.dumps({"token": console.token}))
+        with ws_client.connect(modes_console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
+            ws.send(json.dumps({"token": modes_console.token}))
             for k in range(10):
                 ws.send(json.dumps({"pose": as_pose(sines(k / 60))}))
                 time.sleep(1 / 60)
         time.sleep(0.6)
-        snap = collect_frames(console, 0.2)[-1]
+        snap = collect_frames(modes_console, 0.2)[-1]
         assert snap["state"] == "streaming" and snap["motion"]["stream"]["held"], snap.get("halt_reason")
-        to_state(console, c, ("parking", "parked"), timeout=CFG.motion.stream_park_s + 5)
-        to_state(console, c, ("parked",), timeout=40)
+        to_state(modes_console, c, ("parking", "parked"), timeout=CFG.motion.stream_park_s + 5)
+        to_state(modes_console, c, ("parked",), timeout=40)
 
 
-def test_websocket_stream_needs_the_token(console):
-    with ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
+def test_websocket_stream_needs_the_token(modes_console):
+    with ws_client.connect(modes_console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
         ws.send(json.dumps({"token": "wrong"}))
         with pytest.raises(Exception):
             ws.recv(timeout=5)

@@ -16,7 +16,8 @@ import sys
 import time
 
 import pytest
-from conftest import REPO
+from support import REPO
+from support.emulators import EmulatorProcess
 from websockets.sync.client import connect
 
 from control_core.loop import LOG_COLUMNS
@@ -103,35 +104,21 @@ def _latest_frame(ws_url: str, seconds: float = 0.3) -> tuple[float, float]:
     return t, got
 
 
-def _realtime_priority() -> None:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-    except (AttributeError, OSError):
-        pass
-
-
 @pytest.mark.slow
 def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0_1_s(start_console, tmp_path):
     """SIGKILL of the console during a run on the I/O unit (the emulator over UDP): on restart the
     run is interrupted, its log readable and ending at most 0.1 s before the kill, its stored
     trajectory, payload and thresholds intact; the console is latched halted ("previous run
     interrupted") until an operator resets it."""
-    log_path = tmp_path / "emulator.log"
-    out = open(log_path, "wb")
-    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
-                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_realtime_priority)
+    emulator = EmulatorProcess(tmp_path, realtime=True)
     try:
-        deadline = time.monotonic() + 30
-        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", log_path.read_text())):
-            assert emulator.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
         data = tmp_path / "data"
         # A heavily loaded test machine delays even a real-time loop by more than the default
         # stall limit now and then; stall detection is tested in test_stall.py.
         config = tmp_path / "platform.toml"
         text = (REPO / "config" / "platform.toml").read_text()
         config.write_text(re.sub(r"(?m)^stall_s = [0-9.]+", "stall_s = 0.1", text))
-        args = ("--hardware", m.group(0), "--no-viewer", "--config", str(config))
+        args = ("--hardware", emulator.url, "--no-viewer", "--config", str(config))
         first = start_console(*args, data_dir=data)
         with first.client() as c:
             traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
@@ -177,6 +164,4 @@ def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0
             assert c.post("/api/halt/reset").status_code == 200
             assert c.get("/api/state").json()["state"] == "idle"
     finally:
-        emulator.terminate()
-        emulator.wait(10)
-        out.close()
+        emulator.stop()

@@ -10,61 +10,14 @@ the reason; reset without token → 401"); SPEC.md section 11 (Experiment 1, unb
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
-import re
-import subprocess
-import sys
 import time
 
 import pytest
-from conftest import REPO
+from support.emulators import EmulatorProcess
+from support.runs import (FRAME_KEYS, U, XI, assert_halt_cycle_is_next, follow, read_log,  # noqa: F401
+                          running_frame_after, spread_cm, start_experiment1, unbalanced_document)
 from websockets.sync.client import connect
-
-from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.loop import LOG_COLUMNS
-from control_core.statics import unbalanced_payload
-
-FRAME_KEYS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"}
-U = [f"u{i}" for i in range(1, 7)]
-XI = [f"xi{i}" for i in range(1, 7)]
-
-
-def unbalanced_document() -> dict:
-    """SPEC.md section 11: 150 kgf point mass at P_1."""
-    return unbalanced_payload(Geometry.from_config(load_config())).to_document()
-
-
-def read_log(client, run_id: str) -> list[dict]:
-    r = client.get(f"/api/runs/{run_id}/log.csv")
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
-    reader = csv.DictReader(io.StringIO(r.text))
-    assert tuple(reader.fieldnames) == LOG_COLUMNS
-    return list(reader)
-
-
-def spread_cm(rows: list[dict]) -> float:
-    """Largest (longest − shortest ξ_i) over the running phase, cm (report.json's spread_max_cm)."""
-    return max(max(float(r[k]) for k in XI) - min(float(r[k]) for k in XI)
-               for r in rows if r["state"] == "running")
-
-
-def follow(ws, run_id: str, timeout: float) -> list[dict]:
-    """Telemetry frames from an open websocket until the run is done or halted (the socket is
-    opened before the run is started, so no frame of the run can be missed)."""
-    frames = []
-    seen = False
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        frame = json.loads(ws.recv(timeout=5))
-        frames.append({**frame, "_received": time.monotonic()})
-        seen = seen or frame["run_id"] == run_id
-        if seen and frame["state"] in ("done", "halted"):
-            return frames
-    raise AssertionError(f"run {run_id} did not end within {timeout} s")
-
 
 LOOP_HOSTS = [pytest.param(["--loop-thread"], id="loop-thread"), pytest.param([], id="loop-process")]
 
@@ -115,26 +68,6 @@ def test_whole_path_of_a_script(start_console, loop_host):
     assert metrics["constant"]["gain"] == 1.8
 
 
-def start_experiment1(c, controller: str = "computed_force") -> str:
-    assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
-    traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
-    r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
-    assert r.status_code == 201, r.text
-    return r.json()["id"]
-
-
-def assert_halt_cycle_is_next(rows: list[dict], t_seen: float) -> dict:
-    """The row after the last running row is the halt cycle, valves zero, and it is the last row."""
-    last = rows[-1]
-    assert last["state"] == "halted"
-    assert all(float(last[k]) == 0.0 for k in U)
-    before = rows[-2]
-    assert before["state"] == "running" and any(float(before[k]) != 0.0 for k in U)
-    assert float(last["t"]) - float(before["t"]) == pytest.approx(0.01, abs=1e-6)  # the very next cycle
-    assert 0.0 <= float(last["t"]) - t_seen < 0.1  # within a few cycles of the request
-    return last
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("loop_host", LOOP_HOSTS)
 def test_rest_halt_during_a_run(start_console, loop_host):
@@ -142,9 +75,7 @@ def test_rest_halt_during_a_run(start_console, loop_host):
     with console.client() as c, console.client(auth=False) as anon:
         run_id = start_experiment1(c)
         console.wait_state(("running",), timeout=10)
-        time.sleep(0.5)
-        with connect(console.ws_url) as ws:
-            t_seen = json.loads(ws.recv(timeout=5))["t"]
+        t_seen = running_frame_after(console.ws_url, 0.5)["t"]
         r = anon.post("/api/halt")  # no token needed
         assert r.status_code == 200 and r.json() == {"state": "halted"}
         state = c.get("/api/state").json()
@@ -170,7 +101,7 @@ def test_websocket_halt_during_a_run(start_console):
     with console.client() as c:
         run_id = start_experiment1(c, controller="constant")
         console.wait_state(("running",), timeout=10)
-        time.sleep(0.3)
+        running_frame_after(console.ws_url, 0.3)
         with connect(console.ws_url) as ws:
             t_seen = json.loads(ws.recv(timeout=5))["t"]
             ws.send(json.dumps({"type": "halt"}))
@@ -190,32 +121,19 @@ def test_websocket_halt_during_a_run(start_console):
 def test_hardware_path_through_the_emulator(start_console, tmp_path):
     """`serve --hardware udp://...` drives the I/O unit emulator over a real UDP socket: mode
     "hardware", a run reaches the running phase, the halt zeroes the valves in the next cycle."""
-    out = open(tmp_path / "emulator.log", "wb")
-    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
-                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 30
-        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", (tmp_path / "emulator.log").read_text())):
-            assert emulator.poll() is None and time.monotonic() < deadline, (tmp_path / "emulator.log").read_text()
-            time.sleep(0.05)
-        console = start_console("--hardware", m.group(0), "--no-viewer")
+    with EmulatorProcess(tmp_path) as emulator:
+        console = start_console("--hardware", emulator.url, "--no-viewer")
         with console.client() as c:
             assert c.get("/api/state").json()["mode"] == "hardware"
             assert c.get("/api/config").json()["console"] == {**c.get("/api/config").json()["console"],
                                                               "mode": "hardware", "plant": None}
             run_id = start_experiment1(c, controller="constant")
             console.wait_state(("running",), timeout=15)
-            time.sleep(0.3)
-            with connect(console.ws_url) as ws:
-                t_seen = json.loads(ws.recv(timeout=5))["t"]
+            t_seen = running_frame_after(console.ws_url, 0.3)["t"]
             assert c.post("/api/halt").json() == {"state": "halted"}
             run = console.wait_run(run_id, ("halted",), timeout=5)
             assert run["halt_reason"] == "operator halt (REST)"
             assert_halt_cycle_is_next(read_log(c, run_id), t_seen)
-    finally:
-        emulator.terminate()
-        emulator.wait(10)
-        out.close()
 
 
 @pytest.mark.slow

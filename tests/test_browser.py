@@ -20,91 +20,24 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from browser_support import LOOPBACK, REPO, LoopbackContext, free_port, serve
+from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth, choose_preset as _choose_preset  # noqa: F401
+from support.dashboard import ensure_idle as _ensure_idle
 
 pytestmark = pytest.mark.browser
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
-ARTIFACTS = REPO / "test-artifacts"
-TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
 HALT_BANNER_LIMIT_MS = 200.0      # the banner says halted within 200 ms of the click
 UNBALANCED_P1_CM = [52.623, 19.153, 0.0]   # paper: 150 kgf at P_1 = R_P [cos 20°, sin 20°, 0]
-_free_port = free_port
-
-
-@pytest.fixture(scope="module")
-def console(tmp_path_factory):
-    """A real console on loopback: its base URL; the process is stopped at the end."""
-    with serve(tmp_path_factory.mktemp("console-data"), "ideal", TOKEN) as (base, _):
-        yield base
-
-
-def _auth() -> dict:
-    return {"Authorization": f"Bearer {TOKEN}"}
-
-
-def _ensure_idle(base: str) -> None:
-    """Leave the console idle or done with the configured thresholds, whatever an earlier test
-    left (halted → reset)."""
-    state = httpx.get(f"{base}/api/state").json()["state"]
-    if state in ("initial_test", "homing", "running", "parking", "moving", "holding", "streaming"):
-        httpx.post(f"{base}/api/halt")
-        state = "halted"
-    # The thresholds first: a platform resting above a lowered threshold would halt again at once.
-    safety = httpx.get(f"{base}/api/config").json()["safety"]
-    defaults = {"cond_halt": safety["cond_halt"], "cond_rate_warn": safety["cond_rate_warn"]}
-    assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=_auth()).json() == defaults
-    if state == "halted":
-        assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
-    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
-
-
-class Page(LoopbackContext):
-    """A fresh browser context on the dashboard that records every request it attempts and
-    aborts any that would leave 127.0.0.1."""
-
-    def __init__(self, browser, base: str, token: str | None):
-        super().__init__(browser, {"width": 1680, "height": 1250})
-        self.websockets: list[str] = []
-        if token is not None:
-            self.context.add_init_script(f"localStorage.setItem('stewart-console.token', {json.dumps(token)})")
-        self.page = self.open_page()
-        self.page.on("websocket", lambda ws: self.websockets.append(ws.url))
-        self.page.goto(base + "/")
-
-    def banner_state(self) -> str:
-        return self.page.get_attribute("[data-testid=banner]", "data-state")
-
-    def wait_state(self, *states: str, timeout_ms: float = 15000) -> str:
-        self.page.wait_for_function(
-            "states => states.includes(document.getElementById('banner').dataset.state)",
-            arg=list(states), timeout=timeout_ms)
-        return self.banner_state()
-
-    def screenshot(self, name: str, full_page: bool = True) -> None:
-        ARTIFACTS.mkdir(exist_ok=True)
-        self.page.evaluate("window.scrollTo(0, 0)")   # the sticky banner at the top of the picture
-        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=full_page)
-
-    def close(self) -> None:
-        """Asserts what every test needs: no script error, nothing beyond loopback attempted."""
-        try:
-            assert self.errors == [], f"script errors in the page: {self.errors}"
-            assert self.blocked == [], f"requests beyond loopback were attempted: {self.blocked}"
-            for url in self.requested + self.websockets:
-                assert urlsplit(url).hostname == LOOPBACK, url
-        finally:
-            super().close()
 
 
 @pytest.fixture
-def dashboard(browser, console):
-    _ensure_idle(console)
+def dashboard(browser, browser_console):
+    _ensure_idle(browser_console)
     pages: list[Page] = []
 
     def open_page(token: str | None = TOKEN) -> Page:
-        p = Page(browser, console, token)
+        p = Page(browser, browser_console, token)
         pages.append(p)
         return p
 
@@ -129,25 +62,13 @@ def _install_halt_probe(page) -> None:
     }""")
 
 
-def _choose_preset(page, preset: str) -> dict:
-    """Choose a preset in the run strip; its safety report (the page uploads the preset the first
-    time, and re-checks the stored copy after that)."""
-    def is_check(r):
-        return r.request.method == "POST" and (r.url.endswith("/api/trajectories") or r.url.endswith("/api/safety/check"))
-    with page.expect_response(is_check, timeout=30000) as answer:
-        page.select_option("[data-testid=preset-select]", preset)
-    body = answer.value.json()
-    assert answer.value.status in (200, 201), body
-    return body["check"] if "check" in body else body
-
-
 def _halt_latency_ms(page) -> float:
     page.wait_for_function("window.__haltProbe.banner !== undefined", timeout=5000)
     probe = page.evaluate("window.__haltProbe")
     return probe["banner"] - probe["click"]
 
 
-def test_experiment1_run_then_halt(dashboard, console):
+def test_experiment1_run_then_halt(dashboard, browser_console):
     """Load, unbalanced payload, preset Experiment 1 with its safety report, a run whose
     charts move, HALT within 200 ms with the server halted and the valves zero, then reset."""
     d = dashboard()
@@ -157,7 +78,7 @@ def test_experiment1_run_then_halt(dashboard, console):
 
     # The 3D view: headless Chromium renders WebGL on the CPU (SwiftShader), so the page keeps
     # it paused until asked; shown, it is the console's viser page; paused again for the rest.
-    viewer_url = httpx.get(f"{console}/api/viewer").json()["url"]
+    viewer_url = httpx.get(f"{browser_console}/api/viewer").json()["url"]
     toggle = page.locator("[data-testid=viewer-toggle]")
     toggle.wait_for(state="visible")
     assert "CPU" in page.inner_text("[data-testid=viewer-msg]")
@@ -174,7 +95,7 @@ def test_experiment1_run_then_halt(dashboard, console):
     # The paper's unbalanced payload, one click away.
     page.click("[data-testid=payload-unbalanced]")
     page.wait_for_selector("[data-testid=payload-msg].ok")
-    masses = httpx.get(f"{console}/api/payload").json()["masses"]
+    masses = httpx.get(f"{browser_console}/api/payload").json()["masses"]
     assert len(masses) == 1 and masses[0]["weight_kgf"] == 150
     assert masses[0]["position_cm"] == pytest.approx(UNBALANCED_P1_CM, abs=1e-3)
 
@@ -222,7 +143,7 @@ def test_experiment1_run_then_halt(dashboard, console):
     latency = _halt_latency_ms(page)
     print(f"halt click -> banner halted: {latency:.1f} ms (in the page)")
     assert latency <= HALT_BANNER_LIMIT_MS
-    state = httpx.get(f"{console}/api/state").json()
+    state = httpx.get(f"{browser_console}/api/state").json()
     assert state["state"] == "halted" and state["halt_reason"]
     page.wait_for_function("""() => { const f = window.dashboard.lastFrame;
         return f && f.state === 'halted' && f.u.every(v => v === 0); }""", timeout=3000)
@@ -231,20 +152,20 @@ def test_experiment1_run_then_halt(dashboard, console):
     d.screenshot("halted")
 
     # The run's log ends with the halt cycle, valves zero.
-    rows = list(csv.DictReader(io.StringIO(httpx.get(f"{console}/api/runs/{run_id}/log.csv").text)))
+    rows = list(csv.DictReader(io.StringIO(httpx.get(f"{browser_console}/api/runs/{run_id}/log.csv").text)))
     assert rows and rows[-1]["state"] == "halted"
     assert all(float(rows[-1][f"u{i}"]) == 0.0 for i in range(1, 7))
 
     # Reset asks for confirmation, then the console is idle again.
     page.click("[data-testid=reset-btn]")
     page.wait_for_selector("[data-testid=reset-yes]", state="visible")
-    assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
+    assert httpx.get(f"{browser_console}/api/state").json()["state"] == "halted"
     page.click("[data-testid=reset-yes]")
     d.wait_state("idle", timeout_ms=5000)
-    assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
+    assert httpx.get(f"{browser_console}/api/state").json()["state"] == "idle"
 
 
-def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_path):
+def test_failing_check_lists_violations_and_blocks_run(dashboard, browser_console, tmp_path):
     """A trajectory faster than the valves (z 65 → 95 cm in 0.5 s: ~56 cm/s per link,
     the valves deliver ~37 at ±10 V) gets a FAIL report listing every violation the server
     sent, and Run stays disabled; a passing one (preset Experiment 1) enables it. The threshold
@@ -257,7 +178,7 @@ def test_failing_check_lists_violations_and_blocks_run(dashboard, console, tmp_p
     page.fill("[data-testid=cond-rate-input]", "400")
     page.click("[data-testid=threshold-apply]")
     page.wait_for_selector("[data-testid=threshold-msg].ok")
-    assert httpx.get(f"{console}/api/safety/threshold").json() == {"cond_halt": 1500, "cond_rate_warn": 400}
+    assert httpx.get(f"{browser_console}/api/safety/threshold").json() == {"cond_halt": 1500, "cond_rate_warn": 400}
 
     too_fast = tmp_path / "too-fast.json"
     too_fast.write_text(json.dumps({"name": "too-fast", "samples": [
@@ -289,13 +210,13 @@ def _stored_ids(base: str) -> set[str]:
     return {t["id"] for t in httpx.get(f"{base}/api/trajectories").json()}
 
 
-def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_path):
+def test_malformed_uploads_name_where_and_store_nothing(dashboard, browser_console, tmp_path):
     """A malformed file's error names the line (CSV) or sample (JSON) and the field, as
     the server's message, and nothing is stored."""
     d = dashboard()
     page = d.page
     d.wait_state("idle", "done", "parked")
-    before = _stored_ids(console)
+    before = _stored_ids(browser_console)
 
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("t,x,y,z,alpha,beta,gamma\n0,0,0,65,0,0,0\n0.5,0,abc,65,0,0,0\n1.0,0,0,66,0,0,0\n")
@@ -314,11 +235,11 @@ def test_malformed_uploads_name_where_and_store_nothing(dashboard, console, tmp_
     text = page.inner_text("[data-testid=traj-error]")
     assert "sample 2" in text and "z" in text, text
 
-    assert _stored_ids(console) == before
+    assert _stored_ids(browser_console) == before
     assert page.locator("[data-testid=run-btn]").is_disabled()
 
 
-def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
+def test_read_only_without_token_and_key_halts(dashboard, browser_console, tmp_path):
     """Without the token the page is read-only (controls disabled, saying why) and HALT
     still works, here by its keyboard shortcut (F9; Esc only closes dialogs and does not halt)."""
     d = dashboard(token=None)
@@ -333,19 +254,19 @@ def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
 
     page.keyboard.press("Escape")
     time.sleep(0.5)
-    assert httpx.get(f"{console}/api/state").json()["state"] in ("idle", "done")
+    assert httpx.get(f"{browser_console}/api/state").json()["state"] in ("idle", "done")
 
     _install_halt_probe(page)
     page.keyboard.press("F9")
     latency = _halt_latency_ms(page)
     print(f"F9 -> banner halted: {latency:.1f} ms (in the page)")
     assert latency <= HALT_BANNER_LIMIT_MS
-    assert httpx.get(f"{console}/api/state").json()["state"] == "halted"
+    assert httpx.get(f"{browser_console}/api/state").json()["state"] == "halted"
     assert page.locator("[data-testid=reset-btn]").is_disabled()
-    assert httpx.post(f"{console}/api/halt/reset").status_code == 401
+    assert httpx.post(f"{browser_console}/api/halt/reset").status_code == 401
 
     # A wrong token is refused by the server (401) and the page says so; nothing is stored.
-    before = _stored_ids(console)
+    before = _stored_ids(browser_console)
     page.fill("[data-testid=token-input]", "not-the-token-0000000000")
     page.click("[data-testid=token-save]")
     small = tmp_path / "small.json"
@@ -355,7 +276,7 @@ def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
     page.set_input_files("[data-testid=file-input]", str(small))
     page.wait_for_selector("[data-testid=token-state].bad")
     assert "401" in page.inner_text("[data-testid=traj-msg]")
-    assert _stored_ids(console) == before
+    assert _stored_ids(browser_console) == before
 
     # Entering the token once enables control, kept in the browser.
     page.fill("[data-testid=token-input]", TOKEN)
@@ -365,7 +286,7 @@ def test_read_only_without_token_and_key_halts(dashboard, console, tmp_path):
     assert page.locator("[data-testid=reset-btn]").is_enabled()
 
 
-def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, console):
+def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, browser_console):
     """The dashboard ("the figures of an experiment report where one exists"): Experiment 1 on the ideal
     plant started from the run history computes (buttons disabled meanwhile) and its row shows the
     key figures, report.json and the logs, and the figures as thumbnails that load and open full
@@ -395,11 +316,11 @@ def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, consol
     assert button.is_enabled()
     text = page.inner_text(row)
     assert "Experiment 1, ideal plant" in text and "spread max" in text and "ratio computed/constant" in text
-    exp = httpx.get(f"{console}/api/experiments/{exp_id}").json()
+    exp = httpx.get(f"{browser_console}/api/experiments/{exp_id}").json()
     assert f"{exp['report']['tau_s']:.4f}" in text
     links = {a.get_attribute("data-file"): a.get_attribute("href") for a in page.locator(f"{row} a[data-file]").all()}
     assert set(links) == {"report.json", "log_constant.csv", "log_computed_force.csv"}
-    assert all(httpx.get(console + href).status_code == 200 for href in links.values())
+    assert all(httpx.get(browser_console + href).status_code == 200 for href in links.values())
 
     thumbs = page.locator(f"{row} td.figures img")
     assert thumbs.count() == 3
@@ -418,5 +339,5 @@ def test_experiment_from_the_page_shows_its_report_and_figures(dashboard, consol
         thumbs.first.click()
     full = popup.value
     full.wait_for_load_state()
-    assert full.url == console + src
+    assert full.url == browser_console + src
     full.close()

@@ -25,8 +25,7 @@ import pytest
 from control_core.config import load_config
 from control_core.kinematics import Geometry, inverse_kinematics
 
-from test_browser import ARTIFACTS, TOKEN, Page, _auth
-from test_browser import console  # noqa: F401  (the fixture)
+from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth  # noqa: F401
 
 pytestmark = pytest.mark.browser
 
@@ -63,12 +62,12 @@ def _ready(base: str) -> str:
 
 
 @pytest.fixture
-def modes(browser, console):  # noqa: F811
-    _ready(console)
+def modes(browser, browser_console):
+    _ready(browser_console)
     pages: list[Page] = []
 
     def open_page(token: str | None = TOKEN) -> Page:
-        p = Page(browser, console, token)
+        p = Page(browser, browser_console, token)
         p.page.set_viewport_size({"width": 1366, "height": 768})
         pages.append(p)
         return p
@@ -133,14 +132,14 @@ def _engage(d: Page, base: str) -> None:
     _wait_pose(base, dict(zip(POSE_KEYS, neutral)), "holding", timeout_s=30)
 
 
-def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
+def test_engage_move_refused_move_and_park(modes, browser_console):
     d = modes()
     page = d.page
     _wait_frames(page)
     _no_side_scroll(page)
 
     # Engage: moving to the neutral pose, then holding there.
-    _engage(d, console)
+    _engage(d, browser_console)
     _no_side_scroll(page)
     _shot(page, "holding-neutral")
     assert page.locator("[data-testid=stream-start-btn]").is_enabled()
@@ -153,10 +152,10 @@ def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
     with page.expect_response(lambda r: r.url.endswith("/api/move")) as answer:
         page.click("[data-testid=move-btn]")
     assert answer.value.status == 200, answer.value.text()
-    reached = _wait_pose(console, target, "holding")
+    reached = _wait_pose(browser_console, target, "holding")
     assert _length_error(reached["pose"], target) <= LENGTH_TOL
     # The page's inverse kinematics (its envelope verdict) is the core's.
-    cfg = httpx.get(f"{console}/api/config").json()
+    cfg = httpx.get(f"{browser_console}/api/config").json()
     page_lengths = page.evaluate("async ([t, g]) => (await import('/static/js/modes.js')).linkLengths(t, g)",
                                  [target, cfg["geometry"]])
     np.testing.assert_allclose(page_lengths, _lengths(target), atol=1e-9)
@@ -185,7 +184,7 @@ def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
     msg = page.inner_text("[data-testid=modes-msg]")
     assert "422" in msg and "Nothing moved" in msg
     time.sleep(1.0)
-    after = _state(console)
+    after = _state(browser_console)
     assert after["state"] == "holding"
     # Still holding the accepted target (it may still be settling onto it), nowhere near z = 128.
     assert _length_error(after["pose"], target) <= 0.02
@@ -204,8 +203,8 @@ def test_engage_move_refused_move_and_park(modes, console):  # noqa: F811
     page.click("[data-testid=park-btn]")
     d.wait_state("parking", "parked", timeout_ms=10000)
     d.wait_state("parked", timeout_ms=MOTION_TIMEOUT_MS)
-    park = httpx.get(f"{console}/api/config").json()["motion"]["park_pose"]
-    _wait_pose(console, dict(zip(POSE_KEYS, park)), "parked", timeout_s=10)
+    park = httpx.get(f"{browser_console}/api/config").json()["motion"]["park_pose"]
+    _wait_pose(browser_console, dict(zip(POSE_KEYS, park)), "parked", timeout_s=10)
     assert "at the park pose" in page.inner_text("[data-testid=state-phase]")
     # Streaming only from holding: Start stream disabled with the reason in words.
     assert not page.locator("[data-testid=stream-start-btn]").is_enabled()
@@ -244,12 +243,12 @@ def _stream(ws_url: str, base_pose: dict, stop: threading.Event, sent: list) -> 
         sent.append(n)
 
 
-def test_stream_status_while_streaming(modes, console):  # noqa: F811
+def test_stream_status_while_streaming(modes, browser_console):
     d = modes()
     page = d.page
     _wait_frames(page)
-    if _state(console)["state"] != "holding":
-        _engage(d, console)
+    if _state(browser_console)["state"] != "holding":
+        _engage(d, browser_console)
     page.check("[data-testid=ctl-computed]")
     page.wait_for_function("!document.getElementById('stream-start-btn').disabled", timeout=10000)
     assert page.inner_text("[data-testid=stream-ctl]") == "computed force τ"
@@ -259,9 +258,9 @@ def test_stream_status_while_streaming(modes, console):  # noqa: F811
     assert page.locator("[data-testid=park-btn]").is_disabled()
     assert "the console is streaming" in page.inner_text("[data-testid=modes-why]")
 
-    base_pose = _state(console)["pose"]
+    base_pose = _state(browser_console)["pose"]
     stop, sent = threading.Event(), []
-    sender = threading.Thread(target=_stream, args=(console.replace("http", "ws") + "/ws/stream", base_pose, stop, sent),
+    sender = threading.Thread(target=_stream, args=(browser_console.replace("http", "ws") + "/ws/stream", base_pose, stop, sent),
                               daemon=True)
     sender.start()
     try:
@@ -293,11 +292,11 @@ def test_stream_status_while_streaming(modes, console):  # noqa: F811
     page.wait_for_function("document.getElementById('stream-source').textContent === 'not streaming'", timeout=5000)
 
 
-def test_phase_words_envelope_and_violations_in_the_page(modes, console):  # noqa: F811
+def test_phase_words_envelope_and_violations_in_the_page(modes, browser_console):
     """The pure parts of the panel, in the page's own modules: the banner's words for the new
     states, the envelope verdict (hostile entries included) and a violation with its units."""
     d = modes()
-    cfg = httpx.get(f"{console}/api/config").json()
+    cfg = httpx.get(f"{browser_console}/api/config").json()
     got = d.page.evaluate("""async (cfg) => {
         const s = await import('/static/js/states.js');
         const m = await import('/static/js/modes.js');
@@ -345,13 +344,13 @@ def test_phase_words_envelope_and_violations_in_the_page(modes, console):  # noq
     assert got["cond"] == "cond(D) 1234.6, limit 1000, at t = 2.00 s of the move"
 
 
-def test_halt_while_holding_is_an_alarm_naming_the_mode(modes, console):  # noqa: F811
+def test_halt_while_holding_is_an_alarm_naming_the_mode(modes, browser_console):
     """HALT in a mode outside a run: the latched alarm says which mode, t does not apply."""
     d = modes()
     page = d.page
     _wait_frames(page)
-    if _state(console)["state"] != "holding":
-        _engage(d, console)
+    if _state(browser_console)["state"] != "holding":
+        _engage(d, browser_console)
     page.click("[data-testid=halt-btn]")
     d.wait_state("halted", timeout_ms=5000)
     page.wait_for_selector("[data-testid=alarm-bar][data-kind=halt]", timeout=5000)
@@ -360,6 +359,6 @@ def test_halt_while_holding_is_an_alarm_naming_the_mode(modes, console):  # noqa
     # Park, Engage and Move say why they are refused while halted.
     assert page.locator("[data-testid=park-btn]").is_disabled()
     assert "the console is halted" in page.inner_text("[data-testid=modes-why]")
-    assert httpx.post(f"{console}/api/halt/reset", headers=_auth()).status_code == 200
+    assert httpx.post(f"{browser_console}/api/halt/reset", headers=_auth()).status_code == 200
     d.wait_state("idle", "done", timeout_ms=10000)
     page.wait_for_function("!document.getElementById('park-btn').disabled", timeout=5000)

@@ -23,8 +23,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from browser_support import serve
-from test_browser import ARTIFACTS, TOKEN, Page, _auth, _choose_preset, _ensure_idle
+from support.console import serve
+from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth, choose_preset as _choose_preset  # noqa: F401
+from support.dashboard import ensure_idle as _ensure_idle
 
 pytestmark = pytest.mark.browser
 
@@ -38,19 +39,19 @@ def _serve(data: Path, plant: str):
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
+def operator_console(tmp_path_factory):
     """The realistic plant (LVDT noise, valve lag): what colours at rest must withstand."""
     with _serve(tmp_path_factory.mktemp("operator-console"), "realistic") as (base, _):
         yield base
 
 
 @pytest.fixture
-def dashboard(browser, console):
-    _ensure_idle(console)
+def dashboard(browser, operator_console):
+    _ensure_idle(operator_console)
     pages: list[Page] = []
 
     def open_page(width: int = 1366, height: int = 768, token: str | None = TOKEN) -> Page:
-        p = Page(browser, console, token)
+        p = Page(browser, operator_console, token)
         p.page.set_viewport_size({"width": width, "height": height})
         pages.append(p)
         return p
@@ -135,7 +136,7 @@ def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):
             d.context.close()
 
 
-def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, console, tmp_path):
+def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, operator_console, tmp_path):
     """Gain 18 V/cm refused in the page with the range; during a run, a lower halt threshold asks
     first (Esc cancels, nothing changes) saying when the platform would halt; confirmed, the run
     halts there: a latched alarm with time, t, cause and next step, kept after the reset."""
@@ -162,7 +163,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     msg = page.inner_text("[data-testid=run-msg]")
     assert "18 V/cm refused" in msg and "between 0.18 and 9 V/cm" in msg, msg
     assert not any(u.endswith("/api/runs") for u in posts)
-    assert httpx.get(f"{console}/api/state").json()["state"] in ("idle", "done")
+    assert httpx.get(f"{operator_console}/api/state").json()["state"] in ("idle", "done")
 
     page.fill("[data-testid=gain-input]", "1.8")
     page.click("[data-testid=run-btn]")
@@ -182,8 +183,8 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     _shot(page, "threshold-confirm")
     page.keyboard.press("Escape")
     page.wait_for_selector("[data-testid=confirm-dialog]", state="hidden", timeout=2000)
-    assert httpx.get(f"{console}/api/safety/threshold").json()["cond_halt"] == 1000
-    assert httpx.get(f"{console}/api/state").json()["state"] == "running"
+    assert httpx.get(f"{operator_console}/api/safety/threshold").json()["cond_halt"] == 1000
+    assert httpx.get(f"{operator_console}/api/state").json()["state"] == "running"
     assert "Not applied" in page.inner_text("[data-testid=threshold-msg]")
 
     page.fill("[data-testid=cond-halt-input]", str(threshold))
@@ -191,7 +192,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     t_confirm = page.evaluate("window.dashboard.lastFrame.t")
     page.click("[data-testid=threshold-confirm]")
     d.wait_state("halted", timeout_ms=15000)
-    state = httpx.get(f"{console}/api/state").json()
+    state = httpx.get(f"{operator_console}/api/state").json()
     assert state["state"] == "halted" and "cond(D)" in state["halt_reason"]
 
     # The alarm: latched, with time, trajectory t, cause in words, the values and the next step.
@@ -222,7 +223,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     page.fill("[data-testid=cond-halt-input]", "1000")
     page.click("[data-testid=threshold-apply]")
     page.wait_for_selector("[data-testid=threshold-msg].ok")
-    assert httpx.get(f"{console}/api/safety/threshold").json()["cond_halt"] == 1000
+    assert httpx.get(f"{operator_console}/api/safety/threshold").json()["cond_halt"] == 1000
     page.wait_for_function("window.dashboard.lastFrame.cond_halt === 1000", timeout=5000)
     page.click("[data-testid=reset-btn]")
     assert "will halt again" not in page.wait_for_selector("[data-testid=confirm-body]", state="visible").inner_text()
@@ -237,7 +238,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     alarms = page.evaluate("window.dashboard.alarms")
     assert alarm["id"] in [a["id"] for a in alarms] and {a["kind"] for a in alarms} == {"fault"}, alarms
     time.sleep(1.0)
-    assert httpx.get(f"{console}/api/state").json()["state"] == "idle"
+    assert httpx.get(f"{operator_console}/api/state").json()["state"] == "idle"
     # The bar acknowledges its top alarm; acknowledge until this one is (another latched alarm of
     # the same halt, if any, comes first or after it).
     acked = f"document.querySelector(\"tr[data-alarm='{alarm['id']}']\").dataset.acked === 'true'"
@@ -261,7 +262,7 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, con
     assert page.locator("[data-testid=run-btn]").is_enabled()
     # The console's journal is listed, or its absence said plainly.
     note = page.inner_text("[data-testid=journal-note]")
-    events = httpx.get(f"{console}/api/events")
+    events = httpx.get(f"{operator_console}/api/events")
     if events.status_code == 404:
         assert "404" in note
     else:
@@ -334,15 +335,15 @@ def _to_park(base: str) -> None:
         time.sleep(0.5)
 
 
-def test_idle_at_park_no_amber_or_red_and_contrast(dashboard, console):
+def test_idle_at_park_no_amber_or_red_and_contrast(dashboard, operator_console):
     """At rest at the park pose on the realistic plant (LVDT noise): no link cell amber or red for
     several seconds; text contrast WCAG AA (4.5:1), amber and red cells included."""
-    _to_park(console)
+    _to_park(operator_console)
     d = dashboard()
     page = d.page
     d.wait_state("idle", "done", "parked")
     _wait_frames(page, 30)
-    pose = httpx.get(f"{console}/api/state").json()["pose"]
+    pose = httpx.get(f"{operator_console}/api/state").json()["pose"]
     assert pose["z"] == pytest.approx(65, abs=0.5)   # at park
     for _ in range(12):
         flagged = page.eval_on_selector_all("[data-testid=links-table] td.warn, [data-testid=links-table] td.bad",

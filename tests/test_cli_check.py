@@ -14,14 +14,14 @@ EXAMPLES = ROOT / "examples"
 UNBALANCED = EXAMPLES / "payload_unbalanced.json"
 
 
-def console() -> str:
+def console_script() -> str:
     found = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))
     assert found, "the stewart-console script is not installed (pip install -e .)"
     return found
 
 
 def check(*args: str | Path, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([console(), "check", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([console_script(), "check", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
 

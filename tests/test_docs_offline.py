@@ -9,18 +9,13 @@ import re
 import httpx
 import pytest
 
-from browser_support import LoopbackContext
+from support.browser import LoopbackContext
 
 pytestmark = pytest.mark.browser
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
 _URL = re.compile(r"""(?:src|href|url)\s*[=(]\s*["']?\s*((?:https?:)?//[^"')\s>]+)""", re.I)
-
-
-@pytest.fixture(scope="module")
-def console(shared_console):
-    return shared_console
 
 
 def _operations(console) -> int:
@@ -40,23 +35,23 @@ class OfflinePage(LoopbackContext):
 
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
-def test_docs_pages_reference_nothing_outside_the_console(console, path):
-    r = httpx.get(console.url + path)
+def test_docs_pages_reference_nothing_outside_the_console(shared_console, path):
+    r = httpx.get(shared_console.url + path)
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
     assert _URL.findall(r.text) == [], "the page names an external URL"
     assert "://" not in r.text
     csp = r.headers["content-security-policy"]
     assert "default-src 'self'" in csp and "script-src 'self'" in csp and "http" not in csp
     for asset in re.findall(r'(?:src|href)="(/[^"]+)"', r.text):
-        got = httpx.get(console.url + asset)
+        got = httpx.get(shared_console.url + asset)
         assert got.status_code == 200 and len(got.content) > 500, asset
 
 
-def test_swagger_ui_renders_every_operation_offline(console, browser):
-    expected = _operations(console)
+def test_swagger_ui_renders_every_operation_offline(shared_console, browser):
+    expected = _operations(shared_console)
     view = OfflinePage(browser)
     try:
-        view.page.goto(console.url + "/docs")
+        view.page.goto(shared_console.url + "/docs")
         view.page.wait_for_function(f"() => document.querySelectorAll('.opblock').length >= {expected}",
                                     timeout=30_000)
         assert view.page.locator(".opblock").count() == expected
@@ -68,11 +63,11 @@ def test_swagger_ui_renders_every_operation_offline(console, browser):
         view.close()
 
 
-def test_redoc_renders_every_operation_offline(console, browser):
-    expected = _operations(console)
+def test_redoc_renders_every_operation_offline(shared_console, browser):
+    expected = _operations(shared_console)
     view = OfflinePage(browser)
     try:
-        view.page.goto(console.url + "/redoc")
+        view.page.goto(shared_console.url + "/redoc")
         # ReDoc shows each operation twice (side menu and content), under one section id.
         sections = ("() => new Set([...document.querySelectorAll('[data-section-id*=\"operation/\"]')]"
                     ".map(e => e.dataset.sectionId.replace(/^.*operation\\//, ''))).size")

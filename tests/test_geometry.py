@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from workspace import PROPERTY, workspace_poses
+from support.workspace import PROPERTY, workspace_poses
 
 from control_core import geometry as gm
 from control_core.config import load_config

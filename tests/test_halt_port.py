@@ -10,8 +10,9 @@ Two parts, both on loopback:
   after the listener was SIGKILLed; during a run; after the loop process was replaced; the
   dashboard's configuration, the health and the journal; `stewart-console halt`.
 
-Each halt is timed from the client and must be answered within HALT_ANSWER_S (the product's
-limit in a test on a shared machine; the bench, bench/bench_halt.py, holds the 20 ms p99 target).
+Each halt is timed from the client: the answers' median must be within HALT_ANSWER_S and their
+p99 within it plus the host's worst scheduling lateness measured meanwhile (support/timing.py;
+the bench, bench/bench_halt.py, holds the 20 ms p99 target).
 """
 from __future__ import annotations
 
@@ -31,12 +32,13 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import REPO, Console
-from test_halt_path import csv_trajectory, loop_pid, measuring_priority, p99
+from support import REPO
+from support.console import Console
+from support.runs import csv_trajectory, loop_pid
+from support.timing import HALT_ANSWER_S, assert_latencies, measuring_priority, within
 
 from server import halt_port as hp
 
-HALT_ANSWER_S = 0.050
 REASON = "operator halt (halt port)"
 
 
@@ -222,7 +224,7 @@ def test_a_big_body_is_not_waited_for(port):
     port.loop_.wait_halts(3)
 
 
-def test_slow_and_many_clients_do_not_keep_a_halt_out(port):
+def test_slow_and_many_clients_do_not_keep_a_halt_out(port, host_noise):
     """Slowloris connections (a byte of head now and then), more of them than the listener
     serves at once: each new halt is answered at once all the same."""
     conns = []
@@ -242,14 +244,14 @@ def test_slow_and_many_clients_do_not_keep_a_halt_out(port):
                 times.append(time.perf_counter() - t0)
                 assert r.status_code == 200
                 time.sleep(0.02)
-        assert p99(times) <= HALT_ANSWER_S, f"halt p99 {p99(times) * 1e3:.1f} ms with slow clients"
+        assert_latencies(times, HALT_ANSWER_S, host_noise, "halt answer with slow clients")
     finally:
         for s in conns:
             s.close()
     port.loop_.wait_halts(20)
 
 
-def test_a_killed_or_stopped_listener_is_replaced(port):
+def test_a_killed_or_stopped_listener_is_replaced(port, host_noise):
     """SIGKILL of the listener: a new one serves within a second, the death is journaled and
     shown in the status; a halt sent meanwhile waits in the socket's backlog and is answered.
     SIGSTOP: after STALE_AFTER_S the stuck one is replaced too."""
@@ -284,7 +286,7 @@ def test_a_killed_or_stopped_listener_is_replaced(port):
         assert "stopped answering" in port.status()["last_failure"]
         t0 = time.perf_counter()
         assert c.post(f"http://127.0.0.1:{port.port}/api/halt").status_code == 200
-        assert time.perf_counter() - t0 < HALT_ANSWER_S * 4
+        assert within(time.perf_counter() - t0, HALT_ANSWER_S * 4, host_noise)
     port.loop_.wait_halts(2)
 
 
@@ -297,8 +299,8 @@ def test_the_listener_imports_only_the_standard_library():
 
 
 # ---------------------------------------------------------------- a real console
-def halt_url(console: Console) -> str:
-    url = httpx.get(console.url + "/api/config", timeout=10).json()["halt_url"]
+def halt_url(halt_port_console: Console) -> str:
+    url = httpx.get(halt_port_console.url + "/api/config", timeout=10).json()["halt_url"]
     assert url and url.startswith("http://127.0.0.1:") and url.endswith("/api/halt"), url
     return url
 
@@ -325,7 +327,7 @@ def reset(client: httpx.Client) -> None:
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
+def halt_port_console(tmp_path_factory):
     import secrets
 
     base = tmp_path_factory.mktemp("halt-port-console")
@@ -335,22 +337,22 @@ def console(tmp_path_factory):
 
 
 @pytest.fixture
-def clients(console):
-    with console.client(auth=False) as anon, console.client() as auth, httpx.Client(timeout=10) as port:
+def clients(halt_port_console):
+    with halt_port_console.client(auth=False) as anon, halt_port_console.client() as auth, httpx.Client(timeout=10) as port:
         yield anon, auth, port
 
 
-def test_console_halt_port_idle(console, clients):
+def test_console_halt_port_idle(halt_port_console, clients, host_noise):
     """The console's halt port halts idle (reason "operator halt (halt port)"), answers at once,
     is named in /api/config and /api/health, and its halts are journaled with their source."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     cfg = anon.get("/api/config").json()
     assert cfg["console"]["halt_port"] == int(url.split(":")[2].split("/")[0])
     health = anon.get("/api/health").json()
     assert health["status"] == "ok" and health["halt_port"]["state"] == "listening", health
     assert health["halt_port"]["url"] == url
-    assert re.search(rf"halt port listening on {re.escape(url)} \(listener process \d+", console.log())
+    assert re.search(rf"halt port listening on {re.escape(url)} \(listener process \d+", halt_port_console.log())
     timed_port_halt(port, url)
     assert_halted(anon)
     reset(auth)
@@ -361,7 +363,7 @@ def test_console_halt_port_idle(console, clients):
             assert_halted(anon)
             reset(auth)
             time.sleep(0.01)
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
     events = anon.get("/api/events", params={"limit": 200}).json()
     port_events = [e for e in events if e["source"] == "halt port"]
     assert any(e["kind"] == "halt" and e["message"] == f"halted: {REASON}" for e in port_events), port_events[:5]
@@ -370,16 +372,16 @@ def test_console_halt_port_idle(console, clients):
 
 
 @pytest.mark.slow
-def test_console_halt_port_during_a_100k_sample_upload(console, clients):
+def test_console_halt_port_during_a_100k_sample_upload(halt_port_console, clients, host_noise):
     """Halts through the port while a 100k-sample CSV is uploaded, parsed and checked: every one
     halts and is answered at once; the upload succeeds."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     body = csv_trajectory(100_000).encode()
     uploads: list[httpx.Response] = []
 
     def upload() -> None:
-        with console.client(timeout=120) as c:
+        with halt_port_console.client(timeout=120) as c:
             uploads.append(c.post("/api/trajectories", content=body, headers={"Content-Type": "text/csv"}))
 
     halts: list[float] = []
@@ -395,7 +397,7 @@ def test_console_halt_port_during_a_100k_sample_upload(console, clients):
         worker.join()
     assert uploads[0].status_code == 201, uploads[0].text
     assert len(halts) >= 10, f"only {len(halts)} halts during the upload"
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
 
 
 @pytest.mark.slow
@@ -408,15 +410,15 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_console_halt_port_with_the_loop_process_stopped(console, clients):
+def test_console_halt_port_with_the_loop_process_stopped(halt_port_console, clients, host_noise):
     """The loop process stopped (SIGSTOP) 2.5 s: every halt through the port is answered at once
     and the console reads halted; the supervisor finds the stall; after the reset (a new loop
     process) the listener posts to the new loop directly."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     timed_port_halt(port, url)
     reset(auth)
-    pid = loop_pid(console)
+    pid = loop_pid(halt_port_console)
     listener = anon.get("/api/health").json()["halt_port"]["pid"]
     halts: list[float] = []
     os.kill(pid, signal.SIGSTOP)
@@ -432,11 +434,11 @@ def test_console_halt_port_with_the_loop_process_stopped(console, clients):
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGCONT)
     assert len(halts) >= 20
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
     state = assert_halted(anon, reason=None)
     assert "stalled" in state["halt_reason"], state
     reset(auth)
-    assert loop_pid(console) != pid
+    assert loop_pid(halt_port_console) != pid
     # The listener moves to the new loop process's channel (a new listener replaces the old).
     deadline = time.monotonic() + 30
     while anon.get("/api/health").json()["halt_port"]["pid"] == listener:
@@ -457,10 +459,10 @@ def test_console_halt_port_with_the_loop_process_stopped(console, clients):
 
 
 @pytest.mark.slow
-def test_console_halt_port_with_a_6_mb_body(console, clients):
+def test_console_halt_port_with_a_6_mb_body(halt_port_console, clients, host_noise):
     """6 MB bodies (over the main port's 5 MB limit), announced or chunked: each halts at once."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     big = b"x" * (6 * 1024 * 1024)
     halts = []
     with measuring_priority():
@@ -469,15 +471,15 @@ def test_console_halt_port_with_a_6_mb_body(console, clients):
             halts.append(timed_port_halt(port, url, content=content))
             assert_halted(anon)
             reset(auth)
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
 
 
 @pytest.mark.slow
-def test_console_halt_port_with_20_slowloris_connections(console, clients):
+def test_console_halt_port_with_20_slowloris_connections(halt_port_console, clients, host_noise):
     """20 connections dribbling their heads a byte at a time, held open throughout: each halt
     through the port is answered at once."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     halt_port = int(url.split(":")[2].split("/")[0])
     slow = [socket.create_connection(("127.0.0.1", halt_port), timeout=5) for _ in range(20)]
     halts = []
@@ -494,15 +496,15 @@ def test_console_halt_port_with_20_slowloris_connections(console, clients):
     finally:
         for s in slow:
             s.close()
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
 
 
 @pytest.mark.slow
-def test_console_halt_port_after_its_listener_is_killed(console, clients):
+def test_console_halt_port_after_its_listener_is_killed(halt_port_console, clients, host_noise):
     """SIGKILL of the listener: a new one serves (shown in /api/health, journaled) and halts at
     once."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     before = anon.get("/api/health").json()["halt_port"]
     os.kill(before["pid"], signal.SIGKILL)
     deadline = time.monotonic() + 10
@@ -520,7 +522,7 @@ def test_console_halt_port_after_its_listener_is_killed(console, clients):
             halts.append(timed_port_halt(port, url))
             assert_halted(anon)
             reset(auth)
-    assert p99(halts) <= HALT_ANSWER_S, f"halt p99 {p99(halts) * 1e3:.1f} ms over {len(halts)} halts"
+    assert_latencies(halts, HALT_ANSWER_S, host_noise, "halt answer")
     events = anon.get("/api/events", params={"limit": 300}).json()
     texts = [(e["kind"], e["message"]) for e in events if e["source"] == "halt port"]
     assert ("warning", f"the halt port listener process {before['pid']} died (exit -9); starting a new one") in texts
@@ -528,11 +530,11 @@ def test_console_halt_port_after_its_listener_is_killed(console, clients):
 
 
 @pytest.mark.slow
-def test_console_halt_port_halts_a_run(console, clients):
+def test_console_halt_port_halts_a_run(halt_port_console, clients):
     """A halt through the port during a run: the run ends halted with the port's reason, its log
     ends with the halt cycle, valves zero."""
     anon, auth, port = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     samples = [{"t": round(k * 0.1, 6), "x": 0, "y": 0, "z": 80 + 2 * math.sin(2 * math.pi * k * 0.1 / 10),
                 "alpha": 0, "beta": 0, "gamma": 0} for k in range(301)]
     traj = auth.post("/api/trajectories", json={"name": "halt port run", "samples": samples})
@@ -540,10 +542,10 @@ def test_console_halt_port_halts_a_run(console, clients):
     run = auth.post("/api/runs", json={"trajectory_id": traj.json()["id"], "controller": "computed_force"})
     assert run.status_code == 201, run.text
     run_id = run.json()["id"]
-    console.wait_state(("running",), timeout=60)
+    halt_port_console.wait_state(("running",), timeout=60)
     time.sleep(0.3)
     timed_port_halt(port, url)
-    console.wait_run(run_id, ("halted",), timeout=10)
+    halt_port_console.wait_run(run_id, ("halted",), timeout=10)
     assert_halted(anon)
     log = anon.get(f"/api/runs/{run_id}/log.csv").text.strip().splitlines()
     header, last, before = log[0].split(","), log[-1].split(","), log[-2].split(",")
@@ -553,13 +555,13 @@ def test_console_halt_port_halts_a_run(console, clients):
     reset(auth)
 
 
-def test_cli_halt_uses_the_port_then_rest(console, clients, tmp_path):
+def test_cli_halt_uses_the_port_then_rest(halt_port_console, clients, tmp_path):
     """`stewart-console halt` halts through the halt port; with no port to answer, through the
     main port; with neither, it says so (exit 1)."""
     anon, auth, _ = clients
-    url = halt_url(console)
+    url = halt_url(halt_port_console)
     halt_port = int(url.split(":")[2].split("/")[0])
-    cmd = [sys.executable, "-m", "server.cli", "halt", "--port", str(console.port)]
+    cmd = [sys.executable, "-m", "server.cli", "halt", "--port", str(halt_port_console.port)]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = subprocess.run(cmd + ["--halt-port", str(halt_port)], cwd=REPO, env=env, capture_output=True, text=True,
                          timeout=60)
@@ -617,7 +619,7 @@ def test_serve_refuses_a_halt_port_in_use(start_console, tmp_path):
 
 
 @pytest.mark.browser
-def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clients):
+def test_dashboard_halt_button_halts_with_the_main_server_stopped(halt_port_console, clients):
     """The dashboard's HALT with the console's server process stopped (SIGSTOP: its event loop,
     REST and websocket all silent): the halt port answers, the banner says halted, and the loop
     is halted by the port."""
@@ -635,12 +637,12 @@ def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clien
             page = browser.new_page()
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(console.url + "/")
+            page.goto(halt_port_console.url + "/")
             page.wait_for_function("window.stewartHalt && window.stewartHalt.haltUrl", timeout=20000)
-            assert page.evaluate("window.stewartHalt.haltUrl") == halt_url(console)
+            assert page.evaluate("window.stewartHalt.haltUrl") == halt_url(halt_port_console)
             page.wait_for_function("['idle', 'done'].includes(document.getElementById('banner').dataset.state)",
                                    timeout=20000)
-            os.kill(console.proc.pid, signal.SIGSTOP)
+            os.kill(halt_port_console.proc.pid, signal.SIGSTOP)
             try:
                 t0 = time.monotonic()
                 page.click("[data-testid=halt-btn]")
@@ -648,7 +650,7 @@ def test_dashboard_halt_button_halts_with_the_main_server_stopped(console, clien
                 elapsed = time.monotonic() - t0
                 record = page.evaluate("window.stewartHalt.timings[window.stewartHalt.timings.length - 1]")
             finally:
-                os.kill(console.proc.pid, signal.SIGCONT)
+                os.kill(halt_port_console.proc.pid, signal.SIGCONT)
             assert record["via"] == "halt port" and record["t_post"] - record["t_click"] < 1000, record
             assert elapsed < 2.0
             assert errors == [], errors

@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 
 import pytest
-from conftest import REPO
+from support import REPO
 
 from control_core.statics import Payload
 from server import in_force

@@ -54,7 +54,7 @@ def unit_process(kind, rate, seed, ports, done, result) -> None:
     its own): reports the proxy's port, runs until `done`, then reports valves and counts."""
     import sys
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from linkproxy import LinkProxy as Proxy
+    from support.linkproxy import LinkProxy as Proxy
 
     emu = Emulator(CFG, SimulatorDriver(CFG, plant="ideal", payload=Payload(), initial_pose=MOVE.pose_at(0.0)),
                    port=0, key=KEY, thread_init=realtime).start()

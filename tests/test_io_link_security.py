@@ -24,7 +24,7 @@ from control_core.loop import ControlLoop, RunSpec
 from control_core.statics import Payload
 from control_core.trajectory import preset
 
-from linkproxy import LinkProxy  # the loopback wire tap and impairment
+from support.linkproxy import LinkProxy  # the loopback wire tap and impairment
 
 KEY = b"shared key of the test I/O link"
 WRONG_KEY = b"a guess at the key of the I/O link"

@@ -13,8 +13,10 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO
-from test_api_runs import read_log, spread_cm, start_experiment1, unbalanced_document
+from support import REPO  # noqa: F401
+from support.console import TEST_STALL_S
+from support.emulators import EmulatorProcess, realtime_threads
+from support.runs import read_log, spread_cm, start_experiment1, unbalanced_document
 
 from control_core.config import DEFAULT_CONFIG_PATH, load_config
 from control_core.kinematics import Geometry
@@ -23,9 +25,7 @@ from control_core.statics import unbalanced_payload
 
 def _config(tmp_path: Path, timeout_ms: float) -> Path:
     """The platform's configuration with another request timeout, and the stall limit of the
-    tests that are not about stalls (conftest.TEST_STALL_S)."""
-    from conftest import TEST_STALL_S
-
+    tests that are not about stalls (support.console.TEST_STALL_S)."""
     text = DEFAULT_CONFIG_PATH.read_text()
     text, n = re.subn(r"(?m)^timeout_ms = [0-9.]+", f"timeout_ms = {timeout_ms}", text)
     assert n == 1
@@ -36,35 +36,20 @@ def _config(tmp_path: Path, timeout_ms: float) -> Path:
     return path
 
 
-def _emulator(tmp_path: Path, *args: str):
+def _emulator(tmp_path: Path, *args: str) -> EmulatorProcess:
     payload = tmp_path / "payload.json"
     payload.write_text(json.dumps(unbalanced_payload(Geometry.from_config(load_config())).to_document()))
-    log_path = tmp_path / "modbus-emulator.log"
-    log = open(log_path, "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--protocol", "modbus", "--port", "0",
-                             "--plant", "ideal", "--payload", str(payload), *args],
-                            cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 30
-    while not (m := re.search(r"modbus-tcp://127\.0\.0\.1:\d+\?unit=1", log_path.read_text())):
-        assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
-        time.sleep(0.05)
-    return proc, log, m.group(0), log_path
-
-
-def _stop(proc, log, log_path: Path) -> dict:
-    proc.terminate()
-    proc.wait(10)
-    log.close()
-    return json.loads([line for line in log_path.read_text().splitlines() if line.startswith("{")][-1])
+    return EmulatorProcess(tmp_path, "--payload", str(payload), *args, protocol="modbus", log_name="modbus-emulator.log")
 
 
 @pytest.mark.slow
 def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, tmp_path):
     # A timeout of 0.5 s and a watchdog of 1 s: this test is about the path, and a loaded shared
     # machine can pause a process for longer than the 10 ms and 50 ms a real installation uses.
-    proc, log, url, log_path = _emulator(tmp_path, "--lockstep", "--watchdog-ms", "1000")
+    emulator = _emulator(tmp_path, "--lockstep", "--watchdog-ms", "1000")
+    log_path = emulator.log_path
     try:
-        console = start_console("--hardware", url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
+        console = start_console("--hardware", emulator.url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
         with console.client() as c:
             state = c.get("/api/state").json()
             assert state["mode"] == "hardware" and state["state"] == "idle", state
@@ -79,7 +64,7 @@ def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, 
             assert spread_cm(rows) < 0.01 and run["metrics"]["spread_max_cm"] < 0.01
             assert abs(float(rows[-1]["xi1"]) + 74.68 - 101.86) < 0.05   # z = 95 cm: l = 101.86 cm (paper)
     finally:
-        stats = _stop(proc, log, log_path)
+        stats = emulator.stop()
     assert stats["fault"] is None and stats["writes"] > 900 and stats["writes_refused"] == 0
 
 
@@ -90,24 +75,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _realtime_priority(pid: int) -> None:
-    """SCHED_FIFO for the emulator's threads when the machine allows it (a real unit is a device
-    of its own; on a shared machine its stand-in should not wait behind other work)."""
-    for tid in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            os.sched_setscheduler(int(tid.name), os.SCHED_FIFO, os.sched_param(10))
-        except (AttributeError, OSError):
-            return
-
-
 @pytest.mark.slow
 def test_a_console_killed_mid_run_leaves_the_valves_to_the_units_watchdog(start_console, tmp_path):
     """SIGKILL of the console mid-run, its loop process first (so nothing can write safe()):
     the unit zeroes and disables the valves 50 ms after the last heartbeat change."""
-    proc, log, url, log_path = _emulator(tmp_path)
-    _realtime_priority(proc.pid)
+    emulator = _emulator(tmp_path)
+    log_path = emulator.log_path
+    realtime_threads(emulator.proc.pid)
     try:
-        console = start_console("--hardware", url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
+        console = start_console("--hardware", emulator.url, "--no-viewer", "--config", str(_config(tmp_path, 500.0)))
         with console.client() as c:
             start_experiment1(c, controller="constant")
             console.wait_state(("running",), timeout=30)
@@ -118,7 +94,7 @@ def test_a_console_killed_mid_run_leaves_the_valves_to_the_units_watchdog(start_
         console.kill()
         time.sleep(0.5)
     finally:
-        stats = _stop(proc, log, log_path)
+        stats = emulator.stop()
     assert stats["watchdog_trips"] == 1, stats
     assert 0.05 <= stats["last_trip_after_s"] < 0.1, stats
     assert "watchdog: heartbeat unchanged for" in log_path.read_text()

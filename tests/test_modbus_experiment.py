@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.emulators import EmulatorProcess, realtime_threads
 
 from control_core.config import MODBUS_V_PER_COUNT, config_from_dict, load_config
 from control_core.drivers.modbus import ModbusTcpDriver
@@ -94,43 +95,17 @@ def test_experiment1_in_lockstep_equals_in_process_within_16_bit_quantisation(co
     assert float(np.abs(t0 - t1).max()) <= b - Q_S / 2
 
 
-def _realtime_priority(pid: int | None = None) -> None:
-    """SCHED_FIFO for a process's threads (None: the calling thread), when the machine allows it:
-    a real unit is a device of its own; on a shared machine its stand-in and the loop should not
-    wait behind other work. Without the permission they run at normal priority."""
-    tids = [0] if pid is None else [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    for tid in tids:
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
-        except (AttributeError, OSError):
-            return
-
-
-def _emulator(tmp_path: Path, *args: str):
+def _emulator(tmp_path: Path, *args: str) -> EmulatorProcess:
     tmp_path.mkdir(parents=True, exist_ok=True)
     (tmp_path / "payload.json").write_text(json.dumps(PAYLOAD.to_document()))
-    log = open(tmp_path / "emulator.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--protocol", "modbus", "--port", "0",
-                             "--plant", "ideal", "--payload", str(tmp_path / "payload.json"), *args],
-                            cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 30
-    while not (m := re.search(r"modbus-tcp://127\.0\.0\.1:(\d+)\?unit=1", (tmp_path / "emulator.log").read_text())):
-        assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "emulator.log").read_text()
-        time.sleep(0.05)
-    _realtime_priority(proc.pid)
-    return proc, log, int(m.group(1))
-
-
-def _stats(proc, log, tmp_path: Path) -> dict:
-    proc.terminate()
-    proc.wait(10)
-    log.close()
-    text = (tmp_path / "emulator.log").read_text()
-    return json.loads([line for line in text.splitlines() if line.startswith("{")][-1])
+    emulator = EmulatorProcess(tmp_path, "--payload", str(tmp_path / "payload.json"), *args, protocol="modbus")
+    realtime_threads(emulator.proc.pid)
+    return emulator
 
 
 def _realtime_run(tmp_path: Path, controller: str):
-    proc, log, port = _emulator(tmp_path)
+    emulator = _emulator(tmp_path)
+    port = emulator.port
     records = []
     stop = threading.Event()
     try:
@@ -138,7 +113,7 @@ def _realtime_run(tmp_path: Path, controller: str):
             loop = ControlLoop(CFG, drv, PAYLOAD, record_sink=records.append)
 
             def run() -> None:
-                _realtime_priority()
+                realtime_threads()
                 loop.run_realtime(stop)
             th = threading.Thread(target=run, daemon=True)
             th.start()
@@ -155,7 +130,7 @@ def _realtime_run(tmp_path: Path, controller: str):
                 stop.set()
                 th.join(5)
     finally:
-        stats = _stats(proc, log, tmp_path)
+        stats = emulator.stop()
     return loop, records, stats
 
 

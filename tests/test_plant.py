@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from workspace import reachable
+from support.workspace import reachable
 
 from control_core.config import load_config
 from control_core.controller import computed_force_gain, tau_from_k_star

@@ -21,7 +21,7 @@ from server.auth import FailureThrottle, token_matches
 from server.security import HostPolicy
 from server.settings import Settings, is_loopback
 
-from conftest import REPO
+from support import REPO
 
 THRESHOLDS = "/api/safety/threshold"
 

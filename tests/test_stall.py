@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.emulators import EmulatorProcess
 
 from control_core.config import load_config
 from control_core.drivers.base import Driver
@@ -249,29 +250,9 @@ def test_sigstop_of_the_loop_process_mid_run_halts_with_a_stall_reason(start_con
     _stall_mid_run(console)
 
 
-def _realtime_priority() -> None:
-    """The I/O unit stand-in at real-time priority where allowed, as a real unit keeps its clock."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-    except (AttributeError, OSError):
-        pass
-
-
 @pytest.mark.slow
 def test_sigstop_of_the_loop_process_on_the_emulator_halts_with_a_stall_reason(start_console, tmp_path):
-    log_path = tmp_path / "emulator.log"
-    out = open(log_path, "wb")
-    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
-                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_realtime_priority)
-    try:
-        deadline = time.monotonic() + 30
-        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", log_path.read_text())):
-            assert emulator.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
+    with EmulatorProcess(tmp_path, realtime=True) as emulator:
         config = _config_with_stall_limit(tmp_path, CONSOLE_STALL_PERIODS)
-        console = start_console("--hardware", m.group(0), "--no-viewer", "--config", str(config))
+        console = start_console("--hardware", emulator.url, "--no-viewer", "--config", str(config))
         _stall_mid_run(console)
-    finally:
-        emulator.terminate()
-        emulator.wait(10)
-        out.close()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from workspace import PROPERTY, workspace_poses  # the property-test workspace
+from support.workspace import PROPERTY, workspace_poses  # the property-test workspace
 
 from control_core.config import load_config
 from control_core.errors import NonFiniteInput, PayloadError, SingularConfiguration

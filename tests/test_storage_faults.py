@@ -153,7 +153,7 @@ class FullDisk:
 
 
 @pytest.fixture
-def console(tmp_path):
+def app_runtime(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", plant="ideal", viewer=False, loop_process=False,
                         rt_priority=0, sim_speed=5.0, token=TOKEN)
     app = create_app(settings)
@@ -176,8 +176,8 @@ def _upload(client) -> str:
     return r.json()["id"]
 
 
-def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(console, monkeypatch):
-    client, runtime = console
+def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     traj = _upload(client)
     disk = FullDisk(monkeypatch)
     disk.full = True
@@ -193,8 +193,8 @@ def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(cons
     assert client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).status_code == 201
 
 
-def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(console, monkeypatch):
-    client, runtime = console
+def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     traj = _upload(client)
     monkeypatch.setattr(Store, "free_bytes", lambda self: 3_000_000)
     r = client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"})
@@ -203,8 +203,8 @@ def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(console, m
     assert client.get("/api/runs").json() == [] and client.get("/api/state").json()["state"] == "idle"
 
 
-def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(console, monkeypatch, caplog):
-    client, runtime = console
+def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(app_runtime, monkeypatch, caplog):
+    client, runtime = app_runtime
     traj = _upload(client)
     disk = FullDisk(monkeypatch)
     run_id = client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).json()["id"]
@@ -239,8 +239,8 @@ def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(conso
     print(f"\nlog write failure → halted after {halted_after * 1e3:.0f} ms (API poll)")
 
 
-def test_a_database_that_refuses_writes_answers_507_not_500(console, monkeypatch):
-    client, runtime = console
+def test_a_database_that_refuses_writes_answers_507_not_500(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     store = runtime.store
     real = store._db
 

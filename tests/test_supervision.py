@@ -17,7 +17,7 @@ import signal
 import time
 
 import pytest
-from test_halt_path import loop_pid
+from support.runs import loop_pid
 from websockets.sync.client import connect
 
 from control_core.config import load_config

@@ -26,7 +26,7 @@ from server import viewer as viewer_module
 from server.scene import (ARROW_M_PER_KGF, ARROW_MIN_M, COMPRESSION_RGB, MARGIN_AMBER_RGB,
                           MARGIN_GREEN_RGB, MARGIN_RED_RGB, TENSION_RGB, margin_colour, quaternion_z_to)
 from server.viewer import HALT_REASON, Viewer
-from viewer_support import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,
+from support.viewer import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,
                             drain_until, make_frame, open_client, scene_summary)
 
 # paper, unbalanced payload (150 kgf at P_1) at [0, 0, 80, 0, 0, 0]: static link forces, kgf.

@@ -17,8 +17,8 @@ import pytest
 from control_core.config import load_config
 from control_core.kinematics import Geometry
 from server.viewer import HALT_REASON, Viewer
-from browser_support import WEBGL_ARGS
-from viewer_support import make_frame
+from support.browser import WEBGL_ARGS
+from support.viewer import make_frame
 
 pytestmark = pytest.mark.browser
 sync_api = pytest.importorskip("playwright.sync_api")

@@ -25,7 +25,7 @@ from control_core.statics import Payload
 from server import viser_compat
 from server.loop_handle import ThreadedLoop
 from server.viewer import HALT_REASON, Viewer, own_origins
-from viewer_support import Latest, SceneState, buffer_state, camera_message, drain_until, make_frame, open_client
+from support.viewer import Latest, SceneState, buffer_state, camera_message, drain_until, make_frame, open_client
 
 CONSOLE_ORIGIN = "http://127.0.0.1:8000"
 FOREIGN_ORIGINS = ["http://evil.example", "http://127.0.0.1:9", "https://127.0.0.1:8000", "null",

@@ -1,0 +1,84 @@
+"""The dashboard in the browser: a page on a console's dashboard (recording every request and
+aborting any beyond 127.0.0.1), the browser tests' token, and the console's state between tests."""
+from __future__ import annotations
+
+import json
+from urllib.parse import urlsplit
+
+import httpx
+
+from support import REPO
+from support.browser import LOOPBACK, LoopbackContext
+
+ARTIFACTS = REPO / "test-artifacts"
+TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
+
+
+def auth() -> dict:
+    return {"Authorization": f"Bearer {TOKEN}"}
+
+
+def ensure_idle(base: str) -> None:
+    """Leave the console idle or done with the configured thresholds, whatever an earlier test
+    left (halted → reset)."""
+    state = httpx.get(f"{base}/api/state").json()["state"]
+    if state in ("initial_test", "homing", "running", "parking", "moving", "holding", "streaming"):
+        httpx.post(f"{base}/api/halt")
+        state = "halted"
+    # The thresholds first: a platform resting above a lowered threshold would halt again at once.
+    safety = httpx.get(f"{base}/api/config").json()["safety"]
+    defaults = {"cond_halt": safety["cond_halt"], "cond_rate_warn": safety["cond_rate_warn"]}
+    assert httpx.put(f"{base}/api/safety/threshold", json=defaults, headers=auth()).json() == defaults
+    if state == "halted":
+        assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
+    assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
+
+
+class Page(LoopbackContext):
+    """A fresh browser context on the dashboard that records every request it attempts and
+    aborts any that would leave 127.0.0.1."""
+
+    def __init__(self, browser, base: str, token: str | None):
+        super().__init__(browser, {"width": 1680, "height": 1250})
+        self.websockets: list[str] = []
+        if token is not None:
+            self.context.add_init_script(f"localStorage.setItem('stewart-console.token', {json.dumps(token)})")
+        self.page = self.open_page()
+        self.page.on("websocket", lambda ws: self.websockets.append(ws.url))
+        self.page.goto(base + "/")
+
+    def banner_state(self) -> str:
+        return self.page.get_attribute("[data-testid=banner]", "data-state")
+
+    def wait_state(self, *states: str, timeout_ms: float = 15000) -> str:
+        self.page.wait_for_function(
+            "states => states.includes(document.getElementById('banner').dataset.state)",
+            arg=list(states), timeout=timeout_ms)
+        return self.banner_state()
+
+    def screenshot(self, name: str, full_page: bool = True) -> None:
+        ARTIFACTS.mkdir(exist_ok=True)
+        self.page.evaluate("window.scrollTo(0, 0)")   # the sticky banner at the top of the picture
+        self.page.screenshot(path=str(ARTIFACTS / f"dashboard-{name}.png"), full_page=full_page)
+
+    def close(self) -> None:
+        """Asserts what every test needs: no script error, nothing beyond loopback attempted."""
+        try:
+            assert self.errors == [], f"script errors in the page: {self.errors}"
+            assert self.blocked == [], f"requests beyond loopback were attempted: {self.blocked}"
+            for url in self.requested + self.websockets:
+                assert urlsplit(url).hostname == LOOPBACK, url
+        finally:
+            super().close()
+
+
+def choose_preset(page, preset: str) -> dict:
+    """Choose a preset in the run strip; its safety report (the page uploads the preset the first
+    time, and re-checks the stored copy after that)."""
+    def is_check(r):
+        return r.request.method == "POST" and (r.url.endswith("/api/trajectories") or r.url.endswith("/api/safety/check"))
+    with page.expect_response(is_check, timeout=30000) as answer:
+        page.select_option("[data-testid=preset-select]", preset)
+    body = answer.value.json()
+    assert answer.value.status in (200, 201), body
+    return body["check"] if "check" in body else body
