@@ -5,10 +5,11 @@ tmp_path, a known token; started by tests/support/console.py), the browser, and 
 scheduling noise measured during a test (tests/support/timing.py).
 
 Tiers (markers, declared in pyproject.toml): ``browser`` (drives Chromium), ``realtime`` (a
-real console process or a real-time loop: its claims involve wall-clock time, so it runs alone,
-not beside other tests), ``slow`` (simulation runs of a few seconds). They are given here from
-what a test uses, not by hand in each module: see REALTIME_FIXTURES and REALTIME_MODULES.
-`./scripts/test --fast` runs what has none of them (the unit and property tier)."""
+real console process or a real-time loop), ``timing`` (claims about wall-clock time: run alone,
+one at a time; implies ``realtime``), ``slow`` (seconds of work: simulation runs, processes
+started and awaited). They are given here from what a test uses, not by hand in each module
+(REALTIME_FIXTURES, REALTIME_MODULES, TIMING_MODULES); ``slow`` and single ``timing`` tests by
+hand. `./scripts/test --fast` runs what has none of them (the unit and property tier)."""
 from __future__ import annotations
 
 import secrets
@@ -20,19 +21,29 @@ from support.console import Console, new_token, serve
 from support.dashboard import TOKEN as DASHBOARD_TOKEN
 from support.timing import NoiseProbe
 
-#: Fixtures that start a console process or a real-time loop, or time the host: a test that
-#: uses one (directly or through another fixture) is marked ``realtime``.
+#: Fixtures that start a console process or a real-time loop: a test that uses one (directly or
+#: through another fixture) is marked ``realtime``.
 REALTIME_FIXTURES = frozenset({
-    "start_console", "shared_console", "browser_console", "operator_console", "host_noise",
-    "modes_console", "halt_port_console", "ideal_console", "fuzz_console",
+    "start_console", "shared_console", "browser_console", "operator_console", "modes_console",
+    "halt_port_console", "ideal_console", "fuzz_console", "host_noise",
 })
-#: Modules whose tests run a real-time loop, a server, or sockets on wall-clock deadlines
-#: without one of those fixtures (their own threads and processes).
+#: Modules whose tests run a real-time loop, a listener process or sockets on wall-clock deadlines
+#: of their own (their own threads and processes, without one of those fixtures).
 REALTIME_MODULES = frozenset({
-    "test_loop_process", "test_loop_rate", "test_loop_timing", "test_loop_handle", "test_hardware_realtime",
-    "test_halt_port", "test_halt_path", "test_stall", "test_supervision", "test_modbus_experiment",
-    "test_modbus_api", "test_io_link_impairment", "test_io_link_security", "test_cli_stream",
-    "test_packaging", "test_viewer", "test_viewer_guards", "test_ws_caps", "test_events",
+    "test_loop_process", "test_loop_timing", "test_hardware_realtime", "test_halt_port", "test_halt_path",
+    "test_stall", "test_supervision", "test_modbus_experiment", "test_modbus_api", "test_io_link_impairment",
+    "test_io_link_security", "test_cli_stream", "test_packaging", "test_viewer_guards", "test_ws_caps",
+    "test_udp_driver",
+})
+#: Modules whose claims are about wall-clock time (a latency, a rate, a deadline, a watchdog):
+#: marked ``timing`` (and so ``realtime``), they run alone, one at a time, not beside other
+#: tests (./scripts/test). A single test elsewhere carries ``@pytest.mark.timing`` by hand.
+TIMING_MODULES = frozenset({
+    "test_halt_path", "test_halt_port", "test_stall", "test_loop_process", "test_loop_timing",
+    "test_hardware_realtime", "test_modbus_experiment", "test_modbus_api", "test_supervision",
+    "test_api_persistence", "test_io_link_impairment", "test_io_link_security", "test_viewer_guards",
+    "test_ws_caps", "test_udp_driver", "test_api_modes", "test_browser", "test_browser_operator",
+    "test_browser_modes",
 })
 #: Fixtures that drive the browser.
 BROWSER_FIXTURES = frozenset({"browser"})
@@ -41,9 +52,13 @@ BROWSER_FIXTURES = frozenset({"browser"})
 def pytest_collection_modifyitems(config, items):
     for item in items:
         names = set(getattr(item, "fixturenames", ()))
+        module = item.module.__name__.rpartition(".")[2]
         if names & BROWSER_FIXTURES:
             item.add_marker(pytest.mark.browser)
-        if names & REALTIME_FIXTURES or item.module.__name__.rpartition(".")[2] in REALTIME_MODULES:
+        timing = module in TIMING_MODULES or "host_noise" in names or item.get_closest_marker("timing") is not None
+        if timing and item.get_closest_marker("timing") is None:
+            item.add_marker(pytest.mark.timing)
+        if timing or names & REALTIME_FIXTURES or module in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
 
 

@@ -42,6 +42,7 @@ def test_mailbox_keeps_only_the_latest_frame():
     asyncio.run(scenario())
 
 
+@pytest.mark.timing
 def test_hub_rate_is_kept_while_one_client_is_stuck():
     """A client that never takes its frames does not delay the hub or a reading client."""
     async def scenario():

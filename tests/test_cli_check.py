@@ -13,6 +13,8 @@ ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 UNBALANCED = EXAMPLES / "payload_unbalanced.json"
 
+pytestmark = pytest.mark.slow   # a process of the console script per test
+
 
 def console_script() -> str:
     found = shutil.which("stewart-console") or shutil.which("stewart-console", path=str(Path(sys.executable).parent))

@@ -164,6 +164,7 @@ def store(tmp_path):
     s.close()
 
 
+@pytest.mark.timing
 def test_record_is_cheap_thread_safe_and_bounded(store):
     journal = Journal(store, max_events=1000)
     journal.start()

@@ -120,6 +120,7 @@ def run_emulator(tmp_path, *extra) -> str:
     return out.stdout
 
 
+@pytest.mark.slow
 def test_the_emulator_creates_the_default_key_file_and_says_its_priority(tmp_path):
     """`stewart-console emulator` with no key anywhere writes one to the default file (0600) and
     names the file, not the key; its start line says whether it got real-time priority."""

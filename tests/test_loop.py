@@ -132,6 +132,7 @@ def test_operator_halt_zeroes_valves_in_the_next_cycle():
         loop.reset()
 
 
+@pytest.mark.timing
 def test_halt_from_another_thread_while_realtime():
     """halt() is thread-safe: a halt from another thread latches within one period."""
     # A thread at normal priority on a busy machine can be late by far more than the stall limit

@@ -3,6 +3,7 @@ after safety.stuck_sensor_s (250 cycles), not after the 25 cycles it takes at 10
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from control_core.config import config_from_dict, load_config
 from control_core.drivers.simulator import SimulatorDriver
@@ -41,6 +42,7 @@ def cycles_to_stuck_halt(rate_hz: float) -> tuple[int, float]:
     raise AssertionError(f"not halted within 2 s at {rate_hz} Hz")
 
 
+@pytest.mark.slow
 def test_a_stuck_lvdt_halts_after_the_same_time_at_100_and_1000_hz():
     n100, s100 = cycles_to_stuck_halt(100.0)
     n1000, s1000 = cycles_to_stuck_halt(1000.0)

@@ -114,6 +114,7 @@ def test_the_telemetry_frame_has_the_api_fields_before_and_after_a_cycle():
     assert frame["loop"].keys() == {"period_ms", "jitter_ms_p99", "overruns"}
 
 
+@pytest.mark.timing
 def test_the_scheduler_runs_the_cycles_and_counts_an_overrun_without_bursting():
     timing = Timing()
     sched = Scheduler(0.005, timing)

@@ -218,6 +218,7 @@ def test_failure_throttle_escalates_and_forgets():
     assert t.failures("a") == 0
 
 
+@pytest.mark.timing
 def test_repeated_failures_are_slowed_without_slowing_anyone_else(start_console):
     c = start_console("--plant", "ideal", "--no-viewer")
     bad = {"Authorization": "Bearer " + "x" * 32}
@@ -256,6 +257,7 @@ def test_is_loopback():
     assert not is_loopback("0.0.0.0") and not is_loopback("10.0.0.2") and not is_loopback("console.lab")
 
 
+@pytest.mark.slow
 def test_binding_beyond_loopback_needs_an_explicit_token(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "STEWART_TOKEN"}
     r = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--host", "0.0.0.0", "--port", "0",

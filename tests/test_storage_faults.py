@@ -77,6 +77,7 @@ def _read_only(path: Path) -> str | None:
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("existing", [False, True], ids=["empty", "with-a-database"])
 def test_a_read_only_data_directory_refuses_to_start_with_status_2_and_one_line(tmp_path, existing):
     data = tmp_path / "data"
@@ -88,6 +89,7 @@ def test_a_read_only_data_directory_refuses_to_start_with_status_2_and_one_line(
     assert "Read-only file system" in line or "Permission denied" in line, line
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _can_unshare(), reason="needs root and mount namespaces for a tiny tmpfs")
 def test_a_full_data_directory_refuses_to_start_with_status_2_and_one_line(tmp_path):
     data = tmp_path / "data"
