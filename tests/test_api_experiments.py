@@ -16,6 +16,7 @@ import io
 import time
 
 import pytest
+from support.wait import hold_for
 
 from control_core.experiment import LOG_COLUMNS
 
@@ -163,8 +164,8 @@ def test_an_experiment_cut_off_by_a_dying_console_is_interrupted(start_console, 
         assert c.get(f"/api/experiments/{exp_id}/files/report.json").status_code == 404
         # Longer than the whole experiment takes (about 3 s): an orphaned process would have
         # written its report by now.
-        time.sleep(max(0.0, killed_at + 8.0 - time.monotonic()))
-        assert not (data / "experiments" / exp_id / "report.json").exists()
+        hold_for(lambda: not (data / "experiments" / exp_id / "report.json").exists(),
+                 max(0.0, killed_at + 8.0 - time.monotonic()), what="no report written by an orphaned process")
         # Nothing is left computing: a new experiment is accepted.
         assert c.post("/api/experiments", json={"number": 1, "plant": "ideal"}).status_code == 202
 

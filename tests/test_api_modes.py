@@ -15,6 +15,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets.sync.client as ws_client
+from support.wait import hold_for, wait_until
 
 from control_core.config import load_config
 from control_core.kinematics import Geometry, inverse_kinematics
@@ -81,8 +82,9 @@ def test_park_engage_move_over_rest(modes_console):
         r = c.post("/api/move", json={"pose": target, "speed_scale": 0.8})
         assert r.status_code == 200, r.text
         to_state(modes_console, c, ("holding",))
-        time.sleep(0.3)
-        np.testing.assert_allclose(lengths_of(c.get("/api/state").json()["pose"]), lengths_of(target), atol=0.1)
+        wait_until(lambda: np.allclose(lengths_of(c.get("/api/state").json()["pose"]), lengths_of(target), rtol=0, atol=0.1),
+                   timeout=5, what="the held pose at the target (links within 0.1 cm)",
+                   detail=lambda: c.get("/api/state").json()["pose"])
 
 
 def test_refusals_name_the_reason_and_change_nothing(modes_console):
@@ -97,10 +99,12 @@ def test_refusals_name_the_reason_and_change_nothing(modes_console):
         r = c.post("/api/move", json={"pose": {"x": 0, "y": 0, "z": 95, "alpha": 0, "beta": 0}})
         assert r.status_code == 422 and "gamma" in r.text
         assert c.post("/api/stream/stop").status_code == 409
-        time.sleep(0.2)
-        after = c.get("/api/state").json()
-        assert after["state"] == "holding"
-        np.testing.assert_allclose(lengths_of(after["pose"]), lengths_of(before["pose"]), atol=0.05)
+
+        def unchanged() -> bool:
+            after = c.get("/api/state").json()
+            return after["state"] == "holding" and np.allclose(lengths_of(after["pose"]), lengths_of(before["pose"]),
+                                                               rtol=0, atol=0.05)
+        hold_for(unchanged, 0.2, what="holding at the same pose after the refusals")
     with modes_console.client(auth=False) as anon:
         for path in ("/api/park", "/api/engage", "/api/stream/start", "/api/stream/stop"):
             assert anon.post(path, json={}).status_code == 401, path
@@ -192,9 +196,13 @@ def test_stream_loss_holds_then_parks(modes_console):
             for k in range(10):
                 ws.send(json.dumps({"pose": as_pose(sines(k / 60))}))
                 time.sleep(1 / 60)
-        time.sleep(0.6)
-        snap = collect_frames(modes_console, 0.2)[-1]
-        assert snap["state"] == "streaming" and snap["motion"]["stream"]["held"], snap.get("halt_reason")
+        frames: list[dict] = []
+
+        def held() -> dict | None:
+            frames[:] = collect_frames(modes_console, 0.1)
+            return next((f for f in frames if f["state"] == "streaming" and f["motion"]["stream"]["held"]), None)
+        wait_until(held, timeout=CFG.motion.stream_timeout_ms / 1e3 + 5, what="the lost stream held",
+                   detail=lambda: (frames[-1]["state"], frames[-1].get("halt_reason")) if frames else None)
         to_state(modes_console, c, ("parking", "parked"), timeout=CFG.motion.stream_park_s + 5)
         to_state(modes_console, c, ("parked",), timeout=40)
 

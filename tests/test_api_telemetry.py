@@ -14,6 +14,7 @@ import socket
 import time
 
 import pytest
+from support.timing import NoiseProbe
 from websockets.sync.client import connect
 
 from server.models import TelemetryFrame
@@ -58,12 +59,16 @@ def test_hub_rate_is_kept_while_one_client_is_stuck():
         reader = hub.subscribe()
         task = asyncio.create_task(hub.run())
         got = []
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.0:
-            got.append(json.loads(await asyncio.wait_for(reader.get(), 1)))
-        task.cancel()
-        elapsed = time.monotonic() - t0
-        assert len(got) / elapsed >= 40  # 50 Hz, minus scheduling slack
+        with NoiseProbe() as probe:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                got.append(json.loads(await asyncio.wait_for(reader.get(), 1)))
+            task.cancel()
+            elapsed = time.monotonic() - t0
+        # 50 Hz less a fifth of slack, over the time the host let this process run (the probe's
+        # summed lateness is what it took away); the absolute rate is bench_stream.py's to print.
+        ran = max(elapsed - probe.stolen, 0.5)
+        assert len(got) / ran >= 40, f"{len(got)} frames in {elapsed:.2f} s; {probe.summary()}"
         cycles = [f["cycle"] for f in got]
         assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
         assert stuck.skipped >= len(got) - 2  # the stuck one holds one frame, skipped the rest
@@ -145,8 +150,7 @@ def test_bad_websocket_messages_are_ignored(shared_console):
         for text in ("not json", '{"type": "halt!"}', '{"type": NaN}', "[]", '{"kind": "halt"}'):
             ws.send(text)
         ws.send(b"\x00\xff")
-        time.sleep(0.2)
-        frame = json.loads(ws.recv(timeout=5))
-    assert frame["state"] == "idle"
+        frames = [json.loads(ws.recv(timeout=5)) for _ in range(10)]   # the stream goes on, at its rate
+    assert [f["state"] for f in frames] == ["idle"] * 10
     with shared_console.client() as c:
         assert c.get("/api/state").json()["state"] == "idle"

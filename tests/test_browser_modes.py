@@ -26,6 +26,7 @@ from control_core.config import load_config
 from control_core.kinematics import Geometry, inverse_kinematics
 
 from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth  # noqa: F401
+from support.wait import hold_for, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -183,11 +184,12 @@ def test_engage_move_refused_move_and_park(modes, browser_console):
         assert f"{v['value']:.2f} cm" in line and f"{v['limit']:.2f} cm" in line, line
     msg = page.inner_text("[data-testid=modes-msg]")
     assert "422" in msg and "Nothing moved" in msg
-    time.sleep(1.0)
-    after = _state(browser_console)
-    assert after["state"] == "holding"
+    hold_for(lambda: _state(browser_console)["state"] == "holding", 1.0, what="holding after the refused move")
     # Still holding the accepted target (it may still be settling onto it), nowhere near z = 128.
-    assert _length_error(after["pose"], target) <= 0.02
+    after = wait_until(lambda: (s := _state(browser_console))["state"] == "holding"
+                       and _length_error(s["pose"], target) <= 0.02 and s, timeout=10,
+                       what="holding the accepted target within 0.02 cm", detail=lambda: _state(browser_console))
+    assert after["state"] == "holding"
     _no_side_scroll(page)
     _shot(page, "move-refused")
 

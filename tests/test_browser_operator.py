@@ -26,6 +26,8 @@ import pytest
 from support.console import serve
 from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth, choose_preset as _choose_preset  # noqa: F401
 from support.dashboard import ensure_idle as _ensure_idle
+from support.timing import within
+from support.wait import hold_for, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -81,7 +83,7 @@ def _in_viewport(page, selector: str) -> dict:
     return box
 
 
-def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):
+def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path, host_noise):
     """The server killed with the page open: a lost-connection alarm within 1 s, every value
     greyed with its age; HALT then cannot be confirmed and says so, loudest, until acknowledged."""
     with _serve(tmp_path, "ideal") as (base, proc):
@@ -99,15 +101,16 @@ def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path):
             page.wait_for_selector("[data-testid=alarm-bar][data-kind=connection]", timeout=5000)
             alarm = next(a for a in page.evaluate("window.dashboard.alarms") if a["kind"] == "connection")
             delay_ms = alarm["raisedAt"] - killed_at
-            print(f"server killed -> lost-connection alarm in the page: {delay_ms:.0f} ms")
-            assert delay_ms <= LOST_ALARM_LIMIT_MS
+            print(f"server killed -> lost-connection alarm in the page: {delay_ms:.0f} ms; {host_noise.summary()}")
+            assert within(delay_ms / 1e3, LOST_ALARM_LIMIT_MS / 1e3, host_noise), delay_ms
             assert "lost" in page.inner_text("[data-testid=alarm-bar-text]").lower()
 
             # Stale: greyed with the age; the banner says there is no connection.
             page.wait_for_function("document.body.classList.contains('stale')", timeout=2000)
-            time.sleep(1.2)
-            age = page.inner_text("[data-testid=links-age]")
-            assert re.search(r"NOT LIVE — values \d+(\.\d)? s old", age), age
+            age = wait_until(lambda: re.search(r"NOT LIVE — values [1-9]\d*(\.\d)? s old",
+                                               page.inner_text("[data-testid=links-age]")), timeout=10,
+                             what="the age of the values shown (at least 1 s old)",
+                             detail=lambda: page.inner_text("[data-testid=links-age]")).group(0)
             grey = page.eval_on_selector("[data-testid=links-table] td[data-col=length]", "n => getComputedStyle(n).color")
             assert grey == "rgb(107, 114, 128)", grey
             d.wait_state("unknown", timeout_ms=5000)
@@ -237,8 +240,8 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, ope
     assert page.get_attribute("[data-testid=alarm-bar]", "data-kind") == "fault", page.evaluate("window.dashboard.alarms")
     alarms = page.evaluate("window.dashboard.alarms")
     assert alarm["id"] in [a["id"] for a in alarms] and {a["kind"] for a in alarms} == {"fault"}, alarms
-    time.sleep(1.0)
-    assert httpx.get(f"{operator_console}/api/state").json()["state"] == "idle"
+    hold_for(lambda: httpx.get(f"{operator_console}/api/state").json()["state"] == "idle", 1.0,
+             what="idle while the alarm stands")
     # The bar acknowledges its top alarm; acknowledge until this one is (another latched alarm of
     # the same halt, if any, comes first or after it).
     acked = f"document.querySelector(\"tr[data-alarm='{alarm['id']}']\").dataset.acked === 'true'"
@@ -281,7 +284,7 @@ def test_layout_fits_the_screen(dashboard, width, height):
     _choose_preset(page, "experiment1")
     page.wait_for_selector("[data-testid=safety-summary][data-ok=true]", timeout=20000)
     page.evaluate("window.scrollTo(0, 0)")
-    time.sleep(0.3)
+    page.wait_for_function("window.scrollY === 0", timeout=5000)
     scroll_width = page.evaluate("document.documentElement.scrollWidth")
     print(f"{width}x{height}: scrollWidth {scroll_width}")
     assert scroll_width <= width

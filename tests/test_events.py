@@ -80,7 +80,8 @@ def test_a_websocket_halt_is_journaled_as_ws(start_console):
         async with websockets.connect(c.ws_url, open_timeout=10) as ws:
             await ws.recv()
             await ws.send(json.dumps({"type": "halt"}))
-            await asyncio.sleep(0.3)
+            while json.loads(await asyncio.wait_for(ws.recv(), 5))["state"] != "halted":
+                pass   # the connection stays open until the halt has taken
 
     asyncio.run(halt())
     events = _wait_for(c, lambda e: e["kind"] == "halt", kind="halt,command")

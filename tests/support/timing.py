@@ -86,6 +86,11 @@ class NoiseProbe:
     def worst(self) -> float:
         return max(self.lateness, default=0.0)
 
+    @property
+    def stolen(self) -> float:
+        """The summed lateness, s: the time the host kept this process from running."""
+        return sum(self.lateness)
+
     def summary(self) -> str:
         if not self.lateness:
             return "no probe samples"
