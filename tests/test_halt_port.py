@@ -36,6 +36,7 @@ from support import REPO
 from support.console import Console
 from support.runs import csv_trajectory, loop_pid
 from support.timing import HALT_ANSWER_S, assert_latencies, measuring_priority, within
+from support.wait import hold_for, wait_until
 
 from server import halt_port as hp
 
@@ -156,8 +157,7 @@ def test_keep_alive_pipelining_and_cors(port):
                        b"Connection: close\r\n\r\n")
     assert sneaky.startswith(b"HTTP/1.1 204") and b"Set-Cookie" not in sneaky  # no header is echoed raw
     port.loop_.wait_halts(3)
-    time.sleep(0.1)
-    assert port.status()["halts"] == 3, "the preflight must not halt"
+    hold_for(lambda: port.status()["halts"] == 3, 0.1, what="three halts: the preflight must not halt")
 
 
 @pytest.mark.parametrize("request_bytes, status", [
@@ -182,8 +182,7 @@ def test_what_is_not_a_halt_is_refused_and_does_not_halt(port, request_bytes, st
     assert out[9:12] in (status if isinstance(status, tuple) else (status,)), out[:200]
     body = json.loads(out.split(b"\r\n\r\n", 1)[1])
     assert body["message"] and body["errors"][0]["message"] == body["message"]
-    time.sleep(0.15)
-    assert port.loop_.halts == []
+    hold_for(lambda: port.loop_.halts == [], 0.15, what="no halt")
     assert port.status()["halts"] == 0
 
 
@@ -303,6 +302,18 @@ def halt_url(halt_port_console: Console) -> str:
     url = httpx.get(halt_port_console.url + "/api/config", timeout=10).json()["halt_url"]
     assert url and url.startswith("http://127.0.0.1:") and url.endswith("/api/halt"), url
     return url
+
+
+def newest_port_command(anon: httpx.Client, after_id: int = 0) -> dict | None:
+    """The newest halt-port command in the journal with an id above `after_id`, or None."""
+    return next((e for e in anon.get("/api/events", params={"limit": 50}).json()
+                 if e["source"] == "halt port" and e["kind"] == "command" and e["id"] > after_id), None)
+
+
+def journaled_port_command(anon: httpx.Client, after_id: int) -> dict:
+    """Wait for the journal's record of a halt-port command newer than `after_id`."""
+    return wait_until(lambda: newest_port_command(anon, after_id), timeout=5,
+                      what=f"a halt-port command journaled after event {after_id}")
 
 
 def timed_port_halt(client: httpx.Client, url: str, **kwargs) -> float:
@@ -449,11 +460,10 @@ def test_console_halt_port_with_the_loop_process_stopped(halt_port_console, clie
     while _alive(listener):
         assert time.monotonic() < deadline, f"the old listener {listener} did not end"
         time.sleep(0.05)
+    seen = (newest_port_command(anon) or {"id": 0})["id"]
     timed_port_halt(port, url)
     assert_halted(anon)
-    time.sleep(0.3)
-    last = next(e for e in anon.get("/api/events", params={"limit": 50}).json()
-                if e["source"] == "halt port" and e["kind"] == "command")
+    last = journaled_port_command(anon, seen)
     assert last["data"]["to_loop"] == "direct", last
     reset(auth)
 
@@ -699,7 +709,8 @@ def test_halt_port_with_the_loop_in_the_server_thread(start_console, tmp_path):
                 time.sleep(0.01)
             assert_halted(anon)
             reset(auth)
-        time.sleep(0.3)
-        last = next(e for e in anon.get("/api/events", params={"limit": 50}).json()
-                    if e["source"] == "halt port" and e["kind"] == "command")
+        wait_until(lambda: sum(e["source"] == "halt port" and e["kind"] == "command"
+                               for e in anon.get("/api/events", params={"limit": 50}).json()) >= 5,
+                   timeout=5, what="the five halt-port commands journaled")
+        last = newest_port_command(anon)
         assert last["data"]["to_loop"] == "through the server", last

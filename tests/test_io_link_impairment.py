@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from support.wait import wait_until
 
 from control_core.config import load_config
 from control_core.drivers.emulator import Emulator
@@ -99,7 +100,8 @@ def test_link_impairment_is_tolerated_or_halts_with_a_named_reason(kind, rate):
         while loop.state not in ("done", "halted") and time.monotonic() < end + 5:
             time.sleep(0.01)
         state, reason = loop.state, loop.halt_reason
-        time.sleep(0.05)                         # a few cycles of the latched state
+        cycle = loop.latest().cycle              # a few cycles of the latched state
+        wait_until(lambda: loop.latest().cycle >= cycle + 5, timeout=5, what="five cycles of the latched state")
         stop.set()
         th.join(5)
         ls = drv.link_stats()

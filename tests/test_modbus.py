@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from support.wait import wait_until
 
 from control_core.config import MODBUS_V_PER_COUNT, config_from_dict, load_config
 from control_core.drivers.modbus import ModbusTcpDriver, to_register, to_signed
@@ -174,6 +175,18 @@ def test_the_unit_refuses_an_out_of_range_valve_register(unit):
 
 
 # ---------------------------------------------------------------- faults halt the loop
+def connections_closed(emu) -> bool:
+    """The emulator has closed every client connection (its server saw each one lost)."""
+    server = emu._server
+    return server is None or not server.active_connections
+
+
+def await_drop(emu) -> None:
+    """Until a dropped connection has reached the client's socket (the emulator closes it in
+    its own thread, after drop_connections() returns)."""
+    wait_until(lambda: connections_closed(emu), timeout=5, what="the emulator's connections closed")
+
+
 FAULTS = {
     "exception": (lambda emu: emu.inject_exception(2), "Modbus exception 2 (illegal data address)"),
     "timeout": (lambda emu: emu.delay_answers(0.5), "no answer within 100 ms"),
@@ -193,7 +206,8 @@ def test_each_fault_halts_within_one_cycle_with_its_reason(unit, fault):
     loop = running_loop(cfg, drv, payload)
     inject, reason = FAULTS[fault]
     inject(emu)
-    time.sleep(0.02)   # a dropped connection reaches the client's socket
+    if fault == "dropped":
+        await_drop(emu)   # a dropped connection reaches the client's socket (stop() joins its thread)
     if fault == "stale":
         # The unit still echoes the last heartbeat written before the freeze; the first one it
         # does not echo is written in this cycle, and the next cycle's read finds it stale.
@@ -210,8 +224,9 @@ def test_each_fault_halts_within_one_cycle_with_its_reason(unit, fault):
             time.sleep(0.005)
         assert emu.watchdog_trips == 1
     elif fault == "timeout":
-        time.sleep(0.6)   # the delayed answers drain; safe() was written meanwhile
-        loop.step()
+        # The delayed answers drain; safe() was written meanwhile, and the halted loop keeps it.
+        wait_until(lambda: loop.step() is not None and np.all(emu.valves == 0), timeout=5,
+                   what="the valves at zero once the delayed answers have drained", detail=lambda: emu.valves)
     assert np.all(emu.valves == 0), (fault, emu.valves)
     assert loop.run_metrics("mb")["status"] == "halted"
 
@@ -249,7 +264,7 @@ def test_reconnection_only_while_the_valves_are_off(unit):
     drv.read()
     drv.write(np.full(6, 1.0))
     emu.drop_connections()
-    time.sleep(0.02)
+    await_drop(emu)
     assert "connection to the I/O unit" in drv.read().fault and not drv.connected
     for _ in range(5):                       # still driving: never reconnects
         drv.write(np.full(6, 1.0))
@@ -264,7 +279,7 @@ def test_reconnection_only_while_the_valves_are_off(unit):
     # Through the loop: a halt latched on the drop, the link back while halted, a new run after reset.
     loop = running_loop(CFG, drv, payload)
     emu.drop_connections()
-    time.sleep(0.02)
+    await_drop(emu)
     loop.step()
     assert loop.state == "halted" and "connection to the I/O unit" in loop.halt_reason
     deadline = time.monotonic() + 2.0
@@ -282,6 +297,7 @@ def test_reconnection_only_while_the_valves_are_off(unit):
     assert loop.state in ("homing", "running"), loop.halt_reason
 
 
+@pytest.mark.timing
 def test_the_units_watchdog_zeroes_the_valves_50_ms_after_the_console_stops(unit):
     """The console stops mid-run (no safe(), no more writes): the unit's watchdog zeroes and
     disables the valves 50 ms after the last heartbeat change, and says so in its status."""
