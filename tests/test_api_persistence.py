@@ -18,6 +18,8 @@ import time
 import pytest
 from support import REPO
 from support.emulators import EmulatorProcess
+from support.runs import running_frame_after
+from support.wait import wait_until
 from websockets.sync.client import connect
 
 from control_core.loop import LOG_COLUMNS
@@ -48,8 +50,9 @@ def test_everything_survives_a_restart_and_a_killed_run_is_interrupted(start_con
         done_log = c.get(f"/api/runs/{done_id}/log.csv").text
         killed_id = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "computed_force"}).json()["id"]
         first.wait_state(("running",), timeout=10)
-        time.sleep(0.3)
-        rows_before_kill = len(log_rows(c, killed_id))
+        running_frame_after(first.ws_url, 0.3)
+        rows_before_kill = wait_until(lambda: len(log_rows(c, killed_id)), timeout=10,
+                                      what="rows in the log of the run to be killed")
     first.kill()  # SIGKILL mid-run: no shutdown code runs
 
     second = start_console(*args, data_dir=data)
@@ -129,7 +132,7 @@ def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0
             assert r.status_code == 201, r.text
             run_id = r.json()["id"]
             first.wait_state(("running",), timeout=20)
-            time.sleep(1.0)
+            running_frame_after(first.ws_url, 1.0)
         t_seen, seen_at = _latest_frame(first.ws_url)
         killed_at = time.monotonic()
         first.kill()

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from support.wait import hold_for
 
 from control_core.config import load_config
 from control_core.drivers.simulator import SimulatorDriver
@@ -61,8 +62,7 @@ def test_the_in_thread_loop_cycles_from_start_and_releases_its_driver_at_close()
         time.sleep(0.01)
     loop.close()
     cycles = loop.timing()["cycles"]
-    time.sleep(0.05)
-    assert loop.timing()["cycles"] == cycles, "the loop still cycles after close"
+    hold_for(lambda: loop.timing()["cycles"] == cycles, 0.05, what="no cycle after close")
     assert np.all(driver._u == 0.0)
 
 

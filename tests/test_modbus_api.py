@@ -16,6 +16,7 @@ import pytest
 from support import REPO  # noqa: F401
 from support.console import TEST_STALL_S
 from support.emulators import EmulatorProcess, realtime_threads
+from support.wait import hold_for, wait_until
 from support.runs import read_log, spread_cm, start_experiment1, unbalanced_document
 
 from control_core.config import DEFAULT_CONFIG_PATH, load_config
@@ -87,12 +88,12 @@ def test_a_console_killed_mid_run_leaves_the_valves_to_the_units_watchdog(start_
         with console.client() as c:
             start_experiment1(c, controller="constant")
             console.wait_state(("running",), timeout=30)
-            time.sleep(0.3)
-            assert c.get("/api/state").json()["state"] == "running"
+            hold_for(lambda: c.get("/api/state").json()["state"] == "running", 0.3, what="the run going on")
         for child in _children(console.proc.pid):
             os.kill(child, signal.SIGKILL)
         console.kill()
-        time.sleep(0.5)
+        wait_until(lambda: "watchdog: heartbeat unchanged for" in emulator.log(), timeout=10,
+                   what="the unit's watchdog trip in its log")
     finally:
         stats = emulator.stop()
     assert stats["watchdog_trips"] == 1, stats

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support.emulators import EmulatorProcess
+from support.runs import running_frame_after
 
 from control_core.config import load_config
 from control_core.drivers.base import Driver
@@ -109,7 +110,8 @@ def test_a_stall_mid_run_halts_it_with_a_stall_reason_and_zero_valves():
         _wait(lambda: loop.state == "idle" and loop.latest() is not None, 5, "loop never ran")
         loop.start_run(RunSpec("r", preset("experiment1"), "computed_force"))
         _wait(lambda: loop.state == "running", 20, f"never running ({loop.state}, {loop.halt_reason})")
-        time.sleep(0.2)
+        cycle = loop.latest().cycle
+        _wait(lambda: loop.latest().cycle >= cycle + 20, 5, "not 20 cycles into the run")   # 0.2 s of it
         drv.stall(STALL_S)
         _wait(lambda: loop.state == "halted", 5, f"no halt after the stall ({loop.state})")
     finally:
@@ -222,7 +224,7 @@ def _stall_mid_run(console) -> dict:
         while (state := c.get("/api/state").json())["state"] != "running":
             assert state["state"] != "halted" and time.monotonic() < deadline, state
             time.sleep(0.02)
-        time.sleep(0.3)
+        running_frame_after(console.ws_url, 0.3)
         _stop_for(_loop_pid(console.proc.pid), STALL_S)
         run = console.wait_run(run_id, ("halted", "done"), timeout=15)
         assert run["status"] == "halted", run

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support.wait import hold_for
 from fastapi.testclient import TestClient
 
 import server.store as store_module
@@ -188,8 +189,7 @@ def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(app_
     assert "No space left on device" in r.json()["detail"]["message"]
     assert client.get("/api/runs").json() == []
     assert list((runtime.store.logs_dir).glob("*.csv")) == []
-    time.sleep(0.1)
-    assert client.get("/api/state").json()["state"] == "idle"
+    hold_for(lambda: client.get("/api/state").json()["state"] == "idle", 0.1, what="idle after the refusal")
     assert all(u == 0.0 for u in runtime.loop.snapshot()["u"])
     disk.full = False
     assert client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).status_code == 201
@@ -223,7 +223,9 @@ def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(app_r
         assert run["halt_reason"] == state["halt_reason"] and run["ended"] is not None
         assert run["metrics"]["status"] == "halted"
         assert "No space left on device" in run["metrics"]["log_error"]
-        time.sleep(0.5)   # the loop keeps cycling while halted: nothing more is logged
+        # The loop keeps cycling while halted: nothing more is logged.
+        hold_for(lambda: sum(r.levelno >= logging.ERROR for r in caplog.records) <= 1, 0.5,
+                 what="one error logged for the failed log")
     errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
     assert len(errors) == 1 and "No space left on device" in errors[0].getMessage(), \
         [r.getMessage() for r in errors]

@@ -25,6 +25,7 @@ from control_core.statics import Payload
 from server import viser_compat
 from server.loop_handle import ThreadedLoop
 from server.viewer import HALT_REASON, Viewer, own_origins
+from support.wait import hold_for, wait_until
 from support.viewer import Latest, SceneState, buffer_state, camera_message, drain_until, make_frame, open_client
 
 CONSOLE_ORIGIN = "http://127.0.0.1:8000"
@@ -117,8 +118,7 @@ def honest_client_sees_a_live_halt(view) -> dict:
     with open_client(view.port, origin=f"http://127.0.0.1:{view.port}") as ws:
         ws.send(camera_message())
         assert drain_until(ws, state, lambda: halt_uuid(view) in state.gui)
-        time.sleep(0.2)
-        drain_until(ws, state, lambda: False, timeout_s=0.3)
+        drain_until(ws, state, lambda: False, timeout_s=0.5)   # and what follows the replay
     return state.gui[halt_uuid(view)]["props"]
 
 
@@ -161,8 +161,7 @@ def test_a_foreign_client_past_the_handshake_is_closed_and_every_message_dropped
         except ConnectionClosed:
             closed = True
     assert closed
-    time.sleep(0.3)
-    assert view.halts == [] and view.firewall.presses == 0
+    hold_for(lambda: view.halts == [] and view.firewall.presses == 0, 0.3, what="no halt from the refused client")
     assert button_state(view) == before
     assert sum(view.firewall.refused.values()) > refused_before
     props = honest_client_sees_a_live_halt(view)
@@ -260,10 +259,10 @@ def test_a_flood_of_presses_during_a_slow_halt_costs_one_halt_per_burst(cfg):
                 press(ws, uuid)
             assert wait_for(lambda: v.firewall.presses == 300)
             frames_at_press = v.timing()["frames"]
-            time.sleep(0.5)
+            wait_until(lambda: v.timing()["frames"] >= frames_at_press + 3, timeout=5,
+                       what="the scene redrawn while halting")
         elapsed = time.perf_counter() - t0
         assert 1 <= len(calls) <= 2 + elapsed / 0.1
-        assert v.timing()["frames"] >= frames_at_press + 3          # redrawn while halting
     finally:
         v.stop()
 

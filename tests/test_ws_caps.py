@@ -11,6 +11,7 @@ import time
 import httpx
 import pytest
 import websockets
+from support.wait import wait_until
 
 DROP_WITHIN_S = 15.0  # ping period + pong timeout (5 s) with generous room for a loaded machine
 
@@ -55,9 +56,15 @@ def test_clients_beyond_the_cap_are_refused_with_the_reason(start_console):
         assert closed.value.rcvd.code == 1013
         assert "too many telemetry clients" in closed.value.rcvd.reason and "3" in closed.value.rcvd.reason
         await clients[0].close()
-        await asyncio.sleep(0.5)
-        again = await websockets.connect(c.ws_url, open_timeout=10)  # a place is free again
-        assert '"state"' in await asyncio.wait_for(again.recv(), 10)
+        deadline = time.monotonic() + 10
+        while True:   # a place is free again, once the server has seen the close
+            again = await websockets.connect(c.ws_url, open_timeout=10)
+            try:
+                assert '"state"' in await asyncio.wait_for(again.recv(), 10)
+                break
+            except websockets.ConnectionClosed as exc:
+                assert exc.rcvd is not None and exc.rcvd.code == 1013 and time.monotonic() < deadline, "no place free after a client left"
+                await asyncio.sleep(0.05)
         for ws in (again, *clients[1:]):
             assert '"state"' in await asyncio.wait_for(ws.recv(), 10)
             await ws.close()
@@ -99,9 +106,8 @@ def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
     c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
     idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
     try:
-        time.sleep(0.5)
-        r = httpx.get(c.url + "/api/health", timeout=10)
-        assert r.status_code == 503
+        wait_until(lambda: httpx.get(c.url + "/api/health", timeout=10).status_code == 503, timeout=10,
+                   what="503 with the 16 connections open")
     finally:
         for sock in idle:
             sock.close()
