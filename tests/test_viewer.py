@@ -2,7 +2,7 @@
 
 Frames are computed from the real core (kinematics + statics with the paper's unbalanced payload)
 and the scene is checked three ways: through the viser handles the view drew into
-(tests/viewer_support.scene_summary), through viser's own Python-side persistent message buffer,
+(tests/support/viewer.scene_summary), through viser's own Python-side persistent message buffer,
 and through a headless websocket client that speaks viser's wire protocol on 127.0.0.1 (it also
 presses HALT). The client guards are tested in tests/test_viewer_guards.py.
 """

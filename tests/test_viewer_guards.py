@@ -2,7 +2,7 @@
 pressed from a foreign web page, and cannot be disabled or hidden by any client at all.
 
 Every client here is a real websocket client on 127.0.0.1 speaking viser's msgpack protocol
-(tests/viewer_support.py). "Every kind of update" is built from viser's own definitions: each
+(tests/support/viewer.py). "Every kind of update" is built from viser's own definitions: each
 field of the button's server-side state and each of its props, plus the other messages a client
 can send (button hold, share tunnel, updates of the other GUI elements).
 """

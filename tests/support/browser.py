@@ -1,7 +1,8 @@
 """Shared by the browser tests: Debian's Chromium launched through Playwright, a browser context
 that records every request and aborts any beyond 127.0.0.1, and a real `stewart-console serve` on
-loopback ports (support.console.serve). The `browser` fixture (tests/conftest.py) launches Chromium once per module with
-this module's `CHROMIUM_ARGS`, or the test module's own `CHROMIUM_ARGS` when it sets one."""
+loopback ports (support.console.serve). The `browser` fixture (tests/conftest.py) launches
+Chromium once per module with this module's `CHROMIUM_ARGS`, or the test module's own
+`CHROMIUM_ARGS` when it sets one."""
 from __future__ import annotations
 
 import contextlib
