@@ -34,7 +34,7 @@ import pytest
 
 from support import REPO
 from support.console import Console
-from support.runs import csv_trajectory, loop_pid
+from support.runs import csv_trajectory, loop_pid, running_frame_after
 from support.timing import HALT_ANSWER_S, assert_latencies, measuring_priority, within
 from support.wait import hold_for, wait_until
 
@@ -553,7 +553,7 @@ def test_console_halt_port_halts_a_run(halt_port_console, clients):
     assert run.status_code == 201, run.text
     run_id = run.json()["id"]
     halt_port_console.wait_state(("running",), timeout=60)
-    time.sleep(0.3)
+    running_frame_after(halt_port_console.ws_url, 0.3)
     timed_port_halt(port, url)
     halt_port_console.wait_run(run_id, ("halted",), timeout=10)
     assert_halted(anon)

@@ -273,8 +273,8 @@ def test_reconnection_only_while_the_valves_are_off(unit):
         assert f.fault is not None and "reconnecting only while the valves are off" in f.fault
     assert drv.stats()["connects"] == 1 and not drv.connected
     drv.safe()                               # the valves commanded off
-    time.sleep(0.06)
-    f = drv.read()
+    f = wait_until(lambda: (f := drv.read()).valid and f.fault is None and drv.connected and f, timeout=5,
+                   what="the link back once the valves are off", detail=lambda: drv.stats())
     assert drv.connected and f.valid and f.fault is None and drv.stats()["connects"] == 2
     # Through the loop: a halt latched on the drop, the link back while halted, a new run after reset.
     loop = running_loop(CFG, drv, payload)
