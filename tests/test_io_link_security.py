@@ -24,6 +24,7 @@ from control_core.loop import ControlLoop, RunSpec
 from control_core.statics import Payload
 from control_core.trajectory import preset
 
+from support.wait import wait_until
 from support.linkproxy import LinkProxy  # the loopback wire tap and impairment
 
 KEY = b"shared key of the test I/O link"
@@ -140,7 +141,8 @@ def test_captured_commands_replayed_from_another_socket_or_the_bound_address_mov
                 time.sleep(0.01)
         finally:
             attacker.close()
-        time.sleep(0.05)
+        wait_until(lambda: (ls := emu.link_stats())["foreign"] >= 200 and ls["replayed"] >= 200, timeout=5,
+                   what="every foreign and replayed datagram taken by the unit", detail=emu.link_stats)
         worst = max(worst, float(np.max(np.abs(emu.valves))))
     finally:
         console.join()

@@ -82,3 +82,25 @@ def choose_preset(page, preset: str) -> dict:
     body = answer.value.json()
     assert answer.value.status in (200, 201), body
     return body["check"] if "check" in body else body
+
+
+def install_halt_probe(page) -> None:
+    """Time the click and the banner's change to halted in the page (performance.now(), ms)."""
+    page.evaluate("""() => {
+        const probe = window.__haltProbe = {};
+        const banner = document.getElementById('banner');
+        document.getElementById('halt-btn').addEventListener(
+            'click', () => { probe.click = performance.now(); }, {capture: true});
+        window.addEventListener('keydown', (ev) => {
+            if (ev.key === 'F9' && probe.click === undefined) probe.click = performance.now();
+        }, {capture: true});
+        new MutationObserver(() => {
+            if (banner.dataset.state === 'halted' && probe.banner === undefined) probe.banner = performance.now();
+        }).observe(banner, {attributes: true, attributeFilter: ['data-state']});
+    }""")
+
+
+def halt_latency_ms(page) -> float:
+    page.wait_for_function("window.__haltProbe.banner !== undefined", timeout=5000)
+    probe = page.evaluate("window.__haltProbe")
+    return probe["banner"] - probe["click"]
