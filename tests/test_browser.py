@@ -17,7 +17,6 @@ import csv
 import io
 import json
 import time
-from urllib.parse import urlsplit
 
 import httpx
 import pytest

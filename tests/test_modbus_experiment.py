@@ -13,10 +13,6 @@ at most B. In-process the ideal plant's sensors are exact, so this is the whole 
 from __future__ import annotations
 
 import json
-import os
-import re
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
