@@ -39,12 +39,13 @@ REALTIME_MODULES = frozenset({
 #: marked ``timing`` (and so ``realtime``), they run alone, one at a time, not beside other
 #: tests (./scripts/test). A single test elsewhere carries ``@pytest.mark.timing`` by hand, or
 #: uses ``host_noise`` (the browser tests' halt banner and lost-connection alarm). The other
-#: browser tests assert what the page shows, with generous waits: they run beside other tests.
+#: browser tests but those of the modes page (a stream on its deadlines) assert what the page
+#: shows, with generous waits: they run beside other tests.
 TIMING_MODULES = frozenset({
     "test_halt_path", "test_halt_port", "test_stall", "test_loop_process", "test_loop_timing",
     "test_hardware_realtime", "test_modbus_experiment", "test_modbus_api", "test_supervision",
     "test_api_persistence", "test_io_link_impairment", "test_io_link_security", "test_viewer_guards",
-    "test_ws_caps", "test_udp_driver", "test_api_modes",
+    "test_ws_caps", "test_udp_driver", "test_api_modes", "test_browser_modes",
 })
 #: Fixtures that drive the browser.
 BROWSER_FIXTURES = frozenset({"browser"})
