@@ -38,8 +38,8 @@ def cond_of(values) -> float:
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
-    from conftest import Console
+def limits_console(tmp_path_factory):
+    from support.console import Console
     import secrets
     base = tmp_path_factory.mktemp("limits-console")
     c = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "realistic", "--no-viewer"],
@@ -96,10 +96,10 @@ BAD_STREAMS = [
 ]
 
 
-def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(console):
-    with console.client() as c:
-        ensure_holding(console, c)
-        before = motion_now(console)
+def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(limits_console):
+    with limits_console.client() as c:
+        ensure_holding(limits_console, c)
+        before = motion_now(limits_console)
         for body, field, value, limit, unit in BAD_STREAMS:
             r = c.post("/api/stream/start", json=body)
             assert r.status_code == 422, (body, r.text)
@@ -115,7 +115,7 @@ def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(console):
                    headers={"Content-Type": "application/json"})
         assert r.status_code == 422 and r.json()["errors"][0]["field"] == "gain", r.text
         # Nothing changed and nothing oscillates: holding with the holding controller, valves quiet.
-        held = frames(console, 1.0)
+        held = frames(limits_console, 1.0)
         assert all(f["state"] == "holding" for f in held)
         assert held[-1]["motion"]["controller"] == "computed_force"
         assert held[-1]["motion"]["tau"] == pytest.approx(before["motion"]["tau"])
@@ -128,7 +128,7 @@ def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(console):
         # The limits themselves are accepted: the largest constant gain holds without a target.
         r = c.post("/api/stream/start", json={"controller": "constant", "gain": HI})
         assert r.status_code == 200, r.text
-        streamed = frames(console, 1.5)
+        streamed = frames(limits_console, 1.5)
         while streamed and streamed[0]["state"] == "holding":   # frames built before the start
             streamed.pop(0)
         assert len(streamed) > 20 and all(f["state"] == "streaming" for f in streamed), streamed[-1]["halt_reason"]
@@ -138,25 +138,25 @@ def test_stream_start_refuses_what_a_run_refuses_and_nothing_moves(console):
         assert c.post("/api/stream/stop").status_code == 200
 
 
-def test_a_mode_change_resets_the_controller(console):
-    with console.client() as c:
-        ensure_holding(console, c)
-        f = motion_now(console)
+def test_a_mode_change_resets_the_controller(limits_console):
+    with limits_console.client() as c:
+        ensure_holding(limits_console, c)
+        f = motion_now(limits_console)
         tau0 = default_tau_here(f)
         assert f["motion"]["tau"] == pytest.approx(tau0, rel=0.02)
         # A constant-gain stream, stopped: the hold is computed-force again, with τ of (49).
         assert c.post("/api/stream/start", json={"controller": "constant", "gain": HI}).status_code == 200
         assert c.post("/api/stream/stop").json()["state"] == "holding"
-        m = motion_now(console)["motion"]
+        m = motion_now(limits_console)["motion"]
         assert (m["kind"], m["controller"], m["gain"]) == ("hold", "computed_force", None)
         assert m["tau"] == pytest.approx(tau0, rel=0.02)
         # A stream with τ = 1.5 s, stopped; the next stream without τ does not reuse 1.5 s.
         assert c.post("/api/stream/start", json={"tau": 1.5}).status_code == 200
-        assert motion_now(console)["motion"]["tau"] == pytest.approx(1.5)
+        assert motion_now(limits_console)["motion"]["tau"] == pytest.approx(1.5)
         assert c.post("/api/stream/stop").status_code == 200
-        assert motion_now(console)["motion"]["tau"] == pytest.approx(tau0, rel=0.02)
+        assert motion_now(limits_console)["motion"]["tau"] == pytest.approx(tau0, rel=0.02)
         assert c.post("/api/stream/start", json={}).status_code == 200
-        m = motion_now(console)["motion"]
+        m = motion_now(limits_console)["motion"]
         assert (m["controller"], m["tau"]) == ("computed_force", pytest.approx(tau0, rel=0.02))
         assert c.post("/api/stream/stop").status_code == 200
         # A move after a stream: the move's own controller.
@@ -164,34 +164,34 @@ def test_a_mode_change_resets_the_controller(console):
         assert c.post("/api/stream/stop").status_code == 200
         r = c.post("/api/move", json={"pose": as_pose([0, 0, 95, 0, 0, 0])})
         assert r.status_code == 200, r.text
-        m = motion_now(console)["motion"]
+        m = motion_now(limits_console)["motion"]
         assert m["controller"] == "computed_force" and m["tau"] != pytest.approx(1.5)
         assert TAU_LO <= m["tau"] <= TAU_HI
-        console.wait_state(("holding",), 30)
+        limits_console.wait_state(("holding",), 30)
 
 
-def test_the_envelope_follows_the_halt_threshold(console):
+def test_the_envelope_follows_the_halt_threshold(limits_console):
     """Lowering cond_halt lowers the envelope's cond(D) limit a margin below it: a streamed
     target above the new limit is not followed (counted as limited) rather than accepted and
     halted on mid-motion."""
     neutral = list(CFG.motion.neutral_pose)
     target = neutral[:5] + [15.0]
     assert cond_of(neutral) < 200 < cond_of(target) < CFG.motion.stream_cond_limit
-    with console.client() as c:
-        ensure_holding(console, c)
+    with limits_console.client() as c:
+        ensure_holding(limits_console, c)
         try:
             r = c.put("/api/safety/threshold", json={"cond_halt": 200})
             assert r.status_code == 200, r.text
             assert c.post("/api/stream/start", json={}).status_code == 200
-            with ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
-                ws.send(json.dumps({"token": console.token}))
+            with ws_client.connect(limits_console.url.replace("http", "ws") + "/ws/stream", open_timeout=10) as ws:
+                ws.send(json.dumps({"token": limits_console.token}))
                 for values in (target, neutral[:5] + [10.0]):
                     ws.send(json.dumps({"pose": as_pose(values)}))
                     reply = json.loads(ws.recv(timeout=5))
                     assert reply["followed"] is False and "cond(D)" in reply["reason"], reply
                     limit = (1 - CFG.motion.stream_cond_margin) * 200
                     assert f"{limit:g}" in reply["reason"], reply
-            tail = frames(console, 0.5)
+            tail = frames(limits_console, 0.5)
             assert all(f["state"] == "streaming" for f in tail), tail[-1]["halt_reason"]
             assert tail[-1]["motion"]["stream"]["limited"] >= 2
             assert c.post("/api/stream/stop").status_code == 200
@@ -204,7 +204,7 @@ def test_a_mode_whose_own_tau_is_outside_the_limits_is_refused_over_http(start_c
     park and a move are refused with 422 naming tau, its value, the limit and the unit, and the
     console stays idle."""
     import re as _re
-    from conftest import lenient_stall_config
+    from support.console import lenient_stall_config
     path = lenient_stall_config(tmp_path)
     text, n = _re.subn(r"(?m)^tau_min_s = [0-9.]+", "tau_min_s = 0.5", path.read_text())
     assert n == 1

@@ -38,8 +38,8 @@ FOREIGN = datagram([6.0, -6.0, 100.0, 8.0, -8.0, 8.0])
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
-    from conftest import Console
+def sources_console(tmp_path_factory):
+    from support.console import Console
     import secrets
     base = tmp_path_factory.mktemp("sources-console")
     c = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal", "--no-viewer", "--stream-udp", "0"],
@@ -130,23 +130,23 @@ class Background:
         self.sock.close()
 
 
-def test_a_pre_emptive_sender_never_takes_a_stream_that_names_its_source(console):
-    with console.client() as c, sender() as mine:
-        ensure_holding(console, c)
-        with Background(console, 1, 0.01) as early:          # 100 Hz, from before the start
+def test_a_pre_emptive_sender_never_takes_a_stream_that_names_its_source(sources_console):
+    with sources_console.client() as c, sender() as mine:
+        ensure_holding(sources_console, c)
+        with Background(sources_console, 1, 0.01) as early:          # 100 Hz, from before the start
             time.sleep(0.2)
             r = c.post("/api/stream/start", json={"source": name_of(mine)})
             assert r.status_code == 200, r.text
             # The state's stream is the latest telemetry frame's: it follows the start within a frame.
             counts = wait_counts(c, lambda k: k["source"] is not None)
             assert counts["source"] == name_of(mine) and counts["named"] is True, counts
-            sent = send_sines(mine, console, 120)
+            sent = send_sines(mine, sources_console, 120)
             counts = wait_counts(c, lambda k: k["received"] >= 0.9 * sent)
         assert early.sent > 100
         assert counts["source"] == name_of(mine) and counts["received"] <= sent, counts
         assert counts["dropped"] > 0       # the early sender's datagrams, counted in the listener
         frames = []
-        with ws_client.connect(console.ws_url, open_timeout=10) as tel:
+        with ws_client.connect(sources_console.ws_url, open_timeout=10) as tel:
             for _ in range(5):
                 frames.append(json.loads(tel.recv(timeout=5)))
         # The foreign target (z = 100 cm) was never followed: the target is one of the sines.
@@ -155,15 +155,15 @@ def test_a_pre_emptive_sender_never_takes_a_stream_that_names_its_source(console
         assert c.post("/api/stream/stop").status_code == 200
 
 
-def test_a_foreign_flood_does_not_reach_the_loop(console):
+def test_a_foreign_flood_does_not_reach_the_loop(sources_console):
     """About 10,000 datagrams/s from a foreign port for the whole stream: every one is dropped in
     the listener, and the operator's 60 Hz stream arrives whole."""
-    with console.client() as c, sender() as mine:
-        ensure_holding(console, c)
+    with sources_console.client() as c, sender() as mine:
+        ensure_holding(sources_console, c)
         assert c.post("/api/stream/start", json={"source": name_of(mine)}).status_code == 200
-        with Background(console, 100, 0.01) as flood:
+        with Background(sources_console, 100, 0.01) as flood:
             time.sleep(0.2)
-            sent = send_sines(mine, console, 300)
+            sent = send_sines(mine, sources_console, 300)
         counts = wait_counts(c, lambda k: k["received"] >= 0.95 * sent, timeout=5)
         print(f"\nflood: {flood.sent} foreign datagrams in {300 / 60:.0f} s; the operator's {sent}: "
               f"{counts['received']} received, {counts['dropped']} dropped (foreign, counted in the listener)")
@@ -173,41 +173,41 @@ def test_a_foreign_flood_does_not_reach_the_loop(console):
         assert c.post("/api/stream/stop").status_code == 200
 
 
-def test_the_first_sender_is_bound_and_named_and_a_new_source_can_be_accepted(console):
-    with console.client() as c, sender() as first, sender() as restarted:
-        ensure_holding(console, c)
+def test_the_first_sender_is_bound_and_named_and_a_new_source_can_be_accepted(sources_console):
+    with sources_console.client() as c, sender() as first, sender() as restarted:
+        ensure_holding(sources_console, c)
         assert c.post("/api/stream/start", json={}).status_code == 200
         assert wait_counts(c, lambda k: True)["source"] is None
-        send_sines(first, console, 30)
+        send_sines(first, sources_console, 30)
         counts = wait_counts(c, lambda k: k["received"] >= 25)
         assert counts["source"] == name_of(first) and counts["named"] is False, counts
         # The sender restarts on another port: not followed until accepted.
-        send_sines(restarted, console, 30)
+        send_sines(restarted, sources_console, 30)
         time.sleep(0.3)
         assert stream_counts(c)["received"] == counts["received"]
         r = c.post("/api/stream/source/accept", json={"source": name_of(restarted)})
         assert r.status_code == 200, r.text
         assert r.json() == {"state": "streaming", "source": name_of(restarted), "previous": name_of(first)}
-        send_sines(restarted, console, 30)
+        send_sines(restarted, sources_console, 30)
         after = wait_counts(c, lambda k: k["received"] >= counts["received"] + 25)
         assert after["source"] == name_of(restarted) and after["named"] is True
         # Accept with no body: the next sender is bound.
         r = c.post("/api/stream/source/accept")
         assert r.status_code == 200 and r.json()["source"] is None, r.text
-        send_sines(first, console, 10)
+        send_sines(first, sources_console, 10)
         wait_counts(c, lambda k: k["source"] == name_of(first) and k["named"] is False)
         assert c.post("/api/stream/stop").status_code == 200
         assert c.post("/api/stream/source/accept", json={}).status_code == 409
-        with console.client(auth=False) as anon:
+        with sources_console.client(auth=False) as anon:
             assert anon.post("/api/stream/source/accept", json={}).status_code == 401
 
 
 @pytest.mark.parametrize("source", ["udp:localhost:5000", "udp:127.0.0.1:0", "udp:127.0.0.1:65536",
                                     "udp:127.0.0.1", "tcp:127.0.0.1:5000", "udp:::1:5000", "", "udp:1.2.3.4:5x",
                                     "udp:" + "1" * 60, "udp:127.0.0.1:+5000", "udp:127.0.0.1:٥٠٠٠"])
-def test_a_bad_source_is_refused_naming_it_and_changes_nothing(console, source):
-    with console.client() as c:
-        ensure_holding(console, c)
+def test_a_bad_source_is_refused_naming_it_and_changes_nothing(sources_console, source):
+    with sources_console.client() as c:
+        ensure_holding(sources_console, c)
         r = c.post("/api/stream/start", json={"source": source})
         assert r.status_code == 422, r.text
         err = r.json()["errors"][0]

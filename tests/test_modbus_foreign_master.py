@@ -32,7 +32,7 @@ WITHIN_S = 0.2
 def make_cfg():
     """A Modbus timeout of 1 s and the stall limit of tests not about stalls (a shared machine
     pauses processes now and then)."""
-    from conftest import TEST_STALL_S
+    from support.console import TEST_STALL_S
     data = BASE.model_dump()
     data["hardware"]["modbus"].update({"timeout_ms": 1000.0})
     data["safety"].update({"stall_s": TEST_STALL_S})

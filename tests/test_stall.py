@@ -12,14 +12,14 @@ import json
 import os
 import re
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support.emulators import EmulatorProcess
+from support.runs import running_frame_after
 
 from control_core.config import load_config
 from control_core.drivers.base import Driver
@@ -108,7 +108,8 @@ def test_a_stall_mid_run_halts_it_with_a_stall_reason_and_zero_valves():
         _wait(lambda: loop.state == "idle" and loop.latest() is not None, 5, "loop never ran")
         loop.start_run(RunSpec("r", preset("experiment1"), "computed_force"))
         _wait(lambda: loop.state == "running", 20, f"never running ({loop.state}, {loop.halt_reason})")
-        time.sleep(0.2)
+        cycle = loop.latest().cycle
+        _wait(lambda: loop.latest().cycle >= cycle + 20, 5, "not 20 cycles into the run")   # 0.2 s of it
         drv.stall(STALL_S)
         _wait(lambda: loop.state == "halted", 5, f"no halt after the stall ({loop.state})")
     finally:
@@ -221,7 +222,7 @@ def _stall_mid_run(console) -> dict:
         while (state := c.get("/api/state").json())["state"] != "running":
             assert state["state"] != "halted" and time.monotonic() < deadline, state
             time.sleep(0.02)
-        time.sleep(0.3)
+        running_frame_after(console.ws_url, 0.3)
         _stop_for(_loop_pid(console.proc.pid), STALL_S)
         run = console.wait_run(run_id, ("halted", "done"), timeout=15)
         assert run["status"] == "halted", run
@@ -249,29 +250,9 @@ def test_sigstop_of_the_loop_process_mid_run_halts_with_a_stall_reason(start_con
     _stall_mid_run(console)
 
 
-def _realtime_priority() -> None:
-    """The I/O unit stand-in at real-time priority where allowed, as a real unit keeps its clock."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-    except (AttributeError, OSError):
-        pass
-
-
 @pytest.mark.slow
 def test_sigstop_of_the_loop_process_on_the_emulator_halts_with_a_stall_reason(start_console, tmp_path):
-    log_path = tmp_path / "emulator.log"
-    out = open(log_path, "wb")
-    emulator = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
-                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_realtime_priority)
-    try:
-        deadline = time.monotonic() + 30
-        while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", log_path.read_text())):
-            assert emulator.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)
+    with EmulatorProcess(tmp_path, realtime=True) as emulator:
         config = _config_with_stall_limit(tmp_path, CONSOLE_STALL_PERIODS)
-        console = start_console("--hardware", m.group(0), "--no-viewer", "--config", str(config))
+        console = start_console("--hardware", emulator.url, "--no-viewer", "--config", str(config))
         _stall_mid_run(console)
-    finally:
-        emulator.terminate()
-        emulator.wait(10)
-        out.close()

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support.wait import hold_for
 from fastapi.testclient import TestClient
 
 import server.store as store_module
@@ -77,6 +78,7 @@ def _read_only(path: Path) -> str | None:
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("existing", [False, True], ids=["empty", "with-a-database"])
 def test_a_read_only_data_directory_refuses_to_start_with_status_2_and_one_line(tmp_path, existing):
     data = tmp_path / "data"
@@ -88,6 +90,7 @@ def test_a_read_only_data_directory_refuses_to_start_with_status_2_and_one_line(
     assert "Read-only file system" in line or "Permission denied" in line, line
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _can_unshare(), reason="needs root and mount namespaces for a tiny tmpfs")
 def test_a_full_data_directory_refuses_to_start_with_status_2_and_one_line(tmp_path):
     data = tmp_path / "data"
@@ -153,7 +156,7 @@ class FullDisk:
 
 
 @pytest.fixture
-def console(tmp_path):
+def app_runtime(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", plant="ideal", viewer=False, loop_process=False,
                         rt_priority=0, sim_speed=5.0, token=TOKEN)
     app = create_app(settings)
@@ -176,8 +179,8 @@ def _upload(client) -> str:
     return r.json()["id"]
 
 
-def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(console, monkeypatch):
-    client, runtime = console
+def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     traj = _upload(client)
     disk = FullDisk(monkeypatch)
     disk.full = True
@@ -186,15 +189,14 @@ def test_a_run_whose_log_cannot_be_created_is_refused_before_anything_moves(cons
     assert "No space left on device" in r.json()["detail"]["message"]
     assert client.get("/api/runs").json() == []
     assert list((runtime.store.logs_dir).glob("*.csv")) == []
-    time.sleep(0.1)
-    assert client.get("/api/state").json()["state"] == "idle"
+    hold_for(lambda: client.get("/api/state").json()["state"] == "idle", 0.1, what="idle after the refusal")
     assert all(u == 0.0 for u in runtime.loop.snapshot()["u"])
     disk.full = False
     assert client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).status_code == 201
 
 
-def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(console, monkeypatch):
-    client, runtime = console
+def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     traj = _upload(client)
     monkeypatch.setattr(Store, "free_bytes", lambda self: 3_000_000)
     r = client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"})
@@ -203,8 +205,8 @@ def test_a_run_is_refused_when_the_disk_lacks_the_space_its_log_needs(console, m
     assert client.get("/api/runs").json() == [] and client.get("/api/state").json()["state"] == "idle"
 
 
-def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(console, monkeypatch, caplog):
-    client, runtime = console
+def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(app_runtime, monkeypatch, caplog):
+    client, runtime = app_runtime
     traj = _upload(client)
     disk = FullDisk(monkeypatch)
     run_id = client.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).json()["id"]
@@ -221,7 +223,9 @@ def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(conso
         assert run["halt_reason"] == state["halt_reason"] and run["ended"] is not None
         assert run["metrics"]["status"] == "halted"
         assert "No space left on device" in run["metrics"]["log_error"]
-        time.sleep(0.5)   # the loop keeps cycling while halted: nothing more is logged
+        # The loop keeps cycling while halted: nothing more is logged.
+        hold_for(lambda: sum(r.levelno >= logging.ERROR for r in caplog.records) <= 1, 0.5,
+                 what="one error logged for the failed log")
     errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
     assert len(errors) == 1 and "No space left on device" in errors[0].getMessage(), \
         [r.getMessage() for r in errors]
@@ -239,8 +243,8 @@ def test_a_log_that_cannot_be_written_mid_run_halts_it_cleanly_logged_once(conso
     print(f"\nlog write failure → halted after {halted_after * 1e3:.0f} ms (API poll)")
 
 
-def test_a_database_that_refuses_writes_answers_507_not_500(console, monkeypatch):
-    client, runtime = console
+def test_a_database_that_refuses_writes_answers_507_not_500(app_runtime, monkeypatch):
+    client, runtime = app_runtime
     store = runtime.store
     real = store._db
 

@@ -2,7 +2,7 @@
 
 Frames are computed from the real core (kinematics + statics with the paper's unbalanced payload)
 and the scene is checked three ways: through the viser handles the view drew into
-(tests/viewer_support.scene_summary), through viser's own Python-side persistent message buffer,
+(tests/support/viewer.scene_summary), through viser's own Python-side persistent message buffer,
 and through a headless websocket client that speaks viser's wire protocol on 127.0.0.1 (it also
 presses HALT). The client guards are tested in tests/test_viewer_guards.py.
 """
@@ -26,7 +26,7 @@ from server import viewer as viewer_module
 from server.scene import (ARROW_M_PER_KGF, ARROW_MIN_M, COMPRESSION_RGB, MARGIN_AMBER_RGB,
                           MARGIN_GREEN_RGB, MARGIN_RED_RGB, TENSION_RGB, margin_colour, quaternion_z_to)
 from server.viewer import HALT_REASON, Viewer
-from viewer_support import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,
+from support.viewer import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,
                             drain_until, make_frame, open_client, scene_summary)
 
 # paper, unbalanced payload (150 kgf at P_1) at [0, 0, 80, 0, 0, 0]: static link forces, kgf.

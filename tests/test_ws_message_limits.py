@@ -30,8 +30,8 @@ BIG = 16 * 1024 * 1024
 
 
 @pytest.fixture(scope="module")
-def console(tmp_path_factory):
-    from conftest import Console
+def flood_console(tmp_path_factory):
+    from support.console import Console
     import secrets
     base = tmp_path_factory.mktemp("ws-limits-console")
     c = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal"], base / "console.log")
@@ -67,12 +67,12 @@ def closed_with(ws, message: bytes | str, timeout: float = 10.0) -> int | None:
 
 
 @pytest.mark.parametrize("path", ["/ws/telemetry", "/ws/stream"])
-def test_each_console_websocket_bounds_its_messages(console, path):
+def test_each_console_websocket_bounds_its_messages(flood_console, path):
     limit = MAX_MESSAGE_BYTES[path]
-    url = console.url.replace("http", "ws") + path
+    url = flood_console.url.replace("http", "ws") + path
     with ws_client.connect(url, open_timeout=10, max_size=None) as ws:
         if path == "/ws/stream":
-            ws.send(json.dumps({"token": console.token}))
+            ws.send(json.dumps({"token": flood_console.token}))
         # At the bound: accepted (not a halt, not a target: answered or ignored, still open).
         ws.send("x" * limit)
         time.sleep(0.3)
@@ -81,13 +81,13 @@ def test_each_console_websocket_bounds_its_messages(console, path):
         assert closed_with(ws, "x" * (limit + 1)) == 1009
     with ws_client.connect(url, open_timeout=10, max_size=None) as ws:
         assert closed_with(ws, b"\0" * BIG) in REFUSED_BIG
-    assert httpx.get(console.url + "/api/health", timeout=5).status_code == 200
+    assert httpx.get(flood_console.url + "/api/health", timeout=5).status_code == 200
 
 
-def test_the_3d_views_websocket_bounds_its_messages(console):
-    assert console.viser_port, "the 3D view did not start"
-    url = f"ws://127.0.0.1:{console.viser_port}"
-    origin = {"Origin": f"http://127.0.0.1:{console.viser_port}"}
+def test_the_3d_views_websocket_bounds_its_messages(flood_console):
+    assert flood_console.viser_port, "the 3D view did not start"
+    url = f"ws://127.0.0.1:{flood_console.viser_port}"
+    origin = {"Origin": f"http://127.0.0.1:{flood_console.viser_port}"}
     with ws_client.connect(url, subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10, max_size=None,
                            additional_headers=origin) as ws:
         assert closed_with(ws, b"\0" * (VISER_MAX_MESSAGE_BYTES + 1)) == 1009
@@ -165,20 +165,20 @@ def halt_round_trips(console, n: int) -> list[float]:
     return out
 
 
-def test_16_mb_messages_leave_the_main_port_halt_answering(console):
+def test_16_mb_messages_leave_the_main_port_halt_answering(flood_console):
     """Four clients with no token sending 16 MB messages on /ws/telemetry and on the 3D view's
     port, for the whole measurement: the main port's halt answers quickly, every 16 MB message
     is refused with 1009, and an honest telemetry client keeps its frames."""
-    with console.client() as c:
+    with flood_console.client() as c:
         if c.get("/api/state").json()["state"] == "halted":
             c.post("/api/halt/reset")
-    quiet = halt_round_trips(console, 20)
-    view = f"ws://127.0.0.1:{console.viser_port}"
+    quiet = halt_round_trips(flood_console, 20)
+    view = f"ws://127.0.0.1:{flood_console.viser_port}"
     frames = []
     stop = threading.Event()
 
     def watch():
-        with ws_client.connect(console.ws_url, open_timeout=10) as tel:
+        with ws_client.connect(flood_console.ws_url, open_timeout=10) as tel:
             while not stop.is_set():
                 try:
                     frames.append((time.monotonic(), json.loads(tel.recv(timeout=2))))
@@ -187,7 +187,7 @@ def test_16_mb_messages_leave_the_main_port_halt_answering(console):
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
-    with Flood(console.ws_url, 2) as tel_flood, Flood(view, 2, subprotocols=[f"viser-v{viser.__version__}"],
+    with Flood(flood_console.ws_url, 2) as tel_flood, Flood(view, 2, subprotocols=[f"viser-v{viser.__version__}"],
                                                       additional_headers={"Origin": view.replace("ws", "http")}) \
             as view_flood:
         deadline = time.monotonic() + 60
@@ -196,7 +196,7 @@ def test_16_mb_messages_leave_the_main_port_halt_answering(console):
             time.sleep(0.05)
         before = (tel_flood.sent, view_flood.sent)
         t0 = time.monotonic()
-        loaded = halt_round_trips(console, 100)
+        loaded = halt_round_trips(flood_console, 100)
         t1 = time.monotonic()
         during = (tel_flood.sent - before[0], view_flood.sent - before[1])
     stop.set()
