@@ -199,8 +199,12 @@ async function resolveRunTrajectory(runId) {
   try {
     const run = await request("GET", `/api/runs/${encodeURIComponent(runId)}`);
     const rec = await request("GET", `/api/trajectories/${encodeURIComponent(run.trajectory_id)}`);
-    app.runTrajectory = { runId, id: rec.id ?? run.trajectory_id, name: rec.name, check: rec.check };
-  } catch { app.runTrajectory = null; }
+    // The page that started the run may have set its own record meanwhile (the upload's whole
+    // check, every sample): that one is kept; the stored report holds only a few samples.
+    if (app.runTrajectory?.pending && app.runTrajectory.runId === runId) {
+      app.runTrajectory = { runId, id: rec.id ?? run.trajectory_id, name: rec.name, check: rec.check };
+    }
+  } catch { if (app.runTrajectory?.pending && app.runTrajectory.runId === runId) app.runTrajectory = null; }
 }
 
 function onFrame(frame, tRecv) {

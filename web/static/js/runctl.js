@@ -75,7 +75,7 @@ export function wireRun() {
       const res = await request("POST", "/api/runs", { body, auth: true });
       showMsg("run-msg", `Run ${res.id} started (${ctl === "constant" ? `constant, k = ${fmtPlain(body.gain)} V/cm` : "computed force"}).`, true);
       app.runId = res.id;
-      app.runTrajectory = tr;
+      app.runTrajectory = { ...tr, runId: res.id };   // the whole check, even if a frame of the run came first
       if (ctl === "computed_force") showRunTau(res.id, body.tau === undefined);
       document.dispatchEvent(new CustomEvent("run:started", { detail: { id: res.id } }));
     } catch (exc) {
