@@ -54,14 +54,16 @@ from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
 from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
-from .routers import (config, docs, events, experiments, halt, health, motion, payload, runs, safety, state,
-                      telemetry, trajectories, web)
+from .control import ControlAuthority, ControlRefused
+from .routers import (config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
+                      state, telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import RunRefused, Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .store import StorageError, Store
+from .users import UserStore
 
 log = logging.getLogger(__name__)
 
@@ -247,6 +249,11 @@ def _run_refused(request: Request, exc: RunRefused) -> JSONResponse:
     return _http_error(request, HTTPException(exc.status, detail=exc.detail))
 
 
+def _control_refused(request: Request, exc: ControlRefused) -> JSONResponse:
+    return error_response(409, exc.message, [item(exc.message, "control", exc.holder)],
+                          {"message": exc.message, "field": "control", "value": exc.holder})
+
+
 def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
     return error_response(503, str(exc))
 
@@ -307,11 +314,13 @@ def _operator_sources() -> dict[str, str]:
     return sources
 
 
-async def _watch(watcher: StateWatcher) -> None:
-    """Journal what the loop does by itself (halts, faults, warnings, state changes)."""
+async def _watch(watcher: StateWatcher, control: ControlAuthority) -> None:
+    """Journal what the loop does by itself (halts, faults, warnings, state changes); release
+    control after its idle time."""
     while True:
         try:
             watcher.poll()
+            control.expire()
         except Exception:  # a snapshot the watcher cannot read must not end the journaling
             log.exception("event journal: could not read the loop's state")
             await asyncio.sleep(1.0)
@@ -334,6 +343,8 @@ def create_app(settings: Settings, *, store: Store | None = None, halt_socket=No
     app.state.token = resolve_token(settings)
     app.state.journal = runtime.journal
     app.state.auth_throttle = FailureThrottle()
+    app.state.users = UserStore(settings.data_dir)
+    app.state.control = runtime.control
     runtime.journal.add_secret(app.state.token)
     _add_middleware(app, settings, runtime.journal)
     _add_error_handlers(app)
@@ -358,7 +369,8 @@ def _lifespan(runtime: Runtime):
                        {"mode": runtime.mode, "host": settings.host, "port": settings.port,
                         "plant": settings.plant if settings.hardware is None else None})
         tasks = [asyncio.create_task(hub.run(), name="telemetry-hub"),
-                 asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
+                 asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources()),
+                                            runtime.control),
                                      name="journal-watcher")]
         try:
             yield
@@ -389,7 +401,8 @@ def _add_middleware(app: FastAPI, settings: Settings, journal) -> None:
 _ERROR_HANDLERS = ((RequestValidationError, _validation_error), (TrajectoryError, _trajectory_error),
                    (ControlCoreError, _core_error), (StateError, _state_error),
                    (LoopUnavailable, _loop_unavailable), (Refusal, _refusal),
-                   (StarletteHTTPException, _http_error), (StorageError, _storage_error), (RunRefused, _run_refused))
+                   (StarletteHTTPException, _http_error), (StorageError, _storage_error), (RunRefused, _run_refused),
+                   (ControlRefused, _control_refused))
 
 
 def _add_error_handlers(app: FastAPI) -> None:
@@ -400,7 +413,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 def _add_routes(app: FastAPI, settings: Settings) -> None:
     """One router per resource, the API pages' assets and the dashboard's static files."""
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
-                   telemetry, events, docs, web):
+                   control, telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)
     app.mount(docs.ASSETS_PATH, StaticFiles(directory=docs.ASSETS_DIR), name="docs-assets")

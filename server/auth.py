@@ -1,7 +1,11 @@
 """Bearer-token authentication of state-changing requests (API.md, Authentication).
 
 Every request that changes state carries ``Authorization: Bearer <token>``, compared in constant
-time; halting never needs it (anyone must be able to stop the platform).
+time; halting never needs it (anyone must be able to stop the platform). The token names who sends
+the request (server/users.py): the console token is the engineer `CONSOLE_USER`, every other one a
+named user of ``<data>/users.json``. Each command needs a role (`Observer`, `Operator`,
+`Engineer`: 403 naming the role needed), and those that move the platform or change what it
+does need control as well (their handlers ask server/control.py: 409 naming the holder). The user is put in the request's scope (`USER_SCOPE_KEY`) for the journal.
 
 Repeated failures from one client are slowed down (`FailureThrottle`): after a few, each 401 is
 answered only after a delay that doubles up to a ceiling, waited on the event loop (no thread is
@@ -18,6 +22,19 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from .journal import USER_SCOPE_KEY  # where the user's name and role go in the ASGI scope
+from .users import CONSOLE_USER, User
+
+
+def user_of_token(app, presented: str | None) -> User | None:
+    """The user a token names: the console token's engineer, a live named user, or None."""
+    if presented is None:
+        return None
+    if token_matches(app.state.token, presented):
+        return User(CONSOLE_USER, "engineer")
+    users = getattr(app.state, "users", None)
+    return users.authenticate(presented) if users is not None else None
 
 
 def token_matches(expected: str, presented: str | None) -> bool:
@@ -93,16 +110,18 @@ _UNAUTHORIZED = "a valid bearer token is required (Authorization: Bearer <token>
 
 
 async def require_token(request: Request,
-                        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
-    """Dependency: 401 unless the request carries the console's bearer token (slowed down after
-    repeated failures, 429 when too many are pending)."""
+                        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> User:
+    """Dependency: the user of the request's bearer token; 401 unless it is the console's or a
+    live named user's (slowed down after repeated failures, 429 when too many are pending)."""
     presented = credentials.credentials if credentials is not None else None
     throttle: FailureThrottle | None = getattr(request.app.state, "auth_throttle", None)
     client = request.client.host if request.client is not None else "?"
-    if token_matches(request.app.state.token, presented):
+    user = user_of_token(request.app, presented)
+    if user is not None:
         if throttle is not None:
             throttle.succeeded(client)
-        return
+        request.scope[USER_SCOPE_KEY] = {"name": user.name, "role": user.role}
+        return user
     if throttle is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail=_UNAUTHORIZED, headers={"WWW-Authenticate": "Bearer"})
     count, delay = throttle.failed(client)
@@ -120,4 +139,28 @@ async def require_token(request: Request,
     raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail=_UNAUTHORIZED, headers={"WWW-Authenticate": "Bearer"})
 
 
-Authorized = Annotated[None, Depends(require_token)]
+Authorized = Annotated[User, Depends(require_token)]
+
+_WHAT_ROLE = {"observer": "reading", "operator": "motion and alarms", "engineer": "configuration"}
+
+
+def require_role(role: str):
+    """Dependency factory: the authenticated user, 403 unless their role includes ``role``."""
+    async def dependency(request: Request, user: Authorized) -> User:
+        if not user.may(role):
+            what = request.scope.get("route")
+            name = getattr(what, "name", None)
+            doing = name.replace("_", " ") if name else f"{request.method} {request.url.path}"
+            raise HTTPException(status.HTTP_403_FORBIDDEN, detail={
+                "message": f"{doing} needs the {role} role ({_WHAT_ROLE[role]}); {user.name} is "
+                           f"{'an' if user.role[0] in 'aeiou' else 'a'} {user.role}",
+                "field": "role", "value": user.role, "limit": role})
+        return user
+    return dependency
+
+
+Observer = Annotated[User, Depends(require_role("observer"))]
+Operator = Annotated[User, Depends(require_role("operator"))]
+Engineer = Annotated[User, Depends(require_role("engineer"))]
+#: Motion, thresholds, payload: the handler also asks `ControlAuthority.require` (server/control.py)
+#: once its body is valid, so a refused request takes no control.

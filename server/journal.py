@@ -14,7 +14,8 @@ console's own stop, ``fault`` for one the loop decided), every other state chang
 bursts, throttled per kind of warning.
 
 `CommandJournal` is the ASGI middleware that journals every state-changing HTTP request (every
-method but GET/HEAD/OPTIONS under /api) with its outcome: ``command`` when accepted, ``refused``
+method but GET/HEAD/OPTIONS under /api) with its outcome and the user who sent it (``data.user``,
+``data.role``, and "by NAME" in the message): ``command`` when accepted, ``refused``
 with the status and the reason when not; its request body is kept when it is small JSON.
 Refusals are throttled per client so a flood of them cannot push the history out.
 """
@@ -307,6 +308,8 @@ class StateWatcher:
 # --- every state-changing HTTP request ---------------------------------------------------------
 
 SAFE_METHODS = ("GET", "HEAD", "OPTIONS")
+#: The ASGI scope key where authentication leaves the user (server/auth.py).
+USER_SCOPE_KEY = "stewart.user"
 _BODY_KEEP = 2048
 
 
@@ -376,17 +379,20 @@ class CommandJournal:
         what = name.replace("_", " ") if name else None
         client = (scope.get("client") or ("?", 0))[0]
         request = f"{scope['method']} {scope['path']}"
+        user = scope.get(USER_SCOPE_KEY) or {}
+        who = f" by {user['name']}" if user.get("name") else ""
         data = {"request": request, "endpoint": name, "status": status, "client": client,
-                "origin": headers.get("origin"), "body": _summary(body, headers.get("content-type", ""))}
+                "origin": headers.get("origin"), "body": _summary(body, headers.get("content-type", "")),
+                "user": user.get("name"), "role": user.get("role")}
         if status < 400:
             if reply and len(reply) <= _BODY_KEEP:
                 try:
                     data["response"] = json.loads(reply)
                 except ValueError:
                     pass
-            self.journal.record("command", "rest", f"{what or request}: {request} → {status}", data)
+            self.journal.record("command", "rest", f"{what or request}{who}: {request} → {status}", data)
         else:
             reason = _reason(reply) if len(reply) <= _BODY_KEEP else f"{len(reply)} bytes of error"
             data["reason"] = reason
-            self.journal.record("refused", "rest", f"refused {request} ({status}): {reason}", data,
+            self.journal.record("refused", "rest", f"refused {request}{who} ({status}): {reason}", data,
                                 key=f"refused:{client}:{status}")

@@ -562,3 +562,32 @@ TelemetryFrame.model_rebuild()
 # to the OpenAPI components so that the page documents them too.
 SCHEMA_ONLY_MODELS = (TrajectoryDocument, PresetDocument, TelemetryFrame, WsHaltMessage, WsStreamAuth,
                       WsStreamTarget, ErrorResponse)
+
+
+# --- named operators, control authority, alarms (server/users.py, server/control.py, server/alarms.py) ---
+
+class ControlStatus(_Response):
+    """Who is in control (the one user whose commands move the platform)."""
+
+    holder: str | None = Field(description="the user in control, or null: nobody (text)")
+    since: float | None = Field(description="when they took it, unix time s (null: nobody)")
+    last_command: float | None = Field(None, description="the holder's last command, unix time s")
+    idle_release_s: float = Field(description="control is released after this long without a command from the "
+                                              "holder while the platform is at rest, s")
+
+
+class ControlTake(_Request):
+    """POST /api/control/take: ``force`` (engineers only) takes control from another holder."""
+
+    force: bool = Field(False, description="take it even while another user holds it (engineer role; journaled)")
+
+
+class SessionInfo(_Response):
+    """Who the presented token names, and how the console authenticates."""
+
+    user: str | None = Field(description="the user of the bearer token, or null: none or not valid (text)")
+    role: Literal["observer", "operator", "engineer"] | None = Field(description="their role (text)")
+    named_users: int = Field(description="live named users of this console (0: only the console token)")
+    loopback_only: bool = Field(description="the console listens on loopback only: reachable from this machine only")
+    single_user: bool = Field(description="no named users: one console token (an engineer's) for everything, a "
+                                          "single-user bench")

@@ -30,6 +30,7 @@ from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec,
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
+from .control import ControlAuthority
 from .experiments import ExperimentRunner
 from .journal import Journal
 from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
@@ -169,6 +170,7 @@ class Runtime:
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
+        self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, on_failure=self._log_failed)
         self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)

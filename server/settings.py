@@ -94,6 +94,9 @@ class Settings(BaseModel):
         "log every HTTP request and websocket connection at INFO (uvicorn's access lines); off by default: "
         "the event journal records every state-changing request, and a line per request is a log flood "
         "anyone who reaches the port can cause"))
+    control_idle_s: float = Field(600.0, ge=1.0, le=86_400.0, description=(
+        "control is released after this long without a command from its holder while the platform is at "
+        "rest (idle, done, parked, halted), s"))
     journal_max_events: int = Field(100_000, ge=1000, le=10_000_000,
                                     description="events kept in the journal (older ones are pruned)")
 

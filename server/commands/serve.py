@@ -98,6 +98,9 @@ def _limit_options(p) -> None:
                         "with the reason)")
     p.add_argument("--max-connections", type=int, default=d("max_connections"), metavar="N",
                    help=f"concurrent connections uvicorn serves (default {d('max_connections')}; beyond them 503)")
+    p.add_argument("--control-idle", dest="control_idle_s", type=float, default=d("control_idle_s"), metavar="S",
+                   help=f"release control after S seconds without a command from its holder while the platform "
+                        f"is at rest (default {d('control_idle_s'):g})")
     p.add_argument("--access-log", action="store_true", default=d("access_log"),
                    help="log every HTTP request and websocket connection (off by default: the event journal "
                         "records every state-changing request; a line per request is a log flood anyone can cause)")
@@ -230,7 +233,7 @@ _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed",
               "allowed_hosts": "allow_host"}
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
                  "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
-                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log")
+                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log", "control_idle_s")
 
 
 def _settings(args: argparse.Namespace, token: str | None):

@@ -22,13 +22,13 @@ from fastapi.routing import APIRoute
 
 from control_core.trajectory import MAX_DEPTH
 
-from ..auth import Authorized
+from ..auth import Authorized, Engineer, Observer, Operator
 from ..runtime import Runtime
 from ..settings import Settings
 from ..store import Store
 from ..workers import offload, offload_process, offload_work
 
-__all__ = ["Authorized", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",
+__all__ = ["Authorized", "Engineer", "Observer", "Operator", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",
            "offload_work", "parse_json"]
 
 #: A JSON body at least this large is parsed in a worker thread, bytes.

@@ -8,7 +8,7 @@ from fastapi.responses import FileResponse
 
 from ..experiments import key_numbers, media_type
 from ..models import ExperimentCreated, ExperimentRecord, ExperimentRequest, ExperimentSummary
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
+from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute
 from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"], route_class=StrictJSONRoute)
@@ -42,7 +42,7 @@ def _experiment_or_404(store, exp_id: str) -> dict:
     401: {"description": "no valid token"},
     409: {"description": "another experiment is computing"},
     422: {"description": "bad fields (number not 1 or 2, unknown plant, negative seed, unknown fields)"}})
-def start_experiment(req: ExperimentRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def start_experiment(req: ExperimentRequest, runtime: RuntimeDep, _: Operator) -> dict:
     """Run the paper's Experiment 1 or 2 with both controllers in a process of its own, on its own
     simulator (the live platform and loop are not touched), then write its report, logs and
     figures. Answers at once; follow it with GET /api/experiments/{id}."""

@@ -15,7 +15,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from control_core.loop import StateError
 
 from ..models import HaltResponse
-from .deps import Authorized, RuntimeDep, StrictJSONRoute
+from .deps import Operator, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["halt"], route_class=StrictJSONRoute)
 
@@ -55,11 +55,13 @@ async def halt(runtime: RuntimeDep) -> dict:
 @router.post("/halt/reset", response_model=HaltResponse,
              responses={409: {"description": "the console is not halted"}, 401: {"description": "no valid token"},
                         503: {"description": "the control loop process failed and a new one did not start"}})
-def reset(runtime: RuntimeDep, _: Authorized) -> dict:
+def reset(runtime: RuntimeDep, user: Operator) -> dict:
     """Clear a latched halt → idle (token needed; 409 when not halted). A halt requested less
     than one cycle ago is latched by the next cycle: the reset waits for it (a few periods).
     After the control loop process died or stalled, the reset starts a new one (same driver,
-    payload and thresholds; a few seconds) and the console is idle again."""
+    payload and thresholds; a few seconds) and the console is idle again. Only the user in
+    control (taking it when nobody holds it) or an engineer may reset."""
+    runtime.control.require(user, "reset halt", engineer_overrides=True)
     loop = runtime.loop
     period = 1.0 / runtime.cfg.control.rate_hz
     deadline = time.monotonic() + _LATCH_WAIT_CYCLES * period

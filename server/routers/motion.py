@@ -18,9 +18,9 @@ from starlette.concurrency import run_in_threadpool
 
 from control_core.loop import StateError, pose_from_dict
 
-from ..auth import token_matches
+from ..auth import user_of_token
 from ..models import MotionAnswer, MoveRequest, StreamStartRequest, WsStreamAuth, WsStreamTarget
-from .deps import Authorized, RuntimeDep, StrictJSONRoute, parse_json
+from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)
 
@@ -56,16 +56,18 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 
 
 @router.post("/park", response_model=MotionAnswer, responses=_409)
-def park(runtime: RuntimeDep, _: Authorized) -> dict:
+def park(runtime: RuntimeDep, user: Operator) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
+    runtime.control.require(user, "park")
     runtime.loop.park()
     return {"state": runtime.loop.state}
 
 
 @router.post("/engage", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "the path to the neutral pose fails the check (detail.violations)"}})
-def engage(runtime: RuntimeDep, _: Authorized) -> dict:
+def engage(runtime: RuntimeDep, user: Operator) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
+    runtime.control.require(user, "engage")
     _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
     try:
         runtime.loop.engage()
@@ -76,8 +78,9 @@ def engage(runtime: RuntimeDep, _: Authorized) -> dict:
 
 @router.post("/move", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "the target or its path is not admissible (detail.violations)"}})
-def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
+    runtime.control.require(user, "move")
     q = _pose_q(req.pose)
     _check_path(runtime, q, req.speed_scale, "to the pose")
     try:
@@ -89,8 +92,9 @@ def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
 
 @router.post("/stream/start", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "bad controller parameters"}})
-def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """From holding: follow streamed targets (WS /ws/stream; UDP with serve --stream-udp) → streaming."""
+    runtime.control.require(user, "stream start")
     try:
         runtime.loop.stream_start(req.controller, req.gain, req.tau)
     except ValueError as exc:
@@ -99,8 +103,9 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) ->
 
 
 @router.post("/stream/stop", response_model=MotionAnswer, responses=_409)
-def stream_stop(runtime: RuntimeDep, _: Authorized) -> dict:
+def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
     """streaming → holding where the platform is."""
+    runtime.control.require(user, "stream stop")
     runtime.loop.stream_stop()
     return {"state": runtime.loop.state}
 
@@ -124,8 +129,12 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
     except Exception:
         await ws.close(code=1008, reason="the first message must be {\"token\": ...}")
         return
-    if not token_matches(ws.app.state.token, auth.token):
+    user = user_of_token(ws.app, auth.token)
+    if user is None:
         await ws.close(code=1008, reason="a valid token is required")
+        return
+    if not user.may("operator"):
+        await ws.close(code=1008, reason=f"streaming targets needs the operator role; {user.name} is a {user.role}")
         return
     client = ws.client
     source = f"ws:{client.host}:{client.port}" if client else "ws"
@@ -142,6 +151,10 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         except (ValueError, ValidationError, RecursionError) as exc:
             await run_in_threadpool(runtime.loop.stream_dropped, 1)
             await _reply(ws, {"error": f"not a target {{\"pose\": Pose}}: {str(exc)[:200]}"})
+            continue
+        if not runtime.control.holds(user.name):
+            await _reply(ws, {"followed": False, "reason": f"{user.name} is not in control "
+                              f"({runtime.control.holder or 'nobody'} is): only the holder's targets are followed"})
             continue
         try:
             answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)

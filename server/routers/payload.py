@@ -8,7 +8,7 @@ from control_core.statics import Payload
 from .. import in_force
 from ..limits import check_payload
 from ..models import PayloadDocument, PayloadResponse
-from .deps import Authorized, RuntimeDep, StrictJSONRoute
+from .deps import Engineer, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["payload"], route_class=StrictJSONRoute)
 
@@ -29,7 +29,7 @@ def get_payload(runtime: RuntimeDep) -> dict:
                                             "weight > 0, total within the rated load, within the envelope), or a "
                                             "link left without push or pull margin at the current pose"},
                        507: {"description": "the data directory cannot be written: not stored, nothing changed"}})
-def put_payload(doc: PayloadDocument, runtime: RuntimeDep, _: Authorized) -> dict:
+def put_payload(doc: PayloadDocument, runtime: RuntimeDep, user: Engineer) -> dict:
     """Set the payload in force (409 while a run is active). Refused (422, nothing changed) when
     outside the limits of GET /api/config limits.payload or when it would leave a link without
     load margin at the current pose. On the simulator the simulated plant carries it too. It is
@@ -37,6 +37,7 @@ def put_payload(doc: PayloadDocument, runtime: RuntimeDep, _: Authorized) -> dic
     nothing changed)."""
     masses = doc.model_dump()["masses"]
     check_payload(runtime.cfg, masses)
+    runtime.control.require(user, "set payload")
     payload = Payload.from_document({"masses": masses})
     in_force.set_payload(runtime, payload)
     return _document(payload)

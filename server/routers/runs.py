@@ -13,7 +13,7 @@ from fastapi.responses import Response, StreamingResponse
 from ..limits import check_run_parameters
 from ..models import RunCreated, RunRecord, RunRequest
 from ..store import open_complete_rows
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute
+from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute
 from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRoute)
@@ -26,12 +26,13 @@ router = APIRouter(prefix="/api/runs", tags=["runs"], route_class=StrictJSONRout
     422: {"description": "the trajectory fails its safety check (detail.violations, errors[] one per violation) or "
                          "a gain or τ outside GET /api/config limits.controller"},
     429: {"description": "limits.trajectory.check_concurrency off-line checks already being computed (Retry-After)"}})
-def start_run(req: RunRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def start_run(req: RunRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """Start a stored trajectory: initial_test → homing → running → done. Its safety check is
     run again with the payload and halt threshold in force (and stored as its last check); a
     failing check refuses the run. The constant gain must be within limits.controller's
     [gain_min_k_star, gain_max_k_star]·k* and τ within [tau_min_s, tau_max_s] (422 otherwise)."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
+    runtime.control.require(user, "start run")
     return {"id": runtime.start_run(req.trajectory_id, req.controller, req.gain, req.tau)}
 
 

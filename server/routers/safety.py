@@ -10,7 +10,7 @@ from control_core.trajectory import parse_document
 from .. import in_force
 from ..limits import check_payload, check_thresholds
 from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate
-from .deps import Authorized, RuntimeDep, StrictJSONRoute, offload
+from .deps import Engineer, RuntimeDep, StrictJSONRoute, offload
 
 router = APIRouter(prefix="/api/safety", tags=["safety"], route_class=StrictJSONRoute)
 
@@ -54,13 +54,14 @@ def get_threshold(runtime: RuntimeDep) -> dict:
                          "trajectory time at which it would halt (send force: true to set it anyway)"},
     422: {"description": "a threshold outside GET /api/config limits.thresholds"},
     507: {"description": "the data directory cannot be written: not stored, nothing changed"}})
-def put_threshold(update: ThresholdsUpdate, runtime: RuntimeDep, _: Authorized) -> dict:
+def put_threshold(update: ThresholdsUpdate, runtime: RuntimeDep, user: Engineer) -> dict:
     """Set the threshold and/or the rate, within GET /api/config limits.thresholds (422 outside);
     the loop uses them from its next cycle. During a run, a cond_halt below the cond(D) the
     running trajectory still reaches is refused (409 naming the time it would halt) unless the
     request says "force": true. They are stored and in force again after a restart (checked
     again then; 507 when they cannot be stored, nothing changed)."""
     check_thresholds(runtime.cfg, update.cond_halt, update.cond_rate_warn)
+    runtime.control.require(user, "set thresholds")
     if update.cond_halt is not None and not update.force:
         runtime.check_halt_lowering(update.cond_halt)
     return in_force.set_thresholds(runtime, update.cond_halt, update.cond_rate_warn)

@@ -20,7 +20,7 @@ from ..limits import compact_report
 from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord, TrajectorySummary
 from ..runtime import unreachable_sample
 from ..workers import save_trajectory
-from .deps import Authorized, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
+from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
 from .paging import PAGED_200, PageDep, set_total
 
 router = APIRouter(prefix="/api/trajectories", tags=["trajectories"], route_class=StrictJSONRoute)
@@ -88,7 +88,7 @@ def _same_index(k: int) -> int:
 
 
 @router.post("", status_code=201, response_model=TrajectoryCreated, openapi_extra=_UPLOAD_BODY, responses=_REFUSED)
-async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreDep, _: Authorized,
+async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreDep, _: Operator,
                             name: str | None = Query(None, description="name to give the trajectory (text): "
                                                                        "printable, at most limits.trajectory."
                                                                        "max_name_chars characters")) -> dict:
