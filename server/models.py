@@ -587,7 +587,7 @@ class SessionInfo(_Response):
 
     user: str | None = Field(description="the user of the bearer token, or null: none or not valid (text)")
     role: Literal["observer", "operator", "engineer"] | None = Field(description="their role (text)")
-    named_users: int = Field(description="live named users of this console (0: only the console token)")
+    named_users: int = Field(description="live named users of this console, a count (0: only the console token)")
     loopback_only: bool = Field(description="the console listens on loopback only: reachable from this machine only")
     single_user: bool = Field(description="no named users: one console token (an engineer's) for everything, a "
                                           "single-user bench")
