@@ -54,8 +54,9 @@ from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
 from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
-from .control import ControlAuthority, ControlRefused
-from .routers import (config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
+from .alarms import AlarmError
+from .control import ControlRefused
+from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
                       state, telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
@@ -254,6 +255,12 @@ def _control_refused(request: Request, exc: ControlRefused) -> JSONResponse:
                           {"message": exc.message, "field": "control", "value": exc.holder})
 
 
+def _alarm_error(request: Request, exc: AlarmError) -> JSONResponse:
+    one = item(exc.message, exc.field, exc.value, exc.limit, "min" if exc.field == "minutes" else None)
+    return error_response(exc.status, exc.message, [one], {"message": exc.message, "field": exc.field,
+                                                           "value": one["value"], "limit": exc.limit})
+
+
 def _loop_unavailable(request: Request, exc: LoopUnavailable) -> JSONResponse:
     return error_response(503, str(exc))
 
@@ -314,13 +321,14 @@ def _operator_sources() -> dict[str, str]:
     return sources
 
 
-async def _watch(watcher: StateWatcher, control: ControlAuthority) -> None:
-    """Journal what the loop does by itself (halts, faults, warnings, state changes); release
-    control after its idle time."""
+async def _watch(watcher: StateWatcher, runtime: Runtime) -> None:
+    """Journal what the loop does by itself (halts, faults, warnings, state changes), raise and
+    clear its alarms; release control after its idle time."""
     while True:
         try:
             watcher.poll()
-            control.expire()
+            runtime.alarms.observe(runtime.loop.snapshot(), watcher.operator_sources)
+            runtime.control.expire()
         except Exception:  # a snapshot the watcher cannot read must not end the journaling
             log.exception("event journal: could not read the loop's state")
             await asyncio.sleep(1.0)
@@ -353,6 +361,14 @@ def create_app(settings: Settings, *, store: Store | None = None, halt_socket=No
     return app
 
 
+def _frame_source(runtime: Runtime):
+    """The loop's snapshot with what the server holds: the standing alarms and who is in control."""
+    def snapshot() -> dict:
+        return {**runtime.loop.snapshot(), "alarms": runtime.alarms.active_ids(), "alarms_rev": runtime.alarms.version,
+                "control": runtime.control.holder}
+    return snapshot
+
+
 def _lifespan(runtime: Runtime):
     """Start the runtime, the worker pool and the telemetry hub with the app; journal the start
     and the stop; stop everything in the reverse order."""
@@ -360,7 +376,7 @@ def _lifespan(runtime: Runtime):
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        hub = TelemetryHub(runtime.loop.snapshot, settings.telemetry_hz)
+        hub = TelemetryHub(_frame_source(runtime), settings.telemetry_hz)
         app.state.hub = hub
         runtime.start()
         workers.start()
@@ -370,7 +386,7 @@ def _lifespan(runtime: Runtime):
                         "plant": settings.plant if settings.hardware is None else None})
         tasks = [asyncio.create_task(hub.run(), name="telemetry-hub"),
                  asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources()),
-                                            runtime.control),
+                                            runtime),
                                      name="journal-watcher")]
         try:
             yield
@@ -402,7 +418,7 @@ _ERROR_HANDLERS = ((RequestValidationError, _validation_error), (TrajectoryError
                    (ControlCoreError, _core_error), (StateError, _state_error),
                    (LoopUnavailable, _loop_unavailable), (Refusal, _refusal),
                    (StarletteHTTPException, _http_error), (StorageError, _storage_error), (RunRefused, _run_refused),
-                   (ControlRefused, _control_refused))
+                   (ControlRefused, _control_refused), (AlarmError, _alarm_error))
 
 
 def _add_error_handlers(app: FastAPI) -> None:
@@ -413,7 +429,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 def _add_routes(app: FastAPI, settings: Settings) -> None:
     """One router per resource, the API pages' assets and the dashboard's static files."""
     for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
-                   control, telemetry, events, docs, web):
+                   control, alarms, telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)
     app.mount(docs.ASSETS_PATH, StaticFiles(directory=docs.ASSETS_DIR), name="docs-assets")

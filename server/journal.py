@@ -34,7 +34,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-KINDS = ("command", "refused", "halt", "fault", "warning", "state")
+KINDS = ("command", "refused", "halt", "fault", "warning", "state", "alarm")
 SOURCES = ("rest", "ws", "viewer", "cli", "loop", "io", "halt port")
 
 REDACTED = "[redacted]"

@@ -403,6 +403,10 @@ class ConsoleSettings(_Response):
     telemetry_hz: float = Field(description="websocket telemetry frame rate, Hz")
     sim_speed: float = Field(description="simulated cycles per real-time cycle, dimensionless (1: real time)")
     max_body_bytes: int = Field(description="largest accepted request body, bytes")
+    control_idle_s: float | None = Field(None, description="control is released after this long without a "
+                                                           "command from its holder, at rest, s")
+    alarm_max_shelve_min: float | None = Field(None, description="longest an alarm may be shelved, minutes "
+                                                                 "(of 60 s)")
     halt_port: int | None = Field(None, description="TCP port of the halt port on the console's host (POST "
                                                      "/api/halt there, no token), null when it is off (dimensionless)")
 
@@ -486,6 +490,11 @@ class TelemetryFrame(_Response):
                                                 "frames is frames this client missed or the loop ran between them")
     motion: "MotionStatus | None" = Field(None, description="the active park / move / hold / stream motion; "
                                                            "null during runs and at rest")
+    alarms: list[str] = Field(default_factory=list, description="ids of the standing alarms not shelved, newest "
+                                                                "first (GET /api/alarms has them) (text)")
+    alarms_rev: int = Field(0, description="goes up at every change of the alarms (raised, cleared, acknowledged, "
+                                           "shelved): a client asks GET /api/alarms again when it changes (count)")
+    control: str | None = Field(None, description="the user in control, or null: nobody (text)")
 
 
 class WsHaltMessage(_Request):
@@ -591,3 +600,35 @@ class SessionInfo(_Response):
     loopback_only: bool = Field(description="the console listens on loopback only: reachable from this machine only")
     single_user: bool = Field(description="no named users: one console token (an engineer's) for everything, a "
                                           "single-user bench")
+
+
+class AlarmRecord(_Response):
+    """One alarm held by the server (server/alarms.py): one per cause."""
+
+    id: str = Field(description="the alarm's id (text)")
+    cause: str = Field(description="what it is about, its key: one alarm per cause (text)")
+    priority: Literal["low", "medium", "high", "critical"] = Field(description="its priority (text)")
+    text: str = Field(description="what happened, in words (text)")
+    raised: float = Field(description="when it was raised, unix time s")
+    last_raised: float | None = Field(None, description="when its cause last came back, unix time s")
+    count: int = Field(1, description="how often its cause came while it stood (count)")
+    cleared: float | None = Field(description="when its condition went away, unix time s (null: still present)")
+    acknowledged: float | None = Field(None, description="when it was acknowledged, unix time s (null: not yet)")
+    acknowledged_by: str | None = Field(description="who acknowledged it (text; null: nobody yet)")
+    shelved_until: float | None = Field(description="hidden from the alarm bar until then, unix time s (null: not "
+                                                    "shelved)")
+    shelved_by: str | None = Field(None, description="who shelved it (text)")
+    reason: str | None = Field(None, description="a halt's reason, as the loop gave it (text)")
+    kind: str | None = Field(None, description="halt (an operator's or the console's) or fault (the loop's) (text)")
+    t: float | None = Field(None, description="trajectory time when it was raised, s")
+    run_id: str | None = Field(None, description="the run in progress or last run then (text)")
+    during: str | None = Field(None, description="the console's state before (text)")
+
+
+class ShelveRequest(_Request):
+    """POST /api/alarms/{id}/shelve: hide the alarm for a limited time."""
+
+    model_config = ConfigDict(extra="forbid", strict=False, allow_inf_nan=False)
+
+    minutes: float = Field(gt=0, description="how long, minutes of 60 s (at most GET /api/config "
+                                             "console.alarm_max_shelve_min)")

@@ -30,6 +30,7 @@ from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec,
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
+from .alarms import AlarmBoard
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
 from .journal import Journal
@@ -171,6 +172,7 @@ class Runtime:
         self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s)
+        self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, on_failure=self._log_failed)
         self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)

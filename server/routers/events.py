@@ -15,7 +15,7 @@ from .deps import StoreDep
 
 router = APIRouter(prefix="/api", tags=["events"])
 
-EventKind = Literal["command", "refused", "halt", "fault", "warning", "state"]
+EventKind = Literal["command", "refused", "halt", "fault", "warning", "state", "alarm"]
 EventSource = Literal["rest", "ws", "viewer", "cli", "loop", "io", "halt port"]
 MAX_LIMIT = 1000
 
@@ -29,7 +29,8 @@ class Event(BaseModel):
     time: float = Field(description="when it happened, unix time, s")
     kind: EventKind = Field(description="command (accepted), refused (a command refused, with the status and "
                                          "reason), halt (an operator's or the console's halt), fault (a halt "
-                                         "the loop decided), warning, state (a state change) (text)")
+                                         "the loop decided), warning, state (a state change), alarm (an alarm "
+                                         "raised, cleared, acknowledged or shelved: server/alarms.py) (text)")
     source: EventSource = Field(description="where it came from: rest, ws (websocket), viewer (3D view), "
                                             "cli, loop, io, halt port (the halt port's listener) (text)")
     message: str = Field(description="what happened and why (text)")
