@@ -21,6 +21,8 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 
+from control_core.states import RUN_STATES
+
 from .journal import warning_key
 
 PRIORITIES = ("low", "medium", "high", "critical")
@@ -54,6 +56,7 @@ class AlarmBoard:
         self.version = 0
         self._state: str | None = None
         self._reason: str | None = None
+        self._run_t: float | None = None
 
     # --- reading -------------------------------------------------------------------------------
 
@@ -188,13 +191,16 @@ class AlarmBoard:
         state = snap.get("state")
         reason = snap.get("halt_reason")
         before = self._state
+        if state in RUN_STATES and isinstance(snap.get("t"), (int, float)):
+            self._run_t = snap["t"]   # a halt's frame no longer carries the trajectory time
         if state == "halted" and (before != "halted" or reason != self._reason):
             reason_text = reason or "no reason given"
             source = operator_sources.get(reason or "")
             fault = source is None
             self.raise_alarm(f"halt:{warning_key(reason_text)}", "high" if fault else "medium",
                              ("halted by the loop: " if fault else "halted: ") + reason_text,
-                             reason=reason, t=snap.get("t"), run_id=snap.get("run_id"), during=before,
+                             reason=reason, t=self._run_t if before in RUN_STATES else None,
+                             run_id=snap.get("run_id"), during=before,
                              kind="fault" if fault else "halt")
         elif before == "halted" and state not in ("halted", None):
             self.clear("halt:", f"halt reset ({state})")

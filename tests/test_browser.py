@@ -58,6 +58,20 @@ def _ensure_idle(base: str) -> None:
     if state == "halted":
         assert httpx.post(f"{base}/api/halt/reset", headers=_auth()).status_code == 200
     assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
+    _acknowledge_alarms(base)
+
+
+def _acknowledge_alarms(base: str) -> None:
+    """Acknowledge every alarm an earlier test left standing (the server holds them for every
+    page): until two reads a moment apart find none unacknowledged, within a deadline."""
+    deadline = time.monotonic() + 3.0
+    quiet = 0
+    while quiet < 2 and time.monotonic() < deadline:
+        open_ = [a for a in httpx.get(f"{base}/api/alarms").json() if a["acknowledged_by"] is None]
+        for alarm in open_:
+            assert httpx.post(f"{base}/api/alarms/{alarm['id']}/ack", headers=_auth()).status_code == 200
+        quiet = 0 if open_ else quiet + 1
+        time.sleep(0.1)
 
 
 class Page(LoopbackContext):

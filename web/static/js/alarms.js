@@ -3,9 +3,15 @@
 // the next step. An alarm stays (in the alarm bar and the list) until it is acknowledged; an
 // acknowledged alarm stays in the list as history. The console's own event journal
 // (GET /api/events) is shown beside it.
+//
+// Halts and faults are the server's alarms (GET /api/alarms): shared by every browser, acknowledged
+// for all at once (POST /api/alarms/{id}/ack, who acknowledged journaled), fetched again whenever
+// the telemetry frame's alarms_rev changes. Only what the server cannot know is this browser's own:
+// the lost connection and the unconfirmed HALT.
 
-import { request } from "./api.js";
+import { ApiError, request } from "./api.js";
 import { $, el, fmtAge, fmtClock, fmtDateTime, fmtNum } from "./format.js";
+import { MODE_STATES, RUN_STATES, stateWords } from "./states.js";
 
 const STORE_KEY = "stewart-console.alarms";
 const KEEP = 200;                 // alarms kept in the list (this browser)
@@ -13,6 +19,24 @@ const JOURNAL_LIMIT = 100;        // events asked of GET /api/events
 
 /** Severity order of the alarm kinds: the alarm bar shows the highest unacknowledged one. */
 const SEVERITY = { halt_unconfirmed: 4, connection: 3, fault: 2, halt: 2 };
+
+/** A server alarm (GET /api/alarms) as the page shows an alarm. */
+export function fromServer(s) {
+  const reason = s.reason ?? null;
+  const words = reason != null ? explainReason(reason) : { cause: s.text, values: "", next: "Read the alarm; make the platform safe." };
+  // A halt during a run has a trajectory time t; one during an operating mode names the mode.
+  const during = MODE_STATES.has(s.during) ? `while ${stateWords(s.during)} (no run: t does not apply)` : "";
+  const t = RUN_STATES.has(s.during) && Number.isFinite(s.t) ? s.t : null;
+  return {
+    id: s.id, server: true, kind: s.kind ?? "fault", key: `server:${s.cause}`, priority: s.priority,
+    time: s.raised, raisedAt: s.raised * 1000, t, raw: reason, count: s.count ?? 1,
+    cause: words.cause,
+    values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : "", during,
+      s.count > 1 ? `${s.count} times` : ""].filter(Boolean).join("; "),
+    next: words.next, active: s.cleared == null, acked: s.acknowledged_by != null,
+    ackedAt: s.acknowledged ?? null, ackedBy: s.acknowledged_by ?? null, shelvedUntil: s.shelved_until ?? null,
+  };
+}
 
 /**
  * A loop halt reason in operator words: {cause, values, next}. The reason texts are the loop's
@@ -94,9 +118,13 @@ export class Alarms {
     this.journal = [];
     try {
       const kept = JSON.parse(localStorage.getItem(STORE_KEY) || "[]");
-      if (Array.isArray(kept)) this.items = kept.filter((a) => a && a.id).slice(0, KEEP);
+      if (Array.isArray(kept)) this.items = kept.filter((a) => a && a.id && !a.server).slice(0, KEEP);
     } catch { /* no storage: this page only */ }
     this.seq = this.items.reduce((n, a) => Math.max(n, a.seq ?? 0), 0);
+    this.serverRev = null;       // the alarms_rev of the server alarms shown
+    this.serverFetching = null;
+    this.onAuthError = () => {};
+    this.onServer = () => {};    // called with the server alarms as the page shows them, after each fetch
     $("alarm-bar-ack").addEventListener("click", () => { const a = this.top(); if (a) this.ack(a.id); });
     $("alarms-ack-all").addEventListener("click", () => this.ackAll());
     $("journal-refresh").addEventListener("click", () => this.refreshJournal());
@@ -108,7 +136,45 @@ export class Alarms {
   }
 
   _save() {
-    try { localStorage.setItem(STORE_KEY, JSON.stringify(this.items.slice(0, KEEP))); } catch { /* this page only */ }
+    const own = this.items.filter((a) => !a.server).slice(0, KEEP);
+    try { localStorage.setItem(STORE_KEY, JSON.stringify(own)); } catch { /* this page only */ }
+  }
+
+  /** The server's alarms again (now, or when `rev`, a frame's alarms_rev, differs from the last seen). */
+  async refreshServer(rev) {
+    if (rev !== undefined && rev === this.serverRev) return;
+    if (this.serverFetching) { this.serverAgain = true; return; }
+    this.serverFetching = (async () => {
+      try {
+        const list = await request("GET", "/api/alarms", { timeoutMs: 4000 });
+        if (!Array.isArray(list)) return;
+        if (rev !== undefined) this.serverRev = rev;
+        const own = this.items.filter((a) => !a.server);
+        const server = list.map(fromServer);
+        this.items = [...server, ...own].sort((p, q) => q.time - p.time).slice(0, KEEP);
+        this.onServer(server);
+        this.render();
+        this.onChange();
+      } catch { /* the console is not answering: the alarms shown stay until it does */ }
+    })();
+    await this.serverFetching;
+    this.serverFetching = null;
+    if (this.serverAgain) { this.serverAgain = false; this.serverRev = null; await this.refreshServer(rev); }
+  }
+
+  async _ackServer(ids) {
+    let error = null;
+    for (const id of ids) {
+      try {
+        await request("POST", `/api/alarms/${encodeURIComponent(id)}/ack`, { auth: true });
+      } catch (exc) {
+        error = exc;
+        if (exc instanceof ApiError && exc.status === 401) this.onAuthError(exc);
+      }
+    }
+    $("alarm-msg").textContent = error ? `Not acknowledged: ${error.message}` : "";
+    this.serverRev = null;
+    await this.refreshServer();
   }
 
   /**
@@ -164,6 +230,7 @@ export class Alarms {
   ack(id) {
     const a = this.items.find((x) => x.id === id);
     if (!a || a.acked) return;
+    if (a.server) { this._ackServer([id]); return; }
     a.acked = true;
     a.ackedAt = Date.now() / 1000;
     this._save();
@@ -172,7 +239,9 @@ export class Alarms {
   }
 
   ackAll() {
-    for (const a of this.items) if (!a.acked) { a.acked = true; a.ackedAt = Date.now() / 1000; }
+    const server = this.items.filter((a) => a.server && !a.acked).map((a) => a.id);
+    if (server.length) this._ackServer(server);
+    for (const a of this.items) if (!a.acked && !a.server) { a.acked = true; a.ackedAt = Date.now() / 1000; }
     this._save();
     this.render();
     this.onChange();
@@ -180,7 +249,8 @@ export class Alarms {
 
   /** Unacknowledged alarms, most severe then newest first. */
   unacked() {
-    return this.items.filter((a) => !a.acked)
+    const now = Date.now() / 1000;
+    return this.items.filter((a) => !a.acked && !(a.shelvedUntil && a.shelvedUntil > now))
       .sort((p, q) => (SEVERITY[q.kind] ?? 1) - (SEVERITY[p.kind] ?? 1) || q.raisedAt - p.raisedAt);
   }
 
@@ -214,8 +284,10 @@ export class Alarms {
     el("td", { class: "left", text: a.values || "—" }),
     el("td", { class: "left", text: a.next || "—" }),
     el("td", { class: "left" }, a.acked
-      ? `acknowledged ${fmtClock(a.ackedAt)}${a.active ? " (still present)" : ""}`
-      : el("button", { "data-ack": a.id, class: "small-btn", text: "Acknowledge" }))));
+      ? `acknowledged ${fmtClock(a.ackedAt)}${a.ackedBy ? ` by ${a.ackedBy}` : ""}${a.active ? " (still present)" : ""}`
+      : a.shelvedUntil && a.shelvedUntil > Date.now() / 1000
+        ? el("span", {}, `shelved until ${fmtClock(a.shelvedUntil)} `, el("button", { "data-ack": a.id, class: "small-btn", text: "Acknowledge" }))
+        : el("button", { "data-ack": a.id, class: "small-btn", text: "Acknowledge" }))));
     $("alarm-list").querySelector("tbody").replaceChildren(...rows);
   }
 

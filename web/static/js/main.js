@@ -8,7 +8,7 @@
 //   modes.js    park, engage, move, stream              | format.js   every number, time and age
 
 import { request } from "./api.js";
-import { Alarms, explainReason } from "./alarms.js";
+import { Alarms } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
@@ -18,10 +18,10 @@ import { renderRuns } from "./history.js";
 import { LinksTable, updatePoseTable } from "./links.js";
 import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRun } from "./runctl.js";
-import { app, handleAuthError, onControls, updateControls, wireToken } from "./session.js";
+import { app, handleAuthError, loadSession, onControls, renderControl, updateControls, wireControl, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
 import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
-import { MODE_STATES, RUN_STATES, stateWords } from "./states.js";
+import { MODE_STATES, RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
 import { adoptVocabulary } from "./vocabulary.js";
@@ -50,17 +50,9 @@ function runT() {
   return app.lastFrame && RUN_STATES.has(app.lastFrame.state) ? app.lastFrame.t : null;
 }
 
-function raiseHaltAlarm() {
-  const reason = app.haltReason;
-  const words = explainReason(reason);
-  const operator = /^operator halt/i.test(String(reason ?? ""));
-  const t = app.haltT;
-  const during = app.haltMode ? `while ${stateWords(app.haltMode)} (no run: t does not apply)` : "";
-  alarms.raise({
-    kind: operator ? "halt" : "fault", key: `halt:${app.runId ?? "-"}:${reason ?? ""}`,
-    cause: words.cause, values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : "", during].filter(Boolean).join("; "),
-    next: words.next, t, raw: reason, time: alarms.journalTime(reason) ?? Date.now() / 1000,
-  });
+/** Halts and faults are the server's alarms (alarms.js): ask for them again. */
+function refreshHaltAlarms() {
+  alarms.refreshServer();
 }
 
 /** prevFrameState: the state the console was last seen in by a frame (the halt's context). */
@@ -80,13 +72,10 @@ function setState(state, haltReason, source, prevFrameState = null) {
     app.haltPending = null;
   }
   if (state === "halted" && source !== "post" && app.haltReason) {
-    raiseHaltAlarm();
+    if (changed && source !== "frame") refreshHaltAlarms();   // frames carry alarms_rev instead
     alarms.resolve("halt_unconfirmed", `the console confirmed the halt (${source})`);
   }
-  if (state !== "halted" && state !== "unknown") {   // the halt was reset (here or elsewhere)
-    alarms.clear("halt", prev === "halted" ? "reset" : "no longer halted");
-    alarms.clear("fault", prev === "halted" ? "reset" : "no longer halted");
-  }
+  if (state !== "halted" && state !== "unknown" && prev === "halted" && source !== "frame") refreshHaltAlarms();
   if (changed || source !== "frame") renderBanner(alarms);
   if (changed) {
     updateControls();
@@ -175,6 +164,9 @@ function watchConnection() {
 async function pollState() {
   try {
     const s = await request("GET", "/api/state", { timeoutMs: 2000 });
+    if (!telemetry?.open) {
+      request("GET", "/api/control", { timeoutMs: 2000 }).then((c) => renderControl(c?.holder ?? null)).catch(() => {});
+    }
     app.mode = s.mode ?? app.mode;
     if (!telemetry?.open) {
       app.runId = s.run_id ?? null;
@@ -217,6 +209,8 @@ function onFrame(frame, tRecv) {
   if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (Number.isFinite(frame.cond_halt) && app.thresholds) app.thresholds.cond_halt = frame.cond_halt;
   if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);
+  if (frame.alarms_rev !== undefined) alarms.refreshServer(frame.alarms_rev);
+  if (frame.control !== app.control && frame.control !== undefined) renderControl(frame.control);
   rateWindow.n++;
   const now = performance.now();
   if (now - lastTableUpdate >= 1000 / TABLE_HZ) {
@@ -344,6 +338,19 @@ async function loadVocabulary() {
 async function start() {
   wireHalt();       // the HALT button (halt.js) needs nothing else: wired before anything is waited for
   wireToken();
+  alarms.onAuthError = handleAuthError;
+  alarms.onServer = (items) => {
+    // The halt in force: its trajectory time is the server's (also for a page opened after it).
+    const current = items.find((a) => a.active && a.raw === app.haltReason);
+    if (current && current.t != null && app.state === "halted" && app.haltT !== current.t) {
+      app.haltT = current.t;
+      renderBanner(alarms);
+    }
+  };
+  wireControl((holder) => confirmDialog({ title: `Take control from ${holder}?`,
+    body: [el("p", { text: `${holder} is in control. As an engineer you may take it over; ${holder} can no longer move the platform. This is journaled.` })],
+    ok: "Yes, take control", testid: "control-force-yes" }));
+  loadSession();
   adoptVocabulary(await loadVocabulary());
   buffer = new RollingBuffer(WINDOW_S);
   $("window-s").textContent = String(WINDOW_S);
@@ -376,6 +383,7 @@ async function start() {
   refreshTrajectories().then(() => { refreshRuns(); restoreTrajectory(); });
   experiments.refresh();
   alarms.refreshJournal();
+  alarms.refreshServer();
   pollState();
   setInterval(() => { if (!telemetry.open) pollState(); }, STATE_POLL_MS);
   setInterval(() => { if (telemetry.open) pollState(); }, 5000);

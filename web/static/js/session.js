@@ -1,7 +1,7 @@
 // What the page knows of the console, shared by the modules: the configuration, the state, the
 // trajectory in the run strip, the token. And the one place that enables or disables controls.
 
-import { ApiError, getToken, setToken } from "./api.js";
+import { ApiError, getToken, request, setToken } from "./api.js";
 import { $ } from "./format.js";
 import { RUNNABLE_STATES, stateWords } from "./states.js";
 
@@ -27,6 +27,8 @@ export const app = {
   telemetryOpen: false,  // the telemetry websocket is open
   runs: [],
   trajectories: [],      // GET /api/trajectories
+  session: null,         // GET /api/session: {user, role, named_users, loopback_only, single_user}
+  control: undefined,    // the user in control (null: nobody; undefined: not known yet)
 };
 
 const controlHooks = [];
@@ -42,12 +44,79 @@ export function handleAuthError(exc) {
   }
 }
 
+/** Who the token names (GET /api/session), then the token's state and the control element again. */
+export async function loadSession() {
+  try {
+    app.session = await request("GET", "/api/session", { auth: true, timeoutMs: 4000 });
+  } catch {
+    return;
+  }
+  if (hasToken() && app.session && app.session.user == null) app.tokenRejected = true;
+  renderToken();
+  renderControl(app.control);
+}
+
+/** The header's control element: who is in control, and Take / Release for this user. */
+export function renderControl(holder) {
+  app.control = holder;
+  const node = $("control-holder");
+  const me = app.session?.user ?? null;
+  const mine = holder != null && holder === me;
+  const text = holder === undefined ? "Control: ?" : holder == null ? "Control: nobody" : mine ? `Control: you (${holder})` : `Control: ${holder}`;
+  if (node.textContent !== text) node.textContent = text;
+  node.dataset.holder = holder ?? "";
+  node.dataset.mine = String(mine);
+  node.title = holder == null
+    ? "nobody is in control: the first motion command of an operator takes control for them"
+    : `${holder} is in control: only they may move the platform or change its settings (anyone may halt)`;
+  const btn = $("control-btn");
+  const may = !!me && app.session?.role !== "observer" && hasToken() && !app.tokenRejected;
+  btn.hidden = !may || holder === undefined;
+  btn.textContent = mine ? "Release" : "Take";
+  btn.dataset.action = mine ? "release" : "take";
+}
+
+export function wireControl(confirm) {
+  $("control-btn").addEventListener("click", async () => {
+    const btn = $("control-btn");
+    const action = btn.dataset.action;
+    let body = {};
+    if (action === "take" && app.control && app.session?.role === "engineer") {
+      const ok = await confirm(app.control);
+      if (!ok) return;
+      body = { force: true };
+    }
+    try {
+      const res = await request("POST", `/api/control/${action}`, { auth: true, body });
+      renderControl(res?.holder ?? null);
+      $("control-holder").title = "";
+    } catch (exc) {
+      handleAuthError(exc);
+      $("control-holder").title = `${action === "take" ? "Take" : "Release"} refused: ${exc.message}`;
+      $("control-holder").dataset.refused = exc.message;
+    }
+  });
+}
+
+function authModeText() {
+  const s = app.session;
+  if (!s) return "";
+  if (s.single_user) {
+    return s.loopback_only
+      ? "single-user bench: one console token (an engineer's), reachable from this machine only"
+      : "one console token for everyone: add named users (stewart-console users add)";
+  }
+  return `${s.named_users} named user${s.named_users === 1 ? "" : "s"}`;
+}
+
 export function renderToken() {
   const token = hasToken();
   const st = $("token-state");
+  $("auth-mode").textContent = authModeText();
   if (token && !app.tokenRejected) {
-    st.textContent = "Control enabled";
-    st.title = "the operator token is kept in this browser";
+    const who = app.session?.user ? `${app.session.user} (${app.session.role})` : null;
+    st.textContent = who ? `Signed in: ${who}` : "Control enabled";
+    st.title = "the token is kept in this browser";
     st.className = "rw";
   } else if (token) {
     st.textContent = "Token rejected (401): enter the right one";
@@ -70,11 +139,13 @@ export function wireToken() {
     $("token-input").value = "";
     app.tokenRejected = false;
     renderToken();
+    loadSession();
   });
   $("token-forget").addEventListener("click", () => {
     setToken("");
     app.tokenRejected = false;
     renderToken();
+    loadSession();
   });
   renderToken();
 }
