@@ -408,13 +408,15 @@ def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(d
     assert server["acknowledged_by"] is None and server["cleared"] is None
     assert "HALT" in first.page.inner_text("[data-testid=alarm-bar-text]")
 
-    # Acknowledged in the first page: acknowledged in the second, by the token's user, on the server.
-    assert first.page.get_attribute("[data-testid=alarm-bar-ack]", "data-alarm") == alarm_id
-    first.page.click("[data-testid=alarm-bar-ack]")
+    # Acknowledged in the first page (its row in the alarm list: a lost-connection alarm of a
+    # loaded machine would come first in the bar): acknowledged in the second, by the token's
+    # user, on the server.
+    first.page.click(f"[data-testid=alarm-list] button[data-ack='{alarm_id}']")
     acked = f"document.querySelector(\"[data-testid=alarm-list] tr[data-alarm='{alarm_id}']\")?.dataset.acked === 'true'"
+    unacked_halts = "window.dashboard.alarms.filter((a) => a.server && !a.acked).length"
     for d in (first, second):
         d.page.wait_for_function(acked, timeout=5000)
-        d.page.wait_for_selector("[data-testid=alarm-bar][data-level=none]", timeout=5000)
+        d.page.wait_for_function(f"{unacked_halts} === 0", timeout=5000)
     server = next(a for a in httpx.get(f"{console}/api/alarms").json() if a["id"] == alarm_id)
     assert server["acknowledged_by"] == "console"
     assert "by console" in second.page.locator(f"[data-testid=alarm-list] tr[data-alarm='{alarm_id}']").inner_text()
@@ -424,10 +426,10 @@ def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(d
     for d in (first, second):
         d.page.wait_for_function("document.getElementById('control-holder').dataset.holder === 'console'", timeout=5000)
     assert first.page.inner_text("[data-testid=control-holder]") == "Control: you (console)"
-    assert "single-user bench" in first.page.inner_text("[data-testid=auth-mode]")
+    assert "single-user bench, loopback only" in first.page.inner_text("[data-testid=auth-mode]")
     third = dashboard()
     third.page.wait_for_function("window.dashboard.frames > 3", timeout=15000)
     third.page.wait_for_function(acked, timeout=5000)
-    assert third.page.get_attribute("[data-testid=alarm-bar]", "data-level") == "none"
-    assert not [a for a in third.page.evaluate("window.dashboard.alarms") if not a["acked"]]
+    assert third.page.evaluate(unacked_halts) == 0
+    assert third.page.get_attribute("[data-testid=alarm-bar]", "data-kind") not in ("halt", "fault")
     _shot(third.page, "alarms-shared")

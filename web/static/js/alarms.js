@@ -122,7 +122,8 @@ export class Alarms {
     } catch { /* no storage: this page only */ }
     this.seq = this.items.reduce((n, a) => Math.max(n, a.seq ?? 0), 0);
     this.serverRev = null;       // the alarms_rev of the server alarms shown
-    this.serverFetching = null;
+    this.serverText = null;      // their JSON, as fetched
+    this.serverFetching = false;
     this.onAuthError = () => {};
     this.onServer = () => {};    // called with the server alarms as the page shows them, after each fetch
     $("alarm-bar-ack").addEventListener("click", () => { const a = this.top(); if (a) this.ack(a.id); });
@@ -140,26 +141,37 @@ export class Alarms {
     try { localStorage.setItem(STORE_KEY, JSON.stringify(own)); } catch { /* this page only */ }
   }
 
-  /** The server's alarms again (now, or when `rev`, a frame's alarms_rev, differs from the last seen). */
+  /** The server's alarms again: now (no `rev`), or when `rev`, a frame's alarms_rev, is one not
+   * fetched yet. One request at a time; the list is drawn again only when it changed. */
   async refreshServer(rev) {
-    if (rev !== undefined && rev === this.serverRev) return;
-    if (this.serverFetching) { this.serverAgain = true; return; }
-    this.serverFetching = (async () => {
-      try {
-        const list = await request("GET", "/api/alarms", { timeoutMs: 4000 });
-        if (!Array.isArray(list)) return;
+    if (rev !== undefined && (rev === this.serverRev || rev === this.fetchingRev)) return;
+    if (this.serverFetching) { this.serverAgain = true; this.againRev = rev; return; }
+    this.fetchingRev = rev;
+    this.serverFetching = true;
+    try {
+      const list = await request("GET", "/api/alarms", { timeoutMs: 4000 });
+      if (Array.isArray(list)) {
         if (rev !== undefined) this.serverRev = rev;
-        const own = this.items.filter((a) => !a.server);
-        const server = list.map(fromServer);
-        this.items = [...server, ...own].sort((p, q) => q.time - p.time).slice(0, KEEP);
-        this.onServer(server);
-        this.render();
-        this.onChange();
-      } catch { /* the console is not answering: the alarms shown stay until it does */ }
-    })();
-    await this.serverFetching;
-    this.serverFetching = null;
-    if (this.serverAgain) { this.serverAgain = false; this.serverRev = null; await this.refreshServer(rev); }
+        const text = JSON.stringify(list);
+        if (text !== this.serverText) {
+          this.serverText = text;
+          const own = this.items.filter((a) => !a.server);
+          const server = list.map(fromServer);
+          this.items = [...server, ...own].sort((p, q) => q.time - p.time).slice(0, KEEP);
+          this.onServer(server);
+          this.render();
+          this.onChange();
+        }
+      }
+    } catch { /* the console is not answering: the alarms shown stay until it does */ }
+    this.fetchingRev = undefined;
+    this.serverFetching = false;
+    if (this.serverAgain) {
+      this.serverAgain = false;
+      const again = this.againRev;
+      this.againRev = undefined;
+      await this.refreshServer(again);
+    }
   }
 
   async _ackServer(ids) {
@@ -173,7 +185,6 @@ export class Alarms {
       }
     }
     $("alarm-msg").textContent = error ? `Not acknowledged: ${error.message}` : "";
-    this.serverRev = null;
     await this.refreshServer();
   }
 

@@ -72,7 +72,7 @@ export function renderControl(holder) {
   const btn = $("control-btn");
   const may = !!me && app.session?.role !== "observer" && hasToken() && !app.tokenRejected;
   btn.hidden = !may || holder === undefined;
-  btn.textContent = mine ? "Release" : "Take";
+  btn.textContent = mine ? "Release control" : "Take control";
   btn.dataset.action = mine ? "release" : "take";
 }
 
@@ -103,16 +103,28 @@ function authModeText() {
   if (!s) return "";
   if (s.single_user) {
     return s.loopback_only
-      ? "single-user bench: one console token (an engineer's), reachable from this machine only"
-      : "one console token for everyone: add named users (stewart-console users add)";
+      ? "single-user bench, loopback only"
+      : "one token for everyone (add named users)";
   }
-  return `${s.named_users} named user${s.named_users === 1 ? "" : "s"}`;
+  return "";
+}
+
+function authModeTitle() {
+  const s = app.session;
+  if (!s) return "";
+  if (s.single_user) {
+    return s.loopback_only
+      ? "No named users: one console token, an engineer's, for everything; the console listens on this machine only. For a team, issue a token per person: stewart-console users add NAME --role ROLE"
+      : "No named users: everyone who has the console token is the same engineer. Issue a token per person: stewart-console users add NAME --role ROLE";
+  }
+  return `${s.named_users} named users`;
 }
 
 export function renderToken() {
   const token = hasToken();
   const st = $("token-state");
   $("auth-mode").textContent = authModeText();
+  $("auth-mode").title = authModeTitle();
   if (token && !app.tokenRejected) {
     const who = app.session?.user ? `${app.session.user} (${app.session.role})` : null;
     st.textContent = who ? `Signed in: ${who}` : "Control enabled";
