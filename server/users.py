@@ -21,6 +21,8 @@ at the next request.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import hmac
 import json
@@ -136,11 +138,24 @@ class UserStore:
 
     # --- administration (the command line) ------------------------------------------------------
 
+    @contextlib.contextmanager
+    def _exclusive(self):
+        """One change at a time, across processes (two administrators adding users at once)."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path.with_name(f".{USERS_FILE}.lock"), os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            with self._lock:
+                self._stamp = None   # read the file as it is now
+                yield
+        finally:
+            os.close(fd)
+
     def add(self, name: str, role: str) -> str:
         """Issue a token for a new user; returns the token (stored only as its hash)."""
         check_name(name)
         check_role(role)
-        with self._lock:
+        with self._exclusive():
             users = [dict(u) for u in self._load()]
             if any(u.get("name", "").lower() == name.lower() and u.get("revoked") is None for u in users):
                 raise UserError(f"name {name!r}: a user of that name exists (revoke it first)", "name", name)
@@ -151,7 +166,7 @@ class UserStore:
             return token
 
     def revoke(self, name: str) -> dict:
-        with self._lock:
+        with self._exclusive():
             users = [dict(u) for u in self._load()]
             live = [u for u in users if u.get("name") == name and u.get("revoked") is None]
             if not live:

@@ -136,6 +136,23 @@ def test_users_refuses_bad_names_and_roles_and_changes_nothing(tmp_path, args, w
     assert (data / "users.json").read_bytes() == before
 
 
+def test_users_added_at_once_by_several_processes_are_all_kept(tmp_path):
+    data = tmp_path / "data"
+    procs = [subprocess.Popen([sys.executable, "-m", "server.cli", "users", "add", f"op{i}", "--role", "operator",
+                               "--data", str(data)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(6)]
+    tokens = []
+    for p in procs:
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+        tokens.append(out.split()[-1])
+    from server.users import UserStore
+    store = UserStore(data)
+    assert sorted(u["name"] for u in store.list()) == [f"op{i}" for i in range(6)]
+    assert [store.authenticate(t).name for t in tokens] == [f"op{i}" for i in range(6)]
+    assert store.authenticate(tokens[0] + "x") is None and store.authenticate("") is None
+
+
 def test_users_refuses_a_duplicate_name(tmp_path):
     data = tmp_path / "data"
     token = add_user(data, "alice", "operator")
