@@ -426,7 +426,7 @@ def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(d
     for d in (first, second):
         d.page.wait_for_function("document.getElementById('control-holder').dataset.holder === 'console'", timeout=5000)
     assert first.page.inner_text("[data-testid=control-holder]") == "Control: you (console)"
-    assert "single-user bench, loopback only" in first.page.inner_text("[data-testid=auth-mode]")
+    assert first.page.inner_text("[data-testid=token-state]") == "Single-user bench (loopback)"
     third = dashboard()
     third.page.wait_for_function("window.dashboard.frames > 3", timeout=15000)
     third.page.wait_for_function(acked, timeout=5000)

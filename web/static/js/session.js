@@ -72,7 +72,7 @@ export function renderControl(holder) {
   const btn = $("control-btn");
   const may = !!me && app.session?.role !== "observer" && hasToken() && !app.tokenRejected;
   btn.hidden = !may || holder === undefined;
-  btn.textContent = mine ? "Release control" : "Take control";
+  btn.textContent = mine ? "release" : "take";
   btn.dataset.action = mine ? "release" : "take";
 }
 
@@ -102,9 +102,7 @@ function authModeText() {
   const s = app.session;
   if (!s) return "";
   if (s.single_user) {
-    return s.loopback_only
-      ? "single-user bench, loopback only"
-      : "one token for everyone (add named users)";
+    return s.loopback_only ? "Single-user bench (loopback)" : "One token for all";
   }
   return "";
 }
@@ -123,12 +121,11 @@ function authModeTitle() {
 export function renderToken() {
   const token = hasToken();
   const st = $("token-state");
-  $("auth-mode").textContent = authModeText();
-  $("auth-mode").title = authModeTitle();
   if (token && !app.tokenRejected) {
+    // The user and role, or, with one console token for everything, that this is a single-user bench.
     const who = app.session?.user ? `${app.session.user} (${app.session.role})` : null;
-    st.textContent = who ? `Signed in: ${who}` : "Control enabled";
-    st.title = "the token is kept in this browser";
+    st.textContent = app.session?.single_user ? authModeText() : who ?? "Control enabled";
+    st.title = `${who ? `signed in as ${who}; ` : ""}the token is kept in this browser. ${authModeTitle()}`;
     st.className = "rw";
   } else if (token) {
     st.textContent = "Token rejected (401): enter the right one";
