@@ -20,11 +20,11 @@ from control_core.controllers import ParameterLimitError
 from control_core.loop import StateError, pose_from_dict
 from control_core.modes import canonical_source
 
-from ..auth import token_matches
+from ..auth import user_of_token
 from ..limits import Refusal, check_run_parameters, item
 from ..models import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest, StreamStartRequest,
                       WsStreamAuth, WsStreamTarget)
-from .deps import Authorized, RuntimeDep, StrictJSONRoute, parse_json
+from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)
 
@@ -65,8 +65,9 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 
 
 @router.post("/park", response_model=MotionAnswer, responses=_409)
-def park(runtime: RuntimeDep, _: Authorized) -> dict:
+def park(runtime: RuntimeDep, user: Operator) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
+    runtime.control.require(user, "park")
     try:
         runtime.loop.park()
     except ValueError as exc:
@@ -76,8 +77,9 @@ def park(runtime: RuntimeDep, _: Authorized) -> dict:
 
 @router.post("/engage", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "the path to the neutral pose fails the check (detail.violations)"}})
-def engage(runtime: RuntimeDep, _: Authorized) -> dict:
+def engage(runtime: RuntimeDep, user: Operator) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
+    runtime.control.require(user, "engage")
     _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
     try:
         runtime.loop.engage()
@@ -88,8 +90,9 @@ def engage(runtime: RuntimeDep, _: Authorized) -> dict:
 
 @router.post("/move", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "the target or its path is not admissible (detail.violations)"}})
-def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
+    runtime.control.require(user, "move")
     q = _pose_q(req.pose)
     _check_path(runtime, q, req.speed_scale, "to the pose")
     try:
@@ -102,13 +105,14 @@ def move(req: MoveRequest, runtime: RuntimeDep, _: Authorized) -> dict:
 @router.post("/stream/start", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "a gain or τ outside GET /api/config limits.controller (the limits of a run; "
                                  "errors[] names field, value, limit and unit)"}})
-def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) -> dict:
+def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """From holding: follow streamed targets (WS /ws/stream; UDP with serve --stream-udp) → streaming.
     The constant gain must be within limits.controller's [gain_min_k_star, gain_max_k_star]·k* and
     τ within [tau_min_s, tau_max_s], as for a run (422 otherwise, nothing changed). Without τ the
     stream's τ is (49)'s at the pose held, never an earlier stream's."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
     source = _check_source(req.source)
+    runtime.control.require(user, "stream start")
     try:
         runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
     except ValueError as exc:
@@ -120,12 +124,13 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, _: Authorized) ->
 
 @router.post("/stream/source/accept", response_model=StreamAcceptAnswer, responses={
     **_409, 422: {"description": "source is not udp:HOST:PORT (field, value, limit, unit in errors[])"}})
-def stream_accept(runtime: RuntimeDep, _: Authorized, req: StreamAcceptRequest | None = None) -> dict:
+def stream_accept(runtime: RuntimeDep, user: Operator, req: StreamAcceptRequest | None = None) -> dict:
     """While streaming: follow another source from now on — ``{"source": "udp:HOST:PORT"}`` (a
     sender restarted on another port), or with no body / ``{"source": null}`` the first sender
     from now on. The source given up is named in the answer and journaled; 409 when not
     streaming."""
     source = _check_source(req.source if req is not None else None)
+    runtime.control.require(user, "stream source accept")
     try:
         previous = runtime.loop.stream_accept(source)
     except ValueError as exc:
@@ -137,8 +142,9 @@ def stream_accept(runtime: RuntimeDep, _: Authorized, req: StreamAcceptRequest |
 
 
 @router.post("/stream/stop", response_model=MotionAnswer, responses=_409)
-def stream_stop(runtime: RuntimeDep, _: Authorized) -> dict:
+def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
     """streaming → holding where the platform is."""
+    runtime.control.require(user, "stream stop")
     runtime.loop.stream_stop()
     if runtime.stream_udp is not None:
         runtime.stream_udp.idle()
@@ -175,8 +181,12 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
     except Exception:
         await ws.close(code=1008, reason="the first message must be {\"token\": ...}")
         return
-    if not token_matches(ws.app.state.token, auth.token):
+    user = user_of_token(ws.app, auth.token)
+    if user is None:
         await ws.close(code=1008, reason="a valid token is required")
+        return
+    if not user.may("operator"):
+        await ws.close(code=1008, reason=f"streaming targets needs the operator role; {user.name} is a {user.role}")
         return
     client = ws.client
     source = f"ws:{client.host}:{client.port}" if client else "ws"
@@ -193,6 +203,10 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         except (ValueError, ValidationError, RecursionError) as exc:
             await run_in_threadpool(runtime.loop.stream_dropped, 1)
             await _reply(ws, {"error": f"not a target {{\"pose\": Pose}}: {str(exc)[:200]}"})
+            continue
+        if not runtime.control.holds(user.name):
+            await _reply(ws, {"followed": False, "reason": f"{user.name} is not in control "
+                              f"({runtime.control.holder or 'nobody'} is): only the holder's targets are followed"})
             continue
         try:
             answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)

@@ -3,6 +3,7 @@ aborting any beyond 127.0.0.1), the browser tests' token, and the console's stat
 from __future__ import annotations
 
 import json
+import time
 from urllib.parse import urlsplit
 
 import httpx
@@ -32,6 +33,20 @@ def ensure_idle(base: str) -> None:
     if state == "halted":
         assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
     assert httpx.get(f"{base}/api/state").json()["state"] in ("idle", "done", "parked")
+    acknowledge_alarms(base)
+
+
+def acknowledge_alarms(base: str) -> None:
+    """Acknowledge every alarm an earlier test left standing (the server holds them for every
+    page): until two reads a moment apart find none unacknowledged, within a deadline."""
+    deadline = time.monotonic() + 3.0
+    quiet = 0
+    while quiet < 2 and time.monotonic() < deadline:
+        open_ = [a for a in httpx.get(f"{base}/api/alarms").json() if a["acknowledged_by"] is None]
+        for alarm in open_:
+            assert httpx.post(f"{base}/api/alarms/{alarm['id']}/ack", headers=auth()).status_code == 200
+        quiet = 0 if open_ else quiet + 1
+        time.sleep(0.1)
 
 
 class Page(LoopbackContext):
