@@ -393,14 +393,14 @@ def test_safety_report_explains_itself(dashboard, tmp_path):
     page.locator("#safety-panel").screenshot(path=str(ARTIFACTS / "operator-safety-report.png"))
 
 
-def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(dashboard, console):
+def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(dashboard, operator_console):
     """The server holds the alarms: a halt is one alarm on every page, acknowledged in one page it
     is acknowledged in the other, and a page opened later does not raise it again. The header
     names who is in control."""
     first, second = dashboard(), dashboard()
     for d in (first, second):
         d.page.wait_for_function("window.dashboard.frames > 3", timeout=15000)
-    assert httpx.post(f"{console}/api/halt").status_code == 200
+    assert httpx.post(f"{operator_console}/api/halt").status_code == 200
     for d in (first, second):
         d.wait_state("halted", timeout_ms=5000)
         d.page.wait_for_selector("[data-testid=alarm-bar][data-kind=halt]", timeout=5000)
@@ -408,7 +408,7 @@ def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(d
            for d in (first, second)]
     assert ids[0] == ids[1], ids
     alarm_id = ids[0]
-    server = next(a for a in httpx.get(f"{console}/api/alarms").json() if a["id"] == alarm_id)
+    server = next(a for a in httpx.get(f"{operator_console}/api/alarms").json() if a["id"] == alarm_id)
     assert server["acknowledged_by"] is None and server["cleared"] is None
     assert "HALT" in first.page.inner_text("[data-testid=alarm-bar-text]")
 
@@ -421,12 +421,12 @@ def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(d
     for d in (first, second):
         d.page.wait_for_function(acked, timeout=5000)
         d.page.wait_for_function(f"{unacked_halts} === 0", timeout=5000)
-    server = next(a for a in httpx.get(f"{console}/api/alarms").json() if a["id"] == alarm_id)
+    server = next(a for a in httpx.get(f"{operator_console}/api/alarms").json() if a["id"] == alarm_id)
     assert server["acknowledged_by"] == "console"
     assert "by console" in second.page.locator(f"[data-testid=alarm-list] tr[data-alarm='{alarm_id}']").inner_text()
 
     # The reset: the holder named in every page's header; a page opened now raises nothing again.
-    assert httpx.post(f"{console}/api/halt/reset", headers=_auth()).status_code == 200
+    assert httpx.post(f"{operator_console}/api/halt/reset", headers=_auth()).status_code == 200
     for d in (first, second):
         d.page.wait_for_function("document.getElementById('control-holder').dataset.holder === 'console'", timeout=5000)
     assert first.page.inner_text("[data-testid=control-holder]") == "Control: you (console)"
