@@ -84,6 +84,12 @@ class Settings(BaseModel):
     max_ws_clients: int = Field(64, ge=1, le=1024, description="websocket clients served at once; more are refused")
     max_connections: int = Field(256, ge=16, le=4096,
                                  description="concurrent connections and requests uvicorn serves (beyond: 503)")
+    head_timeout_s: float = Field(5.0, ge=0.5, le=120.0, description=(
+        "a connection of the main port whose request head is not complete within this time (of its "
+        "connection, or of its first byte after a response) is closed, s"))
+    max_connections_per_client: int = Field(32, ge=2, le=4096, description=(
+        "connections one client address holds on the main port; a new one beyond them closes that "
+        "client's oldest idle connection (or is closed itself when every one has a request in progress)"))
     ws_send_timeout_s: float = Field(2.0, ge=0.1, le=30.0,
                                      description="a websocket client that takes longer than this to take a "
                                                  "frame is dropped, s")

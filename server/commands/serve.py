@@ -98,6 +98,12 @@ def _limit_options(p) -> None:
                         "with the reason)")
     p.add_argument("--max-connections", type=int, default=d("max_connections"), metavar="N",
                    help=f"concurrent connections uvicorn serves (default {d('max_connections')}; beyond them 503)")
+    p.add_argument("--head-timeout", dest="head_timeout_s", type=float, default=d("head_timeout_s"), metavar="S",
+                   help=f"close a connection whose request head is not complete within S s (default "
+                        f"{d('head_timeout_s'):g})")
+    p.add_argument("--max-connections-per-client", type=int, default=d("max_connections_per_client"), metavar="N",
+                   help=f"connections one client address holds (default {d('max_connections_per_client')}; "
+                        "a new one beyond them closes that client's oldest idle connection)")
     p.add_argument("--access-log", action="store_true", default=d("access_log"),
                    help="log every HTTP request and websocket connection (off by default: the event journal "
                         "records every state-changing request; a line per request is a log flood anyone can cause)")
@@ -230,7 +236,8 @@ _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed",
               "allowed_hosts": "allow_host"}
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
                  "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
-                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log")
+                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log",
+                 "head_timeout_s", "max_connections_per_client")
 
 
 def _settings(args: argparse.Namespace, token: str | None):
@@ -284,6 +291,8 @@ def _serve(app, sock: socket.socket, settings) -> None:
     except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
         ws_protocol, WS_MAX_SIZE = "auto", 4096   # every path at the telemetry's bound
 
+    from ..http_guard import protocol_class
+
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
@@ -298,6 +307,10 @@ def _serve(app, sock: socket.socket, settings) -> None:
                                            # per path in ConsoleWebSocketProtocol, this for the rest
                                            ws_max_size=WS_MAX_SIZE,
                                            limit_concurrency=settings.max_connections,
+                                           # request-head timeout, connections per client, room for
+                                           # a new connection (server/http_guard.py)
+                                           http=protocol_class(settings.head_timeout_s,
+                                                               settings.max_connections_per_client),
                                            ws_per_message_deflate=False, access_log=settings.access_log,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))
