@@ -39,6 +39,13 @@ SOURCES = ("rest", "ws", "viewer", "cli", "loop", "io", "halt port")
 REDACTED = "[redacted]"
 MAX_MESSAGE_CHARS = 500
 MAX_DATA_CHARS = 4000
+#: Throttle keys followed at once (beyond: the stalest half summed up and forgotten).
+MAX_THROTTLE_KEYS = 1000
+#: Requests without a valid token that are journaled (a halt, a public safety check, a refusal):
+#: per cause (endpoint and status) and client, at most UNAUTHENTICATED_BURST events per
+#: UNAUTHENTICATED_INTERVAL_S, then one "N more ... in the last S s".
+UNAUTHENTICATED_BURST = 5
+UNAUTHENTICATED_INTERVAL_S = 10.0
 _MAX_DEPTH = 6
 
 
@@ -91,6 +98,7 @@ class Journal:
         self._last_error_log = 0.0
         self._throttle: dict[str, list] = {}
         self._throttle_lock = threading.Lock()
+        self._summed: list = []
         self._thread = threading.Thread(target=self._run, name="event-journal", daemon=True)
         self._started = False
 
@@ -102,11 +110,14 @@ class Journal:
             self._secrets = (*self._secrets, secret)
 
     def record(self, kind: str, source: str, message: str, data: dict | None = None, *,
-               key: str | None = None, every_s: float = 60.0, burst: int = 10) -> None:
+               key: str | None = None, every_s: float = 60.0, burst: int = 10, label: str | None = None) -> None:
         """Journal one event; returns at once. ``kind`` one of KINDS, ``source`` one of SOURCES.
 
         key : throttle events sharing it to ``burst`` per ``every_s`` seconds; the ones left out
-            are counted and the count goes with the next one journaled (``data.suppressed``).
+            are counted and, once the interval is over, journaled as one event "N more <label> in
+            the last S s" (``data.suppressed``, ``data.interval_s``), or with the next one journaled
+            if that comes first (``data.suppressed``).
+        label : what the events of the key are, for that summary (default: the first message).
         """
         try:
             if kind not in KINDS:
@@ -116,7 +127,7 @@ class Journal:
             now = time.time()
             data = dict(data or {})
             if key is not None:
-                suppressed = self._admit(key, now, every_s, burst)
+                suppressed = self._admit(key, now, every_s, burst, (kind, source, label or str(message)[:200]))
                 if suppressed is None:
                     return
                 if suppressed:
@@ -131,16 +142,19 @@ class Journal:
         except Exception:  # journaling must never break the caller (a command, a halt)
             log.exception("event journal: could not record an event")
 
-    def _admit(self, key: str, now: float, every_s: float, burst: int) -> int | None:
+    def _admit(self, key: str, now: float, every_s: float, burst: int, what: tuple) -> int | None:
         """None: leave this one out; else how many were left out since the last one kept."""
         with self._throttle_lock:
             entry = self._throttle.get(key)
             if entry is None or now - entry[0] >= every_s:
                 suppressed = entry[2] if entry is not None else 0
-                self._throttle[key] = [now, 1, 0]
-                if len(self._throttle) > 1000:  # bounded: forget the stalest keys
-                    for k in sorted(self._throttle, key=lambda k: self._throttle[k][0])[:500]:
-                        del self._throttle[k]
+                self._throttle[key] = [now, 1, 0, every_s, what]
+                if len(self._throttle) > MAX_THROTTLE_KEYS:  # bounded: the stalest keys summed up, forgotten
+                    stale = sorted(self._throttle, key=lambda k: self._throttle[k][0])[:MAX_THROTTLE_KEYS // 2]
+                    for k in stale:
+                        old = self._throttle.pop(k)
+                        if old[2]:
+                            self._summed.append(self._summary(old, now))
                 return suppressed
             if entry[1] < burst:
                 entry[1] += 1
@@ -149,12 +163,32 @@ class Journal:
             entry[2] += 1
             return None
 
+    @staticmethod
+    def _summary(entry: list, now: float) -> tuple:
+        """The row "N more <label> in the last S s" of a throttle entry with N left out."""
+        start, _, suppressed, every_s, (kind, source, label) = entry
+        text = json.dumps({"suppressed": suppressed, "interval_s": every_s, "since": start}, separators=(",", ":"))
+        return (now, kind, source, f"{suppressed} more {label} in the last {every_s:g} s"[:MAX_MESSAGE_CHARS], text)
+
+    def _summaries(self, now: float, every: bool = False) -> list:
+        """Summary rows of the throttle entries whose interval is over (all of them: ``every``),
+        their counts then cleared: each event left out is counted in exactly one summary."""
+        with self._throttle_lock:
+            rows, self._summed = self._summed, []
+            for key, entry in list(self._throttle.items()):
+                if now - entry[0] >= entry[3] or every:
+                    if entry[2]:
+                        rows.append(self._summary(entry, now))
+                    del self._throttle[key]
+            return [(now, kind, source, _scrub_text(message, self._secrets), text)
+                    for now, kind, source, message, text in rows]
+
     # --- reading --------------------------------------------------------------------------------
 
     def flush(self, timeout: float = 1.0) -> bool:
         """Wait until the events recorded so far are stored (True), at most ``timeout`` s."""
         if not self._started:
-            self._write_batch(self._take(block=False))
+            self._write_batch(self._take(block=False) + self._summaries(time.time()))
             return True
         done = threading.Event()
         try:
@@ -201,11 +235,11 @@ class Journal:
             items = self._take(block=True)
             stop = any(item is _STOP for item in items)
             waiters = [item for item in items if isinstance(item, threading.Event)]
-            self._write_batch([item for item in items if isinstance(item, tuple)])
+            self._write_batch([item for item in items if isinstance(item, tuple)] + self._summaries(time.time()))
             for w in waiters:
                 w.set()
-            if stop:
-                self._write_batch(self._take(block=False))
+            if stop:  # what is left out so far is summed up now: nothing counted is lost
+                self._write_batch(self._take(block=False) + self._summaries(time.time(), every=True))
                 return
 
     def _write_batch(self, rows: list) -> None:
@@ -378,15 +412,32 @@ class CommandJournal:
         request = f"{scope['method']} {scope['path']}"
         data = {"request": request, "endpoint": name, "status": status, "client": client,
                 "origin": headers.get("origin"), "body": _summary(body, headers.get("content-type", ""))}
+        if _authenticated(scope, headers):
+            throttle = {}
+        else:  # anyone can send these: per cause and client, a few, then how many more
+            throttle = {"key": f"unauthenticated:{client}:{name or 'unrouted'}:{status}",
+                        "every_s": UNAUTHENTICATED_INTERVAL_S, "burst": UNAUTHENTICATED_BURST,
+                        "label": f"unauthenticated {scope['method']} {what or 'unrouted request'} → {status} "
+                                 f"from {client}"}
         if status < 400:
             if reply and len(reply) <= _BODY_KEEP:
                 try:
                     data["response"] = json.loads(reply)
                 except ValueError:
                     pass
-            self.journal.record("command", "rest", f"{what or request}: {request} → {status}", data)
+            self.journal.record("command", "rest", f"{what or request}: {request} → {status}", data, **throttle)
         else:
             reason = _reason(reply) if len(reply) <= _BODY_KEEP else f"{len(reply)} bytes of error"
             data["reason"] = reason
             self.journal.record("refused", "rest", f"refused {request} ({status}): {reason}", data,
-                                key=f"refused:{client}:{status}")
+                                **(throttle or {"key": f"refused:{client}:{status}"}))
+
+
+def _authenticated(scope, headers: dict) -> bool:
+    """Whether the request carried the console's bearer token."""
+    from .auth import token_matches
+
+    app = scope.get("app")
+    expected = getattr(getattr(app, "state", None), "token", None)
+    scheme, _, presented = headers.get("authorization", "").partition(" ")
+    return expected is not None and scheme.lower() == "bearer" and token_matches(expected, presented.strip())

@@ -31,7 +31,7 @@ from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
 from .experiments import ExperimentRunner
-from .journal import Journal
+from .journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S, Journal
 from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
                      item)
 from .loop_handle import LoopHandle, ThreadedLoop
@@ -202,7 +202,9 @@ class Runtime:
 
     def _viewer_halt(self, reason: str) -> None:
         self.loop.halt(reason)
-        self.journal.record("command", "viewer", f"halt (3D view): {reason}")
+        self.journal.record("command", "viewer", f"halt (3D view): {reason}", key="viewer-halt",
+                            every_s=UNAUTHENTICATED_INTERVAL_S, burst=UNAUTHENTICATED_BURST,
+                            label="halts (3D view)")
 
     def _run_metrics(self, run_id: str) -> dict | None:
         return self.loop.run_metrics(run_id)

@@ -6,7 +6,9 @@ the main port"; "anyone may halt").
 """
 from __future__ import annotations
 
+import json
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
@@ -145,3 +147,122 @@ def test_a_bad_limit_is_refused_at_start(tmp_path, option, value, field):
     assert r.returncode == 2, r.stderr
     assert field in r.stderr, r.stderr
     assert not (tmp_path / "data" / "console.sqlite3").exists()
+
+
+# --- unauthenticated journal writes: throttled and aggregated -----------------------------------
+
+def test_a_flood_under_one_key_is_a_few_events_and_one_summary(tmp_path):
+    from server.journal import Journal
+    from server.store import Store
+
+    journal = Journal(Store(tmp_path / "data"))
+    for _ in range(10_000):
+        journal.record("command", "rest", "halt: POST /api/halt → 200", key="k", every_s=10.0, burst=5,
+                       label="unauthenticated POST halt → 200 from 10.0.0.9")
+    journal.flush()
+    assert len(journal.events(limit=1000)) == 5
+    journal._throttle["k"][0] -= 11  # the interval is over
+    journal.flush()
+    events = journal.events(limit=1000)
+    assert len(events) == 6
+    summary = events[0]
+    assert summary["message"] == "9995 more unauthenticated POST halt → 200 from 10.0.0.9 in the last 10 s"
+    assert summary["data"]["suppressed"] == 9995 and summary["data"]["interval_s"] == 10.0
+    journal.flush()
+    assert len(journal.events(limit=1000)) == 6  # counted once
+
+
+def test_what_is_left_out_is_summed_up_when_the_journal_stops(tmp_path):
+    from server.journal import Journal
+    from server.store import Store
+
+    store = Store(tmp_path / "data")
+    journal = Journal(store)
+    journal.start()
+    for _ in range(50):
+        journal.record("refused", "ws", "refused websocket", key="w", every_s=3600.0, burst=2, label="refusals")
+    journal.stop()
+    messages = [e["message"] for e in Journal(store).events(limit=100)]
+    assert messages.count("refused websocket") == 2 and "48 more refusals in the last 3600 s" in messages
+
+
+def test_many_keys_stay_bounded_and_keep_their_counts(tmp_path):
+    from server.journal import MAX_THROTTLE_KEYS, Journal
+    from server.store import Store
+
+    journal = Journal(Store(tmp_path / "data"))
+    for i in range(3 * MAX_THROTTLE_KEYS):
+        for _ in range(3):
+            journal.record("refused", "rest", f"from {i}", key=f"c{i}", burst=1, label=f"from {i}")
+    assert len(journal._throttle) <= MAX_THROTTLE_KEYS + 1
+    while rows := journal._take(block=False):
+        journal._write_batch(rows)
+    journal._write_batch(journal._summaries(time.time() + 3600, every=True))
+    rows = _event_rows(tmp_path / "data")
+    kept = sum(1 for r in rows if r[2].startswith("from"))
+    summed = sum(json.loads(r[3])["suppressed"] for r in rows if " more from " in r[2])
+    assert kept + summed == 3 * 3 * MAX_THROTTLE_KEYS  # nothing is lost when keys are forgotten
+
+
+def _event_rows(data_dir) -> list[tuple]:
+    db = sqlite3.connect(data_dir / "console.sqlite3")
+    try:
+        return db.execute("SELECT kind, source, message, data FROM events ORDER BY id").fetchall()
+    finally:
+        db.close()
+
+
+def test_10000_unauthenticated_requests_grow_the_journal_by_a_bounded_number_of_rows(start_console):
+    import threading
+
+    console = start_console("--plant", "ideal", "--no-viewer")
+    with console.client() as c:
+        c.post("/api/halt")
+    console_rows = len(_event_rows(console.data_dir))
+    requests = [("POST", "/api/halt", None, None),                      # public: 200
+                ("POST", "/api/safety/check", {"trajectory": 5}, None),  # public, invalid: 422
+                ("POST", "/api/nowhere", None, None),                   # unrouted: 404
+                ("POST", "/api/halt", None, "Bearer wrong-token")]      # a wrong token on a public one
+    per_thread, threads_n = 2500, 4
+    sent = {}
+
+    def flood(k: int) -> None:
+        method, path, body, auth = requests[k]
+        headers = {"Authorization": auth} if auth else {}
+        with httpx.Client(base_url=console.url, timeout=10.0, headers=headers) as c:
+            for _ in range(per_thread):
+                r = c.request(method, path, json=body)
+                sent[(path, r.status_code, auth)] = sent.get((path, r.status_code, auth), 0) + 1
+
+    threads = [threading.Thread(target=flood, args=(k,)) for k in range(threads_n)]
+    t0 = time.monotonic()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    elapsed = time.monotonic() - t0
+    assert sum(sent.values()) == per_thread * threads_n
+    assert console.stop() == 0
+    rows = _event_rows(console.data_dir)[console_rows:]
+    unauth = [r for r in rows if r[1] == "rest" and (r[2].startswith(("halt", "refused", "safety"))
+                                                     or " more unauthenticated " in r[2])]
+    # per cause and client: 5 per 10 s interval and one summary per interval, whatever the count
+    intervals = elapsed / 10.0 + 2
+    assert len(unauth) <= 4 * 6 * intervals + 10, f"{len(unauth)} rows for 10,000 requests in {elapsed:.0f} s"
+    assert len(rows) < 400
+    summaries = [r for r in rows if " more unauthenticated " in r[2]]
+    assert summaries, rows[-5:]
+    counted = sum(json.loads(r[3]).get("suppressed", 0) for r in rows) + \
+        sum(1 for r in rows if " more unauthenticated " not in r[2] and r[1] == "rest"
+            and not r[2].startswith("console"))
+    assert counted >= 10_000 - 10, f"{counted} of 10,000 requests counted in the journal"
+
+
+def test_requests_with_the_token_are_journaled_one_by_one(start_console):
+    console = start_console("--plant", "ideal", "--no-viewer")
+    with console.client() as c:
+        for _ in range(30):
+            assert c.post("/api/halt").status_code == 200
+    assert console.stop() == 0
+    halts = [r for r in _event_rows(console.data_dir) if r[2].startswith("halt: POST /api/halt")]
+    assert len(halts) == 30

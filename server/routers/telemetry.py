@@ -25,6 +25,7 @@ from typing import Callable
 from fastapi import APIRouter, WebSocket
 from pydantic import ValidationError
 
+from ..journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S
 from ..models import TelemetryFrame, WsHaltMessage
 from ..ws_transport import ABORT_EXTENSION
 from .deps import RuntimeDep, parse_json
@@ -180,7 +181,10 @@ async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
             if text is not None and _is_halt(text):
                 runtime.loop.halt(WS_HALT_REASON)  # at once, as POST /api/halt
                 if journal is not None:
-                    journal.record("command", "ws", "halt (websocket)", {"client": ws.client.host if ws.client else None})
+                    client = ws.client.host if ws.client else None
+                    journal.record("command", "ws", "halt (websocket)", {"client": client},
+                                   key=f"ws-halt:{client}", every_s=UNAUTHENTICATED_INTERVAL_S,
+                                   burst=UNAUTHENTICATED_BURST, label=f"halts (websocket) from {client}")
             elif text is not None:
                 log.debug("telemetry: ignored a client message that is not {\"type\": \"halt\"}: %.80r", text)
     finally:
