@@ -148,8 +148,26 @@ def storage_error(what: str, exc: BaseException) -> StorageError:
 
 
 def open_log(path: Path, mode: str = "a"):
-    """Open a run log (text, newline="", 64 kB buffer). The one place logs are opened."""
-    return open(path, mode, newline="", buffering=1 << 16)
+    """Open a run log (text, newline="", 64 kB buffer; a new one readable by its owner only). The
+    one place logs are opened."""
+    return open(path, mode, newline="", buffering=1 << 16, opener=_private_opener)
+
+
+#: Mode of the files the store creates (the database, logs): its owner only.
+FILE_MODE = 0o600
+
+
+def _private_opener(path, flags: int) -> int:
+    return os.open(path, flags, FILE_MODE)
+
+
+def make_private(path: Path) -> None:
+    """The file `path` readable and writable by its owner only (when it exists)."""
+    try:
+        if path.stat().st_mode & 0o077:
+            path.chmod(FILE_MODE)
+    except FileNotFoundError:
+        pass
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -198,8 +216,12 @@ class Store:
                 fh.flush()
                 os.fsync(fh.fileno())
             probe.unlink()
-            self._db = sqlite3.connect(self.data_dir / "console.sqlite3", check_same_thread=False,
-                                       isolation_level=None)
+            db_path = self.data_dir / "console.sqlite3"
+            # Owner only; SQLite gives its -wal and -shm files the database's mode.
+            os.close(os.open(db_path, os.O_WRONLY | os.O_CREAT, FILE_MODE))
+            for path in (db_path, db_path.with_name(db_path.name + "-wal"), db_path.with_name(db_path.name + "-shm")):
+                make_private(path)
+            self._db = sqlite3.connect(db_path, check_same_thread=False, isolation_level=None)
             self._db.row_factory = sqlite3.Row
             with self._lock:
                 self._db.execute("PRAGMA journal_mode=WAL")

@@ -64,6 +64,22 @@ def _worker_init() -> None:
         os.setpriority(os.PRIO_PROCESS, 0, 0)
     except OSError:
         pass
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGTERM when the server dies, even by SIGKILL (nothing is left
+    behind waiting for work that will never come)."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() == 1:   # the server died before the line above: go now
+        os._exit(0)
 
 
 def _executor() -> ProcessPoolExecutor:
@@ -136,7 +152,26 @@ def stop() -> None:
             return
         pool, _pool = _pool, None
     if pool is not None:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _shutdown(pool)
+
+
+#: Time a worker process is given to end once asked, s (then it is killed).
+STOP_TIMEOUT_S = 2.0
+
+
+def _shutdown(pool: ProcessPoolExecutor) -> None:
+    """Stop the pool and its processes: queued work cancelled, the worker ended (terminated when it
+    is busy: a half-parsed upload is not worth waiting for), killed if it does not end."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(STOP_TIMEOUT_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(STOP_TIMEOUT_S)
 
 
 # --------------------------------------------------------------- run in a worker process

@@ -7,6 +7,7 @@ the main port"; "anyone may halt").
 from __future__ import annotations
 
 import json
+import os
 import socket
 import sqlite3
 import subprocess
@@ -15,6 +16,8 @@ import time
 
 import httpx
 import pytest
+
+from server.store import FINAL_STATUSES
 
 PARTIAL_HEAD = b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "
 
@@ -266,3 +269,122 @@ def test_requests_with_the_token_are_journaled_one_by_one(start_console):
     assert console.stop() == 0
     halts = [r for r in _event_rows(console.data_dir) if r[2].startswith("halt: POST /api/halt")]
     assert len(halts) == 30
+
+
+# --- files 0600, nothing left behind by serve ---------------------------------------------------
+
+def _descendants(pid: int) -> list[int]:
+    """The processes below `pid`, read from /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _large_upload(console) -> None:
+    """A CSV over the large-body bound: parsed and stored by the upload worker process."""
+    from server.workers import LARGE_BODY_BYTES
+
+    rows = "".join(f"{k * 0.01:.2f},0,0,80,0,0,0\n" for k in range(LARGE_BODY_BYTES // 16))
+    body = "t,x,y,z,alpha,beta,gamma\n" + rows
+    assert len(body) > LARGE_BODY_BYTES
+    with console.client(timeout=60) as c:
+        r = c.post("/api/trajectories", content=body, headers={"Content-Type": "text/csv"})
+        assert r.status_code == 201, r.text
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGINT", "SIGKILL"])
+def test_serve_leaves_no_process_behind(start_console, how):
+    import signal
+
+    console = start_console("--plant", "ideal")   # the 3D view too
+    _large_upload(console)
+    deadline = time.monotonic() + 10
+    while len(procs := _descendants(console.proc.pid)) < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)  # the loop process, the halt port, the upload worker, the resource tracker
+    assert len(procs) >= 4, procs
+    console.proc.send_signal(getattr(signal, how))
+    console.proc.wait(30)
+    deadline = time.monotonic() + 10
+    while (left := [p for p in procs if _alive(p)]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not left, {p: open(f"/proc/{p}/cmdline").read().replace("\0", " ")[:120] for p in left}
+
+
+def _loose_files(data_dir) -> list[str]:
+    loose = []
+    for root, dirs, files in os.walk(data_dir):
+        for name in dirs + files:
+            path = os.path.join(root, name)
+            mode = os.lstat(path).st_mode & 0o777
+            if mode & 0o077:
+                loose.append(f"{path} {mode:o}")
+    if os.stat(data_dir).st_mode & 0o077:
+        loose.append(f"{data_dir} {os.stat(data_dir).st_mode & 0o777:o}")
+    return loose
+
+
+def test_the_data_directory_is_its_owners_only(start_console, tmp_path):
+    data = tmp_path / "data"
+    console = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
+    _large_upload(console)
+    with console.client() as c:  # a run: its log
+        traj = c.post("/api/trajectories", json={"name": "still", "samples": [
+            {"t": float(t), "x": 0, "y": 0, "z": 80, "alpha": 0, "beta": 0, "gamma": 0} for t in (0, 1)]}).json()
+        run = c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "computed_force"})
+        assert run.status_code == 201, run.text
+    console.wait_run(run.json()["id"], FINAL_STATUSES, timeout=120)
+    assert console.stop() == 0
+    assert any(f.endswith(".csv") for _, _, fs in os.walk(data) for f in fs)
+    assert _loose_files(data) == []
+
+
+def test_files_an_older_console_left_readable_are_made_private(start_console, tmp_path):
+    data = tmp_path / "data"
+    console = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
+    assert console.stop() == 0
+    for root, dirs, files in os.walk(data):
+        for name in files:
+            os.chmod(os.path.join(root, name), 0o644)
+        for name in dirs:
+            os.chmod(os.path.join(root, name), 0o755)
+    os.chmod(data, 0o755)
+    (data / "notes.txt").write_text("left by someone\n")
+    os.chmod(data / "notes.txt", 0o666)
+    console = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
+    assert _loose_files(data) == []
+    assert console.stop() == 0
+
+
+def test_the_store_creates_its_database_private_whatever_the_umask(tmp_path):
+    from server.store import Store
+
+    old = os.umask(0o022)
+    try:
+        store = Store(tmp_path / "data")
+        store.close()
+    finally:
+        os.umask(old)
+    for name in os.listdir(tmp_path / "data"):
+        path = tmp_path / "data" / name
+        if path.is_file():
+            assert path.stat().st_mode & 0o077 == 0, f"{name} {path.stat().st_mode & 0o777:o}"

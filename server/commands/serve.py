@@ -170,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
     from ..app import create_app
     from ..store import StorageError
 
+    _private_files(args.data)
     token, ok = _read_token_file(args.token_file)
     settings = _settings(args, token) if ok else None
     if settings is None or not _exposure_allowed(settings):
@@ -218,6 +219,25 @@ def _bind_halt_port(args: argparse.Namespace, settings) -> tuple[bool, socket.so
         log.warning("halt port: %d (the console's port + 1) is not free (%s): listening on %d instead",
                     settings.halt_port, exc, halt_sock.getsockname()[1])
         return True, halt_sock
+
+
+def _private_files(data_dir: Path) -> None:
+    """Everything serve and its processes create is its owner's only (files 0600, directories
+    0700: umask 077); what an older console left in the data directory is made so too."""
+    os.umask(0o077)
+    try:
+        if not data_dir.is_dir():
+            return
+        for root, dirs, files in os.walk(data_dir):
+            for name, mode in [(d, 0o700) for d in dirs] + [(f, 0o600) for f in files]:
+                path = os.path.join(root, name)
+                st = os.lstat(path)
+                if st.st_mode & 0o077 and not os.path.islink(path):
+                    os.chmod(path, mode)
+        if data_dir.stat().st_mode & 0o077:
+            data_dir.chmod(0o700)
+    except OSError as exc:  # an unwritable data directory is reported by the store, with its reason
+        log.warning("cannot make the data directory's files private: %s", exc)
 
 
 def _read_token_file(path: Path | None) -> tuple[str | None, bool]:
