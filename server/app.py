@@ -307,11 +307,14 @@ def _operator_sources() -> dict[str, str]:
     return sources
 
 
-async def _watch(watcher: StateWatcher) -> None:
-    """Journal what the loop does by itself (halts, faults, warnings, state changes)."""
+async def _watch(watcher: StateWatcher, runtime=None) -> None:
+    """Journal what the loop does by itself (halts, faults, warnings, state changes); follow its
+    motion modes in the data directory (server/motion_marker.py)."""
     while True:
         try:
             watcher.poll()
+            if runtime is not None:
+                runtime.motion_marker.update(runtime.loop.state)
         except Exception:  # a snapshot the watcher cannot read must not end the journaling
             log.exception("event journal: could not read the loop's state")
             await asyncio.sleep(1.0)
@@ -358,7 +361,7 @@ def _lifespan(runtime: Runtime):
                        {"mode": runtime.mode, "host": settings.host, "port": settings.port,
                         "plant": settings.plant if settings.hardware is None else None})
         tasks = [asyncio.create_task(hub.run(), name="telemetry-hub"),
-                 asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources())),
+                 asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources()), runtime),
                                      name="journal-watcher")]
         try:
             yield

@@ -36,6 +36,7 @@ from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, com
                      item)
 from .loop_handle import LoopHandle, ThreadedLoop
 from .loop_process import LoopProcess
+from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
 from .store import RunLogWriter, Store
@@ -161,6 +162,7 @@ class Runtime:
     def __init__(self, settings: Settings, store: Store, *, cfg: Config | None = None, halt_socket=None):
         self.settings = settings
         self.store = store
+        self.motion_marker = MotionMarker(store.data_dir)
         if settings.rt_priority > 0:
             # Before any thread is started: the loop proxy's telemetry thread holds the GIL
             # while it unpickles, and must not be preempted with it held.
@@ -228,6 +230,15 @@ class Runtime:
         if interrupted and self.loop.mode == "hardware":
             self.loop.halt(f"previous run interrupted: run {interrupted[-1]} was active when the console "
                            f"process ended; check the platform, then reset")
+        previous = self.motion_marker.read()   # a mode (park, move, hold, stream) the process died in
+        if previous is not None:
+            text = (f"previous motion interrupted: {previous['state']} was active when the console process "
+                    f"ended; check the platform, then reset")
+            self.journal.record("warning", "cli", text, previous)
+            if self.loop.mode == "hardware" and not interrupted:
+                self.loop.halt(text)
+            else:
+                self.motion_marker.clear()
         free = self.store.free_bytes()
         if free is not None and free < self.store.min_free_bytes:
             log.warning("data directory %s has %.1f MB free: runs are refused until space is freed",
@@ -270,6 +281,7 @@ class Runtime:
         if self.stream_udp is not None:
             self.stream_udp.stop()
         self.loop.close()
+        self.motion_marker.clear()   # a clean stop: the next start is not an interrupted motion
         if self.halt_port is not None:  # after the loop: a halt is possible as long as it runs
             self.halt_port.stop()
         if self.viewer is not None:

@@ -388,3 +388,100 @@ def test_the_store_creates_its_database_private_whatever_the_umask(tmp_path):
         path = tmp_path / "data" / name
         if path.is_file():
             assert path.stat().st_mode & 0o077 == 0, f"{name} {path.stat().st_mode & 0o777:o}"
+
+
+# --- a motion interrupted by a crash restarts latched ------------------------------------------
+
+def _emulator(tmp_path):
+    import re
+
+    from conftest import REPO
+
+    log_path = tmp_path / "emulator.log"
+    out = open(log_path, "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulator", "--port", "0", "--plant", "ideal"],
+                            cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 30
+    while not (m := re.search(r"udp://127\.0\.0\.1:(\d+)", log_path.read_text())):
+        assert proc.poll() is None and time.monotonic() < deadline, log_path.read_text()
+        time.sleep(0.05)
+    return proc, m.group(0)
+
+
+def _wait_file(path, present: bool, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while path.exists() != present:
+        assert time.monotonic() < deadline, f"{path} {'absent' if present else 'still there'} after {timeout} s"
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("mode", ["park", "stream"])
+def test_killed_during_a_motion_on_hardware_it_restarts_latched(start_console, tmp_path, mode):
+    from server.motion_marker import FILE_NAME, MotionMarker
+
+    emulator, url = _emulator(tmp_path)
+    try:
+        data = tmp_path / "data"
+        args = ("--hardware", url, "--no-viewer")
+        first = start_console(*args, data_dir=data)
+        with first.client() as c:
+            assert c.post("/api/engage").status_code == 200   # lifted first
+            first.wait_state(("holding",), timeout=30)
+            if mode == "park":
+                assert c.post("/api/park").status_code == 200
+                first.wait_state(("parking",), timeout=10)
+            else:
+                r = c.post("/api/stream/start", json={"controller": "computed_force"})
+                assert r.status_code == 200, r.text
+                first.wait_state(("streaming",), timeout=10)
+        expected = "parking" if mode == "park" else "streaming"
+        deadline = time.monotonic() + 5
+        while MotionMarker(data).read() != {"state": expected, "since": pytest.approx(time.time(), abs=60)}:
+            assert time.monotonic() < deadline, MotionMarker(data).read()
+            time.sleep(0.02)
+        first.kill()
+        second = start_console(*args, data_dir=data)
+        with second.client() as c:
+            state = second.wait_state(("halted",), timeout=5)
+            assert state["halt_reason"].startswith("previous motion interrupted"), state
+            assert expected in state["halt_reason"]
+            assert c.post("/api/engage").status_code == 409   # latched until reset
+            assert c.post("/api/halt/reset").status_code == 200
+        _wait_file(data / FILE_NAME, False)
+        assert second.stop() == 0
+        third = start_console(*args, data_dir=data)   # a clean stop: no latch
+        with third.client(auth=False) as c:
+            assert c.get("/api/state").json()["state"] != "halted"
+    finally:
+        emulator.kill()
+        emulator.wait(10)
+
+
+def test_a_clean_stop_during_a_motion_does_not_latch_the_next_start(start_console, tmp_path):
+    from server.motion_marker import FILE_NAME
+
+    data = tmp_path / "data"
+    first = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
+    with first.client() as c:
+        assert c.post("/api/engage").status_code == 200
+    first.wait_state(("moving", "holding"), timeout=10)
+    _wait_file(data / FILE_NAME, True)
+    assert first.stop() == 0
+    assert not (data / FILE_NAME).exists()
+
+
+def test_a_marker_left_on_the_simulator_is_journaled_and_cleared(start_console, tmp_path):
+    from server.motion_marker import FILE_NAME
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / FILE_NAME).write_text('{"state": "stre')   # half-written when the process died
+    console = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
+    with console.client(auth=False) as c:
+        assert c.get("/api/state").json()["state"] == "idle"   # the simulated plant restarts at rest
+        deadline = time.monotonic() + 5
+        while not any("previous motion interrupted: unknown" in e["message"]
+                      for e in c.get("/api/events", params={"kind": "warning"}).json()):
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+    assert not (data / FILE_NAME).exists()
