@@ -110,11 +110,14 @@ class _GuardMixin:
                 return
             reg.closed_idle += 1
             victim._console_close()
-        if limit is not None and len(reg.connections) >= limit - 1:
+        # uvicorn answers 503 when its connections, this one included, reach the limit: room for
+        # this one below it
+        while limit is not None and len(reg.connections) > limit - 2:
             victim = reg.oldest_idle(None, self)
-            if victim is not None:
-                reg.closed_idle += 1
-                victim._console_close()
+            if victim is None:
+                break
+            reg.closed_idle += 1
+            victim._console_close()
         reg.add(self, client)
         self._console_registered = True
         self._console_arm()

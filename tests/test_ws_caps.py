@@ -96,14 +96,28 @@ def test_a_client_that_never_reads_is_dropped_and_its_socket_released(start_cons
 
 
 def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
+    """Connections with a request in progress (a body still on its way) fill the port: beyond them
+    503. Idle ones do not (server/http_guard.py): the oldest is closed to make room."""
     c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
     idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
+    try:
+        time.sleep(0.5)
+        assert httpx.get(c.url + "/api/health", timeout=10).status_code == 200
+    finally:
+        for sock in idle:
+            sock.close()
+    busy = []
+    for _ in range(16):
+        sock = socket.create_connection(("127.0.0.1", c.port), timeout=10)
+        sock.sendall(b"POST /api/trajectories HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                     b"Authorization: Bearer " + c.token.encode() + b"\r\nContent-Length: 200000\r\n\r\n{")
+        busy.append(sock)
     try:
         time.sleep(0.5)
         r = httpx.get(c.url + "/api/health", timeout=10)
         assert r.status_code == 503
     finally:
-        for sock in idle:
+        for sock in busy:
             sock.close()
     deadline = time.monotonic() + 10
     while httpx.get(c.url + "/api/health", timeout=10).status_code != 200:
