@@ -323,12 +323,14 @@ def _operator_sources() -> dict[str, str]:
 
 async def _watch(watcher: StateWatcher, runtime: Runtime) -> None:
     """Journal what the loop does by itself (halts, faults, warnings, state changes), raise and
-    clear its alarms; release control after its idle time."""
+    clear its alarms; release control after its idle time; follow its motion modes in the data
+    directory (server/motion_marker.py)."""
     while True:
         try:
             watcher.poll()
             runtime.alarms.observe(runtime.loop.snapshot(), watcher.operator_sources)
             runtime.control.expire()
+            runtime.motion_marker.update(runtime.loop.state)
         except Exception:  # a snapshot the watcher cannot read must not end the journaling
             log.exception("event journal: could not read the loop's state")
             await asyncio.sleep(1.0)

@@ -11,7 +11,7 @@ import time
 import httpx
 import pytest
 import websockets
-from support.wait import wait_until
+from support.wait import hold_for, wait_until
 
 DROP_WITHIN_S = 15.0  # ping period + pong timeout (5 s) with generous room for a loaded machine
 
@@ -103,13 +103,27 @@ def test_a_client_that_never_reads_is_dropped_and_its_socket_released(start_cons
 
 
 def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
+    """Connections with a request in progress (a body still on its way) fill the port: beyond them
+    503. Idle ones do not (server/http_guard.py): the oldest is closed to make room."""
     c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
     idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
     try:
-        wait_until(lambda: httpx.get(c.url + "/api/health", timeout=10).status_code == 503, timeout=10,
-                   what="503 with the 16 connections open")
+        hold_for(lambda: httpx.get(c.url + "/api/health", timeout=10).status_code == 200, 0.5,
+                 what="the console serving with 16 idle connections open")
     finally:
         for sock in idle:
+            sock.close()
+    busy = []
+    for _ in range(16):
+        sock = socket.create_connection(("127.0.0.1", c.port), timeout=10)
+        sock.sendall(b"POST /api/trajectories HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                     b"Authorization: Bearer " + c.token.encode() + b"\r\nContent-Length: 200000\r\n\r\n{")
+        busy.append(sock)
+    try:
+        wait_until(lambda: httpx.get(c.url + "/api/health", timeout=10).status_code == 503, timeout=10,
+                   what="503 with 16 requests in progress")
+    finally:
+        for sock in busy:
             sock.close()
     deadline = time.monotonic() + 10
     while httpx.get(c.url + "/api/health", timeout=10).status_code != 200:

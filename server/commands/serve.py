@@ -101,6 +101,12 @@ def _limit_options(p) -> None:
     p.add_argument("--control-idle", dest="control_idle_s", type=float, default=d("control_idle_s"), metavar="S",
                    help=f"release control after S seconds without a command from its holder while the platform "
                         f"is at rest (default {d('control_idle_s'):g})")
+    p.add_argument("--head-timeout", dest="head_timeout_s", type=float, default=d("head_timeout_s"), metavar="S",
+                   help=f"close a connection whose request head is not complete within S s (default "
+                        f"{d('head_timeout_s'):g})")
+    p.add_argument("--max-connections-per-client", type=int, default=d("max_connections_per_client"), metavar="N",
+                   help=f"connections one client address holds (default {d('max_connections_per_client')}; "
+                        "a new one beyond them closes that client's oldest idle connection)")
     p.add_argument("--access-log", action="store_true", default=d("access_log"),
                    help="log every HTTP request and websocket connection (off by default: the event journal "
                         "records every state-changing request; a line per request is a log flood anyone can cause)")
@@ -167,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     from ..app import create_app
     from ..store import StorageError
 
+    _private_files(args.data)
     token, ok = _read_token_file(args.token_file)
     settings = _settings(args, token) if ok else None
     if settings is None or not _exposure_allowed(settings):
@@ -217,6 +224,25 @@ def _bind_halt_port(args: argparse.Namespace, settings) -> tuple[bool, socket.so
         return True, halt_sock
 
 
+def _private_files(data_dir: Path) -> None:
+    """Everything serve and its processes create is its owner's only (files 0600, directories
+    0700: umask 077); what an older console left in the data directory is made so too."""
+    os.umask(0o077)
+    try:
+        if not data_dir.is_dir():
+            return
+        for root, dirs, files in os.walk(data_dir):
+            for name, mode in [(d, 0o700) for d in dirs] + [(f, 0o600) for f in files]:
+                path = os.path.join(root, name)
+                st = os.lstat(path)
+                if st.st_mode & 0o077 and not os.path.islink(path):
+                    os.chmod(path, mode)
+        if data_dir.stat().st_mode & 0o077:
+            data_dir.chmod(0o700)
+    except OSError as exc:  # an unwritable data directory is reported by the store, with its reason
+        log.warning("cannot make the data directory's files private: %s", exc)
+
+
 def _read_token_file(path: Path | None) -> tuple[str | None, bool]:
     """(the token in --token-file or None, whether it could be read)."""
     if path is None:
@@ -233,7 +259,8 @@ _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed",
               "allowed_hosts": "allow_host"}
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
                  "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
-                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log", "control_idle_s")
+                 "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log", "control_idle_s",
+                 "head_timeout_s", "max_connections_per_client")
 
 
 def _settings(args: argparse.Namespace, token: str | None):
@@ -287,6 +314,8 @@ def _serve(app, sock: socket.socket, settings) -> None:
     except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
         ws_protocol, WS_MAX_SIZE = "auto", 4096   # every path at the telemetry's bound
 
+    from ..http_guard import protocol_class
+
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
     log.info("console listening on http://%s:%d (API docs at /docs, data in %s)", shown, port, settings.data_dir)
@@ -301,6 +330,10 @@ def _serve(app, sock: socket.socket, settings) -> None:
                                            # per path in ConsoleWebSocketProtocol, this for the rest
                                            ws_max_size=WS_MAX_SIZE,
                                            limit_concurrency=settings.max_connections,
+                                           # request-head timeout, connections per client, room for
+                                           # a new connection (server/http_guard.py)
+                                           http=protocol_class(settings.head_timeout_s,
+                                                               settings.max_connections_per_client),
                                            ws_per_message_deflate=False, access_log=settings.access_log,
                                            # a stuck client must not hold up a shutdown
                                            timeout_graceful_shutdown=5))
