@@ -21,6 +21,7 @@ Refusals are throttled per client so a flood of them cannot push the history out
 """
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import queue
@@ -440,10 +441,10 @@ class CommandJournal:
 
 
 def _authenticated(scope, headers: dict) -> bool:
-    """Whether the request carried the console's bearer token (a named user's is in the scope)."""
-    from .auth import token_matches
-
+    """Whether the request carried the console's bearer token (a named user's is in the scope);
+    compared in constant time, as server/auth.py does."""
     app = scope.get("app")
     expected = getattr(getattr(app, "state", None), "token", None)
     scheme, _, presented = headers.get("authorization", "").partition(" ")
-    return expected is not None and scheme.lower() == "bearer" and token_matches(expected, presented.strip())
+    return (expected is not None and scheme.lower() == "bearer"
+            and hmac.compare_digest(expected.encode(), presented.strip().encode("utf-8", "surrogateescape")))
