@@ -108,8 +108,9 @@ def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
     c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
     idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
     try:
-        hold_for(lambda: httpx.get(c.url + "/api/health", timeout=10).status_code == 200, 0.5,
-                 what="the console serving with 16 idle connections open")
+        with httpx.Client(base_url=c.url, timeout=10) as client:   # one connection, kept alive
+            hold_for(lambda: client.get("/api/health").status_code == 200, 0.5,
+                     what="the console serving with 16 idle connections open")
     finally:
         for sock in idle:
             sock.close()
