@@ -5,8 +5,8 @@ tmp_path, a known token; started by tests/support/console.py), the browser, and 
 scheduling noise measured during a test (tests/support/timing.py).
 
 Tiers (markers, declared in pyproject.toml): ``browser`` (drives Chromium), ``realtime`` (a
-real console process or a real-time loop), ``timing`` (claims about wall-clock time: run alone,
-one at a time; implies ``realtime``), ``slow`` (seconds of work: simulation runs, processes
+real console process or a real-time loop), ``timing`` (claims about wall-clock time: run apart from the others,
+two modules at a time; implies ``realtime``), ``slow`` (seconds of work: simulation runs, processes
 started and awaited). They are given here from what a test uses, not by hand in each module
 (REALTIME_FIXTURES, REALTIME_MODULES, TIMING_MODULES); ``slow`` and single ``timing`` tests by
 hand. `./scripts/test --fast` runs what has none of them (the unit and property tier)."""
@@ -37,7 +37,7 @@ REALTIME_MODULES = frozenset({
     "test_udp_driver",
 })
 #: Modules whose claims are about wall-clock time (a latency, a rate, a deadline, a watchdog):
-#: marked ``timing`` (and so ``realtime``), they run alone, one at a time, not beside other
+#: marked ``timing`` (and so ``realtime``), they run after the others, two modules at a time, not beside other
 #: tests (./scripts/test). A single test elsewhere carries ``@pytest.mark.timing`` by hand, or
 #: uses ``host_noise`` (the browser tests' halt banner and lost-connection alarm). The other
 #: browser tests but those of the modes page (a stream on its deadlines) assert what the page
