@@ -168,6 +168,9 @@ class _GuardMixin:
 
     def _console_close(self) -> None:
         self._console_forget()
+        # uvicorn counts a connection against limit_concurrency until its connection_lost, which
+        # comes a loop iteration or more later on a busy host: the room is made now, not then.
+        self.server_state.connections.discard(self)
         if self.transport is not None and not self.transport.is_closing():
             self.transport.close()
 
