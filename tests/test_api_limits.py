@@ -19,6 +19,7 @@ from control_core.config import load_config
 from control_core.kinematics import Geometry
 from control_core.loop import default_tau_at
 from control_core.statics import Payload, StaticsModel, static_forces
+from support.modes import ensure_holding
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
@@ -67,16 +68,6 @@ def motion_now(console) -> dict:
         time.sleep(0.02)
 
 
-def ensure_holding(console, c) -> None:
-    state = c.get("/api/state").json()["state"]
-    if state == "streaming":
-        assert c.post("/api/stream/stop").status_code == 200
-    if state == "halted":
-        assert c.post("/api/halt/reset").status_code == 200
-    if c.get("/api/state").json()["state"] != "holding":
-        r = c.post("/api/engage")
-        assert r.status_code == 200, r.text
-    console.wait_state(("holding",), 60)
 
 
 def default_tau_here(frame: dict) -> float:

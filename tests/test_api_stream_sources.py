@@ -19,6 +19,7 @@ import pytest
 import websockets.sync.client as ws_client
 
 from control_core.config import load_config
+from support.modes import ensure_holding
 
 CFG = load_config()
 
@@ -65,15 +66,6 @@ def name_of(s: socket.socket) -> str:
     return "udp:%s:%d" % s.getsockname()
 
 
-def ensure_holding(console, c) -> None:
-    state = c.get("/api/state").json()["state"]
-    if state == "streaming":
-        assert c.post("/api/stream/stop").status_code == 200
-    if state == "halted":
-        assert c.post("/api/halt/reset").status_code == 200
-    if c.get("/api/state").json()["state"] != "holding":
-        assert c.post("/api/engage").status_code == 200
-    console.wait_state(("holding",), 60)
 
 
 def stream_counts(c) -> dict:
