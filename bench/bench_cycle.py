@@ -47,13 +47,32 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-MODULES = ("config", "kinematics", "statics", "controller", "orientation", "errors")
+# Where each module the cycle uses lives: in the sub-packages of control_core, or (revisions before
+# the sub-packages) directly under it. --before REV imports the revision's own layout.
+MODULES = {"config": ("config",), "kinematics": ("model.kinematics", "kinematics"),
+           "statics": ("model.statics", "statics"), "controller": ("control.gains", "controller"),
+           "orientation": ("model.orientation", "orientation"), "errors": ("errors",)}
 TARGET_P99_US = 100.0
+
+
+def import_first(package: str, candidates: tuple[str, ...]):
+    """The first of `package`.`candidate` that exists (one module under its names across layouts)."""
+    for candidate in candidates:
+        try:
+            return importlib.import_module(f"{package}.{candidate}")
+        except ModuleNotFoundError as exc:
+            if not (exc.name or "").startswith(package):
+                raise
+    raise ModuleNotFoundError(f"none of {candidates} in {package}")
+
+
+def package_modules(package: str, table: dict[str, tuple[str, ...]]) -> types.SimpleNamespace:
+    return types.SimpleNamespace(**{k: import_first(package, c) for k, c in table.items()})
 
 
 def current_modules() -> types.SimpleNamespace:
     """The working tree's control_core modules."""
-    return types.SimpleNamespace(**{m: importlib.import_module(f"control_core.{m}") for m in MODULES})
+    return package_modules("control_core", MODULES)
 
 
 def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
@@ -70,7 +89,7 @@ def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
     name = f"control_core_{sha}"
     (tmp / "control_core").rename(tmp / name)
     sys.path.insert(0, str(tmp))
-    return sha, types.SimpleNamespace(**{m: importlib.import_module(f"{name}.{m}") for m in MODULES})
+    return sha, package_modules(name, MODULES)
 
 
 def experiment2_inputs(mods, cfg, geom, dt: float, n: int):

@@ -20,7 +20,6 @@ ratios are printed. The math-only figure is bench_cycle.py.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import queue
 import types
@@ -85,9 +84,13 @@ def current_modules() -> types.SimpleNamespace:
 
 
 def _modules(package: str) -> types.SimpleNamespace:
-    names = {"config": "config", "simulator": "drivers.simulator", "loop": "loop", "kinematics": "kinematics",
-             "statics": "statics", "trajectory": "trajectory"}
-    return types.SimpleNamespace(**{k: importlib.import_module(f"{package}.{m}") for k, m in names.items()})
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_cycle import package_modules
+
+    return package_modules(package, {
+        "config": ("config",), "simulator": ("hardware.sim.driver", "drivers.simulator"),
+        "loop": ("runtime.loop", "loop"), "kinematics": ("model.kinematics", "kinematics"),
+        "statics": ("model.statics", "statics"), "trajectory": ("planning.trajectory", "trajectory")})
 
 
 def revision_modules(rev: str) -> tuple[str, types.SimpleNamespace]:
