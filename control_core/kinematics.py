@@ -19,7 +19,7 @@ from .geometry import (Geometry, body_rate_matrix, check_pose, euler_rates_from_
 
 __all__ = [
     "Geometry", "joint_angles", "skew_matrices", "rotation_matrix", "rotation_matrices", "link_vectors",
-    "link_vectors_batch", "inverse_kinematics", "inverse_kinematics_batch", "check_lengths",
+    "link_vectors_batch", "inverse_kinematics", "inverse_kinematics_batch", "check_lengths", "length_range",
     "HalfForwardKinematics", "length_jacobian", "FKResult", "DEFAULT_GUESS", "forward_kinematics",
 ]
 
@@ -35,14 +35,23 @@ def inverse_kinematics_batch(geom: Geometry, q: np.ndarray) -> np.ndarray:
     return link_lengths_batch(geom, q)
 
 
+def length_range(links: LinksConfig, margin_cm: float = 0.0) -> tuple[float, float]:
+    """The admissible link lengths [lo, hi], cm: [min_length_cm, max_length_cm] ± the range
+    tolerance ``length_tolerance_cm``, widened by `margin_cm` (the on-line rule adds the sensor
+    margin). The one definition of the range: :func:`check_lengths`, the off-line ``length`` rule
+    (re-exported as ``control_core.safety.length_range``), the loop's on-line range rule and the
+    server's reachability checks all use it."""
+    tol = links.length_tolerance_cm + margin_cm
+    return links.min_length_cm - tol, links.max_length_cm + tol
+
+
 def check_lengths(lengths: np.ndarray, links: LinksConfig) -> None:
     """Raise LinkLengthError naming the link (1-6) when a length leaves its range (± tolerance)."""
     lengths = np.asarray(lengths, dtype=float)
     if not np.all(np.isfinite(lengths)):
         i = int(np.argmax(~np.isfinite(lengths)))
         raise NonFiniteInput(f"link {i + 1} length is not finite ({lengths[i]})")
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
+    lo, hi = length_range(links)
     for i, l in enumerate(lengths):
         if l < lo or l > hi:
             raise LinkLengthError(

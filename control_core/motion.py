@@ -25,10 +25,14 @@ from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError,
 from .config import Config
 from .errors import ControlCoreError, SingularConfiguration
 from .geometry import Geometry
-from .kinematics import inverse_kinematics
+from .kinematics import inverse_kinematics, length_range
 from .statics import StaticsModel, static_forces
 
-__all__ = ["MotionError", "MotionLimits", "MotionStep", "MotionGenerator", "Envelope", "EnvelopeVerdict"]
+__all__ = ["MotionError", "MotionLimits", "MotionStep", "MotionGenerator", "Envelope", "EnvelopeVerdict",
+           "MAX_MOVE_S", "generated_path"]
+
+#: Longest move, park or engage path the generator is sampled along for the off-line check, s.
+MAX_MOVE_S = 120.0
 
 class MotionError(ControlCoreError):
     """The generator refused its input (a limit not positive, a target not finite)."""
@@ -237,10 +241,10 @@ class Envelope:
             prev = previous_lengths.tolist() if previous_lengths is not None else None
             # Never past the range by more than the on-line check allows a measured length (the
             # tolerance and the sensor margin: a motion starts from a noisy measured pose).
-            tol = links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm
+            hard_lo, hard_hi = length_range(links, self.cfg.safety.sensor_range_margin_cm)
             bad = [k for k, v in enumerate(ls)
-                   if (v < lo and (prev is None or v < prev[k] or v < links.min_length_cm - tol))
-                   or (v > hi and (prev is None or v > prev[k] or v > links.max_length_cm + tol))]
+                   if (v < lo and (prev is None or v < prev[k] or v < hard_lo))
+                   or (v > hi and (prev is None or v > prev[k] or v > hard_hi))]
             i = bad[0] if bad else None
         else:
             i = None
@@ -279,3 +283,24 @@ class Envelope:
                                            f"link {i + 1} speed {abs(speed):.1f} cm/s above the valves' "
                                            f"{allowed:.1f} cm/s"), lengths
         return _OK, lengths
+
+
+def generated_path(limits: MotionLimits, dt: float, start: np.ndarray, target: np.ndarray,
+                   speed_scale: float = 1.0, max_s: float = MAX_MOVE_S) -> np.ndarray:
+    """The poses (n >= 2, 6) (cm, rad), one per control period dt (s), the generator takes from
+    ``start`` to ``target`` at rest with `limits` scaled to ``speed_scale``. MotionError for a
+    speed_scale or a target it refuses, or a path longer than ``max_s`` seconds."""
+    gen = MotionGenerator(limits.scaled(speed_scale), dt)
+    gen.reset(start)
+    gen.set_target(target)
+    poses = [gen.pose]
+    for _ in range(int(max_s / dt)):
+        step = gen.step()
+        poses.append(step.pose)
+        if step.finished:
+            break
+    else:
+        raise MotionError(f"the move would take longer than {max_s:g} s at speed_scale {speed_scale:g}")
+    if len(poses) < 2:
+        poses.append(poses[0])
+    return np.array(poses)

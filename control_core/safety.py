@@ -44,12 +44,15 @@ from .errors import ControlCoreError
 from .hydraulics import load_margins, max_link_speeds
 from .geometry import COND_REFINE, VERTICAL_LINK_TOL, Geometry, StaticsModel, force_systems
 from .geometry import condition_numbers_fast as cond_2norm
+from .kinematics import inverse_kinematics_batch, length_range
+from .motion import MotionLimits, generated_path
 from .statics import COND_SOLVE_LIMIT, Payload
 from .trajectory import Trajectory
 
 __all__ = [
     "MAX_REPORT_SAMPLES", "MAX_VIOLATIONS", "CHUNK", "COND_REFINE", "SPEED_SLACK_CM_S", "SafetyCheckError",
-    "SafetyReport", "check_trajectory", "cond_2norm", "force_systems",
+    "SafetyReport", "check_trajectory", "cond_2norm", "force_systems", "length_range", "margin_violation",
+    "unreachable_sample", "target_length_report", "check_motion", "cond_along",
 ]
 
 #: Most entries of ``samples`` in a report.
@@ -60,14 +63,6 @@ MAX_VIOLATIONS = 100
 CHUNK = 8192
 #: Slack on the speed comparison, cm/s: keeps rounding noise of a held pose from counting.
 SPEED_SLACK_CM_S = 1e-9
-
-
-def length_range(links, margin_cm: float = 0.0) -> tuple[float, float]:
-    """The admissible link lengths [lo, hi], cm: [min_length_cm, max_length_cm] ± the range
-    tolerance ``length_tolerance_cm``, widened by `margin_cm` (the on-line rule adds the sensor
-    margin). The off-line ``length`` rule and the loop's on-line range rule both use it."""
-    tol = links.length_tolerance_cm + margin_cm
-    return links.min_length_cm - tol, links.max_length_cm + tol
 
 
 def margin_violation(margins: np.ndarray) -> tuple[int, ...] | None:
@@ -364,3 +359,73 @@ def _summary(times: np.ndarray, lengths: np.ndarray, push: np.ndarray, pull: np.
         use = np.where(np.isnan(use), 0.0, use)
         out["speed_use_max"], out["speed_use_max_link"], out["speed_use_max_t"] = at(use, np.argmax(use))
     return out
+
+
+def unreachable_sample(cfg: Config, geom: Geometry, traj: Trajectory) -> tuple[int, str] | None:
+    """The first sample of `traj` whose pose is outside the workspace (a link length of (7)
+    outside :func:`length_range`), as (sample index, what is wrong); None when all are reachable."""
+    links = cfg.links
+    lo, hi = length_range(links)
+    lengths = inverse_kinematics_batch(geom, traj.poses)
+    bad = (lengths < lo) | (lengths > hi)
+    if not bad.any():
+        return None
+    k, i = (int(v) for v in np.argwhere(bad)[0])
+    return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
+               f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
+
+
+def target_length_report(cfg: Config, geom: Geometry, target: np.ndarray) -> dict | None:
+    """The failing safety report (as a dict, docs/API.md) of a motion target (cm, rad) whose own
+    link lengths of (7) are outside :func:`length_range`: one ``length`` violation per such link,
+    at no time (there is no path); None when the target is reachable."""
+    links = cfg.links
+    lo, hi = length_range(links)
+    lengths = inverse_kinematics_batch(geom, np.asarray(target, float)[None, :])[0]
+    bad = np.flatnonzero((lengths < lo) | (lengths > hi))
+    if not bad.size:
+        return None
+    violations = []
+    for i in (int(k) for k in bad):
+        limit = links.max_length_cm if lengths[i] > links.max_length_cm else links.min_length_cm
+        violations.append({"t": None, "kind": "length", "link": i + 1, "value": float(lengths[i]),
+                           "limit": float(limit), "unit": "cm"})
+    return {"ok": False, "violation_count": len(violations), "violations": violations,
+            "message": f"target outside the workspace: link {int(bad[0]) + 1} length "
+                       f"{lengths[bad[0]]:.3f} cm, outside [{links.min_length_cm}, {links.max_length_cm}] cm"}
+
+
+def check_motion(cfg: Config, geom: Geometry, start: np.ndarray, target: np.ndarray, speed_scale: float,
+                 payload: Payload | None, dt: float, cond_halt: float | None = None) -> dict:
+    """The off-line safety report (as a dict) of the path the jerk-limited generator takes from
+    ``start`` to ``target`` (cm, rad) at ``speed_scale``, one pose per control period dt (s); for
+    a target outside the length range, :func:`target_length_report`. The path starts where the
+    platform is, measured: at an end stop its lengths may read up to the on-line sensor margin
+    past the range (LVDT noise), so the check widens the range by that margin, as the loop's
+    on-line rule does. MotionError for a target or speed_scale the generator refuses."""
+    unreachable = target_length_report(cfg, geom, target)
+    if unreachable is not None:
+        return unreachable
+    poses = generated_path(MotionLimits.from_config(cfg), dt, start, target, speed_scale)
+    traj = Trajectory("move", np.arange(poses.shape[0]) * dt, poses)
+    links = cfg.links
+    widened = cfg.model_copy(update={"links": links.model_copy(update={
+        "length_tolerance_cm": links.length_tolerance_cm + cfg.safety.sensor_range_margin_cm})})
+    return check_trajectory(widened, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
+
+
+def cond_along(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,
+               dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """cond(D) of eq. (33) along `traj` at every control period dt (s), with `payload`:
+    (times (m,) s, cond (m,)), CHUNK poses at a time. A pose with a vertical link (horizontal
+    extent below :data:`~control_core.geometry.VERTICAL_LINK_TOL`, the statics undefined) counts
+    as singular: cond infinite, as in the off-line ``cond`` rule."""
+    model = StaticsModel.build(cfg, geom, payload if payload is not None else Payload())
+    times, poses = traj.sampled(dt)
+    cond = np.empty(times.shape[0])
+    for s in range(0, times.shape[0], CHUNK):
+        _, D, _, h = force_systems(model, poses[s:s + CHUNK])
+        c = cond_2norm(D)
+        c[(h < VERTICAL_LINK_TOL).any(axis=1)] = np.inf
+        cond[s:s + CHUNK] = c
+    return times, cond

@@ -25,8 +25,10 @@ import numpy as np
 from control_core.config import Config, load_config
 from control_core.drivers.base import Driver
 from control_core.drivers.registry import build_driver as build_from_url
-from control_core.kinematics import Geometry, inverse_kinematics_batch
+from control_core.kinematics import Geometry
 from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError, pose_from_dict
+from control_core.motion import MotionError
+from control_core.safety import check_motion, cond_along
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
@@ -75,26 +77,6 @@ def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float,
     from control_core.safety import check_trajectory
 
     return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
-
-
-def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | None:
-    """The first sample whose pose is outside the workspace (a link length of (7) outside its
-    range ± tolerance), as (sample index, what is wrong); None when all are reachable. A plain
-    function, so that a worker process can run it (server/workers.py)."""
-    links = cfg.links
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
-    lengths = inverse_kinematics_batch(geom, traj.poses)
-    bad = (lengths < lo) | (lengths > hi)
-    if not bad.any():
-        return None
-    k, i = (int(v) for v in np.argwhere(bad)[0])
-    return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
-               f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
-
-
-#: Longest move, park or engage path checked off-line, s.
-MAX_MOVE_S = 120.0
 
 
 class RunRefused(Exception):
@@ -378,33 +360,18 @@ class Runtime:
 
     def _cond_along(self, run_id: str, record: dict) -> tuple[np.ndarray, np.ndarray]:
         """cond(D) of the running trajectory at every control period, with the payload in force
-        (computed once per run)."""
-        from control_core.safety import CHUNK, cond_2norm, force_systems
-        from control_core.statics import StaticsModel
-        from control_core.trajectory import parse_document
-
-        weight = self.loop.payload.weight
+        (`control_core.safety.cond_along`, computed once per run)."""
+        payload = self.loop.payload
         cached = self._cond_cache
-        if cached is not None and cached[0] == run_id and cached[1] == weight:
+        if cached is not None and cached[0] == run_id and cached[1] == payload.weight:
             return cached[2], cached[3]
         traj = parse_document(record["document"])
         dt = 1.0 / self.cfg.control.rate_hz
         check_poses(self.cfg, traj, dt)
         with self.check_gate.slot(False):
-            model = StaticsModel.build(self.cfg, self.geom, self.loop.payload)
-            times, poses = traj.sampled(dt)
-            cond = np.empty(times.shape[0])
-            for s in range(0, times.shape[0], CHUNK):
-                _, D, _, h = force_systems(model, poses[s:s + CHUNK])
-                c = cond_2norm(D)
-                c[(h < 1e-12).any(axis=1)] = np.inf
-                cond[s:s + CHUNK] = c
-        self._cond_cache = (run_id, weight, times, cond)
+            times, cond = cond_along(self.cfg, self.geom, traj, payload, dt)
+        self._cond_cache = (run_id, payload.weight, times, cond)
         return times, cond
-
-    def unreachable_sample(self, traj) -> tuple[int, str] | None:
-        """See `unreachable_sample`, with this console's platform."""
-        return unreachable_sample(self.cfg, self.geom, traj)
 
     # --- runs ---------------------------------------------------------------------------------
 
@@ -470,51 +437,16 @@ class Runtime:
         return pose_from_dict(pose)
 
     def check_motion(self, target: np.ndarray, speed_scale: float) -> dict:
-        """The off-line safety report of the path the generator takes from the current pose to
-        ``target`` (cm, rad) at ``speed_scale``. ValueError for a target it cannot aim at."""
-        from control_core.motion import MotionError, MotionGenerator, MotionLimits
-        from control_core.trajectory import Trajectory
-
+        """The off-line safety report (`control_core.safety.check_motion`) of the path the
+        generator takes from where a new motion starts to ``target`` (cm, rad) at ``speed_scale``,
+        with the payload and halt threshold in force. ValueError for a target it cannot aim at."""
         dt = 1.0 / self.cfg.control.rate_hz
-        links = self.cfg.links
-        lengths = inverse_kinematics_batch(self.geom, np.asarray(target, float)[None, :])[0]
-        bad = np.flatnonzero((lengths < links.min_length_cm - links.length_tolerance_cm)
-                             | (lengths > links.max_length_cm + links.length_tolerance_cm))
-        if bad.size:
-            # The target itself is unreachable: the report of its first sample says so (no path).
-            violations = []
-            for i in (int(k) for k in bad):
-                limit = links.max_length_cm if lengths[i] > links.max_length_cm else links.min_length_cm
-                violations.append({"t": None, "kind": "length", "link": i + 1, "value": float(lengths[i]),
-                                   "limit": float(limit), "unit": "cm"})
-            return {"ok": False, "violation_count": len(violations), "violations": violations,
-                    "message": f"target outside the workspace: link {int(bad[0]) + 1} length "
-                               f"{lengths[bad[0]]:.3f} cm, outside [{links.min_length_cm}, {links.max_length_cm}] cm"}
         try:
-            limits = MotionLimits.from_config(self.cfg).scaled(speed_scale)
-            gen = MotionGenerator(limits, dt)
-            gen.reset(self.motion_start_pose())
-            gen.set_target(target)
-            poses = [gen.pose]
-            for _ in range(int(MAX_MOVE_S / dt)):
-                step = gen.step()
-                poses.append(step.pose)
-                if step.finished:
-                    break
-            else:
-                raise ValueError(f"the move would take longer than {MAX_MOVE_S:g} s at speed_scale {speed_scale:g}")
+            with self.check_gate.slot(False):  # the same bound on concurrent checks as every other check
+                return check_motion(self.cfg, self.geom, self.motion_start_pose(), target, speed_scale,
+                                    self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
         except MotionError as exc:
             raise ValueError(str(exc)) from None
-        if len(poses) < 2:
-            poses.append(poses[0])
-        traj = Trajectory("move", np.arange(len(poses)) * dt, np.array(poses))
-        # The path starts where the platform is, measured: at an end stop its lengths may read
-        # up to the on-line sensor margin past the range (LVDT noise), as the loop allows.
-        links = self.cfg.links
-        cfg = self.cfg.model_copy(update={"links": links.model_copy(update={
-            "length_tolerance_cm": links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm})})
-        with self.check_gate.slot(False):  # the same bound on concurrent checks as every other check
-            return check_report(cfg, self.geom, traj, self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
 
     def default_tau(self, traj) -> float:
         """τ of (49) for a trajectory with the payload in force (docs/API.md, POST /api/runs), s."""

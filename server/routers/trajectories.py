@@ -14,11 +14,11 @@ from urllib.parse import parse_qsl
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 
+from control_core.safety import unreachable_sample
 from control_core.trajectory import MAX_SAMPLES, Trajectory, check_name, parse_csv_lines, parse_document
 
 from ..limits import compact_report
 from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord, TrajectorySummary
-from ..runtime import unreachable_sample
 from ..workers import save_trajectory
 from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
 from .paging import PAGED_200, PageDep, set_total
