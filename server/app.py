@@ -53,7 +53,8 @@ from .auth import FailureThrottle
 from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
-from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
+from .models import SCHEMA_ONLY_MODELS
+from .models.common import POSE_UNITS
 from .alarms import AlarmError
 from .control import ControlRefused
 from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,

@@ -23,7 +23,8 @@ from control_core.loop import StateError
 from control_core.statics import Payload
 
 from .limits import Refusal, check_payload, check_thresholds
-from .models import PayloadDocument, ThresholdsUpdate
+from .models.config import PayloadDocument
+from .models.runs import ThresholdsUpdate
 from .store import StorageError
 
 log = logging.getLogger(__name__)

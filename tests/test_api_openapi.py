@@ -7,6 +7,7 @@ the dashboard at /).
 """
 from __future__ import annotations
 
+import importlib
 import re
 
 import httpx
@@ -34,7 +35,9 @@ def test_every_field_is_documented_with_its_unit(shared_console):
     schema = httpx.get(shared_console.url + "/openapi.json").json()
     schemas = schema["components"]["schemas"]
     from server import models
-    ours = {name for name in schemas if getattr(getattr(models, name, None), "__module__", "") == models.__name__}
+    modules = [importlib.import_module(f"{models.__name__}.{m}") for m in models.MODULES]
+    ours = {name for name in schemas for module in modules
+            if getattr(getattr(module, name, None), "__module__", "") == module.__name__}
     assert {"TelemetryFrame", "TrajectoryDocument", "PresetDocument", "SafetyReport", "RunRequest",
             "ConfigResponse", "StateResponse", "PayloadDocument"} <= ours
     missing, unitless = [], []

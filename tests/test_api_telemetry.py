@@ -17,7 +17,7 @@ import pytest
 from support.timing import NoiseProbe
 from websockets.sync.client import connect
 
-from server.models import TelemetryFrame
+from server.models.telemetry import TelemetryFrame
 from server.routers.telemetry import Mailbox, TelemetryHub
 
 SNAPSHOT = {"t": 0.5, "state": "running", "xi": [1.0] * 6, "r": [1.1] * 6, "u": [0.2] * 6, "k": [1.8] * 6,

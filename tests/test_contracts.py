@@ -12,7 +12,8 @@ from fastapi.testclient import TestClient
 
 from control_core import loop, states as vocabulary
 from control_core.trajectory import FIELDS
-from server import models, store
+from server import store
+from server.models import common, motion, runs
 from server.app import create_app
 from server.settings import Settings
 
@@ -21,13 +22,13 @@ JS = REPO / "web" / "static" / "js"
 
 
 def test_the_models_take_their_lists_from_the_core():
-    assert typing.get_args(models.ConsoleState) == loop.STATES
-    assert typing.get_args(models.RunStatus) == vocabulary.RUN_STATUSES
-    assert typing.get_args(models.Controller) == loop.CONTROLLERS
-    for model in (models.Pose, models.TargetPose):
+    assert typing.get_args(common.ConsoleState) == loop.STATES
+    assert typing.get_args(common.RunStatus) == vocabulary.RUN_STATUSES
+    assert typing.get_args(common.Controller) == loop.CONTROLLERS
+    for model in (common.Pose, motion.TargetPose):
         assert tuple(model.model_fields) == loop.POSE_NAMES, model.__name__
-    assert tuple(models.TrajectorySample.model_fields) == FIELDS == ("t",) + loop.POSE_NAMES
-    assert models.TRAJECTORY_CSV_HEADER == ",".join(FIELDS)
+    assert tuple(runs.TrajectorySample.model_fields) == FIELDS == ("t",) + loop.POSE_NAMES
+    assert runs.TRAJECTORY_CSV_HEADER == ",".join(FIELDS)
     assert store.ACTIVE_STATUSES + store.FINAL_STATUSES == vocabulary.RUN_STATUSES
 
 
@@ -40,13 +41,13 @@ def test_the_core_lists_are_consistent():
 
 def test_a_target_pose_keeps_its_bounds_and_units():
     ok = dict(x=0, y=0, z=70, alpha=0, beta=0, gamma=0)
-    assert models.TargetPose(**ok).z == 70.0
+    assert motion.TargetPose(**ok).z == 70.0
     for field, bad in (("x", 501), ("gamma", -181), ("beta", float("nan"))):
         with pytest.raises(ValueError, match=field):
-            models.TargetPose(**{**ok, field: bad})
+            motion.TargetPose(**{**ok, field: bad})
     with pytest.raises(ValueError, match="z"):
-        models.TargetPose(**{k: v for k, v in ok.items() if k != "z"})
-    schema = models.TargetPose.model_json_schema()["properties"]
+        motion.TargetPose(**{k: v for k, v in ok.items() if k != "z"})
+    schema = motion.TargetPose.model_json_schema()["properties"]
     assert schema["alpha"]["maximum"] == 180 and schema["alpha"]["description"].endswith("deg")
     assert schema["x"]["minimum"] == -500 and schema["x"]["description"].endswith("cm")
 

@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 from control_core import loop
 from control_core.states import (ACTIVE_STATES, MOTION_STATES, RUN_STATES, START_STATES, STATES, TRANSITIONS, Event,
                                  State, StateError, StateMachine)
-from server.models import ConsoleState
+from server.models.common import ConsoleState
 
 
 def test_the_api_states_are_the_enum_values_and_the_loop_re_exports_them():

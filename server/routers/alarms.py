@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Path
 
-from ..models import AlarmRecord, ShelveRequest
+from ..models.operators import AlarmRecord, ShelveRequest
 from .deps import Operator, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api/alarms", tags=["alarms"], route_class=StrictJSONRoute)

@@ -5,7 +5,8 @@ from fastapi import APIRouter
 
 from control_core import loop, states
 
-from ..models import POSE_UNITS, ConfigResponse, ViewerResponse
+from ..models.common import POSE_UNITS
+from ..models.config import ConfigResponse, ViewerResponse
 from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["config"], route_class=StrictJSONRoute)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Body, Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials
 
 from ..auth import _bearer, user_of_token
-from ..models import ControlStatus, ControlTake, SessionInfo
+from ..models.operators import ControlStatus, ControlTake, SessionInfo
 from ..settings import is_loopback
 from .deps import Operator, RuntimeDep, SettingsDep, StrictJSONRoute
 

@@ -7,7 +7,7 @@ from fastapi import APIRouter, HTTPException, Response
 from fastapi.responses import FileResponse
 
 from ..experiments import key_numbers, media_type
-from ..models import ExperimentCreated, ExperimentRecord, ExperimentRequest, ExperimentSummary
+from ..models.runs import ExperimentCreated, ExperimentRecord, ExperimentRequest, ExperimentSummary
 from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute
 from .paging import PAGED_200, PageDep, set_total
 

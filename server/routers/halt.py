@@ -14,7 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.loop import StateError
 
-from ..models import HaltResponse
+from ..models.config import HaltResponse
 from .deps import Operator, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["halt"], route_class=StrictJSONRoute)

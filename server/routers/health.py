@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from ..models import HealthResponse
+from ..models.config import HealthResponse
 from .deps import StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["health"], route_class=StrictJSONRoute)

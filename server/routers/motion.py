@@ -22,8 +22,8 @@ from control_core.modes import canonical_source
 
 from ..auth import user_of_token
 from ..limits import Refusal, check_run_parameters, item
-from ..models import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest, StreamStartRequest,
-                      WsStreamAuth, WsStreamTarget)
+from ..models.motion import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
+                             StreamStartRequest, WsStreamAuth, WsStreamTarget)
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)

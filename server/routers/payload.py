@@ -7,7 +7,7 @@ from control_core.statics import Payload
 
 from .. import in_force
 from ..limits import check_payload
-from ..models import PayloadDocument, PayloadResponse
+from ..models.config import PayloadDocument, PayloadResponse
 from .deps import Engineer, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["payload"], route_class=StrictJSONRoute)

@@ -11,7 +11,7 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import Response, StreamingResponse
 
 from ..limits import check_run_parameters
-from ..models import RunCreated, RunRecord, RunRequest
+from ..models.runs import RunCreated, RunRecord, RunRequest
 from ..store import open_complete_rows
 from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute
 from .paging import PAGED_200, PageDep, set_total

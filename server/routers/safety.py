@@ -9,7 +9,7 @@ from control_core.trajectory import parse_document
 
 from .. import in_force
 from ..limits import check_payload, check_thresholds
-from ..models import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate
+from ..models.runs import SafetyCheckRequest, SafetyReport, Thresholds, ThresholdsUpdate
 from .deps import Engineer, RuntimeDep, StrictJSONRoute, offload
 
 router = APIRouter(prefix="/api/safety", tags=["safety"], route_class=StrictJSONRoute)

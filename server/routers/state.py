@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from ..models import StateResponse, TimingResponse
+from ..models.telemetry import StateResponse, TimingResponse
 from .deps import RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["state"], route_class=StrictJSONRoute)

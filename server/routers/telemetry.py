@@ -26,7 +26,7 @@ from fastapi import APIRouter, WebSocket
 from pydantic import ValidationError
 
 from ..journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S
-from ..models import TelemetryFrame, WsHaltMessage
+from ..models.telemetry import TelemetryFrame, WsHaltMessage
 from ..ws_transport import ABORT_EXTENSION
 from .deps import RuntimeDep, parse_json
 

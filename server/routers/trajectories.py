@@ -18,7 +18,7 @@ from control_core.safety import unreachable_sample
 from control_core.trajectory import MAX_SAMPLES, Trajectory, check_name, parse_csv_lines, parse_document
 
 from ..limits import compact_report
-from ..models import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord, TrajectorySummary
+from ..models.runs import TRAJECTORY_CSV_HEADER, TrajectoryCreated, TrajectoryRecord, TrajectorySummary
 from ..workers import save_trajectory
 from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute, offload, offload_work, parse_json
 from .paging import PAGED_200, PageDep, set_total
