@@ -1,4 +1,4 @@
-"""Benchmark of the viser 3D view (server/viewer.py): `python bench/bench_viewer.py [seconds]`.
+"""Benchmark of the viser 3D view (server/viewer/): `python bench/bench_viewer.py [seconds]`.
 
 Prints
 1. the cost of one scene update (update_once, one atomic batch), median and p99, ms;

@@ -28,6 +28,7 @@ import numpy as np
 
 from .config import Config, GeometryConfig
 from .errors import NonFiniteInput, WorkspaceError
+from .pose import POSE_FIELDS
 
 __all__ = [
     "Geometry", "StaticsModel", "joint_angles", "skew_matrices",
@@ -38,7 +39,6 @@ __all__ = [
     "singular_values", "solve", "LINALG_BACKEND", "LAPACK_GUFUNCS", "PUBLIC_LINALG",
 ]
 
-POSE_FIELDS = ("x", "y", "z", "alpha", "beta", "gamma")
 
 
 # --------------------------------------------------------------------------- LAPACK shortcut

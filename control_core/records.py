@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .modes import pose_from_config
+from .pose import POSE_FIELDS, pose_from_dict, pose_to_dict
 from .run_metrics import POSE_NAMES, RunEnd
 from .statics import Payload
 
@@ -22,21 +22,8 @@ LOG_COLUMNS: tuple[str, ...] = (
     + tuple(f"u{i}" for i in range(1, 7))
     + tuple(f"k{i}" for i in range(1, 7))
     + tuple(f"f{i}" for i in range(1, 7))
-    + ("x", "y", "z", "alpha", "beta", "gamma", "cond")
+    + POSE_FIELDS + ("cond",)
 )
-
-
-def pose_to_dict(q: np.ndarray | None) -> dict | None:
-    """Core pose (cm, rad) → API Pose dict (cm, degrees)."""
-    if q is None:
-        return None
-    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]),
-            "alpha": math.degrees(q[3]), "beta": math.degrees(q[4]), "gamma": math.degrees(q[5])}
-
-
-def pose_from_dict(pose: dict) -> np.ndarray:
-    """API Pose dict (cm, degrees) → core pose (cm, rad): the inverse of :func:`pose_to_dict`."""
-    return pose_from_config([pose[k] for k in POSE_NAMES])
 
 
 @dataclass(frozen=True)

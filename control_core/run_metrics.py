@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .pose import POSE_FIELDS
+
 __all__ = ["RunMetrics", "RunEnd", "POSE_NAMES", "LOOP_FIELDS"]
 
-POSE_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
+POSE_NAMES = POSE_FIELDS  # control_core.pose
 #: The loop-timing fields of a run's metrics (over the run's cycles).
 _DEG = 180.0 / math.pi
 LOOP_FIELDS = ("period_ms", "jitter_ms_p50", "jitter_ms_p99", "jitter_ms_max", "overruns", "stalls")

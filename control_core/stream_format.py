@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ControlCoreError
+from .pose import POSE_FIELDS
 
 __all__ = ["POSE_FIELDS", "StreamFormat", "StreamFormatError", "MAX_DATAGRAM_BYTES"]
 
-POSE_FIELDS = ("x", "y", "z", "alpha", "beta", "gamma")
 POSE_UNITS = ("cm", "cm", "cm", "deg", "deg", "deg")
 #: Longest datagram read; a pose in text needs well under 200 bytes.
 MAX_DATAGRAM_BYTES = 512

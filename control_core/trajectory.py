@@ -46,6 +46,7 @@ import numpy as np
 from .config import Config, TrajectoryLimits
 from .errors import NonFiniteInput, TrajectoryError
 from .kinematics import Geometry, inverse_kinematics_batch
+from .pose import POSE_FIELDS, POSE_UNITS, pose_to_api
 
 _DEFAULT_LIMITS = TrajectoryLimits()
 #: Most samples one document may hold (default of ``[limits.trajectory] max_samples``).
@@ -81,9 +82,8 @@ _NAME_FORBIDDEN_RE = re.compile(f"[{_NAME_FORBIDDEN}]")
 _CEILING = TrajectoryLimits(max_samples=1_000_000, max_duration_s=86400.0)
 
 #: Fields of a sample, in CSV column order. Units: s, cm, cm, cm, deg, deg, deg.
-FIELDS = ("t", "x", "y", "z", "alpha", "beta", "gamma")
-POSE_FIELDS = FIELDS[1:]
-_UNITS = {"t": "s", "x": "cm", "y": "cm", "z": "cm", "alpha": "deg", "beta": "deg", "gamma": "deg"}
+FIELDS = ("t",) + POSE_FIELDS
+_UNITS = {"t": "s", **POSE_UNITS}
 PRESETS = ("experiment1", "experiment2")
 
 # ASCII digits only: Python's \\d and float() also take other scripts' digits ("٦٥" would be 65).
@@ -198,12 +198,8 @@ class Trajectory:
 
     def to_document(self) -> dict:
         """The JSON samples document of docs/API.md (t in s, positions in cm, angles in degrees)."""
-        deg = np.degrees(self.poses[:, 3:])
-        samples = [
-            {"t": float(self.t[k]), "x": float(self.poses[k, 0]), "y": float(self.poses[k, 1]),
-             "z": float(self.poses[k, 2]), "alpha": float(deg[k, 0]), "beta": float(deg[k, 1]),
-             "gamma": float(deg[k, 2])}
-            for k in range(self.t.shape[0])]
+        api = pose_to_api(self.poses).tolist()
+        samples = [{"t": t, **dict(zip(POSE_FIELDS, row))} for t, row in zip(self.t.tolist(), api)]
         return {"name": self.name, "samples": samples}
 
 

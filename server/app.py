@@ -47,6 +47,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.errors import ControlCoreError, TrajectoryError
 from control_core.loop import StateError
+from control_core.pose import POSE_UNITS
 
 from . import workers
 from .auth import FailureThrottle
@@ -54,7 +55,6 @@ from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
 from .loop_process import LoopUnavailable
 from .models import SCHEMA_ONLY_MODELS
-from .models.common import POSE_UNITS
 from .alarms import AlarmError
 from .control import ControlRefused
 from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,

@@ -26,8 +26,9 @@ from control_core.config import Config, load_config
 from control_core.drivers.base import Driver
 from control_core.drivers.registry import build_driver as build_from_url
 from control_core.kinematics import Geometry
-from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError, pose_from_dict
+from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError
 from control_core.motion import MotionError
+from control_core.pose import pose_from_api, pose_from_dict
 from control_core.safety import check_motion, cond_along
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
@@ -105,12 +106,12 @@ def build_loop(settings: Settings, cfg: Config, record_sink) -> LoopHandle:
 
 def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt):
     """The viser 3D view of `loop`'s snapshots, its HALT calling ``halt(reason)``; None when
-    ``settings.viewer`` is off or server/viewer.py is not there."""
+    ``settings.viewer`` is off or server/viewer/ is not there."""
     if not settings.viewer:
         return None
     cls = viewer_class()
     if cls is None:
-        log.warning("server/viewer.py is not there: running without the 3D view")
+        log.warning("server/viewer/ is not there: running without the 3D view")
         return None
     return cls(cfg, snapshot=loop.snapshot, halt=halt, host=settings.viser_host, port=settings.viser_port,
                allowed_origins=settings.console_origins)
@@ -426,8 +427,7 @@ class Runtime:
 
     def neutral_pose(self) -> np.ndarray:
         """The engage target (``motion.neutral_pose``) in the loop's units (cm, rad)."""
-        from control_core.modes import pose_from_config
-        return pose_from_config(self.cfg.motion.neutral_pose)
+        return pose_from_api(self.cfg.motion.neutral_pose)
 
     def motion_start_pose(self) -> np.ndarray:
         """Where a new motion starts: the reference of the motion under way, else the estimated pose."""

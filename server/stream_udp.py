@@ -29,7 +29,8 @@ from typing import Callable
 import numpy as np
 
 from control_core.loop import StateError
-from control_core.modes import parse_udp_source, pose_from_config
+from control_core.modes import parse_udp_source
+from control_core.pose import pose_from_api
 from control_core.stream_format import MAX_DATAGRAM_BYTES, StreamFormat, StreamFormatError
 
 log = logging.getLogger(__name__)
@@ -161,7 +162,7 @@ class UdpPoseStream:
             self._throttled("garbled", "pose stream: datagram from %s refused: %s", source, exc)
             return
         try:
-            answer = self.on_target(pose_from_config(pose), source)
+            answer = self.on_target(pose_from_api(pose), source)
         except StateError as exc:
             self.counts["refused"] += 1
             self._throttled("refused", "pose stream: target from %s not taken: %s", source, exc)

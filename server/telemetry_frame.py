@@ -3,7 +3,8 @@ payload, cond_halt, cycle, motion), built at the server's edge from the loop's p
 """
 from __future__ import annotations
 
-from control_core.records import LoopStatus, pose_to_dict
+from control_core.pose import pose_to_dict
+from control_core.records import LoopStatus
 
 __all__ = ["telemetry_frame"]
 

@@ -1,4 +1,4 @@
-"""The viser 3D view: server/viewer.py drawing server/scene.py's geometry.
+"""The viser 3D view: server/viewer/ drawing server/scene.py's geometry.
 
 Frames are computed from the real core (kinematics + statics with the paper's unbalanced payload)
 and the scene is checked three ways: through the viser handles the view drew into

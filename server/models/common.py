@@ -6,7 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from control_core.loop import CONTROLLERS, POSE_NAMES, STATES
+from control_core.loop import CONTROLLERS, STATES
+from control_core.pose import POSE_FIELDS, POSE_UNITS
 from control_core.states import RUN_STATUSES
 
 # The core's lists, each defined once there (control_core.states, control_core.controllers, control_core.records).
@@ -14,11 +15,10 @@ ConsoleState = Literal[STATES]
 RunStatus = Literal[RUN_STATUSES]
 Controller = Literal[CONTROLLERS]
 
-#: Each pose field of the API (control_core.loop.POSE_NAMES): what it is and its unit.
-POSE_FIELD_TEXT = dict(zip(POSE_NAMES, ("x of O_P in {B}, cm", "y of O_P in {B}, cm", "z of O_P in {B}, cm",
-                                        "yaw α about Z_B, deg", "pitch β about the new Y axis, deg",
-                                        "roll γ about the newest X axis, deg"), strict=True))
-POSE_UNITS = {name: text.rsplit(", ", 1)[1] for name, text in POSE_FIELD_TEXT.items()}
+#: Each pose field of the API (control_core.pose: its name and unit): what it is, with its unit.
+POSE_FIELD_TEXT = {name: f"{what}, {POSE_UNITS[name]}" for name, what in zip(
+    POSE_FIELDS, ("x of O_P in {B}", "y of O_P in {B}", "z of O_P in {B}", "yaw α about Z_B",
+                  "pitch β about the new Y axis", "roll γ about the newest X axis"), strict=True)}
 
 
 class _Request(BaseModel):

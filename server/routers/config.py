@@ -4,8 +4,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from control_core import loop, states
+from control_core.pose import POSE_FIELDS, POSE_UNITS
 
-from ..models.common import POSE_UNITS
 from ..models.config import ConfigResponse, ViewerResponse
 from .deps import RuntimeDep, SettingsDep, StrictJSONRoute
 
@@ -16,7 +16,7 @@ VOCABULARY = {"states": loop.STATES, "run_states": loop.RUN_STATES, "motion_stat
               "active_states": loop.ACTIVE_STATES, "start_states": loop.START_STATES,
               "stream_start_states": states.STREAM_START_STATES, "tracking_states": states.TRACKING_STATES,
               "run_statuses": states.RUN_STATUSES, "controllers": loop.CONTROLLERS,
-              "pose_fields": loop.POSE_NAMES, "pose_units": POSE_UNITS}
+              "pose_fields": POSE_FIELDS, "pose_units": POSE_UNITS}
 
 
 @router.get("/config", response_model=ConfigResponse)

@@ -17,7 +17,8 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from control_core.controllers import ParameterLimitError
-from control_core.loop import StateError, pose_from_dict
+from control_core.loop import StateError
+from control_core.pose import pose_from_dict
 from control_core.modes import canonical_source
 
 from ..auth import user_of_token
