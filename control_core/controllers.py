@@ -10,6 +10,7 @@ Adding a controller: one class here with a ``name``, ``create`` (validating its 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, ClassVar
 
 import numpy as np
@@ -18,7 +19,8 @@ from .config import ActuatorConfig, Config
 from .controller import computed_force_gain, constant_gain
 
 __all__ = ["Controller", "ConstantGain", "ComputedForceGain", "REGISTRY", "CONTROLLERS", "build_controller",
-           "check_name", "ParameterLimitError", "parameter_violations", "check_parameters"]
+           "check_name", "ParameterLimitError", "ParameterRange", "parameter_ranges", "parameter_violations",
+           "check_parameters"]
 
 
 def _finite_positive(value) -> bool:
@@ -96,15 +98,40 @@ class ParameterLimitError(ValueError):
         self.items = items
 
 
+@dataclass(frozen=True)
+class ParameterRange:
+    """The admissible values [lo, hi] of one controller parameter, in ``unit``, and how the
+    configuration states them (``stated``: in multiples of k* for the gain)."""
+
+    field: str
+    lo: float
+    hi: float
+    unit: str
+    stated: str
+
+
+def parameter_ranges(cfg: Config) -> dict[str, ParameterRange]:
+    """The controller limits of ``[limits.controller]`` as ranges, the one definition behind
+    :func:`parameter_violations` and the bounds the API's schema states: the constant gain
+    within [gain_min_k_star, gain_max_k_star]·k* (V/cm), τ within [tau_min_s, tau_max_s] (s)."""
+    lim = cfg.limits.controller
+    lo, hi = cfg.gain_range
+    return {"gain": ParameterRange("gain", lo, hi, "V/cm",
+                                   f"within [{lim.gain_min_k_star:g}, {lim.gain_max_k_star:g}] k*"),
+            "tau": ParameterRange("tau", lim.tau_min_s, lim.tau_max_s, "s",
+                                  f"within [{lim.tau_min_s:g}, {lim.tau_max_s:g}] s")}
+
+
 def parameter_violations(cfg: Config, gain: float | None, tau: float | None) -> list[dict]:
     """The controller limits, the one definition every entry point uses (a run, a stream, a
     mode's own controller): a constant gain within [gain_min_k_star, gain_max_k_star]·k* (V/cm)
     and a τ within [tau_min_s, tau_max_s] (s), whichever controller they are given with. A
     value given is checked; None is not. Returns one item per value outside (empty: within)."""
     lim = cfg.limits.controller
+    ranges = parameter_ranges(cfg)
     items = []
     if gain is not None:
-        lo, hi = cfg.gain_range
+        lo, hi = ranges["gain"].lo, ranges["gain"].hi
         if not (_finite_positive(gain) and lo <= gain <= hi):
             bound = hi if _finite_positive(gain) and gain > hi else lo
             items.append({"message": f"gain: {gain:g} V/cm is outside the constant gain range [{lo:.4g}, {hi:.4g}] "
@@ -113,8 +140,9 @@ def parameter_violations(cfg: Config, gain: float | None, tau: float | None) -> 
                           else f"gain: {gain!r} is not a number of V/cm",
                           "field": "gain", "value": _plain(gain), "limit": round(bound, 12), "unit": "V/cm"})
     if tau is not None:
-        if not (_finite_positive(tau) and lim.tau_min_s <= tau <= lim.tau_max_s):
-            bound = lim.tau_max_s if _finite_positive(tau) and tau > lim.tau_max_s else lim.tau_min_s
+        lo, hi = ranges["tau"].lo, ranges["tau"].hi
+        if not (_finite_positive(tau) and lo <= tau <= hi):
+            bound = hi if _finite_positive(tau) and tau > hi else lo
             periods = lim.tau_min_s * cfg.control.rate_hz
             items.append({"message": f"tau: {tau:g} s is outside the range [{lim.tau_min_s:g}, {lim.tau_max_s:g}] s "
                                      f"the valves can follow (the smallest is {periods:g} control periods at "

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from control_core.config import Config
-from control_core.controllers import parameter_violations
+from control_core.controllers import parameter_ranges, parameter_violations
 from control_core.errors import ControlCoreError
 from control_core.hydraulics import load_margins
 from control_core.kinematics import Geometry
@@ -136,8 +136,13 @@ def check_run_parameters(cfg: Config, gain: float | None, tau: float | None) -> 
     (control_core.controllers.parameter_violations): the loop checks every controller it builds
     (a run's, a stream's, a mode's) with the same definition; this check answers with the items
     before anything is sent to the loop. Runs, streams and modes call it alike."""
-    _refuse([item(i["message"], i["field"], i["value"], i["limit"], i["unit"])
-             for i in parameter_violations(cfg, gain, tau)])
+    _refuse(parameter_items(parameter_violations(cfg, gain, tau)))
+
+
+def parameter_items(violations: list[dict]) -> list[dict]:
+    """The console's error items of controller-limit violations
+    (control_core.controllers.parameter_violations, ParameterLimitError.items)."""
+    return [item(i["message"], i["field"], i["value"], i["limit"], i["unit"]) for i in violations]
 
 
 def check_thresholds(cfg: Config, cond_halt: float | None, cond_rate_warn: float | None) -> None:
@@ -271,7 +276,7 @@ def _bound(schema: dict, model: str, field: str, lo: float | None = None, hi: fl
 def apply_limits(schema: dict, cfg: Config) -> dict:
     """Write ``[limits]`` into the OpenAPI schema (minimum/maximum, minItems/maxItems, maxLength,
     pattern): the bounds the server enforces, so that a client (or a fuzzer) reads them there."""
-    pay, ctl, th, tr = cfg.limits.payload, cfg.limits.controller, cfg.limits.thresholds, cfg.limits.trajectory
+    pay, th, tr = cfg.limits.payload, cfg.limits.thresholds, cfg.limits.trajectory
     _bound(schema, "PayloadMass", "weight_kgf", None, pay.rated_load_kgf,
            f"at most the rated load {pay.rated_load_kgf:g} kgf (also the total of all masses)")
     pos = _prop(schema, "PayloadMass", "position_cm")
@@ -284,15 +289,9 @@ def apply_limits(schema: dict, cfg: Config) -> dict:
     masses = _prop(schema, "PayloadDocument", "masses")
     if masses is not None:
         masses["maxItems"] = pay.max_masses
-    lo, hi = cfg.gain_range
-    _bound(schema, "RunRequest", "gain", round(lo, 12), round(hi, 12),
-           f"within [{ctl.gain_min_k_star:g}, {ctl.gain_max_k_star:g}] k*")
-    _bound(schema, "RunRequest", "tau", ctl.tau_min_s, ctl.tau_max_s,
-           f"within [{ctl.tau_min_s:g}, {ctl.tau_max_s:g}] s")
-    _bound(schema, "StreamStartRequest", "gain", round(lo, 12), round(hi, 12),
-           f"within [{ctl.gain_min_k_star:g}, {ctl.gain_max_k_star:g}] k*")
-    _bound(schema, "StreamStartRequest", "tau", ctl.tau_min_s, ctl.tau_max_s,
-           f"within [{ctl.tau_min_s:g}, {ctl.tau_max_s:g}] s")
+    for model in ("RunRequest", "StreamStartRequest"):   # the controller limits of the core, as they are there
+        for r in parameter_ranges(cfg).values():
+            _bound(schema, model, r.field, round(r.lo, 12), round(r.hi, 12), r.stated)
     _bound(schema, "ThresholdsUpdate", "cond_halt", th.cond_halt_min, th.cond_halt_max)
     _bound(schema, "ThresholdsUpdate", "cond_rate_warn", th.cond_rate_warn_min, th.cond_rate_warn_max)
     _bound(schema, "SafetyCheckRequest", "dt", tr.check_dt_min_s, 1.0,

@@ -22,7 +22,7 @@ from control_core.pose import pose_from_dict
 from control_core.modes import canonical_source
 
 from ..auth import user_of_token
-from ..limits import Refusal, check_run_parameters, item
+from ..limits import Refusal, check_run_parameters, item, parameter_items
 from ..models.motion import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
                              StreamStartRequest, WsStreamAuth, WsStreamTarget)
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
@@ -47,8 +47,7 @@ def _refused(exc: ValueError) -> Exception:
     """422 for a value the loop refused: with its items (field, value, limit, unit) when it names
     them (a controller parameter outside [limits.controller]), else its message."""
     if isinstance(exc, ParameterLimitError):
-        return Refusal(422, str(exc), [item(i["message"], i["field"], i["value"], i["limit"], i["unit"])
-                                       for i in exc.items])
+        return Refusal(422, str(exc), parameter_items(exc.items))
     return HTTPException(422, detail={"message": str(exc), "violations": []})
 
 
