@@ -27,18 +27,16 @@ from control_core.drivers.base import Driver
 from control_core.drivers.registry import build_driver as build_from_url
 from control_core.kinematics import Geometry
 from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError
-from control_core.motion import MotionError
 from control_core.pose import pose_from_api, pose_from_dict
-from control_core.safety import check_motion, cond_along
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
 from .alarms import AlarmBoard
+from .checks import SafetyChecks
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
 from .journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S, Journal
-from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
-                     item)
+from .limits import check_payload_at_pose, compact_report
 from .loop_handle import LoopHandle, ThreadedLoop
 from .loop_process import LoopProcess
 from .motion_marker import MotionMarker
@@ -70,14 +68,6 @@ def viewer_class():
         if exc.name != "server.viewer":
             raise
         return None
-
-
-def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
-    """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
-    dict. A plain function, so that a worker process can run it (server/workers.py)."""
-    from control_core.safety import check_trajectory
-
-    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
 
 
 class RunRefused(Exception):
@@ -166,9 +156,7 @@ class Runtime:
         self.stream_udp = None
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
-        lim = self.cfg.limits.trajectory
-        self.check_gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
-        self._cond_cache: tuple[str, float, np.ndarray, np.ndarray] | None = None  # run_id, payload kgf, t, cond
+        self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
 
     @property
     def mode(self) -> str:
@@ -300,80 +288,6 @@ class Runtime:
             return None
         return q if np.all(np.isfinite(q)) else None
 
-    def check(self, traj, payload: Payload | None = None, dt: float | None = None,
-              cond_halt: float | None = None, public: bool = False) -> dict:
-        """Off-line safety report (docs/API.md) of a trajectory; defaults: the payload and the halt
-        threshold in force, one control period as step. Bounded: Refusal 422 beyond
-        ``limits.trajectory.check_max_poses`` poses, 429 when ``check_concurrency`` checks (of which
-        ``check_public_concurrency`` for ``public`` callers) are already being computed."""
-        options = self._check_options(traj, payload, dt, cond_halt)
-        with self.check_gate.slot(public):
-            return check_report(self.cfg, self.geom, traj, *options)
-
-    async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
-                              cond_halt: float | None = None, public: bool = False) -> dict:
-        """`check` in a worker thread, or for a long trajectory a worker process
-        (server/workers.py): the event loop, and the halt it answers, never wait for a check.
-        Bounded as `check`."""
-        from .workers import offload_work
-
-        options = self._check_options(traj, payload, dt, cond_halt)
-        with self.check_gate.slot(public):
-            return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options)
-
-    def _check_options(self, traj, payload: Payload | None, dt: float | None,
-                       cond_halt: float | None) -> tuple[Payload, float, float]:
-        """The check's options with their defaults; Refusal 422 beyond the pose ceiling."""
-        if payload is None:
-            payload = self.loop.payload
-        if dt is None:
-            dt = 1.0 / self.cfg.control.rate_hz
-        if cond_halt is None:
-            cond_halt = self.loop.thresholds()["cond_halt"]
-        check_poses(self.cfg, traj, dt)
-        return payload, dt, cond_halt
-
-    def check_halt_lowering(self, cond_halt: float) -> None:
-        """Refusal 409 when, during a run, cond_halt (dimensionless) is below cond(D) of the
-        running trajectory at some time still ahead: it names that time (the run would halt
-        there). Nothing to check outside a run."""
-        snap = self.loop.snapshot()
-        state, run_id = snap.get("state"), snap.get("run_id")
-        if state not in ACTIVE_STATES or run_id is None:
-            return
-        run = self.store.get_run(run_id)
-        record = self.store.get_trajectory(run["trajectory_id"]) if run else None
-        if record is None:
-            return
-        times, cond = self._cond_along(run_id, record)
-        t_now = float(snap.get("t") or 0.0) if state == "running" else 0.0
-        t_halt = first_time_above(times, cond, cond_halt, max(t_now - 1.0 / self.cfg.control.rate_hz, 0.0))
-        live = snap.get("cond")
-        if t_halt is None and not (isinstance(live, (int, float)) and live > cond_halt):
-            return
-        ahead = cond[times >= (t_halt if t_halt is not None else t_now)]
-        worst = float(np.max(ahead)) if ahead.size else float(live)
-        when = f"at trajectory time t = {t_halt:.3f} s" if t_halt is not None else "at once"
-        msg = (f"cond_halt {cond_halt:g} is below the running trajectory's cond(D) (up to {worst:.4g}): the run would "
-               f"halt {when}; send \"force\": true to set it anyway")
-        raise Refusal(409, msg, [item(msg, "cond_halt", cond_halt, round(worst, 6), "dimensionless",
-                                      t=t_halt if t_halt is not None else t_now)])
-
-    def _cond_along(self, run_id: str, record: dict) -> tuple[np.ndarray, np.ndarray]:
-        """cond(D) of the running trajectory at every control period, with the payload in force
-        (`control_core.safety.cond_along`, computed once per run)."""
-        payload = self.loop.payload
-        cached = self._cond_cache
-        if cached is not None and cached[0] == run_id and cached[1] == payload.weight:
-            return cached[2], cached[3]
-        traj = parse_document(record["document"])
-        dt = 1.0 / self.cfg.control.rate_hz
-        check_poses(self.cfg, traj, dt)
-        with self.check_gate.slot(False):
-            times, cond = cond_along(self.cfg, self.geom, traj, payload, dt)
-        self._cond_cache = (run_id, payload.weight, times, cond)
-        return times, cond
-
     # --- runs ---------------------------------------------------------------------------------
 
     def start_run(self, trajectory_id: str, controller: str, gain: float, tau: float | None) -> str:
@@ -387,7 +301,7 @@ class Runtime:
         if record is None:
             raise RunRefused(404, f"no trajectory {trajectory_id!r}")
         traj = parse_document(record["document"])
-        check = self.check(traj)
+        check = self.checks.check(traj)
         self.store.update_check(trajectory_id, compact_report(check, len(record["document"]["samples"])))
         if not check["ok"]:
             raise RunRefused(422, {
@@ -396,7 +310,7 @@ class Runtime:
                 "violations": check["violations"]})
         computed_force = controller == "computed_force"
         if computed_force and tau is None:
-            tau = self.default_tau(traj)
+            tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
                        tau=tau if computed_force else None)
         self.store.add_run(spec.run_id, trajectory_id, {
@@ -428,27 +342,3 @@ class Runtime:
     def neutral_pose(self) -> np.ndarray:
         """The engage target (``motion.neutral_pose``) in the loop's units (cm, rad)."""
         return pose_from_api(self.cfg.motion.neutral_pose)
-
-    def motion_start_pose(self) -> np.ndarray:
-        """Where a new motion starts: the reference of the motion under way, else the estimated pose."""
-        from control_core.loop import MOTION_STATES
-        snap = self.loop.snapshot()
-        pose = snap.get("pose_cmd") if snap.get("state") in MOTION_STATES and snap.get("pose_cmd") else snap["pose"]
-        return pose_from_dict(pose)
-
-    def check_motion(self, target: np.ndarray, speed_scale: float) -> dict:
-        """The off-line safety report (`control_core.safety.check_motion`) of the path the
-        generator takes from where a new motion starts to ``target`` (cm, rad) at ``speed_scale``,
-        with the payload and halt threshold in force. ValueError for a target it cannot aim at."""
-        dt = 1.0 / self.cfg.control.rate_hz
-        try:
-            with self.check_gate.slot(False):  # the same bound on concurrent checks as every other check
-                return check_motion(self.cfg, self.geom, self.motion_start_pose(), target, speed_scale,
-                                    self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
-        except MotionError as exc:
-            raise ValueError(str(exc)) from None
-
-    def default_tau(self, traj) -> float:
-        """τ of (49) for a trajectory with the payload in force (docs/API.md, POST /api/runs), s."""
-        from control_core.loop import default_tau
-        return float(default_tau(self.cfg, self.geom, traj, self.loop.payload))

@@ -54,7 +54,7 @@ def _refused(exc: ValueError) -> Exception:
 def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
     """The off-line check along the generated path to ``q``: 422 with its violations on failure."""
     try:
-        report = runtime.check_motion(q, speed_scale)
+        report = runtime.checks.check_motion(q, speed_scale)
     except ValueError as exc:
         raise _refused(exc) from None
     if not report["ok"]:

@@ -39,7 +39,7 @@ async def check(req: SafetyCheckRequest, runtime: RuntimeDep) -> dict:
     limits.trajectory.check_max_poses poses (422 beyond) and check_public_concurrency such checks
     at once (429 with Retry-After beyond); parsed and computed off the event loop."""
     traj, payload = await offload(_check_inputs, req, runtime)
-    return await runtime.check_in_worker(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt, public=True)
+    return await runtime.checks.check_in_worker(traj, payload=payload, dt=req.dt, cond_halt=req.cond_halt, public=True)
 
 
 @router.get("/threshold", response_model=Thresholds)
@@ -63,5 +63,5 @@ def put_threshold(update: ThresholdsUpdate, runtime: RuntimeDep, user: Engineer)
     check_thresholds(runtime.cfg, update.cond_halt, update.cond_rate_warn)
     runtime.control.require(user, "set thresholds")
     if update.cond_halt is not None and not update.force:
-        runtime.check_halt_lowering(update.cond_halt)
+        runtime.checks.check_halt_lowering(update.cond_halt)
     return in_force.set_thresholds(runtime, update.cond_halt, update.cond_rate_warn)

@@ -107,7 +107,7 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
     if unreachable is not None:
         k, what = unreachable
         raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
-    report = await runtime.check_in_worker(traj)
+    report = await runtime.checks.check_in_worker(traj)
     traj_id = uuid.uuid4().hex[:16]
     await save_trajectory(store, traj_id, traj, compact_report(report, len(traj.t)))
     return {"id": traj_id, "check": report, "default_tau_s": await offload(_default_tau, runtime, traj)}
@@ -127,7 +127,7 @@ def _query_is_utf8(request: Request) -> None:
 
 def _default_tau(runtime, traj: Trajectory) -> float | None:
     try:
-        return runtime.default_tau(traj)
+        return runtime.checks.default_tau(traj)
     except ValueError:  # e.g. no push margin at the calibration point: no default, a run says why
         return None
 
