@@ -1,6 +1,7 @@
 """The shape of the code, read with `ast`: no function longer than 60 lines in control_core/ and
-server/, no import cycle between their modules (imports inside functions count too), and the
-pure mathematics never imports the server, viser or the network."""
+server/, no module of server/ over 600 lines and no class there over 400, no import cycle
+between their modules (imports inside functions count too), and the pure mathematics never
+imports the server, viser or the network."""
 from __future__ import annotations
 
 import ast
@@ -13,7 +14,12 @@ PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
         "stream_format", "config", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
-        "estimator", "records", "reference", "run_metrics")
+        "estimator", "records", "reference", "run_metrics", "pose")
+MAX_SERVER_MODULE_LINES = 600
+MAX_SERVER_CLASS_LINES = 400
+#: Server modules still over those sizes, to be split in turn (each must still be over: the list
+#: only shrinks).
+LARGE_SERVER_MODULES = ("server/halt_port.py", "server/loop_process.py", "server/store.py")
 
 
 def modules() -> dict[str, Path]:
@@ -70,6 +76,31 @@ def test_no_function_longer_than_60_lines():
     long = long_functions()
     found = [f for fs in long.values() for f in fs]
     assert not found, "functions longer than 60 lines:\n" + "\n".join(found)
+
+
+def oversized_server_parts() -> dict[str, list[str]]:
+    """Server modules over MAX_SERVER_MODULE_LINES lines or with a class over
+    MAX_SERVER_CLASS_LINES, per file (path relative to the repository)."""
+    big: dict[str, list[str]] = {}
+    for name, path in MODULES.items():
+        if not name.startswith("server"):
+            continue
+        rel = path.relative_to(REPO).as_posix()
+        text = path.read_text()
+        if text.count("\n") > MAX_SERVER_MODULE_LINES:
+            big.setdefault(rel, []).append(f"{rel} ({text.count(chr(10))} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_SERVER_CLASS_LINES:
+                big.setdefault(rel, []).append(f"{rel}:{node.lineno} class {node.name} "
+                                               f"({node.end_lineno - node.lineno + 1} lines)")
+    return big
+
+
+def test_no_server_module_over_600_lines_nor_class_over_400():
+    big = oversized_server_parts()
+    found = [f for rel, fs in big.items() if rel not in LARGE_SERVER_MODULES for f in fs]
+    assert not found, "server modules or classes too large:\n" + "\n".join(found)
+    assert set(LARGE_SERVER_MODULES) <= set(big), f"no longer too large: {set(LARGE_SERVER_MODULES) - set(big)}"
 
 
 def test_no_import_cycle():

@@ -96,3 +96,28 @@ def test_a_new_controller_is_one_class_and_one_registration(monkeypatch):
     assert loop.state == "done", loop.halt_reason
     metrics = loop.run_metrics("h")
     assert metrics["controller"] == "half" and metrics["gain"] == 0.5 * CFG.control.k_star
+
+
+def test_the_controller_limits_are_one_set_of_ranges_behind_the_check_and_the_schema():
+    from server.limits import apply_limits
+
+    ranges = controllers.parameter_ranges(CFG)
+    lim = CFG.limits.controller
+    assert (ranges["gain"].lo, ranges["gain"].hi) == pytest.approx(
+        (lim.gain_min_k_star * CFG.control.k_star, lim.gain_max_k_star * CFG.control.k_star))
+    assert (ranges["tau"].lo, ranges["tau"].hi, ranges["tau"].unit) == (lim.tau_min_s, lim.tau_max_s, "s")
+    for r in ranges.values():
+        at_edges = {"gain": None, "tau": None}
+        for edge in (r.lo, r.hi):
+            assert controllers.parameter_violations(CFG, **{**at_edges, r.field: edge}) == []
+        for outside, bound in ((r.lo * 0.999, r.lo), (r.hi * 1.001, r.hi)):
+            (bad,) = controllers.parameter_violations(CFG, **{**at_edges, r.field: outside})
+            assert (bad["field"], bad["unit"]) == (r.field, r.unit)
+            assert bad["limit"] == pytest.approx(bound)
+    schema = {"components": {"schemas": {m: {"properties": {"gain": {"type": "number"}, "tau": {"type": "number"}}}
+                                         for m in ("RunRequest", "StreamStartRequest")}}}
+    props = apply_limits(schema, CFG)["components"]["schemas"]
+    for model in ("RunRequest", "StreamStartRequest"):
+        for r in ranges.values():
+            prop = props[model]["properties"][r.field]
+            assert (prop["minimum"], prop["maximum"]) == pytest.approx((r.lo, r.hi))
