@@ -27,6 +27,7 @@ sys.path.insert(0, ".")
 from control_core import hydraulics, statics  # noqa: E402
 from control_core.config import load_config  # noqa: E402
 from control_core.kinematics import Geometry  # noqa: E402
+from control_core.pose import pose_to_dict  # noqa: E402
 from server.viewer import Viewer  # noqa: E402
 
 
@@ -40,8 +41,7 @@ def make_frames(cfg, geom, n=300):
                       np.radians(5 * np.sin(s)), np.radians(3 * np.cos(s)), np.radians(2 * np.sin(3 * s))])
         res = statics.static_forces(model, q)
         push, pull = hydraulics.load_margins(res.f_p, cfg.actuator)
-        pose = {"x": q[0], "y": q[1], "z": q[2], "alpha": np.degrees(q[3]), "beta": np.degrees(q[4]),
-                "gamma": np.degrees(q[5])}
+        pose = pose_to_dict(q)
         out.append({"t": k * 0.01, "state": "running", "f": res.f_p.tolist(), "cond": res.cond,
                     "pose": pose, "pose_cmd": pose, "margins": np.column_stack([push, pull]).tolist(),
                     "payload": payload.to_document(), "cond_halt": 1000.0, "warnings": []})
