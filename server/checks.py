@@ -13,7 +13,7 @@ from control_core.kinematics import Geometry
 from control_core.loop import ACTIVE_STATES, MOTION_STATES
 from control_core.motion import MotionError
 from control_core.pose import pose_from_dict
-from control_core.safety import check_motion, cond_along
+from control_core.safety import check_motion, check_trajectory, cond_along
 from control_core.statics import Payload
 from control_core.trajectory import parse_document
 
@@ -25,8 +25,6 @@ from .store import Store
 def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
     """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
     dict. A plain function, so that a worker process can run it (server/workers.py)."""
-    from control_core.safety import check_trajectory
-
     return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
 
 
