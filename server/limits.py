@@ -19,6 +19,7 @@ from control_core.controllers import parameter_ranges, parameter_violations
 from control_core.errors import ControlCoreError
 from control_core.hydraulics import load_margins
 from control_core.kinematics import Geometry
+from control_core.pose import POSE_FIELDS, POSE_UNITS
 from control_core.statics import Payload, StaticsModel, static_forces
 from control_core.trajectory import (MAX_ABS_ANGLE_DEG, MAX_ABS_POSITION_CM, NAME_PATTERN, Trajectory)
 
@@ -305,10 +306,11 @@ def apply_limits(schema: dict, cfg: Config) -> dict:
     if name is not None:
         name.update({"minLength": 1, "maxLength": tr.max_name_chars, "pattern": NAME_PATTERN})
     _bound(schema, "TrajectorySample", "t", 0.0, tr.max_duration_s)
-    for f in ("x", "y", "z"):
-        _bound(schema, "TrajectorySample", f, -MAX_ABS_POSITION_CM, MAX_ABS_POSITION_CM)
-    for f in ("alpha", "gamma"):
-        _bound(schema, "TrajectorySample", f, -MAX_ABS_ANGLE_DEG, MAX_ABS_ANGLE_DEG)
+    for f in POSE_FIELDS:   # beta (pitch) is bounded apart: strictly within ±90°, below
+        if POSE_UNITS[f] == "cm":
+            _bound(schema, "TrajectorySample", f, -MAX_ABS_POSITION_CM, MAX_ABS_POSITION_CM)
+        elif f != "beta":
+            _bound(schema, "TrajectorySample", f, -MAX_ABS_ANGLE_DEG, MAX_ABS_ANGLE_DEG)
     beta = _prop(schema, "TrajectorySample", "beta")
     if beta is not None:
         beta.update({"exclusiveMinimum": -90.0, "exclusiveMaximum": 90.0})
