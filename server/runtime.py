@@ -25,17 +25,18 @@ import numpy as np
 from control_core.config import Config, load_config
 from control_core.drivers.base import Driver
 from control_core.drivers.registry import build_driver as build_from_url
-from control_core.kinematics import Geometry, inverse_kinematics_batch
-from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError, pose_from_dict
+from control_core.kinematics import Geometry
+from control_core.loop import ACTIVE_STATES, LOG_COLUMNS, START_STATES, RunSpec, StateError
+from control_core.pose import pose_from_api, pose_from_dict
 from control_core.trajectory import parse_document
 from control_core.statics import Payload
 
 from .alarms import AlarmBoard
+from .checks import SafetyChecks
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
 from .journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S, Journal
-from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
-                     item)
+from .limits import check_payload_at_pose, compact_report
 from .loop_handle import LoopHandle, ThreadedLoop
 from .loop_process import LoopProcess
 from .motion_marker import MotionMarker
@@ -69,34 +70,6 @@ def viewer_class():
         return None
 
 
-def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
-    """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
-    dict. A plain function, so that a worker process can run it (server/workers.py)."""
-    from control_core.safety import check_trajectory
-
-    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
-
-
-def unreachable_sample(cfg: Config, geom: Geometry, traj) -> tuple[int, str] | None:
-    """The first sample whose pose is outside the workspace (a link length of (7) outside its
-    range ± tolerance), as (sample index, what is wrong); None when all are reachable. A plain
-    function, so that a worker process can run it (server/workers.py)."""
-    links = cfg.links
-    lo = links.min_length_cm - links.length_tolerance_cm
-    hi = links.max_length_cm + links.length_tolerance_cm
-    lengths = inverse_kinematics_batch(geom, traj.poses)
-    bad = (lengths < lo) | (lengths > hi)
-    if not bad.any():
-        return None
-    k, i = (int(v) for v in np.argwhere(bad)[0])
-    return k, (f"pose outside the workspace: link {i + 1} would be {lengths[k, i]:.3f} cm long, "
-               f"outside [{links.min_length_cm}, {links.max_length_cm}] cm")
-
-
-#: Longest move, park or engage path checked off-line, s.
-MAX_MOVE_S = 120.0
-
-
 class RunRefused(Exception):
     """A run the console will not start, with the status and detail of its HTTP answer: 404 (no
     such trajectory), 422 (its safety check fails, detail with the violations; or the loop
@@ -123,12 +96,12 @@ def build_loop(settings: Settings, cfg: Config, record_sink) -> LoopHandle:
 
 def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt):
     """The viser 3D view of `loop`'s snapshots, its HALT calling ``halt(reason)``; None when
-    ``settings.viewer`` is off or server/viewer.py is not there."""
+    ``settings.viewer`` is off or server/viewer/ is not there."""
     if not settings.viewer:
         return None
     cls = viewer_class()
     if cls is None:
-        log.warning("server/viewer.py is not there: running without the 3D view")
+        log.warning("server/viewer/ is not there: running without the 3D view")
         return None
     return cls(cfg, snapshot=loop.snapshot, halt=halt, host=settings.viser_host, port=settings.viser_port,
                allowed_origins=settings.console_origins)
@@ -183,9 +156,7 @@ class Runtime:
         self.stream_udp = None
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
-        lim = self.cfg.limits.trajectory
-        self.check_gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
-        self._cond_cache: tuple[str, float, np.ndarray, np.ndarray] | None = None  # run_id, payload kgf, t, cond
+        self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
 
     @property
     def mode(self) -> str:
@@ -317,95 +288,6 @@ class Runtime:
             return None
         return q if np.all(np.isfinite(q)) else None
 
-    def check(self, traj, payload: Payload | None = None, dt: float | None = None,
-              cond_halt: float | None = None, public: bool = False) -> dict:
-        """Off-line safety report (docs/API.md) of a trajectory; defaults: the payload and the halt
-        threshold in force, one control period as step. Bounded: Refusal 422 beyond
-        ``limits.trajectory.check_max_poses`` poses, 429 when ``check_concurrency`` checks (of which
-        ``check_public_concurrency`` for ``public`` callers) are already being computed."""
-        options = self._check_options(traj, payload, dt, cond_halt)
-        with self.check_gate.slot(public):
-            return check_report(self.cfg, self.geom, traj, *options)
-
-    async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
-                              cond_halt: float | None = None, public: bool = False) -> dict:
-        """`check` in a worker thread, or for a long trajectory a worker process
-        (server/workers.py): the event loop, and the halt it answers, never wait for a check.
-        Bounded as `check`."""
-        from .workers import offload_work
-
-        options = self._check_options(traj, payload, dt, cond_halt)
-        with self.check_gate.slot(public):
-            return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options)
-
-    def _check_options(self, traj, payload: Payload | None, dt: float | None,
-                       cond_halt: float | None) -> tuple[Payload, float, float]:
-        """The check's options with their defaults; Refusal 422 beyond the pose ceiling."""
-        if payload is None:
-            payload = self.loop.payload
-        if dt is None:
-            dt = 1.0 / self.cfg.control.rate_hz
-        if cond_halt is None:
-            cond_halt = self.loop.thresholds()["cond_halt"]
-        check_poses(self.cfg, traj, dt)
-        return payload, dt, cond_halt
-
-    def check_halt_lowering(self, cond_halt: float) -> None:
-        """Refusal 409 when, during a run, cond_halt (dimensionless) is below cond(D) of the
-        running trajectory at some time still ahead: it names that time (the run would halt
-        there). Nothing to check outside a run."""
-        snap = self.loop.snapshot()
-        state, run_id = snap.get("state"), snap.get("run_id")
-        if state not in ACTIVE_STATES or run_id is None:
-            return
-        run = self.store.get_run(run_id)
-        record = self.store.get_trajectory(run["trajectory_id"]) if run else None
-        if record is None:
-            return
-        times, cond = self._cond_along(run_id, record)
-        t_now = float(snap.get("t") or 0.0) if state == "running" else 0.0
-        t_halt = first_time_above(times, cond, cond_halt, max(t_now - 1.0 / self.cfg.control.rate_hz, 0.0))
-        live = snap.get("cond")
-        if t_halt is None and not (isinstance(live, (int, float)) and live > cond_halt):
-            return
-        ahead = cond[times >= (t_halt if t_halt is not None else t_now)]
-        worst = float(np.max(ahead)) if ahead.size else float(live)
-        when = f"at trajectory time t = {t_halt:.3f} s" if t_halt is not None else "at once"
-        msg = (f"cond_halt {cond_halt:g} is below the running trajectory's cond(D) (up to {worst:.4g}): the run would "
-               f"halt {when}; send \"force\": true to set it anyway")
-        raise Refusal(409, msg, [item(msg, "cond_halt", cond_halt, round(worst, 6), "dimensionless",
-                                      t=t_halt if t_halt is not None else t_now)])
-
-    def _cond_along(self, run_id: str, record: dict) -> tuple[np.ndarray, np.ndarray]:
-        """cond(D) of the running trajectory at every control period, with the payload in force
-        (computed once per run)."""
-        from control_core.safety import CHUNK, cond_2norm, force_systems
-        from control_core.statics import StaticsModel
-        from control_core.trajectory import parse_document
-
-        weight = self.loop.payload.weight
-        cached = self._cond_cache
-        if cached is not None and cached[0] == run_id and cached[1] == weight:
-            return cached[2], cached[3]
-        traj = parse_document(record["document"])
-        dt = 1.0 / self.cfg.control.rate_hz
-        check_poses(self.cfg, traj, dt)
-        with self.check_gate.slot(False):
-            model = StaticsModel.build(self.cfg, self.geom, self.loop.payload)
-            times, poses = traj.sampled(dt)
-            cond = np.empty(times.shape[0])
-            for s in range(0, times.shape[0], CHUNK):
-                _, D, _, h = force_systems(model, poses[s:s + CHUNK])
-                c = cond_2norm(D)
-                c[(h < 1e-12).any(axis=1)] = np.inf
-                cond[s:s + CHUNK] = c
-        self._cond_cache = (run_id, weight, times, cond)
-        return times, cond
-
-    def unreachable_sample(self, traj) -> tuple[int, str] | None:
-        """See `unreachable_sample`, with this console's platform."""
-        return unreachable_sample(self.cfg, self.geom, traj)
-
     # --- runs ---------------------------------------------------------------------------------
 
     def start_run(self, trajectory_id: str, controller: str, gain: float, tau: float | None) -> str:
@@ -419,7 +301,7 @@ class Runtime:
         if record is None:
             raise RunRefused(404, f"no trajectory {trajectory_id!r}")
         traj = parse_document(record["document"])
-        check = self.check(traj)
+        check = self.checks.check(traj)
         self.store.update_check(trajectory_id, compact_report(check, len(record["document"]["samples"])))
         if not check["ok"]:
             raise RunRefused(422, {
@@ -428,7 +310,7 @@ class Runtime:
                 "violations": check["violations"]})
         computed_force = controller == "computed_force"
         if computed_force and tau is None:
-            tau = self.default_tau(traj)
+            tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
                        tau=tau if computed_force else None)
         self.store.add_run(spec.run_id, trajectory_id, {
@@ -459,64 +341,4 @@ class Runtime:
 
     def neutral_pose(self) -> np.ndarray:
         """The engage target (``motion.neutral_pose``) in the loop's units (cm, rad)."""
-        from control_core.modes import pose_from_config
-        return pose_from_config(self.cfg.motion.neutral_pose)
-
-    def motion_start_pose(self) -> np.ndarray:
-        """Where a new motion starts: the reference of the motion under way, else the estimated pose."""
-        from control_core.loop import MOTION_STATES
-        snap = self.loop.snapshot()
-        pose = snap.get("pose_cmd") if snap.get("state") in MOTION_STATES and snap.get("pose_cmd") else snap["pose"]
-        return pose_from_dict(pose)
-
-    def check_motion(self, target: np.ndarray, speed_scale: float) -> dict:
-        """The off-line safety report of the path the generator takes from the current pose to
-        ``target`` (cm, rad) at ``speed_scale``. ValueError for a target it cannot aim at."""
-        from control_core.motion import MotionError, MotionGenerator, MotionLimits
-        from control_core.trajectory import Trajectory
-
-        dt = 1.0 / self.cfg.control.rate_hz
-        links = self.cfg.links
-        lengths = inverse_kinematics_batch(self.geom, np.asarray(target, float)[None, :])[0]
-        bad = np.flatnonzero((lengths < links.min_length_cm - links.length_tolerance_cm)
-                             | (lengths > links.max_length_cm + links.length_tolerance_cm))
-        if bad.size:
-            # The target itself is unreachable: the report of its first sample says so (no path).
-            violations = []
-            for i in (int(k) for k in bad):
-                limit = links.max_length_cm if lengths[i] > links.max_length_cm else links.min_length_cm
-                violations.append({"t": None, "kind": "length", "link": i + 1, "value": float(lengths[i]),
-                                   "limit": float(limit), "unit": "cm"})
-            return {"ok": False, "violation_count": len(violations), "violations": violations,
-                    "message": f"target outside the workspace: link {int(bad[0]) + 1} length "
-                               f"{lengths[bad[0]]:.3f} cm, outside [{links.min_length_cm}, {links.max_length_cm}] cm"}
-        try:
-            limits = MotionLimits.from_config(self.cfg).scaled(speed_scale)
-            gen = MotionGenerator(limits, dt)
-            gen.reset(self.motion_start_pose())
-            gen.set_target(target)
-            poses = [gen.pose]
-            for _ in range(int(MAX_MOVE_S / dt)):
-                step = gen.step()
-                poses.append(step.pose)
-                if step.finished:
-                    break
-            else:
-                raise ValueError(f"the move would take longer than {MAX_MOVE_S:g} s at speed_scale {speed_scale:g}")
-        except MotionError as exc:
-            raise ValueError(str(exc)) from None
-        if len(poses) < 2:
-            poses.append(poses[0])
-        traj = Trajectory("move", np.arange(len(poses)) * dt, np.array(poses))
-        # The path starts where the platform is, measured: at an end stop its lengths may read
-        # up to the on-line sensor margin past the range (LVDT noise), as the loop allows.
-        links = self.cfg.links
-        cfg = self.cfg.model_copy(update={"links": links.model_copy(update={
-            "length_tolerance_cm": links.length_tolerance_cm + self.cfg.safety.sensor_range_margin_cm})})
-        with self.check_gate.slot(False):  # the same bound on concurrent checks as every other check
-            return check_report(cfg, self.geom, traj, self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
-
-    def default_tau(self, traj) -> float:
-        """τ of (49) for a trajectory with the payload in force (docs/API.md, POST /api/runs), s."""
-        from control_core.loop import default_tau
-        return float(default_tau(self.cfg, self.geom, traj, self.loop.payload))
+        return pose_from_api(self.cfg.motion.neutral_pose)

@@ -17,13 +17,14 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from control_core.controllers import ParameterLimitError
-from control_core.loop import StateError, pose_from_dict
+from control_core.loop import StateError
+from control_core.pose import pose_from_dict
 from control_core.modes import canonical_source
 
 from ..auth import user_of_token
-from ..limits import Refusal, check_run_parameters, item
-from ..models import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest, StreamStartRequest,
-                      WsStreamAuth, WsStreamTarget)
+from ..limits import Refusal, check_run_parameters, item, parameter_items
+from ..models.motion import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
+                             StreamStartRequest, WsStreamAuth, WsStreamTarget)
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)
@@ -46,15 +47,14 @@ def _refused(exc: ValueError) -> Exception:
     """422 for a value the loop refused: with its items (field, value, limit, unit) when it names
     them (a controller parameter outside [limits.controller]), else its message."""
     if isinstance(exc, ParameterLimitError):
-        return Refusal(422, str(exc), [item(i["message"], i["field"], i["value"], i["limit"], i["unit"])
-                                       for i in exc.items])
+        return Refusal(422, str(exc), parameter_items(exc.items))
     return HTTPException(422, detail={"message": str(exc), "violations": []})
 
 
 def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
     """The off-line check along the generated path to ``q``: 422 with its violations on failure."""
     try:
-        report = runtime.check_motion(q, speed_scale)
+        report = runtime.checks.check_motion(q, speed_scale)
     except ValueError as exc:
         raise _refused(exc) from None
     if not report["ok"]:
