@@ -184,6 +184,36 @@ class AlarmBoard:
                             {"alarm": alarm_id, "user": user, "minutes": minutes, "until": until})
         return out
 
+    # --- kept across a restart (server/kept_state.py) ------------------------------------------------
+
+    def standing(self) -> list[dict]:
+        """The standing alarms (not yet both cleared and acknowledged), oldest first."""
+        with self._lock:
+            return [dict(a) for a in self._alarms.values() if self._standing(a)]
+
+    def restore(self, kept: list[dict]) -> int:
+        """Take back the standing alarms a previous console process held (``standing``'s dicts),
+        as they were (raised, acknowledged and by whom, shelved); a halt alarm not yet cleared is
+        cleared when the loop is seen not halted. Malformed entries are skipped. Returns how many."""
+        restored = 0
+        with self._lock:
+            for alarm in kept:
+                if not _restorable(alarm) or alarm["id"] in self._alarms:
+                    continue
+                self._alarms[alarm["id"]] = dict(alarm)
+                self._by_cause[alarm["cause"]] = alarm["id"]
+                self._seq = max(self._seq, int(alarm["id"][1:]))
+                if alarm["cause"].startswith("halt:") and alarm["cleared"] is None:
+                    self._state, self._reason = "halted", alarm.get("reason")
+                restored += 1
+            if restored:
+                self._prune()
+                self.version += 1
+        if restored:
+            self.journal.record("alarm", "cli", f"{restored} standing alarm(s) restored after the console restarted",
+                                {"restored": restored})
+        return restored
+
     # --- what the server sees of the loop ----------------------------------------------------------
 
     def observe(self, snap: dict, operator_sources: dict[str, str]) -> None:
@@ -205,3 +235,22 @@ class AlarmBoard:
         elif before == "halted" and state not in ("halted", None):
             self.clear("halt:", f"halt reset ({state})")
         self._state, self._reason = state, reason
+
+
+_TIMES = ("raised", "last_raised", "cleared", "acknowledged", "shelved_until")
+
+
+def _restorable(alarm) -> bool:
+    """A kept alarm this board can hold: its id A<n>, a cause, a priority, a text, its times."""
+    if not isinstance(alarm, dict):
+        return False
+    ident = alarm.get("id")
+    if not (isinstance(ident, str) and ident[:1] == "A" and ident[1:].isdigit() and len(ident) < 20):
+        return False
+    if not (isinstance(alarm.get("cause"), str) and isinstance(alarm.get("text"), str)
+            and alarm.get("priority") in PRIORITIES and isinstance(alarm.get("count"), int)):
+        return False
+    if not isinstance(alarm.get("raised"), (int, float)):
+        return False
+    return all(alarm.get(k) is None or isinstance(alarm.get(k), (int, float)) for k in _TIMES) and \
+        all(alarm.get(k) is None or isinstance(alarm.get(k), str) for k in ("acknowledged_by", "shelved_by"))

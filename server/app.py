@@ -56,8 +56,10 @@ from .loop_process import LoopUnavailable
 from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
 from .alarms import AlarmError
 from .control import ControlRefused
+from .kept_state import Keeper, KeptState
 from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
                       state, telemetry, trajectories, web)
+from .routers.control import may_hold_control
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import RunRefused, Runtime
@@ -251,8 +253,8 @@ def _run_refused(request: Request, exc: RunRefused) -> JSONResponse:
 
 
 def _control_refused(request: Request, exc: ControlRefused) -> JSONResponse:
-    return error_response(409, exc.message, [item(exc.message, "control", exc.holder)],
-                          {"message": exc.message, "field": "control", "value": exc.holder})
+    return error_response(exc.status, exc.message, [item(exc.message, exc.field, exc.value)],
+                          {"message": exc.message, "field": exc.field, "value": exc.value})
 
 
 def _alarm_error(request: Request, exc: AlarmError) -> JSONResponse:
@@ -321,16 +323,19 @@ def _operator_sources() -> dict[str, str]:
     return sources
 
 
-async def _watch(watcher: StateWatcher, runtime: Runtime) -> None:
+async def _watch(watcher: StateWatcher, runtime: Runtime, keeper: Keeper) -> None:
     """Journal what the loop does by itself (halts, faults, warnings, state changes), raise and
     clear its alarms; release control after its idle time; follow its motion modes in the data
-    directory (server/motion_marker.py)."""
+    directory (server/motion_marker.py); keep the standing alarms and the holder there
+    (server/kept_state.py)."""
     while True:
         try:
             watcher.poll()
             runtime.alarms.observe(runtime.loop.snapshot(), watcher.operator_sources)
             runtime.control.expire()
             runtime.motion_marker.update(runtime.loop.state)
+            if keeper.due():
+                await asyncio.to_thread(keeper.save)
         except Exception:  # a snapshot the watcher cannot read must not end the journaling
             log.exception("event journal: could not read the loop's state")
             await asyncio.sleep(1.0)
@@ -381,6 +386,8 @@ def _lifespan(runtime: Runtime):
         hub = TelemetryHub(_frame_source(runtime), settings.telemetry_hz)
         app.state.hub = hub
         runtime.start()
+        keeper = Keeper(KeptState(settings.data_dir), runtime.alarms, runtime.control)
+        keeper.restore(lambda name: may_hold_control(app, name))
         workers.start()
         await halt.warm_up(app)
         journal.record("state", "cli", f"console started ({runtime.mode}, {settings.host}:{settings.port})",
@@ -388,7 +395,7 @@ def _lifespan(runtime: Runtime):
                         "plant": settings.plant if settings.hardware is None else None})
         tasks = [asyncio.create_task(hub.run(), name="telemetry-hub"),
                  asyncio.create_task(_watch(StateWatcher(journal, runtime.loop.snapshot, _operator_sources()),
-                                            runtime),
+                                            runtime, keeper),
                                      name="journal-watcher")]
         try:
             yield

@@ -408,6 +408,7 @@ class ConsoleSettings(_Response):
                                                            "command from its holder, at rest, s")
     alarm_max_shelve_min: float | None = Field(None, description="longest an alarm may be shelved, minutes "
                                                                  "(of 60 s)")
+    arm_timeout_s: float | None = Field(None, description="on live hardware, an arm expires after this long, s")
     halt_port: int | None = Field(None, description="TCP port of the halt port on the console's host (POST "
                                                      "/api/halt there, no token), null when it is off (dimensionless)")
 
@@ -607,6 +608,18 @@ class ControlStatus(_Response):
     last_command: float | None = Field(None, description="the holder's last command, unix time s")
     idle_release_s: float = Field(description="control is released after this long without a command from the "
                                               "holder while the platform is at rest, s")
+    armed: bool = Field(False, description="the holder has armed the platform for one motion command (live hardware)")
+    armed_until: float | None = Field(None, description="the arm expires then, unix time s (null: not armed)")
+    arm_required: bool = Field(False, description="motion commands need an arm first (POST /api/control/arm): "
+                                                  "true on live hardware, false on the simulator")
+    arm_timeout_s: float | None = Field(None, description="an arm expires after this long, s")
+
+
+class ControlHandOver(_Request):
+    """POST /api/control/hand_over: the user who is to hold control."""
+
+    to: str = Field(min_length=1, max_length=64, description="name of an active user with the operator or "
+                                                             "engineer role (text)")
 
 
 class ControlTake(_Request):

@@ -173,7 +173,9 @@ class Runtime:
         self.geom = Geometry.from_config(self.cfg)
         self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
-        self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s)
+        self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s,
+                                        arm_required=settings.hardware is not None,
+                                        arm_timeout_s=settings.arm_timeout_s)
         self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, on_failure=self._log_failed)
@@ -208,6 +210,7 @@ class Runtime:
 
     def _viewer_halt(self, reason: str) -> None:
         self.loop.halt(reason)
+        self.control.disarm()
         self.journal.record("command", "viewer", f"halt (3D view): {reason}", key="viewer-halt",
                             every_s=UNAUTHENTICATED_INTERVAL_S, burst=UNAUTHENTICATED_BURST,
                             label="halts (3D view)")

@@ -103,6 +103,8 @@ class Settings(BaseModel):
     control_idle_s: float = Field(600.0, ge=1.0, le=86_400.0, description=(
         "control is released after this long without a command from its holder while the platform is at "
         "rest (idle, done, parked, halted), s"))
+    arm_timeout_s: float = Field(30.0, ge=1.0, le=600.0, description=(
+        "on live hardware, an arm (POST /api/control/arm) is good for one motion command within this long, s"))
     alarm_max_shelve_min: float = Field(480.0, ge=1.0, le=7 * 24 * 60.0,
                                         description="longest an alarm may be shelved, min")
     journal_max_events: int = Field(100_000, ge=1000, le=10_000_000,

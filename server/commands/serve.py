@@ -101,6 +101,9 @@ def _limit_options(p) -> None:
     p.add_argument("--control-idle", dest="control_idle_s", type=float, default=d("control_idle_s"), metavar="S",
                    help=f"release control after S seconds without a command from its holder while the platform "
                         f"is at rest (default {d('control_idle_s'):g})")
+    p.add_argument("--arm-timeout", dest="arm_timeout_s", type=float, default=d("arm_timeout_s"), metavar="S",
+                   help=f"on live hardware, an arm (POST /api/control/arm) expires after S s, 1 … 600 (default "
+                        f"{d('arm_timeout_s'):g})")
     p.add_argument("--head-timeout", dest="head_timeout_s", type=float, default=d("head_timeout_s"), metavar="S",
                    help=f"close a connection whose request head is not complete within S s (default "
                         f"{d('head_timeout_s'):g})")
@@ -260,7 +263,7 @@ _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed",
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
                  "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
                  "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log", "control_idle_s",
-                 "head_timeout_s", "max_connections_per_client")
+                 "arm_timeout_s", "head_timeout_s", "max_connections_per_client")
 
 
 def _settings(args: argparse.Namespace, token: str | None):

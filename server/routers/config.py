@@ -29,7 +29,7 @@ def get_config(runtime: RuntimeDep, settings: SettingsDep) -> dict:
             "console": {"mode": mode, "plant": settings.plant if mode == "simulator" else None,
                         "telemetry_hz": settings.telemetry_hz, "sim_speed": settings.sim_speed,
                         "max_body_bytes": settings.max_body_bytes, "control_idle_s": settings.control_idle_s,
-                        "alarm_max_shelve_min": settings.alarm_max_shelve_min,
+                        "alarm_max_shelve_min": settings.alarm_max_shelve_min, "arm_timeout_s": settings.arm_timeout_s,
                         "halt_port": halt_port.port if halt_port is not None else None}}
 
 

@@ -49,6 +49,7 @@ async def halt(runtime: RuntimeDep) -> dict:
     """Emergency halt: valves to zero at once, latched (the next cycle logs it). No token needed;
     any body, of any size, is ignored (never read)."""
     runtime.loop.halt(REST_HALT_REASON)
+    runtime.control.disarm()
     return {"state": "halted"}
 
 
@@ -74,4 +75,5 @@ def reset(runtime: RuntimeDep, user: Operator) -> dict:
             if loop.state != "halted" or time.monotonic() > deadline:
                 raise
             time.sleep(period / 4)
+    runtime.control.disarm()   # an arm from before the halt does not carry over
     return {"state": loop.state}

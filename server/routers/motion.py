@@ -67,11 +67,11 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 @router.post("/park", response_model=MotionAnswer, responses=_409)
 def park(runtime: RuntimeDep, user: Operator) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
-    runtime.control.require(user, "park")
-    try:
-        runtime.loop.park()
-    except ValueError as exc:
-        raise _refused(exc) from None
+    with runtime.control.motion(user, "park"):
+        try:
+            runtime.loop.park()
+        except ValueError as exc:
+            raise _refused(exc) from None
     return {"state": runtime.loop.state}
 
 
@@ -79,12 +79,12 @@ def park(runtime: RuntimeDep, user: Operator) -> dict:
     **_409, 422: {"description": "the path to the neutral pose fails the check (detail.violations)"}})
 def engage(runtime: RuntimeDep, user: Operator) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
-    runtime.control.require(user, "engage")
-    _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
-    try:
-        runtime.loop.engage()
-    except ValueError as exc:
-        raise _refused(exc) from None
+    with runtime.control.motion(user, "engage"):
+        _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
+        try:
+            runtime.loop.engage()
+        except ValueError as exc:
+            raise _refused(exc) from None
     return {"state": runtime.loop.state}
 
 
@@ -92,13 +92,13 @@ def engage(runtime: RuntimeDep, user: Operator) -> dict:
     **_409, 422: {"description": "the target or its path is not admissible (detail.violations)"}})
 def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
-    runtime.control.require(user, "move")
-    q = _pose_q(req.pose)
-    _check_path(runtime, q, req.speed_scale, "to the pose")
-    try:
-        runtime.loop.move(q, req.speed_scale)
-    except ValueError as exc:
-        raise _refused(exc) from None
+    with runtime.control.motion(user, "move"):
+        q = _pose_q(req.pose)
+        _check_path(runtime, q, req.speed_scale, "to the pose")
+        try:
+            runtime.loop.move(q, req.speed_scale)
+        except ValueError as exc:
+            raise _refused(exc) from None
     return {"state": runtime.loop.state}
 
 
@@ -112,11 +112,11 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -
     stream's τ is (49)'s at the pose held, never an earlier stream's."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
     source = _check_source(req.source)
-    runtime.control.require(user, "stream start")
-    try:
-        runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
-    except ValueError as exc:
-        raise _refused(exc) from None
+    with runtime.control.motion(user, "stream start"):
+        try:
+            runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
+        except ValueError as exc:
+            raise _refused(exc) from None
     if runtime.stream_udp is not None:
         runtime.stream_udp.follow(source)
     return {"state": runtime.loop.state}

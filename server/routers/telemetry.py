@@ -180,6 +180,7 @@ async def telemetry(ws: WebSocket, runtime: RuntimeDep) -> None:
                 text = message["bytes"].decode("utf-8", "replace")
             if text is not None and _is_halt(text):
                 runtime.loop.halt(WS_HALT_REASON)  # at once, as POST /api/halt
+                runtime.control.disarm()
                 if journal is not None:
                     client = ws.client.host if ws.client else None
                     journal.record("command", "ws", "halt (websocket)", {"client": client},
