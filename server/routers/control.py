@@ -85,7 +85,7 @@ def _active_user(request: Request, name: str) -> User:
         raise ControlRefused(f"to: no active user {shown!r} (see stewart-console users list)", None, status=404,
                              field="to", value=shown)
     if role not in ("operator", "engineer"):
-        raise ControlRefused(f"to: {shown} is a {role}; control goes to an operator or an engineer", None,
+        raise ControlRefused(f"to: {shown} has the {role} role; control goes to an operator or an engineer", None,
                              status=422, field="to", value=shown)
     return User(shown, role)
 
