@@ -121,17 +121,25 @@ def build_loop(settings: Settings, cfg: Config, record_sink) -> LoopHandle:
                         wall_period=wall_period, rt_priority=settings.rt_priority)
 
 
-def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt):
-    """The viser 3D view of `loop`'s snapshots, its HALT calling ``halt(reason)``; None when
-    ``settings.viewer`` is off or server/viewer.py is not there."""
+def build_viewer(settings: Settings, cfg: Config, loop: LoopHandle, halt, holder=None):
+    """The viser 3D view of `loop`'s snapshots (with ``control``: ``holder()``, the user in
+    control, when given), its HALT calling ``halt(reason)``; None when ``settings.viewer`` is off
+    or server/viewer.py is not there."""
     if not settings.viewer:
         return None
     cls = viewer_class()
     if cls is None:
         log.warning("server/viewer.py is not there: running without the 3D view")
         return None
-    return cls(cfg, snapshot=loop.snapshot, halt=halt, host=settings.viser_host, port=settings.viser_port,
+    return cls(cfg, snapshot=loop.snapshot if holder is None else _with_holder(loop.snapshot, holder), halt=halt, host=settings.viser_host, port=settings.viser_port,
                allowed_origins=settings.console_origins)
+
+
+def _with_holder(snapshot, holder):
+    def frame() -> dict | None:
+        snap = snapshot()
+        return {**snap, "control": holder()} if isinstance(snap, dict) else snap
+    return frame
 
 
 def build_halt_port(settings: Settings, loop: LoopHandle, journal: Journal, halt_socket=None):
@@ -180,7 +188,7 @@ class Runtime:
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, on_failure=self._log_failed)
         self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)
-        self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt)
+        self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt, lambda: self.control.holder)
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)

@@ -37,7 +37,7 @@ from control_core.kinematics import Geometry
 from control_core.statics import Payload
 
 from . import scene as sc
-from . import viser_compat
+from . import viewer_holder, viser_compat
 
 log = logging.getLogger(__name__)
 
@@ -355,6 +355,7 @@ class Viewer:
             h["halt_button"] = gui.add_button("HALT", color="red", icon=viser.Icon.HAND_STOP,
                                               hint="Emergency halt: valves to zero, latched")
             h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)", None, None))
+            h["holder_text"] = viewer_holder.attach(gui, self._snapshot, lambda: self._server is not server).handle
         panel.float(x=-8, y=8, width=240)
         self.firewall.guard_button(h["halt_button"], self._on_halt_press)
         h["status_html"] = gui.add_html(self._status_html(None, None, [], None))
