@@ -212,9 +212,11 @@ class ControlAuthority:
         return False
 
     def _status_locked(self) -> dict:
-        armed = self._armed_until is not None and self.clock() < self._armed_until
+        now = self.clock()
+        armed = self._armed_until is not None and now < self._armed_until
         return {"holder": self._holder, "since": self._since, "last_command": self._last,
                 "idle_release_s": self.idle_s, "armed": armed, "armed_until": self._armed_until if armed else None,
+                "armed_left_s": self._armed_until - now if armed else None,
                 "arm_required": self.arm_required, "arm_timeout_s": self.arm_timeout_s}
 
     # --- arming (live hardware) and hand-over --------------------------------------------------

@@ -610,6 +610,8 @@ class ControlStatus(_Response):
                                               "holder while the platform is at rest, s")
     armed: bool = Field(False, description="the holder has armed the platform for one motion command (live hardware)")
     armed_until: float | None = Field(None, description="the arm expires then, unix time s (null: not armed)")
+    armed_left_s: float | None = Field(None, description="time left of the arm as the server answered, s (null: "
+                                                         "not armed; a browser counts down from it, whatever its clock)")
     arm_required: bool = Field(False, description="motion commands need an arm first (POST /api/control/arm): "
                                                   "true on live hardware, false on the simulator")
     arm_timeout_s: float | None = Field(None, description="an arm expires after this long, s")

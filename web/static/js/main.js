@@ -25,6 +25,7 @@ import { MODE_STATES, RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
 import { adoptVocabulary } from "./vocabulary.js";
+import { refreshArm, renderArm, wireArming } from "./arming.js";
 import { loadViewer } from "./viewer.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
@@ -214,7 +215,7 @@ function onFrame(frame, tRecv) {
   if (Number.isFinite(frame.cond_halt) && app.thresholds) app.thresholds.cond_halt = frame.cond_halt;
   if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);
   if (frame.alarms_rev !== undefined) alarms.refreshServer(frame.alarms_rev);
-  if (frame.control !== app.control && frame.control !== undefined) renderControl(frame.control);
+  if (frame.control !== app.control && frame.control !== undefined) { renderControl(frame.control); refreshArm(); }
   rateWindow.n++;
   const now = performance.now();
   if (now - lastTableUpdate >= 1000 / TABLE_HZ) {
@@ -354,7 +355,8 @@ async function start() {
   wireControl((holder) => confirmDialog({ title: `Take control from ${holder}?`,
     body: [el("p", { text: `${holder} is in control. As an engineer you may take it over; ${holder} can no longer move the platform. This is journaled.` })],
     ok: "Yes, take control", testid: "control-force-yes" }));
-  loadSession();
+  wireArming();
+  loadSession().then(renderArm);
   adoptVocabulary(await loadVocabulary());
   buffer = new RollingBuffer(WINDOW_S);
   $("window-s").textContent = String(WINDOW_S);

@@ -74,6 +74,8 @@ export function renderControl(holder) {
   btn.hidden = !may || holder === undefined;
   btn.textContent = mine ? "release" : "take";
   btn.dataset.action = mine ? "release" : "take";
+  // Hand-over: by the holder, or by an engineer whoever holds control.
+  $("handover-btn").hidden = btn.hidden || !(mine || app.session?.role === "engineer");
 }
 
 export function wireControl(confirm) {
