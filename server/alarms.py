@@ -191,12 +191,19 @@ class AlarmBoard:
         with self._lock:
             return [dict(a) for a in self._alarms.values() if self._standing(a)]
 
-    def restore(self, kept: list[dict]) -> int:
+    @property
+    def seq(self) -> int:
+        """The number of the last alarm raised (ids are A1, A2, ...)."""
+        return self._seq
+
+    def restore(self, kept: list[dict], seq: int = 0) -> int:
         """Take back the standing alarms a previous console process held (``standing``'s dicts),
-        as they were (raised, acknowledged and by whom, shelved); a halt alarm not yet cleared is
-        cleared when the loop is seen not halted. Malformed entries are skipped. Returns how many."""
+        as they were (raised, acknowledged and by whom, shelved), and its alarm numbering
+        (``seq``: new ids go on after it); a halt alarm not yet cleared is cleared when the loop is
+        seen not halted. Malformed entries are skipped. Returns how many."""
         restored = 0
         with self._lock:
+            self._seq = max(self._seq, seq)
             for alarm in kept:
                 if not _restorable(alarm) or alarm["id"] in self._alarms:
                     continue

@@ -33,7 +33,7 @@ class KeptState:
     def load(self) -> dict:
         """``{"alarms": [dict, ...], "control": dict}``; empty lists/dicts when there is no file
         or it is unreadable or malformed (logged)."""
-        empty = {"alarms": [], "control": {}}
+        empty = {"alarms": [], "control": {}, "alarm_seq": 0}
         try:
             text = self.path.read_text(encoding="utf-8")
         except FileNotFoundError:
@@ -51,14 +51,17 @@ class KeptState:
             return empty
         alarms = data.get("alarms")
         control = data.get("control")
+        seq = data.get("alarm_seq")
         return {"alarms": [a for a in alarms if isinstance(a, dict)] if isinstance(alarms, list) else [],
-                "control": control if isinstance(control, dict) else {}}
+                "control": control if isinstance(control, dict) else {},
+                "alarm_seq": seq if isinstance(seq, int) and not isinstance(seq, bool) and 0 <= seq < 10**12 else 0}
 
-    def save(self, alarms: list[dict], control: dict) -> bool:
+    def save(self, alarms: list[dict], control: dict, alarm_seq: int = 0) -> bool:
         """Write what is held now (atomically, mode 0600); nothing when it did not change.
-        Returns whether it was written; an error is logged (the console goes on)."""
-        text = json.dumps({"format": FORMAT, "alarms": alarms, "control": control}, sort_keys=True,
-                          allow_nan=False, default=str)
+        ``alarm_seq``: the last alarm number given (new ids go on after it). Returns whether it
+        was written; an error is logged (the console goes on)."""
+        text = json.dumps({"format": FORMAT, "alarms": alarms, "control": control, "alarm_seq": alarm_seq},
+                          sort_keys=True, allow_nan=False, default=str)
         if text == self._saved:
             return False
         try:
@@ -98,7 +101,7 @@ class Keeper:
         ``holder_may_hold(name)`` (still an active operator or engineer; logged otherwise)."""
         data = self.kept.load()
         try:
-            self.alarms.restore(data["alarms"])
+            self.alarms.restore(data["alarms"], data["alarm_seq"])
         except Exception:  # never fail the start on what a previous process left
             log.exception("kept alarms in %s could not be restored", self.kept.path)
         holder = data["control"].get("holder")
@@ -114,5 +117,5 @@ class Keeper:
 
     def save(self) -> None:
         seen = (self.alarms.version, self.control.snapshot())
-        self.kept.save(self.alarms.standing(), seen[1])
+        self.kept.save(self.alarms.standing(), seen[1], self.alarms.seq)
         self._seen = seen
