@@ -55,9 +55,11 @@ class ControlAuthority:
     """
 
     def __init__(self, journal, state: Callable[[], str], idle_s: float, clock: Callable[[], float] = time.time,
-                 *, arm_required: bool = False, arm_timeout_s: float = 30.0):
+                 *, arm_required: bool = False, arm_timeout_s: float = 30.0,
+                 halt_reason: Callable[[], str | None] = lambda: None):
         self.journal = journal
         self.state = state
+        self.halt_reason = halt_reason
         self.idle_s = idle_s
         self.clock = clock
         self.arm_required = arm_required
@@ -261,11 +263,16 @@ class ControlAuthority:
             return
         with self._lock:
             until = self._armed_until
-            if until is None or self.clock() >= until or self._holder != user.name:
-                self._armed_until = None
-                raise ControlRefused(NOT_ARMED, self._holder, field="armed", value=False)
+            armed = until is not None and self.clock() < until and self._holder == user.name
             self._armed_until = None
-            self.version += 1
+            if armed:
+                self.version += 1
+        if not armed:
+            if _state_of(self.state) == "halted":   # the halt is what stands in the way first
+                raise ControlRefused(f"{what}: halted ({_state_of(self.halt_reason) or 'no reason given'}); reset "
+                                     f"the halt (POST /api/halt/reset), then arm", self._holder, field="state",
+                                     value="halted")
+            raise ControlRefused(NOT_ARMED, self._holder, field="armed", value=False)
         try:
             yield
         except BaseException:

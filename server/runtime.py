@@ -183,7 +183,8 @@ class Runtime:
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s,
                                         arm_required=settings.hardware is not None,
-                                        arm_timeout_s=settings.arm_timeout_s)
+                                        arm_timeout_s=settings.arm_timeout_s,
+                                        halt_reason=lambda: self.loop.halt_reason)
         self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
                                    halt_reason=self._halt_reason, on_failure=self._log_failed)

@@ -14,6 +14,7 @@ import time
 
 import pytest
 from support import REPO
+from support.arming import arm
 from support.emulators import EmulatorProcess
 from support.runs import running_frame_after
 from support.wait import wait_until
@@ -125,6 +126,7 @@ def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0
             trajectory = c.get(f"/api/trajectories/{traj_id}").json()
             assert c.put("/api/payload", json=PAYLOAD).status_code == 200
             assert c.put("/api/safety/threshold", json={"cond_halt": 900.0, "cond_rate_warn": 400.0}).status_code == 200
+            arm(c)   # live hardware: the arm step first
             r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "computed_force"})
             assert r.status_code == 201, r.text
             run_id = r.json()["id"]

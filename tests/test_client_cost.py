@@ -18,6 +18,7 @@ import httpx
 import pytest
 
 from server.store import FINAL_STATUSES
+from support.arming import arm
 
 PARTIAL_HEAD = b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "
 
@@ -430,8 +431,10 @@ def test_killed_during_a_motion_on_hardware_it_restarts_latched(start_console, t
         args = ("--hardware", url, "--no-viewer")
         first = start_console(*args, data_dir=data)
         with first.client() as c:
+            arm(c)   # live hardware: each motion command is armed first
             assert c.post("/api/engage").status_code == 200   # lifted first
             first.wait_state(("holding",), timeout=30)
+            arm(c)
             if mode == "park":
                 assert c.post("/api/park").status_code == 200
                 first.wait_state(("parking",), timeout=10)

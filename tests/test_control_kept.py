@@ -175,3 +175,15 @@ def test_an_unwritable_directory_is_logged_not_raised(tmp_path, caplog):
     target.write_text("x")
     assert KeptState(target).save([], {}) is False
     assert "cannot be written" in caplog.text
+
+
+def test_while_halted_the_refusal_names_the_halt_not_the_arm(world):
+    control, _, _, state = world
+    control.halt_reason = lambda: "previous run interrupted: run 1 was active"
+    control.take(ALICE)
+    state["now"] = "halted"
+    with pytest.raises(ControlRefused) as refused:
+        with control.motion(ALICE, "start run"):
+            pass
+    assert refused.value.field == "state" and "previous run interrupted" in refused.value.message
+    assert "reset the halt" in refused.value.message

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.arming import arm
 from support.emulators import EmulatorProcess
 from support.runs import running_frame_after
 
@@ -215,6 +216,7 @@ CONSOLE_STALL_PERIODS = 10.0
 def _stall_mid_run(console) -> dict:
     with console.client() as c:
         traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
+        arm(c)   # on live hardware
         r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": "constant"})
         assert r.status_code == 201, r.text
         run_id = r.json()["id"]

@@ -15,6 +15,7 @@ from control_core.config import load_config
 from control_core.kinematics import Geometry
 from control_core.loop import LOG_COLUMNS
 from control_core.statics import unbalanced_payload
+from support.arming import arm
 
 FRAME_KEYS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"}
 U = [f"u{i}" for i in range(1, 7)]
@@ -58,6 +59,7 @@ def follow(ws, run_id: str, timeout: float) -> list[dict]:
 def start_experiment1(c, controller: str = "computed_force") -> str:
     assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
     traj_id = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
+    arm(c)   # on live hardware
     r = c.post("/api/runs", json={"trajectory_id": traj_id, "controller": controller})
     assert r.status_code == 201, r.text
     return r.json()["id"]
