@@ -70,3 +70,15 @@ def test_a_browser_cannot_change_the_text(view):
 @pytest.mark.parametrize("holder, text", [("alice", "alice"), (None, "nobody"), ("", "nobody"), (3, "nobody")])
 def test_holder_text(holder, text):
     assert holder_text(holder) == text
+
+
+def test_the_consoles_view_reads_the_holder_with_each_frame():
+    """server/runtime.py gives the view the loop's frames with the holder of control added."""
+    from server.runtime import _with_holder
+
+    holder = {"name": "alice"}
+    frames = _with_holder(lambda: {"state": "idle"}, lambda: holder["name"])
+    assert frames() == {"state": "idle", "control": "alice"}
+    holder["name"] = None
+    assert frames() == {"state": "idle", "control": None}
+    assert _with_holder(lambda: None, lambda: "alice")() is None   # no frame yet: none
