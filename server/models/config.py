@@ -73,6 +73,7 @@ class ConsoleSettings(_Response):
                                                            "command from its holder, at rest, s")
     alarm_max_shelve_min: float | None = Field(None, description="longest an alarm may be shelved, minutes "
                                                                  "(of 60 s)")
+    arm_timeout_s: float | None = Field(None, description="on live hardware, an arm expires after this long, s")
     halt_port: int | None = Field(None, description="TCP port of the halt port on the console's host (POST "
                                                      "/api/halt there, no token), null when it is off (dimensionless)")
 

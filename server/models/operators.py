@@ -19,6 +19,20 @@ class ControlStatus(_Response):
     last_command: float | None = Field(None, description="the holder's last command, unix time s")
     idle_release_s: float = Field(description="control is released after this long without a command from the "
                                               "holder while the platform is at rest, s")
+    armed: bool = Field(False, description="the holder has armed the platform for one motion command (live hardware)")
+    armed_until: float | None = Field(None, description="the arm expires then, unix time s (null: not armed)")
+    armed_left_s: float | None = Field(None, description="time left of the arm as the server answered, s (null: "
+                                                         "not armed; a browser counts down from it, whatever its clock)")
+    arm_required: bool = Field(False, description="motion commands need an arm first (POST /api/control/arm): "
+                                                  "true on live hardware, false on the simulator")
+    arm_timeout_s: float | None = Field(None, description="an arm expires after this long, s")
+
+
+class ControlHandOver(_Request):
+    """POST /api/control/hand_over: the user who is to hold control."""
+
+    to: str = Field(min_length=1, max_length=64, description="name of an active user with the operator or "
+                                                             "engineer role (text)")
 
 
 class ControlTake(_Request):

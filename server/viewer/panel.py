@@ -8,6 +8,7 @@ import math
 import viser
 
 from .. import scene as sc
+from .. import viewer_holder
 from .frames import _STATUS_OK_COLOUR, _STATUS_WARN_COLOUR, COND_WARN_FRACTION, _float
 
 
@@ -24,6 +25,7 @@ class GuiPanel:
             h["halt_button"] = gui.add_button("HALT", color="red", icon=viser.Icon.HAND_STOP,
                                               hint="Emergency halt: valves to zero, latched")
             h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)", None, None))
+            h["holder_text"] = viewer_holder.attach(gui, self._snapshot, lambda: self._server is not server).handle
         panel.float(x=-8, y=8, width=240)
         self.firewall.guard_button(h["halt_button"], self._on_halt_press)
         h["status_html"] = gui.add_html(self._status_html(None, None, [], None))
