@@ -61,6 +61,9 @@ class CycleRecord:
     t : trajectory time, s (negative before the running phase). r, xi : cm, shape (6,).
     u : V. k : V/cm. f : static f_P_ix, kgf. pose : estimated on-line, cm/rad. cond : cond(D).
     run_end : on a run's terminal record (done or halted) only: the run's end with its metrics.
+    session : the mode session the cycle belongs to (park, engage, move, stream and the hold that
+    follows; control_core.runtime.slot), None in a run or at rest. session_end : the session's
+    last record.
     """
 
     run_id: str | None
@@ -79,6 +82,8 @@ class CycleRecord:
     warnings: tuple[str, ...] = ()
     halt_reason: str | None = None
     run_end: RunEnd | None = None
+    session: str | None = None
+    session_end: bool = False
 
     @property
     def row(self) -> tuple:

@@ -9,7 +9,10 @@ import pytest
 
 CORE = Path(__file__).resolve().parent.parent / "control_core"
 PARTS = ("loop", "states", "monitors", "estimator", "controllers", "controller", "run_metrics", "scheduler",
-         "reference", "records", "modes", "motion")
+         "reference", "records", "modes", "motion", "runtime/__init__", "runtime/pipeline", "runtime/latch",
+         "runtime/slot", "runtime/recorder", "runtime/controllers/__init__", "runtime/controllers/base",
+         "runtime/controllers/path", "runtime/controllers/run", "runtime/controllers/park",
+         "runtime/controllers/move", "runtime/controllers/stream")
 FORBIDDEN = ("server", "viser", "fastapi", "uvicorn", "socket", "http", "urllib", "websockets")
 
 
@@ -37,10 +40,55 @@ def test_the_parts_import_neither_the_server_nor_the_network(name):
     assert not imported & set(FORBIDDEN), f"control_core/{name}.py imports {imported & set(FORBIDDEN)}"
 
 
-def test_the_step_is_short_and_reads_estimates_monitors_controls_writes():
-    tree, funcs = functions("loop")
+def test_the_step_is_short():
+    _, funcs = functions("loop")
     step = next(f for f in funcs if f.name == "step")
     assert step.end_lineno - step.lineno + 1 <= 25
-    called = [n.func.attr for n in ast.walk(step) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)]
-    for part in ("read", "_read", "_estimate", "_statics_stage", "_control_stage"):
-        assert part in called
+
+
+def test_the_loop_is_a_small_manager_of_controllers():
+    """ControlLoop: at most 250 lines and 30 methods, loop.py at most 600 lines, and no class of
+    the loop's parts over 400 lines (the controllers and their helpers live in control_core/runtime)."""
+    tree, _ = functions("loop")
+    loop = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ControlLoop")
+    methods = [n for n in loop.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+    assert loop.end_lineno - loop.lineno + 1 <= 250
+    assert len(methods) <= 30
+    assert len((CORE / "loop.py").read_text().splitlines()) <= 600
+    for name in PARTS:
+        tree, _ = functions(name)
+        big = {n.name: n.end_lineno - n.lineno + 1 for n in ast.walk(tree)
+               if isinstance(n, ast.ClassDef) and n.end_lineno - n.lineno + 1 > 400}
+        assert not big, f"control_core/{name}.py: {big}"
+
+
+def test_each_cycle_reads_once_then_writes_or_closes_the_valves_once():
+    """The pipeline's order seen at the driver: one read, then one write (or safe() while halted)."""
+    from control_core.config import load_config
+    from control_core.drivers.simulator import SimulatorDriver
+    from control_core.loop import ControlLoop
+
+    cfg = load_config()
+    calls: list[str] = []
+
+    class Logged(SimulatorDriver):
+        def read(self):
+            calls.append("read")
+            return super().read()
+
+        def write(self, u):
+            calls.append("write")
+            return super().write(u)
+
+        def safe(self):
+            calls.append("safe")
+            return super().safe()
+
+    loop = ControlLoop(cfg, Logged(cfg, plant="ideal", seed=1))
+    for _ in range(3):
+        loop.step()
+    assert calls == ["read", "write"] * 3
+    loop.halt("test")
+    calls.clear()
+    loop.step()
+    assert calls == ["read", "safe"] and loop.latest().state == "halted"

@@ -195,7 +195,7 @@ def test_stream_of_sines_at_60_hz_is_followed():
     # (computed-force gain on the ideal plant), a lag of τ behind a moving reference.
     r = np.array([rec.r for rec in records])
     xi = np.array(xi)
-    tau = loop._task.tau
+    tau = loop.motion_status()["tau"]
     ideal = ideal_response(r, xi[0], tau, DT)
     assert float(np.max(np.abs(xi[1:] - ideal[1:]))) < 0.01
     lag = np.abs(xi - r)[100:]

@@ -1,0 +1,140 @@
+"""The controller interface of the loop, its cycle input and command, and what controllers share:
+the context (configuration, geometry, the state machine, the estimator), the valve law with its
+saturation, and the computed-force law of a mode with its default τ of (49)."""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...config import Config
+from ...controllers import Controller, build_controller
+from ...errors import LoadMarginFault
+from ...estimator import PoseEstimator
+from ...geometry import Geometry
+from ...motion import Envelope
+from ...scheduler import Timing
+from ...states import StateMachine
+from ...statics import Payload, StaticsModel, balanced_payload, static_forces
+from ...controller import tau_from_k_star
+
+__all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
+           "motion_law", "motion_tau"]
+
+
+@dataclass(slots=True)
+class CycleInput:
+    """What a controller sees in one cycle: its number, ξ (cm), the static forces f (kgf) and the
+    cycle's warnings (a controller appends to them)."""
+
+    cycle: int
+    xi: np.ndarray
+    f: np.ndarray
+    warnings: list
+
+
+@dataclass(slots=True)
+class Command:
+    """A controller's output for one cycle: reference r (cm), gains k (V/cm), valves u (V), the
+    reference pose (cm, rad) or None, trajectory time t (s); ``fault`` halts the loop with that
+    reason; ``finished`` hands the slot back (no controller active); ``successor`` takes over."""
+
+    r: np.ndarray
+    k: np.ndarray
+    u: np.ndarray
+    pose_cmd: np.ndarray | None = None
+    t: float = 0.0
+    fault: str | None = None
+    finished: bool = False
+    successor: "LoopController | None" = None
+
+
+def rest(r: np.ndarray | None = None, pose_cmd: np.ndarray | None = None, t: float = 0.0, **kw) -> Command:
+    """Valves zero (and gains zero), with the reference shown as given."""
+    return Command(np.zeros(6) if r is None else r, np.zeros(6), np.zeros(6), pose_cmd, t, **kw)
+
+
+@dataclass
+class ControllerContext:
+    """What every controller reads: the loop's configuration, geometry, period, state machine (the
+    only place states change), estimator and timing, the payload and envelope in force, and the
+    loop's recent warnings (cycle, text)."""
+
+    cfg: Config
+    geom: Geometry
+    dt: float
+    sm: StateMachine
+    estimator: PoseEstimator
+    timing: Timing
+    payload: Payload
+    envelope: object
+    notes: deque = field(default_factory=lambda: deque(maxlen=32))
+
+    def __post_init__(self):
+        self.retracted = self.cfg.links.retracted_length_cm
+        self.u_max = self.cfg.actuator.u_max_v
+
+    def use_payload(self, payload: Payload, cond_halt: float) -> StaticsModel:
+        """The payload in force: its statics model (returned) and an envelope on it under ``cond_halt``."""
+        statics = StaticsModel.build(self.cfg, self.geom, payload)
+        self.envelope = Envelope(self.cfg, self.geom, statics, self.dt, self.cfg.envelope_cond_limit(cond_halt))
+        self.payload = payload
+        return statics
+
+
+class LoopController:
+    """One controller of the loop. ``kind`` names it in telemetry ("run", "park", "move", "stream")."""
+
+    kind = ""
+
+    def on_activate(self, cycle: int) -> None:
+        """Called once when the loop makes this the active controller (lock held)."""
+
+    def on_deactivate(self) -> None:
+        """Called once when another controller (or none) takes over (lock held)."""
+
+    def update(self, inp: CycleInput) -> Command:
+        raise NotImplementedError
+
+    def status(self) -> dict | None:
+        """The controller's part of the telemetry (``ControlLoop.motion_status``), or None."""
+        return None
+
+
+def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray, warnings: list):
+    """Gains k (V/cm), valves u = k·e (V) saturated at ±u_max, whether it saturated, and a fault:
+    (None, None, False, reason) after a load-margin fault."""
+    try:
+        k = law.gains(f, e)
+    except LoadMarginFault as exc:
+        return None, None, False, f"load margin fault: {exc}"
+    u = k * e
+    u_max = ctx.u_max
+    ul = u.tolist()
+    if max(ul) > u_max or min(ul) < -u_max:
+        # The amplifier's input range is a physical limit: the command is saturated there,
+        # and the operator is told (a warning each cycle it happens).
+        sat = np.abs(u) > u_max
+        u = np.clip(u, -u_max, u_max)
+        warnings.append("valve saturated on link(s) " + ",".join(str(i + 1) for i in np.flatnonzero(sat)))
+        return k, u, True, None
+    return k, u, False, None
+
+
+def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) -> float:
+    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s."""
+    model = StaticsModel.build(cfg, geom, balanced_payload(payload.weight) if payload.weight > 0 else Payload())
+    f_star = static_forces(model, np.array([0.0, 0.0, z_mid, 0.0, 0.0, 0.0])).f_p
+    return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
+
+
+def motion_tau(ctx: ControllerContext, start: np.ndarray, target: np.ndarray) -> float:
+    """τ of (49) for a motion from ``start`` to ``target``: at their middle z, with the payload in force, s."""
+    return default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(start[2]) + float(target[2])), ctx.payload)
+
+
+def motion_law(ctx: ControllerContext, tau: float) -> Controller:
+    """The computed-force law of a mode (park, engage, move, hold), checked against
+    ``[limits.controller]`` like every controller."""
+    return build_controller("computed_force", ctx.cfg, ctx.dt, tau=tau)
