@@ -121,7 +121,7 @@ class ControlLoop:
                                       Envelope(cfg, self.geom, statics, self.dt, cfg.envelope_cond_limit()))
         self._slot = ControllerSlot(self._ctx, self._latch)
         self._rec = Recorder(self, self._slot, self._latch, self._timing, self.dt)
-        self._cycle, self._data = 0, CycleData()
+        self._cycle, self._data, self._input = 0, CycleData(), CycleInput(0, None, None, None)
 
     @property
     def state(self) -> str:
@@ -324,9 +324,15 @@ class ControlLoop:
         the record (lock held)."""
         sm, slot, latch = self._sm, self._slot, self._latch
         latch.honour(fault, self._pipe.rules.standstill.take_alarm())
-        slot.activate_pending(c.cycle, self._rec.latest, self.record_sink)
+        if slot.pending is not None or sm.state == "halted":
+            slot.activate_pending(c.cycle, self._rec.latest, self.record_sink)
         active = slot.active
-        cmd = active.update(CycleInput(c.cycle, xi, f, c.warnings)) if active is not None else _REST
+        if active is not None:
+            inp = self._input          # one object reused every cycle (no allocation)
+            inp.cycle, inp.xi, inp.f, inp.warnings = c.cycle, xi, f, c.warnings
+            cmd = active.update(inp)
+        else:
+            cmd = _REST
         if cmd.fault is not None:
             latch.latch(cmd.fault)
         if cmd.finished or cmd.successor is not None:

@@ -58,26 +58,20 @@ class Rules:
     statics: tuple[Rule, ...]
     lost: LostFrames
     stall: Stall
+    values: SensorValues
+    standstill: Standstill
+    cond_halt: CondHalt
+    cond_rate: CondRate
 
     @classmethod
     def build(cls, cfg: Config, dt: float) -> "Rules":
-        return cls(tuple(build_rules(SENSOR_RULES, cfg, dt)), tuple(build_rules(STATICS_RULES, cfg, dt)),
-                   LostFrames(cfg, dt), Stall(cfg, dt))
+        sensor, statics = tuple(build_rules(SENSOR_RULES, cfg, dt)), tuple(build_rules(STATICS_RULES, cfg, dt))
 
-    def named(self, kind: type) -> Rule:
-        return next(r for r in (*self.sensor, *self.statics) if isinstance(r, kind))
+        def named(kind: type) -> Rule:
+            return next(r for r in (*sensor, *statics) if isinstance(r, kind))
 
-    @property
-    def cond_halt(self) -> CondHalt:
-        return self.named(CondHalt)
-
-    @property
-    def cond_rate(self) -> CondRate:
-        return self.named(CondRate)
-
-    @property
-    def standstill(self) -> Standstill:
-        return self.named(Standstill)
+        return cls(sensor, statics, LostFrames(cfg, dt), Stall(cfg, dt), named(SensorValues), named(Standstill),
+                   named(CondHalt), named(CondRate))
 
     def reset(self) -> None:
         for rule in (*self.sensor, *self.statics, self.lost):
@@ -94,7 +88,7 @@ class Pipeline:
         self.statics = statics
         self.rules = Rules.build(cfg, dt)
         # Shape and finiteness first (nothing to convert otherwise), then the others in their order.
-        self.first_sensor_rule = self.rules.named(SensorValues)
+        self.first_sensor_rule = self.rules.values
         self.other_sensor_rules = tuple(r for r in self.rules.sensor if r is not self.first_sensor_rule)
         self.cache: StaticsCache | None = None
         self.frames_lost = 0

@@ -26,7 +26,8 @@ __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valv
 @dataclass(slots=True)
 class CycleInput:
     """What a controller sees in one cycle: its number, ξ (cm), the static forces f (kgf) and the
-    cycle's warnings (a controller appends to them)."""
+    cycle's warnings (a controller appends to them). The loop refills one object every cycle: a
+    controller reads it during ``update`` and keeps none of it."""
 
     cycle: int
     xi: np.ndarray
