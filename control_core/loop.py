@@ -135,9 +135,7 @@ class ControlLoop:
     @property
     def run_id(self) -> str | None:
         """The current run, else the one starting, else the last one (None before any run)."""
-        slot = self._slot
-        run, pending = slot.run, slot.pending_run
-        return run.run_id if run is not None else pending.spec.run_id if pending is not None else slot.last_run_id
+        return self._slot.run_id
 
     @property
     def mode(self) -> str:
@@ -187,8 +185,7 @@ class ControlLoop:
         """Emergency halt: valves to zero at once (driver.safe()), latched; the loop logs the halt cycle next."""
         with self._lock:
             self._latch.ask(reason)
-            if self._slot.pending_run is not None:
-                self._slot.pending = None
+            self._slot.pending = None if self._slot.pending_run is not None else self._slot.pending
             try:
                 self.driver.safe()
             except Exception:  # a dead link must not stop the halt from latching

@@ -118,6 +118,12 @@ class ControllerSlot:
     def pending_run(self) -> PendingRun | None:
         return self.pending if isinstance(self.pending, PendingRun) else None
 
+    @property
+    def run_id(self) -> str | None:
+        """The current run, else the one starting, else the last one (None before any run)."""
+        run, pending = self.run, self.pending_run
+        return run.run_id if run is not None else pending.spec.run_id if pending is not None else self.last_run_id
+
     def accept_run(self, pending: PendingRun) -> None:
         """A run accepted (lock held), begun at the next cycle; StateError unless START_STATES and no run starting."""
         latch = self.latch
