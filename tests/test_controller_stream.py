@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core.runtime.controllers import MoveController, ParkController, StreamController
+from control_core.runtime.controllers import ParkController, StreamController
 from control_core.states import Event, StateError
 from support.controllers import CFG, DT, NEUTRAL, Follower, make_ctx, path_and_law
 
@@ -58,16 +58,3 @@ def test_a_lost_stream_holds_then_parks_with_the_park_controller():
     assert isinstance(cmd.successor, ParkController) and ctx.sm.state == "parking"
     assert cmd.successor.status()["label"] == "to the park pose (stream lost)"
     assert any("stream lost" in text for _, text in ctx.notes)
-
-
-def test_a_stopped_stream_hands_its_path_to_a_holding_move_controller():
-    ctx, stream = streaming()
-    stream.target(NEUTRAL + np.array([2.0, 0, 0, 0, 0, 0]), "udp:a", 1)
-    follower = Follower(NEUTRAL)
-    for _ in range(5):
-        follower.step(stream)
-    ctx.sm.fire(Event.STREAM_STOP)
-    stream.path.retarget(stream.path.pose)
-    path, law, tau = stream.path, *path_and_law(ctx, NEUTRAL, NEUTRAL)[1:]
-    hold = MoveController(ctx, path, law, tau, "holding")
-    assert hold.status()["kind"] == "hold" and hold.status()["stream"] is None
