@@ -3,14 +3,13 @@
 One cycle, in the paper's order: read the frame and convert volts → the sensor rules
 (control_core.monitors) → the pose (control_core.estimator: gyro integration (37), full FK or a
 fusion; position by half-FK (9)-(16)) → static forces and cond(D) (31) and the statics rules →
-the state machine's transitions (control_core.states) → reference r_i(t) → gains of the run's
-controller (control_core.controllers, eq. (46)) → u_i = k_i (r_i − ξ_i) (45) → saturation →
-write. The run's metrics accumulate in control_core.run_metrics; the schedule and its timing are
+the active controller (its transitions through control_core.states) → reference r_i(t) → gains
+(control_core.controllers, eq. (46)) → u_i = k_i (r_i − ξ_i) (45) → saturation → write. The run's metrics accumulate in control_core.run_metrics; the schedule and its timing are
 control_core.scheduler.
 
 Every motion that is not the trajectory itself — park, engage, move, a run's homing, streaming —
 is one online jerk-limited generator (control_core.motion) computed each cycle
-(control_core.modes).
+(control_core.runtime.controllers.path).
 
 What stays here: the lock (state changes and the valve write), the halt latch, the cycle
 pipeline (control_core.runtime.pipeline) and ONE active controller
@@ -24,8 +23,6 @@ driver to ``recover()`` before it returns to ``idle``.
 
 The loop never touches a device except through :class:`~control_core.drivers.base.Driver`.
 """
-from __future__ import annotations
-
 from __future__ import annotations
 
 import logging
