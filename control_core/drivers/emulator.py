@@ -28,12 +28,13 @@ import select
 import socket
 import threading
 import time
-from collections import OrderedDict, deque
 from typing import Callable
 
 from . import protocol
 from .base import Driver
-from .protocol import CommandMsg, FrameType, HelloMsg, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status, WelcomeMsg
+from .protocol import CommandMsg, FrameType, LinkEvents, PollMsg, ProtocolError, SensorMsg, Status
+from .udp.unit_counters import UnitCounters
+from .udp.unit_session import UnitSession, UnitSessions
 from .unit_platform import StandIn, TickSchedule, UnitPlatform
 
 log = logging.getLogger(__name__)
@@ -41,44 +42,9 @@ log = logging.getLogger(__name__)
 __all__ = ["Emulator", "DEFAULT_PORT"]
 
 DEFAULT_PORT = 9900
-_PENDING_MAX = 8      # handshakes awaiting their first POLL/COMMAND, one per source address
-_PENDING_TTL_S = 2.0  # a handshake not completed within this is forgotten
-_RETIRED_KEPT = 8     # finished sessions whose frames are recognised (as replays) rather than as forgeries
-_NONCES_KEPT = 4096   # HELLO nonces remembered (a HELLO with a nonce seen before is a replay)
 
 
-#: The unit's counters (:meth:`Emulator.stats`), each with its meaning.
-_UNIT_COUNTERS = {
-    "commands_received": "valid new COMMAND frames applied",
-    "commands_rejected": "datagrams refused (any reason), see rejected_by_reason",
-    "commands_stale": "authentic COMMANDs not newer than the last accepted: ignored",
-    "duplicates": "... of which copies of the last accepted one (safe() repeats)",
-    "polls": "POLL frames answered",
-    "hellos": "authentic HELLOs answered with a WELCOME",
-    "sessions": "sessions started (a controller proved its handshake)",
-    "watchdog_trips": "watchdog trips",
-    "sensor_sent": "SENSOR frames sent",
-    "sensor_dropped": "by fault injection (drop_sensor_frames)",
-    "send_errors": "datagrams the socket did not take",
-    "overruns": "free-running: periods the schedule fell behind",
-    "steps": "plant periods advanced",
-    "commands_refused_fault": "valid COMMANDs not applied: the platform failed",
-    "restarts": "simulated unit restarts (restart())",
-}
-
-
-class _UnitSession:
-    __slots__ = ("addr", "keys", "last_rx_seq", "cmd_ack", "created")
-
-    def __init__(self, addr, keys: protocol.SessionKeys, created: float):
-        self.addr = addr
-        self.keys = keys
-        self.last_rx_seq = 0   # newest COMMAND/POLL seq accepted
-        self.cmd_ack = 0       # seq of the last COMMAND applied
-        self.created = created
-
-
-class Emulator(StandIn):
+class Emulator(UnitSessions, StandIn):
     """The I/O unit: UDP server of the protocol with ``driver`` as the platform behind it.
 
     Parameters
@@ -127,22 +93,18 @@ class Emulator(StandIn):
         self._thread: threading.Thread | None = None
         self._started = threading.Event()
         self._stop = threading.Event()
-        self._lock = threading.Lock()   # guards the counters and fault injection
+        self._tally = UnitCounters()
+        self._lock = self._tally.lock   # guards the counters and fault injection
         self._events = LinkEvents(log, "I/O link (unit)")
         self._t0 = 0.0
         self._init_link_state()
-        self._counters = dict.fromkeys(_UNIT_COUNTERS, 0)
-        self._rejected_by_reason = {r: 0 for r in ProtocolError.REASONS + (
-            "range", "foreign", "replay", "forged_hello", "no_session")}
+        self._counters = self._tally.counts
+        self._count = self._tally.count
 
     def _init_link_state(self) -> None:
         """A unit just booted: no session, no handshake pending, no fault injected."""
         self.boot_id = int.from_bytes(os.urandom(4), "little")
-        self._session: _UnitSession | None = None
-        self._pending: OrderedDict = OrderedDict()
-        self._retired: deque = deque(maxlen=_RETIRED_KEPT)   # finished sessions, newest last
-        self._nonces: deque = deque(maxlen=_NONCES_KEPT)
-        self._nonce_set: set[bytes] = set()
+        self._init_sessions()
         self._peer_seen = 0.0
         self._seq = 0
         self._rejected_since_sensor = False
@@ -218,9 +180,7 @@ class Emulator(StandIn):
 
     def stats(self) -> dict:
         """Counters since start, plus the rejection reasons and the current state."""
-        with self._lock:
-            out = dict(self._counters)
-            out["rejected_by_reason"] = {k: v for k, v in self._rejected_by_reason.items() if v}
+        out = self._tally.snapshot()
         out["status"] = [f.name for f in Status if self.status & f]
         out["valves_v"] = self.valves.tolist()
         peer = self.peer
@@ -237,16 +197,7 @@ class Emulator(StandIn):
         not fresh: an old COMMAND/POLL seq or a HELLO nonce seen before), ``no_session``,
         ``malformed``, ``range``), ``duplicates`` (copies of the last accepted command),
         ``sessions`` and ``watchdog_trips``."""
-        with self._lock:
-            r = dict(self._rejected_by_reason)
-            c = dict(self._counters)
-        return {"bad_mac": r["mac"] + r["forged_hello"], "forged_hello": r["forged_hello"],
-                "foreign": r["foreign"], "replayed": r["replay"], "no_session": r["no_session"],
-                "range": r["range"],
-                "malformed": sum(v for k, v in r.items()
-                                 if k not in ("mac", "forged_hello", "foreign", "replay", "no_session", "range")),
-                "duplicates": c["duplicates"], "sessions": c["sessions"],
-                "watchdog_trips": c["watchdog_trips"]}
+        return self._tally.link_stats()
 
     @property
     def commands_received(self) -> int:
@@ -285,14 +236,8 @@ class Emulator(StandIn):
         self._ack_offset = int(offset)
 
     # ------------------------------------------------------------------ the I/O unit
-    def _count(self, key: str, n: int = 1) -> None:
-        with self._lock:
-            self._counters[key] += n
-
     def _reject(self, reason: str, why: str) -> None:
-        with self._lock:
-            self._counters["commands_rejected"] += 1
-            self._rejected_by_reason[reason] += 1
+        self._tally.reject(reason)
         self._boot_rejected += 1
         self._rejected_since_sensor = True
         kind = {"mac": "bad_mac", "forged_hello": "forged_hello", "foreign": "foreign",
@@ -306,10 +251,6 @@ class Emulator(StandIn):
         except OSError:
             self._count("send_errors")
             return False
-
-    def _bound_and_driven(self) -> bool:
-        """True while the current session's controller drives the unit (armed, watchdog fed)."""
-        return self._session is not None and self.platform.armed and not self.platform.tripped
 
     def _handle(self, data, addr, now: float) -> bool:
         """One datagram. Returns True when lockstep must advance (a new COMMAND)."""
@@ -338,30 +279,6 @@ class Emulator(StandIn):
             return False
         return self._apply_command(msg, sess, now)
 
-    def _authenticate(self, data, addr, kind: FrameType) -> _UnitSession | None:
-        """The session (current, or pending from a handshake) under whose command key the
-        COMMAND/POLL verifies; None (counted and logged) when it is foreign, forged or replayed."""
-        active = self._session
-        candidates = []
-        if active is not None and addr == active.addr:
-            candidates.append(active)
-        pending = self._pending.get(addr)
-        if pending is not None:
-            candidates.append(pending)
-        sess = next((c for c in candidates if protocol.verify(data, c.keys.command)), None)
-        if sess is not None:
-            return sess
-        old = next((r for r in self._retired if r.addr == addr and protocol.verify(data, r.keys.command)), None)
-        if old is None and not candidates:
-            self._reject("foreign", f"{kind.name} from {addr[0]}:{addr[1]}, which has no session "
-                                    "with this unit: dropped")
-        elif old is None:
-            self._reject("mac", f"{kind.name} from {addr[0]}:{addr[1]} whose MAC does not verify: dropped")
-        else:   # replayed, or (a few) in flight across the controller's own new handshake
-            self._reject("replay", f"{kind.name} of a finished session from {addr[0]}:{addr[1]} "
-                                   "(replayed, or in flight across a new handshake): dropped")
-        return None
-
     def _decode(self, data, kind: FrameType) -> CommandMsg | PollMsg | None:
         """The fields of an authentic COMMAND/POLL; None (counted) when malformed or, for a
         COMMAND, a valve voltage beyond ±u_max_v."""
@@ -377,34 +294,7 @@ class Emulator(StandIn):
                 return None
         return msg
 
-    def _take_session(self, sess: _UnitSession, addr) -> bool:
-        """A pending session proved its handshake: it becomes the unit's, unless another
-        controller drives the unit (a takeover, refused). True when `sess` is the unit's session."""
-        active = self._session
-        if sess is active:
-            return True
-        if active is not None and active.addr != addr and self._bound_and_driven():
-            self._reject("foreign", f"takeover by {addr[0]}:{addr[1]} refused: the unit is bound to "
-                                    f"{active.addr[0]}:{active.addr[1]}, which drives it")
-            return False
-        self._promote(sess)
-        return True
-
-    def _fresh(self, msg, sess: _UnitSession, kind: FrameType) -> bool:
-        """True for a message newer than the session's last (its seq is then taken); a copy of
-        the last command (safe() repeats it) or an older one is counted and ignored."""
-        if msg.seq > sess.last_rx_seq:
-            sess.last_rx_seq = msg.seq
-            return True
-        self._count("commands_stale")
-        if isinstance(msg, CommandMsg) and msg.seq == sess.cmd_ack:
-            self._count("duplicates")
-        else:
-            self._reject("replay", f"{kind.name} #{msg.seq} not newer than #{sess.last_rx_seq} "
-                                   "(replayed or reordered): ignored")
-        return False
-
-    def _apply_command(self, msg: CommandMsg, sess: _UnitSession, now: float) -> bool:
+    def _apply_command(self, msg: CommandMsg, sess: UnitSession, now: float) -> bool:
         """A new valid COMMAND: acknowledged, the watchdog fed and cleared, the valves applied
         (zero when disabled, by the command or the interlock). True when applied."""
         sess.cmd_ack = msg.seq
@@ -420,44 +310,6 @@ class Emulator(StandIn):
             pf.zero_valves()
         self._count("commands_received")
         return True
-
-    def _hello(self, data, addr, now: float) -> None:
-        try:
-            msg = protocol.decode(data, self._hs_key, FrameType.HELLO)
-        except ProtocolError as exc:
-            self._reject("forged_hello" if exc.reason == "mac" else exc.reason,
-                         f"HELLO from {addr[0]}:{addr[1]} refused: {exc}")
-            return
-        assert isinstance(msg, HelloMsg)
-        if msg.nonce in self._nonce_set:
-            self._reject("replay", f"HELLO from {addr[0]}:{addr[1]} with a nonce seen before (replayed): ignored")
-            return
-        if len(self._nonces) == self._nonces.maxlen:
-            self._nonce_set.discard(self._nonces[0])
-        self._nonces.append(msg.nonce)
-        self._nonce_set.add(msg.nonce)
-        for a in [a for a, p in self._pending.items() if now - p.created > _PENDING_TTL_S]:
-            del self._pending[a]
-        unit_nonce = os.urandom(protocol.NONCE_SIZE)
-        keys = protocol.derive_session(self._key, msg.nonce, unit_nonce, self.boot_id)
-        self._pending.pop(addr, None)
-        self._pending[addr] = _UnitSession(addr, keys, now)
-        while len(self._pending) > _PENDING_MAX:
-            self._pending.popitem(last=False)
-        self._count("hellos")
-        self._send(protocol.encode_welcome(self._hs_key, WelcomeMsg(msg.nonce, unit_nonce, self.boot_id,
-                                                                     self.status)), addr)
-
-    def _promote(self, sess: _UnitSession) -> None:
-        """A controller proved its handshake: its session becomes the unit's (SENSOR frames go
-        there, its commands are taken)."""
-        del self._pending[sess.addr]
-        old = self._session
-        if old is not None:
-            self._retired.append(old)
-        self._session = sess
-        self._count("sessions")
-        log.info("I/O unit: session with %s:%d", sess.addr[0], sess.addr[1])
 
     def _check_watchdog(self, now: float) -> None:
         pf = self.platform
@@ -574,14 +426,6 @@ class Emulator(StandIn):
             self._check_watchdog(now)
             if not (self.lockstep or pf.fault is not None) and ticks.due(now):
                 self._run_ticks(ticks, now)
-
-    def _end_silent_session(self, now: float) -> None:
-        sess = self._session
-        if sess is not None and now - self._peer_seen > self.peer_timeout_s:
-            log.info("I/O unit: controller %s:%d silent for %.1f s: session ended, SENSOR frames stop",
-                     sess.addr[0], sess.addr[1], self.peer_timeout_s)
-            self._retired.append(sess)
-            self._session = None
 
     def _run_ticks(self, ticks: TickSchedule, now: float) -> None:
         """Free-running: every tick due by `now`, each a platform period and a SENSOR frame."""
