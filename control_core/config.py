@@ -11,9 +11,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, model_validator
 
+from .config_base import Frozen as _Frozen
+from .config_hardware import (MODBUS_MAX_READ, MODBUS_MAX_WRITE, MODBUS_V_PER_COUNT, HardwareConfig,  # noqa: F401
+                              ModbusConfig, UdpLinkConfig)
+from .config_limits import ControllerLimits, LimitsConfig, PayloadLimits, ThresholdLimits, TrajectoryLimits  # noqa: F401
 from .errors import ConfigError
+
 
 def _default_config_path() -> Path:
     """``config/platform.toml`` of the repository checkout, else the copy shipped in the wheel."""
@@ -25,10 +30,6 @@ def _default_config_path() -> Path:
 
 DEFAULT_CONFIG_PATH = _default_config_path()
 
-
-class _Frozen(BaseModel):
-    # allow_inf_nan=False: an infinite radius or pressure passes a "> 0" bound but is impossible.
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class GeometryConfig(_Frozen):
@@ -118,41 +119,40 @@ class SafetyConfig(_Frozen):
     lost_frames_s: float = Field(
         0.03, gt=0, le=1.0, description="I/O frames lost in a row for this long (at least one frame) halt, s")
     stall_s: float = Field(
-        0.02, gt=0, le=1.0, allow_inf_nan=False,
+        0.02, gt=0, le=1.0,
         description="a cycle that starts more than this late is a stall: a fault during a run (halt), "
                     "counted otherwise, s (at least one control period)")
     lvdt_jump_factor: float = Field(
-        1.5, ge=1.0, le=10.0, allow_inf_nan=False,
+        1.5, ge=1.0, le=10.0,
         description="an LVDT whose reading changes in one cycle by more than this factor times the "
                     "fastest link speed the valves allow (plus sensor_range_margin_cm) has jumped: a "
                     "fault, dimensionless")
     gyro_step_dps: float = Field(
-        10.0, gt=0, allow_inf_nan=False,
+        10.0, gt=0,
         description="while the valves are driven, a gyro whose rate changes by more than this in one "
                     "cycle has jumped (a bias jump or a sensor fault): a fault, deg/s per cycle")
     sensor_range_margin_cm: float = Field(
-        0.1, ge=0, allow_inf_nan=False,
+        0.1, ge=0,
         description="on-line: a measured length may pass its range by this much (LVDT noise and ADC "
                     "counts at an end stop) before it is a fault, cm")
     standstill_tolerance_cm: float = Field(
-        0.3, gt=0, le=5.0, allow_inf_nan=False,
+        0.3, gt=0, le=5.0,
         description="while the console commands zero (idle, initial test, done, parked, halted) or holds: a "
                     "link that moves more than this within standstill_window_s is moving on a command the "
                     "console did not give (a foreign master, a valve fault): a halt (a warning and the halt "
                     "reason while already halted), cm. Above the LVDT noise and ADC counts")
     standstill_window_s: float = Field(
-        1.0, gt=0, le=60.0, allow_inf_nan=False,
+        1.0, gt=0, le=60.0,
         description="the window of standstill_tolerance_cm: motion slower than tolerance / window is left "
                     "to standstill_drift_cm, s")
     standstill_drift_cm: float = Field(
-        2.0, gt=0, le=20.0, allow_inf_nan=False,
+        2.0, gt=0, le=20.0,
         description="while the console commands zero or holds: a link further than this from where it "
                     "stood still (however slowly it got there) is a halt too, cm")
     standstill_settle_s: float = Field(
-        0.3, ge=0, le=10.0, allow_inf_nan=False,
+        0.3, ge=0, le=10.0,
         description="after a commanded motion ends (a halt, a park, a run's end, a hold), the platform "
                     "settles this long before where it stands becomes the reference, s")
-
 
     @model_validator(mode="before")
     @classmethod
@@ -163,6 +163,7 @@ class SafetyConfig(_Frozen):
                     raise ValueError(f"safety.{old} is no longer read: the rule is set in seconds by "
                                      f"safety.{new} ({unit}), so it keeps its meaning at any control rate")
         return data
+
 
 class PlantConfig(_Frozen):
     internal_step_s: float = Field(0.0005, gt=0, le=0.01, description="integration step, s")
@@ -222,7 +223,7 @@ class MotionConfig(_Frozen):
     stream_cond_limit: float = Field(
         800.0, gt=1, description="on-line envelope: cond(D) limit of generated poses (under cond_halt)")
     stream_cond_margin: float = Field(
-        0.2, gt=0, lt=1, allow_inf_nan=False,
+        0.2, gt=0, lt=1,
         description="on-line envelope: its cond(D) limit stays this fraction of the halt threshold in force "
                     "below it, whatever the threshold is set to: limit = min(stream_cond_limit, "
                     "(1 - stream_cond_margin) × cond_halt), dimensionless")
@@ -261,244 +262,6 @@ class StreamConfig(_Frozen):
         except StreamFormatError as exc:
             raise ValueError(str(exc)) from None
         return self
-class UdpLinkConfig(_Frozen):
-    """The I/O link over UDP (docs/PROTOCOL.md). The shared key is looked up, in order, in the
-    environment variable STEWART_IO_KEY, in ``key``, in the file ``key_file``; it is never logged
-    and never part of a dump of the configuration."""
-
-    key: SecretStr | None = Field(
-        None, exclude=True, repr=False,
-        description="shared key of the I/O link (text, at least 16 bytes; better in STEWART_IO_KEY "
-                    "or key_file than here); empty: not set")
-    key_file: str | None = Field(
-        None, description="file holding the shared key (text; readable by its owner only, mode 0600); "
-                          "empty: ~/.config/stewart-console/io.key")
-    max_unacked_commands: int = Field(
-        3, ge=1, le=100, description="commands the I/O unit may leave unacknowledged before it is a "
-                                     "fault, count (3 = 30 ms at 100 Hz, below the unit's 50 ms watchdog)")
-    connect_timeout_s: float = Field(
-        1.0, gt=0, le=30, description="longest wait for the first sensor frame of a session, s")
-
-    @field_validator("key", mode="before")
-    @classmethod
-    def _key_length(cls, v):
-        if isinstance(v, SecretStr):
-            v = v.get_secret_value()
-        if v is None or v == "":
-            return None
-        if not isinstance(v, str):
-            raise ValueError("must be text")
-        if len(v.encode()) < 16:
-            raise ValueError(f"must be at least 16 bytes (has {len(v.encode())})")
-        return SecretStr(v)
-
-    @field_validator("key_file", mode="before")
-    @classmethod
-    def _empty_path(cls, v):
-        return None if v == "" else v
-
-
-
-class PayloadLimits(_Frozen):
-    """What the platform may carry. The rated load is a balanced load (at O_P): with it every link
-    keeps a push and a pull margin over the rated workspace (z over the whole link range,
-    |x|, |y| <= rated_workspace_xy_cm, |α|, |β|, |γ| <= rated_workspace_angle_deg); an unbalanced
-    payload is further checked pose by pose (at the current pose, and along every trajectory)."""
-
-    rated_load_kgf: float = Field(250.0, gt=0, description="largest total payload weight (platform excluded), kgf")
-    rated_workspace_xy_cm: float = Field(10.0, ge=0, description="|x|, |y| of the rated workspace, cm")
-    rated_workspace_angle_deg: float = Field(10.0, ge=0, lt=90,
-                                             description="|α|, |β|, |γ| of the rated workspace, deg")
-    envelope_radius_cm: float = Field(60.0, gt=0, description="a mass's distance from the platform's z axis "
-                                                              "(in {P}) at most this, cm")
-    envelope_z_min_cm: float = Field(-20.0, description="a mass's z in {P} at least this (the top plate is z = 0), cm")
-    envelope_z_max_cm: float = Field(80.0, description="a mass's z in {P} at most this, cm")
-    max_masses: int = Field(20, ge=1, le=1000, description="most point masses in a payload document, count")
-
-    @model_validator(mode="after")
-    def _envelope(self) -> "PayloadLimits":
-        if not self.envelope_z_min_cm <= 0.0 <= self.envelope_z_max_cm:
-            raise ValueError(
-                f"limits.payload: the envelope's z range [{self.envelope_z_min_cm}, {self.envelope_z_max_cm}] cm "
-                "must contain the top plate (z = 0 cm)")
-        return self
-
-
-class ControllerLimits(_Frozen):
-    """Controller parameters a run may ask: the constant gain as multiples of k*, τ in seconds."""
-
-    gain_min_k_star: float = Field(0.1, gt=0, description="smallest constant gain, in multiples of k* "
-                                                          "(dimensionless)")
-    gain_max_k_star: float = Field(5.0, gt=0, le=100, description="largest constant gain, in multiples of k* "
-                                                                  "(dimensionless)")
-    tau_min_s: float = Field(0.04, gt=0, description="smallest τ of the computed-force gain, s (at least a few "
-                                                     "control periods and valve lags)")
-    tau_max_s: float = Field(2.0, gt=0, le=100, description="largest τ of the computed-force gain, s")
-
-    @model_validator(mode="after")
-    def _ranges(self) -> "ControllerLimits":
-        if self.gain_min_k_star >= self.gain_max_k_star:
-            raise ValueError(f"limits.controller: gain_min_k_star ({self.gain_min_k_star}) must be below "
-                             f"gain_max_k_star ({self.gain_max_k_star})")
-        if self.tau_min_s >= self.tau_max_s:
-            raise ValueError(f"limits.controller: tau_min_s ({self.tau_min_s} s) must be below "
-                             f"tau_max_s ({self.tau_max_s} s)")
-        return self
-
-
-class ThresholdLimits(_Frozen):
-    """Bounds of the on-line thresholds (PUT /api/safety/threshold and [safety])."""
-
-    cond_halt_min: float = Field(10.0, gt=1, description="smallest halt threshold on cond(D), dimensionless")
-    cond_halt_max: float = Field(10000.0, gt=1, le=1e9, description="largest halt threshold on cond(D), "
-                                                                    "dimensionless")
-    cond_rate_warn_min: float = Field(1.0, gt=0, description="smallest warning rate of cond(D), 1/s")
-    cond_rate_warn_max: float = Field(100000.0, gt=0, le=1e12, description="largest warning rate of cond(D), 1/s")
-
-    @model_validator(mode="after")
-    def _ranges(self) -> "ThresholdLimits":
-        if self.cond_halt_min >= self.cond_halt_max:
-            raise ValueError(f"limits.thresholds: cond_halt_min ({self.cond_halt_min}) must be below "
-                             f"cond_halt_max ({self.cond_halt_max})")
-        if self.cond_rate_warn_min >= self.cond_rate_warn_max:
-            raise ValueError(f"limits.thresholds: cond_rate_warn_min ({self.cond_rate_warn_min} 1/s) must be "
-                             f"below cond_rate_warn_max ({self.cond_rate_warn_max} 1/s)")
-        return self
-
-
-class TrajectoryLimits(_Frozen):
-    """Trajectory documents and the off-line check's cost."""
-
-    max_samples: int = Field(100_000, ge=2, le=1_000_000, description="most samples in a document, count")
-    max_duration_s: float = Field(3600.0, gt=0, le=86400, description="longest trajectory, s")
-    max_depth: int = Field(8, ge=4, le=64, description="deepest nesting of JSON arrays and objects in a "
-                                                       "request body, count")
-    max_name_chars: int = Field(200, ge=1, le=10_000, description="longest trajectory name, characters (count)")
-    check_dt_min_s: float = Field(0.001, gt=0, description="smallest step of the off-line check, s")
-    check_max_poses: int = Field(400_000, ge=1000, le=10_000_000,
-                                 description="most poses one off-line check evaluates (duration / dt + 1), count")
-    check_concurrency: int = Field(2, ge=1, le=8, description="off-line checks computed at once (uploads, runs "
-                                                              "and POST /api/safety/check together), count")
-    check_public_concurrency: int = Field(1, ge=1, le=8,
-                                          description="of those, at most this many for POST /api/safety/check "
-                                                      "(which needs no token), count")
-
-
-class LimitsConfig(_Frozen):
-    """What a request may ask of the machine. The same limits are in the OpenAPI schema."""
-
-    payload: PayloadLimits = Field(PayloadLimits(), description="rated load, kgf; workspace it holds in, cm, deg; "
-                                                                "envelope of the masses, cm")
-    controller: ControllerLimits = Field(ControllerLimits(), description="constant gain range in multiples of k* "
-                                                                         "(dimensionless); τ range, s")
-    thresholds: ThresholdLimits = Field(ThresholdLimits(), description="ranges of cond_halt (dimensionless) and "
-                                                                       "cond_rate_warn (1/s)")
-    trajectory: TrajectoryLimits = Field(TrajectoryLimits(), description="document limits (count, s, characters) "
-                                                                         "and the off-line check's cost (count, s)")
-
-
-#: Volts per count of a signed 16-bit ±10 V channel: raw × 10 / 32767.
-MODBUS_V_PER_COUNT = 10.0 / 32767.0
-#: Registers one Modbus request may read (function 4) or write (function 16).
-MODBUS_MAX_READ = 125
-MODBUS_MAX_WRITE = 123
-
-
-def _addresses(values: tuple[int, ...], n: int, name: str) -> None:
-    if len(values) != n:
-        raise ValueError(f"hardware.modbus.{name}: expected {n} register addresses, got {len(values)}")
-    for i, a in enumerate(values):
-        if not 0 <= a <= 65535:
-            raise ValueError(f"hardware.modbus.{name}[{i}] = {a}: a register address is in 0..65535")
-
-
-def _channels(values: tuple[float, ...], n: int, name: str, nonzero: bool) -> None:
-    if len(values) != n:
-        raise ValueError(f"hardware.modbus.{name}: expected {n} values (one per channel), got {len(values)}")
-    for i, v in enumerate(values):
-        if nonzero and v == 0:
-            raise ValueError(f"hardware.modbus.{name}[{i}] = 0 V per count: a scale must not be zero")
-
-
-def _block(named: dict[str, int], limit: int, kind: str) -> None:
-    seen: dict[int, str] = {}
-    for name, a in named.items():
-        if a in seen:
-            raise ValueError(f"hardware.modbus: {kind} register {a} is used twice ({seen[a]} and {name})")
-        seen[a] = name
-    span = max(seen) - min(seen) + 1
-    if span > limit:
-        raise ValueError(f"hardware.modbus: the {kind} registers span {min(seen)}..{max(seen)} ({span} registers); "
-                         f"one request carries at most {limit}")
-
-
-class ModbusConfig(_Frozen):
-    """The register map and link settings of a Modbus TCP I/O unit (docs/PROTOCOL.md, Modbus).
-
-    Analog values are signed 16-bit registers: volts = raw × scale + offset per channel.
-    """
-
-    unit_id: int = Field(1, ge=0, le=255, description="Modbus unit identifier (a URL's ?unit= wins)")
-    timeout_ms: float = Field(10.0, gt=0, le=1000, description="longest wait for the answer to one request, ms")
-    watchdog_ms: float = Field(50.0, gt=0, le=10000,
-                               description="the unit zeroes and disables the valves this long after the "
-                                           "heartbeat register stops changing, ms")
-    heartbeat_max_lag: int = Field(0, ge=0, le=100,
-                                   description="writes the unit's heartbeat echo may lag behind the last "
-                                               "heartbeat written before it is stale (0: it must be the last)")
-    reconnect_interval_s: float = Field(1.0, gt=0, le=60,
-                                        description="shortest time between two reconnection attempts while the "
-                                                    "valves are commanded off, s")
-    lvdt_registers: tuple[int, ...] = Field((0, 1, 2, 3, 4, 5), description="input registers of LVDT 1-6")
-    gyro_registers: tuple[int, ...] = Field((6, 7, 8), description="input registers of gyros P, Q, R")
-    status_register: int = Field(9, ge=0, le=65535,
-                                 description="input register of the status bits (bit 0: watchdog tripped, "
-                                             "bit 1: valves enabled)")
-    heartbeat_echo_register: int = Field(10, ge=0, le=65535,
-                                         description="input register of the heartbeat the unit last received")
-    valve_registers: tuple[int, ...] = Field((0, 1, 2, 3, 4, 5), description="holding registers of valves 1-6")
-    enable_register: int = Field(6, ge=0, le=65535, description="holding register of the enable (1 = valves enabled)")
-    heartbeat_register: int = Field(7, ge=0, le=65535,
-                                    description="holding register of the heartbeat (+1 every cycle)")
-    lvdt_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 6, description="LVDT 1-6, V per count")
-    lvdt_offset_v: tuple[float, ...] = Field((0.0,) * 6, description="LVDT 1-6, V at raw 0")
-    gyro_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 3, description="gyros P, Q, R, V per count")
-    gyro_offset_v: tuple[float, ...] = Field((0.0,) * 3, description="gyros P, Q, R, V at raw 0")
-    valve_scale_v: tuple[float, ...] = Field((MODBUS_V_PER_COUNT,) * 6, description="valves 1-6, V per count")
-    valve_offset_v: tuple[float, ...] = Field((0.0,) * 6, description="valves 1-6, V at raw 0")
-    lvdt_range_v: tuple[float, float] = Field((-10.0, 10.0),
-                                              description="an LVDT reading outside [min, max] V is a fault")
-    gyro_range_v: tuple[float, float] = Field((-10.0, 10.0),
-                                              description="a gyro reading outside [min, max] V is a fault")
-
-    @model_validator(mode="after")
-    def _map(self) -> "ModbusConfig":
-        _addresses(self.lvdt_registers, 6, "lvdt_registers")
-        _addresses(self.gyro_registers, 3, "gyro_registers")
-        _addresses(self.valve_registers, 6, "valve_registers")
-        for name, n in (("lvdt", 6), ("gyro", 3), ("valve", 6)):
-            _channels(getattr(self, f"{name}_scale_v"), n, f"{name}_scale_v", True)
-            _channels(getattr(self, f"{name}_offset_v"), n, f"{name}_offset_v", False)
-        for name in ("lvdt_range_v", "gyro_range_v"):
-            lo, hi = getattr(self, name)
-            if not lo < hi:
-                raise ValueError(f"hardware.modbus.{name} = [{lo}, {hi}] V: min must be below max")
-        inputs = {f"lvdt_registers[{i}]": a for i, a in enumerate(self.lvdt_registers)}
-        inputs.update({f"gyro_registers[{i}]": a for i, a in enumerate(self.gyro_registers)})
-        inputs.update(status_register=self.status_register, heartbeat_echo_register=self.heartbeat_echo_register)
-        _block(inputs, MODBUS_MAX_READ, "input")
-        holding = {f"valve_registers[{i}]": a for i, a in enumerate(self.valve_registers)}
-        holding.update(enable_register=self.enable_register, heartbeat_register=self.heartbeat_register)
-        _block(holding, MODBUS_MAX_WRITE, "holding")
-        return self
-
-
-class HardwareConfig(_Frozen):
-    udp: UdpLinkConfig = Field(UdpLinkConfig(), description="the I/O unit over UDP (udp://HOST:PORT)")
-    modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus TCP I/O unit: register map (addresses), "
-                                                              "scaling (V per count, V), timeout and watchdog (ms)")
-
-
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()

@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
-        "stream_format", "config", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
+        "stream_format", "config", "config_base", "config_hardware", "config_limits", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
         "estimator", "records", "reference", "run_metrics")
 
 
