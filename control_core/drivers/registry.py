@@ -8,10 +8,15 @@ URL                                            mode        driver
 ``modbus-tcp://HOST[:PORT][?unit=N]``          hardware    a Modbus TCP analog I/O unit (port 502)
 =============================================  ==========  ===========================================
 
-A new driver is one :func:`register` call: its scheme, mode, URL parser and builder. A bad URL
-raises :class:`DriverUrlError` naming the part that is wrong (scheme, host, port, a query
-parameter) and what is accepted. Driver modules are imported only when a driver of theirs is
-built, so a simulator console never imports the network libraries of the hardware drivers.
+A new driver is its module and one registration: a :func:`register` call with its scheme, mode,
+URL parser and builder (the builder may be named as ``"package.module:function"``, imported when
+a driver of that scheme is first built), or the :func:`registers` decorator on the builder. The
+URL parts have parsers of their own for a new driver's parser: :func:`network_url` (
+``scheme://HOST:PORT?...``), :func:`opaque_url` (``scheme:TARGET?...``), :func:`int_param`.
+A bad URL raises :class:`DriverUrlError` naming the part that is wrong (scheme, host, port, a
+query parameter) and what is accepted. Driver modules are imported only when a driver of theirs
+is built, so a simulator console never imports the network libraries of the hardware drivers.
+docs/ARCHITECTURE.md, "A new driver", shows the steps.
 """
 from __future__ import annotations
 
@@ -24,8 +29,9 @@ from ..config import Config
 from ..errors import ControlCoreError
 from .base import Driver
 
-__all__ = ["DriverUrl", "DriverUrlError", "DriverKind", "register", "parse_driver_url", "driver_mode",
-           "build_driver", "simulator_url", "schemes"]
+__all__ = ["DriverUrl", "DriverUrlError", "DriverKind", "register", "registers", "unregister",
+           "parse_driver_url", "driver_mode", "build_driver", "simulator_url", "schemes", "network_url",
+           "opaque_url", "query_params", "int_param"]
 
 MODBUS_DEFAULT_PORT = 502
 
@@ -54,13 +60,21 @@ class DriverUrl:
 @dataclass(frozen=True)
 class DriverKind:
     """One registry entry: a scheme, the mode the loop reports for it, how its URL is parsed and
-    how the driver is built (``build(url, cfg, payload, initial_pose) -> Driver``)."""
+    how the driver is built: ``build(url: DriverUrl, cfg, *, payload, initial_pose) -> Driver``,
+    a callable or the text ``"package.module:function"`` (imported at the first build)."""
 
     scheme: str
     mode: str
     example: str
     parse: Callable[[str], DriverUrl]
-    build: Callable[..., Driver]
+    build: Callable[..., Driver] | str
+
+    def builder(self) -> Callable[..., Driver]:
+        """The build function (a ``"module:function"`` reference is imported now)."""
+        if callable(self.build):
+            return self.build
+        module, _, name = self.build.partition(":")
+        return getattr(importlib.import_module(module), name)
 
 
 _REGISTRY: dict[str, DriverKind] = {}
@@ -72,7 +86,30 @@ def register(kind: DriverKind) -> None:
         raise ValueError(f"driver scheme {kind.scheme!r} is already registered")
     if kind.mode not in ("simulator", "hardware"):
         raise ValueError(f"driver mode must be 'simulator' or 'hardware', got {kind.mode!r}")
+    if isinstance(kind.build, str) and (kind.build.count(":") != 1 or not all(kind.build.split(":"))):
+        raise ValueError(f"driver builder {kind.build!r} must be a callable or 'package.module:function'")
+    if not isinstance(kind.build, str) and not callable(kind.build):
+        raise ValueError(f"driver builder of scheme {kind.scheme!r} must be a callable, got {kind.build!r}")
     _REGISTRY[kind.scheme] = kind
+
+
+def registers(scheme: str, mode: str, example: str, parse: Callable[[str], DriverUrl]):
+    """Decorator form of :func:`register` for a builder function::
+
+        @registers("replay", "simulator", "replay:NAME", parse_replay)
+        def build(url, cfg, *, payload=None, initial_pose=None): ...
+    """
+    def decorate(build: Callable[..., Driver]) -> Callable[..., Driver]:
+        register(DriverKind(scheme, mode, example, parse, build))
+        return build
+    return decorate
+
+
+def unregister(scheme: str) -> None:
+    """Remove a registered driver kind (KeyError naming the scheme when it is not registered)."""
+    if scheme not in _REGISTRY:
+        raise KeyError(f"driver scheme {scheme!r} is not registered (registered: {', '.join(_REGISTRY)})")
+    del _REGISTRY[scheme]
 
 
 def schemes() -> tuple[str, ...]:
@@ -111,7 +148,7 @@ def build_driver(url: str, cfg: Config, *, payload=None, initial_pose=None) -> D
     pose (6,) cm/rad; ignored by hardware drivers (the real platform carries what it carries).
     """
     kind = _kind(url)
-    return kind.build(kind.parse(url), cfg, payload=payload, initial_pose=initial_pose)
+    return kind.builder()(kind.parse(url), cfg, payload=payload, initial_pose=initial_pose)
 
 
 def simulator_url(plant: str, seed: int | None = None) -> str:
@@ -123,7 +160,7 @@ def simulator_url(plant: str, seed: int | None = None) -> str:
 
 
 # ------------------------------------------------------------------ URL parts
-def _query(url: str, query: str, allowed: dict[str, Callable[[str, str], object]]) -> dict:
+def query_params(url: str, query: str, allowed: dict[str, Callable[[str, str], object]]) -> dict:
     """Query parameters of `url`, each converted by its parser; unknown or repeated ones refused."""
     out: dict = {}
     if not query:
@@ -142,7 +179,9 @@ def _query(url: str, query: str, allowed: dict[str, Callable[[str, str], object]
     return out
 
 
-def _int_param(name: str, lo: int, hi: int | None, what: str):
+def int_param(name: str, lo: int, hi: int | None, what: str):
+    """A query parameter parser: a decimal integer in lo..hi (hi None: no upper bound); `what`
+    names it in the error."""
     def parse(url: str, text: str) -> int:
         try:
             value = int(text, 10)
@@ -155,7 +194,9 @@ def _int_param(name: str, lo: int, hi: int | None, what: str):
     return parse
 
 
-def _network(url: str, scheme: str, default_port: int | None, params: dict) -> DriverUrl:
+def network_url(url: str, scheme: str, default_port: int | None, params: dict) -> DriverUrl:
+    """``scheme://HOST[:PORT][?query]`` validated: target = the host, the port (default_port when
+    it is omitted; None: a port is required), the query by `params` (name → parser)."""
     parts = urlsplit(url)
     form = f"{scheme}://HOST{'[:PORT]' if default_port else ':PORT'}"
     if not url.startswith(f"{scheme}://"):
@@ -178,7 +219,20 @@ def _network(url: str, scheme: str, default_port: int | None, params: dict) -> D
         raise DriverUrlError(f"driver URL {url!r}: unexpected path {parts.path!r} (expected {form})")
     if parts.fragment:
         raise DriverUrlError(f"driver URL {url!r}: unexpected fragment #{parts.fragment}")
-    return DriverUrl(url, scheme, parts.hostname, port, _query(url, parts.query, params))
+    return DriverUrl(url, scheme, parts.hostname, port, query_params(url, parts.query, params))
+
+
+def opaque_url(url: str, scheme: str, params: dict) -> DriverUrl:
+    """``scheme:TARGET[?query]`` validated (no //, no fragment, a non-empty target): target =
+    TARGET, no port, the query by `params` (name → parser)."""
+    parts = urlsplit(url)
+    if parts.netloc or url.startswith(f"{scheme}://"):
+        raise DriverUrlError(f"driver URL {url!r}: write {scheme}:TARGET (no //)")
+    if not parts.path:
+        raise DriverUrlError(f"driver URL {url!r}: the target after {scheme}: is missing")
+    if parts.fragment:
+        raise DriverUrlError(f"driver URL {url!r}: unexpected fragment #{parts.fragment}")
+    return DriverUrl(url, scheme, parts.path, None, query_params(url, parts.query, params))
 
 
 # ------------------------------------------------------------------ the built-in drivers
@@ -194,8 +248,8 @@ def _parse_sim(url: str) -> DriverUrl:
         raise DriverUrlError(f"driver URL {url!r}: plant {plant or '(none)'!r} must be one of {', '.join(_PLANTS)}")
     if parts.fragment:
         raise DriverUrlError(f"driver URL {url!r}: unexpected fragment #{parts.fragment}")
-    allowed = {"seed": _int_param("seed", 0, None, "the realistic plant's seed")} if plant == "realistic" else {}
-    return DriverUrl(url, "sim", plant, None, _query(url, parts.query, allowed))
+    allowed = {"seed": int_param("seed", 0, None, "the realistic plant's seed")} if plant == "realistic" else {}
+    return DriverUrl(url, "sim", plant, None, query_params(url, parts.query, allowed))
 
 
 def _build_sim(u: DriverUrl, cfg: Config, *, payload=None, initial_pose=None) -> Driver:
@@ -205,7 +259,7 @@ def _build_sim(u: DriverUrl, cfg: Config, *, payload=None, initial_pose=None) ->
 
 
 def _parse_udp(url: str) -> DriverUrl:
-    return _network(url, "udp", None, {})
+    return network_url(url, "udp", None, {})
 
 
 def _build_udp(u: DriverUrl, cfg: Config, **_ignored) -> Driver:
@@ -215,8 +269,8 @@ def _build_udp(u: DriverUrl, cfg: Config, **_ignored) -> Driver:
 
 
 def _parse_modbus(url: str) -> DriverUrl:
-    return _network(url, "modbus-tcp", MODBUS_DEFAULT_PORT,
-                    {"unit": _int_param("unit", 0, 255, "the Modbus unit id")})
+    return network_url(url, "modbus-tcp", MODBUS_DEFAULT_PORT,
+                    {"unit": int_param("unit", 0, 255, "the Modbus unit id")})
 
 
 def _build_modbus(u: DriverUrl, cfg: Config, **_ignored) -> Driver:
