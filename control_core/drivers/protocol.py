@@ -1,7 +1,7 @@
 """The I/O unit protocol: authenticated binary frames between the controller and the I/O unit.
 
-Pure ``struct`` + ``hmac`` encode/decode, no sockets (the transport is in ``udp.py``, the I/O
-unit stand-in in ``emulator.py``). The byte layout, the handshake, the meaning of every field
+Pure ``struct`` + ``hmac`` encode/decode, no sockets (the controller's side is the ``udp``
+package, the I/O unit stand-in ``emulator.py``). The byte layout, the handshake, the meaning of every field
 and the I/O unit's behaviour (watchdog, enable flag, binding, lockstep) are documented in
 ``docs/PROTOCOL.md``.
 
