@@ -11,6 +11,10 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
+#: The drivers, the plant and the configuration: split by responsibility, no god class or module.
+MAX_CLASS_LINES = 400
+MAX_MODULE_LINES = 600
+SPLIT_MODULES = ("control_core/drivers", "control_core/plant", "control_core/config")
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
         "stream_format", "config", "config_base", "config_hardware", "config_limits", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
         "estimator", "records", "reference", "run_metrics")
@@ -70,6 +74,21 @@ def test_no_function_longer_than_60_lines():
     long = long_functions()
     found = [f for fs in long.values() for f in fs]
     assert not found, "functions longer than 60 lines:\n" + "\n".join(found)
+
+
+def test_no_class_over_400_lines_nor_module_over_600_in_the_drivers_plant_and_configuration():
+    too_long = []
+    for name, path in MODULES.items():
+        rel = path.relative_to(REPO).as_posix()
+        if not rel.startswith(SPLIT_MODULES):
+            continue
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            too_long.append(f"module {rel}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+                too_long.append(f"class {node.name} in {rel}: {node.end_lineno - node.lineno + 1} lines")
+    assert not too_long, f"over {MAX_CLASS_LINES} lines a class / {MAX_MODULE_LINES} a module: {too_long}"
 
 
 def test_no_import_cycle():
