@@ -184,8 +184,11 @@ def test_no_private_name_is_imported_across_core_modules():
     assert bad == []
 
 
-KERNEL_MODULES = ("geometry", "kinematics", "statics", "safety", "plant", "rigid_body", "hydraulics", "orientation",
-                  "drivers.protocol", "drivers.udp", "drivers.emulator", "drivers.modbus_emulator",
+KERNEL_MODULES = ("geometry", "kinematics", "statics", "safety", "plant", "plant_base", "plant_realistic",
+                  "rigid_body", "hydraulics", "orientation", "drivers.protocol", "drivers.udp",
+                  "drivers.udp.driver", "drivers.udp.session", "drivers.udp.keys", "drivers.udp.transport",
+                  "drivers.udp.sequencing", "drivers.udp.stats", "drivers.udp.unit_session",
+                  "drivers.udp.unit_counters", "drivers.emulator", "drivers.modbus_emulator",
                   "drivers.unit_platform")
 
 
@@ -202,7 +205,8 @@ def test_public_modules_declare_what_they_export(name):
 @pytest.mark.parametrize("name", KERNEL_MODULES)
 def test_no_function_is_longer_than_60_lines(name):
     """Structure: every function of these modules fits in 60 lines (named steps instead)."""
-    path = CORE / (name.replace(".", "/") + ".py")
+    path = CORE / name.replace(".", "/")
+    path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
     long = [f"{n.name} ({n.end_lineno - n.lineno + 1} lines)" for n in ast.walk(ast.parse(path.read_text()))
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > 60]
     assert long == []
