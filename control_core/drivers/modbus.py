@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 # reports every one of them as a fault with its reason, so only pymodbus' critical messages pass.
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
-__all__ = ["ModbusTcpDriver", "EXCEPTION_NAMES", "STATUS_WATCHDOG_TRIPPED", "STATUS_VALVES_ENABLED",
+__all__ = ["ModbusTcpDriver", "build_from_url", "EXCEPTION_NAMES", "STATUS_WATCHDOG_TRIPPED", "STATUS_VALVES_ENABLED",
            "to_signed", "to_register"]
 
 #: Status register bits.
@@ -375,3 +375,9 @@ class ModbusTcpDriver(Driver):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def build_from_url(u, cfg: Config, *, payload=None, initial_pose=None) -> ModbusTcpDriver:
+    """The driver of a parsed ``modbus-tcp://HOST[:PORT][?unit=N]`` URL (the registry's builder),
+    configured from ``cfg``; payload and initial pose do not apply to hardware."""
+    return ModbusTcpDriver.from_config(cfg, u.target, u.port, unit=u.params.get("unit"))

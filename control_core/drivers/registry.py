@@ -252,32 +252,19 @@ def _parse_sim(url: str) -> DriverUrl:
     return DriverUrl(url, "sim", plant, None, query_params(url, parts.query, allowed))
 
 
-def _build_sim(u: DriverUrl, cfg: Config, *, payload=None, initial_pose=None) -> Driver:
-    from .simulator import SimulatorDriver
-    return SimulatorDriver(cfg, plant=u.target, payload=payload, initial_pose=initial_pose,
-                           seed=u.params.get("seed"))
-
-
 def _parse_udp(url: str) -> DriverUrl:
     return network_url(url, "udp", None, {})
 
 
-def _build_udp(u: DriverUrl, cfg: Config, **_ignored) -> Driver:
-    from .udp import UdpHardwareDriver
-    host = f"[{u.target}]" if ":" in u.target else u.target
-    return UdpHardwareDriver.from_config(cfg, f"udp://{host}:{u.port}")
-
-
 def _parse_modbus(url: str) -> DriverUrl:
     return network_url(url, "modbus-tcp", MODBUS_DEFAULT_PORT,
-                    {"unit": int_param("unit", 0, 255, "the Modbus unit id")})
+                       {"unit": int_param("unit", 0, 255, "the Modbus unit id")})
 
 
-def _build_modbus(u: DriverUrl, cfg: Config, **_ignored) -> Driver:
-    modbus = importlib.import_module("control_core.drivers.modbus")
-    return modbus.ModbusTcpDriver.from_config(cfg, u.target, u.port, unit=u.params.get("unit"))
-
-
-register(DriverKind("sim", "simulator", "sim:realistic?seed=1", _parse_sim, _build_sim))
-register(DriverKind("udp", "hardware", "udp://HOST:PORT", _parse_udp, _build_udp))
-register(DriverKind("modbus-tcp", "hardware", "modbus-tcp://HOST:PORT?unit=1", _parse_modbus, _build_modbus))
+# One registration per driver; each builder is imported at the first build of its scheme.
+register(DriverKind("sim", "simulator", "sim:realistic?seed=1", _parse_sim,
+                    "control_core.drivers.simulator:build_from_url"))
+register(DriverKind("udp", "hardware", "udp://HOST:PORT", _parse_udp,
+                    "control_core.drivers.udp.driver:build_from_url"))
+register(DriverKind("modbus-tcp", "hardware", "modbus-tcp://HOST:PORT?unit=1", _parse_modbus,
+                    "control_core.drivers.modbus:build_from_url"))

@@ -255,3 +255,10 @@ class SimulatorDriver(Driver):
         return {"pose": p.pose, "xi": p.xi, "static_forces": p.static_forces,
                 "dynamic_forces": p.dynamic_forces, "time": p.time,
                 "xi_dot": p.xi_dot, "stalled": p.stalled, "valves": self.valves}
+
+
+def build_from_url(u, cfg: Config, *, payload=None, initial_pose=None) -> SimulatorDriver:
+    """The driver of a parsed ``sim:PLANT[?seed=N]`` URL (the registry's builder): the plant
+    kind, its own payload and start pose (6,) cm/rad, the realistic plant's seed."""
+    return SimulatorDriver(cfg, plant=u.target, payload=payload, initial_pose=initial_pose,
+                           seed=u.params.get("seed"))

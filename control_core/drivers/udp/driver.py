@@ -30,7 +30,7 @@ from .transport import UdpTransport, parse_udp_url
 
 log = logging.getLogger("control_core.drivers.udp")
 
-__all__ = ["UdpHardwareDriver"]
+__all__ = ["UdpHardwareDriver", "build_from_url"]
 
 _NAN6 = np.full(6, np.nan)
 _NAN3 = np.full(3, np.nan)
@@ -426,3 +426,11 @@ class UdpHardwareDriver(SessionHandshake, Driver):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def build_from_url(u, cfg, *, payload=None, initial_pose=None) -> UdpHardwareDriver:
+    """The driver of a parsed ``udp://HOST:PORT`` URL (the registry's builder), configured from
+    ``cfg`` (:meth:`UdpHardwareDriver.from_config`); payload and initial pose do not apply to
+    hardware."""
+    host = f"[{u.target}]" if ":" in u.target else u.target
+    return UdpHardwareDriver.from_config(cfg, f"udp://{host}:{u.port}")
