@@ -17,7 +17,9 @@ double), and behaves like the I/O unit:
   as fast as the controller, over the real socket.
 
 Everything (socket, plant, watchdog) runs in one thread; the counters and ``valves`` may be read
-from any thread.
+from any thread. The unit's sessions (HELLOs, pending handshakes, binding, freshness) are
+``udp/unit_session.py``, its counters ``udp/unit_counters.py``, the plant stepping and watchdog
+``unit_platform.py``; this module keeps the socket loop and fault injection.
 """
 from __future__ import annotations
 
