@@ -12,9 +12,13 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
+#: The drivers, the plant and the configuration: split by responsibility, no god class or module.
+MAX_CLASS_LINES = 400
+MAX_MODULE_LINES = 600
+SPLIT_MODULES = ("control_core/drivers", "control_core/plant", "control_core/config")
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
-        "stream_format", "config", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
-        "estimator", "records", "reference", "run_metrics", "pose")
+        "stream_format", "config", "config_base", "config_hardware", "config_limits", "errors", "geometry",
+        "rigid_body", "states", "controllers", "monitors", "estimator", "records", "reference", "run_metrics", "pose")
 MAX_SERVER_MODULE_LINES = 600
 MAX_SERVER_CLASS_LINES = 400
 #: Server modules still over those sizes, to be split in turn (each must still be over: the list
@@ -101,6 +105,19 @@ def test_no_server_module_over_600_lines_nor_class_over_400():
     found = [f for rel, fs in big.items() if rel not in LARGE_SERVER_MODULES for f in fs]
     assert not found, "server modules or classes too large:\n" + "\n".join(found)
     assert set(LARGE_SERVER_MODULES) <= set(big), f"no longer too large: {set(LARGE_SERVER_MODULES) - set(big)}"
+def test_no_class_over_400_lines_nor_module_over_600_in_the_drivers_plant_and_configuration():
+    too_long = []
+    for name, path in MODULES.items():
+        rel = path.relative_to(REPO).as_posix()
+        if not rel.startswith(SPLIT_MODULES):
+            continue
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            too_long.append(f"module {rel}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+                too_long.append(f"class {node.name} in {rel}: {node.end_lineno - node.lineno + 1} lines")
+    assert not too_long, f"over {MAX_CLASS_LINES} lines a class / {MAX_MODULE_LINES} a module: {too_long}"
 
 
 def test_no_import_cycle():
