@@ -64,6 +64,7 @@ from .runtime import RunRefused, Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .store import StorageError, Store
+from .stream_ws import with_gate
 from .users import UserStore
 
 log = logging.getLogger(__name__)
@@ -366,7 +367,7 @@ def create_app(settings: Settings, *, store: Store | None = None, halt_socket=No
 def _frame_source(runtime: Runtime):
     """The loop's snapshot with what the server holds: the standing alarms and who is in control."""
     def snapshot() -> dict:
-        return {**runtime.loop.snapshot(), "alarms": runtime.alarms.active_ids(), "alarms_rev": runtime.alarms.version,
+        return {**with_gate(runtime.loop.snapshot(), runtime.stream_gate), "alarms": runtime.alarms.active_ids(), "alarms_rev": runtime.alarms.version,
                 "control": runtime.control.holder}
     return snapshot
 

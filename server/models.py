@@ -533,14 +533,16 @@ class StreamStartRequest(_Request):
     source: str | None = Field(None, max_length=64,
                                description="udp:HOST:PORT (HOST an IPv4 address): only datagrams from that "
                                            "sender are followed (the listener drops every other one, counted); "
+                                           "\"ws\": only the first WS /ws/stream session that sends after the "
+                                           "start is followed (other sessions and UDP dropped, counted); "
                                            "default: the first sender after the start is bound (text)")
 
 
 class StreamAcceptRequest(_Request):
     source: str | None = Field(None, max_length=64,
                                description="udp:HOST:PORT to follow from now on instead of the bound source "
-                                           "(a sender restarted on another port); null: the first sender from "
-                                           "now on is bound (text)")
+                                           "(a sender restarted on another port); null (or \"ws\" for a ws "
+                                           "stream): the first sender (session) from now on is bound (text)")
 
 
 class StreamAcceptAnswer(_Response):
@@ -558,6 +560,10 @@ class StreamCounts(_Response):
     dropped: int = Field(description="targets refused before the loop: garbled, a second source (count)")
     rate_hz: float = Field(description="rate of received targets, Hz")
     held: bool = Field(description="no target for stream_timeout_ms: holding in place")
+    session_user: str | None = Field(None, description="a \"ws\" stream: the user of the websocket session "
+                                                       "followed, null until one sends (text)")
+    dropped_by: dict[str, int] | None = Field(None, description="a \"ws\" stream: targets dropped before the "
+                                                               "loop per reason: other_session, udp (count)")
 
 
 class MotionStatus(_Response):

@@ -42,6 +42,7 @@ from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
 from .store import RunLogWriter, Store
+from .stream_ws import StreamGate
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +182,7 @@ class Runtime:
         self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt)
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
+        self.stream_gate = StreamGate()   # a "ws" stream's websocket session (server/stream_ws.py)
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         lim = self.cfg.limits.trajectory
@@ -217,6 +219,10 @@ class Runtime:
 
     def _halt_reason(self) -> str | None:
         return self.loop.halt_reason
+
+    def _udp_dropped(self, count: int) -> None:
+        self.stream_gate.udp_dropped(count)
+        self.loop.stream_dropped(count)
 
     def _log_failed(self, run_id: str, reason: str) -> None:
         """The run's log cannot be written: a run must not go on unrecorded."""
@@ -261,7 +267,7 @@ class Runtime:
             from .stream_udp import UdpPoseStream
             self.stream_udp = UdpPoseStream(self.settings.host, self.settings.stream_udp_port,
                                             StreamFormat.from_config(self.cfg.stream),
-                                            self.loop.stream_target, self.loop.stream_dropped,
+                                            self.loop.stream_target, self._udp_dropped,
                                             streaming=lambda: self.loop.state == "streaming")
             self.stream_udp.start()
         if self.viewer is not None:

@@ -205,3 +205,71 @@ def test_a_bad_source_is_refused_naming_it_and_changes_nothing(sources_console, 
         err = r.json()["errors"][0]
         assert err["field"] == "source", err
         assert c.get("/api/state").json()["state"] == "holding"
+
+
+def ws_session(console):
+    """An authenticated WS /ws/stream session (the console's token)."""
+    ws = ws_client.connect(console.url.replace("http", "ws") + "/ws/stream", open_timeout=10)
+    ws.send(json.dumps({"token": console.token}))
+    return ws
+
+
+def as_pose(values) -> str:
+    return json.dumps({"pose": dict(zip(("x", "y", "z", "alpha", "beta", "gamma"), values))})
+
+
+def send_ws(ws, n: int, rate_hz: float = 60.0, values=None) -> list:
+    """n targets at rate_hz; the replies received meanwhile (only refusals are answered)."""
+    replies = []
+    t0 = time.monotonic()
+    for k in range(n):
+        ws.send(as_pose(values or sines(k / rate_hz)))
+        time.sleep(max(0.0, t0 + (k + 1) / rate_hz - time.monotonic()))
+        try:
+            while True:
+                replies.append(json.loads(ws.recv(timeout=0)))
+        except TimeoutError:
+            pass
+    return replies
+
+
+def test_a_ws_stream_follows_its_first_session_only_and_accept_binds_a_restarted_one(sources_console):
+    """source "ws": the first websocket session that sends is followed; a second session's targets
+    and UDP datagrams are dropped before the loop, counted per reason; an accept binds the next."""
+    with sources_console.client() as c, sender() as udp:
+        ensure_holding(sources_console, c)
+        r = c.post("/api/stream/start", json={"source": "ws"})
+        assert r.status_code == 200, r.text
+        first, second = ws_session(sources_console), ws_session(sources_console)
+        try:
+            assert send_ws(first, 30) == []
+            counts = wait_counts(c, lambda k: k["received"] >= 25)
+            assert counts["source"].startswith("ws:") and counts["session_user"] == "console", counts
+            bound = counts["source"]
+            # A second session sending first-after-bind: refused, counted, never a target.
+            replies = send_ws(second, 20, values=[6.0, -6.0, 100.0, 8.0, -8.0, 8.0])
+            time.sleep(0.3)
+            replies += send_ws(second, 1, values=[6.0, -6.0, 100.0, 8.0, -8.0, 8.0])
+            assert len(replies) >= 15 and all(not m["followed"] and "another websocket session" in m["reason"]
+                                              for m in replies), replies
+            # A UDP sender: dropped in the listener, counted as udp.
+            send_sines(udp, sources_console, 20)
+            counts = wait_counts(c, lambda k: k["dropped_by"]["other_session"] == 21
+                                 and k["dropped_by"]["udp"] == 20)
+            assert counts["received"] < 31 and counts["source"] == bound, counts
+            assert counts["dropped"] >= 41, counts
+            target = c.get("/api/state").json()
+            # The accept: the next session to send (the restarted one) is bound.
+            r = c.post("/api/stream/source/accept")
+            assert r.status_code == 200 and r.json()["previous"] == bound, r.text
+            before = counts["received"]
+            assert send_ws(second, 30) == []
+            after = wait_counts(c, lambda k: k["received"] >= before + 25)
+            assert after["source"] != bound and after["source"].startswith("ws:"), after
+            assert send_ws(first, 5) != []    # the session given up is refused now
+        finally:
+            first.close()
+            second.close()
+        assert target["state"] == "streaming"
+        assert c.post("/api/stream/stop").status_code == 200
+        assert c.get("/api/state").json()["stream"] is None

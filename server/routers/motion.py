@@ -22,6 +22,7 @@ from control_core.modes import canonical_source
 
 from ..auth import user_of_token
 from ..limits import Refusal, check_run_parameters, item
+from ..stream_ws import WS_SOURCE, next_session_id
 from ..models import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest, StreamStartRequest,
                       WsStreamAuth, WsStreamTarget)
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
@@ -114,9 +115,10 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -
     source = _check_source(req.source)
     runtime.control.require(user, "stream start")
     try:
-        runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
+        runtime.loop.stream_start(req.controller, req.gain, req.tau, None if source == WS_SOURCE else source)
     except ValueError as exc:
         raise _refused(exc) from None
+    runtime.stream_gate.start(source)
     if runtime.stream_udp is not None:
         runtime.stream_udp.follow(source)
     return {"state": runtime.loop.state}
@@ -130,11 +132,14 @@ def stream_accept(runtime: RuntimeDep, user: Operator, req: StreamAcceptRequest 
     from now on. The source given up is named in the answer and journaled; 409 when not
     streaming."""
     source = _check_source(req.source if req is not None else None)
+    if source is None and runtime.stream_gate.active:
+        source = WS_SOURCE   # a "ws" stream takes the next websocket session, never a UDP sender
     runtime.control.require(user, "stream source accept")
     try:
-        previous = runtime.loop.stream_accept(source)
+        previous = runtime.loop.stream_accept(None if source == WS_SOURCE else source)
     except ValueError as exc:
         raise _refused(exc) from None
+    runtime.stream_gate.accept(source)
     if runtime.stream_udp is not None:
         runtime.stream_udp.follow(source)
     log.info("stream source accepted: %s (was %s)", source or "the next sender", previous)
@@ -146,6 +151,7 @@ def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
     """streaming → holding where the platform is."""
     runtime.control.require(user, "stream stop")
     runtime.loop.stream_stop()
+    runtime.stream_gate.stop()
     if runtime.stream_udp is not None:
         runtime.stream_udp.idle()
     return {"state": runtime.loop.state}
@@ -153,12 +159,12 @@ def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
 
 def _check_source(source: str | None) -> str | None:
     """A named stream source in its canonical form; Refusal 422 naming the field otherwise."""
-    if source is None:
-        return None
+    if source is None or source == WS_SOURCE:
+        return source
     try:
         return canonical_source(source)
     except ValueError as exc:
-        raise Refusal(422, str(exc), [item(str(exc), "source", source[:64], "udp:IPv4:PORT (PORT 1-65535)",
+        raise Refusal(422, str(exc), [item(str(exc), "source", source[:64], "udp:IPv4:PORT (PORT 1-65535) or ws",
                                            "text")]) from None
 
 
@@ -190,6 +196,7 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         return
     client = ws.client
     source = f"ws:{client.host}:{client.port}" if client else "ws"
+    session = next_session_id()   # this connection: what a "ws" stream binds
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
@@ -207,6 +214,11 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         if not runtime.control.holds(user.name):
             await _reply(ws, {"followed": False, "reason": f"{user.name} is not in control "
                               f"({runtime.control.holder or 'nobody'} is): only the holder's targets are followed"})
+            continue
+        refused = runtime.stream_gate.admit(session, user.name)
+        if refused is not None:   # another session's stream: dropped here, counted, never a target
+            await run_in_threadpool(runtime.loop.stream_dropped, 1)
+            await _reply(ws, {"followed": False, "reason": refused})
             continue
         try:
             answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)

@@ -4,6 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from ..models import StateResponse, TimingResponse
+from ..stream_ws import with_gate
 from .deps import RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["state"], route_class=StrictJSONRoute)
@@ -13,7 +14,7 @@ router = APIRouter(prefix="/api", tags=["state"], route_class=StrictJSONRoute)
 def get_state(runtime: RuntimeDep) -> dict:
     """The console's state now (the pose is the latest cycle's on-line estimate, cm and deg)."""
     loop = runtime.loop
-    snap = loop.snapshot()
+    snap = with_gate(loop.snapshot(), runtime.stream_gate)
     motion = snap.get("motion") or {}
     return {"mode": loop.mode, "state": loop.state, "halt_reason": loop.halt_reason,
             "pose": snap.get("pose"), "run_id": snap.get("run_id"), "stream": motion.get("stream")}
