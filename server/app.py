@@ -63,7 +63,7 @@ from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import RunRefused, Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
-from .store import StorageError, Store
+from .persistence import StorageError, Store
 from .stream_ws import with_gate
 from .users import UserStore
 

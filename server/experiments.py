@@ -30,7 +30,7 @@ from pathlib import Path
 
 from control_core.loop import StateError
 
-from .store import Store, to_jsonable
+from .persistence import Store, to_jsonable
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """The payload and the on-line thresholds in force, kept across restarts of the console.
 
 Every accepted ``PUT /api/payload`` and ``PUT /api/safety/threshold`` is stored (SQLite, table
-``in_force`` of server/store.py) once the loop holds it; a change that cannot be stored (a full
+``in_force`` of server/persistence/) once the loop holds it; a change that cannot be stored (a full
 or read-only data directory) is undone and refused (507/503), so what is stored is what is in
 force. At the next start `restore` validates each stored value again, against the limits of the
 configuration loaded now (which may have changed meanwhile) and, for the payload, the load
@@ -24,7 +24,7 @@ from control_core.statics import Payload
 
 from .limits import Refusal, check_payload, check_thresholds
 from .models import PayloadDocument, ThresholdsUpdate
-from .store import StorageError
+from .persistence import StorageError
 
 log = logging.getLogger(__name__)
 

@@ -79,7 +79,7 @@ def _scrub(obj: Any, secrets: tuple[str, ...], depth: int = 0) -> Any:
 
 
 class Journal:
-    """Persistent, bounded, thread-safe event journal over a `server.store.Store`.
+    """Persistent, bounded, thread-safe event journal over a `server.persistence.Store`.
 
     Parameters
     ----------

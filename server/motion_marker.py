@@ -4,7 +4,7 @@ removed when it leaves it or the console stops cleanly.
 
 A console process that dies (SIGKILL, a power cut of the PC) during such a motion leaves the file
 behind: the next console on the same data directory finds it and, on hardware, starts latched
-halted ("previous motion interrupted"), as it does for an interrupted run (server/store.py,
+halted ("previous motion interrupted"), as it does for an interrupted run (server/persistence/,
 ``Store.recover``).
 """
 from __future__ import annotations

@@ -41,7 +41,7 @@ from .loop_process import LoopProcess
 from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
-from .store import RunLogWriter, Store
+from .persistence import RunLogWriter, Store
 from .stream_ws import StreamGate
 
 log = logging.getLogger(__name__)

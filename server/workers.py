@@ -182,7 +182,7 @@ def store_trajectory(store, traj_id: str, traj, check: dict) -> int:
     """Store a validated trajectory's document (degrees, docs/API.md form) with its safety report.
     `store` is a Store, or (in a worker process) its data directory: the document is then built
     and encoded in the worker. Returns its sample count."""
-    from .store import Store
+    from .persistence import Store
 
     if not isinstance(store, Store):
         data_dir = Path(store)

@@ -1,4 +1,4 @@
-"""Persistence (server/store.py) and settings (server/settings.py), without a server.
+"""Persistence (server/persistence/) and settings (server/settings.py), without a server.
 
 Sources: docs/API.md (log.csv columns, run statuses), the console's requirements (a run active when the process dies is
 "interrupted", its log kept up to the last flushed cycle; the writer flushes at least every 0.5 s).
@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from control_core.loop import LOG_COLUMNS
 from control_core.run_metrics import RunEnd
 from server.settings import Settings, resolve_token
-from server.store import RecordQueue, RunLogWriter, Store, read_complete_rows
+from server.persistence import RecordQueue, RunLogWriter, Store, read_complete_rows
 
 
 @dataclass

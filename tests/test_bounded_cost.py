@@ -15,7 +15,7 @@ import pytest
 
 from control_core.loop import LOG_COLUMNS
 from server.routers.paging import DEFAULT_LIMIT, MAX_LIMIT
-from server.store import LOG_CHUNK_BYTES, Store, complete_rows_size, open_complete_rows, read_complete_rows
+from server.persistence import LOG_CHUNK_BYTES, Store, complete_rows_size, open_complete_rows, read_complete_rows
 
 HEADER = ",".join(LOG_COLUMNS)
 DOC = {"name": "tiny", "samples": [{"t": 0.0, "x": 0, "y": 0, "z": 80, "alpha": 0, "beta": 0, "gamma": 0},

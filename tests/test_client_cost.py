@@ -17,7 +17,7 @@ import time
 import httpx
 import pytest
 
-from server.store import FINAL_STATUSES
+from server.persistence import FINAL_STATUSES
 
 PARTIAL_HEAD = b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "
 
@@ -161,7 +161,7 @@ def test_a_bad_limit_is_refused_at_start(tmp_path, option, value, field):
 
 def test_a_flood_under_one_key_is_a_few_events_and_one_summary(tmp_path):
     from server.journal import Journal
-    from server.store import Store
+    from server.persistence import Store
 
     journal = Journal(Store(tmp_path / "data"))
     for _ in range(10_000):
@@ -182,7 +182,7 @@ def test_a_flood_under_one_key_is_a_few_events_and_one_summary(tmp_path):
 
 def test_what_is_left_out_is_summed_up_when_the_journal_stops(tmp_path):
     from server.journal import Journal
-    from server.store import Store
+    from server.persistence import Store
 
     store = Store(tmp_path / "data")
     journal = Journal(store)
@@ -196,7 +196,7 @@ def test_what_is_left_out_is_summed_up_when_the_journal_stops(tmp_path):
 
 def test_many_keys_stay_bounded_and_keep_their_counts(tmp_path):
     from server.journal import MAX_THROTTLE_KEYS, Journal
-    from server.store import Store
+    from server.persistence import Store
 
     journal = Journal(Store(tmp_path / "data"))
     for i in range(3 * MAX_THROTTLE_KEYS):
@@ -381,7 +381,7 @@ def test_files_an_older_console_left_readable_are_made_private(start_console, tm
 
 
 def test_the_store_creates_its_database_private_whatever_the_umask(tmp_path):
-    from server.store import Store
+    from server.persistence import Store
 
     old = os.umask(0o022)
     try:

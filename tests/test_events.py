@@ -15,7 +15,7 @@ import pytest
 import websockets
 
 from server.journal import Journal, StateWatcher, warning_key
-from server.store import Store
+from server.persistence import Store
 
 OPERATOR = {"operator halt (REST)": "rest", "operator halt (websocket)": "ws"}
 

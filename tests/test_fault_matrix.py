@@ -20,7 +20,7 @@ from control_core.kinematics import Geometry
 from control_core.loop import LOG_COLUMNS, ControlLoop, RunSpec
 from control_core.statics import unbalanced_payload
 from control_core.trajectory import preset
-from server.store import RecordQueue, RunLogWriter, Store
+from server.persistence import RecordQueue, RunLogWriter, Store
 
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3})})

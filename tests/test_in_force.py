@@ -13,7 +13,7 @@ from support import REPO
 
 from control_core.statics import Payload
 from server import in_force
-from server.store import StorageError, Store
+from server.persistence import StorageError, Store
 
 PAYLOAD = {"masses": [{"weight_kgf": 150.0, "position_cm": [10.0, -5.0, 20.0]},
                       {"weight_kgf": 20.5, "position_cm": [0.0, 0.0, 0.0]}]}

@@ -26,11 +26,11 @@ import pytest
 from support.wait import hold_for
 from fastapi.testclient import TestClient
 
-import server.store as store_module
+import server.persistence.files as store_module
 from control_core.loop import LOG_COLUMNS
 from server.app import create_app
 from server.settings import Settings
-from server.store import StorageError, Store
+from server.persistence import StorageError, Store
 
 REPO = Path(__file__).resolve().parent.parent
 TOKEN = "storage-faults-test-token"

@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     from control_core.errors import ConfigError
 
     from ..app import create_app
-    from ..store import StorageError
+    from ..persistence import StorageError
 
     _private_files(args.data)
     token, ok = _read_token_file(args.token_file)

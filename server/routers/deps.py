@@ -25,7 +25,7 @@ from control_core.trajectory import MAX_DEPTH
 from ..auth import Authorized, Engineer, Observer, Operator
 from ..runtime import Runtime
 from ..settings import Settings
-from ..store import Store
+from ..persistence import Store
 from ..workers import offload, offload_process, offload_work
 
 __all__ = ["Authorized", "Engineer", "Observer", "Operator", "RuntimeDep", "SettingsDep", "StoreDep", "StrictJSONRoute", "offload", "offload_process",

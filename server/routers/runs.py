@@ -3,7 +3,7 @@ GET /api/runs/{id}, GET /api/runs/{id}/log.csv (every control cycle of the run, 
 
 Worst-case cost: GET /api/runs one page (at most paging.MAX_LIMIT runs, each a few kB of spec
 and metrics; one indexed query and a count); GET /api/runs/{id} one row; log.csv streamed from
-the file in chunks of store.LOG_CHUNK_BYTES (memory: one chunk; time: the log's size, about
+the file in chunks of persistence.LOG_CHUNK_BYTES (memory: one chunk; time: the log's size, about
 0.5 kB per control cycle)."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from fastapi.responses import Response, StreamingResponse
 
 from ..limits import check_run_parameters
 from ..models import RunCreated, RunRecord, RunRequest
-from ..store import open_complete_rows
+from ..persistence import open_complete_rows
 from .deps import Operator, RuntimeDep, StoreDep, StrictJSONRoute
 from .paging import PAGED_200, PageDep, set_total
 

@@ -1,4 +1,4 @@
-"""Persistence of the console: trajectories with their last safety check, runs with their status,
+"""The console's database: trajectories with their last safety check, runs with their status,
 spec and metrics (SQLite from the standard library), and each run's per-cycle log as a CSV file.
 
 Layout of the data directory::
@@ -24,25 +24,24 @@ record is still closed when the loop ends it.
 """
 from __future__ import annotations
 
-import csv
-import errno
 import json
 import logging
-import math
 import os
-import queue
 import shutil
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from control_core.loop import RUN_STATES
 from control_core.states import RUN_STATUSES
+
+from . import files as _files
+from .files import (FILE_MODE, StorageError, dumps as _dumps, last_logged_time, make_private, storage_error,
+                    truncate_partial_row)
+from .sessions import SESSION_SCHEMA, SessionTable
 
 log = logging.getLogger(__name__)
 
@@ -113,82 +112,9 @@ LOG_ROW_BYTES = 600
 LOG_RATE_HZ = 100.0
 #: Seconds of initial test and homing assumed before the trajectory in that estimate.
 LOG_EXTRA_S = 30.0
-_FULL_OR_READ_ONLY = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG}
 
 
-class StorageError(OSError):
-    """The data directory cannot be written (``status`` 507: full, read-only, no permission) or
-    the database cannot be used at all (503). The message says which and what to do."""
-
-    def __init__(self, message: str, status: int = 507):
-        super().__init__(message)
-        self.status = status
-
-    def __str__(self) -> str:
-        return self.args[0]
-
-
-def _describe(exc: BaseException) -> str:
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror + (f": {exc.filename}" if exc.filename else "")
-    return str(exc) or type(exc).__name__
-
-
-def storage_error(what: str, exc: BaseException) -> StorageError:
-    """A StorageError for `exc` raised while doing `what`: 507 for a full or read-only directory
-    (ENOSPC, EROFS, EACCES, ... or SQLite's "disk is full" / "readonly database"), else 503."""
-    if isinstance(exc, StorageError):
-        return exc
-    text = str(exc).lower()
-    full = (isinstance(exc, OSError) and exc.errno in _FULL_OR_READ_ONLY) or any(
-        w in text for w in ("full", "readonly", "read-only", "permission", "unable to open"))
-    hint = ("free space in the data directory or make it writable" if full
-            else "check the data directory and the console's log")
-    return StorageError(f"storage: cannot {what}: {_describe(exc)} ({hint})", 507 if full else 503)
-
-
-def open_log(path: Path, mode: str = "a"):
-    """Open a run log (text, newline="", 64 kB buffer; a new one readable by its owner only). The
-    one place logs are opened."""
-    return open(path, mode, newline="", buffering=1 << 16, opener=_private_opener)
-
-
-#: Mode of the files the store creates (the database, logs): its owner only.
-FILE_MODE = 0o600
-
-
-def _private_opener(path, flags: int) -> int:
-    return os.open(path, flags, FILE_MODE)
-
-
-def make_private(path: Path) -> None:
-    """The file `path` readable and writable by its owner only (when it exists)."""
-    try:
-        if path.stat().st_mode & 0o077:
-            path.chmod(FILE_MODE)
-    except FileNotFoundError:
-        pass
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Plain JSON values from what the core returns: numpy scalars and arrays become numbers and
-    lists, NaN and infinities become None (strict JSON has no such literals)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, (np.ndarray, np.generic)):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def _dumps(obj: Any) -> str:
-    return json.dumps(to_jsonable(obj), allow_nan=False, separators=(",", ":"))
-
-
-class Store:
+class Store(SessionTable):
     """SQLite store, safe to use from several threads (one connection behind a lock)."""
 
     def __init__(self, data_dir: str | Path, min_free_bytes: int = MIN_FREE_BYTES, log_header: str | None = None):
@@ -226,7 +152,7 @@ class Store:
             with self._lock:
                 self._db.execute("PRAGMA journal_mode=WAL")
                 self._db.execute("PRAGMA synchronous=NORMAL")
-                self._db.executescript(_SCHEMA)
+                self._db.executescript(_SCHEMA + SESSION_SCHEMA)
                 # The database must take writes, not only open: take the write lock once.
                 self._db.execute("BEGIN IMMEDIATE")
                 self._db.execute("CREATE TABLE IF NOT EXISTS write_probe (x INTEGER)")
@@ -324,7 +250,7 @@ class Store:
                                f"reserve: free space, then start the run again")
         path = self.log_path(run_id)
         try:
-            with open_log(path, "w") as fh:
+            with _files.open_log(path, "w") as fh:
                 fh.write(self.log_header + "\n")
                 fh.flush()
         except OSError as exc:
@@ -373,8 +299,8 @@ class Store:
                                                 (limit, offset))]
 
     def count(self, table: str) -> int:
-        """Rows of one of the listed tables (trajectories, runs, experiments)."""
-        if table not in ("trajectories", "runs", "experiments"):
+        """Rows of one of the listed tables (trajectories, runs, experiments, sessions)."""
+        if table not in ("trajectories", "runs", "experiments", "sessions"):
             raise ValueError(f"no listed table {table!r}")
         return int(self._one(f"SELECT COUNT(*) AS n FROM {table}")["n"])
 
@@ -516,287 +442,3 @@ class Store:
             self.finish_experiment(exp_id, "interrupted", error="console process ended during the experiment")
             log.warning("experiment %s was computing when the console stopped: marked interrupted", exp_id)
         return ids
-
-
-def truncate_partial_row(path: Path) -> None:
-    """Cut a CSV file after its last newline (a row half-written when the process died)."""
-    try:
-        with open(path, "rb+") as fh:
-            data = fh.read()
-            end = data.rfind(b"\n") + 1
-            if end != len(data):
-                fh.truncate(end)
-    except FileNotFoundError:
-        pass
-
-
-def last_logged_time(path: Path) -> float | None:
-    """The trajectory time t (s) of a log's last complete row; None without one."""
-    try:
-        with open(path, "rb") as fh:
-            fh.seek(0, os.SEEK_END)
-            size = fh.tell()
-            fh.seek(max(0, size - 8192))
-            tail = fh.read()
-    except OSError:
-        return None
-    lines = [ln for ln in tail.split(b"\n")[:-1] if ln]
-    if not lines:
-        return None
-    try:
-        return float(lines[-1].split(b",", 1)[0])
-    except ValueError:   # the header: no row yet
-        return None
-
-
-#: Bytes read at a time when a run log is streamed.
-LOG_CHUNK_BYTES = 64 * 1024
-
-
-def complete_rows_size(fh) -> int:
-    """Bytes of an open log up to its last complete row (its last newline), 0 without one.
-    Reads backwards from the end one chunk at a time: at most the last (partial) row is read."""
-    fh.seek(0, os.SEEK_END)
-    end = fh.tell()
-    while end > 0:
-        start = max(0, end - LOG_CHUNK_BYTES)
-        fh.seek(start)
-        chunk = fh.read(end - start)
-        k = chunk.rfind(b"\n")
-        if k >= 0:
-            return start + k + 1
-        end = start
-    return 0
-
-
-def open_complete_rows(path: Path, header: str) -> tuple[Iterable[bytes], int]:
-    """A run log to send: (an iterator over its bytes up to its last complete row as of now, in
-    chunks of at most LOG_CHUNK_BYTES, and their total size). The header alone when the file
-    does not exist or has no complete line. Rows appended meanwhile are not sent (the size
-    announced stays true); memory is one chunk whatever the log's size."""
-    try:
-        fh = open(path, "rb")
-    except FileNotFoundError:
-        data = (header + "\n").encode()
-        return iter((data,)), len(data)
-    except OSError as exc:
-        raise storage_error(f"read the run log {path.name}", exc) from None
-    try:
-        size = complete_rows_size(fh)
-    except OSError as exc:
-        fh.close()
-        raise storage_error(f"read the run log {path.name}", exc) from None
-    if size == 0:
-        fh.close()
-        data = (header + "\n").encode()
-        return iter((data,)), len(data)
-
-    def chunks():
-        try:
-            fh.seek(0)
-            left = size
-            while left > 0:
-                data = fh.read(min(LOG_CHUNK_BYTES, left))
-                if not data:  # cut shorter meanwhile (never by the console): end here
-                    return
-                left -= len(data)
-                yield data
-        finally:
-            fh.close()
-
-    return chunks(), size
-
-
-def read_complete_rows(path: Path, header: str) -> bytes:
-    """A log's bytes up to its last complete row; the header alone when nothing was written
-    (the whole of `open_complete_rows` in memory: for small logs and tests)."""
-    chunks, _ = open_complete_rows(path, header)
-    return b"".join(chunks)
-
-
-class RecordQueue:
-    """The loop's ``record_sink``: called in the loop thread once per cycle, it only puts the
-    record of an active run on an unbounded queue (no I/O, no lock anyone else holds long)."""
-
-    def __init__(self) -> None:
-        self.queue: queue.SimpleQueue = queue.SimpleQueue()
-
-    def __call__(self, record) -> None:
-        if record.run_id is not None:
-            self.queue.put(record)
-
-
-class RunLogWriter:
-    """Writes the loop's cycle records to the per-run CSV logs and follows each run's status.
-
-    It consumes the records of a `RecordQueue` (the loop's ``record_sink``). Its thread appends the rows,
-    flushes at least every ``flush_s`` (a process killed loses at most that much of a log), updates
-    the run's status in the store when the logged state changes, and closes the run when its state
-    becomes ``done`` or ``halted`` (that row, the halt cycle itself, is the last one written),
-    storing the metrics that terminal record carries (its ``run_end``; ``metrics_for(run_id)``
-    for a record without one).
-
-    A log that cannot be written (disk full, read-only, I/O error) is reported once per run to
-    ``on_failure(run_id, reason)`` (the console halts the run) and logged once; the run's later
-    rows are dropped, but its record is still closed when its terminal state arrives. Every
-    failure of the store is logged at most once per ``log_repeat_s`` with a count of repeats.
-    """
-
-    def __init__(self, store: Store, columns: Iterable[str], metrics_for: Callable[[str], dict | None],
-                 halt_reason: Callable[[], str | None], records: RecordQueue | None = None,
-                 flush_s: float = 0.05, on_failure: Callable[[str, str], None] | None = None,
-                 log_repeat_s: float = 10.0):
-        self.store = store
-        self.columns = tuple(columns)
-        self.header = ",".join(self.columns)
-        self._state_index = self.columns.index("state")
-        self._metrics_for = metrics_for
-        self._halt_reason = halt_reason
-        self.flush_s = flush_s
-        self.on_failure = on_failure
-        self.records = records if records is not None else RecordQueue()
-        self._queue = self.records.queue
-        self._files: dict[str, tuple[Any, Any]] = {}
-        self._status: dict[str, str] = {}
-        self._closed: set[str] = set()
-        self._failed: dict[str, str] = {}
-        self._log_repeat_s = log_repeat_s
-        self._last_error: dict[str, list] = {}   # kind -> [time of the last line, repeats since]
-        self._thread = threading.Thread(target=self._run, name="run-log-writer", daemon=True)
-
-    @property
-    def failed(self) -> dict[str, str]:
-        """Runs whose log could not be written: {run id: reason}."""
-        return dict(self._failed)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self, timeout: float = 5.0) -> None:
-        """Write what is queued, flush and close every log, end the thread."""
-        self._queue.put(_STOP)
-        self._thread.join(timeout)
-
-    def drain(self, timeout: float = 2.0) -> bool:
-        """Wait until every record queued so far is written and flushed."""
-        done = threading.Event()
-        self._queue.put(done)
-        return done.wait(timeout)
-
-    def _error(self, kind: str, msg: str, *args) -> None:
-        """Log a failure once, then at most once per log_repeat_s with the count of repeats."""
-        now = time.monotonic()
-        entry = self._last_error.get(kind)
-        if entry is None:
-            self._last_error[kind] = [now, 0]
-            log.error(msg, *args)
-            return
-        entry[1] += 1
-        if now - entry[0] >= self._log_repeat_s:
-            log.error(msg + " (%d more times in the last %.0f s)", *args, entry[1], now - entry[0])
-            entry[0], entry[1] = now, 0
-
-    def _open(self, run_id: str):
-        fh = open_log(self.store.log_path(run_id), "a")
-        if fh.tell() == 0:
-            fh.write(self.header + "\n")
-        return fh, csv.writer(fh, lineterminator="\n")
-
-    def _fail(self, run_id: str, exc: BaseException) -> None:
-        """The log of `run_id` cannot be written: drop its file, report once."""
-        entry = self._files.pop(run_id, None)
-        if entry is not None:
-            try:
-                entry[0].close()
-            except OSError:
-                pass   # the buffered rows cannot be written either
-        if run_id in self._failed:
-            return
-        reason = f"the run log cannot be written ({_describe(exc)})"
-        self._failed[run_id] = reason
-        self._error(f"log:{run_id}", "run %s: %s; the run is halted and its later rows dropped", run_id, reason)
-        if self.on_failure is not None:
-            try:
-                self.on_failure(run_id, reason)
-            except Exception:
-                log.exception("run log writer: on_failure callback failed")
-
-    def _write(self, record) -> None:
-        run_id = record.run_id
-        if run_id in self._closed:
-            return
-        row = record.row
-        if run_id not in self._failed:
-            try:
-                entry = self._files.get(run_id)
-                if entry is None:
-                    entry = self._files[run_id] = self._open(run_id)
-                entry[1].writerow(row)
-            except OSError as exc:
-                self._fail(run_id, exc)
-        state = row[self._state_index]
-        if state != self._status.get(run_id):
-            self._status[run_id] = state
-            if state in ("done", "halted"):
-                self._close(run_id, state, getattr(record, "run_end", None))
-            else:
-                self.store.set_run_status(run_id, state)
-
-    def _close(self, run_id: str, state: str, end=None) -> None:
-        """The run's terminal row was written: close its log and store its end. `end` is the run's
-        end the terminal record carries (status, metrics, halt reason); a record without one gets
-        the metrics ``metrics_for`` knows at that moment."""
-        entry = self._files.pop(run_id, None)
-        self._closed.add(run_id)
-        if entry is not None:
-            try:
-                entry[0].close()
-            except OSError as exc:
-                self._fail(run_id, exc)
-        if end is not None:
-            metrics = end.metrics
-            reason = (end.halt_reason or self._halt_reason()) if state == "halted" else None
-        else:
-            metrics = self._metrics_for(run_id)
-            reason = self._halt_reason() if state == "halted" else None
-        if run_id in self._failed and metrics is not None:
-            metrics = {**metrics, "log_error": self._failed[run_id]}
-        self.store.finish_run(run_id, state, metrics, reason)
-
-    def _flush(self) -> None:
-        for run_id, (fh, _) in list(self._files.items()):
-            try:
-                fh.flush()
-            except OSError as exc:
-                self._fail(run_id, exc)
-
-    def _run(self) -> None:
-        next_flush = time.monotonic() + self.flush_s
-        while True:
-            try:
-                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
-            except queue.Empty:
-                item = None
-            try:
-                if item is _STOP:
-                    break
-                if isinstance(item, threading.Event):
-                    self._flush()
-                    item.set()
-                elif item is not None:
-                    self._write(item)
-                if time.monotonic() >= next_flush:
-                    self._flush()
-                    next_flush = time.monotonic() + self.flush_s
-            except Exception as exc:  # one bad record or a failing store must not end the logging of later cycles
-                self._error(type(exc).__name__, "run log writer: %s", exc)
-        self._flush()
-        for fh, _ in self._files.values():
-            try:
-                fh.close()
-            except OSError:
-                pass
-        self._files.clear()
-
-
-_STOP = object()
