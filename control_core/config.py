@@ -261,6 +261,14 @@ class StreamConfig(_Frozen):
         except StreamFormatError as exc:
             raise ValueError(str(exc)) from None
         return self
+class LogsConfig(_Frozen):
+    """The per-cycle logs the server keeps (docs/API.md, Sessions)."""
+
+    session_max_mb: float = Field(50.0, gt=0.0, le=100000.0,
+                                  description="bound of one session's log, MB (10^6 bytes): past it the "
+                                              "session's later cycles are not logged, with a journal warning")
+
+
 class UdpLinkConfig(_Frozen):
     """The I/O link over UDP (docs/PROTOCOL.md). The shared key is looked up, in order, in the
     environment variable STEWART_IO_KEY, in ``key``, in the file ``key_file``; it is never logged
@@ -510,6 +518,7 @@ class Config(_Frozen):
     plant: PlantConfig = PlantConfig()
     motion: MotionConfig = MotionConfig()
     stream: StreamConfig = StreamConfig()
+    logs: LogsConfig = Field(LogsConfig(), description="the per-cycle logs of the operating modes' sessions")
     hardware: HardwareConfig = Field(HardwareConfig(), description="the links to the platform's I/O unit")
     limits: LimitsConfig = LimitsConfig()
 

@@ -5,6 +5,8 @@ The API's shapes (the telemetry frame) are built from these at the server's edge
 from __future__ import annotations
 
 import math
+import secrets
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +15,8 @@ from .modes import pose_from_config
 from .run_metrics import POSE_NAMES, RunEnd
 from .statics import Payload
 
-__all__ = ["RunSpec", "CycleRecord", "LoopStatus", "LOG_COLUMNS", "POSE_NAMES", "pose_to_dict", "pose_from_dict"]
+__all__ = ["RunSpec", "CycleRecord", "LoopStatus", "LOG_COLUMNS", "POSE_NAMES", "pose_to_dict", "pose_from_dict",
+           "new_session_id"]
 
 LOG_COLUMNS: tuple[str, ...] = (
     ("t", "state")
@@ -39,6 +42,11 @@ def pose_from_dict(pose: dict) -> np.ndarray:
     return pose_from_config([pose[k] for k in POSE_NAMES])
 
 
+def new_session_id(kind: str) -> str:
+    """The id of a new session of an operating mode: ``KIND-YYYYmmddTHHMMSS-xxxxxx`` (UTC)."""
+    return f"{kind}-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """A run request: trajectory, controller and its parameter.
@@ -61,6 +69,8 @@ class CycleRecord:
     t : trajectory time, s (negative before the running phase). r, xi : cm, shape (6,).
     u : V. k : V/cm. f : static f_P_ix, kgf. pose : estimated on-line, cm/rad. cond : cond(D).
     run_end : on a run's terminal record (done or halted) only: the run's end with its metrics.
+    session : the operating mode's session the cycle belongs to (park, engage, move, stream and the
+    hold that follows), None outside one; session_end : the session's last record.
     """
 
     run_id: str | None
@@ -79,6 +89,8 @@ class CycleRecord:
     warnings: tuple[str, ...] = ()
     halt_reason: str | None = None
     run_end: RunEnd | None = None
+    session: str | None = None
+    session_end: bool = False
 
     @property
     def row(self) -> tuple:

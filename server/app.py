@@ -57,7 +57,7 @@ from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
 from .alarms import AlarmError
 from .control import ControlRefused
 from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
-                      state, telemetry, trajectories, web)
+                      sessions, state, telemetry, trajectories, web)
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import RunRefused, Runtime
@@ -431,7 +431,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 def _add_routes(app: FastAPI, settings: Settings) -> None:
     """One router per resource, the API pages' assets and the dashboard's static files."""
-    for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
+    for module in (health, state, config, payload, trajectories, safety, runs, sessions, experiments, halt, motion,
                    control, alarms, telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)

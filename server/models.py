@@ -274,6 +274,22 @@ class RunRecord(_Response):
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
 
 
+class SessionRecord(_Response):
+    id: str = Field(description="identifier of the session: KIND-YYYYmmddTHHMMSS-xxxxxx, UTC (text)")
+    kind: Literal["park", "engage", "move", "stream"] = Field(description="the mode command that started it (text)")
+    started: float = Field(description="its first cycle, s since the Unix epoch")
+    ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
+    user: str | None = Field(description="who commanded it, null when unknown (text)")
+    status: Literal["active", "ended", "interrupted"] = Field(description="active, ended, or interrupted (the "
+                                                                          "console stopped during it) (text)")
+    end_state: str | None = Field(description="the console state of its last cycle (text)")
+    halt_reason: str | None = Field(description="why it was halted or interrupted (text)")
+    rows: int = Field(description="cycles in its log (count)")
+    log_bytes: int = Field(description="size of its log, bytes")
+    log_error: str | None = Field(description="why its later cycles are not logged: the bound [logs] "
+                                              "session_max_mb reached, or the log cannot be written (text)")
+
+
 # --- experiments --------------------------------------------------------------------------------
 
 ExperimentStatus = Literal["computing", "done", "failed", "interrupted"]
@@ -575,6 +591,8 @@ class MotionStatus(_Response):
     gain: float | None = Field(None, description="the constant gain in force, V/cm (constant controller)")
     tau: float | None = Field(None, description="τ of the computed-force gain in force, s (computed_force)")
     stream: StreamCounts | None = Field(None, description="stream counters while streaming")
+    session: str | None = Field(None, description="the id of the mode's session (GET /api/sessions/{id}), null "
+                                                  "outside one (text)")
 
 
 class MotionAnswer(_Response):

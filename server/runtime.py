@@ -41,7 +41,7 @@ from .loop_process import LoopProcess
 from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
-from .persistence import RunLogWriter, Store
+from .persistence import RunLogWriter, SessionLogs, Store
 from .stream_ws import StreamGate
 
 log = logging.getLogger(__name__)
@@ -176,8 +176,11 @@ class Runtime:
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s)
         self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
+        self._commanded: dict[str, str] = {}   # a mode command's kind → who sent the last one
+        sessions = SessionLogs(store, ",".join(self.log_columns), int(self.cfg.logs.session_max_mb * 1e6),
+                               user_of=self._commanded.get, report=self._session_report)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
-                                   halt_reason=self._halt_reason, on_failure=self._log_failed)
+                                   halt_reason=self._halt_reason, on_failure=self._log_failed, sessions=sessions)
         self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)
         self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt)
         self.experiments = ExperimentRunner(store, self.cfg)
@@ -220,6 +223,13 @@ class Runtime:
     def _halt_reason(self) -> str | None:
         return self.loop.halt_reason
 
+    def note_command(self, kind: str, user: str) -> None:
+        """Who sent a mode command (park, engage, move, stream): the session it starts names them."""
+        self._commanded[kind] = user
+
+    def _session_report(self, message: str, data: dict) -> None:
+        self.journal.record("warning", "loop", message, data, key=f"session-log:{data.get('session')}")
+
     def _udp_dropped(self, count: int) -> None:
         self.stream_gate.udp_dropped(count)
         self.loop.stream_dropped(count)
@@ -237,6 +247,7 @@ class Runtime:
         the console halted until an operator has looked at the platform and reset."""
         self.journal.start()
         interrupted = self.store.recover()
+        self.store.recover_sessions()
         if interrupted and self.loop.mode == "hardware":
             self.loop.halt(f"previous run interrupted: run {interrupted[-1]} was active when the console "
                            f"process ended; check the platform, then reset")

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from control_core import loop, states as vocabulary
 from control_core.trajectory import FIELDS
-from server import models, store
+from server import models, persistence as store
 from server.app import create_app
 from server.settings import Settings
 

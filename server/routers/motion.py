@@ -69,6 +69,7 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 def park(runtime: RuntimeDep, user: Operator) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
     runtime.control.require(user, "park")
+    runtime.note_command("park", user.name)
     try:
         runtime.loop.park()
     except ValueError as exc:
@@ -81,6 +82,7 @@ def park(runtime: RuntimeDep, user: Operator) -> dict:
 def engage(runtime: RuntimeDep, user: Operator) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
     runtime.control.require(user, "engage")
+    runtime.note_command("engage", user.name)
     _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
     try:
         runtime.loop.engage()
@@ -94,6 +96,7 @@ def engage(runtime: RuntimeDep, user: Operator) -> dict:
 def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
     runtime.control.require(user, "move")
+    runtime.note_command("move", user.name)
     q = _pose_q(req.pose)
     _check_path(runtime, q, req.speed_scale, "to the pose")
     try:
@@ -114,6 +117,7 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -
     check_run_parameters(runtime.cfg, req.gain, req.tau)
     source = _check_source(req.source)
     runtime.control.require(user, "stream start")
+    runtime.note_command("stream", user.name)
     try:
         runtime.loop.stream_start(req.controller, req.gain, req.tau, None if source == WS_SOURCE else source)
     except ValueError as exc:
