@@ -364,3 +364,22 @@ def test_halt_while_holding_is_an_alarm_naming_the_mode(modes, browser_console):
     assert httpx.post(f"{browser_console}/api/halt/reset", headers=_auth()).status_code == 200
     d.wait_state("idle", "done", timeout_ms=10000)
     page.wait_for_function("!document.getElementById('park-btn').disabled", timeout=5000)
+
+
+def test_the_sessions_are_listed_next_to_the_run_history_with_their_log(modes, browser_console):
+    d = modes()
+    page = d.page
+    _wait_frames(page)
+    _engage(d, browser_console)
+    sid = httpx.get(f"{browser_console}/api/sessions", timeout=5).json()[0]["id"]
+    assert sid.startswith(("engage-", "move-")), sid
+    page.click("#sessions-refresh")
+    row = page.locator(f"[data-testid=sessions-table] tr[data-session='{sid}']")
+    row.wait_for(timeout=10000)
+    assert row.get_attribute("data-kind") in ("engage", "move")
+    link = row.locator("a")
+    assert link.get_attribute("href") == f"/api/sessions/{sid}/log.csv"
+    log = httpx.get(f"{browser_console}{link.get_attribute('href')}", timeout=10)
+    assert log.status_code == 200 and log.text.startswith("t,state,")
+    assert page.locator("a[href='#sessions']").count() == 1
+    _no_side_scroll(page)

@@ -4,7 +4,7 @@
 //   alarms.js   latched alarms and the journal         | telemetry.js buffer and websocket
 //   charts.js   live and report charts                 | links.js    link and pose tables
 //   report.js   safety report                          | trajectory.js, runctl.js, setup.js
-//   history.js  run history                            | experiments.js, viewer.js, dialog.js
+//   history.js  run history, sessions.js the sessions  | experiments.js, viewer.js, dialog.js
 //   modes.js    park, engage, move, stream              | format.js   every number, time and age
 
 import { request } from "./api.js";
@@ -15,6 +15,7 @@ import { confirmDialog } from "./dialog.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { $, el, fmtPlain, setText, showMsg } from "./format.js";
 import { renderRuns } from "./history.js";
+import { renderSessions } from "./sessions.js";
 import { LinksTable, updatePoseTable } from "./links.js";
 import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRun } from "./runctl.js";
@@ -282,6 +283,18 @@ async function refreshRuns() {
   }
 }
 
+let sessionsInFlight = false;
+async function refreshSessions() {
+  if (sessionsInFlight) return;
+  sessionsInFlight = true;
+  try {
+    const res = await request("GET", "/api/sessions");
+    renderSessions($("sessions-table").querySelector("tbody"), Array.isArray(res) ? res : []);
+  } catch { /* the next refresh tries again */ } finally {
+    sessionsInFlight = false;
+  }
+}
+
 function renderTauDefault() {
   const kStar = app.cfg?.control?.k_star;
   const tau = app.trajectory?.default_tau_s;
@@ -375,6 +388,7 @@ async function start() {
   wireThresholds();
   wireModes();
   $("runs-refresh").addEventListener("click", refreshRuns);
+  $("sessions-refresh").addEventListener("click", refreshSessions);
   experiments = new ExperimentsPanel($("experiments"), { onAuthError: handleAuthError, onChange: updateControls });
   onControls(() => experiments?.updateButtons());
   document.addEventListener("run:started", () => { refreshRuns(); renderBanner(alarms); });
@@ -394,6 +408,8 @@ async function start() {
   setInterval(watchConnection, WATCH_MS);
   setInterval(refreshThresholds, 5000);
   setInterval(refreshRuns, 5000);
+  refreshSessions();
+  setInterval(refreshSessions, 5000);
   setInterval(() => alarms.refreshJournal(), 5000);
   setInterval(() => experiments.refresh(), 5000);
   fitCharts();
