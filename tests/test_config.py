@@ -63,6 +63,8 @@ BAD_VALUES = [
     ("sensors", "lvdt_v_per_cm", 0.0, "V per cm"),
     ("control", "rate_hz", 0.0, "Hz"),
     ("safety", "cond_halt", 0.5, "dimensionless"),
+    ("logs", "session_max_mb", 0.0, "MB"),
+    ("logs", "session_max_mb", 1e6, "MB"),
 ]
 
 

@@ -219,7 +219,7 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
             await _reply(ws, {"followed": False, "reason": f"{user.name} is not in control "
                               f"({runtime.control.holder or 'nobody'} is): only the holder's targets are followed"})
             continue
-        refused = runtime.stream_gate.admit(session, user.name)
+        refused = runtime.stream_gate.admit(session, user.name) if runtime.loop.state == "streaming" else None
         if refused is not None:   # another session's stream: dropped here, counted, never a target
             await run_in_threadpool(runtime.loop.stream_dropped, 1)
             await _reply(ws, {"followed": False, "reason": refused})
