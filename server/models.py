@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
-                                 MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
+                                 LogsConfig, MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
 from control_core.loop import CONTROLLERS, POSE_NAMES, STATES
 from control_core.trajectory import FIELDS as TRAJECTORY_FIELDS
 from control_core.states import RUN_STATUSES
@@ -466,6 +466,7 @@ class ConfigResponse(Config):
     motion: MotionConfig = Field(description="park and neutral poses, generator limits, on-line envelope "
                                              "(cm, deg, cm/s, deg/s, kgf, ms, s)")
     stream: StreamConfig = Field(description="text format of streamed pose targets (text, cm, deg)")
+    logs: LogsConfig = Field(description="the bound of a session's per-cycle log (MB)")
     limits: LimitsConfig = Field(description="what a request may ask: payload (kgf, cm), controller (k*, s), "
                                              "thresholds (dimensionless, 1/s), trajectories (count, s)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")

@@ -3,13 +3,14 @@ spec and metrics (SQLite from the standard library), and each run's per-cycle lo
 
 Layout of the data directory::
 
-    console.sqlite3        trajectories, runs, experiments, the event journal, and the payload
-                           and thresholds last accepted (restored at the next start)
+    console.sqlite3        trajectories, runs, experiments, sessions, the event journal, and the
+                           payload and thresholds last accepted (restored at the next start)
     logs/<run id>.csv      one row per control cycle, columns control_core.loop.LOG_COLUMNS
+    logs/sessions/<id>.csv the same, one per operating mode's session (server/persistence/sessions.py)
     experiments/<id>/      an experiment's logs, figures and report.json (server/experiments.py)
 
 The per-cycle rows come from the loop's ``record_sink`` (called in the loop thread, so it only
-appends to a queue); `RunLogWriter` writes them in its own thread and flushes at least every
+appends to a queue); `RunLogWriter` (server/persistence/writer.py) writes them in its own thread and flushes at least every
 ``flush_s`` seconds (0.05 s), so a process that dies loses at most that much of a log. On the next
 start `Store.recover()` marks the run that was active as ``interrupted`` (ended at its log's last
 flush) and cuts its log after the last complete row; `Store.recover_experiments()` marks an
