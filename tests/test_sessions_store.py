@@ -97,3 +97,17 @@ def test_a_session_left_active_is_interrupted_at_the_next_start(tmp_path):
     s = again.get_session("move-20260101T000000-000003")
     assert s["status"] == "interrupted" and "console process ended" in s["halt_reason"]
     assert again.session_log_path(s["id"]).read_bytes().endswith(b"\n")
+
+
+def test_a_session_without_its_last_record_is_interrupted_when_the_next_begins(tmp_path):
+    store = Store(tmp_path)
+    w = writer(store)
+    for c in range(4):
+        w.records(rec(c, "move-20260101T000000-000004"))
+    w.records(rec(0, "engage-20260101T000000-000005", "moving"))   # a new loop: its cycles from 0 again
+    assert w.drain()
+    old = store.get_session("move-20260101T000000-000004")
+    assert old["status"] == "interrupted" and old["rows"] == 4 and "not recorded" in old["halt_reason"], old
+    assert store.get_session("engage-20260101T000000-000005")["status"] == "active"
+    w.stop()
+    assert store.get_session("engage-20260101T000000-000005")["status"] == "interrupted"

@@ -13,7 +13,8 @@ session's log is bounded (``[logs] session_max_mb``): past the bound its later c
 logged, once, with a journal warning and ``log_error`` saying so; a log that cannot be written
 (disk full, read-only, not a directory) is reported the same way and the motion goes on. Sessions
 are kept like runs (in the data directory, until it is cleared); one still active when the
-console stopped is marked ``interrupted`` at the next start.
+console stopped is marked ``interrupted`` at the next start, and one whose last record never came
+(a replaced loop process) when the next session begins.
 """
 from __future__ import annotations
 
@@ -162,6 +163,7 @@ class SessionLogs:
             return
         s = self._open.get(sid)
         if s is None:
+            self._orphans()
             s = self._open[sid] = self._begin(sid)
         # A session ended by the next command gets its last record again, marked: no second row.
         if not (record.session_end and record.cycle == s.last_cycle):
@@ -233,6 +235,14 @@ class SessionLogs:
         self._closed.add(s.id)
         self._close_file(s)
         self.store.finish_session(s.id, status, end_state, halt_reason, s.rows, s.bytes, s.error)
+
+    def _orphans(self) -> None:
+        """A new session begins while another never got its last record (the loop process was
+        replaced, or its end was lost): that one is interrupted, ended at its last cycle."""
+        for s in list(self._open.values()):
+            log.warning("session %s: no last record before the next session; marked interrupted", s.id)
+            self._finish(s, "interrupted", s.last_state, "the session's end was not recorded (the loop was "
+                                                         "restarted or its last record lost)")
 
     def flush(self) -> None:
         for s in list(self._open.values()):
