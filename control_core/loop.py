@@ -23,7 +23,6 @@ The loop never touches a device except through :class:`~control_core.drivers.bas
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -47,8 +46,7 @@ from .modes import (MotionTask, StreamCounters, canonical_source, hold_due, is_f
 from .monitors import SENSOR_RULES, STATICS_RULES, CycleData, LostFrames, Stall, Standstill, build_rules
 from .motion import Envelope, MotionGenerator, MotionLimits
 from .reference import TrajectoryReference
-from .records import (LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, new_session_id, pose_from_dict,
-                      pose_to_dict)
+from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, Sessions, pose_from_dict, pose_to_dict
 from .run_metrics import RunEnd, RunMetrics
 from .scheduler import LOG_REPEAT_S, LogThrottle, Scheduler, Timing
 from .states import (ACTIVE_STATES, MOTION_STATES, RESTING_STATES, RUN_STATES, RUN_STATUSES, START_STATES, STATES,
@@ -144,8 +142,7 @@ class ControlLoop:
         self._throttle = LogThrottle()
         self._task: MotionTask | None = None
         self._pending_motion: tuple | None = None
-        self._session: str | None = None            # the operating mode's session under way
-        self._session_tail: CycleRecord | None = None   # a session's last record, handed next cycle
+        self._sessions = Sessions()       # the operating mode's session under way (records.py)
         self._data = CycleData()
         self._sensor_rules = build_rules(SENSOR_RULES, cfg, self.dt)
         self._statics_rules = build_rules(STATICS_RULES, cfg, self.dt)
@@ -278,7 +275,7 @@ class ControlLoop:
             self._pending = None
             self._task = None
             self._pending_motion = None
-            self._end_session()
+            self._sessions.end(self._latest)
             for rule in (*self._sensor_rules, *self._statics_rules, self._lost):
                 rule.reset()
             self.estimator.reset()
@@ -326,39 +323,8 @@ class ControlLoop:
                 self._task = None
                 self._pending_motion = (kind, target, speed_scale, label)
             self._sm.fire(Event.PARK if kind == "park" else Event.MOVE)
-            self._begin_session(session or kind)
+            self._sessions.begin(session or kind, self._latest)
             log.info("%s %s", self._sm.state, label)
-
-    def _begin_session(self, kind: str) -> None:
-        """A mode command starts a session (lock held); the one under way ends."""
-        self._end_session()
-        self._session = new_session_id(kind)
-
-    def _end_session(self) -> None:
-        """The session under way ends (a new command, a run, a reset; lock held): its last record
-        is handed again, marked as its end, before the next cycle's."""
-        last = self._latest
-        if self._session is not None and last is not None and last.session == self._session:
-            self._session_tail = dataclasses.replace(last, session_end=True)
-        self._session = None
-
-    def _session_of(self, state: str) -> tuple[str | None, bool]:
-        """The session of this cycle's record and whether it is its last (a halt, parked)."""
-        session = self._session
-        if session is not None and state in ("halted", "parked"):
-            self._session = None
-            return session, True
-        return session, False
-
-    def _to_sink(self, rec: CycleRecord, of_run: bool) -> None:
-        """A cycle's record to the sink when it is a run's or a session's (after a session's end)."""
-        tail, self._session_tail = self._session_tail, None
-        if self.record_sink is None:
-            return
-        if tail is not None:
-            self.record_sink(tail)
-        if of_run or rec.session is not None:
-            self.record_sink(rec)
 
     def _motion_controller(self, tau: float) -> Controller:
         """The computed-force law of a mode (park, engage, move, hold), checked against
@@ -402,7 +368,7 @@ class ControlLoop:
             # A new stream: a new source (the named one, else the first sender) and counts.
             task.stream = StreamCounters(source=source, named=source is not None, last_cycle=self._cycle)
             self._sm.fire(Event.STREAM_START)
-            self._begin_session("stream")
+            self._sessions.begin("stream", self._latest)
             log.info("streaming (%s, gain %s V/cm, tau %s s)", controller, law.gain, law.tau)
 
     def stream_accept(self, source: str | None = None) -> str | None:
@@ -478,7 +444,7 @@ class ControlLoop:
         return {"kind": task.kind, "label": task.label, "target": pose_to_dict(task.target),
                 "seconds_left": task.seconds_left(), "controller": task.controller.name,
                 "gain": task.controller.gain, "tau": task.controller.tau,
-                "stream": task.stream.as_dict() if task.kind == "stream" else None, "session": self._session}
+                "stream": task.stream.as_dict() if task.kind == "stream" else None, "session": self._sessions.current}
 
     def timing(self) -> dict:
         """Period (median), lateness of the cycles' starts (jitter p50/p99/max: the real lateness,
@@ -581,11 +547,9 @@ class ControlLoop:
                           cycle=self._cycle, t=run.time(self._cycle, self.dt) if run is not None else 0.0,
                           state="halted", r=zeros, xi=xi, u=zeros, k=zeros, f=zeros,
                           pose=self.estimator.pose.copy(), cond=0.0, margins=np.zeros((6, 2)), pose_cmd=None,
-                          halt_reason=reason, run_end=run_end, session=self._session,
-                          session_end=self._session is not None)
-        self._session = None
+                          halt_reason=reason, run_end=run_end, **self._sessions.of("halted"))
         try:
-            self._to_sink(rec, run is not None)
+            self._sessions.hand(self.record_sink, rec, run is not None)
         except Exception:
             log.exception("record sink failed for the halt cycle")
         if run is not None:
@@ -769,12 +733,11 @@ class ControlLoop:
                 run_end = self._end_run(state)
         # A record names its run; between runs, the last one (so a frame never pairs a new
         # run's id with the previous run's state).
-        session, session_end = self._session_of(state)
         rec = CycleRecord(run_id=run.spec.run_id if run is not None else self._last_run_id, cycle=cycle, t=t,
                           state=state, r=r, xi=xi, u=u, k=k, f=f, pose=pose, cond=cond, margins=margins,
                           pose_cmd=pose_cmd, warnings=tuple(warnings), halt_reason=self._halt_reason,
-                          run_end=run_end, session=session, session_end=session_end)
-        self._to_sink(rec, run is not None)
+                          run_end=run_end, **self._sessions.of(state))
+        self._sessions.hand(self.record_sink, rec, run is not None)
         self._latest = rec
         if run_end is not None:
             self._announce(run_end)
@@ -812,7 +775,7 @@ class ControlLoop:
             sm.fire(Event.TRAJECTORY_END)
 
     def _begin_run(self, spec: RunSpec, controller: Controller, reference: TrajectoryReference) -> None:
-        self._end_session()
+        self._sessions.end(self._latest)
         self._pending = None
         self._task = None
         self._pending_motion = None

@@ -4,6 +4,7 @@ The API's shapes (the telemetry frame) are built from these at the server's edge
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import secrets
 import time
@@ -16,7 +17,7 @@ from .run_metrics import POSE_NAMES, RunEnd
 from .statics import Payload
 
 __all__ = ["RunSpec", "CycleRecord", "LoopStatus", "LOG_COLUMNS", "POSE_NAMES", "pose_to_dict", "pose_from_dict",
-           "new_session_id"]
+           "new_session_id", "Sessions"]
 
 LOG_COLUMNS: tuple[str, ...] = (
     ("t", "state")
@@ -121,3 +122,42 @@ class LoopStatus:
     payload: Payload
     cond_halt: float
     motion: dict | None
+
+
+class Sessions:
+    """The loop's operating-mode sessions (docs/API.md, Sessions), used under the loop's lock.
+
+    A mode command ``begin``s one (the one under way ends); ``end`` ends it (a run's start, a
+    reset); ``of(state)`` gives a cycle record its ``session`` and ``session_end`` (a halt or
+    ``parked`` is its last); ``hand`` gives the sink a run's or a session's record, after the
+    last record of a session ended by a command, handed again marked as its end.
+    """
+
+    def __init__(self) -> None:
+        self.current: str | None = None
+        self._tail: CycleRecord | None = None
+
+    def begin(self, kind: str, latest: CycleRecord | None) -> None:
+        self.end(latest)
+        self.current = new_session_id(kind)
+
+    def end(self, latest: CycleRecord | None) -> None:
+        if self.current is not None and latest is not None and latest.session == self.current:
+            self._tail = dataclasses.replace(latest, session_end=True)
+        self.current = None
+
+    def of(self, state: str) -> dict:
+        session = self.current
+        last = session is not None and state in ("halted", "parked")
+        if last:
+            self.current = None
+        return {"session": session, "session_end": last}
+
+    def hand(self, sink, rec: CycleRecord, of_run: bool) -> None:
+        tail, self._tail = self._tail, None
+        if sink is None:
+            return
+        if tail is not None:
+            sink(tail)
+        if of_run or rec.session is not None:
+            sink(rec)
