@@ -111,3 +111,23 @@ def test_a_session_without_its_last_record_is_interrupted_when_the_next_begins(t
     assert store.get_session("engage-20260101T000000-000005")["status"] == "active"
     w.stop()
     assert store.get_session("engage-20260101T000000-000005")["status"] == "interrupted"
+
+
+def test_a_database_that_refuses_the_session_is_reported_once(tmp_path, monkeypatch):
+    from server.persistence import StorageError
+    store = Store(tmp_path)
+    calls = []
+
+    def refuse(*args):
+        calls.append(args)
+        raise StorageError("storage: cannot write the database: database or disk is full (free space)")
+
+    monkeypatch.setattr(store, "add_session", refuse)
+    reports: list = []
+    w = writer(store, reports=reports)
+    for c in range(50):
+        w.records(rec(c, "park-20260101T000000-000006", "parking"))
+    assert w.drain()
+    assert len(calls) == 1 and len(reports) == 1 and "cannot be stored" in reports[0], reports
+    assert not store.session_log_path("park-20260101T000000-000006").exists()
+    w.stop()

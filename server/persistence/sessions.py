@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from . import files as _files
-from .files import describe
+from .files import StorageError, describe
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +182,11 @@ class SessionLogs:
         except Exception:
             user = None
         s = _Open(sid, updated=time.monotonic())
-        self.store.add_session(sid, kind, user, time.time())
+        try:
+            self.store.add_session(sid, kind, user, time.time())
+        except StorageError as exc:   # the database full or read-only: reported, the motion goes on
+            self._stop(s, f"the session cannot be stored ({exc}); its cycles are not logged")
+            return s
         try:
             self.store.sessions_dir.mkdir(parents=True, exist_ok=True)
             s.fh = _files.open_log(self.store.session_log_path(sid), "w")
