@@ -254,11 +254,11 @@ def test_a_ws_stream_follows_its_first_session_only_and_accept_binds_a_restarted
                                               for m in replies), replies
             # A UDP sender: dropped in the listener, counted as udp.
             send_sines(udp, sources_console, 20)
+            # (dropped is the loop's, of the latest frame; dropped_by the edge's, as of now)
             counts = wait_counts(c, lambda k: k["dropped_by"]["other_session"] == 21
-                                 and k["dropped_by"]["udp"] == 20)
+                                 and k["dropped_by"]["udp"] == 20 and k["dropped"] >= 41)
             assert counts["received"] < 31 and counts["source"] == bound, counts
-            assert counts["dropped"] >= 41, counts
-            target = c.get("/api/state").json()
+            state = c.get("/api/state").json()["state"]
             # The accept: the next session to send (the restarted one) is bound.
             r = c.post("/api/stream/source/accept")
             assert r.status_code == 200 and r.json()["previous"] == bound, r.text
@@ -270,6 +270,10 @@ def test_a_ws_stream_follows_its_first_session_only_and_accept_binds_a_restarted
         finally:
             first.close()
             second.close()
-        assert target["state"] == "streaming"
+        assert state == "streaming"
         assert c.post("/api/stream/stop").status_code == 200
-        assert c.get("/api/state").json()["stream"] is None
+        # The state's stream is the latest frame's: gone within a frame of the stop.
+        deadline = time.monotonic() + 5
+        while c.get("/api/state").json()["stream"] is not None:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
