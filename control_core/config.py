@@ -262,6 +262,14 @@ class StreamConfig(_Frozen):
         except StreamFormatError as exc:
             raise ValueError(str(exc)) from None
         return self
+class LogsConfig(_Frozen):
+    """The per-cycle logs the server keeps (docs/API.md, Sessions)."""
+
+    session_max_mb: float = Field(50.0, gt=0.0, le=100000.0,
+                                  description="bound of one session's log, MB (10^6 bytes): past it the "
+                                              "session's later cycles are not logged, with a journal warning")
+
+
 class Config(_Frozen):
     geometry: GeometryConfig = GeometryConfig()
     weights: WeightsConfig = WeightsConfig()
@@ -273,6 +281,7 @@ class Config(_Frozen):
     plant: PlantConfig = PlantConfig()
     motion: MotionConfig = MotionConfig()
     stream: StreamConfig = StreamConfig()
+    logs: LogsConfig = Field(LogsConfig(), description="the per-cycle logs of the operating modes' sessions")
     hardware: HardwareConfig = Field(HardwareConfig(), description="the links to the platform's I/O unit")
     limits: LimitsConfig = LimitsConfig()
 

@@ -59,14 +59,15 @@ from .alarms import AlarmError
 from .control import ControlRefused
 from .kept_state import Keeper, KeptState
 from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
-                      state, telemetry, trajectories, web)
+                      sessions, state, telemetry, trajectories, web)
 from .routers.control import may_hold_control
 from .routers.halt import HALT_PATH
 from .routers.telemetry import WS_HALT_REASON, TelemetryHub
 from .runtime import RunRefused, Runtime
 from .security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
-from .store import StorageError, Store
+from .persistence import StorageError, Store
+from .stream_ws import with_gate
 from .users import UserStore
 
 log = logging.getLogger(__name__)
@@ -372,7 +373,7 @@ def create_app(settings: Settings, *, store: Store | None = None, halt_socket=No
 def _frame_source(runtime: Runtime):
     """The loop's snapshot with what the server holds: the standing alarms and who is in control."""
     def snapshot() -> dict:
-        return {**runtime.loop.snapshot(), "alarms": runtime.alarms.active_ids(), "alarms_rev": runtime.alarms.version,
+        return {**with_gate(runtime.loop.snapshot(), runtime.stream_gate), "alarms": runtime.alarms.active_ids(), "alarms_rev": runtime.alarms.version,
                 "control": runtime.control.holder}
     return snapshot
 
@@ -438,7 +439,7 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 def _add_routes(app: FastAPI, settings: Settings) -> None:
     """One router per resource, the API pages' assets and the dashboard's static files."""
-    for module in (health, state, config, payload, trajectories, safety, runs, experiments, halt, motion,
+    for module in (health, state, config, payload, trajectories, safety, runs, sessions, experiments, halt, motion,
                    control, alarms, telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)

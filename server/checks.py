@@ -19,7 +19,7 @@ from control_core.trajectory import parse_document
 
 from .limits import CheckGate, Refusal, check_poses, first_time_above, item
 from .loop_handle import LoopHandle
-from .store import Store
+from .persistence import Store
 
 
 def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:

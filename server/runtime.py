@@ -42,7 +42,8 @@ from .loop_process import LoopProcess
 from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings
-from .store import RunLogWriter, Store
+from .persistence import RunLogWriter, SessionLogs, Store
+from .stream_ws import StreamGate
 
 log = logging.getLogger(__name__)
 
@@ -160,12 +161,16 @@ class Runtime:
                                         arm_timeout_s=settings.arm_timeout_s,
                                         halt_reason=lambda: self.loop.halt_reason)
         self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
+        self._commanded: dict[str, str] = {}   # a mode command's kind → who sent the last one
+        sessions = SessionLogs(store, ",".join(self.log_columns), int(self.cfg.logs.session_max_mb * 1e6),
+                               user_of=self._commanded.get, report=self._session_report)
         self.writer = RunLogWriter(store, self.log_columns, metrics_for=self._run_metrics,
-                                   halt_reason=self._halt_reason, on_failure=self._log_failed)
+                                   halt_reason=self._halt_reason, on_failure=self._log_failed, sessions=sessions)
         self.loop: LoopHandle = build_loop(settings, self.cfg, self.writer.records)
         self.viewer = build_viewer(settings, self.cfg, self.loop, self._viewer_halt, lambda: self.control.holder)
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
+        self.stream_gate = StreamGate()   # a "ws" stream's websocket session (server/stream_ws.py)
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
@@ -202,6 +207,17 @@ class Runtime:
     def _halt_reason(self) -> str | None:
         return self.loop.halt_reason
 
+    def note_command(self, kind: str, user: str) -> None:
+        """Who sent a mode command (park, engage, move, stream): the session it starts names them."""
+        self._commanded[kind] = user
+
+    def _session_report(self, message: str, data: dict) -> None:
+        self.journal.record("warning", "loop", message, data, key=f"session-log:{data.get('session')}")
+
+    def _udp_dropped(self, count: int) -> None:
+        self.stream_gate.udp_dropped(count)
+        self.loop.stream_dropped(count)
+
     def _log_failed(self, run_id: str, reason: str) -> None:
         """The run's log cannot be written: a run must not go on unrecorded."""
         self.loop.halt(f"{reason}: run halted")
@@ -215,6 +231,7 @@ class Runtime:
         the console halted until an operator has looked at the platform and reset."""
         self.journal.start()
         interrupted = self.store.recover()
+        self.store.recover_sessions()
         if interrupted and self.loop.mode == "hardware":
             self.loop.halt(f"previous run interrupted: run {interrupted[-1]} was active when the console "
                            f"process ended; check the platform, then reset")
@@ -245,7 +262,7 @@ class Runtime:
             from .stream_udp import UdpPoseStream
             self.stream_udp = UdpPoseStream(self.settings.host, self.settings.stream_udp_port,
                                             StreamFormat.from_config(self.cfg.stream),
-                                            self.loop.stream_target, self.loop.stream_dropped,
+                                            self.loop.stream_target, self._udp_dropped,
                                             streaming=lambda: self.loop.state == "streaming")
             self.stream_udp.start()
         if self.viewer is not None:

@@ -23,7 +23,7 @@ MAX_SERVER_MODULE_LINES = 600
 MAX_SERVER_CLASS_LINES = 400
 #: Server modules still over those sizes, to be split in turn (each must still be over: the list
 #: only shrinks).
-LARGE_SERVER_MODULES = ("server/halt_port.py", "server/loop_process.py", "server/store.py")
+LARGE_SERVER_MODULES = ("server/halt_port.py", "server/loop_process.py")
 
 
 def modules() -> dict[str, Path]:

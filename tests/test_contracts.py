@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from control_core import loop, states as vocabulary
 from control_core.trajectory import FIELDS
-from server import store
+from server import persistence as store
 from server.models import common, motion, runs
 from server.app import create_app
 from server.settings import Settings

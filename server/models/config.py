@@ -7,7 +7,8 @@ from typing import Annotated, Literal
 from pydantic import ConfigDict, Field
 
 from control_core.config import (ActuatorConfig, Config, ControlConfig, GeometryConfig, LimitsConfig, LinksConfig,
-                                 MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig, WeightsConfig)
+                                 LogsConfig, MotionConfig, PlantConfig, SafetyConfig, SensorsConfig, StreamConfig,
+                                 WeightsConfig)
 
 from .common import ConsoleState, Controller, RunStatus, _Request, _Response
 
@@ -116,6 +117,7 @@ class ConfigResponse(Config):
     motion: MotionConfig = Field(description="park and neutral poses, generator limits, on-line envelope "
                                              "(cm, deg, cm/s, deg/s, kgf, ms, s)")
     stream: StreamConfig = Field(description="text format of streamed pose targets (text, cm, deg)")
+    logs: LogsConfig = Field(description="the bound of a session's per-cycle log (MB)")
     limits: LimitsConfig = Field(description="what a request may ask: payload (kgf, cm), controller (k*, s), "
                                              "thresholds (dimensionless, 1/s), trajectories (count, s)")
     viewer_url: str | None = Field(description="URL of the viser 3D view (text), null when it is disabled")

@@ -173,6 +173,22 @@ class RunRecord(_Response):
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
 
 
+class SessionRecord(_Response):
+    id: str = Field(description="identifier of the session: KIND-YYYYmmddTHHMMSS-xxxxxx, UTC (text)")
+    kind: Literal["park", "engage", "move", "stream"] = Field(description="the mode command that started it (text)")
+    started: float = Field(description="its first cycle, s since the Unix epoch")
+    ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
+    user: str | None = Field(description="who commanded it, null when unknown (text)")
+    status: Literal["active", "ended", "interrupted"] = Field(description="active, ended, or interrupted (the "
+                                                                          "console stopped during it) (text)")
+    end_state: str | None = Field(description="the console state of its last cycle (text)")
+    halt_reason: str | None = Field(description="why it was halted or interrupted (text)")
+    rows: int = Field(description="cycles in its log (count)")
+    log_bytes: int = Field(description="size of its log, bytes")
+    log_error: str | None = Field(description="why its later cycles are not logged: the bound [logs] "
+                                              "session_max_mb reached, or the log cannot be written (text)")
+
+
 # --- experiments --------------------------------------------------------------------------------
 
 ExperimentStatus = Literal["computing", "done", "failed", "interrupted"]

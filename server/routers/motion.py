@@ -25,6 +25,7 @@ from ..auth import user_of_token
 from ..limits import Refusal, check_run_parameters, item, parameter_items
 from ..models.motion import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
                              StreamStartRequest, WsStreamAuth, WsStreamTarget)
+from ..stream_ws import WS_SOURCE, next_session_id
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,7 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 def park(runtime: RuntimeDep, user: Operator) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
     with runtime.control.motion(user, "park"):
+        runtime.note_command("park", user.name)
         try:
             runtime.loop.park()
         except ValueError as exc:
@@ -80,6 +82,7 @@ def park(runtime: RuntimeDep, user: Operator) -> dict:
 def engage(runtime: RuntimeDep, user: Operator) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
     with runtime.control.motion(user, "engage"):
+        runtime.note_command("engage", user.name)
         _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
         try:
             runtime.loop.engage()
@@ -93,6 +96,7 @@ def engage(runtime: RuntimeDep, user: Operator) -> dict:
 def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
     """A jerk-limited move to the pose at ``speed_scale`` of the limits: moving → holding there."""
     with runtime.control.motion(user, "move"):
+        runtime.note_command("move", user.name)
         q = _pose_q(req.pose)
         _check_path(runtime, q, req.speed_scale, "to the pose")
         try:
@@ -113,10 +117,12 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -
     check_run_parameters(runtime.cfg, req.gain, req.tau)
     source = _check_source(req.source)
     with runtime.control.motion(user, "stream start"):
+        runtime.note_command("stream", user.name)
         try:
-            runtime.loop.stream_start(req.controller, req.gain, req.tau, source)
+            runtime.loop.stream_start(req.controller, req.gain, req.tau, None if source == WS_SOURCE else source)
         except ValueError as exc:
             raise _refused(exc) from None
+    runtime.stream_gate.start(source)
     if runtime.stream_udp is not None:
         runtime.stream_udp.follow(source)
     return {"state": runtime.loop.state}
@@ -130,11 +136,14 @@ def stream_accept(runtime: RuntimeDep, user: Operator, req: StreamAcceptRequest 
     from now on. The source given up is named in the answer and journaled; 409 when not
     streaming."""
     source = _check_source(req.source if req is not None else None)
+    if source is None and runtime.stream_gate.active:
+        source = WS_SOURCE   # a "ws" stream takes the next websocket session, never a UDP sender
     runtime.control.require(user, "stream source accept")
     try:
-        previous = runtime.loop.stream_accept(source)
+        previous = runtime.loop.stream_accept(None if source == WS_SOURCE else source)
     except ValueError as exc:
         raise _refused(exc) from None
+    runtime.stream_gate.accept(source)
     if runtime.stream_udp is not None:
         runtime.stream_udp.follow(source)
     log.info("stream source accepted: %s (was %s)", source or "the next sender", previous)
@@ -146,6 +155,7 @@ def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
     """streaming → holding where the platform is."""
     runtime.control.require(user, "stream stop")
     runtime.loop.stream_stop()
+    runtime.stream_gate.stop()
     if runtime.stream_udp is not None:
         runtime.stream_udp.idle()
     return {"state": runtime.loop.state}
@@ -153,12 +163,12 @@ def stream_stop(runtime: RuntimeDep, user: Operator) -> dict:
 
 def _check_source(source: str | None) -> str | None:
     """A named stream source in its canonical form; Refusal 422 naming the field otherwise."""
-    if source is None:
-        return None
+    if source is None or source == WS_SOURCE:
+        return source
     try:
         return canonical_source(source)
     except ValueError as exc:
-        raise Refusal(422, str(exc), [item(str(exc), "source", source[:64], "udp:IPv4:PORT (PORT 1-65535)",
+        raise Refusal(422, str(exc), [item(str(exc), "source", source[:64], "udp:IPv4:PORT (PORT 1-65535) or ws",
                                            "text")]) from None
 
 
@@ -190,6 +200,7 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         return
     client = ws.client
     source = f"ws:{client.host}:{client.port}" if client else "ws"
+    session = next_session_id()   # this connection: what a "ws" stream binds
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
@@ -207,6 +218,11 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
         if not runtime.control.holds(user.name):
             await _reply(ws, {"followed": False, "reason": f"{user.name} is not in control "
                               f"({runtime.control.holder or 'nobody'} is): only the holder's targets are followed"})
+            continue
+        refused = runtime.stream_gate.admit(session, user.name) if runtime.loop.state == "streaming" else None
+        if refused is not None:   # another session's stream: dropped here, counted, never a target
+            await run_in_threadpool(runtime.loop.stream_dropped, 1)
+            await _reply(ws, {"followed": False, "reason": refused})
             continue
         try:
             answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)
