@@ -52,7 +52,7 @@ from . import workers
 from .auth import FailureThrottle
 from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
-from .loop_process import LoopUnavailable
+from .loop_host.process import LoopUnavailable
 from .models import POSE_UNITS, SCHEMA_ONLY_MODELS
 from .alarms import AlarmError
 from .control import ControlRefused

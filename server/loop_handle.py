@@ -2,8 +2,9 @@
 in-thread variant (`ThreadedLoop`).
 
 Two variants implement it: `ThreadedLoop`, the core's `ControlLoop` cycling in a thread of the
-console process, and `server.loop_process.LoopProcess`, a proxy of a `ControlLoop` cycling in a
-supervised process of its own. The runtime, the routers, the telemetry hub, the journal and the
+console process, and `server.loop_host.process.LoopProcess`, a proxy of a `ControlLoop` cycling
+in a supervised process of its own. The loop's commands are not written out here: each one
+declared in `control_core.commands` is a member, with its declared arguments. The runtime, the routers, the telemetry hub, the journal and the
 3D view use only what `LoopHandle` declares, so either variant can take the other's place;
 neither is told apart from the other anywhere.
 """
@@ -13,12 +14,13 @@ import logging
 import threading
 from typing import Callable, Protocol, runtime_checkable
 
-import numpy as np
 
 from control_core.drivers.base import Driver
-from control_core.loop import ControlLoop, RunSpec
+from control_core.loop import ControlLoop
 from control_core.statics import Payload
 
+from .loop_host.child import PlantPayload
+from .loop_host.commands import protocol_members
 from .realtime import set_realtime_priority
 from .telemetry_frame import telemetry_frame
 
@@ -34,7 +36,9 @@ class LoopHandle(Protocol):
     Reads (``state``, ``halt_reason``, ``snapshot()``, ``timing()``...) never wait for a cycle;
     ``halt()`` never raises and never blocks. Commands raise `control_core.loop.StateError`
     when the console's state does not allow them, ValueError for a bad argument, and (process
-    variant) `server.loop_process.LoopUnavailable` while the loop is down.
+    variant) `server.loop_host.process.LoopUnavailable` while the loop is down. The commands
+    (start_run, reset, set_thresholds, set_payload, park, engage, move, stream_*, run_metrics)
+    are those of `control_core.commands`, one member each.
     """
 
     #: Called with (run_id, status, metrics) when a run ends.
@@ -63,36 +67,12 @@ class LoopHandle(Protocol):
     def close(self) -> None:
         """Stop cycling, valves safe, driver released."""
 
-    # --- commands
-    def start_run(self, spec: RunSpec) -> None: ...
+    # --- commands: one member per command declared in control_core.commands
+    vars().update(protocol_members())
 
     def halt(self, reason: str = "operator halt") -> None: ...
 
-    def reset(self) -> None: ...
-
-    def set_thresholds(self, cond_halt: float | None = None, cond_rate_warn: float | None = None) -> None: ...
-
     def thresholds(self) -> dict: ...
-
-    def set_payload(self, payload: Payload) -> None:
-        """The payload of the loop's statics and, on the simulator, of the simulated platform."""
-
-    def park(self) -> None: ...
-
-    def engage(self) -> None: ...
-
-    def move(self, pose: np.ndarray, speed_scale: float = 1.0) -> None: ...
-
-    def stream_start(self, controller: str = "computed_force", gain: float | None = None,
-                     tau: float | None = None, source: str | None = None) -> None: ...
-
-    def stream_accept(self, source: str | None = None) -> str | None: ...
-
-    def stream_stop(self) -> None: ...
-
-    def stream_target(self, pose: np.ndarray, source: str = "") -> dict: ...
-
-    def stream_dropped(self, count: int = 1) -> None: ...
 
     # --- the shared halt channel (server/halt_port.py posts to it from a process of its own)
     def halt_handles(self) -> dict | None:
@@ -112,16 +92,14 @@ class LoopHandle(Protocol):
 
     def timing(self) -> dict: ...
 
-    def run_metrics(self, run_id: str) -> dict | None: ...
 
-
-class ThreadedLoop(ControlLoop):
+class ThreadedLoop(PlantPayload, ControlLoop):
     """The control loop in a thread of the console process (``serve --loop-thread``).
 
     `start` runs ``run_realtime`` in a daemon thread under SCHED_FIFO ``rt_priority`` (0: normal
     scheduling) on deadlines ``wall_period`` s apart (default one control period; shorter for a
     simulator run faster than real time); `close` stops the thread and releases the driver.
-    `set_payload` also puts the payload on the simulated platform.
+    `set_payload` also puts the payload on the simulated platform (`PlantPayload`).
     """
 
     def __init__(self, cfg, driver: Driver, payload: Payload | None = None, record_sink=None, *,
@@ -169,6 +147,3 @@ class ThreadedLoop(ControlLoop):
             self._thread.join(timeout)
         self.driver.close()
 
-    def set_payload(self, payload: Payload) -> None:
-        super().set_payload(payload)
-        self.driver.set_payload(payload)

@@ -37,7 +37,7 @@ from .journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S, Journal
 from .limits import (CheckGate, Refusal, check_payload_at_pose, check_poses, compact_report, first_time_above,
                      item)
 from .loop_handle import LoopHandle, ThreadedLoop
-from .loop_process import LoopProcess
+from .loop_host.process import LoopProcess
 from .motion_marker import MotionMarker
 from .realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from .settings import Settings

@@ -14,7 +14,7 @@ from control_core.drivers.simulator import SimulatorDriver
 from control_core.loop import StateError
 from control_core.statics import Payload, PointMass
 from server.loop_handle import LoopHandle, ThreadedLoop
-from server.loop_process import LoopProcess
+from server.loop_host.process import LoopProcess
 
 CFG = load_config()
 

@@ -14,7 +14,7 @@ from control_core.kinematics import Geometry
 from control_core.loop import RunSpec, StateError
 from control_core.statics import unbalanced_payload
 from control_core.trajectory import preset
-from server.loop_process import LoopProcess, LoopUnavailable
+from server.loop_host.process import LoopProcess, LoopUnavailable
 
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.2, "homing_min_s": 0.2})})

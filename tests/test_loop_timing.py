@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from server.loop_process import publish_time
+from server.loop_host.child import publish_time
 
 PERIOD = 0.01
 

@@ -144,7 +144,7 @@ def test_settings_translate_plant_and_hardware_options_to_urls():
 
 
 def test_serve_and_the_loop_process_build_through_the_registry():
-    from server.loop_process import _build_driver, _spec_url
+    from server.loop_host.child import build_spec_driver as _build_driver, spec_url as _spec_url
     from server.runtime import build_driver as runtime_build, driver_spec
 
     s = Settings(plant="ideal", viewer=False)
