@@ -13,7 +13,13 @@ PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
 PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
         "stream_format", "config", "errors", "geometry", "rigid_body", "states", "controllers", "monitors",
-        "estimator", "records", "reference", "run_metrics")
+        "estimator", "records", "reference", "run_metrics", "commands")
+#: The loop's host and the halt port, split by responsibility: no module over this many lines,
+#: no class over CLASS_LINES.
+HOST_MODULES = ("server/loop_host/*.py", "server/loop_handle.py", "server/loop_process.py", "server/halt_port.py",
+                "server/halt_listener.py")
+MODULE_LINES = 600
+CLASS_LINES = 400
 
 
 def modules() -> dict[str, Path]:
@@ -108,3 +114,18 @@ def test_pure_mathematics_imports_no_server_viser_or_network(module):
             names.add((node.module or "").split(".")[0])
     assert not names & {"server", "viser", "fastapi", "socket", "asyncio", "uvicorn", "httpx", "websockets",
                         "pymodbus"}, names
+
+
+def test_the_loop_host_and_the_halt_port_are_split_into_small_modules_and_classes():
+    paths = sorted({p for pattern in HOST_MODULES for p in REPO.glob(pattern)})
+    assert len(paths) >= 9, paths
+    too_long = []
+    for path in paths:
+        text = path.read_text()
+        rel = path.relative_to(REPO).as_posix()
+        if text.count("\n") > MODULE_LINES:
+            too_long.append(f"{rel}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > CLASS_LINES:
+                too_long.append(f"{rel}:{node.lineno} class {node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not too_long, "\n".join(too_long)
