@@ -2,7 +2,7 @@
 the server's threads at a raised nice value, and the interpreter's GIL switch interval.
 
 Its own module because both hosts of the loop use it: the console process (server/runtime.py,
-the in-thread loop of server/loop_handle.py) and the loop process (server/loop_process.py)."""
+the in-thread loop of server/loop_handle.py) and the loop process (server/loop_host/child.py)."""
 from __future__ import annotations
 
 import logging

@@ -3,7 +3,7 @@
 The halt is the first thing its request does and it waits for nothing: the handler is a
 coroutine with coroutine dependencies (no thread pool), reads no body (the body-size limit does
 not apply to it: a halt with a huge body still halts), and ``loop.halt`` only posts the request
-(server/loop_process.py). The reset may take a while: after a loop process failure it starts a
+(server/loop_host/process.py). The reset may take a while: after a loop process failure it starts a
 new one."""
 from __future__ import annotations
 
