@@ -109,8 +109,8 @@ class _Conn:
 class Listener:
     """The halt port's event loop (one thread, ``selectors``), in the listener process."""
 
-    def __init__(self, sock: socket.socket, board: ListenerBoard, target: LoopTarget, lifeline, origins: tuple[str, ...],
-                 board_wake=None) -> None:
+    def __init__(self, sock: socket.socket, board: ListenerBoard, target: LoopTarget, lifeline,
+                 origins: tuple[str, ...], board_wake=None) -> None:
         self.sock = sock
         self.board = board
         self.target = target

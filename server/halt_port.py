@@ -7,8 +7,9 @@ small process that does nothing else: it listens on its own TCP port (``serve --
 by default the console's port + 1, on the console's host), answers a minimal HTTP/1.1
 ``POST /api/halt`` (or ``POST /halt``) with no token, from anywhere, and writes the halt request
 straight into the control loop process's shared memory (the same halt sequence number, reason
-slot and wake-up pipe as the server's own halt, server/loop_host/shared_state.py), so the loop takes it
-within the cycle whatever the server process is doing. It imports only the standard library.
+slot and wake-up pipe as the server's own halt, server/loop_host/shared_state.py), so the loop
+takes it within the cycle whatever the server process is doing. It imports only the standard
+library.
 
 What the listener reads: the request line, then the request head (the headers, up to
 `MAX_HEAD_BYTES`); never a body. The halt is posted as soon as the request line names it
@@ -22,11 +23,11 @@ of a kept-alive connection. CORS: the answer names the console's own origin (any
 so the dashboard (and any page) can read it; nothing is refused.
 
 The listener itself (its HTTP, its bounds) is `server.halt_listener`. This module is the
-server side: `HaltPort` starts the listener (a ``spawn`` process), supervises it
-(`server.loop_host.supervisor`, as the loop process is supervised: a
-listener that exits or whose heartbeat stops for `STALE_AFTER_S` is journaled and started again;
-the listening socket stays open in the server, so connections wait in its backlog meanwhile),
-gives it the halt channel of each new loop process, and learns of every halt the listener
+server side: `HaltPort` starts the listener (a ``spawn`` process), supervises it (with
+`server.loop_host.supervisor`, as the loop process is supervised: a listener that exits or
+whose heartbeat stops for `STALE_AFTER_S` is journaled and started again, with a backoff after
+failures in a row; the listening socket stays open in the server, so connections wait in its
+backlog meanwhile), gives it the halt channel of each new loop process, and learns of every halt the listener
 posted through a small shared board: each is journaled (source ``halt port``) and, when it
 could not reach the loop directly (a loop in the server's own thread, a loop process being
 replaced), passed on through ``loop.halt``, which never blocks.
@@ -41,11 +42,15 @@ import sys
 import threading
 import time
 
-from .halt_listener import (BEAT_PERIOD_S, DRAIN_MAX_BYTES, DRAIN_TIMEOUT_S, HALT_BODY, HALT_PATHS,  # noqa: F401
+from .halt_listener import (BEAT_PERIOD_S, DRAIN_MAX_BYTES, DRAIN_TIMEOUT_S, HALT_BODY, HALT_PATHS,  # re-exported
                             HALT_PORT_REASON, HEAD_TIMEOUT_S, IDLE_TIMEOUT_S, MAX_CONNECTIONS, MAX_HEAD_BYTES,
                             MAX_PENDING_OUT, Listener, LoopTarget, bind, listener_main)
 from .loop_host.shared_state import ListenerBoard
 from .loop_host.supervisor import Backoff, ProcessWatch, StartFailed, kill, start_process
+
+__all__ = ["HaltPort", "HALT_PORT_REASON", "JOURNAL_SOURCE", "bind", "Board", "LoopTarget", "Listener", "listener_main",
+           "HALT_PATHS", "HALT_BODY", "MAX_HEAD_BYTES", "MAX_CONNECTIONS", "HEAD_TIMEOUT_S", "IDLE_TIMEOUT_S",
+           "DRAIN_TIMEOUT_S", "DRAIN_MAX_BYTES", "MAX_PENDING_OUT", "BEAT_PERIOD_S", "STALE_AFTER_S", "START_TIMEOUT_S"]
 
 log = logging.getLogger(__name__)
 

@@ -3,10 +3,10 @@ in-thread variant (`ThreadedLoop`).
 
 Two variants implement it: `ThreadedLoop`, the core's `ControlLoop` cycling in a thread of the
 console process, and `server.loop_host.process.LoopProcess`, a proxy of a `ControlLoop` cycling
-in a supervised process of its own. The loop's commands are not written out here: each one
-declared in `control_core.commands` is a member, with its declared arguments. The runtime, the routers, the telemetry hub, the journal and the
-3D view use only what `LoopHandle` declares, so either variant can take the other's place;
-neither is told apart from the other anywhere.
+in a supervised process of its own. The runtime, the routers, the telemetry hub, the journal
+and the 3D view use only what `LoopHandle` declares, so either variant can take the other's
+place; neither is told apart from the other anywhere. The loop's commands are not written out
+here: each one declared in `control_core.commands` is a member, with its declared arguments.
 """
 from __future__ import annotations
 
