@@ -114,10 +114,11 @@ def test_a_command_declared_after_a_host_class_is_made_is_proxied_all_the_same()
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_a_command_declared_only_reaches_the_toy_loop_through_the_loop_process():
-    # Nothing of the toy's command is written in the server: LoopProcess's method is the generic proxy.
-    assert getattr(LoopProcess, ECHO.name).__module__ == "server.loop_host.commands"
     lp = LoopProcess(CFG, {"kind": "simulator", "plant": "ideal", "seed": 1}, speed=10, loop_class=ToyLoop)
     try:
+        # Nothing of the toy's command is written in the server: the host's method is the generic
+        # proxy (made with the class, or reached by name when declared after it).
+        assert getattr(lp, ECHO.name).__module__ == "server.loop_host.commands"
         got = lp.echo_scaled(1.5, times=3)
         assert got["product"] == 4.5 and got["state"] == "idle" and got["calls"] == 1
         assert got["pid"] == lp.pid != os.getpid(), "the command did not run in the loop process"
