@@ -76,8 +76,10 @@ class LoopHandle(Protocol):
 
     # --- the shared halt channel (server/halt_port.py posts to it from a process of its own)
     def halt_handles(self) -> dict | None:
-        """What another process needs to post halts straight to the loop; None when it cannot
-        (a loop in this process, or a loop process that is down)."""
+        """What another process needs to post halts straight to the loop: ``{"gen": the loop
+        process's pid, "channel": its `server.loop_host.shared_state.HaltChannel`, "wake": its
+        wake-up pipe}``; None when it cannot (a loop in this process, or a loop process that is
+        down)."""
 
     @property
     def pid(self) -> int:
