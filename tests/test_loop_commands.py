@@ -111,6 +111,11 @@ def test_a_command_declared_after_a_host_class_is_made_is_proxied_all_the_same()
         del commands.COMMANDS["late_probe"]
 
 
+def test_a_loop_process_refuses_a_loop_class_that_is_not_a_control_loop():
+    with pytest.raises(ValueError, match="loop_class must be a subclass of control_core.loop.ControlLoop, got"):
+        LoopProcess(CFG, {"kind": "simulator", "plant": "ideal"}, loop_class=dict)
+
+
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_a_command_declared_only_reaches_the_toy_loop_through_the_loop_process():

@@ -207,8 +207,11 @@ class LoopProcess(CommandProxies):
     def __init__(self, cfg, driver_spec: dict, payload=None, record_sink: Callable | None = None,
                  speed: float = 1.0, rt_priority: int = 0, stall_timeout_s: float = STALL_TIMEOUT_S,
                  loop_class: type | None = None):
+        from control_core.loop import ControlLoop
         from control_core.statics import Payload
 
+        if loop_class is not None and not (isinstance(loop_class, type) and issubclass(loop_class, ControlLoop)):
+            raise ValueError(f"loop_class must be a subclass of control_core.loop.ControlLoop, got {loop_class!r}")
         self.cfg = cfg
         self.dt = 1.0 / cfg.control.rate_hz
         self.record_sink = record_sink
