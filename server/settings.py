@@ -63,7 +63,7 @@ class Settings(BaseModel):
                              description="simulator only: control cycles run this many times faster than "
                                          "real time (tests); 1 = real time on absolute deadlines")
     loop_process: bool = Field(True, description="run the control loop in a process of its own "
-                                                  "(server/loop_process.py): no GIL jitter from the server")
+                                                  "(server/loop_host/): no GIL jitter from the server")
     rt_priority: int = Field(10, ge=0, le=99, description="SCHED_FIFO priority of the in-process loop thread "
                                                           "(1-99; 0: normal scheduling)")
     seed: int | None = Field(None, description="seed of the realistic plant (None: the config's)")

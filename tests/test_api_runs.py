@@ -27,7 +27,7 @@ LOOP_HOSTS = [pytest.param(["--loop-thread"], id="loop-thread"), pytest.param([]
 def test_whole_path_of_a_script(start_console, loop_host):
     """Experiment 1 on the ideal plant, unbalanced payload: computed-force spread < 0.01 cm;
     the constant gain shows the plant's coupling (a few mm). With the loop in the server's
-    thread and in a process of its own (server/loop_process.py)."""
+    thread and in a process of its own (server/loop_host/)."""
     console = start_console("--plant", "ideal", "--no-viewer", "--speed", "5", *loop_host)
     with console.client() as c:
         assert c.put("/api/payload", json=unbalanced_document()).status_code == 200

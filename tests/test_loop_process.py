@@ -1,4 +1,4 @@
-"""The loop in its own process (server/loop_process.py) behind ControlLoop's interface."""
+"""The loop in its own process (server/loop_host/process.py) behind ControlLoop's interface."""
 from __future__ import annotations
 
 import contextlib

@@ -1,6 +1,6 @@
 """When the loop process's helpers work: the telemetry message of each control period is built
 and pickled half a cycle after the cycle started, when the loop thread is idle, never at a
-deadline (server/loop_process.py `publish_time`)."""
+deadline (server/loop_host/child.py `publish_time`)."""
 from __future__ import annotations
 
 import pytest
