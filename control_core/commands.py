@@ -23,7 +23,7 @@ from .records import RunSpec
 from .states import ACTIVE_STATES, START_STATES, STATES
 from .statics import Payload
 
-__all__ = ["Arg", "Command", "COMMANDS", "REQUIRED", "command", "register", "names", "check_arguments"]
+__all__ = ["Arg", "Command", "COMMANDS", "REQUIRED", "REAL", "POSE", "command", "register", "names", "check_arguments"]
 
 
 class _Required:
