@@ -53,7 +53,7 @@ from . import workers
 from .auth import FailureThrottle
 from .journal import CommandJournal, StateWatcher
 from .limits import Refusal, apply_limits, item
-from .loop_process import LoopUnavailable
+from .loop_host.process import LoopUnavailable
 from .models import SCHEMA_ONLY_MODELS
 from .alarms import AlarmError
 from .control import ControlRefused

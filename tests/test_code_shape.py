@@ -1,7 +1,8 @@
-"""The shape of the code, read with `ast`: no function longer than 60 lines in control_core/ and
-server/, no module of server/ over 600 lines and no class there over 400, no import cycle
-between their modules (imports inside functions count too), and the pure mathematics never
-imports the server, viser or the network."""
+"""The shape of the code, read with `ast`: in control_core/ and server/ no function longer than 60
+lines, no class longer than 400, no module longer than 600, no import cycle between their modules
+(imports inside functions count too); at most 10 modules directly under control_core/ (the rest in
+sub-packages that show the architecture); and the network only under control_core/hardware/'s
+transports: everything else in the core never imports the server, viser or the network."""
 from __future__ import annotations
 
 import ast
@@ -12,18 +13,13 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("control_core", "server")
 MAX_FUNCTION_LINES = 60
-#: The drivers, the plant and the configuration: split by responsibility, no god class or module.
 MAX_CLASS_LINES = 400
 MAX_MODULE_LINES = 600
-SPLIT_MODULES = ("control_core/drivers", "control_core/plant", "control_core/config")
-PURE = ("kinematics", "statics", "hydraulics", "controller", "orientation", "trajectory", "safety", "motion",
-        "stream_format", "config", "config_base", "config_hardware", "config_limits", "errors", "geometry",
-        "rigid_body", "states", "controllers", "monitors", "estimator", "records", "reference", "run_metrics", "pose")
-MAX_SERVER_MODULE_LINES = 600
-MAX_SERVER_CLASS_LINES = 400
-#: Server modules still over those sizes, to be split in turn (each must still be over: the list
-#: only shrinks).
-LARGE_SERVER_MODULES = ("server/halt_port.py", "server/loop_process.py")
+MAX_CORE_TOP_LEVEL_MODULES = 10
+# The transports to real I/O units: the only part of the core that may open a socket.
+TRANSPORTS = ("control_core.hardware.udp", "control_core.hardware.modbus")
+NETWORK = {"server", "viser", "fastapi", "socket", "socketserver", "select", "selectors", "asyncio", "uvicorn",
+           "httpx", "http.client", "http.server", "urllib.request", "websockets", "pymodbus", "ssl"}
 
 
 def modules() -> dict[str, Path]:
@@ -82,44 +78,6 @@ def test_no_function_longer_than_60_lines():
     assert not found, "functions longer than 60 lines:\n" + "\n".join(found)
 
 
-def oversized_server_parts() -> dict[str, list[str]]:
-    """Server modules over MAX_SERVER_MODULE_LINES lines or with a class over
-    MAX_SERVER_CLASS_LINES, per file (path relative to the repository)."""
-    big: dict[str, list[str]] = {}
-    for name, path in MODULES.items():
-        if not name.startswith("server"):
-            continue
-        rel = path.relative_to(REPO).as_posix()
-        text = path.read_text()
-        if text.count("\n") > MAX_SERVER_MODULE_LINES:
-            big.setdefault(rel, []).append(f"{rel} ({text.count(chr(10))} lines)")
-        for node in ast.walk(ast.parse(text)):
-            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_SERVER_CLASS_LINES:
-                big.setdefault(rel, []).append(f"{rel}:{node.lineno} class {node.name} "
-                                               f"({node.end_lineno - node.lineno + 1} lines)")
-    return big
-
-
-def test_no_server_module_over_600_lines_nor_class_over_400():
-    big = oversized_server_parts()
-    found = [f for rel, fs in big.items() if rel not in LARGE_SERVER_MODULES for f in fs]
-    assert not found, "server modules or classes too large:\n" + "\n".join(found)
-    assert set(LARGE_SERVER_MODULES) <= set(big), f"no longer too large: {set(LARGE_SERVER_MODULES) - set(big)}"
-def test_no_class_over_400_lines_nor_module_over_600_in_the_drivers_plant_and_configuration():
-    too_long = []
-    for name, path in MODULES.items():
-        rel = path.relative_to(REPO).as_posix()
-        if not rel.startswith(SPLIT_MODULES):
-            continue
-        text = path.read_text()
-        if len(text.splitlines()) > MAX_MODULE_LINES:
-            too_long.append(f"module {rel}: {len(text.splitlines())} lines")
-        for node in ast.walk(ast.parse(text)):
-            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
-                too_long.append(f"class {node.name} in {rel}: {node.end_lineno - node.lineno + 1} lines")
-    assert not too_long, f"over {MAX_CLASS_LINES} lines a class / {MAX_MODULE_LINES} a module: {too_long}"
-
-
 def test_no_import_cycle():
     graph = {name: imports_of(name, path) for name, path in MODULES.items()}
     # A package's __init__ re-exporting its submodules is not a cycle of behaviour.
@@ -144,15 +102,51 @@ def test_no_import_cycle():
     assert not cycles, "import cycles:\n" + "\n".join(cycles)
 
 
-@pytest.mark.parametrize("module", PURE)
-def test_pure_mathematics_imports_no_server_viser_or_network(module):
-    path = REPO / "control_core" / f"{module}.py"
-    tree = ast.parse(path.read_text())
+def long_nodes(kinds, limit: int) -> list[str]:
+    found = []
+    for path in MODULES.values():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, kinds) and node.end_lineno - node.lineno + 1 > limit:
+                rel = path.relative_to(REPO).as_posix()
+                found.append(f"{rel}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    return found
+
+
+def test_no_class_longer_than_400_lines():
+    found = long_nodes(ast.ClassDef, MAX_CLASS_LINES)
+    assert not found, "classes longer than 400 lines:\n" + "\n".join(found)
+
+
+def test_no_module_longer_than_600_lines():
+    found = [f"{p.relative_to(REPO).as_posix()} ({n} lines)" for p in MODULES.values()
+             if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES]
+    assert not found, "modules longer than 600 lines:\n" + "\n".join(found)
+
+
+def test_at_most_10_modules_directly_under_control_core():
+    top = sorted(p.name for p in (REPO / "control_core").glob("*.py") if p.name != "__init__.py")
+    assert len(top) <= MAX_CORE_TOP_LEVEL_MODULES, top
+
+
+def test_the_sub_packages_exist_and_are_packages():
+    """The layout docs/ARCHITECTURE.md draws: every folder of the core is a package."""
+    for folder in (REPO / "control_core").rglob("*"):
+        if folder.is_dir() and folder.name != "__pycache__":
+            assert (folder / "__init__.py").is_file(), folder
+
+
+CORE_OUTSIDE_TRANSPORTS = sorted(n for n in MODULES if n.startswith("control_core")
+                                 and not any(n == t or n.startswith(t + ".") for t in TRANSPORTS))
+
+
+@pytest.mark.parametrize("module", CORE_OUTSIDE_TRANSPORTS)
+def test_the_core_imports_no_server_viser_or_network_outside_its_transports(module):
+    tree = ast.parse(MODULES[module].read_text())
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and not node.level:
-            names.add((node.module or "").split(".")[0])
-    assert not names & {"server", "viser", "fastapi", "socket", "asyncio", "uvicorn", "httpx", "websockets",
-                        "pymodbus"}, names
+            names.add(node.module or "")
+    found = sorted(n for n in names if any(n == f or n.startswith(f + ".") for f in NETWORK))
+    assert not found, f"{module} imports {found}"

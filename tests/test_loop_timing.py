@@ -1,13 +1,13 @@
 """When the loop process's helpers work: the telemetry message of each control period is built
 and pickled half a cycle after the cycle started, when the loop thread is idle, never at a
-deadline (server/loop_process.py `publish_time`)."""
+deadline (server/loop_host/child.py `publish_time`)."""
 from __future__ import annotations
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from server.loop_process import publish_time
+from server.loop_host.child import publish_time
 
 PERIOD = 0.01
 
