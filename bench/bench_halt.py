@@ -1,6 +1,6 @@
 """The emergency halt's round trip, POST /api/halt timed from the client, in five situations, on
 both endpoints: the console's main port and its halt port (a listener process of its own,
-server/halt_port.py and server/halt_listener.py; `serve --halt-port 0` leaves it off and only
+server/halt/port.py and server/halt/listener.py; `serve --halt-port 0` leaves it off and only
 the main port is timed).
 
 Target: p99 <= 20 ms under load and with the loop stalled.

@@ -4,7 +4,7 @@ steady REST load, during a run.
 Targets: 50 websocket clients (5 of them never reading) + 200 REST requests/s for 60 s during a
 run: 0 loop overruns, jitter p99 <= 1 ms, >= 20 frames/s to every reading client, POST /api/halt
 answered <= 20 ms p99 and effective the next cycle, server memory growth bounded. The halt is
-timed on both endpoints: POST /api/halt on the main port and on the halt port (server/halt_port.py).
+timed on both endpoints: POST /api/halt on the main port and on the halt port (server/halt/port.py).
 
 What it does:
 1. starts `stewart-console serve` (realistic plant, no 3D view unless --viewer) on 127.0.0.1 with

@@ -24,11 +24,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from control_core.config import config_from_dict, load_config  # noqa: E402
-from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
-from control_core.kinematics import Geometry  # noqa: E402
-from control_core.loop import ControlLoop, RunSpec  # noqa: E402
-from control_core.statics import unbalanced_payload  # noqa: E402
-from control_core.trajectory import preset  # noqa: E402
+from control_core.hardware.sim.driver import SimulatorDriver  # noqa: E402
+from control_core.model.kinematics import Geometry  # noqa: E402
+from control_core.runtime.loop import ControlLoop, RunSpec  # noqa: E402
+from control_core.model.statics import unbalanced_payload  # noqa: E402
+from control_core.planning.trajectory import preset  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_load import percentile, timer_probe  # noqa: E402

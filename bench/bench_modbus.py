@@ -24,9 +24,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from control_core.config import load_config  # noqa: E402
-from control_core.drivers.modbus import ModbusTcpDriver  # noqa: E402
-from control_core.drivers.modbus_emulator import ModbusEmulator  # noqa: E402
-from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
+from control_core.hardware.modbus.driver import ModbusTcpDriver  # noqa: E402
+from control_core.hardware.modbus.emulator import ModbusEmulator  # noqa: E402
+from control_core.hardware.sim.driver import SimulatorDriver  # noqa: E402
 
 
 def realtime(pid: int = 0) -> bool:

@@ -24,9 +24,9 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from control_core.config import load_config  # noqa: E402
-from control_core.kinematics import Geometry  # noqa: E402
-from control_core.motion import Envelope, MotionGenerator, MotionLimits  # noqa: E402
-from control_core.statics import StaticsModel, unbalanced_payload  # noqa: E402
+from control_core.model.kinematics import Geometry  # noqa: E402
+from control_core.planning.generator import Envelope, MotionGenerator, MotionLimits  # noqa: E402
+from control_core.model.statics import StaticsModel, unbalanced_payload  # noqa: E402
 
 TARGET_MEDIAN_US = 50.0
 

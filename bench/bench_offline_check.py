@@ -2,7 +2,7 @@
 
 A 10-minute trajectory at 100 Hz (60,001 control periods) moving all six pose variables, with the
 paper's unbalanced payload (150 kgf at P_1), checked end to end by
-control_core.safety.check_trajectory. Also times the parts: the batched force system and the two
+control_core.safety.offline.check_trajectory. Also times the parts: the batched force system and the two
 ways of computing cond(D) (eigenvalues of DᵀD as used, against np.linalg.cond's SVD), and the
 statics module's own batched path for comparison.
 
@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.safety import check_trajectory, cond_2norm, force_systems
-from control_core.statics import StaticsModel, static_forces_batch, unbalanced_payload
-from control_core.trajectory import Trajectory
+from control_core.model.kinematics import Geometry
+from control_core.safety.offline import check_trajectory, cond_2norm, force_systems
+from control_core.model.statics import StaticsModel, static_forces_batch, unbalanced_payload
+from control_core.planning.trajectory import Trajectory
 
 TARGET_POSES_PER_S = 200_000
 BEFORE_MODULES = ("config", "kinematics", "statics", "safety", "trajectory")

@@ -29,9 +29,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from control_core.config import load_config  # noqa: E402
-from control_core.drivers.simulator import SimulatorDriver  # noqa: E402
-from control_core.kinematics import Geometry, inverse_kinematics_batch  # noqa: E402
-from control_core.statics import unbalanced_payload  # noqa: E402
+from control_core.hardware.sim.driver import SimulatorDriver  # noqa: E402
+from control_core.model.kinematics import Geometry, inverse_kinematics_batch  # noqa: E402
+from control_core.model.statics import unbalanced_payload  # noqa: E402
 
 TARGETS = {"ideal": 100.0, "realistic": 10.0}
 

@@ -1,6 +1,6 @@
 """Unfinished request heads against the console's main port (slowloris): HEADS connections each send
 part of a request head and never finish it (a process of its own opens them, and with --reopen
-reopens each one the console closes, server/http_guard.py) while POST /api/halt is timed from the client, each on a new
+reopens each one the console closes, server/api/http_guard.py) while POST /api/halt is timed from the client, each on a new
 connection.
 
 Target: every halt answered (200), halt p99 <= 50 ms.

@@ -18,7 +18,7 @@ Measures
 
 The ``null`` plant (default here) returns a constant sample and does no work, so figure 2 is
 the transport + protocol + emulator handling alone; ``ideal``/``realistic`` add one period of
-the simulator (control_core/drivers/simulator.py).
+the simulator (control_core/hardware/sim/driver.py).
 """
 from __future__ import annotations
 
@@ -34,10 +34,10 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from control_core.config import Config, load_config  # noqa: E402
-from control_core.drivers import protocol  # noqa: E402
-from control_core.drivers.base import Driver, SensorFrame  # noqa: E402
-from control_core.drivers.emulator import Emulator  # noqa: E402
-from control_core.drivers.udp import UdpHardwareDriver  # noqa: E402
+from control_core.hardware.udp import protocol  # noqa: E402
+from control_core.hardware.interface import Driver, SensorFrame  # noqa: E402
+from control_core.hardware.udp.emulator import Emulator  # noqa: E402
+from control_core.hardware.udp import UdpHardwareDriver  # noqa: E402
 
 
 class NullPlant(Driver):
@@ -60,7 +60,7 @@ class NullPlant(Driver):
 def make_plant(kind: str, cfg: Config) -> Driver:
     if kind == "null":
         return NullPlant()
-    from control_core.drivers.simulator import SimulatorDriver
+    from control_core.hardware.sim.driver import SimulatorDriver
     return SimulatorDriver(cfg, plant=kind, seed=1)
 
 
@@ -179,8 +179,8 @@ def free_running(args, seconds: float, period: float) -> None:
 def idle_console(args, seconds: float) -> None:
     import threading
 
-    from control_core.loop import ControlLoop
-    from control_core.statics import Payload
+    from control_core.runtime.loop import ControlLoop
+    from control_core.model.statics import Payload
 
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))

@@ -24,10 +24,10 @@ import viser
 from websockets.sync.client import connect
 
 sys.path.insert(0, ".")
-from control_core import hydraulics, statics  # noqa: E402
+from control_core.model import hydraulics, statics  # noqa: E402
 from control_core.config import load_config  # noqa: E402
-from control_core.kinematics import Geometry  # noqa: E402
-from control_core.pose import pose_to_dict  # noqa: E402
+from control_core.model.kinematics import Geometry  # noqa: E402
+from control_core.model.pose import pose_to_dict  # noqa: E402
 from server.viewer import Viewer  # noqa: E402
 
 

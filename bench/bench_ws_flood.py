@@ -1,7 +1,7 @@
 """Oversized websocket messages against the console: POST /api/halt on the main port timed from
 the client while clients with no token send MESSAGE-byte messages to /ws/telemetry and to the
 3D view's websocket, reconnecting after each (every one is refused on its frame header: the
-console's websockets bound their messages, server/ws_transport.py and server/viser_compat.py).
+console's websockets bound their messages, server/api/ws_transport.py and server/viewer/viser_compat.py).
 Also: the telemetry rate an honest client keeps, and the server's resident memory.
 
 Target: halt p99 <= 50 ms; telemetry >= 20 frames/s; memory bounded.

@@ -256,7 +256,7 @@ class StreamConfig(_Frozen):
 
     @model_validator(mode="after")
     def _valid(self) -> "StreamConfig":
-        from .stream_format import StreamFormat, StreamFormatError
+        from .planning.stream_format import StreamFormat, StreamFormatError
         try:
             StreamFormat(self.fields, self.separator, self.scale, self.offset)
         except StreamFormatError as exc:

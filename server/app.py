@@ -3,13 +3,13 @@
 `create_app` builds it from one `Settings`: the runtime (driver, control loop thread, run-log
 writer, viser view), the persistence, one router per resource, the bearer token, the body-size
 limit and the mapping of errors to HTTP status codes, all in ONE error shape
-(`server.models.ErrorResponse`, documented on every operation):
+(`server.api.models.ErrorResponse`, documented on every operation):
 ``{"detail": ..., "message": str, "errors": [{"message", "field", "index", "value", "limit", "unit"}]}``
 where ``detail`` keeps its earlier form:
 
 - TrajectoryError → 422, detail ``{"message", "index", "field", "value", "limit", "unit"}`` (index:
   sample index, or CSV line with the header as line 1);
-- a value outside ``[limits]`` (server/limits.py `Refusal`) → 422 with the same detail object,
+- a value outside ``[limits]`` (server/operation/limits.py `Refusal`) → 422 with the same detail object,
   409 or 429 (with Retry-After) with detail the message;
 - any other ControlCoreError (payload, safety-check options, workspace) → 422, detail ``{"message"}``;
 - StateError (the console is not in a state that allows it) → 409, detail the message;
@@ -46,29 +46,29 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.errors import ControlCoreError, TrajectoryError
-from control_core.loop import StateError
-from control_core.pose import POSE_UNITS
+from control_core.runtime.loop import StateError
+from control_core.model.pose import POSE_UNITS
 
-from . import workers
-from .auth import FailureThrottle
-from .journal import CommandJournal, StateWatcher
-from .limits import Refusal, apply_limits, item
+from .loop_host import workers
+from .api.auth import FailureThrottle
+from .persistence.journal import CommandJournal, StateWatcher
+from .operation.limits import Refusal, apply_limits, item
 from .loop_host.process import LoopUnavailable
-from .models import SCHEMA_ONLY_MODELS
-from .alarms import AlarmError
-from .control import ControlRefused
-from .kept_state import Keeper, KeptState
-from .routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
+from .api.models import SCHEMA_ONLY_MODELS
+from .operation.alarms import AlarmError
+from .operation.control import ControlRefused
+from .persistence.kept_state import Keeper, KeptState
+from .api.routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
                       sessions, state, telemetry, trajectories, web)
-from .routers.control import may_hold_control
-from .routers.halt import HALT_PATH
-from .routers.telemetry import WS_HALT_REASON, TelemetryHub
-from .runtime import RunRefused, Runtime
-from .security import HostPolicy, WebGuard
+from .api.routers.control import may_hold_control
+from .api.routers.halt import HALT_PATH
+from .api.routers.telemetry import WS_HALT_REASON, TelemetryHub
+from .operation.runtime import RunRefused, Runtime
+from .api.security import HostPolicy, WebGuard
 from .settings import Settings, resolve_token
 from .persistence import StorageError, Store
-from .stream_ws import with_gate
-from .users import UserStore
+from .api.stream_ws import with_gate
+from .persistence.users import UserStore
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +126,7 @@ class BodyLimit:
         await self.app(scope, limited_receive, send)
 
 
-# --- the one error shape (server.models.ErrorResponse) ------------------------------------------
+# --- the one error shape (server.api.models.ErrorResponse) ------------------------------------------
 
 _SURROGATE = re.compile("[\ud800-\udfff]")
 # Units of the request fields FastAPI's validation names (for its error items).
@@ -315,8 +315,8 @@ JOURNAL_POLL_S = 0.05
 
 def _operator_sources() -> dict[str, str]:
     """Halt reasons of the halts an operator or the console asks for → journal source."""
-    from .halt_port import HALT_PORT_REASON, JOURNAL_SOURCE
-    from .routers.halt import REST_HALT_REASON
+    from .halt.port import HALT_PORT_REASON, JOURNAL_SOURCE
+    from .api.routers.halt import REST_HALT_REASON
     sources = {REST_HALT_REASON: "rest", WS_HALT_REASON: "ws", "console shutdown": "cli",
                HALT_PORT_REASON: JOURNAL_SOURCE}
     viewer = sys.modules.get("server.viewer")  # loaded only when the 3D view runs
@@ -328,8 +328,8 @@ def _operator_sources() -> dict[str, str]:
 async def _watch(watcher: StateWatcher, runtime: Runtime, keeper: Keeper) -> None:
     """Journal what the loop does by itself (halts, faults, warnings, state changes), raise and
     clear its alarms; release control after its idle time; follow its motion modes in the data
-    directory (server/motion_marker.py); keep the standing alarms and the holder there
-    (server/kept_state.py)."""
+    directory (server/persistence/motion_marker.py); keep the standing alarms and the holder there
+    (server/persistence/kept_state.py)."""
     while True:
         try:
             watcher.poll()
@@ -349,7 +349,7 @@ def create_app(settings: Settings, *, store: Store | None = None, halt_socket=No
     writer, 3D view), the security and journal middleware, the error handlers and the routers.
     The loop, the log writer, the viewer and the telemetry hub start with the app's lifespan
     and stop with it. ``store``: the persistence (default: ``settings.data_dir``); ``halt_socket``:
-    the bound, listening socket of the halt port (server/halt_port.py), whose listener starts and
+    the bound, listening socket of the halt port (server/halt/port.py), whose listener starts and
     stops with the runtime (default: one bound on ``settings.halt_port`` when that is set)."""
     store = store if store is not None else Store(settings.data_dir)
     runtime = Runtime(settings, store, halt_socket=halt_socket)

@@ -69,7 +69,7 @@ class Settings(BaseModel):
     seed: int | None = Field(None, description="seed of the realistic plant (None: the config's)")
     halt_port: int | None = Field(None, ge=0, le=65535, description=(
         "TCP port of the halt port, a listener process of its own answering POST /api/halt on the console's "
-        "host (server/halt_port.py); None: off, 0: a free one. `serve` sets it to the console's port + 1"))
+        "host (server/halt/port.py); None: off, 0: a free one. `serve` sets it to the console's port + 1"))
     max_body_bytes: int = Field(MAX_BODY_BYTES, gt=0, le=64 * 1024 * 1024,
                                 description="largest accepted request body, bytes (larger: 413)")
     web_dir: Path = Field(DEFAULT_WEB_DIR, description="the dashboard's directory (index.html, static/)")
@@ -115,7 +115,7 @@ class Settings(BaseModel):
     def _hardware_url(cls, v: str | None) -> str | None:
         if v is None:
             return v
-        from control_core.drivers.registry import driver_mode
+        from control_core.hardware.registry import driver_mode
 
         if driver_mode(v) != "hardware":   # DriverUrlError (a ValueError) names the wrong part
             raise ValueError(f"hardware must be the URL of a hardware driver (udp://host:port or "
@@ -157,7 +157,7 @@ class Settings(BaseModel):
         """(host, port) of the I/O unit, or None on the simulator."""
         if self.hardware is None:
             return None
-        from control_core.drivers.registry import parse_driver_url
+        from control_core.hardware.registry import parse_driver_url
 
         url = parse_driver_url(self.hardware)
         return url.target, url.port
@@ -168,7 +168,7 @@ class Settings(BaseModel):
         simulator's (``sim:<plant>``, with ``?seed=`` on the realistic plant when one is set)."""
         if self.hardware is not None:
             return self.hardware
-        from control_core.drivers.registry import simulator_url
+        from control_core.hardware.registry import simulator_url
 
         return simulator_url(self.plant, self.seed)
 

@@ -129,7 +129,7 @@ def test_users_added_at_once_by_several_processes_are_all_kept(tmp_path):
         out, err = p.communicate(timeout=60)
         assert p.returncode == 0, err
         tokens.append(out.split()[-1])
-    from server.users import UserStore
+    from server.persistence.users import UserStore
     store = UserStore(data)
     assert sorted(u["name"] for u in store.list()) == [f"op{i}" for i in range(6)]
     assert [store.authenticate(t).name for t in tokens] == [f"op{i}" for i in range(6)]

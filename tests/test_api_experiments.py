@@ -18,7 +18,7 @@ import time
 import pytest
 from support.wait import hold_for
 
-from control_core.experiment import LOG_COLUMNS
+from control_core.paper_experiments import LOG_COLUMNS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FIGURES = {"fig_link_responses.png", "fig_control_link6.png", "fig_pose_errors.png"}

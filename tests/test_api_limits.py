@@ -16,9 +16,9 @@ import pytest
 import websockets.sync.client as ws_client
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.loop import default_tau_at
-from control_core.statics import Payload, StaticsModel, static_forces
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import default_tau_at
+from control_core.model.statics import Payload, StaticsModel, static_forces
 from support.modes import ensure_holding
 
 CFG = load_config()

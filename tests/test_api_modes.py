@@ -17,7 +17,7 @@ import websockets.sync.client as ws_client
 from support.wait import hold_for, wait_until
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry, inverse_kinematics
+from control_core.model.kinematics import Geometry, inverse_kinematics
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

@@ -34,7 +34,7 @@ def _is_numeric(prop: dict) -> bool:
 def test_every_field_is_documented_with_its_unit(shared_console):
     schema = httpx.get(shared_console.url + "/openapi.json").json()
     schemas = schema["components"]["schemas"]
-    from server import models
+    from server.api import models
     modules = [importlib.import_module(f"{models.__name__}.{m}") for m in models.MODULES]
     ours = {name for name in schemas for module in modules
             if getattr(getattr(module, name, None), "__module__", "") == module.__name__}

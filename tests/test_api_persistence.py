@@ -20,7 +20,7 @@ from support.runs import running_frame_after
 from support.wait import wait_until
 from websockets.sync.client import connect
 
-from control_core.loop import LOG_COLUMNS
+from control_core.runtime.loop import LOG_COLUMNS
 from server.persistence import Store
 
 PAYLOAD = {"masses": [{"weight_kgf": 150.0, "position_cm": [56.0 * 0.9396926207859084, 56.0 * 0.3420201433256687, 0.0]}]}

@@ -14,15 +14,15 @@ from dataclasses import dataclass
 import pytest
 from pydantic import ValidationError
 
-from control_core.loop import LOG_COLUMNS
-from control_core.run_metrics import RunEnd
+from control_core.runtime.loop import LOG_COLUMNS
+from control_core.runtime.metrics import RunEnd
 from server.settings import Settings, resolve_token
 from server.persistence import RecordQueue, RunLogWriter, Store, read_complete_rows
 
 
 @dataclass
 class Record:
-    """The part of control_core.loop.CycleRecord the writer uses."""
+    """The part of control_core.runtime.loop.CycleRecord the writer uses."""
 
     run_id: str | None
     row: tuple

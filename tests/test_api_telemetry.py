@@ -17,8 +17,8 @@ import pytest
 from support.timing import NoiseProbe
 from websockets.sync.client import connect
 
-from server.models.telemetry import TelemetryFrame
-from server.routers.telemetry import Mailbox, TelemetryHub
+from server.api.models.telemetry import TelemetryFrame
+from server.api.routers.telemetry import Mailbox, TelemetryHub
 
 SNAPSHOT = {"t": 0.5, "state": "running", "xi": [1.0] * 6, "r": [1.1] * 6, "u": [0.2] * 6, "k": [1.8] * 6,
             "f": [-57.4] * 6, "pose": {"x": 0, "y": 0, "z": 80, "alpha": 0, "beta": 0, "gamma": 0},

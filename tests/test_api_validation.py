@@ -41,7 +41,7 @@ ITEM_KEYS = {"message", "field", "index", "value", "limit", "unit"}
 
 
 def assert_error_shape(response: httpx.Response) -> dict:
-    """The console's one error shape (server.models.ErrorResponse): detail (its earlier form),
+    """The console's one error shape (server.api.models.ErrorResponse): detail (its earlier form),
     message, and errors whose items name field, index, value, limit and unit."""
     assert 400 <= response.status_code < 500, response.status_code
     assert response.headers["content-type"].startswith("application/json")
@@ -547,7 +547,7 @@ def test_the_off_line_check_has_a_ceiling_on_poses(client, shared_console):
 
 def test_check_gate_refuses_beyond_its_slots():
     """At most `total` checks at once, `public` of them without a token; beyond: 429, Retry-After."""
-    from server.limits import CheckGate, Refusal
+    from server.operation.limits import CheckGate, Refusal
     gate = CheckGate(total=2, public=1)
     with gate.slot(public=True):
         with pytest.raises(Refusal) as e:
@@ -588,7 +588,7 @@ def test_websocket_messages_nested_and_ignored(shared_console):
     INFO (no log flood). A longer one closes the connection (tests/test_ws_message_limits.py)."""
     from websockets.sync.client import connect
 
-    from server.ws_transport import MAX_MESSAGE_BYTES
+    from server.api.ws_transport import MAX_MESSAGE_BYTES
     bound = MAX_MESSAGE_BYTES["/ws/telemetry"]
     with connect(shared_console.ws_url, open_timeout=5) as ws:
         ws.recv(timeout=5)
@@ -640,7 +640,7 @@ def test_lowering_cond_halt_below_the_running_trajectory_is_409(start_console):
         assert state["state"] == "halted" and "cond" in state["halt_reason"]
 
 
-# --- server/limits.py on its own -------------------------------------------------------------------
+# --- server/operation/limits.py on its own -------------------------------------------------------------------
 
 def test_payload_at_a_pose_without_margin_is_refused_with_the_default_limits():
     """Within the rated load and the envelope, 250 kgf at the plate's far edge leaves a link
@@ -651,9 +651,9 @@ def test_payload_at_a_pose_without_margin_is_refused_with_the_default_limits():
     import numpy as np
 
     from control_core.config import load_config
-    from control_core.kinematics import Geometry
-    from control_core.statics import Payload, PointMass
-    from server.limits import Refusal, check_payload, check_payload_at_pose
+    from control_core.model.kinematics import Geometry
+    from control_core.model.statics import Payload, PointMass
+    from server.operation.limits import Refusal, check_payload, check_payload_at_pose
     cfg = load_config()
     geom = Geometry.from_config(cfg)
     edge = [{"weight_kgf": 250.0, "position_cm": [-56.0, 0.0, 80.0]}]
@@ -670,7 +670,7 @@ def test_payload_at_a_pose_without_margin_is_refused_with_the_default_limits():
 
 
 def test_compact_report_keeps_the_extremes():
-    from server.limits import compact_report
+    from server.operation.limits import compact_report
     samples = [{"t": k * 0.01, "cond": 100.0 + (k == 377)} for k in range(601)]
     report = {"samples": samples, "t_cond_max": 3.77, "cond_max": 101.0}
     small = compact_report(report, 3)

@@ -13,8 +13,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from control_core.loop import LOG_COLUMNS
-from server.routers.paging import DEFAULT_LIMIT, MAX_LIMIT
+from control_core.runtime.loop import LOG_COLUMNS
+from server.api.routers.paging import DEFAULT_LIMIT, MAX_LIMIT
 from server.persistence import LOG_CHUNK_BYTES, Store, complete_rows_size, open_complete_rows, read_complete_rows
 
 HEADER = ",".join(LOG_COLUMNS)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from server.routers.config import VOCABULARY
+from server.api.routers.config import VOCABULARY
 
 JS = Path(__file__).resolve().parent.parent / "web" / "static" / "js"
 NODE = shutil.which("node")
@@ -39,7 +39,7 @@ def _run(body: str):
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-# The loop's halt reasons (control_core/loop.py) and what an operator must read instead.
+# The loop's halt reasons (control_core/runtime/loop.py) and what an operator must read instead.
 REASONS = [
     ("operator halt (websocket)", "Emergency HALT pressed", "Reset"),
     ("cond(D) = 200.0 above the halt threshold 200", "singular pose", "threshold"),

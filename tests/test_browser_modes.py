@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry, inverse_kinematics
+from control_core.model.kinematics import Geometry, inverse_kinematics
 
 from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth  # noqa: F401
 from support.wait import hold_for, wait_until

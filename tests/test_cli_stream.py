@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from control_core.stream_format import StreamFormat
+from control_core.planning.stream_format import StreamFormat
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -161,7 +161,7 @@ def test_a_bad_limit_is_refused_at_start(tmp_path, option, value, field):
 # --- unauthenticated journal writes: throttled and aggregated -----------------------------------
 
 def test_a_flood_under_one_key_is_a_few_events_and_one_summary(tmp_path):
-    from server.journal import Journal
+    from server.persistence.journal import Journal
     from server.persistence import Store
 
     journal = Journal(Store(tmp_path / "data"))
@@ -182,7 +182,7 @@ def test_a_flood_under_one_key_is_a_few_events_and_one_summary(tmp_path):
 
 
 def test_what_is_left_out_is_summed_up_when_the_journal_stops(tmp_path):
-    from server.journal import Journal
+    from server.persistence.journal import Journal
     from server.persistence import Store
 
     store = Store(tmp_path / "data")
@@ -196,7 +196,7 @@ def test_what_is_left_out_is_summed_up_when_the_journal_stops(tmp_path):
 
 
 def test_many_keys_stay_bounded_and_keep_their_counts(tmp_path):
-    from server.journal import MAX_THROTTLE_KEYS, Journal
+    from server.persistence.journal import MAX_THROTTLE_KEYS, Journal
     from server.persistence import Store
 
     journal = Journal(Store(tmp_path / "data"))
@@ -308,7 +308,7 @@ def _alive(pid: int) -> bool:
 
 def _large_upload(console) -> None:
     """A CSV over the large-body bound: parsed and stored by the upload worker process."""
-    from server.workers import LARGE_BODY_BYTES
+    from server.loop_host.workers import LARGE_BODY_BYTES
 
     rows = "".join(f"{k * 0.01:.2f},0,0,80,0,0,0\n" for k in range(LARGE_BODY_BYTES // 16))
     body = "t,x,y,z,alpha,beta,gamma\n" + rows
@@ -423,7 +423,7 @@ def _wait_file(path, present: bool, timeout: float = 5.0) -> None:
 
 @pytest.mark.parametrize("mode", ["park", "stream"])
 def test_killed_during_a_motion_on_hardware_it_restarts_latched(start_console, tmp_path, mode):
-    from server.motion_marker import FILE_NAME, MotionMarker
+    from server.persistence.motion_marker import FILE_NAME, MotionMarker
 
     emulator, url = _emulator(tmp_path)
     try:
@@ -466,7 +466,7 @@ def test_killed_during_a_motion_on_hardware_it_restarts_latched(start_console, t
 
 
 def test_a_clean_stop_during_a_motion_does_not_latch_the_next_start(start_console, tmp_path):
-    from server.motion_marker import FILE_NAME
+    from server.persistence.motion_marker import FILE_NAME
 
     data = tmp_path / "data"
     first = start_console("--plant", "ideal", "--no-viewer", data_dir=data)
@@ -479,7 +479,7 @@ def test_a_clean_stop_during_a_motion_does_not_latch_the_next_start(start_consol
 
 
 def test_a_marker_left_on_the_simulator_is_journaled_and_cleared(start_console, tmp_path):
-    from server.motion_marker import FILE_NAME
+    from server.persistence.motion_marker import FILE_NAME
 
     data = tmp_path / "data"
     data.mkdir()

@@ -166,7 +166,7 @@ def _rated_workspace(cfg, steps: int = 5):
 
     import numpy as np
 
-    from control_core.kinematics import Geometry, inverse_kinematics_batch
+    from control_core.model.kinematics import Geometry, inverse_kinematics_batch
     lim = cfg.limits.payload
     geom = Geometry.from_config(cfg)
     xy = np.linspace(-lim.rated_workspace_xy_cm, lim.rated_workspace_xy_cm, 3)
@@ -182,8 +182,8 @@ def test_rated_load_is_consistent_with_the_load_margins_over_the_workspace():
     """limits.payload.rated_load_kgf at O_P (balanced) leaves every link a push and a pull margin
     at every reachable pose of the rated workspace; 20 % more would not (the rating is not
     arbitrarily small), and the paper's 150 kgf payload is within it."""
-    from control_core.hydraulics import load_margins
-    from control_core.statics import Payload, PointMass, StaticsModel, static_forces_batch
+    from control_core.model.hydraulics import load_margins
+    from control_core.model.statics import Payload, PointMass, StaticsModel, static_forces_batch
     cfg = load_config()
     geom, poses = _rated_workspace(cfg)
     assert len(poses) > 1000

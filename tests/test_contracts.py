@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from control_core import loop, states as vocabulary
-from control_core.trajectory import FIELDS
+from control_core.runtime import loop, states as vocabulary
+from control_core.planning.trajectory import FIELDS
 from server import persistence as store
-from server.models import common, motion, runs
+from server.api.models import common, motion, runs
 from server.app import create_app
 from server.settings import Settings
 

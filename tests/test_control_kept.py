@@ -1,5 +1,5 @@
-"""Control authority's arm and hand-over (server/control.py) and what is kept across a restart
-(server/kept_state.py, AlarmBoard.standing/restore) in-process, on a clock of the test's own:
+"""Control authority's arm and hand-over (server/operation/control.py) and what is kept across a restart
+(server/persistence/kept_state.py, AlarmBoard.standing/restore) in-process, on a clock of the test's own:
 an arm is one command's, expires, is given back when the command is refused, is dropped by a
 halt; the kept file is replaced atomically with mode 0600, and a damaged one is ignored."""
 from __future__ import annotations
@@ -10,10 +10,10 @@ import stat
 
 import pytest
 
-from server.alarms import AlarmBoard
-from server.control import NOT_ARMED, ControlAuthority, ControlRefused
-from server.kept_state import FILE_NAME, Keeper, KeptState
-from server.users import User
+from server.operation.alarms import AlarmBoard
+from server.operation.control import NOT_ARMED, ControlAuthority, ControlRefused
+from server.persistence.kept_state import FILE_NAME, Keeper, KeptState
+from server.persistence.users import User
 
 ALICE, BOB, EVE = User("alice", "operator"), User("bob", "operator"), User("eve", "engineer")
 

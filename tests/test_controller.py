@@ -13,10 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control_core.config import load_config
-from control_core.controller import computed_force_gain, constant_gain, control_signal, tau_from_k_star
+from control_core.control.gains import computed_force_gain, constant_gain, control_signal, tau_from_k_star
 from control_core.errors import LoadMarginFault
-from control_core.kinematics import Geometry
-from control_core.statics import StaticsModel, balanced_payload, static_forces
+from control_core.model.kinematics import Geometry
+from control_core.model.statics import StaticsModel, balanced_payload, static_forces
 
 CFG = load_config()
 ACT = CFG.actuator

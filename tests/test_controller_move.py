@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from control_core.runtime.controllers import MoveController
-from control_core.states import Event
+from control_core.runtime.states import Event
 from support.controllers import NEUTRAL, PARK, Follower, make_ctx, path_and_law
 
 

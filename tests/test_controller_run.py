@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from control_core.controllers import build_controller
-from control_core.records import RunSpec
-from control_core.reference import TrajectoryReference
+from control_core.control.laws import build_controller
+from control_core.runtime.records import RunSpec
+from control_core.planning.reference import TrajectoryReference
 from control_core.runtime.controllers import RunController
-from control_core.trajectory import preset
+from control_core.planning.trajectory import preset
 from support.controllers import CFG, DT, GEOM, RETRACTED, Follower, make_ctx
 
 START = np.array([0.0, 0.0, 65.0, 0.0, 0.0, 0.0])

@@ -9,7 +9,7 @@ import pytest
 from control_core.runtime.controllers import MoveController, ParkController, StreamController
 from control_core.runtime.latch import HaltLatch
 from control_core.runtime.slot import ControllerSlot
-from control_core.states import StateError
+from control_core.runtime.states import StateError
 from support.controllers import NEUTRAL, PARK, Follower, make_ctx
 
 

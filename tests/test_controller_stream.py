@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from control_core.runtime.controllers import ParkController, StreamController
-from control_core.states import Event, StateError
+from control_core.runtime.states import Event, StateError
 from support.controllers import CFG, DT, NEUTRAL, Follower, make_ctx, path_and_law
 
 

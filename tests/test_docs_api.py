@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from fastapi.routing import APIRoute, APIRouter, APIWebSocketRoute
 
-from server import routers
+from server.api import routers
 from server.app import create_app
 from server.cli import build_parser
 from server.settings import Settings
@@ -46,7 +46,7 @@ def _mentions(doc: str, method: str, path: str) -> bool:
 
 
 def _router_routes() -> list:
-    """Every route of every router module in server/routers/ (websockets and pages included)."""
+    """Every route of every router module in server/api/routers/ (websockets and pages included)."""
     import importlib
     import pkgutil
     out = []

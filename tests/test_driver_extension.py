@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers import registry
-from control_core.drivers.base import Driver, SensorFrame
-from control_core.drivers.registry import (DriverKind, DriverUrl, DriverUrlError, build_driver, driver_mode,
+from control_core.hardware import registry
+from control_core.hardware.interface import Driver, SensorFrame
+from control_core.hardware.registry import (DriverKind, DriverUrl, DriverUrlError, build_driver, driver_mode,
                                            int_param, opaque_url, parse_driver_url, registers)
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import ControlLoop, RunSpec
-from control_core.trajectory import Trajectory
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.planning.trajectory import Trajectory
 
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.2, "homing_min_s": 0.3})})
@@ -115,9 +115,9 @@ def test_a_control_loop_completes_a_short_run_on_the_new_driver(toy_registered):
 def test_the_builder_may_be_named_and_is_imported_at_the_first_build():
     registry.register(DriverKind("toy-named", "simulator", "toy-named:ideal",
                                  lambda url: opaque_url(url, "toy-named", {}),
-                                 "control_core.drivers.simulator:SimulatorDriver"))
+                                 "control_core.hardware.sim.driver:SimulatorDriver"))
     try:
-        kind = registry.DriverKind("x", "simulator", "x:", parse_toy, "control_core.drivers.simulator:SimulatorDriver")
+        kind = registry.DriverKind("x", "simulator", "x:", parse_toy, "control_core.hardware.sim.driver:SimulatorDriver")
         assert kind.builder() is SimulatorDriver
         with pytest.raises(ValueError, match="package.module:function"):
             registry.register(DriverKind("toy-bad", "simulator", "toy-bad:", parse_toy, "no-colon"))

@@ -1,4 +1,4 @@
-"""The event journal (server/journal.py, GET /api/events): every state-changing command accepted
+"""The event journal (server/persistence/journal.py, GET /api/events): every state-changing command accepted
 or refused with its source, halts and faults once each, warning bursts throttled, state changes;
 newest first, filtered by kind and time, bounded pages; persistent across restarts, bounded in
 size, surviving a storage error; the token never stored, logged or sent as telemetry."""
@@ -14,7 +14,7 @@ import httpx
 import pytest
 import websockets
 
-from server.journal import Journal, StateWatcher, warning_key
+from server.persistence.journal import Journal, StateWatcher, warning_key
 from server.persistence import Store
 
 OPERATOR = {"operator halt (REST)": "rest", "operator halt (websocket)": "ws"}

@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from control_core.config import load_config
-from control_core.experiment import run_experiment
+from control_core.paper_experiments import run_experiment
 
 CFG = load_config()
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.simulator import FAULT_KINDS, SimulatorDriver
-from control_core.kinematics import Geometry
-from control_core.loop import LOG_COLUMNS, ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.hardware.sim.driver import FAULT_KINDS, SimulatorDriver
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import LOG_COLUMNS, ControlLoop, RunSpec
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 from server.persistence import RecordQueue, RunLogWriter, Store
 
 BASE = load_config()

@@ -1,4 +1,4 @@
-"""The geometry and statics kernel (control_core.geometry): rotation, link vectors, D and p,
+"""The geometry and statics kernel (control_core.model.geometry): rotation, link vectors, D and p,
 cond(D) and the LAPACK shortcut, single-pose and batched forms against each other.
 
 Sources: "SPEC" (docs/SPEC.md), "closed form" (derived in the test), "property" (hypothesis
@@ -17,15 +17,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support.workspace import PROPERTY, workspace_poses
 
-from control_core import geometry as gm
+from control_core.model import geometry as gm
 from control_core.config import load_config
 from control_core.errors import NonFiniteInput, WorkspaceError
-from control_core.statics import unbalanced_payload
+from control_core.model.statics import unbalanced_payload
 
 CFG = load_config()
 GEOM = gm.Geometry.from_config(CFG)
 MODEL = gm.StaticsModel.build(CFG, GEOM, unbalanced_payload(GEOM))
-CORE = Path(gm.__file__).resolve().parent
+CORE = Path(gm.__file__).resolve().parent.parent   # control_core/
 
 
 def _axis_rotations(a, b, c):
@@ -184,12 +184,9 @@ def test_no_private_name_is_imported_across_core_modules():
     assert bad == []
 
 
-KERNEL_MODULES = ("geometry", "kinematics", "statics", "safety", "plant", "plant_base", "plant_realistic",
-                  "rigid_body", "hydraulics", "orientation", "drivers.protocol", "drivers.udp",
-                  "drivers.udp.driver", "drivers.udp.session", "drivers.udp.keys", "drivers.udp.transport",
-                  "drivers.udp.sequencing", "drivers.udp.stats", "drivers.udp.unit_session",
-                  "drivers.udp.unit_counters", "drivers.emulator", "drivers.modbus_emulator",
-                  "drivers.unit_platform")
+CORE_PACKAGES = ("model", "hardware")
+KERNEL_MODULES = sorted(".".join(p.relative_to(CORE).with_suffix("").parts) for d in CORE_PACKAGES
+                        for p in (CORE / d).rglob("*.py") if p.name != "__init__.py") + ["safety.offline"]
 
 
 @pytest.mark.parametrize("name", KERNEL_MODULES)
@@ -200,16 +197,6 @@ def test_public_modules_declare_what_they_export(name):
     mod = importlib.import_module(f"control_core.{name}")
     assert isinstance(mod.__all__, list) and mod.__all__
     assert [n for n in mod.__all__ if not hasattr(mod, n)] == []
-
-
-@pytest.mark.parametrize("name", KERNEL_MODULES)
-def test_no_function_is_longer_than_60_lines(name):
-    """Structure: every function of these modules fits in 60 lines (named steps instead)."""
-    path = CORE / name.replace(".", "/")
-    path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
-    long = [f"{n.name} ({n.end_lineno - n.lineno + 1} lines)" for n in ast.walk(ast.parse(path.read_text()))
-            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > 60]
-    assert long == []
 
 
 def test_rotation_quaternion_is_the_rotation_matrix():

@@ -1,4 +1,4 @@
-"""The halt port (server/halt_port.py): a listener process of its own answers POST /api/halt
+"""The halt port (server/halt/port.py): a listener process of its own answers POST /api/halt
 whatever the console's main server is doing, and the halt reaches the loop within the cycle.
 
 Two parts, both on loopback:
@@ -38,8 +38,7 @@ from support.runs import csv_trajectory, loop_pid, running_frame_after
 from support.timing import HALT_ANSWER_S, assert_latencies, measuring_priority, within
 from support.wait import hold_for, wait_until
 
-from server import halt_port as hp
-
+from server.halt import port as hp
 REASON = "operator halt (halt port)"
 
 
@@ -291,7 +290,7 @@ def test_a_killed_or_stopped_listener_is_replaced(port, host_noise):
 
 def test_the_listener_imports_only_the_standard_library():
     """The listener process must not wait for (or be broken by) numpy, pydantic or the web stack."""
-    code = ("import sys, server.halt_port; bad = sorted({m.split('.')[0] for m in sys.modules} & "
+    code = ("import sys, server.halt.port; bad = sorted({m.split('.')[0] for m in sys.modules} & "
             "{'numpy', 'pydantic', 'fastapi', 'starlette', 'uvicorn', 'control_core', 'httpx'}); print(bad)")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.emulator import Emulator
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.drivers.udp import UdpHardwareDriver
-from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.hardware.udp.emulator import Emulator
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.hardware.udp import UdpHardwareDriver
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 
 KEY = b"shared key of the test I/O link"
 BASE = load_config()

@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control_core.config import ActuatorConfig, load_config
-from control_core.controller import computed_force_gain, control_signal
+from control_core.control.gains import computed_force_gain, control_signal
 from control_core.errors import LoadMarginFault
-from control_core.hydraulics import check_margins, link_velocity, load_margins, max_link_speeds
+from control_core.model.hydraulics import check_margins, link_velocity, load_margins, max_link_speeds
 
 ACT = load_config().actuator
 A = math.sqrt(19.635 ** 3 + 12.584 ** 3)  # sqrt(a_1³ + a_2³), cm³, Table 1

@@ -1,4 +1,4 @@
-"""The payload and thresholds in force survive a restart of the console (server/in_force.py).
+"""The payload and thresholds in force survive a restart of the console (server/operation/in_force.py).
 
 Source: the console's requirements: "after a restart the console comes back with the last
 accepted payload and thresholds, validated again on load against the current config limits; an
@@ -11,8 +11,8 @@ import re
 import pytest
 from support import REPO
 
-from control_core.statics import Payload
-from server import in_force
+from control_core.model.statics import Payload
+from server.operation import in_force
 from server.persistence import StorageError, Store
 
 PAYLOAD = {"masses": [{"weight_kgf": 150.0, "position_cm": [10.0, -5.0, 20.0]},

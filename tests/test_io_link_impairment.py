@@ -13,12 +13,12 @@ import pytest
 from support.wait import wait_until
 
 from control_core.config import load_config
-from control_core.drivers.emulator import Emulator
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.drivers.udp import UdpHardwareDriver
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import Payload
-from control_core.trajectory import Trajectory
+from control_core.hardware.udp.emulator import Emulator
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.hardware.udp import UdpHardwareDriver
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import Payload
+from control_core.planning.trajectory import Trajectory
 
 
 KEY = b"shared key of the test I/O link"

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from control_core.config import Config, config_from_dict, load_config
-from control_core.drivers.emulator import Emulator
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.drivers.udp import KEY_ENV, UdpHardwareDriver, create_key_file, link_key, read_key_file
+from control_core.hardware.udp.emulator import Emulator
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.hardware.udp import KEY_ENV, UdpHardwareDriver, create_key_file, link_key, read_key_file
 from control_core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers import protocol
-from control_core.drivers.emulator import Emulator
-from control_core.drivers.protocol import FrameType, SensorMsg, WelcomeMsg
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.drivers.udp import UdpHardwareDriver
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import Payload
-from control_core.trajectory import preset
+from control_core.hardware.udp import protocol
+from control_core.hardware.udp.emulator import Emulator
+from control_core.hardware.udp.protocol import FrameType, SensorMsg, WelcomeMsg
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.hardware.udp import UdpHardwareDriver
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import Payload
+from control_core.planning.trajectory import preset
 
 from support.wait import wait_until
 from support.linkproxy import LinkProxy  # the loopback wire tap and impairment

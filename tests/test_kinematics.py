@@ -18,7 +18,7 @@ from support.workspace import PROPERTY, small_angles, workspace_poses  # the pro
 from control_core.config import load_config
 from control_core.errors import (ControlCoreError, ForwardKinematicsError, LinkLengthError, NonFiniteInput,
                                  WorkspaceError)
-from control_core.kinematics import (DEFAULT_GUESS, Geometry, HalfForwardKinematics, check_lengths,
+from control_core.model.kinematics import (DEFAULT_GUESS, Geometry, HalfForwardKinematics, check_lengths,
                                      forward_kinematics, inverse_kinematics, inverse_kinematics_batch,
                                      joint_angles, length_jacobian, link_vectors, link_vectors_batch,
                                      rotation_matrices, rotation_matrix)

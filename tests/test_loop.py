@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.base import Driver, SensorFrame
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.kinematics import Geometry
-from control_core.loop import LOG_COLUMNS, ControlLoop, RunSpec, StateError, default_tau
-from control_core.statics import Payload, PointMass, unbalanced_payload
-from control_core.trajectory import preset
-from server.telemetry_frame import telemetry_frame
+from control_core.hardware.interface import Driver, SensorFrame
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import LOG_COLUMNS, ControlLoop, RunSpec, StateError, default_tau
+from control_core.model.statics import Payload, PointMass, unbalanced_payload
+from control_core.planning.trajectory import preset
+from server.api.telemetry_frame import telemetry_frame
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
@@ -90,7 +90,7 @@ def assert_halted_now(loop, drv, rec, reason_part):
 
 
 def test_states_follow_initial_test_homing_running_done():
-    """Module docstring of control_core.loop: idle → initial_test → homing → running → done;
+    """Module docstring of control_core.runtime.loop: idle → initial_test → homing → running → done;
     valves non-zero only in homing and running; t negative before running, 0 at its start."""
     cfg = CFG.model_copy(update={"control": CFG.control.model_copy(update={"initial_test_s": 0.2})})
     loop, drv, records = make_loop(cfg=cfg)
@@ -338,7 +338,7 @@ def test_initial_test_bias_removal_matters():
 
 
 def test_an_exception_inside_a_cycle_halts_instead_of_ending_the_loop():
-    """Module docstring of control_core.loop: halted is latched with a reason; valves safe."""
+    """Module docstring of control_core.runtime.loop: halted is latched with a reason; valves safe."""
     loop, drv, _ = make_loop()
     start_running(loop)
 
@@ -380,7 +380,7 @@ def test_an_internal_error_every_cycle_halts_once_logs_once_and_reset_brings_the
     start_running(loop, "constant")
     drv.inner.plant._xi[:] = math.nan   # the plant's state is corrupt: every later step raises
     stop = threading.Event()
-    with caplog.at_level("WARNING", logger="control_core.loop"):
+    with caplog.at_level("WARNING", logger="control_core.runtime.loop"):
         loop.run_realtime(stop, max_cycles=200, period=0.0005)
     assert loop.state == "halted"
     assert loop.halt_reason.startswith("internal error in the control cycle (ForwardKinematicsError: ")

@@ -1,4 +1,4 @@
-"""The loop's commands are declared once (control_core/commands.py): the declaration matches
+"""The loop's commands are declared once (control_core/runtime/commands.py): the declaration matches
 ControlLoop's methods, the LoopHandle interface and both hosts take it, the loop process's
 dispatch checks arguments against it before the loop is touched, and a command added by
 declaration only (a toy loop class, tests/support/toy_loop.py) reaches the loop's method through
@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from support.toy_loop import ECHO, ToyLoop
 
-from control_core import commands
+from control_core.runtime import commands
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import ControlLoop, StateError
-from control_core.states import STATES
-from control_core.statics import Payload
-from server.loop_handle import LoopHandle, ThreadedLoop
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import ControlLoop, StateError
+from control_core.runtime.states import STATES
+from control_core.model.statics import Payload
+from server.loop_host.handle import LoopHandle, ThreadedLoop
 from server.loop_host.commands import LOOP_COMMANDS, CommandProxies, dispatch
 from server.loop_host.process import LoopProcess
 
@@ -112,7 +112,7 @@ def test_a_command_declared_after_a_host_class_is_made_is_proxied_all_the_same()
 
 
 def test_a_loop_process_refuses_a_loop_class_that_is_not_a_control_loop():
-    with pytest.raises(ValueError, match="loop_class must be a subclass of control_core.loop.ControlLoop, got"):
+    with pytest.raises(ValueError, match="loop_class must be a subclass of control_core.runtime.loop.ControlLoop, got"):
         LoopProcess(CFG, {"kind": "simulator", "plant": "ideal"}, loop_class=dict)
 
 

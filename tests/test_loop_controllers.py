@@ -1,5 +1,5 @@
 """Controllers as objects: each validates its parameter and computes its gains through
-control_core.controller; a new controller is one class and one registry entry."""
+control_core.control.gains; a new controller is one class and one registry entry."""
 from __future__ import annotations
 
 import math
@@ -7,17 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from control_core import controllers
+from control_core.control import laws as controllers
 from control_core.config import load_config
-from control_core.controller import computed_force_gain, constant_gain
-from control_core.controllers import (CONTROLLERS, REGISTRY, ComputedForceGain, ConstantGain, Controller,
+from control_core.control.gains import computed_force_gain, constant_gain
+from control_core.control.laws import (CONTROLLERS, REGISTRY, ComputedForceGain, ConstantGain, Controller,
                                       build_controller)
-from control_core.drivers.simulator import SimulatorDriver
+from control_core.hardware.sim.driver import SimulatorDriver
 from control_core.errors import LoadMarginFault
-from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 
 CFG = load_config()
 DT = 1.0 / CFG.control.rate_hz
@@ -99,7 +99,7 @@ def test_a_new_controller_is_one_class_and_one_registration(monkeypatch):
 
 
 def test_the_controller_limits_are_one_set_of_ranges_behind_the_check_and_the_schema():
-    from server.limits import apply_limits
+    from server.operation.limits import apply_limits
 
     ranges = controllers.parameter_ranges(CFG)
     lim = CFG.limits.controller

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.base import SensorFrame
-from control_core.estimator import NOMINAL_POSE, PoseEstimator
-from control_core.kinematics import Geometry, inverse_kinematics
+from control_core.hardware.interface import SensorFrame
+from control_core.control.estimator import NOMINAL_POSE, PoseEstimator
+from control_core.model.kinematics import Geometry, inverse_kinematics
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

@@ -10,10 +10,10 @@ import pytest
 from support.wait import hold_for
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import StateError
-from control_core.statics import Payload, PointMass
-from server.loop_handle import LoopHandle, ThreadedLoop
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import StateError
+from control_core.model.statics import Payload, PointMass
+from server.loop_host.handle import LoopHandle, ThreadedLoop
 from server.loop_host.process import LoopProcess
 
 CFG = load_config()
@@ -91,7 +91,7 @@ def test_the_in_thread_loop_puts_the_payload_on_the_simulated_platform_and_refus
 
 
 def test_a_hardware_driver_ignores_the_declared_payload():
-    from control_core.drivers.base import Driver
+    from control_core.hardware.interface import Driver
 
     class Bare(Driver):
         mode = "hardware"

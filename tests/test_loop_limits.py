@@ -1,4 +1,4 @@
-"""The controller limits inside the loop (control_core/loop.py, control_core/controllers.py): every
+"""The controller limits inside the loop (control_core/runtime/loop.py, control_core/control/laws.py): every
 controller the loop builds — a run's, a stream's, a mode's own — is checked by the one definition
 of ``[limits.controller]``, and a mode change resets the controller to its own parameters.
 
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.controllers import ParameterLimitError, build_controller, parameter_violations
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.geometry import Geometry
-from control_core.loop import ControlLoop, RunSpec, default_tau_at
-from control_core.statics import Payload
-from control_core.trajectory import preset
+from control_core.control.laws import ParameterLimitError, build_controller, parameter_violations
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.geometry import Geometry
+from control_core.runtime.loop import ControlLoop, RunSpec, default_tau_at
+from control_core.model.statics import Payload
+from control_core.planning.trajectory import preset
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

@@ -6,9 +6,9 @@ import pytest
 
 from control_core.config import config_from_dict, load_config
 from control_core.errors import ConfigError
-from control_core.monitors import (CondHalt, CondRate, CycleData, GyroSaturation, Jump, LinkRange, LoadMargin,
+from control_core.safety.rules import (CondHalt, CondRate, CycleData, GyroSaturation, Jump, LinkRange, LoadMargin,
                                    LostFrames, SensorValues, Stall, StuckSensor, cycles_for)
-from control_core.safety import length_range, margin_violation
+from control_core.safety.offline import length_range, margin_violation
 
 CFG = load_config()
 DT = 1.0 / CFG.control.rate_hz

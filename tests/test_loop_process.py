@@ -10,10 +10,10 @@ import time
 import pytest
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.loop import RunSpec, StateError
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import RunSpec, StateError
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 from server.loop_host.process import LoopProcess, LoopUnavailable
 
 BASE = load_config()

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.loop import ControlLoop, RunSpec
-from control_core.reference import TrajectoryReference
-from control_core.run_metrics import LOOP_FIELDS, RunMetrics
-from control_core.scheduler import LogThrottle, Scheduler, Timing
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
-from server.telemetry_frame import telemetry_frame
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.planning.reference import TrajectoryReference
+from control_core.runtime.metrics import LOOP_FIELDS, RunMetrics
+from control_core.runtime.scheduler import LogThrottle, Scheduler, Timing
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
+from server.api.telemetry_frame import telemetry_frame
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

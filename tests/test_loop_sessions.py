@@ -1,4 +1,4 @@
-"""The loop's sessions (control_core/loop.py, records.py): each mode command starts one; every
+"""The loop's sessions (control_core/runtime/loop.py, records.py): each mode command starts one; every
 cycle of it reaches ``record_sink`` with ``session`` set, the last with ``session_end``; it ends
 at the next command, a run's start, a halt (the halt record is its last) or parked; the motion's
 status names it. Sources: docs/API.md, "Sessions"; on the simulator (ideal plant)."""
@@ -10,10 +10,10 @@ import re
 import numpy as np
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import Payload
-from control_core.trajectory import preset
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import Payload
+from control_core.planning.trajectory import preset
 
 CFG = load_config()
 DT = 1.0 / CFG.control.rate_hz

@@ -4,14 +4,14 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from control_core import loop
-from control_core.states import (ACTIVE_STATES, MOTION_STATES, RUN_STATES, START_STATES, STATES, TRANSITIONS, Event,
+from control_core.runtime import loop
+from control_core.runtime.states import (ACTIVE_STATES, MOTION_STATES, RUN_STATES, START_STATES, STATES, TRANSITIONS, Event,
                                  State, StateError, StateMachine)
-from server.models.common import ConsoleState
+from server.api.models.common import ConsoleState
 
 
 def test_the_api_states_are_the_enum_values_and_the_loop_re_exports_them():
-    """property: one list of states; the API's literal and control_core.loop's names derive from it."""
+    """property: one list of states; the API's literal and control_core.runtime.loop's names derive from it."""
     assert STATES == tuple(s.value for s in State)
     assert set(ConsoleState.__args__) == set(STATES)
     assert loop.STATES is STATES and loop.START_STATES is START_STATES and loop.StateError is StateError

@@ -8,11 +8,10 @@ from pathlib import Path
 import pytest
 
 CORE = Path(__file__).resolve().parent.parent / "control_core"
-PARTS = ("loop", "states", "monitors", "estimator", "controllers", "controller", "run_metrics", "scheduler",
-         "reference", "records", "modes", "motion", "runtime/__init__", "runtime/pipeline", "runtime/latch",
-         "runtime/slot", "runtime/recorder", "runtime/controllers/__init__", "runtime/controllers/base",
-         "runtime/controllers/path", "runtime/controllers/run", "runtime/controllers/park",
-         "runtime/controllers/move", "runtime/controllers/stream")
+# The loop and its parts: the runtime, the control laws and the estimator, the on-line and off-line
+# safety rules, and the references and generator the loop follows.
+PARTS = sorted(p.relative_to(CORE).with_suffix("").as_posix()
+               for d in ("runtime", "control", "safety", "planning") for p in (CORE / d).rglob("*.py"))
 FORBIDDEN = ("server", "viser", "fastapi", "uvicorn", "socket", "http", "urllib", "websockets")
 
 
@@ -41,20 +40,20 @@ def test_the_parts_import_neither_the_server_nor_the_network(name):
 
 
 def test_the_step_is_short():
-    _, funcs = functions("loop")
+    _, funcs = functions("runtime/loop")
     step = next(f for f in funcs if f.name == "step")
     assert step.end_lineno - step.lineno + 1 <= 25
 
 
 def test_the_loop_is_a_small_manager_of_controllers():
     """ControlLoop: at most 250 lines and 30 methods, loop.py at most 600 lines, and no class of
-    the loop's parts over 400 lines (the controllers and their helpers live in control_core/runtime)."""
-    tree, _ = functions("loop")
+    the loop's parts over 400 lines (the controllers and their helpers live in control_core/runtime/controllers)."""
+    tree, _ = functions("runtime/loop")
     loop = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ControlLoop")
     methods = [n for n in loop.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
     assert loop.end_lineno - loop.lineno + 1 <= 250
     assert len(methods) <= 30
-    assert len((CORE / "loop.py").read_text().splitlines()) <= 600
+    assert len((CORE / "runtime" / "loop.py").read_text().splitlines()) <= 600
     for name in PARTS:
         tree, _ = functions(name)
         big = {n.name: n.end_lineno - n.lineno + 1 for n in ast.walk(tree)
@@ -65,8 +64,8 @@ def test_the_loop_is_a_small_manager_of_controllers():
 def test_each_cycle_reads_once_then_writes_or_closes_the_valves_once():
     """The pipeline's order seen at the driver: one read, then one write (or safe() while halted)."""
     from control_core.config import load_config
-    from control_core.drivers.simulator import SimulatorDriver
-    from control_core.loop import ControlLoop
+    from control_core.hardware.sim.driver import SimulatorDriver
+    from control_core.runtime.loop import ControlLoop
 
     cfg = load_config()
     calls: list[str] = []

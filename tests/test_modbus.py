@@ -12,14 +12,14 @@ import pytest
 from support.wait import wait_until
 
 from control_core.config import MODBUS_V_PER_COUNT, config_from_dict, load_config
-from control_core.drivers.modbus import ModbusTcpDriver, to_register, to_signed
-from control_core.drivers.modbus_emulator import ModbusEmulator
-from control_core.drivers.simulator import SimulatorDriver
+from control_core.hardware.modbus.driver import ModbusTcpDriver, to_register, to_signed
+from control_core.hardware.modbus.emulator import ModbusEmulator
+from control_core.hardware.sim.driver import SimulatorDriver
 from control_core.errors import ConfigError
-from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 
 BASE = load_config()
 Q = MODBUS_V_PER_COUNT   # V per count

@@ -17,8 +17,8 @@ from support.wait import hold_for, wait_until
 from support.runs import read_log, spread_cm, start_experiment1, unbalanced_document
 
 from control_core.config import DEFAULT_CONFIG_PATH, load_config
-from control_core.kinematics import Geometry
-from control_core.statics import unbalanced_payload
+from control_core.model.kinematics import Geometry
+from control_core.model.statics import unbalanced_payload
 
 
 def _config(tmp_path: Path, timeout_ms: float) -> Path:

@@ -22,14 +22,14 @@ import pytest
 from support.emulators import EmulatorProcess, realtime_threads
 
 from control_core.config import MODBUS_V_PER_COUNT, config_from_dict, load_config
-from control_core.drivers.modbus import ModbusTcpDriver
-from control_core.drivers.modbus_emulator import ModbusEmulator
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.experiment import analyse, run_controller
-from control_core.kinematics import Geometry
-from control_core.loop import ControlLoop, RunSpec, default_tau
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.hardware.modbus.driver import ModbusTcpDriver
+from control_core.hardware.modbus.emulator import ModbusEmulator
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.paper_experiments import analyse, run_controller
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import ControlLoop, RunSpec, default_tau
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 
 REPO = Path(__file__).resolve().parent.parent
 BASE = load_config()

@@ -1,10 +1,10 @@
 """A second Modbus TCP master on the I/O unit: a foreign client writing the valve and enable
 registers at 1 kHz (Modbus has no authentication; the unit applies the last write) moves the
 platform while the console is idle, parked or halted. The console notices what it did not
-command (control_core/monitors.py `Standstill`) within 0.2 s of the first foreign write: a halt
+command (control_core/safety/rules.py `Standstill`) within 0.2 s of the first foreign write: a halt
 "platform moving while <state> — external command or valve fault", or, already halted, the same
 in the halt reason. The console's loop runs in real time against the free-running Modbus
-emulator on loopback (control_core/drivers/modbus_emulator.py), as on a bench.
+emulator on loopback (control_core/hardware/modbus/emulator.py), as on a bench.
 
 Sources: the register map of ``[hardware.modbus]`` (docs/PROTOCOL.md, Modbus); the thresholds
 ``safety.standstill_*`` of config/platform.toml."""
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from control_core.config import MODBUS_V_PER_COUNT, config_from_dict, load_config
-from control_core.drivers.modbus import ModbusTcpDriver, to_register
-from control_core.drivers.modbus_emulator import ModbusEmulator
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import ControlLoop
-from control_core.statics import Payload
+from control_core.hardware.modbus.driver import ModbusTcpDriver, to_register
+from control_core.hardware.modbus.emulator import ModbusEmulator
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import ControlLoop
+from control_core.model.statics import Payload
 
 BASE = load_config()
 #: The foreign command, V on every valve: a few cm/s on every link (the attack seen: +25 cm in 3 s).

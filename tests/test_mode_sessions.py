@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.loop import ControlLoop, RunSpec
-from control_core.trajectory import preset
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.planning.trajectory import preset
 
 CFG = load_config()
 DT = 1.0 / CFG.control.rate_hz

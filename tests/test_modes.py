@@ -1,4 +1,4 @@
-"""Operating modes on the loop (control_core/loop.py, control_core/modes.py), on the simulator:
+"""Operating modes on the loop (control_core/runtime/loop.py, control_core/runtime/modes.py), on the simulator:
 park, engage, move, hold, streaming through the jerk-limited generator and the on-line envelope.
 
 Sources: the park and neutral poses and the generator's limits are the configuration's
@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.experiment import ideal_response
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.loop import ControlLoop, RunSpec, StateError
-from control_core.motion import MotionLimits
-from control_core.statics import Payload, unbalanced_payload
-from control_core.trajectory import preset
-from server.telemetry_frame import telemetry_frame
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.paper_experiments import ideal_response
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.runtime.loop import ControlLoop, RunSpec, StateError
+from control_core.planning.generator import MotionLimits
+from control_core.model.statics import Payload, unbalanced_payload
+from control_core.planning.trajectory import preset
+from server.api.telemetry_frame import telemetry_frame
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

@@ -1,4 +1,4 @@
-"""The online motion generator (ruckig) and the on-line envelope (control_core/motion.py).
+"""The online motion generator (ruckig) and the on-line envelope (control_core/planning/generator.py).
 
 Sources: the limits are the configuration's ([motion]); finite differences of the generated
 reference must respect them (velocity, acceleration, jerk per DOF); the envelope uses the
@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control_core.config import ConfigError, config_from_dict, load_config
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.motion import Envelope, MotionError, MotionGenerator, MotionLimits
-from control_core.statics import Payload, PointMass, StaticsModel
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.planning.generator import Envelope, MotionError, MotionGenerator, MotionLimits
+from control_core.model.statics import Payload, PointMass, StaticsModel
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

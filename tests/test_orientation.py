@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from control_core.config import SensorsConfig, load_config
 from control_core.errors import NonFiniteInput
-from control_core.kinematics import rotation_matrix
-from control_core.orientation import (GyroOrientation, body_rates, euler_rates, gyro_volts_to_rates,
+from control_core.model.kinematics import rotation_matrix
+from control_core.model.orientation import (GyroOrientation, body_rates, euler_rates, gyro_volts_to_rates,
                                       integrate_step, rates_to_gyro_volts)
 
 SENSORS = load_config().sensors

@@ -15,16 +15,16 @@ from hypothesis import strategies as st
 from support.workspace import reachable
 
 from control_core.config import load_config
-from control_core.controller import computed_force_gain, tau_from_k_star
+from control_core.control.gains import computed_force_gain, tau_from_k_star
 from control_core.errors import ForwardKinematicsError, LinkLengthError, NonFiniteInput
-from control_core.hydraulics import link_velocity
-from control_core.kinematics import (Geometry, forward_kinematics, inverse_kinematics,
+from control_core.model.hydraulics import link_velocity
+from control_core.model.kinematics import (Geometry, forward_kinematics, inverse_kinematics,
                                      length_jacobian, rotation_matrix)
-from control_core.orientation import body_rates, gyro_volts_to_rates
-from control_core.plant import (DEFAULT_INITIAL_POSE, GRAVITY_CM_S2, IdealPlant, RealisticPlant, make_plant,
+from control_core.model.orientation import body_rates, gyro_volts_to_rates
+from control_core.hardware.sim.plant import (DEFAULT_INITIAL_POSE, GRAVITY_CM_S2, IdealPlant, RealisticPlant, make_plant,
                                 trajectory_link_forces)
-from control_core.rigid_body import MassModel, PlantKinematics
-from control_core.statics import (Payload, PointMass, StaticsModel, balanced_payload, static_forces,
+from control_core.hardware.sim.rigid_body import MassModel, PlantKinematics
+from control_core.model.statics import (Payload, PointMass, StaticsModel, balanced_payload, static_forces,
                                   unbalanced_payload)
 
 CFG = load_config()

@@ -1,4 +1,4 @@
-"""The pose's fields defined once (control_core.pose) and everything that spells them out taking
+"""The pose's fields defined once (control_core.model.pose) and everything that spells them out taking
 them from there: records, run metrics, trajectories, stream datagrams, the API models, the 3D view."""
 from __future__ import annotations
 
@@ -7,9 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from control_core import geometry, loop, pose, records, run_metrics, stream_format, trajectory
+from control_core.model import geometry, pose
+
+from control_core.runtime import loop, records, metrics as run_metrics
+
+from control_core.planning import stream_format, trajectory
 from control_core.config import load_config
-from server.models.common import POSE_FIELD_TEXT, Pose
+from server.api.models.common import POSE_FIELD_TEXT, Pose
 from server.viewer.frames import pose_from_document
 
 

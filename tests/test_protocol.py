@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control_core.drivers import protocol as p
-from control_core.drivers.protocol import (CommandMsg, FrameType, HelloMsg, PollMsg, ProtocolError, SensorMsg,
+from control_core.hardware.udp import protocol as p
+from control_core.hardware.udp.protocol import (CommandMsg, FrameType, HelloMsg, PollMsg, ProtocolError, SensorMsg,
                                            Status, WelcomeMsg, decode, derive_session, encode_command,
                                            encode_hello, encode_poll, encode_sensor, encode_welcome,
                                            frame_type, handshake_key)

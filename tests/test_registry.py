@@ -8,12 +8,12 @@ import pytest
 from pydantic import ValidationError
 
 from control_core.config import load_config
-from control_core.drivers import registry
-from control_core.drivers.registry import (DriverKind, DriverUrlError, build_driver, driver_mode,
+from control_core.hardware import registry
+from control_core.hardware.registry import (DriverKind, DriverUrlError, build_driver, driver_mode,
                                            parse_driver_url, simulator_url)
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.drivers.udp import UdpHardwareDriver
-from control_core.statics import Payload, PointMass
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.hardware.udp import UdpHardwareDriver
+from control_core.model.statics import Payload, PointMass
 from server.settings import Settings
 
 CFG = load_config()
@@ -102,7 +102,7 @@ def test_hardware_urls_build_the_hardware_drivers_from_the_config():
         assert udp.u_max_v == CFG.actuator.u_max_v and udp.period == 1.0 / CFG.control.rate_hz
     finally:
         udp.close()
-    from control_core.drivers.modbus import ModbusTcpDriver
+    from control_core.hardware.modbus.driver import ModbusTcpDriver
 
     # Nothing listens on port 9 (discard): the driver is built, not connected, and says so.
     mb = build_driver("modbus-tcp://127.0.0.1:9?unit=4", CFG)
@@ -145,7 +145,7 @@ def test_settings_translate_plant_and_hardware_options_to_urls():
 
 def test_serve_and_the_loop_process_build_through_the_registry():
     from server.loop_host.child import build_spec_driver as _build_driver, spec_url as _spec_url
-    from server.runtime import build_driver as runtime_build, driver_spec
+    from server.operation.runtime import build_driver as runtime_build, driver_spec
 
     s = Settings(plant="ideal", viewer=False)
     assert driver_spec(s) == {"kind": "simulator", "url": "sim:ideal"}
@@ -165,8 +165,8 @@ def test_serve_and_the_loop_process_build_through_the_registry():
 
 
 def test_the_experiments_build_their_simulator_through_the_registry(monkeypatch):
-    from control_core import experiment
-    from control_core.trajectory import preset
+    from control_core import paper_experiments as experiment
+    from control_core.planning.trajectory import preset
 
     seen = []
     real = experiment.build_driver

@@ -1,4 +1,4 @@
-"""The off-line safety check (control_core.safety): cond(D), lengths, load margins, speeds."""
+"""The off-line safety check (control_core.safety.offline): cond(D), lengths, load margins, speeds."""
 from __future__ import annotations
 
 import json
@@ -10,17 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control_core.config import config_from_dict, load_config
-from control_core.hydraulics import max_link_speeds
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.safety import (
+from control_core.model.hydraulics import max_link_speeds
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.safety.offline import (
     COND_REFINE, MAX_REPORT_SAMPLES, MAX_VIOLATIONS, SafetyCheckError, check_trajectory, cond_2norm,
     force_systems,
 )
-from control_core.statics import (
+from control_core.model.statics import (
     COND_SOLVE_LIMIT, Payload, PointMass, StaticsModel, balanced_payload, force_system, static_forces,
     unbalanced_payload,
 )
-from control_core.trajectory import Trajectory, parse_document, preset
+from control_core.planning.trajectory import Trajectory, parse_document, preset
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

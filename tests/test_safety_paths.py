@@ -1,4 +1,4 @@
-"""The control core's checks the server calls (control_core.safety): the reachability of a
+"""The control core's checks the server calls (control_core.safety.offline): the reachability of a
 trajectory and of a motion target, the generator's path to a target, cond(D) along a trajectory;
 and the one definition of the link-length range (kinematics.length_range, safety.length_range)."""
 from __future__ import annotations
@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core import kinematics, safety
+from control_core.model import kinematics
+from control_core.safety import offline as safety
 from control_core.config import load_config
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.motion import MotionError, MotionLimits, generated_path
-from control_core.pose import pose_from_api
-from control_core.statics import Payload
-from control_core.trajectory import parse_document, preset
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.planning.generator import MotionError, MotionLimits, generated_path
+from control_core.model.pose import pose_from_api
+from control_core.model.statics import Payload
+from control_core.planning.trajectory import parse_document, preset
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

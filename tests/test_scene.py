@@ -1,4 +1,4 @@
-"""Scene geometry of the 3D view (server/scene.py): pure numpy, checked without viser."""
+"""Scene geometry of the 3D view (server/viewer/scene.py): pure numpy, checked without viser."""
 from __future__ import annotations
 
 import ast
@@ -11,15 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry, inverse_kinematics
-from server import scene as sc
-
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from server.viewer import scene as sc
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
 
 
 def test_scene_module_uses_numpy_and_the_core_only():
-    """closed form: server/scene.py imports no viser, no server module, no I/O."""
+    """closed form: server/viewer/scene.py imports no viser, no server module, no I/O."""
     tree = ast.parse(Path(sc.__file__).read_text())
     roots = set()
     for node in ast.walk(tree):

@@ -1,4 +1,4 @@
-"""Web security of the running console (server/security.py, server/auth.py): Host names against
+"""Web security of the running console (server/api/security.py, server/api/auth.py): Host names against
 DNS rebinding, foreign origins and non-JSON bodies refused for commands and websockets, the halt
 open to anyone whatever these rules say, failed tokens slowed down without slowing anyone else,
 and binding beyond loopback only with an explicitly set token."""
@@ -17,8 +17,8 @@ import httpx
 import pytest
 import websockets
 
-from server.auth import FailureThrottle, token_matches
-from server.security import HostPolicy
+from server.api.auth import FailureThrottle, token_matches
+from server.api.security import HostPolicy
 from server.settings import Settings, is_loopback
 
 from support import REPO

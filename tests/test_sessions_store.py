@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control_core.loop import LOG_COLUMNS, CycleRecord
+from control_core.runtime.loop import LOG_COLUMNS, CycleRecord
 from server.persistence import RecordQueue, RunLogWriter, SessionLogs, Store, read_complete_rows
 
 HEADER = ",".join(LOG_COLUMNS)

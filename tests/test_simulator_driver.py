@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.drivers.base import Driver, SensorFrame
-from control_core.drivers.simulator import SimulatorDriver
+from control_core.hardware.interface import Driver, SensorFrame
+from control_core.hardware.sim.driver import SimulatorDriver
 from control_core.errors import NonFiniteInput
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.plant import make_plant
-from control_core.statics import Payload, balanced_payload, unbalanced_payload
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.hardware.sim.plant import make_plant
+from control_core.model.statics import Payload, balanced_payload, unbalanced_payload
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

@@ -23,12 +23,12 @@ from support.emulators import EmulatorProcess
 from support.runs import running_frame_after
 
 from control_core.config import load_config
-from control_core.drivers.base import Driver
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.kinematics import Geometry
-from control_core.loop import LOG_COLUMNS, ControlLoop, RunSpec
-from control_core.statics import unbalanced_payload
-from control_core.trajectory import preset
+from control_core.hardware.interface import Driver
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import LOG_COLUMNS, ControlLoop, RunSpec
+from control_core.model.statics import unbalanced_payload
+from control_core.planning.trajectory import preset
 
 REPO = Path(__file__).resolve().parent.parent
 CFG = load_config()

@@ -1,4 +1,4 @@
-"""Motion the console did not command (control_core/monitors.py `Standstill`): while it commands
+"""Motion the console did not command (control_core/safety/rules.py `Standstill`): while it commands
 zero valves (idle, the initial test, done, parked, halted) or holds, a link that moves beyond the
 noise halts the loop with "platform moving while <state> — external command or valve fault"
 within 0.2 s; while already halted the halt reason and the warnings say so. On the simulator with
@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from control_core.config import config_from_dict, load_config
-from control_core.drivers.simulator import SimulatorDriver
+from control_core.hardware.sim.driver import SimulatorDriver
 from control_core.errors import ConfigError
-from control_core.loop import ControlLoop, RunSpec
-from control_core.statics import Payload, unbalanced_payload
-from control_core.geometry import Geometry
-from control_core.trajectory import preset
+from control_core.runtime.loop import ControlLoop, RunSpec
+from control_core.model.statics import Payload, unbalanced_payload
+from control_core.model.geometry import Geometry
+from control_core.planning.trajectory import preset
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

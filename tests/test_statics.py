@@ -16,8 +16,8 @@ from support.workspace import PROPERTY, workspace_poses  # the property-test wor
 
 from control_core.config import load_config
 from control_core.errors import NonFiniteInput, PayloadError, SingularConfiguration
-from control_core.kinematics import Geometry, inverse_kinematics, link_vectors, rotation_matrix
-from control_core.statics import (COND_SOLVE_LIMIT, Payload, PointMass, StaticsModel, balanced_payload,
+from control_core.model.kinematics import Geometry, inverse_kinematics, link_vectors, rotation_matrix
+from control_core.model.statics import (COND_SOLVE_LIMIT, Payload, PointMass, StaticsModel, balanced_payload,
                                   equilibrium_residual, force_system, static_forces, static_forces_batch,
                                   unbalanced_payload)
 

@@ -27,7 +27,7 @@ from support.wait import hold_for
 from fastapi.testclient import TestClient
 
 import server.persistence.files as store_module
-from control_core.loop import LOG_COLUMNS
+from control_core.runtime.loop import LOG_COLUMNS
 from server.app import create_app
 from server.settings import Settings
 from server.persistence import StorageError, Store

@@ -1,4 +1,4 @@
-"""The text format of streamed targets (control_core/stream_format.py): the default
+"""The text format of streamed targets (control_core/planning/stream_format.py): the default
 ``x,y,z,alpha,beta,gamma`` in cm and degrees, configurable order, separator, scale and offset;
 every garbled datagram refused with the field named."""
 from __future__ import annotations
@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from control_core.config import ConfigError, config_from_dict, load_config
-from control_core.stream_format import MAX_DATAGRAM_BYTES, StreamFormat, StreamFormatError
+from control_core.planning.stream_format import MAX_DATAGRAM_BYTES, StreamFormat, StreamFormatError
 
 
 def test_default_format_reads_cm_and_degrees():

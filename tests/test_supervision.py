@@ -21,8 +21,8 @@ from support.runs import loop_pid
 from websockets.sync.client import connect
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.statics import unbalanced_payload
+from control_core.model.kinematics import Geometry
+from control_core.model.statics import unbalanced_payload
 
 DIED = "control loop process died (exit -9)"
 U = [f"u{i}" for i in range(1, 7)]

@@ -1,4 +1,4 @@
-"""Trajectory documents, validation, interpolation and r_i(t) (control_core.trajectory)."""
+"""Trajectory documents, validation, interpolation and r_i(t) (control_core.planning.trajectory)."""
 from __future__ import annotations
 
 import json
@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from control_core.config import load_config
 from control_core.errors import NonFiniteInput, TrajectoryError
-from control_core.kinematics import Geometry, inverse_kinematics, inverse_kinematics_batch
-from control_core.trajectory import (
+from control_core.model.kinematics import Geometry, inverse_kinematics, inverse_kinematics_batch
+from control_core.planning.trajectory import (
     FIELDS, MAX_DURATION_S, MAX_NAME_CHARS, MAX_PERIODS, MAX_SAMPLES, Trajectory, load_file, parse_csv,
     parse_document, preset,
 )
@@ -369,7 +369,7 @@ def test_names_refused(name):
 
 
 def test_names_accepted_and_the_pattern_is_the_check():
-    from control_core.trajectory import NAME_PATTERN, check_name
+    from control_core.planning.trajectory import NAME_PATTERN, check_name
     for name in ("Exp. 1 — réglage", "試験", "a" * MAX_NAME_CHARS, "x y", "emoji \U0001F600"):
         assert check_name(name) == name
         assert re.fullmatch(NAME_PATTERN, name)

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from control_core.config import Config
-from control_core.drivers import protocol
-from control_core.drivers.base import Driver, SensorFrame
-from control_core.drivers.emulator import Emulator
-from control_core.drivers.protocol import (CommandMsg, FrameType, HelloMsg, PollMsg, SensorMsg, Status,
+from control_core.hardware.udp import protocol
+from control_core.hardware.interface import Driver, SensorFrame
+from control_core.hardware.udp.emulator import Emulator
+from control_core.hardware.udp.protocol import (CommandMsg, FrameType, HelloMsg, PollMsg, SensorMsg, Status,
                                            WelcomeMsg)
-from control_core.drivers.udp import UdpHardwareDriver, parse_udp_url
+from control_core.hardware.udp import UdpHardwareDriver, parse_udp_url
 
 CFG = Config()
 LVDT = 0.2  # V/cm, Table 1
@@ -567,7 +567,7 @@ def test_a_failing_platform_zeroes_the_valves_and_stops_the_frames(emulator):
 def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
     """closed form: the simulator behind a lockstep emulator, driven over UDP, samples exactly
     what the same simulator (same seed) samples in-process for the same (float32) valve inputs."""
-    from control_core.drivers.simulator import SimulatorDriver
+    from control_core.hardware.sim.driver import SimulatorDriver
 
     emu = emulator(SimulatorDriver(CFG, plant=plant, seed=7), lockstep=True)
     local = SimulatorDriver(CFG, plant=plant, seed=7)
@@ -593,11 +593,11 @@ def test_lockstep_over_udp_equals_the_in_process_simulator(emulator, plant):
 def test_a_run_through_the_emulator_equals_the_in_process_run(number, plant):
     """The same run (paper's Experiment 1 or 2, computed-force gain, unbalanced payload)
     through the lockstep emulator over UDP gives the in-process result, to float32 rounding."""
-    from control_core.drivers.simulator import SimulatorDriver
-    from control_core.kinematics import Geometry
-    from control_core.loop import ControlLoop, RunSpec
-    from control_core.statics import unbalanced_payload
-    from control_core.trajectory import preset
+    from control_core.hardware.sim.driver import SimulatorDriver
+    from control_core.model.kinematics import Geometry
+    from control_core.runtime.loop import ControlLoop, RunSpec
+    from control_core.model.statics import unbalanced_payload
+    from control_core.planning.trajectory import preset
 
     payload = unbalanced_payload(Geometry.from_config(CFG))
     traj = preset(f"experiment{number}")

@@ -1,4 +1,4 @@
-"""The part both I/O-unit stand-ins share (control_core.drivers.unit_platform): valves, one
+"""The part both I/O-unit stand-ins share (control_core.hardware.sim.unit_platform): valves, one
 platform period at a time, the latched platform fault, the command watchdog, the tick schedule.
 Against a test double of the platform, no sockets and no sleeping (times are given)."""
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core.drivers.base import Driver, SensorFrame
-from control_core.drivers.unit_platform import MAX_CATCH_UP, StandIn, TickSchedule, UnitPlatform
+from control_core.hardware.interface import Driver, SensorFrame
+from control_core.hardware.sim.unit_platform import MAX_CATCH_UP, StandIn, TickSchedule, UnitPlatform
 
 
 class Platform(Driver):

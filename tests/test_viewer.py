@@ -1,4 +1,4 @@
-"""The viser 3D view: server/viewer/ drawing server/scene.py's geometry.
+"""The viser 3D view: server/viewer/ drawing server/viewer/scene.py's geometry.
 
 Frames are computed from the real core (kinematics + statics with the paper's unbalanced payload)
 and the scene is checked three ways: through the viser handles the view drew into
@@ -18,12 +18,12 @@ import pytest
 import viser.transforms as vtf
 from viser import _messages as viser_messages
 
-from control_core import hydraulics
+from control_core.model import hydraulics
 from control_core.config import load_config
-from control_core.kinematics import Geometry, inverse_kinematics, rotation_matrix
-from server import scene as sc
+from control_core.model.kinematics import Geometry, inverse_kinematics, rotation_matrix
+from server.viewer import scene as sc
 from server import viewer as viewer_module
-from server.scene import (ARROW_M_PER_KGF, ARROW_MIN_M, COMPRESSION_RGB, MARGIN_AMBER_RGB,
+from server.viewer.scene import (ARROW_M_PER_KGF, ARROW_MIN_M, COMPRESSION_RGB, MARGIN_AMBER_RGB,
                           MARGIN_GREEN_RGB, MARGIN_RED_RGB, TENSION_RGB, margin_colour, quaternion_z_to)
 from server.viewer import HALT_REASON, Viewer
 from support.viewer import (CM, Latest, SceneState, arrow_length_cm, buffer_state, camera_message,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
+from control_core.model.kinematics import Geometry
 from server.viewer import HALT_REASON, Viewer
 from support.browser import WEBGL_ARGS
 from support.viewer import make_frame

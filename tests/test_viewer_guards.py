@@ -1,4 +1,4 @@
-"""The 3D view's client guards (server/viser_compat.py): HALT cannot be disabled, hidden or
+"""The 3D view's client guards (server/viewer/viser_compat.py): HALT cannot be disabled, hidden or
 pressed from a foreign web page, and cannot be disabled or hidden by any client at all.
 
 Every client here is a real websocket client on 127.0.0.1 speaking viser's msgpack protocol
@@ -19,11 +19,11 @@ from viser import _gui_handles, _messages as viser_messages
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from control_core.config import load_config
-from control_core.drivers.simulator import SimulatorDriver
-from control_core.kinematics import Geometry
-from control_core.statics import Payload
-from server import viser_compat
-from server.loop_handle import ThreadedLoop
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.kinematics import Geometry
+from control_core.model.statics import Payload
+from server.viewer import viser_compat
+from server.loop_host.handle import ThreadedLoop
 from server.viewer import HALT_REASON, Viewer, own_origins
 from support.wait import hold_for, wait_until
 from support.viewer import Latest, SceneState, buffer_state, camera_message, drain_until, make_frame, open_client

@@ -1,4 +1,4 @@
-"""The holder of control in the 3D view (server/viewer_holder.py): a read-only text "In control"
+"""The holder of control in the 3D view (server/viewer/holder.py): a read-only text "In control"
 in the Console panel beside HALT, saying the name in the frames' ``control`` (or "nobody"),
 updated within a second of a change; a browser cannot change it."""
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
+from control_core.model.kinematics import Geometry
 from server.viewer import Viewer
-from server.viewer_holder import holder_text
+from server.viewer.holder import holder_text
 from support.viewer import Latest, make_frame, open_client
 
 
@@ -73,8 +73,8 @@ def test_holder_text(holder, text):
 
 
 def test_the_consoles_view_reads_the_holder_with_each_frame():
-    """server/runtime.py gives the view the loop's frames with the holder of control added."""
-    from server.runtime import _with_holder
+    """server/operation/runtime.py gives the view the loop's frames with the holder of control added."""
+    from server.operation.runtime import _with_holder
 
     holder = {"name": "alice"}
     frames = _with_holder(lambda: {"state": "idle"}, lambda: holder["name"])

@@ -104,7 +104,7 @@ def test_a_client_that_never_reads_is_dropped_and_its_socket_released(start_cons
 
 def test_connections_beyond_the_cap_get_503_until_some_close(start_console):
     """Connections with a request in progress (a body still on its way) fill the port: beyond them
-    503. Idle ones do not (server/http_guard.py): the oldest is closed to make room."""
+    503. Idle ones do not (server/api/http_guard.py): the oldest is closed to make room."""
     c = start_console("--plant", "ideal", "--no-viewer", "--max-connections", "16")
     idle = [socket.create_connection(("127.0.0.1", c.port), timeout=10) for _ in range(16)]
     try:

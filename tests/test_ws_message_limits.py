@@ -20,8 +20,8 @@ import viser
 import websockets.sync.client as ws_client
 from websockets.exceptions import ConnectionClosed
 
-from server.viser_compat import VISER_MAX_MESSAGE_BYTES
-from server.ws_transport import MAX_MESSAGE_BYTES
+from server.viewer.viser_compat import VISER_MAX_MESSAGE_BYTES
+from server.api.ws_transport import MAX_MESSAGE_BYTES
 
 #: A halt answered within this on the main port while 16 MB messages arrive (generous: a shared
 #: 2-core machine; the figures in bench/bench_ws_flood.py are a few ms).

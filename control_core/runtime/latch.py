@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import logging
 
-from ..states import StateError, StateMachine
+from .states import StateError, StateMachine
 
 __all__ = ["HaltLatch"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 class HaltLatch:

@@ -12,19 +12,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Config
-from ..drivers.base import Driver, SensorFrame
+from ..hardware.interface import Driver, SensorFrame
 from ..errors import SingularConfiguration
-from ..estimator import PoseEstimator
-from ..hydraulics import load_margins
-from ..monitors import (SENSOR_RULES, STATICS_RULES, CondHalt, CondRate, CycleData, LostFrames, Rule, SensorValues,
+from ..control.estimator import PoseEstimator
+from ..model.hydraulics import load_margins
+from ..safety.rules import (SENSOR_RULES, STATICS_RULES, CondHalt, CondRate, CycleData, LostFrames, Rule, SensorValues,
                         Stall, Standstill, build_rules)
-from ..scheduler import LOG_REPEAT_S, LogThrottle, Scheduler, Timing
-from ..states import ACTIVE_STATES, MOTION_STATES, RESTING_STATES
-from ..statics import StaticsModel, static_forces
+from .scheduler import LOG_REPEAT_S, LogThrottle, Scheduler, Timing
+from .states import ACTIVE_STATES, MOTION_STATES, RESTING_STATES
+from ..model.statics import StaticsModel, static_forces
 
 __all__ = ["Pipeline", "Rules", "StaticsCache", "log_throttled"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 def log_throttled(throttle: LogThrottle, key: object, level: int, msg: str, *args, exc_info: bool = False) -> None:

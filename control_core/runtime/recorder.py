@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 
-from ..records import CycleRecord, LoopStatus
-from ..run_metrics import RunEnd
-from ..scheduler import Timing
+from .records import CycleRecord, LoopStatus
+from .metrics import RunEnd
+from .scheduler import Timing
 from .controllers import Command, RunController
 from .controllers.base import rest
 from .latch import HaltLatch
@@ -19,7 +19,7 @@ from .slot import ControllerSlot
 
 __all__ = ["Recorder"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 class Recorder:

@@ -22,12 +22,12 @@ from typing import Callable
 import numpy as np
 
 from ..config import Config
-from ..controllers import Controller, build_controller
-from ..modes import is_finite_pose
-from ..motion import Envelope
-from ..records import CycleRecord, RunSpec
-from ..reference import TrajectoryReference
-from ..states import MOTION_STATES, START_STATES, Event, StateError
+from ..control.laws import Controller, build_controller
+from .modes import is_finite_pose
+from ..planning.generator import Envelope
+from .records import CycleRecord, RunSpec
+from ..planning.reference import TrajectoryReference
+from .states import MOTION_STATES, START_STATES, Event, StateError
 from .controllers import (ControllerContext, LoopController, MotionPath, MoveController, ParkController,
                           RunController, StreamController)
 from .controllers.base import motion_law, motion_tau
@@ -38,7 +38,7 @@ __all__ = ["Session", "PendingRun", "PendingMotion", "ControllerSlot", "new_sess
 
 _MODE_EVENTS = {"park": Event.PARK, "engage": Event.MOVE, "move": Event.MOVE}
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 def new_session_id(kind: str) -> str:

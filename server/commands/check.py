@@ -1,6 +1,6 @@
 """`stewart-console check FILE`: the off-line safety check of a trajectory file (docs/API.md, CLI).
 
-FILE is a trajectory document, JSON (samples or preset) or CSV (control_core.trajectory).
+FILE is a trajectory document, JSON (samples or preset) or CSV (control_core.planning.trajectory).
 Options: ``--payload FILE`` (a payload document; default: the bare platform), ``--dt S`` (the
 control period checked; default: the config's 1 / control.rate_hz, 0.01 s with Table 1),
 ``--cond-halt X`` (default: the config's safety.cond_halt), ``--json`` (print the safety report
@@ -67,13 +67,13 @@ def _invalid(args: argparse.Namespace, message: str, index: int | None = None, f
 
 
 def run(args: argparse.Namespace) -> int:
-    """Load the files, run control_core.safety.check_trajectory, print, return the exit status."""
+    """Load the files, run control_core.safety.offline.check_trajectory, print, return the exit status."""
     from control_core.config import load_config
     from control_core.errors import ConfigError, PayloadError, TrajectoryError
-    from control_core.kinematics import Geometry
-    from control_core.safety import check_trajectory
-    from control_core.statics import Payload
-    from control_core.trajectory import load_file
+    from control_core.model.kinematics import Geometry
+    from control_core.safety.offline import check_trajectory
+    from control_core.model.statics import Payload
+    from control_core.planning.trajectory import load_file
 
     try:
         cfg = load_config(args.config)

@@ -26,8 +26,8 @@ def _positive(kind):
 
 
 def register(sub) -> None:
-    from control_core.drivers.emulator import DEFAULT_PORT
-    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
+    from control_core.hardware.udp.emulator import DEFAULT_PORT
+    from control_core.hardware.modbus.emulator import DEFAULT_PORT as MODBUS_PORT
 
     from ..settings import Settings
 
@@ -67,9 +67,9 @@ def register(sub) -> None:
 
 
 def _key(cfg) -> tuple[bytes, str]:
-    """The link key as the console finds it (control_core.drivers.udp.link_key); when none is set
+    """The link key as the console finds it (control_core.hardware.udp.link_key); when none is set
     anywhere, a new one in the default key file, which the console then reads. Never printed."""
-    from control_core.drivers.udp import DEFAULT_KEY_FILE, KEY_ENV, create_key_file, key_file_path, link_key
+    from control_core.hardware.udp import DEFAULT_KEY_FILE, KEY_ENV, create_key_file, key_file_path, link_key
     from control_core.errors import ConfigError
 
     udp = cfg.hardware.udp
@@ -92,8 +92,8 @@ def _key(cfg) -> tuple[bytes, str]:
 
 
 def _default_port(protocol: str) -> int:
-    from control_core.drivers.emulator import DEFAULT_PORT
-    from control_core.drivers.modbus_emulator import DEFAULT_PORT as MODBUS_PORT
+    from control_core.hardware.udp.emulator import DEFAULT_PORT
+    from control_core.hardware.modbus.emulator import DEFAULT_PORT as MODBUS_PORT
     return MODBUS_PORT if protocol == "modbus" else DEFAULT_PORT
 
 
@@ -134,7 +134,7 @@ def _load_inputs(args):
     """(the platform configuration, the payload on the simulated platform)."""
     from control_core.config import load_config
     from control_core.errors import ControlCoreError
-    from control_core.statics import Payload
+    from control_core.model.statics import Payload
 
     try:
         cfg = load_config(args.config)
@@ -176,17 +176,17 @@ def _link_key(args, cfg) -> tuple[bytes | None, str]:
 def _build_emulator(args, cfg, payload, rate: float, key: bytes | None):
     """The I/O unit of ``args.protocol`` with the simulated plant of ``args.plant`` behind it."""
     try:
-        from control_core.drivers.simulator import SimulatorDriver
+        from control_core.hardware.sim.driver import SimulatorDriver
     except ImportError as exc:
         raise _Refused(f"the simulator is not available: {exc}") from None
-    from ..realtime import set_realtime_priority
+    from ..loop_host.realtime import set_realtime_priority
 
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, seed=args.seed, dt=1.0 / rate)
     if args.protocol == "modbus":
-        from control_core.drivers.modbus_emulator import ModbusEmulator
+        from control_core.hardware.modbus.emulator import ModbusEmulator
         return ModbusEmulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
                               watchdog_s=args.watchdog_ms / 1000.0)
-    from control_core.drivers.emulator import Emulator
+    from control_core.hardware.udp.emulator import Emulator
     return Emulator(cfg, plant, host=args.host, port=args.port, rate_hz=rate, lockstep=args.lockstep,
                     watchdog_s=args.watchdog_ms / 1000.0, key=key,
                     thread_init=lambda: set_realtime_priority(args.rt_priority))

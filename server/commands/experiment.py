@@ -21,9 +21,9 @@ def register(sub) -> None:
 def run(args) -> int:
     from control_core.config import load_config
     from control_core.errors import ControlCoreError
-    from control_core.experiment import run_experiment
+    from control_core.paper_experiments import run_experiment
 
-    from ..experiments import REPORT_NAME, write_experiment
+    from ..operation.experiments import REPORT_NAME, write_experiment
 
     try:
         cfg = load_config(args.config)

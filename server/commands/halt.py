@@ -1,5 +1,5 @@
 """`stewart-console halt`: the emergency halt from a terminal, through the halt port first
-(server/halt_port.py: it answers whatever the main server is doing), the main port's
+(server/halt/port.py: it answers whatever the main server is doing), the main port's
 POST /api/halt second. No token needed. Standard library only, so it starts fast."""
 from __future__ import annotations
 

@@ -311,13 +311,13 @@ def _serve(app, sock: socket.socket, settings) -> None:
     """uvicorn on the bound socket until Ctrl-C or SIGTERM (graceful shutdown)."""
     import uvicorn
 
-    from ..security import redact_logs
+    from ..api.security import redact_logs
     try:
-        from ..ws_transport import WS_MAX_SIZE, ConsoleWebSocketProtocol as ws_protocol
+        from ..api.ws_transport import WS_MAX_SIZE, ConsoleWebSocketProtocol as ws_protocol
     except ImportError:  # an uvicorn without its sans-I/O websockets protocol: its own, pings only
         ws_protocol, WS_MAX_SIZE = "auto", 4096   # every path at the telemetry's bound
 
-    from ..http_guard import protocol_class
+    from ..api.http_guard import protocol_class
 
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
@@ -334,7 +334,7 @@ def _serve(app, sock: socket.socket, settings) -> None:
                                            ws_max_size=WS_MAX_SIZE,
                                            limit_concurrency=settings.max_connections,
                                            # request-head timeout, connections per client, room for
-                                           # a new connection (server/http_guard.py)
+                                           # a new connection (server/api/http_guard.py)
                                            http=protocol_class(settings.head_timeout_s,
                                                                settings.max_connections_per_client),
                                            ws_per_message_deflate=False, access_log=settings.access_log,

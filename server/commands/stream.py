@@ -2,7 +2,7 @@
 stream, one UDP datagram per sample at the sample's own timestamp (for tests and demonstrations
 of `serve --stream-udp PORT`; motion-cueing software sends the same datagrams).
 
-FILE is a trajectory document (CSV ``t,x,y,z,alpha,beta,gamma`` or JSON, control_core.trajectory).
+FILE is a trajectory document (CSV ``t,x,y,z,alpha,beta,gamma`` or JSON, control_core.planning.trajectory).
 The datagram text follows the [stream] table of the configuration (default
 ``x,y,z,alpha,beta,gamma`` in cm and degrees). ``--speed N`` plays N times faster; ``--repeat K``
 plays the file K times; ``--from-port P`` sends from local port P, so that ``POST
@@ -73,8 +73,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from control_core.config import load_config
     from control_core.errors import ConfigError, TrajectoryError
-    from control_core.stream_format import StreamFormat
-    from control_core.trajectory import load_file
+    from control_core.planning.stream_format import StreamFormat
+    from control_core.planning.trajectory import load_file
 
     try:
         fmt = StreamFormat.from_config(load_config(args.config).stream)

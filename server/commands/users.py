@@ -1,5 +1,5 @@
 """`stewart-console users`: issue, list and revoke the named operators' tokens of a data
-directory (server/users.py). ``users add NAME --role ROLE --data DIR`` prints the new token once,
+directory (server/persistence/users.py). ``users add NAME --role ROLE --data DIR`` prints the new token once,
 as the last word of its output; only its hash is stored. A running console sees the change at
 its next request."""
 from __future__ import annotations
@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..users import ROLES, UserError, UserStore
+from ..persistence.users import ROLES, UserError, UserStore
 
 
 def register(subparsers) -> None:

@@ -1,6 +1,6 @@
 """The control loop's host process and what both sides of it share.
 
-- `commands`: the loop's commands (declared once in `control_core.commands`) as the server's
+- `commands`: the loop's commands (declared once in `control_core.runtime.commands`) as the server's
   proxy methods and the loop process's dispatch;
 - `shared_state`: the shared-memory layouts (the loop process's halt channel and heartbeat, the
   halt port listener's board), the one definition every writer and reader uses;

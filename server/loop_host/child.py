@@ -3,7 +3,7 @@ process's main thread, and the three helper threads that serve it (telemetry pub
 command server, halt watcher). Started by `server.loop_host.process.LoopProcess`.
 
 Commands come as (request id, name, keyword arguments) and run through
-`server.loop_host.commands.dispatch` (the declaration of `control_core.commands`: nothing else
+`server.loop_host.commands.dispatch` (the declaration of `control_core.runtime.commands`: nothing else
 is callable); the one command of the host itself is ``stop``.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 from collections import deque
 from typing import Callable
 
-from ..realtime import LOOP_SWITCH_INTERVAL_S, set_realtime_priority
+from .realtime import LOOP_SWITCH_INTERVAL_S, set_realtime_priority
 from .commands import dispatch
 from .shared_state import HaltChannel
 
@@ -86,12 +86,12 @@ def spec_url(driver_spec: dict) -> str:
     kind = driver_spec.get("kind")
     if kind != "simulator":
         raise ValueError(f"driver spec {driver_spec!r}: a url is needed unless kind is 'simulator'")
-    from control_core.drivers.registry import simulator_url
+    from control_core.hardware.registry import simulator_url
     return simulator_url(driver_spec.get("plant", "realistic"), driver_spec.get("seed"))
 
 
 def build_spec_driver(cfg, driver_spec: dict, payload):
-    from control_core.drivers.registry import build_driver
+    from control_core.hardware.registry import build_driver
     return build_driver(spec_url(driver_spec), cfg, payload=payload, initial_pose=driver_spec.get("initial_pose"))
 
 
@@ -135,9 +135,9 @@ class LoopChild:
 
     def __init__(self, cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: HaltChannel,
                  rt_priority: int, speed: float = 1.0, loop_class=None) -> None:
-        from control_core.loop import ControlLoop
+        from control_core.runtime.loop import ControlLoop
 
-        from ..telemetry_frame import telemetry_frame
+        from ..api.telemetry_frame import telemetry_frame
         loop_class = hosted_class(loop_class or ControlLoop)
         self.telemetry_frame = telemetry_frame
         self.cmd_conn, self.tel_conn, self.wake_conn = cmd_conn, tel_conn, wake_conn
@@ -222,8 +222,8 @@ class LoopChild:
                 return
 
     def _answer(self, req_id: int, name: str, kwargs: dict) -> tuple:
-        from control_core.controllers import ParameterLimitError
-        from control_core.loop import StateError
+        from control_core.control.laws import ParameterLimitError
+        from control_core.runtime.loop import StateError
 
         try:
             return (req_id, "ok", self._run_command(name, kwargs), self.status())

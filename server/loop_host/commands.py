@@ -1,4 +1,4 @@
-"""The loop's commands (declared once, `control_core.commands`) on both sides of a host.
+"""The loop's commands (declared once, `control_core.runtime.commands`) on both sides of a host.
 
 Server side: `signature` of a command as a method, the `LoopHandle` interface's stubs
 (`protocol_members`), and the proxy methods of a host that sends a command and waits for its
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import inspect
 
-from control_core.commands import COMMANDS, REQUIRED, Command, check_arguments, command
+from control_core.runtime.commands import COMMANDS, REQUIRED, Command, check_arguments, command
 
 __all__ = ["LOOP_COMMANDS", "CommandProxies", "dispatch", "protocol_members", "signature"]
 

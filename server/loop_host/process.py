@@ -14,7 +14,7 @@ server) and the child (the loop, `server.loop_host.child`) share:
 - a heartbeat in the same shared memory: the time of the last cycle's start, written by the
   loop thread itself;
 - commands (parent → child, request/response): the loop's commands as declared in
-  `control_core.commands` (each a proxy method here, `server.loop_host.commands`), and stop;
+  `control_core.runtime.commands` (each a proxy method here, `server.loop_host.commands`), and stop;
 - telemetry (child → parent, one batch every control period): the cycle records of the run (for
   the log), the latest telemetry frame (a run's end rides on its terminal record) and the
   loop's status (state, halt reason, run, thresholds, timing). Every read of the state in the
@@ -73,10 +73,10 @@ def _raise_remote(result) -> None:
     items, StateError; anything else as ValueError)."""
     error, message = result[0], result[1]
     if error == "ParameterLimitError":
-        from control_core.controllers import ParameterLimitError
+        from control_core.control.laws import ParameterLimitError
         raise ParameterLimitError(result[2])
     if error == "StateError":
-        from control_core.loop import StateError
+        from control_core.runtime.loop import StateError
         raise StateError(message)
     raise ValueError(message)
 
@@ -189,7 +189,7 @@ class _Child:
             except OSError:
                 pass
 class LoopProcess(CommandProxies):
-    """The process variant of `server.loop_handle.LoopHandle`: a proxy of the `ControlLoop` that
+    """The process variant of `server.loop_host.handle.LoopHandle`: a proxy of the `ControlLoop` that
     runs in a supervised child process (spawned, and cycling, from construction).
 
     driver_spec : {"url": a driver registry URL (sim:ideal, udp://host:port, modbus-tcp://...),
@@ -200,18 +200,18 @@ class LoopProcess(CommandProxies):
     loop_class : the `ControlLoop` class the child runs (importable by name: it crosses to a
         ``spawn`` process), by default ControlLoop itself.
 
-    Every command declared in `control_core.commands` is a method (a proxy that sends it to the
+    Every command declared in `control_core.runtime.commands` is a method (a proxy that sends it to the
     child and waits for its answer); the few with more to do on this side are written out below.
     """
 
     def __init__(self, cfg, driver_spec: dict, payload=None, record_sink: Callable | None = None,
                  speed: float = 1.0, rt_priority: int = 0, stall_timeout_s: float = STALL_TIMEOUT_S,
                  loop_class: type | None = None):
-        from control_core.loop import ControlLoop
-        from control_core.statics import Payload
+        from control_core.runtime.loop import ControlLoop
+        from control_core.model.statics import Payload
 
         if loop_class is not None and not (isinstance(loop_class, type) and issubclass(loop_class, ControlLoop)):
-            raise ValueError(f"loop_class must be a subclass of control_core.loop.ControlLoop, got {loop_class!r}")
+            raise ValueError(f"loop_class must be a subclass of control_core.runtime.loop.ControlLoop, got {loop_class!r}")
         self.cfg = cfg
         self.dt = 1.0 / cfg.control.rate_hz
         self.record_sink = record_sink
@@ -222,7 +222,7 @@ class LoopProcess(CommandProxies):
         self._rt_priority = rt_priority
         self._loop_class = loop_class
         self._payload = payload or Payload()
-        from control_core.drivers.registry import driver_mode
+        from control_core.hardware.registry import driver_mode
         self._mode = driver_mode(spec_url(driver_spec))
         self._metrics_cache: dict[str, dict] = {}
         self._open_runs: set[str] = set()
@@ -299,8 +299,8 @@ class LoopProcess(CommandProxies):
 
     def _close_run(self, child: _Child, run_id: str, reason: str) -> None:
         """The run of a failed loop process ends halted: a halt row (valves zero) and its metrics."""
-        from control_core.loop import CycleRecord
-        from control_core.run_metrics import RunEnd
+        from control_core.runtime.loop import CycleRecord
+        from control_core.runtime.metrics import RunEnd
 
         with self._runs_lock:  # closed once, by whoever comes first
             if run_id not in self._open_runs:
@@ -414,7 +414,7 @@ class LoopProcess(CommandProxies):
 
     def halt_handles(self) -> dict | None:
         """What another process needs to post halts to the current loop process as `halt` does
-        (server/halt_port.py): its `HaltChannel` and wake-up pipe, ``gen`` its pid; None
+        (server/halt/port.py): its `HaltChannel` and wake-up pipe, ``gen`` its pid; None
         while it is down."""
         child = self._child
         if child.failure is not None:
@@ -465,7 +465,7 @@ class LoopProcess(CommandProxies):
     def start_run(self, spec) -> None:
         failure = self._child.failure
         if failure is not None:
-            from control_core.loop import StateError
+            from control_core.runtime.loop import StateError
             raise StateError(f"a run can start only when idle or done; the console is halted ({failure})")
         self._open_runs.add(spec.run_id)
         try:
@@ -513,7 +513,7 @@ class LoopProcess(CommandProxies):
         child = self._child
         snap = child.snapshot
         if snap is None:
-            from control_core.loop import pose_to_dict
+            from control_core.runtime.loop import pose_to_dict
             zeros = [0.0] * 6
             snap = {"t": 0.0, "state": child.status["state"], "xi": zeros, "r": zeros, "u": zeros, "k": zeros,
                     "f": zeros, "pose": pose_to_dict([0, 0, 0, 0, 0, 0]), "cond": 0.0, "warnings": [],

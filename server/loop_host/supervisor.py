@@ -1,7 +1,7 @@
 """Supervision of a helper process, written once (standard library only): start it and wait
 until it says it is up, watch its exit and its heartbeat, kill it, and back off between
 restarts in a row. Used by the loop process's host (`server.loop_host.process`) and by the
-halt port's supervisor (`server.halt_port`); each says what a failure means for it.
+halt port's supervisor (`server.halt.port`); each says what a failure means for it.
 """
 from __future__ import annotations
 

@@ -5,9 +5,9 @@ Layout of the data directory::
 
     console.sqlite3        trajectories, runs, experiments, sessions, the event journal, and the
                            payload and thresholds last accepted (restored at the next start)
-    logs/<run id>.csv      one row per control cycle, columns control_core.loop.LOG_COLUMNS
+    logs/<run id>.csv      one row per control cycle, columns control_core.runtime.loop.LOG_COLUMNS
     logs/sessions/<id>.csv the same, one per operating mode's session (server/persistence/sessions.py)
-    experiments/<id>/      an experiment's logs, figures and report.json (server/experiments.py)
+    experiments/<id>/      an experiment's logs, figures and report.json (server/operation/experiments.py)
 
 The per-cycle rows come from the loop's ``record_sink`` (called in the loop thread, so it only
 appends to a queue); `RunLogWriter` (server/persistence/writer.py) writes them in its own thread and flushes at least every
@@ -36,8 +36,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from control_core.loop import RUN_STATES
-from control_core.states import RUN_STATUSES
+from control_core.runtime.loop import RUN_STATES
+from control_core.runtime.states import RUN_STATUSES
 
 from . import files as _files
 from .files import (FILE_MODE, StorageError, dumps as _dumps, last_logged_time, make_private, storage_error,
@@ -123,10 +123,10 @@ class Store(SessionTable):
         directory can be written. StorageError (with the reason) when they cannot.
 
         min_free_bytes : reserve of free space a run needs beyond its log's estimate, bytes.
-        log_header : the first line of every run log (default: control_core.loop.LOG_COLUMNS).
+        log_header : the first line of every run log (default: control_core.runtime.loop.LOG_COLUMNS).
         """
         if log_header is None:
-            from control_core.loop import LOG_COLUMNS
+            from control_core.runtime.loop import LOG_COLUMNS
             log_header = ",".join(LOG_COLUMNS)
         self.log_header = log_header
         self.data_dir = Path(data_dir)
@@ -333,7 +333,7 @@ class Store(SessionTable):
         return ids
 
 
-    # --- what is in force (server/in_force.py) ------------------------------------------------
+    # --- what is in force (server/operation/in_force.py) ------------------------------------------------
 
     def save_in_force(self, key: str, value: dict) -> None:
         """Keep the last accepted value of `key` ("payload", "thresholds") for the next start."""
@@ -354,7 +354,7 @@ class Store(SessionTable):
         """Drop the stored value of `key`: the default is in force."""
         self._exec("DELETE FROM in_force WHERE key = ?", (key,))
 
-    # --- event journal (server/journal.py) ----------------------------------------------------
+    # --- event journal (server/persistence/journal.py) ----------------------------------------------------
 
     def add_events(self, rows: list[tuple[float, str, str, str, str]]) -> None:
         """Append journal events: (time unix s, kind, source, message, data as JSON text)."""
@@ -401,7 +401,7 @@ class Store(SessionTable):
     # --- experiments --------------------------------------------------------------------------
 
     def add_experiment(self, exp_id: str, number: int, plant: str, seed: int | None) -> None:
-        """A new experiment, computing (server/experiments.py)."""
+        """A new experiment, computing (server/operation/experiments.py)."""
         self._exec("INSERT INTO experiments (id, number, plant, seed, status, created) VALUES (?, ?, ?, ?, ?, ?)",
                    (exp_id, number, plant, seed, "computing", time.time()))
 

@@ -4,7 +4,7 @@ Each mode command (park, engage, move, stream start) starts a session in the loo
 ``KIND-YYYYmmddTHHMMSS-xxxxxx``); it lasts through the hold that follows until the next mode
 command, a run's start, a halt (the halt cycle is its last row), a park reaching ``parked``, or a
 reset. The loop hands every cycle of a session to its ``record_sink`` with ``session`` set, the
-last with ``session_end`` (control_core.records.CycleRecord).
+last with ``session_end`` (control_core.runtime.records.CycleRecord).
 
 Stored like a run: a row of the ``sessions`` table (kind, started/ended unix s, the user who
 commanded it, status ``active`` / ``ended`` / ``interrupted``, end state, halt reason, row count,

@@ -4,13 +4,13 @@ The package: :class:`Viewer` (its life cycle, here) built from its parts, the sc
 (`scene_build`), the GUI panel (`panel`), the HALT button (`halt`), the update thread
 (`updates`) and the frame reading (`frames`).
 
-What the scene shows, its units and colours: :mod:`server.scene` (pure geometry). How the view
-is protected from its clients (viser has no authentication): :mod:`server.viser_compat`. In
+What the scene shows, its units and colours: :mod:`server.viewer.scene` (pure geometry). How the view
+is protected from its clients (viser has no authentication): :mod:`server.viewer.viser_compat`. In
 short, the view binds loopback unless told otherwise, a browser page from a foreign origin
 cannot open its websocket, and a client can do exactly one thing: press HALT.
 
 Layout, for a view embedded in the dashboard: a small floating panel in the top-right corner
-holds HALT and the console state (coloured by :func:`server.scene.state_style`); viser's own
+holds HALT and the console state (coloured by :func:`server.viewer.scene.state_style`); viser's own
 control panel, with cond(D), the halt reason, the warnings and the legend, starts minimised;
 the camera is fitted to the platform's whole workspace.
 
@@ -31,9 +31,9 @@ import numpy as np
 import viser
 
 from control_core.config import Config
-from control_core.kinematics import Geometry
+from control_core.model.kinematics import Geometry
 
-from .. import viser_compat
+from . import viser_compat
 from .frames import COND_WARN_FRACTION, HALT_REASON, own_origins, pose_from_document
 from .halt import HaltButton
 from .panel import GuiPanel

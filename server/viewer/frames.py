@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from control_core.pose import POSE_FIELDS, pose_from_api
+from control_core.model.pose import POSE_FIELDS, pose_from_api
 
 #: cond(D) is shown in red from this fraction of cond_halt on.
 COND_WARN_FRACTION = 0.8

@@ -7,8 +7,8 @@ import math
 
 import viser
 
-from .. import scene as sc
-from .. import viewer_holder
+from . import scene as sc
+from . import holder as viewer_holder
 from .frames import _STATUS_OK_COLOUR, _STATUS_WARN_COLOUR, COND_WARN_FRACTION, _float
 
 

@@ -1,5 +1,5 @@
 """The 3D view's scene: the base, the platform and its ghost, the links with their force arrows
-and labels, the joints and the status label (geometry from :mod:`server.scene`)."""
+and labels, the joints and the status label (geometry from :mod:`server.viewer.scene`)."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import viser
 
-from .. import scene as sc
+from . import scene as sc
 from .frames import _BASE_RGB, _GHOST_OPACITY, _GHOST_RGB, _JOINT_RGB
 
 

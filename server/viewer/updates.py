@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 from control_core.errors import PayloadError
-from control_core.hydraulics import load_margins
-from control_core.statics import Payload
+from control_core.model.hydraulics import load_margins
+from control_core.model.statics import Payload
 
-from .. import scene as sc
+from . import scene as sc
 from .frames import _PAYLOAD_RGB, _SCENE_KEYS, _vector, pose_from_document
 
 log = logging.getLogger("server.viewer")

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from control_core.config import load_config
-from control_core.estimator import PoseEstimator
-from control_core.kinematics import Geometry, inverse_kinematics
-from control_core.motion import Envelope
+from control_core.control.estimator import PoseEstimator
+from control_core.model.kinematics import Geometry, inverse_kinematics
+from control_core.planning.generator import Envelope
 from control_core.runtime.controllers import CycleInput, MotionPath
 from control_core.runtime.controllers.base import ControllerContext, motion_law, motion_tau
-from control_core.scheduler import Timing
-from control_core.states import StateMachine
-from control_core.statics import Payload, StaticsModel, static_forces
+from control_core.runtime.scheduler import Timing
+from control_core.runtime.states import StateMachine
+from control_core.model.statics import Payload, StaticsModel, static_forces
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

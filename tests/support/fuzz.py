@@ -122,7 +122,7 @@ def experiment1_is_ideal(console: Console) -> dict:
             time.sleep(0.1)
         assert c.put("/api/safety/threshold", json={"cond_halt": 1000.0, "cond_rate_warn": 500.0}).status_code == 200
         from control_core.config import load_config
-        from control_core.kinematics import Geometry
+        from control_core.model.kinematics import Geometry
         p1 = Geometry.from_config(load_config()).P[0].tolist()
         r = c.put("/api/payload", json={"masses": [{"weight_kgf": 150.0, "position_cm": p1}]})
         assert r.status_code == 200, r.text[:500]

@@ -12,9 +12,9 @@ import time
 import pytest
 
 from control_core.config import load_config
-from control_core.kinematics import Geometry
-from control_core.loop import LOG_COLUMNS
-from control_core.statics import unbalanced_payload
+from control_core.model.kinematics import Geometry
+from control_core.runtime.loop import LOG_COLUMNS
+from control_core.model.statics import unbalanced_payload
 from support.arming import arm
 
 FRAME_KEYS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"}

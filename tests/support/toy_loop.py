@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import os
 
-from control_core.commands import REAL, Arg, Command, register
-from control_core.loop import ControlLoop
+from control_core.runtime.commands import REAL, Arg, Command, register
+from control_core.runtime.loop import ControlLoop
 
 ECHO = register(Command("echo_scaled", (Arg("value", REAL), Arg("times", (int,), 2)), returns=dict,
                         doc="value × times, with the loop's state and the process it ran in."))

@@ -16,10 +16,9 @@ import viser.transforms as vtf
 import zstandard
 from websockets.sync.client import connect
 
-from control_core import hydraulics, statics
-from control_core.kinematics import inverse_kinematics
-from server import scene as sc
-
+from control_core.model import hydraulics, statics
+from control_core.model.kinematics import inverse_kinematics
+from server.viewer import scene as sc
 CM = 1.0 / sc.SCENE_M_PER_CM
 POSE_KEYS = ("x", "y", "z", "alpha", "beta", "gamma")
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from control_core.config import load_config
 from control_core.errors import LinkLengthError
-from control_core.kinematics import Geometry, check_lengths, inverse_kinematics
+from control_core.model.kinematics import Geometry, check_lengths, inverse_kinematics
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)

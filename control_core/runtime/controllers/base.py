@@ -9,15 +9,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...config import Config
-from ...controllers import Controller, build_controller
+from ...control.laws import Controller, build_controller
 from ...errors import LoadMarginFault
-from ...estimator import PoseEstimator
-from ...geometry import Geometry
-from ...motion import Envelope
-from ...scheduler import Timing
-from ...states import StateMachine
-from ...statics import Payload, StaticsModel, balanced_payload, static_forces
-from ...controller import tau_from_k_star
+from ...control.estimator import PoseEstimator
+from ...model.geometry import Geometry
+from ...planning.generator import Envelope
+from ..scheduler import Timing
+from ..states import StateMachine
+from ...model.statics import Payload, StaticsModel, balanced_payload, static_forces
+from ...control.gains import tau_from_k_star
 
 __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
            "motion_law", "motion_tau"]

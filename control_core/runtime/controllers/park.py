@@ -6,14 +6,14 @@ from __future__ import annotations
 
 import logging
 
-from ...controllers import Controller
-from ...states import Event
+from ...control.laws import Controller
+from ..states import Event
 from .base import Command, ControllerContext, CycleInput, LoopController, rest
 from .path import MotionPath, follow, motion_status
 
 __all__ = ["ParkController"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 class ParkController(LoopController):

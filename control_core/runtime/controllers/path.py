@@ -1,6 +1,6 @@
 """The path a motion controller follows: one online jerk-limited generator
-(:class:`control_core.motion.MotionGenerator`) checked against the on-line envelope
-(:class:`control_core.motion.Envelope`) each cycle before its pose becomes the reference.
+(:class:`control_core.planning.generator.MotionGenerator`) checked against the on-line envelope
+(:class:`control_core.planning.generator.Envelope`) each cycle before its pose becomes the reference.
 
 A generated pose that would leave the envelope is not followed: the reference stays at the
 last admissible pose (the generator is put at rest there) and a warning names the limit and the
@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from ...config import Config
-from ...controllers import Controller
-from ...kinematics import Geometry, inverse_kinematics
-from ...motion import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
-from ...records import pose_to_dict
+from ...control.laws import Controller
+from ...model.kinematics import Geometry, inverse_kinematics
+from ...planning.generator import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
+from ..records import pose_to_dict
 from .base import Command, ControllerContext, CycleInput, valves
 
 __all__ = ["MotionPath", "follow", "motion_status"]

@@ -1,7 +1,7 @@
 """A trajectory run: ``initial_test`` (held at rest while the gyro bias is averaged) → ``homing``
 (the online generator from the pose at rest to the trajectory's first pose, at
 ``motion.homing_speed_scale``, lasting at least ``control.homing_min_s``) → ``running`` (the
-run's reference table) → ``done``. Its metrics accumulate in :class:`~control_core.run_metrics.RunMetrics`;
+run's reference table) → ``done``. Its metrics accumulate in :class:`~control_core.runtime.metrics.RunMetrics`;
 :meth:`RunController.end` closes it."""
 from __future__ import annotations
 
@@ -10,18 +10,18 @@ import math
 
 import numpy as np
 
-from ...controllers import Controller
-from ...kinematics import inverse_kinematics
-from ...motion import MotionGenerator, MotionLimits
-from ...records import RunSpec
-from ...reference import TrajectoryReference
-from ...run_metrics import RunEnd, RunMetrics
-from ...states import Event
+from ...control.laws import Controller
+from ...model.kinematics import inverse_kinematics
+from ...planning.generator import MotionGenerator, MotionLimits
+from ..records import RunSpec
+from ...planning.reference import TrajectoryReference
+from ..metrics import RunEnd, RunMetrics
+from ..states import Event
 from .base import Command, ControllerContext, CycleInput, LoopController, rest, valves
 
 __all__ = ["RunController"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 class RunController(LoopController):

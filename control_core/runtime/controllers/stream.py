@@ -10,16 +10,16 @@ import logging
 
 import numpy as np
 
-from ...controllers import Controller
-from ...modes import StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
-from ...states import Event, StateError
+from ...control.laws import Controller
+from ..modes import StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
+from ..states import Event, StateError
 from .base import Command, ControllerContext, CycleInput, LoopController, motion_law, motion_tau
 from .park import ParkController
 from .path import MotionPath, follow, motion_status
 
 __all__ = ["StreamController"]
 
-log = logging.getLogger("control_core.loop")
+log = logging.getLogger("control_core.runtime.loop")
 
 
 class StreamController(LoopController):

@@ -40,7 +40,7 @@ export function fromServer(s) {
 
 /**
  * A loop halt reason in operator words: {cause, values, next}. The reason texts are the loop's
- * (control_core/loop.py); anything not recognised is shown as it is, with a generic next step.
+ * (control_core/runtime/loop.py); anything not recognised is shown as it is, with a generic next step.
  */
 export function explainReason(raw) {
   const r = String(raw ?? "").trim();

@@ -33,7 +33,7 @@ export function loopLimits(cfg) {
   const act = cfg?.actuator;
   if (!links || !act) return null;
   const retracted = links.retracted_length_cm;
-  // The loop halts when a measured length leaves [min − tol, max + tol] (control_core/loop.py).
+  // The loop halts when a measured length leaves [min − tol, max + tol] (control_core/runtime/loop.py).
   const tol = (links.length_tolerance_cm ?? 0) + (cfg.safety?.sensor_range_margin_cm ?? 0)
     + (retracted - links.min_length_cm);
   return {

@@ -1,0 +1,68 @@
+"""Controllers, eq. (45), (46), (49) (docs/SPEC.md section 10).
+
+u_i = k_i (r_i − ξ_i). Gains in V/cm, τ in s, forces in kgf.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config import ActuatorConfig
+from ..errors import LoadMarginFault
+
+
+def tau_from_k_star(k_star: float, f_star: float, act: ActuatorConfig) -> float:
+    """τ from eq. (49): τ = sqrt(a_1³ + a_2³) / (k* c_w sqrt(p_s a_1 + f*)), s.
+
+    k_star : V/cm. f_star : the static link force of the balanced case, kgf (negative in
+    compression; −57.4245 kgf at z = 80 cm gives τ = 0.1629 s with k* = 1.8).
+    """
+    margin = act.push_capacity + f_star
+    if not margin > 0:
+        raise LoadMarginFault(f"tau: push margin p_s·a_1 + f* = {margin:.3f} kgf <= 0")
+    if not (k_star > 0 and math.isfinite(k_star)):
+        raise ValueError(f"k_star must be a finite gain > 0 V/cm, got {k_star!r}")
+    return act.area_factor / (k_star * act.c_w * math.sqrt(margin))
+
+
+def constant_gain(k: float, error: np.ndarray) -> np.ndarray:
+    """Constant gains k_i = k for every link, shape like error, V/cm."""
+    return np.full(np.shape(error), float(k))
+
+
+def computed_force_gain(tau: float, f_p: np.ndarray, error: np.ndarray, act: ActuatorConfig) -> np.ndarray:
+    """The computed-force gains of eq. (46), shape like f_p (usually (6,)), V/cm.
+
+    k_i = sqrt(a_1³+a_2³)/(τ c_w sqrt(p_s a_1 + f_P_ix)) where r_i − ξ_i >= 0 (push), and with
+    sqrt(p_s a_2 − f_P_ix) where r_i − ξ_i < 0 (pull). Raises LoadMarginFault when the margin
+    of the direction asked for is <= 0.
+    """
+    f_p = np.asarray(f_p, dtype=float)
+    error = np.asarray(error, dtype=float)
+    scale = act.area_factor / (tau * act.c_w)   # sqrt(a_1³ + a_2³)/(τ c_w), V·kgf^½/cm
+    if f_p.ndim == 1 and f_p.shape == error.shape and f_p.shape[0] <= 16:
+        # One link at a time with floats: for six links this is several times faster than the
+        # numpy expression below (which handles any shape) and gives the same numbers.
+        push_cap, pull_cap = act.push_capacity, act.pull_capacity
+        gains = []
+        for i, (f, e) in enumerate(zip(f_p.tolist(), error.tolist())):
+            margin = push_cap + f if e >= 0.0 else pull_cap - f
+            if not margin > 0.0:  # NaN fails too
+                raise LoadMarginFault(f"link {i + 1}: load margin {margin:.3f} kgf <= 0, no gain can be computed",
+                                      link=i + 1, margin=float(margin))
+            gains.append(scale / math.sqrt(margin))
+        return np.array(gains)
+    margin = np.where(error >= 0.0, act.push_capacity + f_p, act.pull_capacity - f_p)
+    if not (margin > 0.0).all():  # NaN fails too
+        where = np.unravel_index(int(np.argmax(~(margin > 0))), margin.shape)
+        link = int(where[-1]) + 1 if where else 1
+        sample = f"sample {tuple(int(w) for w in where[:-1])}, " if len(where) > 1 else ""
+        raise LoadMarginFault(f"{sample}link {link}: load margin {float(margin[where]):.3f} kgf <= 0, "
+                              "no gain can be computed", link=link, margin=float(margin[where]))
+    return scale / np.sqrt(margin)
+
+
+def control_signal(k: np.ndarray, r: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """u_i = k_i (r_i − ξ_i), eq. (45): shape (6,), V (before saturation)."""
+    return k * (r - xi)

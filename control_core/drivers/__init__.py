@@ -1,4 +1,0 @@
-"""Drivers: the only way the real-time loop touches a platform (real or simulated)."""
-from .base import Driver, SensorFrame
-
-__all__ = ["Driver", "SensorFrame"]
