@@ -220,6 +220,12 @@ class ControlLoop:
             self._slot.start_motion("move", pose, speed_scale, "to the requested pose", self._cycle,
                                     self._rec.latest, self.record_sink)
 
+    def start_mode(self, kind: str, build) -> None:
+        """Start a mode of one's own: ``build(context, start_pose)`` returns its controller (a
+        `runtime.controllers.base.LoopController`); see ControllerSlot.start_mode."""
+        with self._lock:
+            self._slot.start_mode(kind, build, self._cycle, self._rec.latest, self.record_sink)
+
     def stream_start(self, controller: str = "computed_force", gain: float | None = None,
                      tau: float | None = None, source: str | None = None) -> None:
         """From ``holding``: follow streamed targets → ``streaming`` (a new session), with a law built

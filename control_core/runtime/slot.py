@@ -233,6 +233,26 @@ class ControllerSlot:
         ctx.sm.fire(_MODE_EVENTS[kind])
         log.info("%s %s", ctx.sm.state, label)
 
+    def start_mode(self, kind: str, build: Callable[[ControllerContext, np.ndarray], LoopController],
+                   cycle: int, latest: CycleRecord | None, sink) -> None:
+        """A mode of one's own (lock held): from START_STATES with the pose known, ``build(ctx,
+        start)`` makes its controller from the pose where the platform is (it may refuse with
+        ValueError, nothing changed); then a new session of ``kind``, the controller active and
+        ``moving`` (its controller fires MOVE_SETTLED to hold, or hands the slot back)."""
+        ctx = self.ctx
+        why = start_refusal(f"a {kind}", self.latch.state, self.latch.current_reason, self.pending_run is not None)
+        if why is None and not ctx.estimator.known:
+            why = f"a {kind} starts from the estimated pose; the loop has none yet (wait a cycle)"
+        if why is not None:
+            raise StateError(why)
+        path = getattr(self.active, "path", None)
+        start = (path.pose if path is not None else ctx.estimator.pose).copy()
+        controller = build(ctx, start)
+        self.begin_session(kind, latest, sink)
+        self.switch(controller, cycle)
+        ctx.sm.fire(Event.MOVE)
+        log.info("%s: %s", ctx.sm.state, kind)
+
     def start_stream(self, controller: str, gain, tau, source, cycle: int, latest, sink) -> None:
         """holding → streaming: the stream's law from this request and the defaults (lock held)."""
         ctx, hold, state = self.ctx, self.active, self.latch.state

@@ -175,7 +175,8 @@ class RunRecord(_Response):
 
 class SessionRecord(_Response):
     id: str = Field(description="identifier of the session: KIND-YYYYmmddTHHMMSS-xxxxxx, UTC (text)")
-    kind: Literal["park", "engage", "move", "stream"] = Field(description="the mode command that started it (text)")
+    kind: str = Field(description="the mode command that started it: park, engage, move, stream, or a mode of a "
+                                  "loop of one's own (text)")
     started: float = Field(description="its first cycle, s since the Unix epoch")
     ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
     user: str | None = Field(description="who commanded it, null when unknown (text)")
