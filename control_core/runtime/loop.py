@@ -103,16 +103,14 @@ class ControlLoop:
         self.geom = Geometry.from_config(cfg)
         self.dt = 1.0 / cfg.control.rate_hz
         self.record_sink = record_sink
-        #: Called with (run id, status, metrics) when a run ends (its terminal record carries the same).
-        self.on_run_end: Callable[[str, str, dict], None] | None = None
+        self.on_run_end: Callable[[str, str, dict], None] | None = None   # (run id, status, metrics) at a run's end
         self._lock = threading.RLock()     # guards state changes and the write of valves
         self._sm = StateMachine()
         self._latch = HaltLatch(self._sm)
         self.estimator = PoseEstimator(cfg, self.geom, self.dt)
         self._timing = Timing()
         self.scheduler = Scheduler(self.dt, self._timing)
-        payload = payload or Payload()
-        statics = StaticsModel.build(cfg, self.geom, payload)
+        statics = StaticsModel.build(cfg, self.geom, payload := payload or Payload())
         self._pipe = Pipeline(cfg, driver, self.estimator, self.scheduler, self._timing, statics, self.dt)
         self._ctx = ControllerContext(cfg, self.geom, self.dt, self._sm, self.estimator, self._timing, payload,
                                       Envelope(cfg, self.geom, statics, self.dt, cfg.envelope_cond_limit()))
@@ -152,8 +150,7 @@ class ControlLoop:
         return self._ctx.envelope.cond_limit
 
     def set_thresholds(self, cond_halt: float | None = None, cond_rate_warn: float | None = None) -> None:
-        """Set the on-line halt threshold on cond(D) and the warning rate (1/s); used from the next cycle.
-        The envelope follows the halt threshold (a margin below it), the motion under way from the next cycle."""
+        """The on-line halt threshold on cond(D) and the warning rate (1/s), from the next cycle (the envelope follows)."""
         check_thresholds(cond_halt, cond_rate_warn)
         with self._lock:
             if cond_halt is not None:
@@ -173,8 +170,8 @@ class ControlLoop:
         """Accept a run: initial_test → homing → running → done. StateError unless idle/done."""
         law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
                                default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload))
-        # The trajectory's references, computed here rather than in the control cycle.
-        reference = TrajectoryReference(spec.trajectory, self.geom, self.cfg.links.retracted_length_cm, self.dt)
+        reference = TrajectoryReference(  # computed here, not in the control cycle
+            spec.trajectory, self.geom, self.cfg.links.retracted_length_cm, self.dt)
         with self._lock:
             self._slot.accept_run(PendingRun(spec, law, reference))
 
@@ -201,7 +198,6 @@ class ControlLoop:
             self._pipe.rules.reset()
             self.estimator.reset()
 
-    # ---------------------------------------------------------------- operating modes (each a new session)
     def park(self) -> None:
         """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero)."""
         with self._lock:
@@ -221,8 +217,7 @@ class ControlLoop:
                                     self._rec.latest, self.record_sink)
 
     def start_mode(self, kind: str, build) -> None:
-        """Start a mode of one's own: ``build(context, start_pose)`` returns its controller (a
-        `runtime.controllers.base.LoopController`); see ControllerSlot.start_mode."""
+        """A mode of one's own: ``build(context, start_pose)`` returns its controller (ControllerSlot.start_mode)."""
         with self._lock:
             self._slot.start_mode(kind, build, self._cycle, self._rec.latest, self.record_sink)
 
