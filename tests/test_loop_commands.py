@@ -52,7 +52,9 @@ def test_the_declared_states_agree_with_the_loops_own_checks_when_idle():
     loop = ControlLoop(CFG, SimulatorDriver(CFG, plant="ideal"), Payload())
     assert loop.state == "idle"
     sample = {"pose": np.zeros(6), "source": None}
-    refused = [c for c in commands.COMMANDS.values() if c.states is not None and "idle" not in c.states]
+    # The built-in commands (a loop class of one's own may have declared more: tests/support/nod.py).
+    refused = [c for c in commands.COMMANDS.values()
+               if c.states is not None and "idle" not in c.states and hasattr(ControlLoop, c.name)]
     assert {c.name for c in refused} >= {"reset", "stream_start", "stream_accept", "stream_stop", "stream_target"}
     for cmd in refused:
         kwargs = {a.name: sample.get(a.name, a.default) for a in cmd.args if a.name in sample or not a.required}
