@@ -23,7 +23,7 @@ from server.loop_host.commands import LOOP_COMMANDS, CommandProxies, dispatch
 from server.loop_host.process import LoopProcess
 
 CFG = load_config()
-BUILT_IN = [n for n in commands.names() if n != ECHO.name]
+BUILT_IN = commands.BUILT_IN
 
 
 @pytest.mark.parametrize("name", BUILT_IN)
@@ -54,7 +54,7 @@ def test_the_declared_states_agree_with_the_loops_own_checks_when_idle():
     sample = {"pose": np.zeros(6), "source": None}
     # The built-in commands (a loop class of one's own may have declared more: tests/support/nod.py).
     refused = [c for c in commands.COMMANDS.values()
-               if c.states is not None and "idle" not in c.states and hasattr(ControlLoop, c.name)]
+               if c.states is not None and "idle" not in c.states and c.name in commands.BUILT_IN]
     assert {c.name for c in refused} >= {"reset", "stream_start", "stream_accept", "stream_stop", "stream_target"}
     for cmd in refused:
         kwargs = {a.name: sample.get(a.name, a.default) for a in cmd.args if a.name in sample or not a.required}

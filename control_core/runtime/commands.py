@@ -23,7 +23,7 @@ from .records import RunSpec
 from .states import ACTIVE_STATES, START_STATES, STATES
 from ..model.statics import Payload
 
-__all__ = ["Arg", "Command", "COMMANDS", "REQUIRED", "REAL", "POSE", "command", "register", "names", "check_arguments"]
+__all__ = ["Arg", "Command", "COMMANDS", "BUILT_IN", "REQUIRED", "REAL", "POSE", "command", "register", "names", "check_arguments"]
 
 
 class _Required:
@@ -148,6 +148,9 @@ for _cmd in (
             doc="The metrics of a run that ended (None when unknown)."),
 ):
     register(_cmd)
+
+#: The commands of `ControlLoop` itself (a loop class of one's own registers more beside them).
+BUILT_IN: tuple[str, ...] = tuple(COMMANDS)
 
 
 def command(name: str) -> Command:
