@@ -66,3 +66,12 @@ def computed_force_gain(tau: float, f_p: np.ndarray, error: np.ndarray, act: Act
 def control_signal(k: np.ndarray, r: np.ndarray, xi: np.ndarray) -> np.ndarray:
     """u_i = k_i (r_i − ξ_i), eq. (45): shape (6,), V (before saturation)."""
     return k * (r - xi)
+
+
+def feedforward_voltage(f_p: np.ndarray, rdot: np.ndarray, act: ActuatorConfig) -> np.ndarray:
+    """The valve voltage that moves each link at the reference's speed ṙ under its static load:
+    v_i = sqrt(a_1³+a_2³)·ṙ_i/(c_w sqrt(p_s a_1 + f_P_ix)) extending (ṙ_i >= 0), with
+    sqrt(p_s a_2 − f_P_ix) retracting: the inverse of (43)/(44), equal to k_i·τ·ṙ_i with k_i of
+    (46) for any τ (docs/SPEC.md section 21). ṙ in cm/s, V; LoadMarginFault as (46)."""
+    rdot = np.asarray(rdot, dtype=float)
+    return computed_force_gain(1.0, f_p, rdot, act) * rdot

@@ -174,7 +174,10 @@ class ControlLoop:
         law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
                                default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload))
         # The trajectory's references, computed here rather than in the control cycle.
-        reference = TrajectoryReference(spec.trajectory, self.geom, self.cfg.links.retracted_length_cm, self.dt)
+        if not isinstance(spec.feedforward, bool):
+            raise ValueError(f"feedforward must be true or false, got {spec.feedforward!r}")
+        reference = TrajectoryReference(spec.trajectory, self.geom, self.cfg.links.retracted_length_cm, self.dt,
+                                        rates=spec.feedforward)
         with self._lock:
             self._slot.accept_run(PendingRun(spec, law, reference))
 
@@ -202,23 +205,25 @@ class ControlLoop:
             self.estimator.reset()
 
     # ---------------------------------------------------------------- operating modes (each a new session)
-    def park(self) -> None:
-        """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero)."""
+    def park(self, feedforward: bool = True) -> None:
+        """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero).
+        ``feedforward``: the path's link speeds fed forward (docs/SPEC.md section 21)."""
         with self._lock:
             self._slot.start_motion("park", pose_from_config(self.cfg.motion.park_pose), 1.0, "to the park pose",
-                                    self._cycle, self._rec.latest, self.record_sink)
+                                    self._cycle, self._rec.latest, self.record_sink, feedforward)
 
-    def engage(self) -> None:
+    def engage(self, feedforward: bool = True) -> None:
         """Move to the neutral pose (``motion.neutral_pose``) → ``moving`` → ``holding``."""
         with self._lock:
             self._slot.start_motion("engage", pose_from_config(self.cfg.motion.neutral_pose), 1.0,
-                                    "to the neutral pose", self._cycle, self._rec.latest, self.record_sink)
+                                    "to the neutral pose", self._cycle, self._rec.latest, self.record_sink,
+                                    feedforward)
 
-    def move(self, pose: np.ndarray, speed_scale: float = 1.0) -> None:
+    def move(self, pose: np.ndarray, speed_scale: float = 1.0, feedforward: bool = True) -> None:
         """Move to ``pose`` (cm, rad) at ``speed_scale`` of the limits → ``holding``; ValueError outside the envelope."""
         with self._lock:
             self._slot.start_motion("move", pose, speed_scale, "to the requested pose", self._cycle,
-                                    self._rec.latest, self.record_sink)
+                                    self._rec.latest, self.record_sink, feedforward)
 
     def start_mode(self, kind: str, build) -> None:
         """Start a mode of one's own: ``build(context, start_pose)`` returns its controller (a
@@ -227,7 +232,7 @@ class ControlLoop:
             self._slot.start_mode(kind, build, self._cycle, self._rec.latest, self.record_sink)
 
     def stream_start(self, controller: str = "computed_force", gain: float | None = None,
-                     tau: float | None = None, source: str | None = None) -> None:
+                     tau: float | None = None, source: str | None = None, feedforward: bool = True) -> None:
         """From ``holding``: follow streamed targets → ``streaming`` (a new session), with a law built
         from this request and the defaults only (``gain`` None: k*, ``tau`` None: τ of (49) at the
         pose held), checked against ``[limits.controller]`` (ValueError naming field, value, limit,
@@ -237,7 +242,7 @@ class ControlLoop:
         source = canonical_source(source) if source is not None else None
         with self._lock:
             self._slot.start_stream(controller, gain, tau, source, self._cycle, self._rec.latest,
-                                    self.record_sink)
+                                    self.record_sink, feedforward)
 
     def stream_accept(self, source: str | None = None) -> str | None:
         """While streaming: follow ``source`` from now on instead of the bound one, or, with None,

@@ -32,6 +32,8 @@ class RunSpec:
 
     controller : a name of control_core.control.laws.CONTROLLERS: "constant" (u = gain·e, gain in
     V/cm) or "computed_force" (eq. (46) with τ in s; None → the default τ of eq. (49)).
+    feedforward : the reference's link speeds fed forward (docs/SPEC.md section 21); False is the
+    paper's law u = k·e.
     """
 
     run_id: str
@@ -39,6 +41,7 @@ class RunSpec:
     controller: str = "computed_force"
     gain: float = 1.8
     tau: float | None = None
+    feedforward: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -69,6 +69,7 @@ class PendingMotion:
     target: np.ndarray
     speed_scale: float
     label: str
+    feedforward: bool = True
 
 
 def check_motion_request(kind: str, target, speed_scale, envelope: Envelope, cfg: Config) -> np.ndarray:
@@ -98,6 +99,7 @@ def motion_controller(ctx: ControllerContext, start: np.ndarray, want: PendingMo
     """The park or move controller from ``start`` to the wanted target, with the mode's own law."""
     tau = motion_tau(ctx, start, want.target)
     path = MotionPath.create(ctx.cfg, ctx.geom, ctx.envelope, start, want.target, want.speed_scale, want.park)
+    path.feedforward = want.feedforward
     kind = ParkController if want.park else MoveController
     return kind(ctx, path, motion_law(ctx, tau), tau, want.label)
 
@@ -209,7 +211,7 @@ class ControllerSlot:
             self.switch(motion_controller(ctx, ctx.estimator.pose.copy(), pending), cycle)
 
     def start_motion(self, kind: str, target, speed_scale: float, label: str, cycle: int,
-                     latest: CycleRecord | None, sink) -> None:
+                     latest: CycleRecord | None, sink, feedforward: bool = True) -> None:
         """Park, engage or move (lock held): the target checked against the envelope, the state
         (START_STATES, no run starting) and the mode's own law against ``[limits.controller]``
         before anything changes; then a new session and the controller (or, just after a reset,
@@ -223,7 +225,9 @@ class ControllerSlot:
         path = getattr(self.active, "path", None)
         start = path.pose if path is not None else ctx.estimator.pose
         motion_law(ctx, motion_tau(ctx, start, target))
-        want = PendingMotion(kind == "park", target, speed_scale, label)
+        if not isinstance(feedforward, bool):
+            raise ValueError(f"feedforward must be true or false, got {feedforward!r}")
+        want = PendingMotion(kind == "park", target, speed_scale, label, feedforward)
         self.begin_session(kind, latest, sink)
         if ctx.estimator.known:
             self.switch(motion_controller(ctx, start.copy(), want), cycle)
@@ -253,7 +257,8 @@ class ControllerSlot:
         ctx.sm.fire(Event.MOVE)
         log.info("%s: %s", ctx.sm.state, kind)
 
-    def start_stream(self, controller: str, gain, tau, source, cycle: int, latest, sink) -> None:
+    def start_stream(self, controller: str, gain, tau, source, cycle: int, latest, sink,
+                     feedforward: bool = True) -> None:
         """holding → streaming: the stream's law from this request and the defaults (lock held)."""
         ctx, hold, state = self.ctx, self.active, self.latch.state
         if state != "holding" or not isinstance(hold, MoveController):
@@ -261,7 +266,10 @@ class ControllerSlot:
         pose = hold.path.pose
         new_tau = tau if tau is not None else motion_tau(ctx, pose, pose)
         law = build_controller(controller, ctx.cfg, ctx.dt, gain=gain, tau=new_tau)  # before any change
+        if not isinstance(feedforward, bool):
+            raise ValueError(f"feedforward must be true or false, got {feedforward!r}")
         self.begin_session("stream", latest, sink)
+        hold.path.feedforward = feedforward
         self.switch(StreamController(ctx, hold.path, law, new_tau, source, cycle), cycle)
         ctx.sm.fire(Event.STREAM_START)
         log.info("streaming (%s, gain %s V/cm, tau %s s)", controller, law.gain, law.tau)

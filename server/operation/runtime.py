@@ -320,7 +320,8 @@ class Runtime:
 
     # --- runs ---------------------------------------------------------------------------------
 
-    def start_run(self, trajectory_id: str, controller: str, gain: float, tau: float | None) -> str:
+    def start_run(self, trajectory_id: str, controller: str, gain: float, tau: float | None,
+                  feedforward: bool = False) -> str:
         """Start a stored trajectory (initial_test → homing → running → done) and record the run;
         its identifier. The trajectory's safety check is run again with the payload and the halt
         threshold in force and stored as its last check. StateError unless the console is in a
@@ -342,10 +343,10 @@ class Runtime:
         if computed_force and tau is None:
             tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
-                       tau=tau if computed_force else None)
+                       tau=tau if computed_force else None, feedforward=feedforward)
         self.store.add_run(spec.run_id, trajectory_id, {
             "trajectory_id": trajectory_id, "trajectory_name": traj.name, "controller": controller,
-            "gain": None if computed_force else gain, "tau": spec.tau, "payload": self.loop.payload.to_document(),
+            "gain": None if computed_force else gain, "tau": spec.tau, "feedforward": feedforward, "payload": self.loop.payload.to_document(),
             "thresholds": self.loop.thresholds()})
         self._start_recorded_run(spec)
         return spec.run_id

@@ -17,7 +17,7 @@ from ...planning.generator import Envelope
 from ..scheduler import Timing
 from ..states import StateMachine
 from ...model.statics import Payload, StaticsModel, balanced_payload, static_forces
-from ...control.gains import tau_from_k_star
+from ...control.gains import feedforward_voltage, tau_from_k_star
 
 __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
            "motion_law", "motion_tau"]
@@ -103,14 +103,28 @@ class LoopController:
         return None
 
 
-def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray, warnings: list):
+def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray, warnings: list,
+           rdot: np.ndarray | None = None):
     """Gains k (V/cm), valves u = k·e (V) saturated at ±u_max, whether it saturated, and a fault:
-    (None, None, False, reason) after a load-margin fault."""
+    (None, None, False, reason) after a load-margin fault.
+
+    ``rdot`` (cm/s, None: no feedforward): the reference's link speeds fed forward
+    (docs/SPEC.md section 21): with a law that has a τ (computed force) u = k·(e + τ·ṙ), the
+    gains of (46) taken for the direction of e + τ·ṙ; with the constant gain u = k·e + v(ṙ),
+    v the valve voltage of :func:`~control_core.control.gains.feedforward_voltage`."""
     try:
-        k = law.gains(f, e)
+        if rdot is None:
+            k = law.gains(f, e)
+            u = k * e
+        elif law.tau is not None:
+            e = e + law.tau * rdot
+            k = law.gains(f, e)
+            u = k * e
+        else:
+            k = law.gains(f, e)
+            u = k * e + feedforward_voltage(f, rdot, ctx.cfg.actuator)
     except LoadMarginFault as exc:
         return None, None, False, f"load margin fault: {exc}"
-    u = k * e
     u_max = ctx.u_max
     ul = u.tolist()
     if max(ul) > u_max or min(ul) < -u_max:

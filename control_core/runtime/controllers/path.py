@@ -14,12 +14,15 @@ import numpy as np
 
 from ...config import Config
 from ...control.laws import Controller
-from ...model.kinematics import Geometry, inverse_kinematics
+from ...model.kinematics import Geometry, inverse_kinematics, length_jacobian
 from ...planning.generator import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
 from ..records import pose_to_dict
 from .base import Command, ControllerContext, CycleInput, valves
 
 __all__ = ["MotionPath", "follow", "motion_status"]
+
+_AT_REST = np.zeros(6)
+_AT_REST.setflags(write=False)
 
 
 class MotionPath:
@@ -27,7 +30,7 @@ class MotionPath:
     admissible pose and link lengths."""
 
     __slots__ = ("generator", "envelope", "target", "length_margin", "last_ok", "last_lengths", "finished",
-                 "waypoints", "path_margin")
+                 "waypoints", "path_margin", "feedforward", "velocity")
 
     def __init__(self, generator: MotionGenerator, envelope: Envelope, target: np.ndarray, start: np.ndarray,
                  lengths: np.ndarray, waypoints: list, length_margin: float | None, path_margin: float):
@@ -36,6 +39,8 @@ class MotionPath:
         self.last_ok, self.last_lengths = start, lengths
         self.finished = False
         self.waypoints = waypoints
+        self.feedforward = True   # the reference's link speeds fed forward (docs/SPEC.md section 21)
+        self.velocity = _AT_REST  # the pose velocity of the last reference (cm/s, rad/s)
 
     @classmethod
     def create(cls, cfg: Config, geom: Geometry, envelope: Envelope, start: np.ndarray, target: np.ndarray,
@@ -91,8 +96,10 @@ class MotionPath:
             self.generator.reset(self.last_ok)
             self.generator.set_target(aim if aim is not None else self.last_ok)
             self.finished = False
+            self.velocity = _AT_REST
             return self.last_ok.copy()
         self.last_ok = step.pose
+        self.velocity = step.velocity if self.feedforward else _AT_REST
         self.last_lengths = lengths
         self.finished = step.finished and not self.waypoints
         if step.finished and self.waypoints:
@@ -115,7 +122,9 @@ def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: Cycle
     fault named, the controller finished)."""
     pose_cmd = path.reference(inp.warnings)
     r = inverse_kinematics(ctx.geom, pose_cmd) - ctx.retracted
-    k, u, _, fault = valves(ctx, law, r - inp.xi, inp.f, inp.warnings)
+    # With feedforward, ṙ = J(q)·q̇: the generator's pose velocity through the link Jacobian.
+    rdot = length_jacobian(ctx.geom, pose_cmd) @ path.velocity if path.feedforward else None
+    k, u, _, fault = valves(ctx, law, r - inp.xi, inp.f, inp.warnings, rdot)
     if fault is not None:
         return Command(r, np.zeros(6), np.zeros(6), pose_cmd, 0.0, fault=fault, finished=True)
     return Command(r, k, u, pose_cmd, 0.0)
@@ -124,4 +133,5 @@ def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: Cycle
 def motion_status(kind: str, label: str, path: MotionPath, law: Controller) -> dict:
     """The telemetry of a motion controller (``ControlLoop.motion_status`` without the session)."""
     return {"kind": kind, "label": label, "target": pose_to_dict(path.target), "seconds_left": path.seconds_left(),
-            "controller": law.name, "gain": law.gain, "tau": law.tau, "stream": None}
+            "controller": law.name, "gain": law.gain, "tau": law.tau, "feedforward": path.feedforward,
+            "stream": None}

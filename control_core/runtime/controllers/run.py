@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ...control.laws import Controller
-from ...model.kinematics import inverse_kinematics
+from ...model.kinematics import inverse_kinematics, length_jacobian
 from ...planning.generator import MotionGenerator, MotionLimits
 from ..records import RunSpec
 from ...planning.reference import TrajectoryReference
@@ -97,16 +97,23 @@ class RunController(LoopController):
             self._advance(inp.cycle)
             state = self.ctx.sm.state
         t = self.time(inp.cycle)
+        rdot = None
         if state in ("running", "done"):
-            pose_cmd, r = self.reference.at(inp.cycle - self.running_start_cycle)
+            n = inp.cycle - self.running_start_cycle
+            pose_cmd, r = self.reference.at(n)
+            if self.spec.feedforward:
+                rdot = self.reference.rate(n)
         elif state == "homing":
-            pose_cmd = self.homing.step().pose
+            step = self.homing.step()
+            pose_cmd = step.pose
             r = inverse_kinematics(self.ctx.geom, pose_cmd) - self.ctx.retracted
+            if self.spec.feedforward:
+                rdot = length_jacobian(self.ctx.geom, pose_cmd) @ step.velocity
         else:   # at rest before homing (the initial test), or the cycle that halted the run
             pose_cmd, r = self.homing_from, self.r_at_rest
         if state not in ("homing", "running"):
             return rest(r, pose_cmd, t)
-        k, u, saturated, fault = valves(self.ctx, self.law, r - inp.xi, inp.f, inp.warnings)
+        k, u, saturated, fault = valves(self.ctx, self.law, r - inp.xi, inp.f, inp.warnings, rdot)
         if fault is not None:
             return rest(r, pose_cmd, t, fault=fault)
         self.metrics.saturated_cycles += saturated

@@ -54,6 +54,7 @@ class StreamController(LoopController):
         start, park = self.path.pose, pose_from_config(ctx.cfg.motion.park_pose)
         tau = motion_tau(ctx, start, park)
         path = MotionPath.create(ctx.cfg, ctx.geom, ctx.envelope, start, park, park=True)
+        path.feedforward = self.path.feedforward
         return ParkController(ctx, path, motion_law(ctx, tau), tau, "to the park pose (stream lost)")
 
     def target(self, pose: np.ndarray, source: str, cycle: int) -> dict:

@@ -16,14 +16,25 @@ TargetPose = create_model(
     **_pose_fields(float, {"cm": {"ge": -500, "le": 500}, "deg": {"ge": -180, "le": 180}}))
 
 
+class ModeRequest(_Request):
+    """The optional body of park and engage."""
+
+    feedforward: bool = Field(True, description="feed the reference's link speeds forward (docs/SPEC.md section 21): "
+                                                "u = k·(e + τ·ṙ); false: the paper's u = k·e")
+
+
 class MoveRequest(_Request):
     pose: TargetPose = Field(description="the target pose (cm, deg)")
+    feedforward: bool = Field(True, description="feed the reference's link speeds forward (docs/SPEC.md section 21): "
+                                                "u = k·(e + τ·ṙ); false: the paper's u = k·e")
     speed_scale: float = Field(1.0, gt=0.0, le=1.0, description="fraction of the configured velocity limits; "
                                                                  "acceleration and jerk scale with its square and "
                                                                  "cube, dimensionless, 0 < s <= 1")
 
 
 class StreamStartRequest(_Request):
+    feedforward: bool = Field(True, description="feed the reference's link speeds forward (docs/SPEC.md section 21): "
+                                                "u = k·(e + τ·ṙ); false: the paper's u = k·e")
     controller: Controller = Field("computed_force",
                                    description="constant gain (45) or computed-force gain (46) (text)")
     gain: float | None = Field(None, gt=0.0, description="constant gain, V/cm (default k*); the limits of a "
@@ -74,6 +85,8 @@ class MotionStatus(_Response):
     controller: str = Field(description="constant or computed_force (text)")
     gain: float | None = Field(None, description="the constant gain in force, V/cm (constant controller)")
     tau: float | None = Field(None, description="τ of the computed-force gain in force, s (computed_force)")
+    feedforward: bool | None = Field(None, description="the reference's link speeds fed forward "
+                                                       "(docs/SPEC.md section 21); null for a mode of one's own")
     stream: StreamCounts | None = Field(None, description="stream counters while streaming")
     session: str | None = Field(None, description="the id of the mode's session (GET /api/sessions/{id}), null "
                                                   "outside one (text)")

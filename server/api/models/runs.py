@@ -152,6 +152,8 @@ class RunRequest(_Request):
     tau: float | None = Field(None, gt=0.0,
                               description="time constant τ of the ideal response (47), s (computed_force; "
                                           "default from (49) with k* = 1.8 at the trajectory's middle z)")
+    feedforward: bool = Field(False, description="feed the reference's link speeds forward (docs/SPEC.md "
+                                                 "section 21); false (default): the paper's law u = k·e")
 
 
 class RunCreated(_Response):
@@ -168,6 +170,8 @@ class RunRecord(_Response):
     controller: str | None = Field(description="constant or computed_force (text)")
     gain: float | None = Field(description="constant gain k*, V/cm")
     tau: float | None = Field(description="τ of the computed-force gain, s")
+    feedforward: bool = Field(False, description="the reference's link speeds fed forward (docs/SPEC.md "
+                                                 "section 21)")
     created: float = Field(description="start time, s since the Unix epoch")
     ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")

@@ -23,7 +23,7 @@ from control_core.runtime.modes import canonical_source
 
 from ..auth import user_of_token
 from ...operation.limits import Refusal, check_run_parameters, item, parameter_items
-from ..models.motion import (MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
+from ..models.motion import (ModeRequest, MotionAnswer, MoveRequest, StreamAcceptAnswer, StreamAcceptRequest,
                              StreamStartRequest, WsStreamAuth, WsStreamTarget)
 from ..stream_ws import WS_SOURCE, next_session_id
 from .deps import Operator, RuntimeDep, StrictJSONRoute, parse_json
@@ -66,12 +66,12 @@ def _check_path(runtime, q: np.ndarray, speed_scale: float, what: str) -> None:
 
 
 @router.post("/park", response_model=MotionAnswer, responses=_409)
-def park(runtime: RuntimeDep, user: Operator) -> dict:
+def park(runtime: RuntimeDep, user: Operator, req: ModeRequest | None = None) -> dict:
     """From wherever the platform is to the park pose (config): parking → parked, valves zero there."""
     with runtime.control.motion(user, "park"):
         runtime.note_command("park", user.name)
         try:
-            runtime.loop.park()
+            runtime.loop.park(feedforward=(req or ModeRequest()).feedforward)
         except ValueError as exc:
             raise _refused(exc) from None
     return {"state": runtime.loop.state}
@@ -79,13 +79,13 @@ def park(runtime: RuntimeDep, user: Operator) -> dict:
 
 @router.post("/engage", response_model=MotionAnswer, responses={
     **_409, 422: {"description": "the path to the neutral pose fails the check (detail.violations)"}})
-def engage(runtime: RuntimeDep, user: Operator) -> dict:
+def engage(runtime: RuntimeDep, user: Operator, req: ModeRequest | None = None) -> dict:
     """To the neutral pose (config): moving → holding there, closed-loop."""
     with runtime.control.motion(user, "engage"):
         runtime.note_command("engage", user.name)
         _check_path(runtime, runtime.neutral_pose(), 1.0, "to the neutral pose")
         try:
-            runtime.loop.engage()
+            runtime.loop.engage(feedforward=(req or ModeRequest()).feedforward)
         except ValueError as exc:
             raise _refused(exc) from None
     return {"state": runtime.loop.state}
@@ -100,7 +100,7 @@ def move(req: MoveRequest, runtime: RuntimeDep, user: Operator) -> dict:
         q = _pose_q(req.pose)
         _check_path(runtime, q, req.speed_scale, "to the pose")
         try:
-            runtime.loop.move(q, req.speed_scale)
+            runtime.loop.move(q, req.speed_scale, feedforward=req.feedforward)
         except ValueError as exc:
             raise _refused(exc) from None
     return {"state": runtime.loop.state}
@@ -119,7 +119,8 @@ def stream_start(req: StreamStartRequest, runtime: RuntimeDep, user: Operator) -
     with runtime.control.motion(user, "stream start"):
         runtime.note_command("stream", user.name)
         try:
-            runtime.loop.stream_start(req.controller, req.gain, req.tau, None if source == WS_SOURCE else source)
+            runtime.loop.stream_start(req.controller, req.gain, req.tau, None if source == WS_SOURCE else source,
+                                      feedforward=req.feedforward)
         except ValueError as exc:
             raise _refused(exc) from None
     runtime.stream_gate.start(source)

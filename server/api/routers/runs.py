@@ -33,7 +33,7 @@ def start_run(req: RunRequest, runtime: RuntimeDep, user: Operator) -> dict:
     [gain_min_k_star, gain_max_k_star]·k* and τ within [tau_min_s, tau_max_s] (422 otherwise)."""
     check_run_parameters(runtime.cfg, req.gain, req.tau)
     with runtime.control.motion(user, "start run"):
-        return {"id": runtime.start_run(req.trajectory_id, req.controller, req.gain, req.tau)}
+        return {"id": runtime.start_run(req.trajectory_id, req.controller, req.gain, req.tau, req.feedforward)}
 
 
 @router.get("", response_model=list[RunRecord], responses=PAGED_200)
