@@ -133,7 +133,7 @@ _SURROGATE = re.compile("[\ud800-\udfff]")
 _FIELD_UNITS = {"weight_kgf": "kgf", "position_cm": "cm", "gain": "V/cm", "tau": "s", "dt": "s", "cond_halt":
                 "dimensionless", "cond_rate_warn": "1/s", "t": "s", **POSE_UNITS, "name": "characters",
                 "trajectory_id": "characters", "seed": "dimensionless", "number": "dimensionless"}
-_VIOLATION_UNITS = {"cond": "dimensionless", "length": "cm", "load_margin": "kgf", "speed": "cm/s"}
+_VIOLATION_UNITS = {"cond": "dimensionless", "length": "cm", "load_margin": "kgf", "speed": "cm/s", "valve": "V"}
 
 
 def _clean(obj: Any) -> Any:

@@ -163,10 +163,10 @@ def test_a_run_starts_from_holding_and_homes_with_the_generator():
     np.testing.assert_allclose(homing[-1].pose_cmd, preset("experiment1").pose_at(0.0), atol=1e-9)
 
 
-def _start_stream(loop):
+def _start_stream(loop, feedforward: bool = True):
     loop.engage()
     run_until(loop, ("holding",), 30.0)
-    loop.stream_start("computed_force")
+    loop.stream_start("computed_force", feedforward=feedforward)
     assert loop.state == "streaming"
 
 
@@ -178,7 +178,7 @@ def sines(t: float) -> np.ndarray:
 
 def test_stream_of_sines_at_60_hz_is_followed():
     loop, driver = make_loop()
-    _start_stream(loop)
+    _start_stream(loop, feedforward=False)   # the paper's law: the first-order lag of (47)
     records, xi = [], []
     sent = -1
     for n in range(int(20.0 / DT)):

@@ -16,6 +16,11 @@ poses at once (batched numpy):
   (:func:`hydraulics.max_link_speeds`, the smaller of the two ends of the period) times
   ``cfg.safety.speed_margin``. Extension is compared with the push speed, retraction with the
   pull speed. The violation's time is the start of the control period.
+- ``valve`` (a run with feedforward only, docs/SPEC.md section 21): the valve voltage the
+  feedforward asks, |v_i| = sqrt(a_1³+a_2³)·|ṙ_i|/(c_w sqrt(margin)) = |k_i·τ·ṙ_i| (V), with ṙ_i
+  the central differences of l_i at the control period (the run's own table) and the margin of
+  the direction of ṙ_i, above ``u_max_v``: the law would saturate there on the reference alone.
+  The violation's time is the sample's.
 
 Violations are collapsed: consecutive control periods violating the same kind on the same link
 (and the same side: below/above the length range, push/pull margin) make ONE entry, reported at
@@ -47,12 +52,13 @@ from ..model.geometry import condition_numbers_fast as cond_2norm
 from ..model.kinematics import inverse_kinematics_batch, length_range
 from ..planning.generator import MotionLimits, generated_path
 from ..model.statics import COND_SOLVE_LIMIT, Payload
+from ..planning.reference import link_rates
 from ..planning.trajectory import Trajectory
 
 __all__ = [
     "MAX_REPORT_SAMPLES", "MAX_VIOLATIONS", "CHUNK", "COND_REFINE", "SPEED_SLACK_CM_S", "SafetyCheckError",
     "SafetyReport", "check_trajectory", "cond_2norm", "force_systems", "length_range", "margin_violation",
-    "unreachable_sample", "target_length_report", "check_motion", "cond_along",
+    "unreachable_sample", "target_length_report", "check_motion", "cond_along", "feedforward_demand",
 ]
 
 #: Most entries of ``samples`` in a report.
@@ -203,13 +209,14 @@ def _sample_indices(m: int, i_cond_max: int) -> np.ndarray:
 
 
 def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,
-                     dt: float = 0.01, cond_halt: float | None = None) -> SafetyReport:
+                     dt: float = 0.01, cond_halt: float | None = None, feedforward: bool = False) -> SafetyReport:
     """The off-line safety check of a trajectory with a payload, at every control period dt (s).
 
     cond(D) (33) against cond_halt (default cfg.safety.cond_halt), link lengths (7) against
     their range ± tolerance, load margins of (43)/(44), link speeds against the valves at
     ±u_max_v (see the module docstring for each rule, how violations are collapsed and capped,
-    and how samples are chosen). payload None is the bare platform. Returns a SafetyReport.
+    and how samples are chosen); with ``feedforward`` the valve demand of the fed-forward link
+    speeds against ±u_max_v too. payload None is the bare platform. Returns a SafetyReport.
     Raises SafetyCheckError for dt not finite > 0 or cond_halt not finite > 1, and ValueError
     when dt gives more than trajectory.MAX_PERIODS control periods.
     """
@@ -221,6 +228,8 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
     abs_speed, cap, too_fast = _speed_limits(cfg, times, ev.lengths, ev.forces)
     cats = _cond_categories(ev.cond, halt, times) + _link_categories(
         cfg, times, ev, halt, push, pull, abs_speed, cap, too_fast)
+    if feedforward:
+        cats += _valve_categories(cfg, times, ev.lengths, push, pull)
     violations, total = _collapse(cats)
 
     i_max = int(np.argmax(ev.cond))
@@ -282,6 +291,31 @@ def _speed_limits(cfg: Config, times: np.ndarray, lengths: np.ndarray,
         cap = np.where(speed >= 0, cap_ext, cap_ret)
         too_fast = np.abs(speed) > cap + SPEED_SLACK_CM_S
     return np.abs(speed), cap, too_fast
+
+
+def feedforward_demand(cfg: Config, times: np.ndarray, lengths: np.ndarray, push: np.ndarray,
+                       pull: np.ndarray) -> np.ndarray:
+    """|v| (m, 6), V: the valve voltage the feedforward asks at each sample for the link speeds
+    of ``lengths`` (cm) at ``times`` (s), the inverse of (43)/(44) with the push (extending) or
+    pull (retracting) margin in kgf (NaN where that margin is <= 0: a load_margin violation)."""
+    act = cfg.actuator
+    rdot = link_rates(lengths, times)
+    margin = np.where(rdot >= 0, push, pull)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(margin > 0, act.area_factor * np.abs(rdot) / (act.c_w * np.sqrt(np.maximum(margin, 0))),
+                        np.nan)
+
+
+def _valve_categories(cfg: Config, times: np.ndarray, lengths: np.ndarray, push: np.ndarray,
+                      pull: np.ndarray) -> list[_Category]:
+    """The ``valve`` rule of a run with feedforward: |k·τ·ṙ| above u_max_v, one category per link."""
+    demand = feedforward_demand(cfg, times, lengths, push, pull)
+    u_max = cfg.actuator.u_max_v
+    with np.errstate(invalid="ignore"):
+        over = demand > u_max
+    return [_Category("valve", int(i) + 1, over[:, i], demand[:, i], u_max, 1.0, times, times,
+                      f"link {i + 1} feedforward valve demand |k·τ·ṙ| above ±{u_max:g} V (it would saturate)")
+            for i in np.flatnonzero(over.any(axis=0))]
 
 
 def _cond_categories(cond: np.ndarray, halt: float, times: np.ndarray) -> list[_Category]:

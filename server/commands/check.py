@@ -20,7 +20,7 @@ from typing import Any
 
 EXIT_PASS, EXIT_FAIL, EXIT_INVALID = 0, 1, 2
 
-_UNITS = {"cond": "", "length": "cm", "load_margin": "kgf", "speed": "cm/s"}
+_UNITS = {"cond": "", "length": "cm", "load_margin": "kgf", "speed": "cm/s", "valve": "V"}
 
 
 def _finite_above(lower: float, what: str, why: str = ""):

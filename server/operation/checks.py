@@ -22,10 +22,12 @@ from ..loop_host.handle import LoopHandle
 from ..persistence import Store
 
 
-def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float) -> dict:
+def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float,
+                 feedforward: bool = False) -> dict:
     """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
-    dict. A plain function, so that a worker process can run it (server/loop_host/workers.py)."""
-    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
+    dict (``feedforward``: with the valve demand of a run with feedforward). A plain function, so
+    that a worker process can run it (server/loop_host/workers.py)."""
+    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt, feedforward=feedforward).to_dict()
 
 
 class SafetyChecks:
@@ -43,14 +45,15 @@ class SafetyChecks:
         self._cond_cache: tuple[str, float, np.ndarray, np.ndarray] | None = None  # run_id, payload kgf, t, cond
 
     def check(self, traj, payload: Payload | None = None, dt: float | None = None,
-              cond_halt: float | None = None, public: bool = False) -> dict:
+              cond_halt: float | None = None, public: bool = False, feedforward: bool = False) -> dict:
         """Off-line safety report (docs/API.md) of a trajectory; defaults: the payload and the halt
-        threshold in force, one control period as step. Bounded: Refusal 422 beyond
+        threshold in force, one control period as step (``feedforward``: a run's with feedforward,
+        its valve demand checked too). Bounded: Refusal 422 beyond
         ``limits.trajectory.check_max_poses`` poses, 429 when ``check_concurrency`` checks (of which
         ``check_public_concurrency`` for ``public`` callers) are already being computed."""
         options = self._check_options(traj, payload, dt, cond_halt)
         with self.gate.slot(public):
-            return check_report(self.cfg, self.geom, traj, *options)
+            return check_report(self.cfg, self.geom, traj, *options, feedforward)
 
     async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
                               cond_halt: float | None = None, public: bool = False) -> dict:

@@ -332,7 +332,7 @@ class Runtime:
         if record is None:
             raise RunRefused(404, f"no trajectory {trajectory_id!r}")
         traj = parse_document(record["document"])
-        check = self.checks.check(traj)
+        check = self.checks.check(traj, feedforward=feedforward)
         self.store.update_check(trajectory_id, compact_report(check, len(record["document"]["samples"])))
         if not check["ok"]:
             raise RunRefused(422, {

@@ -89,7 +89,7 @@ export function violationText(v) {
   const unit = KIND_UNITS[v.kind] ?? "";
   const digits = v.kind === "cond" ? 1 : 2;
   const what = v.kind === "cond" ? "cond(D)" : v.kind === "length" ? "length" : v.kind === "load_margin" ? "load margin"
-    : v.kind === "speed" ? "speed" : String(v.kind ?? "value");
+    : v.kind === "speed" ? "speed" : v.kind === "valve" ? "feedforward valve demand" : String(v.kind ?? "value");
   const parts = [`${v.link != null ? `link ${v.link} ` : ""}${what} ${fmtUnit(v.value, digits, unit)}`,
     `limit ${fmtUnit(v.limit, v.kind === "cond" ? 0 : 2, unit)}`];
   if (Number.isFinite(v.t)) parts.push(`at t = ${fmtNum(v.t, 2)} s of the move`);

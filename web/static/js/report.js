@@ -8,7 +8,7 @@ const KIND_WORDS = {
   cond: "cond(D) above the halt threshold", length: "link length outside its range",
   load_margin: "cylinder out of force (load margin)", speed: "link faster than its valve can drive",
 };
-export const KIND_UNITS = { cond: "", length: "cm", load_margin: "kgf", speed: "cm/s" };
+export const KIND_UNITS = { cond: "", length: "cm", load_margin: "kgf", speed: "cm/s", valve: "V" };
 
 /** A suggested fix for one violation (check: the whole report, for the duration). */
 export function suggestFix(v, check, cfg) {
@@ -27,6 +27,8 @@ export function suggestFix(v, check, cfg) {
       const range = lim ? ` (range ${lim.min_length_cm}–${lim.max_length_cm} cm)` : "";
       return `Bring the pose back inside the workspace: ${link} would need ${fmtUnit(v.value, 2, "cm")}${range}.`;
     }
+    case "valve":
+      return `Slow the trajectory down here, or run it without feedforward: ${link}'s valve would saturate on the fed-forward speed alone.`;
     case "load_margin":
       return `Lighten the payload or move it toward the centre: ${link}'s cylinder would run out of force.`;
     case "cond":
