@@ -174,10 +174,7 @@ class ControlLoop:
         law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
                                default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload))
         # The trajectory's references, computed here rather than in the control cycle.
-        if not isinstance(spec.feedforward, bool):
-            raise ValueError(f"feedforward must be true or false, got {spec.feedforward!r}")
-        reference = TrajectoryReference(spec.trajectory, self.geom, self.cfg.links.retracted_length_cm, self.dt,
-                                        rates=spec.feedforward)
+        reference = TrajectoryReference(spec.trajectory, self.geom, self._ctx.retracted, self.dt, rates=spec.feedforward)
         with self._lock:
             self._slot.accept_run(PendingRun(spec, law, reference))
 
@@ -206,8 +203,7 @@ class ControlLoop:
 
     # ---------------------------------------------------------------- operating modes (each a new session)
     def park(self, feedforward: bool = True) -> None:
-        """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero).
-        ``feedforward``: the path's link speeds fed forward (docs/SPEC.md section 21)."""
+        """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero)."""
         with self._lock:
             self._slot.start_motion("park", pose_from_config(self.cfg.motion.park_pose), 1.0, "to the park pose",
                                     self._cycle, self._rec.latest, self.record_sink, feedforward)
@@ -216,8 +212,7 @@ class ControlLoop:
         """Move to the neutral pose (``motion.neutral_pose``) → ``moving`` → ``holding``."""
         with self._lock:
             self._slot.start_motion("engage", pose_from_config(self.cfg.motion.neutral_pose), 1.0,
-                                    "to the neutral pose", self._cycle, self._rec.latest, self.record_sink,
-                                    feedforward)
+                                    "to the neutral pose", self._cycle, self._rec.latest, self.record_sink, feedforward)
 
     def move(self, pose: np.ndarray, speed_scale: float = 1.0, feedforward: bool = True) -> None:
         """Move to ``pose`` (cm, rad) at ``speed_scale`` of the limits → ``holding``; ValueError outside the envelope."""

@@ -43,6 +43,10 @@ class RunSpec:
     tau: float | None = None
     feedforward: bool = False
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.feedforward, bool):
+            raise ValueError(f"feedforward must be true or false, got {self.feedforward!r}")
+
 
 @dataclass(frozen=True, slots=True)
 class CycleRecord:
