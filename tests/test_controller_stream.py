@@ -58,3 +58,74 @@ def test_a_lost_stream_holds_then_parks_with_the_park_controller():
     assert isinstance(cmd.successor, ParkController) and ctx.sm.state == "parking"
     assert cmd.successor.status()["label"] == "to the park pose (stream lost)"
     assert any("stream lost" in text for _, text in ctx.notes)
+
+
+def _stream_ramp(stream, follower, rate_hz, speed_cm_s, seconds, rng=None):
+    """Targets along z at ``speed_cm_s`` from NEUTRAL, at ``rate_hz`` (optionally with jitter in the
+    cycle a target arrives at), for ``seconds``; returns the reference poses of every cycle."""
+    poses, next_t = [], 0.0
+    for c in range(int(seconds / DT)):
+        t = c * DT
+        while next_t <= t:
+            target = NEUTRAL + np.array([0, 0, speed_cm_s * next_t, 0, 0, 0])
+            assert stream.target(target, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1.0 / rate_hz
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    return np.array(poses)
+
+
+def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    full = CFG.motion.max_velocity[2]
+    before = _stream_ramp(stream, follower, 60.0, full, 1.0)
+    assert before[-1, 2] - before[-2, 2] > 0.5 * full * DT        # moving fast when the stream is lost
+    after = []
+    for _ in range(int(2.0 / DT)):
+        cmd, _ = follower.step(stream)
+        after.append(cmd.pose_cmd.copy())
+    after = np.array(after)
+    z = np.r_[before[-1, 2], after[:, 2]]
+    assert np.all(np.diff(z) >= -1e-9), "z reversed after the loss"
+    assert np.allclose(after[-1], after[-2]), "not at rest 2 s after the loss"
+    for dof in range(6):      # every DOF monotonic until rest
+        d = np.diff(np.r_[before[-1, dof], after[:, dof]])
+        assert np.all(d >= -1e-9) or np.all(d <= 1e-9)
+    assert stream.status()["stream"]["held"] is True
+    assert any("stopping at the jerk limits" in text for _, text in ctx.notes)
+    # It stops beyond where the stream was lost, within the stopping distance at the limits.
+    v, a, j = full, CFG.motion.max_acceleration[2], CFG.motion.max_jerk[2]
+    assert before[-1, 2] <= after[-1, 2] <= before[-1, 2] + v * (v / a + a / j)
+
+
+def test_a_stream_resumes_after_a_stop():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
+    for _ in range(int(0.5 / DT)):
+        follower.step(stream)
+    assert stream.status()["stream"]["held"] is True
+    back = NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0])
+    assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+    assert stream.status()["stream"]["held"] is False
+    for _ in range(int(3.0 / DT)):
+        cmd, _ = follower.step(stream)
+    assert np.allclose(cmd.pose_cmd, back, atol=1e-6)
+
+
+def test_the_latency_of_each_followed_target_is_reported():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    assert stream.status()["stream"]["latency_n"] == 0 and stream.status()["stream"]["latency_ms_p99"] is None
+    import time
+    for k in range(20):
+        arrived = time.monotonic() - 0.004      # arrived 4 ms before the loop took it
+        stream.target(NEUTRAL + np.array([0, 0, 0.01 * k, 0, 0, 0]), "udp:127.0.0.1:5000", follower.cycle, arrived)
+        follower.step(stream)
+        follower.step(stream)                   # a second cycle without a new target notes nothing
+    s = stream.status()["stream"]
+    assert s["latency_n"] == 20
+    assert 4.0 <= s["latency_ms_p50"] <= s["latency_ms_p99"] < 4.0 + 50.0
+    timing = ctx.timing.summary(DT)
+    assert timing["latency_n"] == 20 and timing["latency_ms_p99"] == pytest.approx(s["latency_ms_p99"])

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from ..config import Config
 from ..errors import ControlCoreError, SingularConfiguration
@@ -142,11 +142,32 @@ class MotionGenerator:
             self._apply_limits(limits)
         self._set(q)
 
-    def _set(self, q: np.ndarray) -> None:
-        self._target = q
-        self._inp.target_position = list(q)
+    def set_target_state(self, pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> None:
+        """Aim at ``pose`` reached with ``velocity`` and ``acceleration`` (a streamed target's state,
+        within the limits: :func:`control_core.planning.stream_follower.bounded_state`)."""
+        q = self._finite_pose(pose, "target")
+        v, a = self._finite_pose(velocity, "target velocity"), self._finite_pose(acceleration, "target acceleration")
+        if np.any(np.abs(v) > self.limits.velocity) or np.any(np.abs(a) > self.limits.acceleration):
+            raise MotionError(f"target state beyond the limits: velocity {v.tolist()}, acceleration {a.tolist()}")
+        self._set(q, v, a)
+
+    def stop(self) -> None:
+        """Come to rest wherever the limits allow: ruckig's velocity interface to zero velocity and
+        acceleration, no target position (never planned back to where the stop began). Each DOF
+        moves on in its direction of travel until rest; the target becomes the pose at rest."""
+        self._inp.control_interface = ControlInterface.Velocity
         self._inp.target_velocity = [0.0] * 6
         self._inp.target_acceleration = [0.0] * 6
+        self._target = None
+        self.stopping = True
+
+    def _set(self, q: np.ndarray, v=None, a=None) -> None:
+        self._inp.control_interface = ControlInterface.Position
+        self.stopping = False
+        self._target = q
+        self._inp.target_position = list(q)
+        self._inp.target_velocity = [0.0] * 6 if v is None else [float(x) for x in v]
+        self._inp.target_acceleration = [0.0] * 6 if a is None else [float(x) for x in a]
 
     @staticmethod
     def _finite_pose(pose, what: str) -> np.ndarray:
@@ -165,7 +186,26 @@ class MotionGenerator:
             raise MotionError(f"trajectory generation failed ({res.name})")
         self._out.pass_to_input(self._inp)
         out = self._out
-        return MotionStep(np.array(out.new_position), out.new_velocity, out.new_acceleration, res == Result.Finished)
+        pose = np.array(out.new_position)
+        if self.stopping and res == Result.Finished:
+            self._set(pose)    # at rest: held there
+        return MotionStep(pose, out.new_velocity, out.new_acceleration, res == Result.Finished)
+
+    def stop_path(self, max_s: float = MAX_MOVE_S) -> np.ndarray:
+        """The poses (n, 6) a :meth:`stop` from the current state passes through, one per period,
+        computed without changing this generator (for the envelope check of the stopping path)."""
+        probe = MotionGenerator(self.limits, self.dt)
+        probe._inp.current_position = list(self._inp.current_position)
+        probe._inp.current_velocity = list(self._inp.current_velocity)
+        probe._inp.current_acceleration = list(self._inp.current_acceleration)
+        probe.stop()
+        poses = [probe.pose]
+        for _ in range(int(max_s / self.dt)):
+            step = probe.step()
+            poses.append(step.pose)
+            if step.finished:
+                break
+        return np.array(poses)
 
     def planned_duration(self) -> float:
         """Time to reach the target from the current state, s, computed now (no step taken)."""

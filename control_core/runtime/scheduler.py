@@ -13,10 +13,12 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Timing", "Scheduler", "LogThrottle", "LOG_REPEAT_S"]
+__all__ = ["Timing", "Scheduler", "LogThrottle", "LOG_REPEAT_S", "LATENCY_WINDOW"]
 
 #: Repeats of one failure are logged at most once per this many seconds (with their count).
 LOG_REPEAT_S = 10.0
+#: Streamed targets whose latency is kept (GET /api/timing, motion.stream).
+LATENCY_WINDOW = 1000
 
 
 class LogThrottle:
@@ -54,6 +56,30 @@ class Timing:
         self.cycles = 0
         self.last_start: float | None = None
         self._cached: tuple[int, tuple, dict] | None = None
+        #: The console's own stream latency, s: a target's arrival (listener, websocket) to the cycle
+        #: whose valve command first uses it, the last LATENCY_WINDOW targets.
+        self.latencies: deque = deque(maxlen=LATENCY_WINDOW)
+        self.latency_notes = 0
+        self._latency_cached: dict = {}
+
+    def note_latency(self, seconds: float) -> None:
+        self.latencies.append(max(0.0, float(seconds)))
+        self.latency_notes += 1
+
+    def latency(self, n: int | None = None, max_age_notes: int = 10) -> dict:
+        """Stream latency p50/p99/max (ms) over the last ``n`` targets (all kept: None), and the
+        count; recomputed at most every ``max_age_notes`` targets (read by every telemetry frame)."""
+        if not self.latencies:
+            return {"latency_ms_p50": None, "latency_ms_p99": None, "latency_ms_max": None, "latency_n": 0}
+        cached = self._latency_cached.get(n)
+        if cached is not None and self.latency_notes - cached[0] < max_age_notes:
+            return dict(cached[1])
+        a = sorted(list(self.latencies)[-n:] if n else self.latencies)
+        last = len(a) - 1
+        out = {"latency_ms_p50": a[round(0.5 * last)] * 1e3, "latency_ms_p99": a[round(0.99 * last)] * 1e3,
+               "latency_ms_max": a[-1] * 1e3, "latency_n": len(a)}
+        self._latency_cached[n] = (self.latency_notes, out)
+        return dict(out)
 
     def note(self, start: float, deadline: float) -> None:
         if self.last_start is not None:
@@ -68,10 +94,10 @@ class Timing:
         cached = self._cached
         if (cached is not None and self.cycles - cached[0] < max_age_cycles
                 and cached[1] == (self.overruns, self.stalls)):
-            return dict(cached[2])
+            return {**cached[2], **self.latency()}
         out = self._compute(period)
         self._cached = (self.cycles, (self.overruns, self.stalls), out)
-        return dict(out)
+        return {**out, **self.latency()}
 
     def _compute(self, period: float) -> dict:
         j = np.fromiter(self.jitters, float) * 1e3 if self.jitters else np.zeros(1)

@@ -1,8 +1,9 @@
 """UDP pose stream for `serve --stream-udp PORT`: one text datagram per target, as motion-cueing
 software (FlyPT Mover, SimTools) sends them, in the format of the [stream] table.
 
-A thread reads the socket and hands each parsed target to ``on_target(pose_cm_rad, source)``
-(the loop's ``stream_target``); the loop follows it only while an operator has started
+A thread reads the socket and hands each parsed target to ``on_target(pose_cm_rad, source,
+arrived)`` (the loop's ``stream_target``; ``arrived``: ``time.monotonic()`` when the datagram was
+read, for the console's stream latency); the loop follows it only while an operator has started
 streaming (POST /api/stream/start, with the token) and only inside the on-line envelope. The
 datagrams carry no authentication (motion-cueing software has none): the socket binds the
 console's own address (loopback by default), and a stream follows one sender only:
@@ -49,7 +50,7 @@ class UdpPoseStream:
     """Listens on (host, port) for pose datagrams; follows one sender; counts the rest."""
 
     def __init__(self, host: str, port: int, fmt: StreamFormat,
-                 on_target: Callable[[np.ndarray, str], dict], on_dropped: Callable[[int], None],
+                 on_target: Callable[[np.ndarray, str, float | None], dict], on_dropped: Callable[[int], None],
                  streaming: Callable[[], bool] | None = None):
         self.fmt = fmt
         self.on_target = on_target
@@ -114,6 +115,7 @@ class UdpPoseStream:
         while not self._stop.is_set():
             try:
                 data, sender = self.sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
+                arrived = time.monotonic()
             except socket.timeout:
                 self._report_dropped(force=True)
                 continue
@@ -136,7 +138,7 @@ class UdpPoseStream:
                 self._throttled("foreign", "pose stream: datagrams from udp:%s:%d dropped (following %s)",
                                 sender[0], sender[1], self.source)
                 continue
-            self.handle(data, f"udp:{sender[0]}:{sender[1]}")
+            self.handle(data, f"udp:{sender[0]}:{sender[1]}", arrived)
             self._report_dropped()
 
     def _report_dropped(self, force: bool = False) -> None:
@@ -152,8 +154,8 @@ class UdpPoseStream:
         except Exception:
             pass
 
-    def handle(self, data: bytes, source: str) -> None:
-        """One datagram from the followed ``source``."""
+    def handle(self, data: bytes, source: str, arrived: float | None = None) -> None:
+        """One datagram from the followed ``source``, read at ``arrived`` (time.monotonic() s)."""
         try:
             pose = self.fmt.parse(data)
         except StreamFormatError as exc:
@@ -162,7 +164,7 @@ class UdpPoseStream:
             self._throttled("garbled", "pose stream: datagram from %s refused: %s", source, exc)
             return
         try:
-            answer = self.on_target(pose_from_api(pose), source)
+            answer = self.on_target(pose_from_api(pose), source, arrived)
         except StateError as exc:
             self.counts["refused"] += 1
             self._throttled("refused", "pose stream: target from %s not taken: %s", source, exc)

@@ -2,11 +2,22 @@
 
 A target outside the envelope is not followed (the last admissible one is kept) and counted as
 limited; one from another source than the bound one is refused. Stream loss: no target for
-``motion.stream_timeout_ms`` → hold in place; for ``motion.stream_park_s`` → park (STREAM_LOST,
-the park's own computed-force law, the :class:`~.park.ParkController` takes over)."""
+``motion.stream_timeout_ms`` → stop wherever the platform can stop at the jerk limits (the
+generator's velocity interface to zero velocity, never planned back to the pose at the moment
+of loss: each DOF moves on in its direction of travel until rest) and hold there; for
+``motion.stream_park_s`` → park (STREAM_LOST, the park's own computed-force law, the
+:class:`~.park.ParkController` takes over). The stopping path is checked against the envelope
+when the stop begins (a note names the first pose that would leave it) and, as every generated
+pose, each cycle: a pose that would leave it is not followed, the reference stays at the last
+admissible pose along the way.
+
+Latency: each target carries its arrival time (``time.monotonic()`` s, taken where it arrived:
+the UDP listener, the websocket; else when the loop takes it); the first cycle that follows it
+notes arrival → that cycle in the loop's timing (``motion.stream`` and GET /api/timing)."""
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
@@ -21,6 +32,9 @@ __all__ = ["StreamController"]
 
 log = logging.getLogger("control_core.runtime.loop")
 
+#: The stream telemetry's latency percentiles are over this many most recent targets.
+LATENCY_N = 500
+
 
 class StreamController(LoopController):
     kind = "stream"
@@ -30,6 +44,7 @@ class StreamController(LoopController):
         self.ctx, self.path, self.law, self.tau = ctx, path, law, tau
         # A new stream: a new source (the named one, else the first sender) and counts.
         self.counters = StreamCounters(source=source, named=source is not None, last_cycle=cycle)
+        self._arrived: float | None = None      # the newest target not yet used by a cycle (monotonic s)
 
     def update(self, inp: CycleInput) -> Command:
         ctx, counters = self.ctx, self.counters
@@ -44,9 +59,29 @@ class StreamController(LoopController):
             return cmd
         if not counters.held and hold_due(counters, inp.cycle, ctx.dt, m.stream_timeout_ms / 1000):
             counters.held = True
-            self.path.retarget(self.path.pose)
-            ctx.notes.append((inp.cycle, f"stream: no target for {m.stream_timeout_ms:g} ms; holding"))
-        return follow(ctx, self.path, self.law, inp)
+            self._stop(inp.cycle)
+            ctx.notes.append((inp.cycle, f"stream: no target for {m.stream_timeout_ms:g} ms; stopping at the "
+                                         f"jerk limits and holding"))
+        cmd = follow(ctx, self.path, self.law, inp)
+        if self._arrived is not None:
+            ctx.timing.note_latency(time.monotonic() - self._arrived)
+            self._arrived = None
+        return cmd
+
+    def _stop(self, cycle: int) -> None:
+        """The stream lost: stop where the limits allow (never back), the stopping path checked."""
+        path = self.path
+        poses = path.generator.stop_path()
+        for pose in poses:
+            verdict = path.admissible(pose)
+            if not verdict.ok:
+                self.ctx.notes.append((cycle, f"stream stop: the stopping path would leave the envelope "
+                                              f"({verdict.message}); held at the last admissible pose on the way"))
+                break
+        path.generator.stop()
+        path.target = poses[-1].copy()
+        path.waypoints = []
+        path.finished = False
 
     def _park(self) -> ParkController:
         """The park after a lost stream: a mode change, the park's own law (τ of (49)), not the stream's."""
@@ -56,8 +91,9 @@ class StreamController(LoopController):
         path = MotionPath.create(ctx.cfg, ctx.geom, ctx.envelope, start, park, park=True)
         return ParkController(ctx, path, motion_law(ctx, tau), tau, "to the park pose (stream lost)")
 
-    def target(self, pose: np.ndarray, source: str, cycle: int) -> dict:
-        """One streamed target (cm, rad) from ``source`` (ControlLoop.stream_target)."""
+    def target(self, pose: np.ndarray, source: str, cycle: int, arrived: float | None = None) -> dict:
+        """One streamed target (cm, rad) from ``source`` that arrived at ``arrived`` (monotonic s;
+        None: now) (ControlLoop.stream_target)."""
         counters = self.counters
         if counters.source is None:
             counters.source = source
@@ -76,6 +112,7 @@ class StreamController(LoopController):
             return {"followed": False, "reason": verdict.message}
         counters.held = False
         self.path.retarget(pose)
+        self._arrived = time.monotonic() if arrived is None else float(arrived)
         return {"followed": True, "reason": None}
 
     def accept(self, source: str | None) -> str | None:
@@ -87,4 +124,7 @@ class StreamController(LoopController):
         return old
 
     def status(self) -> dict:
-        return {**motion_status("stream", "streaming", self.path, self.law), "stream": self.counters.as_dict()}
+        latency = self.ctx.timing.latency(LATENCY_N)
+        stream = {**self.counters.as_dict(), "latency_ms_p50": latency["latency_ms_p50"],
+                  "latency_ms_p99": latency["latency_ms_p99"], "latency_n": latency["latency_n"]}
+        return {**motion_status("stream", "streaming", self.path, self.law), "stream": stream}

@@ -31,6 +31,14 @@ class TimingResponse(_Response):
     stalls: int = Field(0, description="cycles that started more than safety.stall_s late since start "
                                        "(count; each halts an active run)")
     cycles: int = Field(description="cycles run since start (count)")
+    latency_ms_p50: float | None = Field(None, description="the console's own stream latency, median over the "
+                                                           "last 1000 streamed targets followed since start: "
+                                                           "arrival (UDP listener, websocket) to the control "
+                                                           "cycle whose valve command first uses it, ms (null "
+                                                           "before the first)")
+    latency_ms_p99: float | None = Field(None, description="99th percentile of that latency, ms")
+    latency_ms_max: float | None = Field(None, description="largest of that latency, ms")
+    latency_n: int = Field(0, description="streamed targets the latency figures are over (count)")
 
 
 

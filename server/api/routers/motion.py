@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, WebSocket
@@ -203,6 +204,7 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
     session = next_session_id()   # this connection: what a "ws" stream binds
     while True:
         message = await ws.receive()
+        arrived = time.monotonic()   # the target's arrival, for the console's stream latency
         if message["type"] == "websocket.disconnect":
             return
         text = message.get("text")
@@ -225,7 +227,7 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
             await _reply(ws, {"followed": False, "reason": refused})
             continue
         try:
-            answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source)
+            answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source, arrived)
         except StateError as exc:
             await _reply(ws, {"followed": False, "reason": str(exc)})
             continue
