@@ -7,8 +7,10 @@ streaming with the computed-force gain, and sends a sum of sines in all six DOF 
 degrees, 0.11-0.23 Hz) at --hz for --seconds, first as UDP datagrams (the [stream] text format),
 then as websocket messages on /ws/stream. For each transport it prints the received / limited /
 dropped counts, the link tracking error |ξ_i − r_i| (p50, p99, max, cm) from the telemetry
-frames, and the loop's overruns and jitter p99 during the stream (GET /api/timing), with the
-load average.
+frames, the link error against the pose sent |ξ_i − l_i(pose sent at the frame's arrival)| (p50,
+p99, cm; includes the telemetry's own delay), the console's stream latency (arrival → the cycle
+that uses it, p50/p99 ms, motion.stream) and the loop's overruns and jitter p99 during the stream
+(GET /api/timing), with the load average.
 """
 from __future__ import annotations
 
@@ -53,7 +55,26 @@ class Telemetry(threading.Thread):
     def run(self):
         with ws_client.connect(self.url, open_timeout=10) as ws:
             while not self.stop.is_set():
-                self.frames.append(json.loads(ws.recv(timeout=5)))
+                frame = json.loads(ws.recv(timeout=5))
+                frame["_arrived"] = time.monotonic()
+                self.frames.append(frame)
+
+
+def sent_link_error(frames, t0: float) -> list[float]:
+    """max_i |ξ_i − (l_i − retracted)| of the pose sent at each frame's arrival, cm."""
+    sys.path.insert(0, str(REPO))
+    from control_core.config import load_config
+    from control_core.model.kinematics import Geometry, inverse_kinematics
+
+    cfg = load_config()
+    geom = Geometry.from_config(cfg)
+    out = []
+    for f in frames:
+        pose = sines(f["_arrived"] - t0)
+        q = [*pose[:3], *(math.radians(v) for v in pose[3:])]
+        ext = inverse_kinematics(geom, q) - cfg.links.retracted_length_cm
+        out.append(max(abs(x - e) for x, e in zip(f["xi"], ext.tolist())))
+    return out
 
 
 def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
@@ -97,7 +118,9 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
         if transport != "udp":
             ws.close()
     errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in frames[int(len(frames) * 0.05):]]
+    sent = sent_link_error(frames[int(len(frames) * 0.05):], t0)
     return {"sent": n, "stream": stream, "frames": len(frames), "err_p50": pct(errors, 50),
+            "sent_p50": pct(sent, 50), "sent_p99": pct(sent, 99),
             "err_p99": pct(errors, 99), "err_max": max(errors) if errors else math.nan,
             "overruns": after["overruns"] - before["overruns"], "jitter_ms_p99": after["jitter_ms_p99"]}
 
@@ -144,7 +167,10 @@ def main() -> int:
                 print(f"  {transport:3s}: sent {r['sent']}, received {s.get('received')}, limited {s.get('limited')}, "
                       f"dropped {s.get('dropped')}, rate {s.get('rate_hz', 0):.1f} Hz; link tracking error "
                       f"p50 {r['err_p50']:.3f} cm, p99 {r['err_p99']:.3f} cm, max {r['err_max']:.3f} cm "
-                      f"({r['frames']} frames); overruns {r['overruns']}, jitter p99 {r['jitter_ms_p99']:.2f} ms")
+                      f"({r['frames']} frames); against the pose sent p50 {r['sent_p50']:.3f} cm, p99 "
+                      f"{r['sent_p99']:.3f} cm; latency p50 {s.get('latency_ms_p50') or math.nan:.2f} ms, p99 "
+                      f"{s.get('latency_ms_p99') or math.nan:.2f} ms; overruns {r['overruns']}, "
+                      f"jitter p99 {r['jitter_ms_p99']:.2f} ms")
         finally:
             proc.terminate()
             try:

@@ -277,3 +277,29 @@ def test_a_ws_stream_follows_its_first_session_only_and_accept_binds_a_restarted
         while c.get("/api/state").json()["stream"] is not None:
             assert time.monotonic() < deadline
             time.sleep(0.02)
+
+
+def test_the_stream_latency_is_measured_from_arrival_and_reported(sources_console):
+    """Each target's arrival (listener, websocket) to the cycle that uses it: in motion.stream and
+    GET /api/timing, over UDP and over the websocket; a single period (10 ms at 100 Hz) plus the
+    hand-over to the loop process, far below the hold timeout."""
+    with sources_console.client() as c, sender() as mine:
+        ensure_holding(sources_console, c)
+        assert c.post("/api/stream/start", json={"source": name_of(mine)}).status_code == 200
+        before = c.get("/api/timing").json()["latency_n"]
+        send_sines(mine, sources_console, 60)
+        counts = wait_counts(c, lambda k: k["received"] >= 50 and k["latency_n"] >= 40)
+        assert 0.0 <= counts["latency_ms_p50"] <= counts["latency_ms_p99"] < CFG.motion.stream_timeout_ms, counts
+        timing = c.get("/api/timing").json()
+        assert timing["latency_n"] >= before + 40 and timing["latency_ms_p99"] < CFG.motion.stream_timeout_ms
+        assert timing["latency_ms_p50"] <= timing["latency_ms_p99"] <= timing["latency_ms_max"]
+        assert c.post("/api/stream/stop").status_code == 200
+        assert c.post("/api/stream/start", json={"source": "ws"}).status_code == 200
+        ws = ws_session(sources_console)
+        try:
+            assert send_ws(ws, 60) == []
+            counts = wait_counts(c, lambda k: k["received"] >= 50 and k["latency_n"] >= 40)
+            assert counts["latency_ms_p99"] < CFG.motion.stream_timeout_ms, counts
+        finally:
+            ws.close()
+        assert c.post("/api/stream/stop").status_code == 200

@@ -66,10 +66,11 @@ class Timing:
         self.latencies.append(max(0.0, float(seconds)))
         self.latency_notes += 1
 
-    def latency(self, n: int | None = None, max_age_notes: int = 10) -> dict:
+    def latency(self, n: int | None = None, max_age_notes: int = 10, empty: bool = False) -> dict:
         """Stream latency p50/p99/max (ms) over the last ``n`` targets (all kept: None), and the
-        count; recomputed at most every ``max_age_notes`` targets (read by every telemetry frame)."""
-        if not self.latencies:
+        count; recomputed at most every ``max_age_notes`` targets (read by every telemetry frame).
+        ``empty``: the figures of no target (null, count 0)."""
+        if empty or not self.latencies:
             return {"latency_ms_p50": None, "latency_ms_p99": None, "latency_ms_max": None, "latency_n": 0}
         cached = self._latency_cached.get(n)
         if cached is not None and self.latency_notes - cached[0] < max_age_notes:
@@ -78,6 +79,8 @@ class Timing:
         last = len(a) - 1
         out = {"latency_ms_p50": a[round(0.5 * last)] * 1e3, "latency_ms_p99": a[round(0.99 * last)] * 1e3,
                "latency_ms_max": a[-1] * 1e3, "latency_n": len(a)}
+        if len(self._latency_cached) > 8:    # a stream's own count grows to its window: few keys kept
+            self._latency_cached.clear()
         self._latency_cached[n] = (self.latency_notes, out)
         return dict(out)
 

@@ -45,6 +45,7 @@ class StreamController(LoopController):
         # A new stream: a new source (the named one, else the first sender) and counts.
         self.counters = StreamCounters(source=source, named=source is not None, last_cycle=cycle)
         self._arrived: float | None = None      # the newest target not yet used by a cycle (monotonic s)
+        self._latency_from = ctx.timing.latency_notes   # this stream's latencies: those noted from here
 
     def update(self, inp: CycleInput) -> Command:
         ctx, counters = self.ctx, self.counters
@@ -124,7 +125,9 @@ class StreamController(LoopController):
         return old
 
     def status(self) -> dict:
-        latency = self.ctx.timing.latency(LATENCY_N)
+        timing = self.ctx.timing
+        mine = min(LATENCY_N, timing.latency_notes - self._latency_from, len(timing.latencies))
+        latency = timing.latency(mine) if mine > 0 else timing.latency(0, empty=True)
         stream = {**self.counters.as_dict(), "latency_ms_p50": latency["latency_ms_p50"],
                   "latency_ms_p99": latency["latency_ms_p99"], "latency_n": latency["latency_n"]}
         return {**motion_status("stream", "streaming", self.path, self.law), "stream": stream}

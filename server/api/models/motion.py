@@ -64,8 +64,8 @@ class StreamCounts(_Response):
                                                        "followed, null until one sends (text)")
     dropped_by: dict[str, int] | None = Field(None, description="a \"ws\" stream: targets dropped before the "
                                                                "loop per reason: other_session, udp (count)")
-    latency_ms_p50: float | None = Field(None, description="the console's own stream latency, median over the "
-                                                           "last 500 targets followed: a target's arrival "
+    latency_ms_p50: float | None = Field(None, description="the console's own stream latency, median over this "
+                                                           "stream's last 500 targets followed: a target's arrival "
                                                            "(UDP listener, websocket) to the control cycle whose "
                                                            "valve command first uses it, ms (null before one)")
     latency_ms_p99: float | None = Field(None, description="99th percentile of that latency, ms")
