@@ -129,3 +129,36 @@ def test_the_latency_of_each_followed_target_is_reported():
     assert 4.0 <= s["latency_ms_p50"] <= s["latency_ms_p99"] < 4.0 + 50.0
     timing = ctx.timing.summary(DT)
     assert timing["latency_n"] == 20 and timing["latency_ms_p99"] == pytest.approx(s["latency_ms_p99"])
+
+
+def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pose():
+    """The stream lost while the platform moves at full speed just below the top of the stroke (the
+    generator aimed past it, as if the last target were still being approached): the stopping path
+    would go past the top; a note says so and no reference pose leaves the envelope."""
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    margin = stream.path.path_margin
+    lo, hi = 0.0, 60.0          # the highest z above NEUTRAL the on-line check admits, by bisection
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        ok = ctx.envelope.check(NEUTRAL + np.array([0, 0, mid, 0, 0, 0]), None, margin)[0].ok
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    stream.target(NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0]), "udp:127.0.0.1:5000", 0)
+    stream.path.retarget(NEUTRAL + np.array([0, 0, lo + 20.0, 0, 0, 0]))     # moving on past the top
+    while True:
+        stream.counters.last_cycle = follower.cycle       # not lost yet
+        cmd, _ = follower.step(stream)
+        if cmd.pose_cmd[2] - NEUTRAL[2] > lo - 0.5:       # within 0.5 cm of the top at full speed
+            break
+    assert stream.path.generator.velocity[2] > 0.9 * CFG.motion.max_velocity[2]
+    stream.counters.last_cycle = follower.cycle - int(CFG.motion.stream_timeout_ms / 1000 / DT) - 1
+    poses = [cmd.pose_cmd.copy()]
+    for _ in range(int(2.0 / DT)):
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    poses = np.array(poses)
+    assert any("would leave the envelope" in text for _, text in ctx.notes), list(ctx.notes)
+    for pose in poses:
+        assert ctx.envelope.check(pose, None, margin)[0].ok
+    assert np.all(np.diff(poses[:, 2]) >= -1e-9)       # held, never back
+    assert np.allclose(poses[-1], poses[-2])

@@ -74,7 +74,7 @@ class StreamController(LoopController):
         path = self.path
         poses = path.generator.stop_path()
         for pose in poses:
-            verdict = path.admissible(pose)
+            verdict = path.envelope.check(pose, None, path.path_margin)[0]   # as each cycle checks it
             if not verdict.ok:
                 self.ctx.notes.append((cycle, f"stream stop: the stopping path would leave the envelope "
                                               f"({verdict.message}); held at the last admissible pose on the way"))
