@@ -14,6 +14,13 @@ the extrapolation bounded by one stream period (the median spacing of the target
 datagram is extrapolated at most one period, never further. The velocity and acceleration are
 bounded to what the generator can reach as a target state (:func:`bounded_state`).
 
+Not yet what the stream controller follows: given as a target state each cycle (ruckig's
+position interface, re-planned every cycle, time-synchronised or not), the six-DOF stream lagged
+more than with each target reached at rest, and a generator behind a moving target may first move
+away from it to arrive with the target's velocity. The stream controller keeps the target at rest
+until a follower that beats it is measured; :meth:`MotionGenerator.set_target_state` and this
+estimator are its parts.
+
 Pure: numpy only.
 """
 from __future__ import annotations
