@@ -162,3 +162,11 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
         assert ctx.envelope.check(pose, None, margin)[0].ok
     assert np.all(np.diff(poses[:, 2]) >= -1e-9)       # held, never back
     assert np.allclose(poses[-1], poses[-2])
+
+
+@pytest.mark.parametrize("arrived", [float("nan"), float("inf"), "now"])
+def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_nothing(arrived):
+    ctx, stream = streaming()
+    with pytest.raises(ValueError, match="arrived"):
+        stream.target(NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0]), "udp:127.0.0.1:5000", 1, arrived)
+    assert stream.status()["stream"]["received"] == 0 and np.allclose(stream.path.target, NEUTRAL)

@@ -253,13 +253,9 @@ class ControlLoop:
             self._slot.stop_stream(self._cycle)
 
     def stream_target(self, pose: np.ndarray, source: str = "", arrived: float | None = None) -> dict:
-        """One streamed target (cm, rad) from ``source``, ``arrived`` when it arrived (time.monotonic()
-        s, taken by the listener or the websocket; None: now). Returns ``{"followed": bool, "reason"}``:
-        a target outside the envelope is not followed (the last admissible one is kept) and counted
-        as limited. StateError when not streaming or when another source is streaming; ValueError
-        for an arrival time that is not a finite number."""
-        if arrived is not None and not (isinstance(arrived, (int, float)) and math.isfinite(arrived)):
-            raise ValueError(f"arrived: {arrived!r} is not a finite time in s (time.monotonic())")
+        """One streamed target (cm, rad) from ``source``, arrived at ``arrived`` (time.monotonic() s; None:
+        now): ``{"followed": bool, "reason"}``, a target outside the envelope not followed, counted as
+        limited. StateError when not streaming or another source is streaming (StreamController.target)."""
         with self._lock:
             return self._slot.streaming().target(pose, source, self._cycle, arrived)
 

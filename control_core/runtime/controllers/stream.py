@@ -17,6 +17,7 @@ notes arrival → that cycle in the loop's timing (``motion.stream`` and GET /ap
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
@@ -94,7 +95,9 @@ class StreamController(LoopController):
 
     def target(self, pose: np.ndarray, source: str, cycle: int, arrived: float | None = None) -> dict:
         """One streamed target (cm, rad) from ``source`` that arrived at ``arrived`` (monotonic s;
-        None: now) (ControlLoop.stream_target)."""
+        None: now) (ControlLoop.stream_target). ValueError for an arrival time that is not finite."""
+        if arrived is not None and not (isinstance(arrived, (int, float)) and math.isfinite(arrived)):
+            raise ValueError(f"arrived: {arrived!r} is not a finite time in s (time.monotonic())")
         counters = self.counters
         if counters.source is None:
             counters.source = source
