@@ -170,3 +170,36 @@ def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_noth
     with pytest.raises(ValueError, match="arrived"):
         stream.target(NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0]), "udp:127.0.0.1:5000", 1, arrived)
     assert stream.status()["stream"]["received"] == 0 and np.allclose(stream.path.target, NEUTRAL)
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
+def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_without_overshoot(rate_hz):
+    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (the loop takes it at the
+    next cycle), a 2 cm jump in z, then nothing: every reference inside the envelope, the jump
+    approached without passing it, and after the loss no reversal until rest."""
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    rng = np.random.default_rng(int(rate_hz))
+    slots = np.arange(0.0, 2.0, 1.0 / rate_hz)
+    arrivals = np.maximum.accumulate(slots + rng.uniform(-0.005, 0.005, slots.size))
+    def sent(t):
+        return NEUTRAL + np.array([1.5 * np.sin(2 * np.pi * 0.4 * t), 0, 2.0 * (t >= 1.0), 0, 0, 0])
+    poses, k = [], 0
+    for c in range(int(3.5 / DT)):
+        while k < slots.size and arrivals[k] <= c * DT:
+            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            k += 1
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    poses = np.array(poses)
+    for pose in poses:
+        assert ctx.envelope.check(pose, None, stream.path.path_margin)[0].ok
+    z = poses[:, 2] - NEUTRAL[2]
+    assert z.max() <= 2.0 + 1e-9 and z.min() >= -1e-9            # the jump never overshot
+    x = poses[:, 0]
+    assert np.abs(x).max() <= 1.5 + 1e-9                          # nor the sine's extremes
+    lost = int(2.0 / DT) + int(CFG.motion.stream_timeout_ms / 1000 / DT) + 1
+    for dof in range(6):
+        d = np.diff(poses[lost:, dof])
+        assert np.all(d >= -1e-9) or np.all(d <= 1e-9), f"DOF {dof} reversed after the loss"
+    assert stream.status()["stream"]["held"] is True
