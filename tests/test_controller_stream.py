@@ -58,3 +58,148 @@ def test_a_lost_stream_holds_then_parks_with_the_park_controller():
     assert isinstance(cmd.successor, ParkController) and ctx.sm.state == "parking"
     assert cmd.successor.status()["label"] == "to the park pose (stream lost)"
     assert any("stream lost" in text for _, text in ctx.notes)
+
+
+def _stream_ramp(stream, follower, rate_hz, speed_cm_s, seconds, rng=None):
+    """Targets along z at ``speed_cm_s`` from NEUTRAL, at ``rate_hz`` (optionally with jitter in the
+    cycle a target arrives at), for ``seconds``; returns the reference poses of every cycle."""
+    poses, next_t = [], 0.0
+    for c in range(int(seconds / DT)):
+        t = c * DT
+        while next_t <= t:
+            target = NEUTRAL + np.array([0, 0, speed_cm_s * next_t, 0, 0, 0])
+            assert stream.target(target, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1.0 / rate_hz
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    return np.array(poses)
+
+
+def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    full = CFG.motion.max_velocity[2]
+    before = _stream_ramp(stream, follower, 60.0, full, 1.0)
+    assert before[-1, 2] - before[-2, 2] > 0.5 * full * DT        # moving fast when the stream is lost
+    after = []
+    for _ in range(int(2.0 / DT)):
+        cmd, _ = follower.step(stream)
+        after.append(cmd.pose_cmd.copy())
+    after = np.array(after)
+    z = np.r_[before[-1, 2], after[:, 2]]
+    assert np.all(np.diff(z) >= -1e-9), "z reversed after the loss"
+    assert np.allclose(after[-1], after[-2]), "not at rest 2 s after the loss"
+    for dof in range(6):      # every DOF monotonic until rest
+        d = np.diff(np.r_[before[-1, dof], after[:, dof]])
+        assert np.all(d >= -1e-9) or np.all(d <= 1e-9)
+    assert stream.status()["stream"]["held"] is True
+    assert any("stopping at the jerk limits" in text for _, text in ctx.notes)
+    # It stops beyond where the stream was lost, within the stopping distance at the limits.
+    v, a, j = full, CFG.motion.max_acceleration[2], CFG.motion.max_jerk[2]
+    assert before[-1, 2] <= after[-1, 2] <= before[-1, 2] + v * (v / a + a / j)
+
+
+def test_a_stream_resumes_after_a_stop():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
+    for _ in range(int(0.5 / DT)):
+        follower.step(stream)
+    assert stream.status()["stream"]["held"] is True
+    back = NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0])
+    assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+    assert stream.status()["stream"]["held"] is False
+    for _ in range(int(3.0 / DT)):
+        cmd, _ = follower.step(stream)
+    assert np.allclose(cmd.pose_cmd, back, atol=1e-6)
+
+
+def test_the_latency_of_each_followed_target_is_reported():
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    assert stream.status()["stream"]["latency_n"] == 0 and stream.status()["stream"]["latency_ms_p99"] is None
+    import time
+    for k in range(20):
+        arrived = time.monotonic() - 0.004      # arrived 4 ms before the loop took it
+        stream.target(NEUTRAL + np.array([0, 0, 0.01 * k, 0, 0, 0]), "udp:127.0.0.1:5000", follower.cycle, arrived)
+        follower.step(stream)
+        follower.step(stream)                   # a second cycle without a new target notes nothing
+    s = stream.status()["stream"]
+    assert s["latency_n"] == 20
+    assert 4.0 <= s["latency_ms_p50"] <= s["latency_ms_p99"] < 4.0 + 50.0
+    timing = ctx.timing.summary(DT)
+    assert timing["latency_n"] == 20 and timing["latency_ms_p99"] == pytest.approx(s["latency_ms_p99"])
+
+
+def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pose():
+    """The stream lost while the platform moves at full speed just below the top of the stroke (the
+    generator aimed past it, as if the last target were still being approached): the stopping path
+    would go past the top; a note says so and no reference pose leaves the envelope."""
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    margin = stream.path.path_margin
+    lo, hi = 0.0, 60.0          # the highest z above NEUTRAL the on-line check admits, by bisection
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        ok = ctx.envelope.check(NEUTRAL + np.array([0, 0, mid, 0, 0, 0]), None, margin)[0].ok
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    stream.target(NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0]), "udp:127.0.0.1:5000", 0)
+    stream.path.retarget(NEUTRAL + np.array([0, 0, lo + 20.0, 0, 0, 0]))     # moving on past the top
+    while True:
+        stream.counters.last_cycle = follower.cycle       # not lost yet
+        cmd, _ = follower.step(stream)
+        if cmd.pose_cmd[2] - NEUTRAL[2] > lo - 0.5:       # within 0.5 cm of the top at full speed
+            break
+    assert stream.path.generator.velocity[2] > 0.9 * CFG.motion.max_velocity[2]
+    stream.counters.last_cycle = follower.cycle - int(CFG.motion.stream_timeout_ms / 1000 / DT) - 1
+    poses = [cmd.pose_cmd.copy()]
+    for _ in range(int(2.0 / DT)):
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    poses = np.array(poses)
+    assert any("would leave the envelope" in text for _, text in ctx.notes), list(ctx.notes)
+    for pose in poses:
+        assert ctx.envelope.check(pose, None, margin)[0].ok
+    assert np.all(np.diff(poses[:, 2]) >= -1e-9)       # held, never back
+    assert np.allclose(poses[-1], poses[-2])
+
+
+@pytest.mark.parametrize("arrived", [float("nan"), float("inf"), "now"])
+def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_nothing(arrived):
+    ctx, stream = streaming()
+    with pytest.raises(ValueError, match="arrived"):
+        stream.target(NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0]), "udp:127.0.0.1:5000", 1, arrived)
+    assert stream.status()["stream"]["received"] == 0 and np.allclose(stream.path.target, NEUTRAL)
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
+def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_without_overshoot(rate_hz):
+    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (the loop takes it at the
+    next cycle), a 2 cm jump in z, then nothing: every reference inside the envelope, the jump
+    approached without passing it, and after the loss no reversal until rest."""
+    ctx, stream = streaming()
+    follower = Follower(NEUTRAL)
+    rng = np.random.default_rng(int(rate_hz))
+    slots = np.arange(0.0, 2.0, 1.0 / rate_hz)
+    arrivals = np.maximum.accumulate(slots + rng.uniform(-0.005, 0.005, slots.size))
+    def sent(t):
+        return NEUTRAL + np.array([1.5 * np.sin(2 * np.pi * 0.4 * t), 0, 2.0 * (t >= 1.0), 0, 0, 0])
+    poses, k = [], 0
+    for c in range(int(3.5 / DT)):
+        while k < slots.size and arrivals[k] <= c * DT:
+            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            k += 1
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    poses = np.array(poses)
+    for pose in poses:
+        assert ctx.envelope.check(pose, None, stream.path.path_margin)[0].ok
+    z = poses[:, 2] - NEUTRAL[2]
+    assert z.max() <= 2.0 + 1e-9 and z.min() >= -1e-9            # the jump never overshot
+    x = poses[:, 0]
+    assert np.abs(x).max() <= 1.5 + 1e-9                          # nor the sine's extremes
+    lost = int(2.0 / DT) + int(CFG.motion.stream_timeout_ms / 1000 / DT) + 1
+    for dof in range(6):
+        d = np.diff(poses[lost:, dof])
+        assert np.all(d >= -1e-9) or np.all(d <= 1e-9), f"DOF {dof} reversed after the loss"
+    assert stream.status()["stream"]["held"] is True

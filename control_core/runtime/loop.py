@@ -247,12 +247,12 @@ class ControlLoop:
         with self._lock:
             self._slot.stop_stream(self._cycle)
 
-    def stream_target(self, pose: np.ndarray, source: str = "") -> dict:
-        """One streamed target (cm, rad) from ``source``. Returns ``{"followed": bool, "reason"}``:
-        a target outside the envelope is not followed (the last admissible one is kept) and counted
-        as limited. StateError when not streaming or when another source is streaming."""
+    def stream_target(self, pose: np.ndarray, source: str = "", arrived: float | None = None) -> dict:
+        """One streamed target (cm, rad) from ``source``, arrived at ``arrived`` (time.monotonic() s; None:
+        now): ``{"followed": bool, "reason"}``, a target outside the envelope not followed, counted as
+        limited. StateError when not streaming or another source is streaming (StreamController.target)."""
         with self._lock:
-            return self._slot.streaming().target(pose, source, self._cycle)
+            return self._slot.streaming().target(pose, source, self._cycle, arrived)
 
     def stream_dropped(self, count: int = 1) -> None:
         """Count targets refused before the loop (a garbled datagram, a second source)."""
