@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from control_core.config import config_from_dict, load_config  # noqa: E402
 from control_core.hardware.sim.driver import SimulatorDriver  # noqa: E402
 from control_core.model.kinematics import Geometry  # noqa: E402
-from control_core.runtime.loop import ControlLoop, RunSpec  # noqa: E402
+from control_core.runtime.loop import ControlLoop, RunSpec, StateError  # noqa: E402
 from control_core.runtime.modes import pose_from_config  # noqa: E402
 from control_core.model.statics import unbalanced_payload  # noqa: E402
 from control_core.planning.trajectory import preset  # noqa: E402
@@ -77,7 +77,10 @@ class Sequence:
         while time.monotonic() - t0 < self.stream_s and loop.state == "streaming":
             target = self.neutral.copy()
             target[2] += 0.5 * math.sin(2 * math.pi * 0.5 * (time.monotonic() - t0))
-            loop.stream_target(target, "bench")
+            try:
+                loop.stream_target(target, "bench")
+            except StateError:   # halted (a stall) since the state was read: the next tick resets
+                return
             time.sleep(self.period_s)
         if loop.state == "streaming":
             loop.stream_stop()
