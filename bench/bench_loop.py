@@ -4,7 +4,8 @@ under SCHED_FIFO when allowed; with --streams, between two runs an engage, a str
 fed targets for --stream-seconds and stopped. Beside it, a reference timer probe (a process that
 only wakes every 10 ms at the same priority, half a period out of phase) shows the machine's own
 wake-up lateness over the same time. As in the loop process, the heap built at start-up is
-frozen out of the garbage collector's scans (gc.freeze) before the loop starts.
+frozen out of the garbage collector's scans (gc.freeze) before the loop starts, and the thread
+that commands the loop runs under SCHED_FIFO one level below it.
 
     python bench/bench_loop.py [--seconds 60] [--plant realistic|ideal] [--rate-hz 100] [--rt-priority 10]
                                [--switch-interval 0.0005] [--streams] [--stream-seconds 1]
@@ -86,6 +87,17 @@ class Sequence:
             loop.stream_stop()
 
 
+def commands_fifo(rt_priority: int) -> None:
+    """This (the commanding) thread under SCHED_FIFO one level below the loop, as the loop process's
+    command thread runs: at normal priority, preempted by another process while it holds the GIL
+    (building a run's reference table), it would stall the loop behind it (a priority inversion)."""
+    if rt_priority > 1:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority - 1))
+        except (AttributeError, OSError):
+            pass
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="duration, s (default 60)")
@@ -133,6 +145,7 @@ def main() -> None:
 
     gc.collect()   # as the loop process does after start-up
     gc.freeze()
+    commands_fifo(args.rt_priority)
     th = threading.Thread(target=body, name="loop")
     th.start()
     probe_results = mp.get_context("fork").Queue()
