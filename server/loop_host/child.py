@@ -8,7 +8,6 @@ is callable); the one command of the host itself is ``stop``.
 """
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import os
@@ -18,7 +17,7 @@ import time
 from collections import deque
 from typing import Callable
 
-from .realtime import LOOP_SWITCH_INTERVAL_S, set_realtime_priority
+from .realtime import LOOP_SWITCH_INTERVAL_S, freeze_heap, set_realtime_priority
 from .commands import dispatch
 from .shared_state import HaltChannel
 
@@ -118,11 +117,7 @@ def child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel
     except Exception as exc:  # report the failure to the parent instead of dying silently
         ready.put(f"{type(exc).__name__}: {exc}")
         return
-    # A full collection of the heap built so far (imports, config, the plant) holds the GIL for
-    # longer than a control period: freeze it out of the collector's scans, so that a collection
-    # during the run only walks what was allocated since.
-    gc.collect()
-    gc.freeze()
+    freeze_heap()   # a full collection of the start-up heap would stall the loop's first cycles
     channel.heartbeat.value = time.monotonic()
     ready.put("ok")
     child.start_helpers()

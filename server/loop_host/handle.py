@@ -21,7 +21,7 @@ from control_core.model.statics import Payload
 
 from .child import PlantPayload
 from .commands import protocol_members
-from .realtime import set_realtime_priority
+from .realtime import freeze_heap, set_realtime_priority
 from ..api.telemetry_frame import telemetry_frame
 
 __all__ = ["LoopHandle", "ThreadedLoop"]
@@ -132,6 +132,7 @@ class ThreadedLoop(PlantPayload, ControlLoop):
     def start(self) -> None:
         if self._thread is not None:
             return
+        freeze_heap()   # as the loop process does: the server's heap out of the collector's scans
         self._thread = threading.Thread(target=self._cycle_forever, name="control-loop", daemon=True)
         self._thread.start()
 

@@ -5,10 +5,12 @@ Its own module because both hosts of the loop use it: the console process (serve
 the in-thread loop of server/loop_host/handle.py) and the loop process (server/loop_host/child.py)."""
 from __future__ import annotations
 
+import gc
 import logging
 import os
 
-__all__ = ["LOOP_SWITCH_INTERVAL_S", "SERVER_NICE", "raise_server_priority", "set_realtime_priority"]
+__all__ = ["LOOP_SWITCH_INTERVAL_S", "SERVER_NICE", "freeze_heap", "raise_server_priority",
+           "set_realtime_priority"]
 
 log = logging.getLogger(__name__)
 
@@ -18,6 +20,15 @@ LOOP_SWITCH_INTERVAL_S = 0.0005
 #: Nice value of the console server's threads (event loop, halt, telemetry) with real-time
 #: scheduling on; heavy request work runs in worker processes at normal priority.
 SERVER_NICE = -10
+
+
+def freeze_heap() -> None:
+    """Collect, then freeze the heap built so far (imports, configuration, the plant, the app)
+    out of the garbage collector's scans: a full collection of it holds the GIL for longer than
+    a control period, so the loop's thread would stall behind it; after the freeze a collection
+    only walks what was allocated since. Called once before the loop starts cycling."""
+    gc.collect()
+    gc.freeze()
 
 
 def set_realtime_priority(priority: int) -> bool:
