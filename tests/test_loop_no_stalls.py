@@ -1,7 +1,7 @@
 """No self-inflicted stalls of the real-time loop.
 
 Nothing is imported inside a control cycle: a module imported at its first use holds the cycle
-(and, through the import lock, any thread importing it) for tens of milliseconds, a stall of the
+(and, through the import lock, any thread importing it) for several control periods, a stall of the
 real-time schedule. Every module the cycle needs is imported with the loop; a run start, a run's
 end, an engage, a stream started, fed and stopped import nothing while a cycle runs (checked in
 a fresh interpreter: a module another test imported first would hide the import).

@@ -12,7 +12,7 @@ from collections import deque
 from typing import Callable
 
 import numpy as np
-import numpy.ma  # noqa: F401  np.median imports it at its first call: 20+ ms under the loop's first run end
+import numpy.ma  # noqa: F401  np.median imports it at its first call: here, not in the cycle that ends the first run
 
 __all__ = ["Timing", "Scheduler", "LogThrottle", "LOG_REPEAT_S"]
 
