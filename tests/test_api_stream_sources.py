@@ -69,7 +69,9 @@ def name_of(s: socket.socket) -> str:
 
 
 def stream_counts(c) -> dict:
-    return c.get("/api/state").json()["stream"]
+    state = c.get("/api/state").json()
+    assert state["state"] != "halted", f"halted: {state['halt_reason']}"
+    return state["stream"]
 
 
 def send_sines(s: socket.socket, console, n: int, rate_hz: float = 60.0) -> int:
@@ -251,7 +253,9 @@ def test_a_ws_stream_follows_its_first_session_only_and_accept_binds_a_restarted
             time.sleep(0.3)
             replies += send_ws(second, 1, values=[6.0, -6.0, 100.0, 8.0, -8.0, 8.0])
             assert len(replies) >= 15 and all(not m["followed"] and "another websocket session" in m["reason"]
-                                              for m in replies), replies
+                                              for m in replies), ([m for m in replies
+                                                                   if "another websocket session" not in m["reason"]],
+                                                                  c.get("/api/state").json()["halt_reason"])
             # A UDP sender: dropped in the listener, counted as udp.
             send_sines(udp, sources_console, 20)
             # (dropped is the loop's, of the latest frame; dropped_by the edge's, as of now)

@@ -123,3 +123,29 @@ def test_a_stop_from_full_speed_never_reverses_and_ends_at_rest():
     assert np.allclose(gen.target, poses[-1])            # at rest: held where it stopped
     gen.step()
     assert np.allclose(gen.pose, poses[-1])
+
+
+def test_a_stop_comes_to_rest_exactly_and_the_next_target_is_planned_from_there():
+    """Regression: a stop ended at rest with a rounding residue of 1e-16 cm/s made ruckig's time
+    synchronisation fail on the next target (the console halted with a generation error)."""
+    cfg = load_config()
+    gen = MotionGenerator(MotionLimits.from_config(cfg), 1.0 / cfg.control.rate_hz)
+    start = np.array([1.1, 0.98, 93.8, 0.0177, 0.0214, 0.0096])
+    gen.reset(start)
+    gen.set_target(start + np.array([3.0, -2.0, 2.5, 0.02, -0.03, 0.01]))
+    for _ in range(40):
+        gen.step()
+    gen.stop()
+    for _ in range(2000):
+        if gen.step().finished and not gen.stopping:
+            break
+    assert not gen.stopping and np.all(gen.velocity == 0.0)
+    rest = gen.pose
+    gen.set_target(rest)
+    assert gen.step().finished
+    # A residue left in the state by rounding is cleared, not a generation failure.
+    gen._inp.current_velocity = [0.0, 4.4e-16, 0.0, 0.0, 2.2e-16, 0.0]
+    gen.set_target(rest + np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0]))
+    for _ in range(300):
+        step = gen.step()
+    np.testing.assert_allclose(step.pose, rest + np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0]), atol=1e-9)

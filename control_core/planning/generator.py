@@ -20,7 +20,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import (ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization,
+                    Trajectory)
 
 from ..config import Config
 from ..errors import ControlCoreError, SingularConfiguration
@@ -156,6 +157,8 @@ class MotionGenerator:
         acceleration, no target position (never planned back to where the stop began). Each DOF
         moves on in its direction of travel until rest; the target becomes the pose at rest."""
         self._inp.control_interface = ControlInterface.Velocity
+        # Each DOF stops on its own: time-synchronising DOFs that are nearly at rest fails in ruckig.
+        self._inp.synchronization = Synchronization.No
         self._inp.target_velocity = [0.0] * 6
         self._inp.target_acceleration = [0.0] * 6
         self._target = None
@@ -163,6 +166,7 @@ class MotionGenerator:
 
     def _set(self, q: np.ndarray, v=None, a=None) -> None:
         self._inp.control_interface = ControlInterface.Position
+        self._inp.synchronization = Synchronization.Time
         self.stopping = False
         self._target = q
         self._inp.target_position = list(q)
@@ -181,15 +185,30 @@ class MotionGenerator:
         try:
             res = self._otg.update(self._inp, self._out)
         except RuckigError as exc:  # an input it cannot plan (e.g. a target beyond its numeric range)
-            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
+            if not self._at_rest_but_for_rounding():
+                raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
+            res = self._otg.update(self._inp, self._out)   # the rounding residue cleared: plan again
         if res not in (Result.Working, Result.Finished):
             raise MotionError(f"trajectory generation failed ({res.name})")
         self._out.pass_to_input(self._inp)
         out = self._out
         pose = np.array(out.new_position)
         if self.stopping and res == Result.Finished:
-            self._set(pose)    # at rest: held there
+            # At rest: held there, from rest exactly (a velocity of 1e-16 left by rounding makes
+            # ruckig's time synchronisation fail on the next plan).
+            self._inp.current_velocity = [0.0] * 6
+            self._inp.current_acceleration = [0.0] * 6
+            self._set(pose)
         return MotionStep(pose, out.new_velocity, out.new_acceleration, res == Result.Finished)
+
+    def _at_rest_but_for_rounding(self, tol: float = 1e-9) -> bool:
+        """The state is at rest but for rounding residue (|v|, |a| < tol): zero it and say so."""
+        inp = self._inp
+        if max(map(abs, inp.current_velocity)) >= tol or max(map(abs, inp.current_acceleration)) >= tol:
+            return False
+        inp.current_velocity = [0.0] * 6
+        inp.current_acceleration = [0.0] * 6
+        return True
 
     def stop_path(self, max_s: float = MAX_MOVE_S) -> np.ndarray:
         """The poses (n, 6) a :meth:`stop` from the current state passes through, one per period,

@@ -122,7 +122,8 @@ class Console:
                 state = c.get("/api/state").json()
                 if state["state"] in states:
                     return state
-                assert time.monotonic() < deadline, f"console still {state['state']} after {timeout} s"
+                assert time.monotonic() < deadline, (f"console still {state['state']} after {timeout} s"
+                                                     f" (halt reason: {state.get('halt_reason')!r})")
                 time.sleep(0.02)
 
     def wait_run(self, run_id: str, statuses: tuple[str, ...], timeout: float) -> dict:
