@@ -66,18 +66,6 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.timing)
         if timing or names & REALTIME_FIXTURES or module in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
-    order_costly_modules_first(items)
-
-
-def order_costly_modules_first(items) -> None:
-    """The modules whose tests drive consoles or browsers first (the order inside a module kept),
-    so that two workers, each given a whole module at a time, do not end on one long module."""
-    cost: dict[str, float] = {}
-    for item in items:
-        weight = 3.0 if item.get_closest_marker("browser") else 2.0 if item.get_closest_marker("realtime") else 0.05
-        cost[item.module.__name__] = cost.get(item.module.__name__, 0.0) + weight
-    position = {id(item): i for i, item in enumerate(items)}
-    items.sort(key=lambda item: (-cost[item.module.__name__], item.module.__name__, position[id(item)]))
 
 
 @pytest.fixture
