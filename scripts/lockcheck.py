@@ -27,7 +27,7 @@ except ImportError:  # a bare virtual environment: pip carries the same library
     from pip._vendor.packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parent.parent
-LOCKS = {"requirements.lock": (), "requirements-test.lock": ("test",)}
+LOCKS = {"requirements.txt": (), "requirements-test.txt": ("test",)}
 DIGEST_LINE = re.compile(r"^# pyproject-dependencies-sha256: ([0-9a-f]{64})$", re.M)
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)(\[[^\]]*\])?==([^\s\\;]+)", re.M)
 
@@ -92,8 +92,8 @@ def problems() -> list[str]:
                 found.append(f"{name}: {r.name}=={have[key]} is outside pyproject.toml's "
                              f"range {r.specifier}")
     if len(locked) == 2:
-        rt, test = locked["requirements.lock"], locked["requirements-test.lock"]
-        found += [f"requirements-test.lock pins {n}=={test.get(n)} but requirements.lock "
+        rt, test = locked["requirements.txt"], locked["requirements-test.txt"]
+        found += [f"requirements-test.txt pins {n}=={test.get(n)} but requirements.txt "
                   f"pins {v}" for n, v in rt.items() if test.get(n) != v]
     return found
 

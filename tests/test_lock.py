@@ -35,7 +35,7 @@ def test_the_check_fails_when_a_pin_leaves_its_range(monkeypatch):
     assert any("pymodbus==" in p and "outside pyproject.toml's range" in p for p in lockcheck.problems())
 
 
-@pytest.mark.parametrize("name", ["requirements.lock", "requirements-test.lock"])
+@pytest.mark.parametrize("name", ["requirements.txt", "requirements-test.txt"])
 def test_every_pin_is_exact_and_hashed(name):
     text = (REPO / name).read_text()
     pins = lockcheck.pins(text)
@@ -46,8 +46,8 @@ def test_every_pin_is_exact_and_hashed(name):
 def test_the_set_up_commands_install_the_locks_with_hashes():
     install = (REPO / "scripts/_install.sh").read_text()
     assert "--require-hashes" in install and "--no-deps" in install and "--no-build-isolation" in install
-    assert "install_locked requirements.lock" in (REPO / "scripts/start").read_text()
-    assert "install_locked requirements-test.lock" in (REPO / "scripts/test").read_text()
+    assert "install_locked requirements.txt" in (REPO / "scripts/start").read_text()
+    assert "install_locked requirements-test.txt" in (REPO / "scripts/test").read_text()
     assert "scripts/test" in (REPO / ".ci/run").read_text()
 
 
