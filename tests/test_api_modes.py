@@ -14,6 +14,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets.sync.client as ws_client
+from support import modes
 from support.wait import hold_for, wait_until
 
 from control_core.config import load_config
@@ -55,15 +56,7 @@ def to_state(modes_console, c: httpx.Client, states: tuple[str, ...], timeout: f
 
 
 def ensure_holding(modes_console, c: httpx.Client) -> None:
-    state = c.get("/api/state").json()["state"]
-    if state == "streaming":
-        assert c.post("/api/stream/stop").status_code == 200
-    if state == "halted":
-        assert c.post("/api/halt/reset").status_code == 200
-    if c.get("/api/state").json()["state"] != "holding":
-        r = c.post("/api/engage")
-        assert r.status_code == 200, r.text
-    to_state(modes_console, c, ("holding",))
+    modes.ensure_holding(modes_console, c, timeout=40.0)
 
 
 def test_park_engage_move_over_rest(modes_console):
