@@ -3,10 +3,12 @@ owner-only files), JSON values from what the core returns, and reading a per-cyc
 last complete row (recovery, downloads in bounded chunks)."""
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import math
 import os
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -59,6 +61,25 @@ FILE_MODE = 0o600
 
 def _private_opener(path, flags: int) -> int:
     return os.open(path, flags, FILE_MODE)
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a reader sees the old or the new file, never a part
+    (a temporary file beside it, fsynced, then renamed), readable by its owner only. OSError on
+    failure; the temporary file is removed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, FILE_MODE)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def make_private(path: Path) -> None:

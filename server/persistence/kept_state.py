@@ -8,12 +8,11 @@ file that cannot be read or parsed, or holds something else, is logged and ignor
 starts without what it would have held, never fails to start on its account."""
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
-import os
-import tempfile
 from pathlib import Path
+
+from .files import write_atomically
 
 log = logging.getLogger(__name__)
 
@@ -65,19 +64,7 @@ class KeptState:
         if text == self._saved:
             return False
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=".console_state.", suffix=".tmp", dir=self.path.parent)
-            try:
-                os.fchmod(fd, 0o600)
-                with os.fdopen(fd, "w", encoding="utf-8") as f:
-                    f.write(text)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, self.path)
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-                raise
+            write_atomically(self.path, text)
         except (OSError, ValueError) as exc:
             log.error("kept console state %s cannot be written (%s)", self.path, exc)
             return False
