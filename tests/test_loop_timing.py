@@ -43,3 +43,45 @@ def test_always_mid_cycle_and_never_two_in_one_period(beat, behind, speed):
     assert phase == pytest.approx(0.5, abs=1e-6)
     assert wake - last >= PERIOD - wall / 2 - 1e-9
     assert wake - max(beat, last + PERIOD - wall / 2) <= wall + 1e-9  # the first such instant
+
+
+def test_at_1_khz_one_message_carries_several_cycles_at_most_every_10_ms():
+    """The loop process's publisher (a SCHED_FIFO helper) sends at most one message per
+    `PUBLISH_MIN_PERIOD_S` whatever the control rate: at 1 kHz the records of about ten cycles ride
+    in one message instead of a thousand messages a second, and none is lost."""
+    import multiprocessing as mp
+    import threading
+    import time
+
+    from control_core.config import config_from_dict, load_config
+    from server.loop_host.child import PUBLISH_MIN_PERIOD_S, LoopChild, publish_period
+    from server.loop_host.shared_state import HaltChannel
+
+    assert publish_period(0.01) == 0.01 and publish_period(0.05) == 0.05
+    assert publish_period(0.001) == PUBLISH_MIN_PERIOD_S == 0.01
+    doc = load_config().model_dump()
+    doc["control"]["rate_hz"] = 1000.0
+    cfg = config_from_dict(doc)
+    sent: list[tuple[float, int]] = []
+
+    class Pipe:
+        def send(self, message) -> None:
+            sent.append((time.monotonic(), len(message[0])))
+
+    child = LoopChild(cfg, {"kind": "simulator", "plant": "ideal"}, None, None, Pipe(), None,
+                      HaltChannel(mp.get_context("spawn")), 0)
+    recorded = []
+    child.loop.record_sink = lambda rec: (recorded.append(rec.cycle), child.pending.append(rec))
+    child.loop.engage()   # a mode session: every cycle has a record to publish
+    loop_thread = threading.Thread(target=child.cycle)
+    loop_thread.start()
+    publisher = threading.Thread(target=child.publisher)
+    publisher.start()
+    time.sleep(1.0)
+    child.stop.set()
+    loop_thread.join(5)
+    publisher.join(5)
+    span = sent[-1][0] - sent[0][0]
+    assert 10 <= len(sent) <= span / PUBLISH_MIN_PERIOD_S + 2
+    # Every record is sent (or still pending at the stop): fewer messages, none lost.
+    assert sum(n for _, n in sent) + len(child.pending) == len(recorded) > 0

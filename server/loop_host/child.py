@@ -25,6 +25,12 @@ log = logging.getLogger(__name__)
 
 #: What the host itself answers, besides the loop's commands.
 HOST_COMMANDS = ("stop",)
+#: The loop process sends the parent at most one telemetry message per this many seconds (the
+#: websocket's highest frame rate, ``serve --telemetry-hz`` 100): at a faster control rate one
+#: message carries the records of several cycles. A message per cycle at 1 kHz would keep the
+#: publisher, a thread under SCHED_FIFO, busy for a sixth of a core, within the kernel's
+#: real-time budget that the loop's own thread needs.
+PUBLISH_MIN_PERIOD_S = 0.01
 
 
 class PlantPayload:
@@ -106,6 +112,11 @@ def publish_time(beat: float, last: float, period: float, wall_period: float) ->
     return wake
 
 
+def publish_period(dt: float) -> float:
+    """The period of the loop process's telemetry messages, s, at the control period `dt` (s)."""
+    return max(float(dt), PUBLISH_MIN_PERIOD_S)
+
+
 def child_main(cfg, driver_spec, payload, cmd_conn, tel_conn, wake_conn, channel: HaltChannel, speed: float,
                ready, rt_priority: int = 0, loop_class=None) -> None:
     """Entry point of the loop process: build the loop on its driver (or report why not), start
@@ -165,9 +176,9 @@ class LoopChild:
         self.loop.halt("console server disconnected")
 
     def publisher(self) -> None:
-        """Every control period: the new cycle records (a run's terminal record carries its end), the
-        telemetry frame and the status."""
-        period = self.loop.dt
+        """Every control period, at most every `PUBLISH_MIN_PERIOD_S`: the new cycle records (a run's
+        terminal record carries its end), the telemetry frame and the status."""
+        period = publish_period(self.loop.dt)
         beat = self.inbox.channel.heartbeat
         last = time.monotonic()
         while not self.stop.is_set():

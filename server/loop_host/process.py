@@ -15,9 +15,9 @@ server) and the child (the loop, `server.loop_host.child`) share:
   loop thread itself;
 - commands (parent → child, request/response): the loop's commands as declared in
   `control_core.runtime.commands` (each a proxy method here, `server.loop_host.commands`), and stop;
-- telemetry (child → parent, one batch every control period): the cycle records of the run (for
-  the log), the latest telemetry frame (a run's end rides on its terminal record) and the
-  loop's status (state, halt reason, run, thresholds, timing). Every read of the state in the
+- telemetry (child → parent, one batch every control period, at most one every 10 ms): the cycle
+  records of the run (for the log), the latest telemetry frame (a run's end rides on its
+  terminal record) and the loop's status (state, halt reason, run, thresholds, timing). Every read of the state in the
   parent comes from there: no read ever waits for the child.
 
 Supervision (`server.loop_host.supervisor`): a thread of the parent watches the child. A child
