@@ -1,10 +1,12 @@
 """When the loop process's helpers work: the telemetry message of each control period is built
 and pickled half a cycle after the cycle started, when the loop thread is idle, never at a
-deadline (server/loop_host/child.py `publish_time`)."""
+deadline (server/loop_host/child.py `publish_time`). The loop's timing figures over its window
+(control_core/runtime/scheduler.py `Window`, `percentiles`) are numpy.percentile's, at a fraction
+of its cost (a run's end takes them inside a control cycle)."""
 from __future__ import annotations
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server.loop_host.child import publish_time
@@ -85,3 +87,36 @@ def test_at_1_khz_one_message_carries_several_cycles_at_most_every_10_ms():
     assert 10 <= len(sent) <= span / PUBLISH_MIN_PERIOD_S + 2
     # Every record is sent (or still pending at the stop): fewer messages, none lost.
     assert sum(n for _, n in sent) + len(child.pending) == len(recorded) > 0
+
+
+@settings(deadline=None, max_examples=60)
+@given(values=st.lists(st.floats(0, 1e3), min_size=1, max_size=300),
+       q=st.sampled_from([0.0, 1.0, 37.5, 50.0, 99.0, 100.0]))
+def test_percentiles_are_numpys_linear_ones(values, q):
+    import numpy as np
+
+    from control_core.runtime.scheduler import percentiles
+
+    assert percentiles(np.array(values), (q,))[0] == pytest.approx(float(np.percentile(values, q)), rel=1e-12, abs=1e-12)
+
+
+def test_the_window_keeps_the_last_values_oldest_first():
+    import numpy as np
+
+    from control_core.runtime.scheduler import Timing, Window
+
+    w = Window(4)
+    assert len(w) == 0 and w.last().size == 0
+    for k in range(1, 8):
+        w.append(float(k))
+    assert w.last().tolist() == [4.0, 5.0, 6.0, 7.0] and w.last(2).tolist() == [6.0, 7.0]
+    assert w.last(99).tolist() == [4.0, 5.0, 6.0, 7.0] and w.last(0).size == 0
+    # The timing summary over a window that wrapped: the figures of the last `window` cycles only.
+    t = Timing(window=100)
+    for n in range(250):
+        t.note(n * 0.01 + (0.005 if n < 150 else 0.001), n * 0.01)
+    out = t.summary(0.01)
+    assert out["jitter_ms_max"] == pytest.approx(1.0) and out["jitter_ms_p50"] == pytest.approx(1.0)
+    assert out["period_ms"] == pytest.approx(10.0) and out["cycles"] == 250
+    assert t.recent(10)["jitter_ms_max"] == pytest.approx(1.0)
+    assert np.isfinite(list(t.recent(1000).values())).all()

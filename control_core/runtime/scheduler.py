@@ -1,12 +1,14 @@
 """The loop's real-time schedule and its timing figures.
 
 :class:`Scheduler` runs cycles on absolute deadlines (or at the pace of a device that sets the
-cycle) and keeps the lateness of the cycle about to run for the stall rule; :class:`Timing`
+cycle) and keeps the lateness of the cycle about to run for the stall rule; :class:`DutyBudget`
+keeps the loop's thread from being busy for more than a share of the time; :class:`Timing`
 keeps the periods and lateness (jitter) over a window; :class:`LogThrottle` keeps a failure that
 recurs every cycle from flooding the log.
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from typing import Callable
@@ -14,12 +16,49 @@ from typing import Callable
 import numpy as np
 import numpy.ma  # noqa: F401  np.median imports it at its first call: here, not in the cycle that ends the first run
 
-__all__ = ["Timing", "Scheduler", "LogThrottle", "LOG_REPEAT_S", "LATENCY_WINDOW"]
+__all__ = ["Timing", "Window", "Scheduler", "DutyBudget", "LogThrottle", "LOG_REPEAT_S", "LATENCY_WINDOW", "DUTY_MAX",
+           "DUTY_BURST_S"]
 
 #: Repeats of one failure are logged at most once per this many seconds (with their count).
 LOG_REPEAT_S = 10.0
 #: Streamed targets whose latency is kept (GET /api/timing, motion.stream).
 LATENCY_WINDOW = 1000
+#: The largest share of wall time the loop's cycles keep its thread busy, over any stretch of
+#: time (docs/SPEC.md section 15). Linux runs SCHED_FIFO threads for at most
+#: kernel.sched_rt_runtime_us of every kernel.sched_rt_period_us on a CPU (95 % by default) and
+#: then stops them for the rest of that period, a stall of tens of ms; cycles that take about a
+#: period (1 kHz on a busy machine) would get there. Held under it, with room for the loop's
+#: helper threads, such a loop rests between cycles instead: later cycles, overruns, no freeze.
+DUTY_MAX = 0.8
+#: How much busy time (s) the loop may spend ahead of DUTY_MAX: a few long cycles are not held back.
+DUTY_BURST_S = 0.05
+
+
+class DutyBudget:
+    """The loop thread's busy time held at most `share` of the wall time: over any stretch of
+    wall time T, the cycles' busy time is at most ``share · T + burst_s``. Every cycle earns
+    ``share`` of the wall time since the previous cycle's end and spends its own duration
+    (:meth:`spent`); the next cycle starts no earlier than :meth:`earliest`."""
+
+    def __init__(self, share: float = DUTY_MAX, burst_s: float = DUTY_BURST_S):
+        if not (0.0 < share < 1.0 and math.isfinite(burst_s) and burst_s >= 0.0):
+            raise ValueError(f"duty share must be in (0, 1) and burst_s >= 0, got {share!r}, {burst_s!r}")
+        self.share, self.burst_s = float(share), float(burst_s)
+        self.credit = self.burst_s        # s of busy time that may be spent ahead of the share
+        self.last_end: float | None = None
+        self.rests = 0                    # cycles started later than their deadline to keep the share
+
+    def earliest(self) -> float:
+        """The earliest start (s, the cycles' clock) of the next cycle that keeps the share."""
+        if self.last_end is None or self.credit >= 0.0:
+            return -math.inf
+        return self.last_end - self.credit / self.share
+
+    def spent(self, start: float, end: float) -> None:
+        """A cycle ran from `start` to `end` (s)."""
+        since = end - (start if self.last_end is None else self.last_end)
+        self.credit = min(self.burst_s, self.credit + self.share * since - (end - start))
+        self.last_end = end
 
 
 class LogThrottle:
@@ -46,12 +85,53 @@ class LogThrottle:
         return repeats
 
 
+class Window:
+    """The last `size` values of a series, in a ring of floats allocated once: appending allocates
+    nothing, and the figures over it are taken from one array (no conversion of a Python
+    sequence), so a run's end inside a control cycle costs little."""
+
+    def __init__(self, size: int):
+        self._a = np.zeros(int(size))
+        self.count = 0        # values appended in all
+
+    def append(self, value: float) -> None:
+        self._a[self.count % self._a.shape[0]] = value
+        self.count += 1
+
+    def __len__(self) -> int:
+        return min(self.count, self._a.shape[0])
+
+    def last(self, n: int | None = None) -> np.ndarray:
+        """A copy of the last `n` values (all kept: None), oldest first."""
+        size, kept = self._a.shape[0], len(self)
+        n = kept if n is None else max(0, min(int(n), kept))
+        end = self.count % size if self.count >= size else self.count
+        if n <= end:
+            return self._a[end - n:end].copy()
+        return np.concatenate((self._a[size - (n - end):], self._a[:end]))
+
+
+def percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """The `qs` percentiles (0-100) of `values` with linear interpolation between the order
+    statistics (numpy.percentile's default), from one sort: numpy.percentile itself costs several
+    times the sort at a window's size."""
+    a = np.sort(values)
+    last = a.shape[0] - 1
+    out = []
+    for q in qs:
+        pos = q / 100.0 * last
+        lo = int(pos)
+        hi = min(lo + 1, last)
+        out.append(float(a[lo] + (pos - lo) * (a[hi] - a[lo])))
+    return out
+
+
 class Timing:
     """Period, jitter (start time minus deadline) and overruns of the real-time schedule."""
 
     def __init__(self, window: int = 6000):
-        self.periods = deque(maxlen=window)
-        self.jitters = deque(maxlen=window)
+        self.periods = Window(window)
+        self.jitters = Window(window)
         self.overruns = 0
         self.stalls = 0
         self.cycles = 0
@@ -104,21 +184,21 @@ class Timing:
         return {**out, **self.latency()}
 
     def _compute(self, period: float) -> dict:
-        j = np.fromiter(self.jitters, float) * 1e3 if self.jitters else np.zeros(1)
-        periods = np.fromiter(self.periods, float) if self.periods else np.full(1, period)
-        return {"period_ms": float(np.median(periods)) * 1e3, "jitter_ms_p50": float(np.percentile(j, 50)),
-                "jitter_ms_p99": float(np.percentile(j, 99)), "jitter_ms_max": float(j.max()),
+        j = self.jitters.last() * 1e3 if len(self.jitters) else np.zeros(1)
+        periods = self.periods.last() if len(self.periods) else np.full(1, period)
+        p50, p99 = percentiles(j, (50, 99))
+        return {"period_ms": percentiles(periods, (50,))[0] * 1e3, "jitter_ms_p50": float(p50),
+                "jitter_ms_p99": float(p99), "jitter_ms_max": float(j.max()),
                 "gap_ms_max": float(periods.max()) * 1e3, "overruns": self.overruns, "stalls": self.stalls,
                 "cycles": self.cycles}
 
     def recent(self, n: int) -> dict:
         """Jitter p50/p99/max (ms) over the last `n` cycles (at most the window)."""
-        n = max(1, min(int(n), len(self.jitters)))
-        if not self.jitters:
+        if not len(self.jitters):
             return {"jitter_ms_p50": 0.0, "jitter_ms_p99": 0.0, "jitter_ms_max": 0.0}
-        j = np.fromiter(self.jitters, float)[-n:] * 1e3
-        return {"jitter_ms_p50": float(np.percentile(j, 50)), "jitter_ms_p99": float(np.percentile(j, 99)),
-                "jitter_ms_max": float(j.max())}
+        j = self.jitters.last(max(1, int(n))) * 1e3
+        p50, p99 = percentiles(j, (50, 99))
+        return {"jitter_ms_p50": float(p50), "jitter_ms_p99": float(p99), "jitter_ms_max": float(j.max())}
 
 
 class Scheduler:
@@ -137,6 +217,7 @@ class Scheduler:
         self.real_time = False
         self.late_s = 0.0
         self.t_frame = 0.0
+        self.budget: DutyBudget | None = None   # the last real-time run's (its rests)
 
     def take_lateness(self) -> float:
         late, self.late_s = self.late_s, 0.0
@@ -146,12 +227,15 @@ class Scheduler:
             period: float | None = None) -> None:
         """Call `step` on absolute deadlines every `period` s (default: the control period) until
         `stop` is set or `max_cycles` ran. A cycle that starts more than one period late is an
-        overrun: the missed deadlines are skipped, not burst through. While `paces()` is true the
-        device's clock sets the cycle (its read returns at the frame's arrival)."""
+        overrun: the missed deadlines are skipped, not burst through. On real time, a cycle waits
+        past its deadline when the cycles before it used up the thread's `DutyBudget`. While
+        `paces()` is true the device's clock sets the cycle (its read returns at the frame's
+        arrival)."""
         period = self.dt if period is None else float(period)
         self.wall_period = period
         self.real_time = period >= self.dt * (1.0 - 1e-9)
         timing = self.timing
+        budget = self.budget = DutyBudget() if self.real_time else None
         t0 = time.perf_counter()
         n = 0
         try:
@@ -162,9 +246,13 @@ class Scheduler:
                     n += 1
                     continue
                 deadline = t0 + n * period
+                wake = deadline
+                if budget is not None and budget.earliest() > deadline:
+                    wake = budget.earliest()
+                    budget.rests += 1
                 now = time.perf_counter()
-                if deadline > now:
-                    time.sleep(deadline - now)
+                if wake > now:
+                    time.sleep(wake - now)
                     now = time.perf_counter()
                 timing.note(now, deadline)
                 late = now - deadline
@@ -173,6 +261,8 @@ class Scheduler:
                     n += int(late // period)   # skip the missed deadlines; no burst
                 self.late_s = late
                 step()
+                if budget is not None:
+                    budget.spent(now, time.perf_counter())
                 n += 1
         finally:
             self.wall_period = None
