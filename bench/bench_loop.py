@@ -12,7 +12,10 @@ does to that CPU (the hypervisor, the kernel, another real-time task), not the c
 gap of more than two control periods between two cycle starts is listed: when it was, what the
 loop was doing and what it was commanded, how the loop's thread spent the gap (on a CPU, waiting
 for one, blocked: from its schedstat), its CPU share over the second before, and whether a probe
-was late at the same time by about as much as the gap's excess over one period ("seen").
+was late at the same time by about as much as the gap's excess over one period ("seen"). A gap
+the probes did not see is the loop's own unless its thread spent most of it waiting for a CPU
+while using less than 90 % of one (another real-time task at its priority had the CPU: the
+console's loop processes of other users, counted; the probes above the loop never wait for them).
 
     python bench/bench_loop.py [--seconds 60] [--rate-hz 100 1000] [--plant realistic|ideal]
                                [--rt-priority 10] [--switch-interval 0.0005] [--no-streams]
@@ -51,6 +54,9 @@ from control_core.planning.trajectory import preset  # noqa: E402
 
 #: A probe's wake-ups later than this (ms) are returned with their time (the rest only counted).
 PROBE_KEEP_MS = 0.3
+#: A loop busier than this share of a CPU over a second may be near the kernel's real-time budget
+#: (95 %): a wait for a CPU then may be its own throttling, never counted as another task's.
+RT_SHARE_OWN = 0.9
 
 
 class Sequence:
@@ -223,6 +229,7 @@ def measure(args, rate_hz: float | None) -> None:
               for cpu in sorted(os.sched_getaffinity(0))]
     for probe in probes:   # started before the commanding thread is real-time (a fork inherits it)
         probe.start()
+    foreign = foreign_realtime(args.rt_priority) if args.rt_priority > 0 else 0
     commands_fifo(args.rt_priority)
     th = threading.Thread(target=body, name="loop")
     th.start()
@@ -234,10 +241,29 @@ def measure(args, rate_hz: float | None) -> None:
     stop.set()
     th.join(5)
     normal_priority()
+    foreign = max(foreign, foreign_realtime(args.rt_priority) if args.rt_priority > 0 else 0)
     refs = sorted((probe_results.get(timeout=30) for _ in probes), key=lambda r: r["cpu"])
     for probe in probes:
         probe.join(5)
-    report(args, cfg, loop, seq, fifo, refs, trace)
+    report(args, cfg, loop, seq, fifo, refs, trace, foreign)
+
+
+def foreign_realtime(priority: int) -> int:
+    """Threads of other processes under SCHED_FIFO or SCHED_RR at `priority` or above (kernel
+    threads aside): they take a CPU from the loop as the probes above it never see."""
+    own = {os.getpid()} | {c.pid for c in mp.active_children()}
+    count = 0
+    for stat in Path("/proc").glob("[0-9]*/task/[0-9]*/stat"):
+        try:
+            pid = int(stat.parts[2])
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            policy, rt = int(fields[38]), int(fields[37])
+            mm = int(fields[20])   # vsize: 0 for kernel threads
+        except (OSError, ValueError, IndexError):
+            continue
+        if pid not in own and policy in (1, 2) and rt >= priority and mm > 0:
+            count += 1
+    return count
 
 
 def normal_priority() -> None:
@@ -289,13 +315,15 @@ def gaps(trace: Trace, period: float, refs: list[dict], events: list, probe_s: f
             ran = (trace.run_ns[i + 1] - trace.run_ns[i]) * 1e-9
             waited = (trace.wait_ns[i + 1] - trace.wait_ns[i]) * 1e-9
             j = int(np.searchsorted(start, a - 1.0))
-            g.update(ran=ran, waited=waited, blocked=max(0.0, gap - ran - waited),
-                     share=(trace.run_ns[i] - trace.run_ns[j]) * 1e-9 / max(1e-9, a - start[j]))
+            share = (trace.run_ns[i] - trace.run_ns[j]) * 1e-9 / max(1e-9, a - start[j])
+            g.update(ran=ran, waited=waited, blocked=max(0.0, gap - ran - waited), share=share,
+                     behind=not g["seen"] and waited >= 0.5 * (gap - period) and share < RT_SHARE_OWN)
         out.append(g)
     return out
 
 
-def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[dict], trace: Trace) -> None:
+def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[dict], trace: Trace,
+           foreign: int) -> None:
     t = loop.timing()
     halted = f"; halted: {loop.halt_reason}" if loop.state == "halted" else ""
     streams = f", {seq.stream_count} streams started and stopped" if args.streams else ""
@@ -317,17 +345,23 @@ def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[d
     period = loop.dt
     found = gaps(trace, period, refs, seq.events, args.probe_ms * 1e-3)
     unseen = [g for g in found if not g["seen"]]
-    worst = max((g["gap"] for g in unseen), default=0.0)
+    behind = [g for g in unseen if g.get("behind")]
+    own = [g for g in unseen if not g.get("behind")]
     print(f"  gaps > 2 periods ({2 * period * 1e3:g} ms) between cycle starts: {len(found)}, "
           f"{len(found) - len(unseen)} seen by a probe, {len(unseen)} not seen (target 0)"
-          + (f", the largest unseen {worst * 1e3:.1f} ms" if unseen else ""))
+          + (f", the largest {max(g['gap'] for g in unseen) * 1e3:.1f} ms" if unseen else "")
+          + (f": {len(behind)} waiting for a CPU behind another real-time task (the loop under "
+             f"{RT_SHARE_OWN:.0%} of a CPU; {foreign} threads of other processes at SCHED_FIFO "
+             f">= {args.rt_priority} on the machine), {len(own)} the loop's own"
+             + (f" (the largest {max(g['gap'] for g in own) * 1e3:.1f} ms)" if own else "") if unseen else ""))
     shown = sorted(found, key=lambda g: (g["seen"], -g["gap"]))[:args.list]
     for g in sorted(shown, key=lambda g: g["t"]):
         how = (f"; thread: on a CPU {g['ran'] * 1e3:.1f}, waiting for one {g['waited'] * 1e3:.1f}, blocked "
                f"{g['blocked'] * 1e3:.1f} ms; CPU share over the second before {g['share'] * 100:.0f} %"
                if "ran" in g else "")
         probe = (f"seen (CPU {g['probe_cpu']} late {g['probe_ms']:.1f} ms)" if g["seen"] else
-                 f"NOT seen (largest probe lateness then {g['probe_ms']:.2f} ms)")
+                 f"NOT seen (largest probe lateness then {g['probe_ms']:.2f} ms)"
+                 + ("; behind another real-time task" if g.get("behind") else "; the loop's own"))
         commands = ", ".join(g["commands"]) or "none"
         print(f"    at {g['t']:7.3f} s: {g['gap'] * 1e3:6.1f} ms in {g['state']}, cycle {g['cycle_wall'] * 1e3:.2f} ms "
               f"({g['cycle_cpu'] * 1e3:.2f} ms CPU){how}; commands meanwhile: {commands}; {probe}")
