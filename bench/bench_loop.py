@@ -347,13 +347,15 @@ def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[d
     unseen = [g for g in found if not g["seen"]]
     behind = [g for g in unseen if g.get("behind")]
     own = [g for g in unseen if not g.get("behind")]
+    long_cycles = sum(1 for g in own if g["cycle_cpu"] > period)
     print(f"  gaps > 2 periods ({2 * period * 1e3:g} ms) between cycle starts: {len(found)}, "
           f"{len(found) - len(unseen)} seen by a probe, {len(unseen)} not seen (target 0)"
           + (f", the largest {max(g['gap'] for g in unseen) * 1e3:.1f} ms" if unseen else "")
           + (f": {len(behind)} waiting for a CPU behind another real-time task (the loop under "
              f"{RT_SHARE_OWN:.0%} of a CPU; {foreign} threads of other processes at SCHED_FIFO "
              f">= {args.rt_priority} on the machine), {len(own)} the loop's own"
-             + (f" (the largest {max(g['gap'] for g in own) * 1e3:.1f} ms)" if own else "") if unseen else ""))
+             + (f" (the largest {max(g['gap'] for g in own) * 1e3:.1f} ms; in {long_cycles} of them the "
+                f"cycle itself took more than a period of CPU time)" if own else "") if unseen else ""))
     shown = sorted(found, key=lambda g: (g["seen"], -g["gap"]))[:args.list]
     for g in sorted(shown, key=lambda g: g["t"]):
         how = (f"; thread: on a CPU {g['ran'] * 1e3:.1f}, waiting for one {g['waited'] * 1e3:.1f}, blocked "
