@@ -30,8 +30,10 @@ LATENCY_WINDOW = 1000
 #: period (1 kHz on a busy machine) would get there. Held under it, with room for the loop's
 #: helper threads, such a loop rests between cycles instead: later cycles, overruns, no freeze.
 DUTY_MAX = 0.8
-#: How much busy time (s) the loop may spend ahead of DUTY_MAX: a few long cycles are not held back.
-DUTY_BURST_S = 0.05
+#: How much busy time (s) the loop may spend ahead of DUTY_MAX: a stretch of long cycles shorter
+#: than about half a second is not held back, and no second holds more than DUTY_MAX · 1 s plus
+#: this (90 %), under the kernel's budget.
+DUTY_BURST_S = 0.1
 
 
 class DutyBudget:
