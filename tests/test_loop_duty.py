@@ -105,3 +105,41 @@ def test_the_real_schedule_rests_a_loop_whose_cycles_outlast_the_period():
     longest = max(e - s for s, e in spans)
     assert busy <= DUTY_MAX * span + DUTY_BURST_S + longest
     assert sched.budget.rests > 0 and timing.overruns > 0
+
+
+@pytest.mark.timing
+def test_under_sched_fifo_a_saturated_loop_is_never_frozen_by_the_kernel():
+    """A 1 kHz schedule whose cycles spin 1.2 periods, for 4 s in a SCHED_FIFO thread: without
+    the budget the thread is busy 96 % of the time and Linux's real-time throttling freezes it
+    for the rest of each second (gaps of 45-55 ms, one a second); with it, at most one gap over
+    30 ms in the whole run (a host pause), the busy share within DUTY_MAX and the allowance."""
+    period, seconds = 0.001, 4.0
+    starts: list[float] = []
+    outcome: dict = {}
+
+    def step() -> None:
+        t0 = time.perf_counter()
+        starts.append(t0)
+        while time.perf_counter() - t0 < 1.2 * period:
+            pass
+
+    def body() -> None:
+        import os
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except (AttributeError, OSError) as exc:
+            outcome["skip"] = str(exc)
+            return
+        stop = threading.Event()
+        threading.Timer(seconds, stop.set).start()
+        Scheduler(period, Timing()).run(stop, step, lambda: False)
+
+    th = threading.Thread(target=body)
+    th.start()
+    th.join(seconds + 10)
+    if "skip" in outcome:
+        pytest.skip(f"SCHED_FIFO not allowed: {outcome['skip']}")
+    gaps = [b - a for a, b in zip(starts, starts[1:])]
+    assert sum(1 for g in gaps if g > 0.030) <= 1, sorted(gaps)[-5:]
+    span = starts[-1] + 1.2 * period - starts[0]
+    assert len(starts) * 1.2 * period <= DUTY_MAX * span + DUTY_BURST_S + 0.01
