@@ -177,8 +177,8 @@ async def measure(args, url: str, token: str) -> dict:
         rows = list(csv.DictReader(io.StringIO((await c.get(f"/api/runs/{run_id}/log.csv")).text)))
         last, before_last = rows[-1], rows[-2]
         out["halt_row"] = {
-            "state": last["state"], "valves_zero": all(float(last[f"u{i}"]) == 0.0 for i in range(1, 7)),
-            "cycles_after_last_running_row": round((float(last["t"]) - float(before_last["t"])) / 0.01),
+            "state": last["state"], "valves_zero": all(float(last[f"u{i}_V"]) == 0.0 for i in range(1, 7)),
+            "cycles_after_last_running_row": round((float(last["t_s"]) - float(before_last["t_s"])) / 0.01),
             "previous_state": before_last["state"]}
         await c.post("/api/halt/reset")
 

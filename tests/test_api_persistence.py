@@ -21,6 +21,8 @@ from support.wait import wait_until
 from websockets.sync.client import connect
 
 from control_core.runtime.loop import LOG_COLUMNS
+
+STATE = LOG_COLUMNS.index("state")
 from server.persistence import Store
 
 PAYLOAD = {"masses": [{"weight_kgf": 150.0, "position_cm": [56.0 * 0.9396926207859084, 56.0 * 0.3420201433256687, 0.0]}]}
@@ -66,7 +68,7 @@ def test_everything_survives_a_restart_and_a_killed_run_is_interrupted(start_con
         assert killed["status"] == "interrupted" and killed["halt_reason"] and killed["ended"] is not None
         rows = log_rows(c, killed_id)
         assert len(rows) >= rows_before_kill  # everything flushed before the kill is kept
-        assert rows[-1][1] == "running"
+        assert rows[-1][STATE] == "running"
         assert f"its log ends at t = {float(rows[-1][0]):.2f} s" in killed["halt_reason"]
         # The console starts idle and can run again.
         assert c.get("/api/state").json()["state"] == "idle"
@@ -90,8 +92,8 @@ def test_a_graceful_stop_halts_the_active_run(start_console, tmp_path):
         run = c.get(f"/api/runs/{run_id}").json()
         assert run["status"] == "halted" and run["halt_reason"] == "console shutdown"
         rows = log_rows(c, run_id)
-        assert rows[-1][1] == "halted"
-        assert all(float(v) == 0.0 for v in rows[-1][LOG_COLUMNS.index("u1"):LOG_COLUMNS.index("u6") + 1])
+        assert rows[-1][STATE] == "halted"
+        assert all(float(v) == 0.0 for v in rows[-1][LOG_COLUMNS.index("u1_V"):LOG_COLUMNS.index("u6_V") + 1])
 
 
 def _latest_frame(ws_url: str, seconds: float = 0.3) -> tuple[float, float]:
@@ -158,7 +160,7 @@ def test_killed_mid_run_on_hardware_it_restarts_halted_and_the_log_ends_within_0
             assert spec["payload"] == PAYLOAD and spec["thresholds"] == {"cond_halt": 900.0, "cond_rate_warn": 400.0}
             assert c.get(f"/api/trajectories/{traj_id}").json()["document"] == trajectory["document"]
             rows = log_rows(c, run_id)
-            assert rows[-1][1] == "running"
+            assert rows[-1][STATE] == "running"
             t_last = float(rows[-1][0])
             print(f"\nlog ends {1e3 * (t_kill - t_last):.0f} ms before the kill (at most; t_kill {t_kill:.3f} s)")
             assert t_last >= t_kill - 0.1, (t_last, t_kill)

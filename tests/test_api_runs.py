@@ -56,7 +56,7 @@ def test_whole_path_of_a_script(start_console, loop_host):
             run = console.wait_run(run_id, ("done",), timeout=10)
             rows = read_log(c, run_id)
             assert rows[-1]["state"] == "done"
-            assert float(rows[0]["t"]) < 0 and any(float(r["t"]) == 0.0 for r in rows)
+            assert float(rows[0]["t_s"]) < 0 and any(float(r["t_s"]) == 0.0 for r in rows)
             spreads[controller] = spread_cm(rows)
             metrics[controller] = run["metrics"]
             assert run["controller"] == controller

@@ -18,6 +18,7 @@ from support.modes import ensure_holding
 from support.wait import wait_until
 
 from control_core.config import load_config
+from control_core.runtime.records import LOG_COLUMNS
 
 CFG = load_config()
 RATE_HZ = CFG.control.rate_hz
@@ -66,13 +67,16 @@ def ended(c, sid: str, timeout: float = 10.0) -> dict:
                       what=f"session {sid} ended", detail=lambda: session(c, sid))
 
 
+STATE, U1 = LOG_COLUMNS.index("state"), LOG_COLUMNS.index("u1_V")
+
+
 def log_rows(c, sid: str) -> list[list[str]]:
     r = c.get(f"/api/sessions/{sid}/log.csv")
     assert r.status_code == 200, r.text
     assert r.headers["content-type"].startswith("text/csv")
     assert f'filename="session-{sid}.csv"' in r.headers["content-disposition"]
     lines = r.text.splitlines()
-    assert lines[0].startswith("t,state,r1,")
+    assert lines[0] == ",".join(LOG_COLUMNS)
     return [line.split(",") for line in lines[1:]]
 
 
@@ -117,9 +121,9 @@ def test_engage_move_and_park_are_sessions_with_their_cycles(sessions_console):
     with sessions_console.client() as c:
         for s in done.values():
             assert_rows_match_cycles(c, s)
-        states = {row[1] for row in log_rows(c, done["engage"]["id"])}
+        states = {row[STATE] for row in log_rows(c, done["engage"]["id"])}
         assert states == {"moving", "holding"}, states
-        assert log_rows(c, done["park"]["id"])[-1][1] == "parked"
+        assert log_rows(c, done["park"]["id"])[-1][STATE] == "parked"
         assert current_session(sessions_console) is None        # parked: no session
         page = c.get("/api/sessions", params={"limit": 1, "offset": 1})
         assert [s["id"] for s in page.json()] == [done["move"]["id"]]
@@ -142,8 +146,8 @@ def test_a_halt_ends_the_session_with_its_reason(sessions_console):
         s = ended(c, sid)
         assert s["end_state"] == "halted" and "operator halt" in s["halt_reason"], s
         rows = log_rows(c, sid)
-        assert rows[-1][1] == "halted" and len(rows) == s["rows"]
-        assert [float(v) for v in rows[-1][14:20]] == [0.0] * 6     # u1..u6: valves zero
+        assert rows[-1][STATE] == "halted" and len(rows) == s["rows"]
+        assert [float(v) for v in rows[-1][U1:U1 + 6]] == [0.0] * 6     # u1..u6: valves zero
         assert c.post("/api/halt/reset").status_code == 200
         assert session(c, sid)["rows"] == s["rows"]     # nothing logged to it after its end
 
@@ -167,7 +171,7 @@ def test_a_stream_is_a_session_through_the_hold_after_it(sessions_console):
         assert c.post("/api/engage").status_code == 200        # the next mode command ends it
         s = ended(c, sid)
         assert s["kind"] == "stream" and s["end_state"] == "holding", s
-        states = [row[1] for row in log_rows(c, sid)]
+        states = [row[STATE] for row in log_rows(c, sid)]
         assert states[0] == "streaming" and states[-1] == "holding" and "streaming" in states
         assert_rows_match_cycles(c, s)
         sessions_console.wait_state(("holding",), 60)

@@ -36,7 +36,7 @@ class EndRecord(Record):
 
 
 def row(t: float, state: str) -> tuple:
-    return (t, state) + tuple(float(i) for i in range(len(LOG_COLUMNS) - 2))
+    return (t, 0, state) + tuple(float(i) for i in range(len(LOG_COLUMNS) - 3))
 
 
 REPORT = {"ok": True, "cond_halt": 1000.0, "cond_max": 200.0, "t_cond_max": 1.0, "samples": [], "violations": []}
@@ -70,7 +70,7 @@ def test_recover_marks_active_runs_interrupted_and_cuts_partial_row(tmp_path):
     store.add_run("r2", "t1", {})
     store.finish_run("r2", "done", {"spread_max_cm": 0.1}, None)
     header = ",".join(LOG_COLUMNS)
-    store.log_path("r1").write_text(header + "\n-1.0,homing,1,2\n0.0,running,3,4\n0.01,runn")
+    store.log_path("r1").write_text(header + "\n-1.0,0,homing,1,2\n0.0,1,running,3,4\n0.01,2,runn")
     store.close()
 
     store = Store(tmp_path)
@@ -78,7 +78,7 @@ def test_recover_marks_active_runs_interrupted_and_cuts_partial_row(tmp_path):
     r1, r2 = store.get_run("r1"), store.get_run("r2")
     assert r1["status"] == "interrupted" and r1["halt_reason"]
     assert r2["status"] == "done"
-    assert store.log_path("r1").read_text() == header + "\n-1.0,homing,1,2\n0.0,running,3,4\n"
+    assert store.log_path("r1").read_text() == header + "\n-1.0,0,homing,1,2\n0.0,1,running,3,4\n"
     assert store.recover() == []
     store.close()
 
@@ -116,7 +116,7 @@ def test_writer_logs_rows_follows_status_and_stores_metrics(tmp_path):
     assert run["metrics"] == {"spread_max_cm": 0.004} and run["ended"] is not None
     rows = list(csv.reader(io.StringIO(store.log_path("r1").read_text())))
     assert tuple(rows[0]) == LOG_COLUMNS
-    assert [r[1] for r in rows[1:]] == ["initial_test", "homing", "running", "running", "halted"]
+    assert [r[2] for r in rows[1:]] == ["initial_test", "homing", "running", "running", "halted"]
     assert float(rows[-1][0]) == 0.05
     store.close()
 

@@ -24,7 +24,7 @@ CHECK = {"ok": True, "violations": []}
 
 
 def _row(k: int) -> bytes:
-    values = [f"{k * 0.01:.2f}", "running"] + [f"{(k % 997) * 0.001:.6f}"] * (len(LOG_COLUMNS) - 2)
+    values = [f"{k * 0.01:.2f}", str(k), "running"] + [f"{(k % 997) * 0.001:.6f}"] * (len(LOG_COLUMNS) - 3)
     return (",".join(values) + "\n").encode()
 
 

@@ -143,7 +143,7 @@ def test_experiment1_run_then_halt(dashboard, browser_console, host_noise):
     # The run's log ends with the halt cycle, valves zero.
     rows = list(csv.DictReader(io.StringIO(httpx.get(f"{browser_console}/api/runs/{run_id}/log.csv").text)))
     assert rows and rows[-1]["state"] == "halted"
-    assert all(float(rows[-1][f"u{i}"]) == 0.0 for i in range(1, 7))
+    assert all(float(rows[-1][f"u{i}_V"]) == 0.0 for i in range(1, 7))
 
     # Reset asks for confirmation, then the console is idle again.
     page.click("[data-testid=reset-btn]")

@@ -88,8 +88,8 @@ def test_each_sensor_fault_halts_with_its_reason_valves_zero_data_kept(tmp_path,
         assert run["metrics"]["status"] == "halted" and run["ended"] is not None
         rows = list(csv.reader(io.StringIO(store.log_path("r").read_text())))
         assert tuple(rows[0]) == LOG_COLUMNS
-        assert rows[-1][1] == "halted" and [r[1] for r in rows[1:]].count("halted") == 1
-        assert all(float(v) == 0.0 for v in rows[-1][LOG_COLUMNS.index("u1"):LOG_COLUMNS.index("u6") + 1])
+        assert rows[-1][STATE] == "halted" and [r[STATE] for r in rows[1:]].count("halted") == 1
+        assert all(float(v) == 0.0 for v in rows[-1][LOG_COLUMNS.index("u1_V"):LOG_COLUMNS.index("u6_V") + 1])
         assert len(rows) - 1 == rec.cycle - 1  # every cycle from the run's first (cycle 2) to the halt cycle
         print(f"\nFAULT | {kind} {link}{'' if value is None else f' value {value:g}'} | "
               f"{rec.cycle - cycles_before} cycle(s) | {loop.halt_reason}")

@@ -559,8 +559,8 @@ def test_console_halt_port_halts_a_run(halt_port_console, clients):
     log = anon.get(f"/api/runs/{run_id}/log.csv").text.strip().splitlines()
     header, last, before = log[0].split(","), log[-1].split(","), log[-2].split(",")
     row = dict(zip(header, last))
-    assert row["state"] == "halted" and all(float(row[f"u{i}"]) == 0.0 for i in range(1, 7)), row
-    assert abs(float(row["t"]) - float(dict(zip(header, before))["t"]) - 0.01) < 1e-6
+    assert row["state"] == "halted" and all(float(row[f"u{i}_V"]) == 0.0 for i in range(1, 7)), row
+    assert abs(float(row["t_s"]) - float(dict(zip(header, before))["t_s"]) - 0.01) < 1e-6
     reset(auth)
 
 

@@ -60,7 +60,7 @@ def test_serve_on_a_modbus_unit_runs_experiment1_through_the_api(start_console, 
             assert rows[-1]["state"] == "done" and sum(r["state"] == "running" for r in rows) == 601
             # Ideal plant behind 16-bit registers: the links stay together within a few counts.
             assert spread_cm(rows) < 0.01 and run["metrics"]["spread_max_cm"] < 0.01
-            assert abs(float(rows[-1]["xi1"]) + 74.68 - 101.86) < 0.05   # z = 95 cm: l = 101.86 cm (paper)
+            assert abs(float(rows[-1]["xi1_cm"]) + 74.68 - 101.86) < 0.05   # z = 95 cm: l = 101.86 cm (paper)
     finally:
         stats = emulator.stop()
     assert stats["fault"] is None and stats["writes"] > 900 and stats["writes_refused"] == 0

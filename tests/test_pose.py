@@ -22,7 +22,7 @@ def test_the_fields_and_units_are_the_ones_everywhere():
     for other in (loop.POSE_NAMES, records.POSE_NAMES, run_metrics.POSE_NAMES, geometry.POSE_FIELDS,
                   stream_format.POSE_FIELDS, trajectory.FIELDS[1:], tuple(Pose.model_fields)):
         assert tuple(other) == pose.POSE_FIELDS
-    assert records.LOG_COLUMNS[-7:] == pose.POSE_FIELDS + ("cond",)
+    assert records.LOG_COLUMNS[-8:] == tuple(f"{p}_{pose.POSE_UNITS[p]}" for p in pose.POSE_FIELDS) + ("cond", "calibration")
     assert tuple(POSE_FIELD_TEXT) == pose.POSE_FIELDS
     assert all(text.endswith(", " + pose.POSE_UNITS[name]) for name, text in POSE_FIELD_TEXT.items())
     assert set(pose.POSE_UNITS.values()) == {"cm", "deg"} and set(pose.CORE_UNITS.values()) == {"cm", "rad"}

@@ -231,8 +231,8 @@ def _stall_mid_run(console) -> dict:
         assert "control loop stalled" in run["halt_reason"], run["halt_reason"]
         rows = c.get(f"/api/runs/{run_id}/log.csv").text.strip().split("\n")
         last = rows[-1].split(",")
-        assert last[1] == "halted"
-        u = last[LOG_COLUMNS.index("u1"):LOG_COLUMNS.index("u6") + 1]
+        assert last[LOG_COLUMNS.index("state")] == "halted"
+        u = last[LOG_COLUMNS.index("u1_V"):LOG_COLUMNS.index("u6_V") + 1]
         assert all(float(v) == 0.0 for v in u)
         assert run["metrics"]["loop"]["stalls"] >= 1
         # The real largest gap between cycle starts is reported (on a free-running unit the

@@ -52,7 +52,8 @@ class Recorder:
                           t=run.time(cycle) if failed and run is not None else cmd.t, state=state, r=cmd.r, xi=xi,
                           u=cmd.u, k=cmd.k, f=f, pose=pose, cond=cond, margins=margins, pose_cmd=cmd.pose_cmd,
                           warnings=tuple(warnings), halt_reason=self.latch.reason, run_end=run_end,
-                          session=session, session_end=session_end)
+                          session=session, session_end=session_end, u_cmd=cmd.u_cmd,
+                          calibration=run.spec.calibration_id if run is not None else None)
         sink = self.owner.record_sink
         if (run is not None or session is not None) and sink is not None:
             try:

@@ -9,21 +9,47 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.pose import POSE_FIELDS, pose_from_dict, pose_to_dict
+from ..model.pose import POSE_FIELDS, POSE_UNITS, pose_from_dict, pose_to_dict
 from .metrics import POSE_NAMES, RunEnd
 from ..model.statics import Payload
 
-__all__ = ["RunSpec", "CycleRecord", "LoopStatus", "LOG_COLUMNS", "POSE_NAMES", "pose_to_dict", "pose_from_dict"]
+__all__ = ["RunSpec", "CycleRecord", "LoopStatus", "LOG_COLUMNS", "LOG_UNITS", "log_column", "POSE_NAMES",
+           "pose_to_dict", "pose_from_dict"]
 
+
+#: The per-link quantities of a log row and the unit suffix of their columns.
+_PER_LINK: tuple[tuple[str, str], ...] = (
+    ("r", "cm"), ("xi", "cm"), ("u_cmd", "V"), ("u", "V"), ("k", "V_per_cm"), ("f", "kgf"),
+    ("push_margin", "kgf"), ("pull_margin", "kgf"))
+_PLAIN = ("cycle", "state", "cond", "calibration")
+_SUFFIX: dict[str, str] = {"t": "s", **dict(_PER_LINK), **POSE_UNITS}
+
+
+def log_column(name: str, link: int | None = None) -> str:
+    """The log.csv column of a quantity, named with its unit: ``log_column("u", 1)`` → "u1_V",
+    ``log_column("t")`` → "t_s", ``log_column("alpha")`` → "alpha_deg", ``log_column("cond")`` →
+    "cond". KeyError for an unknown quantity or a per-link one without its link (1-6)."""
+    if name in _PLAIN and link is None:
+        return name
+    per_link = name in dict(_PER_LINK)
+    if name not in _SUFFIX or per_link != (link is not None) or (per_link and link not in range(1, 7)):
+        raise KeyError(f"no log.csv column for {name!r}" + (f" link {link!r}" if link is not None else ""))
+    return f"{name}{link if per_link else ''}_{_SUFFIX[name]}"
+
+
+#: The columns of a run's (and a session's) log.csv, each named with its unit (docs/API.md log.csv):
+#: trajectory time, cycle number, state; per link the reference, the length, the valve command before
+#: and after saturation, the gain, the static force and the push and pull load margins; the pose
+#: estimated on-line (cm, deg), cond(D) (dimensionless) and the calibration in force (its id or empty).
 LOG_COLUMNS: tuple[str, ...] = (
-    ("t", "state")
-    + tuple(f"r{i}" for i in range(1, 7))
-    + tuple(f"xi{i}" for i in range(1, 7))
-    + tuple(f"u{i}" for i in range(1, 7))
-    + tuple(f"k{i}" for i in range(1, 7))
-    + tuple(f"f{i}" for i in range(1, 7))
-    + POSE_FIELDS + ("cond",)
-)
+    (log_column("t"), "cycle", "state")
+    + tuple(log_column(q, i) for q, _ in _PER_LINK for i in range(1, 7))
+    + tuple(log_column(p) for p in POSE_FIELDS) + ("cond", "calibration"))
+
+#: The unit of each column of LOG_COLUMNS as text ("" for a dimensionless or text column).
+LOG_UNITS: dict[str, str] = {c: "" if c in _PLAIN else c.rsplit("_", 1)[1].replace("V_per_cm", "V/cm")
+                             for c in LOG_COLUMNS}
+LOG_UNITS.update({log_column("k", i): "V/cm" for i in range(1, 7)})
 
 
 @dataclass(frozen=True)
@@ -34,6 +60,8 @@ class RunSpec:
     V/cm) or "computed_force" (eq. (46) with τ in s; None → the default τ of eq. (49)).
     feedforward : the reference's link speeds fed forward (docs/SPEC.md section 21); False is the
     paper's law u = k·e.
+    calibration_id : the calibration in force for the run (its id), None while none is active;
+    every log row of the run names it.
     """
 
     run_id: str
@@ -42,10 +70,13 @@ class RunSpec:
     gain: float = 1.8
     tau: float | None = None
     feedforward: bool = False
+    calibration_id: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.feedforward, bool):
             raise ValueError(f"feedforward must be true or false, got {self.feedforward!r}")
+        if self.calibration_id is not None and (not isinstance(self.calibration_id, str) or not self.calibration_id):
+            raise ValueError(f"calibration_id must be a non-empty text or null, got {self.calibration_id!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,14 +109,21 @@ class CycleRecord:
     run_end: RunEnd | None = None
     session: str | None = None
     session_end: bool = False
+    u_cmd: np.ndarray | None = None
+    calibration: str | None = None
 
     @property
     def row(self) -> tuple:
         """The log.csv row in LOG_COLUMNS order (pose angles in degrees)."""
         p = self.pose.tolist()
-        return ((round(self.t, 6), self.state) + tuple(self.r.tolist()) + tuple(self.xi.tolist())
-                + tuple(self.u.tolist()) + tuple(self.k.tolist()) + tuple(self.f.tolist())
-                + (p[0], p[1], p[2], math.degrees(p[3]), math.degrees(p[4]), math.degrees(p[5]), self.cond))
+        u = self.u.tolist()
+        u_cmd = u if self.u_cmd is None else self.u_cmd.tolist()
+        m = np.asarray(self.margins, dtype=float)
+        return ((round(self.t, 6), self.cycle, self.state) + tuple(self.r.tolist()) + tuple(self.xi.tolist())
+                + tuple(u_cmd) + tuple(u) + tuple(self.k.tolist()) + tuple(self.f.tolist())
+                + tuple(m[:, 0].tolist()) + tuple(m[:, 1].tolist())
+                + (p[0], p[1], p[2], math.degrees(p[3]), math.degrees(p[4]), math.degrees(p[5]), self.cond,
+                   self.calibration or ""))
 
 
 @dataclass(frozen=True)

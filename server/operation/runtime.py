@@ -37,6 +37,7 @@ from .control import ControlAuthority
 from .experiments import ExperimentRunner
 from ..persistence.journal import UNAUTHENTICATED_BURST, UNAUTHENTICATED_INTERVAL_S, Journal
 from .limits import check_payload_at_pose, compact_report
+from .run_record import canonical_sha256, config_sha256, run_spec_document, software_version, changes_since
 from ..loop_host.handle import LoopHandle, ThreadedLoop
 from ..loop_host.process import LoopProcess
 from ..persistence.motion_marker import MotionMarker
@@ -174,6 +175,9 @@ class Runtime:
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
+        self.config_sha256 = config_sha256(self.cfg)
+        #: The calibration in force (its id), recorded with every run started; None while none is active.
+        self.calibration_id: str | None = None
 
     @property
     def mode(self) -> str:
@@ -340,16 +344,51 @@ class Runtime:
                            f"({check.get('violation_count', len(check['violations']))} violation(s))",
                 "violations": check["violations"]})
         computed_force = controller == "computed_force"
+        tau_given = tau is not None
         if computed_force and tau is None:
             tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
-                       tau=tau if computed_force else None, feedforward=feedforward)
-        self.store.add_run(spec.run_id, trajectory_id, {
-            "trajectory_id": trajectory_id, "trajectory_name": traj.name, "controller": controller,
-            "gain": None if computed_force else gain, "tau": spec.tau, "feedforward": feedforward, "payload": self.loop.payload.to_document(),
-            "thresholds": self.loop.thresholds()})
+                       tau=tau if computed_force else None, feedforward=feedforward,
+                       calibration_id=self.calibration_id)
+        self.store.add_run(spec.run_id, trajectory_id, run_spec_document(
+            trajectory_id=trajectory_id, trajectory=record["document"], trajectory_name=traj.name,
+            controller=controller, gain=None if computed_force else gain, tau=spec.tau, tau_given=tau_given,
+            feedforward=feedforward, payload=self.loop.payload.to_document(), thresholds=self.loop.thresholds(),
+            calibration_id=spec.calibration_id, cfg=self.cfg))
         self._start_recorded_run(spec)
         return spec.run_id
+
+    def conditions_now(self, trajectory_document: dict | None) -> dict:
+        """The conditions a run started now would record (the keys of a run's spec that can change:
+        payload, thresholds, calibration, configuration, software; the trajectory's hash when its
+        document is given)."""
+        now = {"payload": self.loop.payload.to_document(), "thresholds": self.loop.thresholds(),
+               "calibration_id": self.calibration_id, "config_sha256": self.config_sha256,
+               "software_version": software_version()}
+        if trajectory_document is not None:
+            now["trajectory_sha256"] = canonical_sha256(trajectory_document)
+        return now
+
+    def recheck_run(self, run_id: str) -> dict:
+        """A stored run checked again with the payload and halt threshold it ran with, and what
+        changed since: {"run_id", "check" (the safety report), "then" (the run's conditions),
+        "now" (the conditions in force), "changes" (run_record.changes_since)}. RunRefused 404
+        for an unknown run or a trajectory no longer stored."""
+        run = self.store.get_run(run_id)
+        if run is None:
+            raise RunRefused(404, f"no run {run_id!r}")
+        record = self.store.get_trajectory(run["trajectory_id"])
+        if record is None:
+            raise RunRefused(404, f"run {run_id!r}: its trajectory {run['trajectory_id']!r} is no longer stored")
+        spec = run["spec"]
+        payload = Payload.from_document(spec.get("payload")) if spec.get("payload") is not None else self.loop.payload
+        cond_halt = (spec.get("thresholds") or {}).get("cond_halt")
+        check = self.checks.check(parse_document(record["document"]), payload=payload, cond_halt=cond_halt,
+                                  feedforward=bool(spec.get("feedforward", False)))
+        now = self.conditions_now(record["document"])
+        then = {k: spec.get(k) for k in now if k in spec}
+        then.setdefault("payload", payload.to_document())
+        return {"run_id": run_id, "check": check, "then": then, "now": now, "changes": changes_since(then, now)}
 
     def _require_start_state(self) -> None:
         state = self.loop.state

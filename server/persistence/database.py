@@ -50,6 +50,10 @@ log = logging.getLogger(__name__)
 ACTIVE_STATUSES = RUN_STATES
 FINAL_STATUSES = tuple(s for s in RUN_STATUSES if s not in RUN_STATES)
 EXPERIMENT_STATUSES = ("computing", "done", "failed", "interrupted")
+#: What a run's record shows of the conditions its spec recorded (server/operation/run_record.py);
+#: null for a run recorded before they were.
+RUN_SPEC_FIELDS = ("trajectory_name", "trajectory_sha256", "payload", "payload_kgf", "thresholds", "tau_source",
+                   "calibration_id", "config_sha256", "software_version")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS trajectories (
@@ -288,7 +292,9 @@ class Store(SessionTable):
         return {"id": row["id"], "trajectory_id": row["trajectory_id"], "status": row["status"],
                 "created": row["created"], "ended": row["ended"], "halt_reason": row["halt_reason"],
                 "controller": spec.get("controller"), "gain": spec.get("gain"), "tau": spec.get("tau"),
-                "feedforward": bool(spec.get("feedforward", False)), "spec": spec, "metrics": json.loads(row["metrics"]) if row["metrics"] else None}
+                "feedforward": bool(spec.get("feedforward", False)), "spec": spec,
+                **{k: spec.get(k) for k in RUN_SPEC_FIELDS},
+                "metrics": json.loads(row["metrics"]) if row["metrics"] else None}
 
     def get_run(self, run_id: str) -> dict | None:
         row = self._one("SELECT * FROM runs WHERE id = ?", (run_id,))

@@ -18,8 +18,8 @@ from control_core.model.statics import unbalanced_payload
 from support.arming import arm
 
 FRAME_KEYS = {"t", "state", "xi", "r", "u", "k", "f", "pose", "cond", "warnings", "loop"}
-U = [f"u{i}" for i in range(1, 7)]
-XI = [f"xi{i}" for i in range(1, 7)]
+U = [f"u{i}_V" for i in range(1, 7)]
+XI = [f"xi{i}_cm" for i in range(1, 7)]
 
 
 def unbalanced_document() -> dict:
@@ -72,8 +72,8 @@ def assert_halt_cycle_is_next(rows: list[dict], t_seen: float) -> dict:
     assert all(float(last[k]) == 0.0 for k in U)
     before = rows[-2]
     assert before["state"] == "running" and any(float(before[k]) != 0.0 for k in U)
-    assert float(last["t"]) - float(before["t"]) == pytest.approx(0.01, abs=1e-6)  # the very next cycle
-    assert 0.0 <= float(last["t"]) - t_seen < 0.1  # within a few cycles of the request
+    assert float(last["t_s"]) - float(before["t_s"]) == pytest.approx(0.01, abs=1e-6)  # the very next cycle
+    assert 0.0 <= float(last["t_s"]) - t_seen < 0.1  # within a few cycles of the request
     return last
 
 

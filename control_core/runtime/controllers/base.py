@@ -39,7 +39,8 @@ class CycleInput:
 class Command:
     """A controller's output for one cycle: reference r (cm), gains k (V/cm), valves u (V), the
     reference pose (cm, rad) or None, trajectory time t (s); ``fault`` halts the loop with that
-    reason; ``finished`` hands the slot back (no controller active); ``successor`` takes over."""
+    reason; ``finished`` hands the slot back (no controller active); ``successor`` takes over;
+    ``u_cmd`` the valve command before saturation, V (None: the same as u)."""
 
     r: np.ndarray
     k: np.ndarray
@@ -49,6 +50,7 @@ class Command:
     fault: str | None = None
     finished: bool = False
     successor: "LoopController | None" = None
+    u_cmd: np.ndarray | None = None
 
 
 def rest(r: np.ndarray | None = None, pose_cmd: np.ndarray | None = None, t: float = 0.0, **kw) -> Command:
@@ -105,8 +107,9 @@ class LoopController:
 
 def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray, warnings: list,
            rdot: np.ndarray | None = None):
-    """Gains k (V/cm), valves u = k·e (V) saturated at ±u_max, whether it saturated, and a fault:
-    (None, None, False, reason) after a load-margin fault.
+    """Gains k (V/cm), valves u = k·e (V) saturated at ±u_max, whether it saturated, a fault and
+    the command before saturation (V, the same array as u when it did not saturate):
+    (None, None, False, reason, None) after a load-margin fault.
 
     ``rdot`` (cm/s, None: no feedforward): the reference's link speeds fed forward
     (docs/SPEC.md section 21): with a law that has a τ (computed force) u = k·(e + τ·ṙ), the
@@ -124,17 +127,16 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
             k = law.gains(f, e)
             u = k * e + feedforward_voltage(f, rdot, ctx.cfg.actuator)
     except LoadMarginFault as exc:
-        return None, None, False, f"load margin fault: {exc}"
+        return None, None, False, f"load margin fault: {exc}", None
     u_max = ctx.u_max
     ul = u.tolist()
     if max(ul) > u_max or min(ul) < -u_max:
         # The amplifier's input range is a physical limit: the command is saturated there,
         # and the operator is told (a warning each cycle it happens).
         sat = np.abs(u) > u_max
-        u = np.clip(u, -u_max, u_max)
         warnings.append("valve saturated on link(s) " + ",".join(str(i + 1) for i in np.flatnonzero(sat)))
-        return k, u, True, None
-    return k, u, False, None
+        return k, np.clip(u, -u_max, u_max), True, None, u
+    return k, u, False, None, u
 
 
 def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) -> float:

@@ -124,10 +124,10 @@ def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: Cycle
     r = inverse_kinematics(ctx.geom, pose_cmd) - ctx.retracted
     # With feedforward, ṙ = J(q)·q̇: the generator's pose velocity through the link Jacobian.
     rdot = length_jacobian(ctx.geom, pose_cmd) @ path.velocity if path.feedforward else None
-    k, u, _, fault = valves(ctx, law, r - inp.xi, inp.f, inp.warnings, rdot)
+    k, u, _, fault, u_cmd = valves(ctx, law, r - inp.xi, inp.f, inp.warnings, rdot)
     if fault is not None:
         return Command(r, np.zeros(6), np.zeros(6), pose_cmd, 0.0, fault=fault, finished=True)
-    return Command(r, k, u, pose_cmd, 0.0)
+    return Command(r, k, u, pose_cmd, 0.0, u_cmd=u_cmd)
 
 
 def motion_status(kind: str, label: str, path: MotionPath, law: Controller) -> dict:

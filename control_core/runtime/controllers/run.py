@@ -113,11 +113,11 @@ class RunController(LoopController):
             pose_cmd, r = self.homing_from, self.r_at_rest
         if state not in ("homing", "running"):
             return rest(r, pose_cmd, t)
-        k, u, saturated, fault = valves(self.ctx, self.law, r - inp.xi, inp.f, inp.warnings, rdot)
+        k, u, saturated, fault, u_cmd = valves(self.ctx, self.law, r - inp.xi, inp.f, inp.warnings, rdot)
         if fault is not None:
             return rest(r, pose_cmd, t, fault=fault)
         self.metrics.saturated_cycles += saturated
-        return Command(r, k, u, pose_cmd, t)
+        return Command(r, k, u, pose_cmd, t, u_cmd=u_cmd)
 
     def end(self, status: str, cycle: int, halt_reason: str | None, period_ms: float) -> RunEnd:
         """Close the run: its metrics and the run's end (done or halted)."""

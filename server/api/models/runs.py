@@ -175,6 +175,41 @@ class RunRecord(_Response):
     created: float = Field(description="start time, s since the Unix epoch")
     ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
+    trajectory_name: str | None = Field(None, description="name of the trajectory run (text)")
+    trajectory_sha256: str | None = Field(None, description="sha256 of the canonical form of the trajectory "
+                                                            "document run (hex text)")
+    payload: PayloadDocument | None = Field(None, description="the payload in force for the run: point masses "
+                                                              "(weight kgf, position cm in {P})")
+    payload_kgf: float | None = Field(None, description="total weight of that payload, kgf")
+    thresholds: Thresholds | None = Field(None, description="the on-line thresholds in force for the run "
+                                                            "(cond_halt dimensionless, cond_rate_warn 1/s)")
+    tau_source: Literal["given", "default"] | None = Field(
+        None, description="where τ came from: given in the request, or the default of (49); null for the "
+                          "constant gain (text)")
+    calibration_id: str | None = Field(None, description="the calibration in force for the run, null when none "
+                                                         "was active (text)")
+    config_sha256: str | None = Field(None, description="sha256 of the canonical form of the configuration "
+                                                        "the console ran with (hex text)")
+    software_version: str | None = Field(None, description="the console's version (text)")
+
+
+class RunChange(_Response):
+    what: str = Field(description="what changed (text): payload, thresholds.cond_halt, thresholds.cond_rate_warn, "
+                                  "configuration, trajectory, calibration or software_version")
+    then: Any = Field(description="its value for the run (payload document, number, hash or text)")
+    now: Any = Field(description="its value in force now (same kind)")
+    message: str = Field(description="the change in words, with units (text)")
+
+
+class RunRecheck(_Response):
+    """A stored run checked again with the payload and halt threshold it ran with."""
+
+    run_id: str = Field(description="identifier of the run (text)")
+    check: SafetyReport = Field(description="the safety report with the run's payload and cond_halt (t in s, cm, kgf)")
+    then: dict[str, Any] = Field(description="the run's conditions: payload (kgf, cm), thresholds, calibration_id, "
+                                             "config_sha256, software_version, trajectory_sha256")
+    now: dict[str, Any] = Field(description="the same in force now")
+    changes: list[RunChange] = Field(description="what differs between then and now (empty: nothing)")
 
 
 class SessionRecord(_Response):
