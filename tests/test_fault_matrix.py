@@ -25,6 +25,7 @@ from server.persistence import RecordQueue, RunLogWriter, Store
 BASE = load_config()
 CFG = BASE.model_copy(update={"control": BASE.control.model_copy(update={"initial_test_s": 0.3})})
 GEOM = Geometry.from_config(CFG)
+STATE = LOG_COLUMNS.index("state")
 
 #: (fault kind, channel, value, expected reason part, cycles allowed)
 MATRIX = [

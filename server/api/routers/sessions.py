@@ -40,8 +40,9 @@ def get_session(session_id: str, store: StoreDep) -> dict:
 
 @router.get("/{session_id}/log.csv", response_class=Response, responses={
     200: {"content": {"text/csv": {}}, "description": "one row per control cycle, the columns of a run's "
-          "log.csv: t s (0), state, r1..r6 cm, xi1..xi6 cm, u1..u6 V, k1..k6 V/cm, f1..f6 kgf, x y z cm, "
-          "alpha beta gamma deg, cond"},
+          "log.csv (t_s is 0): t_s, cycle, state, r1_cm.., xi1_cm.., u_cmd1_V.., u1_V.., k1_V_per_cm.., "
+          "f1_kgf.., push_margin1_kgf.., pull_margin1_kgf.., x_cm y_cm z_cm, alpha_deg beta_deg gamma_deg, cond, "
+          "calibration"},
     404: {"description": "no such session"}})
 def get_session_log(session_id: str, runtime: RuntimeDep, store: StoreDep) -> Response:
     """Every control cycle of the session logged so far (complete rows only, as of the request); a

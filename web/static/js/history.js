@@ -1,6 +1,8 @@
-// The run history: one row per run with the trajectory's name, the controller, the metrics of
-// the running phase ("—" when the run never reached it), the log, and a re-run button that loads
-// the run's trajectory and controller into the run strip (the operator then presses Run).
+// The run history: one row per run with a box to tick it for the comparison, the trajectory's name,
+// the controller with its parameter and feedforward, the payload it ran with, the metrics of the
+// running phase ("—" when the run never reached it), the log (csv, its metadata, MCAP), and a
+// re-run button that loads the run's trajectory and controller into the run strip (the operator
+// then presses Run).
 
 import { el, fmtDateTime, fmtNum, MISSING } from "./format.js";
 import { poseKeysIn, poseLabel } from "./vocabulary.js";
@@ -27,33 +29,75 @@ function metricItems(m) {
   return items;
 }
 
-function controllerText(run) {
+export function controllerText(run) {
   if (run.controller === "constant") return `constant, k = ${run.gain != null ? `${run.gain} V/cm` : MISSING}`;
-  if (run.controller === "computed_force") return `computed force, τ = ${run.tau != null ? `${(+run.tau).toFixed(4)} s` : MISSING}`;
+  if (run.controller === "computed_force") {
+    const source = run.tau_source === "default" ? " (default of (49))" : run.tau_source === "given" ? " (given)" : "";
+    return `computed force, τ = ${run.tau != null ? `${(+run.tau).toFixed(4)} s` : MISSING}${source}`;
+  }
   return run.controller ?? MISSING;
 }
 
-/** names: Map trajectory id → name; onRerun(run): load it for a new run. */
-export function renderRuns(tbody, runs, names, onRerun) {
+export function feedforwardText(run) {
+  return `feedforward ${run.feedforward ? "on" : "off"}`;
+}
+
+/** The payload a run ran with, in words: "150 kgf (1 mass)", "none (bare platform)", "—" when not recorded. */
+export function payloadText(run) {
+  const masses = run?.payload?.masses;
+  if (!Array.isArray(masses)) return MISSING;
+  if (!masses.length) return "none (bare platform)";
+  const total = Number.isFinite(run.payload_kgf) ? run.payload_kgf : masses.reduce((a, m) => a + (+m.weight_kgf || 0), 0);
+  return `${fmtNum(total, 1)} kgf (${masses.length} mass${masses.length === 1 ? "" : "es"})`;
+}
+
+/** The payload's masses in full, for a tooltip: "150 kgf at (30, 0, 0) cm; …". */
+export function payloadDetail(run) {
+  const masses = run?.payload?.masses;
+  if (!Array.isArray(masses) || !masses.length) return payloadText(run);
+  return masses.map((m) => `${fmtNum(m.weight_kgf, 1)} kgf at (${(m.position_cm ?? []).map((v) => fmtNum(v, 1)).join(", ")}) cm in {P}`).join("; ");
+}
+
+function logLinks(run) {
+  const id = encodeURIComponent(run.id);
+  return el("td", { class: "left logs" },
+    el("a", { href: `/api/runs/${id}/log.csv`, download: `run-${run.id}.csv`, text: "log.csv" }), " ",
+    el("a", { href: `/api/runs/${id}/log.json`, download: `run-${run.id}.json`, text: "log.json",
+      title: "log.csv's metadata: the run's record and each column's unit" }), " ",
+    el("a", { href: `/api/runs/${id}/export?format=mcap`, download: `run-${run.id}.mcap`, text: "MCAP",
+      title: "the run as MCAP (Foxglove)" }));
+}
+
+/** names: Map trajectory id → name; onRerun(run): load it for a new run; ticked: Set of run ids
+ *  ticked for the comparison (kept across refreshes); onTick(): a box changed. */
+export function renderRuns(tbody, runs, names, onRerun, ticked = new Set(), onTick = () => {}) {
   tbody.replaceChildren();
   for (const run of runs) {
     const metrics = el("td", { class: "metrics left" });
     const items = metricItems(run.metrics);
     if (items.length) for (const item of items) metrics.append(el("span", { text: item }));
     else metrics.textContent = MISSING;
-    const id = encodeURIComponent(run.id);
-    const log = el("td", {}, el("a", { href: `/api/runs/${id}/log.csv`, download: `run-${run.id}.csv`, text: "log.csv" }));
-    const name = names.get(run.trajectory_id);
+    const name = names.get(run.trajectory_id) ?? run.trajectory_name;
     const rerun = el("button", { class: "small-btn", "data-rerun": String(run.id), text: "re-run…",
-      title: "load this run's trajectory and controller into the run strip" });
+      title: "load this run's trajectory and controller into the run strip, checked with the payload it ran with" });
     rerun.addEventListener("click", () => onRerun(run));
+    const tick = el("input", { type: "checkbox", "data-compare": String(run.id), "aria-label": `compare run ${run.id}` });
+    tick.checked = ticked.has(run.id);
+    tick.addEventListener("change", () => {
+      if (tick.checked) ticked.add(run.id); else ticked.delete(run.id);
+      onTick();
+    });
     const status = `${run.status ?? MISSING}${run.halt_reason ? ` — ${run.halt_reason}` : ""}`;
+    const controller = el("td", { class: "left" }, el("div", { text: controllerText(run) }),
+      el("div", { class: "hint", text: feedforwardText(run) }));
     tbody.append(el("tr", { "data-run": String(run.id), "data-status": String(run.status ?? "") },
+      el("td", {}, tick),
       el("td", { class: "left", text: String(run.id) }),
       el("td", { class: `left status-${run.status}`, text: status }),
-      el("td", { class: "left", text: controllerText(run) }),
+      controller,
+      el("td", { class: "left", "data-payload": "", text: payloadText(run), title: payloadDetail(run) }),
       el("td", { class: "left", text: name ?? `${run.trajectory_id ?? MISSING} (name unknown)`, title: String(run.trajectory_id ?? "") }),
       el("td", { class: "left", text: fmtDateTime(run.created) }),
-      metrics, log, el("td", {}, rerun)));
+      metrics, logLinks(run), el("td", {}, rerun)));
   }
 }

@@ -15,10 +15,11 @@ import { confirmDialog } from "./dialog.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { $, el, fmtPlain, setText, showMsg } from "./format.js";
 import { renderRuns } from "./history.js";
+import { CompareView } from "./compare.js";
 import { renderSessions } from "./sessions.js";
 import { LinksTable, updatePoseTable } from "./links.js";
 import { SafetyReportView } from "./report.js";
-import { loadForRerun, wireRun } from "./runctl.js";
+import { loadForRerun, wireRerunNote, wireRun } from "./runctl.js";
 import { app, handleAuthError, loadSession, onControls, renderControl, updateControls, wireControl, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
 import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
@@ -269,6 +270,8 @@ function fitCharts() {
 
 // ---------------------------------------------------------------- history and configuration
 
+const compareView = new CompareView();
+const ticked = new Set();   // runs ticked in the history for the comparison
 let runsInFlight = false;
 async function refreshRuns() {
   if (runsInFlight) return;
@@ -278,7 +281,8 @@ async function refreshRuns() {
     app.runs = Array.isArray(res) ? res : [];
     const names = trajectoryNames();
     if (app.runs.some((r) => !names.has(r.trajectory_id))) await refreshTrajectories();
-    renderRuns($("runs-table").querySelector("tbody"), app.runs, trajectoryNames(), loadForRerun);
+    renderRuns($("runs-table").querySelector("tbody"), app.runs, trajectoryNames(), loadForRerun, ticked,
+      () => compareView.updateButton());
   } catch { /* the next refresh tries again */ } finally {
     runsInFlight = false;
   }
@@ -386,6 +390,8 @@ async function start() {
   $("telemetry-status").textContent = "telemetry: connecting";
   wireTrajectory();
   wireRun();
+  compareView.wire(ticked);
+  wireRerunNote();
   wirePayload();
   wireThresholds();
   wireModes();

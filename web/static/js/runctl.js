@@ -101,6 +101,7 @@ async function showRunTau(runId, isDefault) {
 /** A run of the history into the run strip: its trajectory, controller and gain or τ. */
 export async function loadForRerun(run) {
   window.scrollTo({ top: 0 });
+  $("rerun-note").hidden = true;
   const ok = await loadStored(run.trajectory_id);
   if (!ok) { showMsg("run-msg", `Re-run: trajectory ${run.trajectory_id} is no longer stored.`, false); return; }
   const ctl = run.controller === "computed_force" ? "computed_force" : "constant";
@@ -110,4 +111,40 @@ export async function loadForRerun(run) {
   showMsg("run-msg", `Loaded run ${run.id} for a re-run: check the report, then press Run.`, true);
   updateControls();
   $("run-btn").focus();
+  await showRecheck(run);
+}
+
+/** The re-run's verdict with the payload and threshold the run ran with, and what changed since. */
+async function showRecheck(run) {
+  let res;
+  try {
+    res = await request("GET", `/api/runs/${encodeURIComponent(run.id)}/recheck`, { timeoutMs: 20000 });
+  } catch (exc) {
+    $("rerun-text").textContent = `Re-run of run ${run.id}: it could not be checked with the payload it ran with `
+      + `(${exc.status || "no answer"}: ${exc.message}). Check the report above, then press Run.`;
+    $("rerun-note").hidden = false;
+    $("rerun-note").dataset.recheck = "error";
+    return;
+  }
+  const check = res.check ?? {};
+  const kgf = Number.isFinite(check.payload_kgf) ? `${fmtNum(check.payload_kgf, 1)} kgf` : "its payload";
+  const count = Number.isInteger(check.violation_count) ? check.violation_count : (check.violations ?? []).length;
+  const verdict = check.ok ? "PASS" : `FAIL — ${count} violation${count === 1 ? "" : "s"}`;
+  const changes = Array.isArray(res.changes) ? res.changes : [];
+  const since = changes.length ? `Changed since: ${changes.map((c) => c.message).join("; ")}. `
+    + "A run started now is checked with what is in force (the report above)." : "Nothing changed since: same payload, thresholds and configuration.";
+  showMsg("run-msg", `Loaded run ${run.id} for a re-run: ${verdict} with the payload it ran with.`, !!check.ok);
+  const node = $("rerun-note");
+  $("rerun-text").textContent = `Re-run of run ${run.id}: with the payload it ran with (${kgf}) and its threshold, `
+    + `its check is ${verdict}. ${since}`;
+  node.hidden = false;
+  node.classList.toggle("bad", !check.ok);
+  node.dataset.rerun = String(run.id);
+  node.dataset.recheck = check.ok ? "pass" : "fail";
+  node.dataset.changes = changes.map((c) => c.what).join(",");
+}
+
+/** The re-run note's dismiss button (wired once). */
+export function wireRerunNote() {
+  $("rerun-dismiss").addEventListener("click", () => { $("rerun-note").hidden = true; });
 }

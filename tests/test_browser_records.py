@@ -1,0 +1,137 @@
+"""The run history's records, the re-run's check with the payload then, and the comparison of runs,
+in Debian's Chromium at 1366×768 and 1024×768 against a real console.
+
+Sources: docs/API.md ("Run records, export and comparison"): the history shows each run's payload,
+controller and feedforward; re-running a run checks it with the payload it ran with and says what
+changed since; ticking two runs and pressing compare draws both on one panel with their metadata
+side by side."""
+from __future__ import annotations
+
+import secrets
+
+import pytest
+
+from support.browser import LoopbackContext
+from support.runs import unbalanced_document
+
+pytestmark = pytest.mark.browser
+
+sync_api = pytest.importorskip("playwright.sync_api")
+
+VIEWPORTS = [pytest.param({"width": 1366, "height": 768}, id="1366x768"),
+             pytest.param({"width": 1024, "height": 768}, id="1024x768")]
+DOC = {"name": "history-nod", "samples": [
+    {"t": 0.0, "x": 0, "y": 0, "z": 80, "alpha": 0, "beta": 0, "gamma": 0},
+    {"t": 0.75, "x": 1.0, "y": 0, "z": 82, "alpha": 0, "beta": 1.0, "gamma": 0},
+    {"t": 1.5, "x": 0, "y": 0, "z": 80, "alpha": 0, "beta": 0, "gamma": 0}]}
+
+
+@pytest.fixture(scope="module")
+def history_console(tmp_path_factory):
+    """A console with two finished runs of DOC: computed force with 150 kgf at P_1, then constant
+    gain on the bare platform (the payload in force at the end: none)."""
+    from support.console import Console
+    base = tmp_path_factory.mktemp("history-console")
+    console = Console(base / "data", secrets.token_urlsafe(24), ["--plant", "ideal", "--no-viewer", "--speed", "4"],
+                      base / "console.log")
+    with console.client() as c:
+        assert c.put("/api/payload", json=unbalanced_document()).status_code == 200
+        traj = c.post("/api/trajectories", json=DOC)
+        assert traj.status_code == 201, traj.text
+        console.runs = []
+        for controller in ("computed_force", "constant"):
+            if controller == "constant":
+                assert c.put("/api/payload", json={"masses": []}).status_code == 200
+            r = c.post("/api/runs", json={"trajectory_id": traj.json()["id"], "controller": controller})
+            assert r.status_code == 201, r.text
+            console.wait_run(r.json()["id"], ("done",), timeout=60)
+            console.runs.append(r.json()["id"])
+    yield console
+    console.stop()
+
+
+@pytest.fixture
+def history_page(browser, history_console):
+    contexts = []
+
+    def open_page(viewport):
+        ctx = LoopbackContext(browser, viewport)
+        ctx.context.add_init_script(f"localStorage.setItem('stewart-console.token', '{history_console.token}')")
+        contexts.append(ctx)
+        page = ctx.open_page()
+        page.goto(history_console.url + "/#history")
+        for run_id in history_console.runs:
+            page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", timeout=15000)
+        return page
+
+    yield open_page
+    for ctx in contexts:
+        try:
+            assert ctx.errors == [], f"script errors in the page: {ctx.errors}"
+            assert ctx.blocked == [], f"requests beyond loopback were attempted: {ctx.blocked}"
+        finally:
+            ctx.close()
+
+
+def _row(page, run_id: str):
+    return page.locator(f"[data-testid=runs-table] tr[data-run='{run_id}']")
+
+
+@pytest.mark.parametrize("viewport", VIEWPORTS)
+def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(history_page, history_console, viewport):
+    page = history_page(viewport)
+    heavy, bare = history_console.runs
+    assert _row(page, heavy).locator("[data-payload]").inner_text() == "150.0 kgf (1 mass)"
+    assert _row(page, bare).locator("[data-payload]").inner_text() == "none (bare platform)"
+    assert "150.0 kgf at (" in _row(page, heavy).locator("[data-payload]").get_attribute("title")
+    assert "computed force" in _row(page, heavy).inner_text() and "feedforward off" in _row(page, heavy).inner_text()
+    assert "constant, k = 1.8 V/cm" in _row(page, bare).inner_text()
+
+    _row(page, heavy).locator(f"[data-rerun='{heavy}']").click()
+    note = page.locator("[data-testid=rerun-note]")
+    note.wait_for(state="visible", timeout=20000)
+    page.wait_for_function("document.getElementById('rerun-note').dataset.recheck !== undefined", timeout=20000)
+    assert note.get_attribute("data-recheck") == "pass" and note.get_attribute("data-changes") == "payload"
+    text = note.inner_text()
+    assert f"Re-run of run {heavy}" in text and "payload it ran with (150.0 kgf)" in text and "PASS" in text, text
+    assert "Changed since: payload: then 150 kgf" in text and "now none" in text, text
+    box = note.bounding_box()
+    assert box["width"] <= viewport["width"] and note.evaluate("n => n.scrollWidth <= n.clientWidth")
+
+    _row(page, bare).locator(f"[data-rerun='{bare}']").click()
+    page.wait_for_function(f"document.getElementById('rerun-note').dataset.rerun === '{bare}'", timeout=20000)
+    assert note.get_attribute("data-changes") == "" and "Nothing changed since" in note.inner_text()
+
+
+@pytest.mark.parametrize("viewport", VIEWPORTS)
+def test_two_runs_compared_on_one_panel(history_page, history_console, viewport):
+    page = history_page(viewport)
+    heavy, bare = history_console.runs
+    button = page.locator("[data-testid=runs-compare]")
+    assert button.is_disabled()
+    _row(page, heavy).locator(f"[data-compare='{heavy}']").check()
+    assert button.is_disabled()          # one run is no comparison
+    _row(page, bare).locator(f"[data-compare='{bare}']").check()
+    assert button.is_enabled() and button.inner_text() == "compare ticked (2)"
+    button.click()
+    panel = page.locator("[data-testid=compare]")
+    panel.wait_for(state="visible", timeout=15000)
+    page.wait_for_selector("[data-testid=compare-meta] thead th[data-run]", timeout=15000)
+    heads = page.locator("[data-testid=compare-meta] thead th[data-run]")
+    assert [heads.nth(i).get_attribute("data-run") for i in range(heads.count())] == [heavy, bare]
+    payload = page.locator("[data-testid=compare-meta] tr[data-field='payload'] td")
+    assert [payload.nth(i).inner_text() for i in range(2)] == ["150.0 kgf (1 mass)", "none (bare platform)"]
+    controller = page.locator("[data-testid=compare-meta] tr[data-field='controller'] td")
+    assert "computed force" in controller.nth(0).inner_text() and "constant" in controller.nth(1).inner_text()
+    for chart in ("compare-spread", "compare-error", "compare-force", "compare-valve"):
+        node = page.locator(f"[data-testid={chart}]")
+        assert node.get_attribute("data-series") == "2"
+        drawn = [int(n) for n in node.get_attribute("data-drawn").split(",")]
+        assert len(drawn) == 2 and all(n >= 10 for n in drawn), (chart, drawn)   # both runs drawn
+        canvas = node.locator("canvas").first
+        box = canvas.bounding_box()
+        assert box["width"] >= 250 and box["height"] >= 150 and box["x"] + box["width"] <= viewport["width"] + 1
+    assert panel.evaluate("n => n.scrollWidth <= n.clientWidth + 1")
+    page.select_option("[data-testid=compare-link]", "4")
+    page.wait_for_function("document.querySelector('#compare-error .u-title')?.textContent.includes('link 4')",
+                           timeout=5000)
