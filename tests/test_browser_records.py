@@ -3,7 +3,7 @@ in Debian's Chromium at 1366×768 and 1024×768 against a real console.
 
 Sources: docs/API.md ("Run records, export and comparison"): the history shows each run's payload,
 controller and feedforward; re-running a run checks it with the payload it ran with and says what
-changed since; ticking two runs and pressing compare draws both on one panel with their metadata
+changed since; the payload in force is on the run strip of the live screen; ticking two runs and pressing compare draws both on one panel with their metadata
 side by side."""
 from __future__ import annotations
 
@@ -101,6 +101,27 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     _row(page, bare).locator(f"[data-rerun='{bare}']").click()
     page.wait_for_function(f"document.getElementById('rerun-note').dataset.rerun === '{bare}'", timeout=20000)
     assert note.get_attribute("data-changes") == "" and "Nothing changed since" in note.inner_text()
+
+
+@pytest.mark.parametrize("viewport", VIEWPORTS)
+def test_the_payload_in_force_is_on_the_live_screen(history_page, history_console, viewport):
+    page = history_page(viewport)
+    live = page.locator("[data-testid=payload-live]")
+    page.wait_for_function("document.getElementById('payload-live').textContent.includes('none')", timeout=10000)
+    assert live.inner_text() == "Payload: none (bare platform)"
+    box = live.bounding_box()
+    assert box["y"] + box["height"] <= viewport["height"] and box["x"] + box["width"] <= viewport["width"]
+    assert live.evaluate("n => n.scrollWidth <= n.clientWidth")
+    # Another client changes the payload: the live screen follows within its poll.
+    with history_console.client() as c:
+        try:
+            assert c.put("/api/payload", json={"masses": [{"weight_kgf": 120, "position_cm": [0, 0, 0]}]}).status_code == 200
+            page.wait_for_function("document.getElementById('payload-live').textContent.includes('120.0 kgf')",
+                                   timeout=12000)
+            assert live.inner_text() == "Payload: 120.0 kgf (1 mass)"
+            assert "120.0 kgf at (0.0, 0.0, 0.0) cm in {P}" in live.get_attribute("title")
+        finally:
+            assert c.put("/api/payload", json={"masses": []}).status_code == 200
 
 
 @pytest.mark.parametrize("viewport", VIEWPORTS)

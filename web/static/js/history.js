@@ -42,20 +42,30 @@ export function feedforwardText(run) {
   return `feedforward ${run.feedforward ? "on" : "off"}`;
 }
 
-/** The payload a run ran with, in words: "150 kgf (1 mass)", "none (bare platform)", "—" when not recorded. */
-export function payloadText(run) {
-  const masses = run?.payload?.masses;
-  if (!Array.isArray(masses)) return MISSING;
+/** A payload in words: "150.0 kgf (1 mass)", "none (bare platform)". masses: [{weight_kgf,
+ *  position_cm}]; totalKgf: the server's total when it gave one. */
+export function payloadSummary(masses, totalKgf) {
   if (!masses.length) return "none (bare platform)";
-  const total = Number.isFinite(run.payload_kgf) ? run.payload_kgf : masses.reduce((a, m) => a + (+m.weight_kgf || 0), 0);
+  const total = Number.isFinite(totalKgf) ? totalKgf : masses.reduce((a, m) => a + (+m.weight_kgf || 0), 0);
   return `${fmtNum(total, 1)} kgf (${masses.length} mass${masses.length === 1 ? "" : "es"})`;
 }
 
-/** The payload's masses in full, for a tooltip: "150 kgf at (30, 0, 0) cm; …". */
+/** The payload a run ran with, in words ("—" when the run's record has none). */
+export function payloadText(run) {
+  const masses = run?.payload?.masses;
+  return Array.isArray(masses) ? payloadSummary(masses, run.payload_kgf) : MISSING;
+}
+
+/** Point masses in full, for a tooltip: "150 kgf at (30, 0, 0) cm in {P}; …". */
+export function massesDetail(masses) {
+  if (!masses.length) return "none (bare platform)";
+  return masses.map((m) => `${fmtNum(m.weight_kgf, 1)} kgf at (${(m.position_cm ?? []).map((v) => fmtNum(v, 1)).join(", ")}) cm in {P}`).join("; ");
+}
+
+/** The payload a run ran with in full, for a tooltip. */
 export function payloadDetail(run) {
   const masses = run?.payload?.masses;
-  if (!Array.isArray(masses) || !masses.length) return payloadText(run);
-  return masses.map((m) => `${fmtNum(m.weight_kgf, 1)} kgf at (${(m.position_cm ?? []).map((v) => fmtNum(v, 1)).join(", ")}) cm in {P}`).join("; ");
+  return Array.isArray(masses) ? massesDetail(masses) : MISSING;
 }
 
 function logLinks(run) {

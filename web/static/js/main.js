@@ -21,7 +21,7 @@ import { LinksTable, updatePoseTable } from "./links.js";
 import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRerunNote, wireRun } from "./runctl.js";
 import { app, handleAuthError, loadSession, onControls, renderControl, updateControls, wireControl, wireToken } from "./session.js";
-import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
+import { loadPayload, loadThresholds, refreshPayload, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
 import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
 import { MODE_STATES, RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
@@ -415,6 +415,7 @@ async function start() {
   setInterval(() => { if (telemetry.open) pollState(); }, 5000);
   setInterval(watchConnection, WATCH_MS);
   setInterval(refreshThresholds, 5000);
+  setInterval(refreshPayload, 5000);
   setInterval(refreshRuns, 5000);
   refreshSessions();
   setInterval(refreshSessions, 5000);

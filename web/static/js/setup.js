@@ -6,6 +6,7 @@
 import { ApiError, request } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { $, el, fmtNum, fmtPlain, showMsg } from "./format.js";
+import { massesDetail, payloadSummary } from "./history.js";
 import { haltTimeFor } from "./report.js";
 import { app, handleAuthError, hasToken } from "./session.js";
 import { DRIVEN_STATES } from "./states.js";
@@ -52,21 +53,47 @@ function platformJoint1() {
   return [g.platform_radius_cm * Math.cos(lambda1), g.platform_radius_cm * Math.sin(lambda1), 0];
 }
 
+/** The payload in force, in the payload panel and on the live screen's run strip. */
+function showPayloadInForce(p) {
+  const masses = Array.isArray(p?.masses) ? p.masses : [];
+  $("payload-inforce").textContent = describePayload(p);
+  const live = $("payload-live");
+  live.textContent = `Payload: ${payloadSummary(masses, p?.total_weight_kgf)}`;
+  live.title = `The payload in force, which the check and the next run use: ${massesDetail(masses)}. Change it in the payload panel.`;
+  live.dataset.kgf = String(Number.isFinite(p?.total_weight_kgf) ? p.total_weight_kgf : "");
+  live.classList.remove("unknown");
+}
+
 export async function loadPayload() {
   try {
     const p = await request("GET", "/api/payload");
-    $("payload-inforce").textContent = describePayload(p);
+    showPayloadInForce(p);
     setPayloadRows(p?.masses ?? []);
   } catch (exc) {
     $("payload-inforce").textContent = `Payload unavailable: ${exc.message}`;
+    markPayloadUnknown();
   }
+}
+
+function markPayloadUnknown() {
+  const live = $("payload-live");
+  live.textContent = "Payload: unknown";
+  live.title = "The payload in force could not be read from the console; the next poll tries again.";
+  live.classList.add("unknown");
+}
+
+/** The payload in force as another operator may have changed it (the editor's rows are left alone). */
+export async function refreshPayload() {
+  try {
+    showPayloadInForce(await request("GET", "/api/payload", { timeoutMs: 2000 }));
+  } catch { markPayloadUnknown(); }
 }
 
 async function applyPayload(label) {
   const body = { masses: readPayloadRows() };
   try {
     const res = await request("PUT", "/api/payload", { body, auth: true });
-    $("payload-inforce").textContent = describePayload(res?.masses ? res : body);
+    showPayloadInForce(res?.masses ? res : body);
     showMsg("payload-msg", `${label} applied.`, true);
     recheck();
   } catch (exc) {
