@@ -160,7 +160,8 @@ def test_the_recheck_uses_the_payload_then_and_says_what_changed(records_console
     assert got["check"]["ok"] is True and got["check"]["payload_kgf"] == pytest.approx(150.0)
     assert got["then"]["payload"] == unbalanced_document() and got["now"]["payload"] == {"masses": []}
     assert [ch["what"] for ch in got["changes"]] == ["payload"]
-    assert "then 150 kgf" in got["changes"][0]["message"] and "now none" in got["changes"][0]["message"]
+    message = got["changes"][0]["message"]
+    assert message.startswith("payload changed since: 150 → 0 kgf (then 150 kgf at (") and "now none" in message, message
     same = c.get(f"/api/runs/{second}/recheck").json()
     assert same["changes"] == [] and same["check"]["payload_kgf"] == 0.0
     assert c.get("/api/runs/nope/recheck").status_code == 404

@@ -94,7 +94,7 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     assert note.get_attribute("data-recheck") == "pass" and note.get_attribute("data-changes") == "payload"
     text = note.inner_text()
     assert f"Re-run of run {heavy}" in text and "payload it ran with (150.0 kgf)" in text and "PASS" in text, text
-    assert "Changed since: payload: then 150 kgf" in text and "now none" in text, text
+    assert "Changed since: payload changed since: 150 → 0 kgf" in text and "now none" in text, text
     box = note.bounding_box()
     assert box["width"] <= viewport["width"] and note.evaluate("n => n.scrollWidth <= n.clientWidth")
 

@@ -66,13 +66,12 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
-def _payload_text(doc: dict | None) -> str:
+def _payload_masses_text(doc: dict | None) -> str:
     masses = (doc or {}).get("masses") or []
     if not masses:
-        return "none (the bare platform)"
-    parts = [f"{float(m['weight_kgf']):g} kgf at ({', '.join(f'{float(v):g}' for v in m['position_cm'])}) cm"
-             for m in masses]
-    return f"{payload_weight(doc):g} kgf: " + "; ".join(parts)
+        return "none, the bare platform"
+    return "; ".join(f"{float(m['weight_kgf']):g} kgf at ({', '.join(f'{float(v):g}' for v in m['position_cm'])}) cm"
+                     for m in masses)
 
 
 def changes_since(then: dict, now: dict) -> list[dict]:
@@ -82,7 +81,9 @@ def changes_since(then: dict, now: dict) -> list[dict]:
     out: list[dict] = []
     if not _same(then.get("payload") or {"masses": []}, now.get("payload") or {"masses": []}):
         out.append({"what": "payload", "then": then.get("payload"), "now": now.get("payload"),
-                    "message": f"payload: then {_payload_text(then.get('payload'))}, now {_payload_text(now.get('payload'))}"})
+                    "message": f"payload changed since: {payload_weight(then.get('payload')):g} → "
+                               f"{payload_weight(now.get('payload')):g} kgf (then {_payload_masses_text(then.get('payload'))}; "
+                               f"now {_payload_masses_text(now.get('payload'))})"})
     for key, unit in (("cond_halt", ""), ("cond_rate_warn", " 1/s")):
         a, b = (then.get("thresholds") or {}).get(key), (now.get("thresholds") or {}).get(key)
         if a is not None and b is not None and not _same(float(a), float(b)):
