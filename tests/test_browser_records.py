@@ -86,6 +86,10 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     assert "150.0 kgf at (" in _row(page, heavy).locator("[data-payload]").get_attribute("title")
     assert "computed force" in _row(page, heavy).inner_text() and "feedforward off" in _row(page, heavy).inner_text()
     assert "constant, k = 1.8 V/cm" in _row(page, bare).inner_text()
+    assert _row(page, heavy).locator("[data-calibration]").inner_text() == "no calibration"
+    # The whole row in view at this width: the files and the re-run button not scrolled away.
+    box = page.locator("#history .scroll-box")
+    assert box.evaluate("n => n.scrollWidth <= n.clientWidth"), box.evaluate("n => [n.scrollWidth, n.clientWidth]")
 
     _row(page, heavy).locator(f"[data-rerun='{heavy}']").click()
     note = page.locator("[data-testid=rerun-note]")

@@ -1,5 +1,5 @@
 // The run history: one row per run with a box to tick it for the comparison, the trajectory's name,
-// the controller with its parameter and feedforward, the payload it ran with, the metrics of the
+// the controller with its parameter, feedforward and calibration, the payload it ran with, the metrics of the
 // running phase ("—" when the run never reached it), the log (csv, its metadata, MCAP), and a
 // re-run button that loads the run's trajectory and controller into the run strip (the operator
 // then presses Run).
@@ -68,14 +68,24 @@ export function payloadDetail(run) {
   return Array.isArray(masses) ? massesDetail(masses) : MISSING;
 }
 
-function logLinks(run) {
+/** The calibration a run ran with: "no calibration", or "calibration ID". */
+export function calibrationText(run) {
+  return run.calibration_id ? `calibration ${run.calibration_id}` : "no calibration";
+}
+
+/** The run's files (log.csv, its metadata, MCAP) and the re-run button, one above the other. */
+function actions(run, onRerun) {
   const id = encodeURIComponent(run.id);
+  const rerun = el("button", { class: "small-btn", "data-rerun": String(run.id), text: "re-run…",
+    title: "load this run's trajectory and controller into the run strip, checked with the payload it ran with" });
+  rerun.addEventListener("click", () => onRerun(run));
   return el("td", { class: "left logs" },
-    el("a", { href: `/api/runs/${id}/log.csv`, download: `run-${run.id}.csv`, text: "log.csv" }), " ",
+    el("a", { href: `/api/runs/${id}/log.csv`, download: `run-${run.id}.csv`, text: "log.csv" }),
     el("a", { href: `/api/runs/${id}/log.json`, download: `run-${run.id}.json`, text: "log.json",
-      title: "log.csv's metadata: the run's record and each column's unit" }), " ",
+      title: "log.csv's metadata: the run's record and each column's unit" }),
     el("a", { href: `/api/runs/${id}/export?format=mcap`, download: `run-${run.id}.mcap`, text: "MCAP",
-      title: "the run as MCAP (Foxglove)" }));
+      title: "the run as MCAP (Foxglove)" }),
+    rerun);
 }
 
 /** names: Map trajectory id → name; onRerun(run): load it for a new run; ticked: Set of run ids
@@ -88,9 +98,6 @@ export function renderRuns(tbody, runs, names, onRerun, ticked = new Set(), onTi
     if (items.length) for (const item of items) metrics.append(el("span", { text: item }));
     else metrics.textContent = MISSING;
     const name = names.get(run.trajectory_id) ?? run.trajectory_name;
-    const rerun = el("button", { class: "small-btn", "data-rerun": String(run.id), text: "re-run…",
-      title: "load this run's trajectory and controller into the run strip, checked with the payload it ran with" });
-    rerun.addEventListener("click", () => onRerun(run));
     const tick = el("input", { type: "checkbox", "data-compare": String(run.id), "aria-label": `compare run ${run.id}` });
     tick.checked = ticked.has(run.id);
     tick.addEventListener("change", () => {
@@ -99,7 +106,8 @@ export function renderRuns(tbody, runs, names, onRerun, ticked = new Set(), onTi
     });
     const status = `${run.status ?? MISSING}${run.halt_reason ? ` — ${run.halt_reason}` : ""}`;
     const controller = el("td", { class: "left" }, el("div", { text: controllerText(run) }),
-      el("div", { class: "hint", text: feedforwardText(run) }));
+      el("div", { class: "hint", text: feedforwardText(run) }),
+      el("div", { class: "hint", "data-calibration": "", text: calibrationText(run) }));
     tbody.append(el("tr", { "data-run": String(run.id), "data-status": String(run.status ?? "") },
       el("td", {}, tick),
       el("td", { class: "left", text: String(run.id) }),
@@ -108,6 +116,6 @@ export function renderRuns(tbody, runs, names, onRerun, ticked = new Set(), onTi
       el("td", { class: "left", "data-payload": "", text: payloadText(run), title: payloadDetail(run) }),
       el("td", { class: "left", text: name ?? `${run.trajectory_id ?? MISSING} (name unknown)`, title: String(run.trajectory_id ?? "") }),
       el("td", { class: "left", text: fmtDateTime(run.created) }),
-      metrics, logLinks(run), el("td", {}, rerun)));
+      metrics, actions(run, onRerun)));
   }
 }
