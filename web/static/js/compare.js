@@ -34,14 +34,19 @@ export const META_ROWS = [
 ];
 
 /** Several runs' samples on one x axis: the sorted union of their times, each run's values at its
- *  own times and null elsewhere (uPlot joins across the gaps). pick(series) → values. */
+ *  own times and null elsewhere (uPlot joins across the gaps). A sample without a finite time is
+ *  left out (it has no place on the axis). pick(series) → values. */
 export function alignSeries(runs, pick) {
-  const xs = [...new Set(runs.flatMap((r) => r.series.t_s))].sort((a, b) => a - b);
+  const finite = (t) => typeof t === "number" && Number.isFinite(t);
+  const xs = [...new Set(runs.flatMap((r) => r.series.t_s.filter(finite)))].sort((a, b) => a - b);
   const at = new Map(xs.map((t, i) => [t, i]));
   const columns = runs.map((r) => {
     const ys = new Array(xs.length).fill(null);
-    const values = pick(r.series);
-    r.series.t_s.forEach((t, k) => { ys[at.get(t)] = values[k] ?? null; });
+    const values = pick(r.series) ?? [];
+    r.series.t_s.forEach((t, k) => {
+      const v = values[k];
+      if (finite(t)) ys[at.get(t)] = finite(v) ? v : null;
+    });
     return ys;
   });
   return [xs, ...columns];
