@@ -88,3 +88,14 @@ def test_the_compare_button_follows_the_ticks(ticked, enabled, text):
     assert got["disabled"] is (not enabled) and got["text"] == text
     if ticked > 6:   # compare.MAX_COMPARE, as GET /api/runs/compare allows (docs/API.md)
         assert got["title"] == f"at most 6 runs at once: untick {ticked - 6}"
+
+
+def test_a_run_without_a_running_phase_is_named():
+    got = _run("""
+      const ran = {run: {id: "a1", status: "done"}, series: {t_s: [0, 0.5]}};
+      const halted = {run: {id: "b2", status: "halted"}, series: {t_s: []}};
+      const interrupted = {run: {id: "c3", status: "interrupted"}, series: {t_s: []}};
+      out([compare.missingNote([ran, halted]), compare.missingNote([halted, interrupted]), compare.missingNote([ran, ran])]);""")
+    assert got == ["Nothing to draw for run b2 (halted): it never reached the running phase; only the records are compared.",
+                   "Nothing to draw for run b2 (halted), run c3 (interrupted): they never reached the running phase; "
+                   "only the records are compared.", ""]

@@ -67,6 +67,15 @@ function plotOptions(title, unit, runs, width) {
   };
 }
 
+/** What the charts cannot show: the runs without a sample of their running phase (halted or
+ *  interrupted before it), in words; "" when every run has some. */
+export function missingNote(runs) {
+  const none = runs.filter((r) => !r.series.t_s.length).map((r) => `run ${r.run.id} (${r.run.status ?? MISSING})`);
+  if (!none.length) return "";
+  return `Nothing to draw for ${none.join(", ")}: ${none.length === 1 ? "it" : "they"} never reached the running phase; `
+    + "only the records are compared.";
+}
+
 export class CompareView {
   constructor() {
     this.plots = [];
@@ -96,8 +105,10 @@ export class CompareView {
     try {
       const res = await request("GET", `/api/runs/compare?ids=${ids.map(encodeURIComponent).join(",")}&points=${POINTS}`, { timeoutMs: 20000 });
       this.data = res.runs;
-      $("compare-msg").textContent = "";
       this.draw(res.runs);
+      const note = missingNote(res.runs);
+      if (note) showMsg("compare-msg", note, false);
+      else $("compare-msg").textContent = "";
       panel.scrollIntoView({ block: "start" });
     } catch (exc) {
       showMsg("compare-msg", `Comparison refused (${exc.status || "no answer"}): ${exc.message}`, false);
