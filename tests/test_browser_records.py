@@ -54,14 +54,16 @@ def history_console(tmp_path_factory):
 def history_page(browser, history_console):
     contexts = []
 
-    def open_page(viewport):
+    def open_page(viewport, address="#history"):
         ctx = LoopbackContext(browser, viewport)
         ctx.context.add_init_script(f"localStorage.setItem('stewart-console.token', '{history_console.token}')")
         contexts.append(ctx)
         page = ctx.open_page()
-        page.goto(history_console.url + "/#history")
-        for run_id in history_console.runs:
-            page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", timeout=15000)
+        page.goto(history_console.url + "/" + address)
+        if address == "#history":
+            for run_id in history_console.runs:
+                page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", state="attached",
+                                       timeout=30000)
         return page
 
     yield open_page
@@ -160,3 +162,29 @@ def test_two_runs_compared_on_one_panel(history_page, history_console, viewport)
     page.select_option("[data-testid=compare-link]", "4")
     page.wait_for_function("document.querySelector('#compare-error .u-title')?.textContent.includes('link 4')",
                            timeout=5000)
+
+
+@pytest.mark.parametrize("viewport", VIEWPORTS)
+def test_a_comparison_has_an_address_of_its_own(history_page, history_console, viewport):
+    heavy, bare = history_console.runs
+    page = history_page(viewport, f"#compare={heavy},{bare}")
+    page.wait_for_function("document.querySelectorAll('#compare-meta thead th[data-run]').length === 2", timeout=30000)
+    for chart in ("compare-spread", "compare-error", "compare-force", "compare-valve"):
+        assert page.get_attribute(f"[data-testid={chart}]", "data-series") == "2"
+    address = page.get_attribute("[data-testid=compare-address]", "href")
+    assert address == f"{history_console.url}/#compare={heavy},{bare}"
+    page.click("#compare-close")
+    assert page.locator("[data-testid=compare]").is_hidden() and page.evaluate("location.hash") == ""
+
+
+@pytest.mark.parametrize("address,status,words", [
+    ("#compare=nope,{bare}", "404", "nope"),
+    ("#compare={bare}", "422", "2 to 6"),
+    ("#compare={bare},{bare}", "422", "different runs")])
+def test_a_bad_comparison_address_says_what_was_wrong(history_page, history_console, address, status, words):
+    bare = history_console.runs[1]
+    page = history_page({"width": 1366, "height": 768}, address.format(bare=bare))
+    page.wait_for_function("document.getElementById('compare-msg').textContent.includes('refused')", timeout=30000)
+    msg = page.inner_text("#compare-msg")
+    assert f"Comparison refused ({status})" in msg and words in msg, msg
+    assert page.locator("[data-testid=compare-meta] thead th[data-run]").count() == 0

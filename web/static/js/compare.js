@@ -1,6 +1,7 @@
 // The comparison of runs: two to six runs ticked in the history → one panel with their records side
 // by side and four overlays against trajectory time (GET /api/runs/compare): the link spread, one
-// link's error r − ξ, its static force and its valve command as sent. One colour per run.
+// link's error r − ξ, its static force and its valve command as sent. One colour per run. The
+// address "#compare=a,b" opens the same comparison on its own (to keep, or open beside the console).
 /* global uPlot */
 
 import { request } from "./api.js";
@@ -76,6 +77,21 @@ export function missingNote(runs) {
     + "only the records are compared.";
 }
 
+/** The runs a page address asks to compare: "#compare=a,b" → ["a", "b"]; null for any other
+ *  address (the server judges the ids themselves). */
+export function idsInAddress(hash) {
+  const m = /^#compare=(.+)$/.exec(hash ?? "");
+  if (!m) return null;
+  let text;
+  try { text = decodeURIComponent(m[1]); } catch { return null; }
+  return text.split(",").map((id) => id.trim()).filter(Boolean);
+}
+
+/** The address of a comparison's page: this console's page with "#compare=a,b". */
+export function comparisonAddress(ids) {
+  return `${location.origin}${location.pathname}#compare=${ids.map(encodeURIComponent).join(",")}`;
+}
+
 export class CompareView {
   constructor() {
     this.plots = [];
@@ -87,6 +103,8 @@ export class CompareView {
     $("runs-compare").addEventListener("click", () => this.open([...ticked]));
     $("compare-close").addEventListener("click", () => this.close());
     $("compare-link").addEventListener("change", () => { if (this.data) this.draw(this.data); });
+    const ids = idsInAddress(location.hash);
+    if (ids) this.open(ids);
   }
 
   /** The compare button follows the ticks: enabled for 2 to 6 runs. */
@@ -105,6 +123,7 @@ export class CompareView {
     try {
       const res = await request("GET", `/api/runs/compare?ids=${ids.map(encodeURIComponent).join(",")}&points=${POINTS}`, { timeoutMs: 20000 });
       this.data = res.runs;
+      $("compare-address").href = comparisonAddress(ids);
       this.draw(res.runs);
       const note = missingNote(res.runs);
       if (note) showMsg("compare-msg", note, false);
@@ -117,6 +136,7 @@ export class CompareView {
 
   close() {
     $("compare").hidden = true;
+    if (idsInAddress(location.hash)) history.replaceState(null, "", `${location.pathname}${location.search}`);
     for (const p of this.plots) p.destroy();
     this.plots = [];
     this.data = null;
