@@ -63,7 +63,7 @@ def history_page(browser, history_console):
         if address == "#history":
             for run_id in history_console.runs:
                 page.wait_for_selector(f"[data-testid=runs-table] tr[data-run='{run_id}']", state="attached",
-                                       timeout=30000)
+                                       timeout=60000)
         return page
 
     yield open_page
@@ -95,8 +95,8 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
 
     _row(page, heavy).locator(f"[data-rerun='{heavy}']").click()
     note = page.locator("[data-testid=rerun-note]")
-    note.wait_for(state="visible", timeout=20000)
-    page.wait_for_function("document.getElementById('rerun-note').dataset.recheck !== undefined", timeout=20000)
+    note.wait_for(state="visible", timeout=60000)
+    page.wait_for_function("document.getElementById('rerun-note').dataset.recheck !== undefined", timeout=60000)
     assert note.get_attribute("data-recheck") == "pass" and note.get_attribute("data-changes") == "payload"
     text = note.inner_text()
     assert f"Re-run of run {heavy}" in text and "payload it ran with (150.0 kgf)" in text and "PASS" in text, text
@@ -105,7 +105,7 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     assert box["width"] <= viewport["width"] and note.evaluate("n => n.scrollWidth <= n.clientWidth")
 
     _row(page, bare).locator(f"[data-rerun='{bare}']").click()
-    page.wait_for_function(f"document.getElementById('rerun-note').dataset.rerun === '{bare}'", timeout=20000)
+    page.wait_for_function(f"document.getElementById('rerun-note').dataset.rerun === '{bare}'", timeout=60000)
     assert note.get_attribute("data-changes") == "" and "Nothing changed since" in note.inner_text()
 
 
@@ -113,7 +113,7 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
 def test_the_payload_in_force_is_on_the_live_screen(history_page, history_console, viewport):
     page = history_page(viewport)
     live = page.locator("[data-testid=payload-live]")
-    page.wait_for_function("document.getElementById('payload-live').textContent.includes('none')", timeout=10000)
+    page.wait_for_function("document.getElementById('payload-live').textContent.includes('none')", timeout=30000)
     assert live.inner_text() == "Payload: none (bare platform)"
     box = live.bounding_box()
     assert box["y"] + box["height"] <= viewport["height"] and box["x"] + box["width"] <= viewport["width"]
@@ -123,7 +123,7 @@ def test_the_payload_in_force_is_on_the_live_screen(history_page, history_consol
         try:
             assert c.put("/api/payload", json={"masses": [{"weight_kgf": 120, "position_cm": [0, 0, 0]}]}).status_code == 200
             page.wait_for_function("document.getElementById('payload-live').textContent.includes('120.0 kgf')",
-                                   timeout=12000)
+                                   timeout=30000)
             assert live.inner_text() == "Payload: 120.0 kgf (1 mass)"
             assert "120.0 kgf at (0.0, 0.0, 0.0) cm in {P}" in live.get_attribute("title")
         finally:

@@ -91,6 +91,10 @@ function actions(run, onRerun) {
 /** names: Map trajectory id → name; onRerun(run): load it for a new run; ticked: Set of run ids
  *  ticked for the comparison (kept across refreshes); onTick(): a box changed. */
 export function renderRuns(tbody, runs, names, onRerun, ticked = new Set(), onTick = () => {}) {
+  // Unchanged runs keep their rows: no churn every poll, and a button being clicked stays in place.
+  const key = JSON.stringify([runs, runs.map((r) => names.get(r.trajectory_id) ?? null)]);
+  if (tbody.dataset.key === key) return;
+  tbody.dataset.key = key;
   tbody.replaceChildren();
   for (const run of runs) {
     const metrics = el("td", { class: "metrics left" });
