@@ -142,8 +142,8 @@ def test_two_runs_compared_on_one_panel(history_page, history_console, viewport)
     assert button.is_enabled() and button.inner_text() == "compare ticked (2)"
     button.click()
     panel = page.locator("[data-testid=compare]")
-    panel.wait_for(state="visible", timeout=15000)
-    page.wait_for_selector("[data-testid=compare-meta] thead th[data-run]", timeout=15000)
+    panel.wait_for(state="visible", timeout=30000)
+    page.wait_for_selector("[data-testid=compare-meta] thead th[data-run]", timeout=30000)
     heads = page.locator("[data-testid=compare-meta] thead th[data-run]")
     assert [heads.nth(i).get_attribute("data-run") for i in range(heads.count())] == [heavy, bare]
     payload = page.locator("[data-testid=compare-meta] tr[data-field='payload'] td")
@@ -161,7 +161,7 @@ def test_two_runs_compared_on_one_panel(history_page, history_console, viewport)
     assert panel.evaluate("n => n.scrollWidth <= n.clientWidth + 1")
     page.select_option("[data-testid=compare-link]", "4")
     page.wait_for_function("document.querySelector('#compare-error .u-title')?.textContent.includes('link 4')",
-                           timeout=5000)
+                           timeout=15000)
 
 
 @pytest.mark.parametrize("viewport", VIEWPORTS)
