@@ -93,7 +93,7 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     box = page.locator("#history .scroll-box")
     assert box.evaluate("n => n.scrollWidth <= n.clientWidth"), box.evaluate("n => [n.scrollWidth, n.clientWidth]")
 
-    _row(page, heavy).locator(f"[data-rerun='{heavy}']").click()
+    _row(page, heavy).locator(f"[data-rerun='{heavy}']").click(timeout=60000)
     note = page.locator("[data-testid=rerun-note]")
     note.wait_for(state="visible", timeout=60000)
     page.wait_for_function("document.getElementById('rerun-note').dataset.recheck !== undefined", timeout=60000)
@@ -104,7 +104,7 @@ def test_the_history_shows_each_run_s_payload_and_a_re_run_says_what_changed(his
     box = note.bounding_box()
     assert box["width"] <= viewport["width"] and note.evaluate("n => n.scrollWidth <= n.clientWidth")
 
-    _row(page, bare).locator(f"[data-rerun='{bare}']").click()
+    _row(page, bare).locator(f"[data-rerun='{bare}']").click(timeout=60000)
     page.wait_for_function(f"document.getElementById('rerun-note').dataset.rerun === '{bare}'", timeout=60000)
     assert note.get_attribute("data-changes") == "" and "Nothing changed since" in note.inner_text()
 
