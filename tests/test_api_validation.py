@@ -2,8 +2,9 @@
 list endpoints unchanged), nothing moving (state still idle, valves zero).
 
 Source: the console's requirements ("Every endpoint's bad inputs: malformed JSON, wrong types, NaN, t not
-increasing, out-of-workspace poses, oversized bodies (a documented limit) → 4xx with a message,
-nothing stored, nothing moving") and docs/API.md (422 detail names the sample index and the field).
+increasing, oversized bodies (a documented limit) → 4xx with a message, nothing stored, nothing
+moving") and docs/API.md (422 detail names the sample index and the field). A document that parses
+but asks for poses out of stroke is no bad input: it is stored with its failing report (below).
 """
 from __future__ import annotations
 
@@ -109,7 +110,6 @@ TRAJECTORY_CASES = [
     ("missing field", json.dumps({"samples": [{k: v for k, v in GOOD_SAMPLES[0].items() if k != "beta"}]
                                   + GOOD_SAMPLES[1:]}), 0, "beta", "missing"),
     ("unknown field", json.dumps({"samples": samples_with(1, delta=3)}), 1, "delta", "unknown"),
-    ("out of the workspace", json.dumps({"samples": samples_with(1, z=200)}), 1, "pose", "workspace"),
     ("unknown preset", json.dumps({"preset": "experiment9"}), None, "preset", "experiment9"),
     ("duplicate key", '{"samples": [], "samples": []}', None, None, "duplicate"),
 ]
@@ -131,7 +131,6 @@ CSV_CASES = [
     ("too few columns", CSV_HEADER + "0,0,0,70,0,0,0\n1,0,0,70\n", 3, "alpha", "columns"),
     ("t not increasing, blank line kept in the count", CSV_HEADER + "0,0,0,70,0,0,0\n\n1,0,0,71,0,0,0\n1,0,0,72,0,0,0\n",
      5, "t", "increasing"),
-    ("out of the workspace", CSV_HEADER + "0,0,0,70,0,0,0\n\n1,0,0,71,0,0,0\n2,0,0,30,0,0,0\n", 5, "pose", "workspace"),
 ]
 
 
@@ -144,6 +143,27 @@ def test_bad_trajectory_csv(client, unchanged, text, index, field, word):
     assert detail["index"] == index and detail["field"] == field
     if index is not None:
         assert f"line {index}" in detail["message"]
+
+
+def test_an_out_of_stroke_csv_is_stored_with_a_report_naming_link_and_time(client):
+    """docs/API.md: only a document that cannot be read is refused; an out-of-stroke one is stored
+    with its full report, whose first violation and headline name the link, the time, the length
+    and the limit, and it cannot be run."""
+    text = CSV_HEADER + "0,0,0,92.65,0,0,0\n1,0,0,92.65,0,0,0\n2,0,0,130,0,0,0\n3,0,0,92.65,0,0,0\n"
+    r = client.post("/api/trajectories?name=too-high", content=text, headers={"Content-Type": "text/csv"})
+    assert r.status_code == 201, r.text
+    check = r.json()["check"]
+    assert check["ok"] is False
+    first = check["violations"][0]
+    assert first["kind"] == "length" and first["link"] in range(1, 7)
+    assert first["value"] > first["limit"] and 1.0 < first["t_start"] < 2.0 and first["t_end"] < 3.0
+    assert first["value"] == pytest.approx(max(s["lengths"][first["link"] - 1] for s in check["samples"]))
+    assert check["headline"].startswith(f"FAIL — first at t = {first['t_start']:.2f} s: link {first['link']} length")
+    stored = client.get(f"/api/trajectories/{r.json()['id']}").json()
+    assert stored["check"]["ok"] is False and stored["check"]["violations"] == check["violations"]
+    assert stored["check"]["headline"] == check["headline"]
+    run = client.post("/api/runs", json={"trajectory_id": r.json()["id"], "controller": "constant"})
+    assert run.status_code == 422 and "length" in run.text
 
 
 def test_trajectory_body_over_the_limit_is_413(client, unchanged):

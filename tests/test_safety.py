@@ -319,7 +319,8 @@ def test_report_dict_has_the_api_shape():
     assert isinstance(d["cond_max"], float) and 0 <= d["t_cond_max"] <= 3
     assert len(d["samples"]) == 301
     for s in d["samples"]:
-        assert set(s) == {"t", "cond", "lengths", "forces"} and len(s["lengths"]) == 6 and len(s["forces"]) == 6
+        assert set(s) == {"t", "cond", "lengths", "forces", "margins", "speeds", "speed_limits"}
+        assert all(len(s[k]) == 6 for k in ("lengths", "forces", "margins", "speeds", "speed_limits"))
     for v in d["violations"]:
         assert {"t", "kind", "link", "value", "limit"} <= set(v)
         assert v["kind"] in {"cond", "length", "load_margin", "speed"}
@@ -380,3 +381,67 @@ def test_speed_limit_is_the_smaller_capacity_of_the_period():
                 for t in (t0, t1)]
         assert v["limit"] == pytest.approx(0.1 * min(caps), rel=1e-9)
         assert v["value"] == pytest.approx(abs(l1 - l0) / (t1 - t0), rel=1e-9)
+
+
+def fast_start():
+    """Held for 0.1 s, a fast move to 0.5 s (link speeds past the valves' there, the fastest link
+    not the one short of speed), then a slow drift to 5 s."""
+    return ramp([(0, 0, 0, 92.65, 0, 0, 0), (0.1, 0, 0, 92.65, 0, 0, 0), (0.5, 11, -7, 101, 13, -6, 3),
+                 (4.8, 5, -3, 95, 7, -5, 2), (5.0, 5, -3, 95, 7, -5, 2)])
+
+
+def test_the_speed_peak_is_the_real_one_with_its_link_time_and_values():
+    """The summary's speed row (the closest approach) is the period of the largest speed asked /
+    speed available: inside a speed violation, on its link, with the speed asked and available at
+    that same period (not the fastest link's peak elsewhere)."""
+    r = check_trajectory(CFG, GEOM, fast_start(), UNBALANCED).to_dict()
+    s = r["summary"]
+    speed = [v for v in r["violations"] if v["kind"] == "speed"]
+    assert speed and all(0.1 - 1e-9 <= v["t_start"] and v["t_end"] <= 0.5 + 1e-9 for v in speed)
+    assert s["speed_use_max"] > 1
+    assert any(v["link"] == s["speed_use_max_link"] and v["t_start"] - 1e-9 <= s["speed_use_max_t"] <= v["t_end"]
+               for v in speed)
+    assert s["speed_use_max_cm_s"] / s["speed_use_max_limit_cm_s"] == pytest.approx(s["speed_use_max"])
+    assert s["speed_max_link"] not in {v["link"] for v in speed}   # the fastest link is not the one short of speed
+    # the samples carry the same figures: the chart's peak is the table's
+    k = min(range(len(r["samples"])), key=lambda j: abs(r["samples"][j]["t"] - s["speed_use_max_t"]))
+    sample = r["samples"][k]
+    i = s["speed_use_max_link"] - 1
+    assert sample["speeds"][i] / sample["speed_limits"][i] == pytest.approx(s["speed_use_max"])
+
+
+def test_no_speed_available_is_the_worst_use_not_a_missing_row():
+    """Where a link has no load margin left, the valve delivers no speed: any speed asked there is
+    the worst use (infinite: null in JSON), and the row still names its link and time."""
+    heavy = Payload.from_document({"masses": [{"weight_kgf": 600, "position_cm": [40, 0, 0]}]})
+    r = check_trajectory(CFG, GEOM, fast_start(), heavy).to_dict()
+    s = r["summary"]
+    assert any(v["kind"] == "load_margin" for v in r["violations"])
+    assert s["speed_use_max"] is None and s["speed_use_max_link"] in range(1, 7)
+    assert s["speed_use_max_limit_cm_s"] == 0.0 and s["speed_use_max_cm_s"] > 0
+
+
+def test_the_headline_names_what_failed_first():
+    """Violations are listed by their start, the headline names the first: speed at 0.1 s, not the
+    cond(D) peak that comes later."""
+    r = check_trajectory(CFG, GEOM, fast_start(), UNBALANCED, cond_halt=250.0).to_dict()
+    kinds = [v["kind"] for v in r["violations"]]
+    assert "cond" in kinds and kinds[0] == "speed"
+    starts = [v["t_start"] for v in r["violations"]]
+    assert starts == sorted(starts)
+    first = r["violations"][0]
+    assert r["headline"].startswith(f"FAIL — first at t = {first['t_start']:.2f} s: link {first['link']} speed ")
+    assert "cond(D)" not in r["headline"].split(";")[0]
+    assert f"{r['violation_count']} violations" in r["headline"]
+
+
+def test_ties_in_time_go_to_the_most_severe():
+    """Violations starting at the same period (every link too fast from t = 1 s): the one furthest
+    past its limit, relative to the limit, first; the headline names it."""
+    r = check_trajectory(CFG, GEOM, ramp([(0, 0, 0, 92.65, 0, 0, 0), (1, 0, 0, 92.65, 0, 0, 0),
+                                          (1.3, 0, 0, 110, 0, 0, 0)]), UNBALANCED).to_dict()
+    same = [v for v in r["violations"] if v["t_start"] == r["violations"][0]["t_start"]]
+    assert len(same) == 6 and {v["kind"] for v in same} == {"speed"}
+    excess = [(v["value"] - v["limit"]) / v["limit"] for v in same]
+    assert excess == sorted(excess, reverse=True)
+    assert f"link {same[0]['link']} speed" in r["headline"]

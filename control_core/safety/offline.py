@@ -25,13 +25,26 @@ poses at once (batched numpy):
 Violations are collapsed: consecutive control periods violating the same kind on the same link
 (and the same side: below/above the length range, push/pull margin) make ONE entry, reported at
 its worst value (largest cond, deepest excursion, smallest margin, largest excess speed) with
-``t_start`` and ``t_end`` of the run. At most :data:`MAX_VIOLATIONS` entries are listed (the
-earliest runs); ``violation_count`` is the number of runs before that cap and
-``violations_truncated`` how many were left out.
+``t_start`` and ``t_end`` of the run. They are listed by ``t_start``; entries starting at the
+same period by SEVERITY, how far past its limit the worst value is relative to the limit's
+scale (cond: (cond − cond_halt)/cond_halt; length: the excursion / the stroke; load_margin:
+−margin / that side's capacity p_s·a; speed, valve: (value − limit)/limit; a vertical link or
+no speed available at all: infinite), the most severe first. The first entry is thus what
+failed first, and ``headline`` names it (its link, value, limit and time). At most
+:data:`MAX_VIOLATIONS` entries are listed (the earliest runs); ``violation_count`` is the number
+of runs before that cap and ``violations_truncated`` how many were left out.
 
 ``samples`` holds every control period when there are at most :data:`MAX_REPORT_SAMPLES` of
 them, else that many evenly spaced, always including the first, the last and the sample at
-``t_cond_max``.
+``t_cond_max`` and the worst period of every listed violation. Each sample also carries, per
+link, ``margins`` (the smaller of the push and pull load margins, kgf), ``speeds`` (the speed
+asked over the period the sample starts, the last sample the period ending there, cm/s) and
+``speed_limits`` (the speed available there, as the ``speed`` rule compares, cm/s).
+The summary's ``speed_use_max`` is the largest speed asked / speed available (infinite, null
+in JSON, where none is available), with its link, time, and the speed asked and available at
+that period (``speed_use_max_cm_s``, ``speed_use_max_limit_cm_s``); with ``feedforward`` also
+``valve_max_v`` (the largest valve demand, infinite where no margin is left) with its link and
+time, and ``valve_limit_v``.
 
 In :meth:`SafetyReport.to_dict`, numbers that are not finite (cond(D) of an exactly singular D,
 forces where D cannot be solved) are ``null``, so the report is always valid JSON.
@@ -58,7 +71,7 @@ from ..planning.trajectory import Trajectory
 __all__ = [
     "MAX_REPORT_SAMPLES", "MAX_VIOLATIONS", "CHUNK", "COND_REFINE", "SPEED_SLACK_CM_S", "SafetyCheckError",
     "SafetyReport", "check_trajectory", "cond_2norm", "force_systems", "length_range", "margin_violation",
-    "unreachable_sample", "target_length_report", "check_motion", "cond_along", "feedforward_demand",
+    "unreachable_sample", "target_length_report", "headline", "check_motion", "cond_along", "feedforward_demand",
 ]
 
 #: Most entries of ``samples`` in a report.
@@ -139,16 +152,20 @@ class SafetyReport:
     trajectory: str = ""
     payload_kgf: float = 0.0
     summary: dict = field(default_factory=dict)
+    headline: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """The safety report of docs/API.md as a JSON-safe dict (non-finite numbers become null),
         with the extra fields dt, duration, checked_periods, violation_count,
-        violations_truncated, trajectory, payload_kgf and summary."""
+        violations_truncated, trajectory, payload_kgf, summary and headline."""
         samples = []
         for s in self.samples:
-            samples.append({
-                "t": s["t"], "cond": _finite_or_none(s["cond"]), "lengths": list(s["lengths"]),
-                "forces": [_finite_or_none(f) for f in s["forces"]]})
+            sample = {"t": s["t"], "cond": _finite_or_none(s["cond"]), "lengths": list(s["lengths"]),
+                      "forces": [_finite_or_none(f) for f in s["forces"]]}
+            for key in ("margins", "speeds", "speed_limits"):
+                if key in s:
+                    sample[key] = [_finite_or_none(x) for x in s[key]]
+            samples.append(sample)
         violations = []
         for v in self.violations:
             violations.append({**v, "value": _finite_or_none(v["value"]), "limit": _finite_or_none(v["limit"])})
@@ -159,6 +176,7 @@ class SafetyReport:
             "violation_count": self.violation_count, "violations_truncated": self.violations_truncated,
             "trajectory": self.trajectory, "payload_kgf": self.payload_kgf,
             "summary": {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in self.summary.items()},
+            "headline": self.headline,
         }
 
 
@@ -175,15 +193,26 @@ class _Category:
     t_start: np.ndarray         # (K,) start time of each period, s
     t_end: np.ndarray           # (K,) end time of each period, s
     detail: str
+    scale: float | None = None  # the unit of severity: |limit| when None (SEVERITY in the module docstring)
 
     def limit_at(self, k: int) -> float:
         return float(self.limit[k]) if isinstance(self.limit, np.ndarray) else float(self.limit)
 
+    def severity(self, k: int) -> float:
+        """How far past its limit period k is, relative to the limit's scale (> 0 when violated)."""
+        limit = self.limit_at(k)
+        scale = self.scale if self.scale is not None else abs(limit)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = self.sign * (float(self.value[k]) - limit) / scale if scale > 0 else math.inf
+        return math.inf if math.isnan(rel) else rel
+
 
 def _collapse(categories: list[_Category]) -> tuple[list[dict], int]:
     """Collapse each category's runs of consecutive violations into one entry at its worst value.
-    Returns (the earliest MAX_VIOLATIONS entries sorted by t_start, total number of runs)."""
+    Returns (the earliest MAX_VIOLATIONS entries, total number of runs), sorted by t_start, then
+    by severity (the most severe first), then by link: the first entry is what failed first."""
     entries = []
+    severities = []
     total = 0
     for c in categories:
         starts, ends = _runs(c.mask)
@@ -197,15 +226,20 @@ def _collapse(categories: list[_Category]) -> tuple[list[dict], int]:
                 "t": float(c.t_start[w]), "kind": c.kind, "link": c.link,
                 "value": float(c.value[w]), "limit": c.limit_at(w),
                 "t_start": float(c.t_start[s]), "t_end": float(c.t_end[e]), "detail": c.detail})
-    entries.sort(key=lambda v: (v["t_start"], v["kind"], v["link"] or 0))
-    return entries[:MAX_VIOLATIONS], total
+            severities.append(c.severity(w))
+    order = sorted(range(len(entries)), key=lambda j: (entries[j]["t_start"], -severities[j],
+                                                       entries[j]["link"] or 0, entries[j]["kind"]))
+    return [entries[j] for j in order][:MAX_VIOLATIONS], total
 
 
-def _sample_indices(m: int, i_cond_max: int) -> np.ndarray:
+def _sample_indices(m: int, i_cond_max: int, keep: np.ndarray | None = None) -> np.ndarray:
+    """Every index when m <= MAX_REPORT_SAMPLES, else that many evenly spaced with the one of
+    cond_max and those in `keep` (the listed violations' worst periods)."""
     if m <= MAX_REPORT_SAMPLES:
         return np.arange(m)
     even = np.round(np.linspace(0, m - 1, MAX_REPORT_SAMPLES - 1)).astype(np.int64)
-    return np.unique(np.append(even, i_cond_max))
+    extra = np.clip(keep, 0, m - 1) if keep is not None else np.empty(0, np.int64)
+    return np.unique(np.concatenate([even, [i_cond_max], extra]))
 
 
 def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,
@@ -234,12 +268,17 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
 
     i_max = int(np.argmax(ev.cond))
     singular = ~(ev.cond < COND_SOLVE_LIMIT)
+    summary = _summary(times, ev.lengths, push, pull, abs_speed, cap, singular)
+    if feedforward:
+        summary.update(_valve_summary(cfg, times, ev.lengths, push, pull))
+    keep = np.searchsorted(times, [v["t"] for v in violations]).astype(np.int64)
+    per_period = _PerPeriod(np.minimum(push, pull), abs_speed, cap)
     return SafetyReport(
         ok=total == 0, cond_halt=halt, cond_max=float(ev.cond[i_max]), t_cond_max=float(times[i_max]),
-        samples=_report_samples(times, ev, i_max), violations=tuple(violations), dt=dt, duration=traj.duration,
-        checked_periods=times.shape[0], violation_count=total, violations_truncated=total - len(violations),
-        trajectory=traj.name, payload_kgf=payload.weight,
-        summary=_summary(times, ev.lengths, push, pull, abs_speed, cap, singular))
+        samples=_report_samples(times, ev, i_max, per_period, keep), violations=tuple(violations), dt=dt,
+        duration=traj.duration, checked_periods=times.shape[0], violation_count=total,
+        violations_truncated=total - len(violations), trajectory=traj.name, payload_kgf=payload.weight,
+        summary=summary, headline=headline(violations, total, float(ev.cond[i_max]), float(times[i_max]), halt))
 
 
 def _check_parameters(dt, halt, asked) -> tuple[float, float]:
@@ -342,31 +381,51 @@ def _link_categories(cfg: Config, times: np.ndarray, ev: _Evaluation, halt: floa
     speed_detail = (f"speed above what the valve delivers at ±{act.u_max_v:g} V"
                     f" (× speed_margin {cfg.safety.speed_margin:g})")
     ts, te = times[:-1], times[1:]
+    stroke = links.max_length_cm - links.min_length_cm
     checks = [
-        (ev.vertical, "cond", np.full(times.shape[0], np.inf), halt, 1.0, times, times,
+        (ev.vertical, "cond", np.full(times.shape[0], np.inf), halt, 1.0, times, times, None,
          "vertical: its frame (18) is undefined, the statics cannot be solved"),
-        (below, "length", lengths, lo, -1.0, times, times, f"shorter than {links.min_length_cm} cm − tolerance"),
-        (above, "length", lengths, hi, 1.0, times, times, f"longer than {links.max_length_cm} cm + tolerance"),
-        (no_push, "load_margin", push, 0.0, -1.0, times, times, "cannot push its load: p_s·a_1 + f_P <= 0 kgf"),
-        (no_pull, "load_margin", pull, 0.0, -1.0, times, times, "cannot pull its load: p_s·a_2 − f_P <= 0 kgf"),
-        (too_fast, "speed", abs_speed, cap, 1.0, ts, te, speed_detail),
+        (below, "length", lengths, lo, -1.0, times, times, stroke, f"shorter than {links.min_length_cm} cm − tolerance"),
+        (above, "length", lengths, hi, 1.0, times, times, stroke, f"longer than {links.max_length_cm} cm + tolerance"),
+        (no_push, "load_margin", push, 0.0, -1.0, times, times, act.push_capacity,
+         "cannot push its load: p_s·a_1 + f_P <= 0 kgf"),
+        (no_pull, "load_margin", pull, 0.0, -1.0, times, times, act.pull_capacity,
+         "cannot pull its load: p_s·a_2 − f_P <= 0 kgf"),
+        (too_fast, "speed", abs_speed, cap, 1.0, ts, te, None, speed_detail),
     ]
     cats = []
-    for mask, kind, value, limit, sign, t0, t1, detail in checks:
+    for mask, kind, value, limit, sign, t0, t1, scale, detail in checks:
         for i in np.flatnonzero(mask.any(axis=0)):
             v = value if value.ndim == 1 else value[:, i]
             lim = limit[:, i] if isinstance(limit, np.ndarray) else limit
-            cats.append(_Category(kind, int(i) + 1, mask[:, i], v, lim, sign, t0, t1, f"link {i + 1} {detail}"))
+            cats.append(_Category(kind, int(i) + 1, mask[:, i], v, lim, sign, t0, t1, f"link {i + 1} {detail}", scale))
     return cats
 
 
-def _report_samples(times: np.ndarray, ev: _Evaluation, i_cond_max: int) -> tuple[dict, ...]:
-    """The report's samples (see the module docstring for which)."""
-    idx = _sample_indices(times.shape[0], i_cond_max)
+@dataclass(frozen=True)
+class _PerPeriod:
+    """What the report's samples carry besides the statics: the smaller load margin (m, 6) kgf,
+    the link speed asked (m−1, 6) cm/s and the speed available there (m−1, 6) cm/s."""
+
+    margins: np.ndarray
+    speeds: np.ndarray
+    speed_limits: np.ndarray
+
+
+def _report_samples(times: np.ndarray, ev: _Evaluation, i_cond_max: int, extra: _PerPeriod,
+                    keep: np.ndarray) -> tuple[dict, ...]:
+    """The report's samples (see the module docstring for which), each with its smaller load
+    margin per link and the speed asked and available over the period it starts (the last
+    sample: the period that ends there)."""
+    idx = _sample_indices(times.shape[0], i_cond_max, keep)
+    periods = np.minimum(idx, max(times.shape[0] - 2, 0))
+    speeds = extra.speeds[periods] if extra.speeds.shape[0] else np.zeros((idx.shape[0], 6))
+    limits = extra.speed_limits[periods] if extra.speed_limits.shape[0] else np.zeros((idx.shape[0], 6))
     return tuple(
-        {"t": t, "cond": c, "lengths": l, "forces": f}
-        for t, c, l, f in zip(times[idx].tolist(), ev.cond[idx].tolist(), ev.lengths[idx].tolist(),
-                              ev.forces[idx].tolist()))
+        {"t": t, "cond": c, "lengths": l, "forces": f, "margins": mg, "speeds": sp, "speed_limits": sl}
+        for t, c, l, f, mg, sp, sl in zip(times[idx].tolist(), ev.cond[idx].tolist(), ev.lengths[idx].tolist(),
+                                          ev.forces[idx].tolist(), extra.margins[idx].tolist(), speeds.tolist(),
+                                          limits.tolist()))
 
 
 def _summary(times: np.ndarray, lengths: np.ndarray, push: np.ndarray, pull: np.ndarray,
@@ -391,8 +450,56 @@ def _summary(times: np.ndarray, lengths: np.ndarray, push: np.ndarray, pull: np.
         with np.errstate(divide="ignore", invalid="ignore"):
             use = np.where(abs_speed > SPEED_SLACK_CM_S, abs_speed / cap, 0.0)
         use = np.where(np.isnan(use), 0.0, use)
-        out["speed_use_max"], out["speed_use_max_link"], out["speed_use_max_t"] = at(use, np.argmax(use))
+        k = int(np.argmax(use))
+        out["speed_use_max"], out["speed_use_max_link"], out["speed_use_max_t"] = at(use, k)
+        # the speed asked and the speed available at that same period and link
+        out["speed_use_max_cm_s"], out["speed_use_max_limit_cm_s"] = float(abs_speed.flat[k]), float(cap.flat[k])
     return out
+
+
+def _valve_summary(cfg: Config, times: np.ndarray, lengths: np.ndarray, push: np.ndarray,
+                   pull: np.ndarray) -> dict:
+    """The largest feedforward valve demand |v| (V) with its link and time, against u_max_v."""
+    demand = feedforward_demand(cfg, times, lengths, push, pull)
+    worst = np.where(np.isnan(demand), np.inf, demand)   # no margin: the valve cannot deliver at all
+    k, i = np.unravel_index(int(np.argmax(worst)), worst.shape)
+    return {"valve_max_v": float(worst[k, i]), "valve_max_link": int(i) + 1, "valve_max_t": float(times[k]),
+            "valve_limit_v": float(cfg.actuator.u_max_v)}
+
+
+#: How the headline names each kind: (words, unit, digits).
+_KIND_WORDS = {"cond": ("cond(D)", "", 1), "length": ("length", "cm", 3), "load_margin": ("load margin", "kgf", 1),
+               "speed": ("speed", "cm/s", 2), "valve": ("valve demand", "V", 2)}
+
+
+def _amount(value: float | None, unit: str, digits: int) -> str:
+    if value is None or not math.isfinite(value):
+        return "singular" if value is not None and unit == "" else "none"
+    return f"{value:.{digits}f}{' ' + unit if unit else ''}"
+
+
+def headline(violations: list[dict], total: int, cond_max: float, t_cond_max: float, halt: float) -> str:
+    """One line for the report: PASS with cond(D)'s peak, or FAIL naming the violation that
+    came first (violations sorted as :func:`_collapse` sorts them), its link, value, limit and
+    time, then how many there are of each kind."""
+    if not violations:
+        return (f"PASS — cond(D) max {_amount(cond_max, '', 1)} at t = {t_cond_max:.2f} s "
+                f"(halt threshold {halt:g})")
+    v = violations[0]
+    words, unit, digits = _KIND_WORDS.get(v["kind"], (v["kind"], "", 3))
+    low = v["kind"] == "load_margin" or (v["kind"] == "length" and v["value"] < v["limit"])
+    who = f"link {v['link']} " if v.get("link") is not None else ""
+    where = f"at t = {v['t']:.2f} s" if v["t_end"] <= v["t_start"] else (
+        f"over {v['t_start']:.2f}–{v['t_end']:.2f} s, worst at t = {v['t']:.2f} s")
+    first = (f"first at t = {v['t_start']:.2f} s: {who}{words} {_amount(v['value'], unit, digits)}, "
+             f"{'at or below' if v['kind'] == 'load_margin' else 'below' if low else 'above'} "
+             f"{_amount(v['limit'], unit, digits)} {where}")
+    counts: dict[str, int] = {}
+    for w in violations:
+        counts[w["kind"]] = counts.get(w["kind"], 0) + 1
+    kinds = ", ".join(f"{k} × {c}" for k, c in counts.items())
+    more = f" of {total}" if total > len(violations) else ""
+    return f"FAIL — {first}; {total} violation{'s' if total != 1 else ''} ({kinds}{more})"
 
 
 def unreachable_sample(cfg: Config, geom: Geometry, traj: Trajectory) -> tuple[int, str] | None:

@@ -229,9 +229,10 @@ class _Slot:
 
 def compact_report(report: dict, document_samples: int) -> dict:
     """The report as stored with a trajectory: its `samples` thinned to at most
-    document_samples + 2 (evenly spaced, the first, the last and the one at t_cond_max kept), so
-    the stored form grows with the document, not with its duration. Violations (at most 100)
-    and the summary are kept whole; POST /api/safety/check gives every sample."""
+    document_samples + 2 (evenly spaced, the first, the last and the one at t_cond_max kept),
+    besides the sample at each listed violation's worst time, so the stored form grows with the
+    document and its violations, not with its duration. Violations (at most 100) and the summary
+    are kept whole; POST /api/safety/check gives every sample."""
     samples = report.get("samples") or []
     keep = max(2, document_samples + 2)
     if len(samples) <= keep:
@@ -240,6 +241,10 @@ def compact_report(report: dict, document_samples: int) -> dict:
     t_max = report.get("t_cond_max")
     if t_max is not None:
         idx.add(min(range(len(samples)), key=lambda k: abs(samples[k]["t"] - t_max)))
+    times = np.array([sm["t"] for sm in samples])
+    for v in report.get("violations") or []:
+        if isinstance(v.get("t"), (int, float)):
+            idx.add(int(np.clip(np.searchsorted(times, v["t"]), 0, len(samples) - 1)))
     return {**report, "samples": [samples[k] for k in sorted(idx)]}
 
 

@@ -44,6 +44,12 @@ class SafetySample(_Response):
     cond: float | None = Field(description="cond(D) of the static force matrix, dimensionless (null: singular)")
     lengths: Six = _six("lengths l_i", "cm")
     forces: Six = _six("static link forces f_P_ix (negative in compression)", "kgf")
+    margins: list[float | None] | None = Field(
+        None, description="per link, the smaller of the push and pull load margins, kgf (6 values)")
+    speeds: list[float | None] | None = Field(
+        None, description="per link, the link speed the trajectory asks over the period from t, cm/s (6 values)")
+    speed_limits: list[float | None] | None = Field(
+        None, description="per link, the speed the valve delivers there at ±u_max × speed_margin, cm/s (6 values)")
 
 
 class SafetyViolation(_Response):
@@ -77,6 +83,8 @@ class SafetyReport(_Response):
     payload_kgf: float | None = Field(None, description="total payload weight of the check, kgf")
     summary: dict[str, Any] | None = Field(None, description="extremes along the trajectory (lengths cm, "
                                                              "margins kgf, speeds cm/s)")
+    headline: str | None = Field(None, description="one line: PASS with cond(D)'s peak, or FAIL naming what failed "
+                                                   "first (kind, link, value, limit, time) (text)")
 
 
 class SafetyCheckRequest(_Request):

@@ -14,7 +14,6 @@ from urllib.parse import parse_qsl
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 
-from control_core.safety.offline import unreachable_sample
 from control_core.planning.trajectory import MAX_SAMPLES, Trajectory, check_name, parse_csv_lines, parse_document
 
 from ...operation.limits import compact_report
@@ -92,21 +91,19 @@ async def upload_trajectory(request: Request, runtime: RuntimeDep, store: StoreD
                             name: str | None = Query(None, description="name to give the trajectory (text): "
                                                                        "printable, at most limits.trajectory."
                                                                        "max_name_chars characters")) -> dict:
-    """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). A sample
-    whose pose is outside the workspace makes the document invalid (422, field "pose"). It is
-    then checked off-line at once with the payload and halt threshold in force and stored with
-    its report, whether the check passes or not (a failing one cannot be run). The report is
-    stored with at most two samples more than the document has (GET gives that; the upload's
-    answer and POST /api/safety/check give them all)."""
+    """Upload a trajectory (JSON samples, CSV with Content-Type text/csv, or a preset). Only a
+    document that cannot be read as a trajectory is refused (422 naming the sample index or CSV
+    line and the field). It is checked off-line at once with the payload and halt threshold in
+    force and stored with its report, whether the check passes or not: a pose outside the
+    workspace is a ``length`` violation naming the link, the time, the length and the limit; a
+    failing one cannot be run. The report is stored with at most two samples more than the
+    document has, besides each listed violation's worst (GET gives that; the upload's answer and
+    POST /api/safety/check give them all)."""
     if name is not None:
         _query_is_utf8(request)
     body = await request.body()
-    traj, where, index_of = await offload_work(body, parse_upload, body, request.headers.get("content-type", ""), name,
+    traj, _, _ = await offload_work(body, parse_upload, body, request.headers.get("content-type", ""), name,
                                                runtime.cfg.limits.trajectory)
-    unreachable = await offload_work(traj, unreachable_sample, runtime.cfg, runtime.geom, traj)
-    if unreachable is not None:
-        k, what = unreachable
-        raise trajectory_error(f"{where} {index_of(k)}: {what}", index_of(k), "pose")
     report = await runtime.checks.check_in_worker(traj)
     traj_id = uuid.uuid4().hex[:16]
     await save_trajectory(store, traj_id, traj, compact_report(report, len(traj.t)))
