@@ -2,7 +2,8 @@
 area: `common` (base classes, the core's literals, the error shape, the pose), `runs`
 (trajectories, safety check, thresholds, runs, experiments), `config` (payload, configuration,
 vocabulary, health, halt, 3D view), `motion` (operating modes and the stream), `telemetry`
-(state, timing, the websocket frame), `operators` (users, control authority, alarms).
+(state, timing, the websocket frame), `operators` (users, control authority, alarms), `workspace`
+(the workspace map).
 
 Every field has a description with its unit (cm, deg, kgf, s, V, V/cm, Hz, ms; "dimensionless"
 or "text" where there is none), so FastAPI's OpenAPI page documents all of it. Request models
@@ -17,7 +18,7 @@ from .runs import PresetDocument, TrajectoryDocument
 from .telemetry import TelemetryFrame, WsHaltMessage
 
 #: The modules of the package (tests walk them for every model).
-MODULES = ("common", "runs", "config", "motion", "telemetry", "operators")
+MODULES = ("common", "runs", "config", "motion", "telemetry", "operators", "workspace")
 
 # Models that no HTTP route names (request bodies parsed by the core, websocket messages), added
 # to the OpenAPI components so that the page documents them too.

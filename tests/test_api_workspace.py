@@ -1,0 +1,118 @@
+"""GET /api/workspace/map over HTTP (docs/API.md "Workspace map", docs/SPEC.md section 14b): the
+grid's axes and spans, reachability, cond(D) and the smallest load margin as the control core's
+statics give them at the same poses, the current pose and the payload in force by default, and
+bad plane, at and resolution refused naming the field, the value and the limit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_core.config import load_config
+from control_core.model.geometry import condition_numbers
+from control_core.model.hydraulics import load_margins
+from control_core.model.kinematics import Geometry, inverse_kinematics, length_range
+from control_core.model.pose import pose_from_api
+from control_core.model.statics import Payload, StaticsModel, static_forces
+from support.runs import unbalanced_document
+
+CFG = load_config()
+GEOM = Geometry.from_config(CFG)
+STROKE = CFG.links.max_length_cm - CFG.links.min_length_cm
+
+
+@pytest.fixture
+def client(shared_console):
+    with shared_console.client() as c:
+        yield c
+
+
+def expected_at(pose_deg, payload: Payload) -> tuple[bool, float, float]:
+    """Reachable, cond(D) and the smallest load margin at one pose, from the core's single-pose statics."""
+    q = pose_from_api(pose_deg)
+    lo, hi = length_range(CFG.links)
+    lengths = inverse_kinematics(GEOM, q)
+    res = static_forces(StaticsModel.build(CFG, GEOM, payload), q)
+    push, pull = load_margins(res.f_p, CFG.actuator)
+    cond = float(condition_numbers(res.D[None])[0])
+    return bool(((lengths >= lo) & (lengths <= hi)).all()), cond, float(np.minimum(push, pull).min())
+
+
+@pytest.mark.parametrize("plane,names,spans", [
+    ("xy", ("x", "y"), ((-1.2 * STROKE, 1.2 * STROKE), (-1.2 * STROKE, 1.2 * STROKE))),
+    ("xz", ("x", "z"), ((-1.2 * STROKE, 1.2 * STROKE), (92.65 - 0.75 * STROKE, 92.65 + 0.75 * STROKE))),
+    ("yz", ("y", "z"), ((-1.2 * STROKE, 1.2 * STROKE), (92.65 - 0.75 * STROKE, 92.65 + 0.75 * STROKE))),
+    ("alpha-beta", ("alpha", "beta"), ((-60, 60), (-60, 60))),
+])
+def test_each_plane_agrees_with_the_core_statics(client, plane, names, spans):
+    at = [1.0, -2.0, 95.0, 3.0, -2.0, 4.0]
+    r = client.get("/api/workspace/map", params={"plane": plane, "at": ",".join(map(str, at)), "resolution": 21})
+    assert r.status_code == 200, r.text
+    m = r.json()
+    assert m["plane"] == plane and m["resolution"] == 21
+    assert [a["name"] for a in m["axes"]] == list(names)
+    assert [a["unit"] for a in m["axes"]] == ["deg" if n in ("alpha", "beta") else "cm" for n in names]
+    for axis, (lo, hi) in zip(m["axes"], spans):
+        assert len(axis["values"]) == 21
+        assert axis["values"][0] == pytest.approx(lo) and axis["values"][-1] == pytest.approx(hi)
+    assert m["payload_kgf"] == 0.0 and m["cond_halt"] == CFG.safety.cond_halt
+    assert len(m["cond"]) == len(m["reachable"]) == len(m["margin_min_kgf"]) == 21
+    reach = np.array(m["reachable"])
+    assert reach.any() and not reach.all()
+    fields = ["x", "y", "z", "alpha", "beta", "gamma"]
+    for j, i in [(10, 10), (3, 17), (15, 5), (0, 0), (20, 20)]:
+        pose = list(at)
+        pose[fields.index(names[0])] = m["axes"][0]["values"][i]
+        pose[fields.index(names[1])] = m["axes"][1]["values"][j]
+        reachable, cond, margin = expected_at(pose, Payload())
+        assert m["reachable"][j][i] is reachable
+        if reachable:
+            assert m["cond"][j][i] == pytest.approx(cond, abs=0.01)
+            assert m["margin_min_kgf"][j][i] == pytest.approx(margin, abs=0.01)
+        else:
+            assert m["cond"][j][i] is None and m["margin_min_kgf"][j][i] is None
+
+
+def test_the_default_is_the_current_pose_and_the_payload_in_force(client):
+    state = client.get("/api/state").json()
+    assert client.put("/api/payload", json=unbalanced_document()).status_code == 200
+    try:
+        m = client.get("/api/workspace/map").json()
+        assert m["payload_kgf"] == pytest.approx(150.0) and m["plane"] == "xy" and m["resolution"] == 60
+        assert m["at"] == pytest.approx(state["pose"], abs=1e-6)
+        heavy = client.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 10}).json()
+        again = client.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 10}).json()
+        assert {**heavy, "elapsed_ms": 0} == {**again, "elapsed_ms": 0}   # nothing random
+    finally:
+        assert client.put("/api/payload", json={"masses": []}).status_code == 200
+    # the bare platform's map differs: the payload is the one in force
+    light = client.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 10}).json()
+    assert light["payload_kgf"] == 0.0 and light["margin_min_kgf"] != heavy["margin_min_kgf"]
+
+
+@pytest.mark.parametrize("params,field,value,limit", [
+    ({"plane": "xw"}, "plane", "xw", ["xy", "xz", "yz", "alpha-beta"]),
+    ({"plane": ""}, "plane", "", ["xy", "xz", "yz", "alpha-beta"]),
+    ({"resolution": 9}, "resolution", 9, 10),
+    ({"resolution": 201}, "resolution", 201, 200),
+    ({"at": "0,0,92"}, "at", "0,0,92", 6),
+    ({"at": "0,0,92,0,0,0,0"}, "at", "0,0,92,0,0,0,0", 6),
+    ({"at": "0,0,abc,0,0,0"}, "at.z", "abc", None),
+    ({"at": "0,0,nan,0,0,0"}, "at.z", "nan", None),
+    ({"at": "0,0,92,0,0,inf"}, "at.gamma", "inf", None),
+    ({"at": "0,0,92,0,90,0"}, "at.beta", 90.0, 90.0),
+    ({"at": "5000,0,92,0,0,0"}, "at.x", 5000.0, 1000.0),
+])
+def test_bad_inputs_name_the_field_value_and_limit(client, params, field, value, limit):
+    r = client.get("/api/workspace/map", params=params)
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["message"].startswith(field.split(".")[0])
+    one = body["errors"][0]
+    assert one["field"] == field and one["value"] == value and one["limit"] == limit
+    assert r.json()["message"]
+
+
+def test_a_resolution_that_is_not_a_number_is_refused(client):
+    r = client.get("/api/workspace/map", params={"resolution": "many"})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "resolution"
+    assert r.json()["errors"][0]["value"] == "many"
