@@ -293,59 +293,109 @@ export class LiveCharts {
   }
 }
 
-const REPORT_HEIGHT = 190;    // px, of a safety report chart
+const REPORT_HEIGHT = 170;    // px, of a safety report chart
+const VIOLATION_SHADE = "rgba(179, 38, 30, 0.22)";
 
-/** The safety report charts: cond(D) over trajectory time with the threshold, link lengths with limits. */
-export class SafetyCharts {
-  constructor(condEl, lengthEl) {
-    this.condEl = condEl;
-    this.lengthEl = lengthEl;
-    this.cond = null;
-    this.length = null;
+/** Which report chart shades a violation of each kind. */
+const VIOLATION_CHART = { cond: "cond", length: "length", load_margin: "margin", speed: "speed", valve: "speed" };
+
+/** One value per link from each sample's array `key` (null where missing), optionally mapped. */
+function perLink(samples, key, map = (v) => v) {
+  return [0, 1, 2, 3, 4, 5].map((i) => samples.map((s) => {
+    const v = Array.isArray(s[key]) ? s[key][i] : null;
+    return Number.isFinite(v) ? map(v, s, i) : null;
+  }));
+}
+
+/** The speed asked as a share of the speed available, %, at one sample and link (null: none available). */
+function speedUse(v, s, i) {
+  const cap = Array.isArray(s.speed_limits) ? s.speed_limits[i] : null;
+  return Number.isFinite(cap) && cap > 0 ? (100 * v) / cap : null;
+}
+
+/** Shade the [t_start, t_end] of each violation (at least 3 px wide) behind the curves. */
+function drawViolations(u, spans) {
+  if (!spans.length) return;
+  const { ctx } = u;
+  const { top, height, left, width } = u.bbox;
+  const dpr = devicePixelRatio || 1;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(left, top, width, height);
+  ctx.clip();
+  ctx.fillStyle = VIOLATION_SHADE;
+  for (const [a, b] of spans) {
+    const x0 = u.valToPos(a, "x", true);
+    const x1 = u.valToPos(b, "x", true);
+    const w = Math.max(3 * dpr, x1 - x0);
+    ctx.fillRect(Math.min(x0, (x0 + x1 - w) / 2), top, w, height);
   }
+  ctx.restore();
+}
+
+/** The safety report's charts along the trajectory's time, each with its limits (dashed) and the
+ *  violations of its kind shaded: cond(D) with the halt threshold, the link lengths against the
+ *  stroke, the smaller load margin per link against 0 kgf, and the speed asked as a share of the
+ *  speed the valve delivers (100 %: the speed rule's limit, speed_margin included). */
+export class SafetyCharts {
+  /** nodes: {cond, length, margin, speed}, the charts' elements. */
+  constructor(nodes) {
+    this.nodes = nodes;
+    this.plots = {};
+    this.spans = { cond: [], length: [], margin: [], speed: [] };
+  }
+
+  /** The cond(D) chart (its points are the samples drawn). */
+  get cond() { return this.plots.cond ?? null; }
 
   show(report, limits) {
     const samples = Array.isArray(report.samples) ? report.samples : [];
     const t = samples.map((s) => s.t);
-    const cond = samples.map((s) => (Number.isFinite(s.cond) ? s.cond : null));
-    const halt = samples.map(() => report.cond_halt);
-    const condData = [t, cond, halt];
-    if (!this.cond) {
-      this.cond = makePlot(this.condEl, {
-        scales: { x: { time: false }, y: { distr: 3, log: 10 } },
-        axes: [xAxis("t (s)"), yAxis("cond(D)")],
-        series: [
-          { label: "t (s)", value: fmt(3) },
-          { label: "cond(D)", stroke: "#1d2330", width: 1.5, value: fmt(1) },
-          { label: "halt threshold", stroke: LIMIT, width: 2, dash: [8, 4], value: fmt(0) },
-        ],
-        legend: { live: false },
-      }, condData, REPORT_HEIGHT);
-    } else {
-      this.cond.setData(condData);
+    for (const k of Object.keys(this.spans)) this.spans[k] = [];
+    for (const v of Array.isArray(report.violations) ? report.violations : []) {
+      const chart = VIOLATION_CHART[v.kind];
+      const a = Number.isFinite(v.t_start) ? v.t_start : v.t;
+      const b = Number.isFinite(v.t_end) ? v.t_end : v.t;
+      if (chart && Number.isFinite(a) && Number.isFinite(b)) this.spans[chart].push([a, b]);
     }
-
-    const lengthData = [t];
-    for (let i = 0; i < 6; i++) {
-      lengthData.push(samples.map((s) => (Array.isArray(s.lengths) && Number.isFinite(s.lengths[i]) ? s.lengths[i] : null)));
-    }
+    const flat = (value) => samples.map(() => value);
     const lo = limits && Number.isFinite(limits.min) ? limits.min : null;
     const hi = limits && Number.isFinite(limits.max) ? limits.max : null;
-    lengthData.push(samples.map(() => lo), samples.map(() => hi));
-    if (!this.length) {
-      this.length = makePlot(this.lengthEl, {
-        scales: { x: { time: false } },
-        axes: [xAxis("t (s)"), yAxis("l (cm)")],
-        series: [
-          { label: "t (s)", value: fmt(3) },
-          ...LINK_COLOURS.map((c, i) => ({ label: `l${i + 1}`, stroke: c, width: 1.5, value: fmt(2) })),
-          { label: "min", stroke: LIMIT, width: 1.5, dash: [6, 4], value: fmt(2) },
-          { label: "max", stroke: LIMIT, width: 1.5, dash: [6, 4], value: fmt(2) },
-        ],
+    const links = (prefix, digits) => LINK_COLOURS.map((c, i) => ({ label: `${prefix}${i + 1}`, stroke: c, width: 1.5, value: fmt(digits) }));
+    const dashed = (label, digits) => ({ label, stroke: LIMIT, width: 1.5, dash: [6, 4], value: fmt(digits) });
+    const charts = {
+      cond: {
+        data: [t, samples.map((s) => (Number.isFinite(s.cond) ? s.cond : null)), flat(report.cond_halt)],
+        axis: "cond(D)", log: true,
+        series: [{ label: "cond(D)", stroke: "#1d2330", width: 1.5, value: fmt(1) }, { ...dashed("halt threshold", 0), width: 2, dash: [8, 4] }],
+      },
+      length: {
+        data: [t, ...perLink(samples, "lengths"), flat(lo), flat(hi)],
+        axis: "l (cm)", series: [...links("l", 2), dashed("min", 2), dashed("max", 2)],
+      },
+      margin: {
+        data: [t, ...perLink(samples, "margins"), flat(0)],
+        axis: "margin (kgf)", series: [...links("m", 1), dashed("0 kgf", 0)],
+      },
+      speed: {
+        data: [t, ...perLink(samples, "speeds", speedUse), flat(100)],
+        axis: "use (%)", series: [...links("v", 1), dashed("100 %", 0)],
+      },
+    };
+    for (const [key, c] of Object.entries(charts)) {
+      if (this.plots[key]) { this.plots[key].setData(c.data); continue; }
+      this.plots[key] = makePlot(this.nodes[key], {
+        scales: { x: { time: false }, y: c.log ? { distr: 3, log: 10 } : {} },
+        axes: [xAxis("t (s)"), yAxis(c.axis)],
+        series: [{ label: "t (s)", value: fmt(3) }, ...c.series],
         legend: { live: false },
-      }, lengthData, REPORT_HEIGHT);
-    } else {
-      this.length.setData(lengthData);
+        hooks: { drawClear: [(u) => drawViolations(u, this.spans[key])] },
+      }, c.data, REPORT_HEIGHT);
     }
+  }
+
+  /** The shaded intervals of each chart, s (for tests). */
+  shaded() {
+    return Object.fromEntries(Object.entries(this.spans).map(([k, v]) => [k, v.map((s) => s.slice())]));
   }
 }

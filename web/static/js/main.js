@@ -6,6 +6,7 @@
 //   report.js   safety report                          | trajectory.js, runctl.js, setup.js
 //   history.js  run history, sessions.js the sessions  | experiments.js, viewer.js, dialog.js
 //   modes.js    park, engage, move, stream              | format.js   every number, time and age
+//   workspace.js the workspace map
 
 import { request } from "./api.js";
 import { Alarms } from "./alarms.js";
@@ -28,6 +29,7 @@ import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames
 import { adoptVocabulary } from "./vocabulary.js";
 import { refreshArm, renderArm, wireArming } from "./arming.js";
 import { loadViewer } from "./viewer.js";
+import { WorkspaceMapView } from "./workspace.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
 const CHART_FPS = 20;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
@@ -44,6 +46,7 @@ let charts = null;
 let linksTable = null;
 let safetyCharts = null;
 let buffer = null;              // built once the vocabulary is adopted (its pose columns)
+let workspace = null;
 
 // ---------------------------------------------------------------- state and halt alarms
 
@@ -252,6 +255,7 @@ function drawLoop() {
     if (t - last >= 1000 / CHART_FPS - 2) {
       last = t;
       charts.redraw();
+      workspace?.tick();
     }
     requestAnimationFrame(tick);
   };
@@ -379,7 +383,8 @@ async function start() {
     el("span", { class: "limit", text: "limit (dashed)" }));
   linksTable = new LinksTable($("links-table").querySelector("tbody"));
   charts = new LiveCharts(buffer, WINDOW_S, chartLimits);
-  safetyCharts = new SafetyCharts($("safety-cond-chart"), $("safety-length-chart"));
+  safetyCharts = new SafetyCharts({ cond: $("safety-cond-chart"), length: $("safety-length-chart"),
+    margin: $("safety-margin-chart"), speed: $("safety-speed-chart") });
   reportView = new SafetyReportView(safetyCharts);
   initTrajectory({ reportView, renderTauDefault });
   telemetry = new TelemetrySocket(onFrame, onTelemetryStatus);
@@ -400,6 +405,8 @@ async function start() {
   loadThresholds();
   loadPayload();
   loadViewer();
+  workspace = new WorkspaceMapView($("ws-canvas"));
+  workspace.fetch();
   refreshTrajectories().then(() => { refreshRuns(); restoreTrajectory(); });
   experiments.refresh();
   alarms.refreshJournal();
@@ -433,6 +440,9 @@ window.dashboard = {
   chartPoints: () => (charts ? charts.points() : 0),
   chartRedraws: () => (charts ? charts.redraws : 0),
   safetyChartPoints: () => (safetyCharts?.cond?.data?.[0]?.length ?? 0),
+  safetyShaded: () => (safetyCharts ? safetyCharts.shaded() : null),
+  get workspace() { return workspace ? workspace.info() : null; },
+  workspacePixel: (a, b) => (workspace ? workspace.pixelOf(a, b) : null),
   halt: () => window.stewartHalt.halt("script"),
 };
 

@@ -73,10 +73,13 @@ export function closestApproach(check, cfg) {
       `0 kgf (capacity ${fmtNum(L?.pullCap, 0)} kgf)`, L ? (100 * s.pull_margin_min_kgf) / L.pullCap : null);
   }
   if (Number.isFinite(s.speed_use_max)) {
-    const lim = cfg?.safety?.speed_margin ?? 1;
+    // The period of the largest share asked / available: the speed asked and the speed the valve
+    // delivers there (speed_margin included, so the rule's limit is 100 %).
+    const asked = s.speed_use_max_cm_s;
+    const avail = s.speed_use_max_limit_cm_s;
+    const limitText = Number.isFinite(avail) ? `100 % (${fmtNum(avail, 2)} cm/s available)` : "100 %";
     add("link speed / valve speed", 100 * s.speed_use_max, "%", 1, s.speed_use_max_link, s.speed_use_max_t,
-      `${fmtNum(100 * lim, 0)} %${Number.isFinite(s.speed_max_cm_s) ? ` (peak ${fmtNum(s.speed_max_cm_s, 1)} cm/s, link ${s.speed_max_link})` : ""}`,
-      100 * (1 - s.speed_use_max / lim));
+      Number.isFinite(asked) ? `${limitText}; asked ${fmtNum(asked, 2)} cm/s` : limitText, 100 * (1 - s.speed_use_max));
   }
   if (Number.isFinite(check?.cond_max)) {
     add("cond(D)", check.cond_max, "", 1, null, check.t_cond_max, fmtPlain(check.cond_halt),
@@ -108,23 +111,24 @@ export class SafetyReportView {
     }
     const listed = check.violations?.length ?? 0;
     const total = Number.isInteger(check.violation_count) ? check.violation_count : listed;
-    const kinds = {};
-    for (const v of check.violations ?? []) kinds[v.kind] = (kinds[v.kind] ?? 0) + 1;
     const condText = `cond(D) max ${fmtNum(check.cond_max, 1)} at t = ${fmtNum(check.t_cond_max, 2)} s (threshold ${fmtPlain(check.cond_halt)})`;
+    const first = check.violations?.[0];
     if (check.ok) {
       summary.textContent = `PASS — ${condText}`;
       summary.className = "summary ok";
     } else {
-      const kindText = Object.entries(kinds).map(([k, c]) => `${k} × ${c}`).join(", ");
-      summary.textContent = `FAIL — ${total} violation${total === 1 ? "" : "s"} (${kindText})`;
+      // The run strip names what failed first, short; the panel has the whole headline.
+      const what = first ? `${first.link != null ? `link ${first.link} ` : ""}${first.kind} at t = ${fmtNum(first.t_start ?? first.t, 2)} s` : "";
+      summary.textContent = `FAIL — ${what ? `first: ${what}; ` : ""}${total} violation${total === 1 ? "" : "s"}`;
       summary.className = "summary bad";
     }
     summary.dataset.ok = String(!!check.ok);
-    summary.title = "open the full safety report";
+    summary.title = `${check.headline ?? summary.textContent} (open the full safety report)`;
+    const head = check.headline ?? (check.ok ? `PASS — ${condText}` : summary.textContent);
 
     const periods = check.checked_periods ?? check.samples?.length ?? 0;
     const cut = total > listed ? ` The first ${listed} are listed; ${total - listed} more were not sent by the server.` : "";
-    detail.textContent = `${check.ok ? "PASS" : "FAIL"} — ${condText}. Checked ${periods} control periods`
+    detail.textContent = `${head}. ${check.ok ? "" : `${condText}. `}Checked ${periods} control periods`
       + `${Number.isFinite(check.dt) ? ` of ${fmtNum(check.dt, 3)} s` : ""}${Number.isFinite(check.duration) ? ` over ${fmtNum(check.duration, 2)} s` : ""}, `
       + `with the payload ${Number.isFinite(check.payload_kgf) ? `${fmtNum(check.payload_kgf, 1)} kgf (besides the platform)` : "in force"} `
       + `and the halt threshold ${fmtPlain(check.cond_halt)}.${cut}`;
@@ -152,6 +156,8 @@ export class SafetyReportView {
     tbody.replaceChildren(frag);
     const links = this.cfg?.links;
     this.charts.show(check, links ? { min: links.min_length_cm, max: links.max_length_cm } : null);
+    $("safety-shade-note").textContent = check.violations?.length
+      ? "Shaded: the violations, each on the chart of its kind (speed and valve on the speed chart)." : "";
   }
 }
 

@@ -68,6 +68,7 @@ async function applyPayload(label) {
     const res = await request("PUT", "/api/payload", { body, auth: true });
     $("payload-inforce").textContent = describePayload(res?.masses ? res : body);
     showMsg("payload-msg", `${label} applied.`, true);
+    document.dispatchEvent(new CustomEvent("payload:changed"));
     recheck();
   } catch (exc) {
     handleAuthError(exc);
