@@ -99,6 +99,14 @@ def test_the_default_is_the_current_pose_and_the_payload_in_force(client):
     ({"at": "0,0,abc,0,0,0"}, "at.z", "abc", None),
     ({"at": "0,0,nan,0,0,0"}, "at.z", "nan", None),
     ({"at": "0,0,92,0,0,inf"}, "at.gamma", "inf", None),
+    ({"at": "0,0,1e400,0,0,0"}, "at.z", "1e400", None),
+    ({"at": "0x10,0,92,0,0,0"}, "at.x", "0x10", None),
+    ({"at": "1_0,0,92,0,0,0"}, "at.x", "1_0", None),
+    ({"at": ",,,,,"}, "at.x", "", None),
+    ({"at": ""}, "at", "", 6),
+    ({"at": "0,0,92,0,0,0\x00"}, "at.gamma", "0\x00", None),
+    ({"plane": "XY"}, "plane", "XY", ["xy", "xz", "yz", "alpha-beta"]),
+    ({"resolution": -1}, "resolution", -1, 10),
     ({"at": "0,0,92,0,90,0"}, "at.beta", 90.0, 90.0),
     ({"at": "5000,0,92,0,0,0"}, "at.x", 5000.0, 1000.0),
 ])
@@ -112,7 +120,53 @@ def test_bad_inputs_name_the_field_value_and_limit(client, params, field, value,
     assert r.json()["message"]
 
 
+def test_a_long_pose_is_refused_without_echoing_all_of_it(client):
+    r = client.get("/api/workspace/map", params={"at": "1" * 5000})
+    assert r.status_code == 422 and len(r.json()["message"]) < 300
+
+
+def test_spaces_around_the_numbers_are_read(client):
+    spaced = client.get("/api/workspace/map", params={"at": " 0, 0, 92.65 ,0,0, 0", "resolution": 10}).json()
+    plain = client.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 10}).json()
+    assert spaced["at"] == plain["at"] and spaced["cond"] == plain["cond"]
+
+
 def test_a_resolution_that_is_not_a_number_is_refused(client):
     r = client.get("/api/workspace/map", params={"resolution": "many"})
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "resolution"
     assert r.json()["errors"][0]["value"] == "many"
+
+
+def _cell(m, a: float, b: float) -> tuple[int, int]:
+    """(row, column) of the grid values a (first axis) and b (second axis)."""
+    i = int(np.argmin(np.abs(np.array(m["axes"][0]["values"]) - a)))
+    j = int(np.argmin(np.abs(np.array(m["axes"][1]["values"]) - b)))
+    assert m["axes"][0]["values"][i] == pytest.approx(a) and m["axes"][1]["values"][j] == pytest.approx(b)
+    return j, i
+
+
+def test_the_neutral_pose_is_admissible_and_far_poses_are_not_reachable(client):
+    """Through the neutral pose (0, 0, 92.65 cm, mid-stroke, config motion.neutral_pose): its own
+    cell is reachable, below the halt threshold and with margin; the xy corners (±60 cm) and the
+    xz row at the span's top (z = 130.15 cm) are out of stroke."""
+    xy = client.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 21}).json()
+    j, i = _cell(xy, 0.0, 0.0)
+    assert xy["reachable"][j][i] is True
+    assert 1 < xy["cond"][j][i] < xy["cond_halt"] and xy["margin_min_kgf"][j][i] > 0
+    for a, b in [(-60, -60), (-60, 60), (60, -60), (60, 60)]:
+        j, i = _cell(xy, a, b)
+        assert xy["reachable"][j][i] is False and xy["cond"][j][i] is None
+    xz = client.get("/api/workspace/map", params={"plane": "xz", "at": "0,0,92.65,0,0,0", "resolution": 21}).json()
+    assert not any(xz["reachable"][-1]) and all(v is None for v in xz["margin_min_kgf"][-1])
+
+
+@pytest.mark.parametrize("z,reachable", [(65.0, True), (64.0, False)])
+def test_reachability_at_the_retracted_end(client, z, reachable):
+    """Paper: l_i = 74.68 cm at z = 65 cm, the fully retracted length (docs/SPEC.md section 2, with
+    links.length_tolerance_cm 0.01 cm): the centre of the xy plane through z = 65 cm is reachable,
+    1 cm lower it is not."""
+    m = client.get("/api/workspace/map", params={"at": f"0,0,{z},0,0,0", "resolution": 21}).json()
+    j, i = _cell(m, 0.0, 0.0)
+    assert m["reachable"][j][i] is reachable
+    lengths = inverse_kinematics(GEOM, pose_from_api([0, 0, z, 0, 0, 0]))
+    assert np.all(np.abs(lengths - 74.68) < 0.01) if reachable else np.all(lengths < 74.68 - 0.5)

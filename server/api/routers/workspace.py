@@ -6,6 +6,7 @@ gate as the public off-line checks (429 beyond), the answer a few MB of JSON at 
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -23,6 +24,14 @@ router = APIRouter(prefix="/api/workspace", tags=["workspace"], route_class=Stri
 
 #: The default number of values per axis.
 DEFAULT_RESOLUTION = 60
+#: A decimal number as a person writes it (no hexadecimal, no digit separators), spaces around allowed.
+_NUMBER = re.compile(r"\s*[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?\s*")
+#: Characters of the query's text echoed in a refusal.
+_ECHO_CHARS = 60
+
+
+def _echo(text: str) -> str:
+    return repr(text if len(text) <= _ECHO_CHARS else text[:_ECHO_CHARS] + "…")
 
 
 def parse_at(text: str) -> list[float]:
@@ -32,18 +41,17 @@ def parse_at(text: str) -> list[float]:
     parts = text.split(",")
     if len(parts) != 6:
         raise Refusal(422, f"at: a pose is 6 comma-separated numbers {','.join(POSE_FIELDS)} (cm, deg), got "
-                           f"{len(parts)} in {text!r}", [item(
+                           f"{len(parts)} in {_echo(text)}", [item(
                                f"at: 6 comma-separated numbers expected, got {len(parts)}", "at", text, 6, "count")])
     values = []
     for name, part in zip(POSE_FIELDS, parts):
         unit = POSE_UNITS[name]
-        try:
-            v = float(part)
-        except ValueError:
-            v = math.nan
+        v = float(part) if _NUMBER.fullmatch(part) else math.nan
         if not math.isfinite(v):
-            raise Refusal(422, f"at.{name}: {part.strip()!r} is not a finite number ({unit})",
-                          [item(f"at.{name}: {part.strip()!r} is not a finite number", f"at.{name}", part, None, unit)])
+            shown = _echo(part.strip())
+            raise Refusal(422, f"at.{name}: {shown} is not a finite decimal number ({unit})",
+                          [item(f"at.{name}: {shown} is not a finite decimal number", f"at.{name}", part[:_ECHO_CHARS],
+                                None, unit)])
         limit = 90.0 if name == "beta" else MAX_ABS_ANGLE_DEG if unit == "deg" else MAX_ABS_POSITION_CM
         if abs(v) >= limit if name == "beta" else abs(v) > limit:
             msg = f"at.{name}: |{name}| = {abs(v):g} {unit} is past the bound of {limit:g} {unit}"
