@@ -170,3 +170,23 @@ def test_reachability_at_the_retracted_end(client, z, reachable):
     assert m["reachable"][j][i] is reachable
     lengths = inverse_kinematics(GEOM, pose_from_api([0, 0, z, 0, 0, 0]))
     assert np.all(np.abs(lengths - 74.68) < 0.01) if reachable else np.all(lengths < 74.68 - 0.5)
+
+
+@pytest.mark.parametrize("plane,resolution", [("xw", 20), ("xy", 9), ("xy", 201)])
+def test_the_core_refuses_a_plane_or_resolution_out_of_range(plane, resolution):
+    from control_core.safety.workspace import workspace_map
+    with pytest.raises(ValueError, match="plane" if plane == "xw" else "resolution"):
+        workspace_map(CFG, GEOM, None, list(CFG.motion.neutral_pose), plane, resolution)
+
+
+def test_a_singular_force_system_has_no_cond_or_margin():
+    """The kernel's singular branch (docs/SPEC.md section 14b): a force system that cannot be
+    solved (D all zeros) gives cond(D) infinite and the margin NaN, null in the JSON, while a
+    regular one (D the identity, cond 1) gives numbers."""
+    from control_core.safety.workspace import _statics
+    D = np.zeros((2, 6, 6))
+    D[0] = np.eye(6)
+    p = np.ones((2, 6))
+    cond, margin = _statics(CFG, D, p, np.array([False, False]))
+    assert cond[0] == pytest.approx(1.0) and np.isinf(cond[1])
+    assert np.isfinite(margin[0]) and np.isnan(margin[1])

@@ -56,10 +56,16 @@ def _out_of_stroke(path) -> None:
     path.write_text(json.dumps({"name": "out-of-stroke", "samples": samples}))
 
 
-def _shot(page, name: str, selector: str) -> None:
+def _scroll_to(page, element_id: str) -> None:
+    """The element into view at once (no wait for the page's layout to settle: the live values
+    above it keep changing while the platform moves)."""
+    page.evaluate("id => document.getElementById(id).scrollIntoView({block: 'start'})", element_id)
+
+
+def _shot(page, name: str, element_id: str) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
-    page.locator(selector).scroll_into_view_if_needed()
-    page.locator(selector).screenshot(path=str(ARTIFACTS / f"report-{name}.png"))
+    _scroll_to(page, element_id)
+    page.locator(f"#{element_id}").screenshot(path=str(ARTIFACTS / f"report-{name}.png"), timeout=60000)
 
 
 @pytest.mark.parametrize("width,height", SIZES)
@@ -118,7 +124,7 @@ def test_an_out_of_stroke_upload_gets_a_stored_report_with_the_failing_link_and_
         box = page.locator(f"[data-testid=safety-{chart}-chart] canvas").first.bounding_box()
         assert box and box["width"] > 150 and box["height"] > 100, (chart, box)
     assert page.evaluate("document.documentElement.scrollWidth") <= width
-    _shot(page, f"out-of-stroke-{width}x{height}", "#safety-panel")
+    _shot(page, f"out-of-stroke-{width}x{height}", "safety-panel")
 
 
 def _pixel(page, x: float, y: float) -> list[int]:
@@ -131,16 +137,17 @@ def _pixel(page, x: float, y: float) -> list[int]:
 
 @pytest.mark.parametrize("width,height", SIZES)
 def test_the_map_is_drawn_with_the_live_pose_moving_across_it(open_page, browser_console, width, height):
-    d = open_page(width, height)
-    page = d.page
-    d.wait_state("idle", "done", "parked")
     with httpx.Client(base_url=browser_console, headers=auth(), timeout=10) as c:
         if c.get("/api/state").json()["pose"]["z"] > PARKED_BELOW_Z:   # an earlier test left it engaged
             assert c.post("/api/park").status_code == 200
-            d.wait_state("parked", timeout_ms=60000)
+            wait_until(lambda: c.get("/api/state").json()["state"] == "parked", timeout=60, interval=0.2,
+                       what="parked")
+    d = open_page(width, height)
+    page = d.page
+    d.wait_state("idle", "done", "parked")
     page.wait_for_function("window.dashboard.frames > 3", timeout=15000)
     page.select_option("[data-testid=ws-plane]", "xz")
-    page.locator("#workspace-panel").scroll_into_view_if_needed()
+    _scroll_to(page, "workspace-panel")
     page.wait_for_function("(w => w && w.plane === 'xz' && w.marker)(window.dashboard.workspace)", timeout=15000)
     info = page.evaluate("window.dashboard.workspace")
     assert info["resolution"] == 60 and info["error"] is None
@@ -182,7 +189,7 @@ def test_the_map_is_drawn_with_the_live_pose_moving_across_it(open_page, browser
         beside = _pixel(page, neutral["px"] + 12, neutral["py"])
         assert beside not in ([200, 203, 208], [20, 20, 24]), beside
     assert page.evaluate("document.documentElement.scrollWidth") <= width
-    _shot(page, f"workspace-map-{width}x{height}", "#workspace-panel")
+    _shot(page, f"workspace-map-{width}x{height}", "workspace-panel")
 
 
 def test_the_loaded_trajectory_s_path_is_overlaid(open_page, tmp_path):
@@ -197,7 +204,7 @@ def test_the_loaded_trajectory_s_path_is_overlaid(open_page, tmp_path):
     page.set_input_files("[data-testid=file-input]", str(doc))
     page.wait_for_function("(w => w && w.plane === 'xz' && w.pathPoints === 6)(window.dashboard.workspace)",
                            timeout=20000)
-    page.locator("#workspace-panel").scroll_into_view_if_needed()
+    _scroll_to(page, "workspace-panel")
     # a point on the path's top edge (x 0 cm, z 100 cm) is drawn in the path's blue, the
     # square's centre (x 0 cm, z 90 cm) is not
     on = page.evaluate("([a, b]) => window.dashboard.workspacePixel(a, b)", [0, 100])

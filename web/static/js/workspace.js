@@ -10,10 +10,8 @@
 import { request } from "./api.js";
 import { $, fmtNum, fmtPlain, setText } from "./format.js";
 import { app } from "./session.js";
+import { POSE_KEYS, POSE_UNITS as UNITS, poseLabel } from "./vocabulary.js";
 
-const POSE_KEYS = ["x", "y", "z", "alpha", "beta", "gamma"];
-const UNITS = { x: "cm", y: "cm", z: "cm", alpha: "deg", beta: "deg", gamma: "deg" };
-const NAMES = { x: "x", y: "y", z: "z", alpha: "α", beta: "β", gamma: "γ" };
 const RESOLUTION = 60;          // values per axis
 const HELD_TOL = { cm: 0.5, deg: 0.5 };   // the pose is off the map's plane beyond this
 const REFETCH_MIN_MS = 1500;    // at most one map per this while the pose leaves its plane
@@ -223,7 +221,7 @@ export class WorkspaceMapView {
     }
     ctx.putImageData(img, 0, 0);
     const held = POSE_KEYS.filter((k) => !m.axes.some((a) => a.name === k))
-      .map((k) => `${NAMES[k]} = ${fmtNum(m.at[k], 2)} ${UNITS[k]}`).join(", ");
+      .map((k) => `${poseLabel(k)} = ${fmtNum(m.at[k], 2)} ${UNITS[k]}`).join(", ");
     setText($("ws-legend"), `${layer.words}; grey: out of stroke. Through ${held}, payload ${fmtNum(m.payload_kgf, 1)} kgf; `
       + `${n} × ${n} poses in ${fmtNum(m.elapsed_ms, 0)} ms.`);
     setText($("ws-msg"), "");
@@ -266,7 +264,7 @@ export class WorkspaceMapView {
     ctx.textAlign = "center";
     ctx.textBaseline = "top";
     for (const v of ticks(lo(A), hi(A))) ctx.fillText(String(v), this._toPx(v, lo(B))[0], r.y + r.h + 3 * dpr);
-    ctx.fillText(`${NAMES[A.name]} (${A.unit})`, r.x + r.w / 2, r.y + r.h + 20 * dpr);
+    ctx.fillText(`${poseLabel(A.name)} (${A.unit})`, r.x + r.w / 2, r.y + r.h + 20 * dpr);
     ctx.textAlign = "right";
     ctx.textBaseline = "middle";
     for (const v of ticks(lo(B), hi(B))) ctx.fillText(String(v), r.x - 4 * dpr, this._toPx(lo(A), v)[1]);
@@ -274,7 +272,7 @@ export class WorkspaceMapView {
     ctx.translate(12 * dpr, r.y + r.h / 2);
     ctx.rotate(-Math.PI / 2);
     ctx.textAlign = "center";
-    ctx.fillText(`${NAMES[B.name]} (${B.unit})`, 0, 0);
+    ctx.fillText(`${poseLabel(B.name)} (${B.unit})`, 0, 0);
     ctx.restore();
     this._drawColourBar(ctx, r);
     if (this.path && this.path.length > 1) {
@@ -345,7 +343,7 @@ export class WorkspaceMapView {
     this.marker = { a, b, px: px / r.dpr, py: py / r.dpr, inside };
     this.markerDraws++;
     const [A, B] = this.map.axes;
-    setText($("ws-pose"), `Live pose: ${NAMES[A.name]} ${fmtNum(a, 2)} ${A.unit}, ${NAMES[B.name]} ${fmtNum(b, 2)} ${B.unit}`
+    setText($("ws-pose"), `Live pose: ${poseLabel(A.name)} ${fmtNum(a, 2)} ${A.unit}, ${poseLabel(B.name)} ${fmtNum(b, 2)} ${B.unit}`
       + (inside ? "" : " (off the map)"));
   }
 
@@ -362,7 +360,7 @@ export class WorkspaceMapView {
     const i = Math.min(n - 1, Math.round(fa * (n - 1)));
     const j = Math.min(n - 1, Math.round(fb * (n - 1)));
     const [A, B] = m.axes;
-    const where = `${NAMES[A.name]} ${fmtNum(A.values[i], 1)} ${A.unit}, ${NAMES[B.name]} ${fmtNum(B.values[j], 1)} ${B.unit}`;
+    const where = `${poseLabel(A.name)} ${fmtNum(A.values[i], 1)} ${A.unit}, ${poseLabel(B.name)} ${fmtNum(B.values[j], 1)} ${B.unit}`;
     const what = m.reachable[j][i]
       ? `cond(D) ${m.cond[j][i] == null ? "singular" : fmtNum(m.cond[j][i], 1)}, margin ${fmtNum(m.margin_min_kgf[j][i], 1)} kgf`
       : "out of stroke";
