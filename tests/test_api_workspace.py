@@ -190,3 +190,23 @@ def test_a_singular_force_system_has_no_cond_or_margin():
     cond, margin = _statics(CFG, D, p, np.array([False, False]))
     assert cond[0] == pytest.approx(1.0) and np.isinf(cond[1])
     assert np.isfinite(margin[0]) and np.isnan(margin[1])
+
+
+def test_maps_at_once_beyond_the_gate_are_refused_with_retry_after(shared_console):
+    """Six 200 × 200 maps asked at once: each is either computed or refused with 429 and
+    Retry-After (the map's own gate, docs/API.md), never an error or a hang."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(_):
+        with shared_console.client(timeout=60) as c:
+            return c.get("/api/workspace/map", params={"at": "0,0,92.65,0,0,0", "resolution": 200})
+
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(one, range(6)))
+    assert {r.status_code for r in answers} <= {200, 429}
+    assert any(r.status_code == 200 for r in answers)
+    for r in answers:
+        if r.status_code == 429:
+            assert r.headers["Retry-After"] == "2" and "workspace maps" in r.json()["message"]
+        else:
+            assert len(r.json()["cond"]) == 200

@@ -1,12 +1,14 @@
 """GET /api/workspace/map: cond(D), reachability and load margins over a grid of poses in one
 plane (control_core/safety/workspace.py), computed in a worker thread.
 
-Worst-case cost: MAX_RESOLUTION² poses (40000) through the batched statics, bounded by the same
-gate as the public off-line checks (429 beyond), the answer a few MB of JSON at most."""
+Worst-case cost: MAX_RESOLUTION² poses (40000) through the batched statics, at most
+MAP_CONCURRENCY maps at once (429 beyond, a gate apart from the off-line checks' so that a page's
+map never refuses its own re-check), the answer a few MB of JSON at most."""
 from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 
 import numpy as np
@@ -16,7 +18,7 @@ from control_core.model.pose import POSE_FIELDS, POSE_UNITS
 from control_core.planning.trajectory import MAX_ABS_ANGLE_DEG, MAX_ABS_POSITION_CM
 from control_core.safety.workspace import MAX_RESOLUTION, MIN_RESOLUTION, PLANES, workspace_map
 
-from ...operation.limits import Refusal, item
+from ...operation.limits import CHECK_RETRY_AFTER_S, Refusal, item
 from ..models.workspace import WorkspaceMap
 from .deps import RuntimeDep, StrictJSONRoute, offload
 
@@ -28,6 +30,9 @@ DEFAULT_RESOLUTION = 60
 _NUMBER = re.compile(r"\s*[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?\s*")
 #: Characters of the query's text echoed in a refusal.
 _ECHO_CHARS = 60
+#: Maps computed at once (a gate of their own: a page's map never takes the slot of its re-check).
+MAP_CONCURRENCY = 2
+_maps = threading.BoundedSemaphore(MAP_CONCURRENCY)
 
 
 def _echo(text: str) -> str:
@@ -76,7 +81,7 @@ def check_resolution(resolution: int) -> None:
 @router.get("/map", response_model=WorkspaceMap, responses={
     422: {"description": "plane not one of xy, xz, yz, alpha-beta; at not 6 finite numbers within their bounds; "
                          "resolution outside [10, 200]: names the field, the value and the limit"},
-    429: {"description": "limits.trajectory.check_public_concurrency checks already being computed (Retry-After)"}})
+    429: {"description": "MAP_CONCURRENCY (2) maps already being computed (Retry-After)"}})
 async def get_map(runtime: RuntimeDep,
                   plane: str = Query("xy", description="the plane (text): xy, xz, yz or alpha-beta",
                                      json_schema_extra={"enum": list(PLANES)}),
@@ -87,16 +92,22 @@ async def get_map(runtime: RuntimeDep,
     """cond(D), reachability (every link length within its stroke) and the smallest load margin over
     a resolution × resolution grid of poses in one plane through the pose `at` (default: the
     current pose), with the payload in force. Computed in a worker thread, never on the event loop;
-    at most as many at once as public off-line checks (429 beyond). Stores nothing."""
+    at most MAP_CONCURRENCY at once, apart from the off-line checks (429 beyond). Stores nothing."""
     check_plane(plane)
     check_resolution(resolution)
     pose = parse_at(at) if at is not None else _current_pose(runtime)
     payload = runtime.loop.payload
     cond_halt = runtime.loop.thresholds()["cond_halt"]
-    with runtime.checks.gate.slot(True):
+    if not _maps.acquire(blocking=False):
+        msg = f"too many workspace maps at once (at most {MAP_CONCURRENCY}): retry in {CHECK_RETRY_AFTER_S} s"
+        raise Refusal(429, msg, [item(msg, None, None, MAP_CONCURRENCY, "count")],
+                      headers={"Retry-After": str(CHECK_RETRY_AFTER_S)})
+    try:
         t0 = time.perf_counter()
         out = await offload(workspace_map, runtime.cfg, runtime.geom, payload, pose, plane, resolution)
         elapsed = (time.perf_counter() - t0) * 1000.0
+    finally:
+        _maps.release()
     return {**out, "cond_halt": cond_halt, "elapsed_ms": round(elapsed, 3)}
 
 
