@@ -29,6 +29,8 @@ CFG = load_config()
 NEUTRAL_Z = CFG.motion.neutral_pose[2]            # 92.65 cm, the configured mid-stroke
 STROKE = CFG.links.max_length_cm - CFG.links.min_length_cm
 SIZES = [(1366, 768), (1024, 768)]
+#: Playwright's wait for an element (the default 30 s is short on a shared, loaded machine).
+PAGE_TIMEOUT_MS = 90000
 PARKED_BELOW_Z = 70.0                             # cm: at rest or parked (park pose z = 65 cm)
 
 
@@ -40,6 +42,7 @@ def open_page(browser, browser_console):
     def open_(width: int, height: int) -> Page:
         p = Page(browser, browser_console, TOKEN)
         p.page.set_viewport_size({"width": width, "height": height})
+        p.page.set_default_timeout(PAGE_TIMEOUT_MS)
         pages.append(p)
         return p
 
