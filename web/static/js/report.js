@@ -107,6 +107,7 @@ export class SafetyReportView {
       detail.textContent = "No trajectory checked yet.";
       closest.replaceChildren();
       tbody.replaceChildren();
+      $("safety-shade-note").textContent = "";
       return;
     }
     const listed = check.violations?.length ?? 0;
