@@ -59,6 +59,12 @@ def _out_of_stroke(path) -> None:
     path.write_text(json.dumps({"name": "out-of-stroke", "samples": samples}))
 
 
+def _wait_wired(page) -> None:
+    """The page's controls wired (the workspace panel is built after the upload's input) and
+    telemetry flowing."""
+    page.wait_for_function("window.dashboard.workspace !== null && window.dashboard.frames > 3")
+
+
 def _scroll_to(page, element_id: str) -> None:
     """The element into view at once (no wait for the page's layout to settle: the live values
     above it keep changing while the platform moves)."""
@@ -77,14 +83,15 @@ def test_an_out_of_stroke_upload_gets_a_stored_report_with_the_failing_link_and_
     d = open_page(width, height)
     page = d.page
     d.wait_state("idle", "done", "parked")
+    _wait_wired(page)
     doc = tmp_path / "out-of-stroke.json"
     _out_of_stroke(doc)
     with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/api/trajectories"),
-                              timeout=30000) as answer:
+                              timeout=PAGE_TIMEOUT_MS) as answer:
         page.set_input_files("[data-testid=file-input]", str(doc))
     assert answer.value.status == 201, answer.value.text()
     uploaded = answer.value.json()
-    page.wait_for_selector("[data-testid=safety-summary][data-ok=false]", timeout=20000)
+    page.wait_for_selector("[data-testid=safety-summary][data-ok=false]")
 
     # Stored with its full report: the record's check is the failing one, its first violation a
     # link past the stroke's end, with the link, the time and the length.
@@ -99,7 +106,8 @@ def test_an_out_of_stroke_upload_gets_a_stored_report_with_the_failing_link_and_
 
     # The run strip names what failed first; the panel gives the whole headline.
     summary = page.inner_text("[data-testid=safety-summary]")
-    assert summary.startswith(f"FAIL — first: link {first['link']} length at t = {first['t_start']:.2f} s"), summary
+    assert summary == f"FAIL — link {first['link']} length at t = {first['t_start']:.2f} s", summary
+    assert page.eval_on_selector("[data-testid=safety-summary]", "n => n.scrollWidth <= n.clientWidth")
     assert page.inner_text("[data-testid=safety-detail]").startswith(check["headline"])
 
     # The violations table: the failing link and time, the value with its unit.
@@ -148,7 +156,7 @@ def test_the_map_is_drawn_with_the_live_pose_moving_across_it(open_page, browser
     d = open_page(width, height)
     page = d.page
     d.wait_state("idle", "done", "parked")
-    page.wait_for_function("window.dashboard.frames > 3", timeout=15000)
+    _wait_wired(page)
     page.select_option("[data-testid=ws-plane]", "xz")
     _scroll_to(page, "workspace-panel")
     page.wait_for_function("(w => w && w.plane === 'xz' && w.marker)(window.dashboard.workspace)", timeout=15000)
@@ -199,6 +207,7 @@ def test_the_loaded_trajectory_s_path_is_overlaid(open_page, tmp_path):
     d = open_page(1366, 768)
     page = d.page
     d.wait_state("idle", "done", "parked")
+    _wait_wired(page)
     page.select_option("[data-testid=ws-plane]", "xz")
     doc = tmp_path / "path.json"
     doc.write_text(json.dumps({"name": "square-in-xz", "samples": [

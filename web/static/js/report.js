@@ -120,7 +120,7 @@ export class SafetyReportView {
     } else {
       // The run strip names what failed first, short; the panel has the whole headline.
       const what = first ? `${first.link != null ? `link ${first.link} ` : ""}${first.kind} at t = ${fmtNum(first.t_start ?? first.t, 2)} s` : "";
-      summary.textContent = `FAIL — ${what ? `first: ${what}; ` : ""}${total} violation${total === 1 ? "" : "s"}`;
+      summary.textContent = what ? `FAIL — ${what}` : `FAIL — ${total} violation${total === 1 ? "" : "s"}`;
       summary.className = "summary bad";
     }
     summary.dataset.ok = String(!!check.ok);
