@@ -95,6 +95,7 @@ async function applyPayload(label) {
     const res = await request("PUT", "/api/payload", { body, auth: true });
     showPayloadInForce(res?.masses ? res : body);
     showMsg("payload-msg", `${label} applied.`, true);
+    document.dispatchEvent(new CustomEvent("payload:changed"));
     recheck();
   } catch (exc) {
     handleAuthError(exc);
