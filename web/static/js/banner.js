@@ -5,10 +5,10 @@
 import { explainReason } from "./alarms.js";
 import { $, el, fmtAge, fmtClock, fmtNum, setData, setText } from "./format.js";
 import { homingDuration } from "./report.js";
-import { app } from "./session.js";
+import { app, isStale, STALE_MS, staleWhy, updateControls } from "./session.js";
 import { phaseWords, RUN_STATES, STATE_LABELS, stateWords } from "./states.js";
 
-export const STALE_MS = 1000;   // no telemetry frame for this long: the values are stale
+export { isStale, STALE_MS };
 
 /** The trajectory of the run in progress: its name, duration and check (for the phase words). */
 function runContext() {
@@ -21,10 +21,6 @@ function runContext() {
   };
 }
 
-export function isStale() {
-  return !app.lastFrameAt || Date.now() - app.lastFrameAt > STALE_MS || !app.telemetryOpen;
-}
-
 export function renderBanner(alarms) {
   const pending = app.haltPending && app.state !== "halted";
   const shown = pending ? "halting" : app.state;
@@ -34,8 +30,12 @@ export function renderBanner(alarms) {
   const ctx = { ...runContext(), t: app.trajT, motion: app.lastFrame?.motion ?? null, motionCfg: app.cfg?.motion ?? null };
   if (shown === "halted") ctx.cause = explainReason(app.haltReason).cause;
   let phase = phaseWords(shown, ctx);
-  if (shown === "unknown" && app.lastFrame) {
-    phase = `last known: ${stateWords(app.lastFrame.state).toUpperCase()}, ${fmtAge((Date.now() - app.lastFrameAt) / 1000)} ago`;
+  // Not live: greyed, the age first (it is what the operator must read), then what was last seen.
+  const stale = isStale() && shown !== "halting";
+  setData(banner, "stale", String(stale));
+  if (stale && app.lastFrame) {
+    const last = shown === "unknown" ? stateWords(app.lastFrame.state).toUpperCase() : phase || stateWords(shown);
+    phase = `${staleWhy()} — last known: ${last}`;
   }
   setText("state-phase", phase ? `— ${phase}` : "");
   setText("state-reason", app.state === "halted" ? `— ${app.haltReason || "reason not given"}` : "");
@@ -68,7 +68,10 @@ export function renderBanner(alarms) {
 /** Grey every live value and say its age while the telemetry is not live. */
 export function renderStale() {
   const stale = isStale();
-  if (document.body.classList.contains("stale") !== stale) document.body.classList.toggle("stale", stale);
+  if (document.body.classList.contains("stale") !== stale) {
+    document.body.classList.toggle("stale", stale);
+    updateControls();   // the motion commands wait for live data (HALT never does)
+  }
   const age = app.lastFrameAt ? (Date.now() - app.lastFrameAt) / 1000 : null;
   const text = stale ? (age == null ? "no data yet" : `NOT LIVE — values ${fmtAge(age)} old (at ${fmtClock(app.lastFrameAt / 1000)})`) : "";
   setText("links-age", text);

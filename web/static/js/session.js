@@ -2,7 +2,7 @@
 // trajectory in the run strip, the token. And the one place that enables or disables controls.
 
 import { ApiError, getToken, request, setToken } from "./api.js";
-import { $ } from "./format.js";
+import { $, fmtAge } from "./format.js";
 import { RUNNABLE_STATES, stateWords } from "./states.js";
 
 export const app = {
@@ -30,6 +30,20 @@ export const app = {
   session: null,         // GET /api/session: {user, role, named_users, loopback_only, single_user}
   control: undefined,    // the user in control (null: nobody; undefined: not known yet)
 };
+
+export const STALE_MS = 1000;   // no telemetry frame for this long: the values are stale
+
+/** Whether what the page shows is not live: no frame for STALE_MS, or the websocket closed. */
+export function isStale() {
+  return !app.lastFrameAt || Date.now() - app.lastFrameAt > STALE_MS || !app.telemetryOpen;
+}
+
+/** Why a motion command waits while the data is stale ("" when live): "no data for 3.2 s". */
+export function staleWhy() {
+  if (!isStale()) return "";
+  if (!app.lastFrameAt) return "no data from the console yet";
+  return `no data for ${fmtAge((Date.now() - app.lastFrameAt) / 1000)}`;
+}
 
 const controlHooks = [];
 /** Called after every updateControls() (the experiments' buttons). */
@@ -176,6 +190,7 @@ export function updateControls() {
   else if (!app.trajectory) why = "choose or upload a trajectory first";
   else if (!app.trajectory.check?.ok) why = "the trajectory failed its safety check";
   else if (!RUNNABLE_STATES.has(app.state)) why = `the console is ${stateWords(app.state)}`;
+  else if (isStale()) why = "not live (no telemetry for over 1 s): a run starts only on live data";
   run.disabled = !!why;
   run.title = why || `run trajectory ${app.trajectory.name} (${app.trajectory.id})`;
   run.textContent = app.trajectory && !why ? `Run ${app.trajectory.name}` : "Run";
