@@ -236,6 +236,12 @@ export class LiveCharts {
     this.states = [];
     this.sat = [];
     this.height = 180;
+    this.drawMs = new Array(100).fill(null);   // the last redraws' durations, ms (ring)
+    this.drawn = {};            // per chart: the buffer version it shows
+    this.visible = {};          // per chart: on screen (a chart scrolled away is not redrawn)
+    const seen = new IntersectionObserver((entries) => {
+      for (const e of entries) this.visible[e.target.id] = e.isIntersecting;
+    });
     for (const [id, spec] of Object.entries(this.specs)) {
       const node = document.getElementById(id);
       const opts = {
@@ -254,6 +260,8 @@ export class LiveCharts {
         },
       };
       this.plots[id] = makePlot(node, opts, this._data(spec), this.height);
+      this.visible[id] = true;
+      seen.observe(node);
     }
   }
 
@@ -269,20 +277,29 @@ export class LiveCharts {
     for (const plot of Object.values(this.plots)) plot.setSize({ width: plot.width, height: h });
   }
 
-  /** Redraw when new frames arrived since the last draw (or force); cheap otherwise. */
+  /**
+   * Redraw the charts on screen that do not show the buffer's latest frames (or all, with force);
+   * a chart scrolled out of view is redrawn when it comes back. Cheap when nothing changed.
+   */
   redraw(force = false) {
     const b = this.buffer;
-    if (b.version === this.drawnVersion && !force) return false;
+    const stale = Object.keys(this.specs).filter((id) => force || (this.visible[id] && this.drawn[id] !== b.version));
+    if (!stale.length) return false;
     this.drawnVersion = b.version;
     this.latestX = b.latestX;
     this.states = b.states.slice();
     this.sat = b.cols.warn_sat.slice();
-    for (const [id, spec] of Object.entries(this.specs)) {
+    const t0 = performance.now();
+    for (const id of stale) {
       // uPlot keeps the arrays by reference; hand it copies of the window so the buffer may grow.
-      const data = this._data(spec).map((a) => a.slice());
+      const data = this._data(this.specs[id]).map((a) => a.slice());
       this.plots[id].setData(data);
+      this.drawn[id] = b.version;
     }
     this.redraws++;
+    // uPlot draws in a microtask after setData: one queued now runs after the drawing.
+    const slot = this.redraws % this.drawMs.length;
+    queueMicrotask(() => { this.drawMs[slot] = performance.now() - t0; });
     return true;
   }
 

@@ -30,7 +30,7 @@ import { refreshArm, renderArm, wireArming } from "./arming.js";
 import { loadViewer } from "./viewer.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
-const CHART_FPS = 20;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
+const CHART_HZ = 10;          // chart redraw rate, Hz, fixed (telemetry arrives at >= 20 Hz; each redraw draws them all)
 const TABLE_HZ = 10;          // link table refresh rate, Hz
 const STATE_POLL_MS = 500;    // GET /api/state while the websocket is down
 const HALT_LATCH_MS = 1000;   // after a confirmed halt, ignore stale non-halted frames this long
@@ -246,16 +246,17 @@ function onTelemetryStatus(open) {
   if (!open) pollState();
 }
 
+/**
+ * The charts at a fixed rate: one animation frame asked for per tick, none while the tab is
+ * hidden or nothing new came (no 60 Hz frame loop kept running for nothing).
+ */
 function drawLoop() {
-  let last = 0;
-  const tick = (t) => {
-    if (t - last >= 1000 / CHART_FPS - 2) {
-      last = t;
-      charts.redraw();
-    }
-    requestAnimationFrame(tick);
-  };
-  requestAnimationFrame(tick);
+  let asked = false;
+  setInterval(() => {
+    if (asked || document.hidden) return;
+    asked = true;
+    requestAnimationFrame(() => { asked = false; charts.redraw(); });
+  }, 1000 / CHART_HZ);
 }
 
 /** Fit the live charts' height to the window: two rows of charts under the run strip. */
@@ -432,6 +433,8 @@ window.dashboard = {
   get stale() { return isStale(); },
   chartPoints: () => (charts ? charts.points() : 0),
   chartRedraws: () => (charts ? charts.redraws : 0),
+  chartDrawMs: () => (charts ? charts.drawMs.filter((v) => v != null) : []),
+  chartsShown: () => (charts ? Object.values(charts.visible).filter(Boolean).length : 0),
   safetyChartPoints: () => (safetyCharts?.cond?.data?.[0]?.length ?? 0),
   halt: () => window.stewartHalt.halt("script"),
 };
