@@ -307,3 +307,56 @@ def test_the_stream_latency_is_measured_from_arrival_and_reported(sources_consol
         finally:
             ws.close()
         assert c.post("/api/stream/stop").status_code == 200
+
+
+def _stream_alarm(c, cause: str, standing: bool = True) -> dict | None:
+    for a in c.get("/api/alarms").json():
+        if a["cause"] == cause and (a["cleared"] is None) == standing:
+            return a
+    return None
+
+
+def _wait_alarm(c, cause: str, standing: bool = True, timeout: float = 5.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while (a := _stream_alarm(c, cause, standing)) is None:
+        assert time.monotonic() < deadline, (cause, standing, c.get("/api/alarms").json())
+        time.sleep(0.05)
+    return a
+
+
+def test_a_restarted_sender_a_held_and_a_lost_stream_are_alarms(sources_console):
+    """A restarted sender's targets are dropped with a standing alarm naming the source followed
+    (cleared by accepting it); a stream without targets raises `stream:held` (the platform holds)
+    and, after `motion.stream_park_s`, `stream:lost` (high) while it parks on its own, cleared when
+    the park ends (docs/API.md, the stream's alarms)."""
+    with sources_console.client() as c, sender() as first, sender() as restarted:
+        ensure_holding(sources_console, c)
+        assert c.post("/api/stream/start", json={}).status_code == 200
+        send_sines(first, sources_console, 30)
+        wait_counts(c, lambda k: k["received"] >= 25 and k["source"] == name_of(first))
+        send_sines(restarted, sources_console, 30)
+        dropped = _wait_alarm(c, "stream:dropped")
+        assert dropped["priority"] == "medium" and dropped["kind"] == "stream", dropped
+        assert name_of(first) in dropped["text"] and "dropped" in dropped["text"], dropped
+        assert dropped["id"] in frame_alarms(sources_console)
+        assert c.post("/api/stream/source/accept", json={"source": name_of(restarted)}).status_code == 200
+        assert _wait_alarm(c, "stream:dropped", standing=False)["id"] == dropped["id"]
+        send_sines(restarted, sources_console, 30)
+        # The sender stops: held, then lost and parked.
+        held = _wait_alarm(c, "stream:held", timeout=3.0)
+        assert held["priority"] == "medium" and name_of(restarted) in held["text"], held
+        assert f"{CFG.motion.stream_timeout_ms:g} ms" in held["text"], held
+        lost = _wait_alarm(c, "stream:lost", timeout=CFG.motion.stream_park_s + 5)
+        assert lost["priority"] == "high" and "parks" in lost["text"] and name_of(restarted) in lost["text"], lost
+        assert _stream_alarm(c, "stream:held", standing=False) is not None, "the held alarm is cleared by the park"
+        sources_console.wait_state(("parked",), 60)
+        cleared = _wait_alarm(c, "stream:lost", standing=False)
+        assert cleared["id"] == lost["id"] and cleared["acknowledged"] is None, "stands until acknowledged"
+        events = c.get("/api/events", params={"kind": "alarm"}).json()
+        texts = " ".join(e.get("message", "") for e in (events.get("events", events) if isinstance(events, dict) else events))
+        assert lost["id"] in texts, "journaled"
+
+
+def frame_alarms(console) -> list[str]:
+    with ws_client.connect(console.ws_url, open_timeout=10) as ws:
+        return json.loads(ws.recv(timeout=5))["alarms"]

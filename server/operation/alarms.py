@@ -11,7 +11,13 @@ once the alarm is cleared and acknowledged the cause raises a new one.
 
 `AlarmBoard.observe` turns what the server sees of the loop into alarms: each halt is an alarm
 (``high`` when the loop decided it, a fault; ``medium`` for an operator's or the console's own
-halt), cleared when the halt is reset. Other parts of the console raise and clear their own with
+halt), cleared when the halt is reset. A stream has three (the frame's ``motion.stream``):
+``stream:held`` (``medium``: no usable target for ``motion.stream_timeout_ms``, the platform
+stopped and holds; cleared when targets are followed again or the stream ends),
+``stream:lost`` (``high``: none for ``motion.stream_park_s``, the platform parks on its own;
+cleared when that park ends) and ``stream:dropped`` (``medium``: targets dropped before the loop,
+from a sender the stream does not follow (a restarted sender) or not targets at all; cleared when
+the stream ends or follows another source). Other parts of the console raise and clear their own with
 `AlarmBoard.raise_alarm` and `AlarmBoard.clear`.
 """
 from __future__ import annotations
@@ -45,8 +51,11 @@ class AlarmError(Exception):
 class AlarmBoard:
     """The console's alarms; thread-safe. ``version`` goes up at every change (frames carry it)."""
 
-    def __init__(self, journal, max_shelve_minutes: float = 480.0, clock: Callable[[], float] = time.time):
+    def __init__(self, journal, max_shelve_minutes: float = 480.0, clock: Callable[[], float] = time.time,
+                 stream_timeout_ms: float | None = None, stream_park_s: float | None = None):
         self.journal = journal
+        #: The stream's hold and park times (``motion`` of the configuration), named in the texts.
+        self.stream_timeout_ms, self.stream_park_s = stream_timeout_ms, stream_park_s
         self.max_shelve_minutes = max_shelve_minutes
         self.clock = clock
         self._lock = threading.Lock()
@@ -57,6 +66,8 @@ class AlarmBoard:
         self._state: str | None = None
         self._reason: str | None = None
         self._run_t: float | None = None
+        self._stream: dict | None = None      # the last frame's motion.stream while streaming
+        self._lost_park = False               # parking after a lost stream
 
     # --- reading -------------------------------------------------------------------------------
 
@@ -241,7 +252,52 @@ class AlarmBoard:
                              kind="fault" if fault else "halt")
         elif before == "halted" and state not in ("halted", None):
             self.clear("halt:", f"halt reset ({state})")
+        self._observe_stream(snap, before, state)
         self._state, self._reason = state, reason
+
+    def _observe_stream(self, snap: dict, before: str | None, state: str | None) -> None:
+        """The stream's alarms: held without a target, lost (the park on its own), targets dropped."""
+        motion = snap.get("motion")
+        stream = motion.get("stream") if isinstance(motion, dict) and state == "streaming" else None
+        last = self._stream
+        if isinstance(stream, dict):
+            if stream.get("held") and not (last or {}).get("held"):
+                after = f" for {self.stream_timeout_ms:g} ms" if self.stream_timeout_ms else ""
+                park = f"; it parks after {self.stream_park_s:g} s without one" if self.stream_park_s else ""
+                self.raise_alarm("stream:held", "medium", f"stream: no usable target{after} from "
+                                 f"{stream.get('source') or 'any sender'}: the platform stopped and holds{park}",
+                                 kind="stream", source=stream.get("source"), during=state)
+            elif last and last.get("held") and not stream.get("held"):
+                self.clear("stream:held", "targets followed again")
+            if last is not None and stream.get("source") != last.get("source"):
+                self.clear("stream:dropped", f"the stream follows {stream.get('source') or 'the next sender'}")
+            dropped, before_dropped = (_count(x.get("dropped")) for x in (stream, last or {}))
+            if dropped > before_dropped and (last is None or stream.get("source") == last.get("source")):
+                self.raise_alarm("stream:dropped", "medium", f"stream: {dropped} target(s) dropped, not followed: "
+                                 f"from a sender the stream does not follow (it follows "
+                                 f"{stream.get('source') or 'the first sender'}) or not a target",
+                                 kind="stream", source=stream.get("source"), dropped=dropped, during=state)
+            self._stream = dict(stream)
+            return
+        if last is None:
+            if self._lost_park and state != "parking":
+                self._lost_park = False
+                self.clear("stream:lost", f"the park after the lost stream ended ({state})")
+            return
+        self._stream = None
+        self.clear("stream:held", f"the stream ended ({state})")
+        self.clear("stream:dropped", f"the stream ended ({state})")
+        if before == "streaming" and state == "parking":
+            after = f" for {self.stream_park_s:g} s" if self.stream_park_s else ""
+            self.raise_alarm("stream:lost", "high", f"stream lost: no usable target{after} from "
+                             f"{last.get('source') or 'any sender'}: the platform parks on its own",
+                             kind="stream", source=last.get("source"), during=before)
+            self._lost_park = True
+
+
+def _count(value) -> int:
+    """A count from a frame (0 for anything but a non-negative int)."""
+    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 0 else 0
 
 
 _TIMES = ("raised", "last_raised", "cleared", "acknowledged", "shelved_until")

@@ -160,7 +160,9 @@ class Runtime:
                                         arm_required=settings.hardware is not None,
                                         arm_timeout_s=settings.arm_timeout_s,
                                         halt_reason=lambda: self.loop.halt_reason)
-        self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min)
+        self.alarms = AlarmBoard(self.journal, settings.alarm_max_shelve_min,
+                                 stream_timeout_ms=self.cfg.motion.stream_timeout_ms,
+                                 stream_park_s=self.cfg.motion.stream_park_s)
         self._commanded: dict[str, str] = {}   # a mode command's kind → who sent the last one
         sessions = SessionLogs(store, ",".join(self.log_columns), int(self.cfg.logs.session_max_mb * 1e6),
                                user_of=self._commanded.get, report=self._session_report)
