@@ -72,9 +72,12 @@ def test_dropped_targets_raise_until_another_source_is_followed(board):
     board.observe(frame("streaming", dropped=3), {})
     assert board.get(a["id"])["count"] == 1, "no new drop, no new raise"
     board.observe(frame("streaming", dropped=9), {})
-    assert board.get(a["id"])["count"] == 2 and "9 target(s)" in board.get(a["id"])["text"]
+    assert board.get(a["id"])["count"] == 1, "drops that keep coming are one alarm, raised once"
     board.observe(frame("streaming", dropped=9, source="udp:127.0.0.1:6000"), {})
     assert standing(board) == {}, "accepting the restarted sender clears it"
+    board.observe(frame("streaming", dropped=12, source="udp:127.0.0.1:6000"), {})
+    again = standing(board)["stream:dropped"]
+    assert again["id"] == a["id"] and again["count"] == 2 and "12 target(s)" in again["text"], "back before acknowledged"
     board.observe(frame("holding"), {})
     assert standing(board) == {}
 

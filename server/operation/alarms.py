@@ -16,8 +16,8 @@ halt), cleared when the halt is reset. A stream has three (the frame's ``motion.
 stopped and holds; cleared when targets are followed again or the stream ends),
 ``stream:lost`` (``high``: none for ``motion.stream_park_s``, the platform parks on its own;
 cleared when that park ends) and ``stream:dropped`` (``medium``: targets dropped before the loop,
-from a sender the stream does not follow (a restarted sender) or not targets at all; cleared when
-the stream ends or follows another source). Other parts of the console raise and clear their own with
+from a sender the stream does not follow (a restarted sender) or not targets at all, raised once
+while they keep coming; cleared when the stream ends or follows another source). Other parts of the console raise and clear their own with
 `AlarmBoard.raise_alarm` and `AlarmBoard.clear`.
 """
 from __future__ import annotations
@@ -255,6 +255,12 @@ class AlarmBoard:
         self._observe_stream(snap, before, state)
         self._state, self._reason = state, reason
 
+    def _present(self, cause: str) -> bool:
+        """Whether the alarm of ``cause`` stands with its condition still present (not cleared)."""
+        with self._lock:
+            alarm = self._alarms.get(self._by_cause.get(cause, ""))
+            return alarm is not None and alarm["cleared"] is None
+
     def _observe_stream(self, snap: dict, before: str | None, state: str | None) -> None:
         """The stream's alarms: held without a target, lost (the park on its own), targets dropped."""
         motion = snap.get("motion")
@@ -272,7 +278,8 @@ class AlarmBoard:
             if last is not None and stream.get("source") != last.get("source"):
                 self.clear("stream:dropped", f"the stream follows {stream.get('source') or 'the next sender'}")
             dropped, before_dropped = (_count(x.get("dropped")) for x in (stream, last or {}))
-            if dropped > before_dropped and (last is None or stream.get("source") == last.get("source")):
+            if dropped > before_dropped and (last is None or stream.get("source") == last.get("source")) \
+                    and not self._present("stream:dropped"):
                 self.raise_alarm("stream:dropped", "medium", f"stream: {dropped} target(s) dropped, not followed: "
                                  f"from a sender the stream does not follow (it follows "
                                  f"{stream.get('source') or 'the first sender'}) or not a target",
