@@ -28,7 +28,7 @@ REALTIME_FIXTURES = frozenset({
     "halt_port_console", "ideal_console", "fuzz_console", "host_noise", "limits_console",
     "flood_console", "sources_console", "team", "alarms_console", "slowloris_console",
     "arm_console", "handover_console", "arm_dashboard_console",
-    "sessions_console", "bounded_console", "stale_console", "cost_console",
+    "sessions_console", "bounded_console", "stale_console", "cost_console", "layout_console",
 })
 #: Modules whose tests run a real-time loop, a listener process or sockets on wall-clock deadlines
 #: of their own (their own threads and processes, without one of those fixtures).

@@ -23,19 +23,40 @@ const SEVERITY = { halt_unconfirmed: 4, connection: 3, fault: 2, halt: 2 };
 /** A server alarm (GET /api/alarms) as the page shows an alarm. */
 export function fromServer(s) {
   const reason = s.reason ?? null;
-  const words = reason != null ? explainReason(reason) : { cause: s.text, values: "", next: "Read the alarm; make the platform safe." };
+  const words = reason != null ? explainReason(reason) : explainCause(s);
   // A halt during a run has a trajectory time t; one during an operating mode names the mode.
   const during = MODE_STATES.has(s.during) ? `while ${stateWords(s.during)} (no run: t does not apply)` : "";
   const t = RUN_STATES.has(s.during) && Number.isFinite(s.t) ? s.t : null;
+  // A cause that came back is listed at its own (latest) time, the first one said beside it.
+  const last = Number.isFinite(s.last_raised) ? s.last_raised : s.raised;
   return {
     id: s.id, server: true, kind: s.kind ?? "fault", key: `server:${s.cause}`, priority: s.priority,
-    time: s.raised, raisedAt: s.raised * 1000, t, raw: reason, count: s.count ?? 1,
+    time: last, firstTime: s.raised, raisedAt: last * 1000, t, raw: reason, count: s.count ?? 1,
     cause: words.cause,
     values: [words.values, reason && words.values !== reason ? `console: “${reason}”` : "", during,
-      s.count > 1 ? `${s.count} times` : ""].filter(Boolean).join("; "),
+      s.count > 1 ? `${s.count} times, first at ${fmtClock(s.raised)}` : ""].filter(Boolean).join("; "),
     next: words.next, active: s.cleared == null, acked: s.acknowledged_by != null,
     ackedAt: s.acknowledged ?? null, ackedBy: s.acknowledged_by ?? null, shelvedUntil: s.shelved_until ?? null,
   };
+}
+
+/** An alarm of the server without a halt reason (a stream's) in operator words: {cause, values, next}. */
+export function explainCause(s) {
+  const cause = String(s?.cause ?? "");
+  const text = String(s?.text ?? cause);
+  if (cause === "stream:held") {
+    return { cause: "Pose stream without targets: the platform stopped and holds", values: text,
+      next: "Check the sender (motion-cueing software, network); it parks on its own if no target comes. Stop stream to keep holding." };
+  }
+  if (cause === "stream:lost") {
+    return { cause: "Pose stream lost: the platform parks on its own", values: text,
+      next: "Check the sender and the network; Engage and Start stream again once it sends." };
+  }
+  if (cause === "stream:dropped") {
+    return { cause: "Pose stream targets dropped: not from the sender followed", values: text,
+      next: "A sender restarted on another port? Press Accept new source in Operating modes to follow it." };
+  }
+  return { cause: text, values: "", next: "Read the alarm; make the platform safe." };
 }
 
 /**
@@ -47,9 +68,11 @@ export function explainReason(raw) {
   const m = (re) => r.match(re);
   let x;
   if (!r) return { cause: "Halted (no reason given by the console)", values: "", next: "Make the platform safe, then Reset." };
-  if ((x = m(/^operator halt(?: \((\w+)\))?/i))) {
-    const via = { websocket: "the dashboard's HALT", rest: "a HALT request", script: "a script" }[x[1]] ?? "an operator HALT";
-    return { cause: `Emergency HALT pressed (${via})`, values: "valves closed at once, latched",
+  if ((x = m(/^operator halt(?: \(([^)]+)\))?/i))) {
+    const VIA = { websocket: "the dashboard's HALT", rest: "a HALT request over HTTP", script: "a script",
+      "halt port": "the halt port", "3d view": "the 3D view's HALT" };
+    const via = x[1] ? VIA[x[1].toLowerCase()] ?? x[1] : null;
+    return { cause: via ? `Emergency HALT pressed (${via})` : "Emergency HALT pressed", values: "valves closed at once, latched",
       next: "Find out why HALT was pressed; when the platform is safe, Reset and run again." };
   }
   if ((x = m(/cond\(D\)\s*=\s*([\d.eE+-]+)\s*above the halt threshold\s*([\d.eE+-]+)/))) {
@@ -270,9 +293,17 @@ export class Alarms {
   /** The unacknowledged alarm of a kind (the newest), or null. */
   open(kind) { return this.items.find((a) => a.kind === kind && !a.acked) ?? null; }
 
+  /** The alarm in one line: time, t, cause, values and the next step (the list's tooltip). */
   static line(a) {
     const t = a.t != null ? ` · t = ${fmtNum(a.t, 2)} s` : "";
     return `${fmtClock(a.time)}${t} · ${a.cause}${a.values ? ` (${a.values})` : ""}. Next: ${a.next}`;
+  }
+
+  /** The alarm bar's shorter line: time, t, cause and the next step (the values are in the list). */
+  static barLine(a) {
+    const t = a.t != null ? ` · t = ${fmtNum(a.t, 2)} s` : "";
+    const times = a.count > 1 ? ` (${a.count} times)` : "";
+    return `${fmtClock(a.time)}${t} · ${a.cause}${times}. Next: ${a.next}`;
   }
 
   render() {
@@ -281,13 +312,14 @@ export class Alarms {
     const top = unacked[0];
     bar.dataset.level = top ? (top.kind === "halt_unconfirmed" ? "critical" : "alarm") : "none";
     bar.dataset.kind = top ? top.kind : "";
-    $("alarm-bar-text").textContent = top ? Alarms.line(top) : "No active alarm.";
+    $("alarm-bar-text").textContent = top ? Alarms.barLine(top) : "No active alarm.";
+    $("alarm-bar-text").title = top ? Alarms.line(top) : "";
     $("alarm-bar-ack").hidden = !top;
     $("alarm-bar-ack").dataset.alarm = top ? top.id : "";
     $("alarm-bar-count").textContent = unacked.length > 1 ? `${unacked.length - 1} more unacknowledged` : "";
 
     const rows = this.items.map((a) => el("tr", {
-      "data-alarm": a.id, "data-kind": a.kind, "data-acked": String(a.acked),
+      "data-alarm": a.id, "data-kind": a.kind, "data-acked": String(a.acked), "data-time": String(a.time),
       class: a.acked ? "acked" : "unacked" },
     el("td", { class: "left", text: fmtDateTime(a.time) }),
     el("td", { text: a.t != null ? fmtNum(a.t, 2) : "—" }),

@@ -8,7 +8,7 @@
 //   modes.js    park, engage, move, stream              | format.js   every number, time and age
 
 import { request } from "./api.js";
-import { Alarms } from "./alarms.js";
+import { Alarms, explainReason } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
@@ -21,7 +21,7 @@ import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRun } from "./runctl.js";
 import { app, handleAuthError, loadSession, onControls, renderControl, updateControls, wireControl, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
-import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
+import { renderEnvelope, renderStreamFormat, updateMotion, wireModes } from "./modes.js";
 import { MODE_STATES, RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
@@ -34,6 +34,7 @@ const CHART_HZ = 10;          // chart redraw rate, Hz, fixed (telemetry arrives
 const TABLE_HZ = 10;          // link table refresh rate, Hz
 const STATE_POLL_MS = 500;    // GET /api/state while the websocket is down
 const HALT_LATCH_MS = 1000;   // after a confirmed halt, ignore stale non-halted frames this long
+const RESET_WATCH_MS = 3000;  // a halt this soon after a reset: the fault is still there, said at the Reset button
 const WATCH_MS = 200;         // connection watchdog period, ms
 const HALT_RETRY_MS = 1000;   // an unconfirmed HALT is sent again this often until confirmed or acknowledged
 
@@ -68,6 +69,9 @@ function setState(state, haltReason, source, prevFrameState = null) {
   }
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;
+  if (state === "halted" && prev !== "halted" && app.resetAt && Date.now() - app.resetAt < RESET_WATCH_MS) {
+    haltedAgain((Date.now() - app.resetAt) / 1000, app.haltReason);
+  }
   if (state === "halted" && app.haltPending) {
     app.haltPending.t_banner = performance.now();
     app.haltPending.confirmed_by = source;
@@ -83,6 +87,15 @@ function setState(state, haltReason, source, prevFrameState = null) {
     updateControls();
     if (state === "done" || state === "halted" || state === "running") { refreshRuns(); alarms.refreshJournal(); }
   }
+}
+
+/** A reset the console answered by halting again at once: say so and why where Reset was pressed. */
+function haltedAgain(afterS, reason) {
+  app.resetAt = 0;
+  const w = explainReason(reason);
+  showMsg("reset-msg", `Halted again ${afterS.toFixed(1)} s after the reset: the fault is still there.`, false);
+  $("reset-msg").title = `${w.cause}${w.values ? ` (${w.values})` : ""}. ${w.next}`;
+  $("reset-msg").dataset.reason = reason ?? "";
 }
 
 let haltRetryTimer = null;
@@ -132,8 +145,11 @@ function wireHalt() {
     try {
       const res = await request("POST", "/api/halt/reset", { auth: true });
       app.haltLatchUntil = 0;
-      setState(res?.state ?? "idle", null, "reset");
+      app.resetAt = Date.now();
       showMsg("reset-msg", "", true);
+      $("reset-msg").title = "";
+      if (res?.state === "halted") haltedAgain(0, res.halt_reason ?? app.haltReason);
+      else setState(res?.state ?? "idle", null, "reset");
     } catch (exc) {
       handleAuthError(exc);
       showMsg("reset-msg", `Reset refused: ${exc.message}`, false);
@@ -318,6 +334,7 @@ async function loadConfig() {
     }
     if (app.trajectory) reportView.show(app.trajectory.check, app.trajectory.name);
     renderEnvelope();
+    renderStreamFormat();
   } catch (exc) {
     showMsg("run-msg", `Configuration unavailable: ${exc.message}`, false);
   }

@@ -226,6 +226,7 @@ export function updateModes() {
   const streaming = state === "streaming";
   $("stream-start-btn").disabled = !token || !STREAM_START_STATES.has(state) || busy || stale;
   $("stream-stop-btn").disabled = !token || !streaming || busy;
+  $("stream-accept-btn").disabled = !token || !streaming || busy;
   let swhy = "";
   if (token && !streaming && !stale && !STREAM_START_STATES.has(state)) swhy = `Streaming starts from holding (Engage first); the console is ${stateWords(state)}.`;
   setText("stream-why", swhy);
@@ -245,8 +246,10 @@ export function updateMotion(frame) {
     setText("stream-source", frame?.state === "streaming" ? "waiting for targets" : "not streaming");
     for (const id of ["stream-rate", "stream-received", "stream-limited", "stream-dropped"]) setText(id, "—");
     setText("stream-held", "");
+    showRefused(null);
     return;
   }
+  showRefused(s);
   setText("stream-source", s.source ?? "no source yet");
   setText("stream-rate", `${fmtNum(s.rate_hz, 1)} Hz`);
   setText("stream-received", String(s.received));
@@ -254,6 +257,48 @@ export function updateMotion(frame) {
   setText("stream-dropped", String(s.dropped));
   const timeout = app.cfg?.motion?.stream_timeout_ms;
   setText("stream-held", s.held ? `HELD — no target for ${Number.isFinite(timeout) ? `${fmtPlain(timeout)} ms` : "the stream timeout"}: holding in place` : "following");
+}
+
+/**
+ * The stream's format in words: absolute poses in cm and degrees (not offsets from neutral), the
+ * neutral pose, and the UDP datagram's field order with its scale and offset when not plain.
+ */
+export function streamFormatWords(cfg) {
+  const n = cfg?.motion?.neutral_pose;
+  const neutral = Array.isArray(n) && n.length === 6 && n.every(Number.isFinite)
+    ? ` (neutral: x ${fmtPlain(n[0])}, y ${fmtPlain(n[1])}, z ${fmtPlain(n[2])} cm; α ${fmtPlain(n[3])}, β ${fmtPlain(n[4])}, γ ${fmtPlain(n[5])}°)`
+    : "";
+  const f = cfg?.stream;
+  let udp = "";
+  if (f && Array.isArray(f.fields)) {
+    const plain = (arr, v) => !Array.isArray(arr) || arr.every((x) => x === v);
+    const mapped = plain(f.scale, 1) && plain(f.offset, 0) ? "" : ", each value = raw × scale + offset ([stream] of the configuration)";
+    udp = ` UDP: one datagram per target, “${f.fields.join(f.separator ?? ",")}”${mapped}.`;
+  }
+  return `Targets are absolute poses, not offsets from neutral: x, y, z in cm, α, β, γ in degrees${neutral}.${udp}`;
+}
+
+/** The stream panel's format line, from the configuration in force (once it is loaded). */
+export function renderStreamFormat() {
+  setText("stream-format", streamFormatWords(app.cfg));
+}
+
+// The stream's dropped count when its source last changed: drops before an accept are not the new source's.
+let refusedSource;
+let refusedBase = 0;
+
+/** Dropped targets while streaming: a restarted sender is not followed until accepted; say so. */
+function showRefused(s) {
+  const box = $("stream-refused");
+  const total = s && Number.isInteger(s.dropped) ? s.dropped : 0;
+  if (!s) { refusedSource = undefined; refusedBase = 0; }
+  else if (refusedSource === undefined) { refusedSource = s.source; refusedBase = 0; }
+  else if (s.source !== refusedSource) { refusedSource = s.source; refusedBase = total; }
+  const dropped = Math.max(0, total - refusedBase);
+  box.hidden = dropped === 0;
+  const from = s?.source ? `the stream follows ${s.source}` : "the stream follows the first sender";
+  setText("stream-refused", dropped ? `${dropped} target${dropped === 1 ? "" : "s"} dropped: ${from}. `
+    + "A sender restarted on another port is not followed until you press Accept new source." : "");
 }
 
 export function wireModes() {
@@ -287,6 +332,11 @@ export function wireModes() {
     command("Start stream", "/api/stream/start", c.body);
   });
   $("stream-stop-btn").addEventListener("click", () => command("Stop stream", "/api/stream/stop"));
+  $("stream-accept-btn").addEventListener("click", async () => {
+    const res = await command("Accept new source", "/api/stream/source/accept");
+    if (res) showMsg("modes-msg", `Accept new source: the next sender is followed${res.previous ? `; ${res.previous} is refused from now on` : ""}.`, true);
+  });
+
   for (const node of document.querySelectorAll("input[name=controller], #gain-input")) node.addEventListener("input", updateModes);
   onControls(updateModes);
   updateModes();

@@ -53,9 +53,9 @@ export function phaseWords(state, ctx = {}) {
       if (t == null) return "platform at rest: measuring the gyro bias";
       const untilMotion = -t;
       const homing = ctx.homingS;
-      if (homing != null) {
-        return `at rest, measuring the gyro bias, ${fmtLeft(untilMotion - homing)}; homing next`;
-      }
+      const left = homing != null ? fmtLeft(untilMotion - homing) : "";
+      if (left) return `at rest, measuring the gyro bias, ${left}; homing next`;
+      if (homing != null) return "at rest, measuring the gyro bias; homing next";
       return `at rest, measuring the gyro bias; motion in about ${Math.ceil(untilMotion)} s`;
     }
     case "homing": return t == null ? "to the start pose" : `to the start pose, ${fmtLeft(-t)}`;
