@@ -255,7 +255,8 @@ def test_no_text_is_cut_streaming_held_with_a_refused_sender(dashboard, layout_c
         assert "Check the sender" in row.inner_text() and "udp" not in row.inner_text(), row.inner_text()
         _no_clipping(page, "the stream lost, parking")
         page.click("[data-testid=alarms-ack-all]")
-        page.wait_for_function("document.getElementById('alarm-bar').dataset.level === 'none'", timeout=20000)
+        wait_until(lambda: all(a["acknowledged_by"] for a in httpx.get(base + "/api/alarms").json() if a["kind"] == "stream"),
+                   timeout=20, interval=0.2, what="the stream's alarms acknowledged from the page")
     finally:
         first.join()
         if restarted is not None:
