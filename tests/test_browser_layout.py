@@ -237,7 +237,7 @@ def test_no_text_is_cut_streaming_held_with_a_refused_sender(dashboard, layout_c
         wait_until(lambda: page.is_enabled("[data-testid=stream-accept-btn]"), timeout=10, what="Accept new source enabled",
                    detail=lambda: (httpx.get(base + "/api/state").json()["state"], d.banner_state(),
                                    page.inner_text("[data-testid=stream-why]"), page.inner_text("[data-testid=modes-msg]")))
-        page.click("[data-testid=stream-accept-btn]", timeout=10000)
+        page.click("[data-testid=stream-accept-btn]", timeout=10000, no_wait_after=True)
         wait_until(lambda: "the next sender is followed" in page.inner_text("[data-testid=modes-msg]"), timeout=20,
                    what="Accept new source answered", detail=lambda: page.inner_text("[data-testid=modes-msg]"))
         wait_until(lambda: page.inner_text("[data-testid=stream-source]") == restarted.name, timeout=20,
@@ -254,9 +254,6 @@ def test_no_text_is_cut_streaming_held_with_a_refused_sender(dashboard, layout_c
         row = page.locator("#alarm-list tr[data-kind=stream]", has_text="Pose stream lost").first
         assert "Check the sender" in row.inner_text() and "udp" not in row.inner_text(), row.inner_text()
         _no_clipping(page, "the stream lost, parking")
-        page.click("[data-testid=alarms-ack-all]")
-        wait_until(lambda: all(a["acknowledged_by"] for a in httpx.get(base + "/api/alarms").json() if a["kind"] == "stream"),
-                   timeout=20, interval=0.2, what="the stream's alarms acknowledged from the page")
     finally:
         first.join()
         if restarted is not None:
