@@ -9,7 +9,7 @@
 //   workspace.js the workspace map
 
 import { request } from "./api.js";
-import { Alarms } from "./alarms.js";
+import { Alarms, explainReason } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
@@ -23,7 +23,7 @@ import { SafetyReportView } from "./report.js";
 import { loadForRerun, wireRerunNote, wireRun } from "./runctl.js";
 import { app, handleAuthError, loadSession, onControls, renderControl, updateControls, wireControl, wireToken } from "./session.js";
 import { loadPayload, loadThresholds, refreshPayload, refreshThresholds, wirePayload, wireThresholds } from "./setup.js";
-import { renderEnvelope, updateMotion, wireModes } from "./modes.js";
+import { renderEnvelope, renderStreamFormat, updateMotion, wireModes } from "./modes.js";
 import { MODE_STATES, RUN_STATES } from "./states.js";
 import { classifyWarnings, RollingBuffer, TelemetrySocket } from "./telemetry.js";
 import { initTrajectory, refreshTrajectories, restoreTrajectory, trajectoryNames, wireTrajectory } from "./trajectory.js";
@@ -33,10 +33,11 @@ import { loadViewer } from "./viewer.js";
 import { WorkspaceMapView } from "./workspace.js";
 
 const WINDOW_S = 15;          // x range of the live charts, s
-const CHART_FPS = 20;         // chart redraw rate, Hz (telemetry arrives at >= 20 Hz)
+const CHART_HZ = 10;          // chart redraw rate, Hz, fixed (telemetry arrives at >= 20 Hz; each redraw draws them all)
 const TABLE_HZ = 10;          // link table refresh rate, Hz
 const STATE_POLL_MS = 500;    // GET /api/state while the websocket is down
 const HALT_LATCH_MS = 1000;   // after a confirmed halt, ignore stale non-halted frames this long
+const RESET_WATCH_MS = 3000;  // a halt this soon after a reset: the fault is still there, said at the Reset button
 const WATCH_MS = 200;         // connection watchdog period, ms
 const HALT_RETRY_MS = 1000;   // an unconfirmed HALT is sent again this often until confirmed or acknowledged
 
@@ -72,6 +73,9 @@ function setState(state, haltReason, source, prevFrameState = null) {
   }
   app.state = state;
   app.haltReason = state === "halted" ? haltReason ?? app.haltReason : null;
+  if (state === "halted" && prev !== "halted" && app.resetAt && Date.now() - app.resetAt < RESET_WATCH_MS) {
+    haltedAgain((Date.now() - app.resetAt) / 1000, app.haltReason);
+  }
   if (state === "halted" && app.haltPending) {
     app.haltPending.t_banner = performance.now();
     app.haltPending.confirmed_by = source;
@@ -87,6 +91,15 @@ function setState(state, haltReason, source, prevFrameState = null) {
     updateControls();
     if (state === "done" || state === "halted" || state === "running") { refreshRuns(); alarms.refreshJournal(); }
   }
+}
+
+/** A reset the console answered by halting again at once: say so and why where Reset was pressed. */
+function haltedAgain(afterS, reason) {
+  app.resetAt = 0;
+  const w = explainReason(reason);
+  showMsg("reset-msg", `Halted again ${afterS.toFixed(1)} s after the reset: the fault is still there.`, false);
+  $("reset-msg").title = `${w.cause}${w.values ? ` (${w.values})` : ""}. ${w.next}`;
+  $("reset-msg").dataset.reason = reason ?? "";
 }
 
 let haltRetryTimer = null;
@@ -136,8 +149,11 @@ function wireHalt() {
     try {
       const res = await request("POST", "/api/halt/reset", { auth: true });
       app.haltLatchUntil = 0;
-      setState(res?.state ?? "idle", null, "reset");
+      app.resetAt = Date.now();
       showMsg("reset-msg", "", true);
+      $("reset-msg").title = "";
+      if (res?.state === "halted") haltedAgain(0, res.halt_reason ?? app.haltReason);
+      else setState(res?.state ?? "idle", null, "reset");
     } catch (exc) {
       handleAuthError(exc);
       showMsg("reset-msg", `Reset refused: ${exc.message}`, false);
@@ -250,17 +266,17 @@ function onTelemetryStatus(open) {
   if (!open) pollState();
 }
 
+/**
+ * The charts at a fixed rate: one animation frame asked for per tick, none while the tab is
+ * hidden or nothing new came (no 60 Hz frame loop kept running for nothing).
+ */
 function drawLoop() {
-  let last = 0;
-  const tick = (t) => {
-    if (t - last >= 1000 / CHART_FPS - 2) {
-      last = t;
-      charts.redraw();
-      workspace?.tick();
-    }
-    requestAnimationFrame(tick);
-  };
-  requestAnimationFrame(tick);
+  let asked = false;
+  setInterval(() => {
+    if (asked || document.hidden) return;
+    asked = true;
+    requestAnimationFrame(() => { asked = false; charts.redraw(); workspace?.tick(); });
+  }, 1000 / CHART_HZ);
 }
 
 /** Fit the live charts' height to the window: two rows of charts under the run strip. */
@@ -325,6 +341,7 @@ async function loadConfig() {
     }
     if (app.trajectory) reportView.show(app.trajectory.check, app.trajectory.name);
     renderEnvelope();
+    renderStreamFormat();
   } catch (exc) {
     showMsg("run-msg", `Configuration unavailable: ${exc.message}`, false);
   }
@@ -446,6 +463,8 @@ window.dashboard = {
   get stale() { return isStale(); },
   chartPoints: () => (charts ? charts.points() : 0),
   chartRedraws: () => (charts ? charts.redraws : 0),
+  chartDrawMs: () => (charts ? charts.drawMs.filter((v) => v != null) : []),
+  chartsShown: () => (charts ? Object.values(charts.visible).filter(Boolean).length : 0),
   safetyChartPoints: () => (safetyCharts?.cond?.data?.[0]?.length ?? 0),
   safetyShaded: () => (safetyCharts ? safetyCharts.shaded() : null),
   get workspace() { return workspace ? workspace.info() : null; },
