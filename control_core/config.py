@@ -165,10 +165,31 @@ class SafetyConfig(_Frozen):
         return data
 
 
+#: A [plant] value per link: one number for all six links, or an array of six.
+PerLink = float | tuple[float, ...]
+
+#: The [plant] values per link: (key, lower bound, strict, unit).
+_PER_LINK_PLANT = (("c_w_push", 0.0, True, "cm^4 s^-1 V^-1 kgf^-1/2"), ("c_w_pull", 0.0, True, "cm^4 s^-1 V^-1 kgf^-1/2"),
+                   ("coulomb_friction_kgf", 0.0, False, "kgf"), ("viscous_friction_kgf_s_cm", 0.0, False, "kgf per cm/s"),
+                   ("deadband_v", 0.0, False, "V"), ("null_offset_v", -math.inf, False, "V"))
+
+
 class PlantConfig(_Frozen):
+    """The realistic simulator's assumptions (docs/SPEC.md sections 12 and 12b). The link model's
+    values are per link (one number or six); the seeded spread applies to the valve constants and
+    the friction."""
+
     internal_step_s: float = Field(0.0005, gt=0, le=0.01, description="integration step, s")
-    coulomb_friction_kgf: float = Field(5.0, ge=0, description="Coulomb friction per cylinder, kgf")
-    viscous_friction_kgf_s_cm: float = Field(0.5, ge=0, description="viscous friction, kgf per cm/s")
+    c_w_push: PerLink | None = Field(
+        None, description="valve constant when extending, per link, cm^4 s^-1 V^-1 kgf^-1/2 (default: actuator.c_w)")
+    c_w_pull: PerLink | None = Field(
+        None, description="valve constant when retracting, per link, cm^4 s^-1 V^-1 kgf^-1/2 (default: actuator.c_w)")
+    coulomb_friction_kgf: PerLink = Field(5.0, description="Coulomb friction per cylinder, kgf")
+    viscous_friction_kgf_s_cm: PerLink = Field(0.5, description="viscous friction, kgf per cm/s")
+    deadband_v: PerLink = Field(0.0, description="symmetric valve deadband per link, V")
+    null_offset_v: PerLink = Field(0.0, description="valve null offset per link, V")
+    p_s_kgf_cm2: float | None = Field(
+        None, gt=0, description="effective supply pressure, kgf/cm² (default: actuator.p_s_kgf_cm2)")
     spread_pct: float = Field(5.0, ge=0, lt=50, description="per-link parameter spread, %")
     valve_lag_s: float = Field(0.01, ge=0, description="valve spool lag, s")
     lvdt_noise_v: float = Field(0.002, ge=0, description="LVDT white noise, V RMS")
@@ -186,6 +207,35 @@ class PlantConfig(_Frozen):
     platform_inertia_z_factor: float = Field(
         0.5, gt=0, description="platform inertia about its z axis as a fraction of m·R_P², "
                                "dimensionless (0.5: uniform disc; assumption)")
+
+    @model_validator(mode="after")
+    def _per_link(self) -> "PlantConfig":
+        for key, lower, strict, unit in _PER_LINK_PLANT:
+            value = getattr(self, key)
+            if value is None:
+                continue
+            values = (value,) if isinstance(value, (int, float)) else value
+            if isinstance(value, tuple) and len(values) != 6:
+                raise ValueError(f"plant.{key} must be one number or an array of six (one per link), "
+                                 f"got {len(values)} values")
+            for i, v in enumerate(values):
+                if not math.isfinite(v) or (v <= lower if strict else v < lower):
+                    where = "" if len(values) == 1 else f" (link {i + 1})"
+                    raise ValueError(f"plant.{key}{where} = {v!r} {unit} must be a finite number "
+                                     f"{'>' if strict else '>='} {lower:g}")
+        return self
+
+    def _six(self, key: str, default: float) -> tuple[float, ...]:
+        value = getattr(self, key)
+        if value is None:
+            value = default
+        return (float(value),) * 6 if isinstance(value, (int, float)) else tuple(float(v) for v in value)
+
+    def per_link(self, key: str, default: float = 0.0) -> tuple[float, ...]:
+        """The six links' values of a per-link key (its default when unset)."""
+        if key not in {k for k, *_ in _PER_LINK_PLANT}:
+            raise KeyError(f"plant.{key} is not a per-link value")
+        return self._six(key, default)
 
 
 def _six(name: str, v: tuple, positive: bool = True) -> tuple:
@@ -322,6 +372,15 @@ class Config(_Frozen):
         if s.standstill_drift_cm <= s.standstill_tolerance_cm:
             raise ValueError(f"safety.standstill_drift_cm ({s.standstill_drift_cm:g} cm) must be above "
                              f"safety.standstill_tolerance_cm ({s.standstill_tolerance_cm:g} cm)")
+        return self
+
+    @model_validator(mode="after")
+    def _plant_deadband_in_range(self) -> "Config":
+        db = self.plant.per_link("deadband_v")
+        if max(db) >= self.actuator.u_max_v:
+            i = db.index(max(db))
+            raise ValueError(f"plant.deadband_v (link {i + 1}) = {db[i]:g} V must be below the valve range "
+                             f"actuator.u_max_v ({self.actuator.u_max_v:g} V)")
         return self
 
     @model_validator(mode="after")

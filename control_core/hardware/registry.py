@@ -4,6 +4,7 @@
 URL                                            mode        driver
 =============================================  ==========  ===========================================
 ``sim:ideal``, ``sim:realistic[?seed=N]``      simulator   the simulated plant in-process
+``sim:calibrated?file=FILE[&seed=N]``          simulator   the realistic plant with a calibration's model
 ``udp://HOST:PORT``                            hardware    the console's own I/O unit protocol (UDP)
 ``modbus-tcp://HOST[:PORT][?unit=N]``          hardware    a Modbus TCP analog I/O unit (port 502)
 =============================================  ==========  ===========================================
@@ -23,7 +24,7 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass, field
 from typing import Callable
-from urllib.parse import parse_qsl, urlsplit
+from urllib.parse import parse_qsl, urlencode, urlsplit
 
 from ..config import Config
 from ..errors import ControlCoreError
@@ -151,9 +152,15 @@ def build_driver(url: str, cfg: Config, *, payload=None, initial_pose=None) -> D
     return kind.builder()(kind.parse(url), cfg, payload=payload, initial_pose=initial_pose)
 
 
-def simulator_url(plant: str, seed: int | None = None) -> str:
-    """The URL of the simulator with plant kind `plant`; `seed` applies to the realistic plant
-    only (the ideal plant has no randomness)."""
+def simulator_url(plant: str, seed: int | None = None, calibration: str | None = None) -> str:
+    """The URL of the simulator with plant kind `plant`; `seed` applies to the realistic and the
+    calibrated plant (the ideal plant has no randomness), `calibration` (a document file) to the
+    calibrated plant, which needs it."""
+    if plant == "calibrated":
+        if calibration is None:
+            raise DriverUrlError("the calibrated plant needs a calibration document file (--calibration FILE)")
+        query = urlencode({"file": str(calibration), **({} if seed is None else {"seed": int(seed)})})
+        return f"sim:calibrated?{query}"
     if plant == "realistic" and seed is not None:
         return f"sim:realistic?seed={int(seed)}"
     return f"sim:{plant}"
@@ -236,20 +243,31 @@ def opaque_url(url: str, scheme: str, params: dict) -> DriverUrl:
 
 
 # ------------------------------------------------------------------ the built-in drivers
-_PLANTS = ("ideal", "realistic")
+_PLANTS = ("ideal", "realistic", "calibrated")
+
+
+def _file_param(url: str, text: str) -> str:
+    if not text.strip():
+        raise DriverUrlError(f"driver URL {url!r}: file= must name a calibration document file")
+    return text
 
 
 def _parse_sim(url: str) -> DriverUrl:
     parts = urlsplit(url)
     if parts.netloc or url.startswith("sim://"):
-        raise DriverUrlError(f"driver URL {url!r}: write sim:ideal or sim:realistic (no //)")
+        raise DriverUrlError(f"driver URL {url!r}: write sim:ideal, sim:realistic or sim:calibrated?file=FILE (no //)")
     plant = parts.path
     if plant not in _PLANTS:
         raise DriverUrlError(f"driver URL {url!r}: plant {plant or '(none)'!r} must be one of {', '.join(_PLANTS)}")
     if parts.fragment:
         raise DriverUrlError(f"driver URL {url!r}: unexpected fragment #{parts.fragment}")
-    allowed = {"seed": int_param("seed", 0, None, "the realistic plant's seed")} if plant == "realistic" else {}
-    return DriverUrl(url, "sim", plant, None, query_params(url, parts.query, allowed))
+    allowed = {"seed": int_param("seed", 0, None, "the realistic plant's seed")} if plant != "ideal" else {}
+    if plant == "calibrated":
+        allowed["file"] = _file_param
+    params = query_params(url, parts.query, allowed)
+    if plant == "calibrated" and "file" not in params:
+        raise DriverUrlError(f"driver URL {url!r}: the calibrated plant needs file=FILE (a calibration document)")
+    return DriverUrl(url, "sim", plant, None, params)
 
 
 def _parse_udp(url: str) -> DriverUrl:

@@ -54,20 +54,23 @@ class SimulatorDriver(Driver):
     payload : the plant's payload (point masses in {P}); the loop's statics payload is separate.
     initial_pose : (6,) cm/rad; default the fully retracted [0, 0, 65, 0, 0, 0].
     seed : realistic plant's seed (default cfg.plant.seed).
+    link_model : the realistic plant's hydraulics given explicitly (docs/SPEC.md section 12b).
     dt : control period, s (default 1 / cfg.control.rate_hz).
     """
 
     mode = "simulator"
 
     def __init__(self, cfg: Config, plant: str | Plant = "realistic", payload: Payload | None = None,
-                 initial_pose: np.ndarray | None = None, seed: int | None = None, dt: float | None = None):
+                 initial_pose: np.ndarray | None = None, seed: int | None = None, dt: float | None = None,
+                 link_model=None):
         self.cfg = cfg
         if isinstance(plant, Plant):
             self.plant = plant
             if payload is not None:
                 plant.set_payload(payload)
         else:
-            self.plant = make_plant(plant, cfg, Payload() if payload is None else payload, initial_pose, seed=seed)
+            self.plant = make_plant(plant, cfg, Payload() if payload is None else payload, initial_pose, seed=seed,
+                                    link_model=link_model)
         self.dt = 1.0 / cfg.control.rate_hz if dt is None else float(dt)
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"simulator control period dt must be a finite time > 0 s, got {dt!r}")
@@ -261,6 +264,14 @@ class SimulatorDriver(Driver):
 
 def build_from_url(u, cfg: Config, *, payload=None, initial_pose=None) -> SimulatorDriver:
     """The driver of a parsed ``sim:PLANT[?seed=N]`` URL (the registry's builder): the plant
-    kind, its own payload and start pose (6,) cm/rad, the realistic plant's seed."""
+    kind, its own payload and start pose (6,) cm/rad, the realistic plant's seed.
+    ``sim:calibrated?file=FILE``: the realistic plant with the link model of the calibration
+    document in FILE (docs/SPEC.md section 12b) and no spread; the sensors as ``[plant]``."""
+    if u.target == "calibrated":
+        from ...calibration.use import read_document
+
+        model = read_document(u.params["file"], cfg.actuator).model(cfg.actuator)
+        return SimulatorDriver(cfg, plant="realistic", payload=payload, initial_pose=initial_pose,
+                               seed=u.params.get("seed"), link_model=model)
     return SimulatorDriver(cfg, plant=u.target, payload=payload, initial_pose=initial_pose,
                            seed=u.params.get("seed"))

@@ -162,18 +162,22 @@ PLANT_KINDS = ("ideal", "realistic")
 
 
 def make_plant(kind: str, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None,
-               seed: int | None = None) -> Plant:
+               seed: int | None = None, link_model=None) -> Plant:
     """The simulated plant of `kind` ("ideal" | "realistic") with the plant's own payload and an
     initial pose (6,) cm/rad (default: fully retracted, DEFAULT_INITIAL_POSE). `seed` (realistic
     only; default cfg.plant.seed) makes the per-link spread and the sensor noise reproducible.
+    `link_model` (realistic only): the plant's hydraulics given explicitly (a
+    :class:`~control_core.model.link_model.LinkModel`, no spread applied).
 
     Raises ValueError for an unknown kind, LinkLengthError for an initial pose outside the link
     range, NonFiniteInput for a non-finite pose.
     """
     if kind == "ideal":
+        if link_model is not None:
+            raise ValueError("the ideal plant is the paper's model: a link model needs the realistic plant")
         return IdealPlant(cfg, payload, initial_pose)
     if kind == "realistic":
-        return RealisticPlant(cfg, payload, initial_pose, seed=seed)
+        return RealisticPlant(cfg, payload, initial_pose, seed=seed, link_model=link_model)
     raise ValueError(f"plant kind must be one of {PLANT_KINDS}, got {kind!r}")
 
 

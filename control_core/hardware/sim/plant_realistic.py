@@ -7,7 +7,9 @@ The incompressible hydraulics set the motion, the rigid bodies set the forces:
 * link speeds from the orifice and continuity equations (38)-(41) with the load equation with
   friction, p_1 a_1 − p_2 a_2 = −f_P_ix + F_c + b|ξ̇| (push; mirrored for pull). With
   g = c_w |u_s| / sqrt(a_1³ + a_2³) this is the quadratic ξ̇²/g² + b ξ̇ = M − F_c in the speed,
-  M the load margin of (43)/(44), solved in closed form :func:`_friction_speed`;
+  M the load margin of (43)/(44), solved in closed form (:meth:`LinkModel.speed`, section 12b,
+  with push/pull valve constants and one effective supply pressure); the valve input passes the
+  null offset and the deadband after saturation, before the spool lag;
   M − F_c <= 0 is a stall (speed 0, flagged), never a NaN;
 * the true link force f_P_ix is dynamic: Newton-Euler for platform + payload (mass, combined
   centre of mass, inertia of a uniform disc plus m r² of the point masses) and for each link (its
@@ -35,38 +37,63 @@ import numpy as np
 
 from ...config import Config
 from .plant_base import Plant
+from ...model.link_model import LinkModel
 from ...model.statics import Payload
 
-__all__ = ["RealisticPlant"]
+__all__ = ["RealisticPlant", "configured_link_model"]
+
+
+def configured_link_model(cfg: Config, k_valve=1.0, k_coulomb=1.0, k_viscous=1.0) -> LinkModel:
+    """The link model of ``[plant]`` (docs/SPEC.md section 12b): each per-link value one number or
+    six, the valve constants defaulting to actuator.c_w and the supply pressure to actuator.p_s;
+    the spread factors (6,) multiply the valve constants (push and pull alike) and the friction."""
+    pc, act = cfg.plant, cfg.actuator
+    return LinkModel(
+        a1_cm2=act.a1_cm2, a2_cm2=act.a2_cm2,
+        c_push=np.array(pc.per_link("c_w_push", act.c_w)) * k_valve,
+        c_pull=np.array(pc.per_link("c_w_pull", act.c_w)) * k_valve,
+        coulomb_kgf=np.array(pc.per_link("coulomb_friction_kgf")) * k_coulomb,
+        viscous_kgf_s_cm=np.array(pc.per_link("viscous_friction_kgf_s_cm")) * k_viscous,
+        deadband_v=np.array(pc.per_link("deadband_v")), null_offset_v=np.array(pc.per_link("null_offset_v")),
+        p_s=act.p_s_kgf_cm2 if pc.p_s_kgf_cm2 is None else float(pc.p_s_kgf_cm2),
+        valve_lag_s=pc.valve_lag_s, u_max_v=act.u_max_v)
 
 
 class RealisticPlant(Plant):
-    """Rigid-body forces, friction, valve saturation and lag, per-link spread, sensor errors.
+    """Rigid-body forces, the link model of section 12b (valves, deadband, offset, friction, one
+    effective supply pressure, spool lag), valve saturation, per-link spread, sensor errors.
 
     Deterministic for a seed (numpy Generator): one stream draws the per-link parameters, an
     independent one the sensor noise, so the noise does not depend on how many parameters exist.
+
+    link_model : the plant's hidden hydraulics given explicitly (no spread applied); default the
+        model of ``[plant]`` (each value one number or six) with the seeded spread on the valve
+        constants and the friction.
     """
 
     kind = "realistic"
 
     def __init__(self, cfg: Config, payload: Payload | None = None, initial_pose: np.ndarray | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, link_model: LinkModel | None = None):
         pc = cfg.plant
         self.seed = pc.seed if seed is None else int(seed)
         params_ss, noise_ss = np.random.SeedSequence(self.seed).spawn(2)
         prng = np.random.default_rng(params_ss)
         self._rng = np.random.default_rng(noise_ss)
         spread = pc.spread_pct / 100.0
-        act = cfg.actuator
-        #: Per-link valve constants c_w (6,), Coulomb (6,) kgf and viscous (6,) kgf/(cm/s) friction.
-        self.c_w = act.c_w * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
-        self.coulomb_kgf = pc.coulomb_friction_kgf * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
-        self.viscous_kgf_s_cm = pc.viscous_friction_kgf_s_cm * (1.0 + spread * prng.uniform(-1.0, 1.0, 6))
+        k_valve, k_coulomb, k_viscous = ((1.0 + spread * prng.uniform(-1.0, 1.0, 6)) for _ in range(3))
         #: Sign of each gyro axis' bias (3,): ±1.
         self.gyro_bias_sign = np.where(prng.uniform(size=3) < 0.5, -1.0, 1.0)
-        self._g_per_v = self.c_w / act.area_factor                 # g = c_w |u| / sqrt(a_1³+a_2³) per V
-        self._u_max = act.u_max_v
-        self._lag = pc.valve_lag_s
+        if link_model is None:
+            link_model = configured_link_model(cfg, k_valve, k_coulomb, k_viscous)
+        elif (link_model.a1_cm2, link_model.a2_cm2, link_model.u_max_v) != (
+                cfg.actuator.a1_cm2, cfg.actuator.a2_cm2, cfg.actuator.u_max_v):
+            raise ValueError("link_model: its areas a1, a2 and valve range u_max_v must be the actuator's "
+                             f"({cfg.actuator.a1_cm2}, {cfg.actuator.a2_cm2} cm², {cfg.actuator.u_max_v} V)")
+        #: The plant's hidden hydraulics (docs/SPEC.md section 12b).
+        self.model = link_model
+        self._u_max = cfg.actuator.u_max_v
+        self._lag = link_model.valve_lag_s
         self._spool = np.zeros(6)
         self._u = np.zeros(6)
         self._f_static = np.zeros(6)
@@ -80,42 +107,39 @@ class RealisticPlant(Plant):
         self._f_dyn = self._f_base.copy()
         self._sample(1.0 / cfg.control.rate_hz)
 
+    # -- the link model's values -----------------------------------------------------------------
+
+    @property
+    def c_w(self) -> np.ndarray:
+        """Per-link valve constants when extending (6,), cm⁴ s⁻¹ V⁻¹ kgf^-½."""
+        return self.model.c_push
+
+    @property
+    def coulomb_kgf(self) -> np.ndarray:
+        """Per-link Coulomb friction (6,), kgf."""
+        return self.model.coulomb_kgf
+
+    @property
+    def viscous_kgf_s_cm(self) -> np.ndarray:
+        """Per-link viscous friction (6,), kgf per cm/s."""
+        return self.model.viscous_kgf_s_cm
+
     # -- hydraulics ----------------------------------------------------------------------------
 
-    def _valve(self, spool: np.ndarray):
-        """Per-node valve terms for spool inputs (..., 6) V: direction sign (+1 push / −1 pull),
-        capacity minus Coulomb friction c0 = p_s a_{1|2} − F_c (kgf), g = c_w|u_s|/sqrt(a_1³+a_2³)
-        ((cm/s)/kgf^½), b·g and (b·g)²."""
-        push = spool >= 0
-        sgn = np.where(push, 1.0, -1.0)
-        c0 = np.where(push, self._pa1, self._pa2) - self.coulomb_kgf
-        g = self._g_per_v * np.abs(spool)
-        bg = self.viscous_kgf_s_cm * g
-        return sgn, c0, g, bg, bg * bg
+    def _speed_sensitivity(self, spool: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """∂ξ̇/∂v (..., 6), (cm/s)/V, of :meth:`LinkModel.speed` (>= 0 in both directions).
 
-    @staticmethod
-    def _friction_speed(valve, f: np.ndarray):
-        """Link speeds with friction from the flow equations (38)-(41) and the load equation.
-
-        With M' = p_s a_1 + f − F_c (push; p_s a_2 − f − F_c for pull) the speed magnitude
-        solves ξ̇²/g² + b ξ̇ = M', i.e. ξ̇ = 2M'g / (b g + sqrt(b² g² + 4M')) (the stable root);
-        M' <= 0 is a stall, ξ̇ = 0. Returns (ξ̇ signed (..., 6) cm/s, M' (..., 6) kgf).
+        With g = c|v|/S: d|ξ̇|/dg = 2M'(s − b g) / (s (b g + s)), s = sqrt(b²g² + 4M'), M' the
+        radicand of the direction (margin minus Coulomb friction, 0 when stalled).
         """
-        sgn, c0, g, bg, bg2 = valve
-        mp = c0 + sgn * f
-        m = np.maximum(mp, 0.0)
-        den = np.maximum(bg + np.sqrt(bg2 + 4.0 * m), 1e-12)   # 0 only where m = g = 0
-        return sgn * (2.0 * m * g / den), mp
-
-    def _speed_sensitivity(self, valve, f: np.ndarray) -> np.ndarray:
-        """∂ξ̇/∂u_s (..., 6), (cm/s)/V, of :meth:`_friction_speed` (>= 0 in both directions).
-
-        d|ξ̇|/dg = 2M'(s − b g) / (s (b g + s)), s = sqrt(b²g² + 4M'); sqrt(M') at g = 0.
-        """
-        sgn, c0, g, bg, bg2 = valve
-        m = np.maximum(c0 + sgn * f, 0.0)
-        s = np.sqrt(bg2 + 4.0 * m)
-        return (2.0 * self._g_per_v) * m * (s - bg) / np.maximum(s * (bg + s), 1e-24)
+        m = self.model
+        push, pull = m.margins(f)
+        ext = spool >= 0
+        c_per_v = np.where(ext, m.c_push, m.c_pull) / m.area_factor
+        mp = np.maximum(np.where(ext, push, pull), 0.0)
+        bg = m.viscous_kgf_s_cm * c_per_v * np.abs(spool)
+        s = np.sqrt(bg * bg + 4.0 * mp)
+        return (2.0 * c_per_v) * mp * (s - bg) / np.maximum(s * (bg + s), 1e-24)
 
     def _refresh_forces(self, reset_trend: bool) -> None:
         f_s, f_base, W = self._mass.dynamics(self._frame, self._twist)
@@ -127,7 +151,7 @@ class RealisticPlant(Plant):
     def _advance(self, u: np.ndarray, dt: float) -> None:
         """Advance dt s with amplifier inputs u (6,) V held; saturation ±u_max_v, spool lag, friction."""
         t, frac, w = self._nodes(dt)
-        u_sat = np.clip(u, -self._u_max, self._u_max)
+        u_sat = self.model.deadband(np.clip(u, -self._u_max, self._u_max))   # offset and deadband, then the lag
         if self._lag > 0:
             decay = self._decay_cache.get(dt)
             if decay is None:
@@ -141,10 +165,9 @@ class RealisticPlant(Plant):
             spool_rate = np.zeros((t.size, 6))
         trend = self._trend * (dt / self._last_dt) if self._last_dt else self._trend
         f_base = self._f_base + frac * trend
-        valve = self._valve(spool)
-        xi_ddot = self._speed_sensitivity(valve, f_base) * spool_rate   # quasi-static ξ̈, cm/s²
+        xi_ddot = self._speed_sensitivity(spool, f_base) * spool_rate   # quasi-static ξ̈, cm/s²
         f_dyn = f_base + xi_ddot @ self._W.T
-        v, mp = self._friction_speed(valve, f_dyn)
+        v, mp = self.model.speed(spool, f_dyn)
         self._move_to(self._xi + w @ v)
         v_end = self._end_stops(v[-1])
         self._stalled = (spool[-1] != 0) & (mp[-1] <= 0)
@@ -206,8 +229,16 @@ class RealisticPlant(Plant):
 
     @property
     def spool(self) -> np.ndarray:
-        """Valve spool positions as an equivalent input voltage (after saturation and lag), V (6,)."""
+        """Valve spool positions as an equivalent input voltage (after saturation, offset and
+        deadband, and lag), V (6,)."""
         return self._spool.copy()
+
+    @property
+    def load_margins(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_s a_1 + f, p_s a_2 − f) of the true (dynamic) forces with the plant's effective
+        supply pressure, kgf, shapes (6,)."""
+        f = self.dynamic_forces
+        return self.model.p_s * self.model.a1_cm2 + f, self.model.p_s * self.model.a2_cm2 - f
 
     @property
     def gyro_bias_dps(self) -> np.ndarray:

@@ -1,0 +1,107 @@
+"""Plants whose hydraulics differ from Table 1 the way real ones do, drawn for a seed: the tests'
+"unknown platform" (docs/SPEC.md section 12b).
+
+For a seed, each link's push and pull valve constants are c_w within ±15 %, its Coulomb friction
+10-30 kgf, its deadband 0.2-0.5 V, its null offset within ±0.1 V, its viscous friction the
+configured one within the configured spread; one effective supply pressure 10.5-12 kgf/cm² and
+the configured spool lag. The same hidden values are given three ways: as a
+:class:`~control_core.model.link_model.LinkModel` (the simulator driver in-process), as a
+configuration whose ``[plant]`` holds them per link with no further spread (the emulators'
+``--config``), and as a calibration document holding the TRUE values.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from control_core.calibration.document import CalibrationDocument
+from control_core.config import Config, config_from_dict
+from control_core.hardware.sim.driver import SimulatorDriver
+from control_core.model.link_model import LinkModel
+from support import REPO
+from support.emulators import EmulatorProcess
+
+#: The ranges of the hidden values (relative ones as fractions of the nominal value).
+VALVE_SPREAD = 0.15
+COULOMB_KGF = (10.0, 30.0)
+DEADBAND_V = (0.2, 0.5)
+NULL_OFFSET_V = 0.1
+SUPPLY_KGF_CM2 = (10.5, 12.0)
+
+
+def hidden_values(cfg: Config, seed: int) -> dict[str, object]:
+    """The hidden values for `seed` under their document names (lists of six per link)."""
+    rng = np.random.default_rng(np.random.SeedSequence([20, int(seed)]))
+    act, pc = cfg.actuator, cfg.plant
+    spread = pc.spread_pct / 100.0
+    viscous = np.array(pc.per_link("viscous_friction_kgf_s_cm"))
+    return {
+        "c_w_push": list(act.c_w * (1.0 + rng.uniform(-VALVE_SPREAD, VALVE_SPREAD, 6))),
+        "c_w_pull": list(act.c_w * (1.0 + rng.uniform(-VALVE_SPREAD, VALVE_SPREAD, 6))),
+        "coulomb_friction_kgf": list(rng.uniform(*COULOMB_KGF, 6)),
+        "viscous_friction_kgf_s_cm": list(viscous * (1.0 + spread * rng.uniform(-1.0, 1.0, 6))),
+        "deadband_v": list(rng.uniform(*DEADBAND_V, 6)),
+        "null_offset_v": list(rng.uniform(-NULL_OFFSET_V, NULL_OFFSET_V, 6)),
+        "p_s_kgf_cm2": float(rng.uniform(*SUPPLY_KGF_CM2)),
+        "valve_lag_s": float(pc.valve_lag_s),
+    }
+
+
+def hidden_model(cfg: Config, seed: int) -> LinkModel:
+    """The hidden values for `seed` as the plant's link model."""
+    return LinkModel.from_values(cfg.actuator, hidden_values(cfg, seed))
+
+
+def _plant_table(cfg: Config, seed: int) -> dict[str, object]:
+    values = dict(hidden_values(cfg, seed))
+    values.pop("valve_lag_s")
+    return {**values, "spread_pct": 0.0, "seed": int(seed)}
+
+
+def hidden_config(cfg: Config, seed: int) -> Config:
+    """`cfg` with the hidden values of `seed` in ``[plant]`` (per link, no further spread)."""
+    data = cfg.model_dump()
+    data["plant"] = {**data["plant"], **_plant_table(cfg, seed)}
+    return config_from_dict(data)
+
+
+def _toml_value(v) -> str:
+    return "[" + ", ".join(repr(float(x)) for x in v) + "]" if isinstance(v, list) else repr(v)
+
+
+def hidden_config_file(path: Path, cfg: Config, seed: int) -> Path:
+    """config/platform.toml with the hidden values of `seed` in its ``[plant]`` table, written to
+    `path` (for a process's ``--config``)."""
+    table = _plant_table(cfg, seed)
+    text = (REPO / "config" / "platform.toml").read_text()
+    head, rest = text.split("\n[plant]\n", 1)
+    lines = rest.split("\n")
+    end = next(i for i, line in enumerate(lines) if line.startswith("["))
+    kept = [line for line in lines[:end] if not re.match(rf"^({'|'.join(table)})\s*=", line)]
+    new = [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    path.write_text(head + "\n[plant]\n" + "\n".join(new + kept + lines[end:]))
+    return path
+
+
+def hidden_sim_driver(cfg: Config, seed: int, *, payload=None, initial_pose=None) -> SimulatorDriver:
+    """The simulator driver on the realistic plant with the hidden values of `seed`."""
+    return SimulatorDriver(cfg, "realistic", payload=payload, initial_pose=initial_pose, seed=seed,
+                           link_model=hidden_model(cfg, seed))
+
+
+def hidden_emulator(directory: Path, cfg: Config, seed: int, protocol: str = "udp", *args: str) -> EmulatorProcess:
+    """The `protocol` emulator ("udp" or "modbus") on the realistic plant with the hidden values of
+    `seed` (its configuration file in `directory`)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = hidden_config_file(directory / f"hidden-{seed}.toml", cfg, seed)
+    return EmulatorProcess(directory, "--config", str(path), *args, protocol=protocol, plant="realistic",
+                           log_name=f"emulator-{protocol}-{seed}.log")
+
+
+def true_document(cfg: Config, seed: int, doc_id: str | None = None) -> dict:
+    """A calibration document (JSON) holding the TRUE hidden values of `seed`."""
+    doc = CalibrationDocument.from_model(doc_id or f"true-{seed}", hidden_model(cfg, seed),
+                                         meta={"created": "2026-01-01T00:00:00Z", "run_ids": []})
+    return doc.to_json()
