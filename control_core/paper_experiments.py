@@ -97,13 +97,15 @@ def fk_poses(geom: Geometry, xi: np.ndarray, guess: np.ndarray, retracted: float
 def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: str, plant: str,
                    seed: int | None = None, tau: float | None = None, gain: float | None = None,
                    max_seconds: float = 120.0, driver: Driver | None = None,
-                   truth_of: Callable[[], dict] | None = None) -> ControllerRun:
+                   truth_of: Callable[[], dict] | None = None, link_model=None,
+                   calibration_id: str | None = None) -> ControllerRun:
     """Run one controller from rest at the trajectory's first pose, cycle after cycle as fast as
     the driver answers.
 
     driver : default the simulator ``sim:<plant>`` of the driver registry, carrying `payload`
         and started at the trajectory's first pose; a given driver must have its platform there.
     truth_of : the platform's true state per cycle (default ``driver.truth``), for the analysis.
+    link_model, calibration_id : the calibration in force (docs/SPEC.md section 12b; None: nominal).
     """
     if driver is None:
         driver = build_driver(simulator_url(plant, seed), cfg, payload=payload, initial_pose=traj.pose_at(0.0))
@@ -116,10 +118,13 @@ def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: 
         truth.append(truth_fn())
 
     loop = ControlLoop(cfg, driver, payload, record_sink=sink)
+    if link_model is not None:
+        loop.set_calibration(link_model.values(), calibration_id or "calibration")
     loop.step()  # one cycle at rest: the pose estimate from full FK
     gain = cfg.control.k_star if gain is None else gain
     run_id = f"experiment-{controller}"
-    loop.start_run(RunSpec(run_id=run_id, trajectory=traj, controller=controller, gain=gain, tau=tau))
+    loop.start_run(RunSpec(run_id=run_id, trajectory=traj, controller=controller, gain=gain, tau=tau,
+                           calibration_id=loop.calibration_id))
     for _ in range(int(max_seconds / loop.dt)):
         loop.step()
         if loop.state in ("done", "halted"):

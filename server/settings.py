@@ -49,7 +49,9 @@ class Settings(BaseModel):
     port: int = Field(8000, ge=0, le=65535, description="REST/websocket TCP port; 0 picks a free one")
     viser_port: int = Field(8080, ge=0, le=65535, description="viser 3D view TCP port")
     config_file: Path | None = Field(None, description="platform TOML (default config/platform.toml)")
-    plant: Literal["ideal", "realistic"] = Field("realistic", description="simulated plant fidelity")
+    plant: Literal["ideal", "realistic", "calibrated"] = Field(
+        "realistic", description="simulated plant fidelity (calibrated: the realistic plant with the model of "
+                                 "calibration_file)")
     hardware: str | None = Field(None, description="URL of the platform's I/O unit (udp://host:port or "
                                                    "modbus-tcp://host:port?unit=N); None: simulator")
     data_dir: Path = Field(Path("data"), description="directory of the SQLite database and the run logs")
@@ -67,6 +69,9 @@ class Settings(BaseModel):
     rt_priority: int = Field(10, ge=0, le=99, description="SCHED_FIFO priority of the in-process loop thread "
                                                           "(1-99; 0: normal scheduling)")
     seed: int | None = Field(None, description="seed of the realistic plant (None: the config's)")
+    calibration_file: Path | None = Field(None, description=(
+        "a calibration document file imported and put in force at start (docs/API.md \"Calibrations\"); "
+        "with plant calibrated also the simulated plant's model"))
     halt_port: int | None = Field(None, ge=0, le=65535, description=(
         "TCP port of the halt port, a listener process of its own answering POST /api/halt on the console's "
         "host (server/halt/port.py); None: off, 0: a free one. `serve` sets it to the console's port + 1"))
@@ -152,6 +157,12 @@ class Settings(BaseModel):
             raise ValueError("sim_speed must be 1 with a hardware driver: the real platform runs in real time")
         return self
 
+    @model_validator(mode="after")
+    def _calibrated_plant_has_a_file(self) -> "Settings":
+        if self.hardware is None and self.plant == "calibrated" and self.calibration_file is None:
+            raise ValueError("plant calibrated needs calibration_file (--calibration FILE): the model it simulates")
+        return self
+
     @property
     def hardware_address(self) -> tuple[str, int] | None:
         """(host, port) of the I/O unit, or None on the simulator."""
@@ -170,7 +181,7 @@ class Settings(BaseModel):
             return self.hardware
         from control_core.hardware.registry import simulator_url
 
-        return simulator_url(self.plant, self.seed)
+        return simulator_url(self.plant, self.seed, self.calibration_file)
 
     @property
     def console_origins(self) -> tuple[str, ...]:

@@ -75,3 +75,53 @@ def feedforward_voltage(f_p: np.ndarray, rdot: np.ndarray, act: ActuatorConfig) 
     (46) for any τ (docs/SPEC.md section 21). ṙ in cm/s, V; LoadMarginFault as (46)."""
     rdot = np.asarray(rdot, dtype=float)
     return computed_force_gain(1.0, f_p, rdot, act) * rdot
+
+
+# -- with a calibration: the link model of docs/SPEC.md section 12b ------------------------------
+
+def calibrated_computed_force_gain(tau: float, f_p: np.ndarray, error: np.ndarray, model) -> np.ndarray:
+    """(46) with the calibrated values of each link (docs/SPEC.md section 12b), (6,) V/cm:
+
+    k_i = sqrt(a_1³+a_2³) / (τ c⁺_i sqrt(p_s a_1 + f_i − F_c,i)) where r_i − ξ_i >= 0, and with
+    c⁻_i and sqrt(p_s a_2 − f_i − F_c,i) where r_i − ξ_i < 0. `model` a
+    :class:`~control_core.model.link_model.LinkModel`. LoadMarginFault when the margin with
+    friction of the direction asked for is <= 0.
+    """
+    f_p = np.asarray(f_p, dtype=float)
+    error = np.asarray(error, dtype=float)
+    push, pull = model.margins(f_p)
+    ext = error >= 0.0
+    margin = np.where(ext, push, pull)
+    if not (margin > 0.0).all():  # NaN fails too
+        i = int(np.argmax(~(margin > 0.0)))
+        raise LoadMarginFault(f"link {i + 1}: load margin with friction {float(margin[i]):.3f} kgf <= 0, "
+                              "no gain can be computed", link=i + 1, margin=float(margin[i]))
+    c = np.where(ext, model.c_push, model.c_pull)
+    return model.area_factor / (tau * c * np.sqrt(margin))
+
+
+def calibrated_tau(k_star: float, f_star: np.ndarray, model) -> float:
+    """τ from (49) with the calibrated values (docs/SPEC.md section 12b), s: the largest of
+    τ_i = sqrt(a_1³+a_2³) / (k* c⁺_i sqrt(p_s a_1 + f*_i − F_c,i)), so that no link is asked to
+    be faster than the constant gain k* makes it at the calibration pose. LoadMarginFault when a
+    margin with friction is <= 0."""
+    if not (k_star > 0 and math.isfinite(k_star)):
+        raise ValueError(f"k_star must be a finite gain > 0 V/cm, got {k_star!r}")
+    push, _pull = model.margins(np.broadcast_to(np.asarray(f_star, dtype=float), (6,)))
+    if not (push > 0).all():
+        i = int(np.argmax(~(push > 0)))
+        raise LoadMarginFault(f"tau: link {i + 1}: push margin with friction p_s·a_1 + f* − F_c = "
+                              f"{float(push[i]):.3f} kgf <= 0")
+    return float(np.max(model.area_factor / (k_star * model.c_push * np.sqrt(push))))
+
+
+def calibrated_feedforward_voltage(f_p: np.ndarray, rdot: np.ndarray, model) -> np.ndarray:
+    """The spool signal that moves each link at the reference's speed ṙ (cm/s) under its static
+    load with the calibrated model (:meth:`LinkModel.spool_for_speed`, friction included), V;
+    LoadMarginFault where that speed is out of reach."""
+    v = model.spool_for_speed(rdot, f_p)
+    if not np.all(np.isfinite(v)):
+        i = int(np.argmax(~np.isfinite(v)))
+        raise LoadMarginFault(f"link {i + 1}: the reference's speed {float(np.asarray(rdot)[i]):.3f} cm/s is out of "
+                              "reach of the calibrated valve under its load", link=i + 1, margin=0.0)
+    return v

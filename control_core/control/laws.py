@@ -16,7 +16,7 @@ from typing import Callable, ClassVar
 import numpy as np
 
 from ..config import ActuatorConfig, Config
-from .gains import computed_force_gain, constant_gain
+from .gains import calibrated_computed_force_gain, computed_force_gain, constant_gain
 
 __all__ = ["Controller", "ConstantGain", "ComputedForceGain", "REGISTRY", "CONTROLLERS", "build_controller",
            "check_name", "ParameterLimitError", "ParameterRange", "parameter_ranges", "parameter_violations",
@@ -40,12 +40,19 @@ class Controller:
         Raises LoadMarginFault when no gain can be computed."""
         raise NotImplementedError
 
+    def output(self, u: np.ndarray) -> np.ndarray:
+        """The valve command for the law's u = k·e before saturation (V): u itself unless the law
+        compensates the valves' offset and deadband."""
+        return u
+
     def params(self) -> dict:
         return {"controller": self.name, "gain": self.gain, "tau": self.tau}
 
 
 class ConstantGain(Controller):
-    """u = k·e with one constant gain k for every link, V/cm."""
+    """u = k·e with one constant gain k for every link, V/cm. The paper's model-free law: with a
+    calibration active it stays as it is (no offset or deadband compensation; docs/SPEC.md
+    section 12b), only its feedforward uses the calibrated valves."""
 
     name = "constant"
 
@@ -56,7 +63,7 @@ class ConstantGain(Controller):
 
     @classmethod
     def create(cls, cfg: Config, dt: float, gain: float | None = None, tau: float | None = None,
-               default_tau: Callable[[], float] | None = None) -> "ConstantGain":
+               default_tau: Callable[[], float] | None = None, model=None) -> "ConstantGain":
         return cls(cfg.control.k_star if gain is None else gain)
 
     def gains(self, f: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -64,29 +71,41 @@ class ConstantGain(Controller):
 
 
 class ComputedForceGain(Controller):
-    """The computed-force gains of eq. (46) with the time constant τ (s), from the static forces."""
+    """The computed-force gains of eq. (46) with the time constant τ (s), from the static forces.
+
+    model : a calibration's :class:`~control_core.model.link_model.LinkModel` (None: Table 1):
+        then (46) with each link's c⁺/c⁻, p_s and Coulomb friction, and the output compensated
+        for the valve's null offset and deadband (docs/SPEC.md section 12b)."""
 
     name = "computed_force"
 
-    def __init__(self, tau: float, act: ActuatorConfig, dt: float):
+    def __init__(self, tau: float, act: ActuatorConfig, dt: float, model=None):
         if not _finite_positive(tau):
             raise ValueError(f"tau must be a finite number > 0 s, got {tau!r}")
         if tau < 2 * dt:
             raise ValueError(f"tau = {tau} s is below two control periods ({2 * dt} s): the loop cannot realise it")
         self.tau = float(tau)
         self.act = act
+        self.model = model
 
     @classmethod
     def create(cls, cfg: Config, dt: float, gain: float | None = None, tau: float | None = None,
-               default_tau: Callable[[], float] | None = None) -> "ComputedForceGain":
+               default_tau: Callable[[], float] | None = None, model=None) -> "ComputedForceGain":
         if tau is None:
             if default_tau is None:
                 raise ValueError("tau must be given for the computed-force controller")
             tau = default_tau()
-        return cls(tau, cfg.actuator, dt)
+        return cls(tau, cfg.actuator, dt, model)
 
     def gains(self, f: np.ndarray, e: np.ndarray) -> np.ndarray:
+        if self.model is not None:
+            return calibrated_computed_force_gain(self.tau, f, e, self.model)
         return computed_force_gain(self.tau, f, e, self.act)
+
+    def output(self, u: np.ndarray) -> np.ndarray:
+        if self.model is None:
+            return u
+        return self.model.inverse_deadband(u)    # the deadband's and the offset's inverse, then saturation
 
 
 class ParameterLimitError(ValueError):
@@ -179,16 +198,17 @@ def check_name(name: str) -> type[Controller]:
 
 
 def build_controller(name: str, cfg: Config, dt: float, gain: float | None = None, tau: float | None = None,
-                     default_tau: Callable[[], float] | None = None) -> Controller:
+                     default_tau: Callable[[], float] | None = None, model=None) -> Controller:
     """The controller `name` with its parameters validated against ``[limits.controller]``
     (`check_parameters`: the given values, and the law's own parameter once resolved, a default
     included; ParameterLimitError, a ValueError, naming field, value, limit and unit).
 
     gain : V/cm, constant gain (None: ``control.k_star``). tau : s, computed force (None:
-    ``default_tau()``, eq. (49)).
+    ``default_tau()``, eq. (49)). model : the active calibration's link model (None: nominal).
     """
     cls = check_name(name)
     check_parameters(cfg, gain, tau)
-    law = cls.create(cfg, dt, gain=gain, tau=tau, default_tau=default_tau)
+    extra = {} if model is None else {"model": model}
+    law = cls.create(cfg, dt, gain=gain, tau=tau, default_tau=default_tau, **extra)
     check_parameters(cfg, law.gain, law.tau)
     return law

@@ -52,6 +52,7 @@ from .slot import ControllerSlot, PendingRun
 from .scheduler import LOG_REPEAT_S, Scheduler, Timing
 from .states import (ACTIVE_STATES, MOTION_STATES, RUN_STATES, RUN_STATUSES, START_STATES, STATES,
                      STREAM_START_STATES, TRACKING_STATES, Event, StateError, StateMachine)
+from ..model.link_model import LinkModel
 from ..model.statics import Payload, StaticsModel
 
 __all__ = ["ControlLoop", "RunSpec", "CycleRecord", "LoopStatus", "StateError", "STATES", "RUN_STATES",
@@ -64,15 +65,16 @@ log = logging.getLogger(__name__)
 GYRO_AXES = "PQR"
 
 
-def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> float:
+def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload, link_model=None) -> float:
     """Default τ of the computed-force controller, eq. (49), s (docs/API.md, POST /api/runs).
 
     k* = cfg.control.k_star and f* the static link force at [0, 0, z_mid, 0, 0, 0] with the
     payload's total weight moved to O_P (the paper's balanced calibration), z_mid the middle of
-    the trajectory's z range.
+    the trajectory's z range; with a calibration's link model, the largest τ_i of its links
+    (docs/SPEC.md section 12b).
     """
     z = trajectory.poses[:, 2]
-    return default_tau_at(cfg, geom, 0.5 * (float(z.min()) + float(z.max())), payload)
+    return default_tau_at(cfg, geom, 0.5 * (float(z.min()) + float(z.max())), payload, link_model)
 
 
 def check_thresholds(cond_halt, cond_rate_warn) -> None:
@@ -166,10 +168,36 @@ class ControlLoop:
                 raise StateError(f"cannot change the payload while a run is {self._sm.state}")
             self._pipe.statics = self._ctx.use_payload(payload, self._pipe.rules.cond_halt.halt)
 
+    def set_calibration(self, values: dict | None = None, calibration_id: str | None = None) -> None:
+        """The calibration in force (docs/SPEC.md section 12b): its link model's values (document
+        names, :meth:`LinkModel.from_values`) and id; None for both returns to the nominal Table 1
+        model. Used by the laws built from then on (runs, modes, streams); refused while a run or
+        a motion is under way (holding excepted: the hold keeps its law until the next motion).
+        ValueError for values that are not a physically possible model, naming the value."""
+        if (values is None) != (calibration_id is None):
+            raise ValueError("set_calibration: give both the values and the calibration id, or neither")
+        model = None if values is None else LinkModel.from_values(self.cfg.actuator, values)
+        with self._lock:
+            state = self._sm.state
+            if (state in ACTIVE_STATES and state != "holding") or self._slot.pending_run is not None:
+                raise StateError(f"cannot change the calibration while the console is {state}")
+            self._ctx.link_model, self._ctx.calibration_id = model, calibration_id
+
+    @property
+    def calibration_id(self) -> str | None:
+        """The id of the calibration in force, None: nominal."""
+        return self._ctx.calibration_id
+
     def start_run(self, spec: RunSpec) -> None:
-        """Accept a run: initial_test → homing → running → done. StateError unless idle/done."""
-        law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
-                               default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload))
+        """Accept a run: initial_test → homing → running → done. StateError unless idle/done;
+        ValueError when the run was asked for under another calibration than the one in force."""
+        if spec.calibration_id != self._ctx.calibration_id:
+            raise ValueError(f"the run was asked for with calibration {spec.calibration_id!r}, but "
+                             f"{self._ctx.calibration_id!r} is in force (null: nominal)")
+        model = self._ctx.link_model
+        law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau, model=model,
+                               default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload,
+                                                               model))
         reference = TrajectoryReference(  # computed here, not in the control cycle
             spec.trajectory, self.geom, self._ctx.retracted, self.dt, rates=spec.feedforward)
         with self._lock:

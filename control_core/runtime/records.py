@@ -34,6 +34,8 @@ class RunSpec:
     V/cm) or "computed_force" (eq. (46) with τ in s; None → the default τ of eq. (49)).
     feedforward : the reference's link speeds fed forward (docs/SPEC.md section 21); False is the
     paper's law u = k·e.
+    calibration_id : the calibration in force when the run was asked for (None: nominal); the
+    loop refuses the run when another one is in force by then.
     """
 
     run_id: str
@@ -42,6 +44,7 @@ class RunSpec:
     gain: float = 1.8
     tau: float | None = None
     feedforward: bool = False
+    calibration_id: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.feedforward, bool):

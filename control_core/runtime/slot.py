@@ -265,7 +265,8 @@ class ControllerSlot:
             raise StateError(f"streaming starts from holding; the console is {state}")
         pose = hold.path.pose
         new_tau = tau if tau is not None else motion_tau(ctx, pose, pose)
-        law = build_controller(controller, ctx.cfg, ctx.dt, gain=gain, tau=new_tau)  # before any change
+        law = build_controller(controller, ctx.cfg, ctx.dt, gain=gain, tau=new_tau,
+                               model=ctx.link_model)  # before any change
         if not isinstance(feedforward, bool):
             raise ValueError(f"feedforward must be true or false, got {feedforward!r}")
         self.begin_session("stream", latest, sink)

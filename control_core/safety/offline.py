@@ -22,6 +22,13 @@ poses at once (batched numpy):
   the direction of ṙ_i, above ``u_max_v``: the law would saturate there on the reference alone.
   The violation's time is the sample's.
 
+With a calibration in force (``link_model``, docs/SPEC.md section 12b) the same rules use its
+values: the margins are p_s·a_1 + f − F_c and p_s·a_2 − f − F_c (its supply pressure, each
+link's Coulomb friction), the valve's speeds are :meth:`LinkModel.max_speeds` (its push and pull
+constants, the viscous friction, the valve range less the offset and the deadband), and the
+feedforward's demand is the command whose deadband output is :meth:`LinkModel.spool_for_speed`,
+u0 + v + d·sign(v).
+
 Violations are collapsed: consecutive control periods violating the same kind on the same link
 (and the same side: below/above the length range, push/pull margin) make ONE entry, reported at
 its worst value (largest cond, deepest excursion, smallest margin, largest excess speed) with
@@ -209,14 +216,16 @@ def _sample_indices(m: int, i_cond_max: int) -> np.ndarray:
 
 
 def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,
-                     dt: float = 0.01, cond_halt: float | None = None, feedforward: bool = False) -> SafetyReport:
+                     dt: float = 0.01, cond_halt: float | None = None, feedforward: bool = False,
+                     link_model=None) -> SafetyReport:
     """The off-line safety check of a trajectory with a payload, at every control period dt (s).
 
     cond(D) (33) against cond_halt (default cfg.safety.cond_halt), link lengths (7) against
     their range ± tolerance, load margins of (43)/(44), link speeds against the valves at
     ±u_max_v (see the module docstring for each rule, how violations are collapsed and capped,
     and how samples are chosen); with ``feedforward`` the valve demand of the fed-forward link
-    speeds against ±u_max_v too. payload None is the bare platform. Returns a SafetyReport.
+    speeds against ±u_max_v too. payload None is the bare platform. ``link_model``: the
+    calibration in force (None: Table 1). Returns a SafetyReport.
     Raises SafetyCheckError for dt not finite > 0 or cond_halt not finite > 1, and ValueError
     when dt gives more than trajectory.MAX_PERIODS control periods.
     """
@@ -224,12 +233,12 @@ def check_trajectory(cfg: Config, geom: Geometry, traj: Trajectory, payload: Pay
     payload = payload if payload is not None else Payload()
     times, poses = traj.sampled(dt)
     ev = _evaluate_all(StaticsModel.build(cfg, geom, payload), poses)
-    push, pull = load_margins(ev.forces, cfg.actuator)
-    abs_speed, cap, too_fast = _speed_limits(cfg, times, ev.lengths, ev.forces)
+    push, pull = load_margins(ev.forces, cfg.actuator) if link_model is None else link_model.margins(ev.forces)
+    abs_speed, cap, too_fast = _speed_limits(cfg, times, ev.lengths, ev.forces, link_model)
     cats = _cond_categories(ev.cond, halt, times) + _link_categories(
-        cfg, times, ev, halt, push, pull, abs_speed, cap, too_fast)
+        cfg, times, ev, halt, push, pull, abs_speed, cap, too_fast, link_model is not None)
     if feedforward:
-        cats += _valve_categories(cfg, times, ev.lengths, push, pull)
+        cats += _valve_categories(cfg, times, ev.lengths, push, pull, ev.forces, link_model)
     violations, total = _collapse(cats)
 
     i_max = int(np.argmax(ev.cond))
@@ -277,12 +286,18 @@ def _evaluate_all(model: StaticsModel, poses: np.ndarray) -> _Evaluation:
     return _Evaluation(lengths, cond, forces, vertical)
 
 
-def _speed_limits(cfg: Config, times: np.ndarray, lengths: np.ndarray,
-                  forces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _speed_limits(cfg: Config, times: np.ndarray, lengths: np.ndarray, forces: np.ndarray,
+                  link_model=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per control period (m−1, 6): |link speed| asked (cm/s), the valve's speed at ±u_max_v
-    under the static load (the smaller of the period's two ends, × speed_margin, cm/s), and
-    whether the speed asked exceeds it."""
-    v_ext, v_ret = max_link_speeds(forces, cfg.actuator)
+    under the static load (the smaller of the period's two ends, × speed_margin, cm/s; with a
+    calibration its model's), and whether the speed asked exceeds it."""
+    if link_model is None:
+        v_ext, v_ret = max_link_speeds(forces, cfg.actuator)
+    else:
+        with np.errstate(invalid="ignore"):
+            v_ext, v_ret = link_model.max_speeds(np.nan_to_num(forces, nan=0.0))
+        unsolved = np.isnan(forces)
+        v_ext, v_ret = np.where(unsolved, np.nan, v_ext), np.where(unsolved, np.nan, v_ret)
     margin = cfg.safety.speed_margin
     with np.errstate(invalid="ignore"):
         speed = np.diff(lengths, axis=0) / np.diff(times)[:, None]
@@ -294,12 +309,19 @@ def _speed_limits(cfg: Config, times: np.ndarray, lengths: np.ndarray,
 
 
 def feedforward_demand(cfg: Config, times: np.ndarray, lengths: np.ndarray, push: np.ndarray,
-                       pull: np.ndarray) -> np.ndarray:
+                       pull: np.ndarray, forces: np.ndarray | None = None, link_model=None) -> np.ndarray:
     """|v| (m, 6), V: the valve voltage the feedforward asks at each sample for the link speeds
     of ``lengths`` (cm) at ``times`` (s), the inverse of (43)/(44) with the push (extending) or
-    pull (retracting) margin in kgf (NaN where that margin is <= 0: a load_margin violation)."""
+    pull (retracting) margin in kgf (NaN where that margin is <= 0: a load_margin violation).
+    With a calibration's ``link_model`` and the static ``forces`` (kgf): |u0 + v + d·sign(v)|, v
+    its :meth:`~LinkModel.spool_for_speed` (NaN where the speed is out of reach)."""
     act = cfg.actuator
     rdot = link_rates(lengths, times)
+    if link_model is not None:
+        with np.errstate(invalid="ignore"):
+            v = link_model.spool_for_speed(rdot, np.nan_to_num(forces, nan=0.0))
+            u = np.abs(link_model.null_offset_v + v + link_model.deadband_v * np.sign(v))
+        return np.where(np.isnan(forces), np.nan, u)
     margin = np.where(rdot >= 0, push, pull)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(margin > 0, act.area_factor * np.abs(rdot) / (act.c_w * np.sqrt(np.maximum(margin, 0))),
@@ -307,9 +329,9 @@ def feedforward_demand(cfg: Config, times: np.ndarray, lengths: np.ndarray, push
 
 
 def _valve_categories(cfg: Config, times: np.ndarray, lengths: np.ndarray, push: np.ndarray,
-                      pull: np.ndarray) -> list[_Category]:
+                      pull: np.ndarray, forces: np.ndarray | None = None, link_model=None) -> list[_Category]:
     """The ``valve`` rule of a run with feedforward: |k·τ·ṙ| above u_max_v, one category per link."""
-    demand = feedforward_demand(cfg, times, lengths, push, pull)
+    demand = feedforward_demand(cfg, times, lengths, push, pull, forces, link_model)
     u_max = cfg.actuator.u_max_v
     with np.errstate(invalid="ignore"):
         over = demand > u_max
@@ -330,7 +352,7 @@ def _cond_categories(cond: np.ndarray, halt: float, times: np.ndarray) -> list[_
 
 def _link_categories(cfg: Config, times: np.ndarray, ev: _Evaluation, halt: float, push: np.ndarray,
                      pull: np.ndarray, abs_speed: np.ndarray, cap: np.ndarray,
-                     too_fast: np.ndarray) -> list[_Category]:
+                     too_fast: np.ndarray, calibrated: bool = False) -> list[_Category]:
     """The per-link rules (vertical link, length range, load margins, speed), one category per
     rule, side and link that is violated somewhere."""
     links, act = cfg.links, cfg.actuator
@@ -342,13 +364,16 @@ def _link_categories(cfg: Config, times: np.ndarray, ev: _Evaluation, halt: floa
     speed_detail = (f"speed above what the valve delivers at ±{act.u_max_v:g} V"
                     f" (× speed_margin {cfg.safety.speed_margin:g})")
     ts, te = times[:-1], times[1:]
+    friction = " − F_c (calibrated)" if calibrated else ""
     checks = [
         (ev.vertical, "cond", np.full(times.shape[0], np.inf), halt, 1.0, times, times,
          "vertical: its frame (18) is undefined, the statics cannot be solved"),
         (below, "length", lengths, lo, -1.0, times, times, f"shorter than {links.min_length_cm} cm − tolerance"),
         (above, "length", lengths, hi, 1.0, times, times, f"longer than {links.max_length_cm} cm + tolerance"),
-        (no_push, "load_margin", push, 0.0, -1.0, times, times, "cannot push its load: p_s·a_1 + f_P <= 0 kgf"),
-        (no_pull, "load_margin", pull, 0.0, -1.0, times, times, "cannot pull its load: p_s·a_2 − f_P <= 0 kgf"),
+        (no_push, "load_margin", push, 0.0, -1.0, times, times,
+         f"cannot push its load: p_s·a_1 + f_P{friction} <= 0 kgf"),
+        (no_pull, "load_margin", pull, 0.0, -1.0, times, times,
+         f"cannot pull its load: p_s·a_2 − f_P{friction} <= 0 kgf"),
         (too_fast, "speed", abs_speed, cap, 1.0, ts, te, speed_detail),
     ]
     cats = []
@@ -430,7 +455,7 @@ def target_length_report(cfg: Config, geom: Geometry, target: np.ndarray) -> dic
 
 
 def check_motion(cfg: Config, geom: Geometry, start: np.ndarray, target: np.ndarray, speed_scale: float,
-                 payload: Payload | None, dt: float, cond_halt: float | None = None) -> dict:
+                 payload: Payload | None, dt: float, cond_halt: float | None = None, link_model=None) -> dict:
     """The off-line safety report (as a dict) of the path the jerk-limited generator takes from
     ``start`` to ``target`` (cm, rad) at ``speed_scale``, one pose per control period dt (s); for
     a target outside the length range, :func:`target_length_report`. The path starts where the
@@ -445,7 +470,7 @@ def check_motion(cfg: Config, geom: Geometry, start: np.ndarray, target: np.ndar
     links = cfg.links
     widened = cfg.model_copy(update={"links": links.model_copy(update={
         "length_tolerance_cm": links.length_tolerance_cm + cfg.safety.sensor_range_margin_cm})})
-    return check_trajectory(widened, geom, traj, payload, dt=dt, cond_halt=cond_halt).to_dict()
+    return check_trajectory(widened, geom, traj, payload, dt=dt, cond_halt=cond_halt, link_model=link_model).to_dict()
 
 
 def cond_along(cfg: Config, geom: Geometry, traj: Trajectory, payload: Payload | None,

@@ -63,8 +63,12 @@ def _platform_options(p) -> None:
     d = _default
     p.add_argument("--config", type=Path, default=d("config_file"), metavar="FILE",
                    help="platform TOML (default config/platform.toml)")
-    p.add_argument("--plant", choices=("ideal", "realistic"), default=d("plant"),
-                   help=f"simulated plant fidelity (default {d('plant')})")
+    p.add_argument("--plant", choices=("ideal", "realistic", "calibrated"), default=d("plant"),
+                   help=f"simulated plant fidelity (default {d('plant')}; calibrated: the realistic plant "
+                        "with the model of --calibration FILE)")
+    p.add_argument("--calibration", dest="calibration_file", type=Path, default=d("calibration_file"),
+                   metavar="FILE", help="a calibration document imported and put in force at start "
+                                        "(docs/API.md \"Calibrations\")")
     p.add_argument("--hardware", default=d("hardware"), metavar="URL",
                    help="the platform's I/O unit instead of the simulator: udp://HOST:PORT (the console's "
                         "own protocol) or modbus-tcp://HOST:PORT?unit=N (a Modbus TCP analog I/O unit, "
@@ -261,7 +265,7 @@ def _read_token_file(path: Path | None) -> tuple[str | None, bool]:
 _OPTION_OF = {"config_file": "config", "data_dir": "data", "sim_speed": "speed", "stream_udp_port": "stream_udp",
               "allowed_hosts": "allow_host"}
 _SERVE_FIELDS = ("host", "port", "viser_port", "viser_host", "allowed_origins", "config_file", "plant", "hardware",
-                 "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "loop_process", "rt_priority",
+                 "data_dir", "telemetry_hz", "viewer", "sim_speed", "seed", "calibration_file", "loop_process", "rt_priority",
                  "stream_udp_port", "allowed_hosts", "max_ws_clients", "max_connections", "access_log", "control_idle_s",
                  "arm_timeout_s", "head_timeout_s", "max_connections_per_client")
 

@@ -222,6 +222,7 @@ class LoopProcess(CommandProxies):
         self._rt_priority = rt_priority
         self._loop_class = loop_class
         self._payload = payload or Payload()
+        self._calibration: dict = {"values": None, "calibration_id": None}   # in force, replayed on a restart
         from control_core.hardware.registry import driver_mode
         self._mode = driver_mode(spec_url(driver_spec))
         self._metrics_cache: dict[str, dict] = {}
@@ -376,7 +377,7 @@ class LoopProcess(CommandProxies):
                 log.exception("on_run_end failed")
 
     def _restart(self) -> None:
-        """A new loop process in place of a failed one: same driver, payload and thresholds."""
+        """A new loop process in place of a failed one: same driver, payload, thresholds and calibration."""
         with self._restart_lock:
             old = self._child
             if old.failure is None:
@@ -391,6 +392,8 @@ class LoopProcess(CommandProxies):
             try:
                 child.call("set_thresholds", {"cond_halt": thresholds["cond_halt"],
                                               "cond_rate_warn": thresholds["cond_rate_warn"]}, COMMAND_TIMEOUT_S)
+                if self._calibration["calibration_id"] is not None:
+                    child.call("set_calibration", dict(self._calibration), COMMAND_TIMEOUT_S)
             except Exception:
                 child.closing = True
                 child.kill()
@@ -508,6 +511,14 @@ class LoopProcess(CommandProxies):
     def set_payload(self, payload) -> None:
         self._command("set_payload", {"payload": payload})
         self._payload = payload
+
+    def set_calibration(self, values: dict | None = None, calibration_id: str | None = None) -> None:
+        self._command("set_calibration", {"values": values, "calibration_id": calibration_id})
+        self._calibration = {"values": values, "calibration_id": calibration_id}
+
+    @property
+    def calibration_id(self) -> str | None:
+        return self._calibration["calibration_id"]
 
     def snapshot(self) -> dict:
         child = self._child

@@ -23,17 +23,21 @@ from ..persistence import Store
 
 
 def check_report(cfg: Config, geom: Geometry, traj, payload: Payload, dt: float, cond_halt: float,
-                 feedforward: bool = False) -> dict:
+                 feedforward: bool = False, link_model=None) -> dict:
     """The off-line safety report (docs/API.md) of a trajectory with a payload, at every dt (s), as a
-    dict (``feedforward``: with the valve demand of a run with feedforward). A plain function, so
-    that a worker process can run it (server/loop_host/workers.py)."""
-    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt, feedforward=feedforward).to_dict()
+    dict (``feedforward``: with the valve demand of a run with feedforward; ``link_model``: the
+    calibration in force). A plain function, so that a worker process can run it
+    (server/loop_host/workers.py)."""
+    return check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=cond_halt, feedforward=feedforward,
+                            link_model=link_model).to_dict()
 
 
 class SafetyChecks:
     """The checks of one console: its platform (`cfg`, `geom`), its loop (the payload, threshold
     and pose in force), its store (the running trajectory) and the gate bounding concurrent
-    checks (``limits.trajectory.check_concurrency`` / ``check_public_concurrency``)."""
+    checks (``limits.trajectory.check_concurrency`` / ``check_public_concurrency``). ``link_model``:
+    the link model of the calibration in force (None: Table 1), set by the console's calibrations
+    (server/operation/calibrations.py)."""
 
     def __init__(self, cfg: Config, geom: Geometry, loop: LoopHandle, store: Store) -> None:
         self.cfg = cfg
@@ -43,6 +47,7 @@ class SafetyChecks:
         lim = cfg.limits.trajectory
         self.gate = CheckGate(lim.check_concurrency, lim.check_public_concurrency)
         self._cond_cache: tuple[str, float, np.ndarray, np.ndarray] | None = None  # run_id, payload kgf, t, cond
+        self.link_model = None
 
     def check(self, traj, payload: Payload | None = None, dt: float | None = None,
               cond_halt: float | None = None, public: bool = False, feedforward: bool = False) -> dict:
@@ -53,7 +58,7 @@ class SafetyChecks:
         ``check_public_concurrency`` for ``public`` callers) are already being computed."""
         options = self._check_options(traj, payload, dt, cond_halt)
         with self.gate.slot(public):
-            return check_report(self.cfg, self.geom, traj, *options, feedforward)
+            return check_report(self.cfg, self.geom, traj, *options, feedforward, self.link_model)
 
     async def check_in_worker(self, traj, payload: Payload | None = None, dt: float | None = None,
                               cond_halt: float | None = None, public: bool = False) -> dict:
@@ -64,7 +69,7 @@ class SafetyChecks:
 
         options = self._check_options(traj, payload, dt, cond_halt)
         with self.gate.slot(public):
-            return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options)
+            return await offload_work(traj, check_report, self.cfg, self.geom, traj, *options, False, self.link_model)
 
     def _check_options(self, traj, payload: Payload | None, dt: float | None,
                        cond_halt: float | None) -> tuple[Payload, float, float]:
@@ -133,11 +138,12 @@ class SafetyChecks:
         try:
             with self.gate.slot(False):  # the same bound on concurrent checks as every other check
                 return check_motion(self.cfg, self.geom, self.motion_start_pose(), target, speed_scale,
-                                    self.loop.payload, dt, self.loop.thresholds()["cond_halt"])
+                                    self.loop.payload, dt, self.loop.thresholds()["cond_halt"], self.link_model)
         except MotionError as exc:
             raise ValueError(str(exc)) from None
 
     def default_tau(self, traj) -> float:
-        """τ of (49) for a trajectory with the payload in force (docs/API.md, POST /api/runs), s."""
+        """τ of (49) for a trajectory with the payload and the calibration in force (docs/API.md,
+        POST /api/runs), s."""
         from control_core.runtime.loop import default_tau
-        return float(default_tau(self.cfg, self.geom, traj, self.loop.payload))
+        return float(default_tau(self.cfg, self.geom, traj, self.loop.payload, self.link_model))

@@ -32,6 +32,7 @@ from control_core.planning.trajectory import parse_document
 from control_core.model.statics import Payload
 
 from .alarms import AlarmBoard
+from .calibrations import Calibrations
 from .checks import SafetyChecks
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
@@ -174,6 +175,7 @@ class Runtime:
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
+        self.calibrations = Calibrations(self)
 
     @property
     def mode(self) -> str:
@@ -275,6 +277,7 @@ class Runtime:
                 log.info("3D view at %s", self.viewer.url)
         from .in_force import restore
         restore(self)  # the payload and thresholds last accepted, validated again
+        self.calibrations.restore(self.settings.calibration_file)   # serve --calibration, else the kept one
 
     def stop(self) -> None:
         """Halt an active run (its log ends with the halt cycle), stop the loop, end a computing
@@ -343,10 +346,12 @@ class Runtime:
         if computed_force and tau is None:
             tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
-                       tau=tau if computed_force else None, feedforward=feedforward)
+                       tau=tau if computed_force else None, feedforward=feedforward,
+                       calibration_id=self.calibrations.active_id)
         self.store.add_run(spec.run_id, trajectory_id, {
             "trajectory_id": trajectory_id, "trajectory_name": traj.name, "controller": controller,
-            "gain": None if computed_force else gain, "tau": spec.tau, "feedforward": feedforward, "payload": self.loop.payload.to_document(),
+            "gain": None if computed_force else gain, "tau": spec.tau, "feedforward": feedforward,
+            "calibration_id": spec.calibration_id, "payload": self.loop.payload.to_document(),
             "thresholds": self.loop.thresholds()})
         self._start_recorded_run(spec)
         return spec.run_id

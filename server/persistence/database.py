@@ -288,7 +288,8 @@ class Store(SessionTable):
         return {"id": row["id"], "trajectory_id": row["trajectory_id"], "status": row["status"],
                 "created": row["created"], "ended": row["ended"], "halt_reason": row["halt_reason"],
                 "controller": spec.get("controller"), "gain": spec.get("gain"), "tau": spec.get("tau"),
-                "feedforward": bool(spec.get("feedforward", False)), "spec": spec, "metrics": json.loads(row["metrics"]) if row["metrics"] else None}
+                "feedforward": bool(spec.get("feedforward", False)), "calibration_id": spec.get("calibration_id"),
+                "spec": spec, "metrics": json.loads(row["metrics"]) if row["metrics"] else None}
 
     def get_run(self, run_id: str) -> dict | None:
         row = self._one("SELECT * FROM runs WHERE id = ?", (run_id,))

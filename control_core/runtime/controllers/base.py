@@ -17,7 +17,7 @@ from ...planning.generator import Envelope
 from ..scheduler import Timing
 from ..states import StateMachine
 from ...model.statics import Payload, StaticsModel, balanced_payload, static_forces
-from ...control.gains import feedforward_voltage, tau_from_k_star
+from ...control.gains import calibrated_feedforward_voltage, calibrated_tau, feedforward_voltage, tau_from_k_star
 
 __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
            "motion_law", "motion_tau"]
@@ -60,7 +60,8 @@ def rest(r: np.ndarray | None = None, pose_cmd: np.ndarray | None = None, t: flo
 class ControllerContext:
     """What every controller reads: the loop's configuration, geometry, period, state machine (the
     only place states change), estimator and timing, the payload and envelope in force, and the
-    loop's recent warnings (cycle, text)."""
+    loop's recent warnings (cycle, text), and the active calibration's link model (None:
+    nominal, docs/SPEC.md section 12b) with its id."""
 
     cfg: Config
     geom: Geometry
@@ -71,6 +72,8 @@ class ControllerContext:
     payload: Payload
     envelope: object
     notes: deque = field(default_factory=lambda: deque(maxlen=32))
+    link_model: object = None
+    calibration_id: str | None = None
 
     def __post_init__(self):
         self.retracted = self.cfg.links.retracted_length_cm
@@ -111,7 +114,9 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
     ``rdot`` (cm/s, None: no feedforward): the reference's link speeds fed forward
     (docs/SPEC.md section 21): with a law that has a τ (computed force) u = k·(e + τ·ṙ), the
     gains of (46) taken for the direction of e + τ·ṙ; with the constant gain u = k·e + v(ṙ),
-    v the valve voltage of :func:`~control_core.control.gains.feedforward_voltage`."""
+    v the valve voltage of :func:`~control_core.control.gains.feedforward_voltage` (with a
+    calibration active: the calibrated valve's, friction included). The law's ``output`` then
+    compensates the valves' offset and deadband where it does so (section 12b)."""
     try:
         if rdot is None:
             k = law.gains(f, e)
@@ -122,7 +127,10 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
             u = k * e
         else:
             k = law.gains(f, e)
-            u = k * e + feedforward_voltage(f, rdot, ctx.cfg.actuator)
+            ff = (feedforward_voltage(f, rdot, ctx.cfg.actuator) if ctx.link_model is None
+                  else calibrated_feedforward_voltage(f, rdot, ctx.link_model))
+            u = k * e + ff
+        u = law.output(u)
     except LoadMarginFault as exc:
         return None, None, False, f"load margin fault: {exc}"
     u_max = ctx.u_max
@@ -137,19 +145,23 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
     return k, u, False, None
 
 
-def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) -> float:
-    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s."""
+def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload, link_model=None) -> float:
+    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s;
+    with a calibration's link model, the largest τ_i of its links (docs/SPEC.md section 12b)."""
     model = StaticsModel.build(cfg, geom, balanced_payload(payload.weight) if payload.weight > 0 else Payload())
     f_star = static_forces(model, np.array([0.0, 0.0, z_mid, 0.0, 0.0, 0.0])).f_p
+    if link_model is not None:
+        return calibrated_tau(cfg.control.k_star, f_star, link_model)
     return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
 
 
 def motion_tau(ctx: ControllerContext, start: np.ndarray, target: np.ndarray) -> float:
     """τ of (49) for a motion from ``start`` to ``target``: at their middle z, with the payload in force, s."""
-    return default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(start[2]) + float(target[2])), ctx.payload)
+    return default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(start[2]) + float(target[2])), ctx.payload,
+                          ctx.link_model)
 
 
 def motion_law(ctx: ControllerContext, tau: float) -> Controller:
     """The computed-force law of a mode (park, engage, move, hold), checked against
-    ``[limits.controller]`` like every controller."""
-    return build_controller("computed_force", ctx.cfg, ctx.dt, tau=tau)
+    ``[limits.controller]`` like every controller; calibrated when a calibration is active."""
+    return build_controller("computed_force", ctx.cfg, ctx.dt, tau=tau, model=ctx.link_model)

@@ -1,6 +1,6 @@
 """The console's API and telemetry messages (docs/API.md), as pydantic models, one module per API
 area: `common` (base classes, the core's literals, the error shape, the pose), `runs`
-(trajectories, safety check, thresholds, runs, experiments), `config` (payload, configuration,
+(trajectories, safety check, thresholds, runs, experiments), `calibrations`, `config` (payload, configuration,
 vocabulary, health, halt, 3D view), `motion` (operating modes and the stream), `telemetry`
 (state, timing, the websocket frame), `operators` (users, control authority, alarms).
 
@@ -17,7 +17,7 @@ from .runs import PresetDocument, TrajectoryDocument
 from .telemetry import TelemetryFrame, WsHaltMessage
 
 #: The modules of the package (tests walk them for every model).
-MODULES = ("common", "runs", "config", "motion", "telemetry", "operators")
+MODULES = ("common", "runs", "config", "motion", "telemetry", "operators", "calibrations")
 
 # Models that no HTTP route names (request bodies parsed by the core, websocket messages), added
 # to the OpenAPI components so that the page documents them too.

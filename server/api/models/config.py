@@ -66,7 +66,7 @@ class ViewerResponse(_Response):
 
 class ConsoleSettings(_Response):
     mode: Literal["simulator", "hardware"] = Field(description="which driver the loop runs on (text)")
-    plant: str | None = Field(description="simulated plant fidelity, ideal or realistic (text); null on hardware")
+    plant: str | None = Field(description="simulated plant fidelity, ideal, realistic or calibrated (text); null on hardware")
     telemetry_hz: float = Field(description="websocket telemetry frame rate, Hz")
     sim_speed: float = Field(description="simulated cycles per real-time cycle, dimensionless (1: real time)")
     max_body_bytes: int = Field(description="largest accepted request body, bytes")
@@ -124,4 +124,6 @@ class ConfigResponse(Config):
     vocabulary: Vocabulary = Field(description="the names of states, run statuses, controllers and pose fields "
                                                "(text)")
     halt_url: str | None = Field(None, description="URL of the halt port's POST /api/halt (text), null when it is off")
+    calibration: str | None = Field(None, description="the calibration in force (GET /api/calibrations/{id}), "
+                                                      "null: the nominal Table 1 model (text)")
     console: ConsoleSettings = Field(description="the server's own settings (Hz, bytes)")

@@ -172,6 +172,8 @@ class RunRecord(_Response):
     tau: float | None = Field(description="τ of the computed-force gain, s")
     feedforward: bool = Field(False, description="the reference's link speeds fed forward (docs/SPEC.md "
                                                  "section 21)")
+    calibration_id: str | None = Field(None, description="the calibration in force during the run (GET "
+                                                         "/api/calibrations/{id}); null: the nominal model (text)")
     created: float = Field(description="start time, s since the Unix epoch")
     ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")

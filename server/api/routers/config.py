@@ -26,7 +26,7 @@ def get_config(runtime: RuntimeDep, settings: SettingsDep) -> dict:
     mode = runtime.mode
     halt_port = runtime.halt_port
     return {**runtime.cfg.model_dump(), "vocabulary": VOCABULARY, "viewer_url": runtime.viewer_url,
-            "halt_url": runtime.halt_url,
+            "halt_url": runtime.halt_url, "calibration": runtime.calibrations.active_id,
             "console": {"mode": mode, "plant": settings.plant if mode == "simulator" else None,
                         "telemetry_hz": settings.telemetry_hz, "sim_speed": settings.sim_speed,
                         "max_body_bytes": settings.max_body_bytes, "control_idle_s": settings.control_idle_s,
