@@ -219,25 +219,42 @@ class ExperimentResult:
     report: dict
 
 
-def run_experiment(cfg: Config, number: int, plant: str = "realistic", seed: int | None = None) -> ExperimentResult:
-    """Run the paper's Experiment `number` (1 or 2) with both controllers; return logs and report."""
+def run_experiment(cfg: Config, number: int, plant: str = "realistic", seed: int | None = None,
+                   calibration: str | None = None, calibrated_gain: bool = True) -> ExperimentResult:
+    """Run the paper's Experiment `number` (1 or 2) with both controllers; return logs and report.
+
+    calibration : a calibration document file (docs/SPEC.md section 12b). With plant
+        "calibrated" the simulated plant has its model; with ``calibrated_gain`` it is also in
+        force for the controllers (the calibrated computed-force gain and τ), on any plant.
+    """
     if number not in (1, 2):
         raise ValueError(f"experiment must be 1 or 2, got {number!r}")
     geom = Geometry.from_config(cfg)
     traj = preset(f"experiment{number}")
     payload = unbalanced_payload(geom)
-    tau = default_tau(cfg, geom, traj, payload)
+    doc = None
+    if calibration is not None:
+        from .calibration.use import read_document
+        doc = read_document(calibration, cfg.actuator)
+    model = doc.model(cfg.actuator) if doc is not None and calibrated_gain else None
+    tau = default_tau(cfg, geom, traj, payload, model)
     runs = {}
     results = {}
     for controller in CONTROLLERS:
+        driver = None
+        if plant == "calibrated":
+            driver = build_driver(simulator_url(plant, seed, calibration), cfg, payload=payload,
+                                  initial_pose=traj.pose_at(0.0))
         run = run_controller(cfg, traj, payload, controller, plant, seed=seed,
-                             tau=tau if controller == "computed_force" else None)
+                             tau=tau if controller == "computed_force" else None, driver=driver,
+                             link_model=model, calibration_id=None if model is None else doc.id)
         runs[controller] = run
         results[controller] = analyse(cfg, geom, traj, run, tau)
     report = {
         "experiment": number,
         "plant": plant,
         "seed": cfg.plant.seed if seed is None else seed,
+        "calibration": None if model is None else doc.id,
         "payload": payload.to_document(),
         "trajectory": traj.name,
         "tau_s": tau,

@@ -10,7 +10,13 @@ log = logging.getLogger(__name__)
 def register(sub) -> None:
     p = sub.add_parser("experiment", help="run the paper's Experiment 1 or 2 in the simulator, both controllers")
     p.add_argument("number", type=int, choices=(1, 2), help="experiment number (paper eq. (48) or (51))")
-    p.add_argument("--plant", choices=("ideal", "realistic"), default="realistic", help="simulated plant fidelity")
+    p.add_argument("--plant", choices=("ideal", "realistic", "calibrated"), default="realistic",
+                   help="simulated plant fidelity (calibrated: the realistic plant with the model of --calibration)")
+    p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                   help="a calibration document: in force for the controllers (the calibrated computed-force "
+                        "gain) and, with --plant calibrated, the simulated plant's model")
+    p.add_argument("--nominal-gain", action="store_true",
+                   help="with --calibration: the controllers stay nominal (only the plant is calibrated)")
     p.add_argument("--out", type=Path, default=Path("out"), help="output directory (report.json, logs, PNG figures)")
     p.add_argument("--config", type=Path, default=None, help="platform configuration TOML")
     p.add_argument("--seed", type=int, default=None, help="seed of the realistic plant (default: config)")
@@ -30,11 +36,21 @@ def run(args) -> int:
     except ControlCoreError as exc:
         print(f"error: {exc}")
         return 2
-    result = run_experiment(cfg, args.number, plant=args.plant, seed=args.seed)
+    if args.plant == "calibrated" and args.calibration is None:
+        print("error: --plant calibrated needs --calibration FILE (the model it simulates)")
+        return 2
+    try:
+        result = run_experiment(cfg, args.number, plant=args.plant, seed=args.seed,
+                                calibration=None if args.calibration is None else str(args.calibration),
+                                calibrated_gain=not args.nominal_gain)
+    except ControlCoreError as exc:
+        print(f"error: {exc}")
+        return 2
     out: Path = args.out
     files = write_experiment(result, cfg, out, figures=not args.no_figures)
     report = result.report
-    print(f"Experiment {args.number} on the {args.plant} plant, τ = {result.tau:.4f} s")
+    in_force = f", calibration {report['calibration']} in force" if report.get("calibration") else ""
+    print(f"Experiment {args.number} on the {args.plant} plant{in_force}, τ = {result.tau:.4f} s")
     for ctrl, m in report["controllers"].items():
         if m.get("spread_max_cm") is None:
             print(f"  {ctrl:15s} {m['status']}: {m.get('halt_reason')}")
