@@ -172,3 +172,35 @@ def test_serve_calibration_file_puts_it_in_force_and_a_restart_keeps_it(start_co
     third = start_console(*ARGS, data_dir=data)
     with third.client() as c:
         assert c.get("/api/config").json()["calibration"] is None
+
+
+def _slow_document(doc_id: str) -> dict:
+    """A platform whose valves give 15 % of Table 1's (and 40 kgf friction): too slow for
+    Experiment 1 on the bare platform (its heave uses 62 % of the valves' speed at 30 %, 124 % at
+    15 %; tests/test_calibrated_control.py checks the scaling)."""
+    from control_core.calibration.document import CalibrationDocument
+    from control_core.model.link_model import LinkModel
+    act = CFG.actuator
+    slow = LinkModel.from_values(act, {"c_w_push": 0.15 * act.c_w, "c_w_pull": 0.15 * act.c_w,
+                                       "coulomb_friction_kgf": 40.0, "p_s_kgf_cm2": 10.5})
+    return CalibrationDocument.from_model(doc_id, slow, meta={"created": "2026-01-02T00:00:00Z"}).to_json()
+
+
+def test_the_checks_of_runs_and_uploads_use_the_calibration_in_force(start_console):
+    con = start_console(*ARGS)
+    with con.client() as c:
+        traj = c.post("/api/trajectories", json={"preset": "experiment1"}).json()
+        assert traj["check"]["ok"] is True
+        nominal_tau = traj["default_tau_s"]
+        assert c.post("/api/calibrations/import", json=_slow_document("cal-slow")).status_code == 201
+        assert c.post("/api/calibrations/cal-slow/activate").status_code == 200
+        r = c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "computed_force"})
+        assert r.status_code == 422, r.text
+        kinds = {v["kind"] for v in r.json()["detail"]["violations"]}
+        assert kinds == {"speed"}
+        again = c.post("/api/trajectories", json={"preset": "experiment1"}).json()
+        assert again["check"]["ok"] is False
+        assert again["default_tau_s"] > nominal_tau          # slower valves: a larger τ of (49)
+        assert c.delete("/api/calibrations/active").status_code == 200
+        r = c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "constant"})
+        assert r.status_code == 201, r.text
