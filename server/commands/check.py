@@ -4,7 +4,9 @@ FILE is a trajectory document, JSON (samples or preset) or CSV (control_core.pla
 Options: ``--payload FILE`` (a payload document; default: the bare platform), ``--dt S`` (the
 control period checked; default: the config's 1 / control.rate_hz, 0.01 s with Table 1),
 ``--cond-halt X`` (default: the config's safety.cond_halt), ``--json`` (print the safety report
-of docs/API.md instead of the summary), ``--config FILE`` (default: config/platform.toml).
+of docs/API.md instead of the summary), ``--config FILE`` (default: config/platform.toml),
+``--calibration FILE`` (a calibration document: the load margins and valve speeds of its link
+model, docs/SPEC.md section 12b; default: Table 1).
 
 Exit status: 0 when the trajectory passes, 1 when it has a violation, 2 when a file (trajectory,
 payload or configuration) cannot be read or is invalid; the reason goes to stderr (and, with
@@ -56,6 +58,8 @@ def register(subparsers: Any) -> None:
                    help="halt threshold on cond(D) (default: safety.cond_halt of the config)")
     p.add_argument("--json", action="store_true", help="print the safety report (docs/API.md) as JSON")
     p.add_argument("--config", metavar="FILE", help="platform configuration TOML (default: config/platform.toml)")
+    p.add_argument("--calibration", metavar="FILE",
+                   help="calibration document: check with its link model (default: the nominal Table 1 values)")
     p.set_defaults(func=run)
 
 
@@ -99,10 +103,17 @@ def run(args: argparse.Namespace) -> int:
             return _invalid(args, f"{args.payload}: not a JSON payload document: {exc}")
         except PayloadError as exc:
             return _invalid(args, f"{args.payload}: {exc}")
+    link_model = None
+    if args.calibration is not None:
+        from control_core.calibration.use import CalibrationFileError, read_document
+        try:
+            link_model = read_document(args.calibration, cfg.actuator).model(cfg.actuator)
+        except CalibrationFileError as exc:
+            return _invalid(args, str(exc))
     dt = args.dt if args.dt is not None else 1.0 / cfg.control.rate_hz
     geom = Geometry.from_config(cfg)
     try:
-        report = check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=args.cond_halt)
+        report = check_trajectory(cfg, geom, traj, payload, dt=dt, cond_halt=args.cond_halt, link_model=link_model)
     except ValueError as exc:
         return _invalid(args, f"{args.file}: {exc}")
     if args.json:
