@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -204,3 +207,19 @@ def test_the_checks_of_runs_and_uploads_use_the_calibration_in_force(start_conso
         assert c.delete("/api/calibrations/active").status_code == 200
         r = c.post("/api/runs", json={"trajectory_id": traj["id"], "controller": "constant"})
         assert r.status_code == 201, r.text
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--calibration", "{bad}"), "parameters: missing"),
+    (("--calibration", "{missing}"), "not found"),
+    (("--plant", "calibrated"), "--calibration FILE"),
+])
+def test_serve_refuses_a_bad_calibration_before_it_starts(tmp_path, args, needle):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "stewart-calibration/1", "id": "x"}))
+    args = [a.format(bad=bad, missing=tmp_path / "none.json") for a in args]
+    proc = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--port", "0", "--no-viewer", "--plant", "ideal",
+                           "--data", str(tmp_path / "data"), *args], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "STEWART_TOKEN": "t" * 24})
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert needle in proc.stderr and "Traceback" not in proc.stderr

@@ -175,6 +175,7 @@ def _show_generated_token(data_dir: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Check the options, bind, build the app and serve until Ctrl-C or SIGTERM; 2 on a bad option."""
+    from control_core.calibration.use import CalibrationFileError
     from control_core.errors import ConfigError
 
     from ..app import create_app
@@ -199,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         app = create_app(settings, halt_socket=halt_sock)
-    except (ConfigError, StorageError) as exc:
+    except (ConfigError, StorageError, CalibrationFileError) as exc:
         log.error("%s", exc)
         sock.close()
         if halt_sock is not None:

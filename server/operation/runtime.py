@@ -22,6 +22,7 @@ import uuid
 
 import numpy as np
 
+from control_core.calibration.use import read_document
 from control_core.config import Config, load_config
 from control_core.hardware.interface import Driver
 from control_core.hardware.registry import build_driver as build_from_url
@@ -155,6 +156,8 @@ class Runtime:
             raise_server_priority()
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
+        if settings.calibration_file is not None:   # a bad file stops the start here, named (put in force at start)
+            read_document(settings.calibration_file, self.cfg.actuator)
         self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s,
