@@ -6,7 +6,6 @@ states in which it changes); the console's rule that a refused command changes n
 """
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from control_core.config import load_config
