@@ -118,13 +118,14 @@ def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: 
         truth.append(truth_fn())
 
     loop = ControlLoop(cfg, driver, payload, record_sink=sink)
+    calibration_id = None if link_model is None else calibration_id or "calibration"
     if link_model is not None:
-        loop.set_calibration(link_model.values(), calibration_id or "calibration")
+        loop.set_calibration(link_model.values(), calibration_id)
     loop.step()  # one cycle at rest: the pose estimate from full FK
     gain = cfg.control.k_star if gain is None else gain
     run_id = f"experiment-{controller}"
     loop.start_run(RunSpec(run_id=run_id, trajectory=traj, controller=controller, gain=gain, tau=tau,
-                           calibration_id=loop.calibration_id))
+                           calibration_id=calibration_id))
     for _ in range(int(max_seconds / loop.dt)):
         loop.step()
         if loop.state in ("done", "halted"):

@@ -34,7 +34,7 @@ def test_a_run_uses_the_calibrated_gain_and_tau_and_names_its_calibration():
     loop = make_loop()
     values = hidden_values(CFG, 2)
     loop.set_calibration(values, "cal-2")
-    assert loop.calibration_id == "cal-2"
+    assert loop._ctx.calibration_id == "cal-2"
     loop.start_run(RunSpec(run_id="r", trajectory=TRAJ, controller="computed_force", calibration_id="cal-2"))
     want_tau = default_tau(CFG, GEOM, TRAJ, PAYLOAD, hidden_model(CFG, 2))
     assert loop._slot.pending_run.law.tau == pytest.approx(want_tau)
@@ -62,12 +62,12 @@ def test_the_calibration_does_not_change_during_a_run_and_back_to_nominal_after(
     assert loop.state in ("initial_test", "homing", "running")
     with pytest.raises(StateError):
         loop.set_calibration(None, None)
-    assert loop.calibration_id is None and loop._ctx.link_model is None
+    assert loop._ctx.calibration_id is None and loop._ctx.link_model is None
     loop.halt("test")
     loop.step()
     loop.set_calibration(hidden_values(CFG, 1), "cal-1")       # halted: it may change
     loop.set_calibration(None, None)
-    assert loop.calibration_id is None and loop._ctx.link_model is None
+    assert loop._ctx.calibration_id is None and loop._ctx.link_model is None
 
 
 def test_modes_build_their_laws_with_the_calibration():
@@ -98,7 +98,7 @@ def test_bad_values_are_refused_and_change_nothing(values, cal_id, needle):
     loop.set_calibration(hidden_values(CFG, 1), "cal-1")
     with pytest.raises(ValueError, match=needle):
         loop.set_calibration(values, cal_id)
-    assert loop.calibration_id == "cal-1"
+    assert loop._ctx.calibration_id == "cal-1"
     assert loop._ctx.link_model.values() == hidden_model(CFG, 1).values()
 
 

@@ -44,7 +44,7 @@ from ..planning.generator import Envelope
 from ..planning.reference import TrajectoryReference
 from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, pose_from_dict, pose_to_dict
 from .controllers import Command, ControllerContext, CycleInput
-from .controllers.base import default_tau_at, rest
+from .controllers.base import default_tau_at, rest, run_law
 from .latch import HaltLatch
 from .pipeline import Pipeline
 from .recorder import Recorder
@@ -52,7 +52,6 @@ from .slot import ControllerSlot, PendingRun
 from .scheduler import LOG_REPEAT_S, Scheduler, Timing
 from .states import (ACTIVE_STATES, MOTION_STATES, RUN_STATES, RUN_STATUSES, START_STATES, STATES,
                      STREAM_START_STATES, TRACKING_STATES, Event, StateError, StateMachine)
-from ..model.link_model import LinkModel
 from ..model.statics import Payload, StaticsModel
 
 __all__ = ["ControlLoop", "RunSpec", "CycleRecord", "LoopStatus", "StateError", "STATES", "RUN_STATES",
@@ -95,7 +94,18 @@ def _zeros_at_rest() -> Command:
 _REST = _zeros_at_rest()
 
 
-class ControlLoop:
+class CalibrationCommand:
+    """The loop's command on the calibration in force (docs/SPEC.md section 12b), a part of
+    :class:`ControlLoop` (its lock and controller slot)."""
+
+    def set_calibration(self, values: dict | None = None, calibration_id: str | None = None) -> None:
+        """The link model's values (document names) and the calibration's id; None for both: the
+        nominal model. :meth:`ControllerSlot.use_calibration` says when it may change and why not."""
+        with self._lock:
+            self._slot.use_calibration(values, calibration_id)
+
+
+class ControlLoop(CalibrationCommand):
     """The loop over one driver: the lock, the halt latch, the cycle pipeline and ONE active controller.
     Thread-safe: start_run, halt, reset, set_*, the operating modes, status, timing; the rest: the loop's thread."""
 
@@ -168,36 +178,9 @@ class ControlLoop:
                 raise StateError(f"cannot change the payload while a run is {self._sm.state}")
             self._pipe.statics = self._ctx.use_payload(payload, self._pipe.rules.cond_halt.halt)
 
-    def set_calibration(self, values: dict | None = None, calibration_id: str | None = None) -> None:
-        """The calibration in force (docs/SPEC.md section 12b): its link model's values (document
-        names, :meth:`LinkModel.from_values`) and id; None for both returns to the nominal Table 1
-        model. Used by the laws built from then on (runs, modes, streams); refused while a run or
-        a motion is under way (holding excepted: the hold keeps its law until the next motion).
-        ValueError for values that are not a physically possible model, naming the value."""
-        if (values is None) != (calibration_id is None):
-            raise ValueError("set_calibration: give both the values and the calibration id, or neither")
-        model = None if values is None else LinkModel.from_values(self.cfg.actuator, values)
-        with self._lock:
-            state = self._sm.state
-            if (state in ACTIVE_STATES and state != "holding") or self._slot.pending_run is not None:
-                raise StateError(f"cannot change the calibration while the console is {state}")
-            self._ctx.link_model, self._ctx.calibration_id = model, calibration_id
-
-    @property
-    def calibration_id(self) -> str | None:
-        """The id of the calibration in force, None: nominal."""
-        return self._ctx.calibration_id
-
     def start_run(self, spec: RunSpec) -> None:
-        """Accept a run: initial_test → homing → running → done. StateError unless idle/done;
-        ValueError when the run was asked for under another calibration than the one in force."""
-        if spec.calibration_id != self._ctx.calibration_id:
-            raise ValueError(f"the run was asked for with calibration {spec.calibration_id!r}, but "
-                             f"{self._ctx.calibration_id!r} is in force (null: nominal)")
-        model = self._ctx.link_model
-        law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau, model=model,
-                               default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload,
-                                                               model))
+        """Accept a run: initial_test → homing → running → done. StateError unless idle/done (`run_law`)."""
+        law = run_law(self._ctx, spec)
         reference = TrajectoryReference(  # computed here, not in the control cycle
             spec.trajectory, self.geom, self._ctx.retracted, self.dt, rates=spec.feedforward)
         with self._lock:

@@ -23,11 +23,12 @@ import numpy as np
 
 from ..config import Config
 from ..control.laws import Controller, build_controller
+from ..model.link_model import LinkModel
 from .modes import is_finite_pose
 from ..planning.generator import Envelope
 from .records import CycleRecord, RunSpec
 from ..planning.reference import TrajectoryReference
-from .states import MOTION_STATES, START_STATES, Event, StateError
+from .states import MOTION_STATES, RUN_STATES, START_STATES, Event, StateError
 from .controllers import (ControllerContext, LoopController, MotionPath, MoveController, ParkController,
                           RunController, StreamController)
 from .controllers.base import motion_law, motion_tau
@@ -125,6 +126,21 @@ class ControllerSlot:
         """The current run, else the one starting, else the last one (None before any run)."""
         run, pending = self.run, self.pending_run
         return run.run_id if run is not None else pending.spec.run_id if pending is not None else self.last_run_id
+
+    def use_calibration(self, values: dict | None, calibration_id: str | None) -> None:
+        """The calibration in force (lock held; docs/SPEC.md section 12b): its link model's values
+        (document names, :meth:`LinkModel.from_values`) and id; None for both: the nominal Table 1
+        model. Used by the laws built from then on (runs, modes, streams); StateError while a run
+        or a motion is under way (holding excepted: the hold keeps its law until the next motion),
+        ValueError for values that are not a physically possible model (naming the value)."""
+        if (values is None) != (calibration_id is None):
+            raise ValueError("set_calibration: give both the values and the calibration id, or neither")
+        ctx = self.ctx
+        model = None if values is None else LinkModel.from_values(ctx.cfg.actuator, values)
+        state = ctx.sm.state
+        if (state in MOTION_STATES + RUN_STATES and state != "holding") or self.pending_run is not None:
+            raise StateError(f"cannot change the calibration while the console is {state}")
+        ctx.link_model, ctx.calibration_id = model, calibration_id
 
     def accept_run(self, pending: PendingRun) -> None:
         """A run accepted (lock held), begun at the next cycle; StateError unless START_STATES and no run starting."""

@@ -60,10 +60,6 @@ class LoopHandle(Protocol):
     @property
     def payload(self) -> Payload: ...
 
-    @property
-    def calibration_id(self) -> str | None:
-        """The calibration in force (docs/SPEC.md section 12b), None: nominal."""
-
     # --- life cycle
     def start(self) -> None:
         """Begin cycling at the configured rate (idempotent)."""

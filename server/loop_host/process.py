@@ -516,10 +516,6 @@ class LoopProcess(CommandProxies):
         self._command("set_calibration", {"values": values, "calibration_id": calibration_id})
         self._calibration = {"values": values, "calibration_id": calibration_id}
 
-    @property
-    def calibration_id(self) -> str | None:
-        return self._calibration["calibration_id"]
-
     def snapshot(self) -> dict:
         child = self._child
         snap = child.snapshot

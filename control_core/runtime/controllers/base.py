@@ -20,7 +20,7 @@ from ...model.statics import Payload, StaticsModel, balanced_payload, static_for
 from ...control.gains import calibrated_feedforward_voltage, calibrated_tau, feedforward_voltage, tau_from_k_star
 
 __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
-           "motion_law", "motion_tau"]
+           "motion_law", "motion_tau", "run_law"]
 
 
 @dataclass(slots=True)
@@ -153,6 +153,19 @@ def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload, 
     if link_model is not None:
         return calibrated_tau(cfg.control.k_star, f_star, link_model)
     return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
+
+
+def run_law(ctx: ControllerContext, spec) -> Controller:
+    """The law of a run (a RunSpec): its controller and parameter checked as every controller's,
+    τ's default (49) at the middle z of its trajectory, with the calibration in force; ValueError
+    when the run was asked for under another calibration than the one in force."""
+    if spec.calibration_id != ctx.calibration_id:
+        raise ValueError(f"the run was asked for with calibration {spec.calibration_id!r}, but "
+                         f"{ctx.calibration_id!r} is in force (null: nominal)")
+    z = spec.trajectory.poses[:, 2]
+    return build_controller(spec.controller, ctx.cfg, ctx.dt, gain=spec.gain, tau=spec.tau, model=ctx.link_model,
+                            default_tau=lambda: default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(z.min()) + float(z.max())),
+                                                               ctx.payload, ctx.link_model))
 
 
 def motion_tau(ctx: ControllerContext, start: np.ndarray, target: np.ndarray) -> float:
