@@ -97,13 +97,15 @@ def fk_poses(geom: Geometry, xi: np.ndarray, guess: np.ndarray, retracted: float
 def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: str, plant: str,
                    seed: int | None = None, tau: float | None = None, gain: float | None = None,
                    max_seconds: float = 120.0, driver: Driver | None = None,
-                   truth_of: Callable[[], dict] | None = None) -> ControllerRun:
+                   truth_of: Callable[[], dict] | None = None, link_model=None,
+                   calibration_id: str | None = None) -> ControllerRun:
     """Run one controller from rest at the trajectory's first pose, cycle after cycle as fast as
     the driver answers.
 
     driver : default the simulator ``sim:<plant>`` of the driver registry, carrying `payload`
         and started at the trajectory's first pose; a given driver must have its platform there.
     truth_of : the platform's true state per cycle (default ``driver.truth``), for the analysis.
+    link_model, calibration_id : the calibration in force (docs/SPEC.md section 12b; None: nominal).
     """
     if driver is None:
         driver = build_driver(simulator_url(plant, seed), cfg, payload=payload, initial_pose=traj.pose_at(0.0))
@@ -116,10 +118,14 @@ def run_controller(cfg: Config, traj: Trajectory, payload: Payload, controller: 
         truth.append(truth_fn())
 
     loop = ControlLoop(cfg, driver, payload, record_sink=sink)
+    calibration_id = None if link_model is None else calibration_id or "calibration"
+    if link_model is not None:
+        loop.set_calibration(link_model.values(), calibration_id)
     loop.step()  # one cycle at rest: the pose estimate from full FK
     gain = cfg.control.k_star if gain is None else gain
     run_id = f"experiment-{controller}"
-    loop.start_run(RunSpec(run_id=run_id, trajectory=traj, controller=controller, gain=gain, tau=tau))
+    loop.start_run(RunSpec(run_id=run_id, trajectory=traj, controller=controller, gain=gain, tau=tau,
+                           calibration_id=calibration_id))
     for _ in range(int(max_seconds / loop.dt)):
         loop.step()
         if loop.state in ("done", "halted"):
@@ -214,25 +220,42 @@ class ExperimentResult:
     report: dict
 
 
-def run_experiment(cfg: Config, number: int, plant: str = "realistic", seed: int | None = None) -> ExperimentResult:
-    """Run the paper's Experiment `number` (1 or 2) with both controllers; return logs and report."""
+def run_experiment(cfg: Config, number: int, plant: str = "realistic", seed: int | None = None,
+                   calibration: str | None = None, calibrated_gain: bool = True) -> ExperimentResult:
+    """Run the paper's Experiment `number` (1 or 2) with both controllers; return logs and report.
+
+    calibration : a calibration document file (docs/SPEC.md section 12b). With plant
+        "calibrated" the simulated plant has its model; with ``calibrated_gain`` it is also in
+        force for the controllers (the calibrated computed-force gain and τ), on any plant.
+    """
     if number not in (1, 2):
         raise ValueError(f"experiment must be 1 or 2, got {number!r}")
     geom = Geometry.from_config(cfg)
     traj = preset(f"experiment{number}")
     payload = unbalanced_payload(geom)
-    tau = default_tau(cfg, geom, traj, payload)
+    doc = None
+    if calibration is not None:
+        from .calibration.use import read_document
+        doc = read_document(calibration, cfg.actuator)
+    model = doc.model(cfg.actuator) if doc is not None and calibrated_gain else None
+    tau = default_tau(cfg, geom, traj, payload, model)
     runs = {}
     results = {}
     for controller in CONTROLLERS:
+        driver = None
+        if plant == "calibrated":
+            driver = build_driver(simulator_url(plant, seed, calibration), cfg, payload=payload,
+                                  initial_pose=traj.pose_at(0.0))
         run = run_controller(cfg, traj, payload, controller, plant, seed=seed,
-                             tau=tau if controller == "computed_force" else None)
+                             tau=tau if controller == "computed_force" else None, driver=driver,
+                             link_model=model, calibration_id=None if model is None else doc.id)
         runs[controller] = run
         results[controller] = analyse(cfg, geom, traj, run, tau)
     report = {
         "experiment": number,
         "plant": plant,
         "seed": cfg.plant.seed if seed is None else seed,
+        "calibration": None if model is None else doc.id,
         "payload": payload.to_document(),
         "trajectory": traj.name,
         "tau_s": tau,

@@ -44,7 +44,7 @@ from ..planning.generator import Envelope
 from ..planning.reference import TrajectoryReference
 from .records import LOG_COLUMNS, POSE_NAMES, CycleRecord, LoopStatus, RunSpec, pose_from_dict, pose_to_dict
 from .controllers import Command, ControllerContext, CycleInput
-from .controllers.base import default_tau_at, rest
+from .controllers.base import default_tau_at, rest, run_law
 from .latch import HaltLatch
 from .pipeline import Pipeline
 from .recorder import Recorder
@@ -64,15 +64,16 @@ log = logging.getLogger(__name__)
 GYRO_AXES = "PQR"
 
 
-def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload) -> float:
+def default_tau(cfg: Config, geom: Geometry, trajectory, payload: Payload, link_model=None) -> float:
     """Default τ of the computed-force controller, eq. (49), s (docs/API.md, POST /api/runs).
 
     k* = cfg.control.k_star and f* the static link force at [0, 0, z_mid, 0, 0, 0] with the
     payload's total weight moved to O_P (the paper's balanced calibration), z_mid the middle of
-    the trajectory's z range.
+    the trajectory's z range; with a calibration's link model, the largest τ_i of its links
+    (docs/SPEC.md section 12b).
     """
     z = trajectory.poses[:, 2]
-    return default_tau_at(cfg, geom, 0.5 * (float(z.min()) + float(z.max())), payload)
+    return default_tau_at(cfg, geom, 0.5 * (float(z.min()) + float(z.max())), payload, link_model)
 
 
 def check_thresholds(cond_halt, cond_rate_warn) -> None:
@@ -93,7 +94,18 @@ def _zeros_at_rest() -> Command:
 _REST = _zeros_at_rest()
 
 
-class ControlLoop:
+class CalibrationCommand:
+    """The loop's command on the calibration in force (docs/SPEC.md section 12b), a part of
+    :class:`ControlLoop` (its lock and controller slot)."""
+
+    def set_calibration(self, values: dict | None = None, calibration_id: str | None = None) -> None:
+        """The link model's values (document names) and the calibration's id; None for both: the
+        nominal model. :meth:`ControllerSlot.use_calibration` says when it may change and why not."""
+        with self._lock:
+            self._slot.use_calibration(values, calibration_id)
+
+
+class ControlLoop(CalibrationCommand):
     """The loop over one driver: the lock, the halt latch, the cycle pipeline and ONE active controller.
     Thread-safe: start_run, halt, reset, set_*, the operating modes, status, timing; the rest: the loop's thread."""
 
@@ -167,9 +179,8 @@ class ControlLoop:
             self._pipe.statics = self._ctx.use_payload(payload, self._pipe.rules.cond_halt.halt)
 
     def start_run(self, spec: RunSpec) -> None:
-        """Accept a run: initial_test → homing → running → done. StateError unless idle/done."""
-        law = build_controller(spec.controller, self.cfg, self.dt, gain=spec.gain, tau=spec.tau,
-                               default_tau=lambda: default_tau(self.cfg, self.geom, spec.trajectory, self.payload))
+        """Accept a run: initial_test → homing → running → done. StateError unless idle/done (`run_law`)."""
+        law = run_law(self._ctx, spec)
         reference = TrajectoryReference(  # computed here, not in the control cycle
             spec.trajectory, self.geom, self._ctx.retracted, self.dt, rates=spec.feedforward)
         with self._lock:

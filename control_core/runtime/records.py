@@ -60,8 +60,8 @@ class RunSpec:
     V/cm) or "computed_force" (eq. (46) with τ in s; None → the default τ of eq. (49)).
     feedforward : the reference's link speeds fed forward (docs/SPEC.md section 21); False is the
     paper's law u = k·e.
-    calibration_id : the calibration in force for the run (its id), None while none is active;
-    every log row of the run names it.
+    calibration_id : the calibration in force when the run was asked for (None: nominal); the
+    loop refuses the run when another one is in force by then; every log row of the run names it.
     """
 
     run_id: str

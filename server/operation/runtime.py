@@ -22,6 +22,7 @@ import uuid
 
 import numpy as np
 
+from control_core.calibration.use import read_document
 from control_core.config import Config, load_config
 from control_core.hardware.interface import Driver
 from control_core.hardware.registry import build_driver as build_from_url
@@ -32,6 +33,7 @@ from control_core.planning.trajectory import parse_document
 from control_core.model.statics import Payload
 
 from .alarms import AlarmBoard
+from .calibrations import Calibrations
 from .checks import SafetyChecks
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
@@ -155,6 +157,8 @@ class Runtime:
             raise_server_priority()
         self.cfg = cfg if cfg is not None else load_config(settings.config_file)
         self.geom = Geometry.from_config(self.cfg)
+        if settings.calibration_file is not None:   # a bad file stops the start here, named (put in force at start)
+            read_document(settings.calibration_file, self.cfg.actuator)
         self.log_columns = tuple(LOG_COLUMNS)
         self.journal = Journal(store, max_events=settings.journal_max_events)
         self.control = ControlAuthority(self.journal, lambda: self.loop.state, settings.control_idle_s,
@@ -178,8 +182,7 @@ class Runtime:
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
         self.config_sha256 = config_sha256(self.cfg)
-        #: The calibration in force (its id), recorded with every run started; None while none is active.
-        self.calibration_id: str | None = None
+        self.calibrations = Calibrations(self)
 
     @property
     def mode(self) -> str:
@@ -281,6 +284,7 @@ class Runtime:
                 log.info("3D view at %s", self.viewer.url)
         from .in_force import restore
         restore(self)  # the payload and thresholds last accepted, validated again
+        self.calibrations.restore(self.settings.calibration_file)   # serve --calibration, else the kept one
 
     def stop(self) -> None:
         """Halt an active run (its log ends with the halt cycle), stop the loop, end a computing
@@ -351,7 +355,7 @@ class Runtime:
             tau = self.checks.default_tau(traj)
         spec = RunSpec(run_id=uuid.uuid4().hex[:16], trajectory=traj, controller=controller, gain=gain,
                        tau=tau if computed_force else None, feedforward=feedforward,
-                       calibration_id=self.calibration_id)
+                       calibration_id=self.calibrations.active_id)
         self.store.add_run(spec.run_id, trajectory_id, run_spec_document(
             trajectory_id=trajectory_id, trajectory=record["document"], trajectory_name=traj.name,
             controller=controller, gain=None if computed_force else gain, tau=spec.tau, tau_given=tau_given,
@@ -365,7 +369,7 @@ class Runtime:
         payload, thresholds, calibration, configuration, software; the trajectory's hash when its
         document is given)."""
         now = {"payload": self.loop.payload.to_document(), "thresholds": self.loop.thresholds(),
-               "calibration_id": self.calibration_id, "config_sha256": self.config_sha256,
+               "calibration_id": self.calibrations.active_id, "config_sha256": self.config_sha256,
                "software_version": software_version()}
         if trajectory_document is not None:
             now["trajectory_sha256"] = canonical_sha256(trajectory_document)

@@ -17,10 +17,10 @@ from ...planning.generator import Envelope
 from ..scheduler import Timing
 from ..states import StateMachine
 from ...model.statics import Payload, StaticsModel, balanced_payload, static_forces
-from ...control.gains import feedforward_voltage, tau_from_k_star
+from ...control.gains import calibrated_feedforward_voltage, calibrated_tau, feedforward_voltage, tau_from_k_star
 
 __all__ = ["CycleInput", "Command", "ControllerContext", "LoopController", "valves", "rest", "default_tau_at",
-           "motion_law", "motion_tau"]
+           "motion_law", "motion_tau", "run_law"]
 
 
 @dataclass(slots=True)
@@ -62,7 +62,8 @@ def rest(r: np.ndarray | None = None, pose_cmd: np.ndarray | None = None, t: flo
 class ControllerContext:
     """What every controller reads: the loop's configuration, geometry, period, state machine (the
     only place states change), estimator and timing, the payload and envelope in force, and the
-    loop's recent warnings (cycle, text)."""
+    loop's recent warnings (cycle, text), and the active calibration's link model (None:
+    nominal, docs/SPEC.md section 12b) with its id."""
 
     cfg: Config
     geom: Geometry
@@ -73,6 +74,8 @@ class ControllerContext:
     payload: Payload
     envelope: object
     notes: deque = field(default_factory=lambda: deque(maxlen=32))
+    link_model: object = None
+    calibration_id: str | None = None
 
     def __post_init__(self):
         self.retracted = self.cfg.links.retracted_length_cm
@@ -114,7 +117,9 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
     ``rdot`` (cm/s, None: no feedforward): the reference's link speeds fed forward
     (docs/SPEC.md section 21): with a law that has a τ (computed force) u = k·(e + τ·ṙ), the
     gains of (46) taken for the direction of e + τ·ṙ; with the constant gain u = k·e + v(ṙ),
-    v the valve voltage of :func:`~control_core.control.gains.feedforward_voltage`."""
+    v the valve voltage of :func:`~control_core.control.gains.feedforward_voltage` (with a
+    calibration active: the calibrated valve's, friction included). The law's ``output`` then
+    compensates the valves' offset and deadband where it does so (section 12b)."""
     try:
         if rdot is None:
             k = law.gains(f, e)
@@ -125,7 +130,10 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
             u = k * e
         else:
             k = law.gains(f, e)
-            u = k * e + feedforward_voltage(f, rdot, ctx.cfg.actuator)
+            ff = (feedforward_voltage(f, rdot, ctx.cfg.actuator) if ctx.link_model is None
+                  else calibrated_feedforward_voltage(f, rdot, ctx.link_model))
+            u = k * e + ff
+        u = law.output(u)
     except LoadMarginFault as exc:
         return None, None, False, f"load margin fault: {exc}", None
     u_max = ctx.u_max
@@ -139,19 +147,36 @@ def valves(ctx: ControllerContext, law: Controller, e: np.ndarray, f: np.ndarray
     return k, u, False, None, u
 
 
-def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload) -> float:
-    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s."""
+def default_tau_at(cfg: Config, geom: Geometry, z_mid: float, payload: Payload, link_model=None) -> float:
+    """τ of eq. (49) from k* and f* at [0, 0, z_mid, 0, 0, 0] with the payload's weight at O_P, s;
+    with a calibration's link model, the largest τ_i of its links (docs/SPEC.md section 12b)."""
     model = StaticsModel.build(cfg, geom, balanced_payload(payload.weight) if payload.weight > 0 else Payload())
     f_star = static_forces(model, np.array([0.0, 0.0, z_mid, 0.0, 0.0, 0.0])).f_p
+    if link_model is not None:
+        return calibrated_tau(cfg.control.k_star, f_star, link_model)
     return tau_from_k_star(cfg.control.k_star, float(f_star[0]), cfg.actuator)
+
+
+def run_law(ctx: ControllerContext, spec) -> Controller:
+    """The law of a run (a RunSpec): its controller and parameter checked as every controller's,
+    τ's default (49) at the middle z of its trajectory, with the calibration in force; ValueError
+    when the run was asked for under another calibration than the one in force."""
+    if spec.calibration_id != ctx.calibration_id:
+        raise ValueError(f"the run was asked for with calibration {spec.calibration_id!r}, but "
+                         f"{ctx.calibration_id!r} is in force (null: nominal)")
+    z = spec.trajectory.poses[:, 2]
+    return build_controller(spec.controller, ctx.cfg, ctx.dt, gain=spec.gain, tau=spec.tau, model=ctx.link_model,
+                            default_tau=lambda: default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(z.min()) + float(z.max())),
+                                                               ctx.payload, ctx.link_model))
 
 
 def motion_tau(ctx: ControllerContext, start: np.ndarray, target: np.ndarray) -> float:
     """τ of (49) for a motion from ``start`` to ``target``: at their middle z, with the payload in force, s."""
-    return default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(start[2]) + float(target[2])), ctx.payload)
+    return default_tau_at(ctx.cfg, ctx.geom, 0.5 * (float(start[2]) + float(target[2])), ctx.payload,
+                          ctx.link_model)
 
 
 def motion_law(ctx: ControllerContext, tau: float) -> Controller:
     """The computed-force law of a mode (park, engage, move, hold), checked against
-    ``[limits.controller]`` like every controller."""
-    return build_controller("computed_force", ctx.cfg, ctx.dt, tau=tau)
+    ``[limits.controller]`` like every controller; calibrated when a calibration is active."""
+    return build_controller("computed_force", ctx.cfg, ctx.dt, tau=tau, model=ctx.link_model)

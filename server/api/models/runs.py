@@ -180,6 +180,8 @@ class RunRecord(_Response):
     tau: float | None = Field(description="τ of the computed-force gain, s")
     feedforward: bool = Field(False, description="the reference's link speeds fed forward (docs/SPEC.md "
                                                  "section 21)")
+    calibration_id: str | None = Field(None, description="the calibration in force during the run (GET "
+                                                         "/api/calibrations/{id}); null: the nominal model (text)")
     created: float = Field(description="start time, s since the Unix epoch")
     ended: float | None = Field(description="end time, s since the Unix epoch; null while active")
     halt_reason: str | None = Field(description="why the run was halted or interrupted (text)")
@@ -194,8 +196,6 @@ class RunRecord(_Response):
     tau_source: Literal["given", "default"] | None = Field(
         None, description="where τ came from: given in the request, or the default of (49); null for the "
                           "constant gain (text)")
-    calibration_id: str | None = Field(None, description="the calibration in force for the run, null when none "
-                                                         "was active (text)")
     config_sha256: str | None = Field(None, description="sha256 of the canonical form of the configuration "
                                                         "the console ran with (hex text)")
     software_version: str | None = Field(None, description="the console's version (text)")
