@@ -58,8 +58,8 @@ from .api.models import SCHEMA_ONLY_MODELS
 from .operation.alarms import AlarmError
 from .operation.control import ControlRefused
 from .persistence.kept_state import Keeper, KeptState
-from .api.routers import (alarms, config, control, docs, events, experiments, halt, health, motion, payload, runs, safety,
-                      sessions, state, telemetry, trajectories, web)
+from .api.routers import (alarms, calibrating, config, control, docs, events, experiments, halt, health, motion, payload,
+                      runs, safety, sessions, state, telemetry, trajectories, web)
 from .api.routers.control import may_hold_control
 from .api.routers.halt import HALT_PATH
 from .api.routers.telemetry import WS_HALT_REASON, TelemetryHub
@@ -439,8 +439,8 @@ def _add_error_handlers(app: FastAPI) -> None:
 
 def _add_routes(app: FastAPI, settings: Settings) -> None:
     """One router per resource, the API pages' assets and the dashboard's static files."""
-    for module in (health, state, config, payload, trajectories, safety, runs, sessions, experiments, halt, motion,
-                   control, alarms, telemetry, events, docs, web):
+    for module in (health, state, config, payload, trajectories, safety, runs, calibrating, sessions, experiments, halt,
+                   motion, control, alarms, telemetry, events, docs, web):
         app.include_router(module.router)
     app.include_router(motion.ws_router)
     app.mount(docs.ASSETS_PATH, StaticFiles(directory=docs.ASSETS_DIR), name="docs-assets")

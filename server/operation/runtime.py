@@ -32,6 +32,7 @@ from control_core.planning.trajectory import parse_document
 from control_core.model.statics import Payload
 
 from .alarms import AlarmBoard
+from .calibrating import Calibrator
 from .checks import SafetyChecks
 from .control import ControlAuthority
 from .experiments import ExperimentRunner
@@ -174,6 +175,7 @@ class Runtime:
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
+        self.calibrator = Calibrator(self)
 
     @property
     def mode(self) -> str:
@@ -249,6 +251,7 @@ class Runtime:
             log.warning("data directory %s has %.1f MB free: runs are refused until space is freed",
                         self.store.data_dir, free / 1e6)
         self.experiments.start()
+        self.calibrator.recover()
         self.writer.start()
         # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
         # default): neither the loop thread waking at its deadline nor the event loop answering
@@ -283,6 +286,7 @@ class Runtime:
             self.loop.halt("console shutdown")
             time.sleep(3.0 / (self.cfg.control.rate_hz * self.settings.sim_speed))
         self.experiments.stop()
+        self.calibrator.close()
         if self.stream_udp is not None:
             self.stream_udp.stop()
         self.loop.close()
