@@ -322,7 +322,7 @@ def _free_mask(ext: np.ndarray, ret: np.ndarray) -> np.ndarray:
     return _pack(free, {n: True for n in SHARED_NAMES}).astype(bool)
 
 
-def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray):
+def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray, max_nfev: int = 200):
     from scipy.optimize import least_squares
 
     lo, hi, scale = _bounds(act)
@@ -334,7 +334,7 @@ def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray):
         return data.residuals(_model(act, theta)).ravel()
 
     res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free],
-                        loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=200, xtol=1e-8, ftol=1e-8)
+                        loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8)
     theta = x0.copy()
     theta[free] = res.x
     return theta, res
@@ -444,6 +444,25 @@ def _prepare(logs: list[RunLog], act: ActuatorConfig) -> tuple[_Data, np.ndarray
     return data, best[2]
 
 
+def _refit(act: ActuatorConfig, data: _Data, first: CalibrationDocument, free: np.ndarray, ext: np.ndarray,
+           ret: np.ndarray) -> tuple[dict[str, Estimate], tuple[dict[str, Estimate], ...], np.ndarray]:
+    """The fit again with every undetermined value held at its nominal one (as the document's
+    model holds it), so that the determined values are those of the model that is used and
+    validated; the undetermined keep their first estimate and wide interval."""
+    fixed = first.model(act)
+    start = _pack({n: np.asarray(fixed.values()[n]) for n in LINK_NAMES}, {n: fixed.values()[n] for n in SHARED_NAMES})
+    held = _pack({n: np.array([not first.links[i][n].determined for i in range(6)]) for n in LINK_NAMES},
+                 {n: not first.shared[n].determined for n in SHARED_NAMES}).astype(bool)
+    free = free & ~held
+    theta, res = _fit(act, data, start, free, max_nfev=60)
+    half = _intervals(res, free, _bounds(act)[2], data.residuals(_model(act, theta)))
+    shared, links = _estimates(act, theta, half, ext, ret, [])
+    shared = {n: first.shared[n] if not first.shared[n].determined else e for n, e in shared.items()}
+    links = tuple({n: first.links[i][n] if not first.links[i][n].determined else e for n, e in link.items()}
+                  for i, link in enumerate(links))
+    return shared, links, theta
+
+
 def identify(logs: list[RunLog], act: ActuatorConfig, doc_id: str, meta: Mapping[str, Any] | None = None) -> Identification:
     """The link model identified from `logs` (docs/SPEC.md section 12b, the method in this
     module's docstring) as a calibration document ``doc_id`` (``meta``: created, config_hash,
@@ -459,10 +478,12 @@ def identify(logs: list[RunLog], act: ActuatorConfig, doc_id: str, meta: Mapping
     free = _free_mask(ext, ret)
     theta, res = _fit(act, data, start, free)
     ext, ret = _directions(data, theta)
-    r = data.residuals(_model(act, theta))
-    half = _intervals(res, free, _bounds(act)[2], r)
     notes: list[str] = []
-    shared, links = _estimates(act, theta, half, ext, ret, notes)
+    shared, links = _estimates(act, theta, _intervals(res, free, _bounds(act)[2], data.residuals(_model(act, theta))),
+                               ext, ret, notes)
+    first = CalibrationDocument(doc_id, shared, links, {})
+    if first.undetermined:
+        shared, links, theta = _refit(act, data, first, free, ext, ret)
     fit_pct, series = _validation(_model(act, theta), data)
     fit = {"fit_pct": [round(v, 2) for v in fit_pct],
            "validation": VALIDATION.format(smooth=SMOOTH_S, every=HOLD_OUT_EVERY, block=BLOCK_S),
