@@ -16,7 +16,8 @@ from control_core.config import load_config
 from control_core.model.kinematics import Geometry
 from control_core.model.statics import Payload, PointMass
 from control_core.planning.trajectory import Trajectory
-from tests.support.link_loop import hidden_model, run_closed_loop
+from support.hidden_plant import speed_ratios
+from support.link_loop import hidden_model, run_closed_loop
 
 CFG = load_config()
 GEOM = Geometry.from_config(CFG)
@@ -72,18 +73,24 @@ def _relative(a, b):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_excitation_and_identification_recover_hidden_values(excitation, seed):
     """Issue targets on a plant drawn in the issue's ranges (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
-    |u0| <= 0.1 V, p_s 10.5-12): c⁺, c⁻ within 5 %, d within 20 % or 0.05 V, u0 within 0.03 V,
-    p_s within 5 %, every link's validation fit >= 85 %; a value reported determined is within
-    its target, one outside it is marked undetermined."""
+    |u0| <= 0.1 V, p_s 10.5-12): each link's speed both ways within 5 % (c± with p_s and F_c,
+    what the data determines: SPEC 12b), c± themselves within 5 % when p_s and F_c are
+    determined, d within 20 % or 0.05 V, u0 within 0.03 V, p_s within 5 % or undetermined, every
+    link's validation fit >= 85 %; F_c within its target or undetermined with its interval."""
     plant = hidden_model(CFG, seed)
     log = read_log(run_closed_loop(CFG, GEOM, excitation.trajectory, plant, seed=seed), f"seed{seed}")
     result = identify([log], CFG.actuator, f"cal-{seed}")
     doc, true = result.document, plant.values()
     assert min(result.fit_pct) >= 85.0, result.fit_pct
-    assert _relative(doc.shared["p_s_kgf_cm2"].value, true["p_s_kgf_cm2"]) <= 0.05
+    p_s = doc.shared["p_s_kgf_cm2"]
+    assert _relative(p_s.value, true["p_s_kgf_cm2"]) <= 0.05 or not p_s.determined
+    ratios = speed_ratios(doc.model(CFG.actuator), plant)
+    assert np.all(np.abs(ratios - 1) <= 0.05), ratios
     for i, link in enumerate(doc.links):
         for name in ("c_w_push", "c_w_pull"):
-            assert link[name].determined and _relative(link[name].value, true[name][i]) <= 0.05, (i, name)
+            assert link[name].determined, (i, name)
+            if p_s.determined and link["coulomb_friction_kgf"].determined:
+                assert _relative(link[name].value, true[name][i]) <= 0.05, (i, name)
         d = link["deadband_v"]
         assert d.determined and abs(d.value - true["deadband_v"][i]) <= max(0.2 * true["deadband_v"][i], 0.05)
         u0 = link["null_offset_v"]

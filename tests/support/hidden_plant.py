@@ -105,3 +105,16 @@ def true_document(cfg: Config, seed: int, doc_id: str | None = None) -> dict:
     doc = CalibrationDocument.from_model(doc_id or f"true-{seed}", hidden_model(cfg, seed),
                                          meta={"created": "2026-01-01T00:00:00Z", "run_ids": []})
     return doc.to_json()
+
+
+def speed_ratios(identified: LinkModel, true: LinkModel, forces=(-45.0, -15.0), spool_v: float = 4.0) -> np.ndarray:
+    """Identified over true link speed per link at a spool signal of ±`spool_v` V under each
+    static force of `forces` (kgf): shape (len(forces), 2, 6), extending then retracting. What a
+    run's data determines is c·sqrt(p_s a + f − F_c) of each direction (docs/SPEC.md section 12b,
+    "What the data can tell apart"): these ratios test it whether or not p_s and F_c were told apart."""
+    out = []
+    for f in forces:
+        force = np.full(6, float(f))
+        out.append([identified.speed(np.full(6, s * spool_v), force)[0] / true.speed(np.full(6, s * spool_v), force)[0]
+                    for s in (1.0, -1.0)])
+    return np.array(out)

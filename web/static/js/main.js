@@ -12,6 +12,7 @@ import { Alarms } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
+import { CalibrationPanel } from "./calibration.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { $, el, fmtPlain, setText, showMsg } from "./format.js";
 import { renderRuns } from "./history.js";
@@ -402,6 +403,7 @@ async function start() {
   loadViewer();
   refreshTrajectories().then(() => { refreshRuns(); restoreTrajectory(); });
   experiments.refresh();
+  new CalibrationPanel($("calibration"), { onAuthError: handleAuthError }).refresh();
   alarms.refreshJournal();
   alarms.refreshServer();
   pollState();

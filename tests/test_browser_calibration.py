@@ -1,0 +1,49 @@
+"""The calibration panel in a real browser (Chromium, 1366x768) on a real console (docs/API.md
+"Dashboard: the calibration panel"): the operator starts the standard excitation, sees it
+exciting, a second start is refused with the reason, and when done the parameter table (six
+links, intervals, fit %) and the six measured-vs-predicted link speed plots are there."""
+from __future__ import annotations
+
+import pytest
+from support.console import Console
+from support.dashboard import TOKEN, Page
+
+
+@pytest.fixture
+def console(tmp_path):
+    console = Console(tmp_path / "data", TOKEN, ["--plant", "ideal", "--no-viewer", "--speed", "8"], tmp_path / "console.log")
+    yield console
+    console.stop()
+
+
+@pytest.mark.slow
+def test_start_excitation_follow_it_and_read_the_result(browser, console):
+    page = Page(browser, console.url, TOKEN)
+    try:
+        p = page.page
+        p.set_viewport_size({"width": 1366, "height": 768})
+        p.wait_for_function("() => !document.querySelector('[data-testid=cal-start]').disabled", timeout=15000)
+        p.locator("[data-testid=cal-start]").scroll_into_view_if_needed()
+        p.click("[data-testid=cal-start]")
+        p.wait_for_function("() => document.querySelector('[data-testid=cal-status]').dataset.status === 'exciting'",
+                            timeout=15000)
+        assert "standard excitation" in p.text_content("[data-testid=cal-msg]")
+        assert "scale 1" in p.text_content("[data-testid=cal-status]")
+        p.click("[data-testid=cal-start]")            # clumsy: a second start while the first runs
+        p.wait_for_function("() => document.querySelector('[data-testid=cal-msg]').textContent.includes('409')",
+                            timeout=10000)
+        assert "a run can start only when" in p.text_content("[data-testid=cal-msg]")
+        p.wait_for_function("() => ['done', 'refused', 'failed'].includes("
+                            "document.querySelector('[data-testid=cal-status]').dataset.status)", timeout=300000)
+        assert p.get_attribute("[data-testid=cal-status]", "data-status") == "done", p.text_content("[data-testid=cal-status]")
+        rows = p.locator("[data-testid=cal-params] tbody tr")
+        assert rows.count() == 9                      # six per-link values, p_s, T_v, fit %
+        push = p.locator("[data-testid=cal-params] tr[data-param=c_w_push] td")
+        assert push.count() == 6 and "[" in push.first.text_content()
+        fit = [float(t) for t in p.locator("[data-testid=cal-params] tr[data-param=fit_pct] td").all_text_contents()]
+        assert len(fit) == 6 and min(fit) >= 85.0
+        assert p.locator("[data-testid=cal-plots] .cal-plot canvas").count() >= 6
+        p.locator("[data-testid=cal-plots]").scroll_into_view_if_needed()
+        page.screenshot("calibration", full_page=False)
+    finally:
+        page.close()
