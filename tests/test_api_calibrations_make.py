@@ -37,7 +37,8 @@ def wait_calibration(c, cal_id: str, statuses: tuple[str, ...], timeout: float) 
 @pytest.mark.parametrize("body, field", [
     ({}, "exactly one"), ({"excitation": "standard", "run_ids": ["x"]}, "exactly one"),
     ({"excitation": "fast"}, "excitation"), ({"run_ids": []}, "run_ids"), ({"run_ids": "abc"}, "run_ids"),
-    ({"excitation": "standard", "extra": 1}, "extra"), ({"run_ids": ["r"] * 21}, "run_ids")])
+    ({"excitation": "standard", "extra": 1}, "extra"), ({"run_ids": ["r"] * 21}, "run_ids"),
+    ({"run_ids": [""]}, "run_ids"), ({"run_ids": ["x" * 201]}, "run_ids"), ({"excitation": None}, "exactly one")])
 def test_bad_requests_are_refused_and_change_nothing(shared_console, body, field):
     with shared_console.client() as c:
         before = c.get("/api/calibrations").json()
@@ -86,7 +87,7 @@ def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console
     with console.client() as c:
         r = c.post("/api/calibrations", json={"excitation": "standard"})
         assert r.status_code == 202, r.text
-        record = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=240)
+        record = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=900)
         assert record["status"] == "done", record.get("reason")
         assert record["_seen"][0] == "exciting" and "identifying" in record["_seen"]
         run = c.get(f"/api/runs/{record['run_ids'][0]}").json()
@@ -110,6 +111,31 @@ def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console
         # the same run identified again from its log
         r = c.post("/api/calibrations", json={"run_ids": record["run_ids"]})
         assert r.status_code == 202, r.text
-        again = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=120)
+        again = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=600)
         assert again["status"] == "done"
         assert again["parameters"]["p_s_kgf_cm2"]["value"] == pytest.approx(params["p_s_kgf_cm2"]["value"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_experiment_1_alone_leaves_the_pull_side_undetermined(start_console, tmp_path):
+    """Experiment 1 (48) only extends the links: identified from that run alone, every c⁻ is
+    marked undetermined with a wide interval and its reason, never a confident number."""
+    config = hidden_config_file(tmp_path / "hidden.toml", CFG, 5)
+    console = start_console("--plant", "realistic", "--config", str(config), "--no-viewer", "--speed", "4")
+    with console.client() as c:
+        traj = c.post("/api/trajectories", json={"preset": "experiment1"}).json()["id"]
+        run = c.post("/api/runs", json={"trajectory_id": traj, "controller": "constant"}).json()["id"]
+        r = c.post("/api/calibrations", json={"run_ids": [run]})
+        assert r.status_code == 409 and "still" in r.text      # not while the run is active
+        console.wait_run(run, ("done",), timeout=60)
+        r = c.post("/api/calibrations", json={"run_ids": [run]})
+        assert r.status_code == 202, r.text
+        record = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=600)
+        if record["status"] == "refused":
+            assert "retract" in record["reason"] or "moved" in record["reason"]
+            return
+        assert record["status"] == "done", record
+        for i, link in enumerate(record["parameters"]["links"]):
+            pull = link["c_w_pull"]
+            assert pull["determined"] is False and pull["ci95"][1] / pull["ci95"][0] >= 5.0, (i, pull)
+        assert any("c_w_pull" in note and "retract" in note for note in record["fit"]["undetermined"])

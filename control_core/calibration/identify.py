@@ -322,6 +322,20 @@ def _free_mask(ext: np.ndarray, ret: np.ndarray) -> np.ndarray:
     return _pack(free, {n: True for n in SHARED_NAMES}).astype(bool)
 
 
+def _sparsity(rows: int, free: np.ndarray):
+    """Which residual depends on which free parameter: link i's residuals (every 6th, from i) on
+    link i's values and the shared ones. The finite-difference Jacobian then perturbs the six
+    links' values together: 8 evaluations of the model per Jacobian instead of 38."""
+    from scipy.sparse import lil_matrix
+
+    owner = np.concatenate([np.repeat(np.arange(6), _N_LINK), np.full(len(SHARED_NAMES), -1)])[free]
+    pattern = lil_matrix((rows * 6, int(free.sum())), dtype=np.int8)
+    link_of_row = np.tile(np.arange(6), rows)
+    for j, link in enumerate(owner):
+        pattern[:, j] = 1 if link < 0 else (link_of_row == link).astype(np.int8)[:, None]
+    return pattern.tocsr()
+
+
 def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray, max_nfev: int = 200):
     from scipy.optimize import least_squares
 
@@ -333,8 +347,10 @@ def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray, 
         theta[free] = x
         return data.residuals(_model(act, theta)).ravel()
 
+    rows = data.residuals(_model(act, x0)).shape[0]
     res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free],
-                        loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8)
+                        loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8,
+                        jac_sparsity=_sparsity(rows, free))
     theta = x0.copy()
     theta[free] = res.x
     return theta, res
@@ -356,7 +372,7 @@ def _inflation(r: np.ndarray, max_lag: int = 200) -> float:
 
 def _intervals(res, free: np.ndarray, scale: np.ndarray, r: np.ndarray) -> np.ndarray:
     """95 % half-widths of every parameter (inf for one the fit held or the data does not see)."""
-    jac = np.asarray(res.jac) * scale[free]          # in scaled units
+    jac = (res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)) * scale[free]   # scaled units
     m, n = jac.shape
     sigma2 = float(np.sum(res.fun ** 2)) / max(m - n, 1) * _inflation(r)
     lam, vec = np.linalg.eigh(jac.T @ jac)

@@ -106,6 +106,9 @@ class Calibrator:
         self._closed.set()
         with self._lock:
             if self._pool is not None:
+                # An identification under way is ended, not awaited: the console's stop must not wait for it.
+                for process in list(getattr(self._pool, "_processes", {}).values()):
+                    process.terminate()
                 self._pool.shutdown(wait=False, cancel_futures=True)
                 self._pool = None
 
@@ -200,6 +203,9 @@ class Calibrator:
             if self._closed.is_set():
                 return
             log.exception("identification of %s failed", cal_id)
+            if isinstance(exc, concurrent.futures.process.BrokenProcessPool):
+                with self._lock:
+                    self._pool = None         # a new worker for the next calibration
             fields = {"status": "failed", "reason": f"the identification failed: {type(exc).__name__}: {exc}"}
         self._update(cal_id, **fields)
 

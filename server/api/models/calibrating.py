@@ -2,7 +2,7 @@
 POST /api/calibrations and its answer."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -16,7 +16,7 @@ class CalibrationRequest(_Request):
     excitation: Literal["standard"] | None = Field(
         None, description="the excitation to run (text): standard (heave ramps, tilts and offsets, small steps, a "
                           "chirp; docs/SPEC.md section 12b), built for the payload in force")
-    run_ids: list[str] | None = Field(
+    run_ids: list[Annotated[str, Field(min_length=1, max_length=200)]] | None = Field(
         None, min_length=1, max_length=20,
         description="identifiers of ended runs whose logs to identify from (text, 1 to 20)")
 
