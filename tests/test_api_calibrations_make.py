@@ -78,7 +78,7 @@ def test_a_second_excitation_while_one_runs_is_409(start_console):
 def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console, tmp_path, seed):
     """The console's own excitation and identification on the realistic plant with hidden values:
     each link's speed in both directions within ±5 % (c± with p_s and F_c: what the data
-    determines, SPEC 12b), d within ±20 % or 0.05 V, u0 within 0.03 V (the issue's targets); p_s
+    determines, docs/SPEC.md 12b), d within ±20 % or 0.05 V, u0 within 0.03 V (the issue's targets); p_s
     and F_c within their targets or marked undetermined; every link's validation fit >= 85 %;
     the excitation never halts."""
     config = hidden_config_file(tmp_path / "hidden.toml", CFG, seed)

@@ -74,7 +74,7 @@ def _relative(a, b):
 def test_excitation_and_identification_recover_hidden_values(excitation, seed):
     """Issue targets on a plant drawn in the issue's ranges (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
     |u0| <= 0.1 V, p_s 10.5-12): each link's speed both ways within 5 % (c± with p_s and F_c,
-    what the data determines: SPEC 12b), c± themselves within 5 % when p_s and F_c are
+    what the data determines: docs/SPEC.md 12b), c± themselves within 5 % when p_s and F_c are
     determined, d within 20 % or 0.05 V, u0 within 0.03 V, p_s within 5 % or undetermined, every
     link's validation fit >= 85 %; F_c within its target or undetermined with its interval."""
     plant = hidden_model(CFG, seed)

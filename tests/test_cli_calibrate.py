@@ -44,7 +44,7 @@ def test_plant_and_hardware_exclude_each_other(tmp_path):
 
 @pytest.mark.slow
 def test_calibrating_the_ideal_plant_finds_table_1(tmp_path):
-    """The ideal plant is the model with the nominal values (SPEC 12b): c± = c_w = 25 within 5 %,
+    """The ideal plant is the model with the nominal values (docs/SPEC.md 12b): c± = c_w = 25 within 5 %,
     d and u0 within 0.03 V of 0, validation fit >= 85 %."""
     r = calibrate("--plant", "ideal", "--out", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr

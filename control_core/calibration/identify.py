@@ -470,6 +470,8 @@ def _refit(act: ActuatorConfig, data: _Data, first: CalibrationDocument, free: n
     held = _pack({n: np.array([not first.links[i][n].determined for i in range(6)]) for n in LINK_NAMES},
                  {n: not first.shared[n].determined for n in SHARED_NAMES}).astype(bool)
     free = free & ~held
+    if not free.any():                      # nothing determined: the document is the nominal model
+        return first.shared, first.links, start
     theta, res = _fit(act, data, start, free, max_nfev=60)
     half = _intervals(res, free, _bounds(act)[2], data.residuals(_model(act, theta)))
     shared, links = _estimates(act, theta, half, ext, ret, [])

@@ -79,7 +79,8 @@ def identify_logs(act, logs: list[tuple[str, str]], cal_id: str, meta: dict) -> 
         return {"status": "refused", "reason": str(exc)}
     doc = result.document.to_json()
     return {"status": "done", "reason": None, "document": doc, "parameters": doc["parameters"],
-            "fit": doc["fit"], "series": result.series, "seconds": round(result.seconds, 2)}
+            "fit": doc["fit"], "config_hash": doc.get("config_hash"), "payload": doc.get("payload"),
+            "series": result.series, "seconds": round(result.seconds, 2)}
 
 
 class Calibrator:
@@ -88,7 +89,8 @@ class Calibrator:
 
     def __init__(self, runtime) -> None:
         self.runtime = runtime
-        self.records = CalibrationStore(Path(runtime.store.data_dir) / "calibrations")
+        kept = getattr(getattr(runtime, "calibrations", None), "store", None)
+        self.records = kept if kept is not None else CalibrationStore(Path(runtime.store.data_dir) / "calibrations")
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
         self._closed = threading.Event()

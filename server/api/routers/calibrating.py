@@ -7,7 +7,7 @@ at most three sizes) in the request; the run and the identification afterwards, 
 in a worker process."""
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter
 
 from ..models.calibrating import CalibrationCreated, CalibrationRequest
 from .deps import Operator, RuntimeDep, StrictJSONRoute
@@ -30,20 +30,3 @@ def make_calibration(req: CalibrationRequest, runtime: RuntimeDep, user: Operato
         with runtime.control.motion(user, "calibrate"):
             return {"id": runtime.calibrator.start_excitation(req.excitation), "status": "exciting"}
     return {"id": runtime.calibrator.start_identification(req.run_ids), "status": "identifying"}
-
-
-@router.get("", responses={401: {"description": "no valid token"}})
-def list_calibrations(runtime: RuntimeDep) -> list[dict]:
-    """Every calibration record, newest first, without the validation series."""
-    return [{k: v for k, v in r.items() if k not in ("series", "document")} for r in runtime.calibrator.records.list()]
-
-
-@router.get("/{cal_id}", responses={404: {"description": "no such calibration"}})
-def get_calibration(cal_id: str, runtime: RuntimeDep) -> dict:
-    """A calibration's status, reason, run ids, parameters with intervals, fit and validation
-    series (measured and predicted link velocities of the held-out data)."""
-    try:
-        record = runtime.calibrator.records.get(cal_id)
-    except KeyError:
-        raise HTTPException(404, detail=f"no calibration {cal_id!r}") from None
-    return {k: v for k, v in record.items() if k != "document"}
