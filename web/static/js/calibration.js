@@ -127,7 +127,9 @@ export class CalibrationPanel {
     clearTimeout(this.pollTimer);
     let record;
     try { record = await request("GET", `/api/calibrations/${id}`, { auth: true, timeoutMs: 5000 }); } catch { return; }
+    const same = this.current?.id === record.id && this.current?.status === record.status;
     this.current = record;
+    if (same && !ACTIVE.includes(record.status)) return;     // a finished record does not change: keep its plots
     const ex = record.excitation;
     const safety = ex ? ` · excitation at scale ${ex.scale}, ${ex.duration_s} s, cond(D) max ${ex.cond_max?.toFixed?.(0) ?? "—"}, `
       + `${ex.violation_count} violation(s)` : "";

@@ -403,7 +403,9 @@ async function start() {
   loadViewer();
   refreshTrajectories().then(() => { refreshRuns(); restoreTrajectory(); });
   experiments.refresh();
-  new CalibrationPanel($("calibration"), { onAuthError: handleAuthError }).refresh();
+  const calibration = new CalibrationPanel($("calibration"), { onAuthError: handleAuthError });
+  calibration.refresh();
+  setInterval(() => calibration.refresh(), 5000);
   alarms.refreshJournal();
   alarms.refreshServer();
   pollState();
