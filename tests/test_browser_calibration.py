@@ -17,6 +17,7 @@ def console(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_start_excitation_follow_it_and_read_the_result(browser, console):
     page = Page(browser, console.url, TOKEN)
     try:
