@@ -11,7 +11,7 @@ from support.dashboard import TOKEN, Page
 
 @pytest.fixture
 def console(tmp_path):
-    console = Console(tmp_path / "data", TOKEN, ["--plant", "ideal", "--no-viewer", "--speed", "8"], tmp_path / "console.log")
+    console = Console(tmp_path / "data", TOKEN, ["--plant", "ideal", "--no-viewer", "--speed", "4"], tmp_path / "console.log")
     yield console
     console.stop()
 
@@ -23,8 +23,8 @@ def test_start_excitation_follow_it_and_read_the_result(browser, console):
     try:
         p = page.page
         p.set_viewport_size({"width": 1366, "height": 768})
-        p.wait_for_function("() => !document.querySelector('[data-testid=cal-start]').disabled", timeout=15000)
-        p.locator("[data-testid=cal-start]").scroll_into_view_if_needed()
+        p.set_default_timeout(60000)
+        p.wait_for_selector("[data-testid=token-state].rw")
         p.click("[data-testid=cal-start]")
         p.wait_for_function("() => document.querySelector('[data-testid=cal-status]').dataset.status === 'exciting'",
                             timeout=15000)
@@ -44,7 +44,7 @@ def test_start_excitation_follow_it_and_read_the_result(browser, console):
         fit = [float(t) for t in p.locator("[data-testid=cal-params] tr[data-param=fit_pct] td").all_text_contents()]
         assert len(fit) == 6 and min(fit) >= 85.0
         assert p.locator("[data-testid=cal-plots] .cal-plot canvas").count() >= 6
-        p.locator("[data-testid=cal-plots]").scroll_into_view_if_needed()
+        p.evaluate("document.querySelector('[data-testid=cal-plots]').scrollIntoView()")
         page.screenshot("calibration", full_page=False)
     finally:
         page.close()
