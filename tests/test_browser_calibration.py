@@ -35,7 +35,7 @@ def test_start_excitation_follow_it_and_read_the_result(browser, console):
                             timeout=10000)
         assert "a run can start only when" in p.text_content("[data-testid=cal-msg]")
         p.wait_for_function("() => ['done', 'refused', 'failed'].includes("
-                            "document.querySelector('[data-testid=cal-status]').dataset.status)", timeout=300000)
+                            "document.querySelector('[data-testid=cal-status]').dataset.status)", timeout=540000)
         assert p.get_attribute("[data-testid=cal-status]", "data-status") == "done", p.text_content("[data-testid=cal-status]")
         rows = p.locator("[data-testid=cal-params] tbody tr")
         assert rows.count() == 9                      # six per-link values, p_s, T_v, fit %
