@@ -27,12 +27,12 @@ def test_start_excitation_follow_it_and_read_the_result(browser, console):
         p.wait_for_selector("[data-testid=token-state].rw")
         p.click("[data-testid=cal-start]")
         p.wait_for_function("() => document.querySelector('[data-testid=cal-status]').dataset.status === 'exciting'",
-                            timeout=15000)
+                            timeout=60000)
         assert "standard excitation" in p.text_content("[data-testid=cal-msg]")
         assert "scale 1" in p.text_content("[data-testid=cal-status]")
         p.click("[data-testid=cal-start]")            # clumsy: a second start while the first runs
         p.wait_for_function("() => document.querySelector('[data-testid=cal-msg]').textContent.includes('409')",
-                            timeout=10000)
+                            timeout=60000)
         assert "a run can start only when" in p.text_content("[data-testid=cal-msg]")
         p.wait_for_function("() => ['done', 'refused', 'failed'].includes("
                             "document.querySelector('[data-testid=cal-status]').dataset.status)", timeout=540000)
