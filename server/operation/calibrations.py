@@ -38,6 +38,8 @@ IN_FORCE_KEY = "calibration"
 CHANGE_STATES = START_STATES + ("halted",)
 #: The fields of a record that GET /api/calibrations/{id} answers (the document has its own route).
 SUMMARY_FIELDS = ("id", "status", "reason", "run_ids", "parameters", "fit", "created", "config_hash", "payload")
+#: The fields GET /api/calibrations/{id} adds for a calibration made on this console (not in the list).
+DETAIL_FIELDS = ("excitation", "series", "seconds")
 
 
 def record_of(doc: CalibrationDocument) -> dict[str, Any]:
@@ -72,8 +74,10 @@ class Calibrations:
         return [self._summary(r) for r in self.store.list()]
 
     def get(self, cal_id: str) -> dict[str, Any]:
-        """A record's summary; Refusal 404 when there is none."""
-        return self._summary(self._record(cal_id))
+        """A record's summary with, for one made on this console, its excitation's summary, the
+        validation series and the identification's seconds; Refusal 404 when there is none."""
+        record = self._record(cal_id)
+        return {**self._summary(record), **{k: record[k] for k in DETAIL_FIELDS if record.get(k) is not None}}
 
     def document(self, cal_id: str) -> dict[str, Any]:
         """The calibration document of a finished calibration; 404 unknown, 409 not finished."""

@@ -33,6 +33,7 @@ from control_core.planning.trajectory import parse_document
 from control_core.model.statics import Payload
 
 from .alarms import AlarmBoard
+from .calibrating import Calibrator
 from .calibrations import Calibrations
 from .checks import SafetyChecks
 from .control import ControlAuthority
@@ -183,6 +184,7 @@ class Runtime:
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
         self.config_sha256 = config_sha256(self.cfg)
         self.calibrations = Calibrations(self)
+        self.calibrator = Calibrator(self)
 
     @property
     def mode(self) -> str:
@@ -258,6 +260,7 @@ class Runtime:
             log.warning("data directory %s has %.1f MB free: runs are refused until space is freed",
                         self.store.data_dir, free / 1e6)
         self.experiments.start()
+        self.calibrator.recover()
         self.writer.start()
         # A thread waiting for the GIL gets it after at most the switch interval (5 ms by
         # default): neither the loop thread waking at its deadline nor the event loop answering
@@ -293,6 +296,7 @@ class Runtime:
             self.loop.halt("console shutdown")
             time.sleep(3.0 / (self.cfg.control.rate_hz * self.settings.sim_speed))
         self.experiments.stop()
+        self.calibrator.close()
         if self.stream_udp is not None:
             self.stream_udp.stop()
         self.loop.close()

@@ -27,6 +27,13 @@ class CalibrationRecord(_Response):
     config_hash: str | None = Field(None, description="sha256 of the configuration it was identified on (text)")
     payload: dict[str, Any] | None = Field(None, description="the payload it was identified with (kgf, cm)")
     active: bool = Field(description="whether it is the calibration in force")
+    excitation: dict[str, Any] | None = Field(None, description=(
+        "made from the console's excitation (GET of one calibration only): name (text), scale (dimensionless), "
+        "duration_s (s), samples (count), cond_max (dimensionless), violation_count (count)"))
+    series: dict[str, Any] | None = Field(None, description=(
+        "the held-out data (GET of one calibration only, once done): t (s), measured and predicted link speeds "
+        "(six per point, cm/s), at most 600 points"))
+    seconds: float | None = Field(None, description="how long the identification took, s")
 
 
 class CalibrationActive(_Response):

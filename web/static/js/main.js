@@ -13,6 +13,7 @@ import { Alarms, explainReason } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
 import { confirmDialog } from "./dialog.js";
+import { CalibrationPanel } from "./calibration.js";
 import { ExperimentsPanel } from "./experiments.js";
 import { $, el, fmtPlain, setText, showMsg } from "./format.js";
 import { renderRuns } from "./history.js";
@@ -432,6 +433,9 @@ async function start() {
   workspace.fetch();
   refreshTrajectories().then(() => { refreshRuns(); restoreTrajectory(); });
   experiments.refresh();
+  const calibration = new CalibrationPanel($("calibration"), { onAuthError: handleAuthError });
+  calibration.refresh();
+  setInterval(() => calibration.refresh(), 5000);
   alarms.refreshJournal();
   alarms.refreshServer();
   pollState();
