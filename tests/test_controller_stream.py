@@ -12,16 +12,19 @@ from support.controllers import CFG, DT, NEUTRAL, Follower, make_ctx, path_and_l
 
 
 def streaming(source=None):
+    """A stream controller from holding at NEUTRAL, its clock the simulated time of the follower
+    (the ideal plant) returned with it."""
     ctx = make_ctx("idle", NEUTRAL)
     ctx.sm.fire(Event.MOVE)
     ctx.sm.fire(Event.MOVE_SETTLED)
     path, law, tau = path_and_law(ctx, NEUTRAL, NEUTRAL)
     ctx.sm.fire(Event.STREAM_START)
-    return ctx, StreamController(ctx, path, law, tau, source, 0)
+    follower = Follower(NEUTRAL)
+    return ctx, StreamController(ctx, path, law, tau, source, 0, clock=follower.now), follower
 
 
 def test_targets_from_the_bound_source_are_followed_and_others_refused():
-    ctx, stream = streaming()
+    ctx, stream, _ = streaming()
     target = NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0])
     assert stream.target(target, "udp:127.0.0.1:5000", 1) == {"followed": True, "reason": None}
     with pytest.raises(StateError, match="udp:127.0.0.1:5000 is active"):
@@ -35,7 +38,7 @@ def test_targets_from_the_bound_source_are_followed_and_others_refused():
 
 
 def test_a_target_outside_the_envelope_is_counted_as_limited_and_not_followed():
-    ctx, stream = streaming("udp:127.0.0.1:5000")
+    ctx, stream, _ = streaming("udp:127.0.0.1:5000")
     far = NEUTRAL + np.array([0, 0, 200.0, 0, 0, 0])
     result = stream.target(far, "udp:127.0.0.1:5000", 1)
     assert result["followed"] is False and result["reason"]
@@ -44,8 +47,7 @@ def test_a_target_outside_the_envelope_is_counted_as_limited_and_not_followed():
 
 
 def test_a_lost_stream_holds_then_parks_with_the_park_controller():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     hold_cycles = int(CFG.motion.stream_timeout_ms / 1000 / DT) + 2
     for _ in range(hold_cycles):
         cmd, _ = follower.step(stream)
@@ -76,8 +78,7 @@ def _stream_ramp(stream, follower, rate_hz, speed_cm_s, seconds, rng=None):
 
 
 def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     full = CFG.motion.max_velocity[2]
     before = _stream_ramp(stream, follower, 60.0, full, 1.0)
     assert before[-1, 2] - before[-2, 2] > 0.5 * full * DT        # moving fast when the stream is lost
@@ -100,8 +101,7 @@ def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose
 
 
 def test_a_stream_resumes_after_a_stop():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
     for _ in range(int(0.5 / DT)):
         follower.step(stream)
@@ -115,12 +115,10 @@ def test_a_stream_resumes_after_a_stop():
 
 
 def test_the_latency_of_each_followed_target_is_reported():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     assert stream.status()["stream"]["latency_n"] == 0 and stream.status()["stream"]["latency_ms_p99"] is None
-    import time
     for k in range(20):
-        arrived = time.monotonic() - 0.004      # arrived 4 ms before the loop took it
+        arrived = follower.now() - 0.004        # arrived 4 ms before the loop took it
         stream.target(NEUTRAL + np.array([0, 0, 0.01 * k, 0, 0, 0]), "udp:127.0.0.1:5000", follower.cycle, arrived)
         follower.step(stream)
         follower.step(stream)                   # a second cycle without a new target notes nothing
@@ -135,8 +133,7 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
     """The stream lost while the platform moves at full speed just below the top of the stroke (the
     generator aimed past it, as if the last target were still being approached): the stopping path
     would go past the top; a note says so and no reference pose leaves the envelope."""
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     margin = stream.path.path_margin
     lo, hi = 0.0, 60.0          # the highest z above NEUTRAL the on-line check admits, by bisection
     for _ in range(40):
@@ -166,7 +163,7 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
 
 @pytest.mark.parametrize("arrived", [float("nan"), float("inf"), "now"])
 def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_nothing(arrived):
-    ctx, stream = streaming()
+    ctx, stream, _ = streaming()
     with pytest.raises(ValueError, match="arrived"):
         stream.target(NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0]), "udp:127.0.0.1:5000", 1, arrived)
     assert stream.status()["stream"]["received"] == 0 and np.allclose(stream.path.target, NEUTRAL)
@@ -177,8 +174,7 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
     """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (the loop takes it at the
     next cycle), a 2 cm jump in z, then nothing: every reference inside the envelope, the jump
     approached without passing it, and after the loss no reversal until rest."""
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     rng = np.random.default_rng(int(rate_hz))
     slots = np.arange(0.0, 2.0, 1.0 / rate_hz)
     arrivals = np.maximum.accumulate(slots + rng.uniform(-0.005, 0.005, slots.size))

@@ -31,15 +31,48 @@ def jittered_stream(rate_hz, n, jitter_s=0.005, seed=0):
 
 
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
-def test_velocity_and_acceleration_of_a_parabola_at_any_rate_with_jitter(rate_hz):
+def test_velocity_and_acceleration_of_a_parabola_at_any_rate(rate_hz):
     est = TargetEstimator()
-    for t in jittered_stream(rate_hz, 12):
-        est.add(t, pose_at(t))
+    for k in range(12):
+        est.add(k / rate_hz, pose_at(k / rate_hz))
     state = est.state(est.last_time)
-    assert state.extrapolated_s == 0.0
+    assert state.extrapolated_s == pytest.approx(0.0, abs=1e-12)
     assert np.allclose(state.position, pose_at(est.last_time), atol=1e-9)
     assert np.allclose(state.velocity, V0 + A0 * est.last_time, atol=1e-6)
     assert np.allclose(state.acceleration, A0, atol=1e-6)
+
+
+@pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
+def test_a_parabola_sampled_on_the_senders_clock_and_arriving_with_jitter(rate_hz):
+    """The sender samples at its steady rate; the arrivals carry ±5 ms of jitter: on the sender's
+    clock fitted to the arrivals, the state is that of the parabola at the fitted time (its
+    acceleration within a few % of the limit), where the arrival times alone would make the
+    acceleration noise of the order of the limit itself."""
+    arrivals = jittered_stream(rate_hz, 40, seed=5)
+    est = TargetEstimator()
+    for k, t in enumerate(arrivals):
+        est.add(t, pose_at(k / rate_hz))
+    state = est.state(est.last_time)
+    offset = np.mean(arrivals - np.arange(40) / rate_hz)       # the mean delay: the clock is the arrivals'
+    sender_t = state.t - offset
+    assert np.allclose(state.position, pose_at(sender_t), atol=0.003 * np.abs(V0).max())
+    assert np.allclose(state.velocity, V0 + A0 * sender_t, atol=0.05 * np.abs(V0).max())
+    assert np.all(np.abs(state.acceleration - A0) <= 0.05 * LIMITS.acceleration)
+    raw = TargetEstimator(window=5)
+    raw._clock = raw._clock.__class__(maxlen=1)                 # the arrival times alone, for comparison
+    for k, t in enumerate(arrivals):
+        raw.add(t, pose_at(k / rate_hz))
+    assert np.max(np.abs(raw.state(raw.last_time).acceleration - A0) / LIMITS.acceleration) > 0.1
+
+
+def test_a_sender_that_changes_its_rate_falls_back_to_the_arrival_times():
+    est = TargetEstimator()
+    times = list(np.arange(20) / 100.0) + list(0.19 + np.arange(1, 6) / 20.0)   # 100 Hz, then 20 Hz
+    for t in times:
+        est.add(t, pose_at(t))
+    state = est.state(est.last_time)
+    assert np.allclose(state.position, pose_at(times[-1]), atol=1e-6)
+    assert np.allclose(state.velocity, V0 + A0 * times[-1], atol=1e-3)
 
 
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])

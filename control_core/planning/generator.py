@@ -124,6 +124,10 @@ class MotionGenerator:
         return np.array(self._inp.current_velocity)
 
     @property
+    def acceleration(self) -> np.ndarray:
+        return np.array(self._inp.current_acceleration)
+
+    @property
     def target(self) -> np.ndarray | None:
         return None if self._target is None else self._target.copy()
 
@@ -143,14 +147,34 @@ class MotionGenerator:
             self._apply_limits(limits)
         self._set(q)
 
-    def set_target_state(self, pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> None:
+    def set_target_state(self, pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                         independent: bool = False) -> None:
         """Aim at ``pose`` reached with ``velocity`` and ``acceleration`` (a streamed target's state,
-        within the limits: :func:`control_core.planning.stream_follower.bounded_state`)."""
+        within the limits: :func:`control_core.planning.stream_follower.bounded_state`). With
+        ``independent`` each DOF reaches its own target in its own shortest time (no time
+        synchronisation: a DOF already near its target is not slowed to arrive with the others)."""
         q = self._finite_pose(pose, "target")
         v, a = self._finite_pose(velocity, "target velocity"), self._finite_pose(acceleration, "target acceleration")
         if np.any(np.abs(v) > self.limits.velocity) or np.any(np.abs(a) > self.limits.acceleration):
             raise MotionError(f"target state beyond the limits: velocity {v.tolist()}, acceleration {a.tolist()}")
         self._set(q, v, a)
+        if independent:
+            self._inp.synchronization = Synchronization.No
+
+    def set_state(self, pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+                  within_limits: bool = True) -> None:
+        """Put the generator's current state at ``pose`` (cm, rad) moving with ``velocity`` and
+        ``acceleration`` (a reference computed elsewhere, e.g. a stream followed directly), its
+        target unchanged: a later step, stop or hold continues from that state. MotionError for a
+        state beyond the limits unless ``within_limits`` is False (ruckig then first brakes to them)."""
+        q = self._finite_pose(pose, "pose")
+        v, a = self._finite_pose(velocity, "velocity"), self._finite_pose(acceleration, "acceleration")
+        if within_limits and (np.any(np.abs(v) > self.limits.velocity * (1 + 1e-9)) or
+                              np.any(np.abs(a) > self.limits.acceleration * (1 + 1e-9))):
+            raise MotionError(f"state beyond the limits: velocity {v.tolist()}, acceleration {a.tolist()}")
+        self._inp.current_position = q.tolist()
+        self._inp.current_velocity = v.tolist()
+        self._inp.current_acceleration = a.tolist()
 
     def stop(self) -> None:
         """Come to rest wherever the limits allow: ruckig's velocity interface to zero velocity and

@@ -30,10 +30,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["TargetEstimator", "TargetState", "bounded_state", "DEFAULT_WINDOW", "STATE_MARGIN"]
+from .generator import MotionGenerator, MotionLimits, MotionStep
+
+__all__ = ["TargetEstimator", "TargetState", "StreamFollower", "bounded_state", "DEFAULT_WINDOW", "STATE_MARGIN",
+           "BANDWIDTH", "CATCH_UP_JERK"]
 
 #: Targets the fit uses (the newest last).
 DEFAULT_WINDOW = 5
+#: Arrivals the sender's clock is fitted over, and the fewest it is fitted with.
+CLOCK_WINDOW = 32
+CLOCK_FROM = 8
 #: A target state's velocity and acceleration stay within this fraction of the limits.
 STATE_MARGIN = 0.95
 
@@ -59,6 +65,7 @@ class TargetEstimator:
         self.parabola_from = parabola_from
         self._t: deque[float] = deque(maxlen=window)
         self._q: deque[np.ndarray] = deque(maxlen=window)
+        self._clock: deque[float] = deque(maxlen=max(window, CLOCK_WINDOW))   # arrivals, for the sender's clock
 
     def __len__(self) -> int:
         return len(self._t)
@@ -66,6 +73,7 @@ class TargetEstimator:
     def clear(self) -> None:
         self._t.clear()
         self._q.clear()
+        self._clock.clear()
 
     @property
     def last_time(self) -> float | None:
@@ -80,9 +88,12 @@ class TargetEstimator:
             return
         self._t.append(float(t))
         self._q.append(q)
+        self._clock.append(float(t))
 
     def period(self) -> float | None:
-        """The stream's period, s: the median spacing of the targets kept (None with fewer than two)."""
+        """The stream's period, s: the median spacing of the last arrivals (None with fewer than two)."""
+        if len(self._clock) >= 2:
+            return float(np.median(np.diff(np.asarray(self._clock))))
         if len(self._t) < 2:
             return None
         return float(np.median(np.diff(np.asarray(self._t))))
@@ -91,13 +102,14 @@ class TargetEstimator:
         """The fitted state at ``now`` (s), extrapolated at most one period past the newest target."""
         if not self._t:
             return None
-        t = np.asarray(self._t) - self._t[-1]
         q = np.asarray(self._q)
-        period = self.period()
-        ahead = 0.0 if period is None else min(max(0.0, now - self._t[-1]), period)
-        if len(t) == 1:
+        if len(self._t) == 1:
             zero = np.zeros(q.shape[1])
             return TargetState(self._t[-1], q[-1].copy(), zero, zero.copy(), 0.0)
+        times = self.sender_times()
+        t = times - times[-1]
+        period = self.period()
+        ahead = min(max(0.0, now - times[-1]), period)
         degree = 2 if len(t) >= self.parabola_from else 1
         # Scaled time (the newest target at 0, one period per unit) keeps the normal equations well conditioned.
         scale = period if period and period > 0 else 1.0
@@ -108,7 +120,33 @@ class TargetEstimator:
         pos = coef[0] + coef[1] * x + (coef[2] * x * x if degree == 2 else 0.0)
         vel = (coef[1] + (2 * coef[2] * x if degree == 2 else 0.0)) / scale
         acc = (2 * coef[2] / scale ** 2) if degree == 2 else np.zeros(q.shape[1])
-        return TargetState(self._t[-1] + ahead, pos, vel, acc, ahead)
+        return TargetState(times[-1] + ahead, pos, vel, acc, ahead)
+
+    def sender_times(self) -> np.ndarray:
+        """The kept targets' times (s) on the sender's clock: a sender samples at a steady rate and
+        the network and the host add the jitter, so the arrival times of the last ``CLOCK_WINDOW``
+        targets are fitted with a line over their sequence (a gap of more than 2.5 periods counted
+        as the datagrams lost in it; a shorter one is jitter), and the kept targets take their times on that line. With
+        fewer than ``CLOCK_FROM`` arrivals, or an arrival more than one period off the line (the
+        sender changed its rate or paused), the arrival times themselves (and the clock's fit
+        restarts from the newest target)."""
+        n = len(self._t)
+        arrivals = np.asarray(self._clock)
+        if len(arrivals) < CLOCK_FROM:
+            return np.asarray(self._t)
+        gaps = np.diff(arrivals)
+        period = float(np.median(gaps))
+        if not period > 0:
+            return np.asarray(self._t)
+        seq = np.concatenate([[0.0], np.cumsum(np.where(gaps > 2.5 * period, np.rint(gaps / period), 1.0))])
+        basis = np.vander(seq - seq[-1], 2, increasing=True)
+        coef, *_ = np.linalg.lstsq(basis, arrivals - arrivals[-1], rcond=None)
+        fitted = basis @ coef
+        if np.max(np.abs(fitted - (arrivals - arrivals[-1]))) > period:
+            while len(self._clock) > 1:
+                self._clock.popleft()
+            return np.asarray(self._t)
+        return fitted[-n:] + arrivals[-1]
 
 
 def bounded_state(velocity: np.ndarray, acceleration: np.ndarray, v_max: np.ndarray, a_max: np.ndarray,
@@ -121,3 +159,161 @@ def bounded_state(velocity: np.ndarray, acceleration: np.ndarray, v_max: np.ndar
     a = np.clip(np.asarray(acceleration, float), -margin * np.asarray(a_max, float), margin * np.asarray(a_max, float))
     room = np.sqrt(np.maximum(0.0, 2 * np.asarray(j_max, float) * (v_lim - np.abs(v))))
     return v, np.clip(a, -room, room)
+
+
+#: The direct follower's bandwidth, rad/s: the error to the stream's state (position, velocity,
+#: acceleration) decays as a triple pole at this rate (with the stream's velocity and acceleration
+#: fed forward, a smooth stream is followed without lag whatever the bandwidth).
+BANDWIDTH = 12.0
+#: A cycle whose direct step asks more than this many times the jerk limit in a DOF (a jump, a
+#: start, a stream faster than the limits) goes to the catch-up; the direct steps in between are
+#: held to the jerk limit. The catch-up hands back once a direct step is within the jerk limit.
+CATCH_UP_JERK = 4.0
+
+
+def _placement(dt: float, bandwidth: float) -> np.ndarray:
+    """The gain row K (3,) of the per-DOF reference (q, q̇, q̈ as backward differences) driven by its
+    jerk each period: the error to the target's state decays with the triple pole z = exp(−ω·dt)
+    (Ackermann's formula), applied to the error predicted one period ahead without jerk."""
+    a = np.array([[1.0, dt, dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    b = np.array([dt ** 3, dt * dt, dt])
+    z = np.exp(-bandwidth * dt)
+    phi = np.linalg.matrix_power(a - z * np.eye(3), 3)
+    ctrb = np.column_stack([b, a @ b, a @ a @ b])
+    k = np.linalg.solve(ctrb.T, np.array([0.0, 0.0, 1.0])) @ phi   # e3ᵀ·C⁻¹·φ(A)
+    return k @ np.linalg.inv(a)
+
+
+class StreamFollower:
+    """A stream followed where it is (docs/SPEC.md section 17, "Following a stream").
+
+    Each cycle (:meth:`step` at ``now``, s) the target's state comes from :class:`TargetEstimator`
+    (the stream extrapolated to ``now``, at most one period past its newest target). The reference
+    is a jerk-driven chain per DOF on the control period: position, velocity and acceleration as
+    the backward differences of the references themselves, so the reference sequence is within
+    the velocity, acceleration and jerk limits by construction. Directly, the jerk of each period
+    is the pole-placed feedback on the error to the target's state (its velocity and acceleration
+    fed forward: no lag on a smooth stream), limited to the jerk limit, with the acceleration and
+    velocity checked against theirs (and the room to brake before the velocity limit). A step that
+    is not within them, or that asks more than ``CATCH_UP_JERK`` times the jerk limit, hands the
+    reference to the generator (ruckig, each DOF on its own, from the reference's state) aimed at
+    the target's state every cycle; once a direct step from where the generator is would be within
+    the jerk limit, direct following resumes from there (position, velocity and acceleration
+    continuous: the same backward differences). The generator always holds the reference's state,
+    so a stop, a hold or a park continues from it.
+
+    A target further from the stream's extrapolation than the velocity limit covers in its spacing
+    is a jump: the estimate restarts from it (no velocity from before the jump, so a jump is
+    approached at rest, without overshoot); so does a target after a gap of ``restart_s``."""
+
+    def __init__(self, generator: MotionGenerator, restart_s: float, window: int = DEFAULT_WINDOW,
+                 bandwidth: float = BANDWIDTH):
+        if not (np.isfinite(bandwidth) and 0 < bandwidth * generator.dt < 1):
+            raise ValueError(f"bandwidth must be in (0, 1/dt) = (0, {1 / generator.dt:g}) rad/s, got {bandwidth!r}")
+        self.gen = generator
+        self.dt = generator.dt
+        self.restart_s = float(restart_s)
+        self.estimator = TargetEstimator(window)
+        self._k = _placement(self.dt, float(bandwidth))
+        self._relative = MotionGenerator(generator.limits, self.dt)     # the catch-up, relative to the target
+        self._hist: list[np.ndarray] = []
+        self.catching_up = True
+        self.catch_ups = 0          # times the catch-up took over
+        self.jumps = 0              # targets taken as a jump
+
+    def add(self, t: float, pose: np.ndarray) -> bool:
+        """One streamed target (cm, rad) that arrived at ``t`` (s); True when it is a jump."""
+        q = np.asarray(pose, float)
+        est, jump = self.estimator, False
+        last = est.last_time
+        if last is not None and t - last > self.restart_s:
+            est.clear()
+        elif len(est) >= 2:
+            gap = max(t - last, est.period())
+            if np.any(np.abs(q - est.state(t).position) > self.gen.limits.velocity * gap):
+                est.clear()
+                jump = True
+                self.jumps += 1
+        est.add(t, q)
+        return jump
+
+    def _target(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lim = self.gen.limits
+        state = self.estimator.state(now)
+        v, a = bounded_state(state.velocity, state.acceleration, lim.velocity, lim.acceleration, lim.jerk)
+        return state.position, v, a
+
+    def _history(self) -> list[np.ndarray]:
+        """The last three references; rebuilt from the generator's state when it moved on its own
+        (a stop, a hold, the envelope's refusal), and then the catch-up takes over."""
+        g = self.gen.pose
+        if len(self._hist) == 3 and np.array_equal(self._hist[-1], g):
+            return self._hist
+        dt, v, a = self.dt, self.gen.velocity, self.gen.acceleration
+        self._hist = [g - 2 * v * dt + 2 * a * dt * dt, g - v * dt + 0.5 * a * dt * dt, g]
+        self.catching_up = True
+        return self._hist
+
+    def step(self, now: float) -> MotionStep:
+        """The reference for the cycle at ``now`` (s): pose (cm, rad) and velocity (cm/s, rad/s).
+        Needs at least one target (:meth:`add`)."""
+        p, vt, at = self._target(now)
+        q2, q1, q0 = self._history()
+        direct = self._direct(p, vt, at, q2, q1, q0, CATCH_UP_JERK if not self.catching_up else 1.0)
+        if direct is None:
+            if not self.catching_up:
+                self.catch_ups += 1
+            self.catching_up = True
+            pose, velocity, acceleration = self._catch_up(p, vt, at)
+        else:
+            self.catching_up = False
+            pose, velocity, acceleration = direct
+        self.gen.set_state(pose, velocity, acceleration)
+        self._hist = [q1, q0, pose]
+        return MotionStep(pose, velocity, self.gen.acceleration, False)
+
+    def _catch_up(self, p, vt, at):
+        """One period of ruckig in the frame that moves with the target's state: from the
+        reference's state relative to the target's to rest relative to it, each DOF on its own,
+        with what the target's own velocity and acceleration leave of the limits. Never away
+        from a target it is behind (a target at rest is approached as any move)."""
+        dt, lim, gen = self.dt, self.gen.limits, self.gen
+        rel = self._relative
+        v_prev, a_prev = vt - at * dt, at                         # the target a period earlier
+        p_prev = p - vt * dt + 0.5 * at * dt * dt
+        room = MotionLimits(lim.velocity - np.abs(vt), lim.acceleration - np.abs(at), lim.jerk)
+        rel.set_target(np.zeros(6), room)
+        rel.set_target_state(np.zeros(6), np.zeros(6), np.zeros(6), independent=True)
+        rel.set_state(gen.pose - p_prev, gen.velocity - v_prev, gen.acceleration - a_prev, within_limits=False)
+        step = rel.step()
+        pose, vel, acc = p + step.pose, vt + step.velocity, at + step.acceleration
+        if np.all(np.abs(vel) <= lim.velocity) and np.all(np.abs(acc) <= lim.acceleration):
+            return pose, vel, acc
+        # The target's own velocity changed under a relative state at the limit: this period from
+        # the reference's own state in the fixed frame (within the limits by construction).
+        gen.set_target_state(p, vt, at, independent=True)
+        step = gen.step()
+        return step.pose, step.velocity, step.acceleration
+
+    def _direct(self, p, vt, at, q2, q1, q0, jerk_factor: float):
+        """The direct step (pose, velocity, acceleration at the new reference) or None when it
+        is not within the limits (or asks more than ``jerk_factor`` times the jerk limit)."""
+        dt, lim = self.dt, self.gen.limits
+        v = (q0 - q1) / dt
+        a = (q0 - 2 * q1 + q2) / (dt * dt)
+        v_free = v + a * dt                                   # the next period without jerk
+        error = np.stack([p - (q0 + v_free * dt), (vt - 0.5 * at * dt) - v_free, at - a])
+        jerk = self._k @ error
+        if np.any(np.abs(jerk) > jerk_factor * lim.jerk):
+            return None
+        jerk = np.clip(jerk, -lim.jerk, lim.jerk)
+        a_new = a + jerk * dt
+        v_new = v + a_new * dt
+        pose = q0 + v_new * dt
+        acc = a_new + jerk * dt                              # at the new reference (a_new is a period earlier)
+        vel = v_new + 0.5 * acc * dt                         # (v_new is half a period earlier)
+        braking = np.where(vel * acc > 0, np.abs(vel) + acc * acc / (2 * lim.jerk), np.abs(vel))
+        if np.any(np.maximum(np.abs(acc), np.abs(a_new)) > lim.acceleration) or \
+                np.any(np.maximum(braking, np.abs(v_new)) > lim.velocity):
+            return None
+        return pose, vel, acc

@@ -55,6 +55,10 @@ class Follower:
         self.xi = inverse_kinematics(GEOM, self.pose) - RETRACTED
         self.statics = StaticsModel.build(CFG, GEOM, Payload())
 
+    def now(self) -> float:
+        """The simulated time of the current cycle, s (a controller's clock in these tests)."""
+        return self.cycle * DT
+
     def step(self, controller, ctx: ControllerContext | None = None):
         self.cycle += 1
         warnings: list[str] = []

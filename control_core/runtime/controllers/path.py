@@ -15,7 +15,7 @@ import numpy as np
 from ...config import Config
 from ...control.laws import Controller
 from ...model.kinematics import Geometry, inverse_kinematics, length_jacobian
-from ...planning.generator import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits
+from ...planning.generator import Envelope, EnvelopeVerdict, MotionGenerator, MotionLimits, MotionStep
 from ..records import pose_to_dict
 from .base import Command, ControllerContext, CycleInput, valves
 
@@ -82,9 +82,18 @@ class MotionPath:
         self.generator.set_target(self.target)
         self.finished = False
 
-    def reference(self, warnings: list[str]) -> np.ndarray:
-        """One cycle: the next admissible reference pose (cm, rad)."""
-        step = self.generator.step()
+    def aim(self, target: np.ndarray) -> None:
+        """The final target is ``target`` (cm, rad), followed by a controller of its own (a stream's
+        follower), the generator not aimed at it."""
+        self.target = np.asarray(target, float).copy()
+        self.waypoints = []
+        self.finished = False
+
+    def reference(self, warnings: list[str], step: MotionStep | None = None) -> np.ndarray:
+        """One cycle: the next admissible reference pose (cm, rad): the generator's next step, or
+        ``step`` (a reference computed elsewhere from the generator's state, e.g. a stream's)."""
+        if step is None:
+            step = self.generator.step()
         # Targets are admitted with the envelope's margin (`admissible`); the generated path
         # between admitted poses is held to the range the on-line check itself allows.
         verdict, lengths = self.envelope.check(step.pose, self.last_lengths, self.path_margin)
@@ -116,11 +125,12 @@ class MotionPath:
         return 0.0 if self.finished else max(0.0, self.generator.duration())
 
 
-def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: CycleInput) -> Command:
-    """One cycle of a motion controller: the path's next pose through the envelope, its link
-    references, the law's gains and the saturated valves (a load-margin fault: valves zero, the
-    fault named, the controller finished)."""
-    pose_cmd = path.reference(inp.warnings)
+def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: CycleInput,
+           step: MotionStep | None = None) -> Command:
+    """One cycle of a motion controller: the path's next pose (or ``step``) through the envelope,
+    its link references, the law's gains and the saturated valves (a load-margin fault: valves
+    zero, the fault named, the controller finished)."""
+    pose_cmd = path.reference(inp.warnings, step)
     r = inverse_kinematics(ctx.geom, pose_cmd) - ctx.retracted
     # With feedforward, ṙ = J(q)·q̇: the generator's pose velocity through the link Jacobian.
     rdot = length_jacobian(ctx.geom, pose_cmd) @ path.velocity if path.feedforward else None

@@ -19,10 +19,12 @@ from __future__ import annotations
 import logging
 import math
 import time
+from typing import Callable
 
 import numpy as np
 
 from ...control.laws import Controller
+from ...planning.stream_follower import StreamFollower
 from ..modes import StreamCounters, hold_due, is_finite_pose, pose_from_config, stream_rate
 from ..states import Event, StateError
 from .base import Command, ControllerContext, CycleInput, LoopController, motion_law, motion_tau
@@ -41,8 +43,10 @@ class StreamController(LoopController):
     kind = "stream"
 
     def __init__(self, ctx: ControllerContext, path: MotionPath, law: Controller, tau: float,
-                 source: str | None, cycle: int):
+                 source: str | None, cycle: int, clock: Callable[[], float] = time.monotonic):
         self.ctx, self.path, self.law, self.tau = ctx, path, law, tau
+        self.clock = clock                      # arrival times and the cycles' "now" (s)
+        self.follower = StreamFollower(path.generator, ctx.cfg.motion.stream_timeout_ms / 1000)
         # A new stream: a new source (the named one, else the first sender) and counts.
         self.counters = StreamCounters(source=source, named=source is not None, last_cycle=cycle)
         self._arrived: float | None = None      # the newest target not yet used by a cycle (monotonic s)
@@ -64,9 +68,12 @@ class StreamController(LoopController):
             self._stop(inp.cycle)
             ctx.notes.append((inp.cycle, f"stream: no target for {m.stream_timeout_ms:g} ms; stopping at the "
                                          f"jerk limits and holding"))
-        cmd = follow(ctx, self.path, self.law, inp)
+        now = self.clock()
+        # Where the stream is now, unless held (the stop, then the hold) or before its first target.
+        step = self.follower.step(now) if not counters.held and len(self.follower.estimator) else None
+        cmd = follow(ctx, self.path, self.law, inp, step)
         if self._arrived is not None:
-            ctx.timing.note_latency(time.monotonic() - self._arrived)
+            ctx.timing.note_latency(self.clock() - self._arrived)
             self._arrived = None
         return cmd
 
@@ -116,8 +123,11 @@ class StreamController(LoopController):
             self.ctx.notes.append((cycle, f"stream target not followed: {verdict.message}"))
             return {"followed": False, "reason": verdict.message}
         counters.held = False
-        self.path.retarget(pose)
-        self._arrived = time.monotonic() if arrived is None else float(arrived)
+        self._arrived = self.clock() if arrived is None else float(arrived)
+        self.path.aim(pose)
+        if self.follower.add(self._arrived, np.asarray(pose, float)):
+            self.ctx.notes.append((cycle, "stream: a jump (a target beyond the velocity limit from the stream's "
+                                          "course); approached from here within the limits"))
         return {"followed": True, "reason": None}
 
     def accept(self, source: str | None) -> str | None:
