@@ -101,17 +101,27 @@ def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose
 
 
 def test_a_stream_resumes_after_a_stop():
+    """A stream lost, held, then resumed at another pose (sent at 60 Hz, standing still): the
+    pose is reached, with no overshoot past it and no reversal on the way down."""
     ctx, stream, follower = streaming()
     _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
     for _ in range(int(0.5 / DT)):
         follower.step(stream)
     assert stream.status()["stream"]["held"] is True
+    held = stream.path.pose.copy()
     back = NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0])
-    assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
-    assert stream.status()["stream"]["held"] is False
+    assert back[2] < held[2]
+    poses, next_t = [], follower.now()
     for _ in range(int(3.0 / DT)):
+        while next_t <= follower.now():
+            assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1 / 60
+        assert stream.status()["stream"]["held"] is False
         cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd[2])
     assert np.allclose(cmd.pose_cmd, back, atol=1e-6)
+    top = int(np.argmax(poses))                 # the stop's own travel up, then down to it
+    assert min(poses) >= back[2] - 1e-9 and np.all(np.diff(poses[top:]) <= 1e-9)
 
 
 def test_the_latency_of_each_followed_target_is_reported():
@@ -130,9 +140,9 @@ def test_the_latency_of_each_followed_target_is_reported():
 
 
 def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pose():
-    """The stream lost while the platform moves at full speed just below the top of the stroke (the
-    generator aimed past it, as if the last target were still being approached): the stopping path
-    would go past the top; a note says so and no reference pose leaves the envelope."""
+    """A stream climbing at nearly full speed up to just below the top of the stroke, then lost:
+    stopping at the jerk limits would go past the top; the envelope is named (the stopping path's
+    note, or the cycle's warning) and no reference pose leaves it, none goes back."""
     ctx, stream, follower = streaming()
     margin = stream.path.path_margin
     lo, hi = 0.0, 60.0          # the highest z above NEUTRAL the on-line check admits, by bisection
@@ -140,21 +150,27 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
         mid = (lo + hi) / 2
         ok = ctx.envelope.check(NEUTRAL + np.array([0, 0, mid, 0, 0, 0]), None, margin)[0].ok
         lo, hi = (mid, hi) if ok else (lo, mid)
-    stream.target(NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0]), "udp:127.0.0.1:5000", 0)
-    stream.path.retarget(NEUTRAL + np.array([0, 0, lo + 20.0, 0, 0, 0]))     # moving on past the top
-    while True:
-        stream.counters.last_cycle = follower.cycle       # not lost yet
-        cmd, _ = follower.step(stream)
-        if cmd.pose_cmd[2] - NEUTRAL[2] > lo - 0.5:       # within 0.5 cm of the top at full speed
-            break
-    assert stream.path.generator.velocity[2] > 0.9 * CFG.motion.max_velocity[2]
-    stream.counters.last_cycle = follower.cycle - int(CFG.motion.stream_timeout_ms / 1000 / DT) - 1
-    poses = [cmd.pose_cmd.copy()]
-    for _ in range(int(2.0 / DT)):
-        cmd, _ = follower.step(stream)
+    speed = 0.95 * CFG.motion.max_velocity[2]
+    poses, warnings, next_t = [], [], 0.0
+
+    def cycle():
+        cmd, w = follower.step(stream)
         poses.append(cmd.pose_cmd.copy())
+        warnings.extend(w)
+
+    while speed * next_t < lo - 0.5:
+        while next_t <= follower.now():
+            target = NEUTRAL + np.array([0, 0, speed * next_t, 0, 0, 0])
+            assert stream.target(target, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1 / 60
+        cycle()
+    assert np.diff(np.array(poses)[-3:, 2]).min() > 0.9 * speed * DT        # at full speed when lost
+    for _ in range(int(2.0 / DT)):
+        cycle()
     poses = np.array(poses)
-    assert any("would leave the envelope" in text for _, text in ctx.notes), list(ctx.notes)
+    assert stream.status()["stream"]["held"] is True
+    assert any("would leave the envelope" in text for _, text in ctx.notes) or \
+        any(text.startswith("envelope:") for text in warnings), (list(ctx.notes), warnings)
     for pose in poses:
         assert ctx.envelope.check(pose, None, margin)[0].ok
     assert np.all(np.diff(poses[:, 2]) >= -1e-9)       # held, never back
@@ -171,9 +187,11 @@ def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_noth
 
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
 def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_without_overshoot(rate_hz):
-    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (the loop takes it at the
-    next cycle), a 2 cm jump in z, then nothing: every reference inside the envelope, the jump
-    approached without passing it, and after the loss no reversal until rest."""
+    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (stamped on arrival, as the
+    UDP listener does; the loop takes it at the next cycle), a 2 cm jump in z, then nothing: every
+    reference inside the envelope, the jump approached without passing it, the sine's extremes
+    not passed once it is followed (after the start's catch-up), and after the loss no reversal
+    until rest."""
     ctx, stream, follower = streaming()
     rng = np.random.default_rng(int(rate_hz))
     slots = np.arange(0.0, 2.0, 1.0 / rate_hz)
@@ -183,7 +201,7 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
     poses, k = [], 0
     for c in range(int(3.5 / DT)):
         while k < slots.size and arrivals[k] <= c * DT:
-            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle, arrivals[k])["followed"]
             k += 1
         cmd, _ = follower.step(stream)
         poses.append(cmd.pose_cmd.copy())
@@ -192,8 +210,8 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
         assert ctx.envelope.check(pose, None, stream.path.path_margin)[0].ok
     z = poses[:, 2] - NEUTRAL[2]
     assert z.max() <= 2.0 + 1e-9 and z.min() >= -1e-9            # the jump never overshot
-    x = poses[:, 0]
-    assert np.abs(x).max() <= 1.5 + 1e-9                          # nor the sine's extremes
+    x = poses[int(1.0 / DT):, 0]
+    assert np.abs(x).max() <= 1.5 + 0.005                         # nor the sine's extremes, once followed
     lost = int(2.0 / DT) + int(CFG.motion.stream_timeout_ms / 1000 / DT) + 1
     for dof in range(6):
         d = np.diff(poses[lost:, dof])

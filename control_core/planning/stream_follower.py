@@ -47,13 +47,15 @@ STATE_MARGIN = 0.95
 @dataclass(frozen=True)
 class TargetState:
     """Where the stream is at ``t`` (s): position (cm, rad), velocity (cm/s, rad/s), acceleration
-    (cm/s², rad/s²); ``extrapolated_s``: how far past the newest target (s, at most one period)."""
+    (cm/s², rad/s²); ``extrapolated_s``: how far past the newest target (s, at most one period);
+    ``late_s``: how long past the newest target ``now`` is (s, not bounded)."""
 
     t: float
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
     extrapolated_s: float
+    late_s: float = 0.0
 
 
 class TargetEstimator:
@@ -90,6 +92,11 @@ class TargetEstimator:
         self._q.append(q)
         self._clock.append(float(t))
 
+    def shift(self, offset: np.ndarray) -> None:
+        """Move every kept target by ``offset`` (6, cm/rad): the stream's course, from a new place."""
+        for q in self._q:
+            q += offset
+
     def period(self) -> float | None:
         """The stream's period, s: the median spacing of the last arrivals (None with fewer than two)."""
         if len(self._clock) >= 2:
@@ -105,7 +112,7 @@ class TargetEstimator:
         q = np.asarray(self._q)
         if len(self._t) == 1:
             zero = np.zeros(q.shape[1])
-            return TargetState(self._t[-1], q[-1].copy(), zero, zero.copy(), 0.0)
+            return TargetState(self._t[-1], q[-1].copy(), zero, zero.copy(), 0.0, max(0.0, now - self._t[-1]))
         times = self.sender_times()
         t = times - times[-1]
         period = self.period()
@@ -120,7 +127,7 @@ class TargetEstimator:
         pos = coef[0] + coef[1] * x + (coef[2] * x * x if degree == 2 else 0.0)
         vel = (coef[1] + (2 * coef[2] * x if degree == 2 else 0.0)) / scale
         acc = (2 * coef[2] / scale ** 2) if degree == 2 else np.zeros(q.shape[1])
-        return TargetState(times[-1] + ahead, pos, vel, acc, ahead)
+        return TargetState(times[-1] + ahead, pos, vel, acc, ahead, max(0.0, now - times[-1]))
 
     def sender_times(self) -> np.ndarray:
         """The kept targets' times (s) on the sender's clock: a sender samples at a steady rate and
@@ -203,8 +210,10 @@ class StreamFollower:
     so a stop, a hold or a park continues from it.
 
     A target further from the stream's extrapolation than the velocity limit covers in its spacing
-    is a jump: the estimate restarts from it (no velocity from before the jump, so a jump is
-    approached at rest, without overshoot); so does a target after a gap of ``restart_s``."""
+    is a jump in the DOFs where it is: their kept targets move by the jump (the stream's course,
+    its velocity and acceleration, continues from the new place: a DOF at rest jumps to rest, and
+    the other DOFs' estimates are untouched), and the catch-up approaches it. A target after a gap
+    of ``restart_s`` restarts the estimate (at rest)."""
 
     def __init__(self, generator: MotionGenerator, restart_s: float, window: int = DEFAULT_WINDOW,
                  bandwidth: float = BANDWIDTH):
@@ -218,8 +227,11 @@ class StreamFollower:
         self._relative = MotionGenerator(generator.limits, self.dt)     # the catch-up, relative to the target
         self._hist: list[np.ndarray] = []
         self.catching_up = True
+        self._caught = False        # the last catch-up step arrived at the stream's state
         self.catch_ups = 0          # times the catch-up took over
         self.jumps = 0              # targets taken as a jump
+        self.braking = False        # stopping while the next datagram is late
+        self.brakes = 0             # times it was late
 
     def add(self, t: float, pose: np.ndarray) -> bool:
         """One streamed target (cm, rad) that arrived at ``t`` (s); True when it is a jump."""
@@ -230,18 +242,15 @@ class StreamFollower:
             est.clear()
         elif len(est) >= 2:
             gap = max(t - last, est.period())
-            if np.any(np.abs(q - est.state(t).position) > self.gen.limits.velocity * gap):
-                est.clear()
+            off = q - est.state(t).position
+            jumped = np.abs(off) > self.gen.limits.velocity * gap
+            if np.any(jumped):
+                est.shift(np.where(jumped, off, 0.0))
                 jump = True
                 self.jumps += 1
         est.add(t, q)
         return jump
 
-    def _target(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        lim = self.gen.limits
-        state = self.estimator.state(now)
-        v, a = bounded_state(state.velocity, state.acceleration, lim.velocity, lim.acceleration, lim.jerk)
-        return state.position, v, a
 
     def _history(self) -> list[np.ndarray]:
         """The last three references; rebuilt from the generator's state when it moved on its own
@@ -249,34 +258,65 @@ class StreamFollower:
         g = self.gen.pose
         if len(self._hist) == 3 and np.array_equal(self._hist[-1], g):
             return self._hist
-        dt, v, a = self.dt, self.gen.velocity, self.gen.acceleration
-        self._hist = [g - 2 * v * dt + 2 * a * dt * dt, g - v * dt + 0.5 * a * dt * dt, g]
-        self.catching_up = True
+        self._hist = self._chain()
+        self.catching_up, self._caught = True, False
         return self._hist
+
+    def _chain(self) -> list[np.ndarray]:
+        """Three references whose backward differences are the generator's state: velocity half a
+        period earlier, acceleration now (q0 − 2·q1 + q2 = a·dt²)."""
+        g, dt, v, a = self.gen.pose, self.dt, self.gen.velocity, self.gen.acceleration
+        return [g - 2 * v * dt + 2 * a * dt * dt, g - v * dt + 0.5 * a * dt * dt, g]
 
     def step(self, now: float) -> MotionStep:
         """The reference for the cycle at ``now`` (s): pose (cm, rad) and velocity (cm/s, rad/s).
         Needs at least one target (:meth:`add`)."""
-        p, vt, at = self._target(now)
+        lim, est = self.gen.limits, self.estimator
+        state = est.state(now)
+        period = est.period()
+        if period is not None and state.late_s > 2 * period + self.dt:
+            return self._brake()
+        p = state.position
+        if self.braking:                    # a target again: the generator aimed at it, off the stop
+            self.gen.set_target(p)
+            self.braking = False
+        vt, at = bounded_state(state.velocity, state.acceleration, lim.velocity, lim.acceleration, lim.jerk)
         q2, q1, q0 = self._history()
-        direct = self._direct(p, vt, at, q2, q1, q0, CATCH_UP_JERK if not self.catching_up else 1.0)
+        # Catching up, the direct following resumes only where ruckig arrived at the stream's state.
+        direct = None if self.catching_up and not self._caught else \
+            self._direct(p, vt, at, q2, q1, q0, CATCH_UP_JERK if not self.catching_up else 1.0)
         if direct is None:
             if not self.catching_up:
                 self.catch_ups += 1
             self.catching_up = True
-            pose, velocity, acceleration = self._catch_up(p, vt, at)
+            pose, velocity, acceleration, self._caught = self._catch_up(p, vt, at)
         else:
             self.catching_up = False
             pose, velocity, acceleration = direct
         self.gen.set_state(pose, velocity, acceleration)
-        self._hist = [q1, q0, pose]
+        # Caught up, the chain continues from ruckig's own state (its velocity and acceleration).
+        self._hist = self._chain() if self.catching_up else [q1, q0, pose]
         return MotionStep(pose, velocity, self.gen.acceleration, False)
+
+    def _brake(self) -> MotionStep:
+        """A datagram is missing (none for two periods and the control period that would have
+        taken it; the state extrapolated one period at most): stop at the jerk limits from the reference's state
+        (:meth:`MotionGenerator.stop`: each DOF on in its direction of travel until rest, never
+        back), until a target arrives; the direct following then resumes from the generator's state."""
+        if not self.braking:
+            self.gen.stop()
+            self.braking = True
+            self.brakes += 1
+        step = self.gen.step()
+        self._hist = []
+        return step
 
     def _catch_up(self, p, vt, at):
         """One period of ruckig in the frame that moves with the target's state: from the
         reference's state relative to the target's to rest relative to it, each DOF on its own,
         with what the target's own velocity and acceleration leave of the limits. Never away
-        from a target it is behind (a target at rest is approached as any move)."""
+        from a target it is behind (a target at rest is approached as any move). Returns the
+        reference's pose, velocity and acceleration, and whether it arrived at the target's state."""
         dt, lim, gen = self.dt, self.gen.limits, self.gen
         rel = self._relative
         v_prev, a_prev = vt - at * dt, at                         # the target a period earlier
@@ -288,12 +328,12 @@ class StreamFollower:
         step = rel.step()
         pose, vel, acc = p + step.pose, vt + step.velocity, at + step.acceleration
         if np.all(np.abs(vel) <= lim.velocity) and np.all(np.abs(acc) <= lim.acceleration):
-            return pose, vel, acc
+            return pose, vel, acc, step.finished
         # The target's own velocity changed under a relative state at the limit: this period from
         # the reference's own state in the fixed frame (within the limits by construction).
         gen.set_target_state(p, vt, at, independent=True)
         step = gen.step()
-        return step.pose, step.velocity, step.acceleration
+        return step.pose, step.velocity, step.acceleration, False
 
     def _direct(self, p, vt, at, q2, q1, q0, jerk_factor: float):
         """The direct step (pose, velocity, acceleration at the new reference) or None when it
