@@ -1,8 +1,9 @@
 """Benchmark: a live pose stream followed by the console, over UDP and over the websocket.
 
-    python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal]
+    python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal] [--payload unbalanced|bare]
 
-Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, engages (neutral pose), starts
+Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, puts the paper's unbalanced payload
+(150 kgf at P_1; PUT /api/payload, the simulated plant carries it) unless --payload bare, engages (neutral pose), starts
 streaming with the computed-force gain, and sends a sum of sines in all six DOF (a few cm and
 degrees, 0.11-0.23 Hz) at --hz for --seconds, first as UDP datagrams (the [stream] text format),
 then as websocket messages on /ws/stream. For each transport it prints the received / limited /
@@ -77,6 +78,18 @@ def sent_link_error(frames, t0: float) -> list[float]:
     return out
 
 
+def put_unbalanced_payload(base: str, token: str) -> None:
+    """The paper's unbalanced payload, 150 kgf at P_1 (Fig. 6), put in force over HTTP."""
+    sys.path.insert(0, str(REPO))
+    from control_core.config import load_config
+    from control_core.model.kinematics import Geometry
+
+    p1 = [float(v) for v in Geometry.from_config(load_config()).P[0]]
+    doc = {"masses": [{"weight_kgf": 150.0, "position_cm": p1}]}
+    httpx.put(base + "/api/payload", json=doc, headers={"Authorization": f"Bearer {token}"},
+              timeout=10).raise_for_status()
+
+
 def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
     end = time.monotonic() + timeout
     while c.get("/api/state").json()["state"] != state:
@@ -130,6 +143,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--hz", type=float, default=60.0)
     ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
+    ap.add_argument("--payload", default="unbalanced", choices=("unbalanced", "bare"))
     args = ap.parse_args()
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,8 +172,10 @@ def main() -> int:
                     break
                 except httpx.TransportError:
                     time.sleep(0.05)
+            if args.payload == "unbalanced":
+                put_unbalanced_payload(base, token)
             load = os.getloadavg()
-            print(f"pose stream, {args.plant} plant, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
+            print(f"pose stream, {args.plant} plant, {args.payload} payload, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
                   f"per transport; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
             for transport in ("udp", "ws"):
                 r = stream_once(base, ws_base, token, udp, transport, args.seconds, args.hz)

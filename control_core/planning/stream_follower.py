@@ -1,25 +1,20 @@
-"""The state of a streamed target: position, velocity and acceleration estimated from the last
-few targets and their arrival times (docs/SPEC.md section 17, "Streamed targets").
+"""Following a stream of poses where it is (docs/SPEC.md section 17, "Following a stream").
 
 A stream of poses (motion cueing at 30-100 Hz) carries positions only. Planning each one to rest
-follows the stream stop-and-go; the generator (:class:`~control_core.planning.generator.MotionGenerator`)
-is given the target's state instead. :class:`TargetEstimator` keeps the last ``window`` targets
-(t_k s, q_k cm/rad) and fits, per degree of freedom, a least-squares parabola (a line with fewer
-than four targets, nothing but the position with one) in time centred on the newest target: the
-fit is robust to the arrival jitter of a loaded sender (±5 ms) and follows any rate, since it uses
-the arrival times themselves, not a nominal period.
+follows the stream stop-and-go, a lag of the order of the controller's τ. :class:`TargetEstimator`
+keeps the last ``window`` targets (t_k s, q_k cm/rad) and fits, per degree of freedom, a
+least-squares parabola (a line with fewer than four targets, nothing but the position with one)
+in time centred on the newest target. The times are the sender's: a sender samples at a steady
+rate and the network adds the jitter (±5 ms), so the arrival times of the last arrivals are
+fitted with a line over their sequence and the targets take their times on it (the arrival
+times themselves while too few, or when the sender changed its rate).
 
 :meth:`TargetEstimator.state` evaluates the fit at a time ``now`` after the newest target, with
-the extrapolation bounded by one stream period (the median spacing of the targets): a late
-datagram is extrapolated at most one period, never further. The velocity and acceleration are
-bounded to what the generator can reach as a target state (:func:`bounded_state`).
-
-Not yet what the stream controller follows: given as a target state each cycle (ruckig's
-position interface, re-planned every cycle, time-synchronised or not), the six-DOF stream lagged
-more than with each target reached at rest, and a generator behind a moving target may first move
-away from it to arrive with the target's velocity. The stream controller keeps the target at rest
-until a follower that beats it is measured; :meth:`MotionGenerator.set_target_state` and this
-estimator are its parts.
+the extrapolation bounded by one stream period: a late datagram is extrapolated at most one
+period, never further. :class:`StreamFollower` turns that state into the reference of each
+control cycle: directly (the stream's velocity and acceleration fed forward, no lag on a smooth
+stream), with ruckig only to catch up (the start, a jump) given the stream's state, and a stop at
+the jerk limits when a datagram is missing.
 
 Pure: numpy only.
 """
@@ -203,11 +198,16 @@ class StreamFollower:
     fed forward: no lag on a smooth stream), limited to the jerk limit, with the acceleration and
     velocity checked against theirs (and the room to brake before the velocity limit). A step that
     is not within them, or that asks more than ``CATCH_UP_JERK`` times the jerk limit, hands the
-    reference to the generator (ruckig, each DOF on its own, from the reference's state) aimed at
-    the target's state every cycle; once a direct step from where the generator is would be within
-    the jerk limit, direct following resumes from there (position, velocity and acceleration
-    continuous: the same backward differences). The generator always holds the reference's state,
-    so a stop, a hold or a park continues from it.
+    reference to the catch-up: ruckig, each DOF on its own, in the frame that moves with the
+    target's state, from the reference's state to the target's, re-planned every cycle; once
+    ruckig has arrived at the target's state and a direct step from there is within the jerk
+    limit, direct following resumes (its chain rebuilt from ruckig's own position, velocity and
+    acceleration). The generator always holds the reference's state, so a stop, a hold or a park
+    continues from it.
+
+    A datagram missing (none for two stream periods and a control period) stops the reference at
+    the jerk limits (ruckig's velocity interface to zero velocity: each DOF on in its direction of
+    travel until rest, never back) until the next target; the catch-up then takes it up again.
 
     A target further from the stream's extrapolation than the velocity limit covers in its spacing
     is a jump in the DOFs where it is: their kept targets move by the jump (the stream's course,
