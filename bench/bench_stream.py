@@ -127,6 +127,9 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
         after = c.get("/api/timing").json()
         frames = [f for f in tel.frames if f["state"] == "streaming"]
         stream = frames[-1]["motion"]["stream"] if frames else {}
+        state = c.get("/api/state").json()
+        if state["state"] != "streaming":
+            raise SystemExit(f"{transport}: the console left streaming during the stream: {json.dumps(state)[:2000]}")
         c.post("/api/stream/stop").raise_for_status()
         if transport != "udp":
             ws.close()

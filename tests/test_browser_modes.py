@@ -43,6 +43,17 @@ def _state(base: str) -> dict:
     return httpx.get(f"{base}/api/state", timeout=5).json()
 
 
+def _motion(base: str, timeout: float = 5.0) -> dict | None:
+    """The motion status of the first telemetry frame that has one (None within ``timeout`` s)."""
+    with ws_client.connect(base.replace("http", "ws") + "/ws/telemetry", open_timeout=5) as ws:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            frame = json.loads(ws.recv(timeout=5))
+            if frame.get("motion"):
+                return frame["motion"]
+    return None
+
+
 def _ready(base: str) -> str:
     """Leave the console in a state where the mode commands are allowed (idle, done, parked,
     holding), whatever an earlier test left."""
@@ -254,8 +265,13 @@ def test_stream_status_while_streaming(modes, browser_console):
     page.check("[data-testid=ctl-computed]")
     page.wait_for_function("!document.getElementById('stream-start-btn').disabled", timeout=10000)
     assert page.inner_text("[data-testid=stream-ctl]") == "computed force τ"
+    assert page.is_checked("[data-testid=modes-ff]")         # feedforward on by default
+    page.uncheck("[data-testid=modes-ff]")                   # this stream with the paper's law
     page.click("[data-testid=stream-start-btn]")
     d.wait_state("streaming", timeout_ms=10000)
+    motion = _motion(browser_console)
+    assert motion is not None and motion["kind"] == "stream" and motion["feedforward"] is False
+    page.check("[data-testid=modes-ff]")
     assert page.locator("[data-testid=stream-stop-btn]").is_enabled()
     assert page.locator("[data-testid=park-btn]").is_disabled()
     assert "the console is streaming" in page.inner_text("[data-testid=modes-why]")
@@ -274,6 +290,7 @@ def test_stream_status_while_streaming(modes, browser_console):
         assert rate.endswith(" Hz") and float(rate.split()[0]) > 20, rate
         assert page.inner_text("[data-testid=stream-limited]") == "0"
         assert page.inner_text("[data-testid=stream-dropped]") == "0"
+        page.wait_for_function("document.getElementById('stream-latency').textContent.endsWith(' ms')", timeout=5000)
         phase = page.inner_text("[data-testid=state-phase]")
         assert "ws:127.0.0.1:" in phase and " Hz" in phase, phase
         _no_side_scroll(page)

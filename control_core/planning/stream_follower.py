@@ -293,7 +293,8 @@ class StreamFollower:
         else:
             self.catching_up = False
             pose, velocity, acceleration = direct
-        self.gen.set_state(pose, velocity, acceleration)
+        # A catch-up step is within the limits (checked) or ruckig's own (within them but for its rounding).
+        self.gen.set_state(pose, velocity, acceleration, within_limits=not self.catching_up)
         # Caught up, the chain continues from ruckig's own state (its velocity and acceleration).
         self._hist = self._chain() if self.catching_up else [q1, q0, pose]
         return MotionStep(pose, velocity, self.gen.acceleration, False)
@@ -327,7 +328,7 @@ class StreamFollower:
         rel.set_state(gen.pose - p_prev, gen.velocity - v_prev, gen.acceleration - a_prev, within_limits=False)
         step = rel.step()
         pose, vel, acc = p + step.pose, vt + step.velocity, at + step.acceleration
-        if np.all(np.abs(vel) <= lim.velocity) and np.all(np.abs(acc) <= lim.acceleration):
+        if self._within(vel, acc):
             return pose, vel, acc, step.finished
         # The target's own velocity changed under a relative state at the limit: this period from
         # the reference's own state in the fixed frame (within the limits by construction).
@@ -352,8 +353,14 @@ class StreamFollower:
         pose = q0 + v_new * dt
         acc = a_new + jerk * dt                              # at the new reference (a_new is a period earlier)
         vel = v_new + 0.5 * acc * dt                         # (v_new is half a period earlier)
-        braking = np.where(vel * acc > 0, np.abs(vel) + acc * acc / (2 * lim.jerk), np.abs(vel))
-        if np.any(np.maximum(np.abs(acc), np.abs(a_new)) > lim.acceleration) or \
-                np.any(np.maximum(braking, np.abs(v_new)) > lim.velocity):
+        if np.any(np.abs(a_new) > lim.acceleration) or np.any(np.abs(v_new) > lim.velocity) or \
+                not self._within(vel, acc):
             return None
         return pose, vel, acc
+
+    def _within(self, vel: np.ndarray, acc: np.ndarray) -> bool:
+        """Velocity and acceleration within their limits, and the velocity limit not passed while
+        the acceleration is brought to zero at the jerk limit (|v| + a²/(2·j) when a pushes v on)."""
+        lim = self.gen.limits
+        braking = np.where(vel * acc > 0, np.abs(vel) + acc * acc / (2 * lim.jerk), np.abs(vel))
+        return bool(np.all(np.abs(acc) <= lim.acceleration) and np.all(braking <= lim.velocity))

@@ -241,7 +241,7 @@ export function updateMotion(frame) {
   box.dataset.held = String(!!s?.held);
   if (!s) {
     setText("stream-source", frame?.state === "streaming" ? "waiting for targets" : "not streaming");
-    for (const id of ["stream-rate", "stream-received", "stream-limited", "stream-dropped"]) setText(id, "—");
+    for (const id of ["stream-rate", "stream-received", "stream-limited", "stream-dropped", "stream-latency"]) setText(id, "—");
     setText("stream-held", "");
     return;
   }
@@ -250,6 +250,7 @@ export function updateMotion(frame) {
   setText("stream-received", String(s.received));
   setText("stream-limited", String(s.limited));
   setText("stream-dropped", String(s.dropped));
+  setText("stream-latency", Number.isFinite(s.latency_ms_p99) ? `${fmtNum(s.latency_ms_p99, 1)} ms` : "—");
   const timeout = app.cfg?.motion?.stream_timeout_ms;
   setText("stream-held", s.held ? `HELD — no target for ${Number.isFinite(timeout) ? `${fmtPlain(timeout)} ms` : "the stream timeout"}: holding in place` : "following");
 }
@@ -265,8 +266,9 @@ export function wireModes() {
     $(`move-${f.key}`).addEventListener("input", () => { dirty = true; renderEnvelope(); });
   }
   $("move-current").addEventListener("click", () => { dirty = false; fillPose(app.lastFrame?.pose); });
-  $("park-btn").addEventListener("click", async () => { if (await command("Park", "/api/park")) dirty = false; });
-  $("engage-btn").addEventListener("click", async () => { if (await command("Engage", "/api/engage")) dirty = false; });
+  const feedforward = () => ({ feedforward: $("modes-ff").checked });
+  $("park-btn").addEventListener("click", async () => { if (await command("Park", "/api/park", feedforward())) dirty = false; });
+  $("engage-btn").addEventListener("click", async () => { if (await command("Engage", "/api/engage", feedforward())) dirty = false; });
   $("move-btn").addEventListener("click", async () => {
     const pose = enteredPose();
     const bad = poseFields().find((f) => !Number.isFinite(pose[f.key]));
@@ -276,13 +278,13 @@ export function wireModes() {
       showMsg("modes-msg", `Move: speed ${fmtPlain(speed)} refused: the speed scale must be above 0 and at most 1 (a fraction of the velocity limits). Nothing was sent.`, false);
       return;
     }
-    const res = await command("Move", "/api/move", { pose, speed_scale: speed });
+    const res = await command("Move", "/api/move", { pose, speed_scale: speed, ...feedforward() });
     if (res) dirty = true;   // keep the target shown while the platform moves to it
   });
   $("stream-start-btn").addEventListener("click", () => {
     const c = controllerChoice();
     if (c.err) { showMsg("modes-msg", `Start stream: ${c.err}`, false); return; }
-    command("Start stream", "/api/stream/start", c.body);
+    command("Start stream", "/api/stream/start", { ...c.body, ...feedforward() });
   });
   $("stream-stop-btn").addEventListener("click", () => command("Stop stream", "/api/stream/stop"));
   for (const node of document.querySelectorAll("input[name=controller], #gain-input")) node.addEventListener("input", updateModes);
