@@ -9,7 +9,8 @@ degrees, 0.11-0.23 Hz) at --hz for --seconds, first as UDP datagrams (the [strea
 then as websocket messages on /ws/stream. For each transport it prints the received / limited /
 dropped counts, the link tracking error |ξ_i − r_i| (p50, p99, max, cm) from the telemetry
 frames, the link error against the pose sent |ξ_i − l_i(pose sent at the frame's arrival)| (p50,
-p99, cm; includes the telemetry's own delay), the console's stream latency (arrival → the cycle
+p99, cm; includes the telemetry's own delay; and at the frame's own control cycle, without it),
+the console's stream latency (arrival → the cycle
 that uses it, p50/p99 ms, motion.stream) and the loop's overruns and jitter p99 during the stream
 (GET /api/timing), with the load average.
 """
@@ -61,8 +62,11 @@ class Telemetry(threading.Thread):
                 self.frames.append(frame)
 
 
-def sent_link_error(frames, t0: float) -> list[float]:
-    """max_i |ξ_i − (l_i − retracted)| of the pose sent at each frame's arrival, cm."""
+def sent_link_error(frames, t0: float, period_s: float | None = None) -> list[float]:
+    """max_i |ξ_i − (l_i − retracted)| of the pose sent at each frame's arrival, cm; with
+    ``period_s``, of the pose sent at the frame's own control cycle instead (its cycle number ×
+    the period, on the bench's clock by the least delay any frame arrived with: the telemetry's
+    own delay left out)."""
     sys.path.insert(0, str(REPO))
     from control_core.config import load_config
     from control_core.model.kinematics import Geometry, inverse_kinematics
@@ -70,8 +74,12 @@ def sent_link_error(frames, t0: float) -> list[float]:
     cfg = load_config()
     geom = Geometry.from_config(cfg)
     out = []
+    offset = None
+    if period_s is not None:
+        offset = min(f["_arrived"] - f["cycle"] * period_s for f in frames if f.get("cycle") is not None)
     for f in frames:
-        pose = sines(f["_arrived"] - t0)
+        at = f["_arrived"] if offset is None or f.get("cycle") is None else offset + f["cycle"] * period_s
+        pose = sines(at - t0)
         q = [*pose[:3], *(math.radians(v) for v in pose[3:])]
         ext = inverse_kinematics(geom, q) - cfg.links.retracted_length_cm
         out.append(max(abs(x - e) for x, e in zip(f["xi"], ext.tolist())))
@@ -135,8 +143,10 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
             ws.close()
     errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in frames[int(len(frames) * 0.05):]]
     sent = sent_link_error(frames[int(len(frames) * 0.05):], t0)
+    at_cycle = sent_link_error(frames[int(len(frames) * 0.05):], t0, before["period_ms"] / 1000)
     return {"sent": n, "stream": stream, "frames": len(frames), "err_p50": pct(errors, 50),
             "sent_p50": pct(sent, 50), "sent_p99": pct(sent, 99),
+            "cycle_p50": pct(at_cycle, 50), "cycle_p99": pct(at_cycle, 99),
             "err_p99": pct(errors, 99), "err_max": max(errors) if errors else math.nan,
             "overruns": after["overruns"] - before["overruns"], "jitter_ms_p99": after["jitter_ms_p99"]}
 
@@ -187,7 +197,8 @@ def main() -> int:
                       f"dropped {s.get('dropped')}, rate {s.get('rate_hz', 0):.1f} Hz; link tracking error "
                       f"p50 {r['err_p50']:.3f} cm, p99 {r['err_p99']:.3f} cm, max {r['err_max']:.3f} cm "
                       f"({r['frames']} frames); against the pose sent p50 {r['sent_p50']:.3f} cm, p99 "
-                      f"{r['sent_p99']:.3f} cm; latency p50 {s.get('latency_ms_p50') or math.nan:.2f} ms, p99 "
+                      f"{r['sent_p99']:.3f} cm (at the frame's cycle p50 {r['cycle_p50']:.3f} cm, p99 "
+                      f"{r['cycle_p99']:.3f} cm); latency p50 {s.get('latency_ms_p50') or math.nan:.2f} ms, p99 "
                       f"{s.get('latency_ms_p99') or math.nan:.2f} ms; overruns {r['overruns']}, "
                       f"jitter p99 {r['jitter_ms_p99']:.2f} ms")
         finally:

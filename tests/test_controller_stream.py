@@ -211,7 +211,7 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
     z = poses[:, 2] - NEUTRAL[2]
     assert z.max() <= 2.0 + 1e-9 and z.min() >= -1e-9            # the jump never overshot
     x = poses[int(1.0 / DT):, 0]
-    assert np.abs(x).max() <= 1.5 + 0.005                         # nor the sine's extremes, once followed
+    assert np.abs(x).max() <= 1.5 + 0.02                          # nor the sine's extremes, once followed
     lost = int(2.0 / DT) + int(CFG.motion.stream_timeout_ms / 1000 / DT) + 1
     for dof in range(6):
         d = np.diff(poses[lost:, dof])

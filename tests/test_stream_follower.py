@@ -45,7 +45,7 @@ def test_velocity_and_acceleration_of_a_parabola_at_any_rate(rate_hz):
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
 def test_a_parabola_sampled_on_the_senders_clock_and_arriving_with_jitter(rate_hz):
     """The sender samples at its steady rate; the arrivals carry ±5 ms of jitter: on the sender's
-    clock fitted to the arrivals, the state is that of the parabola at the fitted time (its
+    clock fitted to the arrivals (at the least delayed one), the state is that of the parabola at the fitted time (its
     acceleration within a few % of the limit), where the arrival times alone would make the
     acceleration noise of the order of the limit itself."""
     arrivals = jittered_stream(rate_hz, 40, seed=5)
@@ -53,7 +53,7 @@ def test_a_parabola_sampled_on_the_senders_clock_and_arriving_with_jitter(rate_h
     for k, t in enumerate(arrivals):
         est.add(t, pose_at(k / rate_hz))
     state = est.state(est.last_time)
-    offset = np.mean(arrivals - np.arange(40) / rate_hz)       # the mean delay: the clock is the arrivals'
+    offset = np.min(arrivals - np.arange(40) / rate_hz)        # the least delay: the clock is the arrivals'
     sender_t = state.t - offset
     assert np.allclose(state.position, pose_at(sender_t), atol=0.003 * np.abs(V0).max())
     assert np.allclose(state.velocity, V0 + A0 * sender_t, atol=0.05 * np.abs(V0).max())
@@ -63,6 +63,25 @@ def test_a_parabola_sampled_on_the_senders_clock_and_arriving_with_jitter(rate_h
     for k, t in enumerate(arrivals):
         raw.add(t, pose_at(k / rate_hz))
     assert np.max(np.abs(raw.state(raw.last_time).acceleration - A0) / LIMITS.acceleration) > 0.1
+
+
+def test_a_burst_after_a_stalled_receiver_keeps_the_senders_clock():
+    """60 Hz sent steadily; the receiver stalls 50 ms and then reads the three datagrams it missed
+    within a millisecond (as a loaded host does): their times stay on the sender's clock, so the
+    velocity is that of the stream, where the arrival times would put it off by a third or more."""
+    sent = np.arange(40) / 60.0
+    arrivals = sent.copy()
+    arrivals[30:33] = sent[32] + np.array([0.0, 0.0005, 0.001])     # 30 and 31 late, read with 32
+    est = TargetEstimator()
+    for t_sent, t in zip(sent[:33], arrivals[:33]):
+        est.add(t, pose_at(t_sent))
+    state = est.state(est.last_time)
+    assert np.allclose(state.velocity, V0 + A0 * sent[32], atol=0.02 * np.abs(V0).max())
+    raw = TargetEstimator(window=5)
+    raw._clock = raw._clock.__class__(maxlen=1)                 # the arrival times alone, for comparison
+    for t_sent, t in zip(sent[:33], arrivals[:33]):
+        raw.add(t, pose_at(t_sent))
+    assert np.max(np.abs(raw.state(raw.last_time).velocity - (V0 + A0 * sent[32])) / np.abs(V0).max()) > 0.3
 
 
 def test_a_sender_that_changes_its_rate_falls_back_to_the_arrival_times():

@@ -35,6 +35,8 @@ DEFAULT_WINDOW = 5
 #: Arrivals the sender's clock is fitted over, and the fewest it is fitted with.
 CLOCK_WINDOW = 32
 CLOCK_FROM = 8
+#: Spacings that, all off the median by more than a factor of two, show a new sending rate.
+RATE_CHANGE = 4
 #: A target state's velocity and acceleration stay within this fraction of the limits.
 STATE_MARGIN = 0.95
 
@@ -125,29 +127,31 @@ class TargetEstimator:
         return TargetState(times[-1] + ahead, pos, vel, acc, ahead, max(0.0, now - times[-1]))
 
     def sender_times(self) -> np.ndarray:
-        """The kept targets' times (s) on the sender's clock: a sender samples at a steady rate and
-        the network and the host add the jitter, so the arrival times of the last ``CLOCK_WINDOW``
-        targets are fitted with a line over their sequence (a gap of more than 2.5 periods counted
-        as the datagrams lost in it; a shorter one is jitter), and the kept targets take their times on that line. With
-        fewer than ``CLOCK_FROM`` arrivals, or an arrival more than one period off the line (the
-        sender changed its rate or paused), the arrival times themselves (and the clock's fit
-        restarts from the newest target)."""
+        """The kept targets' times (s) on the sender's clock. A sender samples at a steady rate; the
+        network and the host only ever delay a datagram (jitter, and bursts after a stalled
+        receiver). So the arrival times of the last ``CLOCK_WINDOW`` targets are fitted with a line
+        over their sequence, moved down to the least delayed arrival (no target sent after it
+        arrived), and the kept targets take their times on that line. With fewer than
+        ``CLOCK_FROM`` arrivals, the arrival times themselves; when the last ``RATE_CHANGE``
+        spacings are all more than twice or less than half the median (the sender changed its
+        rate), the arrival times too, and the clock's fit restarts from the newest target."""
         n = len(self._t)
         arrivals = np.asarray(self._clock)
         if len(arrivals) < CLOCK_FROM:
             return np.asarray(self._t)
         gaps = np.diff(arrivals)
         period = float(np.median(gaps))
-        if not period > 0:
-            return np.asarray(self._t)
-        seq = np.concatenate([[0.0], np.cumsum(np.where(gaps > 2.5 * period, np.rint(gaps / period), 1.0))])
-        basis = np.vander(seq - seq[-1], 2, increasing=True)
-        coef, *_ = np.linalg.lstsq(basis, arrivals - arrivals[-1], rcond=None)
-        fitted = basis @ coef
-        if np.max(np.abs(fitted - (arrivals - arrivals[-1]))) > period:
+        recent = gaps[-RATE_CHANGE:]
+        if not period > 0 or np.all(recent > 2 * period) or np.all(recent < 0.5 * period):
             while len(self._clock) > 1:
                 self._clock.popleft()
             return np.asarray(self._t)
+        seq = np.arange(len(arrivals), dtype=float) - (len(arrivals) - 1)
+        basis = np.vander(seq, 2, increasing=True)
+        rel = arrivals - arrivals[-1]
+        coef, *_ = np.linalg.lstsq(basis, rel, rcond=None)
+        fitted = basis @ coef
+        fitted -= max(0.0, float(np.max(fitted - rel)))
         return fitted[-n:] + arrivals[-1]
 
 
