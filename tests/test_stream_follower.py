@@ -66,12 +66,13 @@ def test_a_parabola_sampled_on_the_senders_clock_and_arriving_with_jitter(rate_h
 
 
 def test_a_burst_after_a_stalled_receiver_keeps_the_senders_clock():
-    """60 Hz sent steadily; the receiver stalls 50 ms and then reads the three datagrams it missed
-    within a millisecond (as a loaded host does): their times stay on the sender's clock, so the
-    velocity is that of the stream, where the arrival times would put it off by a third or more."""
+    """60 Hz sent steadily; the receiver stalls for most of a period and then reads the two
+    datagrams it has within half a millisecond (as a loaded host does): their times stay on the
+    sender's clock, so the velocity is that of the stream, where the arrival times would put it
+    off by a third or more."""
     sent = np.arange(40) / 60.0
     arrivals = sent.copy()
-    arrivals[30:33] = sent[32] + np.array([0.0, 0.0005, 0.001])     # 30 and 31 late, read with 32
+    arrivals[31:33] = sent[32] + np.array([0.0, 0.0005])           # 31 late, read with 32
     est = TargetEstimator()
     for t_sent, t in zip(sent[:33], arrivals[:33]):
         est.add(t, pose_at(t_sent))

@@ -30,8 +30,10 @@ from .generator import MotionGenerator, MotionLimits, MotionStep
 __all__ = ["TargetEstimator", "TargetState", "StreamFollower", "bounded_state", "DEFAULT_WINDOW", "STATE_MARGIN",
            "BANDWIDTH", "CATCH_UP_JERK"]
 
-#: Targets the fit uses (the newest last).
-DEFAULT_WINDOW = 5
+#: Targets kept (the newest last); the fit uses those of the last ``WINDOW_S``, ``MIN_FIT`` at least.
+DEFAULT_WINDOW = 12
+WINDOW_S = 0.2
+MIN_FIT = 5
 #: Arrivals the sender's clock is fitted over, and the fewest it is fitted with.
 CLOCK_WINDOW = 32
 CLOCK_FROM = 8
@@ -112,6 +114,8 @@ class TargetEstimator:
             return TargetState(self._t[-1], q[-1].copy(), zero, zero.copy(), 0.0, max(0.0, now - self._t[-1]))
         times = self.sender_times()
         t = times - times[-1]
+        keep = max(MIN_FIT, int(np.count_nonzero(t >= -WINDOW_S)))      # the last WINDOW_S, MIN_FIT at least
+        t, q = t[-keep:], q[-keep:]
         period = self.period()
         ahead = min(max(0.0, now - times[-1]), period)
         degree = 2 if len(t) >= self.parabola_from else 1
@@ -132,7 +136,9 @@ class TargetEstimator:
         receiver). So the arrival times of the last ``CLOCK_WINDOW`` targets are fitted with a line
         over their sequence, moved down to the least delayed arrival (no target sent after it
         arrived), and the kept targets take their times on that line. With fewer than
-        ``CLOCK_FROM`` arrivals, the arrival times themselves; when the last ``RATE_CHANGE``
+        ``CLOCK_FROM`` arrivals, or an arrival more than a period off the line (a sender whose own
+        sending times wander, e.g. on a loaded host, or a receiver stalled that long), the arrival
+        times themselves; when the last ``RATE_CHANGE``
         spacings are all more than twice or less than half the median (the sender changed its
         rate), the arrival times too, and the clock's fit restarts from the newest target."""
         n = len(self._t)
@@ -151,6 +157,8 @@ class TargetEstimator:
         rel = arrivals - arrivals[-1]
         coef, *_ = np.linalg.lstsq(basis, rel, rcond=None)
         fitted = basis @ coef
+        if np.max(np.abs(fitted - rel)) > period:       # not a steady sender (or a long stall): arrival times
+            return np.asarray(self._t)
         fitted -= max(0.0, float(np.max(fitted - rel)))
         return fitted[-n:] + arrivals[-1]
 
@@ -368,3 +376,6 @@ class StreamFollower:
         lim = self.gen.limits
         braking = np.where(vel * acc > 0, np.abs(vel) + acc * acc / (2 * lim.jerk), np.abs(vel))
         return bool(np.all(np.abs(acc) <= lim.acceleration) and np.all(braking <= lim.velocity))
+
+
+
