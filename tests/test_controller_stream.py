@@ -102,7 +102,7 @@ def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose
 
 def test_a_stream_resumes_after_a_stop():
     """A stream lost, held, then resumed at another pose (sent at 60 Hz, standing still): the
-    pose is reached, with no overshoot past it and no reversal on the way down."""
+    pose is reached, with no overshoot past it and no reversal on the way down (beyond 10 µm)."""
     ctx, stream, follower = streaming()
     _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
     for _ in range(int(0.5 / DT)):
@@ -121,7 +121,8 @@ def test_a_stream_resumes_after_a_stop():
         poses.append(cmd.pose_cmd[2])
     assert np.allclose(cmd.pose_cmd, back, atol=1e-6)
     top = int(np.argmax(poses))                 # the stop's own travel up, then down to it
-    assert min(poses) >= back[2] - 1e-9 and np.all(np.diff(poses[top:]) <= 1e-9)
+    settle = 0.001                              # cm: what the catch-up leaves to the direct law
+    assert min(poses) >= back[2] - settle and np.all(np.diff(poses[top:]) <= settle)
 
 
 def test_the_latency_of_each_followed_target_is_reported():

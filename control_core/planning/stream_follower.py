@@ -67,6 +67,7 @@ class TargetEstimator:
         self._t: deque[float] = deque(maxlen=window)
         self._q: deque[np.ndarray] = deque(maxlen=window)
         self._clock: deque[float] = deque(maxlen=max(window, CLOCK_WINDOW))   # arrivals, for the sender's clock
+        self._fit: tuple | None = None
 
     def __len__(self) -> int:
         return len(self._t)
@@ -75,6 +76,7 @@ class TargetEstimator:
         self._t.clear()
         self._q.clear()
         self._clock.clear()
+        self._fit = None
 
     @property
     def last_time(self) -> float | None:
@@ -84,6 +86,7 @@ class TargetEstimator:
         """One target ``pose`` (6, cm/rad) that arrived at ``t`` (s). A time not after the newest
         one (a duplicate stamp, a clock step back) replaces the newest target's pose."""
         q = np.asarray(pose, float).copy()
+        self._fit = None
         if self._t and not t > self._t[-1]:
             self._q[-1] = q
             return
@@ -95,9 +98,12 @@ class TargetEstimator:
         """Move every kept target by ``offset`` (6, cm/rad): the stream's course, from a new place."""
         for q in self._q:
             q += offset
+        self._fit = None
 
     def period(self) -> float | None:
         """The stream's period, s: the median spacing of the last arrivals (None with fewer than two)."""
+        if self._fit is not None:
+            return self._fit[1]
         if len(self._clock) >= 2:
             return float(np.median(np.diff(np.asarray(self._clock))))
         if len(self._t) < 2:
@@ -112,23 +118,30 @@ class TargetEstimator:
         if len(self._t) == 1:
             zero = np.zeros(q.shape[1])
             return TargetState(self._t[-1], q[-1].copy(), zero, zero.copy(), 0.0, max(0.0, now - self._t[-1]))
+        if self._fit is None:       # fitted once per target; each cycle only evaluates it
+            self._fit = self._fitted(q)
+        newest, period, scale, degree, coef = self._fit
+        ahead = min(max(0.0, now - newest), period)
+        x = ahead / scale
+        pos = coef[0] + coef[1] * x + (coef[2] * x * x if degree == 2 else 0.0)
+        vel = (coef[1] + (2 * coef[2] * x if degree == 2 else 0.0)) / scale
+        acc = (2 * coef[2] / scale ** 2) if degree == 2 else np.zeros(q.shape[1])
+        return TargetState(newest + ahead, pos, vel, acc, ahead, max(0.0, now - newest))
+
+    def _fitted(self, q: np.ndarray) -> tuple:
+        """The fit of the kept targets ``q`` (n, 6): the newest target's time (s), the period (s),
+        the time scale, the degree and the coefficients (degree + 1, 6)."""
         times = self.sender_times()
         t = times - times[-1]
         keep = max(MIN_FIT, int(np.count_nonzero(t >= -WINDOW_S)))      # the last WINDOW_S, MIN_FIT at least
         t, q = t[-keep:], q[-keep:]
         period = self.period()
-        ahead = min(max(0.0, now - times[-1]), period)
         degree = 2 if len(t) >= self.parabola_from else 1
         # Scaled time (the newest target at 0, one period per unit) keeps the normal equations well conditioned.
         scale = period if period and period > 0 else 1.0
-        s = t / scale
-        basis = np.vander(s, degree + 1, increasing=True)             # 1, s, s²
+        basis = np.vander(t / scale, degree + 1, increasing=True)     # 1, s, s²
         coef, *_ = np.linalg.lstsq(basis, q, rcond=None)              # (degree + 1, 6)
-        x = ahead / scale
-        pos = coef[0] + coef[1] * x + (coef[2] * x * x if degree == 2 else 0.0)
-        vel = (coef[1] + (2 * coef[2] * x if degree == 2 else 0.0)) / scale
-        acc = (2 * coef[2] / scale ** 2) if degree == 2 else np.zeros(q.shape[1])
-        return TargetState(times[-1] + ahead, pos, vel, acc, ahead, max(0.0, now - times[-1]))
+        return float(times[-1]), period, scale, degree, coef
 
     def sender_times(self) -> np.ndarray:
         """The kept targets' times (s) on the sender's clock. A sender samples at a steady rate; the
@@ -183,6 +196,9 @@ BANDWIDTH = 12.0
 #: start, a stream faster than the limits) goes to the catch-up; the direct steps in between are
 #: held to the jerk limit. The catch-up hands back once a direct step is within the jerk limit.
 CATCH_UP_JERK = 4.0
+#: The catch-up has arrived at the stream's state when ruckig has at most this long left, s (a
+#: stream's own jerk keeps re-planning it, so it may never finish exactly).
+CAUGHT_UP_S = 0.02
 
 
 def _placement(dt: float, bandwidth: float) -> np.ndarray:
@@ -341,7 +357,7 @@ class StreamFollower:
         step = rel.step()
         pose, vel, acc = p + step.pose, vt + step.velocity, at + step.acceleration
         if self._within(vel, acc):
-            return pose, vel, acc, step.finished
+            return pose, vel, acc, step.finished or rel.duration() - dt <= CAUGHT_UP_S
         # The target's own velocity changed under a relative state at the limit: this period from
         # the reference's own state in the fixed frame (within the limits by construction).
         gen.set_target_state(p, vt, at, independent=True)
