@@ -109,6 +109,10 @@ def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
 def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: str, seconds: float, hz: float) -> dict:
     headers = {"Authorization": f"Bearer {token}"}
     with httpx.Client(base_url=base, headers=headers, timeout=10) as c:
+        state = c.get("/api/state").json()
+        if state["state"] == "halted":      # said, then reset: the next transport is measured all the same
+            print(f"  (halted before {transport}: {state.get('halt_reason')}; reset)")
+            c.post("/api/halt/reset").raise_for_status()
         if c.get("/api/state").json()["state"] != "holding":
             c.post("/api/engage").raise_for_status()
             wait_state(c, "holding", 60)
