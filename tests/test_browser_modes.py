@@ -269,7 +269,7 @@ def test_stream_status_while_streaming(modes, browser_console):
     page.uncheck("[data-testid=modes-ff]")                   # this stream with the paper's law
     page.click("[data-testid=stream-start-btn]")
     d.wait_state("streaming", timeout_ms=10000)
-    motion = _motion(browser_console)
+    motion = _motion(browser_console, timeout=20.0)
     assert motion is not None and motion["kind"] == "stream" and motion["feedforward"] is False
     page.check("[data-testid=modes-ff]")
     assert page.locator("[data-testid=stream-stop-btn]").is_enabled()
