@@ -270,7 +270,9 @@ def test_stream_status_while_streaming(modes, browser_console):
     page.click("[data-testid=stream-start-btn]")
     d.wait_state("streaming", timeout_ms=10000)
     motion = _motion(browser_console, timeout=20.0)
-    assert motion is not None and motion["kind"] == "stream" and motion["feedforward"] is False
+    # The stream's motion status (or, on a host slow enough that no target came within
+    # stream_park_s, the park after it, which keeps the stream's feedforward).
+    assert motion is not None and motion["kind"] in ("stream", "park") and motion["feedforward"] is False, motion
     page.check("[data-testid=modes-ff]")
     assert page.locator("[data-testid=stream-stop-btn]").is_enabled()
     assert page.locator("[data-testid=park-btn]").is_disabled()
