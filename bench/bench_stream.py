@@ -1,14 +1,16 @@
 """Benchmark: a live pose stream followed by the console, over UDP and over the websocket.
 
-    python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal]
+    python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal] [--payload unbalanced|bare]
 
-Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, engages (neutral pose), starts
+Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, puts the paper's unbalanced payload
+(150 kgf at P_1; PUT /api/payload, the simulated plant carries it) unless --payload bare, engages (neutral pose), starts
 streaming with the computed-force gain, and sends a sum of sines in all six DOF (a few cm and
 degrees, 0.11-0.23 Hz) at --hz for --seconds, first as UDP datagrams (the [stream] text format),
 then as websocket messages on /ws/stream. For each transport it prints the received / limited /
 dropped counts, the link tracking error |ξ_i − r_i| (p50, p99, max, cm) from the telemetry
 frames, the link error against the pose sent |ξ_i − l_i(pose sent at the frame's arrival)| (p50,
-p99, cm; includes the telemetry's own delay), the console's stream latency (arrival → the cycle
+p99, cm; includes the telemetry's own delay; and at the frame's own control cycle, without it),
+the console's stream latency (arrival → the cycle
 that uses it, p50/p99 ms, motion.stream) and the loop's overruns and jitter p99 during the stream
 (GET /api/timing), with the load average.
 """
@@ -60,8 +62,11 @@ class Telemetry(threading.Thread):
                 self.frames.append(frame)
 
 
-def sent_link_error(frames, t0: float) -> list[float]:
-    """max_i |ξ_i − (l_i − retracted)| of the pose sent at each frame's arrival, cm."""
+def sent_link_error(frames, t0: float, period_s: float | None = None) -> list[float]:
+    """max_i |ξ_i − (l_i − retracted)| of the pose sent at each frame's arrival, cm; with
+    ``period_s``, of the pose sent at the frame's own control cycle instead (its cycle number ×
+    the period, on the bench's clock by the least delay any frame arrived with: the telemetry's
+    own delay left out)."""
     sys.path.insert(0, str(REPO))
     from control_core.config import load_config
     from control_core.model.kinematics import Geometry, inverse_kinematics
@@ -69,12 +74,28 @@ def sent_link_error(frames, t0: float) -> list[float]:
     cfg = load_config()
     geom = Geometry.from_config(cfg)
     out = []
+    offset = None
+    if period_s is not None:
+        offset = min(f["_arrived"] - f["cycle"] * period_s for f in frames if f.get("cycle") is not None)
     for f in frames:
-        pose = sines(f["_arrived"] - t0)
+        at = f["_arrived"] if offset is None or f.get("cycle") is None else offset + f["cycle"] * period_s
+        pose = sines(at - t0)
         q = [*pose[:3], *(math.radians(v) for v in pose[3:])]
         ext = inverse_kinematics(geom, q) - cfg.links.retracted_length_cm
         out.append(max(abs(x - e) for x, e in zip(f["xi"], ext.tolist())))
     return out
+
+
+def put_unbalanced_payload(base: str, token: str) -> None:
+    """The paper's unbalanced payload, 150 kgf at P_1 (Fig. 6), put in force over HTTP."""
+    sys.path.insert(0, str(REPO))
+    from control_core.config import load_config
+    from control_core.model.kinematics import Geometry
+
+    p1 = [float(v) for v in Geometry.from_config(load_config()).P[0]]
+    doc = {"masses": [{"weight_kgf": 150.0, "position_cm": p1}]}
+    httpx.put(base + "/api/payload", json=doc, headers={"Authorization": f"Bearer {token}"},
+              timeout=10).raise_for_status()
 
 
 def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
@@ -88,6 +109,10 @@ def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
 def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: str, seconds: float, hz: float) -> dict:
     headers = {"Authorization": f"Bearer {token}"}
     with httpx.Client(base_url=base, headers=headers, timeout=10) as c:
+        state = c.get("/api/state").json()
+        if state["state"] == "halted":      # said, then reset: the next transport is measured all the same
+            print(f"  (halted before {transport}: {state.get('halt_reason')}; reset)")
+            c.post("/api/halt/reset").raise_for_status()
         if c.get("/api/state").json()["state"] != "holding":
             c.post("/api/engage").raise_for_status()
             wait_state(c, "holding", 60)
@@ -114,13 +139,18 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
         after = c.get("/api/timing").json()
         frames = [f for f in tel.frames if f["state"] == "streaming"]
         stream = frames[-1]["motion"]["stream"] if frames else {}
+        state = c.get("/api/state").json()
+        if state["state"] != "streaming":
+            raise SystemExit(f"{transport}: the console left streaming during the stream: {json.dumps(state)[:2000]}")
         c.post("/api/stream/stop").raise_for_status()
         if transport != "udp":
             ws.close()
     errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in frames[int(len(frames) * 0.05):]]
     sent = sent_link_error(frames[int(len(frames) * 0.05):], t0)
+    at_cycle = sent_link_error(frames[int(len(frames) * 0.05):], t0, before["period_ms"] / 1000)
     return {"sent": n, "stream": stream, "frames": len(frames), "err_p50": pct(errors, 50),
             "sent_p50": pct(sent, 50), "sent_p99": pct(sent, 99),
+            "cycle_p50": pct(at_cycle, 50), "cycle_p99": pct(at_cycle, 99),
             "err_p99": pct(errors, 99), "err_max": max(errors) if errors else math.nan,
             "overruns": after["overruns"] - before["overruns"], "jitter_ms_p99": after["jitter_ms_p99"]}
 
@@ -130,6 +160,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--hz", type=float, default=60.0)
     ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
+    ap.add_argument("--payload", default="unbalanced", choices=("unbalanced", "bare"))
     args = ap.parse_args()
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,8 +189,10 @@ def main() -> int:
                     break
                 except httpx.TransportError:
                     time.sleep(0.05)
+            if args.payload == "unbalanced":
+                put_unbalanced_payload(base, token)
             load = os.getloadavg()
-            print(f"pose stream, {args.plant} plant, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
+            print(f"pose stream, {args.plant} plant, {args.payload} payload, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
                   f"per transport; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
             for transport in ("udp", "ws"):
                 r = stream_once(base, ws_base, token, udp, transport, args.seconds, args.hz)
@@ -168,7 +201,8 @@ def main() -> int:
                       f"dropped {s.get('dropped')}, rate {s.get('rate_hz', 0):.1f} Hz; link tracking error "
                       f"p50 {r['err_p50']:.3f} cm, p99 {r['err_p99']:.3f} cm, max {r['err_max']:.3f} cm "
                       f"({r['frames']} frames); against the pose sent p50 {r['sent_p50']:.3f} cm, p99 "
-                      f"{r['sent_p99']:.3f} cm; latency p50 {s.get('latency_ms_p50') or math.nan:.2f} ms, p99 "
+                      f"{r['sent_p99']:.3f} cm (at the frame's cycle p50 {r['cycle_p50']:.3f} cm, p99 "
+                      f"{r['cycle_p99']:.3f} cm); latency p50 {s.get('latency_ms_p50') or math.nan:.2f} ms, p99 "
                       f"{s.get('latency_ms_p99') or math.nan:.2f} ms; overruns {r['overruns']}, "
                       f"jitter p99 {r['jitter_ms_p99']:.2f} ms")
         finally:

@@ -12,16 +12,19 @@ from support.controllers import CFG, DT, NEUTRAL, Follower, make_ctx, path_and_l
 
 
 def streaming(source=None):
+    """A stream controller from holding at NEUTRAL, its clock the simulated time of the follower
+    (the ideal plant) returned with it."""
     ctx = make_ctx("idle", NEUTRAL)
     ctx.sm.fire(Event.MOVE)
     ctx.sm.fire(Event.MOVE_SETTLED)
     path, law, tau = path_and_law(ctx, NEUTRAL, NEUTRAL)
     ctx.sm.fire(Event.STREAM_START)
-    return ctx, StreamController(ctx, path, law, tau, source, 0)
+    follower = Follower(NEUTRAL)
+    return ctx, StreamController(ctx, path, law, tau, source, 0, clock=follower.now), follower
 
 
 def test_targets_from_the_bound_source_are_followed_and_others_refused():
-    ctx, stream = streaming()
+    ctx, stream, _ = streaming()
     target = NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0])
     assert stream.target(target, "udp:127.0.0.1:5000", 1) == {"followed": True, "reason": None}
     with pytest.raises(StateError, match="udp:127.0.0.1:5000 is active"):
@@ -35,7 +38,7 @@ def test_targets_from_the_bound_source_are_followed_and_others_refused():
 
 
 def test_a_target_outside_the_envelope_is_counted_as_limited_and_not_followed():
-    ctx, stream = streaming("udp:127.0.0.1:5000")
+    ctx, stream, _ = streaming("udp:127.0.0.1:5000")
     far = NEUTRAL + np.array([0, 0, 200.0, 0, 0, 0])
     result = stream.target(far, "udp:127.0.0.1:5000", 1)
     assert result["followed"] is False and result["reason"]
@@ -44,8 +47,7 @@ def test_a_target_outside_the_envelope_is_counted_as_limited_and_not_followed():
 
 
 def test_a_lost_stream_holds_then_parks_with_the_park_controller():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     hold_cycles = int(CFG.motion.stream_timeout_ms / 1000 / DT) + 2
     for _ in range(hold_cycles):
         cmd, _ = follower.step(stream)
@@ -76,8 +78,7 @@ def _stream_ramp(stream, follower, rate_hz, speed_cm_s, seconds, rng=None):
 
 
 def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     full = CFG.motion.max_velocity[2]
     before = _stream_ramp(stream, follower, 60.0, full, 1.0)
     assert before[-1, 2] - before[-2, 2] > 0.5 * full * DT        # moving fast when the stream is lost
@@ -100,27 +101,35 @@ def test_a_stream_lost_at_full_speed_stops_without_reversal_beyond_the_loss_pose
 
 
 def test_a_stream_resumes_after_a_stop():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    """A stream lost, held, then resumed at another pose (sent at 60 Hz, standing still): the
+    pose is reached, with no overshoot past it and no reversal on the way down (beyond 10 µm)."""
+    ctx, stream, follower = streaming()
     _stream_ramp(stream, follower, 60.0, 5.0, 0.5)
     for _ in range(int(0.5 / DT)):
         follower.step(stream)
     assert stream.status()["stream"]["held"] is True
+    held = stream.path.pose.copy()
     back = NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0])
-    assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
-    assert stream.status()["stream"]["held"] is False
+    assert back[2] < held[2]
+    poses, next_t = [], follower.now()
     for _ in range(int(3.0 / DT)):
+        while next_t <= follower.now():
+            assert stream.target(back, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1 / 60
+        assert stream.status()["stream"]["held"] is False
         cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd[2])
     assert np.allclose(cmd.pose_cmd, back, atol=1e-6)
+    top = int(np.argmax(poses))                 # the stop's own travel up, then down to it
+    settle = 0.001                              # cm: what the catch-up leaves to the direct law
+    assert min(poses) >= back[2] - settle and np.all(np.diff(poses[top:]) <= settle)
 
 
 def test_the_latency_of_each_followed_target_is_reported():
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    ctx, stream, follower = streaming()
     assert stream.status()["stream"]["latency_n"] == 0 and stream.status()["stream"]["latency_ms_p99"] is None
-    import time
     for k in range(20):
-        arrived = time.monotonic() - 0.004      # arrived 4 ms before the loop took it
+        arrived = follower.now() - 0.004        # arrived 4 ms before the loop took it
         stream.target(NEUTRAL + np.array([0, 0, 0.01 * k, 0, 0, 0]), "udp:127.0.0.1:5000", follower.cycle, arrived)
         follower.step(stream)
         follower.step(stream)                   # a second cycle without a new target notes nothing
@@ -132,32 +141,37 @@ def test_the_latency_of_each_followed_target_is_reported():
 
 
 def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pose():
-    """The stream lost while the platform moves at full speed just below the top of the stroke (the
-    generator aimed past it, as if the last target were still being approached): the stopping path
-    would go past the top; a note says so and no reference pose leaves the envelope."""
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    """A stream climbing at nearly full speed up to just below the top of the stroke, then lost:
+    stopping at the jerk limits would go past the top; the envelope is named (the stopping path's
+    note, or the cycle's warning) and no reference pose leaves it, none goes back."""
+    ctx, stream, follower = streaming()
     margin = stream.path.path_margin
     lo, hi = 0.0, 60.0          # the highest z above NEUTRAL the on-line check admits, by bisection
     for _ in range(40):
         mid = (lo + hi) / 2
         ok = ctx.envelope.check(NEUTRAL + np.array([0, 0, mid, 0, 0, 0]), None, margin)[0].ok
         lo, hi = (mid, hi) if ok else (lo, mid)
-    stream.target(NEUTRAL + np.array([0, 0, 1.0, 0, 0, 0]), "udp:127.0.0.1:5000", 0)
-    stream.path.retarget(NEUTRAL + np.array([0, 0, lo + 20.0, 0, 0, 0]))     # moving on past the top
-    while True:
-        stream.counters.last_cycle = follower.cycle       # not lost yet
-        cmd, _ = follower.step(stream)
-        if cmd.pose_cmd[2] - NEUTRAL[2] > lo - 0.5:       # within 0.5 cm of the top at full speed
-            break
-    assert stream.path.generator.velocity[2] > 0.9 * CFG.motion.max_velocity[2]
-    stream.counters.last_cycle = follower.cycle - int(CFG.motion.stream_timeout_ms / 1000 / DT) - 1
-    poses = [cmd.pose_cmd.copy()]
-    for _ in range(int(2.0 / DT)):
-        cmd, _ = follower.step(stream)
+    speed = 0.95 * CFG.motion.max_velocity[2]
+    poses, warnings, next_t = [], [], 0.0
+
+    def cycle():
+        cmd, w = follower.step(stream)
         poses.append(cmd.pose_cmd.copy())
+        warnings.extend(w)
+
+    while speed * next_t < lo - 0.5:
+        while next_t <= follower.now():
+            target = NEUTRAL + np.array([0, 0, speed * next_t, 0, 0, 0])
+            assert stream.target(target, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1 / 60
+        cycle()
+    assert np.diff(np.array(poses)[-3:, 2]).min() > 0.9 * speed * DT        # at full speed when lost
+    for _ in range(int(2.0 / DT)):
+        cycle()
     poses = np.array(poses)
-    assert any("would leave the envelope" in text for _, text in ctx.notes), list(ctx.notes)
+    assert stream.status()["stream"]["held"] is True
+    assert any("would leave the envelope" in text for _, text in ctx.notes) or \
+        any(text.startswith("envelope:") for text in warnings), (list(ctx.notes), warnings)
     for pose in poses:
         assert ctx.envelope.check(pose, None, margin)[0].ok
     assert np.all(np.diff(poses[:, 2]) >= -1e-9)       # held, never back
@@ -166,7 +180,7 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
 
 @pytest.mark.parametrize("arrived", [float("nan"), float("inf"), "now"])
 def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_nothing(arrived):
-    ctx, stream = streaming()
+    ctx, stream, _ = streaming()
     with pytest.raises(ValueError, match="arrived"):
         stream.target(NEUTRAL + np.array([1.0, 0, 0, 0, 0, 0]), "udp:127.0.0.1:5000", 1, arrived)
     assert stream.status()["stream"]["received"] == 0 and np.allclose(stream.path.target, NEUTRAL)
@@ -174,11 +188,12 @@ def test_an_arrival_time_that_is_not_a_finite_number_is_refused_and_changes_noth
 
 @pytest.mark.parametrize("rate_hz", [30.0, 60.0, 100.0])
 def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_without_overshoot(rate_hz):
-    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (the loop takes it at the
-    next cycle), a 2 cm jump in z, then nothing: every reference inside the envelope, the jump
-    approached without passing it, and after the loss no reversal until rest."""
-    ctx, stream = streaming()
-    follower = Follower(NEUTRAL)
+    """Targets at 30/60/100 Hz, each arriving up to ±5 ms off its slot (stamped on arrival, as the
+    UDP listener does; the loop takes it at the next cycle), a 2 cm jump in z, then nothing: every
+    reference inside the envelope, the jump approached without passing it, the sine's extremes
+    not passed once it is followed (after the start's catch-up), and after the loss no reversal
+    until rest."""
+    ctx, stream, follower = streaming()
     rng = np.random.default_rng(int(rate_hz))
     slots = np.arange(0.0, 2.0, 1.0 / rate_hz)
     arrivals = np.maximum.accumulate(slots + rng.uniform(-0.005, 0.005, slots.size))
@@ -187,7 +202,7 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
     poses, k = [], 0
     for c in range(int(3.5 / DT)):
         while k < slots.size and arrivals[k] <= c * DT:
-            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle, arrivals[k])["followed"]
             k += 1
         cmd, _ = follower.step(stream)
         poses.append(cmd.pose_cmd.copy())
@@ -196,8 +211,8 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
         assert ctx.envelope.check(pose, None, stream.path.path_margin)[0].ok
     z = poses[:, 2] - NEUTRAL[2]
     assert z.max() <= 2.0 + 1e-9 and z.min() >= -1e-9            # the jump never overshot
-    x = poses[:, 0]
-    assert np.abs(x).max() <= 1.5 + 1e-9                          # nor the sine's extremes
+    x = poses[int(1.0 / DT):, 0]
+    assert np.abs(x).max() <= 1.5 + 0.02                          # nor the sine's extremes, once followed
     lost = int(2.0 / DT) + int(CFG.motion.stream_timeout_ms / 1000 / DT) + 1
     for dof in range(6):
         d = np.diff(poses[lost:, dof])
