@@ -170,7 +170,10 @@ def test_a_stop_that_would_leave_the_envelope_is_held_at_the_last_admissible_pos
         cycle()
     poses = np.array(poses)
     assert stream.status()["stream"]["held"] is True
-    assert any("would leave the envelope" in text for _, text in ctx.notes) or \
+    # Named: the stop before the edge (following on would leave no room to stop), or the stopping
+    # path's note, or the cycle's warning.
+    assert any("leave no room to stop inside the envelope" in text or "would leave the envelope" in text
+               for _, text in ctx.notes) or \
         any(text.startswith("envelope:") for text in warnings), (list(ctx.notes), warnings)
     for pose in poses:
         assert ctx.envelope.check(pose, None, margin)[0].ok

@@ -250,6 +250,24 @@ class MotionGenerator:
                 break
         return np.array(poses)
 
+    def stop_pose(self) -> np.ndarray:
+        """Where a :meth:`stop` from the current state would come to rest (cm, rad), computed in
+        one plan without changing this generator (cheaper than :meth:`stop_path`)."""
+        probe = MotionGenerator(self.limits, self.dt)
+        probe._inp.current_position = list(self._inp.current_position)
+        probe._inp.current_velocity = list(self._inp.current_velocity)
+        probe._inp.current_acceleration = list(self._inp.current_acceleration)
+        probe.stop()
+        traj = Trajectory(6)
+        try:
+            res = probe._otg.calculate(probe._inp, traj)
+        except RuckigError as exc:
+            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
+        if res not in (Result.Working, Result.Finished):
+            raise MotionError(f"trajectory generation failed ({res.name})")
+        position, _, _ = traj.at_time(traj.duration)
+        return np.array(position, dtype=float)
+
     def planned_duration(self) -> float:
         """Time to reach the target from the current state, s, computed now (no step taken)."""
         traj = Trajectory(6)

@@ -327,6 +327,14 @@ class StreamFollower:
         self._hist = self._chain() if self.catching_up else [q1, q0, pose]
         return MotionStep(pose, velocity, self.gen.acceleration, False)
 
+    def brake_now(self) -> None:
+        """Stop at the jerk limits from the generator's state, as for a missing datagram, until
+        the next target arrives (the stream ran into the envelope's edge)."""
+        self.gen.stop()
+        self.braking = True
+        self.brakes += 1
+        self._hist = []
+
     def _brake(self) -> MotionStep:
         """A datagram is missing (none for two periods and the control period that would have
         taken it; the state extrapolated one period at most): stop at the jerk limits from the reference's state

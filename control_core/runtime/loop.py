@@ -126,6 +126,7 @@ class ControlLoop(CalibrationCommand):
         self._pipe = Pipeline(cfg, driver, self.estimator, self.scheduler, self._timing, statics, self.dt)
         self._ctx = ControllerContext(cfg, self.geom, self.dt, self._sm, self.estimator, self._timing, payload,
                                       Envelope(cfg, self.geom, statics, self.dt, cfg.envelope_cond_limit()))
+        self._ctx.clock = lambda: self._cycle * self.dt     # stepped: the cycles' own time (run_realtime: monotonic)
         self._slot = ControllerSlot(self._ctx, self._latch)
         self._rec = Recorder(self, self._slot, self._latch, self._timing, self.dt)
         self._cycle, self._data, self._input = 0, CycleData(), CycleInput(0, None, None, None)
@@ -303,6 +304,7 @@ class ControlLoop(CalibrationCommand):
                     self._rec.cycle_failed(exc, self._cycle, self.driver, self._pipe.throttle)
 
         self._pipe.rules.stall.reset()
+        self._ctx.clock = time.monotonic
         try:
             self.scheduler.run(stop, guarded, lambda: getattr(self.driver, "paces_cycle", False), max_cycles, period)
         finally:

@@ -76,6 +76,9 @@ class ControllerContext:
     notes: deque = field(default_factory=lambda: deque(maxlen=32))
     link_model: object = None
     calibration_id: str | None = None
+    #: The time a streamed target's arrival and a cycle's "now" are read on (s): time.monotonic
+    #: while the loop runs on its real-time schedule, the cycles' own time when it is stepped.
+    clock: object = None
 
     def __post_init__(self):
         self.retracted = self.cfg.links.retracted_length_cm

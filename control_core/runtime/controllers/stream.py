@@ -43,13 +43,14 @@ class StreamController(LoopController):
     kind = "stream"
 
     def __init__(self, ctx: ControllerContext, path: MotionPath, law: Controller, tau: float,
-                 source: str | None, cycle: int, clock: Callable[[], float] = time.monotonic):
+                 source: str | None, cycle: int, clock: Callable[[], float] | None = None):
         self.ctx, self.path, self.law, self.tau = ctx, path, law, tau
-        self.clock = clock                      # arrival times and the cycles' "now" (s)
+        self.clock = clock or ctx.clock or time.monotonic   # arrival times and the cycles' "now" (s)
         self.follower = StreamFollower(path.generator, ctx.cfg.motion.stream_timeout_ms / 1000)
         # A new stream: a new source (the named one, else the first sender) and counts.
         self.counters = StreamCounters(source=source, named=source is not None, last_cycle=cycle)
         self._arrived: float | None = None      # the newest target not yet used by a cycle (monotonic s)
+        self._at_edge = False                   # stopping before the envelope's edge (noted once)
         self._latency_from = ctx.timing.latency_notes   # this stream's latencies: those noted from here
 
     def update(self, inp: CycleInput) -> Command:
@@ -70,12 +71,33 @@ class StreamController(LoopController):
                                          f"jerk limits and holding"))
         now = self.clock()
         # Where the stream is now, unless held (the stop, then the hold) or before its first target.
-        step = self.follower.step(now) if not counters.held and len(self.follower.estimator) else None
+        step = None
+        if not counters.held and len(self.follower.estimator):
+            gen = self.path.generator
+            before = (gen.pose, gen.velocity, gen.acceleration)
+            step = self.follower.step(now)
+            if not self.follower.braking and not self._stoppable():
+                # Followed on, the platform could no longer stop inside the envelope (a stream
+                # running into its edge): it stops now, from the state before this step.
+                gen.set_state(*before, within_limits=False)
+                self.follower.brake_now()
+                step = gen.step()
+                if not self._at_edge:
+                    ctx.notes.append((inp.cycle, "stream: following on would leave no room to stop inside the "
+                                                 "envelope; stopping at the jerk limits before its edge"))
+                self._at_edge = True
+            elif not self.follower.braking:
+                self._at_edge = False
         cmd = follow(ctx, self.path, self.law, inp, step)
         if self._arrived is not None:
             ctx.timing.note_latency(self.clock() - self._arrived)
             self._arrived = None
         return cmd
+
+    def _stoppable(self) -> bool:
+        """A stop from the reference's state (the generator's) comes to rest where a target would be
+        admitted (the envelope with its margin)."""
+        return self.path.admissible(self.path.generator.stop_pose()).ok
 
     def _stop(self, cycle: int) -> None:
         """The stream lost: stop where the limits allow (never back), the stopping path checked."""
