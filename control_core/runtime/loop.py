@@ -125,8 +125,8 @@ class ControlLoop(CalibrationCommand):
         statics = StaticsModel.build(cfg, self.geom, payload := payload or Payload())
         self._pipe = Pipeline(cfg, driver, self.estimator, self.scheduler, self._timing, statics, self.dt)
         self._ctx = ControllerContext(cfg, self.geom, self.dt, self._sm, self.estimator, self._timing, payload,
-                                      Envelope(cfg, self.geom, statics, self.dt, cfg.envelope_cond_limit()))
-        self._ctx.clock = lambda: self._cycle * self.dt     # stepped: the cycles' own time (run_realtime: monotonic)
+                                      Envelope(cfg, self.geom, statics, self.dt, cfg.envelope_cond_limit()),
+                                      clock=lambda: self._cycle * self.dt)  # stepped: the cycles' own time
         self._slot = ControllerSlot(self._ctx, self._latch)
         self._rec = Recorder(self, self._slot, self._latch, self._timing, self.dt)
         self._cycle, self._data, self._input = 0, CycleData(), CycleInput(0, None, None, None)
