@@ -293,9 +293,8 @@ class ControlLoop(CalibrationCommand):
 
     def run_realtime(self, stop: threading.Event, max_cycles: int | None = None,
                      period: float | None = None) -> None:
-        """Run cycles on absolute deadlines at cfg.control.rate_hz until `stop` is set (the schedule,
-        overruns and stalls: control_core.runtime.scheduler, the Stall rule). `period` (s of wall time):
-        a simulator faster than real time (the control period stays 1/rate_hz; no stall detection)."""
+        """Cycles on absolute deadlines at cfg.control.rate_hz until `stop` (control_core.runtime.scheduler, the
+        Stall rule); `period` (s of wall time): a simulator faster than real time (no stall detection)."""
         def guarded() -> None:
             try:
                 self.step()
