@@ -73,7 +73,8 @@ def test_import_read_activate_deactivate_and_the_run_records_it(start_console):
         assert con.wait_run(run_id, ("done", "halted"), timeout=60)["calibration_id"] is None
 
 
-@pytest.mark.parametrize("bad_id", ["nope", "..%2F..%2Fetc", "a" * 81, "-x"])
+# "%C3%94%F3%AB%B9%BB": a schemathesis find, an id no HTTP header can carry (it answered 500).
+@pytest.mark.parametrize("bad_id", ["nope", "..%2F..%2Fetc", "a" * 81, "-x", "%C3%94%F3%AB%B9%BBf%F1%A0%85%80"])
 def test_an_unknown_or_malformed_id_is_404_everywhere(console, bad_id):
     with console.client() as c:
         for method, path in (("GET", f"/api/calibrations/{bad_id}"), ("GET", f"/api/calibrations/{bad_id}/document"),

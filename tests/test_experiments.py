@@ -93,7 +93,7 @@ def test_experiment_command_writes_report_logs_and_figures(tmp_path):
         assert set(m["max_abs_error"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
         assert m["static_dynamic_force_diff_max_pct"] == 0.0  # ideal plant: the forces are static
         header = (out / f"log_{ctrl}.csv").read_text().splitlines()[0]
-        assert header.startswith("t,state,r1,")
+        assert header.startswith("t_s,cycle,state,r1_cm,")   # units in the column names
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert len(pngs) == 3
     for p in out.glob("*.png"):

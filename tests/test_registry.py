@@ -95,7 +95,10 @@ def test_simulator_urls_build_the_simulator_with_its_payload_pose_and_seed():
     assert np.array_equal(np.concatenate([direct.read().lvdt_v for _ in range(5)]), fa)
 
 
-def test_hardware_urls_build_the_hardware_drivers_from_the_config():
+def test_hardware_urls_build_the_hardware_drivers_from_the_config(monkeypatch):
+    # The I/O link key from the environment (docs/PROTOCOL.md section 1): the test does not
+    # depend on a key file another test may or may not have created.
+    monkeypatch.setenv("STEWART_IO_KEY", "5" * 64)
     udp = build_driver("udp://127.0.0.1:9", CFG)
     try:
         assert isinstance(udp, UdpHardwareDriver) and udp.address == ("127.0.0.1", 9)

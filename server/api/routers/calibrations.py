@@ -6,6 +6,7 @@ Worst-case cost: the list reads every record of ``<data>/calibrations/`` (a few 
 others one record. Activation sends one command to the loop."""
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from fastapi import APIRouter, Body, Response
@@ -63,8 +64,10 @@ def get_calibration(cal_id: str, runtime: RuntimeDep) -> dict:
                                              200: {"description": "the calibration document (JSON)"}})
 def get_document(cal_id: str, runtime: RuntimeDep, response: Response) -> dict:
     """The calibration document of a finished calibration (for ``--calibration FILE``)."""
-    response.headers["Content-Disposition"] = f'attachment; filename="{cal_id}.json"'
-    return runtime.calibrations.document(cal_id)
+    document = runtime.calibrations.document(cal_id)
+    safe_name = re.sub(r"[^A-Za-z0-9._-]", "_", cal_id)   # a header carries latin-1 only
+    response.headers["Content-Disposition"] = f'attachment; filename="{safe_name}.json"'
+    return document
 
 
 @router.post("/{cal_id}/activate", response_model=CalibrationRecord, responses={**_404, **_CHANGE, 422: {
