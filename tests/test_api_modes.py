@@ -144,7 +144,8 @@ def test_websocket_stream_of_sines_is_followed(modes_console):
         assert len(moving) > 100
         motion = moving[-1]["motion"]
         assert motion["kind"] == "stream" and motion["stream"]["source"].startswith("ws:")
-        assert motion["stream"]["limited"] == 0 and motion["stream"]["received"] >= 0.9 * n
+        # The count now (the last telemetry frame read may be older than the last targets sent).
+        assert motion["stream"]["limited"] == 0 and state["stream"]["received"] >= 0.9 * n, state["stream"]
         errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in moving[60:]]
         assert float(np.percentile(errors, 99)) < 1.5  # a first-order lag of τ ≈ 0.16 s
         assert c.post("/api/stream/stop").json()["state"] == "holding"

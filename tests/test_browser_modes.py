@@ -399,6 +399,6 @@ def test_the_sessions_are_listed_next_to_the_run_history_with_their_log(modes, b
     link = row.locator("a")
     assert link.get_attribute("href") == f"/api/sessions/{sid}/log.csv"
     log = httpx.get(f"{browser_console}{link.get_attribute('href')}", timeout=10)
-    assert log.status_code == 200 and log.text.startswith("t,state,")
+    assert log.status_code == 200 and log.text.startswith("t_s,cycle,state,")
     assert page.locator("a[href='#sessions']").count() == 1
     _no_side_scroll(page)

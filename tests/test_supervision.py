@@ -25,7 +25,7 @@ from control_core.model.kinematics import Geometry
 from control_core.model.statics import unbalanced_payload
 
 DIED = "control loop process died (exit -9)"
-U = [f"u{i}" for i in range(1, 7)]
+U = [f"u{i}_V" for i in range(1, 7)]   # log.csv: the valve voltage after saturation
 
 
 def slow_trajectory(duration_s: float, name: str) -> dict:
