@@ -47,7 +47,7 @@ from ..persistence.motion_marker import MotionMarker
 from ..loop_host.realtime import LOOP_SWITCH_INTERVAL_S, raise_server_priority
 from ..settings import Settings
 from ..persistence import RunLogWriter, SessionLogs, Store
-from ..api.stream_ws import StreamGate
+from ..api.stream_ws import StreamForwarder, StreamGate
 
 log = logging.getLogger(__name__)
 
@@ -179,6 +179,9 @@ class Runtime:
         self.experiments = ExperimentRunner(store, self.cfg)
         self.stream_udp = None
         self.stream_gate = StreamGate()   # a "ws" stream's websocket session (server/api/stream_ws.py)
+        # The websocket's targets reach the loop from a thread of their own (as the UDP listener's).
+        self.stream_forwarder = StreamForwarder(lambda *args: self.loop.stream_target(*args),
+                                                lambda count: self.loop.stream_dropped(count))
         self.halt_port = build_halt_port(settings, self.loop, self.journal, halt_socket)
         self._lock = threading.Lock()  # payload changes (loop + plant together)
         self.checks = SafetyChecks(self.cfg, self.geom, self.loop, self.store)
@@ -299,6 +302,7 @@ class Runtime:
         self.calibrator.close()
         if self.stream_udp is not None:
             self.stream_udp.stop()
+        self.stream_forwarder.stop()
         self.loop.close()
         self.motion_marker.clear()   # a clean stop: the next start is not an interrupted motion
         if self.halt_port is not None:  # after the loop: a halt is possible as long as it runs

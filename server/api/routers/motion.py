@@ -18,7 +18,6 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from control_core.control.laws import ParameterLimitError
-from control_core.runtime.loop import StateError
 from control_core.model.pose import pose_from_dict
 from control_core.runtime.modes import canonical_source
 
@@ -203,6 +202,14 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
     client = ws.client
     source = f"ws:{client.host}:{client.port}" if client else "ws"
     session = next_session_id()   # this connection: what a "ws" stream binds
+    event_loop = asyncio.get_running_loop()
+
+    def reply_soon(message: dict) -> None:   # from the forwarder's thread
+        try:
+            asyncio.run_coroutine_threadsafe(_reply(ws, message), event_loop)
+        except RuntimeError:   # the server's event loop has ended: nobody left to tell
+            pass
+
     while True:
         message = await ws.receive()
         arrived = time.monotonic()   # the target's arrival, for the console's stream latency
@@ -227,10 +234,5 @@ async def stream(ws: WebSocket, runtime: RuntimeDep) -> None:
             await run_in_threadpool(runtime.loop.stream_dropped, 1)
             await _reply(ws, {"followed": False, "reason": refused})
             continue
-        try:
-            answer = await run_in_threadpool(runtime.loop.stream_target, _pose_q(target.pose), source, arrived)
-        except StateError as exc:
-            await _reply(ws, {"followed": False, "reason": str(exc)})
-            continue
-        if not answer.get("followed"):
-            await _reply(ws, {"followed": False, "reason": answer.get("reason")})
+        # Queued for the forwarder's thread: the next message is read (and stamped) at once.
+        runtime.stream_forwarder.submit(_pose_q(target.pose), source, arrived, reply_soon)
