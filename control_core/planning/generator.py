@@ -108,6 +108,7 @@ class MotionGenerator:
         self._out = OutputParameter(6)
         self._apply_limits(limits)
         self._target: np.ndarray | None = None
+        self._probe: MotionGenerator | None = None     # for stop_pose and stop_path
         self.reset(np.zeros(6))
 
     def _apply_limits(self, limits: MotionLimits) -> None:
@@ -237,11 +238,7 @@ class MotionGenerator:
     def stop_path(self, max_s: float = MAX_MOVE_S) -> np.ndarray:
         """The poses (n, 6) a :meth:`stop` from the current state passes through, one per period,
         computed without changing this generator (for the envelope check of the stopping path)."""
-        probe = MotionGenerator(self.limits, self.dt)
-        probe._inp.current_position = list(self._inp.current_position)
-        probe._inp.current_velocity = list(self._inp.current_velocity)
-        probe._inp.current_acceleration = list(self._inp.current_acceleration)
-        probe.stop()
+        probe = self._stop_probe()
         poses = [probe.pose]
         for _ in range(int(max_s / self.dt)):
             step = probe.step()
@@ -250,14 +247,23 @@ class MotionGenerator:
                 break
         return np.array(poses)
 
-    def stop_pose(self) -> np.ndarray:
-        """Where a :meth:`stop` from the current state would come to rest (cm, rad), computed in
-        one plan without changing this generator (cheaper than :meth:`stop_path`)."""
-        probe = MotionGenerator(self.limits, self.dt)
+    def _stop_probe(self) -> "MotionGenerator":
+        """A generator of this one's limits and period at its current state, stopping: one kept
+        for the purpose (a stream asks where a stop would end every cycle; a new ruckig instance
+        each time would cost more than the plan)."""
+        probe = self._probe
+        if probe is None or probe.limits is not self.limits:
+            probe = self._probe = MotionGenerator(self.limits, self.dt)
         probe._inp.current_position = list(self._inp.current_position)
         probe._inp.current_velocity = list(self._inp.current_velocity)
         probe._inp.current_acceleration = list(self._inp.current_acceleration)
         probe.stop()
+        return probe
+
+    def stop_pose(self) -> np.ndarray:
+        """Where a :meth:`stop` from the current state would come to rest (cm, rad), computed in
+        one plan without changing this generator (cheaper than :meth:`stop_path`)."""
+        probe = self._stop_probe()
         traj = Trajectory(6)
         try:
             res = probe._otg.calculate(probe._inp, traj)

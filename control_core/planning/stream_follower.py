@@ -105,10 +105,10 @@ class TargetEstimator:
         if self._fit is not None:
             return self._fit[1]
         if len(self._clock) >= 2:
-            return float(np.median(np.diff(np.asarray(self._clock))))
+            return _median(np.diff(np.asarray(self._clock)))
         if len(self._t) < 2:
             return None
-        return float(np.median(np.diff(np.asarray(self._t))))
+        return _median(np.diff(np.asarray(self._t)))
 
     def state(self, now: float) -> TargetState | None:
         """The fitted state at ``now`` (s), extrapolated at most one period past the newest target."""
@@ -137,10 +137,11 @@ class TargetEstimator:
         t, q = t[-keep:], q[-keep:]
         period = self.period()
         degree = 2 if len(t) >= self.parabola_from else 1
-        # Scaled time (the newest target at 0, one period per unit) keeps the normal equations well conditioned.
+        # Scaled time (the newest target at 0, one period per unit) keeps the normal equations well
+        # conditioned; solved as such (3 × 3 at most), a tenth of the cost of a general least squares.
         scale = period if period and period > 0 else 1.0
         basis = np.vander(t / scale, degree + 1, increasing=True)     # 1, s, s²
-        coef, *_ = np.linalg.lstsq(basis, q, rcond=None)              # (degree + 1, 6)
+        coef = np.linalg.solve(basis.T @ basis, basis.T @ q)          # (degree + 1, 6)
         return float(times[-1]), period, scale, degree, coef
 
     def sender_times(self) -> np.ndarray:
@@ -159,21 +160,28 @@ class TargetEstimator:
         if len(arrivals) < CLOCK_FROM:
             return np.asarray(self._t)
         gaps = np.diff(arrivals)
-        period = float(np.median(gaps))
+        period = _median(gaps)
         recent = gaps[-RATE_CHANGE:]
         if not period > 0 or np.all(recent > 2 * period) or np.all(recent < 0.5 * period):
             while len(self._clock) > 1:
                 self._clock.popleft()
             return np.asarray(self._t)
         seq = np.arange(len(arrivals), dtype=float) - (len(arrivals) - 1)
-        basis = np.vander(seq, 2, increasing=True)
         rel = arrivals - arrivals[-1]
-        coef, *_ = np.linalg.lstsq(basis, rel, rcond=None)
-        fitted = basis @ coef
+        centred = seq - seq.mean()                      # the least-squares line, in closed form
+        slope = float(centred @ rel) / float(centred @ centred)
+        fitted = rel.mean() + slope * centred
         if np.max(np.abs(fitted - rel)) > period:       # not a steady sender (or a long stall): arrival times
             return np.asarray(self._t)
         fitted -= max(0.0, float(np.max(fitted - rel)))
         return fitted[-n:] + arrivals[-1]
+
+
+def _median(x: np.ndarray) -> float:
+    """The median of a short array (np.median's generality costs more than the sort)."""
+    s = np.sort(x)
+    n = s.shape[0]
+    return float(0.5 * (s[(n - 1) // 2] + s[n // 2]))
 
 
 def bounded_state(velocity: np.ndarray, acceleration: np.ndarray, v_max: np.ndarray, a_max: np.ndarray,
