@@ -202,13 +202,18 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
     arrivals = np.maximum.accumulate(slots + rng.uniform(-0.005, 0.005, slots.size))
     def sent(t):
         return NEUTRAL + np.array([1.5 * np.sin(2 * np.pi * 0.4 * t), 0, 2.0 * (t >= 1.0), 0, 0, 0])
-    poses, k = [], 0
+    poses, k, held_at = [], 0, None
     for c in range(int(3.5 / DT)):
         while k < slots.size and arrivals[k] <= c * DT:
             assert stream.target(sent(slots[k]), "udp:127.0.0.1:5000", follower.cycle, arrivals[k])["followed"]
             k += 1
         cmd, _ = follower.step(stream)
         poses.append(cmd.pose_cmd.copy())
+        if held_at is None and stream.status()["stream"]["held"]:
+            held_at = c * DT
+    # Held once no target came for motion.stream_timeout_ms (200 ms), within the cycle after.
+    assert held_at is not None and held_at <= arrivals[-1] + CFG.motion.stream_timeout_ms / 1000 + 2 * DT
+    assert held_at >= arrivals[-1] + CFG.motion.stream_timeout_ms / 1000 - DT
     poses = np.array(poses)
     for pose in poses:
         assert ctx.envelope.check(pose, None, stream.path.path_margin)[0].ok
@@ -221,3 +226,33 @@ def test_a_jittered_stream_that_jumps_and_stops_is_followed_inside_the_envelope_
         d = np.diff(poses[lost:, dof])
         assert np.all(d >= -1e-9) or np.all(d <= 1e-9), f"DOF {dof} reversed after the loss"
     assert stream.status()["stream"]["held"] is True
+
+
+def test_a_stream_that_stops_at_the_envelopes_edge_is_followed_without_passing_it():
+    """The envelope rule (a stream is followed directly only while a stop from the reference's
+    state would come to rest inside the envelope): a stream climbing at 0.95 of the velocity limit
+    that stops at the highest z the envelope admits, and goes on sending that pose. No reference
+    leaves the envelope, none passes the edge, none goes back, and it comes to rest there."""
+    ctx, stream, follower = streaming()
+    margin = stream.path.path_margin
+    lo, hi = 0.0, 60.0          # the highest z above NEUTRAL a target is admitted at, by bisection
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        ok = stream.path.admissible(NEUTRAL + np.array([0, 0, mid, 0, 0, 0])).ok
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    speed = 0.95 * CFG.motion.max_velocity[2]
+    poses, next_t = [], 0.0
+    for _ in range(int((lo / speed + 3.0) / DT)):
+        while next_t <= follower.now():
+            target = NEUTRAL + np.array([0, 0, min(lo, speed * next_t), 0, 0, 0])
+            assert stream.target(target, "udp:127.0.0.1:5000", follower.cycle)["followed"]
+            next_t += 1 / 60
+        cmd, _ = follower.step(stream)
+        poses.append(cmd.pose_cmd.copy())
+    poses = np.array(poses)
+    for pose in poses:
+        assert ctx.envelope.check(pose, None, margin)[0].ok
+    z = poses[:, 2] - NEUTRAL[2]
+    assert z.max() <= lo + 1e-9, "passed the envelope's edge"
+    assert np.all(np.diff(z) >= -1e-9), "went back"
+    assert np.allclose(poses[-1], poses[-2]) and stream.status()["stream"]["held"] is False
