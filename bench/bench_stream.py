@@ -1,6 +1,7 @@
 """Benchmark: a live pose stream followed by the console, over UDP and over the websocket.
 
     python bench/bench_stream.py [--seconds 60] [--hz 60] [--plant realistic|ideal] [--payload unbalanced|bare]
+                                 [--sender-priority 1]
 
 Starts `stewart-console serve --stream-udp 0` on 127.0.0.1, puts the paper's unbalanced payload
 (150 kgf at P_1; PUT /api/payload, the simulated plant carries it) unless --payload bare, engages (neutral pose), starts
@@ -11,7 +12,8 @@ dropped counts, the link tracking error |ξ_i − r_i| (p50, p99, max, cm) from 
 frames, the link error against the pose sent |ξ_i − l_i(pose sent at the frame's arrival)| (p50,
 p99, cm; includes the telemetry's own delay; and at the frame's own control cycle, without it),
 the console's stream latency (arrival → the cycle
-that uses it, p50/p99 ms, motion.stream) and the loop's overruns and jitter p99 during the stream
+that uses it, p50/p99 ms, motion.stream), the bench's own spacing of its sends (p99, max ms: a
+sender starved by a loaded host shows there, not in the console) and the loop's overruns and jitter p99 during the stream
 (GET /api/timing), with the load average.
 """
 from __future__ import annotations
@@ -106,7 +108,21 @@ def wait_state(c: httpx.Client, state: str, timeout: float) -> None:
         time.sleep(0.05)
 
 
-def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: str, seconds: float, hz: float) -> dict:
+def sender_realtime(priority: int) -> bool:
+    """The sending thread under SCHED_FIFO ``priority`` (0: left as it is; refused without
+    CAP_SYS_NICE): a motion-cueing sender has a machine of its own, and on a loaded host a
+    starved sender's gaps would be counted against the console."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
+def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: str, seconds: float, hz: float,
+                priority: int = 0) -> dict:
     headers = {"Authorization": f"Bearer {token}"}
     with httpx.Client(base_url=base, headers=headers, timeout=10) as c:
         state = c.get("/api/state").json()
@@ -129,10 +145,15 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
             ws = ws_client.connect(ws_base + "/ws/stream", open_timeout=10)
             ws.send(json.dumps({"token": token}))
             send = lambda pose: ws.send(json.dumps({"pose": dict(zip(NAMES, pose))}))  # noqa: E731
+        sent_at = []
+        fifo = sender_realtime(priority)
         while (t := time.monotonic() - t0) < seconds:
             send(sines(t))
+            sent_at.append(t)
             n += 1
             time.sleep(max(0.0, t0 + n / hz - time.monotonic()))
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         time.sleep(0.3)
         tel.stop.set()
         tel.join(6)
@@ -148,7 +169,9 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
     errors = [max(abs(x - r) for x, r in zip(f["xi"], f["r"])) for f in frames[int(len(frames) * 0.05):]]
     sent = sent_link_error(frames[int(len(frames) * 0.05):], t0)
     at_cycle = sent_link_error(frames[int(len(frames) * 0.05):], t0, before["period_ms"] / 1000)
+    spacing = [(b - a) * 1e3 for a, b in zip(sent_at, sent_at[1:])]
     return {"sent": n, "stream": stream, "frames": len(frames), "err_p50": pct(errors, 50),
+            "spacing_p99": pct(spacing, 99), "spacing_max": max(spacing, default=math.nan),
             "sent_p50": pct(sent, 50), "sent_p99": pct(sent, 99),
             "cycle_p50": pct(at_cycle, 50), "cycle_p99": pct(at_cycle, 99),
             "err_p99": pct(errors, 99), "err_max": max(errors) if errors else math.nan,
@@ -161,6 +184,9 @@ def main() -> int:
     ap.add_argument("--hz", type=float, default=60.0)
     ap.add_argument("--plant", default="realistic", choices=("realistic", "ideal"))
     ap.add_argument("--payload", default="unbalanced", choices=("unbalanced", "bare"))
+    ap.add_argument("--sender-priority", type=int, default=1,
+                    help="SCHED_FIFO priority of the bench's sending thread while it sends (0: normal; default 1, "
+                         "below the console's loop and its helpers)")
     args = ap.parse_args()
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory() as tmp:
@@ -193,11 +219,13 @@ def main() -> int:
                 put_unbalanced_payload(base, token)
             load = os.getloadavg()
             print(f"pose stream, {args.plant} plant, {args.payload} payload, {args.hz:g} Hz sum of sines in 6 DOF for {args.seconds:g} s "
-                  f"per transport; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+                  f"per transport, the sender at SCHED_FIFO {args.sender_priority} (0: normal); load average "
+                  f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
             for transport in ("udp", "ws"):
-                r = stream_once(base, ws_base, token, udp, transport, args.seconds, args.hz)
+                r = stream_once(base, ws_base, token, udp, transport, args.seconds, args.hz, args.sender_priority)
                 s = r["stream"]
-                print(f"  {transport:3s}: sent {r['sent']}, received {s.get('received')}, limited {s.get('limited')}, "
+                print(f"  {transport:3s}: sent {r['sent']} (the bench's own spacing p99 {r['spacing_p99']:.1f} ms, max "
+                      f"{r['spacing_max']:.1f} ms), received {s.get('received')}, limited {s.get('limited')}, "
                       f"dropped {s.get('dropped')}, rate {s.get('rate_hz', 0):.1f} Hz; link tracking error "
                       f"p50 {r['err_p50']:.3f} cm, p99 {r['err_p99']:.3f} cm, max {r['err_max']:.3f} cm "
                       f"({r['frames']} frames); against the pose sent p50 {r['sent_p50']:.3f} cm, p99 "
