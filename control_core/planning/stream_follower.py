@@ -205,8 +205,9 @@ BANDWIDTH = 12.0
 #: held to the jerk limit. The catch-up hands back once a direct step is within the jerk limit.
 CATCH_UP_JERK = 4.0
 #: The catch-up has arrived at the stream's state when ruckig has at most this long left, s (a
-#: stream's own jerk keeps re-planning it, so it may never finish exactly).
-CAUGHT_UP_S = 0.02
+#: stream's own jerk keeps re-planning it, so it may never finish exactly); the same time at every
+#: control rate (a bound in periods would keep a 1 kHz loop catching up, and planning, for seconds).
+CAUGHT_UP_S = 0.03
 
 
 def _placement(dt: float, bandwidth: float) -> np.ndarray:
@@ -373,7 +374,7 @@ class StreamFollower:
         step = rel.step()
         pose, vel, acc = p + step.pose, vt + step.velocity, at + step.acceleration
         if self._within(vel, acc):
-            return pose, vel, acc, step.finished or rel.duration() - dt <= CAUGHT_UP_S
+            return pose, vel, acc, step.finished or rel.duration() <= CAUGHT_UP_S
         # The target's own velocity changed under a relative state at the limit: this period from
         # the reference's own state in the fixed frame (within the limits by construction).
         gen.set_target_state(p, vt, at, independent=True)
