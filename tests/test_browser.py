@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import time
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -25,6 +26,7 @@ from support.dashboard import ARTIFACTS, TOKEN, Page, auth as _auth, choose_pres
 from support.dashboard import ensure_idle as _ensure_idle
 from support.dashboard import halt_latency_ms as _halt_latency_ms, install_halt_probe as _install_halt_probe
 from support.timing import NoiseProbe, within
+from support.viewer_page import show_view
 from support.wait import hold_for, wait_until
 
 pytestmark = pytest.mark.browser
@@ -61,19 +63,20 @@ def test_experiment1_run_then_halt(dashboard, browser_console, host_noise):
     d.wait_state("idle", "done", "parked")
     page.wait_for_selector("[data-testid=token-state].rw")
 
-    # The 3D view: headless Chromium renders WebGL on the CPU (SwiftShader), so the page keeps
-    # it paused until asked; shown, it is the console's viser page; paused again for the rest.
-    viewer_url = httpx.get(f"{browser_console}/api/viewer").json()["url"]
-    toggle = page.locator("[data-testid=viewer-toggle]")
-    toggle.wait_for(state="visible")
-    assert "CPU" in page.inner_text("[data-testid=viewer-msg]")
-    toggle.click()
+    # The 3D view: drawn once scrolled into sight, from the view's URL under the loopback host's
+    # other name (another site: a renderer process of its own); the console's viser page; paused
+    # again for the rest.
+    viewer_url = urlsplit(httpx.get(f"{browser_console}/api/viewer").json()["url"])
+    page.locator("[data-testid=viewer-toggle]").wait_for(state="visible")
+    assert page.locator("[data-testid=viewer-iframe]").count() == 0
+    show_view(page)
     iframe = page.wait_for_selector("[data-testid=viewer-iframe]")
-    assert iframe.get_attribute("src") == viewer_url
+    src = urlsplit(iframe.get_attribute("src"))
+    assert src.hostname == "localhost" and src.port == viewer_url.port
     viser = iframe.content_frame()
     viser.wait_for_load_state("load")
-    assert viser.url.rstrip("/") == viewer_url.rstrip("/") and viser.title() == "Viser"
-    toggle.click()
+    assert viser.title() == "Viser"
+    show_view(page, shown=False)
     page.wait_for_selector("[data-testid=viewer-iframe]", state="detached")
     d.screenshot("idle")
 

@@ -40,7 +40,7 @@ from ..model.pose import POSE_FIELDS, POSE_UNITS
 from ..model.statics import COND_SOLVE_LIMIT, Payload
 
 __all__ = ["PLANES", "MIN_RESOLUTION", "MAX_RESOLUTION", "XY_SPAN_STROKES", "Z_SPAN_STROKES", "ANGLE_SPAN_DEG",
-           "plane_axes", "workspace_map"]
+           "cond_and_margin", "plane_axes", "workspace_map"]
 
 #: The planes of a map: name → the two pose variables it varies.
 PLANES = {"xy": ("x", "y"), "xz": ("x", "z"), "yz": ("y", "z"), "alpha-beta": ("alpha", "beta")}
@@ -97,7 +97,7 @@ def _rows(values: np.ndarray, n: int, digits: int) -> list[list[float | None]]:
     return [[v if math.isfinite(v) else None for v in row] for row in out]
 
 
-def _statics(cfg: Config, D: np.ndarray, p: np.ndarray, vertical: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def cond_and_margin(cfg: Config, D: np.ndarray, p: np.ndarray, vertical: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cond(D) (inf: singular or a vertical link) and the smallest load margin (kgf, NaN where D
     cannot be solved) of each pose's force system D f = p, eq. (31)/(33)."""
     cond = cond_2norm(D) if D.shape[0] else np.empty(0)
@@ -125,7 +125,7 @@ def workspace_map(cfg: Config, geom: Geometry, payload: Payload | None, at_deg, 
     lengths, D, p, h = force_systems(StaticsModel.build(cfg, geom, payload), poses)
     lo, hi = length_range(cfg.links)
     reachable = ((lengths >= lo) & (lengths <= hi)).all(axis=1)
-    cond, margin = _statics(cfg, D[reachable], p[reachable], (h[reachable] < VERTICAL_LINK_TOL).any(axis=1))
+    cond, margin = cond_and_margin(cfg, D[reachable], p[reachable], (h[reachable] < VERTICAL_LINK_TOL).any(axis=1))
     cond_all = np.full(poses.shape[0], np.nan)
     margin_all = np.full(poses.shape[0], np.nan)
     cond_all[reachable], margin_all[reachable] = cond, margin

@@ -125,6 +125,7 @@ class Viewer(SceneBuilder, GuiPanel, HaltButton, SceneUpdates):
                 self._firewall = viser_compat.ClientFirewall(server, allowed)
                 self._server = server
                 viser_compat.disable_sharing(server)
+                viser_compat.quiet_client(server)
                 self._build_scene(server)
                 self._build_gui(server)
             except Exception:

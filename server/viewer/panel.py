@@ -9,6 +9,7 @@ import viser
 
 from . import scene as sc
 from . import holder as viewer_holder
+from . import volume as vol
 from .frames import _STATUS_OK_COLOUR, _STATUS_WARN_COLOUR, COND_WARN_FRACTION, _float
 
 
@@ -26,6 +27,8 @@ class GuiPanel:
                                               hint="Emergency halt: valves to zero, latched")
             h["state_html"] = gui.add_html(self._state_html("(no telemetry yet)", None, None))
             h["holder_text"] = viewer_holder.attach(gui, self._snapshot, lambda: self._server is not server).handle
+            h["volume"] = vol.ReachVolume(server, self._cfg, self._geom, self.firewall.guard_toggle,
+                                      lambda: self._server is not server)
         panel.float(x=-8, y=8, width=240)
         self.firewall.guard_button(h["halt_button"], self._on_halt_press)
         h["status_html"] = gui.add_html(self._status_html(None, None, [], None))
@@ -35,7 +38,11 @@ class GuiPanel:
             f"blue = compression (f < 0), red = tension; each labelled in kgf at its link's "
             f"midpoint. **Links**: load margin min(push, pull) / capacity, green "
             f">= {sc.MARGIN_GREEN_FRACTION:.0%}, amber {sc.MARGIN_AMBER_FRACTION:.0%}, red 0 %. "
-            f"**Ghost**: commanded pose. **Platform colour**: the console state.")
+            f"**Ghost**: commanded pose. **Platform colour**: the console state. **Reachable volume** "
+            f"(blue, the checkbox beside HALT): the boundary of the positions of the platform's origin at its "
+            f"current orientation (in {vol.ANGLE_STEP_DEG:g}° steps) with the payload in force, every link "
+            f"within its stroke, cond(D) below the halt threshold and every load margin above zero; a ray "
+            f"march from the neutral position along {10 * 4 ** vol.SUBDIVISIONS + 2} directions.")
         gui.main_panel.minimize()
 
 

@@ -98,6 +98,9 @@ class SceneUpdates:
                 self._set(("force_labels", i), "text", sc.force_label(i + 1, float(f[i])))
         self._update_payload(frame.get("payload"))
         self._update_status(frame)
+        volume = self._h.get("volume")
+        if volume is not None:
+            volume.offer(frame)
 
     def _set(self, which: str | tuple[str, int], prop: str, value: Any) -> None:
         """Assign a handle property only when it differs from what was last sent.

@@ -14,7 +14,9 @@ Three guards close that, each built on viser internals checked here against
 - **Client firewall** (:class:`ClientFirewall`): every message from a viser client goes through
   it first. Only the ``value`` of the one button it guards (HALT) is accepted, dispatched by
   the firewall itself (not through viser's per-element callbacks, which a client message once
-  reached), plus the client's own camera reports. Everything else is dropped and counted.
+  reached), a boolean ``value`` of the display toggles it guards (what the scene draws, such as
+  the reachable volume: nothing that moves the platform), plus the client's own camera reports.
+  Everything else is dropped and counted.
 - **Re-assertion** (:meth:`ClientFirewall.reassert`): the guarded button's server-side state is
   compared with the state it was built with and restored, loudly, if anything changed it.
 
@@ -40,7 +42,11 @@ log = logging.getLogger(__name__)
 
 __all__ = ["SUPPORTED_VISER_VERSION", "ViserCompatibilityError", "ClientFirewall", "allow_origins",
            "check_viser", "disable_sharing", "forget_origins", "install_origin_guard",
-           "normalise_origin"]
+           "normalise_origin", "quiet_client"]
+
+#: The notification viser's client raises by itself on a software WebGL renderer; in a box
+#: embedded in the dashboard it would cover the platform (the dashboard says it in words instead).
+SOFTWARE_RENDERING_NOTICE = "webgl-software-rendering"
 
 #: Largest message a 3D view client may send, bytes (its camera reports and GUI updates are a
 #: few hundred bytes); longer closes its connection with 1009 before the message is read.
@@ -58,6 +64,7 @@ _REQUIRED = (
     ("viser._messages", "ViewerCameraMessage"),
     ("viser._messages", "ShareUrlRequest"),
     ("viser._messages", "ShareUrlDisconnect"),
+    ("viser._messages", "RemoveNotificationMessage"),
 )
 
 
@@ -215,6 +222,31 @@ def disable_sharing(server: viser.ViserServer) -> None:
             ws.unregister_handler(message_cls)
 
 
+def quiet_client(server: viser.ViserServer) -> None:
+    """An uncluttered client for a box embedded in the dashboard: no logo, no share button, and
+    the client's own software-rendering notice taken down as each client connects and again at
+    its first camera reports (the client raises the notice as its page mounts, which on a busy
+    machine may come after its websocket opened; its camera reports come after both)."""
+    server.gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
+
+    def take_down(client: Any) -> None:
+        reports = [0]
+
+        def send(*_: Any) -> None:
+            client._websock_connection.queue_message(
+                viser_messages.RemoveNotificationMessage(SOFTWARE_RENDERING_NOTICE))
+
+        def on_camera(_camera: Any) -> None:
+            reports[0] += 1
+            if reports[0] <= 3:
+                send()
+
+        send()
+        client.camera.on_update(on_camera)
+
+    server.on_client_connect(take_down)
+
+
 # --------------------------------------------------------------------------- client firewall
 
 #: Client messages that only touch the sending client's own state (its camera).
@@ -254,6 +286,7 @@ class ClientFirewall:
         self._lock = threading.Lock()
         self._admitted: set[int] = set()
         self._buttons: dict[str, Callable[[int], None]] = {}
+        self._toggles: dict[str, Callable[[bool], None]] = {}
         self._canonical: dict[str, tuple[Any, Any, dict]] = {}
         self.refused: Counter[str] = Counter()
         self.presses = 0
@@ -276,6 +309,14 @@ class ClientFirewall:
         with self._lock:
             self._buttons[impl.uuid] = on_press
             self._canonical[impl.uuid] = (handle, dataclasses.replace(impl.props), self._fields_of(impl))
+
+    def guard_toggle(self, handle: Any, on_change: Callable[[bool], None]) -> None:
+        """Accept ``{"value": True | False}`` updates of this checkbox, a display option of the
+        view (``on_change(value)``, called on viser's event loop, must not block), and nothing
+        else: no other field, no other type of value."""
+        handle._impl.update_cb = []
+        with self._lock:
+            self._toggles[handle._impl.uuid] = on_change
 
     @staticmethod
     def _fields_of(impl: Any) -> dict:
@@ -362,6 +403,11 @@ class ClientFirewall:
             if on_press is not None and isinstance(updates, dict) and set(updates) == {"value"}:
                 self.presses += 1
                 on_press(client_id)
+                return
+            on_change = self._toggles.get(message.uuid)
+            if (on_change is not None and isinstance(updates, dict) and set(updates) == {"value"}
+                    and isinstance(updates["value"], bool)):
+                on_change(updates["value"])
                 return
             what = "GuiUpdateMessage " + (
                 ",".join(sorted(map(str, updates))) if isinstance(updates, dict) else "(no updates)")

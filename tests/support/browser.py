@@ -17,6 +17,9 @@ CHROMIUM = "/usr/bin/chromium"
 #: Chromium for pages that need no GPU and must not reach the network by themselves.
 CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync")
+#: The host names of loopback a page may reach: the dashboard's, and the other name the page gives
+#: the 3D view's frame (another site, so the browser renders it in a process of its own).
+LOOPBACK_HOSTS = (LOOPBACK, "localhost")
 #: Chromium with a software WebGL renderer (the 3D view).
 WEBGL_ARGS = ("--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox")
 
@@ -54,7 +57,7 @@ class LoopbackContext:
     def _route(self, route):
         url = route.request.url
         self.requested.append(url)
-        if urlsplit(url).hostname == LOOPBACK or url.startswith(("data:", "blob:")):
+        if urlsplit(url).hostname in LOOPBACK_HOSTS or url.startswith(("data:", "blob:")):
             route.continue_()
         else:
             self.blocked.append(url)

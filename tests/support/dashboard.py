@@ -9,7 +9,7 @@ from urllib.parse import urlsplit
 import httpx
 
 from support import REPO
-from support.browser import LOOPBACK, LoopbackContext
+from support.browser import LOOPBACK_HOSTS, LoopbackContext
 
 ARTIFACTS = REPO / "test-artifacts"
 TOKEN = "browser-test-token-5f1e2d3c4b5a6978"
@@ -57,7 +57,9 @@ class Page(LoopbackContext):
         super().__init__(browser, {"width": 1680, "height": 1250})
         self.websockets: list[str] = []
         if token is not None:
-            self.context.add_init_script(f"localStorage.setItem('stewart-console.token', {json.dumps(token)})")
+            # The dashboard's own frame only (not the 3D view's frame, another site without it).
+            self.context.add_init_script(
+                f"if (window === window.top) localStorage.setItem('stewart-console.token', {json.dumps(token)})")
         self.page = self.open_page()
         self.page.on("websocket", lambda ws: self.websockets.append(ws.url))
         self.page.goto(base + "/")
@@ -82,7 +84,7 @@ class Page(LoopbackContext):
             assert self.errors == [], f"script errors in the page: {self.errors}"
             assert self.blocked == [], f"requests beyond loopback were attempted: {self.blocked}"
             for url in self.requested + self.websockets:
-                assert urlsplit(url).hostname == LOOPBACK, url
+                assert urlsplit(url).hostname in LOOPBACK_HOSTS, url
         finally:
             super().close()
 

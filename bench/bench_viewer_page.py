@@ -1,0 +1,121 @@
+"""The dashboard with the 3D view shown, in Debian's Chromium at 1366x768 (software WebGL, as on
+a machine without a GPU): what the tab and the browser spend, the charts' rate and HALT.
+
+    python bench/bench_viewer_page.py [--seconds 10] [--halts 5]
+
+Starts a console with its 3D view on loopback (the tests' launcher) and, with the view paused
+and then shown (scrolled into sight): 1. over `seconds` idle and `seconds` while a 60 Hz pose
+stream is followed: the tab's main-thread CPU (DevTools ``ThreadTime``, fraction of one core),
+the browser's processes' CPU (/proc: every renderer, the view's frame and the GPU process), the
+charts' redraws per second and the connection alarms raised; 2. HALT press → banner HALTED
+(the press's event time to the banner's change, ms) over `halts` presses, median and max."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+import httpx  # noqa: E402
+from websockets.sync.client import connect  # noqa: E402
+
+from support.browser import WEBGL_ARGS, chromium  # noqa: E402
+from support.console import serve  # noqa: E402
+from support.dashboard import TOKEN, Page, auth  # noqa: E402
+from support.viewer_page import measure, press_halt_ms, show_view  # noqa: E402
+from support.wait import wait_until  # noqa: E402
+
+STREAM_HZ = 60.0
+
+
+def _stream(ws_url: str, pose: dict, stop: threading.Event) -> None:
+    with connect(ws_url, open_timeout=10) as ws:
+        ws.send(json.dumps({"token": TOKEN}))
+        t0, n = time.monotonic(), 0
+        while not stop.is_set():
+            wait = t0 + n / STREAM_HZ - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            s = math.sin(2 * math.pi * 0.3 * n / STREAM_HZ)
+            ws.send(json.dumps({"pose": {k: v + (0.5 if k in "xyz" else 0.3) * s for k, v in pose.items()}}))
+            n += 1
+
+
+def _state(base: str) -> str:
+    return httpx.get(f"{base}/api/state").json()["state"]
+
+
+def _halts(d: Page, base: str, n: int) -> list[float]:
+    out = []
+    for _ in range(n):
+        out.append(press_halt_ms(d.page))
+        assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
+        d.wait_state("idle", "done", "parked")
+    return out
+
+
+def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str) -> None:
+    idle = measure(d.page, cdp, seconds, exclude)
+    with httpx.Client(base_url=base, headers=auth(), timeout=10) as c:
+        if _state(base) != "holding":
+            assert c.post("/api/engage").status_code == 200
+        wait_until(lambda: _state(base) == "holding", timeout=60, what="holding")
+        assert c.post("/api/stream/start", json={"controller": "computed_force"}).status_code == 200
+        pose = c.get("/api/state").json()["pose"]
+    stop = threading.Event()
+    sender = threading.Thread(target=_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop), daemon=True)
+    sender.start()
+    try:
+        time.sleep(1.0)
+        streaming = measure(d.page, cdp, seconds, exclude)
+    finally:
+        stop.set()
+        sender.join(timeout=5)
+    assert httpx.post(f"{base}/api/halt", headers=auth()).status_code == 200
+    assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
+    d.wait_state("idle", "done", "parked")
+    for name, f in (("idle", idle), ("streaming", streaming)):
+        print(f"{what}, {name}: tab CPU {f['tab_cpu']:.1%} of a core (tasks {f['tab_task']:.1%} of wall time), "
+              f"browser processes {f['browser_cpu']:.1%} of a core, charts {f['redraw_hz']:.1f} Hz, "
+              f"connection alarms {f['connection_alarms']}; load average {os.getloadavg()[0]:.2f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--halts", type=int, default=5)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-viewer-page-") as tmp, \
+            serve(Path(tmp), "ideal", TOKEN) as (base, proc), chromium(WEBGL_ARGS) as browser:
+        d = Page(browser, base, TOKEN)
+        try:
+            d.page.set_viewport_size({"width": 1366, "height": 768})
+            d.wait_state("idle", "done", "parked", timeout_ms=30000)
+            d.page.wait_for_function("window.dashboard.frames > 30", timeout=15000)
+            cdp = d.page.context.new_cdp_session(d.page)
+            cdp.send("Performance.enable", {"timeDomain": "threadTicks"})
+            exclude = {proc.pid}
+            for shown in (False, True):
+                show_view(d.page, shown)
+                time.sleep(3.0 if shown else 0.5)
+                what = "3D view shown" if shown else "3D view paused"
+                _phase(d, cdp, base, args.seconds, exclude, what)
+                halts = _halts(d, base, args.halts)
+                print(f"{what}: HALT press -> HALTED over {len(halts)} presses: median {statistics.median(halts):.0f} ms, "
+                      f"max {max(halts):.0f} ms; load average {os.getloadavg()[0]:.2f}")
+        finally:
+            d.page.context.close()
+    print(f"load average {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} CPUs")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
