@@ -4,7 +4,8 @@ a machine without a GPU): what the tab and the browser spend, the charts' rate a
     python bench/bench_viewer_page.py [--seconds 10] [--halts 5]
 
 Starts a console with its 3D view on loopback (the tests' launcher) and, with the view paused
-and then shown (scrolled into sight): 1. over `seconds` idle and `seconds` while a 60 Hz pose
+then shown in the page (scrolled into sight: the charts are then out of sight and not drawn), then in
+a tab of its own beside the page (the page scrolled to its charts): 1. over `seconds` idle and `seconds` while a 60 Hz pose
 stream is followed: the tab's main-thread CPU (DevTools ``ThreadTime``, fraction of one core),
 the browser's processes' CPU (/proc: every renderer, the view's frame and the GPU process), the
 charts' redraws per second and the connection alarms raised; 2. HALT press → banner HALTED
@@ -103,16 +104,27 @@ def main() -> int:
             cdp = d.page.context.new_cdp_session(d.page)
             cdp.send("Performance.enable", {"timeDomain": "threadTicks"})
             exclude = {proc.pid}
-            for shown in (False, True):
-                show_view(d.page, shown)
-                time.sleep(3.0 if shown else 0.5)
-                what = "3D view shown" if shown else "3D view paused"
+            beside = None
+            for what in ("3D view paused", "3D view shown in the page", "3D view in a tab beside the page"):
+                if what == "3D view in a tab beside the page":
+                    d.page.evaluate("window.scrollTo(0, 0)")       # the charts in sight, the frame dropped
+                    d.page.wait_for_selector("[data-testid=viewer-iframe]", state="detached", timeout=15000)
+                    beside = d.context.new_page()
+                    beside.set_viewport_size({"width": 1366, "height": 768})
+                    beside.goto(httpx.get(f"{base}/api/viewer").json()["url"].replace("127.0.0.1", "localhost"))
+                    beside.get_by_role("button", name="HALT").wait_for(state="visible", timeout=90000)
+                elif what == "3D view paused":
+                    show_view(d.page, False)
+                    d.page.evaluate("window.scrollTo(0, 0)")       # the charts in sight
+                else:
+                    show_view(d.page, True)
+                time.sleep(3.0)
                 _phase(d, cdp, base, args.seconds, exclude, what)
                 halts = _halts(d, base, args.halts)
                 print(f"{what}: HALT press -> HALTED over {len(halts)} presses: median {statistics.median(halts):.0f} ms, "
                       f"max {max(halts):.0f} ms; load average {os.getloadavg()[0]:.2f}")
         finally:
-            d.page.context.close()
+            d.context.close()
     print(f"load average {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} CPUs")
     return 0
 

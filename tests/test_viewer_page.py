@@ -14,7 +14,7 @@ import httpx
 import pytest
 
 from support.browser import WEBGL_ARGS, serve
-from support.dashboard import TOKEN, Page, auth, ensure_idle
+from support.dashboard import ARTIFACTS, TOKEN, Page, auth, ensure_idle
 from support.viewer_page import press_halt_ms, show_view
 
 pytestmark = pytest.mark.browser
@@ -79,7 +79,8 @@ def test_the_view_is_large_uncovered_and_drawn_only_in_sight(dashboard, width, h
     hits = frame.evaluate("""pts => pts.map(([fx, fy]) =>
         document.elementFromPoint(fx * innerWidth, fy * innerHeight)?.tagName)""", MIDDLE)
     assert hits == ["CANVAS"] * len(MIDDLE), dict(zip(map(str, MIDDLE), hits))
-    dashboard.screenshot(f"viewer-{width}x{height}", full_page=False)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"dashboard-viewer-{width}x{height}.png"))
 
     page.evaluate("window.scrollTo(0, 0)")
     page.wait_for_selector("[data-testid=viewer-iframe]", state="detached", timeout=15_000)

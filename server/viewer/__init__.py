@@ -2,17 +2,20 @@
 
 The package: :class:`Viewer` (its life cycle, here) built from its parts, the scene
 (`scene_build`), the GUI panel (`panel`), the HALT button (`halt`), the update thread
-(`updates`) and the frame reading (`frames`).
+(`updates`), the frame reading (`frames`) and the reachable volume (`volume`).
 
 What the scene shows, its units and colours: :mod:`server.viewer.scene` (pure geometry). How the view
 is protected from its clients (viser has no authentication): :mod:`server.viewer.viser_compat`. In
 short, the view binds loopback unless told otherwise, a browser page from a foreign origin
-cannot open its websocket, and a client can do exactly one thing: press HALT.
+cannot open its websocket, and a client can do exactly two things: press HALT, and show or hide
+the reachable volume (a display option).
 
 Layout, for a view embedded in the dashboard: a small floating panel in the top-right corner
-holds HALT and the console state (coloured by :func:`server.viewer.scene.state_style`); viser's own
-control panel, with cond(D), the halt reason, the warnings and the legend, starts minimised;
-the camera is fitted to the platform's whole workspace.
+holds HALT, the console state (coloured by :func:`server.viewer.scene.state_style`), the holder
+and the reachable volume's checkbox (:mod:`server.viewer.volume`); viser's own control panel,
+with cond(D), the halt reason, the warnings and the legend, starts minimised; no logo, no share
+button, no software-rendering notice (:func:`server.viewer.viser_compat.quiet_client`); the
+camera is fitted to the platform's whole workspace.
 
 The update thread never runs inside the control cycle: it only calls ``snapshot()``, which
 returns a copy of the loop's latest frame, and a HALT press reaches ``halt()`` through a thread
