@@ -96,9 +96,20 @@ def press_halt_ms(page, timeout_ms: float = 10000) -> float:
     install_press_probe(page)
     box = page.locator("[data-testid=halt-btn]").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.wait_for_function("window.__pressProbe.halted !== undefined", timeout=timeout_ms)
+    # Polled on a timer, not on animation frames: the probe must not wait for the page's next paint.
+    page.wait_for_function("window.__pressProbe.halted !== undefined", timeout=timeout_ms, polling=50)
     probe = page.evaluate("window.__pressProbe")
     return probe["halted"] - probe["press"]
+
+
+def frame_rate(page, seconds: float = 3.0) -> float:
+    """The page's animation frames per second (requestAnimationFrame callbacks) over `seconds`."""
+    return page.evaluate("""s => new Promise(done => {
+        let n = 0; const t0 = performance.now();
+        const tick = () => { n++; if (performance.now() - t0 < s * 1000) requestAnimationFrame(tick);
+                             else done(n / ((performance.now() - t0) / 1000)); };
+        requestAnimationFrame(tick);
+    })""", seconds)
 
 
 def show_view(page, shown: bool = True, timeout_ms: float = 60000) -> None:
