@@ -37,7 +37,14 @@ from support.wait import wait_until  # noqa: E402
 STREAM_HZ = 60.0
 
 
-def _stream(ws_url: str, pose: dict, stop: threading.Event) -> None:
+def _stream(ws_url: str, pose: dict, stop: threading.Event, errors: list) -> None:
+    try:
+        _send(ws_url, pose, stop)
+    except Exception as exc:  # noqa: BLE001 - printed with the figures
+        errors.append(repr(exc))
+
+
+def _send(ws_url: str, pose: dict, stop: threading.Event) -> None:
     with connect(ws_url, open_timeout=10) as ws:
         ws.send(json.dumps({"token": TOKEN}))
         t0, n = time.monotonic(), 0
@@ -59,7 +66,7 @@ def _halts(d: Page, base: str, n: int) -> list[float]:
     for _ in range(n):
         out.append(press_halt_ms(d.page))
         assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
-        d.wait_state("idle", "done", "parked")
+        d.wait_state("idle", "done", "parked", timeout_ms=60000)
     return out
 
 
@@ -71,8 +78,9 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
         wait_until(lambda: _state(base) == "holding", timeout=60, what="holding")
         assert c.post("/api/stream/start", json={"controller": "computed_force"}).status_code == 200
         pose = c.get("/api/state").json()["pose"]
-    stop = threading.Event()
-    sender = threading.Thread(target=_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop), daemon=True)
+    stop, errors = threading.Event(), []
+    sender = threading.Thread(target=_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors),
+                              daemon=True)
     sender.start()
     try:
         time.sleep(1.0)
@@ -80,9 +88,12 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
     finally:
         stop.set()
         sender.join(timeout=5)
+    ended = _state(base)
     assert httpx.post(f"{base}/api/halt", headers=auth()).status_code == 200
     assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
-    d.wait_state("idle", "done", "parked")
+    d.wait_state("idle", "done", "parked", timeout_ms=60000)
+    if errors or ended != "streaming":
+        print(f"{what}: the stream ended early (state {ended}; {errors[:1]}): its figures are partly idle")
     for name, f in (("idle", idle), ("streaming", streaming)):
         print(f"{what}, {name}: tab CPU {f['tab_cpu']:.1%} of a core (tasks {f['tab_task']:.1%} of wall time), "
               f"browser processes {f['browser_cpu']:.1%} of a core, charts {f['redraw_hz']:.1f} Hz, "

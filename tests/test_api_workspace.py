@@ -183,11 +183,11 @@ def test_a_singular_force_system_has_no_cond_or_margin():
     """The kernel's singular branch (docs/SPEC.md section 14b): a force system that cannot be
     solved (D all zeros) gives cond(D) infinite and the margin NaN, null in the JSON, while a
     regular one (D the identity, cond 1) gives numbers."""
-    from control_core.safety.workspace import _statics
+    from control_core.safety.workspace import cond_and_margin
     D = np.zeros((2, 6, 6))
     D[0] = np.eye(6)
     p = np.ones((2, 6))
-    cond, margin = _statics(CFG, D, p, np.array([False, False]))
+    cond, margin = cond_and_margin(CFG, D, p, np.array([False, False]))
     assert cond[0] == pytest.approx(1.0) and np.isinf(cond[1])
     assert np.isfinite(margin[0]) and np.isnan(margin[1])
 

@@ -4,6 +4,7 @@ orientation of the frames, a new payload redraws it, and a client can do nothing
 but tick or untick it (the client firewall, server/viewer/viser_compat.py)."""
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -15,8 +16,6 @@ from server.viewer import Viewer
 from server.viewer import volume as vol
 from support.viewer import Latest, make_frame, open_client
 from support.wait import hold_for, wait_until
-
-import msgspec
 
 
 @pytest.fixture(scope="module")
