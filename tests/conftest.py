@@ -69,6 +69,49 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.realtime)
 
 
+#: A test's expected cost by its markers, in relative units (about seconds on an idle 2-core
+#: host): what the scheduling estimate adds up per module (a browser test drives Chromium against
+#: a console; a slow one simulates seconds; a realtime one waits on a console process or a loop;
+#: the rest are unit and property tests). A test given a time limit of its own above the default
+#: (``@pytest.mark.timeout``) declares itself long: a tenth of that limit.
+MARKER_COST = (("browser", 8.0), ("slow", 4.0), ("realtime", 2.0))
+UNIT_COST = 0.05
+
+
+def _expected_cost(item) -> float:
+    cost = next((cost for name, cost in MARKER_COST if item.get_closest_marker(name) is not None), UNIT_COST)
+    limit = item.get_closest_marker("timeout")
+    if limit is not None and limit.args:
+        cost = max(cost, float(limit.args[0]) / 10.0)
+    return cost
+
+
+class LongestModulesFirst:
+    """Orders the selected tests' modules by their expected cost, the costliest first, keeping each
+    module's tests in their order (after the marker selection: a hook that runs last).
+    pytest-xdist's ``--dist loadfile`` (with ``--no-loadscope-reorder``, ./scripts/test) hands
+    the modules out in this order, so the long ones start early and the two workers end close
+    together (longest processing time first), instead of one long module
+    started last keeping one worker busy while the other idles."""
+
+    @pytest.hookimpl(trylast=True)
+    def pytest_collection_modifyitems(self, items) -> None:
+        cost: dict[str, float] = {}
+        for item in items:
+            module = _module_path(item)
+            cost[module] = cost.get(module, 0.0) + _expected_cost(item)
+        rank = {module: i for i, module in enumerate(cost)}
+        items.sort(key=lambda item: (-cost[_module_path(item)], rank[_module_path(item)]))
+
+
+def _module_path(item) -> str:
+    return item.nodeid.partition("::")[0]
+
+
+def pytest_configure(config):
+    config.pluginmanager.register(LongestModulesFirst(), "longest-modules-first")
+
+
 @pytest.fixture
 def token() -> str:
     return new_token()

@@ -27,6 +27,7 @@ def fuzz_console(tmp_path_factory):
     console.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_schemathesis_finds_nothing_and_the_console_still_works(fuzz_console):
     t0 = time.monotonic()
