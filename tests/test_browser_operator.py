@@ -139,6 +139,9 @@ def test_connection_lost_alarm_then_unconfirmed_halt_stays(browser, tmp_path, ho
             d.context.close()
 
 
+# Timing: the threshold is changed while the run is still running, at a trajectory time the
+# page reads; beside other tests a starved page reaches that step after the run has ended.
+@pytest.mark.timing
 def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, operator_console, tmp_path):
     """Gain 18 V/cm refused in the page with the range; during a run, a lower halt threshold asks
     first (Esc cancels, nothing changes) saying when the platform would halt; confirmed, the run
@@ -398,6 +401,8 @@ def test_safety_report_explains_itself(dashboard, tmp_path):
     page.locator("#safety-panel").screenshot(path=str(ARTIFACTS / "operator-safety-report.png"))
 
 
+# Timing: the second browser must show the acknowledgement within its wait.
+@pytest.mark.timing
 def test_an_alarm_acknowledged_in_one_browser_is_acknowledged_in_every_browser(dashboard, operator_console):
     """The server holds the alarms: a halt is one alarm on every page, acknowledged in one page it
     is acknowledged in the other, and a page opened later does not raise it again. The header
