@@ -43,26 +43,27 @@ MAX_DURATION_S = 150.0
 SCALES = (1.0, 0.75, 0.5)
 
 #: Heave ramps: half range (cm) and speeds (cm/s), each up and down.
-HEAVE_HALF_RANGE_CM = 12.0
-HEAVE_SPEEDS_CM_S = (2.5, 5.0, 8.0)
+HEAVE_HALF_RANGE_CM = 8.0
+HEAVE_SPEEDS_CM_S = (2.5, 8.0)
 #: Tilts (deg) and offsets (cm) at which a smaller heave ramp runs: [x, y, alpha, beta] each.
-LOADINGS = ((0.0, 0.0, 8.0, 0.0), (0.0, 0.0, -8.0, 0.0), (0.0, 0.0, 0.0, 8.0), (0.0, 0.0, 0.0, -8.0),
-            (8.0, 0.0, 0.0, 0.0), (-6.0, -6.0, 0.0, 0.0))
+LOADINGS = ((10.0, 10.0, 10.0, -10.0), (10.0, 10.0, -10.0, -10.0), (10.0, -10.0, -10.0, -10.0),
+            (10.0, -10.0, 10.0, -10.0), (-10.0, -10.0, 10.0, 10.0), (-10.0, -10.0, -10.0, 10.0),
+            (-10.0, 10.0, -10.0, 10.0), (-10.0, 10.0, 10.0, 10.0))
 LOADED_HALF_RANGE_CM = 5.0
-LOADED_SPEEDS_CM_S = (5.0,)
+LOADED_SPEEDS_CM_S = (3.0, 8.0)
 #: Small heave steps (cm) around the neutral pose, each held STEP_HOLD_S.
-STEPS_CM = (0.15, -0.15, 0.3, -0.3, 0.6, -0.6, 1.0, -1.0)
-STEP_HOLD_S = 1.0
+STEPS_CM = (0.2, -0.2, 0.5, -0.5, 1.0, -1.0)
+STEP_HOLD_S = 0.7
 STEP_RISE_S = 0.1
 #: The chirp: frequencies (Hz) swept over CHIRP_S, amplitude at most CHIRP_AMPLITUDE_CM and a
 #: peak speed of CHIRP_SPEED_CM_S.
 CHIRP_HZ = (0.3, 2.5)
-CHIRP_S = 8.0
+CHIRP_S = 5.0
 CHIRP_AMPLITUDE_CM = 1.0
 CHIRP_SPEED_CM_S = 7.0
 #: Holds: at the ends of a ramp and between parts, s.
-HOLD_S = 0.6
-MOVE_SPEED_FRACTION = 0.5
+HOLD_S = 0.5
+MOVE_SPEED_FRACTION = 0.8
 
 
 class ExcitationRefused(ControlCoreError):

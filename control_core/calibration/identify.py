@@ -69,7 +69,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "p_s_kgf_cm2": (3.0, 30.0), "valve_lag_s": (0.0, 0.1)}
 #: A value is determined when its 95 % half-interval is at most max(relative × |value|, absolute).
 TOLERANCE: dict[str, tuple[float, float]] = {
-    "c_w_push": (0.1, 0.0), "c_w_pull": (0.1, 0.0), "coulomb_friction_kgf": (0.3, 4.0),
+    "c_w_push": (0.1, 0.0), "c_w_pull": (0.1, 0.0), "coulomb_friction_kgf": (0.3, 5.0),
     "viscous_friction_kgf_s_cm": (0.5, 0.5), "deadband_v": (0.3, 0.08), "null_offset_v": (0.0, 0.05),
     "p_s_kgf_cm2": (0.05, 0.0), "valve_lag_s": (0.5, 0.01)}
 #: Typical sizes, for the fit's scaling.

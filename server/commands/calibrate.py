@@ -121,6 +121,8 @@ def run(args) -> int:
 def _identify_and_write(cfg, payload, excitation, log_path: Path, out: Path) -> int:
     """Identify from the excitation's log; write calibration.json and report.json; the exit status."""
     from control_core.calibration.identify import IdentificationRefused, identify, read_log
+    from control_core.calibration.loads import forces_from_lengths
+    from control_core.model.geometry import Geometry
 
     from ..operation.calibrating import config_hash
 
@@ -129,7 +131,8 @@ def _identify_and_write(cfg, payload, excitation, log_path: Path, out: Path) -> 
     meta = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "config_hash": config_hash(cfg),
             "payload": payload.to_document()}
     try:
-        result = identify([read_log(log_path, "excitation")], cfg.actuator, cal_id, meta)
+        log = forces_from_lengths(cfg, Geometry.from_config(cfg), payload, read_log(log_path, "excitation"))
+        result = identify([log], cfg.actuator, cal_id, meta)
     except IdentificationRefused as exc:
         print(f"refused: {exc}")
         return 1

@@ -66,15 +66,22 @@ def _lower_priority() -> None:
         pass
 
 
-def identify_logs(act, logs: list[tuple[str, str]], cal_id: str, meta: dict) -> dict:
-    """In the worker process: the identification of the logs [(run id, path)] as the record's
-    fields: ``status`` done with ``document``, ``parameters``, ``fit``, ``series``, ``seconds``;
-    or ``refused`` with the ``reason``."""
+def identify_logs(cfg, logs: list[tuple[str, str, dict | None]], cal_id: str, meta: dict) -> dict:
+    """In the worker process: the identification of the logs [(run id, path, the payload document
+    the run carried)] as the record's fields: ``status`` done with ``document``, ``parameters``,
+    ``fit``, ``series``, ``seconds``; or ``refused`` with the ``reason``. The static forces are
+    those at the poses of the logged lengths (control_core.calibration.loads), whatever the
+    orientation mode the runs had."""
     from control_core.calibration.identify import IdentificationRefused, identify, read_log
+    from control_core.calibration.loads import forces_from_lengths
+    from control_core.model.geometry import Geometry
+    from control_core.model.statics import Payload
 
+    geom = Geometry.from_config(cfg)
     try:
-        runs = [read_log(Path(path), run_id) for run_id, path in logs]
-        result = identify(runs, act, cal_id, meta)
+        runs = [forces_from_lengths(cfg, geom, Payload.from_document(payload), read_log(Path(path), run_id))
+                for run_id, path, payload in logs]
+        result = identify(runs, cfg.actuator, cal_id, meta)
     except IdentificationRefused as exc:
         return {"status": "refused", "reason": str(exc)}
     doc = result.document.to_json()
@@ -196,11 +203,12 @@ class Calibrator:
     def _identify(self, cal_id: str) -> None:
         record = self.records.get(cal_id)
         rt = self.runtime
-        logs = [(run_id, str(rt.store.log_path(run_id))) for run_id in record["run_ids"]]
+        logs = [(run_id, str(rt.store.log_path(run_id)), (rt.store.get_run(run_id) or {}).get("payload"))
+                for run_id in record["run_ids"]]
         meta = {"created": record["created"], "config_hash": config_hash(rt.cfg),
                 "payload": rt.loop.payload.to_document()}
         try:
-            fields = self._executor().submit(identify_logs, rt.cfg.actuator, logs, cal_id, meta).result()
+            fields = self._executor().submit(identify_logs, rt.cfg, logs, cal_id, meta).result()
         except Exception as exc:   # the worker died or raised: the calibration failed, the console goes on
             if self._closed.is_set():
                 return

@@ -118,3 +118,90 @@ def speed_ratios(identified: LinkModel, true: LinkModel, forces=(-45.0, -15.0), 
         out.append([identified.speed(np.full(6, s * spool_v), force)[0] / true.speed(np.full(6, s * spool_v), force)[0]
                     for s in (1.0, -1.0)])
     return np.array(out)
+
+
+#: The transports an excitation can run over: in-process, the UDP I/O-unit emulator and the
+#: Modbus TCP emulator, both in lockstep on loopback (one period per command: faster than real time).
+TRANSPORTS = ("sim", "udp", "modbus")
+_LINK_KEY = b"key of the calibration tests' I/O link"
+
+
+def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim", orientation: str = "gyro",
+                   payload=None, run_id: str | None = None):
+    """The log (a RunLog) of `trajectory` run by a ControlLoop in stepped time under the constant
+    gain k* on the realistic plant with the hidden values of `seed`, over `transport` (TRANSPORTS)
+    with the pose estimator's orientation from `orientation` ("gyro" or "fk"). AssertionError when
+    the run halts."""
+    from control_core.calibration.identify import read_log
+    from control_core.model.statics import Payload
+    from control_core.runtime.loop import LOG_COLUMNS, ControlLoop, RunSpec
+
+    data = cfg.model_dump()
+    data["control"]["orientation_source"] = orientation
+    data["hardware"]["modbus"]["timeout_ms"] = 1000.0          # a shared machine: no timeout fault by load
+    run_cfg = config_from_dict(data)
+    payload = payload if payload is not None else Payload()
+    plant = hidden_sim_driver(run_cfg, seed, payload=payload)
+    emulator, driver = None, plant
+    if transport == "udp":
+        from control_core.hardware.udp import UdpHardwareDriver
+        from control_core.hardware.udp.emulator import Emulator
+
+        emulator = Emulator(run_cfg, plant, port=0, lockstep=True, key=_LINK_KEY, watchdog_s=1.0).start()
+        driver = UdpHardwareDriver.from_config(run_cfg, emulator.url, timeout=2.0, key=_LINK_KEY)
+    elif transport == "modbus":
+        from control_core.hardware.modbus.driver import ModbusTcpDriver
+        from control_core.hardware.modbus.emulator import ModbusEmulator
+
+        emulator = ModbusEmulator(run_cfg, plant, port=0, lockstep=True, watchdog_s=1.0).start()
+        driver = ModbusTcpDriver.from_config(run_cfg, "127.0.0.1", emulator.port)
+    elif transport != "sim":
+        raise ValueError(f"transport {transport!r}: expected one of {TRANSPORTS}")
+    rows: list = []
+    try:
+        if emulator is not None:
+            driver.__enter__()
+        loop = ControlLoop(run_cfg, driver, payload, record_sink=lambda r: rows.append(r.row))
+        loop.step()
+        loop.start_run(RunSpec(run_id=run_id or f"excitation-{seed}", trajectory=trajectory, controller="constant",
+                               gain=run_cfg.control.k_star, tau=None))
+        for _ in range(int((trajectory.duration + 60.0) * run_cfg.control.rate_hz)):
+            if loop.state in ("done", "halted"):
+                break
+            loop.step()
+        assert loop.state == "done", f"the excitation ended {loop.state}: {loop.halt_reason}"
+    finally:
+        if emulator is not None:
+            driver.__exit__(None, None, None)
+            emulator.stop()
+    text = ",".join(LOG_COLUMNS) + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n"
+    return read_log(text, run_id or f"excitation-{seed}")
+
+
+#: The issue's recovery targets: (relative, absolute) — a value meets its target when its error
+#: is within max(relative × |true|, absolute).
+TARGETS: dict[str, tuple[float, float]] = {
+    "c_w_push": (0.05, 0.0), "c_w_pull": (0.05, 0.0), "p_s_kgf_cm2": (0.05, 0.0),
+    "coulomb_friction_kgf": (0.20, 3.0), "deadband_v": (0.20, 0.05), "null_offset_v": (0.0, 0.03)}
+
+
+def recovery(document, cfg: Config, seed: int) -> dict[str, dict]:
+    """Each targeted value of a calibration document (a CalibrationDocument) against the hidden
+    values of `seed`: per name the worst link's ``error`` (identified − true, in the value's unit),
+    ``ratio`` (|error| over its target; <= 1 meets it), ``link`` (1-6, None for p_s) and
+    ``determined`` (every link's value determined)."""
+    true = hidden_values(cfg, seed)
+    out = {}
+    for name, (rel, absolute) in TARGETS.items():
+        if name == "p_s_kgf_cm2":
+            est = [document.shared[name]]
+            values = [float(true[name])]
+        else:
+            est = [link[name] for link in document.links]
+            values = [float(v) for v in true[name]]
+        errors = [e.value - v for e, v in zip(est, values)]
+        ratios = [abs(err) / max(rel * abs(v), absolute) for err, v in zip(errors, values)]
+        k = int(np.argmax(ratios))
+        out[name] = {"error": errors[k], "ratio": ratios[k], "link": None if name == "p_s_kgf_cm2" else k + 1,
+                     "determined": all(e.determined for e in est)}
+    return out
