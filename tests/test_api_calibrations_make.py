@@ -8,8 +8,7 @@ from __future__ import annotations
 import time
 
 import pytest
-import numpy as np
-from support.hidden_plant import hidden_config_file, hidden_model, hidden_values, speed_ratios
+from support.hidden_plant import hidden_config_file, recovery
 
 from control_core.calibration.document import FORMAT, CalibrationDocument
 
@@ -77,13 +76,11 @@ def test_a_second_excitation_while_one_runs_is_409(start_console):
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("seed", [3])
 def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console, tmp_path, seed):
-    """The console's own excitation and identification on the realistic plant with hidden values:
-    each link's speed in both directions within ±5 % (c± with p_s and F_c: what the data
-    determines, docs/SPEC.md 12b), d within ±20 % or 0.05 V, u0 within 0.03 V (the issue's targets); p_s
-    and F_c within their targets or marked undetermined; every link's validation fit >= 85 %;
-    the excitation never halts."""
+    """The console's own excitation and identification on the realistic plant with hidden values
+    and the orientation from the gyros: c⁺, c⁻ and p_s within ±5 %, F_c within ±20 % or 3 kgf, d
+    within ±20 % or 0.05 V, u0 within 0.03 V, each determined (the issue's targets); every link's
+    validation fit >= 85 %; the excitation never halts."""
     config = hidden_config_file(tmp_path / "hidden.toml", CFG, seed)
-    true = hidden_values(CFG, seed)
     console = start_console("--plant", "realistic", "--config", str(config), "--no-viewer", "--speed", "4")
     with console.client() as c:
         r = c.post("/api/calibrations", json={"excitation": "standard"})
@@ -95,18 +92,8 @@ def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console
         assert run["status"] == "done"
         params = record["parameters"]
         doc = CalibrationDocument.from_json({"format": FORMAT, "id": record["id"], "parameters": params}, CFG.actuator)
-        ratios = speed_ratios(doc.model(CFG.actuator), hidden_model(CFG, seed))
-        assert np.all(np.abs(ratios - 1) <= 0.05), ratios
-        p_s = params["p_s_kgf_cm2"]
-        assert abs(p_s["value"] / true["p_s_kgf_cm2"] - 1) <= 0.05 or not p_s["determined"]
-        for i, link in enumerate(params["links"]):
-            for name in ("c_w_push", "c_w_pull"):
-                assert link[name]["determined"], (i, name, link[name])
-            assert abs(link["deadband_v"]["value"] - true["deadband_v"][i]) <= max(0.2 * true["deadband_v"][i], 0.05)
-            assert abs(link["null_offset_v"]["value"] - true["null_offset_v"][i]) <= 0.03
-            fc = link["coulomb_friction_kgf"]
-            assert not fc["determined"] or abs(fc["value"] - true["coulomb_friction_kgf"][i]) <= max(
-                0.2 * true["coulomb_friction_kgf"][i], 3.0), (i, fc)
+        for name, got in recovery(doc, CFG, seed).items():
+            assert got["determined"] and got["ratio"] <= 1.0, (name, got, record["fit"]["undetermined"])
         assert min(record["fit"]["fit_pct"]) >= 85.0, record["fit"]
         assert len(record["series"]["measured"]) == len(record["series"]["t"]) > 100
 

@@ -5,9 +5,10 @@ halts like any run) so that the logs hold what the identification of the link mo
 
 - **heave ramps** at several speeds, up and down: every link extends and retracts at several
   valve openings (c⁺, c⁻, viscous friction);
-- **tilts and offsets** with a heave ramp at each: each link's static force varies over its
-  range, which separates the supply pressure from the Coulomb friction (the intercepts of
-  (ξ̇/v)² against f);
+- **loadings**, offsets combined with tilts, with heave ramps at two speeds at each: each link's
+  static force varies over about 90 kgf in both directions of motion, which separates the
+  supply pressure from the Coulomb friction (the intercepts of (ξ̇/v)² against f), and the
+  two speeds the viscous friction from the Coulomb friction;
 - **small steps** of heave: valve commands near the deadband and the null offset;
 - **a short chirp** of heave: the spool lag.
 
@@ -45,7 +46,8 @@ SCALES = (1.0, 0.75, 0.5)
 #: Heave ramps: half range (cm) and speeds (cm/s), each up and down.
 HEAVE_HALF_RANGE_CM = 8.0
 HEAVE_SPEEDS_CM_S = (2.5, 8.0)
-#: Tilts (deg) and offsets (cm) at which a smaller heave ramp runs: [x, y, alpha, beta] each.
+#: Offsets (cm) and tilts (deg) at which smaller heave ramps run: [x, y, alpha, beta] each; the
+#: corners of the rated workspace that load each link most and least, neighbours one or two apart.
 LOADINGS = ((10.0, 10.0, 10.0, -10.0), (10.0, 10.0, -10.0, -10.0), (10.0, -10.0, -10.0, -10.0),
             (10.0, -10.0, 10.0, -10.0), (-10.0, -10.0, 10.0, 10.0), (-10.0, -10.0, -10.0, 10.0),
             (-10.0, 10.0, -10.0, 10.0), (-10.0, 10.0, 10.0, 10.0))

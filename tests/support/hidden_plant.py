@@ -205,3 +205,34 @@ def recovery(document, cfg: Config, seed: int) -> dict[str, dict]:
         out[name] = {"error": errors[k], "ratio": ratios[k], "link": None if name == "p_s_kgf_cm2" else k + 1,
                      "determined": all(e.determined for e in est)}
     return out
+
+
+def experiment1_spreads(cfg: Config, seed: int, calibrated: LinkModel, calibration_file: Path) -> dict[str, float]:
+    """Experiment 1 (48) on the hidden plant of `seed` with the unbalanced payload: its spread
+    (max_t (max_i ξ_i − min_i ξ_i), cm) under the constant gain, the nominal computed-force gain
+    and the computed-force gain with `calibrated` in force; and ``predicted``, the constant gain's
+    spread on the calibrated simulator of `calibration_file` (sim:calibrated, another sensor seed)."""
+    from control_core.hardware.registry import build_driver
+    from control_core.model.kinematics import Geometry
+    from control_core.model.statics import unbalanced_payload
+    from control_core.paper_experiments import analyse, run_controller
+    from control_core.planning.trajectory import preset
+    from control_core.runtime.loop import default_tau
+
+    geom = Geometry.from_config(cfg)
+    traj = preset("experiment1")
+    payload = unbalanced_payload(geom)
+    out = {}
+    for name, controller, lm in (("constant", "constant", None), ("nominal", "computed_force", None),
+                                 ("calibrated", "computed_force", calibrated), ("predicted", "constant", None)):
+        if name == "predicted":
+            driver = build_driver(f"sim:calibrated?file={calibration_file}&seed={seed + 100}", cfg, payload=payload,
+                                  initial_pose=traj.pose_at(0.0))
+        else:
+            driver = hidden_sim_driver(cfg, seed, payload=payload, initial_pose=traj.pose_at(0.0))
+        tau = default_tau(cfg, geom, traj, payload, lm) if controller == "computed_force" else None
+        run = run_controller(cfg, traj, payload, controller, "realistic", driver=driver, tau=tau, link_model=lm,
+                             calibration_id=None if lm is None else "identified")
+        assert run.status == "done", (name, run.halt_reason)
+        out[name] = analyse(cfg, geom, traj, run, tau or 1.0)["spread_max_cm"]
+    return out
