@@ -348,7 +348,9 @@ def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray, 
         return data.residuals(_model(act, theta)).ravel()
 
     rows = data.residuals(_model(act, x0)).shape[0]
-    res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free],
+    # scipy's trf with bounds solves its subproblem in two dimensions: one free value needs dogbox
+    method = "trf" if int(free.sum()) >= 2 else "dogbox"
+    res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free], method=method,
                         loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8,
                         jac_sparsity=_sparsity(rows, free))
     theta = x0.copy()
