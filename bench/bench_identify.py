@@ -20,7 +20,7 @@ identification, over every transport (the issue's targets), the identification's
    own timing metrics, and the identification's seconds in the console are printed.
 
     python bench/bench_identify.py [--seeds N] [--transport sim,udp,modbus] [--orientation gyro|fk]
-                                   [--no-console]
+                                   [--no-console | --console-only]
 """
 from __future__ import annotations
 
@@ -161,13 +161,15 @@ def main() -> None:
     parser.add_argument("--orientation", choices=("gyro", "fk"), default=None,
                         help="the estimator's orientation for every run (default: gyro on even seeds, fk on odd)")
     parser.add_argument("--no-console", action="store_true", help="only the recovery and its identification times")
+    parser.add_argument("--console-only", action="store_true", help="only the console part (the loop's timing)")
     args = parser.parse_args()
     transports = [t.strip() for t in args.transport.split(",") if t.strip()]
     bad = [t for t in transports if t not in TRANSPORTS]
     if bad or args.seeds < 1:
         parser.error(f"--transport: {bad} not in {TRANSPORTS}" if bad else "--seeds must be >= 1")
     cfg = load_config()
-    bench_recovery(cfg, list(range(args.first_seed, args.first_seed + args.seeds)), transports, args.orientation)
+    if not args.console_only:
+        bench_recovery(cfg, list(range(args.first_seed, args.first_seed + args.seeds)), transports, args.orientation)
     if not args.no_console:
         bench_console(cfg)
 

@@ -1,7 +1,8 @@
 """The calibration panel in a real browser (Chromium, 1366x768) on a real console (docs/API.md
 "Dashboard: the calibration panel"): the operator starts the standard excitation, sees it
 exciting, a second start is refused with the reason, and when done the parameter table (six
-links, intervals, fit %) and the six measured-vs-predicted link speed plots are there."""
+links, intervals, fit %), the six measured-vs-predicted link speed plots and Experiment 1's
+spreads before and after are there."""
 from __future__ import annotations
 
 import pytest
@@ -44,6 +45,13 @@ def test_start_excitation_follow_it_and_read_the_result(browser, console):
         fit = [float(t) for t in p.locator("[data-testid=cal-params] tr[data-param=fit_pct] td").all_text_contents()]
         assert len(fit) == 6 and min(fit) >= 85.0
         assert p.locator("[data-testid=cal-plots] .cal-plot canvas").count() >= 6
+        # Experiment 1 before and after on the calibrated simulator: three spreads (cm); with
+        # the ideal plant's calibration the computed-force gain beats the constant one (paper, 11)
+        spreads = {run: p.text_content(f"[data-testid=cal-spreads] td[data-run={run}]")
+                   for run in ("constant", "nominal", "calibrated")}
+        values = {run: float(text) for run, text in spreads.items()}
+        assert all(v >= 0 for v in values.values()), spreads
+        assert values["calibrated"] < values["constant"] and values["nominal"] < values["constant"], spreads
         p.evaluate("document.querySelector('[data-testid=cal-plots]').scrollIntoView()")
         page.screenshot("calibration", full_page=False)
     finally:

@@ -87,7 +87,20 @@ def identify_logs(cfg, logs: list[tuple[str, str, dict | None]], cal_id: str, me
     doc = result.document.to_json()
     return {"status": "done", "reason": None, "document": doc, "parameters": doc["parameters"],
             "fit": doc["fit"], "config_hash": doc.get("config_hash"), "payload": doc.get("payload"),
-            "series": result.series, "seconds": round(result.seconds, 2)}
+            "series": result.series, "seconds": round(result.seconds, 2),
+            "spreads": _spreads(cfg, result.document.model(cfg.actuator))}
+
+
+def _spreads(cfg, model) -> dict:
+    """Experiment 1 before and after on the calibrated simulator (control_core.calibration.spreads);
+    when it cannot run, the reason instead (the calibration itself stands)."""
+    from control_core.calibration.spreads import experiment1_spreads
+    from control_core.errors import ControlCoreError
+
+    try:
+        return {"plant": "calibrated simulator", **experiment1_spreads(cfg, model)}
+    except ControlCoreError as exc:
+        return {"plant": "calibrated simulator", "error": str(exc)}
 
 
 class Calibrator:

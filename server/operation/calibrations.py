@@ -39,7 +39,7 @@ CHANGE_STATES = START_STATES + ("halted",)
 #: The fields of a record that GET /api/calibrations/{id} answers (the document has its own route).
 SUMMARY_FIELDS = ("id", "status", "reason", "run_ids", "parameters", "fit", "created", "config_hash", "payload")
 #: The fields GET /api/calibrations/{id} adds for a calibration made on this console (not in the list).
-DETAIL_FIELDS = ("excitation", "series", "seconds")
+DETAIL_FIELDS = ("excitation", "series", "seconds", "spreads")
 
 
 def record_of(doc: CalibrationDocument) -> dict[str, Any]:

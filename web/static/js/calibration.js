@@ -60,6 +60,7 @@ export class CalibrationPanel {
     this.status = root.querySelector("[data-testid=cal-status]");
     this.table = root.querySelector("[data-testid=cal-params] tbody");
     this.plots = root.querySelector("[data-testid=cal-plots]");
+    this.spreads = root.querySelector("[data-testid=cal-spreads]");
     this.list = root.querySelector("[data-testid=cal-list]");
     this.current = null;       // the record shown
     this.pollTimer = null;
@@ -136,6 +137,7 @@ export class CalibrationPanel {
     this.status.textContent = `${record.id}: ${record.status}${record.reason ? ` — ${record.reason}` : ""}${safety}`;
     this.status.dataset.status = record.status;
     this.renderTable(record);
+    this.renderSpreads(record);
     this.renderPlots(record);
     if (ACTIVE.includes(record.status)) this.pollTimer = setTimeout(() => this.show(id), POLL_MS);
   }
@@ -155,6 +157,24 @@ export class CalibrationPanel {
       el("th", { class: "left", text: "validation fit (%)" }),
       ...fit.map((v) => el("td", { class: v >= 85 ? "" : "undetermined", text: v.toFixed(1) }))));
     this.table.replaceChildren(...rows);
+  }
+
+  /** Experiment 1's spread before (constant gain, nominal computed-force gain) and after (the
+   *  calibrated gain), on the calibrated simulator. */
+  renderSpreads(record) {
+    const sp = record.spreads;
+    if (!sp) { this.spreads.replaceChildren(); return; }
+    if (sp.error) { this.spreads.replaceChildren(el("span", { class: "undetermined", text: sp.error })); return; }
+    const cell = (name) => {
+      const v = sp[`${name}_cm`];
+      return el("td", { "data-run": name, text: Number.isFinite(v) ? v.toFixed(3) : `halted: ${sp[`${name}_halted`] ?? "—"}` });
+    };
+    this.spreads.replaceChildren(el("table", { class: "grid values" },
+      el("thead", {}, el("tr", {}, el("th", { class: "left", text: `Experiment 1 spread (cm), ${sp.plant}` }),
+        el("th", { text: "constant gain k*" }), el("th", { text: "computed-force, nominal" }),
+        el("th", { text: "computed-force, calibrated" }))),
+      el("tbody", {}, el("tr", {}, el("th", { class: "left", text: "max over t of (max ξ − min ξ)" }),
+        cell("constant"), cell("nominal"), cell("calibrated")))));
   }
 
   renderPlots(record) {
