@@ -124,6 +124,10 @@ def speed_ratios(identified: LinkModel, true: LinkModel, forces=(-45.0, -15.0), 
 #: Modbus TCP emulator, both in lockstep on loopback (one period per command: faster than real time).
 TRANSPORTS = ("sim", "udp", "modbus")
 _LINK_KEY = b"key of the calibration tests' I/O link"
+#: In lockstep the platform waits for each command: the emulators' watchdogs and the drivers'
+#: timeouts are this long (s), so that a loaded machine (a cycle taking seconds of wall time
+#: while other processes run) is not mistaken for a lost link.
+LOCKSTEP_PATIENCE_S = 20.0
 
 
 def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim", orientation: str = "gyro",
@@ -138,7 +142,7 @@ def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim"
 
     data = cfg.model_dump()
     data["control"]["orientation_source"] = orientation
-    data["hardware"]["modbus"]["timeout_ms"] = 1000.0          # a shared machine: no timeout fault by load
+    data["hardware"]["modbus"]["timeout_ms"] = 1000.0           # the longest [hardware.modbus] allows
     run_cfg = config_from_dict(data)
     payload = payload if payload is not None else Payload()
     plant = hidden_sim_driver(run_cfg, seed, payload=payload)
@@ -147,13 +151,14 @@ def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim"
         from control_core.hardware.udp import UdpHardwareDriver
         from control_core.hardware.udp.emulator import Emulator
 
-        emulator = Emulator(run_cfg, plant, port=0, lockstep=True, key=_LINK_KEY, watchdog_s=1.0).start()
-        driver = UdpHardwareDriver.from_config(run_cfg, emulator.url, timeout=2.0, key=_LINK_KEY)
+        emulator = Emulator(run_cfg, plant, port=0, lockstep=True, key=_LINK_KEY,
+                            watchdog_s=LOCKSTEP_PATIENCE_S).start()
+        driver = UdpHardwareDriver.from_config(run_cfg, emulator.url, timeout=LOCKSTEP_PATIENCE_S, key=_LINK_KEY)
     elif transport == "modbus":
         from control_core.hardware.modbus.driver import ModbusTcpDriver
         from control_core.hardware.modbus.emulator import ModbusEmulator
 
-        emulator = ModbusEmulator(run_cfg, plant, port=0, lockstep=True, watchdog_s=1.0).start()
+        emulator = ModbusEmulator(run_cfg, plant, port=0, lockstep=True, watchdog_s=LOCKSTEP_PATIENCE_S).start()
         driver = ModbusTcpDriver.from_config(run_cfg, "127.0.0.1", emulator.port)
     elif transport != "sim":
         raise ValueError(f"transport {transport!r}: expected one of {TRANSPORTS}")
