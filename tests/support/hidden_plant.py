@@ -142,7 +142,6 @@ def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim"
 
     data = cfg.model_dump()
     data["control"]["orientation_source"] = orientation
-    data["hardware"]["modbus"]["timeout_ms"] = 1000.0           # the longest [hardware.modbus] allows
     run_cfg = config_from_dict(data)
     payload = payload if payload is not None else Payload()
     plant = hidden_sim_driver(run_cfg, seed, payload=payload)
@@ -159,7 +158,10 @@ def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim"
         from control_core.hardware.modbus.emulator import ModbusEmulator
 
         emulator = ModbusEmulator(run_cfg, plant, port=0, lockstep=True, watchdog_s=LOCKSTEP_PATIENCE_S).start()
-        driver = ModbusTcpDriver.from_config(run_cfg, "127.0.0.1", emulator.port)
+        # the configured request timeout stops at 1 s (a real unit answers in ms); a lockstep
+        # emulator on a loaded machine may take longer, which is not a lost link
+        patient = run_cfg.hardware.modbus.model_copy(update={"timeout_ms": 1000.0 * LOCKSTEP_PATIENCE_S})
+        driver = ModbusTcpDriver("127.0.0.1", emulator.port, mapping=patient, u_max_v=run_cfg.actuator.u_max_v)
     elif transport != "sim":
         raise ValueError(f"transport {transport!r}: expected one of {TRANSPORTS}")
     rows: list = []
