@@ -56,4 +56,4 @@ def test_calibrating_the_ideal_plant_finds_table_1(tmp_path):
         assert abs(link["deadband_v"]["value"]) <= 0.03 and abs(link["null_offset_v"]["value"]) <= 0.03
     report = json.loads((tmp_path / "report.json").read_text())
     assert min(report["fit"]["fit_pct"]) >= 85.0
-    assert (tmp_path / "excitation.csv").read_text().startswith("t,state,")
+    assert (tmp_path / "excitation.csv").read_text().startswith("t_s,cycle,state,")

@@ -34,6 +34,11 @@ class CalibrationRecord(_Response):
         "the held-out data (GET of one calibration only, once done): t (s), measured and predicted link speeds "
         "(six per point, cm/s), at most 600 points"))
     seconds: float | None = Field(None, description="how long the identification took, s")
+    spreads: dict[str, Any] | None = Field(None, description=(
+        "Experiment 1 before and after on the calibrated simulator (GET of one calibration only, once done): "
+        "plant (text), constant_cm, nominal_cm, calibrated_cm — the spread max_t (max_i ξ_i − min_i ξ_i) under "
+        "the constant gain, the nominal and the calibrated computed-force gain, cm (null and <name>_halted "
+        "(text) for a run that halted); or error (text) when they could not run"))
 
 
 class CalibrationActive(_Response):
