@@ -5,9 +5,10 @@ halts like any run) so that the logs hold what the identification of the link mo
 
 - **heave ramps** at several speeds, up and down: every link extends and retracts at several
   valve openings (c⁺, c⁻, viscous friction);
-- **tilts and offsets** with a heave ramp at each: each link's static force varies over its
-  range, which separates the supply pressure from the Coulomb friction (the intercepts of
-  (ξ̇/v)² against f);
+- **loadings**, offsets combined with tilts, with heave ramps at two speeds at each: each link's
+  static force varies over about 90 kgf in both directions of motion, which separates the
+  supply pressure from the Coulomb friction (the intercepts of (ξ̇/v)² against f), and the
+  two speeds the viscous friction from the Coulomb friction;
 - **small steps** of heave: valve commands near the deadband and the null offset;
 - **a short chirp** of heave: the spool lag.
 
@@ -43,26 +44,28 @@ MAX_DURATION_S = 150.0
 SCALES = (1.0, 0.75, 0.5)
 
 #: Heave ramps: half range (cm) and speeds (cm/s), each up and down.
-HEAVE_HALF_RANGE_CM = 12.0
-HEAVE_SPEEDS_CM_S = (2.5, 5.0, 8.0)
-#: Tilts (deg) and offsets (cm) at which a smaller heave ramp runs: [x, y, alpha, beta] each.
-LOADINGS = ((0.0, 0.0, 8.0, 0.0), (0.0, 0.0, -8.0, 0.0), (0.0, 0.0, 0.0, 8.0), (0.0, 0.0, 0.0, -8.0),
-            (8.0, 0.0, 0.0, 0.0), (-6.0, -6.0, 0.0, 0.0))
+HEAVE_HALF_RANGE_CM = 8.0
+HEAVE_SPEEDS_CM_S = (2.5, 8.0)
+#: Offsets (cm) and tilts (deg) at which smaller heave ramps run: [x, y, alpha, beta] each; the
+#: corners of the rated workspace that load each link most and least, neighbours one or two apart.
+LOADINGS = ((10.0, 10.0, 10.0, -10.0), (10.0, 10.0, -10.0, -10.0), (10.0, -10.0, -10.0, -10.0),
+            (10.0, -10.0, 10.0, -10.0), (-10.0, -10.0, 10.0, 10.0), (-10.0, -10.0, -10.0, 10.0),
+            (-10.0, 10.0, -10.0, 10.0), (-10.0, 10.0, 10.0, 10.0))
 LOADED_HALF_RANGE_CM = 5.0
-LOADED_SPEEDS_CM_S = (5.0,)
+LOADED_SPEEDS_CM_S = (3.0, 8.0)
 #: Small heave steps (cm) around the neutral pose, each held STEP_HOLD_S.
-STEPS_CM = (0.15, -0.15, 0.3, -0.3, 0.6, -0.6, 1.0, -1.0)
-STEP_HOLD_S = 1.0
+STEPS_CM = (0.2, -0.2, 0.5, -0.5, 1.0, -1.0)
+STEP_HOLD_S = 0.7
 STEP_RISE_S = 0.1
 #: The chirp: frequencies (Hz) swept over CHIRP_S, amplitude at most CHIRP_AMPLITUDE_CM and a
 #: peak speed of CHIRP_SPEED_CM_S.
 CHIRP_HZ = (0.3, 2.5)
-CHIRP_S = 8.0
+CHIRP_S = 5.0
 CHIRP_AMPLITUDE_CM = 1.0
 CHIRP_SPEED_CM_S = 7.0
 #: Holds: at the ends of a ramp and between parts, s.
-HOLD_S = 0.6
-MOVE_SPEED_FRACTION = 0.5
+HOLD_S = 0.5
+MOVE_SPEED_FRACTION = 0.8
 
 
 class ExcitationRefused(ControlCoreError):

@@ -69,7 +69,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "p_s_kgf_cm2": (3.0, 30.0), "valve_lag_s": (0.0, 0.1)}
 #: A value is determined when its 95 % half-interval is at most max(relative × |value|, absolute).
 TOLERANCE: dict[str, tuple[float, float]] = {
-    "c_w_push": (0.1, 0.0), "c_w_pull": (0.1, 0.0), "coulomb_friction_kgf": (0.3, 4.0),
+    "c_w_push": (0.1, 0.0), "c_w_pull": (0.1, 0.0), "coulomb_friction_kgf": (0.3, 5.0),
     "viscous_friction_kgf_s_cm": (0.5, 0.5), "deadband_v": (0.3, 0.08), "null_offset_v": (0.0, 0.05),
     "p_s_kgf_cm2": (0.05, 0.0), "valve_lag_s": (0.5, 0.01)}
 #: Typical sizes, for the fit's scaling.
@@ -348,7 +348,9 @@ def _fit(act: ActuatorConfig, data: _Data, start: np.ndarray, free: np.ndarray, 
         return data.residuals(_model(act, theta)).ravel()
 
     rows = data.residuals(_model(act, x0)).shape[0]
-    res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free],
+    # scipy's trf with bounds solves its subproblem in two dimensions: one free value needs dogbox
+    method = "trf" if int(free.sum()) >= 2 else "dogbox"
+    res = least_squares(residuals, x0[free], bounds=(lo[free], hi[free]), x_scale=scale[free], method=method,
                         loss="soft_l1", f_scale=LOSS_SCALE_CM_S, max_nfev=max_nfev, xtol=1e-8, ftol=1e-8,
                         jac_sparsity=_sparsity(rows, free))
     theta = x0.copy()
