@@ -114,6 +114,8 @@ export class WorkspaceMapView {
       this.fetches++;
       this.error = null;
       this.pathFor = null;             // the path again, in this plane's axes
+      this.marker = null;              // the last marker was in the previous map's axes
+      this.lastPoseKey = "";
       this._paint();
     } catch (exc) {
       this.error = exc.message;
