@@ -1,5 +1,5 @@
 """Benchmark: the recovery of hidden platform values by the standard excitation and the
-identification, over every transport (the issue's targets), the identification's time (target
+identification, over every transport (the recovery targets), the identification's time (target
 <= 60 s) and the control loop's timing while a console identifies (it must not delay the loop).
 
 1. Recovery: for each seed and transport ("sim" in-process, "udp" and "modbus" through their
@@ -11,7 +11,7 @@ identification, over every transport (the issue's targets), the identification's
    target, the validation fit %; then the worst case of each against its target, and the
    identification's time (median, min, max). On the "sim" runs, Experiment 1 on the same hidden
    plant with the constant gain, the nominal computed-force gain and the identified calibration
-   in force, and the calibrated simulator's constant-gain spread (the issue's claim: calibrated
+   in force, and the calibrated simulator's constant-gain spread (the calibration's claim: calibrated
    <= 0.5 x nominal and <= 0.2 x constant; the prediction within 25 % or 0.1 cm).
 2. On a console (`stewart-console serve`, realistic plant with the same hidden values, real
    time): POST /api/calibrations {"excitation": "standard"}; once it is identifying, Experiment 1

@@ -1,7 +1,7 @@
 """Making a calibration through the real server (docs/API.md "Calibrations"): POST
 /api/calibrations with the standard excitation on a console whose simulated plant has hidden
 per-link values (tests/support/hidden_plant.py), followed to done, and the values it finds
-against the hidden ones (the issue's targets); identification from logged runs; the requests
+against the hidden ones (the recovery targets); identification from logged runs; the requests
 that are refused, and that they change nothing."""
 from __future__ import annotations
 
@@ -78,7 +78,7 @@ def test_a_second_excitation_while_one_runs_is_409(start_console):
 def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console, tmp_path, seed):
     """The console's own excitation and identification on the realistic plant with hidden values
     and the orientation from the gyros: c⁺, c⁻ and p_s within ±5 %, F_c within ±20 % or 3 kgf, d
-    within ±20 % or 0.05 V, u0 within 0.03 V, each determined (the issue's targets); every link's
+    within ±20 % or 0.05 V, u0 within 0.03 V, each determined (the recovery targets); every link's
     validation fit >= 85 %; the excitation never halts."""
     config = hidden_config_file(tmp_path / "hidden.toml", CFG, seed)
     console = start_console("--plant", "realistic", "--config", str(config), "--no-viewer", "--speed", "4")

@@ -151,7 +151,7 @@ def _spreads(seed: int) -> dict[str, float]:
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_experiment1_spread_with_the_true_values_in_force(seed):
-    """The issue's claim: with the calibration active, the computed-force spread is at most half
+    """The calibration's claim: with the calibration active, the computed-force spread is at most half
     the nominal gain's and a fifth of the constant gain's, on the same plant."""
     s = _spreads(seed)
     assert s["calibrated"] <= 0.5 * s["nominal"], s

@@ -2,8 +2,8 @@
 12b): a ControlLoop drives the realistic plant with hidden values (tests/support/hidden_plant.py)
 through the UDP I/O-unit emulator and through the Modbus TCP emulator on loopback, both in
 lockstep (one period per command), with the estimator's orientation from the gyros and from FK;
-the identification (forces from the logged lengths, as the console's worker) recovers the issue's
-targets, and with the identified values in force Experiment 1 meets the issue's claim. One seed
+the identification (forces from the logged lengths, as the console's worker) meets the recovery
+targets, and with the identified values in force Experiment 1 meets the calibration's claim. One seed
 per transport here; the five-seed sweep is bench/bench_identify.py."""
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ GEOM = Geometry.from_config(CFG)
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("transport, orientation, seed", [("udp", "gyro", 1), ("modbus", "fk", 2)])
 def test_excitation_over_the_hardware_path_recovers_the_hidden_values(transport, orientation, seed, tmp_path):
-    """The issue's targets over `transport` with the orientation from `orientation`: c⁺, c⁻, p_s
+    """The recovery targets over `transport` with the orientation from `orientation`: c⁺, c⁻, p_s
     within ±5 %, F_c within ±20 % or 3 kgf, d within ±20 % or 0.05 V, u0 within 0.03 V, each
     determined; every link's validation fit >= 85 %; the excitation never halts (excitation_log
     asserts it ends done)."""
@@ -39,7 +39,7 @@ def test_excitation_over_the_hardware_path_recovers_the_hidden_values(transport,
         assert got["determined"] and got["ratio"] <= 1.0, (name, got, result.notes)
     if transport != "udp":
         return
-    # The issue's claim with the identified values in force, on the same hidden plant: Experiment
+    # The calibration's claim with the identified values in force, on the same hidden plant: Experiment
     # 1's computed-force spread <= 0.5 x the nominal gain's and <= 0.2 x the constant gain's; the
     # calibrated simulator predicts the constant gain's spread within 25 % or 0.1 cm.
     path = tmp_path / "cal.json"

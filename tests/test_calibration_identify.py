@@ -1,5 +1,5 @@
 """The standard excitation and the identification of the link model (docs/SPEC.md section 12b)
-on a link-by-link closed loop with hidden values (tests/support/link_loop.py): the issue's
+on a link-by-link closed loop with hidden values (tests/support/link_loop.py): the
 recovery targets (c⁺, c⁻, p_s ±5 %, d ±20 % or 0.05 V, u0 ±0.03 V, validation fit ≥ 85 %),
 undetermined values never confident, and the refusals of data that cannot identify anything."""
 from __future__ import annotations
@@ -117,7 +117,7 @@ def _recovery(document, plant) -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 3])
 def test_excitation_and_identification_recover_hidden_values(excitation, seed):
-    """The issue's targets on a plant drawn in its ranges (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
+    """The recovery targets on a plant drawn in its ranges (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
     |u0| <= 0.1 V, p_s 10.5-12): c⁺, c⁻ and p_s within 5 %, F_c within 20 % or 3 kgf, d within
     20 % or 0.05 V, u0 within 0.03 V, each determined (docs/SPEC.md 12b: the loadings tell p_s
     from F_c); every link's validation fit >= 85 %. (Two seeds here; the five-seed sweep and the

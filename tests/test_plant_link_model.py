@@ -130,7 +130,7 @@ def test_bad_plant_values_are_refused_with_key_link_and_unit(plant, needle):
 # -- the hidden plants --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("seed", range(1, 9))
-def test_hidden_values_are_in_the_issues_ranges(seed):
+def test_hidden_values_are_in_a_real_platforms_ranges(seed):
     v = hidden_values(CFG, seed)
     for key in ("c_w_push", "c_w_pull"):
         assert np.all(np.abs(np.array(v[key]) / ACT.c_w - 1) <= VALVE_SPREAD)

@@ -28,7 +28,7 @@ DT = 1.0 / CFG.control.rate_hz
 D2R = math.pi / 180
 PARK = np.array(CFG.motion.park_pose, float) * np.array([1, 1, 1, D2R, D2R, D2R])
 NEUTRAL = np.array(CFG.motion.neutral_pose, float) * np.array([1, 1, 1, D2R, D2R, D2R])
-#: The issue's foreign master: about 8 cm/s on every link (+25 cm in 3 s). 0.5 V gives a few cm/s.
+#: A foreign master: about 8 cm/s on every link (+25 cm in 3 s). 0.5 V gives a few cm/s.
 FOREIGN_U = np.full(6, 0.5)
 WITHIN_CYCLES = int(round(0.2 / DT))
 

@@ -185,7 +185,7 @@ def excitation_log(cfg: Config, seed: int, trajectory, *, transport: str = "sim"
     return read_log(text, run_id or f"excitation-{seed}")
 
 
-#: The issue's recovery targets: (relative, absolute) — a value meets its target when its error
+#: The recovery targets: (relative, absolute) — a value meets its target when its error
 #: is within max(relative × |true|, absolute).
 TARGETS: dict[str, tuple[float, float]] = {
     "c_w_push": (0.05, 0.0), "c_w_pull": (0.05, 0.0), "p_s_kgf_cm2": (0.05, 0.0),

@@ -16,7 +16,7 @@ from control_core.model.link_model import LinkModel
 from control_core.model.geometry import StaticsModel
 from control_core.model.statics import Payload, static_forces_batch
 
-#: The issue's ranges of a real platform's values (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
+#: The ranges of a real platform's values (c± ±15 %, F_c 10-30 kgf, d 0.2-0.5 V,
 #: |u0| <= 0.1 V, p_s 10.5-12 kgf/cm²).
 RANGES = {"c": (0.85, 1.15), "coulomb": (10.0, 30.0), "deadband": (0.2, 0.5), "offset": (-0.1, 0.1),
           "p_s": (10.5, 12.0)}
