@@ -264,26 +264,13 @@ class MotionGenerator:
         """Where a :meth:`stop` from the current state would come to rest (cm, rad), computed in
         one plan without changing this generator (cheaper than :meth:`stop_path`)."""
         probe = self._stop_probe()
-        traj = Trajectory(6)
-        try:
-            res = probe._otg.calculate(probe._inp, traj)
-        except RuckigError as exc:
-            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
-        if res not in (Result.Working, Result.Finished):
-            raise MotionError(f"trajectory generation failed ({res.name})")
+        traj = _plan(probe._otg, probe._inp)
         position, _, _ = traj.at_time(traj.duration)
         return np.array(position, dtype=float)
 
     def planned_duration(self) -> float:
         """Time to reach the target from the current state, s, computed now (no step taken)."""
-        traj = Trajectory(6)
-        try:
-            res = self._otg.calculate(self._inp, traj)
-        except RuckigError as exc:
-            raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
-        if res not in (Result.Working, Result.Finished):
-            raise MotionError(f"trajectory generation failed ({res.name})")
-        return float(traj.duration)
+        return float(_plan(self._otg, self._inp).duration)
 
     def duration(self) -> float:
         """Time left to reach the target from the current state, s (as last computed)."""
@@ -411,3 +398,15 @@ def generated_path(limits: MotionLimits, dt: float, start: np.ndarray, target: n
     if len(poses) < 2:
         poses.append(poses[0])
     return np.array(poses)
+
+
+def _plan(otg, inp) -> Trajectory:
+    """One whole plan of ``otg`` from ``inp`` (no step taken); MotionError when ruckig refuses."""
+    traj = Trajectory(6)
+    try:
+        res = otg.calculate(inp, traj)
+    except RuckigError as exc:
+        raise MotionError(f"trajectory generation failed: {exc or 'input out of range'}") from None
+    if res not in (Result.Working, Result.Finished):
+        raise MotionError(f"trajectory generation failed ({res.name})")
+    return traj
