@@ -13,8 +13,6 @@ charts' redraws per second and the connection alarms raised; 2. HALT press → b
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import statistics
 import sys
@@ -26,35 +24,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import httpx  # noqa: E402
-from websockets.sync.client import connect  # noqa: E402
 
 from support.browser import WEBGL_ARGS, chromium  # noqa: E402
 from support.console import serve  # noqa: E402
-from support.dashboard import TOKEN, Page, auth  # noqa: E402
+from support.dashboard import TOKEN, Page, auth, sine_stream  # noqa: E402
 from support.viewer_page import measure, press_halt_ms, show_view  # noqa: E402
 from support.wait import wait_until  # noqa: E402
 
-STREAM_HZ = 60.0
-
-
-def _stream(ws_url: str, pose: dict, stop: threading.Event, errors: list) -> None:
-    try:
-        _send(ws_url, pose, stop)
-    except Exception as exc:  # noqa: BLE001 - printed with the figures
-        errors.append(repr(exc))
-
-
-def _send(ws_url: str, pose: dict, stop: threading.Event) -> None:
-    with connect(ws_url, open_timeout=10) as ws:
-        ws.send(json.dumps({"token": TOKEN}))
-        t0, n = time.monotonic(), 0
-        while not stop.is_set():
-            wait = t0 + n / STREAM_HZ - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            s = math.sin(2 * math.pi * 0.3 * n / STREAM_HZ)
-            ws.send(json.dumps({"pose": {k: v + (0.5 if k in "xyz" else 0.3) * s for k, v in pose.items()}}))
-            n += 1
 
 
 def _state(base: str) -> str:
@@ -79,7 +55,7 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
         assert c.post("/api/stream/start", json={"controller": "computed_force"}).status_code == 200
         pose = c.get("/api/state").json()["pose"]
     stop, errors = threading.Event(), []
-    sender = threading.Thread(target=_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors),
+    sender = threading.Thread(target=sine_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors),
                               daemon=True)
     sender.start()
     try:

@@ -10,8 +10,6 @@ figures vary with what else runs; the bounds catch a page that keeps a core busy
 """
 from __future__ import annotations
 
-import json
-import math
 import statistics
 import threading
 import time
@@ -20,13 +18,12 @@ import httpx
 import pytest
 
 from support.console import serve
-from support.dashboard import TOKEN, Page, auth
+from support.dashboard import TOKEN, Page, auth, sine_stream
 from support.modes import ensure_holding
 from support.wait import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.timing]
 
-ws_client = pytest.importorskip("websockets.sync.client")
 
 MEASURE_S = 10.0
 #: Main-thread CPU, fraction of one core (targets: idle 0.15, streaming 0.30; generous here).
@@ -39,7 +36,6 @@ TASK_BOUND = 0.90
 MIN_REDRAW_HZ = 1.0
 #: A redraw of every chart on screen takes at most this long, ms (median): smooth frames.
 DRAW_MS_BOUND = 50.0
-STREAM_HZ = 60.0
 
 _LONG_TASKS = """() => {
     window.__longTasks = [];
@@ -94,26 +90,6 @@ def _measure(page, cdp, what: str) -> dict[str, float]:
     return figures
 
 
-def _stream(ws_url: str, pose: dict, stop: threading.Event, errors: list) -> None:
-    try:
-        _send(ws_url, pose, stop)
-    except Exception as exc:  # noqa: BLE001 - reported by the test
-        errors.append(repr(exc))
-
-
-def _send(ws_url: str, pose: dict, stop: threading.Event) -> None:
-    with ws_client.connect(ws_url, open_timeout=10) as ws:
-        ws.send(json.dumps({"token": TOKEN}))
-        t0, n = time.monotonic(), 0
-        while not stop.is_set():
-            wait = t0 + n / STREAM_HZ - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            s = math.sin(2 * math.pi * 0.3 * n / STREAM_HZ)
-            ws.send(json.dumps({"pose": {k: v + (0.5 if k in ("x", "y", "z") else 0.3) * s for k, v in pose.items()}}))
-            n += 1
-
-
 def test_the_tab_is_light_idle_and_streaming(browser, cost_console):
     base = cost_console
     d = Page(browser, base, TOKEN)
@@ -133,7 +109,7 @@ def test_the_tab_is_light_idle_and_streaming(browser, cost_console):
             ensure_holding(_Client(base), c)
             assert c.post("/api/stream/start", json={"controller": "computed_force"}).status_code == 200
             pose = c.get("/api/state").json()["pose"]
-        sender = threading.Thread(target=_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors), daemon=True)
+        sender = threading.Thread(target=sine_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors), daemon=True)
         sender.start()
         page.wait_for_function("+document.getElementById('stream-received').textContent >= 60", timeout=15000)
         streaming = _measure(page, cdp, "streaming")

@@ -3,10 +3,12 @@ aborting any beyond 127.0.0.1), the browser tests' token, and the console's stat
 from __future__ import annotations
 
 import json
+import math
 import time
 from urllib.parse import urlsplit
 
 import httpx
+from websockets.sync.client import connect
 
 from support import REPO
 from support.browser import LOOPBACK_HOSTS, LoopbackContext
@@ -121,3 +123,22 @@ def halt_latency_ms(page) -> float:
     page.wait_for_function("window.__haltProbe.banner !== undefined", timeout=5000)
     probe = page.evaluate("window.__haltProbe")
     return probe["banner"] - probe["click"]
+
+
+def sine_stream(ws_url: str, pose: dict, stop, errors: list, rate_hz: float = 60.0) -> None:
+    """Stream small sines (0.5 cm, 0.3°, 0.3 Hz) about ``pose`` to ``/ws/stream`` at ``rate_hz``
+    until ``stop`` is set; an exception is appended to ``errors`` (run it in a thread)."""
+    try:
+        with connect(ws_url, open_timeout=10) as ws:
+            ws.send(json.dumps({"token": TOKEN}))
+            t0, n = time.monotonic(), 0
+            while not stop.is_set():
+                wait = t0 + n / rate_hz - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                s = math.sin(2 * math.pi * 0.3 * n / rate_hz)
+                ws.send(json.dumps({"pose": {k: v + (0.5 if k in ("x", "y", "z") else 0.3) * s
+                                             for k, v in pose.items()}}))
+                n += 1
+    except Exception as exc:  # noqa: BLE001 - reported by the caller
+        errors.append(repr(exc))
