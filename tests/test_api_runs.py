@@ -91,8 +91,35 @@ def test_rest_halt_during_a_run(start_console, loop_host):
         assert anon.post("/api/halt/reset").status_code == 401
         assert c.get("/api/state").json()["state"] == "halted"
         r = c.post("/api/halt/reset")
-        assert r.status_code == 200 and r.json() == {"state": "idle"}
+        assert r.status_code == 200 and r.json()["state"] == "idle" and r.json()["halt_reason"] is None, r.text
+        cleared = r.json()["cycle"]
+        assert isinstance(cleared, int) and cleared > 0, r.text
         assert c.get("/api/state").json()["state"] == "idle"
+        assert all(f["state"] == "idle" for f in frames_after(console.ws_url, cleared, 10)), "a frame after the reset halted"
+
+        # A reset the console answers by halting again at once (the halt threshold below the cond(D)
+        # where the platform rests): the answer or the first frame after the reset's cycle names the fault.
+        assert c.post("/api/halt").status_code == 200
+        assert c.put("/api/safety/threshold", json={"cond_halt": 50}).status_code == 200
+        r = c.post("/api/halt/reset")
+        assert r.status_code == 200, r.text
+        again = r.json()
+        if again["state"] != "halted":
+            again = frames_after(console.ws_url, again["cycle"], 1)[0]
+        assert again["state"] == "halted" and again["halt_reason"].startswith("cond(D) = "), again
+
+
+def frames_after(ws_url: str, cycle: int, n: int, timeout: float = 10.0) -> list[dict]:
+    """The first `n` telemetry frames of cycles after `cycle` (those of earlier cycles skipped)."""
+    deadline = time.monotonic() + timeout
+    out = []
+    with connect(ws_url) as ws:
+        while len(out) < n:
+            assert time.monotonic() < deadline, f"no {n} frames after cycle {cycle} within {timeout} s"
+            frame = json.loads(ws.recv(timeout=5))
+            if frame["cycle"] > cycle:
+                out.append(frame)
+    return out
 
 
 @pytest.mark.slow

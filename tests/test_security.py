@@ -239,7 +239,7 @@ def test_repeated_failures_are_slowed_without_slowing_anyone_else(start_console)
     time.sleep(0.3)
     try:
         assert httpx.post(c.url + "/api/halt").status_code == 200
-        assert httpx.post(c.url + "/api/halt/reset", headers=c.headers).json() == {"state": "idle"}
+        assert httpx.post(c.url + "/api/halt/reset", headers=c.headers).json()["state"] == "idle"
         assert httpx.get(c.url + "/api/state").status_code == 200
         assert not done.is_set(), "the delayed 401 came first: the others waited for it"
     finally:

@@ -103,7 +103,8 @@ def test_loop_process_killed_mid_run(start_console):
 
         # Reset: a new loop process, same payload and thresholds, and the console works again.
         r = c.post("/api/halt/reset")
-        assert r.status_code == 200 and r.json() == {"state": "idle"}, r.text
+        # A new process counts its cycles afresh: no cycle a frame could be compared with.
+        assert r.status_code == 200 and r.json() == {"state": "idle", "halt_reason": None, "cycle": None}, r.text
         assert loop_pid(console) != pid
         assert c.get("/api/safety/threshold").json()["cond_halt"] == 950.0
         assert c.get("/api/payload").json()["masses"] == payload["masses"]

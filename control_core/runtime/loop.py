@@ -197,10 +197,12 @@ class ControlLoop(CalibrationCommand):
             except Exception:  # a dead link must not stop the halt from latching
                 log.exception("driver.safe() failed during halt")
 
-    def reset(self) -> None:
+    def reset(self) -> int:
         """Clear a latched halt → idle. StateError when not halted. The driver is asked to
         ``recover()`` first (when it cannot, StateError says why and the halt stays latched); the
-        pose estimate and the rules' histories start afresh (the next cycle's pose by full FK)."""
+        pose estimate and the rules' histories start afresh (the next cycle's pose by full FK).
+        Returns the cycle count at the reset: a record of a later cycle is one the reset had reached
+        (a record of that cycle or an earlier one may still show the halt it cleared)."""
         with self._lock:
             latch, slot, rec = self._latch, self._slot, self._rec
             latch.check_reset(self.driver)
@@ -209,6 +211,7 @@ class ControlLoop(CalibrationCommand):
             latch.clear()
             self._pipe.rules.reset()
             self.estimator.reset()
+            return self._cycle
 
     def park(self, feedforward: bool = True) -> None:
         """Move to the park pose (``motion.park_pose``) → ``parking`` → ``parked`` (valves zero)."""

@@ -498,12 +498,13 @@ class LoopProcess(CommandProxies):
         if current is not child and current.failure is None:  # the restart finished meanwhile
             current.post_halt(reason)
 
-    def reset(self) -> None:
-        """Clear a latched halt → idle; after a failure, start a new loop process (→ idle)."""
+    def reset(self) -> int | None:
+        """Clear a latched halt → idle; after a failure, start a new loop process (→ idle). The
+        loop's cycle count at the reset (`Loop.reset`); None for a new process (its cycles count afresh)."""
         if self._child.failure is not None:
             self._restart()
-            return
-        self._command("reset", {})
+            return None
+        return self._command("reset", {})
 
     def thresholds(self) -> dict:
         return dict(self._child.status["thresholds"])

@@ -42,6 +42,18 @@ class HaltResponse(_Response):
     state: ConsoleState = Field(description="console state after the request (text)")
 
 
+class ResetResponse(_Response):
+    """POST /api/halt/reset: the state after the reset, and what a client needs to tell a halt
+    that came back at once from frames that were on their way before the reset."""
+
+    state: ConsoleState = Field(description="console state after the reset (text)")
+    halt_reason: str | None = Field(None, description="the fault that halted the console again at once, "
+                                    "null when it did not (text)")
+    cycle: int | None = Field(None, description="the loop's cycle count when the halt was cleared; a telemetry "
+                              "frame of this cycle or an earlier one predates the reset. Null after a reset "
+                              "that started a new loop process (its cycles count afresh) (dimensionless)")
+
+
 class HaltPortStatus(_Response):
     """The halt port's listener process (server/halt/port.py)."""
 

@@ -14,7 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from control_core.runtime.loop import StateError
 
-from ..models.config import HaltResponse
+from ..models.config import HaltResponse, ResetResponse
 from .deps import Operator, RuntimeDep, StrictJSONRoute
 
 router = APIRouter(prefix="/api", tags=["halt"], route_class=StrictJSONRoute)
@@ -53,7 +53,7 @@ async def halt(runtime: RuntimeDep) -> dict:
     return {"state": "halted"}
 
 
-@router.post("/halt/reset", response_model=HaltResponse,
+@router.post("/halt/reset", response_model=ResetResponse,
              responses={409: {"description": "the console is not halted"}, 401: {"description": "no valid token"},
                         503: {"description": "the control loop process failed and a new one did not start"}})
 def reset(runtime: RuntimeDep, user: Operator) -> dict:
@@ -68,7 +68,7 @@ def reset(runtime: RuntimeDep, user: Operator) -> dict:
     deadline = time.monotonic() + _LATCH_WAIT_CYCLES * period
     while True:
         try:
-            loop.reset()
+            cleared = loop.reset()
             break
         except StateError:
             # Halted but not latched yet: wait for the next cycle. Not halted at all: 409.
@@ -76,4 +76,5 @@ def reset(runtime: RuntimeDep, user: Operator) -> dict:
                 raise
             time.sleep(period / 4)
     runtime.control.disarm()   # an arm from before the halt does not carry over
-    return {"state": loop.state}
+    state = loop.state
+    return {"state": state, "halt_reason": loop.halt_reason if state == "halted" else None, "cycle": cleared}

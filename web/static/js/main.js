@@ -151,6 +151,7 @@ function wireHalt() {
       const res = await request("POST", "/api/halt/reset", { auth: true });
       app.haltLatchUntil = 0;
       app.resetAt = Date.now();
+      app.resetCycle = Number.isInteger(res?.cycle) ? res.cycle : null;
       showMsg("reset-msg", "", true);
       $("reset-msg").title = "";
       if (res?.state === "halted") haltedAgain(0, res.halt_reason ?? app.haltReason);
@@ -235,7 +236,10 @@ function onFrame(frame, tRecv) {
   }
   if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (Number.isFinite(frame.cond_halt) && app.thresholds) app.thresholds.cond_halt = frame.cond_halt;
-  if (typeof frame.state === "string") setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);
+  // A frame the websocket still carried from before the reset shows the halt it cleared: not a new one.
+  const predatesReset = app.resetCycle !== null && Number.isInteger(frame.cycle) && frame.cycle <= app.resetCycle;
+  if (!predatesReset) app.resetCycle = null;
+  if (typeof frame.state === "string" && !predatesReset) setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);
   if (frame.alarms_rev !== undefined) alarms.refreshServer(frame.alarms_rev);
   if (frame.control !== app.control && frame.control !== undefined) { renderControl(frame.control); refreshArm(); }
   rateWindow.n++;
