@@ -66,9 +66,12 @@ NO_TOKEN = {"/api/halt", "/api/safety/check"}
 
 
 def test_every_state_changing_route_needs_the_token_except_halt(shared_console):
+    """Each refusal is followed by a request with the token (a body that is not JSON: refused after
+    the authentication, changing nothing), which clears this client's failures: every 401 here is
+    answered at once instead of after the growing delay of repeated failures."""
     schema = httpx.get(shared_console.url + "/openapi.json").json()
     checked = []
-    with shared_console.client(auth=False) as anon:
+    with shared_console.client(auth=False) as anon, shared_console.client() as authed:
         for path, methods in schema["paths"].items():
             for method in methods:
                 if method not in ("post", "put", "patch", "delete") or path in NO_TOKEN:
@@ -78,6 +81,8 @@ def test_every_state_changing_route_needs_the_token_except_halt(shared_console):
                 assert r.status_code == 401, (method, path, r.status_code)
                 assert r.headers.get("www-authenticate") == "Bearer"
                 checked.append((method, path))
+                cleared = authed.post("/api/trajectories", content=b"{", headers={"content-type": "application/json"})
+                assert cleared.status_code in (400, 422), cleared.text
         assert anon.get("/api/state").json()["state"] == "idle"
     assert set(checked) >= {("post", "/api/trajectories"), ("put", "/api/safety/threshold"), ("put", "/api/payload"),
                             ("post", "/api/runs"), ("post", "/api/halt/reset")}
