@@ -198,11 +198,8 @@ class ControlLoop(CalibrationCommand):
                 log.exception("driver.safe() failed during halt")
 
     def reset(self) -> int:
-        """Clear a latched halt → idle. StateError when not halted. The driver is asked to
-        ``recover()`` first (when it cannot, StateError says why and the halt stays latched); the
-        pose estimate and the rules' histories start afresh (the next cycle's pose by full FK).
-        Returns the cycle count at the reset: a record of a later cycle is one the reset had reached
-        (a record of that cycle or an earlier one may still show the halt it cleared)."""
+        """Clear a latched halt → idle (StateError when not halted, or says why the driver cannot ``recover()``);
+        estimate and rules afresh. Returns the cycle count: records of later cycles follow the reset."""
         with self._lock:
             latch, slot, rec = self._latch, self._slot, self._rec
             latch.check_reset(self.driver)
