@@ -3,7 +3,7 @@
 # without touching the locked tree. Usage: install_locked requirements.txt
 #
 # The lock is the whole tree, so pip neither resolves (--no-deps) nor byte-compiles every
-# installed package (--no-compile: Python compiles what is imported, once); `pip check` then
+# installed package (--no-compile: Python compiles what is imported, once, scripts/_venv.sh); `pip check` then
 # proves the installed tree consistent. An environment that already holds this lock and this
 # pyproject.toml (a stamp in the environment, written after a complete install) is not
 # installed again.

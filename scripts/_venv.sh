@@ -11,3 +11,8 @@ if [ -z "${VIRTUAL_ENV:-}" ]; then
     # shellcheck disable=SC1091
     . .venv/bin/activate
 fi
+# Python caches the bytecode of what it imports (the install does not compile: --no-compile).
+# A host that turns that off (PYTHONDONTWRITEBYTECODE, set in some images) would have every
+# process compile every module it imports from source, each time: the tests start hundreds of
+# them (consoles, their loop processes, emulators), and a console's start would take twice the CPU.
+unset PYTHONDONTWRITEBYTECODE
