@@ -129,9 +129,10 @@ def stream_once(base: str, ws_base: str, token: str, udp_port: int, transport: s
         if state["state"] == "halted":      # said, then reset: the next transport is measured all the same
             print(f"  (halted before {transport}: {state.get('halt_reason')}; reset)")
             c.post("/api/halt/reset").raise_for_status()
-        if c.get("/api/state").json()["state"] != "holding":
-            c.post("/api/engage").raise_for_status()
-            wait_state(c, "holding", 60)
+        # Every transport starts from the neutral pose, where the sines start (a previous
+        # stream leaves the platform where its last target was: a jump to catch up, not following).
+        c.post("/api/engage").raise_for_status()
+        wait_state(c, "holding", 60)
         c.post("/api/stream/start", json={"controller": "computed_force"}).raise_for_status()
         before = c.get("/api/timing").json()
         tel = Telemetry(ws_base + "/ws/telemetry")

@@ -69,6 +69,7 @@ def test_whole_path_of_a_script(start_console, loop_host):
 
 
 @pytest.mark.slow
+@pytest.mark.timing   # the halt's cycle is within 0.1 s of the request: a claim about wall-clock time
 @pytest.mark.parametrize("loop_host", LOOP_HOSTS)
 def test_rest_halt_during_a_run(start_console, loop_host):
     console = start_console("--plant", "ideal", "--no-viewer", *loop_host)
@@ -123,6 +124,7 @@ def frames_after(ws_url: str, cycle: int, n: int, timeout: float = 10.0) -> list
 
 
 @pytest.mark.slow
+@pytest.mark.timing   # the halt's cycle is within 0.1 s of the request: a claim about wall-clock time
 def test_websocket_halt_during_a_run(start_console):
     console = start_console("--plant", "ideal", "--no-viewer")
     with console.client() as c:
@@ -145,6 +147,7 @@ def test_websocket_halt_during_a_run(start_console):
 
 
 @pytest.mark.slow
+@pytest.mark.timing   # the halt's cycle is within 0.1 s of the request: a claim about wall-clock time
 def test_hardware_path_through_the_emulator(start_console, tmp_path):
     """`serve --hardware udp://...` drives the I/O unit emulator over a real UDP socket: mode
     "hardware", a run reaches the running phase, the halt zeroes the valves in the next cycle."""
