@@ -1,36 +1,16 @@
-"""Making a calibration through the real server (docs/API.md "Calibrations"): POST
-/api/calibrations with the standard excitation on a console whose simulated plant has hidden
-per-link values (tests/support/hidden_plant.py), followed to done, and the values it finds
-against the hidden ones (the recovery targets); identification from logged runs; the requests
-that are refused, and that they change nothing."""
+"""Making a calibration through the real server (docs/API.md "Calibrations"): identification
+from logged runs on a console whose simulated plant has hidden per-link values
+(tests/support/hidden_plant.py); the requests that are refused, and that they change nothing.
+The standard excitation on a hidden plant, started from the dashboard and checked against the
+recovery targets over HTTP, is tests/test_browser_calibration.py."""
 from __future__ import annotations
 
-import time
-
 import pytest
-from support.hidden_plant import hidden_config_file, recovery
-
-from control_core.calibration.document import FORMAT, CalibrationDocument
+from support.hidden_plant import hidden_config_file, wait_calibration
 
 from control_core.config import load_config
 
 CFG = load_config()
-
-
-def wait_calibration(c, cal_id: str, statuses: tuple[str, ...], timeout: float) -> dict:
-    deadline = time.monotonic() + timeout
-    seen = []
-    while time.monotonic() < deadline:
-        r = c.get(f"/api/calibrations/{cal_id}")
-        assert r.status_code == 200, r.text
-        record = r.json()
-        if not seen or seen[-1] != record["status"]:
-            seen.append(record["status"])
-        if record["status"] in statuses:
-            record["_seen"] = seen
-            return record
-        time.sleep(0.5)
-    raise AssertionError(f"calibration {cal_id} still {seen[-1]} after {timeout} s (seen {seen})")
 
 
 @pytest.mark.parametrize("body, field", [
@@ -70,32 +50,6 @@ def test_a_second_excitation_while_one_runs_is_409(start_console):
         assert c.post("/api/halt", json={"reason": "test ends"}).status_code in (200, 202)
         record = wait_calibration(c, first, ("failed",), timeout=20)
         assert "ended halted" in record["reason"]
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-@pytest.mark.parametrize("seed", [3])
-def test_standard_excitation_on_a_hidden_plant_recovers_its_values(start_console, tmp_path, seed):
-    """The console's own excitation and identification on the realistic plant with hidden values
-    and the orientation from the gyros: c⁺, c⁻ and p_s within ±5 %, F_c within ±20 % or 3 kgf, d
-    within ±20 % or 0.05 V, u0 within 0.03 V, each determined (the recovery targets); every link's
-    validation fit >= 85 %; the excitation never halts."""
-    config = hidden_config_file(tmp_path / "hidden.toml", CFG, seed)
-    console = start_console("--plant", "realistic", "--config", str(config), "--no-viewer", "--speed", "4")
-    with console.client() as c:
-        r = c.post("/api/calibrations", json={"excitation": "standard"})
-        assert r.status_code == 202, r.text
-        record = wait_calibration(c, r.json()["id"], ("done", "refused", "failed"), timeout=900)
-        assert record["status"] == "done", record.get("reason")
-        assert record["_seen"][0] == "exciting" and "identifying" in record["_seen"]
-        run = c.get(f"/api/runs/{record['run_ids'][0]}").json()
-        assert run["status"] == "done"
-        params = record["parameters"]
-        doc = CalibrationDocument.from_json({"format": FORMAT, "id": record["id"], "parameters": params}, CFG.actuator)
-        for name, got in recovery(doc, CFG, seed).items():
-            assert got["determined"] and got["ratio"] <= 1.0, (name, got, record["fit"]["undetermined"])
-        assert min(record["fit"]["fit_pct"]) >= 85.0, record["fit"]
-        assert len(record["series"]["measured"]) == len(record["series"]["t"]) > 100
 
 
 @pytest.mark.slow

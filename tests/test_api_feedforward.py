@@ -15,13 +15,16 @@ from support.runs import unbalanced_document
 from websockets.sync.client import connect
 
 
-def motion_of(ws_url: str, timeout: float = 5.0) -> dict | None:
+def motion_of(ws_url: str, target: dict, timeout: float = 5.0) -> dict | None:
+    """The motion of the first telemetry frame moving to ``target`` (frames sent before the
+    command took effect, still on their way, show the motion before it)."""
     with connect(ws_url, open_timeout=5) as ws:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            frame = json.loads(ws.recv(timeout=5))
-            if frame.get("motion"):
-                return frame["motion"]
+            motion = json.loads(ws.recv(timeout=5)).get("motion")
+            if motion and motion["kind"] == "move" and all(
+                    abs(motion["target"][k] - v) < 1e-6 for k, v in target.items()):
+                return motion
     return None
 
 
@@ -55,14 +58,14 @@ def test_feedforward_over_http(start_console):
         # Engage with the default (feedforward on), a move without it, park with it.
         arm(c)
         assert c.post("/api/engage").status_code == 200
-        motion = motion_of(console.ws_url)
+        motion = motion_of(console.ws_url, {"x": 0.0, "y": 0.0, "z": 92.65})
         assert motion is not None and motion["feedforward"] is True
         console.wait_state(("holding",), timeout=30)
         arm(c)
         r = c.post("/api/move", json={"pose": {"x": 2, "y": -1, "z": 92, "alpha": 1, "beta": -2, "gamma": 2},
                                       "speed_scale": 0.5, "feedforward": False})
         assert r.status_code == 200, r.text
-        motion = motion_of(console.ws_url)
+        motion = motion_of(console.ws_url, {"x": 2.0, "y": -1.0, "z": 92.0})
         assert motion is not None and motion["feedforward"] is False
         console.wait_state(("holding",), timeout=30)
         arm(c)

@@ -256,8 +256,14 @@ def test_halt_mid_run_is_a_latched_alarm_and_threshold_asks_first(dashboard, ope
     for _ in range(5):
         if page.evaluate(acked) or not page.is_visible("[data-testid=alarm-bar-ack]"):
             break
+        top = page.get_attribute("[data-testid=alarm-bar-ack]", "data-alarm")
         page.click("[data-testid=alarm-bar-ack]")
-        page.wait_for_timeout(200)
+        # The click's outcome before the next look (on a loaded machine the bar may still show the
+        # alarm just acknowledged, then hide while a second click waits for it): this alarm
+        # acknowledged, or the bar on another alarm, or no bar.
+        page.wait_for_function(f"top => {{ const b = document.getElementById('alarm-bar-ack'); return {acked}"
+                               " || !b || b.offsetParent === null || b.dataset.alarm !== top; }",
+                               arg=top, timeout=10000)
     page.wait_for_function(acked, timeout=5000)
     assert page.get_attribute("[data-testid=alarm-bar]", "data-level") == "none"
     assert row.count() == 1

@@ -12,6 +12,7 @@ configuration whose ``[plant]`` holds them per link with no further spread (the 
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +244,21 @@ def experiment1_spreads(cfg: Config, seed: int, calibrated: LinkModel, calibrati
         assert run.status == "done", (name, run.halt_reason)
         out[name] = analyse(cfg, geom, traj, run, tau or 1.0)["spread_max_cm"]
     return out
+
+
+def wait_calibration(c, cal_id: str, statuses: tuple[str, ...], timeout: float) -> dict:
+    """GET /api/calibrations/{cal_id} (client `c`) every 0.5 s until its status is one of
+    `statuses`: the record, with the statuses it went through in ``_seen``."""
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        r = c.get(f"/api/calibrations/{cal_id}")
+        assert r.status_code == 200, r.text
+        record = r.json()
+        if not seen or seen[-1] != record["status"]:
+            seen.append(record["status"])
+        if record["status"] in statuses:
+            record["_seen"] = seen
+            return record
+        time.sleep(0.5)
+    raise AssertionError(f"calibration {cal_id} still {seen[-1]} after {timeout} s (seen {seen})")
