@@ -49,9 +49,10 @@ class ResetResponse(_Response):
     state: ConsoleState = Field(description="console state after the reset (text)")
     halt_reason: str | None = Field(None, description="the fault that halted the console again at once, "
                                     "null when it did not (text)")
-    cycle: int | None = Field(None, description="the loop's cycle count when the halt was cleared; a telemetry "
-                              "frame of this cycle or an earlier one predates the reset. Null after a reset "
-                              "that started a new loop process (its cycles count afresh) (dimensionless)")
+    cycle: int | None = Field(None, description="the loop's cycle count when the halt was cleared: a telemetry "
+                              "frame of a later cycle follows the reset, one of this cycle or an earlier one may "
+                              "predate it. Null after a reset that started a new loop process (its cycles count "
+                              "afresh) (dimensionless)")
 
 
 class HaltPortStatus(_Response):

@@ -236,7 +236,8 @@ function onFrame(frame, tRecv) {
   }
   if (frame.run_id) app.runId = frame.run_id;   // the last run stays shown after it ends
   if (Number.isFinite(frame.cond_halt) && app.thresholds) app.thresholds.cond_halt = frame.cond_halt;
-  // A frame the websocket still carried from before the reset shows the halt it cleared: not a new one.
+  // A frame the websocket still carried from before the reset shows the halt it cleared: not a new one
+  // (a frame of the reset's own cycle may follow it: one frame later the state is shown all the same).
   const predatesReset = app.resetCycle !== null && Number.isInteger(frame.cycle) && frame.cycle <= app.resetCycle;
   if (!predatesReset) app.resetCycle = null;
   if (typeof frame.state === "string" && !predatesReset) setState(frame.state, frame.halt_reason ?? null, "frame", prevFrameState);

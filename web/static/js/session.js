@@ -23,7 +23,7 @@ export const app = {
   frames: 0,
   haltPending: null,     // the halt timing record awaiting confirmation
   haltLatchUntil: 0,
-  resetCycle: null,      // the loop's cycle count at the last reset: a frame of it or an earlier one predates it
+  resetCycle: null,      // the loop's cycle count at the last reset: a frame of it or an earlier one may predate it
   tokenRejected: false,
   telemetryOpen: false,  // the telemetry websocket is open
   runs: [],
