@@ -6,26 +6,21 @@ Sources: docs/SPEC.md section 21; Experiment 1 (section 11) on the ideal plant w
 unbalanced payload: max link error in the running phase <= 0.05 cm with feedforward."""
 from __future__ import annotations
 
-import json
-import time
-
 import pytest
 from support.arming import arm
-from support.runs import unbalanced_document
+from support.runs import frames_where, unbalanced_document
 from websockets.sync.client import connect
 
 
-def motion_of(ws_url: str, target: dict, timeout: float = 5.0) -> dict | None:
-    """The motion of the first telemetry frame moving to ``target`` (frames sent before the
-    command took effect, still on their way, show the motion before it)."""
+def motion_of(ws_url: str, target: dict, timeout: float = 5.0) -> dict:
+    """The motion of the first telemetry frame moving to ``target``."""
+    def moving_there(frame: dict) -> bool:
+        motion = frame.get("motion")
+        return bool(motion) and motion["kind"] == "move" and all(
+            abs(motion["target"][k] - v) < 1e-6 for k, v in target.items())
+
     with connect(ws_url, open_timeout=5) as ws:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            motion = json.loads(ws.recv(timeout=5)).get("motion")
-            if motion and motion["kind"] == "move" and all(
-                    abs(motion["target"][k] - v) < 1e-6 for k, v in target.items()):
-                return motion
-    return None
+        return frames_where(ws, moving_there, 1, timeout, what=f"frame moving to {target}")[0]["motion"]
 
 
 @pytest.mark.slow

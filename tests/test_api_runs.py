@@ -15,7 +15,7 @@ import time
 
 import pytest
 from support.emulators import EmulatorProcess
-from support.runs import (FRAME_KEYS, U, XI, assert_halt_cycle_is_next, follow, read_log,  # noqa: F401
+from support.runs import (FRAME_KEYS, U, XI, assert_halt_cycle_is_next, follow, frames_where, read_log,  # noqa: F401
                           running_frame_after, spread_cm, start_experiment1, unbalanced_document)
 from websockets.sync.client import connect
 
@@ -110,17 +110,10 @@ def test_rest_halt_during_a_run(start_console, loop_host):
         assert again["state"] == "halted" and again["halt_reason"].startswith("cond(D) = "), again
 
 
-def frames_after(ws_url: str, cycle: int, n: int, timeout: float = 10.0) -> list[dict]:
-    """The first `n` telemetry frames of cycles after `cycle` (those of earlier cycles skipped)."""
-    deadline = time.monotonic() + timeout
-    out = []
+def frames_after(ws_url: str, cycle: int, n: int) -> list[dict]:
+    """The first `n` telemetry frames of cycles after `cycle`."""
     with connect(ws_url) as ws:
-        while len(out) < n:
-            assert time.monotonic() < deadline, f"no {n} frames after cycle {cycle} within {timeout} s"
-            frame = json.loads(ws.recv(timeout=5))
-            if frame["cycle"] > cycle:
-                out.append(frame)
-    return out
+        return frames_where(ws, lambda f: f["cycle"] > cycle, n, what=f"frames after cycle {cycle}")
 
 
 @pytest.mark.slow

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 import signal
 import time
 
 import pytest
-from support.runs import loop_pid
+from support.runs import frames_where, loop_pid
 from websockets.sync.client import connect
 
 from control_core.config import load_config
@@ -47,15 +46,6 @@ def get_paths(client, ids: dict[str, str]) -> list[str]:
     return paths
 
 
-def frame_until(ws, pred, timeout: float) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        frame = json.loads(ws.recv(timeout=2))
-        if pred(frame):
-            return frame
-    raise AssertionError(f"no such telemetry frame within {timeout} s")
-
-
 @pytest.mark.slow
 def test_loop_process_killed_mid_run(start_console):
     console = start_console("--plant", "ideal", "--no-viewer", "--speed", "4")
@@ -69,7 +59,7 @@ def test_loop_process_killed_mid_run(start_console):
         assert r.status_code == 201, r.text
         run_id = r.json()["id"]
         console.wait_state(("running",), timeout=30)
-        frame_until(ws, lambda f: f["state"] == "running" and any(u != 0.0 for u in f["u"]), timeout=5)
+        frames_where(ws, lambda f: f["state"] == "running" and any(u != 0.0 for u in f["u"]), timeout=5)[0]
 
         pid = loop_pid(console)
         os.kill(pid, signal.SIGKILL)
@@ -79,7 +69,7 @@ def test_loop_process_killed_mid_run(start_console):
         assert run["halt_reason"] == DIED and run["ended"] is not None, run
         state = c.get("/api/state").json()
         assert state["state"] == "halted" and state["halt_reason"] == DIED, state
-        frame = frame_until(ws, lambda f: f["state"] == "halted", timeout=2)
+        frame = frames_where(ws, lambda f: f["state"] == "halted", timeout=2)[0]
         assert frame["u"] == [0.0] * 6 and frame["k"] == [0.0] * 6, frame
 
         # The log ends with the halt row, valves zero, after the run's running rows.
@@ -108,7 +98,7 @@ def test_loop_process_killed_mid_run(start_console):
         assert loop_pid(console) != pid
         assert c.get("/api/safety/threshold").json()["cond_halt"] == 950.0
         assert c.get("/api/payload").json()["masses"] == payload["masses"]
-        frame_until(ws, lambda f: f["state"] == "idle", timeout=5)
+        frames_where(ws, lambda f: f["state"] == "idle", timeout=5)[0]
         new_run = c.post("/api/runs", json={"trajectory_id": short["id"], "controller": "computed_force"})
         assert new_run.status_code == 201, new_run.text
         done = console.wait_run(new_run.json()["id"], ("done", "halted"), timeout=60)

@@ -77,6 +77,20 @@ def assert_halt_cycle_is_next(rows: list[dict], t_seen: float) -> dict:
     return last
 
 
+def frames_where(ws, pred, n: int = 1, timeout: float = 10.0, what: str = "telemetry frames") -> list[dict]:
+    """The first `n` telemetry frames on the open websocket `ws` for which ``pred(frame)`` holds
+    (the others skipped: frames still on their way from before a command show the state before it);
+    AssertionError, naming `what`, when they have not come within `timeout` s."""
+    deadline = time.monotonic() + timeout
+    out: list[dict] = []
+    while len(out) < n:
+        assert time.monotonic() < deadline, f"no {n} {what} within {timeout} s"
+        frame = json.loads(ws.recv(timeout=min(5.0, max(0.01, deadline - time.monotonic()))))
+        if pred(frame):
+            out.append(frame)
+    return out
+
+
 def running_frame_after(ws_url: str, seconds: float, timeout: float = 20.0) -> dict:
     """The first telemetry frame at least `seconds` of run time after the first frame of the
     running phase (a run well under way, awaited on its own clock instead of a fixed sleep)."""
