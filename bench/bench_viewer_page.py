@@ -1,7 +1,7 @@
 """The dashboard with the 3D view shown, in Debian's Chromium at 1366x768 (software WebGL, as on
 a machine without a GPU): what the tab and the browser spend, the charts' rate and HALT.
 
-    python bench/bench_viewer_page.py [--seconds 10] [--halts 5]
+    python bench/bench_viewer_page.py [--seconds 10] [--halts 5] [--stream-halts 3]
 
 Starts a console with its 3D view on loopback (the tests' launcher) and, with the view paused
 then shown in the page (scrolled into sight: the charts are then out of sight and not drawn), then in
@@ -9,7 +9,10 @@ a tab of its own beside the page (the page scrolled to its charts): 1. over `sec
 stream is followed: the tab's main-thread CPU (DevTools ``ThreadTime``, fraction of one core),
 the browser's processes' CPU (/proc: every renderer, the view's frame and the GPU process), the
 charts' redraws per second and the connection alarms raised; 2. HALT press → banner HALTED
-(the press's event time to the banner's change, ms) over `halts` presses, median and max."""
+(the press's event time to the banner's change, ms) over `halts` presses at rest and
+`stream-halts` presses while a stream moves the platform (the 3D view then draws continuously),
+median and max. Each phase starts once the browser has settled (a view's frame takes seconds of
+CPU to load its client and compile its shaders: measured before, that is what a figure shows)."""
 from __future__ import annotations
 
 import argparse
@@ -28,7 +31,7 @@ import httpx  # noqa: E402
 from support.browser import WEBGL_ARGS, chromium  # noqa: E402
 from support.console import serve  # noqa: E402
 from support.dashboard import TOKEN, Page, auth, sine_stream  # noqa: E402
-from support.viewer_page import measure, press_halt_ms, show_view  # noqa: E402
+from support.viewer_page import measure, press_halt_ms, settle, show_view  # noqa: E402
 from support.wait import wait_until  # noqa: E402
 
 
@@ -37,17 +40,23 @@ def _state(base: str) -> str:
     return httpx.get(f"{base}/api/state").json()["state"]
 
 
+#: After a reset, the next press at rest waits this long (s): the scene's change at the reset has
+#: the view drawing for a quarter of a second, and an operator at rest does not press HALT then.
+REST_S = 1.0
+
+
 def _halts(d: Page, base: str, n: int) -> list[float]:
     out = []
     for _ in range(n):
+        time.sleep(REST_S)
         out.append(press_halt_ms(d.page))
         assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
         d.wait_state("idle", "done", "parked", timeout_ms=60000)
     return out
 
 
-def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str) -> None:
-    idle = measure(d.page, cdp, seconds, exclude)
+def _start_stream(base: str):
+    """Engaged (from wherever the console is) and a 60 Hz pose stream followed: (stop, sender, errors)."""
     with httpx.Client(base_url=base, headers=auth(), timeout=10) as c:
         if _state(base) != "holding":
             assert c.post("/api/engage").status_code == 200
@@ -58,6 +67,28 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
     sender = threading.Thread(target=sine_stream, args=(base.replace("http", "ws") + "/ws/stream", pose, stop, errors),
                               daemon=True)
     sender.start()
+    return stop, sender, errors
+
+
+def _stream_halts(d: Page, base: str, n: int) -> list[float]:
+    """HALT pressed while a stream moves the platform (the 3D view then draws continuously)."""
+    out = []
+    for _ in range(n):
+        stop, sender, _errors = _start_stream(base)
+        try:
+            time.sleep(1.5)
+            out.append(press_halt_ms(d.page))
+        finally:
+            stop.set()
+            sender.join(timeout=5)
+        assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
+        d.wait_state("idle", "done", "parked", timeout_ms=60000)
+    return out
+
+
+def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str) -> None:
+    idle = measure(d.page, cdp, seconds, exclude)
+    stop, sender, errors = _start_stream(base)
     try:
         time.sleep(1.0)
         streaming = measure(d.page, cdp, seconds, exclude)
@@ -79,7 +110,8 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--halts", type=int, default=5)
+    ap.add_argument("--halts", type=int, default=5, help="HALT presses at rest (default 5)")
+    ap.add_argument("--stream-halts", type=int, default=3, help="HALT presses while streaming (default 3)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-viewer-page-") as tmp, \
             serve(Path(tmp), "ideal", TOKEN) as (base, proc), chromium(WEBGL_ARGS) as browser:
@@ -106,10 +138,13 @@ def main() -> int:
                 else:
                     show_view(d.page, True)
                 time.sleep(3.0)
+                waited = settle(exclude)   # the view's client loaded and its shaders compiled
+                print(f"{what}: the browser settled {3.0 + waited:.1f} s after the change")
                 _phase(d, cdp, base, args.seconds, exclude, what)
-                halts = _halts(d, base, args.halts)
-                print(f"{what}: HALT press -> HALTED over {len(halts)} presses: median {statistics.median(halts):.0f} ms, "
-                      f"max {max(halts):.0f} ms; load average {os.getloadavg()[0]:.2f}")
+                for when, halts in (("at rest", _halts(d, base, args.halts)),
+                                    ("while streaming", _stream_halts(d, base, args.stream_halts))):
+                    print(f"{what}: HALT press -> HALTED {when}, over {len(halts)} presses: median "
+                          f"{statistics.median(halts):.0f} ms, max {max(halts):.0f} ms; load average {os.getloadavg()[0]:.2f}")
         finally:
             d.context.close()
     print(f"load average {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} CPUs")

@@ -129,14 +129,18 @@ def test_experiment1_run_then_halt(dashboard, browser_console, host_noise):
     assert page.inner_text("[data-testid=links-table] tbody tr[data-link='6'] td[data-col=length]") != "—"
     d.screenshot("running", full_page=False)   # the live panels; quick, while the run lasts
 
-    # HALT: the banner at once after the click, measured in the page.
+    # HALT on the press, the button still held down: the banner at once, measured in the page.
     _install_halt_probe(page)
-    page.click("[data-testid=halt-btn]")
+    halts0 = page.evaluate("window.stewartHalt.timings.length")
+    page.hover("[data-testid=halt-btn]")
+    page.mouse.down()
     latency = _halt_latency_ms(page)
-    print(f"halt click -> banner halted: {latency:.1f} ms (in the page); {host_noise.summary()}")
+    print(f"halt press -> banner halted: {latency:.1f} ms (in the page); {host_noise.summary()}")
     assert within(latency / 1e3, HALT_BANNER_LIMIT_MS / 1e3, host_noise), latency
     state = httpx.get(f"{browser_console}/api/state").json()
     assert state["state"] == "halted" and state["halt_reason"]
+    page.mouse.up()   # the click that ends the press is the same halt, not sent again
+    assert page.evaluate("window.stewartHalt.timings.length") == halts0 + 1
     page.wait_for_function("""() => { const f = window.dashboard.lastFrame;
         return f && f.state === 'halted' && f.u.every(v => v === 0); }""", timeout=3000)
     assert page.inner_text("[data-testid=state-reason]").strip("— ") == state["halt_reason"]
@@ -155,6 +159,13 @@ def test_experiment1_run_then_halt(dashboard, browser_console, host_noise):
     page.click("[data-testid=reset-yes]")
     d.wait_state("idle", timeout_ms=5000)
     assert httpx.get(f"{browser_console}/api/state").json()["state"] == "idle"
+
+    # The keyboard's Enter on the focused button (a click with no pointer press) halts too.
+    page.focus("[data-testid=halt-btn]")
+    page.keyboard.press("Enter")
+    d.wait_state("halted", timeout_ms=5000)
+    assert page.evaluate("window.stewartHalt.timings.length") == halts0 + 2
+    assert httpx.post(f"{browser_console}/api/halt/reset", headers=_auth()).status_code == 200
 
 
 def test_failing_check_lists_violations_and_blocks_run(dashboard, browser_console, tmp_path):

@@ -104,12 +104,14 @@ def choose_preset(page, preset: str) -> dict:
 
 
 def install_halt_probe(page) -> None:
-    """Time the click and the banner's change to halted in the page (performance.now(), ms)."""
+    """Time the press (the pointer's, or a click with none) and the banner's change to halted in
+    the page (performance.now(), ms)."""
     page.evaluate("""() => {
         const probe = window.__haltProbe = {};
         const banner = document.getElementById('banner');
-        document.getElementById('halt-btn').addEventListener(
-            'click', () => { probe.click = performance.now(); }, {capture: true});
+        const btn = document.getElementById('halt-btn');
+        for (const kind of ['pointerdown', 'click']) btn.addEventListener(
+            kind, () => { if (probe.click === undefined) probe.click = performance.now(); }, {capture: true});
         window.addEventListener('keydown', (ev) => {
             if (ev.key === 'F9' && probe.click === undefined) probe.click = performance.now();
         }, {capture: true});

@@ -48,6 +48,20 @@ def descendants_cpu_s(root: int | None = None, exclude: set[int] = frozenset(), 
     return total
 
 
+def settle(exclude: set[int] = frozenset(), below: float = 0.6, window_s: float = 1.0, timeout_s: float = 60.0) -> float:
+    """Wait until the browser's processes spent less than `below` of a core over `window_s` (a 3D
+    view's frame loading its client and compiling its shaders takes several seconds of CPU on a
+    software renderer: measured before it is done, that is what a figure would show). Returns
+    the seconds waited; TimeoutError after `timeout_s`."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        c0 = descendants_cpu_s(exclude=exclude)
+        time.sleep(window_s)
+        if (descendants_cpu_s(exclude=exclude) - c0) / window_s < below:
+            return time.monotonic() - t0
+    raise TimeoutError(f"the browser still used more than {below:.0%} of a core after {timeout_s:g} s")
+
+
 def tab_metrics(cdp) -> dict[str, float]:
     """The tab's DevTools Performance metrics (TaskDuration, ThreadTime... in s)."""
     return {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}

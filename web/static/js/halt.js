@@ -107,9 +107,17 @@
   window.stewartHalt = { halt, timings, sendWs: null, haltUrl: null, keys: ["F9", "Pause"] };
   learnHaltPort();
 
+  // The button halts on the press, as an emergency stop does, not on the release a click waits
+  // for: a pointer's press (a mouse's main button, a touch, a pen); the click that follows it is the
+  // same halt, not sent again. A click with no pointer press (detail 0: the keyboard's Enter or
+  // Space on the focused button, an assistive tool) halts too.
   function wire() {
     const btn = document.getElementById("halt-btn");
-    if (btn) btn.addEventListener("click", () => halt("button"));
+    if (!btn) return;
+    btn.addEventListener("pointerdown", (ev) => {
+      if (ev.pointerType !== "mouse" || ev.button === 0) halt("button");
+    });
+    btn.addEventListener("click", (ev) => { if (ev.detail === 0) halt("button"); });
   }
   // Capture phase on the window, so no focused control can swallow the key.
   const HALT_KEYS = new Set(["F9", "Pause"]);

@@ -299,9 +299,11 @@ function fitCharts() {
 const compareView = new CompareView();
 const ticked = new Set();   // runs ticked in the history for the comparison
 let runsInFlight = false;
+let runsAgain = false;   // asked for while one was in flight: its answer may predate what asked
 async function refreshRuns() {
-  if (runsInFlight) return;
+  if (runsInFlight) { runsAgain = true; return; }
   runsInFlight = true;
+  runsAgain = false;
   try {
     const res = await request("GET", "/api/runs");
     app.runs = Array.isArray(res) ? res : [];
@@ -311,6 +313,7 @@ async function refreshRuns() {
       () => compareView.updateButton());
   } catch { /* the next refresh tries again */ } finally {
     runsInFlight = false;
+    if (runsAgain) refreshRuns();
   }
 }
 
