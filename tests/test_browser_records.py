@@ -8,10 +8,12 @@ side by side."""
 from __future__ import annotations
 
 import secrets
+import time
 
 import pytest
 
 from support.browser import LoopbackContext
+from support.wait import wait_until
 from support.runs import unbalanced_document
 
 pytestmark = pytest.mark.browser
@@ -54,9 +56,11 @@ def history_console(tmp_path_factory):
 def history_page(browser, history_console):
     contexts = []
 
-    def open_page(viewport, address="#history"):
+    def open_page(viewport, address="#history", init: str | None = None):
         ctx = LoopbackContext(browser, viewport)
         ctx.context.add_init_script(f"localStorage.setItem('stewart-console.token', '{history_console.token}')")
+        if init is not None:
+            ctx.context.add_init_script(init)
         contexts.append(ctx)
         page = ctx.open_page()
         page.goto(history_console.url + "/" + address)
@@ -188,3 +192,45 @@ def test_a_bad_comparison_address_says_what_was_wrong(history_page, history_cons
     msg = page.inner_text("#compare-msg")
     assert f"Comparison refused ({status})" in msg and words in msg, msg
     assert page.locator("[data-testid=compare-meta] thead th[data-run]").count() == 0
+
+
+
+def test_a_run_that_ends_during_a_history_refresh_is_refreshed_again_at_once(history_page, history_console):
+    """The history asked for while its refresh is in flight (the run's end arriving as the page
+    waits for the answer, which then predates it) asks again as soon as that answer is in, not at
+    the next periodic refresh (every 5 s): the row does not go on saying "running". The periodic
+    refresh is kept out of the way here, so that only the refresh asked for again can answer."""
+    no_periodic = """const every = window.setInterval;
+        window.setInterval = (f, ms, ...rest) => (f && f.name === 'refreshRuns') ? 0 : every(f, ms, ...rest);"""
+    page = history_page({"width": 1366, "height": 768}, init=no_periodic)
+    held: dict = {}
+
+    def on_runs(route):
+        if route.request.method != "GET" or "route" in held:
+            if "answered" in held and "again" not in held:
+                held["again"] = time.monotonic()
+            route.continue_()
+            return
+        held["route"], held["answer"] = route, route.fetch()   # the history now, answered later
+
+    slow = {"name": "history-slow", "samples": [      # 12 s of trajectory: 3 s at the console's speed 4
+        {"t": t, "x": 0, "y": 0, "z": 80 + 0.1 * t, "alpha": 0, "beta": 0, "gamma": 0} for t in (0.0, 6.0, 12.0)]}
+    with history_console.client() as c:
+        traj = c.post("/api/trajectories", json=slow)
+        assert traj.status_code == 201, traj.text
+        page.route("**/api/runs", on_runs)
+        r = c.post("/api/runs", json={"trajectory_id": traj.json()["id"], "controller": "constant"})
+        assert r.status_code == 201, r.text
+    run_id = r.json()["id"]
+    page.wait_for_function("window.dashboard.lastFrame && window.dashboard.lastFrame.state === 'running'", timeout=30000)
+    wait_until(lambda: page.wait_for_timeout(50) or "route" in held, timeout=30, what="a history refresh held")
+    stale = {run["id"]: run["status"] for run in held["answer"].json()}
+    assert stale.get(run_id) == "running", stale
+    history_console.wait_run(run_id, ("done",), timeout=60)
+    page.wait_for_function("window.dashboard.lastFrame.state === 'done'", timeout=30000)   # asked again, in flight
+    held["answered"] = time.monotonic()
+    held["route"].fulfill(response=held["answer"])
+    row = f"[data-testid=runs-table] tr[data-run='{run_id}']"
+    page.wait_for_function(f"""() => {{ const r = document.querySelector("{row}");
+        return r && r.innerText.includes('done'); }}""", timeout=10000)
+    assert "again" in held and held["again"] - held["answered"] < 2.0, held
