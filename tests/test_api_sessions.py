@@ -201,8 +201,27 @@ def test_an_unwritable_session_log_directory_is_reported_not_a_crash(sessions_co
             assert ended(c, sid)["end_state"] == "holding"
         finally:
             logs.unlink()
-            aside.rename(logs)
+            _put_back(aside, logs)
         sessions_console.wait_state(("holding",), 60)
+
+
+def _put_back(aside, logs) -> None:
+    """The log directory moved aside renamed back, even when the console made a new one meanwhile
+    (a session that began after the file was taken away): its files join the old ones first."""
+    for _ in range(20):
+        try:
+            aside.rename(logs)
+            return
+        except OSError:
+            if not logs.is_dir():
+                raise
+            for entry in logs.iterdir():      # files the console writes on keep their inode when moved
+                entry.rename(aside / entry.name)
+            try:
+                logs.rmdir()
+            except OSError:
+                pass                          # yet another file appeared: round again
+    raise AssertionError(f"{logs} kept being recreated; the old logs are left in {aside}")
 
 
 def test_a_session_log_stops_at_its_bound_with_a_journal_warning(bounded_console):

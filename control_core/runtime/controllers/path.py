@@ -131,7 +131,7 @@ def follow(ctx: ControllerContext, path: MotionPath, law: Controller, inp: Cycle
     its link references, the law's gains and the saturated valves (a load-margin fault: valves
     zero, the fault named, the controller finished)."""
     pose_cmd = path.reference(inp.warnings, step)
-    r = inverse_kinematics(ctx.geom, pose_cmd) - ctx.retracted
+    r = path.last_lengths - ctx.retracted     # the envelope's IK of pose_cmd, eq. (7)
     # With feedforward, ṙ = J(q)·q̇: the generator's pose velocity through the link Jacobian.
     rdot = length_jacobian(ctx.geom, pose_cmd) @ path.velocity if path.feedforward else None
     k, u, _, fault, u_cmd = valves(ctx, law, r - inp.xi, inp.f, inp.warnings, rdot)
