@@ -19,7 +19,11 @@ console's loop processes of other users, counted; the probes above the loop neve
 
     python bench/bench_loop.py [--seconds 60] [--rate-hz 100 1000] [--plant realistic|ideal]
                                [--rt-priority 10] [--switch-interval 0.0005] [--no-streams]
-                               [--stream-seconds 1] [--probe-ms 1] [--list 40]
+                               [--stream-seconds 1] [--probe-ms 1] [--list 40] [--driver sim|udp]
+
+--driver udp puts the plant where hardware has it, off the loop's CPU time: the UDP I/O unit
+emulator in a process of its own, free-running at the rate, over an authenticated link on
+loopback (the loop's thread then waits for each SENSOR frame as it does on hardware).
 
 --rate-hz sets control.rate_hz, one 60 s measurement per rate given; the rules configured in
 seconds keep their meaning at each rate. Prints, per rate, the period, the jitter, the overruns
@@ -35,6 +39,7 @@ import gc
 import math
 import multiprocessing as mp
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -46,6 +51,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from control_core.config import config_from_dict, load_config  # noqa: E402
 from control_core.hardware.sim.driver import SimulatorDriver  # noqa: E402
+from control_core.hardware.udp import UdpHardwareDriver  # noqa: E402
+from control_core.hardware.udp.emulator import Emulator  # noqa: E402
 from control_core.model.kinematics import Geometry  # noqa: E402
 from control_core.runtime.loop import ControlLoop, RunSpec, StateError  # noqa: E402
 from control_core.runtime.modes import pose_from_config  # noqa: E402
@@ -202,7 +209,22 @@ def measure(args, rate_hz: float | None) -> None:
         cfg = config_from_dict(doc)
     payload = unbalanced_payload(Geometry.from_config(cfg))
     traj = preset("experiment1")
-    driver = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=traj.pose_at(0.0))
+    unit = None
+    if args.driver == "udp":
+        unit, url = spawn_unit(args, cfg.control.rate_hz)
+        driver = UdpHardwareDriver.from_config(cfg, url, key=UNIT_KEY)
+    else:
+        driver = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=traj.pose_at(0.0))
+    try:
+        _measure(args, cfg, driver, payload, traj, unit)
+    finally:
+        if unit is not None:
+            driver.close()
+            unit.stdin.close()
+            unit.wait(10)
+
+
+def _measure(args, cfg, driver, payload, traj, unit) -> None:
     loop = ControlLoop(cfg, driver, payload, record_sink=lambda rec: None)
     stop = threading.Event()
     fifo = False
@@ -229,7 +251,8 @@ def measure(args, rate_hz: float | None) -> None:
               for cpu in sorted(os.sched_getaffinity(0))]
     for probe in probes:   # started before the commanding thread is real-time (a fork inherits it)
         probe.start()
-    foreign = foreign_realtime(args.rt_priority) if args.rt_priority > 0 else 0
+    ours = {unit.pid} if unit is not None else set()
+    foreign = foreign_realtime(args.rt_priority, ours) if args.rt_priority > 0 else 0
     commands_fifo(args.rt_priority)
     th = threading.Thread(target=body, name="loop")
     th.start()
@@ -241,17 +264,18 @@ def measure(args, rate_hz: float | None) -> None:
     stop.set()
     th.join(5)
     normal_priority()
-    foreign = max(foreign, foreign_realtime(args.rt_priority) if args.rt_priority > 0 else 0)
+    foreign = max(foreign, foreign_realtime(args.rt_priority, ours) if args.rt_priority > 0 else 0)
     refs = sorted((probe_results.get(timeout=30) for _ in probes), key=lambda r: r["cpu"])
     for probe in probes:
         probe.join(5)
     report(args, cfg, loop, seq, fifo, refs, trace, foreign)
 
 
-def foreign_realtime(priority: int) -> int:
+def foreign_realtime(priority: int, ours: set[int] = frozenset()) -> int:
     """Threads of other processes under SCHED_FIFO or SCHED_RR at `priority` or above (kernel
-    threads aside): they take a CPU from the loop as the probes above it never see."""
-    own = {os.getpid()} | {c.pid for c in mp.active_children()}
+    threads aside, and the processes in `ours`): they take a CPU from the loop as the probes above
+    it never see."""
+    own = {os.getpid()} | {c.pid for c in mp.active_children()} | set(ours)
     count = 0
     for stat in Path("/proc").glob("[0-9]*/task/[0-9]*/stat"):
         try:
@@ -274,6 +298,46 @@ def normal_priority() -> None:
         pass
 
 
+#: The key of the I/O link between the bench and its emulated unit (both ends are the bench's).
+UNIT_KEY = b"bench_loop: the emulated I/O unit"
+
+
+def spawn_unit(args, rate_hz: float):
+    """The I/O unit emulator in a process of its own (as a real unit is a machine of its own),
+    free-running at `rate_hz` with the bench's plant, payload and start pose: (process, url)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--serve-unit", "--plant", args.plant,
+           "--rate-hz", str(rate_hz), "--rt-priority", str(args.rt_priority)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    port = int(proc.stdout.readline())
+    return proc, f"udp://127.0.0.1:{port}"
+
+
+def serve_unit(args) -> None:
+    """The child of :func:`spawn_unit`: prints its port, runs until its stdin closes. Its thread
+    runs under SCHED_FIFO at the loop's priority (`stewart-console emulator` asks the same)."""
+    import logging
+    logging.basicConfig(level=logging.ERROR)   # its watchdog trips when the bench leaves: expected
+    cfg = load_config()
+    doc = cfg.model_dump()
+    doc["control"]["rate_hz"] = args.rate_hz[0]
+    cfg = config_from_dict(doc)
+    payload = unbalanced_payload(Geometry.from_config(cfg))
+    plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=preset("experiment1").pose_at(0.0))
+
+    def realtime() -> bool:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            return True
+        except (AttributeError, OSError):
+            return False
+
+    emu = Emulator(cfg, plant, port=0, lockstep=False, key=UNIT_KEY,
+                   thread_init=realtime if args.rt_priority > 0 else None).start()
+    print(emu.port, flush=True)
+    sys.stdin.read()
+    emu.stop()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="duration of each rate's measurement, s (default 60)")
@@ -288,7 +352,14 @@ def main() -> None:
     p.add_argument("--stream-seconds", type=float, default=1.0, help="how long each stream is fed, s (default 1)")
     p.add_argument("--probe-ms", type=float, default=1.0, help="the probes' wake-up period, ms (default 1)")
     p.add_argument("--list", type=int, default=40, help="gaps listed one per line, the largest first (default 40)")
+    p.add_argument("--driver", choices=("sim", "udp"), default="sim",
+                   help="sim: the simulator in the loop's thread (default); udp: the UDP I/O unit emulator "
+                        "in a process of its own, free-running (the plant off the loop's CPU time, as on hardware)")
+    p.add_argument("--serve-unit", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.serve_unit:
+        serve_unit(args)
+        return
     sys.setswitchinterval(args.switch_interval)   # the loop thread gets the GIL back quickly
     for rate in args.rate_hz:
         measure(args, rate)
@@ -327,7 +398,9 @@ def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[d
     t = loop.timing()
     halted = f"; halted: {loop.halt_reason}" if loop.state == "halted" else ""
     streams = f", {seq.stream_count} streams started and stopped" if args.streams else ""
-    print(f"loop alone, {args.plant} plant, {args.seconds:.0f} s at {cfg.control.rate_hz:.0f} Hz, "
+    where = ("simulated in its thread" if args.driver == "sim"
+             else "over UDP to the unit emulator in its own process")
+    print(f"loop alone, {args.plant} plant {where}, {args.seconds:.0f} s at {cfg.control.rate_hz:.0f} Hz, "
           f"SCHED_FIFO {'on' if fifo else 'off'}, {seq.runs} runs of Experiment 1 started{streams}, "
           f"{seq.halts} halts, load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores{halted}")
