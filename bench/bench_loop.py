@@ -20,6 +20,7 @@ console's loop processes of other users, counted; the probes above the loop neve
     python bench/bench_loop.py [--seconds 60] [--rate-hz 100 1000] [--plant realistic|ideal]
                                [--rt-priority 10] [--switch-interval 0.0005] [--no-streams]
                                [--stream-seconds 1] [--probe-ms 1] [--list 40] [--driver sim|udp]
+                               [--unit-priority N]
 
 --driver udp puts the plant where hardware has it, off the loop's CPU time: the UDP I/O unit
 emulator in a process of its own, free-running at the rate, over an authenticated link on
@@ -269,6 +270,11 @@ def _measure(args, cfg, driver, payload, traj, unit) -> None:
     for probe in probes:
         probe.join(5)
     report(args, cfg, loop, seq, fifo, refs, trace, foreign)
+    if unit is not None:
+        st, ls = driver.stats(), driver.link_stats()
+        print(f"  link: cycles paced by the unit's frames: {bool(driver.paces_cycle)}; frames returned "
+              f"{st.get('frames_returned')}, lost {ls.get('lost')}, late {ls.get('late')}, superseded "
+              f"{st.get('superseded')}, timeouts {ls.get('timeouts')}, faults {ls.get('faults') or 'none'}")
 
 
 def foreign_realtime(priority: int, ours: set[int] = frozenset()) -> int:
@@ -306,7 +312,7 @@ def spawn_unit(args, rate_hz: float):
     """The I/O unit emulator in a process of its own (as a real unit is a machine of its own),
     free-running at `rate_hz` with the bench's plant, payload and start pose: (process, url)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--serve-unit", "--plant", args.plant,
-           "--rate-hz", str(rate_hz), "--rt-priority", str(args.rt_priority)]
+           "--rate-hz", str(rate_hz), "--rt-priority", str(args.unit_priority)]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     port = int(proc.stdout.readline())
     return proc, f"udp://127.0.0.1:{port}"
@@ -314,7 +320,7 @@ def spawn_unit(args, rate_hz: float):
 
 def serve_unit(args) -> None:
     """The child of :func:`spawn_unit`: prints its port, runs until its stdin closes. Its thread
-    runs under SCHED_FIFO at the loop's priority (`stewart-console emulator` asks the same)."""
+    runs under SCHED_FIFO at ``--unit-priority`` (``--rt-priority`` here)."""
     import logging
     logging.basicConfig(level=logging.ERROR)   # its watchdog trips when the bench leaves: expected
     cfg = load_config()
@@ -355,8 +361,13 @@ def main() -> None:
     p.add_argument("--driver", choices=("sim", "udp"), default="sim",
                    help="sim: the simulator in the loop's thread (default); udp: the UDP I/O unit emulator "
                         "in a process of its own, free-running (the plant off the loop's CPU time, as on hardware)")
+    p.add_argument("--unit-priority", type=int, default=None,
+                   help="with --driver udp: the unit emulator's SCHED_FIFO priority (default: one above the loop, "
+                        "as a unit with a CPU of its own: its frames never wait for the loop's cycle)")
     p.add_argument("--serve-unit", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.unit_priority is None:
+        args.unit_priority = args.rt_priority + 1 if args.rt_priority > 0 else 0
     if args.serve_unit:
         serve_unit(args)
         return
@@ -365,10 +376,13 @@ def main() -> None:
         measure(args, rate)
 
 
-def gaps(trace: Trace, period: float, refs: list[dict], events: list, probe_s: float) -> list[dict]:
+def gaps(trace: Trace, period: float, refs: list[dict], events: list, probe_s: float,
+         paced: bool = False) -> list[dict]:
     """Every gap of more than two periods between two cycle starts, with how it was spent. A probe
     saw it when one was late meanwhile by at least half the gap's excess over one period, and by
-    at least that excess less one probe period (a pause of the machine as long as the excess)."""
+    at least that excess less one probe period (a pause of the machine as long as the excess).
+    With cycles `paced` by the I/O unit's frames, an unseen gap the loop's thread spent blocked
+    for at least half its excess was a wait in its read for the unit's next frame: the unit's."""
     n = trace.n
     start = trace.start[:n]
     late = [(d, d + ms * 1e-3, ms, r["cpu"]) for r in refs for d, ms in r["kept"]]
@@ -387,8 +401,10 @@ def gaps(trace: Trace, period: float, refs: list[dict], events: list, probe_s: f
             waited = (trace.wait_ns[i + 1] - trace.wait_ns[i]) * 1e-9
             j = int(np.searchsorted(start, a - 1.0))
             share = (trace.run_ns[i] - trace.run_ns[j]) * 1e-9 / max(1e-9, a - start[j])
-            g.update(ran=ran, waited=waited, blocked=max(0.0, gap - ran - waited), share=share,
-                     behind=not g["seen"] and waited >= 0.5 * (gap - period) and share < RT_SHARE_OWN)
+            blocked = max(0.0, gap - ran - waited)
+            behind = not g["seen"] and waited >= 0.5 * (gap - period) and share < RT_SHARE_OWN
+            g.update(ran=ran, waited=waited, blocked=blocked, share=share, behind=behind,
+                     unit=paced and not g["seen"] and not behind and blocked >= 0.5 * (gap - period))
         out.append(g)
     return out
 
@@ -416,17 +432,21 @@ def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[d
               f"lateness p50 / p99 / max {r['p50']:.3f} / {r['p99']:.3f} / {r['max']:.3f} ms, "
               f"{r['over_1ms']} wake-ups > 1 ms in {r['n']}")
     period = loop.dt
-    found = gaps(trace, period, refs, seq.events, args.probe_ms * 1e-3)
+    paced = bool(getattr(loop.driver, "paces_cycle", False))
+    found = gaps(trace, period, refs, seq.events, args.probe_ms * 1e-3, paced)
     unseen = [g for g in found if not g["seen"]]
     behind = [g for g in unseen if g.get("behind")]
-    own = [g for g in unseen if not g.get("behind")]
+    unit = [g for g in unseen if g.get("unit")]
+    own = [g for g in unseen if not g.get("behind") and not g.get("unit")]
     long_cycles = sum(1 for g in own if g["cycle_cpu"] > period)
     print(f"  gaps > 2 periods ({2 * period * 1e3:g} ms) between cycle starts: {len(found)}, "
           f"{len(found) - len(unseen)} seen by a probe, {len(unseen)} not seen (target 0)"
           + (f", the largest {max(g['gap'] for g in unseen) * 1e3:.1f} ms" if unseen else "")
           + (f": {len(behind)} waiting for a CPU behind another real-time task (the loop under "
              f"{RT_SHARE_OWN:.0%} of a CPU; {foreign} threads of other processes at SCHED_FIFO "
-             f">= {args.rt_priority} on the machine), {len(own)} the loop's own"
+             f">= {args.rt_priority} on the machine), "
+             + (f"{len(unit)} waiting in the read for the unit's next frame (cycles paced by its frames), " if paced else "")
+             + f"{len(own)} the loop's own"
              + (f" (the largest {max(g['gap'] for g in own) * 1e3:.1f} ms; in {long_cycles} of them the "
                 f"cycle itself took more than a period of CPU time)" if own else "") if unseen else ""))
     shown = sorted(found, key=lambda g: (g["seen"], -g["gap"]))[:args.list]
@@ -436,7 +456,8 @@ def report(args, cfg, loop: ControlLoop, seq: Sequence, fifo: bool, refs: list[d
                if "ran" in g else "")
         probe = (f"seen (CPU {g['probe_cpu']} late {g['probe_ms']:.1f} ms)" if g["seen"] else
                  f"NOT seen (largest probe lateness then {g['probe_ms']:.2f} ms)"
-                 + ("; behind another real-time task" if g.get("behind") else "; the loop's own"))
+                 + ("; behind another real-time task" if g.get("behind") else
+                    "; waiting for the unit's frame" if g.get("unit") else "; the loop's own"))
         commands = ", ".join(g["commands"]) or "none"
         print(f"    at {g['t']:7.3f} s: {g['gap'] * 1e3:6.1f} ms in {g['state']}, cycle {g['cycle_wall'] * 1e3:.2f} ms "
               f"({g['cycle_cpu'] * 1e3:.2f} ms CPU){how}; commands meanwhile: {commands}; {probe}")
