@@ -86,3 +86,27 @@ export async function request(method, path, { body, auth = false, timeoutMs = 15
   }
   return data;
 }
+
+
+/**
+ * `fn` (async, no arguments: a refresh from the server) made so that it never runs twice at once.
+ * A call while one is in flight returns at once and has it run once more when that one ends: the
+ * answer in flight may predate what the call was made for (a run that ended meanwhile).
+ */
+export function coalesced(fn) {
+  let inFlight = false;
+  let again = false;
+  const run = async () => {
+    if (inFlight) { again = true; return; }
+    inFlight = true;
+    again = false;
+    try {
+      await fn();
+    } finally {
+      inFlight = false;
+      if (again) run();
+    }
+  };
+  Object.defineProperty(run, "name", { value: fn.name });   // stack traces and timers keep its name
+  return run;
+}

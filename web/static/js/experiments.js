@@ -2,7 +2,7 @@
 // history: status, key figures, report.json and the logs to download, the PNG figures at a
 // readable size with a caption each (click: full size). Polls while one is computing.
 
-import { request } from "./api.js";
+import { coalesced, request } from "./api.js";
 import { el, fmtDateTime, fmtNum, fmtSmall } from "./format.js";
 import { CONTROLLERS } from "./vocabulary.js";
 
@@ -92,7 +92,7 @@ export class ExperimentsPanel {
     this.onChange = onChange ?? (() => {});
     this.experiments = [];
     this.rows = new Map();       // id → {status, row}: a finished row is kept, its thumbnails not reloaded
-    this.inFlight = false;
+    this.refresh = coalesced(() => this.load());
     this.pollTimer = null;
     this.started = null;         // {id, label} of the experiment started from this page, until it ends
     for (const b of this.buttons) {
@@ -152,9 +152,8 @@ export class ExperimentsPanel {
     this.tbody.replaceChildren(...rows);
   }
 
-  async refresh() {
-    if (this.inFlight) return;
-    this.inFlight = true;
+  /** The experiments from the server, rendered (through `this.refresh`: never twice at once). */
+  async load() {
     try {
       const res = await request("GET", "/api/experiments", { timeoutMs: 5000 });
       this.experiments = Array.isArray(res) ? res : [];
@@ -164,9 +163,7 @@ export class ExperimentsPanel {
         this.showMsg(`${this.started.label}: ${mine.status}${mine.error ? ` (${mine.error})` : ""}.`, mine.status === "done");
         this.started = null;
       }
-    } catch { /* the next refresh tries again */ } finally {
-      this.inFlight = false;
-    }
+    } catch { /* the next refresh tries again */ }
     this.onChange();
     clearTimeout(this.pollTimer);
     if (this.computing) this.pollTimer = setTimeout(() => this.refresh(), POLL_MS);

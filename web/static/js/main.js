@@ -8,7 +8,7 @@
 //   modes.js    park, engage, move, stream              | format.js   every number, time and age
 //   workspace.js the workspace map
 
-import { request } from "./api.js";
+import { coalesced, request } from "./api.js";
 import { Alarms, explainReason } from "./alarms.js";
 import { isStale, renderBanner, renderStale } from "./banner.js";
 import { LINK_COLOURS, LiveCharts, SafetyCharts } from "./charts.js";
@@ -298,12 +298,7 @@ function fitCharts() {
 
 const compareView = new CompareView();
 const ticked = new Set();   // runs ticked in the history for the comparison
-let runsInFlight = false;
-let runsAgain = false;   // asked for while one was in flight: its answer may predate what asked
-async function refreshRuns() {
-  if (runsInFlight) { runsAgain = true; return; }
-  runsInFlight = true;
-  runsAgain = false;
+const refreshRuns = coalesced(async function refreshRuns() {
   try {
     const res = await request("GET", "/api/runs");
     app.runs = Array.isArray(res) ? res : [];
@@ -311,23 +306,15 @@ async function refreshRuns() {
     if (app.runs.some((r) => !names.has(r.trajectory_id))) await refreshTrajectories();
     renderRuns($("runs-table").querySelector("tbody"), app.runs, trajectoryNames(), loadForRerun, ticked,
       () => compareView.updateButton());
-  } catch { /* the next refresh tries again */ } finally {
-    runsInFlight = false;
-    if (runsAgain) refreshRuns();
-  }
-}
+  } catch { /* the next refresh tries again */ }
+});
 
-let sessionsInFlight = false;
-async function refreshSessions() {
-  if (sessionsInFlight) return;
-  sessionsInFlight = true;
+const refreshSessions = coalesced(async function refreshSessions() {
   try {
     const res = await request("GET", "/api/sessions");
     renderSessions($("sessions-table").querySelector("tbody"), Array.isArray(res) ? res : []);
-  } catch { /* the next refresh tries again */ } finally {
-    sessionsInFlight = false;
-  }
-}
+  } catch { /* the next refresh tries again */ }
+});
 
 function renderTauDefault() {
   const kStar = app.cfg?.control?.k_star;
