@@ -202,12 +202,18 @@ def cpu_probe(cpu: int, seconds: float, period: float, priority: int, results) -
                  "over_1ms": int((late_ms > 1.0).sum()), "kept": kept})
 
 
-def measure(args, rate_hz: float | None) -> None:
+def config_at(rate_hz: float | None):
+    """The configuration in force with control.rate_hz = `rate_hz` (None: as configured)."""
     cfg = load_config()
-    if rate_hz is not None:
-        doc = cfg.model_dump()
-        doc["control"]["rate_hz"] = rate_hz
-        cfg = config_from_dict(doc)
+    if rate_hz is None:
+        return cfg
+    doc = cfg.model_dump()
+    doc["control"]["rate_hz"] = rate_hz
+    return config_from_dict(doc)
+
+
+def measure(args, rate_hz: float | None) -> None:
+    cfg = config_at(rate_hz)
     payload = unbalanced_payload(Geometry.from_config(cfg))
     traj = preset("experiment1")
     unit = None
@@ -323,10 +329,7 @@ def serve_unit(args) -> None:
     runs under SCHED_FIFO at ``--unit-priority`` (``--rt-priority`` here)."""
     import logging
     logging.basicConfig(level=logging.ERROR)   # its watchdog trips when the bench leaves: expected
-    cfg = load_config()
-    doc = cfg.model_dump()
-    doc["control"]["rate_hz"] = args.rate_hz[0]
-    cfg = config_from_dict(doc)
+    cfg = config_at(args.rate_hz[0])
     payload = unbalanced_payload(Geometry.from_config(cfg))
     plant = SimulatorDriver(cfg, plant=args.plant, payload=payload, initial_pose=preset("experiment1").pose_at(0.0))
 

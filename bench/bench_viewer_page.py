@@ -45,13 +45,18 @@ def _state(base: str) -> str:
 REST_S = 1.0
 
 
+def _reset(d: Page, base: str) -> None:
+    """The halt reset, and the page showing the console at rest again."""
+    assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
+    d.wait_state("idle", "done", "parked", timeout_ms=60000)
+
+
 def _halts(d: Page, base: str, n: int) -> list[float]:
     out = []
     for _ in range(n):
         time.sleep(REST_S)
         out.append(press_halt_ms(d.page))
-        assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
-        d.wait_state("idle", "done", "parked", timeout_ms=60000)
+        _reset(d, base)
     return out
 
 
@@ -81,8 +86,7 @@ def _stream_halts(d: Page, base: str, n: int) -> list[float]:
         finally:
             stop.set()
             sender.join(timeout=5)
-        assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
-        d.wait_state("idle", "done", "parked", timeout_ms=60000)
+        _reset(d, base)
     return out
 
 
@@ -97,8 +101,7 @@ def _phase(d: Page, cdp, base: str, seconds: float, exclude: set[int], what: str
         sender.join(timeout=5)
     ended = _state(base)
     assert httpx.post(f"{base}/api/halt", headers=auth()).status_code == 200
-    assert httpx.post(f"{base}/api/halt/reset", headers=auth()).status_code == 200
-    d.wait_state("idle", "done", "parked", timeout_ms=60000)
+    _reset(d, base)
     if errors or ended != "streaming":
         print(f"{what}: the stream ended early (state {ended}; {errors[:1]}): its figures are partly idle")
     for name, f in (("idle", idle), ("streaming", streaming)):
